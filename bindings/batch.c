@@ -1,0 +1,166 @@
+/* batch.c: thin batch wrappers of the shared pv/*.h functions, so tests can compare the
+ * C build of a header with its OpenCL build and with numpy on identical inputs.
+ * Python validates shapes (pyvox/native.py); this file only loops. */
+#include "ext.h"
+#include <string.h>
+#include "pv/sggx.h"
+
+PyObject *pv_batch_philox(PyObject *self, PyObject *args)
+{
+    PyObject *co, *ko;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "OO", &co, &ko)) return NULL;
+    PyArrayObject *c = pv_array(co, NPY_UINT32), *k = NULL, *out = NULL;
+    if (!c) return NULL;
+    k = pv_array(ko, NPY_UINT32);
+    if (!k) goto fail;
+    npy_intp n = PyArray_SIZE(c) / 4;
+    if (PyArray_SIZE(k) != 2 * n) {
+        PyErr_SetString(PyExc_ValueError, "philox4x32: counter (n,4) and key (n,2) disagree");
+        goto fail;
+    }
+    npy_intp dims[2] = {n, 4};
+    out = (PyArrayObject *)PyArray_SimpleNew(2, dims, NPY_UINT32);
+    if (!out) goto fail;
+    const pv_u32 *cp = (const pv_u32 *)PyArray_DATA(c), *kp = (const pv_u32 *)PyArray_DATA(k);
+    pv_u32 *op = (pv_u32 *)PyArray_DATA(out);
+    Py_BEGIN_ALLOW_THREADS
+    for (npy_intp i = 0; i < n; ++i) {
+        pv_u4 ctr = {cp[4 * i], cp[4 * i + 1], cp[4 * i + 2], cp[4 * i + 3]};
+        pv_u4 r = pv_philox4x32(ctr, kp[2 * i], kp[2 * i + 1]);
+        op[4 * i] = r.x; op[4 * i + 1] = r.y; op[4 * i + 2] = r.z; op[4 * i + 3] = r.w;
+    }
+    Py_END_ALLOW_THREADS
+    Py_DECREF(c); Py_DECREF(k);
+    return (PyObject *)out;
+fail:
+    Py_XDECREF(c); Py_XDECREF(k); Py_XDECREF(out);
+    return NULL;
+}
+
+#define MAXARG 4
+/* sggx(op, a0, a1, ...): every input is converted to a contiguous float32 (uint32 for
+ * keys, counters, offsets and bytes) array whose first dimension is the batch size. */
+PyObject *pv_batch_sggx(PyObject *self, PyObject *args)
+{
+    (void)self;
+    Py_ssize_t nargs = PyTuple_Size(args);
+    if (nargs < 2 || nargs > MAXARG + 1) {
+        PyErr_SetString(PyExc_TypeError, "sggx(op, *arrays): 1 to 4 arrays");
+        return NULL;
+    }
+    const char *op = PyUnicode_AsUTF8(PyTuple_GET_ITEM(args, 0));
+    if (!op) return NULL;
+    int is_u32[MAXARG] = {0, 0, 0, 0};
+    if (!strcmp(op, "ndf_sample")) { is_u32[1] = 1; is_u32[2] = 1; }
+    if (!strcmp(op, "fit")) is_u32[2] = 1;
+    if (!strcmp(op, "decode8")) is_u32[0] = 1;
+    PyArrayObject *a[MAXARG] = {NULL, NULL, NULL, NULL};
+    PyObject *result = NULL;
+    int na = (int)nargs - 1;
+    for (int i = 0; i < na; ++i) {
+        PyObject *o = PyTuple_GET_ITEM(args, i + 1);
+        if (o == Py_None) continue;
+        a[i] = pv_array(o, is_u32[i] ? NPY_UINT32 : NPY_FLOAT32);
+        if (!a[i]) goto done;
+    }
+    if (!a[0]) { PyErr_SetString(PyExc_TypeError, "sggx: first array is required"); goto done; }
+    const float *f0 = (const float *)PyArray_DATA(a[0]);
+    const float *f1 = (na > 1 && a[1]) ? (const float *)PyArray_DATA(a[1]) : NULL;
+    const float *f2 = (na > 2 && a[2]) ? (const float *)PyArray_DATA(a[2]) : NULL;
+    const float *f3 = (na > 3 && a[3]) ? (const float *)PyArray_DATA(a[3]) : NULL;
+    npy_intp n = PyArray_DIM(a[0], 0);
+
+#define NEW_OUT(nd, d1, d2, type)                                                         \
+    do {                                                                                  \
+        npy_intp dims_[3] = {n, d1, d2};                                                  \
+        result = PyArray_SimpleNew(nd, dims_, type);                                      \
+        if (!result) goto done;                                                           \
+    } while (0)
+#define OUTF ((float *)PyArray_DATA((PyArrayObject *)result))
+
+    if (!strcmp(op, "sigma") || !strcmp(op, "ndf") || !strcmp(op, "spec_eval") || !strcmp(op, "diff_eval")) {
+        int which = !strcmp(op, "sigma") ? 0 : !strcmp(op, "ndf") ? 1 : !strcmp(op, "spec_eval") ? 2 : 3;
+        NEW_OUT(1, 0, 0, NPY_FLOAT32);
+        float *o = OUTF;
+        Py_BEGIN_ALLOW_THREADS
+        for (npy_intp i = 0; i < n; ++i) {
+            pv_sggx S = pv_sggx_load(f0, (pv_u32)i);
+            pv_vec3 w = pv_load3(f1, (pv_u32)i);
+            if (which == 0) o[i] = pv_sggx_sigma(S, w);
+            else if (which == 1) o[i] = pv_sggx_ndf(S, w);
+            else if (which == 2) o[i] = pv_sggx_specular_eval(S, w, pv_load3(f2, (pv_u32)i));
+            else o[i] = pv_sggx_diffuse_eval(S, w, pv_load3(f2, (pv_u32)i), f3[2 * i], f3[2 * i + 1]);
+        }
+        Py_END_ALLOW_THREADS
+    } else if (!strcmp(op, "vndf") || !strcmp(op, "spec_sample") || !strcmp(op, "diff_sample")) {
+        int which = !strcmp(op, "vndf") ? 0 : !strcmp(op, "spec_sample") ? 1 : 2;
+        NEW_OUT(2, 3, 0, NPY_FLOAT32);
+        float *o = OUTF;
+        Py_BEGIN_ALLOW_THREADS
+        for (npy_intp i = 0; i < n; ++i) {
+            pv_sggx S = pv_sggx_load(f0, (pv_u32)i);
+            pv_vec3 wi = pv_load3(f1, (pv_u32)i), r;
+            if (which == 0) r = pv_sggx_sample_vndf(S, wi, f2[2 * i], f2[2 * i + 1]);
+            else if (which == 1) r = pv_sggx_specular_sample(S, wi, f2[2 * i], f2[2 * i + 1]);
+            else r = pv_sggx_diffuse_sample(S, wi, f2[4 * i], f2[4 * i + 1], f2[4 * i + 2], f2[4 * i + 3]);
+            pv_store3(o, (pv_u32)i, r);
+        }
+        Py_END_ALLOW_THREADS
+    } else if (!strcmp(op, "ndf_sample")) {
+        const pv_u32 *key = (const pv_u32 *)PyArray_DATA(a[1]), *j = (const pv_u32 *)PyArray_DATA(a[2]);
+        NEW_OUT(2, 3, 0, NPY_FLOAT32);
+        float *o = OUTF;
+        Py_BEGIN_ALLOW_THREADS
+        for (npy_intp i = 0; i < n; ++i)
+            pv_store3(o, (pv_u32)i, pv_sggx_sample_ndf(pv_sggx_load(f0, (pv_u32)i), key[2 * i], key[2 * i + 1], j[i]));
+        Py_END_ALLOW_THREADS
+    } else if (!strcmp(op, "from_normal") || !strcmp(op, "from_tangent")) {
+        int tangent = !strcmp(op, "from_tangent");
+        NEW_OUT(2, 6, 0, NPY_FLOAT32);
+        float *o = OUTF;
+        for (npy_intp i = 0; i < n; ++i) {
+            pv_vec3 v = pv_load3(f0, (pv_u32)i);
+            pv_sggx_store(o, (pv_u32)i, tangent ? pv_sggx_from_tangent(v, f1[i]) : pv_sggx_from_normal(v, f1[i]));
+        }
+    } else if (!strcmp(op, "eigen")) {
+        npy_intp d1[2] = {n, 3}, d2[3] = {n, 3, 3};
+        PyObject *lam = PyArray_SimpleNew(2, d1, NPY_FLOAT32), *vec = PyArray_SimpleNew(3, d2, NPY_FLOAT32);
+        if (!lam || !vec) { Py_XDECREF(lam); Py_XDECREF(vec); goto done; }
+        float *lp = (float *)PyArray_DATA((PyArrayObject *)lam), *vp = (float *)PyArray_DATA((PyArrayObject *)vec);
+        for (npy_intp i = 0; i < n; ++i) {
+            pv_vec3 e[3];
+            pv_eigen_sym3(pv_sggx_load(f0, (pv_u32)i), lp + 3 * i, e);
+            for (int k = 0; k < 3; ++k) pv_store3(vp, (pv_u32)(3 * i + k), e[k]);
+        }
+        result = Py_BuildValue("NN", lam, vec);
+    } else if (!strcmp(op, "fit")) {
+        /* fit(d (m,3), w (m,) or None, offsets (n+1,)) -> (n,6) */
+        const pv_u32 *off = (const pv_u32 *)PyArray_DATA(a[2]);
+        n = PyArray_DIM(a[2], 0) - 1;
+        if (n < 0) { PyErr_SetString(PyExc_ValueError, "fit: offsets must be (n+1,)"); goto done; }
+        NEW_OUT(2, 6, 0, NPY_FLOAT32);
+        float *o = OUTF;
+        Py_BEGIN_ALLOW_THREADS
+        for (npy_intp i = 0; i < n; ++i) pv_sggx_store(o, (pv_u32)i, pv_sggx_fit(f0, f1, off[i], off[i + 1]));
+        Py_END_ALLOW_THREADS
+    } else if (!strcmp(op, "encode8")) {
+        NEW_OUT(2, 6, 0, NPY_UINT8);
+        npy_uint8 *o = (npy_uint8 *)PyArray_DATA((PyArrayObject *)result);
+        for (npy_intp i = 0; i < n; ++i) {
+            pv_u32 b[6];
+            pv_sggx_encode8(pv_sggx_load(f0, (pv_u32)i), b);
+            for (int k = 0; k < 6; ++k) o[6 * i + k] = (npy_uint8)b[k];
+        }
+    } else if (!strcmp(op, "decode8")) {
+        const pv_u32 *b = (const pv_u32 *)PyArray_DATA(a[0]);
+        NEW_OUT(2, 6, 0, NPY_FLOAT32);
+        float *o = OUTF;
+        for (npy_intp i = 0; i < n; ++i) pv_sggx_store(o, (pv_u32)i, pv_sggx_decode8(b + 6 * i));
+    } else {
+        PyErr_Format(PyExc_ValueError, "sggx: unknown op %s", op);
+    }
+done:
+    for (int i = 0; i < MAXARG; ++i) Py_XDECREF(a[i]);
+    return result;
+}

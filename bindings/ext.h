@@ -1,0 +1,25 @@
+/* ext.h: what every C file of the pyvox._ext module includes.
+ *
+ * The module is split by concept (module.c: the method table; batch.c: thin batch
+ * wrappers of the shared headers for tests). numpy's C API needs one unique symbol.
+ */
+#ifndef PYVOX_EXT_H
+#define PYVOX_EXT_H
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#define PY_ARRAY_UNIQUE_SYMBOL pyvox_ARRAY_API
+#ifndef PYVOX_EXT_MAIN
+#define NO_IMPORT_ARRAY
+#endif
+#include <numpy/arrayobject.h>
+
+/* Contiguous array of dtype `type` from any object, or NULL with an exception set. */
+static inline PyArrayObject *pv_array(PyObject *obj, int type)
+{
+    return (PyArrayObject *)PyArray_FROMANY(obj, type, 0, 0, NPY_ARRAY_C_CONTIGUOUS | NPY_ARRAY_ALIGNED);
+}
+
+PyObject *pv_batch_philox(PyObject *self, PyObject *args);
+PyObject *pv_batch_sggx(PyObject *self, PyObject *args);
+
+#endif

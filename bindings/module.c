@@ -1,0 +1,19 @@
+/* module.c: the pyvox._ext method table. */
+#define PYVOX_EXT_MAIN
+#include "ext.h"
+
+static PyMethodDef methods[] = {
+    {"philox4x32", pv_batch_philox, METH_VARARGS,
+     "philox4x32(counter (n,4) uint32, key (n,2) uint32) -> (n,4) uint32"},
+    {"sggx", pv_batch_sggx, METH_VARARGS,
+     "sggx(op: str, *arrays) -> array: batch calls of pv/sggx.h functions (tests)"},
+    {NULL, NULL, 0, NULL}};
+
+static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_ext",
+                                       "C kernels of pyvox (shared pv/*.h headers).", -1, methods};
+
+PyMODINIT_FUNC PyInit__ext(void)
+{
+    import_array();
+    return PyModule_Create(&moduledef);
+}

@@ -1,0 +1,66 @@
+/* pv/common.h: the portability layer shared by OpenCL C kernels and the C99 extension.
+ *
+ * A header under pv/ is written in the common subset of C99 and OpenCL C. Functions are
+ * marked PV_FN (like pbrt-v4's PBRT_CPU_GPU), pointers into device memory PV_GLOBAL, and
+ * math goes through the pv_* wrappers below, so one implementation of the SGGX math
+ * serves the kernels, the C extension and (restated in numpy) the reference.
+ */
+#ifndef PV_COMMON_H
+#define PV_COMMON_H
+
+#ifdef __OPENCL_VERSION__
+/* ---- OpenCL C ---------------------------------------------------------------- */
+#define PV_FN static inline
+#define PV_GLOBAL __global
+#define PV_CONSTANT __constant
+typedef uint pv_u32;
+typedef ulong pv_u64;
+typedef int pv_i32;
+#define pv_sqrtf(x) sqrt(x)
+#define pv_fabsf(x) fabs(x)
+#define pv_cosf(x) cos(x)
+#define pv_sinf(x) sin(x)
+#define pv_expf(x) exp(x)
+#define pv_logf(x) log(x)
+#define pv_atan2f(y, x) atan2(y, x)
+#define pv_acosf(x) acos(x)
+#define pv_fminf(a, b) fmin(a, b)
+#define pv_fmaxf(a, b) fmax(a, b)
+#define pv_floorf(x) floor(x)
+#define pv_copysignf(a, b) copysign(a, b)
+#else
+/* ---- C99 --------------------------------------------------------------------- */
+#include <math.h>
+#include <stdint.h>
+#define PV_FN static inline
+#define PV_GLOBAL
+#define PV_CONSTANT static const
+typedef uint32_t pv_u32;
+typedef uint64_t pv_u64;
+typedef int32_t pv_i32;
+#define pv_sqrtf(x) sqrtf(x)
+#define pv_fabsf(x) fabsf(x)
+#define pv_cosf(x) cosf(x)
+#define pv_sinf(x) sinf(x)
+#define pv_expf(x) expf(x)
+#define pv_logf(x) logf(x)
+#define pv_atan2f(y, x) atan2f(y, x)
+#define pv_acosf(x) acosf(x)
+#define pv_fminf(a, b) fminf(a, b)
+#define pv_fmaxf(a, b) fmaxf(a, b)
+#define pv_floorf(x) floorf(x)
+#define pv_copysignf(a, b) copysignf(a, b)
+#endif
+
+#define PV_PI 3.14159265358979323846f
+#define PV_INV_PI 0.31830988618379067154f
+
+PV_FN float pv_clampf(float x, float lo, float hi) { return pv_fminf(pv_fmaxf(x, lo), hi); }
+
+/* Largest-eigenvalue-normalised SGGX lobes stay well conditioned only above this
+ * projected-area ratio; see pv/sggx.h (pv_sggx_fit) for why 1e-3 was chosen. */
+#define PV_SGGX_EPS 1e-3f
+/* Smallest roughness accepted by the surface- and fiber-like constructors. */
+#define PV_SGGX_MIN_ROUGHNESS 1e-4f
+
+#endif /* PV_COMMON_H */

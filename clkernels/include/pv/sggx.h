@@ -1,0 +1,353 @@
+/* pv/sggx.h: the SGGX microflake distribution (Heitz, Dupuy, Crassin, Dachsbacher 2015).
+ *
+ * One implementation for the OpenCL kernels and the C extension; pyvox/sggx.py restates
+ * it in numpy. S is symmetric positive definite, stored as [Sxx, Syy, Szz, Sxy, Sxz, Syz]
+ * (Mitsuba's order) and scaled so its largest eigenvalue is 1.
+ *
+ *   sigma(w) = sqrt(w^T S w)                            projected area
+ *   D(m)     = 1 / (pi sqrt(det S) (m^T S^-1 m)^2)       not a unit pdf: the identity is
+ *   integral <w,m>_+ D(m) dm = sigma(w)
+ *   D_wi(m)  = <wi,m>_+ D(m) / sigma(wi)                 the visible NDF, a unit pdf
+ *
+ * Directions are axial: D(m) = D(-m). Phase-function convention: wi and wo both point
+ * away from the scattering point (wi = -ray direction).
+ */
+#ifndef PV_SGGX_H
+#define PV_SGGX_H
+#include "common.h"
+#include "vec3.h"
+#include "rng.h"
+
+typedef struct { float xx, yy, zz, xy, xz, yz; } pv_sggx;
+
+PV_FN pv_sggx pv_sggx_make(float xx, float yy, float zz, float xy, float xz, float yz)
+{
+    pv_sggx s; s.xx = xx; s.yy = yy; s.zz = zz; s.xy = xy; s.xz = xz; s.yz = yz; return s;
+}
+PV_FN pv_sggx pv_sggx_load(const PV_GLOBAL float *p, pv_u32 i)
+{
+    const PV_GLOBAL float *q = p + 6 * (pv_u64)i;
+    return pv_sggx_make(q[0], q[1], q[2], q[3], q[4], q[5]);
+}
+PV_FN void pv_sggx_store(PV_GLOBAL float *p, pv_u32 i, pv_sggx s)
+{
+    PV_GLOBAL float *q = p + 6 * (pv_u64)i;
+    q[0] = s.xx; q[1] = s.yy; q[2] = s.zz; q[3] = s.xy; q[4] = s.xz; q[5] = s.yz;
+}
+
+/* w^T S w */
+PV_FN float pv_sggx_quad(pv_sggx S, pv_vec3 w)
+{
+    return w.x * w.x * S.xx + w.y * w.y * S.yy + w.z * w.z * S.zz
+         + 2.0f * (w.x * w.y * S.xy + w.x * w.z * S.xz + w.y * w.z * S.yz);
+}
+/* a^T S b */
+PV_FN float pv_sggx_bilin(pv_sggx S, pv_vec3 a, pv_vec3 b)
+{
+    return a.x * (S.xx * b.x + S.xy * b.y + S.xz * b.z)
+         + a.y * (S.xy * b.x + S.yy * b.y + S.yz * b.z)
+         + a.z * (S.xz * b.x + S.yz * b.y + S.zz * b.z);
+}
+
+PV_FN float pv_sggx_sigma(pv_sggx S, pv_vec3 w) { return pv_sqrtf(pv_fmaxf(pv_sggx_quad(S, w), 0.0f)); }
+
+PV_FN float pv_sggx_det(pv_sggx S)
+{
+    return S.xx * S.yy * S.zz - S.xx * S.yz * S.yz - S.yy * S.xz * S.xz - S.zz * S.xy * S.xy
+         + 2.0f * S.xy * S.xz * S.yz;
+}
+
+/* D(m) for unit m, as det^(3/2) / (pi (m^T adj(S) m)^2), which avoids forming S^-1. */
+PV_FN float pv_sggx_ndf(pv_sggx S, pv_vec3 m)
+{
+    float det = pv_fmaxf(pv_sggx_det(S), 0.0f);
+    float axx = S.yy * S.zz - S.yz * S.yz, ayy = S.xx * S.zz - S.xz * S.xz, azz = S.xx * S.yy - S.xy * S.xy;
+    float axy = S.xz * S.yz - S.xy * S.zz, axz = S.xy * S.yz - S.xz * S.yy, ayz = S.xy * S.xz - S.xx * S.yz;
+    float q = m.x * m.x * axx + m.y * m.y * ayy + m.z * m.z * azz
+            + 2.0f * (m.x * m.y * axy + m.x * m.z * axz + m.y * m.z * ayz);
+    if (!(q > 0.0f)) return 0.0f;
+    return det * pv_sqrtf(det) / (PV_PI * q * q);
+}
+
+/* Heitz et al. 2015, Appendix: a sample of D_wi from a uniform square point (u1, u2). */
+PV_FN pv_vec3 pv_sggx_sample_vndf(pv_sggx S, pv_vec3 wi, float u1, float u2)
+{
+    float r = pv_sqrtf(u1), phi = 2.0f * PV_PI * u2;
+    float u = r * pv_cosf(phi), v = r * pv_sinf(phi);
+    float w = pv_sqrtf(pv_fmaxf(1.0f - u * u - v * v, 0.0f));
+    pv_vec3 wk, wj;
+    pv_basis3(wi, &wk, &wj);
+    float Skk = pv_sggx_quad(S, wk), Sjj = pv_sggx_quad(S, wj), Sii = pv_sggx_quad(S, wi);
+    float Skj = pv_sggx_bilin(S, wk, wj), Ski = pv_sggx_bilin(S, wk, wi), Sji = pv_sggx_bilin(S, wj, wi);
+    float det = Skk * Sjj * Sii - Skj * Skj * Sii - Ski * Ski * Sjj - Sji * Sji * Skk + 2.0f * Skj * Ski * Sji;
+    float sqrt_det = pv_sqrtf(pv_fabsf(det));
+    /* Sii > 0 and Sjj Sii - Sji^2 > 0 for positive definite S; the floors keep a
+     * nearly singular S (clamped at PV_SGGX_EPS) finite. */
+    Sii = pv_fmaxf(Sii, 1e-30f);
+    float inv_sqrt_Sii = 1.0f / pv_sqrtf(Sii);
+    float tmp = pv_sqrtf(pv_fmaxf(Sjj * Sii - Sji * Sji, 1e-30f));
+    pv_vec3 Mk = pv_v3(sqrt_det / tmp, 0.0f, 0.0f);
+    pv_vec3 Mj = pv_v3(-inv_sqrt_Sii * (Ski * Sji - Skj * Sii) / tmp, inv_sqrt_Sii * tmp, 0.0f);
+    pv_vec3 Mi = pv_v3(inv_sqrt_Sii * Ski, inv_sqrt_Sii * Sji, inv_sqrt_Sii * Sii);
+    pv_vec3 m = pv_normalize3(pv_add3(pv_add3(pv_scale3(Mk, u), pv_scale3(Mj, v)), pv_scale3(Mi, w)));
+    return pv_add3(pv_add3(pv_scale3(wk, m.x), pv_scale3(wj, m.y)), pv_scale3(wi, m.z));
+}
+
+PV_FN pv_vec3 pv_sphere_uniform(float u0, float u1)
+{
+    float z = 1.0f - 2.0f * u0, r = pv_sqrtf(pv_fmaxf(1.0f - z * z, 0.0f)), phi = 2.0f * PV_PI * u1;
+    return pv_v3(r * pv_cosf(phi), r * pv_sinf(phi), z);
+}
+
+/* Gershgorin bound on the largest eigenvalue (>= lambda_max, cheap). */
+PV_FN float pv_sggx_lambda_bound(pv_sggx S)
+{
+    float r0 = S.xx + pv_fabsf(S.xy) + pv_fabsf(S.xz);
+    float r1 = S.yy + pv_fabsf(S.xy) + pv_fabsf(S.yz);
+    float r2 = S.zz + pv_fabsf(S.xz) + pv_fabsf(S.yz);
+    return pv_fmaxf(r0, pv_fmaxf(r1, r2));
+}
+
+#define PV_SGGX_NDF_ATTEMPTS 64
+/* Sample m with density D(m) / integral(D) over the whole sphere, exactly: wi is drawn
+ * with density proportional to sigma(wi) (uniform directions accepted with probability
+ * sigma(wi)/sqrt(bound)), then m ~ D_wi. Marginally p(m) = D(m) integral <wi,m>_+ dwi /
+ * const, i.e. proportional to D. (Uniform wi, as the paper describes, is biased.)
+ * Stream: key (k0, k1); attempt a of sample j uses counters (j, a, 0) and (j, a, 1). The
+ * acceptance rate is at least 1/(2 sqrt 3), so 64 attempts fail with odds < 1e-16. */
+PV_FN pv_vec3 pv_sggx_sample_ndf(pv_sggx S, pv_u32 k0, pv_u32 k1, pv_u32 j)
+{
+    float inv_bound = 1.0f / pv_sqrtf(pv_fmaxf(pv_sggx_lambda_bound(S), 1e-30f));
+    pv_vec3 wi = pv_v3(0.0f, 0.0f, 1.0f);
+    pv_u32 a = 0;
+    for (; a < PV_SGGX_NDF_ATTEMPTS; ++a) {
+        pv_f4 r = pv_rand4(k0, k1, j, a, 0u);
+        wi = pv_sphere_uniform(r.x, r.y);
+        if (r.z < pv_sggx_sigma(S, wi) * inv_bound) break;
+    }
+    if (a == PV_SGGX_NDF_ATTEMPTS) a -= 1u;
+    pv_f4 r = pv_rand4(k0, k1, j, a, 1u);
+    return pv_sggx_sample_vndf(S, wi, r.x, r.y);
+}
+
+/* ---- Phase functions ----------------------------------------------------------- */
+
+/* Specular microflake: f(wi, wo) = D(h) / (4 sigma(wi)), h = normalize(wi + wo);
+ * sampling reflects wi about m ~ D_wi, so pdf == f. */
+PV_FN float pv_sggx_specular_eval(pv_sggx S, pv_vec3 wi, pv_vec3 wo)
+{
+    pv_vec3 h = pv_add3(wi, wo);
+    float l2 = pv_dot3(h, h);
+    float sig = pv_sggx_sigma(S, wi);
+    if (!(l2 > 1e-12f) || !(sig > 0.0f)) return 0.0f;
+    return pv_sggx_ndf(S, pv_scale3(h, 1.0f / pv_sqrtf(l2))) / (4.0f * sig);
+}
+PV_FN pv_vec3 pv_sggx_specular_sample(pv_sggx S, pv_vec3 wi, float u1, float u2)
+{
+    pv_vec3 m = pv_sggx_sample_vndf(S, wi, u1, u2);
+    return pv_normalize3(pv_sub3(pv_scale3(m, 2.0f * pv_dot3(wi, m)), wi));
+}
+
+PV_FN pv_vec3 pv_cosine_about(pv_vec3 n, float u1, float u2)
+{
+    float r = pv_sqrtf(u1), phi = 2.0f * PV_PI * u2;
+    float x = r * pv_cosf(phi), y = r * pv_sinf(phi), z = pv_sqrtf(pv_fmaxf(1.0f - u1, 0.0f));
+    pv_vec3 b1, b2;
+    pv_basis3(n, &b1, &b2);
+    return pv_add3(pv_add3(pv_scale3(b1, x), pv_scale3(b2, y)), pv_scale3(n, z));
+}
+/* Diffuse microflake: f(wi, wo) = (1/pi) integral <wo,m>_+ D_wi(m) dm has no closed form;
+ * this is Heitz's one-sample unbiased estimate (m ~ D_wi from (u1, u2)). */
+PV_FN float pv_sggx_diffuse_eval(pv_sggx S, pv_vec3 wi, pv_vec3 wo, float u1, float u2)
+{
+    pv_vec3 m = pv_sggx_sample_vndf(S, wi, u1, u2);
+    return PV_INV_PI * pv_fmaxf(pv_dot3(wo, m), 0.0f);
+}
+PV_FN pv_vec3 pv_sggx_diffuse_sample(pv_sggx S, pv_vec3 wi, float u1, float u2, float u3, float u4)
+{
+    pv_vec3 m = pv_sggx_sample_vndf(S, wi, u1, u2);
+    return pv_cosine_about(m, u3, u4);
+}
+
+/* ---- Construction --------------------------------------------------------------- */
+
+/* Surface-like: S = a^2 I + (1 - a^2) n n^T (n unit). */
+PV_FN pv_sggx pv_sggx_from_normal(pv_vec3 n, float a)
+{
+    n = pv_normalize3(n);
+    a = pv_clampf(a, PV_SGGX_MIN_ROUGHNESS, 1.0f);
+    float a2 = a * a, k = 1.0f - a2;
+    return pv_sggx_make(a2 + k * n.x * n.x, a2 + k * n.y * n.y, a2 + k * n.z * n.z,
+                        k * n.x * n.y, k * n.x * n.z, k * n.y * n.z);
+}
+/* Fiber-like: S = I - (1 - a^2) t t^T (t unit). */
+PV_FN pv_sggx pv_sggx_from_tangent(pv_vec3 t, float a)
+{
+    t = pv_normalize3(t);
+    a = pv_clampf(a, PV_SGGX_MIN_ROUGHNESS, 1.0f);
+    float k = 1.0f - a * a;
+    return pv_sggx_make(1.0f - k * t.x * t.x, 1.0f - k * t.y * t.y, 1.0f - k * t.z * t.z,
+                        -k * t.x * t.y, -k * t.x * t.z, -k * t.y * t.z);
+}
+
+/* ---- Symmetric 3x3 eigen-solver (cyclic Jacobi) ----------------------------------- */
+
+/* Eigenvalues lam[0] >= lam[1] >= lam[2] and unit eigenvectors e[0..2] of S.
+ * Cyclic Jacobi converges quadratically; 3x3 needs <= 6 sweeps in float32. */
+PV_FN void pv_eigen_sym3(pv_sggx S, float lam[3], pv_vec3 e[3])
+{
+    float a[3][3], v[3][3];
+    a[0][0] = S.xx; a[1][1] = S.yy; a[2][2] = S.zz;
+    a[0][1] = a[1][0] = S.xy; a[0][2] = a[2][0] = S.xz; a[1][2] = a[2][1] = S.yz;
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) v[i][j] = (i == j) ? 1.0f : 0.0f;
+    float scale = pv_fabsf(a[0][0]) + pv_fabsf(a[1][1]) + pv_fabsf(a[2][2])
+                + pv_fabsf(a[0][1]) + pv_fabsf(a[0][2]) + pv_fabsf(a[1][2]);
+    for (int sweep = 0; sweep < 12; ++sweep) {
+        float off = pv_fabsf(a[0][1]) + pv_fabsf(a[0][2]) + pv_fabsf(a[1][2]);
+        if (!(off > 1e-9f * scale)) break;
+        for (int pq = 0; pq < 3; ++pq) {
+            int p = (pq == 2) ? 1 : 0;
+            int q = (pq == 0) ? 1 : 2;
+            int r = 3 - p - q;
+            float apq = a[p][q];
+            if (pv_fabsf(apq) <= 1e-30f) continue;
+            float theta = (a[q][q] - a[p][p]) / (2.0f * apq);
+            float t = (pv_fabsf(theta) > 1e15f) ? 0.5f / theta
+                    : pv_copysignf(1.0f, theta) / (pv_fabsf(theta) + pv_sqrtf(theta * theta + 1.0f));
+            float c = 1.0f / pv_sqrtf(t * t + 1.0f), s = t * c, tau = s / (1.0f + c);
+            a[p][p] -= t * apq;
+            a[q][q] += t * apq;
+            a[p][q] = a[q][p] = 0.0f;
+            float g = a[r][p], h = a[r][q];
+            a[r][p] = a[p][r] = g - s * (h + g * tau);
+            a[r][q] = a[q][r] = h + s * (g - h * tau);
+            for (int k = 0; k < 3; ++k) {
+                g = v[k][p]; h = v[k][q];
+                v[k][p] = g - s * (h + g * tau);
+                v[k][q] = h + s * (g - h * tau);
+            }
+        }
+    }
+    int o0 = 0, o1 = 1, o2 = 2, tmp;
+    if (a[o1][o1] > a[o0][o0]) { tmp = o0; o0 = o1; o1 = tmp; }
+    if (a[o2][o2] > a[o1][o1]) { tmp = o1; o1 = o2; o2 = tmp; }
+    if (a[o1][o1] > a[o0][o0]) { tmp = o0; o0 = o1; o1 = tmp; }
+    lam[0] = a[o0][o0]; lam[1] = a[o1][o1]; lam[2] = a[o2][o2];
+    e[0] = pv_normalize3(pv_v3(v[0][o0], v[1][o0], v[2][o0]));
+    e[1] = pv_normalize3(pv_v3(v[0][o1], v[1][o1], v[2][o1]));
+    e[2] = pv_normalize3(pv_v3(v[0][o2], v[1][o2], v[2][o2]));
+}
+
+/* S = sum_k s_k^2 e_k e_k^T with the degenerate clamp s_k >= PV_SGGX_EPS * max s, scaled
+ * so the largest eigenvalue is 1. With eps = 1e-3 the eigenvalue ratio is >= 1e-6, so
+ * det S >= 1e-12 and D, the VNDF and S^-1 stay finite in float32, while a lobe is still
+ * far sharper than a voxel can resolve (an eigenvalue ratio of 1e-6 is a roughness of
+ * 1e-3). */
+PV_FN pv_sggx pv_sggx_from_axes(const pv_vec3 e[3], const float s_in[3])
+{
+    float smax = pv_fmaxf(s_in[0], pv_fmaxf(s_in[1], s_in[2]));
+    if (!(smax > 0.0f)) return pv_sggx_make(1.0f, 1.0f, 1.0f, 0.0f, 0.0f, 0.0f);
+    pv_sggx S = pv_sggx_make(0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f);
+    for (int k = 0; k < 3; ++k) {
+        float s = pv_fmaxf(s_in[k], PV_SGGX_EPS * smax) / smax;
+        float l = s * s;
+        pv_vec3 v = e[k];
+        S.xx += l * v.x * v.x; S.yy += l * v.y * v.y; S.zz += l * v.z * v.z;
+        S.xy += l * v.x * v.y; S.xz += l * v.x * v.z; S.yz += l * v.y * v.z;
+    }
+    return S;
+}
+
+/* Compensated (Kahan) summation: a voxel or a merged lobe can pool 1e5+ samples, where a
+ * plain float32 sum drifts by ~0.3% (measured at 1M samples); Kahan keeps it at 1e-6. */
+PV_FN void pv_kahan_add(float *sum, float *c, float x)
+{
+    float y = x - *c;
+    float t = *sum + y;
+    *c = (t - *sum) - y;
+    *sum = t;
+}
+
+/* Second-moment accumulator of axial directions (d and -d add the same d d^T). */
+PV_FN void pv_moment_add(float M[6], float C[6], pv_vec3 d, float w)
+{
+    pv_kahan_add(&M[0], &C[0], w * d.x * d.x); pv_kahan_add(&M[1], &C[1], w * d.y * d.y);
+    pv_kahan_add(&M[2], &C[2], w * d.z * d.z); pv_kahan_add(&M[3], &C[3], w * d.x * d.y);
+    pv_kahan_add(&M[4], &C[4], w * d.x * d.z); pv_kahan_add(&M[5], &C[5], w * d.y * d.z);
+}
+
+/* Fit one SGGX lobe to the directions d[begin..end) (weights w, or unit weights when
+ * w == 0): eigenvectors e_k of M = mean(d d^T), projected areas s_k = mean |e_k . d|,
+ * then pv_sggx_from_axes. Directions are normalised; zero vectors are skipped.
+ * The same rule serves normals and tangents: the lobe is the axial distribution of the
+ * directions themselves, which sampling must return (the fiber phase draws tangents
+ * from it, SGGX-H draws samples to cluster). E|e_k . d| = 2 sigma(e_k) / |D| for d ~ D,
+ * so s_k is proportional to the projected area along each principal axis. */
+PV_FN pv_sggx pv_sggx_fit(const PV_GLOBAL float *d, const PV_GLOBAL float *w, pv_u32 begin, pv_u32 end)
+{
+    float M[6] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f}, C[6] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
+    float wsum = 0.0f, wc = 0.0f;
+    for (pv_u32 i = begin; i < end; ++i) {
+        pv_vec3 v = pv_load3(d, i);
+        float l2 = pv_dot3(v, v);
+        if (!(l2 > 1e-30f)) continue;
+        float wi = (w != 0) ? w[i] : 1.0f;
+        pv_moment_add(M, C, pv_scale3(v, 1.0f / pv_sqrtf(l2)), wi);
+        pv_kahan_add(&wsum, &wc, wi);
+    }
+    if (!(wsum > 0.0f)) return pv_sggx_make(1.0f, 1.0f, 1.0f, 0.0f, 0.0f, 0.0f);
+    float lam[3];
+    pv_vec3 e[3];
+    pv_eigen_sym3(pv_sggx_make(M[0], M[1], M[2], M[3], M[4], M[5]), lam, e);
+    float s[3] = {0.0f, 0.0f, 0.0f}, sc[3] = {0.0f, 0.0f, 0.0f};
+    for (pv_u32 i = begin; i < end; ++i) {
+        pv_vec3 v = pv_load3(d, i);
+        float l2 = pv_dot3(v, v);
+        if (!(l2 > 1e-30f)) continue;
+        float wi = (w != 0) ? w[i] : 1.0f;
+        v = pv_scale3(v, 1.0f / pv_sqrtf(l2));
+        for (int k = 0; k < 3; ++k) pv_kahan_add(&s[k], &sc[k], wi * pv_fabsf(pv_dot3(e[k], v)));
+    }
+    return pv_sggx_from_axes(e, s);
+}
+
+/* ---- 8-bit storage (paper eq. 17): 6 bytes a lobe ------------------------------------
+ * sigma_a = sqrt(S_aa) in [0,1] and r_ab = S_ab / sqrt(S_aa S_bb) in [-1,1], one byte each.
+ * Rounding bounds the entry errors by 1/255 (diagonal) and 2/255 (off-diagonal); the
+ * decoded matrix may then be slightly indefinite, so decode clamps its eigenvalues at
+ * PV_SGGX_EPS^2 of the largest (a repair whose size is bounded by the same rounding). */
+PV_FN pv_u32 pv_quant8(float x) { return (pv_u32)pv_clampf(pv_floorf(x * 255.0f + 0.5f), 0.0f, 255.0f); }
+
+PV_FN void pv_sggx_encode8(pv_sggx S, pv_u32 b[6])
+{
+    float sx = pv_sqrtf(pv_clampf(S.xx, 0.0f, 1.0f)), sy = pv_sqrtf(pv_clampf(S.yy, 0.0f, 1.0f));
+    float sz = pv_sqrtf(pv_clampf(S.zz, 0.0f, 1.0f));
+    float rxy = (sx * sy > 0.0f) ? S.xy / (sx * sy) : 0.0f;
+    float rxz = (sx * sz > 0.0f) ? S.xz / (sx * sz) : 0.0f;
+    float ryz = (sy * sz > 0.0f) ? S.yz / (sy * sz) : 0.0f;
+    b[0] = pv_quant8(sx); b[1] = pv_quant8(sy); b[2] = pv_quant8(sz);
+    b[3] = pv_quant8(0.5f * (pv_clampf(rxy, -1.0f, 1.0f) + 1.0f));
+    b[4] = pv_quant8(0.5f * (pv_clampf(rxz, -1.0f, 1.0f) + 1.0f));
+    b[5] = pv_quant8(0.5f * (pv_clampf(ryz, -1.0f, 1.0f) + 1.0f));
+}
+
+PV_FN pv_sggx pv_sggx_repair(pv_sggx S)
+{
+    float lam[3];
+    pv_vec3 e[3];
+    pv_eigen_sym3(S, lam, e);
+    float top = pv_fmaxf(lam[0], 1e-30f);
+    float s[3];
+    for (int k = 0; k < 3; ++k) s[k] = pv_sqrtf(pv_fmaxf(lam[k], 0.0f) / top);
+    return pv_sggx_from_axes(e, s);
+}
+
+PV_FN pv_sggx pv_sggx_decode8(const pv_u32 b[6])
+{
+    float sx = (float)b[0] / 255.0f, sy = (float)b[1] / 255.0f, sz = (float)b[2] / 255.0f;
+    float rxy = (float)b[3] / 127.5f - 1.0f, rxz = (float)b[4] / 127.5f - 1.0f, ryz = (float)b[5] / 127.5f - 1.0f;
+    return pv_sggx_repair(pv_sggx_make(sx * sx, sy * sy, sz * sz, rxy * sx * sy, rxz * sx * sz, ryz * sy * sz));
+}
+
+#endif /* PV_SGGX_H */

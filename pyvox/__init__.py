@@ -1,0 +1,14 @@
+"""pyvox: portable OpenCL voxelization and SGGX level of detail for microgeometry."""
+from importlib.metadata import PackageNotFoundError, version as _version
+
+from . import sggx, rng
+from .cl import devices, select_device
+from .errors import BuildError, DeviceError, PyvoxError
+
+try:
+    __version__ = _version("pyvox")
+except PackageNotFoundError:  # pragma: no cover - running from an uninstalled tree
+    __version__ = "0.0.0+unknown"
+
+__all__ = ["devices", "select_device", "sggx", "rng", "BuildError", "DeviceError",
+           "PyvoxError", "__version__"]

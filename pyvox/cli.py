@@ -1,0 +1,58 @@
+"""The ``pyvox`` command line: ``pyvox devices | demo``."""
+import argparse
+import json
+import sys
+
+from . import __version__
+
+
+def _cmd_devices(args):
+    from .cl import devices
+    from .errors import DeviceError
+    try:
+        devs = devices()
+    except DeviceError as exc:
+        print("pyvox: %s" % exc, file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(devs, indent=2))
+        return 0
+    if not devs:
+        print("no OpenCL device found")
+        return 1
+    print("%-3s %-40s %-28s %-5s %4s %10s %10s  %s" % ("#", "device", "platform", "type", "CU",
+                                                       "mem MiB", "alloc MiB", "OpenCL"))
+    for d in devs:
+        print("%-3d %-40s %-28s %-5s %4d %10d %10d  %s" % (
+            d["index"], d["name"][:40], d["platform"][:28], d["type"], d["compute_units"],
+            d["global_mem_bytes"] >> 20, d["max_alloc_bytes"] >> 20, d["opencl_version"]))
+    return 0
+
+
+def _cmd_demo(args):
+    from .demo import run_demo
+    return run_demo(out=args.out, samples=args.samples, device=args.device)
+
+
+def build_parser():
+    p = argparse.ArgumentParser(prog="pyvox", description=__doc__)
+    p.add_argument("--version", action="version", version="pyvox " + __version__)
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    d = sub.add_parser("devices", help="list the OpenCL devices pyvox can use")
+    d.add_argument("--json", action="store_true", help="print JSON")
+    d.set_defaults(func=_cmd_devices)
+    m = sub.add_parser("demo", help="run the built-in end-to-end job and write its outputs")
+    m.add_argument("--out", default="pyvox_demo", help="output folder (default: pyvox_demo)")
+    m.add_argument("--samples", type=int, default=1 << 20, help="SGGX samples per lobe")
+    m.add_argument("--device", default=None, help="device index or name (default: PYVOX_DEVICE, a GPU, else CPU)")
+    m.set_defaults(func=_cmd_demo)
+    return p
+
+
+def main(argv=None):
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    return args.func(args)

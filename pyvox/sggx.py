@@ -1,0 +1,524 @@
+"""SGGX microflake distributions in numpy (Heitz et al. 2015), the reference of ``pv/sggx.h``.
+
+Every function here mirrors a function of the shared header ``clkernels/include/pv/sggx.h``
+(used by the OpenCL kernels and the C extension) and is vectorized over leading axes.
+``S`` is ``(..., 6)`` in the order ``[Sxx, Syy, Szz, Sxy, Sxz, Syz]``. Computation is in
+float64; results agree with the float32 kernels within float32 tolerance.
+
+Conventions: directions are axial (``D(m) == D(-m)``); in the phase functions ``wi`` and
+``wo`` both point away from the scattering point.
+"""
+import numpy as np
+
+from . import rng
+from .constants import SGGX_EPS, SGGX_MIN_ROUGHNESS
+
+__all__ = [
+    "projected_area", "ndf", "sample_vndf", "sample_ndf", "phase_specular",
+    "sample_phase_specular", "phase_diffuse", "sample_phase_diffuse", "from_normal",
+    "from_tangent", "fit", "encode8", "decode8", "eigen", "to_matrix", "from_matrix",
+    "NDF_ATTEMPTS",
+]
+
+NDF_ATTEMPTS = 64
+
+
+# ---------------------------------------------------------------------------------------
+# Validation and conversion
+# ---------------------------------------------------------------------------------------
+
+def _as_S(S, name="S"):
+    S = np.asarray(S, dtype=np.float64)
+    if S.ndim < 1 or S.shape[-1] != 6:
+        raise ValueError("%s must have shape (..., 6) [Sxx, Syy, Szz, Sxy, Sxz, Syz], got %s"
+                         % (name, S.shape))
+    if not np.all(np.isfinite(S)):
+        bad = np.argwhere(~np.isfinite(S).all(axis=-1))[0]
+        raise ValueError("%s holds NaN or Inf at index %s" % (name, tuple(int(i) for i in bad)))
+    return S
+
+
+def _as_dir(v, name, unit=True):
+    v = np.asarray(v, dtype=np.float64)
+    if v.ndim < 1 or v.shape[-1] != 3:
+        raise ValueError("%s must have shape (..., 3), got %s" % (name, v.shape))
+    if not np.all(np.isfinite(v)):
+        bad = np.argwhere(~np.isfinite(v).all(axis=-1))[0]
+        raise ValueError("%s holds NaN or Inf at index %s" % (name, tuple(int(i) for i in bad)))
+    if unit:
+        n = np.linalg.norm(v, axis=-1, keepdims=True)
+        if np.any(n <= 1e-30):
+            bad = np.argwhere(n[..., 0] <= 1e-30)[0]
+            raise ValueError("%s holds a zero vector at index %s" % (name, tuple(int(i) for i in bad)))
+        v = v / n
+    return v
+
+
+def _as_u(u, k, name="u"):
+    u = np.asarray(u, dtype=np.float64)
+    if u.ndim < 1 or u.shape[-1] != k:
+        raise ValueError("%s must have shape (..., %d), got %s" % (name, k, u.shape))
+    return u
+
+
+def to_matrix(S):
+    """(..., 6) to symmetric (..., 3, 3)."""
+    S = np.asarray(S, dtype=np.float64)
+    xx, yy, zz, xy, xz, yz = np.moveaxis(S, -1, 0)
+    return np.stack([np.stack([xx, xy, xz], -1), np.stack([xy, yy, yz], -1),
+                     np.stack([xz, yz, zz], -1)], -2)
+
+
+def from_matrix(M):
+    """Symmetric (..., 3, 3) to (..., 6)."""
+    M = np.asarray(M, dtype=np.float64)
+    return np.stack([M[..., 0, 0], M[..., 1, 1], M[..., 2, 2], M[..., 0, 1], M[..., 0, 2],
+                     M[..., 1, 2]], -1)
+
+
+def _quad(S, w):
+    xx, yy, zz, xy, xz, yz = np.moveaxis(S, -1, 0)
+    x, y, z = np.moveaxis(w, -1, 0)
+    return x * x * xx + y * y * yy + z * z * zz + 2.0 * (x * y * xy + x * z * xz + y * z * yz)
+
+
+def _bilin(S, a, b):
+    M = to_matrix(S)
+    return np.einsum("...i,...ij,...j->...", a, M, b)
+
+
+def _det(S):
+    xx, yy, zz, xy, xz, yz = np.moveaxis(S, -1, 0)
+    return xx * yy * zz - xx * yz * yz - yy * xz * xz - zz * xy * xy + 2.0 * xy * xz * yz
+
+
+def _basis(n):
+    """Duff et al. 2017 orthonormal basis, as ``pv_basis3``."""
+    x, y, z = np.moveaxis(n, -1, 0)
+    sign = np.where(z >= 0.0, 1.0, -1.0)
+    sign = np.where((z == 0.0) & np.signbit(z), -1.0, sign)
+    a = -1.0 / (sign + z)
+    b = x * y * a
+    b1 = np.stack([1.0 + sign * x * x * a, sign * b, -sign * x], -1)
+    b2 = np.stack([b, sign + y * y * a, -y], -1)
+    return b1, b2
+
+
+# ---------------------------------------------------------------------------------------
+# Distribution
+# ---------------------------------------------------------------------------------------
+
+def projected_area(S, w):
+    """Projected area ``sigma(w) = sqrt(w^T S w)``.
+
+    Parameters
+    ----------
+    S : (..., 6) float
+    w : (..., 3) float, unit (normalised here)
+
+    Returns
+    -------
+    (...,) float64
+    """
+    S = _as_S(S)
+    w = _as_dir(w, "w")
+    return np.sqrt(np.maximum(_quad(S, w), 0.0))
+
+
+def ndf(S, m):
+    """The SGGX NDF ``D(m) = 1 / (pi sqrt(det S) (m^T S^-1 m)^2)``.
+
+    ``D`` is not a unit pdf: ``integral <w, m>_+ D(m) dm = sigma(w)``.
+
+    Parameters
+    ----------
+    S : (..., 6) float
+    m : (..., 3) float, normalised here
+
+    Returns
+    -------
+    (...,) float64
+    """
+    S = _as_S(S)
+    m = _as_dir(m, "m")
+    xx, yy, zz, xy, xz, yz = np.moveaxis(S, -1, 0)
+    adj = np.stack([yy * zz - yz * yz, xx * zz - xz * xz, xx * yy - xy * xy,
+                    xz * yz - xy * zz, xy * yz - xz * yy, xy * xz - xx * yz], -1)
+    q = _quad(adj, m)
+    det = np.maximum(_det(S), 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = det * np.sqrt(det) / (np.pi * q * q)
+    return np.where(q > 0.0, d, 0.0)
+
+
+def sample_vndf(S, wi, u):
+    """Heitz's sampler of the visible NDF ``D_wi(m) = <wi, m>_+ D(m) / sigma(wi)``.
+
+    Parameters
+    ----------
+    S : (..., 6) float
+    wi : (..., 3) float, normalised here
+    u : (..., 2) float in [0, 1)
+
+    Returns
+    -------
+    m : (..., 3) float64, unit, with ``wi . m >= 0``
+    """
+    S = _as_S(S)
+    wi = _as_dir(wi, "wi")
+    u = _as_u(u, 2)
+    return _vndf(S, wi, u[..., 0], u[..., 1])
+
+
+def _vndf(S, wi, u1, u2):
+    r = np.sqrt(u1)
+    phi = 2.0 * np.pi * u2
+    uu, vv = r * np.cos(phi), r * np.sin(phi)
+    ww = np.sqrt(np.maximum(1.0 - uu * uu - vv * vv, 0.0))
+    wk, wj = _basis(wi)
+    Skk, Sjj, Sii = _quad(S, wk), _quad(S, wj), _quad(S, wi)
+    Skj, Ski, Sji = _bilin(S, wk, wj), _bilin(S, wk, wi), _bilin(S, wj, wi)
+    det = Skk * Sjj * Sii - Skj * Skj * Sii - Ski * Ski * Sjj - Sji * Sji * Skk + 2.0 * Skj * Ski * Sji
+    sqrt_det = np.sqrt(np.abs(det))
+    Sii = np.maximum(Sii, 1e-30)
+    inv_sqrt_Sii = 1.0 / np.sqrt(Sii)
+    tmp = np.sqrt(np.maximum(Sjj * Sii - Sji * Sji, 1e-30))
+    mx = uu * sqrt_det / tmp - vv * inv_sqrt_Sii * (Ski * Sji - Skj * Sii) / tmp + ww * inv_sqrt_Sii * Ski
+    my = vv * inv_sqrt_Sii * tmp + ww * inv_sqrt_Sii * Sji
+    mz = ww * inv_sqrt_Sii * Sii
+    m = np.stack([mx, my, mz], -1)
+    m /= np.linalg.norm(m, axis=-1, keepdims=True)
+    return m[..., :1] * wk + m[..., 1:2] * wj + m[..., 2:3] * wi
+
+
+def _sphere_uniform(u0, u1):
+    z = 1.0 - 2.0 * u0
+    r = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+    phi = 2.0 * np.pi * u1
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], -1)
+
+
+def _lambda_bound(S):
+    xx, yy, zz, xy, xz, yz = np.moveaxis(np.abs(S), -1, 0)
+    return np.maximum(np.maximum(S[..., 0] + xy + xz, S[..., 1] + xy + yz), S[..., 2] + xz + yz)
+
+
+def sample_ndf(S, n, seed=0, lobe=None):
+    """Exact samples of the whole-sphere NDF, density ``D(m) / integral D``.
+
+    ``wi`` is drawn with density proportional to ``sigma(wi)`` (uniform directions
+    accepted with probability ``sigma(wi) / sqrt(bound)``), then ``m ~ D_wi``; the marginal
+    of ``m`` is then proportional to ``D``. Streams as ``pv_sggx_sample_ndf``: key
+    ``(seed, lobe)``, sample ``j`` attempt ``a`` uses counters ``(j, a, 0)`` and ``(j, a, 1)``.
+
+    Parameters
+    ----------
+    S : (6,) or (L, 6) float
+    n : int, samples per lobe
+    seed : int, uint32
+    lobe : (L,) uint32, optional, lobe ids for the key (default ``arange(L)``)
+
+    Returns
+    -------
+    (n, 3) or (L, n, 3) float64
+    """
+    S = _as_S(S)
+    single = S.ndim == 1
+    S = S.reshape(-1, 6)
+    L = S.shape[0]
+    lobe = np.arange(L, dtype=np.uint32) if lobe is None else np.asarray(lobe, dtype=np.uint32)
+    if lobe.shape != (L,):
+        raise ValueError("lobe must have shape (%d,), got %s" % (L, lobe.shape))
+    n = int(n)
+    if n < 0:
+        raise ValueError("n must be >= 0, got %d" % n)
+    Sb = np.broadcast_to(S[:, None, :], (L, n, 6))
+    k0 = np.uint32(seed)
+    k1 = np.broadcast_to(lobe[:, None], (L, n))
+    j = np.broadcast_to(np.arange(n, dtype=np.uint32)[None, :], (L, n))
+    inv_bound = 1.0 / np.sqrt(np.maximum(_lambda_bound(S), 1e-30))[:, None]
+    attempt = np.full((L, n), NDF_ATTEMPTS - 1, dtype=np.uint32)
+    wi = np.zeros((L, n, 3))
+    todo = np.ones((L, n), dtype=bool)
+    for a in range(NDF_ATTEMPTS):
+        idx = np.nonzero(todo)
+        if idx[0].size == 0:
+            break
+        r = rng.rand4(k0, k1[idx], j[idx], np.uint32(a), np.uint32(0)).astype(np.float64)
+        w = _sphere_uniform(r[:, 0], r[:, 1])
+        acc = r[:, 2] < np.sqrt(np.maximum(_quad(Sb[idx], w), 0.0)) * inv_bound[idx[0], 0]
+        last = a == NDF_ATTEMPTS - 1
+        take = acc | last
+        sel = tuple(i[take] for i in idx)
+        wi[sel] = w[take]
+        attempt[sel] = a
+        todo[sel] = False
+    r = rng.rand4(k0, k1, j, attempt, np.uint32(1)).astype(np.float64)
+    m = _vndf(Sb, wi, r[..., 0], r[..., 1])
+    return m[0] if single else m
+
+
+# ---------------------------------------------------------------------------------------
+# Phase functions
+# ---------------------------------------------------------------------------------------
+
+def phase_specular(S, wi, wo):
+    """Specular microflake phase ``f = D(h) / (4 sigma(wi))``, ``h = normalize(wi + wo)``.
+
+    It is also the pdf of :func:`sample_phase_specular`.
+
+    Returns
+    -------
+    (...,) float64
+    """
+    S = _as_S(S)
+    wi = _as_dir(wi, "wi")
+    wo = _as_dir(wo, "wo")
+    h = wi + wo
+    l = np.linalg.norm(h, axis=-1, keepdims=True)
+    ok = (l[..., 0] > 1e-6)
+    h = np.where(ok[..., None], h / np.where(l > 0, l, 1.0), np.array([0.0, 0.0, 1.0]))
+    sig = np.sqrt(np.maximum(_quad(S, wi), 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = ndf(S, h) / (4.0 * sig)
+    return np.where(ok & (sig > 0), f, 0.0)
+
+
+def sample_phase_specular(S, wi, u):
+    """Sample ``wo`` from the specular phase: reflect ``wi`` about ``m ~ D_wi``.
+
+    Returns
+    -------
+    wo : (..., 3) float64
+    """
+    S = _as_S(S)
+    wi = _as_dir(wi, "wi")
+    u = _as_u(u, 2)
+    m = _vndf(S, wi, u[..., 0], u[..., 1])
+    wo = 2.0 * np.sum(wi * m, -1, keepdims=True) * m - wi
+    return wo / np.linalg.norm(wo, axis=-1, keepdims=True)
+
+
+def _cosine_about(n, u1, u2):
+    r = np.sqrt(u1)
+    phi = 2.0 * np.pi * u2
+    x, y, z = r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1.0 - u1, 0.0))
+    b1, b2 = _basis(n)
+    return x[..., None] * b1 + y[..., None] * b2 + z[..., None] * n
+
+
+def phase_diffuse(S, wi, wo, u):
+    """One-sample unbiased estimate of the diffuse microflake phase.
+
+    ``f(wi, wo) = (1/pi) integral <wo, m>_+ D_wi(m) dm``; with ``m ~ D_wi(u)`` the estimate
+    is ``<wo, m>_+ / pi`` (Heitz et al. 2015). Average over ``u`` for the value.
+
+    Parameters
+    ----------
+    u : (..., 2) float in [0, 1)
+    """
+    S = _as_S(S)
+    wi = _as_dir(wi, "wi")
+    wo = _as_dir(wo, "wo")
+    u = _as_u(u, 2)
+    m = _vndf(S, wi, u[..., 0], u[..., 1])
+    return np.maximum(np.sum(wo * m, -1), 0.0) / np.pi
+
+
+def sample_phase_diffuse(S, wi, u):
+    """Sample ``wo``: ``m ~ D_wi`` from ``u[..., :2]``, then cosine about ``m`` from ``u[..., 2:]``.
+
+    Parameters
+    ----------
+    u : (..., 4) float in [0, 1)
+    """
+    S = _as_S(S)
+    wi = _as_dir(wi, "wi")
+    u = _as_u(u, 4)
+    m = _vndf(S, wi, u[..., 0], u[..., 1])
+    return _cosine_about(m, u[..., 2], u[..., 3])
+
+
+# ---------------------------------------------------------------------------------------
+# Construction, fitting, storage
+# ---------------------------------------------------------------------------------------
+
+def _roughness(a):
+    a = np.asarray(a, dtype=np.float64)
+    if not np.all(np.isfinite(a)):
+        raise ValueError("roughness holds NaN or Inf")
+    if np.any(a < 0):
+        raise ValueError("roughness must be >= 0, got %g" % float(np.min(a)))
+    return np.clip(a, SGGX_MIN_ROUGHNESS, 1.0)
+
+
+def from_normal(n, roughness):
+    """Surface-like lobe ``S = a^2 I + (1 - a^2) n n^T`` (``a`` clamped to [1e-4, 1]).
+
+    Returns
+    -------
+    (..., 6) float64
+    """
+    n = _as_dir(n, "n")
+    a2 = _roughness(roughness)[..., None] ** 2
+    k = 1.0 - a2
+    x, y, z = np.moveaxis(n, -1, 0)
+    eye = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+    nn = np.stack([x * x, y * y, z * z, x * y, x * z, y * z], -1)
+    return a2 * eye + k * nn
+
+
+def from_tangent(t, roughness):
+    """Fiber-like lobe ``S = I - (1 - a^2) t t^T`` (``a`` clamped to [1e-4, 1]).
+
+    Returns
+    -------
+    (..., 6) float64
+    """
+    t = _as_dir(t, "t")
+    k = 1.0 - _roughness(roughness)[..., None] ** 2
+    x, y, z = np.moveaxis(t, -1, 0)
+    eye = np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+    tt = np.stack([x * x, y * y, z * z, x * y, x * z, y * z], -1)
+    return eye - k * tt
+
+
+def eigen(S):
+    """Eigen-decomposition of symmetric S.
+
+    Returns
+    -------
+    lam : (..., 3) float64, descending
+    vec : (..., 3, 3) float64, ``vec[..., k, :]`` is the unit eigenvector of ``lam[..., k]``
+    """
+    S = _as_S(S)
+    lam, V = np.linalg.eigh(to_matrix(S))
+    return lam[..., ::-1], np.swapaxes(V, -1, -2)[..., ::-1, :]
+
+
+def from_axes(vec, s, eps=SGGX_EPS):
+    """``S = sum_k s_k^2 e_k e_k^T`` with ``s_k >= eps * max s``, largest eigenvalue 1.
+
+    Parameters
+    ----------
+    vec : (..., 3, 3) rows are the axes ``e_k``
+    s : (..., 3) projected areas (any positive scale)
+    """
+    s = np.asarray(s, dtype=np.float64)
+    smax = np.max(s, axis=-1, keepdims=True)
+    ok = smax[..., 0] > 0
+    smax = np.where(smax > 0, smax, 1.0)
+    s = np.maximum(s, eps * smax) / smax
+    M = np.einsum("...k,...ki,...kj->...ij", s * s, vec, vec)
+    out = from_matrix(M)
+    return np.where(ok[..., None], out, np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0]))
+
+
+def fit(directions, weights=None, kind="normals", offsets=None):
+    """Fit one SGGX lobe to orientation samples (paper §3.4, §4.1).
+
+    ``M = sum w d d^T / sum w`` (sign-invariant), its eigenvectors ``e_k``, projected areas
+    ``s_k = sum w |e_k . d| / sum w``, ``S = sum s_k^2 e_k e_k^T`` clamped at
+    ``s_k >= 1e-3 max s`` and normalised to a largest eigenvalue of 1. ``kind`` names what
+    the directions are; the rule is the same for both, because the lobe stores the axial
+    distribution of the directions themselves (normals for surfaces, tangents for fibers),
+    which is what sampling the lobe must return.
+
+    Parameters
+    ----------
+    directions : (n, 3) float, any non-zero length (normalised here)
+    weights : (n,) float >= 0, optional
+    kind : {"normals", "tangents"}
+    offsets : (k+1,) int, optional; fit each segment ``directions[offsets[i]:offsets[i+1]]``
+
+    Returns
+    -------
+    (6,) float64, or (k, 6) with ``offsets``
+    """
+    if kind not in ("normals", "tangents"):
+        raise ValueError("kind must be 'normals' or 'tangents', got %r" % (kind,))
+    d = _as_dir(directions, "directions")
+    if d.ndim != 2:
+        raise ValueError("directions must have shape (n, 3), got %s" % (d.shape,))
+    n = d.shape[0]
+    if weights is None:
+        w = np.ones(n)
+    else:
+        w = np.asarray(weights, dtype=np.float64)
+        if w.shape != (n,):
+            raise ValueError("weights must have shape (%d,), got %s" % (n, w.shape))
+        if not np.all(np.isfinite(w)) or np.any(w < 0):
+            raise ValueError("weights must be finite and >= 0")
+    if offsets is None:
+        if n == 0:
+            raise ValueError("fit needs at least one direction")
+        offsets = np.array([0, n])
+        single = True
+    else:
+        offsets = np.asarray(offsets, dtype=np.int64)
+        if offsets.ndim != 1 or offsets.size < 1 or offsets[0] != 0 or offsets[-1] != n or np.any(np.diff(offsets) < 0):
+            raise ValueError("offsets must be non-decreasing, start at 0 and end at %d" % n)
+        single = False
+    seg = np.repeat(np.arange(offsets.size - 1), np.diff(offsets))
+    k = offsets.size - 1
+    dd = np.stack([d[:, 0] ** 2, d[:, 1] ** 2, d[:, 2] ** 2, d[:, 0] * d[:, 1], d[:, 0] * d[:, 2],
+                   d[:, 1] * d[:, 2]], -1)
+    M = np.zeros((k, 6))
+    np.add.at(M, seg, w[:, None] * dd)
+    wsum = np.zeros(k)
+    np.add.at(wsum, seg, w)
+    _, vec = np.linalg.eigh(to_matrix(M / np.where(wsum > 0, wsum, 1.0)[:, None]))
+    vec = np.swapaxes(vec, -1, -2)[:, ::-1, :]
+    s = np.zeros((k, 3))
+    np.add.at(s, seg, w[:, None] * np.abs(np.einsum("nki,ni->nk", vec[seg], d)))
+    S = from_axes(vec, s)
+    S[wsum <= 0] = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]
+    return S[0] if single else S
+
+
+def encode8(S):
+    """Paper eq. 17: ``sigma_a = sqrt(S_aa)``, ``r_ab = S_ab / sqrt(S_aa S_bb)``, a byte each.
+
+    ``S`` must be normalised (largest eigenvalue 1, as every pyvox lobe is).
+    Entry errors of the round trip are at most 1/255 (diagonal) and 2/255 (off-diagonal)
+    before the positive-definite repair of :func:`decode8`.
+
+    Returns
+    -------
+    (..., 6) uint8 ``[sx, sy, sz, rxy, rxz, ryz]``
+    """
+    S = _as_S(S)
+    s = np.sqrt(np.clip(S[..., :3], 0.0, 1.0))
+    sx, sy, sz = s[..., 0], s[..., 1], s[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.stack([S[..., 3] / (sx * sy), S[..., 4] / (sx * sz), S[..., 5] / (sy * sz)], -1)
+    den = np.stack([sx * sy, sx * sz, sy * sz], -1)
+    r = np.where(den > 0, r, 0.0)
+    q = lambda x: np.clip(np.floor(x * 255.0 + 0.5), 0, 255).astype(np.uint8)
+    return np.concatenate([q(s), q(0.5 * (np.clip(r, -1.0, 1.0) + 1.0))], -1)
+
+
+def decode8(b):
+    """Inverse of :func:`encode8`, repaired to be positive definite.
+
+    The decoded matrix's eigenvalues are clamped at ``1e-6`` of the largest (the clamp of
+    :func:`fit`), so the result is a valid, normalised lobe.
+
+    Returns
+    -------
+    (..., 6) float64
+    """
+    b = np.asarray(b)
+    if b.ndim < 1 or b.shape[-1] != 6:
+        raise ValueError("b must have shape (..., 6), got %s" % (b.shape,))
+    b = b.astype(np.float64)
+    s = b[..., :3] / 255.0
+    r = b[..., 3:] / 127.5 - 1.0
+    sx, sy, sz = s[..., 0], s[..., 1], s[..., 2]
+    S = np.stack([sx * sx, sy * sy, sz * sz, r[..., 0] * sx * sy, r[..., 1] * sx * sz,
+                  r[..., 2] * sy * sz], -1)
+    lam, V = np.linalg.eigh(to_matrix(S))
+    lam = lam[..., ::-1]
+    vec = np.swapaxes(V, -1, -2)[..., ::-1, :]
+    top = np.maximum(lam[..., :1], 1e-30)
+    return from_axes(vec, np.sqrt(np.maximum(lam, 0.0) / top))
