@@ -1,0 +1,270 @@
+"""Sparse voxel volumes and LoD pyramids: the data model of DESIGN §2 and §5, and files.
+
+A :class:`SparseVolume` is LoD 0: one SGGX lobe, per-axis coverage, occupancy, sample
+count and material per occupied leaf voxel, sorted by linear index ``x + X*(y + Y*z)``.
+A :class:`LodPyramid` holds level 0 (the volume) and coarser :class:`LodLevel` s with up
+to ``K`` weighted lobes per voxel. Both save to ``.npz`` atomically with a format version;
+:func:`load` reads either and names what is wrong with a bad file.
+"""
+import json
+import zipfile
+
+import numpy as np
+
+from .fileio import atomic_path
+
+FORMAT_VERSION = 1
+_IDENTITY = np.array([1, 1, 1, 0, 0, 0], dtype=np.float32)
+
+
+def _check(cond, msg):
+    if not cond:
+        raise ValueError(msg)
+
+
+def _finite(a, name):
+    if not np.all(np.isfinite(a)):
+        bad = int(np.argwhere(~np.isfinite(a.reshape(a.shape[0], -1)).all(axis=1))[0, 0])
+        raise ValueError("%s holds NaN or Inf at voxel %d" % (name, bad))
+
+
+def linear_index(coords, dims):
+    """``x + X*(y + Y*z)`` as int64 for (N,3) coords and grid dims (X, Y, Z)."""
+    c = np.asarray(coords, dtype=np.int64)
+    X, Y = int(dims[0]), int(dims[1])
+    return c[:, 0] + X * (c[:, 1] + Y * c[:, 2])
+
+
+class LodLevel:
+    """One level of a pyramid: up to K weighted SGGX lobes per voxel.
+
+    Attributes
+    ----------
+    coords : (N, 3) int32, voxel coordinates at this level
+    lobes : (N, K, 6) float32, normalised SGGX matrices (unused lobes: identity)
+    weights : (N, K) float32, lobe weights (0 for unused lobes), summing to 1 per voxel
+    coverage : (N, 3) float32, per-axis coverage in [0, 1]
+    occupancy : (N,) float32
+    material : (N,) uint32
+    voxel_size : float, edge of one voxel at this level (world units)
+    origin : (3,) float64, world position of voxel (0, 0, 0)'s corner
+    dims : (3,) int64, grid size at this level
+    """
+
+    def __init__(self, coords, lobes, weights, coverage, occupancy=None, material=None,
+                 voxel_size=1.0, origin=(0.0, 0.0, 0.0), dims=None):
+        coords = np.ascontiguousarray(coords, dtype=np.int32)
+        _check(coords.ndim == 2 and coords.shape[1] == 3, "coords must be (N, 3), got %s" % (coords.shape,))
+        n = coords.shape[0]
+        lobes = np.ascontiguousarray(lobes, dtype=np.float32)
+        _check(lobes.ndim == 3 and lobes.shape[0] == n and lobes.shape[2] == 6,
+               "lobes must be (N, K, 6) with N=%d, got %s" % (n, lobes.shape))
+        weights = np.ascontiguousarray(weights, dtype=np.float32)
+        _check(weights.shape == lobes.shape[:2], "weights must be %s, got %s" % (lobes.shape[:2], weights.shape))
+        coverage = np.ascontiguousarray(coverage, dtype=np.float32)
+        _check(coverage.shape == (n, 3), "coverage must be (%d, 3), got %s" % (n, coverage.shape))
+        for a, name in ((lobes, "lobes"), (weights, "weights"), (coverage, "coverage")):
+            if n:
+                _finite(a, name)
+        _check(n == 0 or (coverage.min() >= 0 and coverage.max() <= 1), "coverage must lie in [0, 1]")
+        _check(n == 0 or weights.min() >= 0, "weights must be >= 0")
+        self.coords, self.lobes, self.weights, self.coverage = coords, lobes, weights, coverage
+        self.occupancy = (np.ascontiguousarray(occupancy, dtype=np.float32) if occupancy is not None
+                          else coverage.min(axis=1) if n else np.zeros(0, np.float32))
+        _check(self.occupancy.shape == (n,), "occupancy must be (%d,)" % n)
+        self.material = (np.ascontiguousarray(material, dtype=np.uint32) if material is not None
+                         else np.zeros(n, np.uint32))
+        _check(self.material.shape == (n,), "material must be (%d,)" % n)
+        self.voxel_size = float(voxel_size)
+        _check(np.isfinite(self.voxel_size) and self.voxel_size > 0, "voxel_size must be > 0")
+        self.origin = np.asarray(origin, dtype=np.float64).reshape(3)
+        _check(np.all(np.isfinite(self.origin)), "origin must be finite")
+        if dims is None:
+            dims = coords.max(axis=0).astype(np.int64) + 1 if n else np.ones(3, np.int64)
+        self.dims = np.asarray(dims, dtype=np.int64).reshape(3)
+        _check(n == 0 or (coords.min() >= 0 and np.all(coords.max(axis=0) < self.dims)),
+               "coords must lie in [0, dims)")
+
+    @property
+    def max_lobes(self):
+        return self.lobes.shape[1]
+
+    def __len__(self):
+        return self.coords.shape[0]
+
+    def nbytes(self, encoded=False):
+        """Storage bytes: coords 12, per lobe 24 (6 with 8-bit encoding) + weight 4, coverage 12."""
+        per_lobe = (6 if encoded else 24) + 4
+        return len(self) * (12 + 12 + self.max_lobes * per_lobe)
+
+    def _arrays(self, prefix):
+        return {prefix + k: getattr(self, k) for k in ("coords", "lobes", "weights", "coverage", "occupancy", "material")}
+
+
+class SparseVolume(LodLevel):
+    """LoD 0: one SGGX lobe per occupied leaf voxel (DESIGN §2).
+
+    Parameters
+    ----------
+    coords : (N, 3) int, leaf voxel coordinates (>= 0)
+    sggx : (N, 6) float, ``[Sxx, Syy, Szz, Sxy, Sxz, Syz]``
+    coverage : (N, 3) float in [0, 1], per-axis coverage
+    count : (N,) int, samples per voxel (default 1)
+    occupancy : (N,) float in [0, 1] (default: the smallest coverage)
+    material : (N,) int (default 0)
+    voxel_size : float > 0
+    origin : (3,) float, world position of the grid's corner
+    dims : (3,) int, grid size in voxels (default: ``coords.max(0) + 1``)
+    orientation : {"normals", "tangents"}, what the lobes describe
+    stats : dict, how the volume was made
+
+    Voxels are re-sorted by linear index when not already sorted; duplicates raise.
+    """
+
+    def __init__(self, coords, sggx, coverage, count=None, occupancy=None, material=None,
+                 voxel_size=1.0, origin=(0.0, 0.0, 0.0), dims=None, orientation="normals",
+                 voxels_per_block=None, block_mask=None, stats=None):
+        coords = np.asarray(coords)
+        _check(coords.ndim == 2 and coords.shape[1] == 3, "coords must be (N, 3), got %s" % (coords.shape,))
+        _check(np.issubdtype(coords.dtype, np.integer) or coords.size == 0, "coords must be integers")
+        sggx = np.asarray(sggx, dtype=np.float32)
+        n = coords.shape[0]
+        _check(sggx.shape == (n, 6), "sggx must be (%d, 6), got %s" % (n, sggx.shape))
+        _check(orientation in ("normals", "tangents"), "orientation must be 'normals' or 'tangents', got %r" % (orientation,))
+        super().__init__(coords, sggx[:, None, :], np.ones((n, 1), np.float32), coverage, occupancy,
+                         material, voxel_size, origin, dims)
+        self.count = np.ascontiguousarray(count if count is not None else np.ones(n), dtype=np.uint32)
+        _check(self.count.shape == (n,), "count must be (%d,)" % n)
+        _check(np.all(np.abs(self.coords.astype(np.int64)) < 2**31 - 1), "coords out of range")
+        key = linear_index(self.coords, self.dims)
+        if n > 1 and np.any(np.diff(key) <= 0):
+            order = np.argsort(key, kind="stable")
+            key = key[order]
+            _check(np.all(np.diff(key) > 0), "coords hold duplicate voxels")
+            for name in ("coords", "lobes", "weights", "coverage", "occupancy", "material", "count"):
+                setattr(self, name, np.ascontiguousarray(getattr(self, name)[order]))
+        self.orientation = orientation
+        self.voxels_per_block = voxels_per_block
+        self.block_mask = block_mask
+        self.stats = dict(stats or {})
+
+    @property
+    def sggx(self):
+        """(N, 6) float32 lobe per voxel."""
+        return self.lobes[:, 0, :]
+
+    @property
+    def resolution(self):
+        """Leaf voxels along the longest axis."""
+        return int(self.dims.max())
+
+    @property
+    def bbox(self):
+        """(2, 3) world box of the grid."""
+        return np.stack([self.origin, self.origin + self.dims * self.voxel_size])
+
+    def save(self, path):
+        """Write an ``.npz`` (format version, atomic)."""
+        arrays = self._arrays("")
+        arrays["count"] = self.count
+        meta = {"kind": "volume", "version": FORMAT_VERSION, "voxel_size": self.voxel_size,
+                "origin": self.origin.tolist(), "dims": self.dims.tolist(),
+                "orientation": self.orientation, "voxels_per_block": self.voxels_per_block,
+                "stats": _jsonable(self.stats)}
+        if self.block_mask is not None:
+            arrays["block_mask"] = np.asarray(self.block_mask)
+        _save_npz(path, meta, arrays)
+
+    def __repr__(self):
+        return "SparseVolume(%d voxels, dims=%s, voxel_size=%g, %s)" % (
+            len(self), tuple(int(x) for x in self.dims), self.voxel_size, self.orientation)
+
+
+class LodPyramid:
+    """Level 0 (a :class:`SparseVolume`) and coarser :class:`LodLevel` s.
+
+    ``levels[k]`` has voxels ``2**k`` times the leaf size; ``params`` records how it was built.
+    """
+
+    def __init__(self, levels, params=None):
+        _check(len(levels) >= 1 and isinstance(levels[0], SparseVolume), "levels[0] must be a SparseVolume")
+        self.levels = list(levels)
+        self.params = dict(params or {})
+
+    def __len__(self):
+        return len(self.levels)
+
+    def save(self, path):
+        v = self.levels[0]
+        arrays = {}
+        arrays.update(v._arrays("l0_"))
+        arrays["l0_count"] = v.count
+        meta = {"kind": "pyramid", "version": FORMAT_VERSION, "n_levels": len(self.levels),
+                "params": _jsonable(self.params), "orientation": v.orientation,
+                "stats": _jsonable(v.stats), "voxels_per_block": v.voxels_per_block,
+                "levels": [{"voxel_size": l.voxel_size, "origin": l.origin.tolist(), "dims": l.dims.tolist()}
+                           for l in self.levels]}
+        for k, lev in enumerate(self.levels[1:], start=1):
+            arrays.update(lev._arrays("l%d_" % k))
+        _save_npz(path, meta, arrays)
+
+    def __repr__(self):
+        return "LodPyramid(%d levels: %s voxels)" % (len(self.levels), [len(l) for l in self.levels])
+
+
+def _jsonable(x):
+    return json.loads(json.dumps(x, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+
+
+def _save_npz(path, meta, arrays):
+    path = str(path)
+    if not path.endswith(".npz"):
+        raise ValueError("volume and pyramid files end in .npz, got %r" % path)
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, __meta__=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8), **arrays)
+
+
+def load(path):
+    """Read a volume or pyramid saved by pyvox.
+
+    Raises
+    ------
+    ValueError
+        When the file is not a pyvox file, is truncated or corrupt, or has an unknown
+        format version; the message names the file and the problem.
+    """
+    path = str(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "__meta__" not in z.files:
+                raise ValueError("%s is not a pyvox file (no __meta__ record)" % path)
+            meta = json.loads(bytes(z["__meta__"]).decode())
+            data = {k: z[k] for k in z.files if k != "__meta__"}
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, EOFError, OSError, KeyError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError("%s is truncated or corrupt: %s" % (path, exc)) from exc
+    if meta.get("version") != FORMAT_VERSION:
+        raise ValueError("%s has format version %r; this pyvox reads version %d" % (path, meta.get("version"), FORMAT_VERSION))
+    try:
+        if meta["kind"] == "volume":
+            return SparseVolume(data["coords"], data["lobes"][:, 0, :], data["coverage"], data["count"],
+                                data["occupancy"], data["material"], meta["voxel_size"], meta["origin"],
+                                meta["dims"], meta["orientation"], meta.get("voxels_per_block"),
+                                data.get("block_mask"), meta.get("stats"))
+        if meta["kind"] == "pyramid":
+            L = meta["levels"]
+            l0 = SparseVolume(data["l0_coords"], data["l0_lobes"][:, 0, :], data["l0_coverage"], data["l0_count"],
+                              data["l0_occupancy"], data["l0_material"], L[0]["voxel_size"], L[0]["origin"],
+                              L[0]["dims"], meta["orientation"], meta.get("voxels_per_block"), None, meta.get("stats"))
+            levels = [l0]
+            for k in range(1, meta["n_levels"]):
+                p = "l%d_" % k
+                levels.append(LodLevel(data[p + "coords"], data[p + "lobes"], data[p + "weights"], data[p + "coverage"],
+                                       data[p + "occupancy"], data[p + "material"], L[k]["voxel_size"],
+                                       L[k]["origin"], L[k]["dims"]))
+            return LodPyramid(levels, meta.get("params"))
+    except KeyError as exc:
+        raise ValueError("%s lacks the record %s" % (path, exc)) from exc
+    raise ValueError("%s holds an unknown kind %r" % (path, meta.get("kind")))
