@@ -1,0 +1,193 @@
+"""Curves: validation, the segment table the kernel reads, bounds, frames, and the reference spans."""
+import numpy as np
+import pytest
+
+from pyvox.curves import Curves
+from pyvox.reference import curves as ref
+
+
+def _segments_loop(counts, closed, ends="duplicate"):
+    """The segment table written as the plain per-curve loop."""
+    rows, cid, o = [], [], 0
+    for c, (n, cl) in enumerate(zip(counts, closed)):
+        if cl:
+            for k in range(n):
+                rows.append([o + (k - 1 + j) % n for j in range(4)])
+                cid.append(c)
+        elif ends == "phantom":
+            for k in range(n - 3):
+                rows.append([o + k + j for j in range(4)])
+                cid.append(c)
+        else:
+            for k in range(n - 1):
+                rows.append([o + min(max(k - 1 + j, 0), n - 1) for j in range(4)])
+                cid.append(c)
+        o += n
+    return np.array(rows, np.int32).reshape(-1, 4), np.array(cid, np.int32)
+
+
+def _random_curves(rs, n_curves=12, ends="duplicate", **kw):
+    counts = rs.integers(4 if ends == "phantom" else 2, 9, n_curves)
+    closed = (rs.random(n_curves) < 0.4) & (counts >= 3)
+    pts = np.cumsum(rs.normal(size=(counts.sum(), 3)), axis=0)
+    return Curves(pts, counts, rs.random(n_curves) * 0.1, closed=closed, ends=ends, **kw)
+
+
+@pytest.mark.parametrize("ends", ["duplicate", "phantom"])
+def test_segment_table_matches_loop(rs, ends):
+    for _ in range(5):
+        c = _random_curves(rs, ends=ends)
+        idx, cid = c.segments()
+        want_idx, want_cid = _segments_loop(c.counts, c.closed, ends)
+        assert idx.dtype == np.int32 and cid.dtype == np.int32
+        np.testing.assert_array_equal(idx, want_idx)
+        np.testing.assert_array_equal(cid, want_cid)
+        assert c.n_segments == idx.shape[0] == int(c.segment_counts.sum())
+
+
+def test_sizes_and_radius_forms(rs):
+    pts = rs.normal(size=(7, 3))
+    c = Curves(pts, [3, 4], 0.5)
+    assert (c.n_curves, c.n_points, c.n_segments) == (2, 7, 5)
+    np.testing.assert_array_equal(c.offsets, [0, 3, 7])
+    np.testing.assert_array_equal(Curves(pts, [3, 4], [0.1, 0.2]).radius, np.float32([0.1] * 3 + [0.2] * 4))
+    per_point = np.linspace(0, 1, 7)
+    np.testing.assert_allclose(Curves(pts, [3, 4], per_point).radius, per_point, rtol=1e-6)
+    assert Curves(pts, [3, 4], 0.5, closed=True).n_segments == 7
+    assert Curves(pts, [3, 4], 0.5, closed=[True, False]).n_segments == 6
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(counts=[1, 6]), "curve 0 has 1 point"),
+    (dict(counts=[3, 3]), "sum to 6 but there are 7"),
+    (dict(counts=[3, 2, 2], radius=[0.1, -0.2, 0.1]), "radius of curve 1"),
+    (dict(radius=np.r_[np.zeros(5), np.nan, 0.0]), "radius of point 5"),
+    (dict(radius=-1.0), "radius must be finite and >= 0"),
+    (dict(radius=np.inf), "radius must be finite"),
+    (dict(radius=np.zeros(4)), "radius must be a scalar"),
+    (dict(normals=np.zeros((6, 3))), "normals must be"),
+    (dict(material_ids=[0, -1]), "material_ids\\[1\\] is negative"),
+    (dict(closed=[True, False, True]), "closed must be"),
+    (dict(counts=[3, 4], ends="phantom"), "open curve 0 has 3 points"),
+    (dict(counts=[2, 5], closed=True), "closed curve 0 has 2 points"),
+    (dict(ends="clamped"), "ends must be one of"),
+])
+def test_bad_input_names_the_culprit(rs, kwargs, match):
+    args = dict(points=rs.normal(size=(7, 3)), counts=[3, 4], radius=0.1)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        Curves(**args)
+
+
+def test_nan_point_names_point_and_curve(rs):
+    pts = rs.normal(size=(7, 3))
+    pts[4, 1] = np.nan
+    with pytest.raises(ValueError, match="point 4 \\(curve 1\\) is NaN"):
+        Curves(pts, [3, 4], 0.1)
+    with pytest.raises(ValueError, match="points must be"):
+        Curves(rs.normal(size=(7, 2)), [3, 4], 0.1)
+
+
+def test_catmull_rom_interpolates_with_central_tangents(rs):
+    p = rs.normal(size=(4, 3))
+    np.testing.assert_allclose(ref.catmull_rom(*p, 0.0), p[1], atol=1e-12)
+    np.testing.assert_allclose(ref.catmull_rom(*p, 1.0), p[2], atol=1e-12)
+    np.testing.assert_allclose(ref.catmull_rom_derivative(*p, 0.0), (p[2] - p[0]) / 2, atol=1e-12)
+    np.testing.assert_allclose(ref.catmull_rom_derivative(*p, 1.0), (p[3] - p[1]) / 2, atol=1e-12)
+    t, h = 0.37, 1e-6
+    fd = (ref.catmull_rom(*p, t + h) - ref.catmull_rom(*p, t - h)) / (2 * h)
+    np.testing.assert_allclose(ref.catmull_rom_derivative(*p, t), fd, atol=1e-6)
+
+
+def test_spans_join_with_c1_continuity_and_closed_curves_wrap(rs):
+    c = _random_curves(rs, 20)
+    pos, tan, _, _, cid = ref.evaluate(c, [0.0, 1.0])
+    idx, _ = c.segments()
+    p = c.points.astype(np.float64)
+    d0 = ref.catmull_rom_derivative(*(p[idx[:, k]] for k in range(4)), 0.0)
+    d1 = ref.catmull_rom_derivative(*(p[idx[:, k]] for k in range(4)), 1.0)
+    same_curve = cid[1:] == cid[:-1]
+    np.testing.assert_allclose(pos[1:, 0][same_curve], pos[:-1, 1][same_curve], atol=1e-5)
+    np.testing.assert_allclose(d0[1:][same_curve], d1[:-1][same_curve], atol=1e-5)
+    for k in np.flatnonzero(c.closed):
+        rows = np.flatnonzero(cid == k)
+        np.testing.assert_allclose(pos[rows[-1], 1], pos[rows[0], 0], atol=1e-5)
+        np.testing.assert_allclose(d1[rows[-1]], d0[rows[0]], atol=1e-5)
+
+
+def test_evenly_spaced_line_is_sampled_linearly(rs):
+    d = rs.normal(size=3)
+    pts = np.outer(np.arange(6), d) + 3.0
+    c = Curves(pts, [6], 0.1)
+    t = ref.subdivision_parameters(60)
+    pos, tan, normal, radius, _ = ref.evaluate(c, t)
+    # Duplicated end points slow the end spans, so check the inner spans exactly.
+    want = 3.0 + (np.arange(1, 4)[:, None] + t[None, :])[..., None] * d
+    np.testing.assert_allclose(pos[1:4], want, atol=1e-5)
+    np.testing.assert_allclose(tan, np.broadcast_to(d / np.linalg.norm(d), tan.shape), atol=1e-6)
+    np.testing.assert_allclose(np.sum(normal * tan, axis=-1), 0, atol=1e-6)
+    np.testing.assert_allclose(radius, 0.1, rtol=1e-6)
+
+
+def test_segment_bounds_contain_dense_samples(rs):
+    c = _random_curves(rs, 30)
+    lo, hi = c.segment_bounds()
+    pos, _, _, radius, _ = ref.evaluate(c, np.linspace(0, 1, 101))
+    assert np.all(pos - radius[..., None] >= lo[:, None, :] - 1e-5)
+    assert np.all(pos + radius[..., None] <= hi[:, None, :] + 1e-5)
+    box = c.bbox
+    assert np.all(box[0] <= lo.min(axis=0)) and np.all(box[1] >= hi.max(axis=0))
+
+
+def test_transport_matches_reference_loop_and_is_orthonormal(rs):
+    c = _random_curves(rs, 25)
+    got = c.frame_normals().astype(np.float64)
+    want = ref.transport_normals(c)
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    t = c.point_tangents()
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.sum(got * t, axis=1), 0, atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1, atol=1e-5)
+
+
+def test_transport_on_a_closed_helix_closes_without_a_jump():
+    # A closed curve with torsion: the raw transport frame comes back twisted.
+    s = np.linspace(0, 2 * np.pi, 200, endpoint=False)
+    pts = np.stack([(2 + 0.5 * np.cos(5 * s)) * np.cos(s), (2 + 0.5 * np.cos(5 * s)) * np.sin(s),
+                    0.5 * np.sin(5 * s)], axis=1)
+    c = Curves(pts, [200], 0.01, closed=True)
+    n = c.frame_normals().astype(np.float64)
+    steps = np.arccos(np.clip(np.sum(n * np.roll(n, -1, axis=0), axis=1), -1, 1))
+    assert steps[-1] < 2 * np.median(steps) + 1e-3
+
+
+def test_given_normals_are_made_perpendicular(rs):
+    pts = np.cumsum(rs.normal(size=(10, 3)), axis=0)
+    c = Curves(pts, [10], 0.1, normals=np.tile([0.0, 0.0, 1.0], (10, 1)))
+    n = c.frame_normals().astype(np.float64)
+    t = c.point_tangents()
+    np.testing.assert_allclose(np.sum(n * t, axis=1), 0, atol=1e-5)
+    assert np.all(n[:, 2] > 0)
+
+
+def test_resample_keeps_points_on_the_spline(rs):
+    c = _random_curves(rs, 10)
+    d = c.resample(5)
+    pos, _, _, _, _ = ref.evaluate(c, np.arange(5) / 5)
+    _, cid = c.segments()
+    for k in range(c.n_curves):
+        want = pos[cid == k].reshape(-1, 3)
+        got = d.points[d.offsets[k]:d.offsets[k + 1]]
+        if not c.closed[k]:
+            want = np.vstack([want, c.points[c.offsets[k + 1] - 1]])
+        np.testing.assert_allclose(got, want, atol=1e-5)
+    np.testing.assert_array_equal(d.closed, c.closed)
+
+
+def test_subset_and_concatenate_round_trip(rs):
+    c = _random_curves(rs, 9)
+    parts = [c.subset([0, 1, 2]), c.subset(np.arange(3, 9))]
+    assert Curves.concatenate(parts) == c
+    assert c.subset([4]).n_points == c.counts[4]
+    with pytest.raises(ValueError, match="curve id 9 out of range"):
+        c.subset([9])
