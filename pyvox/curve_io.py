@@ -311,7 +311,10 @@ def read_obj(path, radius=0.0, convert="interpolate"):
     if text.rstrip().endswith("\\"):
         raise ValueError("%s: the file ends inside a continued line: truncated" % path)
     verts, lines = [], []
-    for no, line in _logical_lines(text):
+    logical = list(_logical_lines(text))
+    if logical and logical[-1][2] and not text.endswith("\n"):
+        raise ValueError("%s: the file stops without a newline inside a continued record: truncated" % path)
+    for no, line, _ in logical:
         fields = line.split()
         if not fields:
             continue
@@ -351,7 +354,7 @@ def read_obj(path, radius=0.0, convert="interpolate"):
 
 
 def _logical_lines(text):
-    """(line number, text) with ``\\``-continued lines joined."""
+    """(first line number, text, was continued) with ``\\``-continued lines joined."""
     buf, start = [], None
     for no, line in enumerate(text.splitlines(), 1):
         s = line.rstrip()
@@ -361,7 +364,7 @@ def _logical_lines(text):
             buf.append(s[:-1])
             continue
         buf.append(s)
-        yield start, " ".join(buf)
+        yield start, " ".join(buf), len(buf) > 1
         buf, start = [], None
 
 
@@ -394,6 +397,9 @@ def write_npz(curves, path):
 
 def read_npz(path):
     """Read a ``.npz`` written by :func:`write_npz`."""
+    # np.load treats a non-zip file as a pickle and fails with a misleading message.
+    if os.path.exists(path) and not zipfile.is_zipfile(path):
+        raise ValueError("%s is truncated or corrupt: not a zip (.npz) archive" % path)
     try:
         with np.load(path, allow_pickle=False) as z:
             if "__meta__" not in z.files:
