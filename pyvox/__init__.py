@@ -12,3 +12,9 @@ except PackageNotFoundError:  # pragma: no cover - running from an uninstalled t
 
 __all__ = ["devices", "select_device", "sggx", "rng", "BuildError", "DeviceError",
            "PyvoxError", "__version__"]
+
+from .mesh import Mesh  # noqa: E402
+from .volume import LodLevel, LodPyramid, SparseVolume, load  # noqa: E402
+from .voxelize import voxelize  # noqa: E402
+
+__all__ += ["Mesh", "SparseVolume", "LodLevel", "LodPyramid", "load", "voxelize"]

@@ -1,0 +1,69 @@
+/* fit.cl: stage 4 (paper §3.4, §4.1): one work-item per leaf voxel fits its SGGX lobe.
+ *
+ * Two passes over the voxel's segment: the weighted second moment M = sum w d d^T, its
+ * eigenvectors e_k (Jacobi), then s_k = sum w |e_k . d|, and S from pv_sggx_from_axes
+ * (degenerate clamp, largest eigenvalue 1). Sums are 64-bit fixed point (2^-28 per unit
+ * weight): integer addition is associative, so the result does not depend on the order
+ * the counting sort left the samples in, and is bit-identical across runs and batchings.
+ * With PV_MATERIALS the voxel's material is its most frequent id (ties: the smallest),
+ * counted exactly for up to PV_MAT_SLOTS distinct ids per voxel. */
+#include <pv/sggx.h>
+#include <pv/tri.h>
+
+#define PV_FIX 268435456.0f
+#define PV_MAT_SLOTS 16
+
+PV_FN long pv_fix(float x) { return (long)rint(x * PV_FIX); }
+
+__kernel void voxel_fit(const uint n_vox,
+                        __global const uint *vox_start,
+                        __global const uint *vox_count,
+                        __global const uint *aux,       /* (n_samples,) sorted by voxel */
+                        __global const uint *orient,
+                        __global const uint *mat,       /* or NULL */
+                        __global float *sggx,           /* (n_vox, 6) */
+                        __global uint *vmat)            /* (n_vox,) or NULL */
+{
+    uint i = get_global_id(0);
+    if (i >= n_vox) return;
+    uint s0 = vox_start[i], s1 = s0 + vox_count[i];
+    long M[6] = {0, 0, 0, 0, 0, 0};
+    for (uint s = s0; s < s1; ++s) {
+        uint g = s;
+        float w = (float)(aux[g] >> 16) * (1.0f / 65535.0f);
+        pv_vec3 d = pv_oct_decode(orient[g]);
+        M[0] += pv_fix(w * d.x * d.x); M[1] += pv_fix(w * d.y * d.y); M[2] += pv_fix(w * d.z * d.z);
+        M[3] += pv_fix(w * d.x * d.y); M[4] += pv_fix(w * d.x * d.z); M[5] += pv_fix(w * d.y * d.z);
+    }
+    float lam[3];
+    pv_vec3 e[3];
+    pv_eigen_sym3(pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]), lam, e);
+    long P[3] = {0, 0, 0};
+    for (uint s = s0; s < s1; ++s) {
+        uint g = s;
+        float w = (float)(aux[g] >> 16) * (1.0f / 65535.0f);
+        pv_vec3 d = pv_oct_decode(orient[g]);
+        P[0] += pv_fix(w * fabs(pv_dot3(e[0], d)));
+        P[1] += pv_fix(w * fabs(pv_dot3(e[1], d)));
+        P[2] += pv_fix(w * fabs(pv_dot3(e[2], d)));
+    }
+    float sk[3] = {(float)P[0], (float)P[1], (float)P[2]};
+    pv_sggx_store(sggx, i, pv_sggx_from_axes(e, sk));
+#ifdef PV_MATERIALS
+    uint ids[PV_MAT_SLOTS], cnt[PV_MAT_SLOTS];
+    uint used = 0u, best = 0xffffffffu, bestc = 0u;
+    for (uint s = s0; s < s1; ++s) {
+        uint m = mat[s];
+        uint k = 0u;
+        while (k < used && ids[k] != m) ++k;
+        if (k == used) {
+            if (used == PV_MAT_SLOTS) continue;  /* beyond 16 ids: rarer ids are not counted */
+            ids[k] = m; cnt[k] = 0u; ++used;
+        }
+        ++cnt[k];
+    }
+    for (uint k = 0u; k < used; ++k)
+        if (cnt[k] > bestc || (cnt[k] == bestc && ids[k] < best)) { best = ids[k]; bestc = cnt[k]; }
+    vmat[i] = best;
+#endif
+}

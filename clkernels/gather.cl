@@ -1,0 +1,94 @@
+/* gather.cl: stage 3 (paper §3.3): order a batch's samples by leaf voxel with a counting
+ * sort and find each voxel's segment.
+ *
+ * The histogram is dense over the occupied bricks only (PV_BV bins each, ranks from the
+ * host's scan of the brick flags), so it grows with the geometry, not the resolution.
+ * Counting uses integer atomics only; the order of samples inside a segment is left to
+ * the atomics, because every per-voxel reduction downstream is order-independent.
+ * Bins are brick_rank * PV_BV + voxel-in-brick; segments come out in bin order. */
+#include <pv/grid.h>
+
+PV_FN uint pv_bin_of(uint key, const __global uint *brick_rank)
+{
+    uint lb = key >> (3u * PV_LOG2V), lv = key & (PV_V3 - 1u);
+    return brick_rank[lb * PV_NBB + pv_brick_of(lv)] * PV_BV + pv_in_brick(lv);
+}
+
+/* One work-item per candidate sample. */
+__kernel void histogram(const uint n_cand,
+                        __global const uint *skey,
+                        __global const uint *brick_rank,   /* (nb_batch * PV_NBB,) */
+                        __global uint *hist)               /* (n_bricks * PV_BV,) zeroed */
+{
+    uint g = get_global_id(0);
+    if (g >= n_cand) return;
+    uint k = skey[g];
+    if (k == PV_INVALID) return;
+    atomic_inc(&hist[pv_bin_of(k, brick_rank)]);
+}
+
+/* One work-item per occupied brick: its voxel and sample totals. */
+__kernel void brick_totals(const uint n_bricks,
+                           __global const uint *hist,
+                           __global uint *n_vox,           /* (n_bricks,) */
+                           __global uint *n_samp)          /* (n_bricks,) */
+{
+    uint b = get_global_id(0);
+    if (b >= n_bricks) return;
+    const __global uint *h = hist + (size_t)b * PV_BV;
+    uint nv = 0u, ns = 0u;
+    for (uint v = 0u; v < PV_BV; ++v) { uint c = h[v]; nv += (c != 0u); ns += c; }
+    n_vox[b] = nv;
+    n_samp[b] = ns;
+}
+
+/* One work-item per occupied brick: list its voxels in bin order, with segment starts,
+ * and turn the histogram into scatter cursors. */
+__kernel void brick_compact(const uint n_bricks,
+                            __global uint *hist,           /* in: counts; out: cursors */
+                            __global const uint *vox_off,  /* (n_bricks,) exclusive prefix */
+                            __global const uint *samp_off, /* (n_bricks,) exclusive prefix */
+                            __global uint *vox_bin,        /* (n_vox,) */
+                            __global uint *vox_start,      /* (n_vox,) */
+                            __global uint *vox_count)      /* (n_vox,) */
+{
+    uint b = get_global_id(0);
+    if (b >= n_bricks) return;
+    __global uint *h = hist + (size_t)b * PV_BV;
+    uint vo = vox_off[b], so = samp_off[b];
+    for (uint v = 0u; v < PV_BV; ++v) {
+        uint c = h[v];
+        if (c == 0u) continue;
+        vox_bin[vo] = b * PV_BV + v;
+        vox_start[vo] = so;
+        vox_count[vo] = c;
+        h[v] = so;
+        ++vo;
+        so += c;
+    }
+}
+
+/* One work-item per candidate sample: move its payload into its voxel's segment, so the
+ * per-voxel stages read contiguous memory. */
+__kernel void scatter(const uint n_cand,
+                      __global const uint *skey,
+                      __global const uint *brick_rank,
+                      __global uint *cursor,               /* hist after brick_compact */
+                      __global const uint *aux,
+                      __global const uint *orient,
+                      __global const uint *mat,            /* or NULL */
+                      __global uint *s_aux,                /* (n_samples,) sorted payload */
+                      __global uint *s_orient,
+                      __global uint *s_mat)                /* or NULL */
+{
+    uint g = get_global_id(0);
+    if (g >= n_cand) return;
+    uint k = skey[g];
+    if (k == PV_INVALID) return;
+    uint slot = atomic_inc(&cursor[pv_bin_of(k, brick_rank)]);
+    s_aux[slot] = aux[g];
+    s_orient[slot] = orient[g];
+#ifdef PV_MATERIALS
+    s_mat[slot] = mat[g];
+#endif
+}

@@ -1,0 +1,54 @@
+/* pv/grid.h: the block / brick / voxel / L3 index arithmetic of the sparse grid.
+ *
+ * Compile-time: PV_LOG2V (voxels per block = 2^PV_LOG2V). A batch holds up to
+ * 2^32 / V^3 blocks; a sample's batch key is lb * V^3 + lv with lb the batch-local block
+ * and lv = x + V*(y + V*z) the voxel inside it. Bricks of PV_BS^3 voxels (PV_BS = min(8, V))
+ * are the unit of the counting sort, so its histogram grows with occupied bricks only:
+ * 2 KiB a brick, about what a fiber crossing it leaves in samples (8^3 rather than 16^3,
+ * which would cost 16 KiB of histogram per brick for the same few samples).
+ */
+#ifndef PV_GRID_H
+#define PV_GRID_H
+#include "common.h"
+
+#ifndef PV_LOG2V
+#error "PV_LOG2V must be defined"
+#endif
+#define PV_V (1u << PV_LOG2V)
+#define PV_V3 (PV_V * PV_V * PV_V)
+#if PV_LOG2V >= 3
+#define PV_LOG2BS 3u
+#else
+#define PV_LOG2BS PV_LOG2V
+#endif
+#define PV_BS (1u << PV_LOG2BS)
+#define PV_BV (PV_BS * PV_BS * PV_BS)          /* voxels per brick */
+#define PV_NBS (PV_V >> PV_LOG2BS)             /* bricks per block edge */
+#define PV_NBB (PV_NBS * PV_NBS * PV_NBS)      /* bricks per block */
+#define PV_INVALID 0xffffffffu
+
+/* brick of a block-local voxel index lv, and the voxel inside that brick */
+PV_FN pv_u32 pv_brick_of(pv_u32 lv)
+{
+    pv_u32 x = lv & (PV_V - 1u), y = (lv >> PV_LOG2V) & (PV_V - 1u), z = lv >> (2u * PV_LOG2V);
+    return (x >> PV_LOG2BS) + PV_NBS * ((y >> PV_LOG2BS) + PV_NBS * (z >> PV_LOG2BS));
+}
+PV_FN pv_u32 pv_in_brick(pv_u32 lv)
+{
+    pv_u32 m = PV_BS - 1u;
+    pv_u32 x = lv & (PV_V - 1u), y = (lv >> PV_LOG2V) & (PV_V - 1u), z = lv >> (2u * PV_LOG2V);
+    return (x & m) + PV_BS * ((y & m) + PV_BS * (z & m));
+}
+
+/* Upper-bound binary search: the index i with off[i] <= x < off[i+1], off of size n+1. */
+PV_FN pv_u32 pv_find_segment(const PV_GLOBAL pv_u32 *off, pv_u32 n, pv_u32 x)
+{
+    pv_u32 lo = 0u, hi = n;
+    while (hi - lo > 1u) {
+        pv_u32 mid = (lo + hi) >> 1;
+        if (off[mid] <= x) lo = mid; else hi = mid;
+    }
+    return lo;
+}
+
+#endif /* PV_GRID_H */

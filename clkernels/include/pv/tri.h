@@ -1,0 +1,106 @@
+/* pv/tri.h: triangle sampling and the triangle/box overlap test.
+ *
+ * Samples: deterministic Hammersley points (Cranley-Patterson rotated per triangle by a
+ * Philox draw) mapped through Heitz's 2019 low-distortion square-to-triangle map, written
+ * branch-free as in DESIGN §3. Overlap: the separating-axis test of Akenine-Moller 2001
+ * (13 axes), used for block validity and for conservative voxelization.
+ */
+#ifndef PV_TRI_H
+#define PV_TRI_H
+#include "vec3.h"
+#include "rng.h"
+
+PV_FN float pv_radical_inverse2(pv_u32 i)
+{
+    i = (i << 16) | (i >> 16);
+    i = ((i & 0x00ff00ffu) << 8) | ((i & 0xff00ff00u) >> 8);
+    i = ((i & 0x0f0f0f0fu) << 4) | ((i & 0xf0f0f0f0u) >> 4);
+    i = ((i & 0x33333333u) << 2) | ((i & 0xccccccccu) >> 2);
+    i = ((i & 0x55555555u) << 1) | ((i & 0xaaaaaaaau) >> 1);
+    return pv_u01(i);
+}
+
+PV_FN float pv_frac(float x) { return x - pv_floorf(x); }
+
+/* Point j of n on the unit square: Hammersley, rotated by (r0, r1). */
+PV_FN void pv_hammersley(pv_u32 j, pv_u32 n, float r0, float r1, float *u0, float *u1)
+{
+    *u0 = pv_frac(((float)j + 0.5f) / (float)n + r0);
+    *u1 = pv_frac(pv_radical_inverse2(j) + r1);
+}
+
+/* Heitz 2019, "A Low-Distortion Map Between Triangle and Square": barycentrics (b0, b1)
+ * of vertices 0 and 1; vertex 2 gets 1 - b0 - b1. */
+PV_FN void pv_square_to_triangle(float u0, float u1, float *b0, float *b1)
+{
+    float hx = 0.5f * u0, hy = 0.5f * u1;
+    int up = u1 > u0;
+    *b0 = up ? hx : u0 - hy;
+    *b1 = up ? u1 - hx : hy;
+}
+
+/* ---- Triangle / axis-aligned box overlap (separating axes) ------------------------ */
+
+PV_FN int pv_axis_separates(pv_vec3 a, pv_vec3 v0, pv_vec3 v1, pv_vec3 v2, pv_vec3 h)
+{
+    float p0 = pv_dot3(a, v0), p1 = pv_dot3(a, v1), p2 = pv_dot3(a, v2);
+    float r = h.x * pv_fabsf(a.x) + h.y * pv_fabsf(a.y) + h.z * pv_fabsf(a.z);
+    float mn = pv_fminf(p0, pv_fminf(p1, p2)), mx = pv_fmaxf(p0, pv_fmaxf(p1, p2));
+    return mn > r || mx < -r;
+}
+
+/* Does triangle (v0, v1, v2) touch the box of centre c and half-size h (closed box)? */
+PV_FN int pv_tri_box_overlap(pv_vec3 v0, pv_vec3 v1, pv_vec3 v2, pv_vec3 c, pv_vec3 h)
+{
+    v0 = pv_sub3(v0, c); v1 = pv_sub3(v1, c); v2 = pv_sub3(v2, c);
+    /* box face normals */
+    if (pv_fminf(v0.x, pv_fminf(v1.x, v2.x)) > h.x || pv_fmaxf(v0.x, pv_fmaxf(v1.x, v2.x)) < -h.x) return 0;
+    if (pv_fminf(v0.y, pv_fminf(v1.y, v2.y)) > h.y || pv_fmaxf(v0.y, pv_fmaxf(v1.y, v2.y)) < -h.y) return 0;
+    if (pv_fminf(v0.z, pv_fminf(v1.z, v2.z)) > h.z || pv_fmaxf(v0.z, pv_fmaxf(v1.z, v2.z)) < -h.z) return 0;
+    pv_vec3 e0 = pv_sub3(v1, v0), e1 = pv_sub3(v2, v1), e2 = pv_sub3(v0, v2);
+    /* triangle normal */
+    pv_vec3 n = pv_cross3(e0, e1);
+    if (pv_axis_separates(n, v0, v1, v2, h)) return 0;
+    /* 9 edge cross products */
+    pv_vec3 ax[3];
+    ax[0] = pv_v3(1.0f, 0.0f, 0.0f); ax[1] = pv_v3(0.0f, 1.0f, 0.0f); ax[2] = pv_v3(0.0f, 0.0f, 1.0f);
+    for (int i = 0; i < 3; ++i) {
+        if (pv_axis_separates(pv_cross3(ax[i], e0), v0, v1, v2, h)) return 0;
+        if (pv_axis_separates(pv_cross3(ax[i], e1), v0, v1, v2, h)) return 0;
+        if (pv_axis_separates(pv_cross3(ax[i], e2), v0, v1, v2, h)) return 0;
+    }
+    return 1;
+}
+
+/* ---- Octahedral unit-vector encoding, 16 bits a component -------------------------- */
+/* Max angular error about 0.003 degrees: far finer than Table 1's 3 x uint8. Axial data
+ * would allow a hemisphere map, but keeping signs lets tangents feed parallel frames. */
+PV_FN pv_u32 pv_oct_encode(pv_vec3 n)
+{
+    float s = pv_fabsf(n.x) + pv_fabsf(n.y) + pv_fabsf(n.z);
+    if (!(s > 0.0f)) return 0x7fff7fffu;
+    float x = n.x / s, y = n.y / s;
+    if (n.z < 0.0f) {
+        float ox = (1.0f - pv_fabsf(y)) * pv_copysignf(1.0f, x);
+        float oy = (1.0f - pv_fabsf(x)) * pv_copysignf(1.0f, y);
+        x = ox; y = oy;
+    }
+    pv_u32 qx = (pv_u32)pv_floorf(pv_clampf(x * 0.5f + 0.5f, 0.0f, 1.0f) * 65535.0f + 0.5f);
+    pv_u32 qy = (pv_u32)pv_floorf(pv_clampf(y * 0.5f + 0.5f, 0.0f, 1.0f) * 65535.0f + 0.5f);
+    return qx | (qy << 16);
+}
+
+PV_FN pv_vec3 pv_oct_decode(pv_u32 q)
+{
+    float x = (float)(q & 0xffffu) / 65535.0f * 2.0f - 1.0f;
+    float y = (float)(q >> 16) / 65535.0f * 2.0f - 1.0f;
+    float z = 1.0f - pv_fabsf(x) - pv_fabsf(y);
+    if (z < 0.0f) {
+        float ox = (1.0f - pv_fabsf(y)) * pv_copysignf(1.0f, x);
+        float oy = (1.0f - pv_fabsf(x)) * pv_copysignf(1.0f, y);
+        x = ox; y = oy;
+    }
+    return pv_normalize3(pv_v3(x, y, z));
+}
+
+#endif /* PV_TRI_H */

@@ -1,0 +1,35 @@
+/* tri_prepare.cl: stage 2a/2b (paper §3.2) for triangles: sample counts proportional to
+ * area, and the per-triangle orientation record.
+ *
+ * Sample spacing is an L3 cell (1/8 voxel) divided by the sampling rate, so a triangle of
+ * area A (voxels^2) gets n = ceil(A * (8 rate)^2) samples (at least 1); each sample then
+ * carries the weight A (8 rate)^2 / n in (0, 1], so tiny triangles, which get one sample
+ * each, do not outweigh large ones in a voxel's moments. Zero-area (degenerate) triangles
+ * get n = 0 and are counted by the host as skipped. One work-item per triangle. */
+/* No fused multiply-adds: sample positions must be the same bits on every device and in
+ * the numpy reference (pyvox/reference/voxelize.py). */
+#pragma OPENCL FP_CONTRACT OFF
+#include <pv/tri.h>
+
+__kernel void tri_prepare(const uint n_tri,
+                          __global const float *tri,        /* (m, 9) grid-space corners */
+                          __global const float *tangent,    /* (m, 3) or NULL: orientation = normal */
+                          const float density,              /* (8 * rate)^2 samples per voxel^2 */
+                          const uint max_samples,           /* cap per triangle (host subdivides above) */
+                          __global uint *tri_n,             /* (m,) samples */
+                          __global float *tri_w,            /* (m,) weight of each sample */
+                          __global uint *tri_orient)        /* (m,) octahedral orientation */
+{
+    uint t = get_global_id(0);
+    if (t >= n_tri) return;
+    pv_vec3 a = pv_load3(tri, 3 * t), b = pv_load3(tri, 3 * t + 1), c = pv_load3(tri, 3 * t + 2);
+    pv_vec3 cr = pv_cross3(pv_sub3(b, a), pv_sub3(c, a));
+    float area = 0.5f * pv_length3(cr);
+    float want = area * density;
+    uint n = 0u;
+    if (area > 0.0f && isfinite(want)) n = (uint)clamp(ceil(want), 1.0f, (float)max_samples);
+    tri_n[t] = n;
+    tri_w[t] = n ? fmin(want / (float)n, 1.0f) : 0.0f;
+    pv_vec3 o = (tangent != 0) ? pv_load3(tangent, t) : pv_normalize3(cr);
+    tri_orient[t] = pv_oct_encode(o);
+}

@@ -1,0 +1,159 @@
+/* vertex_map.cl: stage 1 (paper §3.1): which L1 blocks each node can touch, the valid
+ * block set (a hash set of block keys, no dense grid, so memory follows the nodes and not
+ * the resolution), and the node list of every valid block.
+ *
+ * Block key = bx + NBX*(by + NBY*bz) (< 2^32 - 1, checked by the host).
+ * Nodes here are triangles in grid units (voxel = 1), 9 floats each; a node touches a block
+ * when the triangle overlaps the block's box grown by `grow` (voxels): the grown-box
+ * distance test, which absorbs float rounding of the sample positions. */
+#include <pv/tri.h>
+#include <pv/grid.h>
+
+PV_FN void pv_tri_blocks(const __global float *tri, uint t, uint NBX, uint NBY, uint NBZ, float grow,
+                         int *lo, int *hi, pv_vec3 *a, pv_vec3 *b, pv_vec3 *c)
+{
+    *a = pv_load3(tri, 3 * t); *b = pv_load3(tri, 3 * t + 1); *c = pv_load3(tri, 3 * t + 2);
+    float inv = 1.0f / (float)PV_V;
+    int nb[3] = {(int)NBX, (int)NBY, (int)NBZ};
+    float mn[3] = {fmin(a->x, fmin(b->x, c->x)), fmin(a->y, fmin(b->y, c->y)), fmin(a->z, fmin(b->z, c->z))};
+    float mx[3] = {fmax(a->x, fmax(b->x, c->x)), fmax(a->y, fmax(b->y, c->y)), fmax(a->z, fmax(b->z, c->z))};
+    for (int k = 0; k < 3; ++k) {
+        lo[k] = clamp((int)floor((mn[k] - grow) * inv), 0, nb[k] - 1);
+        hi[k] = clamp((int)floor((mx[k] + grow) * inv), 0, nb[k] - 1);
+    }
+}
+
+/* One work-item per triangle: number of blocks it touches (0 for skipped triangles). */
+__kernel void tri_block_count(const uint n_tri,
+                              __global const float *tri,     /* (m, 9) grid-space corners */
+                              __global const uint *tri_n,    /* (m,) samples; 0 = skipped */
+                              const uint NBX, const uint NBY, const uint NBZ,
+                              const float grow,
+                              __global uint *count)          /* (m,) blocks touched */
+{
+    uint t = get_global_id(0);
+    if (t >= n_tri) return;
+    if (tri_n[t] == 0u) { count[t] = 0u; return; }
+    int lo[3], hi[3];
+    pv_vec3 a, b, c;
+    pv_tri_blocks(tri, t, NBX, NBY, NBZ, grow, lo, hi, &a, &b, &c);
+    float hV = 0.5f * (float)PV_V;
+    pv_vec3 h = pv_v3(hV + grow, hV + grow, hV + grow);
+    uint k = 0u;
+    for (int z = lo[2]; z <= hi[2]; ++z)
+        for (int y = lo[1]; y <= hi[1]; ++y)
+            for (int x = lo[0]; x <= hi[0]; ++x) {
+                pv_vec3 ctr = pv_v3(((float)x + 0.5f) * PV_V, ((float)y + 0.5f) * PV_V, ((float)z + 0.5f) * PV_V);
+                k += (uint)pv_tri_box_overlap(a, b, c, ctr, h);
+            }
+    count[t] = k;
+}
+
+/* One work-item per triangle: write its (block key, node) pairs from offset[t]. */
+__kernel void tri_block_write(const uint n_tri,
+                              __global const float *tri,
+                              __global const uint *tri_n,
+                              const uint NBX, const uint NBY, const uint NBZ,
+                              const float grow,
+                              __global const uint *offset,   /* (m,) exclusive prefix of count */
+                              __global uint *pair_key,       /* (P,) block key */
+                              __global uint *pair_node)      /* (P,) triangle id */
+{
+    uint t = get_global_id(0);
+    if (t >= n_tri || tri_n[t] == 0u) return;
+    int lo[3], hi[3];
+    pv_vec3 a, b, c;
+    pv_tri_blocks(tri, t, NBX, NBY, NBZ, grow, lo, hi, &a, &b, &c);
+    float hV = 0.5f * (float)PV_V;
+    pv_vec3 h = pv_v3(hV + grow, hV + grow, hV + grow);
+    uint o = offset[t];
+    for (int z = lo[2]; z <= hi[2]; ++z)
+        for (int y = lo[1]; y <= hi[1]; ++y)
+            for (int x = lo[0]; x <= hi[0]; ++x) {
+                pv_vec3 ctr = pv_v3(((float)x + 0.5f) * PV_V, ((float)y + 0.5f) * PV_V, ((float)z + 0.5f) * PV_V);
+                if (pv_tri_box_overlap(a, b, c, ctr, h)) {
+                    pair_key[o] = (uint)x + NBX * ((uint)y + NBY * (uint)z);
+                    pair_node[o] = t;
+                    ++o;
+                }
+            }
+}
+
+/* ---- hash set of block keys (open addressing, linear probing, 32-bit CAS) ---------- */
+
+PV_FN uint pv_hash32(uint x)
+{
+    x ^= x >> 16; x *= 0x7feb352du; x ^= x >> 15; x *= 0x846ca68bu; x ^= x >> 16;
+    return x;
+}
+
+/* One work-item per pair: insert its key; count pairs per slot. */
+__kernel void hash_insert(const uint n_pairs,
+                          __global const uint *pair_key,
+                          const uint cap_mask,               /* capacity - 1 (power of two) */
+                          __global uint *table,              /* (cap,) keys, PV_INVALID = empty */
+                          __global uint *slot_count,         /* (cap,) pairs per slot */
+                          __global uint *pair_slot)          /* (P,) */
+{
+    uint p = get_global_id(0);
+    if (p >= n_pairs) return;
+    uint key = pair_key[p];
+    uint s = pv_hash32(key) & cap_mask;
+    for (;;) {
+        uint prev = atomic_cmpxchg(&table[s], PV_INVALID, key);
+        if (prev == PV_INVALID || prev == key) break;
+        s = (s + 1u) & cap_mask;
+    }
+    pair_slot[p] = s;
+    atomic_inc(&slot_count[s]);
+}
+
+/* One work-item per slot: append occupied keys to a list (any order; the host sorts). */
+__kernel void hash_compact(const uint cap,
+                           __global const uint *table,
+                           __global uint *n_out,
+                           __global uint *out)
+{
+    uint s = get_global_id(0);
+    if (s >= cap || table[s] == PV_INVALID) return;
+    out[atomic_inc(n_out)] = table[s];
+}
+
+/* One work-item per slot: rank of its key in the sorted valid-block list. */
+__kernel void hash_rank(const uint cap,
+                        __global const uint *table,
+                        __global const uint *slot_count,
+                        __global const uint *sorted_keys,    /* (B,) ascending */
+                        const uint n_blocks,
+                        __global uint *slot_rank,            /* (cap,) */
+                        __global uint *block_count)          /* (B,) pairs per block */
+{
+    uint s = get_global_id(0);
+    if (s >= cap) return;
+    uint key = table[s];
+    if (key == PV_INVALID) return;
+    uint lo = 0u, hi = n_blocks;
+    while (hi - lo > 1u) {
+        uint mid = (lo + hi) >> 1;
+        if (sorted_keys[mid] <= key) lo = mid; else hi = mid;
+    }
+    slot_rank[s] = lo;
+    block_count[lo] = slot_count[s];
+}
+
+/* One work-item per pair: place its node in its block's node list. The order inside a
+ * block depends on atomics; every later reduction is order-independent (integer sums,
+ * bit ORs, counted modes), so results stay bit-identical. */
+__kernel void pair_scatter(const uint n_pairs,
+                           __global const uint *pair_slot,
+                           __global const uint *pair_node,
+                           __global const uint *slot_rank,
+                           __global const uint *block_offset,  /* (B+1,) */
+                           __global uint *cursor,              /* (B,) zeroed */
+                           __global uint *node_list)           /* (P,) */
+{
+    uint p = get_global_id(0);
+    if (p >= n_pairs) return;
+    uint r = slot_rank[pair_slot[p]];
+    node_list[block_offset[r] + atomic_inc(&cursor[r])] = pair_node[p];
+}

@@ -1,0 +1,62 @@
+"""Device buffers with accounting: current and peak bytes, reuse by capacity."""
+import numpy as np
+
+
+class BufferPool:
+    """Named device buffers that grow on demand and report peak device memory.
+
+    ``get(name, nbytes)`` returns a buffer of at least ``nbytes`` (reused when big
+    enough, replaced when not); ``upload(name, array)`` copies a host array into one.
+    """
+
+    def __init__(self, ctx, queue):
+        import pyopencl as cl
+        self._cl = cl
+        self.ctx, self.queue = ctx, queue
+        self._bufs = {}
+        self.current = 0
+        self.peak = 0
+
+    def get(self, name, nbytes):
+        nbytes = max(int(nbytes), 4)
+        buf = self._bufs.get(name)
+        if buf is not None and buf.size >= nbytes:
+            return buf
+        if buf is not None:
+            self.current -= buf.size
+            buf.release()
+        buf = self._cl.Buffer(self.ctx, self._cl.mem_flags.READ_WRITE, nbytes)
+        self._bufs[name] = buf
+        self.current += nbytes
+        self.peak = max(self.peak, self.current)
+        return buf
+
+    def upload(self, name, array, wait_for=None):
+        a = np.ascontiguousarray(array)
+        buf = self.get(name, a.nbytes)
+        if a.nbytes:
+            self._cl.enqueue_copy(self.queue, buf, a, is_blocking=False, wait_for=wait_for)
+        return buf
+
+    def zeros(self, name, nbytes):
+        buf = self.get(name, nbytes)
+        self._cl.enqueue_fill_buffer(self.queue, buf, np.uint32(0), 0, max(int(nbytes), 4) // 4 * 4)
+        return buf
+
+    def fill(self, name, nbytes, value):
+        buf = self.get(name, nbytes)
+        self._cl.enqueue_fill_buffer(self.queue, buf, np.uint32(value), 0, max(int(nbytes), 4) // 4 * 4)
+        return buf
+
+    def download(self, name, dtype, count, blocking=True):
+        host = np.empty(int(count), dtype=dtype)
+        if count:
+            ev = self._cl.enqueue_copy(self.queue, host, self._bufs[name], is_blocking=blocking)
+            return host, ev
+        return host, None
+
+    def release(self):
+        for b in self._bufs.values():
+            b.release()
+        self._bufs.clear()
+        self.current = 0

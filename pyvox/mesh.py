@@ -1,0 +1,194 @@
+"""Triangle meshes: validated arrays, face frames, loading through trimesh.
+
+A :class:`Mesh` holds what the voxelizer reads: vertices, triangles, optional vertex
+normals and UVs, a material id per face, and optional textured orientation data (a
+tangent-space normal map, or a tangent map) sampled through the UVs.
+"""
+import os
+
+import numpy as np
+
+
+def _check(cond, msg):
+    if not cond:
+        raise ValueError(msg)
+
+
+class Mesh:
+    """A triangle mesh.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float, finite
+    faces : (m, 3) int, indices into ``vertices``
+    normals : (n, 3) float, optional vertex normals (used to orient face normals
+        consistently with the shading normals; sample orientation is the face normal
+        unless a normal map is given)
+    uvs : (n, 2) float, optional texture coordinates (needed by ``normal_map``)
+    material_ids : (m,) int, optional material id per face (default 0)
+    normal_map : (H, W, 3) float in [0, 1], optional tangent-space normal map
+        (OpenGL convention: +y up, as glTF), sampled bilinearly through ``uvs``
+    tangent_map : (H, W, 3) float in [0, 1], optional tangent-space tangent map
+        (brushed metal: the x/y components rotate the tangent about the normal)
+    name : str, optional
+
+    Raises
+    ------
+    ValueError
+        Naming the first bad vertex or face, an empty mesh, or a map without UVs.
+    """
+
+    def __init__(self, vertices, faces, normals=None, uvs=None, material_ids=None,
+                 normal_map=None, tangent_map=None, name=None):
+        v = np.asarray(vertices, dtype=np.float64)
+        _check(v.ndim == 2 and v.shape[1] == 3, "vertices must be (n, 3), got %s" % (v.shape,))
+        _check(v.shape[0] > 0, "the mesh is empty (no vertices)")
+        bad = ~np.isfinite(v).all(axis=1)
+        _check(not bad.any(), "vertex %d is NaN or Inf" % int(np.argmax(bad)) if bad.any() else "")
+        f = np.asarray(faces)
+        _check(f.ndim == 2 and f.shape[1] == 3, "faces must be (m, 3), got %s" % (f.shape,))
+        _check(f.shape[0] > 0, "the mesh is empty (no faces)")
+        _check(np.issubdtype(f.dtype, np.integer), "faces must be integers, got %s" % f.dtype)
+        oob = (f < 0) | (f >= v.shape[0])
+        if oob.any():
+            i = int(np.argmax(oob.any(axis=1)))
+            raise ValueError("face %d has a vertex index out of range [0, %d): %s" % (i, v.shape[0], f[i].tolist()))
+        self.vertices = v
+        self.faces = np.ascontiguousarray(f, dtype=np.int64)
+        m = self.faces.shape[0]
+        self.normals = None
+        if normals is not None:
+            nv = np.asarray(normals, dtype=np.float64)
+            _check(nv.shape == v.shape, "normals must be %s, got %s" % (v.shape, nv.shape))
+            _check(np.isfinite(nv).all(), "normals hold NaN or Inf")
+            self.normals = nv
+        self.uvs = None
+        if uvs is not None:
+            uv = np.asarray(uvs, dtype=np.float64)
+            _check(uv.shape == (v.shape[0], 2), "uvs must be (%d, 2), got %s" % (v.shape[0], uv.shape))
+            _check(np.isfinite(uv).all(), "uvs hold NaN or Inf")
+            self.uvs = uv
+        if material_ids is None:
+            self.material_ids = np.zeros(m, dtype=np.uint32)
+        else:
+            mid = np.asarray(material_ids)
+            _check(mid.shape == (m,), "material_ids must be (%d,), got %s" % (m, mid.shape))
+            _check(np.issubdtype(mid.dtype, np.integer) and (mid >= 0).all() and (mid < 2**23).all(),
+                   "material_ids must be integers in [0, 2^23)")
+            self.material_ids = mid.astype(np.uint32)
+        self.normal_map = self._map(normal_map, "normal_map")
+        self.tangent_map = self._map(tangent_map, "tangent_map")
+        self.name = name
+
+    def _map(self, img, name):
+        if img is None:
+            return None
+        if self.uvs is None:
+            raise ValueError("%s needs texture coordinates, but the mesh has no uvs" % name)
+        a = np.asarray(img, dtype=np.float32)
+        if a.ndim != 3 or a.shape[2] < 3:
+            raise ValueError("%s must be an (H, W, 3) image, got %s" % (name, a.shape))
+        a = a[:, :, :3]
+        if a.max() > 1.0 + 1e-6:  # 8-bit images
+            a = a / 255.0
+        _check(np.isfinite(a).all(), "%s holds NaN or Inf" % name)
+        return np.ascontiguousarray(a)
+
+    @property
+    def n_faces(self):
+        return self.faces.shape[0]
+
+    @property
+    def n_materials(self):
+        return int(self.material_ids.max()) + 1 if self.n_faces else 0
+
+    def bbox(self):
+        """(2, 3) float64 min and max corner."""
+        return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
+
+    def triangles(self):
+        """(m, 3, 3) float64 corner positions."""
+        return self.vertices[self.faces]
+
+    def face_normals(self):
+        """(m, 3) float64 unit face normals, (m,) float64 areas.
+
+        Zero-area faces get a zero normal and area 0. With vertex normals, a face normal
+        that disagrees with its vertices' mean normal is flipped (axial data ignores the
+        sign, but textured normals need a consistent side).
+        """
+        t = self.triangles()
+        c = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        l = np.linalg.norm(c, axis=1)
+        n = np.where(l[:, None] > 0, c / np.where(l > 0, l, 1.0)[:, None], 0.0)
+        if self.normals is not None:
+            vn = self.normals[self.faces].sum(axis=1)
+            n = np.where((np.sum(vn * n, axis=1) < 0)[:, None], -n, n)
+        return n, 0.5 * l
+
+    def face_tangents(self):
+        """(m, 3) float64 unit tangents: from UV derivatives (dP/du) where UVs exist and
+        are not degenerate, else the first edge; orthogonalised against the face normal."""
+        t = self.triangles()
+        e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+        tan = e1.copy()
+        if self.uvs is not None:
+            uv = self.uvs[self.faces]
+            d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+            det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+            ok = np.abs(det) > 1e-20
+            dpdu = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) / np.where(ok, det, 1.0)[:, None]
+            tan = np.where(ok[:, None], dpdu, e1)
+        n, _ = self.face_normals()
+        tan = tan - np.sum(tan * n, axis=1, keepdims=True) * n
+        l = np.linalg.norm(tan, axis=1, keepdims=True)
+        return np.where(l > 0, tan / np.where(l > 0, l, 1.0), 0.0)
+
+    @classmethod
+    def load(cls, path, normal_map=True):
+        """Load OBJ, PLY, STL, glTF/GLB, ... through trimesh.
+
+        Multi-part scenes are flattened with their transforms applied; each part gets its
+        own material id (in scene order). With ``normal_map=True``, a glTF normal texture
+        is used when exactly one part carries one (the Damaged Helmet).
+
+        Raises
+        ------
+        ValueError
+            When the file cannot be read or holds no triangles.
+        """
+        import trimesh
+        path = os.fspath(path)
+        if not os.path.exists(path):
+            raise FileNotFoundError(path)
+        try:
+            scene = trimesh.load(path, force="scene", process=False)
+        except Exception as exc:  # trimesh raises many kinds for bad files
+            raise ValueError("could not read mesh %s: %s" % (path, exc)) from exc
+        parts = [g for g in scene.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+        if not parts:
+            raise ValueError("%s holds no triangles" % path)
+        verts, faces, mids, uvs, nmaps = [], [], [], [], []
+        base = 0
+        have_uv = all(getattr(p.visual, "uv", None) is not None and len(p.visual.uv) == len(p.vertices) for p in parts)
+        for i, p in enumerate(parts):
+            verts.append(np.asarray(p.vertices, dtype=np.float64))
+            faces.append(np.asarray(p.faces, dtype=np.int64) + base)
+            mids.append(np.full(len(p.faces), i, dtype=np.uint32))
+            if have_uv:
+                uvs.append(np.asarray(p.visual.uv, dtype=np.float64))
+            mat = getattr(p.visual, "material", None)
+            tex = getattr(mat, "normalTexture", None) if mat is not None else None
+            if tex is not None:
+                nmaps.append(np.asarray(tex.convert("RGB"), dtype=np.float32) / 255.0)
+            base += len(p.vertices)
+        nm = nmaps[0] if (normal_map and have_uv and len(nmaps) == 1) else None
+        return cls(np.concatenate(verts), np.concatenate(faces),
+                   uvs=np.concatenate(uvs) if have_uv else None,
+                   material_ids=np.concatenate(mids), normal_map=nm,
+                   name=os.path.basename(path))
+
+    def __repr__(self):
+        return "Mesh(%s%d vertices, %d faces, %d materials%s)" % (
+            (self.name + ": ") if self.name else "", len(self.vertices), self.n_faces, self.n_materials,
+            ", normal map %dx%d" % self.normal_map.shape[1::-1] if self.normal_map is not None else "")

@@ -1,0 +1,220 @@
+"""numpy reference of the mesh voxelization kernels (tri_prepare, emit, gather, fit,
+coverage), plus exact triangle/box geometry for conservativeness checks.
+
+The sample positions are computed with the kernels' float32 operations in the same
+order (the kernels are built without fused multiply-adds), so voxel sets, counts, L3
+occupancy and coverage agree exactly; the SGGX fit uses float64 and exact face normals,
+so lobes agree to float32 tolerance. Slow on purpose: one line per equation.
+"""
+import numpy as np
+
+from .. import rng, sggx
+from ..volume import linear_index
+
+f32 = np.float32
+
+
+def tri_prepare(tri, density, max_samples):
+    """Per-triangle sample count and weight, as ``tri_prepare.cl``.
+
+    Parameters
+    ----------
+    tri : (m, 3, 3) float32 grid-space corners
+    density : float, (8 rate)^2
+
+    Returns
+    -------
+    n : (m,) int64, w : (m,) float32
+    """
+    tri = np.asarray(tri, f32)
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    e1, e2 = b - a, c - a
+    cr = np.stack([e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1], e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
+                   e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]], 1).astype(f32)
+    dot = (cr[:, 0] * cr[:, 0] + cr[:, 1] * cr[:, 1]) + cr[:, 2] * cr[:, 2]
+    area = f32(0.5) * np.sqrt(dot)
+    want = (area * f32(density)).astype(f32)
+    ok = (area > 0) & np.isfinite(want)
+    n = np.where(ok, np.clip(np.ceil(want), 1, max_samples), 0).astype(np.int64)
+    w = np.where(n > 0, np.minimum(want / np.maximum(n, 1).astype(f32), f32(1)), f32(0)).astype(f32)
+    return n, w
+
+
+def _radical_inverse2(j):
+    j = np.asarray(j, np.uint32)
+    x = np.zeros_like(j)
+    for bit in range(32):
+        x |= ((j >> np.uint32(bit)) & np.uint32(1)) << np.uint32(31 - bit)
+    return rng.u01(x)
+
+
+def _frac(x):
+    return (x - np.floor(x)).astype(f32)
+
+
+def sample_positions(tri, n, seed):
+    """All samples of every triangle: positions (float32, kernel order) and triangle ids."""
+    tri = np.asarray(tri, f32)
+    tid = np.repeat(np.arange(len(n), dtype=np.int64), n)
+    start = np.repeat(np.cumsum(n) - n, n)
+    j = (np.arange(tid.size) - start).astype(np.uint32)
+    nn = n[tid].astype(f32)
+    r = rng.rand4(seed, tid.astype(np.uint32), 0, 0, 0x7472)
+    u0 = _frac(((j.astype(f32) + f32(0.5)) / nn).astype(f32) + r[:, 0])
+    u1 = _frac(_radical_inverse2(j) + r[:, 1])
+    up = u1 > u0
+    hx, hy = f32(0.5) * u0, f32(0.5) * u1
+    b0 = np.where(up, hx, u0 - hy).astype(f32)
+    b1 = np.where(up, u1 - hx, hy).astype(f32)
+    A, B, C = tri[tid, 0], tri[tid, 1], tri[tid, 2]
+    q = (C + ((A - C) * b0[:, None] + (B - C) * b1[:, None])).astype(f32)
+    return q, tid
+
+
+def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None):
+    """The whole per-sample pipeline in numpy.
+
+    Parameters
+    ----------
+    tri : (m, 3, 3) float32 grid-space corners (after the host's subdivision)
+    normals : (m, 3) float64 orientation per triangle
+    n, w : from :func:`tri_prepare`
+    dims : (3,) grid size in voxels
+    material : (m,) int or None
+
+    Returns
+    -------
+    dict of coords (N,3) int32, count, sggx (N,6), coverage (N,3), occupancy, material,
+    sorted by linear index.
+    """
+    dims = np.asarray(dims, np.int64)
+    q, tid = sample_positions(tri, n, seed)
+    ix = np.clip(np.floor(q).astype(np.int64), 0, dims - 1)
+    l3 = np.clip(np.floor((q - ix.astype(f32)) * f32(8)).astype(np.int64), 0, 7)
+    key = linear_index(ix, dims)
+    order = np.argsort(key, kind="stable")
+    key, ix, l3, tid = key[order], ix[order], l3[order], tid[order]
+    uniq, start, count = np.unique(key, return_index=True, return_counts=True)
+    wq = np.clip(np.rint(w[tid] * f32(65535)), 1, 65535) / 65535.0
+    S = sggx.fit(normals[tid], weights=wq, offsets=np.append(start, len(key)))
+    cell = l3[:, 0] + 8 * (l3[:, 1] + 8 * l3[:, 2])
+    vox = np.repeat(np.arange(len(uniq)), count)
+    occ = np.zeros((len(uniq), 512), bool)
+    occ[vox, cell] = True
+    o = occ.reshape(-1, 8, 8, 8)  # [voxel, z, y, x]
+    cov = np.stack([o.any(axis=3).sum(axis=(1, 2)), o.any(axis=2).sum(axis=(1, 2)), o.any(axis=1).sum(axis=(1, 2))], 1) / 64.0
+    mat = np.zeros(len(uniq), np.uint32)
+    if material is not None:
+        mt = np.asarray(material)[tid]
+        for i in range(len(uniq)):  # most frequent id, ties to the smallest
+            vals, cnt = np.unique(mt[start[i]:start[i] + count[i]], return_counts=True)
+            mat[i] = vals[np.argmax(cnt)]
+    return {"coords": ix[start].astype(np.int32), "count": count, "sggx": S, "coverage": cov,
+            "occupancy": occ.sum(axis=1) / 512.0, "material": mat}
+
+
+# ---------------------------------------------------------------------------------------
+# Exact geometry
+# ---------------------------------------------------------------------------------------
+
+def tri_box_overlap(tri, lo, hi):
+    """Separating-axis test (Akenine-Moller 2001) of triangles against closed boxes.
+
+    Parameters
+    ----------
+    tri : (k, 3, 3) float64, lo, hi : (k, 3) float64 box corners
+
+    Returns
+    -------
+    (k,) bool
+    """
+    c = 0.5 * (lo + hi)
+    h = 0.5 * (hi - lo)
+    v = tri - c[:, None, :]
+    e = np.stack([v[:, 1] - v[:, 0], v[:, 2] - v[:, 1], v[:, 0] - v[:, 2]], 1)
+    axes = [np.broadcast_to(np.eye(3)[i], (len(tri), 3)) for i in range(3)]
+    axes.append(np.cross(e[:, 0], e[:, 1]))
+    for i in range(3):
+        for k in range(3):
+            axes.append(np.cross(np.eye(3)[i][None, :], e[:, k]))
+    ok = np.ones(len(tri), bool)
+    for a in axes:
+        p = np.einsum("kvi,ki->kv", v, a)
+        r = np.einsum("ki,ki->k", h, np.abs(a))
+        ok &= ~((p.min(axis=1) > r) | (p.max(axis=1) < -r))
+    return ok
+
+
+def overlap_voxels(tri, dims):
+    """Exact set of voxels (linear indices) each triangle overlaps (closed boxes).
+
+    Returns
+    -------
+    keys : (K,) int64 unique voxel linear indices
+    pairs : (P, 2) int64 (triangle, voxel key) of every overlapping pair
+    """
+    tri = np.asarray(tri, np.float64)
+    dims = np.asarray(dims, np.int64)
+    lo = np.clip(np.floor(tri.min(axis=1)).astype(np.int64), 0, dims - 1)
+    hi = np.clip(np.floor(tri.max(axis=1)).astype(np.int64), 0, dims - 1)
+    ext = hi - lo + 1
+    out_t, out_k = [], []
+    for shape in np.unique(ext, axis=0):
+        sel = np.flatnonzero((ext == shape).all(axis=1))
+        g = np.stack(np.meshgrid(*[np.arange(s) for s in shape], indexing="ij"), -1).reshape(-1, 3)
+        t = np.repeat(sel, len(g))
+        cell = lo[t] + np.tile(g, (len(sel), 1))
+        hit = tri_box_overlap(tri[t], cell.astype(np.float64), cell + 1.0)
+        out_t.append(t[hit])
+        out_k.append(linear_index(cell[hit], dims))
+    t = np.concatenate(out_t)
+    k = np.concatenate(out_k)
+    return np.unique(k), np.stack([t, k], 1)
+
+
+def clipped_area(tri, lo, hi):
+    """Area of each triangle inside its box (Sutherland-Hodgman against 6 planes).
+
+    Parameters
+    ----------
+    tri : (k, 3, 3) float64, lo, hi : (k, 3)
+
+    Returns
+    -------
+    (k,) float64
+    """
+    k = len(tri)
+    poly = np.full((k, 9, 3), np.nan)
+    poly[:, :3] = tri
+    cnt = np.full(k, 3)
+    for axis in range(3):
+        for side in (0, 1):
+            plane = lo[:, axis] if side == 0 else hi[:, axis]
+            sgn = 1.0 if side == 0 else -1.0
+            new = np.full_like(poly, np.nan)
+            ncnt = np.zeros(k, np.int64)
+            for i in range(9):
+                j = (i + 1)
+                cur = poly[:, i]
+                nxt = np.where((j < cnt)[:, None], poly[:, np.minimum(j, 8)], poly[:, 0])
+                valid = i < cnt
+                dc = sgn * (cur[:, axis] - plane)
+                dn = sgn * (nxt[:, axis] - plane)
+                inc, inn = dc >= 0, dn >= 0
+                # keep the current vertex when inside
+                m = valid & inc
+                new[m, ncnt[m]] = cur[m]
+                ncnt += m
+                # add the crossing point when the edge crosses the plane
+                m = valid & (inc != inn)
+                tt = np.where(m, dc / np.where(m, dc - dn, 1.0), 0.0)
+                x = cur + tt[:, None] * (nxt - cur)
+                new[m, np.minimum(ncnt[m], 8)] = x[m]
+                ncnt += m
+            poly, cnt = new, np.minimum(ncnt, 9)
+    area = np.zeros(k)
+    for i in range(1, 8):
+        m = (i + 1) < cnt
+        a = np.cross(poly[:, i] - poly[:, 0], poly[:, i + 1] - poly[:, 0])
+        area += np.where(m, 0.5 * np.linalg.norm(np.nan_to_num(a), axis=1), 0.0)
+    return area

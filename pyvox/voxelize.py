@@ -1,0 +1,493 @@
+"""Host orchestration of the voxelization pipeline (DESIGN §3; paper §3).
+
+Stages, each an OpenCL file: ``tri_prepare`` (sample counts, orientation), ``vertex_map``
+(blocks each node touches, the valid-block hash set, per-block node lists), ``emit``
+(samples), ``gather`` (counting sort by leaf voxel, segments), ``fit`` (SGGX per voxel),
+``coverage`` (L3 occupancy, per-axis coverage). Batches of blocks are sized to the memory
+budget; output never depends on the batching.
+"""
+import math
+import time
+
+import numpy as np
+
+from . import cl as pcl
+from .clmem import BufferPool
+from .mesh import Mesh
+from .volume import SparseVolume, linear_index
+
+_U32 = np.uint32
+#: Device bytes per candidate sample: key, aux, orientation, order (+ material).
+_BYTES_PER_CANDIDATE = 16
+#: Grow of the block test (voxels): absorbs float32 rounding of sample positions.
+_GROW = 0.125
+
+
+def _check(cond, msg):
+    if not cond:
+        raise ValueError(msg)
+
+
+def _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget):
+    _check(isinstance(resolution, (int, np.integer)) and not isinstance(resolution, bool),
+           "resolution must be an integer, got %r" % (resolution,))
+    _check(1 <= int(resolution) <= 65536, "resolution must lie in 1..65536, got %d" % resolution)
+    _check(isinstance(voxels_per_block, (int, np.integer)) and 2 <= voxels_per_block <= 256
+           and (voxels_per_block & (voxels_per_block - 1)) == 0,
+           "voxels_per_block must be a power of two in 2..256, got %r" % (voxels_per_block,))
+    _check(np.isfinite(sampling_rate) and 0 < sampling_rate <= 64,
+           "sampling_rate must lie in (0, 64], got %r" % (sampling_rate,))
+    _check(orientation in ("auto", "normals", "tangents"),
+           "orientation must be 'auto', 'normals' or 'tangents', got %r" % (orientation,))
+    if memory_budget is not None:
+        _check(memory_budget >= 1 << 20, "memory_budget must be at least 1 MiB, got %r" % (memory_budget,))
+
+
+class Grid:
+    """The sparse grid of a scene: origin, leaf voxel size, dims, blocks.
+
+    ``resolution`` leaf voxels along the longest axis of the bounding box; the other axes
+    get only the voxels (and blocks) they need.
+    """
+
+    def __init__(self, bbox, resolution, voxels_per_block):
+        lo, hi = np.asarray(bbox[0], np.float64), np.asarray(bbox[1], np.float64)
+        ext = hi - lo
+        longest = float(ext.max())
+        if not longest > 0:  # a point-like scene: one voxel around it
+            longest = max(1e-6, 1e-6 * float(np.abs(lo).max()))
+        self.h = longest / resolution
+        self.origin = lo
+        self.dims = np.minimum(np.maximum(np.ceil(ext / self.h - 1e-9).astype(np.int64), 1), resolution)
+        self.dims[int(np.argmax(ext))] = resolution
+        self.V = int(voxels_per_block)
+        self.log2V = int(round(math.log2(self.V)))
+        self.nb = (self.dims + self.V - 1) // self.V
+        _check(int(np.prod(self.nb)) < 2**32 - 1,
+               "the grid has %d blocks, over the 2^32 block keys; use a larger voxels_per_block"
+               % int(np.prod(self.nb)))
+
+    def to_grid(self, p):
+        return (np.asarray(p, np.float64) - self.origin) / self.h
+
+
+def _subdivide(tri, extra, max_edge):
+    """Split triangles whose longest edge exceeds ``max_edge`` (grid units) 4-way at edge
+    midpoints until none does; ``extra`` arrays (m, 3, k) of per-corner data are split
+    alike, and (m, k) per-face arrays are inherited. Keeps every (triangle, block) pair
+    small, so a pair never draws many samples it then discards."""
+    per_corner = {k: v for k, v in extra.items() if v is not None and v.ndim == 3}
+    per_face = {k: v for k, v in extra.items() if v is not None and v.ndim != 3}
+    parent = np.arange(len(tri))
+    done_tri, done_parent, done_corner = [], [], {k: [] for k in per_corner}
+    while len(tri):
+        e = np.stack([np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1), np.linalg.norm(tri[:, 2] - tri[:, 1], axis=1),
+                      np.linalg.norm(tri[:, 0] - tri[:, 2], axis=1)], 1).max(axis=1)
+        big = e > max_edge
+        done_tri.append(tri[~big]); done_parent.append(parent[~big])
+        for k in per_corner:
+            done_corner[k].append(per_corner[k][~big])
+        if not big.any():
+            break
+        tri, parent = _split4(tri[big]), np.repeat(parent[big], 4)
+        per_corner = {k: _split4(v[big]) for k, v in per_corner.items()}
+    tri = np.concatenate(done_tri)
+    parent = np.concatenate(done_parent)
+    out = {k: np.concatenate(v) for k, v in done_corner.items()}
+    out.update({k: v[parent] for k, v in per_face.items()})
+    out.update({k: None for k, v in extra.items() if v is None})
+    return tri, parent, out
+
+
+def _split4(t):
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    ab, bc, ca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
+    return np.stack([np.stack([a, ab, ca], 1), np.stack([ab, b, bc], 1), np.stack([ca, bc, c], 1),
+                     np.stack([ab, bc, ca], 1)], 1).reshape(-1, 3, t.shape[2])
+
+
+class _Timer:
+    """Per-stage device time from profiling events, host time from perf_counter."""
+
+    def __init__(self):
+        self.events = {}
+        self.host = {}
+
+    def ev(self, stage, event):
+        if event is not None:
+            self.events.setdefault(stage, []).append(event)
+        return event
+
+    def add_host(self, stage, seconds):
+        self.host[stage] = self.host.get(stage, 0.0) + seconds
+
+    def device_seconds(self):
+        out = {}
+        for stage, evs in self.events.items():
+            total = 0.0
+            for e in evs:
+                try:
+                    total += (e.profile.end - e.profile.start) * 1e-9
+                except Exception:  # profiling unavailable on this queue
+                    total = float("nan")
+                    break
+            out[stage] = total
+        return out
+
+
+def assemble_meshes(meshes, resolution, voxels_per_block, orientation):
+    """Host side of the scene: the grid, triangles in grid units (split so none spans
+    more than two blocks per axis), and the per-triangle data the kernels read.
+
+    Returns
+    -------
+    dict with ``grid`` (:class:`Grid`), ``tri`` (m, 3, 3) float64 grid-space corners,
+    ``extra`` (``mat`` (m,), ``tan`` (m, 3), ``tbn`` (m, 9), ``uv`` (m, 3, 2), each or None),
+    ``n_materials``, ``has_map``, ``nmap``, ``n_input`` (triangles before splitting).
+    """
+    mat_base = 0
+    tris, mats, tans, uvs, tbns = [], [], [], [], []
+    has_map = any(m.normal_map is not None for m in meshes)
+    _check(sum(m.normal_map is not None for m in meshes) <= 1, "only one mesh may carry a normal map")
+    for m in meshes:
+        tris.append(m.triangles())
+        mats.append(m.material_ids.astype(np.int64) + mat_base)
+        mat_base += m.n_materials
+        if orientation == "tangents" or has_map:
+            tans.append(m.face_tangents())
+        if has_map:
+            n, _ = m.face_normals()
+            t = m.face_tangents()
+            tbns.append(np.stack([t, np.cross(n, t), n], 1))
+            uvs.append(m.uvs[m.faces] if m.normal_map is not None else np.zeros((m.n_faces, 3, 2)))
+    lo = np.min([t.reshape(-1, 3).min(0) for t in tris], 0)
+    hi = np.max([t.reshape(-1, 3).max(0) for t in tris], 0)
+    grid = Grid(np.stack([lo, hi]), int(resolution), int(voxels_per_block))
+    tri = grid.to_grid(np.concatenate(tris))
+    extra = {"mat": np.concatenate(mats) if mat_base > 1 else None,
+             "tan": np.concatenate(tans) if tans else None,
+             "tbn": np.concatenate(tbns).reshape(-1, 9) if has_map else None,
+             "uv": np.concatenate(uvs) if has_map else None}
+    n_input = len(tri)
+    tri, _, extra = _subdivide(tri, extra, grid.V / 2.0)
+    nmap = next((m.normal_map for m in meshes if m.normal_map is not None), None)
+    return {"grid": grid, "tri": tri, "extra": extra, "n_materials": mat_base, "has_map": has_map,
+            "nmap": nmap, "n_input": n_input}
+
+
+def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orientation="auto",
+             conservative=False, device=None, memory_budget=None, progress=True, seed=0):
+    """Voxelize triangle meshes into a sparse SGGX volume (paper §3).
+
+    Parameters
+    ----------
+    prims : Mesh or list of Mesh
+    resolution : int in 1..65536, leaf voxels along the longest axis of the scene
+    voxels_per_block : power of two in 2..256, leaf voxels per L1 block edge
+    sampling_rate : float > 0, samples per L3 cell length (1 = continuous coverage)
+    orientation : {"auto", "normals", "tangents"}; "auto" is normals for meshes
+    conservative : bool, add the voxels a triangle only grazes (exact overlap test)
+    device : see :func:`pyvox.cl.select_device`
+    memory_budget : int bytes of device memory per batch (default: a quarter of the
+        device's memory, at most 8 max-allocation units)
+    progress : bool, a progress bar over the batches
+    seed : int, seed of the per-triangle point-set rotations
+
+    Returns
+    -------
+    SparseVolume
+        With ``stats``: per-stage seconds, samples, voxels, blocks, batches, skipped
+        degenerate triangles, peak device bytes and the passes that ran.
+    """
+    _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
+    meshes = prims if isinstance(prims, (list, tuple)) else [prims]
+    _check(len(meshes) > 0, "nothing to voxelize")
+    for i, m in enumerate(meshes):
+        _check(isinstance(m, Mesh), "prims[%d] is a %s; expected pyvox.Mesh" % (i, type(m).__name__))
+    if orientation == "auto":
+        orientation = "normals"
+    t_all = time.perf_counter()
+    timer = _Timer()
+
+    # ---- host: scene assembly --------------------------------------------------------
+    t0 = time.perf_counter()
+    sc = assemble_meshes(meshes, resolution, voxels_per_block, orientation)
+    grid, tri, extra, n_materials, has_map, nmap, n_input = (sc[k] for k in (
+        "grid", "tri", "extra", "n_materials", "has_map", "nmap", "n_input"))
+    passes = ["tri_prepare", "vertex_map", "emit", "gather", "fit", "coverage"]
+    if n_materials > 1:
+        passes.append("materials")
+    if orientation == "tangents" or has_map:
+        passes.append("tangents")
+    if has_map:
+        passes.append("normal_map")
+    timer.add_host("assemble", time.perf_counter() - t0)
+
+    # ---- device setup ---------------------------------------------------------------
+    import pyopencl as cl
+    dev = pcl.select_device(device)
+    ctx = pcl.context(dev)
+    queue = cl.CommandQueue(ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
+    opts = ["-DPV_LOG2V=%d" % grid.log2V]
+    if n_materials > 1:
+        opts.append("-DPV_MATERIALS")
+    if has_map:
+        opts.append("-DPV_NORMAL_MAP")
+    K = lambda prog, name: pcl.kernel(ctx, prog, name, opts)
+    if memory_budget is None:
+        memory_budget = int(min(dev.global_mem_size // 4, 8 * dev.max_mem_alloc_size))
+    pool = BufferPool(ctx, queue)
+    m = len(tri)
+    gsz = lambda n: (max(int(n), 1),)
+
+    # ---- stage 2a/b: per-triangle sample counts and orientation ------------------------
+    density = float((8.0 * sampling_rate) ** 2)
+    max_edge = grid.V / 2.0
+    max_samples = int(min(2**31, math.ceil(0.5 * max_edge * max_edge * density) + 1))
+    b_tri = pool.upload("tri", tri.astype(np.float32).reshape(-1, 9))
+    b_tan = pool.upload("tan", extra["tan"].astype(np.float32)) if extra["tan"] is not None else None
+    for nm_ in ("tri_n", "tri_w", "tri_orient"):
+        pool.get(nm_, 4 * m)
+    timer.ev("tri_prepare", K("tri_prepare", "tri_prepare")(
+        queue, gsz(m), None, _U32(m), b_tri, b_tan, np.float32(density), _U32(max_samples),
+        pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m)))
+    tri_n, _ = pool.download("tri_n", np.uint32, m)
+    skipped = int(np.count_nonzero(tri_n == 0))
+
+    # ---- stage 1: vertex map, valid blocks, node lists ---------------------------------
+    NBX, NBY, NBZ = (int(x) for x in grid.nb)
+    nb_args = (_U32(NBX), _U32(NBY), _U32(NBZ), np.float32(_GROW))
+    cnt_b = pool.get("tri_blocks", 4 * m)
+    timer.ev("vertex_map", K("vertex_map", "tri_block_count")(queue, gsz(m), None, _U32(m), b_tri, pool.get("tri_n", 4 * m),
+                                                            *nb_args, cnt_b))
+    counts, _ = pool.download("tri_blocks", np.uint32, m)
+    off = np.zeros(m, np.uint32)
+    np.cumsum(counts[:-1], out=off[1:])
+    n_pairs = int(counts.sum(dtype=np.int64))
+    _check(n_pairs < 2**32 - 1, "too many (triangle, block) pairs: %d" % n_pairs)
+    pool.upload("tri_off", off)
+    timer.ev("vertex_map", K("vertex_map", "tri_block_write")(queue, gsz(m), None, _U32(m), b_tri, pool.get("tri_n", 4 * m),
+                                                            *nb_args, pool.get("tri_off", 4 * m),
+                                                            pool.get("pair_key", 4 * n_pairs), pool.get("pair_node", 4 * n_pairs)))
+    cap = 1 << max(4, int(math.ceil(math.log2(2 * max(n_pairs, 1)))))
+    pool.fill("table", 4 * cap, 0xFFFFFFFF)
+    pool.zeros("slot_count", 4 * cap)
+    timer.ev("vertex_map", K("vertex_map", "hash_insert")(queue, gsz(n_pairs), None, _U32(n_pairs), pool.get("pair_key", 4 * n_pairs),
+                                                        _U32(cap - 1), pool.get("table", 4 * cap), pool.get("slot_count", 4 * cap),
+                                                        pool.get("pair_slot", 4 * n_pairs)))
+    pool.zeros("n_blocks", 4)
+    timer.ev("vertex_map", K("vertex_map", "hash_compact")(queue, gsz(cap), None, _U32(cap), pool.get("table", 4 * cap),
+                                                         pool.get("n_blocks", 4), pool.get("block_list", 4 * cap)))
+    nbl, _ = pool.download("n_blocks", np.uint32, 1)
+    n_blocks = int(nbl[0])
+    keys, _ = pool.download("block_list", np.uint32, n_blocks)
+    keys.sort()
+    pool.upload("sorted_keys", keys)
+    timer.ev("vertex_map", K("vertex_map", "hash_rank")(queue, gsz(cap), None, _U32(cap), pool.get("table", 4 * cap),
+                                                      pool.get("slot_count", 4 * cap), pool.get("sorted_keys", 4 * n_blocks),
+                                                      _U32(n_blocks), pool.get("slot_rank", 4 * cap),
+                                                      pool.get("block_count", 4 * n_blocks)))
+    bcount, _ = pool.download("block_count", np.uint32, n_blocks)
+    block_off = np.zeros(n_blocks + 1, np.int64)
+    np.cumsum(bcount, out=block_off[1:])
+    pool.upload("block_off", block_off.astype(np.uint32))
+    pool.zeros("cursor", 4 * max(n_blocks, 1))
+    timer.ev("vertex_map", K("vertex_map", "pair_scatter")(queue, gsz(n_pairs), None, _U32(n_pairs), pool.get("pair_slot", 4 * n_pairs),
+                                                         pool.get("pair_node", 4 * n_pairs), pool.get("slot_rank", 4 * cap),
+                                                         pool.get("block_off", 4 * (n_blocks + 1)), pool.get("cursor", 4 * max(n_blocks, 1)),
+                                                         pool.get("node_list", 4 * n_pairs)))
+    node_list, _ = pool.download("node_list", np.uint32, n_pairs)
+    for name in ("pair_key", "pair_slot", "pair_node", "slot_count", "block_list", "cursor", "tri_blocks", "tri_off", "node_list"):
+        pool.get(name, 4)  # shrink what batches no longer need
+    bx = (keys % NBX).astype(np.int64)
+    by = (keys // NBX % NBY).astype(np.int64)
+    bz = (keys // (NBX * NBY)).astype(np.int64)
+    block_org = np.stack([bx, by, bz], 1) * grid.V
+    block_mask = np.stack([bx, by, bz], 1).astype(np.int32)
+
+    # ---- batching by memory ------------------------------------------------------------
+    pair_n = tri_n[node_list].astype(np.int64)
+    per_block = np.add.reduceat(pair_n, block_off[:-1]) if n_blocks else np.zeros(0, np.int64)
+    per_block[bcount == 0] = 0
+    bytes_cand = _BYTES_PER_CANDIDATE + (4 if n_materials > 1 else 0)
+    fixed = pool.current  # the scene itself (triangles, hash set): not batched away
+    avail = max(memory_budget - fixed, memory_budget // 8)
+    cand_max = max(1, int(avail // (bytes_cand + 8)))  # + 8: voxel and histogram share
+    cand_max = min(cand_max, 2**31)
+    max_blocks = (2**32 - 1) // (grid.V ** 3)
+    batches = []
+    start, acc = 0, 0
+    for b in range(n_blocks):
+        need = int(per_block[b])
+        if need > cand_max:
+            raise ValueError("block (%d, %d, %d) needs %d samples (%.1f MiB of device memory), over memory_budget=%d bytes; "
+                             "raise memory_budget or lower sampling_rate" % (bx[b], by[b], bz[b], need,
+                                                                            need * (bytes_cand + 8) / 2**20, memory_budget))
+        if b > start and (acc + need > cand_max or b - start >= max_blocks):
+            batches.append((start, b))
+            start, acc = b, 0
+        acc += need
+    if n_blocks:
+        batches.append((start, n_blocks))
+
+    # ---- stages 2c-5 per batch -----------------------------------------------------------
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=int(per_block.sum()), unit="sample", unit_scale=True, desc="voxelize", leave=False)
+    pending, outs = [], []
+    n_samples_total = 0
+    mat_tri = pool.upload("tri_mat", extra["mat"].astype(np.uint32)) if n_materials > 1 else None
+    if has_map:
+        pool.upload("tri_uv", extra["uv"].astype(np.float32).reshape(-1, 6))
+        pool.upload("tri_tbn", extra["tbn"].astype(np.float32))
+        pool.upload("nmap", nmap.astype(np.float32))
+    NBB, BV = _nbb(grid.V), _bv(grid.V)
+    mp = n_materials > 1
+    live = tri_n > 0
+    for (b0, b1) in batches:
+        p0, p1 = int(block_off[b0]), int(block_off[b1])
+        th = time.perf_counter()
+        if len(batches) == 1:
+            bt = np.flatnonzero(live).astype(np.uint32)
+        else:  # the triangles with a pair in this batch's blocks, in id order (no sort)
+            flag = np.zeros(m, bool)
+            flag[node_list[p0:p1]] = True
+            bt = np.flatnonzero(flag).astype(np.uint32)
+        bt_n = tri_n[bt].astype(np.int64)
+        bt_off = np.zeros(len(bt), np.int64)
+        if len(bt) > 1:
+            np.cumsum(bt_n[:-1], out=bt_off[1:])
+        n_cand = int(bt_n.sum())
+        nbb = b1 - b0
+        timer.add_host("batching", time.perf_counter() - th)
+        pool.upload("bt_tri", bt)
+        pool.upload("bt_off", bt_off.astype(np.uint32))
+        pool.upload("block_org", block_org[b0:b1].astype(np.int32))
+        pool.zeros("brick_flag", 4 * nbb * NBB)
+        timer.ev("emit", K("emit", "emit_tri")(
+            queue, gsz(len(bt)), None, _U32(len(bt)), pool.get("bt_tri", 4 * len(bt)), pool.get("bt_off", 4 * len(bt)),
+            _U32(b0), _U32(b1), pool.get("table", 4 * cap), pool.get("slot_rank", 4 * cap), _U32(cap - 1),
+            _U32(NBX), _U32(NBY), pool.get("block_org", 12 * nbb),
+            np.int32(grid.dims[0]), np.int32(grid.dims[1]), np.int32(grid.dims[2]),
+            b_tri, pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m),
+            mat_tri, pool._bufs.get("tri_uv") if has_map else None, pool._bufs.get("tri_tbn") if has_map else None,
+            pool._bufs.get("nmap") if has_map else None,
+            np.int32(nmap.shape[1] if has_map else 0), np.int32(nmap.shape[0] if has_map else 0), _U32(seed),
+            pool.get("skey", 4 * n_cand), pool.get("aux", 4 * n_cand), pool.get("orient", 4 * n_cand),
+            pool.get("mat", 4 * n_cand) if mp else None, pool.get("brick_flag", 4 * nbb * NBB)))
+        flags, _ = pool.download("brick_flag", np.uint32, nbb * NBB)
+        th = time.perf_counter()
+        brick_list = np.flatnonzero(flags).astype(np.uint32)
+        n_bricks = len(brick_list)
+        rank = np.full(nbb * NBB, 0xFFFFFFFF, np.uint32)
+        rank[brick_list] = np.arange(n_bricks, dtype=np.uint32)
+        timer.add_host("gather", time.perf_counter() - th)
+        pool.upload("brick_rank", rank)
+        pool.upload("brick_list", brick_list)
+        pool.zeros("hist", 4 * n_bricks * BV)
+        timer.ev("gather", K("gather", "histogram")(queue, gsz(n_cand), None, _U32(n_cand), pool.get("skey", 4 * n_cand),
+                                                  pool.get("brick_rank", 4 * nbb * NBB), pool.get("hist", 4 * n_bricks * BV)))
+        timer.ev("gather", K("gather", "brick_totals")(queue, gsz(n_bricks), None, _U32(n_bricks), pool.get("hist", 4 * n_bricks * BV),
+                                                     pool.get("n_vox", 4 * n_bricks), pool.get("n_samp", 4 * n_bricks)))
+        nv, _ = pool.download("n_vox", np.uint32, n_bricks)
+        ns, _ = pool.download("n_samp", np.uint32, n_bricks)
+        vo = np.zeros(n_bricks, np.int64)
+        so = np.zeros(n_bricks, np.int64)
+        if n_bricks > 1:
+            np.cumsum(nv[:-1], out=vo[1:])
+            np.cumsum(ns[:-1], out=so[1:])
+        n_vox = int(nv.sum(dtype=np.int64))
+        n_s = int(ns.sum(dtype=np.int64))
+        n_samples_total += n_s
+        pool.upload("vox_off", vo.astype(np.uint32))
+        pool.upload("samp_off", so.astype(np.uint32))
+        timer.ev("gather", K("gather", "brick_compact")(queue, gsz(n_bricks), None, _U32(n_bricks), pool.get("hist", 4 * n_bricks * BV),
+                                                      pool.get("vox_off", 4 * n_bricks), pool.get("samp_off", 4 * n_bricks),
+                                                      pool.get("vox_bin", 4 * n_vox), pool.get("vox_start", 4 * n_vox),
+                                                      pool.get("vox_count", 4 * n_vox)))
+        timer.ev("gather", K("gather", "scatter")(queue, gsz(n_cand), None, _U32(n_cand), pool.get("skey", 4 * n_cand),
+                                                pool.get("brick_rank", 4 * nbb * NBB), pool.get("hist", 4 * n_bricks * BV),
+                                                pool.get("aux", 4 * n_cand), pool.get("orient", 4 * n_cand),
+                                                pool.get("mat", 4 * n_cand) if mp else None,
+                                                pool.get("s_aux", 4 * n_s), pool.get("s_orient", 4 * n_s),
+                                                pool.get("s_mat", 4 * n_s) if mp else None))
+        timer.ev("fit", K("fit", "voxel_fit")(queue, gsz(n_vox), None, _U32(n_vox), pool.get("vox_start", 4 * n_vox),
+                                            pool.get("vox_count", 4 * n_vox), pool.get("s_aux", 4 * n_s),
+                                            pool.get("s_orient", 4 * n_s), pool.get("s_mat", 4 * n_s) if mp else None,
+                                            pool.get("sggx", 24 * n_vox), pool.get("vmat", 4 * n_vox) if mp else None))
+        timer.ev("coverage", K("coverage", "voxel_coverage")(queue, gsz(n_vox), None, _U32(n_vox), pool.get("vox_bin", 4 * n_vox),
+                                                           pool.get("vox_start", 4 * n_vox), pool.get("vox_count", 4 * n_vox),
+                                                           pool.get("s_aux", 4 * n_s),
+                                                           pool.get("brick_list", 4 * n_bricks), pool.get("block_org", 12 * nbb),
+                                                           pool.get("coords", 12 * n_vox), pool.get("coverage", 12 * n_vox),
+                                                           pool.get("occupancy", 4 * n_vox)))
+        # Non-blocking read-back: the host assembles this batch while the device runs the next.
+        batch_out = {}
+        for nm_, dt, w in (("coords", np.int32, 3), ("sggx", np.float32, 6), ("coverage", np.float32, 3),
+                           ("occupancy", np.float32, 1), ("vox_count", np.uint32, 1)) + ((("vmat", np.uint32, 1),) if mp else ()):
+            host, ev = pool.download(nm_, dt, w * n_vox, blocking=False)
+            batch_out[nm_] = (host, w, ev)
+        pending.append(batch_out)
+        th = time.perf_counter()
+        while len(pending) > 1:
+            outs.append(_finish(pending.pop(0)))
+        timer.add_host("assemble", time.perf_counter() - th)
+        if bar is not None:
+            bar.update(int(per_block[b0:b1].sum()))
+    th = time.perf_counter()
+    while pending:
+        outs.append(_finish(pending.pop(0)))
+    queue.finish()
+    if bar is not None:
+        bar.close()
+    coords = np.concatenate([o["coords"] for o in outs]) if outs else np.zeros((0, 3), np.int32)
+    sggx = np.concatenate([o["sggx"] for o in outs]) if outs else np.zeros((0, 6), np.float32)
+    cov = np.concatenate([o["coverage"] for o in outs]) if outs else np.zeros((0, 3), np.float32)
+    occ = np.concatenate([o["occupancy"] for o in outs]) if outs else np.zeros(0, np.float32)
+    cnt = np.concatenate([o["vox_count"] for o in outs]) if outs else np.zeros(0, np.uint32)
+    vmat = (np.concatenate([o["vmat"] for o in outs]) if (outs and n_materials > 1) else np.zeros(len(cnt), np.uint32))
+    order = np.argsort(linear_index(coords, grid.dims), kind="stable")
+    timer.add_host("assemble", time.perf_counter() - th)
+    dev_s = timer.device_seconds()
+    stats = {
+        "seconds": time.perf_counter() - t_all,
+        "device_seconds": dev_s,
+        "host_seconds": dict(timer.host),
+        "samples": n_samples_total,
+        "candidates": int(per_block.sum()),
+        "voxels": int(len(cnt)),
+        "triangles": n_input,
+        "triangles_after_split": m,
+        "skipped_degenerate": skipped,
+        "blocks": n_blocks,
+        "batches": len(batches),
+        "peak_device_bytes": int(pool.peak),
+        "memory_budget": int(memory_budget),
+        "passes": passes,
+        "device": dev.name.strip(),
+    }
+    pool.release()
+    vol = SparseVolume(coords[order], sggx[order], np.clip(cov[order], 0, 1), cnt[order], occ[order], vmat[order],
+                       voxel_size=grid.h, origin=grid.origin, dims=grid.dims, orientation=orientation,
+                       voxels_per_block=grid.V, block_mask=block_mask, stats=stats)
+    return vol
+
+
+def _nbb(V):
+    bs = min(8, V)
+    return (V // bs) ** 3
+
+
+def _bv(V):
+    bs = min(8, V)
+    return bs ** 3
+
+
+def _finish(batch_out):
+    res = {}
+    for nm_, (host, w, ev) in batch_out.items():
+        if ev is not None:
+            ev.wait()
+        res[nm_] = host.reshape(-1, w) if w > 1 else host
+    return res
