@@ -447,6 +447,19 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     occ = np.concatenate([o["occupancy"] for o in outs]) if outs else np.zeros(0, np.float32)
     cnt = np.concatenate([o["vox_count"] for o in outs]) if outs else np.zeros(0, np.uint32)
     vmat = (np.concatenate([o["vmat"] for o in outs]) if (outs and n_materials > 1) else np.zeros(len(cnt), np.uint32))
+    n_added = 0
+    if conservative:
+        tc = time.perf_counter()
+        extra_vox = _conservative(queue, K, pool, b_tri, tri, m, grid, coords, extra["mat"], timer)
+        n_added = len(extra_vox["coords"])
+        coords = np.concatenate([coords, extra_vox["coords"]])
+        sggx = np.concatenate([sggx, extra_vox["sggx"]])
+        cov = np.concatenate([cov, extra_vox["coverage"]])
+        occ = np.concatenate([occ, extra_vox["occupancy"]])
+        cnt = np.concatenate([cnt, np.zeros(n_added, np.uint32)])
+        vmat = np.concatenate([vmat, extra_vox["material"]])
+        timer.add_host("conservative", time.perf_counter() - tc)
+        passes.append("conservative")
     order = np.argsort(linear_index(coords, grid.dims), kind="stable")
     timer.add_host("assemble", time.perf_counter() - th)
     dev_s = timer.device_seconds()
@@ -460,6 +473,7 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         "triangles": n_input,
         "triangles_after_split": m,
         "skipped_degenerate": skipped,
+        "conservative_added": n_added,
         "blocks": n_blocks,
         "batches": len(batches),
         "peak_device_bytes": int(pool.peak),
@@ -491,3 +505,59 @@ def _finish(batch_out):
             ev.wait()
         res[nm_] = host.reshape(-1, w) if w > 1 else host
     return res
+
+
+def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer):
+    """Voxels the exact overlap test finds and sampling missed, with L3 coverage from the
+    cells each overlapping triangle touches and a lobe fitted to those triangles' normals.
+    Their sample count is 0 (no samples landed there)."""
+    from . import sggx as _sggx
+    U = _U32
+    D = tuple(np.int32(x) for x in grid.dims)
+    cnt_buf = pool.get("ov_count", 4 * m)
+    timer.ev("conservative", K("conservative", "overlap_voxels")(
+        queue, (max(m, 1),), None, U(m), np.int32(0), b_tri, pool.get("tri_n", 4 * m), *D, cnt_buf, None, None))
+    counts, _ = pool.download("ov_count", np.uint32, m)
+    off = np.zeros(m, np.int64)
+    np.cumsum(counts[:-1].astype(np.int64), out=off[1:])
+    P = int(counts.sum(dtype=np.int64))
+    pool.upload("ov_off", off.astype(np.uint32))
+    timer.ev("conservative", K("conservative", "overlap_voxels")(
+        queue, (max(m, 1),), None, U(m), np.int32(1), b_tri, pool.get("tri_n", 4 * m), *D, cnt_buf,
+        pool.get("ov_off", 4 * m), pool.get("ov_vox", 12 * P)))
+    vox, _ = pool.download("ov_vox", np.int32, 3 * P)
+    vox = vox.reshape(-1, 3)
+    keys = linear_index(vox, grid.dims)
+    have = np.sort(linear_index(sampled, grid.dims))
+    pos = np.searchsorted(have, keys)
+    missed = (pos >= len(have)) | (have[np.minimum(pos, len(have) - 1)] != keys) if len(have) else np.ones(P, bool)
+    pt = np.repeat(np.arange(m, dtype=np.uint32), counts)[missed]
+    pv = vox[missed]
+    pk = keys[missed]
+    empty = {"coords": np.zeros((0, 3), np.int32), "sggx": np.zeros((0, 6), np.float32),
+             "coverage": np.zeros((0, 3), np.float32), "occupancy": np.zeros(0, np.float32),
+             "material": np.zeros(0, np.uint32)}
+    if not len(pt):
+        return empty
+    o = np.lexsort((pt, pk))
+    pt, pv, pk = pt[o], pv[o], pk[o]
+    npair = len(pt)
+    pool.upload("ov_pt", pt)
+    pool.upload("ov_pv", np.ascontiguousarray(pv))
+    timer.ev("conservative", K("conservative", "overlap_l3")(
+        queue, (npair,), None, U(npair), b_tri, pool.get("ov_pt", 4 * npair), pool.get("ov_pv", 12 * npair),
+        pool.get("ov_mask", 64 * npair)))
+    mask, _ = pool.download("ov_mask", np.uint32, 16 * npair)
+    mask = mask.reshape(-1, 16)
+    uk, start = np.unique(pk, return_index=True)
+    vm = np.bitwise_or.reduceat(mask, start, axis=0)
+    bits = np.unpackbits(vm.view(np.uint8), axis=1, bitorder="little").astype(bool).reshape(-1, 8, 8, 8)  # [z, y, x]
+    cov = np.stack([bits.any(axis=3).sum(axis=(1, 2)), bits.any(axis=2).sum(axis=(1, 2)),
+                    bits.any(axis=1).sum(axis=(1, 2))], 1) / 64.0
+    occ = bits.reshape(len(uk), -1).sum(axis=1) / 512.0
+    t = tri[pt.astype(np.int64)]
+    nrm = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    S = _sggx.fit(nrm, offsets=np.append(start, npair))
+    mat = tri_mat[pt[start]].astype(np.uint32) if tri_mat is not None else np.zeros(len(uk), np.uint32)
+    return {"coords": pv[start].astype(np.int32), "sggx": S.astype(np.float32), "coverage": cov.astype(np.float32),
+            "occupancy": occ.astype(np.float32), "material": mat}

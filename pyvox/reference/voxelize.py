@@ -155,7 +155,9 @@ def overlap_voxels(tri, dims):
     """
     tri = np.asarray(tri, np.float64)
     dims = np.asarray(dims, np.int64)
-    lo = np.clip(np.floor(tri.min(axis=1)).astype(np.int64), 0, dims - 1)
+    mn = tri.min(axis=1)
+    # a corner exactly on a voxel face also touches the voxel below it (closed boxes)
+    lo = np.clip(np.floor(mn).astype(np.int64) - (np.floor(mn) == mn), 0, dims - 1)
     hi = np.clip(np.floor(tri.max(axis=1)).astype(np.int64), 0, dims - 1)
     ext = hi - lo + 1
     out_t, out_k = [], []
