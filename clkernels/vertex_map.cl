@@ -57,7 +57,8 @@ __kernel void tri_block_write(const uint n_tri,
                               const float grow,
                               __global const uint *offset,   /* (m,) exclusive prefix of count */
                               __global uint *pair_key,       /* (P,) block key */
-                              __global uint *pair_node)      /* (P,) triangle id */
+                              const uint node_base,          /* global id of triangle 0 */
+                              __global uint *pair_node)      /* (P,) node id (node_base + t) */
 {
     uint t = get_global_id(0);
     if (t >= n_tri || tri_n[t] == 0u) return;
@@ -73,7 +74,7 @@ __kernel void tri_block_write(const uint n_tri,
                 pv_vec3 ctr = pv_v3(((float)x + 0.5f) * PV_V, ((float)y + 0.5f) * PV_V, ((float)z + 0.5f) * PV_V);
                 if (pv_tri_box_overlap(a, b, c, ctr, h)) {
                     pair_key[o] = (uint)x + NBX * ((uint)y + NBY * (uint)z);
-                    pair_node[o] = t;
+                    pair_node[o] = node_base + t;
                     ++o;
                 }
             }

@@ -115,7 +115,8 @@ class SparseVolume(LodLevel):
     voxel_size : float > 0
     origin : (3,) float, world position of the grid's corner
     dims : (3,) int, grid size in voxels (default: ``coords.max(0) + 1``)
-    orientation : {"normals", "tangents"}, what the lobes describe
+    orientation : {"normals", "tangents", "mixed"}, what the lobes describe ("mixed": a scene of
+        meshes (normals) and curves (tangents); the material id tells which)
     stats : dict, how the volume was made
 
     Voxels are re-sorted by linear index when not already sorted; duplicates raise.
@@ -130,7 +131,7 @@ class SparseVolume(LodLevel):
         sggx = np.asarray(sggx, dtype=np.float32)
         n = coords.shape[0]
         _check(sggx.shape == (n, 6), "sggx must be (%d, 6), got %s" % (n, sggx.shape))
-        _check(orientation in ("normals", "tangents"), "orientation must be 'normals' or 'tangents', got %r" % (orientation,))
+        _check(orientation in ("normals", "tangents", "mixed"), "orientation must be 'normals', 'tangents' or 'mixed', got %r" % (orientation,))
         super().__init__(coords, sggx[:, None, :], np.ones((n, 1), np.float32), coverage, occupancy,
                          material, voxel_size, origin, dims)
         self.count = np.ascontiguousarray(count if count is not None else np.ones(n), dtype=np.uint32)

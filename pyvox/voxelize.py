@@ -23,6 +23,18 @@ _BYTES_PER_CANDIDATE = 16
 _GROW = 0.125
 
 
+#: Work-group size of the 1-D kernels (global sizes are padded to a multiple; every kernel
+#: checks its bound). None lets the driver choose.
+_LOCAL = None
+
+
+def _launch(n):
+    n = max(int(n), 1)
+    if _LOCAL is None:
+        return (n,), None
+    return (-(-n // _LOCAL) * _LOCAL,), (_LOCAL,)
+
+
 def _check(cond, msg):
     if not cond:
         raise ValueError(msg)
@@ -135,155 +147,296 @@ class _Timer:
         return out
 
 
-def assemble_meshes(meshes, resolution, voxels_per_block, orientation):
-    """Host side of the scene: the grid, triangles in grid units (split so none spans
-    more than two blocks per axis), and the per-triangle data the kernels read.
+class Ctx:
+    """What a node kind needs from the pipeline: the queue, kernels, buffers, timer, grid.
 
-    Returns
-    -------
-    dict with ``grid`` (:class:`Grid`), ``tri`` (m, 3, 3) float64 grid-space corners,
-    ``extra`` (``mat`` (m,), ``tan`` (m, 3), ``tbn`` (m, 9), ``uv`` (m, 3, 2), each or None),
-    ``n_materials``, ``has_map``, ``nmap``, ``n_input`` (triangles before splitting).
+    ``K(program, kernel)`` returns a kernel built with the scene's options; ``pool`` is the
+    :class:`~pyvox.clmem.BufferPool` (named device buffers, peak accounting); ``density``
+    is ``(8 * sampling_rate) ** 2`` samples per voxel^2 (spacing one L3 cell / rate)."""
+
+    def __init__(self, queue, K, pool, timer, grid, sampling_rate, seed, n_materials):
+        self.queue, self.K, self.pool, self.timer, self.grid = queue, K, pool, timer, grid
+        self.sampling_rate = float(sampling_rate)
+        self.density = float((8.0 * sampling_rate) ** 2)
+        self.seed = int(seed)
+        self.n_materials = int(n_materials)
+
+
+class NodeKind:
+    """One kind of primitive in the pipeline (DESIGN §3): triangles, curve spans, ...
+
+    A kind owns its nodes and the three kind-specific stages; everything after emission
+    (valid-block hash set, node lists, batching, gather, fit, coverage) is shared.
+    Node ids are global: kind ``k``'s node ``i`` is ``base + i``.
+
+    Subclasses set ``name``, ``orientation``, ``n_materials`` and implement:
+
+    - ``bbox()`` -> (2, 3) float64 world-space bounds (radius included);
+    - ``options()`` -> list of build options the kind needs (e.g. ``-DPV_NORMAL_MAP``);
+    - ``passes()`` -> list of pass names it runs (for ``stats["passes"]``);
+    - ``prepare(ctx)`` -> (m,) uint32 samples per node (0: skipped), after converting to
+      grid space (``ctx.grid.to_grid``) and uploading its data;
+    - ``block_count(ctx)`` -> (m,) uint32 blocks each node touches (0 for skipped nodes),
+      using the grown-box test with ``_GROW``;
+    - ``block_write(ctx, offset_buf, pair_key_buf, pair_node_buf)``: write each node's
+      (block key, ``base + i``) pairs from ``offset[i]`` (device buffers);
+    - ``emit(ctx, local_ids, cand_off, common)``: enqueue emission of the samples of nodes
+      ``local_ids`` ((k,) uint32, ascending), node ``local_ids[i]``'s candidates starting at
+      ``cand_off[i]`` (uint32, absolute in the batch's candidate arrays). ``common`` holds
+      the shared arguments (see :func:`voxelize`): ``r0, r1, table, slot_rank, cap_mask,
+      NBX, NBY, block_org, DX, DY, DZ, skey, aux, orient, mat, brick_flag``. Each
+      candidate gets key ``lb * V^3 + lv`` or PV_INVALID (not this batch's block), aux =
+      L3 index | weight << 16, octahedral orientation, global material (when
+      ``n_materials > 1``), and sets its brick flag (see clkernels/emit.cl);
+    - optionally ``conservative(ctx, sampled_coords)`` (meshes only).
     """
+    name = "nodes"
+    orientation = "normals"
+    n_materials = 1
+    base = 0
     mat_base = 0
-    tris, mats, tans, uvs, tbns = [], [], [], [], []
-    has_map = any(m.normal_map is not None for m in meshes)
-    _check(sum(m.normal_map is not None for m in meshes) <= 1, "only one mesh may carry a normal map")
-    for m in meshes:
-        tris.append(m.triangles())
-        mats.append(m.material_ids.astype(np.int64) + mat_base)
-        mat_base += m.n_materials
-        if orientation == "tangents" or has_map:
-            tans.append(m.face_tangents())
-        if has_map:
-            n, _ = m.face_normals()
-            t = m.face_tangents()
-            tbns.append(np.stack([t, np.cross(n, t), n], 1))
-            uvs.append(m.uvs[m.faces] if m.normal_map is not None else np.zeros((m.n_faces, 3, 2)))
-    lo = np.min([t.reshape(-1, 3).min(0) for t in tris], 0)
-    hi = np.max([t.reshape(-1, 3).max(0) for t in tris], 0)
-    grid = Grid(np.stack([lo, hi]), int(resolution), int(voxels_per_block))
-    tri = grid.to_grid(np.concatenate(tris))
-    extra = {"mat": np.concatenate(mats) if mat_base > 1 else None,
-             "tan": np.concatenate(tans) if tans else None,
-             "tbn": np.concatenate(tbns).reshape(-1, 9) if has_map else None,
-             "uv": np.concatenate(uvs) if has_map else None}
-    n_input = len(tri)
-    tri, _, extra = _subdivide(tri, extra, grid.V / 2.0)
-    nmap = next((m.normal_map for m in meshes if m.normal_map is not None), None)
-    return {"grid": grid, "tri": tri, "extra": extra, "n_materials": mat_base, "has_map": has_map,
-            "nmap": nmap, "n_input": n_input}
+    m = 0
+    n_input = 0
+
+    def options(self):
+        return []
+
+    def passes(self):
+        return []
+
+    def conservative(self, ctx, sampled):
+        raise ValueError("conservative=True is defined for triangle meshes only, not for %s" % self.name)
+
+
+class MeshNodes(NodeKind):
+    """Triangles of one or more meshes (clkernels/tri_prepare.cl, vertex_map.cl, emit.cl)."""
+    name = "triangles"
+
+    def __init__(self, meshes, orientation):
+        self.meshes = list(meshes)
+        self.orientation = "normals" if orientation == "auto" else orientation
+        self.has_map = any(m.normal_map is not None for m in self.meshes)
+        _check(sum(m.normal_map is not None for m in self.meshes) <= 1, "only one mesh may carry a normal map")
+        self.n_materials = int(sum(m.n_materials for m in self.meshes))
+        self.world = [m.triangles() for m in self.meshes]
+        self.n_input = int(sum(len(t) for t in self.world))
+
+    def bbox(self):
+        return np.stack([np.min([t.reshape(-1, 3).min(0) for t in self.world], 0),
+                         np.max([t.reshape(-1, 3).max(0) for t in self.world], 0)])
+
+    def options(self):
+        return ["-DPV_NORMAL_MAP"] if self.has_map else []
+
+    def passes(self):
+        p = []
+        if self.orientation == "tangents" or self.has_map:
+            p.append("tangents")
+        if self.has_map:
+            p.append("normal_map")
+        return p
+
+    def _assemble(self, grid, mat_base, global_materials):
+        """Grid-space triangles, split so none spans more than two blocks per axis, and
+        their per-triangle data."""
+        mats, tans, uvs, tbns = [], [], [], []
+        base = mat_base
+        for m in self.meshes:
+            mats.append(m.material_ids.astype(np.int64) + base)
+            base += m.n_materials
+            if self.orientation == "tangents" or self.has_map:
+                tans.append(m.face_tangents())
+            if self.has_map:
+                n, _ = m.face_normals()
+                t = m.face_tangents()
+                tbns.append(np.stack([t, np.cross(n, t), n], 1))
+                uvs.append(m.uvs[m.faces] if m.normal_map is not None else np.zeros((m.n_faces, 3, 2)))
+        tri = grid.to_grid(np.concatenate(self.world))
+        extra = {"mat": np.concatenate(mats) if global_materials > 1 else None,
+                 "tan": np.concatenate(tans) if tans else None,
+                 "tbn": np.concatenate(tbns).reshape(-1, 9) if self.has_map else None,
+                 "uv": np.concatenate(uvs) if self.has_map else None}
+        tri, _, extra = _subdivide(tri, extra, grid.V / 2.0)
+        self.nmap = next((m.normal_map for m in self.meshes if m.normal_map is not None), None)
+        return tri, extra
+
+    def prepare(self, ctx):
+        g, pool = ctx.grid, ctx.pool
+        self.tri, self.extra = self._assemble(g, self.mat_base, ctx.n_materials)
+        m = self.m = len(self.tri)
+        max_edge = g.V / 2.0
+        max_samples = int(min(2**31, math.ceil(0.5 * max_edge * max_edge * ctx.density) + 1))
+        self.b_tri = pool.upload("tri", self.tri.astype(np.float32).reshape(-1, 9))
+        b_tan = pool.upload("tan", self.extra["tan"].astype(np.float32)) if self.extra["tan"] is not None else None
+        ctx.timer.ev("tri_prepare", ctx.K("tri_prepare", "tri_prepare")(
+            ctx.queue, *_launch(m), _U32(m), self.b_tri, b_tan, np.float32(ctx.density), _U32(max_samples),
+            pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m)))
+        self.tri_n, _ = pool.download("tri_n", np.uint32, m)
+        self.mat_tri = pool.upload("tri_mat", self.extra["mat"].astype(np.uint32)) if ctx.n_materials > 1 else None
+        if self.has_map:
+            pool.upload("tri_uv", self.extra["uv"].astype(np.float32).reshape(-1, 6))
+            pool.upload("tri_tbn", self.extra["tbn"].astype(np.float32))
+            pool.upload("nmap", self.nmap.astype(np.float32))
+        return self.tri_n
+
+    def _nb_args(self, g):
+        return (_U32(g.nb[0]), _U32(g.nb[1]), _U32(g.nb[2]), np.float32(_GROW))
+
+    def block_count(self, ctx):
+        m, pool = self.m, ctx.pool
+        ctx.timer.ev("vertex_map", ctx.K("vertex_map", "tri_block_count")(
+            ctx.queue, *_launch(m), _U32(m), self.b_tri, pool.get("tri_n", 4 * m), *self._nb_args(ctx.grid),
+            pool.get("tri_blocks", 4 * m)))
+        counts, _ = pool.download("tri_blocks", np.uint32, m)
+        return counts
+
+    def block_write(self, ctx, offset_buf, pair_key_buf, pair_node_buf):
+        m, pool = self.m, ctx.pool
+        ctx.timer.ev("vertex_map", ctx.K("vertex_map", "tri_block_write")(
+            ctx.queue, *_launch(m), _U32(m), self.b_tri, pool.get("tri_n", 4 * m), *self._nb_args(ctx.grid),
+            offset_buf, pair_key_buf, _U32(self.base), pair_node_buf))
+
+    def emit(self, ctx, local_ids, cand_off, c):
+        pool, m, g = ctx.pool, self.m, ctx.grid
+        k = len(local_ids)
+        pool.upload("bt_tri", local_ids)
+        pool.upload("bt_off", cand_off)
+        hm = self.has_map
+        ctx.timer.ev("emit", ctx.K("emit", "emit_tri")(
+            ctx.queue, *_launch(k), _U32(k), pool.get("bt_tri", 4 * k), pool.get("bt_off", 4 * k),
+            _U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
+            _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
+            np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
+            self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m),
+            self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
+            pool._bufs.get("nmap") if hm else None,
+            np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0), _U32(ctx.seed),
+            c["skey"], c["aux"], c["orient"], c["mat"], c["brick_flag"]))
+
+    def conservative(self, ctx, sampled):
+        return _conservative(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.tri, self.m, ctx.grid, sampled,
+                             self.extra["mat"], ctx.timer)
+
+
+#: Node kinds beyond meshes register here: ``{class: factory(list_of_prims, orientation)}``.
+NODE_KINDS = {Mesh: MeshNodes}
+
+
+def _kinds_of(prims, orientation):
+    items = prims if isinstance(prims, (list, tuple)) else [prims]
+    _check(len(items) > 0, "nothing to voxelize")
+    groups = {}
+    for i, p in enumerate(items):
+        cls = next((c for c in NODE_KINDS if isinstance(p, c)), None)
+        _check(cls is not None, "prims[%d] is a %s; expected %s" % (
+            i, type(p).__name__, " or ".join("pyvox." + c.__name__ for c in NODE_KINDS)))
+        groups.setdefault(cls, []).append(p)
+    return [NODE_KINDS[c](g, orientation) for c, g in groups.items()]
 
 
 def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orientation="auto",
              conservative=False, device=None, memory_budget=None, progress=True, seed=0):
-    """Voxelize triangle meshes into a sparse SGGX volume (paper §3).
+    """Voxelize triangle meshes (and the other registered primitives) into a sparse SGGX
+    volume (paper §3).
 
     Parameters
     ----------
-    prims : Mesh or list of Mesh
+    prims : Mesh, or a list of primitives (one volume; material ids kept apart)
     resolution : int in 1..65536, leaf voxels along the longest axis of the scene
     voxels_per_block : power of two in 2..256, leaf voxels per L1 block edge
     sampling_rate : float > 0, samples per L3 cell length (1 = continuous coverage)
-    orientation : {"auto", "normals", "tangents"}; "auto" is normals for meshes
+    orientation : {"auto", "normals", "tangents"}; "auto" is normals for meshes and
+        tangents for curves
     conservative : bool, add the voxels a triangle only grazes (exact overlap test)
     device : see :func:`pyvox.cl.select_device`
     memory_budget : int bytes of device memory per batch (default: a quarter of the
         device's memory, at most 8 max-allocation units)
     progress : bool, a progress bar over the batches
-    seed : int, seed of the per-triangle point-set rotations
+    seed : int, seed of the per-node point-set rotations
 
     Returns
     -------
     SparseVolume
         With ``stats``: per-stage seconds, samples, voxels, blocks, batches, skipped
-        degenerate triangles, peak device bytes and the passes that ran.
+        degenerate primitives, peak device bytes and the passes that ran.
     """
     _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
-    meshes = prims if isinstance(prims, (list, tuple)) else [prims]
-    _check(len(meshes) > 0, "nothing to voxelize")
-    for i, m in enumerate(meshes):
-        _check(isinstance(m, Mesh), "prims[%d] is a %s; expected pyvox.Mesh" % (i, type(m).__name__))
-    if orientation == "auto":
-        orientation = "normals"
     t_all = time.perf_counter()
     timer = _Timer()
 
     # ---- host: scene assembly --------------------------------------------------------
     t0 = time.perf_counter()
-    sc = assemble_meshes(meshes, resolution, voxels_per_block, orientation)
-    grid, tri, extra, n_materials, has_map, nmap, n_input = (sc[k] for k in (
-        "grid", "tri", "extra", "n_materials", "has_map", "nmap", "n_input"))
-    passes = ["tri_prepare", "vertex_map", "emit", "gather", "fit", "coverage"]
+    kinds = _kinds_of(prims, orientation)
+    n_materials = 0
+    for k in kinds:
+        k.mat_base = n_materials
+        n_materials += k.n_materials
+    bb = np.stack([k.bbox() for k in kinds])
+    _check(np.all(np.isfinite(bb)), "the scene bounds are not finite")
+    grid = Grid(np.stack([bb[:, 0].min(0), bb[:, 1].max(0)]), int(resolution), int(voxels_per_block))
+    orientations = sorted({k.orientation for k in kinds})
+    vol_orientation = orientations[0] if len(orientations) == 1 else "mixed"
+    passes = ["prepare", "vertex_map", "emit", "gather", "fit", "coverage"]
     if n_materials > 1:
         passes.append("materials")
-    if orientation == "tangents" or has_map:
-        passes.append("tangents")
-    if has_map:
-        passes.append("normal_map")
+    for k in kinds:
+        passes += [p for p in k.passes() if p not in passes]
     timer.add_host("assemble", time.perf_counter() - t0)
 
     # ---- device setup ---------------------------------------------------------------
     import pyopencl as cl
     dev = pcl.select_device(device)
-    ctx = pcl.context(dev)
-    queue = cl.CommandQueue(ctx, properties=cl.command_queue_properties.PROFILING_ENABLE)
+    ctx_cl = pcl.context(dev)
+    queue = cl.CommandQueue(ctx_cl, properties=cl.command_queue_properties.PROFILING_ENABLE)
     opts = ["-DPV_LOG2V=%d" % grid.log2V]
     if n_materials > 1:
         opts.append("-DPV_MATERIALS")
-    if has_map:
-        opts.append("-DPV_NORMAL_MAP")
-    K = lambda prog, name: pcl.kernel(ctx, prog, name, opts)
+    for k in kinds:
+        opts += [o for o in k.options() if o not in opts]
+    K = lambda prog, name: pcl.kernel(ctx_cl, prog, name, opts)
     if memory_budget is None:
         memory_budget = int(min(dev.global_mem_size // 4, 8 * dev.max_mem_alloc_size))
-    pool = BufferPool(ctx, queue)
-    m = len(tri)
-    gsz = lambda n: (max(int(n), 1),)
+    pool = BufferPool(ctx_cl, queue)
+    ctx = Ctx(queue, K, pool, timer, grid, sampling_rate, seed, n_materials)
 
-    # ---- stage 2a/b: per-triangle sample counts and orientation ------------------------
-    density = float((8.0 * sampling_rate) ** 2)
-    max_edge = grid.V / 2.0
-    max_samples = int(min(2**31, math.ceil(0.5 * max_edge * max_edge * density) + 1))
-    b_tri = pool.upload("tri", tri.astype(np.float32).reshape(-1, 9))
-    b_tan = pool.upload("tan", extra["tan"].astype(np.float32)) if extra["tan"] is not None else None
-    for nm_ in ("tri_n", "tri_w", "tri_orient"):
-        pool.get(nm_, 4 * m)
-    timer.ev("tri_prepare", K("tri_prepare", "tri_prepare")(
-        queue, gsz(m), None, _U32(m), b_tri, b_tan, np.float32(density), _U32(max_samples),
-        pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m)))
-    tri_n, _ = pool.download("tri_n", np.uint32, m)
-    skipped = int(np.count_nonzero(tri_n == 0))
+    # ---- stage 2a/b: per-node sample counts and orientation ----------------------------
+    node_n = []
+    base = 0
+    for k in kinds:
+        k.base = base
+        node_n.append(np.asarray(k.prepare(ctx), np.uint32))
+        base += k.m
+    node_n = np.concatenate(node_n) if node_n else np.zeros(0, np.uint32)
+    m = len(node_n)
+    _check(m < 2**32 - 1, "too many nodes: %d" % m)
+    skipped = int(np.count_nonzero(node_n == 0))
 
     # ---- stage 1: vertex map, valid blocks, node lists ---------------------------------
     NBX, NBY, NBZ = (int(x) for x in grid.nb)
-    nb_args = (_U32(NBX), _U32(NBY), _U32(NBZ), np.float32(_GROW))
-    cnt_b = pool.get("tri_blocks", 4 * m)
-    timer.ev("vertex_map", K("vertex_map", "tri_block_count")(queue, gsz(m), None, _U32(m), b_tri, pool.get("tri_n", 4 * m),
-                                                            *nb_args, cnt_b))
-    counts, _ = pool.download("tri_blocks", np.uint32, m)
-    off = np.zeros(m, np.uint32)
-    np.cumsum(counts[:-1], out=off[1:])
+    counts = np.concatenate([np.asarray(k.block_count(ctx), np.uint32) for k in kinds])
+    off = np.zeros(m, np.int64)
+    np.cumsum(counts[:-1].astype(np.int64), out=off[1:])
     n_pairs = int(counts.sum(dtype=np.int64))
-    _check(n_pairs < 2**32 - 1, "too many (triangle, block) pairs: %d" % n_pairs)
-    pool.upload("tri_off", off)
-    timer.ev("vertex_map", K("vertex_map", "tri_block_write")(queue, gsz(m), None, _U32(m), b_tri, pool.get("tri_n", 4 * m),
-                                                            *nb_args, pool.get("tri_off", 4 * m),
-                                                            pool.get("pair_key", 4 * n_pairs), pool.get("pair_node", 4 * n_pairs)))
+    _check(n_pairs < 2**32 - 1, "too many (node, block) pairs: %d" % n_pairs)
+    for k in kinds:
+        pool.upload("node_off", off[k.base:k.base + k.m].astype(np.uint32))
+        k.block_write(ctx, pool.get("node_off", 4 * max(k.m, 1)), pool.get("pair_key", 4 * n_pairs),
+                      pool.get("pair_node", 4 * n_pairs))
     cap = 1 << max(4, int(math.ceil(math.log2(2 * max(n_pairs, 1)))))
     pool.fill("table", 4 * cap, 0xFFFFFFFF)
     pool.zeros("slot_count", 4 * cap)
-    timer.ev("vertex_map", K("vertex_map", "hash_insert")(queue, gsz(n_pairs), None, _U32(n_pairs), pool.get("pair_key", 4 * n_pairs),
+    timer.ev("vertex_map", K("vertex_map", "hash_insert")(queue, *_launch(n_pairs), _U32(n_pairs), pool.get("pair_key", 4 * n_pairs),
                                                         _U32(cap - 1), pool.get("table", 4 * cap), pool.get("slot_count", 4 * cap),
                                                         pool.get("pair_slot", 4 * n_pairs)))
     pool.zeros("n_blocks", 4)
-    timer.ev("vertex_map", K("vertex_map", "hash_compact")(queue, gsz(cap), None, _U32(cap), pool.get("table", 4 * cap),
+    timer.ev("vertex_map", K("vertex_map", "hash_compact")(queue, *_launch(cap), _U32(cap), pool.get("table", 4 * cap),
                                                          pool.get("n_blocks", 4), pool.get("block_list", 4 * cap)))
     nbl, _ = pool.download("n_blocks", np.uint32, 1)
     n_blocks = int(nbl[0])
     keys, _ = pool.download("block_list", np.uint32, n_blocks)
     keys.sort()
     pool.upload("sorted_keys", keys)
-    timer.ev("vertex_map", K("vertex_map", "hash_rank")(queue, gsz(cap), None, _U32(cap), pool.get("table", 4 * cap),
+    timer.ev("vertex_map", K("vertex_map", "hash_rank")(queue, *_launch(cap), _U32(cap), pool.get("table", 4 * cap),
                                                       pool.get("slot_count", 4 * cap), pool.get("sorted_keys", 4 * n_blocks),
                                                       _U32(n_blocks), pool.get("slot_rank", 4 * cap),
                                                       pool.get("block_count", 4 * n_blocks)))
@@ -292,12 +445,12 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     np.cumsum(bcount, out=block_off[1:])
     pool.upload("block_off", block_off.astype(np.uint32))
     pool.zeros("cursor", 4 * max(n_blocks, 1))
-    timer.ev("vertex_map", K("vertex_map", "pair_scatter")(queue, gsz(n_pairs), None, _U32(n_pairs), pool.get("pair_slot", 4 * n_pairs),
+    timer.ev("vertex_map", K("vertex_map", "pair_scatter")(queue, *_launch(n_pairs), _U32(n_pairs), pool.get("pair_slot", 4 * n_pairs),
                                                          pool.get("pair_node", 4 * n_pairs), pool.get("slot_rank", 4 * cap),
                                                          pool.get("block_off", 4 * (n_blocks + 1)), pool.get("cursor", 4 * max(n_blocks, 1)),
                                                          pool.get("node_list", 4 * n_pairs)))
     node_list, _ = pool.download("node_list", np.uint32, n_pairs)
-    for name in ("pair_key", "pair_slot", "pair_node", "slot_count", "block_list", "cursor", "tri_blocks", "tri_off", "node_list"):
+    for name in ("pair_key", "pair_slot", "pair_node", "slot_count", "block_list", "cursor", "tri_blocks", "node_off", "node_list"):
         pool.get(name, 4)  # shrink what batches no longer need
     bx = (keys % NBX).astype(np.int64)
     by = (keys // NBX % NBY).astype(np.int64)
@@ -306,11 +459,11 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     block_mask = np.stack([bx, by, bz], 1).astype(np.int32)
 
     # ---- batching by memory ------------------------------------------------------------
-    pair_n = tri_n[node_list].astype(np.int64)
+    pair_n = node_n[node_list].astype(np.int64)
     per_block = np.add.reduceat(pair_n, block_off[:-1]) if n_blocks else np.zeros(0, np.int64)
     per_block[bcount == 0] = 0
     bytes_cand = _BYTES_PER_CANDIDATE + (4 if n_materials > 1 else 0)
-    fixed = pool.current  # the scene itself (triangles, hash set): not batched away
+    fixed = pool.current  # the scene itself (nodes, hash set): not batched away
     avail = max(memory_budget - fixed, memory_budget // 8)
     cand_max = max(1, int(avail // (bytes_cand + 8)))  # + 8: voxel and histogram share
     cand_max = min(cand_max, 2**31)
@@ -337,45 +490,36 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         bar = tqdm(total=int(per_block.sum()), unit="sample", unit_scale=True, desc="voxelize", leave=False)
     pending, outs = [], []
     n_samples_total = 0
-    mat_tri = pool.upload("tri_mat", extra["mat"].astype(np.uint32)) if n_materials > 1 else None
-    if has_map:
-        pool.upload("tri_uv", extra["uv"].astype(np.float32).reshape(-1, 6))
-        pool.upload("tri_tbn", extra["tbn"].astype(np.float32))
-        pool.upload("nmap", nmap.astype(np.float32))
     NBB, BV = _nbb(grid.V), _bv(grid.V)
     mp = n_materials > 1
-    live = tri_n > 0
+    live = node_n > 0
     for (b0, b1) in batches:
         p0, p1 = int(block_off[b0]), int(block_off[b1])
         th = time.perf_counter()
         if len(batches) == 1:
             bt = np.flatnonzero(live).astype(np.uint32)
-        else:  # the triangles with a pair in this batch's blocks, in id order (no sort)
+        else:  # the nodes with a pair in this batch's blocks, in id order (no sort)
             flag = np.zeros(m, bool)
             flag[node_list[p0:p1]] = True
             bt = np.flatnonzero(flag).astype(np.uint32)
-        bt_n = tri_n[bt].astype(np.int64)
+        bt_n = node_n[bt].astype(np.int64)
         bt_off = np.zeros(len(bt), np.int64)
         if len(bt) > 1:
             np.cumsum(bt_n[:-1], out=bt_off[1:])
         n_cand = int(bt_n.sum())
         nbb = b1 - b0
         timer.add_host("batching", time.perf_counter() - th)
-        pool.upload("bt_tri", bt)
-        pool.upload("bt_off", bt_off.astype(np.uint32))
         pool.upload("block_org", block_org[b0:b1].astype(np.int32))
         pool.zeros("brick_flag", 4 * nbb * NBB)
-        timer.ev("emit", K("emit", "emit_tri")(
-            queue, gsz(len(bt)), None, _U32(len(bt)), pool.get("bt_tri", 4 * len(bt)), pool.get("bt_off", 4 * len(bt)),
-            _U32(b0), _U32(b1), pool.get("table", 4 * cap), pool.get("slot_rank", 4 * cap), _U32(cap - 1),
-            _U32(NBX), _U32(NBY), pool.get("block_org", 12 * nbb),
-            np.int32(grid.dims[0]), np.int32(grid.dims[1]), np.int32(grid.dims[2]),
-            b_tri, pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m),
-            mat_tri, pool._bufs.get("tri_uv") if has_map else None, pool._bufs.get("tri_tbn") if has_map else None,
-            pool._bufs.get("nmap") if has_map else None,
-            np.int32(nmap.shape[1] if has_map else 0), np.int32(nmap.shape[0] if has_map else 0), _U32(seed),
-            pool.get("skey", 4 * n_cand), pool.get("aux", 4 * n_cand), pool.get("orient", 4 * n_cand),
-            pool.get("mat", 4 * n_cand) if mp else None, pool.get("brick_flag", 4 * nbb * NBB)))
+        common = {"r0": b0, "r1": b1, "table": pool.get("table", 4 * cap), "slot_rank": pool.get("slot_rank", 4 * cap),
+                  "cap_mask": cap - 1, "NBX": NBX, "NBY": NBY, "block_org": pool.get("block_org", 12 * nbb),
+                  "skey": pool.get("skey", 4 * n_cand), "aux": pool.get("aux", 4 * n_cand),
+                  "orient": pool.get("orient", 4 * n_cand), "mat": pool.get("mat", 4 * n_cand) if mp else None,
+                  "brick_flag": pool.get("brick_flag", 4 * nbb * NBB)}
+        for k in kinds:
+            lo, hi = np.searchsorted(bt, [k.base, k.base + k.m])
+            if hi > lo:
+                k.emit(ctx, (bt[lo:hi] - k.base).astype(np.uint32), bt_off[lo:hi].astype(np.uint32), common)
         flags, _ = pool.download("brick_flag", np.uint32, nbb * NBB)
         th = time.perf_counter()
         brick_list = np.flatnonzero(flags).astype(np.uint32)
@@ -386,9 +530,9 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         pool.upload("brick_rank", rank)
         pool.upload("brick_list", brick_list)
         pool.zeros("hist", 4 * n_bricks * BV)
-        timer.ev("gather", K("gather", "histogram")(queue, gsz(n_cand), None, _U32(n_cand), pool.get("skey", 4 * n_cand),
+        timer.ev("gather", K("gather", "histogram")(queue, *_launch(n_cand), _U32(n_cand), pool.get("skey", 4 * n_cand),
                                                   pool.get("brick_rank", 4 * nbb * NBB), pool.get("hist", 4 * n_bricks * BV)))
-        timer.ev("gather", K("gather", "brick_totals")(queue, gsz(n_bricks), None, _U32(n_bricks), pool.get("hist", 4 * n_bricks * BV),
+        timer.ev("gather", K("gather", "brick_totals")(queue, *_launch(n_bricks), _U32(n_bricks), pool.get("hist", 4 * n_bricks * BV),
                                                      pool.get("n_vox", 4 * n_bricks), pool.get("n_samp", 4 * n_bricks)))
         nv, _ = pool.download("n_vox", np.uint32, n_bricks)
         ns, _ = pool.download("n_samp", np.uint32, n_bricks)
@@ -402,21 +546,21 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         n_samples_total += n_s
         pool.upload("vox_off", vo.astype(np.uint32))
         pool.upload("samp_off", so.astype(np.uint32))
-        timer.ev("gather", K("gather", "brick_compact")(queue, gsz(n_bricks), None, _U32(n_bricks), pool.get("hist", 4 * n_bricks * BV),
+        timer.ev("gather", K("gather", "brick_compact")(queue, *_launch(n_bricks), _U32(n_bricks), pool.get("hist", 4 * n_bricks * BV),
                                                       pool.get("vox_off", 4 * n_bricks), pool.get("samp_off", 4 * n_bricks),
                                                       pool.get("vox_bin", 4 * n_vox), pool.get("vox_start", 4 * n_vox),
                                                       pool.get("vox_count", 4 * n_vox)))
-        timer.ev("gather", K("gather", "scatter")(queue, gsz(n_cand), None, _U32(n_cand), pool.get("skey", 4 * n_cand),
+        timer.ev("gather", K("gather", "scatter")(queue, *_launch(n_cand), _U32(n_cand), pool.get("skey", 4 * n_cand),
                                                 pool.get("brick_rank", 4 * nbb * NBB), pool.get("hist", 4 * n_bricks * BV),
                                                 pool.get("aux", 4 * n_cand), pool.get("orient", 4 * n_cand),
                                                 pool.get("mat", 4 * n_cand) if mp else None,
                                                 pool.get("s_aux", 4 * n_s), pool.get("s_orient", 4 * n_s),
                                                 pool.get("s_mat", 4 * n_s) if mp else None))
-        timer.ev("fit", K("fit", "voxel_fit")(queue, gsz(n_vox), None, _U32(n_vox), pool.get("vox_start", 4 * n_vox),
+        timer.ev("fit", K("fit", "voxel_fit")(queue, *_launch(n_vox), _U32(n_vox), pool.get("vox_start", 4 * n_vox),
                                             pool.get("vox_count", 4 * n_vox), pool.get("s_aux", 4 * n_s),
                                             pool.get("s_orient", 4 * n_s), pool.get("s_mat", 4 * n_s) if mp else None,
                                             pool.get("sggx", 24 * n_vox), pool.get("vmat", 4 * n_vox) if mp else None))
-        timer.ev("coverage", K("coverage", "voxel_coverage")(queue, gsz(n_vox), None, _U32(n_vox), pool.get("vox_bin", 4 * n_vox),
+        timer.ev("coverage", K("coverage", "voxel_coverage")(queue, *_launch(n_vox), _U32(n_vox), pool.get("vox_bin", 4 * n_vox),
                                                            pool.get("vox_start", 4 * n_vox), pool.get("vox_count", 4 * n_vox),
                                                            pool.get("s_aux", 4 * n_s),
                                                            pool.get("brick_list", 4 * n_bricks), pool.get("block_org", 12 * nbb),
@@ -450,14 +594,16 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     n_added = 0
     if conservative:
         tc = time.perf_counter()
-        extra_vox = _conservative(queue, K, pool, b_tri, tri, m, grid, coords, extra["mat"], timer)
-        n_added = len(extra_vox["coords"])
-        coords = np.concatenate([coords, extra_vox["coords"]])
-        sggx = np.concatenate([sggx, extra_vox["sggx"]])
-        cov = np.concatenate([cov, extra_vox["coverage"]])
-        occ = np.concatenate([occ, extra_vox["occupancy"]])
-        cnt = np.concatenate([cnt, np.zeros(n_added, np.uint32)])
-        vmat = np.concatenate([vmat, extra_vox["material"]])
+        for k in kinds:
+            extra_vox = k.conservative(ctx, coords)
+            n_add = len(extra_vox["coords"])
+            n_added += n_add
+            coords = np.concatenate([coords, extra_vox["coords"]])
+            sggx = np.concatenate([sggx, extra_vox["sggx"]])
+            cov = np.concatenate([cov, extra_vox["coverage"]])
+            occ = np.concatenate([occ, extra_vox["occupancy"]])
+            cnt = np.concatenate([cnt, np.zeros(n_add, np.uint32)])
+            vmat = np.concatenate([vmat, extra_vox["material"]])
         timer.add_host("conservative", time.perf_counter() - tc)
         passes.append("conservative")
     order = np.argsort(linear_index(coords, grid.dims), kind="stable")
@@ -470,8 +616,9 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         "samples": n_samples_total,
         "candidates": int(per_block.sum()),
         "voxels": int(len(cnt)),
-        "triangles": n_input,
-        "triangles_after_split": m,
+        "nodes": {k.name: {"input": int(k.n_input), "after_split": int(k.m)} for k in kinds},
+        "triangles": int(sum(k.n_input for k in kinds if isinstance(k, MeshNodes))),
+        "triangles_after_split": int(sum(k.m for k in kinds if isinstance(k, MeshNodes))),
         "skipped_degenerate": skipped,
         "conservative_added": n_added,
         "blocks": n_blocks,
@@ -479,11 +626,12 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         "peak_device_bytes": int(pool.peak),
         "memory_budget": int(memory_budget),
         "passes": passes,
+        "orientation_by_kind": {k.name: k.orientation for k in kinds},
         "device": dev.name.strip(),
     }
     pool.release()
     vol = SparseVolume(coords[order], sggx[order], np.clip(cov[order], 0, 1), cnt[order], occ[order], vmat[order],
-                       voxel_size=grid.h, origin=grid.origin, dims=grid.dims, orientation=orientation,
+                       voxel_size=grid.h, origin=grid.origin, dims=grid.dims, orientation=vol_orientation,
                        voxels_per_block=grid.V, block_mask=block_mask, stats=stats)
     return vol
 
@@ -516,14 +664,14 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer):
     D = tuple(np.int32(x) for x in grid.dims)
     cnt_buf = pool.get("ov_count", 4 * m)
     timer.ev("conservative", K("conservative", "overlap_voxels")(
-        queue, (max(m, 1),), None, U(m), np.int32(0), b_tri, pool.get("tri_n", 4 * m), *D, cnt_buf, None, None))
+        queue, *_launch(m), U(m), np.int32(0), b_tri, pool.get("tri_n", 4 * m), *D, cnt_buf, None, None))
     counts, _ = pool.download("ov_count", np.uint32, m)
     off = np.zeros(m, np.int64)
     np.cumsum(counts[:-1].astype(np.int64), out=off[1:])
     P = int(counts.sum(dtype=np.int64))
     pool.upload("ov_off", off.astype(np.uint32))
     timer.ev("conservative", K("conservative", "overlap_voxels")(
-        queue, (max(m, 1),), None, U(m), np.int32(1), b_tri, pool.get("tri_n", 4 * m), *D, cnt_buf,
+        queue, *_launch(m), U(m), np.int32(1), b_tri, pool.get("tri_n", 4 * m), *D, cnt_buf,
         pool.get("ov_off", 4 * m), pool.get("ov_vox", 12 * P)))
     vox, _ = pool.download("ov_vox", np.int32, 3 * P)
     vox = vox.reshape(-1, 3)
@@ -545,7 +693,7 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer):
     pool.upload("ov_pt", pt)
     pool.upload("ov_pv", np.ascontiguousarray(pv))
     timer.ev("conservative", K("conservative", "overlap_l3")(
-        queue, (npair,), None, U(npair), b_tri, pool.get("ov_pt", 4 * npair), pool.get("ov_pv", 12 * npair),
+        queue, *_launch(npair), U(npair), b_tri, pool.get("ov_pt", 4 * npair), pool.get("ov_pv", 12 * npair),
         pool.get("ov_mask", 64 * npair)))
     mask, _ = pool.download("ov_mask", np.uint32, 16 * npair)
     mask = mask.reshape(-1, 16)
