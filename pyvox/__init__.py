@@ -18,3 +18,9 @@ from .volume import LodLevel, LodPyramid, SparseVolume, load  # noqa: E402
 from .voxelize import voxelize  # noqa: E402
 
 __all__ += ["Mesh", "SparseVolume", "LodLevel", "LodPyramid", "load", "voxelize"]
+
+from .curves import Curves  # noqa: E402
+from . import procedural  # noqa: E402
+from . import voxelize_curves as _voxelize_curves  # noqa: E402,F401  (registers Curves with voxelize)
+
+__all__ += ["Curves", "procedural"]

@@ -152,14 +152,16 @@ class Ctx:
 
     ``K(program, kernel)`` returns a kernel built with the scene's options; ``pool`` is the
     :class:`~pyvox.clmem.BufferPool` (named device buffers, peak accounting); ``density``
-    is ``(8 * sampling_rate) ** 2`` samples per voxel^2 (spacing one L3 cell / rate)."""
+    is ``(8 * sampling_rate) ** 2`` samples per voxel^2 (spacing one L3 cell / rate);
+    ``subdivisions`` is the fixed sample count per curve span, or None (adaptive)."""
 
-    def __init__(self, queue, K, pool, timer, grid, sampling_rate, seed, n_materials):
+    def __init__(self, queue, K, pool, timer, grid, sampling_rate, seed, n_materials, subdivisions=None):
         self.queue, self.K, self.pool, self.timer, self.grid = queue, K, pool, timer, grid
         self.sampling_rate = float(sampling_rate)
         self.density = float((8.0 * sampling_rate) ** 2)
         self.seed = int(seed)
         self.n_materials = int(n_materials)
+        self.subdivisions = subdivisions
 
 
 class NodeKind:
@@ -335,13 +337,13 @@ def _kinds_of(prims, orientation):
 
 
 def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orientation="auto",
-             conservative=False, device=None, memory_budget=None, progress=True, seed=0):
+             conservative=False, device=None, memory_budget=None, progress=True, seed=0, subdivisions=None):
     """Voxelize triangle meshes (and the other registered primitives) into a sparse SGGX
     volume (paper §3).
 
     Parameters
     ----------
-    prims : Mesh, or a list of primitives (one volume; material ids kept apart)
+    prims : Mesh, Curves, or a list of them (one volume; material ids kept apart)
     resolution : int in 1..65536, leaf voxels along the longest axis of the scene
     voxels_per_block : power of two in 2..256, leaf voxels per L1 block edge
     sampling_rate : float > 0, samples per L3 cell length (1 = continuous coverage)
@@ -353,6 +355,9 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         device's memory, at most 8 max-allocation units)
     progress : bool, a progress bar over the batches
     seed : int, seed of the per-node point-set rotations
+    subdivisions : int >= 1 or None, curves only: samples per span along its centre line
+        (the paper's 60); None (default) follows the resolution and ``sampling_rate``
+        (spacing <= one L3 cell / rate) and fills the cross-section of wide curves
 
     Returns
     -------
@@ -361,6 +366,9 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         degenerate primitives, peak device bytes and the passes that ran.
     """
     _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
+    _check(subdivisions is None or (isinstance(subdivisions, (int, np.integer)) and not isinstance(subdivisions, bool)
+                                    and 1 <= subdivisions <= 65535),
+           "subdivisions must be None or an integer in 1..65535, got %r" % (subdivisions,))
     t_all = time.perf_counter()
     timer = _Timer()
 
@@ -397,7 +405,7 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     if memory_budget is None:
         memory_budget = int(min(dev.global_mem_size // 4, 8 * dev.max_mem_alloc_size))
     pool = BufferPool(ctx_cl, queue)
-    ctx = Ctx(queue, K, pool, timer, grid, sampling_rate, seed, n_materials)
+    ctx = Ctx(queue, K, pool, timer, grid, sampling_rate, seed, n_materials, subdivisions)
 
     # ---- stage 2a/b: per-node sample counts and orientation ----------------------------
     node_n = []

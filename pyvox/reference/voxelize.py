@@ -1,5 +1,6 @@
 """numpy reference of the mesh voxelization kernels (tri_prepare, emit, gather, fit,
-coverage), plus exact triangle/box geometry for conservativeness checks.
+coverage), plus exact triangle/box geometry for conservativeness checks. The stages after
+emission (:func:`voxelize_samples`) are shared with the curve reference.
 
 The sample positions are computed with the kernels' float32 operations in the same
 order (the kernels are built without fused multiply-adds), so voxel sets, counts, L3
@@ -87,16 +88,42 @@ def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None):
     dict of coords (N,3) int32, count, sggx (N,6), coverage (N,3), occupancy, material,
     sorted by linear index.
     """
-    dims = np.asarray(dims, np.int64)
     q, tid = sample_positions(tri, n, seed)
+    wq = np.clip(np.rint(w[tid] * f32(65535)), 1, 65535) / 65535.0
+    mat = None if material is None else np.asarray(material)[tid]
+    return voxelize_samples(q, np.asarray(normals)[tid], wq, dims, mat)
+
+
+def voxelize_samples(q, directions, weights, dims, material=None):
+    """Gather, fit and coverage of a sample set, as gather.cl, fit.cl and coverage.cl.
+
+    Shared by every primitive's reference (triangles here, curves in
+    :mod:`pyvox.reference.voxelize_curves`): the kernels after emission are the same.
+
+    Parameters
+    ----------
+    q : (N, 3) float32 grid-space sample positions
+    directions : (N, 3) float orientation vector of each sample
+    weights : (N,) float in (0, 1], the quantised per-sample weight
+    dims : (3,) grid size in voxels
+    material : (N,) int or None
+
+    Returns
+    -------
+    dict of coords (V,3) int32, count, sggx (V,6), coverage (V,3), occupancy, material,
+    sorted by linear index.
+    """
+    dims = np.asarray(dims, np.int64)
+    q = np.asarray(q, f32)
     ix = np.clip(np.floor(q).astype(np.int64), 0, dims - 1)
     l3 = np.clip(np.floor((q - ix.astype(f32)) * f32(8)).astype(np.int64), 0, 7)
     key = linear_index(ix, dims)
     order = np.argsort(key, kind="stable")
-    key, ix, l3, tid = key[order], ix[order], l3[order], tid[order]
+    key, ix, l3 = key[order], ix[order], l3[order]
+    d = np.asarray(directions, np.float64)[order]
+    wq = np.asarray(weights, np.float64)[order]
     uniq, start, count = np.unique(key, return_index=True, return_counts=True)
-    wq = np.clip(np.rint(w[tid] * f32(65535)), 1, 65535) / 65535.0
-    S = sggx.fit(normals[tid], weights=wq, offsets=np.append(start, len(key)))
+    S = sggx.fit(d, weights=wq, offsets=np.append(start, len(key)))
     cell = l3[:, 0] + 8 * (l3[:, 1] + 8 * l3[:, 2])
     vox = np.repeat(np.arange(len(uniq)), count)
     occ = np.zeros((len(uniq), 512), bool)
@@ -105,7 +132,7 @@ def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None):
     cov = np.stack([o.any(axis=3).sum(axis=(1, 2)), o.any(axis=2).sum(axis=(1, 2)), o.any(axis=1).sum(axis=(1, 2))], 1) / 64.0
     mat = np.zeros(len(uniq), np.uint32)
     if material is not None:
-        mt = np.asarray(material)[tid]
+        mt = np.asarray(material)[order]
         for i in range(len(uniq)):  # most frequent id, ties to the smallest
             vals, cnt = np.unique(mt[start[i]:start[i] + count[i]], return_counts=True)
             mat[i] = vals[np.argmax(cnt)]

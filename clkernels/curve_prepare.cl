@@ -1,0 +1,151 @@
+/* curve_prepare.cl: stages 2a/2b and 1 (paper §3.1-3.2) for Catmull-Rom curves.
+ *
+ * A node is one piece of a span: span s (control point indices seg[4 s .. 4 s + 3] into
+ * the grid-space points), piece j of k packed as part = j | k << 16 (NULL arrays: node i
+ * is span i, whole). Kernels, one work-item per span or node:
+ *   curve_split        pieces per span, so no piece is longer than max_len voxels;
+ *   curve_prepare      samples per node: n_t steps along (the fixed `subdivisions`, or the
+ *                      piece's speed bound / spacing, spacing = one L3 cell / rate) times
+ *                      n_d cross-section points (adaptive mode only: a disc whose area
+ *                      exceeds one spacing^2 is filled), packed n_t | n_d << 16;
+ *   curve_block_count, curve_block_write
+ *                      the L1 blocks a node can touch: the box of its piece's Bezier
+ *                      controls grown by the larger end radius and `grow`. A kernel and not
+ *                      host numpy: nodes reach 1.6e8 (Table 3 "hanging"), whose pair
+ *                      expansion in numpy takes several int64 temporaries per pair, and
+ *                      the box comes from the same float32 hull as the sample counts.
+ * Pieces are at most V/2 long, so a node's box meets at most 2 blocks a side. */
+#pragma OPENCL FP_CONTRACT OFF
+#include <pv/curve.h>
+#include <pv/grid.h>
+
+PV_FN pv_span pv_load_span(const __global float *cp, const __global uint *seg, uint s)
+{
+    return pv_span_make(pv_load3(cp, seg[4 * s]), pv_load3(cp, seg[4 * s + 1]),
+                        pv_load3(cp, seg[4 * s + 2]), pv_load3(cp, seg[4 * s + 3]));
+}
+
+PV_FN void pv_node_of(uint i, const __global uint *node_seg, const __global uint *node_part, uint *s, uint *part)
+{
+    *s = node_seg ? node_seg[i] : i;
+    *part = node_part ? node_part[i] : 0x10000u;
+}
+
+__kernel void curve_split(const uint n_seg,
+                          __global const float *cp,       /* (P, 3) grid-space control points */
+                          __global const uint *seg,       /* (S, 4) control point indices */
+                          const float max_len,            /* longest piece, voxels */
+                          __global uint *parts)           /* (S,) pieces of each span */
+{
+    uint s = get_global_id(0);
+    if (s >= n_seg) return;
+    pv_vec3 lo, hi;
+    float v = pv_piece_hull(pv_load_span(cp, seg, s), 0.0f, 1.0f, &lo, &hi);
+    uint k = 1u;
+    if (v > max_len && isfinite(v)) k = (uint)fmin(ceil(v / max_len), 65535.0f);
+    parts[s] = k;
+}
+
+__kernel void curve_prepare(const uint m,
+                            __global const float *cp,
+                            __global const uint *seg,
+                            __global const uint *node_seg,   /* (m,) span of each node, or NULL */
+                            __global const uint *node_part,  /* (m,) j | k << 16, or NULL */
+                            __global const float *radius,    /* (P,) grid units */
+                            const float rate8,               /* 8 * sampling_rate: 1 / spacing */
+                            const uint subdivisions,         /* fixed n_t, or 0: adaptive */
+                            const uint disc_max,             /* most cross-section points */
+                            __global uint *pack)             /* (m,) n_t | n_d << 16; 0 = skipped */
+{
+    uint i = get_global_id(0);
+    if (i >= m) return;
+    uint s, part;
+    pv_node_of(i, node_seg, node_part, &s, &part);
+    float t0, dt;
+    pv_piece_range(part, &t0, &dt);
+    pv_vec3 lo, hi;
+    float v = pv_piece_hull(pv_load_span(cp, seg, s), t0, dt, &lo, &hi);
+    if (!(v > 0.0f) || !isfinite(v)) { pack[i] = 0u; return; }  /* zero-length span: skipped */
+    uint nt = subdivisions;
+    uint nd = 1u;
+    if (nt == 0u) {
+        nt = (uint)clamp(ceil(v * rate8), 1.0f, 65535.0f);
+        float r = fmax(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]);
+        float area = PV_PI * r * r * (rate8 * rate8);  /* cross-section, in spacing^2 */
+        if (area > 1.0f) nd = (uint)fmin(ceil(area), (float)disc_max);
+    }
+    pack[i] = nt | (nd << 16);
+}
+
+/* The block range of node i's grown box; 0 when the node is skipped. */
+PV_FN int pv_curve_blocks(uint i, const __global float *cp, const __global uint *seg,
+                          const __global uint *node_seg, const __global uint *node_part,
+                          const __global float *radius, const __global uint *pack,
+                          uint NBX, uint NBY, uint NBZ, float grow, int *lo, int *hi)
+{
+    if (pack[i] == 0u) return 0;
+    uint s, part;
+    pv_node_of(i, node_seg, node_part, &s, &part);
+    float t0, dt;
+    pv_piece_range(part, &t0, &dt);
+    pv_vec3 a, b;
+    pv_piece_hull(pv_load_span(cp, seg, s), t0, dt, &a, &b);
+    float g = fmax(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]) + grow;
+    float inv = 1.0f / (float)PV_V;
+    int nb[3] = {(int)NBX, (int)NBY, (int)NBZ};
+    float mn[3] = {a.x, a.y, a.z}, mx[3] = {b.x, b.y, b.z};
+    for (int k = 0; k < 3; ++k) {
+        lo[k] = clamp((int)floor((mn[k] - g) * inv), 0, nb[k] - 1);
+        hi[k] = clamp((int)floor((mx[k] + g) * inv), 0, nb[k] - 1);
+    }
+    return 1;
+}
+
+__kernel void curve_block_count(const uint m,
+                                __global const float *cp,
+                                __global const uint *seg,
+                                __global const uint *node_seg,
+                                __global const uint *node_part,
+                                __global const float *radius,
+                                __global const uint *pack,   /* from curve_prepare */
+                                const uint NBX, const uint NBY, const uint NBZ,
+                                const float grow,
+                                __global uint *count)        /* (m,) blocks touched */
+{
+    uint i = get_global_id(0);
+    if (i >= m) return;
+    int lo[3], hi[3];
+    if (!pv_curve_blocks(i, cp, seg, node_seg, node_part, radius, pack, NBX, NBY, NBZ, grow, lo, hi)) {
+        count[i] = 0u;
+        return;
+    }
+    count[i] = (uint)((hi[0] - lo[0] + 1) * (hi[1] - lo[1] + 1) * (hi[2] - lo[2] + 1));
+}
+
+__kernel void curve_block_write(const uint m,
+                                __global const float *cp,
+                                __global const uint *seg,
+                                __global const uint *node_seg,
+                                __global const uint *node_part,
+                                __global const float *radius,
+                                __global const uint *pack,
+                                const uint NBX, const uint NBY, const uint NBZ,
+                                const float grow,
+                                __global const uint *offset,  /* (m,) exclusive prefix of count */
+                                __global uint *pair_key,      /* (P,) block key */
+                                const uint node_base,         /* global id of node 0 */
+                                __global uint *pair_node)     /* (P,) node_base + i */
+{
+    uint i = get_global_id(0);
+    if (i >= m) return;
+    int lo[3], hi[3];
+    if (!pv_curve_blocks(i, cp, seg, node_seg, node_part, radius, pack, NBX, NBY, NBZ, grow, lo, hi)) return;
+    uint o = offset[i];
+    for (int z = lo[2]; z <= hi[2]; ++z)
+        for (int y = lo[1]; y <= hi[1]; ++y)
+            for (int x = lo[0]; x <= hi[0]; ++x) {
+                pair_key[o] = (uint)x + NBX * ((uint)y + NBY * (uint)z);
+                pair_node[o] = node_base + i;
+                ++o;
+            }
+}

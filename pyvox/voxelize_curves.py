@@ -1,0 +1,232 @@
+"""Catmull-Rom curves in the voxelization pipeline: the :class:`CurveNodes` node kind.
+
+A node is one uniform Catmull-Rom span (paper §3.2: the 4 control points it interpolates),
+cut on the device into pieces no longer than ``V/2`` voxels (as the mesh path splits
+triangles), so a node's grown box meets at most two blocks a side and never draws many
+samples it then discards. Kernels: ``clkernels/curve_prepare.cl`` (pieces, sample counts,
+block pairs) and ``clkernels/curve_emit.cl`` (samples); everything after emission (hash
+set, node lists, batching, gather, fit, coverage) is the shared pipeline of
+:mod:`pyvox.voxelize`. Importing this module registers the kind for :class:`~pyvox.Curves`.
+
+Samples per node: ``n_t`` steps along the piece, either the fixed ``subdivisions`` (the
+paper's 60: centre-line samples only) or adaptive, the piece's speed bound over the
+spacing (one L3 cell / ``sampling_rate``), so consecutive samples are never farther apart
+than the spacing; in adaptive mode a curve whose cross-section area exceeds one
+spacing^2 also fills its disc with ``n_d`` points a step. Orientation "auto" is tangents.
+Curves draw no random numbers: the ``seed`` of :func:`pyvox.voxelize` does not change them.
+"""
+import math
+
+import numpy as np
+
+from .curves import Curves, _segment_table
+from .voxelize import NODE_KINDS, NodeKind, _GROW, _U32, _check, _launch
+
+#: Most cross-section points a step (a 16-bit field of the per-node record).
+DISC_MAX = 65535
+#: Disc directions tabulated: step ``it`` reads entries ``it .. it + n_d - 1``.
+DISC_TABLE = 2 * 65536
+#: Most steps a piece (16 bits); pieces are cut shorter when the rate asks for more.
+STEPS_MAX = 65535
+#: Host arrays are converted in chunks of this many rows (bounded temporaries).
+_CHUNK = 1 << 22
+_F32 = np.float32
+
+
+def disc_directions(n=DISC_TABLE):
+    """Unit directions of the sunflower disc set: angle ``i`` times the golden angle.
+
+    Returns
+    -------
+    (n, 2) float32, ``(cos, sin)``
+    """
+    a = np.arange(n, dtype=np.float64) * (math.pi * (3.0 - math.sqrt(5.0)))
+    return np.stack([np.cos(a), np.sin(a)], 1).astype(np.float32)
+
+
+def max_piece_length(voxels_per_block, sampling_rate):
+    """Longest piece (voxels): half a block, shorter when a piece would need over
+    :data:`STEPS_MAX` steps at this rate. float32, as the kernel receives it."""
+    return _F32(min(0.5 * voxels_per_block, 0.99 * STEPS_MAX / (8.0 * sampling_rate)))
+
+
+def to_grid32(points, origin, h):
+    """``((p - origin) / h)`` in float64, rounded to float32, in bounded chunks.
+
+    Parameters
+    ----------
+    points : (P, 3) float, origin : (3,) float64, h : float
+
+    Returns
+    -------
+    (P, 3) float32
+    """
+    out = np.empty((len(points), 3), np.float32)
+    for a in range(0, len(points), _CHUNK):
+        out[a:a + _CHUNK] = (np.asarray(points[a:a + _CHUNK], np.float64) - origin) / h
+    return out
+
+
+def _hull_bounds(c):
+    """(2, 3) float64 box of every span's Bezier controls grown by its radius (chunked
+    :meth:`Curves.segment_bounds`, without caching the segment table)."""
+    idx, _ = _segment_table(c.counts, c.offsets, c.closed, c.ends)
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for a in range(0, len(idx), _CHUNK):
+        ix = idx[a:a + _CHUNK]
+        p = [c.points[ix[:, k]].astype(np.float64) for k in range(4)]
+        r = np.maximum(c.radius[ix[:, 1]], c.radius[ix[:, 2]]).astype(np.float64)[:, None]
+        b1, b2 = p[1] + (p[2] - p[0]) / 6, p[2] - (p[3] - p[1]) / 6
+        lo = np.minimum(lo, (np.minimum(np.minimum(p[1], p[2]), np.minimum(b1, b2)) - r).min(0))
+        hi = np.maximum(hi, (np.maximum(np.maximum(p[1], p[2]), np.maximum(b1, b2)) + r).max(0))
+    return np.stack([lo, hi])
+
+
+class CurveNodes(NodeKind):
+    """Spans of one or more :class:`~pyvox.Curves` (clkernels/curve_prepare.cl, curve_emit.cl).
+
+    Parameters
+    ----------
+    curves : list of Curves, one volume; material ids of each Curves are offset so that
+        they stay apart from the others' (and from meshes')
+    orientation : {"auto", "tangents", "normals"}; "auto" is tangents; "normals" uses the
+        curves' crimp directions or, without them, a parallel-transport frame
+    """
+    name = "curve spans"
+
+    def __init__(self, curves, orientation):
+        self.curves = [c for c in curves if c.n_segments > 0]
+        _check(len(self.curves) > 0, "the curves have no spans to voxelize")
+        self.orientation = "tangents" if orientation == "auto" else orientation
+        self.mat_counts = [int(c.material_ids.max()) + 1 for c in self.curves]
+        self.n_materials = int(sum(self.mat_counts))
+        self.n_input = int(sum(c.n_segments for c in self.curves))
+        self.uses_disc = False
+        self.split = False
+
+    def bbox(self):
+        b = np.stack([_hull_bounds(c) for c in self.curves])
+        return np.stack([b[:, 0].min(0), b[:, 1].max(0)])
+
+    def passes(self):
+        return ["curves"]
+
+    # ---- stage 2a/b -------------------------------------------------------------------
+    def prepare(self, ctx):
+        g, pool, K, q = ctx.grid, ctx.pool, ctx.K, ctx.queue
+        subdiv = getattr(ctx, "subdivisions", None)
+        self.subdivisions = 0 if subdiv is None else int(subdiv)
+        self.rate8 = _F32(8.0 * ctx.sampling_rate)
+        n_pts = sum(c.n_points for c in self.curves)
+        S = self.n_input
+        _check(n_pts < 2**32 - 1 and S < 2**32 - 1, "too many curve points (%d) or spans (%d)" % (n_pts, S))
+        cp = np.empty((n_pts, 3), np.float32)
+        rad = np.empty(n_pts, np.float32)
+        seg = np.empty((S, 4), np.uint32)
+        mats = np.empty(S, np.uint32) if ctx.n_materials > 1 else None
+        po = so = 0
+        mb = self.mat_base
+        for c, nm in zip(self.curves, self.mat_counts):
+            cp[po:po + c.n_points] = to_grid32(c.points, g.origin, g.h)
+            rad[po:po + c.n_points] = (c.radius.astype(np.float64) / g.h).astype(np.float32)
+            idx, cur = _segment_table(c.counts, c.offsets, c.closed, c.ends)
+            seg[so:so + len(idx)] = idx.astype(np.uint32) + np.uint32(po)
+            if mats is not None:
+                mats[so:so + len(idx)] = c.material_ids[cur] + np.uint32(mb)
+            del idx, cur
+            po += c.n_points
+            so += c.n_segments
+            mb += nm
+        self.b_cp = pool.upload("cv_cp", cp)
+        self.b_seg = pool.upload("cv_seg", seg)
+        self.b_rad = pool.upload("cv_rad", rad)
+        self.b_mat = pool.upload("cv_mat", mats) if mats is not None else None
+        adaptive = self.subdivisions == 0
+        r_max = float(rad.max()) if n_pts else 0.0
+        self.uses_disc = adaptive and math.pi * r_max * r_max * float(self.rate8) ** 2 > 1.0
+        self.use_normals = self.orientation == "normals"
+        self.b_nrm = self.b_disc = None
+        if self.use_normals or self.uses_disc:
+            nrm = np.concatenate([c.frame_normals() for c in self.curves]) if len(self.curves) > 1 \
+                else self.curves[0].frame_normals()
+            self.b_nrm = pool.upload("cv_nrm", np.ascontiguousarray(nrm, np.float32))
+        if self.uses_disc:
+            self.b_disc = pool.upload("cv_disc", disc_directions())
+
+        # pieces: none longer than half a block (or than STEPS_MAX steps)
+        ctx.timer.ev("curve_prepare", K("curve_prepare", "curve_split")(
+            q, *_launch(S), _U32(S), self.b_cp, self.b_seg, max_piece_length(g.V, ctx.sampling_rate),
+            pool.get("cv_parts", 4 * S)))
+        parts, _ = pool.download("cv_parts", np.uint32, S)
+        _drop(pool, "cv_parts")
+        self.split = bool(S and parts.max() > 1)
+        self.b_nseg = self.b_npart = None
+        if self.split:
+            m = int(parts.sum(dtype=np.int64))
+            _check(m < 2**32 - 1, "the curve spans split into %d nodes, over 2^32" % m)
+            node_seg = np.repeat(np.arange(S, dtype=np.uint32), parts)
+            first = np.repeat(np.cumsum(parts, dtype=np.int64) - parts, parts)
+            node_part = (np.arange(m, dtype=np.int64) - first).astype(np.uint32) | (np.repeat(parts, parts) << np.uint32(16))
+            del first
+            self.b_nseg = pool.upload("cv_nseg", node_seg)
+            self.b_npart = pool.upload("cv_npart", node_part)
+        else:
+            m = S
+        self.m = m
+        ctx.timer.ev("curve_prepare", K("curve_prepare", "curve_prepare")(
+            q, *_launch(m), _U32(m), self.b_cp, self.b_seg, self.b_nseg, self.b_npart, self.b_rad,
+            self.rate8, _U32(self.subdivisions), _U32(DISC_MAX), pool.get("cv_pack", 4 * m)))
+        pack, _ = pool.download("cv_pack", np.uint32, m)
+        n = (pack & np.uint32(0xFFFF)).astype(np.int64) * (pack >> np.uint32(16)).astype(np.int64)
+        if n.size and n.max() >= 2**31:
+            i = int(np.argmax(n))
+            raise ValueError("curve span %d needs %d samples; its radius is too wide for sampling_rate=%g "
+                             "(lower sampling_rate or pass subdivisions)" % (i, int(n[i]), ctx.sampling_rate))
+        return n.astype(np.uint32)
+
+    # ---- stage 1 ------------------------------------------------------------------------
+    def _args(self, ctx):
+        g = ctx.grid
+        return (self.b_cp, self.b_seg, self.b_nseg, self.b_npart, self.b_rad, ctx.pool.get("cv_pack", 4 * self.m),
+                _U32(g.nb[0]), _U32(g.nb[1]), _U32(g.nb[2]), np.float32(_GROW))
+
+    def block_count(self, ctx):
+        m, pool = self.m, ctx.pool
+        ctx.timer.ev("vertex_map", ctx.K("curve_prepare", "curve_block_count")(
+            ctx.queue, *_launch(m), _U32(m), *self._args(ctx), pool.get("cv_blocks", 4 * m)))
+        counts, _ = pool.download("cv_blocks", np.uint32, m)
+        _drop(pool, "cv_blocks")
+        return counts
+
+    def block_write(self, ctx, offset_buf, pair_key_buf, pair_node_buf):
+        m = self.m
+        ctx.timer.ev("vertex_map", ctx.K("curve_prepare", "curve_block_write")(
+            ctx.queue, *_launch(m), _U32(m), *self._args(ctx), offset_buf, pair_key_buf, _U32(self.base),
+            pair_node_buf))
+
+    # ---- stage 2c -------------------------------------------------------------------------
+    def emit(self, ctx, local_ids, cand_off, c):
+        pool, g = ctx.pool, ctx.grid
+        k = len(local_ids)
+        pool.upload("cv_bt", local_ids)
+        pool.upload("cv_off", cand_off)
+        ctx.timer.ev("emit", ctx.K("curve_emit", "emit_curve")(
+            ctx.queue, *_launch(k), _U32(k), pool.get("cv_bt", 4 * k), pool.get("cv_off", 4 * k),
+            _U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
+            _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
+            np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
+            self.b_cp, self.b_seg, self.b_nseg, self.b_npart, pool.get("cv_pack", 4 * self.m), self.b_rad,
+            self.b_nrm, self.b_disc, self.rate8, np.int32(1 if self.use_normals else 0), self.b_mat,
+            c["skey"], c["aux"], c["orient"], c["mat"], c["brick_flag"]))
+
+
+def _drop(pool, name):
+    """Release a pool buffer the later stages no longer read (its bytes leave the scene's
+    fixed share, so batches get them)."""
+    buf = pool._bufs.pop(name, None)
+    if buf is not None:
+        pool.current -= buf.size
+        buf.release()
+
+
+NODE_KINDS[Curves] = CurveNodes
