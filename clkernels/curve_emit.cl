@@ -2,7 +2,8 @@
  *
  * One work-item per node (a piece j of k of one span) of the batch loops over its n_t
  * steps along and n_d cross-section points per step. Step `it` sits at the span parameter
- *     t = (j + (it + 1/2) / n_t) / k,
+ *     t = (j + (it + 1/2) / n_t) / k               (adaptive), or
+ *     t = (first + it + 1/2) / subdivisions        (fixed: the span's samples, pv_piece_first),
  * where the tangent is T = c'(t)/|c'(t)| and the normal N is the linear blend of the end
  * points' frame normals (crimp directions or parallel transport, from the host), made
  * perpendicular to T. With n_d > 1 (a curve wider than the spacing) point p of the step
@@ -12,7 +13,7 @@
  * the golden angle, so the offset `it` turns each step's disc by one more golden angle;
  * the host tabulates the angles, keeping trigonometry out of the bit-exact path.
  * Weight per sample, in (0, 1]: the arc length it stands for over the spacing,
- * |c'(t)| / (n_t k) * 8 rate, clamped to 1, times, for disc points, the disc area per
+ * |c'(t)| dt * 8 rate (dt the parameter step), clamped to 1, times, for disc points, the disc area per
  * point over spacing^2, clamped to 1. A voxel's moments are thus length-weighted for thin
  * curves and volume-weighted for filled ones, as triangles are area-weighted.
  * Block lookup, batch keys, L3 index, aux, orientation, material and brick flags follow
@@ -59,6 +60,7 @@ __kernel void emit_curve(const uint n_bt,                   /* nodes in this bat
                          __global const float *normals,     /* (P, 3) frame normals, or NULL */
                          __global const float *disc,        /* (2 * 65536, 2) cos, sin, or NULL */
                          const float rate8,                 /* 8 * sampling_rate */
+                         const uint subdivisions,           /* fixed samples a span, or 0 */
                          const int use_normals,             /* orientation: N (1) or T (0) */
                          __global const uint *seg_mat,      /* (S,) global material, or NULL */
                          __global uint *skey,               /* (n_cand,) */
@@ -79,7 +81,9 @@ __kernel void emit_curve(const uint n_bt,                   /* nodes in this bat
     float ra = radius[i1], rb = radius[i2];
     pv_vec3 na = pv_v3(0.0f, 0.0f, 1.0f), nb = na;
     if (normals) { na = pv_load3(normals, i1); nb = pv_load3(normals, i2); }
-    float len_scale = rate8 / (float)(nt * pk);    /* |c'| times this: arc length / spacing */
+    /* |c'| times len_scale: the arc length a sample stands for, over the spacing */
+    uint first = subdivisions ? pv_piece_first(pj, pk, subdivisions) : 0u;
+    float len_scale = subdivisions ? rate8 / (float)subdivisions : rate8 / (float)(nt * pk);
     float area_scale = (rate8 * rate8) / (float)nd;
 #ifdef PV_MATERIALS
     uint m_id = seg_mat[s];
@@ -88,7 +92,8 @@ __kernel void emit_curve(const uint n_bt,                   /* nodes in this bat
     int ox = 0, oy = 0, oz = 0;
     uint g = base;
     for (uint it = 0u; it < nt; ++it) {
-        float t = ((float)pj + ((float)it + 0.5f) / (float)nt) / (float)pk;
+        float t = subdivisions ? ((float)(first + it) + 0.5f) / (float)subdivisions
+                               : ((float)pj + ((float)it + 0.5f) / (float)nt) / (float)pk;
         pv_vec3 c = pv_span_at(sp, t);
         pv_vec3 d = pv_span_deriv(sp, t);
         float wl = fmin(pv_length3(d) * len_scale, 1.0f);

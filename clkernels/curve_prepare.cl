@@ -3,9 +3,11 @@
  * A node is one piece of a span: span s (control point indices seg[4 s .. 4 s + 3] into
  * the grid-space points), piece j of k packed as part = j | k << 16 (NULL arrays: node i
  * is span i, whole). Kernels, one work-item per span or node:
- *   curve_split        pieces per span, so no piece is longer than max_len voxels;
- *   curve_prepare      samples per node: n_t steps along (the fixed `subdivisions`, or the
- *                      piece's speed bound / spacing, spacing = one L3 cell / rate) times
+ *   curve_split        pieces per span, so no piece is longer than max_len voxels (with
+ *                      fixed subdivisions n, at most n pieces: each gets a sample);
+ *   curve_prepare      samples per node: n_t steps along (its share of the span's fixed
+ *                      `subdivisions`, see pv_piece_first, or the piece's speed bound /
+ *                      spacing, spacing = one L3 cell / rate) times
  *                      n_d cross-section points (adaptive mode only: a disc whose area
  *                      exceeds one spacing^2 is filled), packed n_t | n_d << 16;
  *   curve_block_count, curve_block_write
@@ -35,6 +37,7 @@ __kernel void curve_split(const uint n_seg,
                           __global const float *cp,       /* (P, 3) grid-space control points */
                           __global const uint *seg,       /* (S, 4) control point indices */
                           const float max_len,            /* longest piece, voxels */
+                          const uint subdivisions,        /* fixed samples a span, or 0 */
                           __global uint *parts)           /* (S,) pieces of each span */
 {
     uint s = get_global_id(0);
@@ -43,6 +46,7 @@ __kernel void curve_split(const uint n_seg,
     float v = pv_piece_hull(pv_load_span(cp, seg, s), 0.0f, 1.0f, &lo, &hi);
     uint k = 1u;
     if (v > max_len && isfinite(v)) k = (uint)fmin(ceil(v / max_len), 65535.0f);
+    if (subdivisions != 0u) k = min(k, subdivisions);
     parts[s] = k;
 }
 
@@ -66,9 +70,11 @@ __kernel void curve_prepare(const uint m,
     pv_vec3 lo, hi;
     float v = pv_piece_hull(pv_load_span(cp, seg, s), t0, dt, &lo, &hi);
     if (!(v > 0.0f) || !isfinite(v)) { pack[i] = 0u; return; }  /* zero-length span: skipped */
-    uint nt = subdivisions;
-    uint nd = 1u;
-    if (nt == 0u) {
+    uint nt, nd = 1u;
+    if (subdivisions != 0u) {
+        uint j = part & 0xffffu, k = part >> 16;
+        nt = pv_piece_first(j + 1u, k, subdivisions) - pv_piece_first(j, k, subdivisions);
+    } else {
         nt = (uint)clamp(ceil(v * rate8), 1.0f, 65535.0f);
         float r = fmax(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]);
         float area = PV_PI * r * r * (rate8 * rate8);  /* cross-section, in spacing^2 */

@@ -156,7 +156,7 @@ class CurveNodes(NodeKind):
         # pieces: none longer than half a block (or than STEPS_MAX steps)
         ctx.timer.ev("curve_prepare", K("curve_prepare", "curve_split")(
             q, *_launch(S), _U32(S), self.b_cp, self.b_seg, max_piece_length(g.V, ctx.sampling_rate),
-            pool.get("cv_parts", 4 * S)))
+            _U32(self.subdivisions), pool.get("cv_parts", 4 * S)))
         parts, _ = pool.download("cv_parts", np.uint32, S)
         _drop(pool, "cv_parts")
         self.split = bool(S and parts.max() > 1)
@@ -216,7 +216,8 @@ class CurveNodes(NodeKind):
             _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
             np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
             self.b_cp, self.b_seg, self.b_nseg, self.b_npart, pool.get("cv_pack", 4 * self.m), self.b_rad,
-            self.b_nrm, self.b_disc, self.rate8, np.int32(1 if self.use_normals else 0), self.b_mat,
+            self.b_nrm, self.b_disc, self.rate8, _U32(self.subdivisions), np.int32(1 if self.use_normals else 0),
+            self.b_mat,
             c["skey"], c["aux"], c["orient"], c["mat"], c["brick_flag"]))
 
 

@@ -89,6 +89,12 @@ def piece_hull(co, t0, dt):
     return v, lo, hi
 
 
+def piece_first(j, k, n):
+    """First sample of piece j of k when a span has n fixed samples (pv_piece_first)."""
+    j, k = np.asarray(j, np.int64), np.asarray(k, np.int64)
+    return (2 * j * int(n) + k - 1) // (2 * k)
+
+
 def piece_range(part):
     part = np.asarray(part, np.uint32)
     j, k = (part & np.uint32(0xFFFF)).astype(f32), (part >> np.uint32(16)).astype(f32)
@@ -97,13 +103,15 @@ def piece_range(part):
 
 # ---- curve_prepare.cl --------------------------------------------------------------------
 
-def split_counts(cp, seg, max_len):
-    """Pieces per span (curve_split): ``ceil(v / max_len)`` when the speed bound exceeds it."""
+def split_counts(cp, seg, max_len, subdivisions=None):
+    """Pieces per span (curve_split): ``ceil(v / max_len)`` when the speed bound exceeds it,
+    at most ``subdivisions``."""
     n = len(seg)
     v, _, _ = piece_hull(span_coefficients(cp, seg), np.zeros(n, f32), np.ones(n, f32))
     big = (v > f32(max_len)) & np.isfinite(v)
     k = np.fmin(np.ceil(np.where(big, v, f32(0)) / f32(max_len)), f32(65535))
-    return np.where(big, k, 1).astype(np.uint32)
+    k = np.where(big, k, 1).astype(np.uint32)
+    return np.minimum(k, np.uint32(subdivisions)) if subdivisions else k
 
 
 def nodes(parts):
@@ -127,7 +135,9 @@ def curve_prepare(cp, seg, node_seg, node_part, radius, rate8, subdivisions, dis
     live = (v > 0) & np.isfinite(v)
     rate8 = f32(rate8)
     if subdivisions:
-        nt = np.full(len(s), int(subdivisions), np.int64)
+        part = np.asarray(node_part, np.int64)
+        j, k = part & 0xFFFF, part >> 16
+        nt = piece_first(j + 1, k, subdivisions) - piece_first(j, k, subdivisions)
         nd = np.ones(len(s), np.int64)
     else:
         nt = np.clip(np.ceil(np.where(live, v, 0) * rate8), 1, 65535).astype(np.int64)
@@ -152,7 +162,8 @@ def block_ranges(cp, seg, node_seg, node_part, radius, V, nb, grow):
 
 # ---- curve_emit.cl ---------------------------------------------------------------------
 
-def sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, normals, disc, rate8, use_normals):
+def sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, normals, disc, rate8, use_normals,
+                  subdivisions=None):
     """Every sample of every node, in the kernel's order (node, step, disc point).
 
     Returns
@@ -171,10 +182,15 @@ def sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, normals, disc, r
     pj, pk = (part & np.uint32(0xFFFF)), (part >> np.uint32(16))
     snt, snd = nt[step_node], nd[step_node]
     co = span_coefficients(cp, s)
-    t = (pj.astype(f32) + (it + f32(0.5)) / snt.astype(f32)) / pk.astype(f32)
+    if subdivisions:
+        first = piece_first(pj, pk, subdivisions)
+        t = ((first + it.astype(np.int64)).astype(f32) + f32(0.5)) / f32(subdivisions)
+        len_scale = np.full(len(t), rate8 / f32(subdivisions), f32)
+    else:
+        t = (pj.astype(f32) + (it + f32(0.5)) / snt.astype(f32)) / pk.astype(f32)
+        len_scale = rate8 / (snt.astype(np.uint32) * pk).astype(f32)
     c = co[0] + span_offset(co, t)
     d = span_deriv(co, t)
-    len_scale = rate8 / (snt.astype(np.uint32) * pk).astype(f32)
     wl = np.fmin(_len(d) * len_scale, f32(1))
     T = _normalize(d)
     r = radius[s[:, 1]] + t * (radius[s[:, 2]] - radius[s[:, 1]])
@@ -227,16 +243,43 @@ def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=No
     seg = np.asarray(seg, np.int64)
     radius = np.asarray(radius, f32)
     rate8 = f32(8.0 * sampling_rate)
-    parts = split_counts(cp, seg, max_piece_length(V, sampling_rate))
+    parts = split_counts(cp, seg, max_piece_length(V, sampling_rate), subdivisions)
     node_seg, node_part = nodes(parts)
     nt, nd = curve_prepare(cp, seg, node_seg, node_part, radius, rate8, subdivisions, DISC_MAX)
     nd = np.where(nt > 0, nd, 0)
     disc = disc_directions() if (nd > 1).any() else None
     nrm = None if normals is None else np.asarray(normals, f32)
     q, d, wq, node = sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, nrm, disc, rate8,
-                                   orientation == "normals")
+                                   orientation == "normals", subdivisions)
     mat = None if seg_material is None else np.asarray(seg_material)[node_seg[node]]
     out = voxelize_samples(q, d, wq, dims, mat)
     out["nodes"] = len(node_seg)
     out["samples"] = len(q)
     return out
+
+
+def grid_arrays(curves, origin, h, mat_base=0):
+    """What the host uploads for a list of Curves, in grid space: control points, span
+    table (indices offset per Curves), radius in voxels, frame normals and the global
+    material of every span (each Curves' ids offset past the previous ones').
+
+    Returns
+    -------
+    cp (P,3) float32, seg (S,4) int64, radius (P,) float32, normals (P,3) float32,
+    seg_material (S,) int64
+    """
+    from ..voxelize_curves import to_grid32
+    curves = list(curves)
+    cps, segs, rads, nrms, mats = [], [], [], [], []
+    po, mb = 0, int(mat_base)
+    for c in curves:
+        seg, cur = c.segments()
+        cps.append(to_grid32(c.points, origin, h))
+        segs.append(seg.astype(np.int64) + po)
+        rads.append((c.radius.astype(np.float64) / h).astype(f32))
+        nrms.append(c.frame_normals())
+        mats.append(c.material_ids[cur].astype(np.int64) + mb)
+        po += c.n_points
+        mb += int(c.material_ids.max()) + 1
+    return (np.concatenate(cps), np.concatenate(segs), np.concatenate(rads), np.concatenate(nrms),
+            np.concatenate(mats))

@@ -76,4 +76,12 @@ PV_FN void pv_piece_range(pv_u32 part, float *t0, float *dt)
     *dt = 1.0f / (float)k;
 }
 
+/* Fixed subdivisions: a span's n samples sit at t_i = (i + 1/2) / n whatever its pieces;
+ * piece j of k holds the i with j/k <= t_i < (j+1)/k, from this first index. */
+PV_FN pv_u32 pv_piece_first(pv_u32 j, pv_u32 k, pv_u32 n)
+{
+    pv_u64 two = 2;
+    return (pv_u32)((two * j * n + k - 1u) / (two * k));
+}
+
 #endif /* PV_CURVE_H */

@@ -1,0 +1,363 @@
+"""Curve voxelization on PoCL: kernels against the numpy reference, orientation, coverage,
+continuity, batching determinism, mixed scenes and bad input (issue 5)."""
+import numpy as np
+import pytest
+
+import pyvox
+from pyvox import sggx
+from pyvox.reference import voxelize_curves as R
+from pyvox.volume import linear_index
+
+from tests.conftest import data_path
+
+#: SGGX tolerance kernel vs reference: the kernel stores orientations as 16-bit octahedral
+#: codes (0.003 degrees) and sums 2^-28 fixed point; the reference fits float64 vectors.
+SGGX_TOL = 2e-4
+
+
+def _reference(prims, vol, **kw):
+    """Reference voxelization of Curves ``prims`` (a list) in ``vol``'s grid."""
+    cp, seg, rad, nrm, mat = R.grid_arrays(prims, vol.origin, vol.voxel_size, kw.pop("mat_base", 0))
+    return R.voxelize_curves(cp, seg, rad, vol.dims, vol.voxels_per_block, normals=nrm,
+                             seg_material=mat if kw.pop("materials", False) else None, **kw)
+
+
+def _assert_same(vol, ref, materials=False):
+    assert np.array_equal(vol.coords, ref["coords"])
+    assert np.array_equal(vol.count, ref["count"])
+    assert np.array_equal(vol.coverage, ref["coverage"].astype(np.float32))
+    assert np.array_equal(vol.occupancy, ref["occupancy"].astype(np.float32))
+    assert np.abs(vol.sggx - ref["sggx"]).max() < SGGX_TOL
+    if materials:
+        assert np.array_equal(vol.material, ref["material"])
+    assert vol.stats["samples"] == ref["samples"]
+
+
+def _wavy(rs, n_curves=3, n_pts=10):
+    pts = []
+    for _ in range(n_curves):
+        t = np.linspace(0, 1, n_pts)[:, None]
+        a, b = rs.uniform(-1, 1, 3), rs.uniform(-1, 1, 3)
+        pts.append(a + (b - a) * t + 0.15 * np.sin(7 * t + rs.uniform(0, 6, 3)))
+    return np.concatenate(pts)
+
+
+def _principal(S):
+    lam, vec = sggx.eigen(S)
+    return vec[..., 0, :]
+
+
+def _angle_deg(a, b):
+    c = np.abs(np.sum(a * b, axis=-1)) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+    return np.degrees(np.arccos(np.clip(c, 0, 1)))
+
+
+# ---- kernels against the reference ------------------------------------------------------
+
+CASES = {
+    "thin adaptive": (dict(radius=0.002), dict(resolution=96, voxels_per_block=16)),
+    "fixed 60": (dict(radius=0.002), dict(resolution=96, voxels_per_block=16, subdivisions=60)),
+    "split pieces": (dict(radius=0.002), dict(resolution=200, voxels_per_block=8, sampling_rate=0.5)),
+    "disc filled": (dict(radius=0.025), dict(resolution=64, voxels_per_block=16)),
+    "normals": (dict(radius=0.002), dict(resolution=96, voxels_per_block=16, orientation="normals")),
+    "closed, per-point radius": (dict(closed=True, radius="per-point"), dict(resolution=80, voxels_per_block=32)),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_kernels_match_reference(rs, name):
+    ckw, vkw = CASES[name]
+    pts = _wavy(rs)
+    counts = [10, 10, 10]
+    radius = ckw.get("radius")
+    if radius == "per-point":
+        radius = rs.uniform(0.001, 0.03, len(pts))
+    c = pyvox.Curves(pts, counts, radius, closed=ckw.get("closed"))
+    vol = pyvox.voxelize(c, progress=False, **vkw)
+    ref = _reference([c], vol, sampling_rate=vkw.get("sampling_rate", 1.0), subdivisions=vkw.get("subdivisions"),
+                     orientation=vkw.get("orientation", "tangents"))
+    _assert_same(vol, ref)
+    assert vol.orientation == vkw.get("orientation", "tangents")
+    if name == "split pieces":
+        assert ref["nodes"] > c.n_segments and vol.stats["nodes"]["curve spans"]["after_split"] == ref["nodes"]
+    if name == "fixed 60":
+        assert vol.stats["samples"] == 60 * c.n_segments
+
+
+def test_kernels_match_reference_on_tressfx_hair():
+    c = pyvox.Curves.load(data_path("hair", "tfx3_tail.tfx"), radius=0.05)
+    vol = pyvox.voxelize(c, resolution=128, voxels_per_block=16, progress=False)
+    _assert_same(vol, _reference([c], vol))
+
+
+def test_block_boxes_hold_every_sample(rs):
+    """Each node's grown box (the pairs the vertex map registers) contains its samples:
+    otherwise a sample could be lost or kept depending on the batching."""
+    c = pyvox.Curves(_wavy(rs, 4, 8), [8] * 4, rs.uniform(0.0, 0.05, 32))
+    cp, seg, rad, nrm, _ = R.grid_arrays([c], np.array([-1.5, -1.5, -1.5]), 3.0 / 256)
+    V = 8
+    node_seg, node_part = R.nodes(R.split_counts(cp, seg, np.float32(V / 2)))
+    nt, nd = R.curve_prepare(cp, seg, node_seg, node_part, rad, 8.0, None, 65535)
+    q, _, _, node = R.sample_curves(cp, seg, node_seg, node_part, nt, nd, rad, nrm, pyvox.voxelize_curves.disc_directions(),
+                                    8.0, False)
+    lo, hi = R.block_ranges(cp, seg, node_seg, node_part, rad, V, (10**6,) * 3, 0.125)
+    blk = np.floor(q / V).astype(np.int64)
+    assert (nd > 1).any() and len(q) > 10000
+    assert np.all((blk >= lo[node]) & (blk <= hi[node]))
+    # pieces are at most V/2 long: their boxes meet at most 2 blocks a side, plus the radius
+    assert np.all(hi - lo <= 2)
+
+
+# ---- orientation ----------------------------------------------------------------------
+
+def test_straight_fiber_tangent_axis_within_one_degree(rs):
+    for _ in range(3):
+        d = rs.normal(size=3)
+        d /= np.linalg.norm(d)
+        a = rs.uniform(-1, 1, 3)
+        pts = a + d * np.linspace(0, 2.0, 9)[:, None]
+        vol = pyvox.voxelize(pyvox.Curves(pts, [9], 0.0005), resolution=256, voxels_per_block=32, progress=False)
+        assert len(vol) > 200
+        assert _angle_deg(_principal(vol.sggx), d).max() < 1.0
+
+
+def test_crimp_normals_orientation(rs):
+    """orientation="normals" stores the crimp direction (made perpendicular to the tangent)."""
+    d = np.array([1.0, 0.3, 0.0]) / np.linalg.norm([1.0, 0.3, 0.0])
+    pts = d * np.linspace(0, 1, 6)[:, None]
+    crimp = np.tile([0.2, 0.1, 1.0], (6, 1))
+    c = pyvox.Curves(pts, [6], 0.0005, normals=crimp)
+    vol = pyvox.voxelize(c, resolution=128, voxels_per_block=16, orientation="normals", progress=False)
+    want = crimp[0] - crimp[0].dot(d) * d
+    assert _angle_deg(_principal(vol.sggx), want).max() < 1.0
+    auto = pyvox.voxelize(c, resolution=128, voxels_per_block=16, progress=False)
+    assert auto.orientation == "tangents" and _angle_deg(_principal(auto.sggx), d).max() < 1.0
+
+
+@pytest.mark.parametrize("pitch", [0.15, 0.6])
+def test_helix_voxels_follow_its_pitch(pitch):
+    """Tangent elevation of a helix of radius R and rise `pitch` a turn is
+    atan(pitch / (2 pi R)); the azimuth is perpendicular to the radius at the voxel."""
+    R_, turns = 0.5, 2.0
+    s = np.linspace(0, 2 * np.pi * turns, int(24 * turns) + 1)
+    pts = np.stack([R_ * np.cos(s), R_ * np.sin(s), pitch * s / (2 * np.pi)], 1)
+    vol = pyvox.voxelize(pyvox.Curves(pts, [len(s)], 0.0005), resolution=192, voxels_per_block=32, progress=False)
+    e = _principal(vol.sggx)
+    e *= np.sign(e[:, 2:3] + 1e-12)
+    elev = np.degrees(np.arcsin(np.clip(np.abs(e[:, 2]), 0, 1)))
+    want = np.degrees(np.arctan(pitch / (2 * np.pi * R_)))
+    centre = vol.origin + (vol.coords + 0.5) * vol.voxel_size
+    phi = np.arctan2(centre[:, 1], centre[:, 0])
+    tangent_xy = np.stack([-np.sin(phi), np.cos(phi)], 1)
+    az_err = _angle_deg(np.concatenate([e[:, :2], np.zeros((len(e), 1))], 1),
+                        np.concatenate([tangent_xy, np.zeros((len(e), 1))], 1))
+    assert np.abs(elev - want).max() < 2.5
+    assert np.percentile(az_err, 95) < 3.0
+
+
+def test_length_weights_undo_uneven_parametrisation():
+    """Two straight fibers cross the same voxels, one evenly parametrised along x, one
+    along y with control points bunched at one end, so its samples are denser there. With
+    length weights both directions weigh the same in every voxel they share."""
+    x = np.linspace(0.0, 1.0, 6)
+    y = np.array([0.0, 0.1, 0.18, 0.25, 0.31, 0.36, 0.41, 0.55, 0.75, 1.0])
+    a = np.stack([x, np.full_like(x, 0.5001), np.full_like(x, 0.5001)], 1)
+    b = np.stack([np.full_like(y, 0.5001), y, np.full_like(y, 0.5001)], 1)
+    c = pyvox.Curves(np.concatenate([a, b]), [len(x), len(y)], 0.0005)
+    # rate 8: a voxel's boundary cuts at most one sample step (1/64 voxel) off each end
+    vol = pyvox.voxelize(c, resolution=8, voxels_per_block=8, sampling_rate=8.0, progress=False)
+    both = np.all(vol.coords[:, :2] == 4, axis=1)  # the voxel the two fibers share
+    assert both.sum() == 1
+    S = vol.sggx[both][0]
+    assert abs(S[0] - S[1]) < 0.04, S
+    # the densities really differ: per unit length the y fiber has up to 1.6x the samples
+    # (count weights would give S_yy / S_xx far from 1)
+    y_only = (vol.coords[:, 0] == 4) & ~both
+    assert vol.count[y_only].max() > 1.3 * vol.count[y_only].min()
+
+
+# ---- coverage and continuity -----------------------------------------------------------
+
+def test_thin_axis_fiber_coverage_is_its_l3_footprint():
+    """A thin fiber along x fills one L3 column in each voxel: coverage along x 1/64,
+    along y and z 8/64, occupancy 8/512."""
+    x = np.linspace(0.0, 1.0, 5)
+    pts = np.stack([x, np.full_like(x, 0.33), np.full_like(x, 0.71)], 1)
+    c = pyvox.Curves(np.concatenate([pts, [[0.0, 0.0, 0.0], [0.0, 1.0, 1.0]]]), [5, 2], 0.0001)
+    vol = pyvox.voxelize(c, resolution=32, voxels_per_block=8, progress=False)
+    on = (vol.coords[:, 1] == int(0.33 * 32)) & (vol.coords[:, 2] == int(0.71 * 32)) & (vol.coords[:, 0] > 0)
+    assert on.sum() == 31
+    assert np.allclose(vol.coverage[on], [1 / 64, 8 / 64, 8 / 64])
+    assert np.allclose(vol.occupancy[on], 8 / 512)
+
+
+@pytest.mark.parametrize("rate", [1.0, 4.0])
+def test_thin_diagonal_fiber_coverage_matches_its_l3_footprint(rate):
+    """Samples sit on the centre line, spaced at most 1/(8 rate) voxel: every L3 cell the
+    line crosses for longer than that is occupied, and no cell it does not cross. So each
+    voxel's occupancy and per-axis coverage lie between those of the two cell sets
+    (crossed cells from a dense float64 walk along the line)."""
+    d = np.array([0.8, 0.5, 0.33])
+    pts = 0.05 + d * np.linspace(0, 1, 5)[:, None]
+    c = pyvox.Curves(pts, [5], 1e-5)
+    vol = pyvox.voxelize(c, resolution=24, voxels_per_block=8, sampling_rate=rate, progress=False)
+    n = 2_000_000
+    g = (pts[0].astype(np.float32) + d * np.linspace(0, 1, n)[:, None] - vol.origin) / vol.voxel_size
+    step = np.linalg.norm(g[1] - g[0])
+    cells, run = np.unique(np.floor(g * 8).astype(np.int64), axis=0, return_counts=True)
+    vox, l3 = cells // 8, cells % 8
+    uk, inv = np.unique(linear_index(vox, vol.dims), return_inverse=True)
+    bit = l3[:, 0] + 8 * (l3[:, 1] + 8 * l3[:, 2])
+
+    def footprint(sel):
+        bits = np.zeros((len(uk), 512), bool)
+        bits[inv[sel], bit[sel]] = True
+        o = bits.reshape(-1, 8, 8, 8)
+        return bits.sum(1) / 512.0, np.stack([o.any(3).sum((1, 2)), o.any(2).sum((1, 2)), o.any(1).sum((1, 2))], 1) / 64.0
+
+    occ_all, cov_all = footprint(np.ones(len(cells), bool))
+    occ_must, cov_must = footprint(run * step > 1.0 / (8 * rate) + 2 * step)
+    vk = linear_index(vol.coords, vol.dims)
+    assert np.isin(vk, uk).all()  # no voxel off the line
+    at = np.searchsorted(uk, vk)
+    missing = np.setdiff1d(np.arange(len(uk)), at)
+    assert np.all(occ_must[missing] == 0)  # a voxel left out holds no long crossing
+    tol = 1e-6
+    assert np.all(vol.occupancy <= occ_all[at] + tol) and np.all(vol.occupancy >= occ_must[at] - tol)
+    assert np.all(vol.coverage <= cov_all[at] + tol) and np.all(vol.coverage >= cov_must[at] - tol)
+    assert occ_must.sum() > 0.2 * occ_all.sum()  # the lower bound is not vacuous
+
+
+def test_no_gap_at_resolution_4096(rs):
+    """A long curve at resolution 4096, default rate: every voxel in which the curve runs
+    for more than one spacing (1/8 voxel) in one stretch holds samples, and consecutive
+    voxels along the curve are neighbours."""
+    t = np.linspace(0, 1, 24)
+    pts = np.stack([t, 0.02 * np.sin(9 * t), 0.015 * np.cos(7 * t)], 1)
+    c = pyvox.Curves(pts, [24], 1e-6)
+    vol = pyvox.voxelize(c, resolution=4096, voxels_per_block=64, progress=False)
+    have = set(linear_index(vol.coords, vol.dims).tolist())
+    from pyvox.reference.curves import evaluate
+    u = np.linspace(0, 1, 8000, endpoint=False)
+    pos = evaluate(c, u)[0].reshape(-1, 3)
+    g = (pos - vol.origin) / vol.voxel_size
+    vox = np.floor(g).astype(np.int64)
+    key = linear_index(np.clip(vox, 0, vol.dims - 1), vol.dims)
+    step = np.linalg.norm(np.diff(g, axis=0), axis=1)
+    assert step.max() < 0.05
+    # stretches of constant voxel, their lengths
+    change = np.flatnonzero(np.diff(key)) + 1
+    starts = np.concatenate([[0], change])
+    ends = np.concatenate([change, [len(key)]])
+    run_len = np.array([step[a:b - 1].sum() for a, b in zip(starts, ends)])
+    must = {int(key[a]) for a, L in zip(starts, run_len) if L > 0.125 + 0.05}
+    assert len(must) > 3000
+    assert must <= have
+    walk = vox[starts]
+    assert np.abs(np.diff(walk, axis=0)).max() <= 1
+
+
+def test_disc_filled_fiber_fills_its_cross_section():
+    r = 2.5  # voxels
+    x = np.linspace(0.0, 1.0, 5)
+    pts = np.stack([x, np.full_like(x, 0.5), np.full_like(x, 0.5)], 1)
+    c = pyvox.Curves(pts, [5], r / 40.0)
+    vol = pyvox.voxelize(c, resolution=40, voxels_per_block=8, progress=False)
+    centre = vol.origin + (vol.coords + 0.5) * vol.voxel_size
+    dist = np.hypot(centre[:, 1] - 0.5, centre[:, 2] - 0.5) / vol.voxel_size
+    assert dist.max() < r + 0.9
+    inner = (dist < r - 0.9) & (np.abs(centre[:, 0] - 0.5) < 0.5 - vol.voxel_size)
+    assert inner.sum() >= 4 * 30
+    assert vol.coverage[inner].min() > 0.9 and vol.coverage[inner].mean() > 0.98
+    assert vol.occupancy[inner].min() > 0.8
+    # every voxel inside the disc is there
+    ys, zs = np.meshgrid(np.arange(vol.dims[1]), np.arange(vol.dims[2]), indexing="ij")
+    yc = vol.origin[1] + (ys + 0.5) * vol.voxel_size
+    zc = vol.origin[2] + (zs + 0.5) * vol.voxel_size
+    inside = np.hypot(yc - 0.5, zc - 0.5) / vol.voxel_size < r - 0.9
+    assert (vol.coords[:, 0] == 10).sum() >= inside.sum()
+    assert _angle_deg(_principal(vol.sggx), np.array([1.0, 0, 0])).max() < 1.0
+
+
+# ---- batching, runs, mixed scenes ------------------------------------------------------
+
+def test_deterministic_across_memory_budgets_and_runs():
+    fab = pyvox.procedural.fabric("folded")
+    kw = dict(resolution=384, voxels_per_block=16, subdivisions=500, progress=False)
+    a = pyvox.voxelize(fab, **kw)
+    b = pyvox.voxelize(fab, memory_budget=32 << 20, **kw)
+    c = pyvox.voxelize(fab, memory_budget=32 << 20, **kw)
+    assert a.stats["batches"] == 1 and b.stats["batches"] > 1
+    for v in (b, c):
+        for f in ("coords", "count", "sggx", "coverage", "occupancy", "material"):
+            assert np.array_equal(getattr(a, f), getattr(v, f)), f
+    assert set(np.unique(a.material)) == {0, 1}  # warp and weft
+
+
+def test_mixed_mesh_and_curves_keep_materials_apart(rs):
+    """One volume of a mesh (material 0) and two Curves (materials 1..2 and 3): the curve
+    voxels are exactly the reference's in the shared grid, with offset material ids."""
+    quad = pyvox.Mesh(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float) + [0, 0, -0.6],
+                      np.array([[0, 1, 2], [0, 2, 3]]))
+    pts = _wavy(rs, 2, 8) * 0.4 + [0.5, 0.5, 0.3]
+    c1 = pyvox.Curves(pts, [8, 8], 0.002, material_ids=[0, 1])
+    c2 = pyvox.Curves(_wavy(rs, 1, 8) * 0.4 + [0.5, 0.5, 0.3], [8], 0.002)
+    vol = pyvox.voxelize([quad, c1, c2], resolution=64, voxels_per_block=16, progress=False)
+    assert vol.orientation == "mixed"
+    z_plane = int(np.floor((-0.6 - vol.origin[2]) / vol.voxel_size))
+    mesh_vox = vol.coords[:, 2] <= z_plane
+    assert np.all(vol.material[mesh_vox] == 0) and mesh_vox.sum() > 1000
+    assert set(np.unique(vol.material[~mesh_vox])) == {1, 2, 3}
+    ref = _reference([c1, c2], vol, mat_base=1, materials=True)
+    sub = pyvox.SparseVolume(vol.coords[~mesh_vox], vol.sggx[~mesh_vox], vol.coverage[~mesh_vox],
+                             vol.count[~mesh_vox], vol.occupancy[~mesh_vox], vol.material[~mesh_vox],
+                             dims=vol.dims)
+    assert np.array_equal(sub.coords, ref["coords"]) and np.array_equal(sub.material, ref["material"])
+    assert np.array_equal(sub.count, ref["count"]) and np.abs(sub.sggx - ref["sggx"]).max() < SGGX_TOL
+
+
+def test_fibers_from_the_knitted_tube_voxelize():
+    yarns = pyvox.Curves.load(data_path("curves", "knittube.bcc"), radius=0.05)
+    fib = pyvox.procedural.fibers_from_yarns(yarns.subset([0, 1]), plies=2, fibers_per_ply=3, points_per_segment=1)
+    vol = pyvox.voxelize(fib, resolution=128, voxels_per_block=16, subdivisions=8, progress=False)
+    assert vol.stats["samples"] == 8 * fib.n_segments
+    assert len(vol) > 1000 and vol.stats["skipped_degenerate"] == 0
+
+
+# ---- bad input ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(subdivisions=0), "subdivisions"),
+    (dict(subdivisions=2.5), "subdivisions"),
+    (dict(subdivisions=True), "subdivisions"),
+    (dict(subdivisions=70000), "subdivisions"),
+    (dict(orientation="binormals"), "orientation"),
+])
+def test_bad_arguments(rs, kw, match):
+    c = pyvox.Curves(_wavy(rs, 1, 4), [4], 0.01)
+    with pytest.raises(ValueError, match=match):
+        pyvox.voxelize(c, resolution=32, progress=False, **kw)
+
+
+def test_bad_curves_are_rejected_before_voxelizing(rs):
+    with pytest.raises(ValueError, match="curve 1 has 1 point"):
+        pyvox.Curves(np.zeros((5, 3)), [4, 1], 0.1)
+    with pytest.raises(ValueError, match="radius of point 2"):
+        pyvox.Curves(rs.normal(size=(4, 3)), [4], [0.1, 0.1, -1, 0.1])
+    with pytest.raises(ValueError, match="radius of curve 0"):
+        pyvox.Curves(rs.normal(size=(4, 3)), [4], [np.nan])
+    with pytest.raises(ValueError, match="sum to 5"):
+        pyvox.Curves(rs.normal(size=(4, 3)), [2, 3], 0.1)
+    p = rs.normal(size=(4, 3))
+    p[3, 1] = np.nan
+    with pytest.raises(ValueError, match="point 3"):
+        pyvox.Curves(p, [4], 0.1)
+    with pytest.raises(ValueError, match="prims\\[1\\]"):
+        pyvox.voxelize([pyvox.Curves(p[:3], [3], 0.1), "hair.tfx"], progress=False)
+
+
+def test_degenerate_spans_are_skipped_and_counted():
+    p = np.array([[0, 0, 0], [0, 0, 0], [0, 0, 0], [1, 1, 1], [1, 1, 1], [2, 1, 1.0]])
+    c = pyvox.Curves(p, [3, 3], 0.001)
+    vol = pyvox.voxelize(c, resolution=32, voxels_per_block=8, progress=False)
+    assert vol.stats["skipped_degenerate"] == 2 and len(vol) > 10
