@@ -85,6 +85,7 @@ __kernel void emit_curve(const uint n_bt,                   /* nodes in this bat
     uint first = subdivisions ? pv_piece_first(pj, pk, subdivisions) : 0u;
     float len_scale = subdivisions ? rate8 / (float)subdivisions : rate8 / (float)(nt * pk);
     float area_scale = (rate8 * rate8) / (float)nd;
+    int frame = use_normals || nd > 1u;  /* N and B are needed */
 #ifdef PV_MATERIALS
     uint m_id = seg_mat[s];
 #endif
@@ -96,11 +97,16 @@ __kernel void emit_curve(const uint n_bt,                   /* nodes in this bat
                                : ((float)pj + ((float)it + 0.5f) / (float)nt) / (float)pk;
         pv_vec3 c = pv_span_at(sp, t);
         pv_vec3 d = pv_span_deriv(sp, t);
-        float wl = fmin(pv_length3(d) * len_scale, 1.0f);
-        pv_vec3 T = pv_normalize3(d);
-        pv_vec3 N = pv_add3(na, pv_scale3(pv_sub3(nb, na), t));
-        N = pv_normalize3(pv_sub3(N, pv_scale3(T, pv_dot3(N, T))));
-        pv_vec3 B = pv_cross3(T, N);
+        /* |d| and pv_normalize3(d) from one square root (the same bits) */
+        float l2 = pv_dot3(d, d), speed = sqrt(l2);
+        float wl = fmin(speed * len_scale, 1.0f);
+        pv_vec3 T = (l2 > 1e-30f) ? pv_scale3(d, 1.0f / speed) : pv_v3(0.0f, 0.0f, 1.0f);
+        pv_vec3 N = na, B = na;
+        if (frame) {
+            N = pv_add3(na, pv_scale3(pv_sub3(nb, na), t));
+            N = pv_normalize3(pv_sub3(N, pv_scale3(T, pv_dot3(N, T))));
+            B = pv_cross3(T, N);
+        }
         float r = ra + t * (rb - ra);
         uint o = pv_oct_encode(use_normals ? N : T);
         float wa = (nd > 1u) ? fmin(PV_PI * r * r * area_scale, 1.0f) : 1.0f;
