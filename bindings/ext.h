@@ -1,7 +1,7 @@
 /* ext.h: what every C file of the pyvox._ext module includes.
  *
  * The module is split by concept (module.c: the method table; batch.c: thin batch
- * wrappers of the shared headers for tests). numpy's C API needs one unique symbol.
+ * wrappers of the shared headers for tests; lod.c: the LoD builder). numpy's C API needs one unique symbol.
  */
 #ifndef PYVOX_EXT_H
 #define PYVOX_EXT_H
@@ -21,5 +21,7 @@ static inline PyArrayObject *pv_array(PyObject *obj, int type)
 
 PyObject *pv_batch_philox(PyObject *self, PyObject *args);
 PyObject *pv_batch_sggx(PyObject *self, PyObject *args);
+PyObject *pv_lod_level(PyObject *self, PyObject *args);
+PyObject *pv_lod_distance(PyObject *self, PyObject *args);
 
 #endif

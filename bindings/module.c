@@ -7,6 +7,11 @@ static PyMethodDef methods[] = {
      "philox4x32(counter (n,4) uint32, key (n,2) uint32) -> (n,4) uint32"},
     {"sggx", pv_batch_sggx, METH_VARARGS,
      "sggx(op: str, *arrays) -> array: batch calls of pv/sggx.h functions (tests)"},
+    {"lod_level", pv_lod_level, METH_VARARGS,
+     "lod_level(inputs, outputs, p0, p1, method, distance, density, K, N, B, tolerance, seed, "
+     "level, threads): build coarse voxels [p0, p1) of one LoD level (see pyvox/lod.py)"},
+    {"lod_distance", pv_lod_distance, METH_VARARGS,
+     "lod_distance(kind, a, b, bins) -> float: the SGGX-H lobe distances (tests)"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_ext",

@@ -1,0 +1,240 @@
+"""Level-of-detail pyramids (DESIGN §5, paper §4.2-4.4): :func:`build_lod` and the lobe distances.
+
+A level-``k+1`` voxel is the ``2x2x2`` block of level-``k`` voxels below it (``coords // 2``).
+Its coverage follows the projection rule (or the naive ``mean``), its occupancy is the mean
+of its 8 children (missing ones count 0), its material is the heaviest child's, and its
+orientation is reduced from the children's lobes by one of three methods:
+
+``average``
+    the weighted mean of the child matrices, scaled to a largest eigenvalue of 1 (SGGX
+    interpolation); one lobe.
+``fit``
+    ``samples`` exact NDF samples per child lobe, weighted ``lobe weight / samples``, and one
+    SGGX refit (paper §4.1) to their union; one lobe.
+``sggxh``
+    the paper's SGGX-H: the child lobes (at most ``8 K``) are clustered agglomeratively. Each
+    lobe gets ``samples`` NDF samples, binned into sign-invariant histograms; the closest pair
+    of clusters (a Wasserstein distance on the upper triangle) is merged (weights add,
+    histograms mix by weight) until at most ``max_lobes`` remain. A merged cluster's lobe is
+    one SGGX refit to its members' pooled samples; a lobe that is never merged is kept
+    exactly. With ``tolerance``, merging goes on below ``max_lobes`` while the closest pair
+    is within it (adaptive K: a voxel stores only the lobes it needs).
+
+Lobe weights are masses: a leaf voxel weighs ``count x mean(coverage)`` (its samples times
+the fraction of its area they cover), a coarse voxel the sum of its children, a lobe its
+voxel's mass times its normalised weight. Stored weights are normalised per voxel and
+sorted heaviest first; unused slots hold the identity with weight 0. Bit-identical matrices
+gathered from several children are pooled first (weights add), so that repeated lobes cost
+one sample set and, when at most ``max_lobes`` distinct lobes remain, are kept exactly.
+
+Randomness is Philox keyed by ``(seed, level, voxel linear index at that level, lobe id)``
+with lobe id ``octant * K_children + slot`` (``pv_lod_key`` in ``pv/lod.h``), sample ``j``
+as the counter: pyramids are bit-identical across runs, thread counts and batchings.
+``pyvox.reference.lod`` is the same algorithm in numpy.
+"""
+import os
+
+import numpy as np
+
+from .native import ext
+from .volume import LodLevel, LodPyramid, SparseVolume, linear_index
+
+METHODS = ("average", "fit", "sggxh")
+DISTANCES = ("histogram", "sliced", "closed")
+DENSITIES = ("projection", "mean")
+#: Upper bound on ``max_lobes`` (the C builder gathers at most 8 x 8 lobes a voxel).
+MAX_LOBES = 8
+#: Parents per C call: the progress bar advances once per call (results never depend on it).
+CHUNK = 1 << 14
+
+__all__ = ["build_lod", "lobe_distance", "max_levels", "leaf_mass", "METHODS", "DISTANCES", "DENSITIES"]
+
+
+def max_levels(dims):
+    """Coarse levels a grid of ``dims`` allows: halvings until one voxel covers it."""
+    return int(int(np.max(dims)) - 1).bit_length()
+
+
+def leaf_mass(volume):
+    """(N,) float64 lobe mass of each leaf voxel: ``count * mean(coverage)``."""
+    return volume.count.astype(np.float64) * volume.coverage.astype(np.float64).mean(axis=1)
+
+
+def _int(x, name, lo, hi=None):
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):
+        raise TypeError("%s must be an integer, got %r" % (name, x))
+    x = int(x)
+    if x < lo or (hi is not None and x > hi):
+        raise ValueError("%s must be in [%d, %s], got %d" % (name, lo, "inf" if hi is None else hi, x))
+    return x
+
+
+def check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed):
+    """Validate :func:`build_lod`'s arguments (shared with the numpy reference).
+
+    Returns
+    -------
+    dict of the normalised parameters, as recorded in ``LodPyramid.params``.
+    """
+    if not isinstance(volume, SparseVolume):
+        raise TypeError("build_lod takes a SparseVolume (LoD 0 with one SGGX lobe per voxel), got %s"
+                        % type(volume).__name__)
+    if len(volume) == 0:
+        raise ValueError("volume has no voxels")
+    S = volume.sggx
+    tr = S[:, 0] + S[:, 1] + S[:, 2]
+    bad = ~(tr > 0) | np.any(S[:, :3] < 0, axis=1) | (S[:, 3] ** 2 > S[:, 0] * S[:, 1] * (1 + 1e-5) + 1e-12) \
+        | (S[:, 4] ** 2 > S[:, 0] * S[:, 2] * (1 + 1e-5) + 1e-12) | (S[:, 5] ** 2 > S[:, 1] * S[:, 2] * (1 + 1e-5) + 1e-12)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError("volume has no valid orientation data at voxel %d (sggx %s is not a positive "
+                         "semi-definite SGGX matrix)" % (i, S[i].tolist()))
+    top = max_levels(volume.dims)
+    levels = _int(levels, "levels", 1)
+    if levels > top:
+        raise ValueError("levels=%d is beyond what the resolution allows: dims %s halve to one voxel "
+                         "after %d levels" % (levels, tuple(int(d) for d in volume.dims), top))
+    if method not in METHODS:
+        raise ValueError("method must be one of %s, got %r" % (METHODS, method))
+    if distance not in DISTANCES:
+        raise ValueError("distance must be one of %s, got %r" % (DISTANCES, distance))
+    if density not in DENSITIES:
+        raise ValueError("density must be one of %s, got %r" % (DENSITIES, density))
+    max_lobes = _int(max_lobes, "max_lobes (K)", 1, MAX_LOBES)
+    samples = _int(samples, "samples", 1, 1 << 16)
+    bins = _int(bins, "bins", 1, 4096)
+    seed = _int(seed, "seed", 0, 2**32 - 1)
+    if tolerance is not None:
+        if isinstance(tolerance, (bool, np.bool_)) or not isinstance(tolerance, (int, float, np.floating, np.integer)):
+            raise TypeError("tolerance must be a number or None, got %r" % (tolerance,))
+        tolerance = float(tolerance)
+        if not (np.isfinite(tolerance) and tolerance >= 0):
+            raise ValueError("tolerance must be finite and >= 0, got %r" % tolerance)
+    return {"levels": levels, "method": method, "max_lobes": max_lobes, "samples": samples, "bins": bins,
+            "distance": distance, "tolerance": tolerance, "density": density, "seed": seed,
+            "lobe_weight": "count x mean coverage"}
+
+
+def _threads(threads):
+    if threads is None:
+        try:
+            return len(os.sched_getaffinity(0))
+        except AttributeError:  # pragma: no cover - not Linux
+            return os.cpu_count() or 1
+    return _int(threads, "threads", 1, 4096)
+
+
+def group(coords, dims):
+    """Group voxels by parent (``coords // 2``).
+
+    Returns
+    -------
+    parent_coords : (m, 3) int32, sorted by the parent linear index
+    parent_key : (m,) uint64, that index in ``dims_parent = ceil(dims / 2)``
+    order : (n,) int64, child rows grouped by parent (in child order within a parent)
+    offsets : (m + 1,) int64, parent ``p`` owns ``order[offsets[p]:offsets[p+1]]``
+    octant : (n,) uint8, ``(x&1) + 2 (y&1) + 4 (z&1)`` of each child
+    dims_parent : (3,) int64
+    """
+    coords = np.asarray(coords, dtype=np.int32)
+    pdims = (np.asarray(dims, dtype=np.int64) + 1) // 2
+    pc = coords // 2
+    key = linear_index(pc, pdims)
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    starts = np.flatnonzero(np.concatenate([[True], sk[1:] != sk[:-1]]))
+    offsets = np.concatenate([starts, [sk.size]]).astype(np.int64)
+    octant = ((coords[:, 0] & 1) + 2 * (coords[:, 1] & 1) + 4 * (coords[:, 2] & 1)).astype(np.uint8)
+    return (np.ascontiguousarray(pc[order[starts]]), sk[starts].astype(np.uint64), order.astype(np.int64),
+            offsets, octant, pdims)
+
+
+def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=16, distance="histogram",
+              tolerance=None, density="projection", threads=None, progress=True, seed=0):
+    """Build a LoD pyramid from a leaf volume with the C builder (see the module docstring).
+
+    Parameters
+    ----------
+    volume : SparseVolume, LoD 0
+    levels : int >= 1, coarse levels to build (at most ``ceil(log2(max(dims)))``)
+    method : {"sggxh", "fit", "average"}
+    max_lobes : int in [1, 8], K: lobes per voxel for ``sggxh`` (``average`` and ``fit`` store 1)
+    samples : int, N: NDF samples per lobe (``fit`` and ``sggxh`` with a histogram distance)
+    bins : int, B: histogram bins per projection direction
+    distance : {"histogram", "sliced", "closed"}
+        ``histogram``: the paper's per-axis histograms of ``|d_a|``, mean W1 over x, y, z;
+        ``sliced``: the same over the 13 axial directions of the cube (tells mirror images
+        apart, which ``|d_a|`` cannot); ``closed``: Frobenius distance of the
+        trace-normalised matrices, no sampling (clusters then merge by matrix averaging).
+    tolerance : float >= 0 or None, adaptive K (``sggxh``): merge while the closest pair is
+        at most this far apart (units of the distance: W1 in ``|cos|``, or Frobenius)
+    density : {"projection", "mean"}, coverage rule
+    threads : int or None (all cores)
+    progress : bool, a tqdm bar per level
+    seed : int in [0, 2**32)
+
+    Returns
+    -------
+    LodPyramid
+        ``levels[0]`` is ``volume``; ``levels[k]`` a :class:`LodLevel` with ``lobes (N, K, 6)
+        float32``, ``weights (N, K) float32``, ``coverage (N, 3)``, ``occupancy (N,)``,
+        ``material (N,)``, voxel size ``2**k`` times the leaf's.
+    """
+    p = check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed)
+    threads = _threads(threads)
+    from tqdm import tqdm
+
+    K = p["max_lobes"] if method == "sggxh" else 1
+    tol = -1.0 if p["tolerance"] is None else p["tolerance"]
+    codes = (METHODS.index(method), DISTANCES.index(distance), DENSITIES.index(density))
+    out_levels = [volume]
+    cur, mass = volume, leaf_mass(volume)
+    for k in range(1, p["levels"] + 1):
+        pcoords, pkey, order, offsets, octant, pdims = group(cur.coords, cur.dims)
+        m = pkey.size
+        outs = (np.empty((m, K, 6), np.float32), np.empty((m, K), np.float32), np.empty((m, 3), np.float32),
+                np.empty(m, np.float32), np.empty(m, np.uint32), np.empty(m, np.float64))
+        ins = (cur.lobes, cur.weights, mass, cur.coverage, cur.occupancy, cur.material, octant, order,
+               offsets, pkey)
+        with tqdm(total=m, desc="LoD %d/%d %s" % (k, p["levels"], method), unit="voxel",
+                  disable=not progress, leave=False) as bar:
+            for p0 in range(0, m, CHUNK):
+                p1 = min(p0 + CHUNK, m)
+                ext().lod_level(ins, outs, p0, p1, *codes, K, p["samples"], p["bins"], tol, p["seed"], k, threads)
+                bar.update(p1 - p0)
+        cur = LodLevel(pcoords, outs[0], outs[1], outs[2], outs[3], outs[4], cur.voxel_size * 2.0,
+                       cur.origin, pdims)
+        mass = outs[5]
+        out_levels.append(cur)
+    return LodPyramid(out_levels, p)
+
+
+def lobe_distance(a, b, distance="histogram", bins=16):
+    """The SGGX-H distance of the C builder between two lobes.
+
+    Parameters
+    ----------
+    a, b : for ``histogram`` / ``sliced``: (n, 3) and (m, 3) float sample directions (any
+        length; histograms have unit mass); for ``closed``: (6,) SGGX matrices
+    distance : {"histogram", "sliced", "closed"}
+    bins : int
+
+    Returns
+    -------
+    float
+    """
+    if distance not in DISTANCES:
+        raise ValueError("distance must be one of %s, got %r" % (DISTANCES, distance))
+    bins = _int(bins, "bins", 1, 4096)
+    shape = (6,) if distance == "closed" else (None, 3)
+    arrs = []
+    for x, name in ((a, "a"), (b, "b")):
+        x = np.ascontiguousarray(x, dtype=np.float32)
+        ok = x.shape == shape if distance == "closed" else (x.ndim == 2 and x.shape[1] == 3 and x.shape[0] >= 1)
+        if not ok:
+            raise ValueError("%s must have shape %s for distance %r, got %s"
+                             % (name, "(6,)" if distance == "closed" else "(n>=1, 3)", distance, x.shape))
+        if not np.all(np.isfinite(x)):
+            raise ValueError("%s holds NaN or Inf" % name)
+        arrs.append(x)
+    return ext().lod_distance(DISTANCES.index(distance), arrs[0], arrs[1], bins)
