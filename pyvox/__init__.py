@@ -4,11 +4,12 @@ from importlib.metadata import PackageNotFoundError, version as _version
 from . import sggx, rng
 from .cl import devices, select_device
 from .errors import BuildError, DeviceError, PyvoxError
+from .lod import build_lod
 
 try:
     __version__ = _version("pyvox")
 except PackageNotFoundError:  # pragma: no cover - running from an uninstalled tree
     __version__ = "0.0.0+unknown"
 
-__all__ = ["devices", "select_device", "sggx", "rng", "BuildError", "DeviceError",
+__all__ = ["devices", "select_device", "sggx", "rng", "build_lod", "BuildError", "DeviceError",
            "PyvoxError", "__version__"]

@@ -1,4 +1,4 @@
-"""The ``pyvox`` command line: ``pyvox devices | demo``."""
+"""The ``pyvox`` command line: ``pyvox devices | lod | demo``."""
 import argparse
 import json
 import sys
@@ -34,6 +34,25 @@ def _cmd_demo(args):
     return run_demo(out=args.out, samples=args.samples, device=args.device)
 
 
+def _cmd_lod(args):
+    from .lod import build_lod
+    from .volume import SparseVolume, load
+    try:
+        vol = load(args.input)
+        if not isinstance(vol, SparseVolume):
+            vol = vol.levels[0]
+        pyr = build_lod(vol, levels=args.levels, method=args.method, max_lobes=args.max_lobes,
+                        samples=args.samples, bins=args.bins, distance=args.distance,
+                        tolerance=args.tolerance, density=args.density, threads=args.threads,
+                        progress=not args.quiet, seed=args.seed)
+        pyr.save(args.output)
+    except (ValueError, TypeError, OSError) as exc:
+        print("pyvox lod: %s" % exc, file=sys.stderr)
+        return 2
+    print("%s: %s" % (args.output, pyr))
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="pyvox", description=__doc__)
     p.add_argument("--version", action="version", version="pyvox " + __version__)
@@ -41,6 +60,21 @@ def build_parser():
     d = sub.add_parser("devices", help="list the OpenCL devices pyvox can use")
     d.add_argument("--json", action="store_true", help="print JSON")
     d.set_defaults(func=_cmd_devices)
+    lo = sub.add_parser("lod", help="build a LoD pyramid from a volume (.npz) and save it")
+    lo.add_argument("input", help="volume or pyramid file (.npz); a pyramid's level 0 is used")
+    lo.add_argument("-o", "--output", required=True, help="pyramid file to write (.npz)")
+    lo.add_argument("--levels", type=int, default=3, help="coarse levels (default 3)")
+    lo.add_argument("--method", default="sggxh", help="sggxh | fit | average (default sggxh)")
+    lo.add_argument("--max-lobes", type=int, default=3, help="K, lobes per voxel (default 3)")
+    lo.add_argument("--samples", type=int, default=256, help="N, samples per lobe (default 256)")
+    lo.add_argument("--bins", type=int, default=16, help="B, histogram bins (default 16)")
+    lo.add_argument("--distance", default="histogram", help="histogram | sliced | closed")
+    lo.add_argument("--tolerance", type=float, default=None, help="adaptive K: merge while closer than this")
+    lo.add_argument("--density", default="projection", help="projection | mean")
+    lo.add_argument("--threads", type=int, default=None, help="threads (default: all cores)")
+    lo.add_argument("--seed", type=int, default=0)
+    lo.add_argument("--quiet", action="store_true", help="no progress bar")
+    lo.set_defaults(func=_cmd_lod)
     m = sub.add_parser("demo", help="run the built-in end-to-end job and write its outputs")
     m.add_argument("--out", default="pyvox_demo", help="output folder (default: pyvox_demo)")
     m.add_argument("--samples", type=int, default=1 << 20, help="SGGX samples per lobe")

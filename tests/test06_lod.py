@@ -1,0 +1,321 @@
+"""LoD builder: orientation methods, distances, density rules, determinism, errors, CLI."""
+import numpy as np
+import pytest
+
+import pyvox
+from pyvox import lod, sggx
+from pyvox.volume import LodLevel, SparseVolume, linear_index, load
+
+OCT = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)])  # octant order
+
+
+def fiber_lobe(rs, axis, spread=0.05, n=200):
+    """A LoD-0 lobe fitted to tangents scattered about `axis` (pyvox's tangent convention:
+    the lobe's NDF is the tangent distribution, principal axis = largest eigenvector)."""
+    return sggx.fit(np.asarray(axis, float) + rs.normal(scale=spread, size=(n, 3)), kind="tangents")
+
+
+def principal_axis(S):
+    lam, vec = sggx.eigen(S)
+    return vec[..., 0, :]
+
+
+def angle_deg(a, b):
+    c = abs(np.dot(a, b)) / np.linalg.norm(a) / np.linalg.norm(b)
+    return np.degrees(np.arccos(min(c, 1.0)))
+
+
+def random_volume(rs, side=16, fill=0.5):
+    g = np.stack(np.meshgrid(*[np.arange(side)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    g = g[rs.uniform(size=len(g)) < fill]
+    n = len(g)
+    S = sggx.from_normal(rs.normal(size=(n, 3)), rs.uniform(0.1, 0.6, n))
+    return SparseVolume(g, S, rs.uniform(0, 1, (n, 3)), count=rs.integers(0, 20, n), material=rs.integers(0, 4, n))
+
+
+# ---- orientation methods ----------------------------------------------------------------
+
+def three_families(rs):
+    """7 children: x fibers (2 x count 25), y (3 x 10), z (2 x 5): masses 50:30:10 = 5:3:1."""
+    axes = [(1, 0, 0)] * 2 + [(0, 1, 0)] * 3 + [(0, 0, 1)] * 2
+    counts = [25, 25, 10, 10, 10, 5, 5]
+    S = np.array([fiber_lobe(rs, a) for a in axes])
+    return SparseVolume(OCT[:7], S, np.full((7, 3), 0.5), count=counts)
+
+
+@pytest.mark.parametrize("distance", lod.DISTANCES)
+def test01_three_families_5_3_1(rs, distance):
+    vol = three_families(rs)
+    lev = lod.build_lod(vol, levels=1, method="sggxh", max_lobes=3, distance=distance, progress=False).levels[1]
+    assert lev.lobes.shape == (1, 3, 6)
+    np.testing.assert_allclose(lev.weights[0], [5 / 9, 3 / 9, 1 / 9], rtol=1e-6)
+    for k, axis in enumerate(np.eye(3)):
+        assert angle_deg(principal_axis(lev.lobes[0, k]), axis) < 3.0
+    for method in ("average", "fit"):
+        one = lod.build_lod(vol, levels=1, method=method, max_lobes=3, progress=False).levels[1]
+        assert one.lobes.shape == (1, 1, 6) and one.weights[0, 0] == 1.0
+        # One lobe cannot hold three families: its NDF is far from every axis-aligned fiber.
+        lam = sggx.eigen(one.lobes[0, 0])[0]
+        assert lam[1] > 0.2
+
+
+@pytest.mark.parametrize("distance", lod.DISTANCES)
+@pytest.mark.parametrize("K", [2, 3, 4])
+def test02_at_most_K_distinct_lobes_are_kept_exactly(rs, distance, K):
+    """A 4^3 block whose voxels hold one of 2 distinct lobes: every level keeps both, bit for bit."""
+    A, B = fiber_lobe(rs, (1, 0, 0)).astype(np.float32), fiber_lobe(rs, (0.3, 1, 0)).astype(np.float32)
+    g = np.stack(np.meshgrid(*[np.arange(4)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    which = rs.integers(0, 2, len(g))
+    which[:2] = [0, 1]
+    count = rs.integers(1, 9, len(g))
+    vol = SparseVolume(g, np.where(which[:, None] == 0, A, B), np.full((len(g), 3), 0.25), count=count)
+    pyr = lod.build_lod(vol, levels=2, max_lobes=K, distance=distance, progress=False)
+    for lev in pyr.levels[1:]:
+        for i in range(len(lev)):
+            used = lev.weights[i] > 0
+            for S in lev.lobes[i, used]:
+                assert np.array_equal(S, A) or np.array_equal(S, B)
+    top = pyr.levels[2]
+    mass_a = float(np.sum(count[which == 0]))
+    assert (top.weights[0] > 0).sum() == 2
+    wa = top.weights[0][0] if np.array_equal(top.lobes[0, 0], A) else top.weights[0][1]
+    assert wa == pytest.approx(mass_a / count.sum(), rel=1e-6)
+
+
+def test03_K1_sggxh_equals_fit(rs):
+    """K=1 merges everything into one pooled refit: the same samples, weights and order as
+    `fit`, hence the same bits (a stronger check than "within sampling noise")."""
+    vol = random_volume(rs, side=8)
+    for distance in ("histogram", "sliced"):
+        a = lod.build_lod(vol, levels=2, method="sggxh", max_lobes=1, distance=distance, samples=64, progress=False)
+        b = lod.build_lod(vol, levels=2, method="fit", samples=64, progress=False)
+        for la, lb in zip(a.levels[1:], b.levels[1:]):
+            np.testing.assert_array_equal(la.lobes, lb.lobes)
+    # With another seed the fit differs only by sampling noise.
+    c = lod.build_lod(vol, levels=1, method="fit", samples=1024, seed=5, progress=False).levels[1]
+    d = lod.build_lod(vol, levels=1, method="sggxh", max_lobes=1, samples=1024, seed=6, progress=False).levels[1]
+    assert 0 < np.abs(c.lobes - d.lobes).max() < 0.1
+
+
+def test04_K1_closed_equals_average(rs):
+    vol = random_volume(rs, side=8)
+    a = lod.build_lod(vol, levels=2, method="sggxh", max_lobes=1, distance="closed", progress=False)
+    b = lod.build_lod(vol, levels=2, method="average", progress=False)
+    for la, lb in zip(a.levels[1:], b.levels[1:]):
+        np.testing.assert_allclose(la.lobes, lb.lobes, rtol=0, atol=1e-6)
+
+
+def test05_tolerance_is_adaptive_K(rs):
+    """Near-duplicate lobes merge under a tolerance even below K; well-separated ones never."""
+    S = np.array([fiber_lobe(rs, (1, 0, 0)) for _ in range(4)] + [fiber_lobe(rs, (0, 0, 1)) for _ in range(4)])
+    vol = SparseVolume(OCT, S, np.full((8, 3), 0.5))
+    for distance, tol in (("histogram", 0.05), ("sliced", 0.05), ("closed", 0.1)):
+        n_used = lambda t, K=8: int((lod.build_lod(vol, levels=1, max_lobes=K, distance=distance, tolerance=t,
+                                                   progress=False).levels[1].weights > 0).sum())
+        assert n_used(None) == 8
+        assert n_used(tol) == 2
+        assert n_used(tol, K=3) == 2
+        assert n_used(10.0) == 1
+        assert n_used(0.0) == 8
+
+
+# ---- distances -------------------------------------------------------------------------
+
+@pytest.mark.parametrize("distance", ["histogram", "sliced"])
+def test06_sample_distance_properties(rs, distance):
+    a = sggx.sample_ndf(fiber_lobe(rs, (1, 0.2, 0)), 400, seed=1)
+    b = sggx.sample_ndf(fiber_lobe(rs, (0, 1, 0.5)), 300, seed=2)
+    flip = np.where(rs.uniform(size=(400, 1)) < 0.5, -1.0, 1.0)
+    d_ab = lod.lobe_distance(a, b, distance)
+    assert d_ab > 0.05
+    assert lod.lobe_distance(b, a, distance) == d_ab
+    assert lod.lobe_distance(a, a, distance) == 0.0
+    assert lod.lobe_distance(a, flip * a, distance) == 0.0
+    assert lod.lobe_distance(flip * a, b, distance) == d_ab
+
+
+def test07_sliced_tells_mirror_images_apart(rs):
+    """|d_a| histograms are blind to a mirror across a coordinate plane; the 13 cube directions are not."""
+    a = sggx.sample_ndf(fiber_lobe(rs, (1, 1, 0), spread=0.02), 500, seed=3)
+    mirror = a * [1, -1, 1]
+    assert lod.lobe_distance(a, mirror, "histogram") == 0.0
+    assert lod.lobe_distance(a, mirror, "sliced") > 0.1
+
+
+def test08_closed_distance_properties(rs):
+    d = rs.normal(size=(300, 3)) * [1, 0.3, 0.1]
+    A = sggx.fit(d)
+    A_flip = sggx.fit(d * np.where(rs.uniform(size=(300, 1)) < 0.5, -1, 1))
+    B = sggx.from_normal([0.0, 1.0, 0.2], 0.3)
+    assert lod.lobe_distance(A, A_flip, "closed") == pytest.approx(0.0, abs=1e-6)
+    assert lod.lobe_distance(A, 3 * A, "closed") == pytest.approx(0.0, abs=1e-6)
+    assert lod.lobe_distance(A, B, "closed") == lod.lobe_distance(B, A, "closed") > 0.1
+    # Sharp lobes: sqrt(2) sin(angle) between their axes.
+    x, y = sggx.from_normal([1, 0, 0], 1e-4), sggx.from_normal([1, 1, 0], 1e-4)
+    assert lod.lobe_distance(x, y, "closed") == pytest.approx(np.sqrt(2) * np.sin(np.pi / 4), rel=1e-4)
+
+
+# ---- density rules ---------------------------------------------------------------------
+
+def test09_sheet_face_on_stays_opaque_edge_on_stays_thin():
+    """A one-voxel sheet z = 0 of 16 x 16 voxels; each leaf is covered 1 seen along z and 1/8 along x, y."""
+    g = np.array([[x, y, 0] for y in range(16) for x in range(16)])
+    S = np.tile(sggx.from_normal([0, 0, 1], 0.1), (len(g), 1))
+    vol = SparseVolume(g, S, np.tile([1 / 8, 1 / 8, 1.0], (len(g), 1)), dims=(16, 16, 16))
+    proj = lod.build_lod(vol, levels=4, method="average", progress=False)
+    mean = lod.build_lod(vol, levels=4, method="average", density="mean", progress=False)
+    edge = 1 / 8
+    for k in range(1, 5):
+        p, m = proj.levels[k], mean.levels[k]
+        assert np.all(p.coverage[:, 2] == 1.0)            # face-on: opaque at every level
+        assert np.allclose(m.coverage[:, 2], 0.5 ** k)    # the naive mean turns it see-through
+        e = p.coverage[:, :2]
+        assert np.allclose(e, e[0, 0]) and e[0, 0] < edge  # edge-on: thin, and thinner each level
+        edge = e[0, 0]
+        assert edge > 0.05
+
+
+def test10_projection_rule_by_hand():
+    # Two children stacked along x (octants 0, 1), coverage 0.5 on every axis.
+    vol = SparseVolume(OCT[:2], np.tile(sggx.from_normal([0, 0, 1], 0.5), (2, 1)), np.full((2, 3), 0.5))
+    lev = lod.build_lod(vol, levels=1, method="average", progress=False).levels[1]
+    # along x: one column holds both, 1 - 0.5^2 = 0.75, over 4 columns; along y and z: two columns of 0.5.
+    np.testing.assert_allclose(lev.coverage[0], [0.75 / 4, 0.25, 0.25])
+    lev = lod.build_lod(vol, levels=1, method="average", density="mean", progress=False).levels[1]
+    np.testing.assert_allclose(lev.coverage[0], [1 / 8, 1 / 8, 1 / 8])
+    # A lone child counts the 7 missing ones as empty.
+    one = SparseVolume([[3, 2, 5]], [sggx.from_normal([0, 1, 0], 0.5)], [[0.8, 0.4, 0.2]], occupancy=[0.4],
+                       dims=(4, 4, 6))
+    lev = lod.build_lod(one, levels=1, progress=False).levels[1]
+    np.testing.assert_allclose(lev.coverage[0], [0.2, 0.1, 0.05])
+    np.testing.assert_allclose(lev.occupancy[0], 0.05)
+    np.testing.assert_array_equal(lev.coords[0], [1, 1, 2])
+
+
+def test11_occupancy_material_and_mass(rs):
+    cov = rs.uniform(0.1, 1, (8, 3))
+    count = np.array([5, 9, 1, 3, 9, 2, 2, 2])
+    mass = count * cov.mean(1)
+    vol = SparseVolume(OCT, np.tile(sggx.from_normal([0, 0, 1], 0.3), (8, 1)), cov, count=count,
+                       occupancy=rs.uniform(size=8), material=np.arange(8) + 10)
+    lev = lod.build_lod(vol, levels=1, method="fit", progress=False).levels[1]
+    assert lev.material[0] == 10 + int(np.argmax(mass))
+    np.testing.assert_allclose(lev.occupancy[0], vol.occupancy.mean(), rtol=1e-6)
+    # Massless children (count 0) still give a valid, normalised lobe.
+    vol0 = SparseVolume(OCT[:3], [fiber_lobe(rs, (1, 0, 0)), fiber_lobe(rs, (0, 1, 0)), fiber_lobe(rs, (0, 0, 1))],
+                        np.full((3, 3), 0.5), count=[0, 0, 0])
+    lev0 = lod.build_lod(vol0, levels=1, progress=False).levels[1]
+    np.testing.assert_allclose(lev0.weights[0], [1 / 3] * 3, rtol=1e-6)
+
+
+def test12_level_structure(rs):
+    vol = random_volume(rs, side=12, fill=0.3)
+    pyr = pyvox.build_lod(vol, levels=4, samples=32, progress=False)
+    assert len(pyr.levels) == 5 and pyr.levels[0] is vol
+    dims = vol.dims
+    for k, lev in enumerate(pyr.levels[1:], start=1):
+        dims = (dims + 1) // 2
+        np.testing.assert_array_equal(lev.dims, dims)
+        assert lev.voxel_size == vol.voxel_size * 2 ** k
+        key = linear_index(lev.coords, lev.dims)
+        assert np.all(np.diff(key) > 0)
+        below = np.unique(pyr.levels[k - 1].coords // 2, axis=0)
+        np.testing.assert_array_equal(np.sort(key), np.sort(linear_index(below, dims)))
+        np.testing.assert_allclose(lev.weights.sum(1), 1, rtol=1e-6)
+        unused = lev.weights == 0
+        assert np.all(lev.lobes[unused] == [1, 1, 1, 0, 0, 0])
+        lam = np.linalg.eigvalsh(sggx.to_matrix(lev.lobes[~unused]))
+        np.testing.assert_allclose(lam[:, -1], 1, atol=1e-5)
+        assert np.all(lam[:, 0] > 0)
+        assert np.all(np.diff(lev.weights, axis=1) <= 0)  # heaviest first
+    assert len(pyr.levels[4]) == 1
+
+
+# ---- determinism -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("method,distance", [("sggxh", "histogram"), ("sggxh", "sliced"), ("fit", "histogram")])
+def test13_bit_identical_threads_runs_batches(rs, method, distance, monkeypatch):
+    vol = random_volume(rs, side=12)
+    kw = dict(levels=3, method=method, distance=distance, samples=32, progress=False)
+    ref = lod.build_lod(vol, threads=1, **kw)
+    monkeypatch.setattr(lod, "CHUNK", 7)
+    others = [lod.build_lod(vol, threads=2, **kw), lod.build_lod(vol, threads=3, **kw), lod.build_lod(vol, threads=1, **kw)]
+    for o in others:
+        for a, b in zip(ref.levels[1:], o.levels[1:]):
+            for name in ("coords", "lobes", "weights", "coverage", "occupancy", "material"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    seeded = lod.build_lod(vol, threads=2, seed=1, **kw)
+    assert not np.array_equal(seeded.levels[1].lobes, ref.levels[1].lobes)
+
+
+# ---- files and CLI -----------------------------------------------------------------------
+
+def test14_save_load_and_cli(rs, tmp_path, capsys):
+    from pyvox.cli import main
+    vol = random_volume(rs, side=8)
+    pyr = lod.build_lod(vol, levels=2, samples=32, tolerance=0.05, progress=False)
+    pyr.save(str(tmp_path / "p.npz"))
+    back = load(str(tmp_path / "p.npz"))
+    assert back.params == pyr.params
+    for a, b in zip(pyr.levels, back.levels):
+        np.testing.assert_array_equal(a.lobes, b.lobes)
+        np.testing.assert_array_equal(a.weights, b.weights)
+    vol.save(str(tmp_path / "v.npz"))
+    rc = main(["lod", str(tmp_path / "v.npz"), "-o", str(tmp_path / "c.npz"), "--levels", "2", "--samples", "32",
+               "--tolerance", "0.05", "--quiet"])
+    assert rc == 0
+    cli = load(str(tmp_path / "c.npz"))
+    for a, b in zip(pyr.levels[1:], cli.levels[1:]):
+        np.testing.assert_array_equal(a.lobes, b.lobes)
+    assert main(["lod", str(tmp_path / "v.npz"), "-o", str(tmp_path / "d.npz"), "--method", "median"]) == 2
+    assert "method" in capsys.readouterr().err
+
+
+# ---- bad input ----------------------------------------------------------------------------
+
+def test15_bad_input(rs):
+    vol = random_volume(rs, side=8)   # dims 8: at most 3 levels
+    build = lambda v=vol, **kw: lod.build_lod(v, **dict(dict(progress=False, samples=8), **kw))
+    with pytest.raises(ValueError, match="levels"):
+        build(levels=0)
+    with pytest.raises(ValueError, match="beyond what the resolution allows.*3 levels"):
+        build(levels=4)
+    with pytest.raises(TypeError, match="levels"):
+        build(levels=2.0)
+    with pytest.raises(ValueError, match="max_lobes"):
+        build(max_lobes=0)
+    with pytest.raises(ValueError, match="max_lobes"):
+        build(max_lobes=9)
+    with pytest.raises(ValueError, match="method"):
+        build(method="median")
+    with pytest.raises(ValueError, match="distance"):
+        build(distance="kl")
+    with pytest.raises(ValueError, match="density"):
+        build(density="max")
+    with pytest.raises(ValueError, match="samples"):
+        build(samples=0)
+    with pytest.raises(ValueError, match="bins"):
+        build(bins=0)
+    with pytest.raises(ValueError, match="tolerance"):
+        build(tolerance=-1)
+    with pytest.raises(ValueError, match="threads"):
+        build(threads=0)
+    with pytest.raises(ValueError, match="seed"):
+        build(seed=-1)
+    with pytest.raises(TypeError, match="SparseVolume"):
+        build(LodLevel(vol.coords, vol.lobes, vol.weights, vol.coverage))
+    S = vol.sggx.copy()
+    S[5] = 0
+    with pytest.raises(ValueError, match="orientation data at voxel 5"):
+        build(SparseVolume(vol.coords, S, vol.coverage))
+    S[5] = [1, 1, 1, 2, 0, 0]   # not positive semi-definite
+    with pytest.raises(ValueError, match="voxel 5"):
+        build(SparseVolume(vol.coords, S, vol.coverage))
+    with pytest.raises(ValueError, match="no voxels"):
+        build(SparseVolume(np.zeros((0, 3), int), np.zeros((0, 6)), np.zeros((0, 3))))
+    with pytest.raises(ValueError, match="beyond"):
+        build(SparseVolume([[0, 0, 0]], [[1, 1, 1, 0, 0, 0]], [[1, 1, 1]]), levels=1)
+    with pytest.raises(ValueError, match="distance"):
+        lod.lobe_distance(np.ones((3, 3)), np.ones((3, 3)), "kl")
+    with pytest.raises(ValueError, match="shape"):
+        lod.lobe_distance(np.ones(6), np.ones((3, 3)), "closed")
