@@ -23,5 +23,6 @@ PyObject *pv_batch_philox(PyObject *self, PyObject *args);
 PyObject *pv_batch_sggx(PyObject *self, PyObject *args);
 PyObject *pv_lod_level(PyObject *self, PyObject *args);
 PyObject *pv_lod_distance(PyObject *self, PyObject *args);
+PyObject *pv_lod_sample(PyObject *self, PyObject *args);
 
 #endif

@@ -1,5 +1,6 @@
 /* lod.c: Python entries of the LoD builder: lod_level (one level, threaded) and
- * lod_distance (the lobe distances, for tests).
+ * lod_distance (the lobe distances, for tests), lod_sample (the NDF samplers, for tests
+ * and benchmarks).
  *
  * pyvox/lod.py validates the user's input, groups children by parent and allocates the
  * outputs; this file checks what memory safety needs, releases the GIL and runs
@@ -168,15 +169,14 @@ done:
     return result;
 }
 
-/* Unit-mass histograms [P][B] of directions d (n, 3), normalised here. */
-static void direction_histogram(const float *d, npy_intp n, int np, int B, float *h)
+/* Unit-mass histograms [P][B] of directions d (n, 3), normalised here (into u). */
+static void direction_histogram(const float *d, npy_intp n, int np, int B, float *u, float *h)
 {
-    for (int q = 0; q < np * B; ++q) h[q] = 0.0f;
     for (npy_intp j = 0; j < n; ++j) {
         pv_vec3 m = pv_normalize3(pv_v3(d[3 * j], d[3 * j + 1], d[3 * j + 2]));
-        for (int p = 0; p < np; ++p) h[p * B + pv_lod_bin(m, (pv_u32)p, (pv_u32)B)] += 1.0f;
+        u[3 * j] = m.x; u[3 * j + 1] = m.y; u[3 * j + 2] = m.z;
     }
-    for (int q = 0; q < np * B; ++q) h[q] /= (float)n;
+    pv_lod_histogram((int)n, np, B, u, h);
 }
 
 /* lod_distance(kind, a, b, bins): kind 0 per-axis, 1 sliced (a, b: (n, 3) directions),
@@ -211,16 +211,72 @@ PyObject *pv_lod_distance(PyObject *self, PyObject *args)
     }
     int np = kind == PV_LOD_HISTOGRAM ? PV_LOD_AXES : PV_LOD_SLICES;
     float *h = (float *)malloc(sizeof(float) * 2 * np * B);
-    if (!h) { PyErr_NoMemory(); goto done; }
+    float *u = (float *)malloc(sizeof(float) * 3 * (na > nb ? na : nb));
+    if (!h || !u) { free(h); free(u); PyErr_NoMemory(); goto done; }
     float dist;
     Py_BEGIN_ALLOW_THREADS
-    direction_histogram(fa, na, np, B, h);
-    direction_histogram(fb, nb, np, B, h + np * B);
+    direction_histogram(fa, na, np, B, u, h);
+    direction_histogram(fb, nb, np, B, u, h + np * B);
     dist = pv_lod_hist_distance(h, h + np * B, (pv_u32)np, (pv_u32)B);
     Py_END_ALLOW_THREADS
-    free(h);
+    free(h); free(u);
     result = PyFloat_FromDouble(dist);
 done:
     Py_XDECREF(a); Py_XDECREF(b);
+    return result;
+}
+
+/* lod_sample(S (L, 6) float32, keys (L, 2) uint32, n, mode) -> (L, n, 3) float32 samples of
+ * each lobe's NDF: mode 0 the builder's vectorized rounds, 1 pv_lod_sample_ndf one sample at
+ * a time (the same bits), 2 pv_sggx_sample_ndf (the VNDF-based exact sampler). */
+PyObject *pv_lod_sample(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *so, *ko;
+    int n, mode;
+    if (!PyArg_ParseTuple(args, "OOii", &so, &ko, &n, &mode)) return NULL;
+    if (n < 1 || n > (1 << 24) || mode < 0 || mode > 2) {
+        PyErr_SetString(PyExc_ValueError, "lod_sample: n in 1..2**24, mode in 0..2");
+        return NULL;
+    }
+    PyArrayObject *S = pv_array(so, NPY_FLOAT32), *K = S ? pv_array(ko, NPY_UINT32) : NULL;
+    PyObject *result = NULL;
+    if (!K) goto done;
+    npy_intp L = PyArray_SIZE(S) / 6;
+    if (PyArray_SIZE(S) != 6 * L || PyArray_SIZE(K) != 2 * L) {
+        PyErr_SetString(PyExc_ValueError, "lod_sample: S must be (L, 6) and keys (L, 2)");
+        goto done;
+    }
+    npy_intp dims[3] = {L, n, 3};
+    PyArrayObject *out = (PyArrayObject *)PyArray_SimpleNew(3, dims, NPY_FLOAT32);
+    if (!out) goto done;
+    pv_lod_params P = {0};
+    P.K_in = 1; P.N = n; P.B = 1;
+    pv_lod_scratch *scr = pv_lod_scratch_new(&P);
+    if (!scr) { Py_DECREF(out); PyErr_NoMemory(); goto done; }
+    const float *fs = (const float *)PyArray_DATA(S);
+    const pv_u32 *fk = (const pv_u32 *)PyArray_DATA(K);
+    float *d = (float *)PyArray_DATA(out);
+    Py_BEGIN_ALLOW_THREADS
+    for (npy_intp l = 0; l < L; ++l) {
+        pv_sggx Sl = pv_sggx_make(fs[6 * l], fs[6 * l + 1], fs[6 * l + 2], fs[6 * l + 3], fs[6 * l + 4], fs[6 * l + 5]);
+        pv_u4 key = {fk[2 * l], fk[2 * l + 1], 0u, 0u};
+        float *dl = d + (size_t)3 * (size_t)n * (size_t)l;
+        if (mode == 0) {
+            pv_lod_sample_lobe(n, Sl, key, dl, scr);
+            continue;
+        }
+        pv_lod_acg A = pv_lod_acg_setup(Sl);
+        for (int j = 0; j < n; ++j) {
+            pv_vec3 m = mode == 1 ? pv_lod_sample_ndf(&A, key.x, key.y, (pv_u32)j)
+                                  : pv_sggx_sample_ndf(Sl, key.x, key.y, (pv_u32)j);
+            dl[3 * j] = m.x; dl[3 * j + 1] = m.y; dl[3 * j + 2] = m.z;
+        }
+    }
+    Py_END_ALLOW_THREADS
+    pv_lod_scratch_free(scr);
+    result = (PyObject *)out;
+done:
+    Py_XDECREF(S); Py_XDECREF(K);
     return result;
 }

@@ -16,8 +16,10 @@ struct pv_lod_scratch {
     double *wabs, *wfall; /* their masses, and child weights for the massless fallback */
     double *w;            /* normalised weights (sum 1) */
     pv_u32 *id;           /* lobe ids for the sample keys: octant * K_in + slot */
-    float *samples, *sw;  /* N samples per lobe (lobe-major) and their weights w / N */
-    float *pool, *poolw;  /* one cluster's pooled samples, for its refit */
+    float *samples;       /* N unit samples per lobe, lobe-major, (cap, N, 3) */
+    double *mom;          /* [cap][6] sum over each lobe's samples of d d^T */
+    float *cx, *cy, *cz;  /* one attempt round's candidates L v (N each) */
+    pv_u32 *acc, *iota, *pend; /* their acceptance, 0..N-1, samples still pending */
     float *hist;          /* [cap][P][B] histograms, merged in place */
     double *W;            /* cluster weights */
     float *A;             /* [cap][6] weighted matrix sums (closed distance) */
@@ -30,7 +32,7 @@ pv_lod_scratch *pv_lod_scratch_new(const pv_lod_params *P)
     pv_lod_scratch *s = (pv_lod_scratch *)calloc(1, sizeof(pv_lod_scratch));
     if (!s) return NULL;
     int cap = 8 * P->K_in;
-    size_t ns = (size_t)cap * (size_t)P->N;
+    size_t N = (size_t)P->N, ns = (size_t)cap * N;
     s->cap = cap;
     s->S = (pv_sggx *)malloc(sizeof(pv_sggx) * cap);
     s->wabs = (double *)malloc(sizeof(double) * cap);
@@ -38,29 +40,35 @@ pv_lod_scratch *pv_lod_scratch_new(const pv_lod_params *P)
     s->w = (double *)malloc(sizeof(double) * cap);
     s->id = (pv_u32 *)malloc(sizeof(pv_u32) * cap);
     s->samples = (float *)malloc(sizeof(float) * 3 * ns);
-    s->sw = (float *)malloc(sizeof(float) * ns);
-    s->pool = (float *)malloc(sizeof(float) * 3 * ns);
-    s->poolw = (float *)malloc(sizeof(float) * ns);
+    s->mom = (double *)malloc(sizeof(double) * 6 * cap);
+    s->cx = (float *)malloc(sizeof(float) * N);
+    s->cy = (float *)malloc(sizeof(float) * N);
+    s->cz = (float *)malloc(sizeof(float) * N);
+    s->acc = (pv_u32 *)malloc(sizeof(pv_u32) * N);
+    s->iota = (pv_u32 *)malloc(sizeof(pv_u32) * N);
+    s->pend = (pv_u32 *)malloc(sizeof(pv_u32) * N);
     s->hist = (float *)malloc(sizeof(float) * cap * PV_LOD_SLICES * P->B);
     s->W = (double *)malloc(sizeof(double) * cap);
     s->A = (float *)malloc(sizeof(float) * 6 * cap);
     s->dist = (float *)malloc(sizeof(float) * cap * cap);
     s->cl = (int *)malloc(sizeof(int) * cap);
     s->active = (int *)malloc(sizeof(int) * cap);
-    if (!s->S || !s->wabs || !s->wfall || !s->w || !s->id || !s->samples || !s->sw || !s->pool ||
-        !s->poolw || !s->hist || !s->W || !s->A || !s->dist || !s->cl || !s->active) {
+    if (!s->S || !s->wabs || !s->wfall || !s->w || !s->id || !s->samples || !s->mom || !s->cx || !s->cy ||
+        !s->cz || !s->acc || !s->iota || !s->pend || !s->hist || !s->W || !s->A || !s->dist || !s->cl ||
+        !s->active) {
         pv_lod_scratch_free(s);
         return NULL;
     }
+    for (size_t j = 0; j < N; ++j) s->iota[j] = (pv_u32)j;
     return s;
 }
 
 void pv_lod_scratch_free(pv_lod_scratch *s)
 {
     if (!s) return;
-    free(s->S); free(s->wabs); free(s->wfall); free(s->w); free(s->id); free(s->samples);
-    free(s->sw); free(s->pool); free(s->poolw); free(s->hist); free(s->W); free(s->A);
-    free(s->dist); free(s->cl); free(s->active);
+    free(s->S); free(s->wabs); free(s->wfall); free(s->w); free(s->id); free(s->samples); free(s->mom);
+    free(s->cx); free(s->cy); free(s->cz); free(s->acc); free(s->iota); free(s->pend); free(s->hist);
+    free(s->W); free(s->A); free(s->dist); free(s->cl); free(s->active);
     free(s);
 }
 
@@ -122,33 +130,67 @@ static int gather(const pv_lod_params *P, const pv_lod_input *in, int64_t b, int
     return j;
 }
 
-/* N exact NDF samples of every lobe, keyed by (seed, level, voxel, lobe id). */
-static void sample_lobes(const pv_lod_params *P, uint64_t voxel, int n, pv_lod_scratch *s)
+/* One attempt round of pv_lod_sample_ndf over the samples js[0..n) of one lobe. The loop
+ * has no branches or inner loops, so compilers vectorize it (4 to 8 lanes of Philox);
+ * restrict tells them the outputs do not alias. */
+static void attempt_round(const pv_lod_acg *A_in, pv_u32 k0, pv_u32 k1, const pv_u32 *restrict js, int n,
+                          pv_u32 a, float *restrict x, float *restrict y, float *restrict z,
+                          pv_u32 *restrict acc)
 {
-    for (int i = 0; i < n; ++i) {
-        pv_u4 k = pv_lod_key(P->seed, P->level, voxel, s->id[i]);
-        float wsample = (float)s->w[i] / (float)P->N;
-        float *d = s->samples + (size_t)3 * (size_t)P->N * i;
-        float *w = s->sw + (size_t)P->N * i;
-        for (int j = 0; j < P->N; ++j) {
-            pv_vec3 m = pv_sggx_sample_ndf(s->S[i], k.x, k.y, (pv_u32)j);
-            d[3 * j] = m.x; d[3 * j + 1] = m.y; d[3 * j + 2] = m.z;
-            w[j] = wsample;
+    const pv_lod_acg A = *A_in;
+    for (int i = 0; i < n; ++i) acc[i] = (pv_u32)pv_lod_attempt(&A, k0, k1, js[i], a, x + i, y + i, z + i);
+}
+
+/* N samples of lobe S into d (N, 3), the same bits as pv_lod_sample_ndf sample by sample:
+ * round a runs attempt a of every sample still pending. Every candidate is normalised and
+ * stored (branch-free); a later round overwrites the rejected ones. */
+void pv_lod_sample_lobe(int N, pv_sggx S, pv_u4 key, float *d, pv_lod_scratch *s)
+{
+    pv_lod_acg A = pv_lod_acg_setup(S);
+    const pv_u32 *js = s->iota;
+    int np = N;
+    for (pv_u32 a = 0; a < PV_LOD_ATTEMPTS && np > 0; ++a) {
+        attempt_round(&A, key.x, key.y, js, np, a, s->cx, s->cy, s->cz, s->acc);
+        pv_u32 keep_all = a + 1u == PV_LOD_ATTEMPTS;
+        int q = 0;
+        for (int i = 0; i < np; ++i) {
+            pv_u32 j = js[i];
+            float x = s->cx[i], y = s->cy[i], z = s->cz[i];
+            float inv = 1.0f / pv_sqrtf(x * x + y * y + z * z);
+            d[3 * j] = x * inv; d[3 * j + 1] = y * inv; d[3 * j + 2] = z * inv;
+            s->pend[q] = j;   /* q <= i: compacting in place over js == pend is safe */
+            q += !(s->acc[i] | keep_all);
         }
+        js = s->pend;
+        np = q;
     }
 }
 
-static void histogram(const pv_lod_params *P, int np, int i, pv_lod_scratch *s)
+void pv_lod_histogram(int N, int np, int B, const float *d, float *h)
 {
-    float *h = s->hist + (size_t)i * PV_LOD_SLICES * P->B;
-    const float *d = s->samples + (size_t)3 * (size_t)P->N * i;
-    float inv = 1.0f / (float)P->N;
-    memset(h, 0, sizeof(float) * np * P->B);
-    for (int j = 0; j < P->N; ++j) {
-        pv_vec3 m = pv_v3(d[3 * j], d[3 * j + 1], d[3 * j + 2]);
-        for (int p = 0; p < np; ++p) h[p * P->B + pv_lod_bin(m, (pv_u32)p, (pv_u32)P->B)] += 1.0f;
+    memset(h, 0, sizeof(float) * np * B);
+    pv_lod_histogram_add(d, (pv_u32)N, np, (pv_u32)B, h);
+    float inv = 1.0f / (float)N;
+    for (int q = 0; q < np * B; ++q) h[q] *= inv;
+}
+
+/* Sample every gathered lobe (keyed by seed, level, voxel, lobe id) and keep, per lobe, the
+ * sum of d d^T (double) for the refits and, when np > 0, its histograms. */
+static void sample_lobes(const pv_lod_params *P, uint64_t voxel, int n, int np, pv_lod_scratch *s)
+{
+    size_t N = (size_t)P->N;
+    for (int i = 0; i < n; ++i) {
+        float *d = s->samples + 3 * N * i;
+        pv_lod_sample_lobe(P->N, s->S[i], pv_lod_key(P->seed, P->level, voxel, s->id[i]), d, s);
+        double m0 = 0, m1 = 0, m2 = 0, m3 = 0, m4 = 0, m5 = 0;
+        for (size_t j = 0; j < N; ++j) {
+            double x = d[3 * j], y = d[3 * j + 1], z = d[3 * j + 2];
+            m0 += x * x; m1 += y * y; m2 += z * z; m3 += x * y; m4 += x * z; m5 += y * z;
+        }
+        double *m = s->mom + 6 * i;
+        m[0] = m0; m[1] = m1; m[2] = m2; m[3] = m3; m[4] = m4; m[5] = m5;
+        if (np > 0) pv_lod_histogram(P->N, np, P->B, d, s->hist + (size_t)i * PV_LOD_SLICES * P->B);
     }
-    for (int q = 0; q < np * P->B; ++q) h[q] *= inv;
 }
 
 static float cluster_distance(const pv_lod_params *P, int np, int a, int b, const pv_lod_scratch *s)
@@ -159,18 +201,39 @@ static float cluster_distance(const pv_lod_params *P, int np, int a, int b, cons
     return pv_lod_hist_distance(s->hist + hs * a, s->hist + hs * b, (pv_u32)np, (pv_u32)P->B);
 }
 
-/* Refit one SGGX to the pooled samples of cluster c's members, in lobe order (so that a
- * single cluster of every lobe reproduces `fit` exactly). */
-static pv_sggx refit(const pv_lod_params *P, int n, int c, pv_lod_scratch *s)
+/* Refit one SGGX (paper §4.1, as pv_sggx_fit) to the pooled samples of the lobes i with
+ * cl[i] == c (every lobe when c < 0), a sample of lobe i weighing w_i / N: the second
+ * moment from the per-lobe sums, its eigenvectors e_k, projected areas s_k = sum w |e_k . d|.
+ * Sums run in double and in lobe order, so the cluster of all lobes (sggxh with K = 1)
+ * reproduces `fit` bit for bit. */
+static pv_sggx refit(const pv_lod_params *P, int n, int c, const pv_lod_scratch *s)
 {
-    size_t m = 0, N = (size_t)P->N;
+    size_t N = (size_t)P->N;
+    double M[6] = {0, 0, 0, 0, 0, 0};
     for (int i = 0; i < n; ++i) {
-        if (s->cl[i] != c) continue;
-        memcpy(s->pool + 3 * m, s->samples + 3 * N * i, sizeof(float) * 3 * N);
-        memcpy(s->poolw + m, s->sw + N * i, sizeof(float) * N);
-        m += N;
+        if (c >= 0 && s->cl[i] != c) continue;
+        double wi = s->w[i] / (double)N;
+        for (int q = 0; q < 6; ++q) M[q] += wi * s->mom[6 * i + q];
     }
-    return pv_sggx_fit(s->pool, s->poolw, 0u, (pv_u32)m);
+    float lam[3];
+    pv_vec3 e[3];
+    pv_eigen_sym3(pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]), lam, e);
+    double sk[3] = {0, 0, 0};
+    for (int i = 0; i < n; ++i) {
+        if (c >= 0 && s->cl[i] != c) continue;
+        const float *d = s->samples + 3 * N * i;
+        double a0 = 0, a1 = 0, a2 = 0;
+        for (size_t j = 0; j < N; ++j) {
+            pv_vec3 v = pv_v3(d[3 * j], d[3 * j + 1], d[3 * j + 2]);
+            a0 += pv_fabsf(pv_dot3(e[0], v));
+            a1 += pv_fabsf(pv_dot3(e[1], v));
+            a2 += pv_fabsf(pv_dot3(e[2], v));
+        }
+        double wi = s->w[i] / (double)N;
+        sk[0] += wi * a0; sk[1] += wi * a1; sk[2] += wi * a2;
+    }
+    float s3[3] = {(float)sk[0], (float)sk[1], (float)sk[2]};
+    return pv_sggx_from_axes(e, s3);
 }
 
 /* SGGX-H: agglomerative clustering of the n lobes down to at most K (paper eq. 18).
@@ -189,8 +252,7 @@ static int sggxh(const pv_lod_params *P, uint64_t voxel, int n, pv_lod_scratch *
             A[3] = wi * S.xy; A[4] = wi * S.xz; A[5] = wi * S.yz;
         }
     } else {
-        sample_lobes(P, voxel, n, s);
-        for (int i = 0; i < n; ++i) histogram(P, np, i, s);
+        sample_lobes(P, voxel, n, np, s);
     }
     for (int i = 0; i < n; ++i)
         for (int j = i + 1; j < n; ++j) s->dist[i * cap + j] = cluster_distance(P, np, i, j, s);
@@ -290,8 +352,8 @@ void pv_lod_voxel(const pv_lod_params *P, const pv_lod_input *in, const pv_lod_o
                                               (float)A[4], (float)A[5]));
         Wout[0] = 1.0; nout = 1;
     } else if (P->method == PV_LOD_FIT) {
-        sample_lobes(P, in->parent_key[p], n, s);
-        Sout[0] = pv_sggx_fit(s->samples, s->sw, 0u, (pv_u32)(n * P->N));
+        sample_lobes(P, in->parent_key[p], n, 0, s);
+        Sout[0] = refit(P, n, -1, s);
         Wout[0] = 1.0; nout = 1;
     } else if (n <= P->K && P->tolerance < 0.0f) {
         /* Nothing to merge: the lobes are kept exactly. */

@@ -12,6 +12,8 @@ static PyMethodDef methods[] = {
      "level, threads): build coarse voxels [p0, p1) of one LoD level (see pyvox/lod.py)"},
     {"lod_distance", pv_lod_distance, METH_VARARGS,
      "lod_distance(kind, a, b, bins) -> float: the SGGX-H lobe distances (tests)"},
+    {"lod_sample", pv_lod_sample, METH_VARARGS,
+     "lod_sample(S, keys, n, mode) -> (L, n, 3) float32: the LoD NDF samplers (tests, benchmarks)"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_ext",

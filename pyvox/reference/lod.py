@@ -2,7 +2,7 @@
 
 One coarse voxel at a time, in float64, with the builder's random streams: the key of a
 lobe's samples is one Philox block of ``(voxel low, voxel high, lobe id, level)`` under key
-``(seed, PV_LOD_KEY_TAG)``, and samples come from :func:`pyvox.sggx.sample_ndf`. Grouping,
+``(seed, PV_LOD_KEY_TAG)``, and samples come from :func:`sample_ndf` (``pv_lod_sample_ndf``). Grouping,
 gathering, tie-breaking and the stopping rule follow the C code step by step, so both give
 the same pyramid up to float32 rounding (and the same merge decisions wherever the closest
 pair is not a near-tie). Slow on purpose; for tests on small pyramids.
@@ -79,8 +79,78 @@ def _normalise(S):
     return S / lam if lam > 0 else S
 
 
+PIVOT_EPS = 1e-9
+BOUND_SLACK = 1.0001
+ATTEMPTS = 64
+_HALF_PI = float(np.float32(1.57079632679))
+
+
+def acg_setup(S):
+    """``pv_lod_acg_setup``: Cholesky factor ``(l00, l10, l11, l20, l21, l22)`` of ``S`` (pivots
+    floored at ``1e-9 tr S``) and the acceptance bound ``lambda_max (1 + 1e-4) + 3 eps``."""
+    xx, yy, zz, xy, xz, yz = (float(v) for v in S)
+    eps = PIVOT_EPS * max(xx + yy + zz, 1e-30)
+    l00 = np.sqrt(max(xx, eps))
+    l10, l20 = xy / l00, xz / l00
+    l11 = np.sqrt(max(yy - l10 * l10, eps))
+    l21 = (yz - l20 * l10) / l11
+    l22 = np.sqrt(max(zz - l20 * l20 - l21 * l21, eps))
+    lam = max(float(np.linalg.eigvalsh(sggx.to_matrix(np.asarray(S, np.float64)))[-1]), 0.0)
+    return np.array([[l00, 0, 0], [l10, l11, 0], [l20, l21, l22]]), lam * BOUND_SLACK + 3 * eps
+
+
+def sincos_2pi(u):
+    """``pv_lod_sincos_2pi``: quadrant reduction and the same polynomials, in float64."""
+    t = 4.0 * np.asarray(u, np.float64)
+    q = np.floor(t + 0.5).astype(np.int64)
+    x = (t - q) * _HALF_PI
+    x2 = x * x
+    sp = x * (1.0 + x2 * (-1.6666654611e-1 + x2 * (8.3321608736e-3 + x2 * -1.9515295891e-4)))
+    cp = 1.0 + x2 * (-0.5 + x2 * (4.166664568298827e-2 + x2 * (-1.388731625493765e-3 + x2 * 2.443315711809948e-5)))
+    odd = (q & 1) != 0
+    sa, cb = np.where(odd, cp, sp), np.where(odd, sp, cp)
+    return np.where(q & 2, -sa, sa), np.where((q + 1) & 2, -cb, cb)
+
+
+def sample_ndf(S, n, key):
+    """``pv_lod_sample_ndf``: ``n`` exact samples of ``D / integral D`` for one lobe.
+
+    Angular-central-Gaussian rejection: ``v`` uniform on the sphere, candidate ``L v`` with
+    ``L L^T = S``, accepted when ``u2^2 lambda < |L v|^2``; attempt ``a`` of sample ``j`` uses
+    the Philox counter ``(j, a, 0, 0)`` under ``key``.
+
+    Parameters
+    ----------
+    S : (6,) float
+    n : int
+    key : (2,) uint32
+
+    Returns
+    -------
+    (n, 3) float64 unit vectors
+    """
+    Lm, bound = acg_setup(S)
+    k = np.asarray(key, dtype=np.uint32).reshape(1, 2)
+    out = np.zeros((n, 3))
+    todo = np.arange(n, dtype=np.uint32)
+    for a in range(ATTEMPTS):
+        if todo.size == 0:
+            break
+        ctr = np.stack([todo, np.full_like(todo, a), np.zeros_like(todo), np.zeros_like(todo)], -1)
+        u = rng.u01(rng.philox4x32(ctr, k)).astype(np.float64)
+        vz = 1.0 - 2.0 * u[:, 0]
+        rho = np.sqrt(np.maximum(1.0 - vz * vz, 0.0))
+        s, c = sincos_2pi(u[:, 1])
+        x = np.stack([rho * c, rho * s, vz], -1) @ Lm.T
+        q = np.sum(x * x, axis=1)
+        acc = (u[:, 2] ** 2 * bound < q) | (a == ATTEMPTS - 1)
+        out[todo[acc]] = x[acc] / np.sqrt(q[acc])[:, None]
+        todo = todo[~acc]
+    return out
+
+
 def _sample(S, key, N):
-    return sggx.sample_ndf(S[None], N, seed=key[0], lobe=np.array([key[1]], dtype=np.uint32))[0]
+    return sample_ndf(S, N, key)
 
 
 def _voxel(p, kids, cur, mass, voxel, level):

@@ -8,7 +8,10 @@
  *     binned by |d . u| in [0, 1] (d and -d land in the same bin exactly, and there is no
  *     hemisphere seam: folding d to z >= 0 would flip x and y signs of fibers lying in the
  *     xy plane, the common case in fabrics);
- *   - distances: mean 1D Wasserstein-1 over the directions, or a closed form on matrices.
+ *   - distances: mean 1D Wasserstein-1 over the directions, or a closed form on matrices;
+ *   - a fast exact sampler of the whole-sphere NDF (pv_lod_sample_ndf), written so that a
+ *     loop over samples vectorizes: the builder draws 8 K x N samples a coarse voxel, and
+ *     pv_sggx_sample_ndf (two nested rejection/VNDF steps) costs ~120 ns a sample there.
  */
 #ifndef PV_LOD_H
 #define PV_LOD_H
@@ -47,12 +50,34 @@ PV_CONSTANT float pv_lod_dirs[PV_LOD_SLICES][3] = {
     {PV_LOD_R3, PV_LOD_R3, PV_LOD_R3}, {-PV_LOD_R3, PV_LOD_R3, PV_LOD_R3},
     {PV_LOD_R3, -PV_LOD_R3, PV_LOD_R3}, {PV_LOD_R3, PV_LOD_R3, -PV_LOD_R3}};
 
-/* Bin of |d . u| for a unit d: [0, 1] in B bins, 1 itself in the last. */
-PV_FN pv_u32 pv_lod_bin(pv_vec3 d, pv_u32 p, pv_u32 B)
+/* |d . u_p| for the first np (3 or 13) directions of pv_lod_dirs, written out so the
+ * table's zeros cost nothing. */
+PV_FN void pv_lod_project(pv_vec3 d, int np, float *t)
 {
-    float t = pv_fabsf(d.x * pv_lod_dirs[p][0] + d.y * pv_lod_dirs[p][1] + d.z * pv_lod_dirs[p][2]);
+    t[0] = pv_fabsf(d.x); t[1] = pv_fabsf(d.y); t[2] = pv_fabsf(d.z);
+    if (np <= PV_LOD_AXES) return;
+    t[3] = pv_fabsf(d.x + d.y) * PV_LOD_R2; t[4] = pv_fabsf(d.x - d.y) * PV_LOD_R2;
+    t[5] = pv_fabsf(d.x + d.z) * PV_LOD_R2; t[6] = pv_fabsf(d.x - d.z) * PV_LOD_R2;
+    t[7] = pv_fabsf(d.y + d.z) * PV_LOD_R2; t[8] = pv_fabsf(d.y - d.z) * PV_LOD_R2;
+    t[9] = pv_fabsf(d.x + d.y + d.z) * PV_LOD_R3; t[10] = pv_fabsf(d.y + d.z - d.x) * PV_LOD_R3;
+    t[11] = pv_fabsf(d.x + d.z - d.y) * PV_LOD_R3; t[12] = pv_fabsf(d.x + d.y - d.z) * PV_LOD_R3;
+}
+
+/* Bin of t = |d . u| in [0, 1] with B bins; 1 itself (and rounding above it) in the last. */
+PV_FN pv_u32 pv_lod_bin(float t, pv_u32 B)
+{
     pv_u32 b = (pv_u32)(t * (float)B);
     return b < B ? b : B - 1u;
+}
+
+/* Add the unit directions d[0..n) to histograms h [np][B] (counts; the caller scales). */
+PV_FN void pv_lod_histogram_add(const float *d, pv_u32 n, int np, pv_u32 B, float *h)
+{
+    float t[PV_LOD_SLICES];
+    for (pv_u32 j = 0; j < n; ++j) {
+        pv_lod_project(pv_v3(d[3 * j], d[3 * j + 1], d[3 * j + 2]), np, t);
+        for (int p = 0; p < np; ++p) h[p * B + pv_lod_bin(t[p], B)] += 1.0f;
+    }
 }
 
 /* Wasserstein-1 between two B-bin histograms of unit mass on [0, 1]: the L1 distance of
@@ -91,6 +116,119 @@ PV_FN float pv_lod_closed_distance(pv_sggx A, pv_sggx B)
     float dxx = A.xx * ia - B.xx * ib, dyy = A.yy * ia - B.yy * ib, dzz = A.zz * ia - B.zz * ib;
     float dxy = A.xy * ia - B.xy * ib, dxz = A.xz * ia - B.xz * ib, dyz = A.yz * ia - B.yz * ib;
     return pv_sqrtf(dxx * dxx + dyy * dyy + dzz * dzz + 2.0f * (dxy * dxy + dxz * dxz + dyz * dyz));
+}
+
+/* ---- Fast exact NDF sampler ----------------------------------------------------------
+ *
+ * Target: p(m) = D(m) / integral(D), with D(m) proportional to (m^T S^-1 m)^-2.
+ * Proposal: the angular central Gaussian. If v is uniform on the sphere and L L^T = S
+ * (Cholesky), m = L v / |L v| has density (m^T S^-1 m)^(-3/2) / (4 pi sqrt(det S)).
+ * The ratio target / proposal is proportional to (m^T S^-1 m)^(-1/2) = |L v| (because
+ * m^T S^-1 m = |L^-1 m|^2 = 1 / |L v|^2), largest sqrt(lambda_max) at the top
+ * eigenvector, so accepting with probability |L v| / sqrt(lambda_max) is exact rejection
+ * sampling. The acceptance rate is E|L v| / sqrt(lambda_max) = mean sigma / sqrt(lambda_max),
+ * the same as the sigma-proportional wi step of pv_sggx_sample_ndf (>= 1/2 for a surface
+ * lobe, ~pi/4 for a fiber), but an attempt is one Philox block, a polynomial sincos and
+ * a 3x3 triangular product, and nothing follows acceptance but a normalisation.
+ *
+ * Stream: key (k0, k1); attempt a of sample j uses the counter (j, a, 0, 0): uniforms
+ * u0, u1 place v (z = 1 - 2 u0, phi = 2 pi u1), u2 decides (u2^2 lambda < |L v|^2).
+ * pyvox/reference/lod.py restates it in numpy; tests/test06_lod_sampler.py checks it
+ * with a chi-square test against D and checks C against numpy. */
+
+/* Cholesky factor of S and the acceptance bound (lambda_max of S, rounded up). */
+typedef struct { float l00, l10, l11, l20, l21, l22, bound; } pv_lod_acg;
+
+/* Pivot floor, relative to tr S: keeps L finite for a singular (semi-definite) S, which
+ * then samples as S + eps I; a normalised lobe's pivots are >= PV_SGGX_EPS^2 = 1e-6 of tr S. */
+#define PV_LOD_PIVOT_EPS 1e-9f
+/* lambda_max from float Jacobi is good to ~1e-7; the bound must not fall below the true
+ * largest |L v|^2 (that would clip the acceptance ratio), so it is raised by 1e-4. */
+#define PV_LOD_BOUND_SLACK 1.0001f
+
+PV_FN pv_lod_acg pv_lod_acg_setup(pv_sggx S)
+{
+    pv_lod_acg A;
+    float eps = PV_LOD_PIVOT_EPS * pv_fmaxf(S.xx + S.yy + S.zz, 1e-30f);
+    A.l00 = pv_sqrtf(pv_fmaxf(S.xx, eps));
+    A.l10 = S.xy / A.l00;
+    A.l20 = S.xz / A.l00;
+    A.l11 = pv_sqrtf(pv_fmaxf(S.yy - A.l10 * A.l10, eps));
+    A.l21 = (S.yz - A.l20 * A.l10) / A.l11;
+    A.l22 = pv_sqrtf(pv_fmaxf(S.zz - A.l20 * A.l20 - A.l21 * A.l21, eps));
+    float lam[3];
+    pv_vec3 e[3];
+    pv_eigen_sym3(S, lam, e);
+    A.bound = pv_fmaxf(lam[0], 0.0f) * PV_LOD_BOUND_SLACK + 3.0f * eps;
+    return A;
+}
+
+/* pv_philox4x32 with its 10 rounds written out: the same bits (tests check it), but a
+ * loop over counters with no inner loop, which compilers vectorize. */
+#define PV_LOD_PHILOX_ROUND(r)                                                              \
+    {                                                                                       \
+        pv_u64 p0_ = (pv_u64)PV_PHILOX_M0 * (pv_u64)c0, p1_ = (pv_u64)PV_PHILOX_M1 * (pv_u64)c2; \
+        pv_u32 n0_ = (pv_u32)(p1_ >> 32) ^ c1 ^ (k0 + (r) * PV_PHILOX_W0);                  \
+        pv_u32 n2_ = (pv_u32)(p0_ >> 32) ^ c3 ^ (k1 + (r) * PV_PHILOX_W1);                  \
+        c1 = (pv_u32)p1_; c3 = (pv_u32)p0_; c0 = n0_; c2 = n2_;                             \
+    }
+PV_FN pv_u4 pv_lod_philox(pv_u32 c0, pv_u32 c1, pv_u32 c2, pv_u32 c3, pv_u32 k0, pv_u32 k1)
+{
+    PV_LOD_PHILOX_ROUND(0u) PV_LOD_PHILOX_ROUND(1u) PV_LOD_PHILOX_ROUND(2u) PV_LOD_PHILOX_ROUND(3u)
+    PV_LOD_PHILOX_ROUND(4u) PV_LOD_PHILOX_ROUND(5u) PV_LOD_PHILOX_ROUND(6u) PV_LOD_PHILOX_ROUND(7u)
+    PV_LOD_PHILOX_ROUND(8u) PV_LOD_PHILOX_ROUND(9u)
+    pv_u4 r;
+    r.x = c0; r.y = c1; r.z = c2; r.w = c3;
+    return r;
+}
+
+/* sin and cos of 2 pi u, u in [0, 1): quadrant q = round(4 u), f = 4 u - q in [-1/2, 1/2]
+ * (exact in float), minimax polynomials of x = f pi/2 on [-pi/4, pi/4] (Cephes sinf/cosf
+ * coefficients); |error| < 1.5e-7. Branch-free selects, so it vectorizes (libm does not). */
+#define PV_LOD_HALF_PI 1.57079632679f
+PV_FN void pv_lod_sincos_2pi(float u, float *s, float *c)
+{
+    float t = 4.0f * u;
+    int q = (int)(t + 0.5f);
+    float x = (t - (float)q) * PV_LOD_HALF_PI, x2 = x * x;
+    float sp = x * (1.0f + x2 * (-1.6666654611e-1f + x2 * (8.3321608736e-3f + x2 * -1.9515295891e-4f)));
+    float cp = 1.0f + x2 * (-0.5f + x2 * (4.166664568298827e-2f + x2 * (-1.388731625493765e-3f
+                                                                         + x2 * 2.443315711809948e-5f)));
+    int odd = (q & 1) != 0;
+    float sa = odd ? cp : sp, cb = odd ? sp : cp;
+    *s = (q & 2) ? -sa : sa;
+    *c = ((q + 1) & 2) ? -cb : cb;
+}
+
+/* Attempt a of sample j: writes the candidate L v (not normalised) and returns 1 when it is
+ * accepted. */
+PV_FN int pv_lod_attempt(const pv_lod_acg *A, pv_u32 k0, pv_u32 k1, pv_u32 j, pv_u32 a,
+                         float *x, float *y, float *z)
+{
+    pv_u4 r = pv_lod_philox(j, a, 0u, 0u, k0, k1);
+    float u0 = pv_u01(r.x), u1 = pv_u01(r.y), u2 = pv_u01(r.z);
+    float vz = 1.0f - 2.0f * u0, r2 = 1.0f - vz * vz;
+    float rho = pv_sqrtf(r2 > 0.0f ? r2 : 0.0f), sn, cs;
+    pv_lod_sincos_2pi(u1, &sn, &cs);
+    float vx = rho * cs, vy = rho * sn;
+    float X = A->l00 * vx, Y = A->l10 * vx + A->l11 * vy, Z = A->l20 * vx + A->l21 * vy + A->l22 * vz;
+    *x = X; *y = Y; *z = Z;
+    return u2 * u2 * A->bound < X * X + Y * Y + Z * Z;
+}
+
+/* Attempts per sample before the last candidate is taken as is: the acceptance rate is at
+ * least 1/(2 sqrt 3) (as for pv_sggx_sample_ndf), so 64 attempts all fail with odds < 1e-16. */
+#define PV_LOD_ATTEMPTS 64
+
+/* One sample m ~ D / integral(D) (unit vector); the builder draws the same samples
+ * attempt by attempt over a whole lobe (bindings/lod_voxel.c), which vectorizes. */
+PV_FN pv_vec3 pv_lod_sample_ndf(const pv_lod_acg *A, pv_u32 k0, pv_u32 k1, pv_u32 j)
+{
+    float x = 0.0f, y = 0.0f, z = 1.0f;
+    for (pv_u32 a = 0; a < PV_LOD_ATTEMPTS; ++a)
+        if (pv_lod_attempt(A, k0, k1, j, a, &x, &y, &z)) break;
+    float inv = 1.0f / pv_sqrtf(x * x + y * y + z * z);
+    return pv_v3(x * inv, y * inv, z * inv);
 }
 
 #endif /* PV_LOD_H */
