@@ -169,14 +169,14 @@ done:
     return result;
 }
 
-/* Unit-mass histograms [P][B] of directions d (n, 3), normalised here (into u). */
+/* Unit-mass histograms [P][B] of directions d (n, 3), normalised here into rows u (3, n). */
 static void direction_histogram(const float *d, npy_intp n, int np, int B, float *u, float *h)
 {
     for (npy_intp j = 0; j < n; ++j) {
         pv_vec3 m = pv_normalize3(pv_v3(d[3 * j], d[3 * j + 1], d[3 * j + 2]));
-        u[3 * j] = m.x; u[3 * j + 1] = m.y; u[3 * j + 2] = m.z;
+        u[j] = m.x; u[n + j] = m.y; u[2 * n + j] = m.z;
     }
-    pv_lod_histogram((int)n, np, B, u, h);
+    pv_lod_histogram((int)n, np, B, u, u + n, u + 2 * n, h);
 }
 
 /* lod_distance(kind, a, b, bins): kind 0 per-axis, 1 sliced (a, b: (n, 3) directions),
@@ -253,7 +253,8 @@ PyObject *pv_lod_sample(PyObject *self, PyObject *args)
     pv_lod_params P = {0};
     P.K_in = 1; P.N = n; P.B = 1;
     pv_lod_scratch *scr = pv_lod_scratch_new(&P);
-    if (!scr) { Py_DECREF(out); PyErr_NoMemory(); goto done; }
+    float *rows = (float *)malloc(sizeof(float) * 3 * (size_t)n);
+    if (!scr || !rows) { pv_lod_scratch_free(scr); free(rows); Py_DECREF(out); PyErr_NoMemory(); goto done; }
     const float *fs = (const float *)PyArray_DATA(S);
     const pv_u32 *fk = (const pv_u32 *)PyArray_DATA(K);
     float *d = (float *)PyArray_DATA(out);
@@ -263,7 +264,10 @@ PyObject *pv_lod_sample(PyObject *self, PyObject *args)
         pv_u4 key = {fk[2 * l], fk[2 * l + 1], 0u, 0u};
         float *dl = d + (size_t)3 * (size_t)n * (size_t)l;
         if (mode == 0) {
-            pv_lod_sample_lobe(n, Sl, key, dl, scr);
+            pv_lod_sample_lobe(n, Sl, key, rows, rows + n, rows + 2 * n, scr);
+            for (int j = 0; j < n; ++j) {
+                dl[3 * j] = rows[j]; dl[3 * j + 1] = rows[n + j]; dl[3 * j + 2] = rows[2 * n + j];
+            }
             continue;
         }
         pv_lod_acg A = pv_lod_acg_setup(Sl);
@@ -275,6 +279,7 @@ PyObject *pv_lod_sample(PyObject *self, PyObject *args)
     }
     Py_END_ALLOW_THREADS
     pv_lod_scratch_free(scr);
+    free(rows);
     result = (PyObject *)out;
 done:
     Py_XDECREF(S); Py_XDECREF(K);

@@ -16,7 +16,7 @@ struct pv_lod_scratch {
     double *wabs, *wfall; /* their masses, and child weights for the massless fallback */
     double *w;            /* normalised weights (sum 1) */
     pv_u32 *id;           /* lobe ids for the sample keys: octant * K_in + slot */
-    float *samples;       /* N unit samples per lobe, lobe-major, (cap, N, 3) */
+    float *samples;       /* N unit samples per lobe as rows x, y, z: (cap, 3, N) */
     double *mom;          /* [cap][6] sum over each lobe's samples of d d^T */
     float *cx, *cy, *cz;  /* one attempt round's candidates L v (N each) */
     pv_u32 *acc, *iota, *pend; /* their acceptance, 0..N-1, samples still pending */
@@ -133,7 +133,21 @@ static int gather(const pv_lod_params *P, const pv_lod_input *in, int64_t b, int
 /* One attempt round of pv_lod_sample_ndf over the samples js[0..n) of one lobe. The loop
  * has no branches or inner loops, so compilers vectorize it (4 to 8 lanes of Philox);
  * restrict tells them the outputs do not alias. */
-static void attempt_round(const pv_lod_acg *A_in, pv_u32 k0, pv_u32 k1, const pv_u32 *restrict js, int n,
+/* On x86-64 Linux the round is also compiled for AVX2 and AVX-512 and picked at load time
+ * (ifunc): 8 or 16 lanes instead of SSE2's 4. Same bits: these targets add no FMA, and
+ * -std=c99 keeps contraction off, so every lane does the scalar float ops in order. */
+#ifndef PV_LOD_CLONES
+#if defined(__GNUC__) && defined(__x86_64__) && defined(__linux__) && defined(__has_attribute)
+#if __has_attribute(target_clones)
+#define PV_LOD_CLONES __attribute__((target_clones("default", "avx2", "avx512f")))
+#endif
+#endif
+#endif
+#ifndef PV_LOD_CLONES
+#define PV_LOD_CLONES
+#endif
+
+PV_LOD_CLONES static void attempt_round(const pv_lod_acg *A_in, pv_u32 k0, pv_u32 k1, const pv_u32 *restrict js, int n,
                           pv_u32 a, float *restrict x, float *restrict y, float *restrict z,
                           pv_u32 *restrict acc)
 {
@@ -141,35 +155,112 @@ static void attempt_round(const pv_lod_acg *A_in, pv_u32 k0, pv_u32 k1, const pv
     for (int i = 0; i < n; ++i) acc[i] = (pv_u32)pv_lod_attempt(&A, k0, k1, js[i], a, x + i, y + i, z + i);
 }
 
-/* N samples of lobe S into d (N, 3), the same bits as pv_lod_sample_ndf sample by sample:
- * round a runs attempt a of every sample still pending. Every candidate is normalised and
- * stored (branch-free); a later round overwrites the rejected ones. */
-void pv_lod_sample_lobe(int N, pv_sggx S, pv_u4 key, float *d, pv_lod_scratch *s)
+/* N samples of lobe S into (x, y, z) rows of N, the same bits as pv_lod_sample_ndf sample
+ * by sample: round a runs attempt a of every sample still pending. Round 0 writes straight
+ * into the rows; later rounds write candidates to scratch and the accepted ones are copied. */
+void pv_lod_sample_lobe(int N, pv_sggx S, pv_u4 key, float *x, float *y, float *z, pv_lod_scratch *s)
 {
     pv_lod_acg A = pv_lod_acg_setup(S);
-    const pv_u32 *js = s->iota;
-    int np = N;
-    for (pv_u32 a = 0; a < PV_LOD_ATTEMPTS && np > 0; ++a) {
-        attempt_round(&A, key.x, key.y, js, np, a, s->cx, s->cy, s->cz, s->acc);
+    attempt_round(&A, key.x, key.y, s->iota, N, 0u, x, y, z, s->acc);
+    int np = 0;
+    for (int i = 0; i < N; ++i) {
+        s->pend[np] = (pv_u32)i;
+        np += !s->acc[i];
+    }
+    for (pv_u32 a = 1; a < PV_LOD_ATTEMPTS && np > 0; ++a) {
+        attempt_round(&A, key.x, key.y, s->pend, np, a, s->cx, s->cy, s->cz, s->acc);
         pv_u32 keep_all = a + 1u == PV_LOD_ATTEMPTS;
         int q = 0;
         for (int i = 0; i < np; ++i) {
-            pv_u32 j = js[i];
-            float x = s->cx[i], y = s->cy[i], z = s->cz[i];
-            float inv = 1.0f / pv_sqrtf(x * x + y * y + z * z);
-            d[3 * j] = x * inv; d[3 * j + 1] = y * inv; d[3 * j + 2] = z * inv;
-            s->pend[q] = j;   /* q <= i: compacting in place over js == pend is safe */
+            pv_u32 j = s->pend[i];
+            x[j] = s->cx[i]; y[j] = s->cy[i]; z[j] = s->cz[i];
+            s->pend[q] = j;   /* q <= i: compacting in place is safe */
             q += !(s->acc[i] | keep_all);
         }
-        js = s->pend;
         np = q;
     }
 }
 
-void pv_lod_histogram(int N, int np, int B, const float *d, float *h)
+/* Sums over j in PV_LOD_LANES interleaved partial sums, added in lane order at the end: a
+ * fixed order (results never depend on threads), and independent lanes the compiler can
+ * keep in vector registers instead of one serial chain of double adds. */
+#define PV_LOD_LANES 8
+
+/* Sum over samples of d d^T, [xx, yy, zz, xy, xz, yz]. */
+static void moments(int N, const float *restrict x, const float *restrict y, const float *restrict z, double m[6])
 {
+    double a[6][PV_LOD_LANES];
+    memset(a, 0, sizeof(a));
+    int j0 = 0;
+#define PV_MOM_LANE(l)                                                      \
+    {                                                                       \
+        double X = x[j0 + (l)], Y = y[j0 + (l)], Z = z[j0 + (l)];          \
+        a[0][l] += X * X; a[1][l] += Y * Y; a[2][l] += Z * Z;              \
+        a[3][l] += X * Y; a[4][l] += X * Z; a[5][l] += Y * Z;              \
+    }
+    for (; j0 + PV_LOD_LANES <= N; j0 += PV_LOD_LANES)
+        for (int l = 0; l < PV_LOD_LANES; ++l) PV_MOM_LANE(l)
+    for (int l = 0; j0 + l < N; ++l) PV_MOM_LANE(l)
+#undef PV_MOM_LANE
+    for (int q = 0; q < 6; ++q) {
+        double t = 0.0;
+        for (int l = 0; l < PV_LOD_LANES; ++l) t += a[q][l];
+        m[q] = t;
+    }
+}
+
+/* Sum over samples of |e_k . d| for the three axes e. */
+static void abs_projections(int N, const float *restrict x, const float *restrict y, const float *restrict z,
+                            const pv_vec3 e[3], double out[3])
+{
+    double a[3][PV_LOD_LANES];
+    memset(a, 0, sizeof(a));
+    const float e0x = e[0].x, e0y = e[0].y, e0z = e[0].z, e1x = e[1].x, e1y = e[1].y, e1z = e[1].z;
+    const float e2x = e[2].x, e2y = e[2].y, e2z = e[2].z;
+#define PV_ABS_LANE(l)                                                      \
+    {                                                                       \
+        float X = x[j0 + (l)], Y = y[j0 + (l)], Z = z[j0 + (l)];           \
+        a[0][l] += pv_fabsf(e0x * X + e0y * Y + e0z * Z);                  \
+        a[1][l] += pv_fabsf(e1x * X + e1y * Y + e1z * Z);                  \
+        a[2][l] += pv_fabsf(e2x * X + e2y * Y + e2z * Z);                  \
+    }
+    int j0 = 0;
+    for (; j0 + PV_LOD_LANES <= N; j0 += PV_LOD_LANES)
+        for (int l = 0; l < PV_LOD_LANES; ++l) PV_ABS_LANE(l)
+    for (int l = 0; j0 + l < N; ++l) PV_ABS_LANE(l)
+#undef PV_ABS_LANE
+    for (int k = 0; k < 3; ++k) {
+        double t = 0.0;
+        for (int l = 0; l < PV_LOD_LANES; ++l) t += a[k][l];
+        out[k] = t;
+    }
+}
+
+/* Unit-mass histograms of unit directions in rows x, y, z: bins are computed a block of
+ * samples at a time per direction (vectorized), then counted. */
+#define PV_LOD_HBLOCK 128
+void pv_lod_histogram(int N, int np, int B, const float *x, const float *y, const float *z, float *h)
+{
+    int bins[PV_LOD_SLICES][PV_LOD_HBLOCK];
     memset(h, 0, sizeof(float) * np * B);
-    pv_lod_histogram_add(d, (pv_u32)N, np, (pv_u32)B, h);
+    for (int j0 = 0; j0 < N; j0 += PV_LOD_HBLOCK) {
+        int n = N - j0 < PV_LOD_HBLOCK ? N - j0 : PV_LOD_HBLOCK;
+        const float *X = x + j0, *Y = y + j0, *Z = z + j0;
+        /* np is 3 or 13: one loop each, so the projection unrolls and the loop vectorizes. */
+#define PV_BINS(NP)                                                                 \
+        for (int i = 0; i < n; ++i) {                                               \
+            float t[PV_LOD_SLICES];                                                 \
+            pv_lod_project(pv_v3(X[i], Y[i], Z[i]), NP, t);                         \
+            for (int p = 0; p < NP; ++p) bins[p][i] = (int)pv_lod_bin(t[p], (pv_u32)B); \
+        }
+        if (np == PV_LOD_AXES) PV_BINS(PV_LOD_AXES)
+        else PV_BINS(PV_LOD_SLICES)
+#undef PV_BINS
+        for (int p = 0; p < np; ++p) {
+            float *hp = h + p * B;
+            for (int i = 0; i < n; ++i) hp[bins[p][i]] += 1.0f;
+        }
+    }
     float inv = 1.0f / (float)N;
     for (int q = 0; q < np * B; ++q) h[q] *= inv;
 }
@@ -180,16 +271,10 @@ static void sample_lobes(const pv_lod_params *P, uint64_t voxel, int n, int np, 
 {
     size_t N = (size_t)P->N;
     for (int i = 0; i < n; ++i) {
-        float *d = s->samples + 3 * N * i;
-        pv_lod_sample_lobe(P->N, s->S[i], pv_lod_key(P->seed, P->level, voxel, s->id[i]), d, s);
-        double m0 = 0, m1 = 0, m2 = 0, m3 = 0, m4 = 0, m5 = 0;
-        for (size_t j = 0; j < N; ++j) {
-            double x = d[3 * j], y = d[3 * j + 1], z = d[3 * j + 2];
-            m0 += x * x; m1 += y * y; m2 += z * z; m3 += x * y; m4 += x * z; m5 += y * z;
-        }
-        double *m = s->mom + 6 * i;
-        m[0] = m0; m[1] = m1; m[2] = m2; m[3] = m3; m[4] = m4; m[5] = m5;
-        if (np > 0) pv_lod_histogram(P->N, np, P->B, d, s->hist + (size_t)i * PV_LOD_SLICES * P->B);
+        float *x = s->samples + 3 * N * i, *y = x + N, *z = y + N;
+        pv_lod_sample_lobe(P->N, s->S[i], pv_lod_key(P->seed, P->level, voxel, s->id[i]), x, y, z, s);
+        moments(P->N, x, y, z, s->mom + 6 * i);
+        if (np > 0) pv_lod_histogram(P->N, np, P->B, x, y, z, s->hist + (size_t)i * PV_LOD_SLICES * P->B);
     }
 }
 
@@ -221,16 +306,11 @@ static pv_sggx refit(const pv_lod_params *P, int n, int c, const pv_lod_scratch 
     double sk[3] = {0, 0, 0};
     for (int i = 0; i < n; ++i) {
         if (c >= 0 && s->cl[i] != c) continue;
-        const float *d = s->samples + 3 * N * i;
-        double a0 = 0, a1 = 0, a2 = 0;
-        for (size_t j = 0; j < N; ++j) {
-            pv_vec3 v = pv_v3(d[3 * j], d[3 * j + 1], d[3 * j + 2]);
-            a0 += pv_fabsf(pv_dot3(e[0], v));
-            a1 += pv_fabsf(pv_dot3(e[1], v));
-            a2 += pv_fabsf(pv_dot3(e[2], v));
-        }
+        const float *x = s->samples + 3 * N * i;
+        double a[3];
+        abs_projections(P->N, x, x + N, x + 2 * N, e, a);
         double wi = s->w[i] / (double)N;
-        sk[0] += wi * a0; sk[1] += wi * a1; sk[2] += wi * a2;
+        sk[0] += wi * a[0]; sk[1] += wi * a[1]; sk[2] += wi * a[2];
     }
     float s3[3] = {(float)sk[0], (float)sk[1], (float)sk[2]};
     return pv_sggx_from_axes(e, s3);

@@ -49,12 +49,14 @@ typedef struct pv_lod_scratch pv_lod_scratch;
 pv_lod_scratch *pv_lod_scratch_new(const pv_lod_params *P);
 void pv_lod_scratch_free(pv_lod_scratch *s);
 
-/* N samples of lobe S into d (N, 3), key (key.x, key.y): the bits of pv_lod_sample_ndf,
- * drawn attempt round by attempt round (vectorized). s: scratch for N samples or more. */
-void pv_lod_sample_lobe(int N, pv_sggx S, pv_u4 key, float *d, pv_lod_scratch *s);
+/* N samples of lobe S into rows x, y, z (N each), key (key.x, key.y): the bits of
+ * pv_lod_sample_ndf, drawn attempt round by attempt round (vectorized). s: scratch for N
+ * samples or more. */
+void pv_lod_sample_lobe(int N, pv_sggx S, pv_u4 key, float *x, float *y, float *z, pv_lod_scratch *s);
 
-/* Unit-mass histograms h [np][B] of the unit directions d (N, 3) (pv_lod_histogram_add). */
-void pv_lod_histogram(int N, int np, int B, const float *d, float *h);
+/* Unit-mass histograms h [np][B] of the unit directions in rows x, y, z (N each), binned
+ * as pv_lod_project / pv_lod_bin. */
+void pv_lod_histogram(int N, int np, int B, const float *x, const float *y, const float *z, float *h);
 
 /* Build coarse voxel p (coverage, occupancy, material, mass and lobes). */
 void pv_lod_voxel(const pv_lod_params *P, const pv_lod_input *in, const pv_lod_output *out,

@@ -63,21 +63,12 @@ PV_FN void pv_lod_project(pv_vec3 d, int np, float *t)
     t[11] = pv_fabsf(d.x + d.z - d.y) * PV_LOD_R3; t[12] = pv_fabsf(d.x + d.y - d.z) * PV_LOD_R3;
 }
 
-/* Bin of t = |d . u| in [0, 1] with B bins; 1 itself (and rounding above it) in the last. */
+/* Bin of t = |d . u| in [0, 1] with B bins; 1 itself (and rounding above it) in the last.
+ * (int conversion: it vectorizes, the unsigned one needs AVX-512.) */
 PV_FN pv_u32 pv_lod_bin(float t, pv_u32 B)
 {
-    pv_u32 b = (pv_u32)(t * (float)B);
-    return b < B ? b : B - 1u;
-}
-
-/* Add the unit directions d[0..n) to histograms h [np][B] (counts; the caller scales). */
-PV_FN void pv_lod_histogram_add(const float *d, pv_u32 n, int np, pv_u32 B, float *h)
-{
-    float t[PV_LOD_SLICES];
-    for (pv_u32 j = 0; j < n; ++j) {
-        pv_lod_project(pv_v3(d[3 * j], d[3 * j + 1], d[3 * j + 2]), np, t);
-        for (int p = 0; p < np; ++p) h[p * B + pv_lod_bin(t[p], B)] += 1.0f;
-    }
+    int b = (int)(t * (float)B), top = (int)B - 1;
+    return (pv_u32)(b < top ? b : top);
 }
 
 /* Wasserstein-1 between two B-bin histograms of unit mass on [0, 1]: the L1 distance of
@@ -200,8 +191,8 @@ PV_FN void pv_lod_sincos_2pi(float u, float *s, float *c)
     *c = ((q + 1) & 2) ? -cb : cb;
 }
 
-/* Attempt a of sample j: writes the candidate L v (not normalised) and returns 1 when it is
- * accepted. */
+/* Attempt a of sample j: writes the candidate m = L v / |L v| and returns 1 when it is
+ * accepted (L has a positive diagonal, so L v != 0). */
 PV_FN int pv_lod_attempt(const pv_lod_acg *A, pv_u32 k0, pv_u32 k1, pv_u32 j, pv_u32 a,
                          float *x, float *y, float *z)
 {
@@ -212,8 +203,9 @@ PV_FN int pv_lod_attempt(const pv_lod_acg *A, pv_u32 k0, pv_u32 k1, pv_u32 j, pv
     pv_lod_sincos_2pi(u1, &sn, &cs);
     float vx = rho * cs, vy = rho * sn;
     float X = A->l00 * vx, Y = A->l10 * vx + A->l11 * vy, Z = A->l20 * vx + A->l21 * vy + A->l22 * vz;
-    *x = X; *y = Y; *z = Z;
-    return u2 * u2 * A->bound < X * X + Y * Y + Z * Z;
+    float q = X * X + Y * Y + Z * Z, inv = 1.0f / pv_sqrtf(q);
+    *x = X * inv; *y = Y * inv; *z = Z * inv;
+    return u2 * u2 * A->bound < q;
 }
 
 /* Attempts per sample before the last candidate is taken as is: the acceptance rate is at
@@ -227,8 +219,7 @@ PV_FN pv_vec3 pv_lod_sample_ndf(const pv_lod_acg *A, pv_u32 k0, pv_u32 k1, pv_u3
     float x = 0.0f, y = 0.0f, z = 1.0f;
     for (pv_u32 a = 0; a < PV_LOD_ATTEMPTS; ++a)
         if (pv_lod_attempt(A, k0, k1, j, a, &x, &y, &z)) break;
-    float inv = 1.0f / pv_sqrtf(x * x + y * y + z * z);
-    return pv_v3(x * inv, y * inv, z * inv);
+    return pv_v3(x, y, z);
 }
 
 #endif /* PV_LOD_H */
