@@ -47,7 +47,11 @@ MAX_LOBES = 8
 #: Parents per C call: the progress bar advances once per call (results never depend on it).
 CHUNK = 1 << 14
 
-__all__ = ["build_lod", "lobe_distance", "max_levels", "leaf_mass", "METHODS", "DISTANCES", "DENSITIES"]
+__all__ = ["build_lod", "lobe_distance", "sample_ndf", "max_levels", "leaf_mass", "METHODS", "DISTANCES",
+           "DENSITIES", "SAMPLERS"]
+#: ``sample_ndf`` samplers: the builder's vectorized rounds, the same one sample at a time
+#: (``pv_lod_sample_ndf``), and ``pv_sggx_sample_ndf`` (sigma-weighted wi, then the VNDF).
+SAMPLERS = ("builder", "scalar", "vndf")
 
 
 def max_levels(dims):
@@ -238,3 +242,35 @@ def lobe_distance(a, b, distance="histogram", bins=16):
             raise ValueError("%s holds NaN or Inf" % name)
         arrs.append(x)
     return ext().lod_distance(DISTANCES.index(distance), arrs[0], arrs[1], bins)
+
+
+def sample_ndf(S, n, key, sampler="builder"):
+    """Exact samples of the whole-sphere NDF ``D(m) / integral D``, as the C builder draws them.
+
+    Parameters
+    ----------
+    S : (6,) or (L, 6) float, SGGX matrices
+    n : int >= 1, samples per lobe
+    key : (2,) or (L, 2) uint32, the Philox key of each lobe's stream
+    sampler : {"builder", "scalar", "vndf"}
+        ``builder`` and ``scalar`` give the same bits (``pv_lod_sample_ndf``: angular central
+        Gaussian proposal, one Philox block an attempt); ``vndf`` is ``pv_sggx_sample_ndf``
+        (another exact sampler, another stream), for comparisons.
+
+    Returns
+    -------
+    (n, 3) or (L, n, 3) float32 unit vectors
+    """
+    if sampler not in SAMPLERS:
+        raise ValueError("sampler must be one of %s, got %r" % (SAMPLERS, sampler))
+    S = np.asarray(S, dtype=np.float32)
+    single = S.ndim == 1
+    S = np.ascontiguousarray(S.reshape(-1, 6)) if S.shape[-1:] == (6,) else S
+    if S.ndim != 2 or S.shape[1] != 6:
+        raise ValueError("S must have shape (6,) or (L, 6), got %s" % (S.shape,))
+    if not np.all(np.isfinite(S)):
+        raise ValueError("S holds NaN or Inf")
+    key = np.ascontiguousarray(np.broadcast_to(np.asarray(key, dtype=np.uint32), (S.shape[0], 2)))
+    n = _int(n, "n", 1, 1 << 24)
+    out = ext().lod_sample(S, key, n, SAMPLERS.index(sampler))
+    return out[0] if single else out

@@ -132,25 +132,38 @@ typedef struct { float l00, l10, l11, l20, l21, l22, bound; } pv_lod_acg;
 
 /* Pivot floor, relative to tr S: keeps L finite for a singular (semi-definite) S, which
  * then samples as S + eps I; a normalised lobe's pivots are >= PV_SGGX_EPS^2 = 1e-6 of tr S. */
-#define PV_LOD_PIVOT_EPS 1e-9f
+#define PV_LOD_PIVOT_EPS 1e-9
 /* lambda_max from float Jacobi is good to ~1e-7; the bound must not fall below the true
  * largest |L v|^2 (that would clip the acceptance ratio), so it is raised by 1e-4. */
 #define PV_LOD_BOUND_SLACK 1.0001f
 
+/* The pivots of a sharp lobe are differences of O(1) entries that leave O(1e-6): float32
+ * would lose ~5% of them (and of the lobe's width), so the factor is computed in double
+ * where the C compiler has it (OpenCL devices without fp64 fall back to float). */
+#if defined(__OPENCL_VERSION__) && !defined(cl_khr_fp64)
+typedef float pv_lod_real;
+#else
+typedef double pv_lod_real;
+#endif
+
 PV_FN pv_lod_acg pv_lod_acg_setup(pv_sggx S)
 {
+    pv_lod_real xx = S.xx, yy = S.yy, zz = S.zz, xy = S.xy, xz = S.xz, yz = S.yz;
+    pv_lod_real tr = xx + yy + zz, eps = PV_LOD_PIVOT_EPS * (tr > 1e-30 ? tr : 1e-30);
+    pv_lod_real l00 = sqrt(xx > eps ? xx : eps);
+    pv_lod_real l10 = xy / l00, l20 = xz / l00;
+    pv_lod_real p1 = yy - l10 * l10;
+    pv_lod_real l11 = sqrt(p1 > eps ? p1 : eps);
+    pv_lod_real l21 = (yz - l20 * l10) / l11;
+    pv_lod_real p2 = zz - l20 * l20 - l21 * l21;
+    pv_lod_real l22 = sqrt(p2 > eps ? p2 : eps);
     pv_lod_acg A;
-    float eps = PV_LOD_PIVOT_EPS * pv_fmaxf(S.xx + S.yy + S.zz, 1e-30f);
-    A.l00 = pv_sqrtf(pv_fmaxf(S.xx, eps));
-    A.l10 = S.xy / A.l00;
-    A.l20 = S.xz / A.l00;
-    A.l11 = pv_sqrtf(pv_fmaxf(S.yy - A.l10 * A.l10, eps));
-    A.l21 = (S.yz - A.l20 * A.l10) / A.l11;
-    A.l22 = pv_sqrtf(pv_fmaxf(S.zz - A.l20 * A.l20 - A.l21 * A.l21, eps));
+    A.l00 = (float)l00; A.l10 = (float)l10; A.l11 = (float)l11;
+    A.l20 = (float)l20; A.l21 = (float)l21; A.l22 = (float)l22;
     float lam[3];
     pv_vec3 e[3];
     pv_eigen_sym3(S, lam, e);
-    A.bound = pv_fmaxf(lam[0], 0.0f) * PV_LOD_BOUND_SLACK + 3.0f * eps;
+    A.bound = pv_fmaxf(lam[0], 0.0f) * PV_LOD_BOUND_SLACK + 3.0f * (float)eps;
     return A;
 }
 
