@@ -335,7 +335,7 @@ def _kinds_of(prims, orientation):
 
 
 def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orientation="auto",
-             conservative=False, device=None, memory_budget=None, progress=True, seed=0):
+             conservative=False, device=None, memory_budget=None, progress=True, seed=0, blocks=None):
     """Voxelize triangle meshes (and the other registered primitives) into a sparse SGGX
     volume (paper §3).
 
@@ -353,6 +353,9 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         device's memory, at most 8 max-allocation units)
     progress : bool, a progress bar over the batches
     seed : int, seed of the per-node point-set rotations
+    blocks : (r0, r1) or None, voxelize only the valid L1 blocks of ranks r0..r1-1 (in block
+        key order, as :func:`plan_blocks` lists them): one shard of a distributed run. The
+        union of the shards' voxels is exactly the whole volume's.
 
     Returns
     -------
@@ -360,6 +363,27 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         With ``stats``: per-stage seconds, samples, voxels, blocks, batches, skipped
         degenerate primitives, peak device bytes and the passes that ran.
     """
+    return _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
+                     memory_budget, progress, seed, blocks, plan_only=False)
+
+
+def plan_blocks(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orientation="auto", device=None,
+                memory_budget=None, seed=0):
+    """The valid L1 blocks of a scene and the samples each will draw (stages 2a/b and 1
+    only), for partitioning the work (pyvox.cluster).
+
+    Returns
+    -------
+    dict with ``blocks`` (B, 3) int32 block coordinates in key order, ``keys`` (B,) uint32
+    block keys ``bx + NBX (by + NBY bz)``, ``samples`` (B,) int64 candidate samples per block,
+    ``dims`` (3,) grid voxels, ``voxels_per_block``, ``voxel_size``, ``origin``.
+    """
+    return _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, False, device,
+                     memory_budget, False, seed, None, plan_only=True)
+
+
+def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
+              memory_budget, progress, seed, blocks, plan_only):
     _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
     t_all = time.perf_counter()
     timer = _Timer()
@@ -468,9 +492,18 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     cand_max = max(1, int(avail // (bytes_cand + 8)))  # + 8: voxel and histogram share
     cand_max = min(cand_max, 2**31)
     max_blocks = (2**32 - 1) // (grid.V ** 3)
+    if plan_only:
+        pool.release()
+        return {"blocks": block_mask, "keys": keys.copy(), "samples": per_block.astype(np.int64),
+                "dims": grid.dims.copy(), "voxels_per_block": grid.V, "voxel_size": grid.h, "origin": grid.origin.copy()}
+    r_lo, r_hi = 0, n_blocks
+    if blocks is not None:
+        _check(len(blocks) == 2 and 0 <= int(blocks[0]) <= int(blocks[1]) <= n_blocks,
+               "blocks must be a rank range (r0, r1) within 0..%d, got %r" % (n_blocks, blocks))
+        r_lo, r_hi = int(blocks[0]), int(blocks[1])
     batches = []
-    start, acc = 0, 0
-    for b in range(n_blocks):
+    start, acc = r_lo, 0
+    for b in range(r_lo, r_hi):
         need = int(per_block[b])
         if need > cand_max:
             raise ValueError("block (%d, %d, %d) needs %d samples (%.1f MiB of device memory), over memory_budget=%d bytes; "
@@ -480,14 +513,14 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
             batches.append((start, b))
             start, acc = b, 0
         acc += need
-    if n_blocks:
-        batches.append((start, n_blocks))
+    if r_hi > r_lo:
+        batches.append((start, r_hi))
 
     # ---- stages 2c-5 per batch -----------------------------------------------------------
     bar = None
     if progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=int(per_block.sum()), unit="sample", unit_scale=True, desc="voxelize", leave=False)
+        bar = tqdm(total=int(per_block[r_lo:r_hi].sum()), unit="sample", unit_scale=True, desc="voxelize", leave=False)
     pending, outs = [], []
     n_samples_total = 0
     NBB, BV = _nbb(grid.V), _bv(grid.V)
@@ -496,7 +529,7 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     for (b0, b1) in batches:
         p0, p1 = int(block_off[b0]), int(block_off[b1])
         th = time.perf_counter()
-        if len(batches) == 1:
+        if len(batches) == 1 and (r_lo, r_hi) == (0, n_blocks):
             bt = np.flatnonzero(live).astype(np.uint32)
         else:  # the nodes with a pair in this batch's blocks, in id order (no sort)
             flag = np.zeros(m, bool)
@@ -596,6 +629,12 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         tc = time.perf_counter()
         for k in kinds:
             extra_vox = k.conservative(ctx, coords)
+            if (r_lo, r_hi) != (0, n_blocks):  # a shard keeps the added voxels of its own blocks
+                vb = extra_vox["coords"].astype(np.int64) // grid.V
+                vk = vb[:, 0] + NBX * (vb[:, 1] + NBY * vb[:, 2])
+                rk = np.searchsorted(keys.astype(np.int64), vk)
+                inside = (rk >= r_lo) & (rk < r_hi)
+                extra_vox = {nm_: a[inside] for nm_, a in extra_vox.items()}
             n_add = len(extra_vox["coords"])
             n_added += n_add
             coords = np.concatenate([coords, extra_vox["coords"]])
@@ -614,7 +653,8 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         "device_seconds": dev_s,
         "host_seconds": dict(timer.host),
         "samples": n_samples_total,
-        "candidates": int(per_block.sum()),
+        "candidates": int(per_block[r_lo:r_hi].sum()),
+        "block_range": [r_lo, r_hi],
         "voxels": int(len(cnt)),
         "nodes": {k.name: {"input": int(k.n_input), "after_split": int(k.m)} for k in kinds},
         "triangles": int(sum(k.n_input for k in kinds if isinstance(k, MeshNodes))),
