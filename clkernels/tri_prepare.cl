@@ -1,10 +1,11 @@
 /* tri_prepare.cl: stage 2a/2b (paper §3.2) for triangles: sample counts proportional to
  * area, and the per-triangle orientation record.
  *
- * Sample spacing is an L3 cell (1/8 voxel) divided by the sampling rate, so a triangle of
- * area A (voxels^2) gets n = ceil(A * (8 rate)^2) samples (at least 1); each sample then
- * carries the weight A (8 rate)^2 / n in (0, 1], so tiny triangles, which get one sample
- * each, do not outweigh large ones in a voxel's moments. Zero-area (degenerate) triangles
+ * The host passes density = 2 (8 rate)^2 samples per voxel^2 (spacing an L3 cell / (rate
+ * sqrt 2): see MeshNodes.density), so a triangle of area A (voxels^2) gets
+ * n = ceil(A * density) samples (at least 1); each sample then carries the weight
+ * A density / n in (0, 1], so tiny triangles, which get one sample each, do not outweigh
+ * large ones in a voxel's moments. Zero-area (degenerate) triangles
  * get n = 0 and are counted by the host as skipped. One work-item per triangle. */
 /* No fused multiply-adds: sample positions must be the same bits on every device and in
  * the numpy reference (pyvox/reference/voxelize.py). */
@@ -14,7 +15,7 @@
 __kernel void tri_prepare(const uint n_tri,
                           __global const float *tri,        /* (m, 9) grid-space corners */
                           __global const float *tangent,    /* (m, 3) or NULL: orientation = normal */
-                          const float density,              /* (8 * rate)^2 samples per voxel^2 */
+                          const float density,              /* samples per voxel^2 */
                           const uint max_samples,           /* cap per triangle (host subdivides above) */
                           __global uint *tri_n,             /* (m,) samples */
                           __global float *tri_w,            /* (m,) weight of each sample */

@@ -1,4 +1,4 @@
-"""The ``pyvox`` command line: ``pyvox devices | demo``."""
+"""The ``pyvox`` command line: ``pyvox devices | demo | voxelize``."""
 import argparse
 import json
 import sys
@@ -34,6 +34,47 @@ def _cmd_demo(args):
     return run_demo(out=args.out, samples=args.samples, device=args.device)
 
 
+_CURVE_EXT = (".tfx", ".bcc", ".hair")
+
+
+def load_primitives(path):
+    """A mesh (trimesh formats) or, for curve formats, a curve collection, by extension."""
+    import os
+    if not os.path.exists(path):
+        raise ValueError("no such file: %s" % path)
+    if path.lower().endswith(_CURVE_EXT) or path.lower().endswith(".npz"):
+        try:
+            from .curves import Curves
+        except ImportError:
+            raise ValueError("%s is a curve file, but this pyvox has no curve support" % path)
+        return Curves.load(path)
+    from .mesh import Mesh
+    return Mesh.load(path)
+
+
+def _cmd_voxelize(args):
+    import time
+    from .voxelize import voxelize
+    t0 = time.perf_counter()
+    try:
+        prims = [load_primitives(p) for p in args.input]
+        vol = voxelize(prims if len(prims) > 1 else prims[0], resolution=args.resolution,
+                       voxels_per_block=args.voxels_per_block, sampling_rate=args.rate,
+                       orientation=args.orientation, conservative=args.conservative, device=args.device,
+                       memory_budget=(int(args.memory_budget * 2**20) if args.memory_budget else None),
+                       progress=not args.quiet, seed=args.seed)
+        vol.save(args.output)
+    except ValueError as exc:
+        print("pyvox voxelize: %s" % exc, file=sys.stderr)
+        return 2
+    st = vol.stats
+    print("%s: %d voxels, %d samples, grid %s, %d batches, %.2f s (%.1f M samples/s), peak device %.1f MiB -> %s" % (
+        ", ".join(args.input), st["voxels"], st["samples"], "x".join(str(int(d)) for d in vol.dims), st["batches"],
+        time.perf_counter() - t0, st["samples"] / max(st["seconds"], 1e-9) / 1e6, st["peak_device_bytes"] / 2**20,
+        args.output))
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="pyvox", description=__doc__)
     p.add_argument("--version", action="version", version="pyvox " + __version__)
@@ -46,6 +87,19 @@ def build_parser():
     m.add_argument("--samples", type=int, default=1 << 20, help="SGGX samples per lobe")
     m.add_argument("--device", default=None, help="device index or name (default: PYVOX_DEVICE, a GPU, else CPU)")
     m.set_defaults(func=_cmd_demo)
+    v = sub.add_parser("voxelize", help="voxelize meshes (and curves) into a sparse SGGX volume (.npz)")
+    v.add_argument("input", nargs="+", help="mesh files (OBJ, PLY, STL, glTF/GLB) or curve files")
+    v.add_argument("-o", "--output", required=True, help="output .npz")
+    v.add_argument("--resolution", type=int, default=512, help="voxels along the longest axis (default 512)")
+    v.add_argument("--voxels-per-block", type=int, default=64, help="L1 block edge in voxels (default 64)")
+    v.add_argument("--rate", type=float, default=1.0, help="sampling rate, samples per L3 cell length (default 1)")
+    v.add_argument("--orientation", default="auto", choices=["auto", "normals", "tangents"])
+    v.add_argument("--conservative", action="store_true", help="add every voxel a triangle touches")
+    v.add_argument("--memory-budget", type=float, default=None, help="device MiB per batch")
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--device", default=None, help="device index or name")
+    v.add_argument("--quiet", action="store_true", help="no progress bar")
+    v.set_defaults(func=_cmd_voxelize)
     return p
 
 

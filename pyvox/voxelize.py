@@ -260,16 +260,28 @@ class MeshNodes(NodeKind):
         self.nmap = next((m.normal_map for m in self.meshes if m.normal_map is not None), None)
         return tri, extra
 
+    @staticmethod
+    def density(rate):
+        """Samples per voxel^2 of surface: ``2 (8 rate)^2``, point spacing an L3 cell / (rate sqrt 2).
+
+        A fine (L3) column along the axis closest to a plane's normal meets the plane in a
+        parallelogram that holds a disc of radius c/2 (c the L3 cell); a stratified point set
+        of spacing s has covering radius about s/sqrt(2), so s <= c/sqrt(2) puts a sample in
+        every such column: rate 1 gives continuous per-axis coverage (measured on tilted planes,
+        tests/test04_mesh_voxelize.py::test_plane_coverage; spacing c misses ~15% of columns)."""
+        return 2.0 * (8.0 * rate) ** 2
+
     def prepare(self, ctx):
         g, pool = ctx.grid, ctx.pool
         self.tri, self.extra = self._assemble(g, self.mat_base, ctx.n_materials)
         m = self.m = len(self.tri)
         max_edge = g.V / 2.0
-        max_samples = int(min(2**31, math.ceil(0.5 * max_edge * max_edge * ctx.density) + 1))
+        density = self.density(ctx.sampling_rate)
+        max_samples = int(min(2**31, math.ceil(0.5 * max_edge * max_edge * density) + 1))
         self.b_tri = pool.upload("tri", self.tri.astype(np.float32).reshape(-1, 9))
         b_tan = pool.upload("tan", self.extra["tan"].astype(np.float32)) if self.extra["tan"] is not None else None
         ctx.timer.ev("tri_prepare", ctx.K("tri_prepare", "tri_prepare")(
-            ctx.queue, *_launch(m), _U32(m), self.b_tri, b_tan, np.float32(ctx.density), _U32(max_samples),
+            ctx.queue, *_launch(m), _U32(m), self.b_tri, b_tan, np.float32(density), _U32(max_samples),
             pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m)))
         self.tri_n, _ = pool.download("tri_n", np.uint32, m)
         self.mat_tri = pool.upload("tri_mat", self.extra["mat"].astype(np.uint32)) if ctx.n_materials > 1 else None
@@ -344,7 +356,8 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     prims : Mesh, or a list of primitives (one volume; material ids kept apart)
     resolution : int in 1..65536, leaf voxels along the longest axis of the scene
     voxels_per_block : power of two in 2..256, leaf voxels per L1 block edge
-    sampling_rate : float > 0, samples per L3 cell length (1 = continuous coverage)
+    sampling_rate : float > 0, sampling density relative to the default (1: point spacing
+        an L3 cell / sqrt 2 on surfaces, an L3 cell along curves; continuous coverage)
     orientation : {"auto", "normals", "tangents"}; "auto" is normals for meshes and
         tangents for curves
     conservative : bool, add the voxels a triangle only grazes (exact overlap test)

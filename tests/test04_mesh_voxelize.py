@@ -1,0 +1,299 @@
+"""Triangle-mesh voxelization on OpenCL (PoCL): kernels against the numpy reference,
+conservativeness against the exact overlap test, orientation, coverage, determinism,
+extremes and bad input (issue 4)."""
+import os
+
+import numpy as np
+import pytest
+import trimesh
+
+import pyvox
+from pyvox.mesh import Mesh
+from pyvox.reference import voxelize as rv
+from pyvox.volume import linear_index
+from pyvox.voxelize import Grid, MeshNodes
+
+from tests.conftest import data_path
+
+
+def _mesh(tm):
+    return Mesh(np.asarray(tm.vertices, np.float64), np.asarray(tm.faces, np.int64))
+
+
+def _sphere(sub=3):
+    return _mesh(trimesh.creation.icosphere(sub))
+
+
+def _reference(mesh, R, V, rate=1.0, seed=0):
+    """The numpy pipeline on exactly the host's grid-space triangles."""
+    k = MeshNodes([mesh], "normals")
+    g = Grid(k.bbox(), R, V)
+    tri, extra = k._assemble(g, 0, mesh.n_materials)
+    t32 = tri.astype(np.float32)
+    n, w = rv.tri_prepare(t32, MeshNodes.density(rate), 2**31)
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ok = np.linalg.norm(nrm, axis=1) > 0
+    nrm[ok] /= np.linalg.norm(nrm[ok], axis=1)[:, None]
+    nrm[~ok] = (0, 0, 1)
+    r = rv.voxelize_mesh(t32, nrm, n, w, g.dims, seed=seed, material=extra["mat"])
+    return r, g, tri
+
+
+def _same(a, b):
+    for f in ("coords", "sggx", "coverage", "occupancy", "count", "material"):
+        if not np.array_equal(getattr(a, f), getattr(b, f)):
+            return False
+    return True
+
+
+# ---- kernels against the reference ------------------------------------------------------
+
+@pytest.mark.parametrize("R,V,rate,budget", [(40, 8, 1.0, None), (64, 16, 0.5, 1 << 20), (24, 4, 2.0, 1 << 20)])
+def test_kernels_match_reference(R, V, rate, budget):
+    tm = trimesh.creation.icosphere(2)
+    tm.vertices[:, 2] *= 0.6  # not a cube: short axes get fewer blocks
+    mesh = _mesh(tm)
+    v = pyvox.voxelize(mesh, resolution=R, voxels_per_block=V, sampling_rate=rate, memory_budget=budget,
+                       progress=False)
+    r, g, _ = _reference(mesh, R, V, rate)
+    assert v.stats["batches"] >= (2 if budget else 1)
+    assert tuple(v.dims) == tuple(g.dims) and g.dims[2] < R
+    np.testing.assert_array_equal(v.coords, r["coords"])
+    np.testing.assert_array_equal(v.count, r["count"])
+    np.testing.assert_array_equal(v.coverage, r["coverage"].astype(np.float32))
+    np.testing.assert_array_equal(v.occupancy, r["occupancy"].astype(np.float32))
+    np.testing.assert_allclose(v.sggx, r["sggx"], atol=2e-4)
+    assert v.stats["samples"] == int(r["count"].sum())
+
+
+def test_materials_match_reference():
+    a, b = trimesh.creation.icosphere(2), trimesh.creation.box((1.5, 1.5, 1.5))
+    both = trimesh.util.concatenate([a, b])
+    mid = np.r_[np.zeros(len(a.faces), np.int64), np.ones(len(b.faces), np.int64)]
+    mesh = Mesh(both.vertices, both.faces, material_ids=mid)
+    v = pyvox.voxelize(mesh, resolution=48, voxels_per_block=16, progress=False)
+    r, _, _ = _reference(mesh, 48, 16)
+    assert "materials" in v.stats["passes"]
+    np.testing.assert_array_equal(v.coords, r["coords"])
+    np.testing.assert_array_equal(v.material, r["material"])
+    assert set(np.unique(v.material)) == {0, 1}
+    single = pyvox.voxelize(_sphere(2), resolution=32, progress=False)
+    assert "materials" not in single.stats["passes"] and "tangents" not in single.stats["passes"]
+
+
+# ---- conservativeness against the exact overlap test -------------------------------------
+
+def _unravel(keys, dims):
+    X, Y = int(dims[0]), int(dims[1])
+    return np.stack([keys % X, keys // X % Y, keys // (X * Y)], 1)
+
+
+def _area_recall(tri, found_keys, dims):
+    """Fraction of the surface area inside the found voxels (triangles clipped to boxes)."""
+    _, pairs = rv.overlap_voxels(tri, dims)
+    cell = _unravel(pairs[:, 1], dims).astype(np.float64)
+    area = rv.clipped_area(tri[pairs[:, 0]], cell, cell + 1.0)
+    inside = np.isin(pairs[:, 1], found_keys)
+    return area[inside].sum() / area.sum()
+
+
+@pytest.mark.parametrize("name,R", [("meshes/spot.obj", 128), ("meshes/fandisk.obj", 128),
+                                    ("meshes/stanford-bunny.obj", 256)])
+def test_conservative_on_real_meshes(name, R):
+    mesh = Mesh.load(data_path(name))
+    v = pyvox.voxelize(mesh, resolution=R, progress=False)
+    c = pyvox.voxelize(mesh, resolution=R, conservative=True, progress=False)
+    k = MeshNodes([mesh], "normals")
+    g = Grid(k.bbox(), R, 64)
+    tri, _ = k._assemble(g, 0, 1)
+    exact_keys, _ = rv.overlap_voxels(tri, g.dims)
+    keys_v = linear_index(v.coords, g.dims)
+    # sampling never invents a voxel no triangle touches
+    assert np.isin(keys_v, exact_keys).all()
+    # conservative: exactly the overlap set, with orientation and coverage for all
+    np.testing.assert_array_equal(linear_index(c.coords, g.dims), exact_keys)
+    assert np.isfinite(c.sggx).all() and (c.coverage > 0).any(axis=1).all()
+    assert c.stats["conservative_added"] == len(exact_keys) - len(keys_v)
+    # area recall at the default rate
+    rec = _area_recall(tri, keys_v, g.dims)
+    assert rec >= 0.999, rec
+
+
+def test_conservative_plant():
+    mesh = Mesh.load(data_path("plants", "polyhaven_potted_plant_01.glb"))
+    c = pyvox.voxelize(mesh, resolution=128, conservative=True, progress=False)
+    k = MeshNodes([mesh], "normals")
+    g = Grid(k.bbox(), 128, 64)
+    tri, _ = k._assemble(g, 0, mesh.n_materials)
+    exact_keys, _ = rv.overlap_voxels(tri, g.dims)
+    np.testing.assert_array_equal(linear_index(c.coords, g.dims), exact_keys)
+
+
+# ---- orientation and coverage -------------------------------------------------------------
+
+def test_sphere_orientation():
+    mesh = _sphere(5)
+    v = pyvox.voxelize(mesh, resolution=128, progress=False)
+    lam, e = pyvox.sggx.eigen(v.sggx.astype(np.float64))
+    axis = e[:, 0, :]  # eigenvector of the largest eigenvalue (rows, descending order)
+    centre = v.origin + (v.coords + 0.5) * v.voxel_size
+    radial = centre / np.linalg.norm(centre, axis=1)[:, None]
+    ang = np.degrees(np.arccos(np.clip(np.abs(np.sum(axis * radial, axis=1)), 0, 1)))
+    assert np.median(ang) < 2.0, np.median(ang)
+    assert np.percentile(ang, 95) < 10.0, np.percentile(ang, 95)
+
+
+def test_plane_coverage(rs):
+    for trial in range(3):
+        q, _ = np.linalg.qr(rs.normal(size=(3, 3)))
+        n, u, w = q[:, 2], q[:, 0], q[:, 1]
+        corners = np.array([-u - w, u - w, u + w, -u + w]) * 5.0
+        v = pyvox.voxelize(Mesh(corners, np.array([[0, 1, 2], [0, 2, 3]])), resolution=64, progress=False)
+        ax = int(np.argmax(np.abs(n)))
+        # Along the axis closest to the normal the plane crosses every voxel column once:
+        # the coverages of a column's voxels sum to 1 (a little more where the plane crosses
+        # a voxel face inside an L3 column, which then counts in both voxels).
+        centre = v.origin + (v.coords + 0.5) * v.voxel_size
+        inner = (np.abs(centre @ u) < 4.0) & (np.abs(centre @ w) < 4.0)
+        o = [a for a in range(3) if a != ax]
+        _, col = np.unique(v.coords[:, o[0]] * 65536 + v.coords[:, o[1]], return_inverse=True)
+        total = np.bincount(col, weights=v.coverage[:, ax])
+        full = np.bincount(col, weights=~inner) == 0
+        assert full.sum() > 500
+        # measured: 5th percentile 0.95-0.97, median 1.0-1.02 (spacing c: 0.75 and 0.83)
+        assert np.percentile(total[full], 5) >= 0.94, np.percentile(total[full], 5)
+        assert 0.98 <= np.median(total[full]) <= 1.1, np.median(total[full])
+        lam, e = pyvox.sggx.eigen(v.sggx[inner].astype(np.float64))
+        assert np.median(np.abs(e[:, 0, :] @ n)) > np.cos(np.radians(1.0))
+
+
+# ---- determinism --------------------------------------------------------------------------
+
+def test_bit_identical_across_budgets_and_runs():
+    mesh = _sphere(4)
+    a = pyvox.voxelize(mesh, resolution=200, memory_budget=32 << 20, progress=False)
+    b = pyvox.voxelize(mesh, resolution=200, memory_budget=4 << 30, progress=False)
+    c = pyvox.voxelize(mesh, resolution=200, memory_budget=4 << 30, progress=False)
+    assert a.stats["batches"] > 1 and b.stats["batches"] == 1
+    assert _same(a, b) and _same(b, c)
+
+
+def test_save_load_and_bad_files(tmp_path, monkeypatch):
+    v = pyvox.voxelize(_sphere(2), resolution=32, progress=False)
+    p = str(tmp_path / "v.npz")
+    v.save(p)
+    w = pyvox.load(p)
+    assert _same(v, w) and w.voxel_size == v.voxel_size
+    data = open(p, "rb").read()
+    bad = tmp_path / "trunc.npz"
+    bad.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="trunc.npz"):
+        pyvox.load(str(bad))
+    # a save that fails midway leaves nothing behind and keeps the old file
+    def broken(f, **kw):
+        f.write(b"PK partial")
+        raise OSError("disk full")
+    monkeypatch.setattr(np, "savez_compressed", broken)
+    with pytest.raises(OSError, match="disk full"):
+        v.save(p)
+    assert sorted(os.listdir(tmp_path)) == ["trunc.npz", "v.npz"]
+    monkeypatch.undo()
+    assert _same(pyvox.load(p), v)
+    with pytest.raises(ValueError, match=".npz"):
+        v.save(str(tmp_path / "v.vol"))
+
+
+# ---- extremes -------------------------------------------------------------------------------
+
+def _two_small_spheres(gap):
+    s = trimesh.creation.icosphere(3)
+    a = s.copy()
+    b = s.copy()
+    b.vertices += (gap, 0, 0)
+    return _mesh(trimesh.util.concatenate([a, b]))
+
+
+def test_resolution_65536_memory_does_not_grow():
+    # two unit spheres 2047 apart along x: at resolution 65536 each spans ~64 voxels; the
+    # same spheres 3 apart at resolution 1024 with the sampling rate scaled to draw the
+    # same samples. Memory must follow the samples, not the grid's length.
+    far = _two_small_spheres(2047.0)
+    v = pyvox.voxelize(far, resolution=65536, sampling_rate=1.0, progress=False)
+    assert tuple(v.dims)[0] == 65536 and len(v) > 0
+    h = v.voxel_size
+    near = _two_small_spheres(3.0)  # extent 5 => at resolution 1024 the voxel is 5/1024
+    rate = (5.0 / 1024) / h  # same samples per unit area as the far run
+    w = pyvox.voxelize(near, resolution=1024, sampling_rate=float(min(rate, 64)), progress=False)
+    ratio = v.stats["samples"] / w.stats["samples"]
+    assert 0.8 < ratio < 1.25, ratio
+    assert v.stats["peak_device_bytes"] <= 1.5 * w.stats["peak_device_bytes"]
+
+
+def test_offset_and_tiny_triangles():
+    base = _sphere(3)
+    off = Mesh(base.vertices + 1e6, base.faces)
+    a = pyvox.voxelize(base, resolution=64, progress=False)
+    b = pyvox.voxelize(off, resolution=64, progress=False)
+    # float64 host assembly: the offset scene is the same grid, up to rounding of 1e6
+    assert abs(len(a) - len(b)) <= 0.01 * len(a)
+    assert np.isfinite(b.sggx).all()
+    tiny = np.array([[0, 0, 0], [1e-6, 0, 0], [0, 2e-6, 0], [1, 1, 1], [1, 1 + 1e-6, 1], [1, 1, 1 + 1e-6]])
+    t = pyvox.voxelize(Mesh(tiny, np.array([[0, 1, 2], [3, 4, 5]])), resolution=16, progress=False)
+    assert len(t) == 2 and np.isfinite(t.sggx).all() and (t.count == 1).all()
+
+
+def test_normal_map_needs_uvs():
+    with pytest.raises(ValueError, match="uvs"):
+        Mesh(np.eye(3), np.array([[0, 1, 2]]), normal_map=np.ones((4, 4, 3)))
+
+
+def test_normal_map_perturbs_orientation():
+    # a flat quad whose map tilts every normal 45 degrees about the u axis
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    uv = V[:, :2].copy()
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    tilt = np.array([0.5, 0.5 + 0.5 * np.sin(np.pi / 4), 0.5 + 0.5 * np.cos(np.pi / 4)])
+    nm = np.broadcast_to(tilt, (8, 8, 3)).copy()
+    v = pyvox.voxelize(Mesh(V, F, uvs=uv, normal_map=nm), resolution=16, progress=False)
+    assert "normal_map" in v.stats["passes"]
+    lam, e = pyvox.sggx.eigen(v.sggx.astype(np.float64))
+    d = e[:, 0, :]
+    expect = np.array([0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
+    assert np.median(np.abs(d @ expect)) > np.cos(np.radians(2.0))
+
+
+# ---- bad input ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("make,match", [
+    (lambda: Mesh([[0, 0, 0], [1, 0, np.nan], [0, 1, 0]], [[0, 1, 2]]), "NaN or Inf"),
+    (lambda: Mesh([[0, 0, 0], [1, 0, np.inf], [0, 1, 0]], [[0, 1, 2]]), "NaN or Inf"),
+    (lambda: Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 3]]), "out of range"),
+    (lambda: Mesh(np.zeros((0, 3)), np.zeros((0, 3), int)), "empty"),
+    (lambda: pyvox.voxelize(_sphere(1), resolution=0), "resolution"),
+    (lambda: pyvox.voxelize(_sphere(1), resolution=70000), "resolution"),
+    (lambda: pyvox.voxelize(_sphere(1), orientation="bogus"), "orientation"),
+    (lambda: pyvox.voxelize(_sphere(1), sampling_rate=0), "sampling_rate"),
+    (lambda: pyvox.voxelize([]), "nothing"),
+    (lambda: pyvox.voxelize("bunny.obj"), "pyvox.Mesh"),
+    (lambda: pyvox.voxelize(_sphere(1), resolution=64, memory_budget=1 << 20, sampling_rate=64), "memory_budget"),
+])
+def test_bad_input(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_cli_voxelize(tmp_path):
+    import subprocess
+    import sys
+    src = tmp_path / "s.obj"
+    trimesh.creation.icosphere(2).export(str(src))
+    out = tmp_path / "s.npz"
+    r = subprocess.run([sys.executable, "-m", "pyvox", "voxelize", str(src), "-o", str(out), "--resolution", "48"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "voxels" in r.stdout and "samples" in r.stdout
+    v = pyvox.load(str(out))
+    assert len(v) > 0 and v.dims.max() == 48
+    r = subprocess.run([sys.executable, "-m", "pyvox", "voxelize", str(tmp_path / "none.obj"), "-o", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0 and "none.obj" in r.stderr
