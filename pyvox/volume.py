@@ -28,6 +28,28 @@ def _finite(a, name):
         raise ValueError("%s holds NaN or Inf at voxel %d" % (name, bad))
 
 
+def _ints(a, name, shape, lo, hi, dtype):
+    """``a`` as ``dtype`` after checking it holds whole numbers in [lo, hi] (no silent wrap)."""
+    a = np.asarray(a)
+    _check(a.shape == shape, "%s must be %s, got %s" % (name, shape, a.shape))
+    if a.size == 0:
+        return np.zeros(shape, dtype)
+    _check(np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating) or a.dtype == bool,
+           "%s must be integers, got dtype %s" % (name, a.dtype))
+    per_voxel = int(np.prod(shape[1:], dtype=np.int64))
+    if not np.issubdtype(a.dtype, np.integer):
+        a = a.astype(np.float64)
+        bad = ~np.isfinite(a) | (a != np.round(a))
+        if np.any(bad):
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError("%s must hold whole numbers: %r at voxel %d" % (name, a.flat[i], i // per_voxel))
+    bad = (a < lo) | (a > hi)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError("%s must lie in [%d, %d]: %r at voxel %d" % (name, lo, hi, a.flat[i].item(), i // per_voxel))
+    return np.ascontiguousarray(a, dtype=dtype)
+
+
 def linear_index(coords, dims):
     """``x + X*(y + Y*z)`` as int64 for (N,3) coords and grid dims (X, Y, Z)."""
     c = np.asarray(coords, dtype=np.int64)
@@ -53,9 +75,10 @@ class LodLevel:
 
     def __init__(self, coords, lobes, weights, coverage, occupancy=None, material=None,
                  voxel_size=1.0, origin=(0.0, 0.0, 0.0), dims=None):
-        coords = np.ascontiguousarray(coords, dtype=np.int32)
+        coords = np.asarray(coords)
         _check(coords.ndim == 2 and coords.shape[1] == 3, "coords must be (N, 3), got %s" % (coords.shape,))
         n = coords.shape[0]
+        coords = _ints(coords, "coords", (n, 3), 0, 2**31 - 2, np.int32)
         lobes = np.ascontiguousarray(lobes, dtype=np.float32)
         _check(lobes.ndim == 3 and lobes.shape[0] == n and lobes.shape[2] == 6,
                "lobes must be (N, K, 6) with N=%d, got %s" % (n, lobes.shape))
@@ -72,16 +95,18 @@ class LodLevel:
         self.occupancy = (np.ascontiguousarray(occupancy, dtype=np.float32) if occupancy is not None
                           else coverage.min(axis=1) if n else np.zeros(0, np.float32))
         _check(self.occupancy.shape == (n,), "occupancy must be (%d,)" % n)
-        self.material = (np.ascontiguousarray(material, dtype=np.uint32) if material is not None
+        if n:
+            _finite(self.occupancy[:, None], "occupancy")
+            _check(self.occupancy.min() >= 0 and self.occupancy.max() <= 1, "occupancy must lie in [0, 1]")
+        self.material = (_ints(material, "material", (n,), 0, 2**32 - 1, np.uint32) if material is not None
                          else np.zeros(n, np.uint32))
-        _check(self.material.shape == (n,), "material must be (%d,)" % n)
         self.voxel_size = float(voxel_size)
         _check(np.isfinite(self.voxel_size) and self.voxel_size > 0, "voxel_size must be > 0")
         self.origin = np.asarray(origin, dtype=np.float64).reshape(3)
         _check(np.all(np.isfinite(self.origin)), "origin must be finite")
         if dims is None:
             dims = coords.max(axis=0).astype(np.int64) + 1 if n else np.ones(3, np.int64)
-        self.dims = np.asarray(dims, dtype=np.int64).reshape(3)
+        self.dims = _ints(np.asarray(dims).reshape(-1), "dims", (3,), 1, 2**31 - 1, np.int64)
         _check(n == 0 or (coords.min() >= 0 and np.all(coords.max(axis=0) < self.dims)),
                "coords must lie in [0, dims)")
 
@@ -131,12 +156,13 @@ class SparseVolume(LodLevel):
         sggx = np.asarray(sggx, dtype=np.float32)
         n = coords.shape[0]
         _check(sggx.shape == (n, 6), "sggx must be (%d, 6), got %s" % (n, sggx.shape))
+        if n:
+            _finite(sggx, "sggx")
         _check(orientation in ("normals", "tangents", "mixed"), "orientation must be 'normals', 'tangents' or 'mixed', got %r" % (orientation,))
         super().__init__(coords, sggx[:, None, :], np.ones((n, 1), np.float32), coverage, occupancy,
                          material, voxel_size, origin, dims)
-        self.count = np.ascontiguousarray(count if count is not None else np.ones(n), dtype=np.uint32)
-        _check(self.count.shape == (n,), "count must be (%d,)" % n)
-        _check(np.all(np.abs(self.coords.astype(np.int64)) < 2**31 - 1), "coords out of range")
+        self.count = (_ints(count, "count", (n,), 0, 2**32 - 1, np.uint32) if count is not None
+                      else np.ones(n, np.uint32))
         key = linear_index(self.coords, self.dims)
         if n > 1 and np.any(np.diff(key) <= 0):
             order = np.argsort(key, kind="stable")

@@ -319,3 +319,46 @@ def test15_bad_input(rs):
         lod.lobe_distance(np.ones((3, 3)), np.ones((3, 3)), "kl")
     with pytest.raises(ValueError, match="shape"):
         lod.lobe_distance(np.ones(6), np.ones((3, 3)), "closed")
+
+
+# ---- volumes from arrays -------------------------------------------------------------------
+
+def test16_sparse_volume_from_arrays(rs):
+    """Bring your own arrays: defaults, re-sorting by linear index, and a clear error naming
+    the field (and voxel) for each kind of bad input."""
+    coords = np.array([[2, 0, 1], [0, 0, 0], [1, 3, 0]])
+    S = sggx.from_normal(rs.normal(size=(3, 3)), 0.3)
+    cov = rs.uniform(size=(3, 3))
+    v = pyvox.SparseVolume(coords, S, cov, voxel_size=0.5, origin=(1, 2, 3))
+    np.testing.assert_array_equal(v.coords, [[0, 0, 0], [1, 3, 0], [2, 0, 1]])  # sorted by x + 3 (y + 4 z)
+    np.testing.assert_allclose(v.sggx, S[[1, 2, 0]].astype(np.float32))
+    np.testing.assert_array_equal(v.count, [1, 1, 1])
+    np.testing.assert_allclose(v.occupancy, cov[[1, 2, 0]].min(axis=1).astype(np.float32))
+    np.testing.assert_array_equal(v.dims, [3, 4, 2])
+    np.testing.assert_allclose(v.bbox, [[1, 2, 3], [2.5, 4, 4]])
+    assert v.count.dtype == np.uint32 and v.material.dtype == np.uint32
+    ok = dict(coords=coords, sggx=S, coverage=cov)
+    bad = [
+        (dict(coords=coords[:, :2]), "coords must be"),
+        (dict(coords=coords + 0.5), "coords must be integers"),
+        (dict(coords=coords - [0, 1, 0]), r"coords must lie in \[0, .*: -1 at voxel 0"),
+        (dict(coords=np.array([[0, 0, 0], [0, 0, 0], [1, 1, 1]])), "duplicate"),
+        (dict(coords=np.array([[2**31, 0, 0], [0, 0, 0], [1, 1, 1]])), "coords must lie in"),
+        (dict(sggx=S[:2]), "sggx must be"),
+        (dict(sggx=np.where(np.arange(6) == 2, np.nan, S)), "sggx holds NaN or Inf at voxel 0"),
+        (dict(coverage=cov * 2), r"coverage must lie in \[0, 1\]"),
+        (dict(count=[1, -1, 2]), r"count must lie in \[0, .*at voxel 1"),
+        (dict(count=[1, 2.5, 2]), "count must hold whole numbers"),
+        (dict(count=[1, 2]), "count must be"),
+        (dict(occupancy=[0.5, np.nan, 0.1]), "occupancy holds NaN"),
+        (dict(occupancy=[0.5, 1.5, 0.1]), r"occupancy must lie in \[0, 1\]"),
+        (dict(material=[0, 1, -3]), r"material must lie in .*at voxel 2"),
+        (dict(voxel_size=0.0), "voxel_size"),
+        (dict(origin=(0, np.inf, 0)), "origin"),
+        (dict(dims=(3, 3, 2)), r"coords must lie in \[0, dims\)"),
+        (dict(dims=(3, 0, 2)), "dims must lie in"),
+        (dict(orientation="bitangents"), "orientation"),
+    ]
+    for kw, msg in bad:
+        with pytest.raises(ValueError, match=msg):
+            pyvox.SparseVolume(**dict(ok, **kw))
