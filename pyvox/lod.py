@@ -61,7 +61,8 @@ def max_levels(dims):
 
 def leaf_mass(volume):
     """(N,) float64 lobe mass of each leaf voxel: ``count * mean(coverage)``."""
-    return volume.count.astype(np.float64) * volume.coverage.astype(np.float64).mean(axis=1)
+    c = volume.coverage.astype(np.float64)
+    return volume.count.astype(np.float64) * ((c[:, 0] + c[:, 1] + c[:, 2]) / 3.0)
 
 
 def _int(x, name, lo, hi=None):
@@ -85,10 +86,10 @@ def check_params(volume, levels, method, max_lobes, samples, bins, distance, tol
                         % type(volume).__name__)
     if len(volume) == 0:
         raise ValueError("volume has no voxels")
+    xx, yy, zz, xy, xz, yz = np.ascontiguousarray(volume.sggx.T)   # rows: contiguous, fast ops
+    bad = ~(xx + yy + zz > 0) | (xx < 0) | (yy < 0) | (zz < 0) | (xy * xy > xx * yy * (1 + 1e-5) + 1e-12) \
+        | (xz * xz > xx * zz * (1 + 1e-5) + 1e-12) | (yz * yz > yy * zz * (1 + 1e-5) + 1e-12)
     S = volume.sggx
-    tr = S[:, 0] + S[:, 1] + S[:, 2]
-    bad = ~(tr > 0) | np.any(S[:, :3] < 0, axis=1) | (S[:, 3] ** 2 > S[:, 0] * S[:, 1] * (1 + 1e-5) + 1e-12) \
-        | (S[:, 4] ** 2 > S[:, 0] * S[:, 2] * (1 + 1e-5) + 1e-12) | (S[:, 5] ** 2 > S[:, 1] * S[:, 2] * (1 + 1e-5) + 1e-12)
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
         raise ValueError("volume has no valid orientation data at voxel %d (sggx %s is not a positive "
@@ -142,7 +143,7 @@ def group(coords, dims):
     """
     coords = np.asarray(coords, dtype=np.int32)
     pdims = (np.asarray(dims, dtype=np.int64) + 1) // 2
-    pc = coords // 2
+    pc = coords >> 1   # coords >= 0
     key = linear_index(pc, pdims)
     order = np.argsort(key, kind="stable")
     sk = key[order]
@@ -206,8 +207,8 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=1
                 p1 = min(p0 + CHUNK, m)
                 ext().lod_level(ins, outs, p0, p1, *codes, K, p["samples"], p["bins"], tol, p["seed"], k, threads)
                 bar.update(p1 - p0)
-        cur = LodLevel(pcoords, outs[0], outs[1], outs[2], outs[3], outs[4], cur.voxel_size * 2.0,
-                       cur.origin, pdims)
+        cur = LodLevel.trusted(pcoords, outs[0], outs[1], outs[2], outs[3], outs[4], cur.voxel_size * 2.0,
+                               cur.origin, pdims)
         mass = outs[5]
         out_levels.append(cur)
     return LodPyramid(out_levels, p)

@@ -110,6 +110,17 @@ class LodLevel:
         _check(n == 0 or (coords.min() >= 0 and np.all(coords.max(axis=0) < self.dims)),
                "coords must lie in [0, dims)")
 
+    @classmethod
+    def trusted(cls, coords, lobes, weights, coverage, occupancy, material, voxel_size, origin, dims):
+        """A level from arrays the builder made (right dtypes, shapes and ranges), unchecked:
+        validating a level costs more than building it with the closed-form distance."""
+        lev = cls.__new__(cls)
+        lev.coords, lev.lobes, lev.weights, lev.coverage = coords, lobes, weights, coverage
+        lev.occupancy, lev.material, lev.voxel_size = occupancy, material, float(voxel_size)
+        lev.origin = np.asarray(origin, dtype=np.float64).reshape(3)
+        lev.dims = np.asarray(dims, dtype=np.int64).reshape(3)
+        return lev
+
     @property
     def max_lobes(self):
         return self.lobes.shape[1]

@@ -233,10 +233,12 @@ def test12_level_structure(rs):
 
 # ---- determinism -----------------------------------------------------------------------
 
-@pytest.mark.parametrize("method,distance", [("sggxh", "histogram"), ("sggxh", "sliced"), ("fit", "histogram")])
-def test13_bit_identical_threads_runs_batches(rs, method, distance, monkeypatch):
+@pytest.mark.parametrize("method,distance,tolerance", [
+    ("sggxh", "histogram", None), ("sggxh", "sliced", None), ("sggxh", "closed", None),
+    ("sggxh", "histogram", 0.05), ("fit", "histogram", None), ("average", "histogram", None)])
+def test13_bit_identical_threads_runs_batches(rs, method, distance, tolerance, monkeypatch):
     vol = random_volume(rs, side=12)
-    kw = dict(levels=3, method=method, distance=distance, samples=32, progress=False)
+    kw = dict(levels=3, method=method, distance=distance, tolerance=tolerance, samples=32, progress=False)
     ref = lod.build_lod(vol, threads=1, **kw)
     monkeypatch.setattr(lod, "CHUNK", 7)
     others = [lod.build_lod(vol, threads=2, **kw), lod.build_lod(vol, threads=3, **kw), lod.build_lod(vol, threads=1, **kw)]
@@ -244,8 +246,9 @@ def test13_bit_identical_threads_runs_batches(rs, method, distance, monkeypatch)
         for a, b in zip(ref.levels[1:], o.levels[1:]):
             for name in ("coords", "lobes", "weights", "coverage", "occupancy", "material"):
                 np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-    seeded = lod.build_lod(vol, threads=2, seed=1, **kw)
-    assert not np.array_equal(seeded.levels[1].lobes, ref.levels[1].lobes)
+    if method == "fit" or distance != "closed" and method == "sggxh":   # the sampled ones
+        seeded = lod.build_lod(vol, threads=2, seed=1, **kw)
+        assert not np.array_equal(seeded.levels[1].lobes, ref.levels[1].lobes)
 
 
 # ---- files and CLI -----------------------------------------------------------------------
