@@ -27,10 +27,14 @@ sorted heaviest first; unused slots hold the identity with weight 0. Bit-identic
 gathered from several children are pooled first (weights add), so that repeated lobes cost
 one sample set and, when at most ``max_lobes`` distinct lobes remain, are kept exactly.
 
+NDF samples come from ``pv_lod_sample_ndf`` (``pv/lod.h``; :func:`sample_ndf` here), an exact
+sampler of ``D / integral D`` by rejection from the angular central Gaussian ``L v / |L v|``
+(``L L^T = S``, ``v`` uniform): one Philox block per attempt, vectorized across a lobe's
+samples, about 8x cheaper than ``pv_sggx_sample_ndf`` (which draws ``wi`` then the VNDF).
 Randomness is Philox keyed by ``(seed, level, voxel linear index at that level, lobe id)``
-with lobe id ``octant * K_children + slot`` (``pv_lod_key`` in ``pv/lod.h``), sample ``j``
-as the counter: pyramids are bit-identical across runs, thread counts and batchings.
-``pyvox.reference.lod`` is the same algorithm in numpy.
+with lobe id ``octant * K_children + slot`` (``pv_lod_key``), sample ``j`` and attempt ``a``
+as the counter: pyramids are bit-identical across runs, thread counts, batchings and the
+SIMD width the CPU picks. ``pyvox.reference.lod`` is the same algorithm in numpy.
 """
 import os
 
