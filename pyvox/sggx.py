@@ -82,14 +82,26 @@ def _quad(S, w):
     return x * x * xx + y * y * yy + z * z * zz + 2.0 * (x * y * xy + x * z * xz + y * z * yz)
 
 
-def _bilin(S, a, b):
-    M = to_matrix(S)
-    return np.einsum("...i,...ij,...j->...", a, M, b)
-
-
-def _det(S):
+def _mul(S, v):
+    """``S v`` as ``pv_sggx_mul``."""
     xx, yy, zz, xy, xz, yz = np.moveaxis(S, -1, 0)
-    return xx * yy * zz - xx * yz * yz - yy * xz * xz - zz * xy * xy + 2.0 * xy * xz * yz
+    x, y, z = np.moveaxis(v, -1, 0)
+    return np.stack([xx * x + xy * y + xz * z, xy * x + yy * y + yz * z, xz * x + yz * y + zz * z], -1)
+
+
+# Floor of a squared Cholesky pivot, as PV_SGGX_PIVOT_MIN.
+_PIVOT_MIN = 1e-18
+
+
+def _chol(S):
+    """Lower Cholesky factor ``(l00, l10, l11, l20, l21, l22)`` of S, as ``pv_sggx_chol``."""
+    xx, yy, zz, xy, xz, yz = np.moveaxis(S, -1, 0)
+    l00 = np.sqrt(np.maximum(xx, _PIVOT_MIN))
+    l10, l20 = xy / l00, xz / l00
+    l11 = np.sqrt(np.maximum(yy - l10 * l10, _PIVOT_MIN))
+    l21 = (yz - l20 * l10) / l11
+    l22 = np.sqrt(np.maximum(zz - l20 * l20 - l21 * l21, _PIVOT_MIN))
+    return l00, l10, l11, l20, l21, l22
 
 
 def _basis(n):
@@ -141,14 +153,15 @@ def ndf(S, m):
     """
     S = _as_S(S)
     m = _as_dir(m, "m")
-    xx, yy, zz, xy, xz, yz = np.moveaxis(S, -1, 0)
-    adj = np.stack([yy * zz - yz * yz, xx * zz - xz * xz, xx * yy - xy * xy,
-                    xz * yz - xy * zz, xy * yz - xz * yy, xy * xz - xx * yz], -1)
-    q = _quad(adj, m)
-    det = np.maximum(_det(S), 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        d = det * np.sqrt(det) / (np.pi * q * q)
-    return np.where(q > 0.0, d, 0.0)
+    l00, l10, l11, l20, l21, l22 = _chol(S)
+    x, y, z = np.moveaxis(m, -1, 0)
+    y0 = x / l00
+    y1 = (y - l10 * y0) / l11
+    y2 = (z - l20 * y0 - l21 * y1) / l22
+    q = y0 * y0 + y1 * y1 + y2 * y2
+    with np.errstate(divide="ignore", over="ignore"):
+        den = np.pi * (l00 * l11 * l22) * q * q
+        return np.where((den > 0) & np.isfinite(den), 1.0 / np.where(den > 0, den, 1.0), 0.0)
 
 
 def sample_vndf(S, wi, u):
@@ -171,22 +184,20 @@ def sample_vndf(S, wi, u):
 
 
 def _vndf(S, wi, u1, u2):
+    """Heitz's map through the Cholesky factor of S in the basis (wk, wj, wi), as the header."""
     r = np.sqrt(u1)
     phi = 2.0 * np.pi * u2
     uu, vv = r * np.cos(phi), r * np.sin(phi)
-    ww = np.sqrt(np.maximum(1.0 - uu * uu - vv * vv, 0.0))
+    ww = np.sqrt(np.maximum(1.0 - u1, 0.0))
     wk, wj = _basis(wi)
-    Skk, Sjj, Sii = _quad(S, wk), _quad(S, wj), _quad(S, wi)
-    Skj, Ski, Sji = _bilin(S, wk, wj), _bilin(S, wk, wi), _bilin(S, wj, wi)
-    det = Skk * Sjj * Sii - Skj * Skj * Sii - Ski * Ski * Sjj - Sji * Sji * Skk + 2.0 * Skj * Ski * Sji
-    sqrt_det = np.sqrt(np.abs(det))
-    Sii = np.maximum(Sii, 1e-30)
-    inv_sqrt_Sii = 1.0 / np.sqrt(Sii)
-    tmp = np.sqrt(np.maximum(Sjj * Sii - Sji * Sji, 1e-30))
-    mx = uu * sqrt_det / tmp - vv * inv_sqrt_Sii * (Ski * Sji - Skj * Sii) / tmp + ww * inv_sqrt_Sii * Ski
-    my = vv * inv_sqrt_Sii * tmp + ww * inv_sqrt_Sii * Sji
-    mz = ww * inv_sqrt_Sii * Sii
-    m = np.stack([mx, my, mz], -1)
+    Sk, Sj, Si = _mul(S, wk), _mul(S, wj), _mul(S, wi)
+    dot = lambda a, b: np.sum(a * b, -1)
+    l_ii = np.sqrt(np.maximum(dot(wi, Si), _PIVOT_MIN))
+    l_ji, l_ki = dot(wj, Si) / l_ii, dot(wk, Si) / l_ii
+    l_jj = np.sqrt(np.maximum(dot(wj, Sj) - l_ji * l_ji, _PIVOT_MIN))
+    l_kj = (dot(wk, Sj) - l_ki * l_ji) / l_jj
+    l_kk = np.sqrt(np.maximum(dot(wk, Sk) - l_ki * l_ki - l_kj * l_kj, 0.0))
+    m = np.stack([uu * l_kk + vv * l_kj + ww * l_ki, vv * l_jj + ww * l_ji, ww * l_ii], -1)
     m /= np.linalg.norm(m, axis=-1, keepdims=True)
     return m[..., :1] * wk + m[..., 1:2] * wj + m[..., 2:3] * wi
 
@@ -199,17 +210,23 @@ def _sphere_uniform(u0, u1):
 
 
 def _lambda_bound(S):
-    xx, yy, zz, xy, xz, yz = np.moveaxis(np.abs(S), -1, 0)
-    return np.maximum(np.maximum(S[..., 0] + xy + xz, S[..., 1] + xy + yz), S[..., 2] + xz + yz)
+    """min(Gershgorin, Frobenius) bound of the largest eigenvalue, as ``pv_sggx_lambda_bound``."""
+    A = np.abs(S)
+    g = np.maximum(np.maximum(S[..., 0] + A[..., 3] + A[..., 4], S[..., 1] + A[..., 3] + A[..., 5]),
+                   S[..., 2] + A[..., 4] + A[..., 5])
+    f = np.sqrt(np.sum(S[..., :3] ** 2, -1) + 2.0 * np.sum(S[..., 3:] ** 2, -1))
+    return np.minimum(g, f)
 
 
 def sample_ndf(S, n, seed=0, lobe=None):
     """Exact samples of the whole-sphere NDF, density ``D(m) / integral D``.
 
     ``wi`` is drawn with density proportional to ``sigma(wi)`` (uniform directions
-    accepted with probability ``sigma(wi) / sqrt(bound)``), then ``m ~ D_wi``; the marginal
-    of ``m`` is then proportional to ``D``. Streams as ``pv_sggx_sample_ndf``: key
-    ``(seed, lobe)``, sample ``j`` attempt ``a`` uses counters ``(j, a, 0)`` and ``(j, a, 1)``.
+    accepted with probability ``p = sigma(wi) / sqrt(bound)``), then ``m ~ D_wi``; the
+    marginal of ``m`` is then proportional to ``D``. Streams as ``pv_sggx_sample_ndf``: key
+    ``(seed, lobe)``; attempt ``a`` of sample ``j`` uses the uniforms ``(x, y, z, w)`` of
+    counter ``(j, a, 0)``: ``x, y`` give ``wi``, ``z < p`` accepts, and the VNDF takes
+    ``(z / p, w)`` (uniform given acceptance).
 
     Parameters
     ----------
@@ -236,9 +253,9 @@ def sample_ndf(S, n, seed=0, lobe=None):
     k0 = np.uint32(seed)
     k1 = np.broadcast_to(lobe[:, None], (L, n))
     j = np.broadcast_to(np.arange(n, dtype=np.uint32)[None, :], (L, n))
-    inv_bound = 1.0 / np.sqrt(np.maximum(_lambda_bound(S), 1e-30))[:, None]
-    attempt = np.full((L, n), NDF_ATTEMPTS - 1, dtype=np.uint32)
+    bound = np.broadcast_to(np.maximum(_lambda_bound(S), 1e-30)[:, None], (L, n))
     wi = np.zeros((L, n, 3))
+    u = np.zeros((L, n, 2))
     todo = np.ones((L, n), dtype=bool)
     for a in range(NDF_ATTEMPTS):
         idx = np.nonzero(todo)
@@ -246,15 +263,16 @@ def sample_ndf(S, n, seed=0, lobe=None):
             break
         r = rng.rand4(k0, k1[idx], j[idx], np.uint32(a), np.uint32(0)).astype(np.float64)
         w = _sphere_uniform(r[:, 0], r[:, 1])
-        acc = r[:, 2] < np.sqrt(np.maximum(_quad(Sb[idx], w), 0.0)) * inv_bound[idx[0], 0]
-        last = a == NDF_ATTEMPTS - 1
-        take = acc | last
+        s2 = _quad(Sb[idx], w)
+        acc = r[:, 2] * r[:, 2] * bound[idx] < s2
+        take = acc | (a == NDF_ATTEMPTS - 1)
         sel = tuple(i[take] for i in idx)
         wi[sel] = w[take]
-        attempt[sel] = a
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u1 = np.where(acc, r[:, 2] * np.sqrt(bound[idx] / s2), r[:, 2])
+        u[sel] = np.stack([u1, r[:, 3]], -1)[take]
         todo[sel] = False
-    r = rng.rand4(k0, k1, j, attempt, np.uint32(1)).astype(np.float64)
-    m = _vndf(Sb, wi, r[..., 0], r[..., 1])
+    m = _vndf(Sb, wi, u[..., 0], u[..., 1])
     return m[0] if single else m
 
 

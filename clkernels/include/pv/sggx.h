@@ -41,55 +41,73 @@ PV_FN float pv_sggx_quad(pv_sggx S, pv_vec3 w)
     return w.x * w.x * S.xx + w.y * w.y * S.yy + w.z * w.z * S.zz
          + 2.0f * (w.x * w.y * S.xy + w.x * w.z * S.xz + w.y * w.z * S.yz);
 }
-/* a^T S b */
-PV_FN float pv_sggx_bilin(pv_sggx S, pv_vec3 a, pv_vec3 b)
-{
-    return a.x * (S.xx * b.x + S.xy * b.y + S.xz * b.z)
-         + a.y * (S.xy * b.x + S.yy * b.y + S.yz * b.z)
-         + a.z * (S.xz * b.x + S.yz * b.y + S.zz * b.z);
-}
-
 PV_FN float pv_sggx_sigma(pv_sggx S, pv_vec3 w) { return pv_sqrtf(pv_fmaxf(pv_sggx_quad(S, w), 0.0f)); }
 
-PV_FN float pv_sggx_det(pv_sggx S)
+/* S v */
+PV_FN pv_vec3 pv_sggx_mul(pv_sggx S, pv_vec3 v)
 {
-    return S.xx * S.yy * S.zz - S.xx * S.yz * S.yz - S.yy * S.xz * S.xz - S.zz * S.xy * S.xy
-         + 2.0f * S.xy * S.xz * S.yz;
+    return pv_v3(S.xx * v.x + S.xy * v.y + S.xz * v.z, S.xy * v.x + S.yy * v.y + S.yz * v.z,
+                 S.xz * v.x + S.yz * v.y + S.zz * v.z);
 }
 
-/* D(m) for unit m, as det^(3/2) / (pi (m^T adj(S) m)^2), which avoids forming S^-1. */
+/* Floor of a squared Cholesky pivot: keeps a singular or slightly indefinite S finite. */
+#define PV_SGGX_PIVOT_MIN 1e-18f
+
+/* Lower Cholesky factor L of S (S = L L^T), rows x, y, z.
+ * Why not the cofactor determinant and adjugate: in float32 their rounding error is
+ * eps |S|^3, while det S = a^4 for a surface of roughness a; at a = 0.01 in a generic
+ * orientation D came out wrong by up to 2.3x (measured against float64). Cholesky is
+ * backward stable: the result is exact for S + E with |E| ~ eps |S|, so D keeps a
+ * relative error ~ eps cond(S), the best float32 storage of S allows. */
+typedef struct { float l00, l10, l11, l20, l21, l22; } pv_chol3;
+
+PV_FN pv_chol3 pv_sggx_chol(pv_sggx S)
+{
+    pv_chol3 L;
+    L.l00 = pv_sqrtf(pv_fmaxf(S.xx, PV_SGGX_PIVOT_MIN));
+    L.l10 = S.xy / L.l00;
+    L.l20 = S.xz / L.l00;
+    L.l11 = pv_sqrtf(pv_fmaxf(S.yy - L.l10 * L.l10, PV_SGGX_PIVOT_MIN));
+    L.l21 = (S.yz - L.l20 * L.l10) / L.l11;
+    L.l22 = pv_sqrtf(pv_fmaxf(S.zz - L.l20 * L.l20 - L.l21 * L.l21, PV_SGGX_PIVOT_MIN));
+    return L;
+}
+
+/* D(m) for unit m: with S = L L^T, sqrt(det S) = l00 l11 l22 and m^T S^-1 m = |L^-1 m|^2
+ * (one forward substitution). A zero or overflowing denominator is the limit D = 0. */
 PV_FN float pv_sggx_ndf(pv_sggx S, pv_vec3 m)
 {
-    float det = pv_fmaxf(pv_sggx_det(S), 0.0f);
-    float axx = S.yy * S.zz - S.yz * S.yz, ayy = S.xx * S.zz - S.xz * S.xz, azz = S.xx * S.yy - S.xy * S.xy;
-    float axy = S.xz * S.yz - S.xy * S.zz, axz = S.xy * S.yz - S.xz * S.yy, ayz = S.xy * S.xz - S.xx * S.yz;
-    float q = m.x * m.x * axx + m.y * m.y * ayy + m.z * m.z * azz
-            + 2.0f * (m.x * m.y * axy + m.x * m.z * axz + m.y * m.z * ayz);
-    if (!(q > 0.0f)) return 0.0f;
-    return det * pv_sqrtf(det) / (PV_PI * q * q);
+    pv_chol3 L = pv_sggx_chol(S);
+    float y0 = m.x / L.l00;
+    float y1 = (m.y - L.l10 * y0) / L.l11;
+    float y2 = (m.z - L.l20 * y0 - L.l21 * y1) / L.l22;
+    float q = y0 * y0 + y1 * y1 + y2 * y2;
+    float den = PV_PI * (L.l00 * L.l11 * L.l22) * q * q;
+    return (den > 0.0f && den < 3.0e38f) ? 1.0f / den : 0.0f;
 }
 
-/* Heitz et al. 2015, Appendix: a sample of D_wi from a uniform square point (u1, u2). */
+/* Heitz et al. 2015, Appendix: a sample of D_wi from a uniform square point (u1, u2).
+ * Heitz's Mk, Mj, Mi are the columns of the upper-triangular factor L of S in the basis
+ * (wk, wj, wi), S = L L^T: Mi = (l_ki, l_ji, l_ii), Mj = (l_kj, l_jj, 0), Mk = (l_kk, 0, 0),
+ * and m = normalize(L (u, v, w)). Computing L by the Cholesky recurrence rather than
+ * through det S (Mk = sqrt(det S) / tmp) is the same map, but backward stable in float32
+ * (see pv_sggx_chol). wi must be unit length. */
 PV_FN pv_vec3 pv_sggx_sample_vndf(pv_sggx S, pv_vec3 wi, float u1, float u2)
 {
     float r = pv_sqrtf(u1), phi = 2.0f * PV_PI * u2;
     float u = r * pv_cosf(phi), v = r * pv_sinf(phi);
-    float w = pv_sqrtf(pv_fmaxf(1.0f - u * u - v * v, 0.0f));
+    /* 1 - u1, not 1 - u^2 - v^2: the latter cancels at the disk's rim (measured 0.03 deg
+     * float32 error there, 100x the rest). */
+    float w = pv_sqrtf(pv_fmaxf(1.0f - u1, 0.0f));
     pv_vec3 wk, wj;
     pv_basis3(wi, &wk, &wj);
-    float Skk = pv_sggx_quad(S, wk), Sjj = pv_sggx_quad(S, wj), Sii = pv_sggx_quad(S, wi);
-    float Skj = pv_sggx_bilin(S, wk, wj), Ski = pv_sggx_bilin(S, wk, wi), Sji = pv_sggx_bilin(S, wj, wi);
-    float det = Skk * Sjj * Sii - Skj * Skj * Sii - Ski * Ski * Sjj - Sji * Sji * Skk + 2.0f * Skj * Ski * Sji;
-    float sqrt_det = pv_sqrtf(pv_fabsf(det));
-    /* Sii > 0 and Sjj Sii - Sji^2 > 0 for positive definite S; the floors keep a
-     * nearly singular S (clamped at PV_SGGX_EPS) finite. */
-    Sii = pv_fmaxf(Sii, 1e-30f);
-    float inv_sqrt_Sii = 1.0f / pv_sqrtf(Sii);
-    float tmp = pv_sqrtf(pv_fmaxf(Sjj * Sii - Sji * Sji, 1e-30f));
-    pv_vec3 Mk = pv_v3(sqrt_det / tmp, 0.0f, 0.0f);
-    pv_vec3 Mj = pv_v3(-inv_sqrt_Sii * (Ski * Sji - Skj * Sii) / tmp, inv_sqrt_Sii * tmp, 0.0f);
-    pv_vec3 Mi = pv_v3(inv_sqrt_Sii * Ski, inv_sqrt_Sii * Sji, inv_sqrt_Sii * Sii);
-    pv_vec3 m = pv_normalize3(pv_add3(pv_add3(pv_scale3(Mk, u), pv_scale3(Mj, v)), pv_scale3(Mi, w)));
+    pv_vec3 Sk = pv_sggx_mul(S, wk), Sj = pv_sggx_mul(S, wj), Si = pv_sggx_mul(S, wi);
+    float l_ii = pv_sqrtf(pv_fmaxf(pv_dot3(wi, Si), PV_SGGX_PIVOT_MIN));
+    float l_ji = pv_dot3(wj, Si) / l_ii, l_ki = pv_dot3(wk, Si) / l_ii;
+    float l_jj = pv_sqrtf(pv_fmaxf(pv_dot3(wj, Sj) - l_ji * l_ji, PV_SGGX_PIVOT_MIN));
+    float l_kj = (pv_dot3(wk, Sj) - l_ki * l_ji) / l_jj;
+    float l_kk = pv_sqrtf(pv_fmaxf(pv_dot3(wk, Sk) - l_ki * l_ki - l_kj * l_kj, 0.0f));
+    pv_vec3 m = pv_normalize3(pv_v3(u * l_kk + v * l_kj + w * l_ki, v * l_jj + w * l_ji, w * l_ii));
     return pv_add3(pv_add3(pv_scale3(wk, m.x), pv_scale3(wj, m.y)), pv_scale3(wi, m.z));
 }
 
@@ -99,35 +117,50 @@ PV_FN pv_vec3 pv_sphere_uniform(float u0, float u1)
     return pv_v3(r * pv_cosf(phi), r * pv_sinf(phi), z);
 }
 
-/* Gershgorin bound on the largest eigenvalue (>= lambda_max, cheap). */
+/* An upper bound of the largest eigenvalue: the smaller of Gershgorin's (tight for
+ * axis-aligned and isotropic S) and the Frobenius norm (tight for sharp surface lobes).
+ * Measured over random lobes of roughness 0.01..1 it costs 1.76 (normals) and 1.35
+ * (fibers) NDF attempts a sample, against 1.75 and 1.22 for the exact eigenvalue and
+ * 1.92 and 1.35 for Gershgorin alone. */
 PV_FN float pv_sggx_lambda_bound(pv_sggx S)
 {
     float r0 = S.xx + pv_fabsf(S.xy) + pv_fabsf(S.xz);
     float r1 = S.yy + pv_fabsf(S.xy) + pv_fabsf(S.yz);
     float r2 = S.zz + pv_fabsf(S.xz) + pv_fabsf(S.yz);
-    return pv_fmaxf(r0, pv_fmaxf(r1, r2));
+    float f2 = S.xx * S.xx + S.yy * S.yy + S.zz * S.zz
+             + 2.0f * (S.xy * S.xy + S.xz * S.xz + S.yz * S.yz);
+    return pv_fminf(pv_fmaxf(r0, pv_fmaxf(r1, r2)), pv_sqrtf(f2));
 }
 
 #define PV_SGGX_NDF_ATTEMPTS 64
 /* Sample m with density D(m) / integral(D) over the whole sphere, exactly: wi is drawn
  * with density proportional to sigma(wi) (uniform directions accepted with probability
- * sigma(wi)/sqrt(bound)), then m ~ D_wi. Marginally p(m) = D(m) integral <wi,m>_+ dwi /
- * const, i.e. proportional to D. (Uniform wi, as the paper describes, is biased.)
- * Stream: key (k0, k1); attempt a of sample j uses counters (j, a, 0) and (j, a, 1). The
- * acceptance rate is at least 1/(2 sqrt 3), so 64 attempts fail with odds < 1e-16. */
+ * p = sigma(wi) / sqrt(bound)), then m ~ D_wi. Marginally p(m) = D(m) integral <wi,m>_+ dwi
+ * / const, i.e. proportional to D. (Uniform wi, as the paper describes, is biased.)
+ * Stream: key (k0, k1); attempt a of sample j uses the four uniforms of counter (j, a, 0):
+ * x, y give wi, z decides. The VNDF takes (z / p, w): given acceptance (z < p), z / p is
+ * uniform on [0, 1) and independent of wi, so one Philox block serves a whole attempt.
+ * The acceptance rate is E[sigma] / sqrt(bound) >= (1/2) / 3^(1/4) = 0.38 (bound <=
+ * sqrt 3 lambda_max, E[sigma] >= sqrt(lambda_max) / 2), so 64 attempts all fail with odds
+ * below 1e-13; the last attempt's wi is then used as is. */
 PV_FN pv_vec3 pv_sggx_sample_ndf(pv_sggx S, pv_u32 k0, pv_u32 k1, pv_u32 j)
 {
-    float inv_bound = 1.0f / pv_sqrtf(pv_fmaxf(pv_sggx_lambda_bound(S), 1e-30f));
+    float bound = pv_fmaxf(pv_sggx_lambda_bound(S), 1e-30f);
     pv_vec3 wi = pv_v3(0.0f, 0.0f, 1.0f);
-    pv_u32 a = 0;
-    for (; a < PV_SGGX_NDF_ATTEMPTS; ++a) {
+    float u1 = 0.0f, u2 = 0.0f;
+    for (pv_u32 a = 0; a < PV_SGGX_NDF_ATTEMPTS; ++a) {
         pv_f4 r = pv_rand4(k0, k1, j, a, 0u);
         wi = pv_sphere_uniform(r.x, r.y);
-        if (r.z < pv_sggx_sigma(S, wi) * inv_bound) break;
+        float s2 = pv_sggx_quad(S, wi);
+        u1 = r.z;
+        u2 = r.w;
+        /* z < sigma / sqrt(bound), squared: no square root for rejected attempts */
+        if (r.z * r.z * bound < s2) {
+            u1 = r.z * pv_sqrtf(bound / s2);
+            break;
+        }
     }
-    if (a == PV_SGGX_NDF_ATTEMPTS) a -= 1u;
-    pv_f4 r = pv_rand4(k0, k1, j, a, 1u);
-    return pv_sggx_sample_vndf(S, wi, r.x, r.y);
+    return pv_sggx_sample_vndf(S, wi, u1, u2);
 }
 
 /* ---- Phase functions ----------------------------------------------------------- */
