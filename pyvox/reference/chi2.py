@@ -16,7 +16,7 @@ A sample in a cell whose integral is zero (outside the support) fails the test o
 """
 import numpy as np
 
-__all__ = ["frame_from", "to_local", "integrate_cells", "chi2_test", "Chi2Result"]
+__all__ = ["frame_from", "to_local", "integrate_cells", "sphere_integral", "Chi2Bins", "chi2_test", "Chi2Result"]
 
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(6)
 
@@ -103,6 +103,34 @@ def integrate_cells(pdf, R, z0, z1, p0, p1, rtol=1e-5, max_depth=8):
     return out
 
 
+def sphere_integral(f, R=None, n_phi=32, rtol=1e-7):
+    """Integral of ``f`` over the sphere, for densities peaked at the poles or the equator.
+
+    Cells of ``(cos theta, phi)`` about frame ``R``, their ``cos theta`` edges geometric
+    towards -1, 0 and 1 (down to 1e-9), so a lobe of roughness 1e-2 (width 1e-4 in
+    ``cos theta``) at a pole, or a fiber's band at the equator, spans many cells.
+
+    Parameters
+    ----------
+    f : callable, (k, 3) float64 unit directions -> (k,) float64
+    R : (3, 3) frame, rows x, y, z (default identity)
+    n_phi : int, cells in phi
+    rtol : float, see :func:`integrate_cells`
+
+    Returns
+    -------
+    float
+    """
+    R = np.eye(3) if R is None else np.asarray(R, dtype=np.float64)
+    g = np.geomspace(1e-9, 0.5, 30)
+    half = np.unique(np.concatenate([[0.0], g, 1.0 - g, [1.0]]))
+    ze = np.unique(np.concatenate([-half, half]))
+    pe = np.linspace(-np.pi, np.pi, n_phi + 1)
+    Z0, P0 = np.meshgrid(ze[:-1], pe[:-1], indexing="ij")
+    Z1, P1 = np.meshgrid(ze[1:], pe[1:], indexing="ij")
+    return float(integrate_cells(f, R, Z0, Z1, P0, P1, rtol=rtol).sum())
+
+
 class Chi2Result:
     """Outcome of :func:`chi2_test`.
 
@@ -134,49 +162,80 @@ def _edges(x, n, lo, hi):
     return e
 
 
-def chi2_test(samples, pdf, pilot, n_z=24, n_phi=24, min_expected=5.0):
-    """Pearson chi-square test of direction samples against a density on the sphere.
+class Chi2Bins:
+    """Bins fixed by a pilot sample and the density integrated over each of them.
+
+    Built once per density and reused for every sampler tested against it (numpy, C and
+    OpenCL draw from the same distribution).
 
     Parameters
     ----------
-    samples : (n, 3) float, the directions under test (unit, or normalised here)
     pdf : callable, (k, 3) float64 unit directions -> (k,) density per steradian
-    pilot : (p, 3) float, directions from the same sampler with an independent stream;
-        they fix the frame and the bin edges
+    pilot : (p, 3) float, directions from the sampler with an independent stream; they
+        fix the frame and the bin edges
     n_z, n_phi : int, bins in ``cos theta`` and in ``phi`` (before pooling)
-    min_expected : float, bins expecting fewer samples are pooled into one
+
+    Attributes
+    ----------
+    prob : (n_z * n_phi,) float64, the density's integral over each bin
+    integral : float, ``prob.sum()``, the integral over the sphere
+    """
+
+    def __init__(self, pdf, pilot, n_z=24, n_phi=24):
+        self.R = frame_from(pilot)
+        pz, pp = to_local(pilot, self.R)
+        self.ze, self.pe = _edges(pz, n_z, -1.0, 1.0), _edges(pp, n_phi, -np.pi, np.pi)
+        Z0, P0 = np.meshgrid(self.ze[:-1], self.pe[:-1], indexing="ij")
+        Z1, P1 = np.meshgrid(self.ze[1:], self.pe[1:], indexing="ij")
+        self.prob = integrate_cells(pdf, self.R, Z0, Z1, P0, P1)
+        self.integral = float(self.prob.sum())
+
+    def counts(self, samples):
+        """Samples per bin, (n_z * n_phi,) float64."""
+        sz, sp = to_local(samples, self.R)
+        iz = np.clip(np.searchsorted(self.ze, sz, side="right") - 1, 0, self.ze.size - 2)
+        ip = np.clip(np.searchsorted(self.pe, sp, side="right") - 1, 0, self.pe.size - 2)
+        return np.bincount(iz * (self.pe.size - 1) + ip, minlength=self.prob.size).astype(np.float64)
+
+    def test(self, samples, min_expected=5.0):
+        """Pearson's test of ``samples`` (n, 3) against the binned density.
+
+        Bins expecting fewer than ``min_expected`` samples are pooled into one. The
+        expected counts are scaled to sum to n: the statistic tests the shape, while the
+        normalisation is :attr:`integral`, tested apart.
+
+        Returns
+        -------
+        Chi2Result
+        """
+        from scipy.stats import chi2
+
+        samples = np.asarray(samples, dtype=np.float64)
+        if samples.ndim != 2 or samples.shape[1] != 3 or not np.all(np.isfinite(samples)):
+            raise ValueError("samples must be finite, shape (n, 3), got %s" % (samples.shape,))
+        n = samples.shape[0]
+        obs = self.counts(samples)
+        expected = self.prob * (n / self.integral)
+        outside = int(np.sum(obs[self.prob <= 0]))
+        low = expected < min_expected
+        o, e = obs[~low], expected[~low]
+        if np.any(low):
+            o, e = np.append(o, obs[low].sum()), np.append(e, expected[low].sum())
+            if e[-1] < min_expected:  # the pool itself is too small: fold it into a bin
+                o, e = np.append(o[:-2], o[-2] + o[-1]), np.append(e[:-2], e[-2] + e[-1])
+        stat = float(np.sum((o - e) ** 2 / e))
+        dof = o.size - 1
+        p = 0.0 if outside else float(chi2.sf(stat, dof))
+        return Chi2Result(p, stat, dof, self.integral, o, e, outside)
+
+
+def chi2_test(samples, pdf, pilot, n_z=24, n_phi=24, min_expected=5.0):
+    """Pearson chi-square test of direction samples against a density on the sphere.
+
+    Shorthand for ``Chi2Bins(pdf, pilot, n_z, n_phi).test(samples, min_expected)``.
 
     Returns
     -------
     Chi2Result
     """
-    from scipy.stats import chi2
-
-    samples = np.asarray(samples, dtype=np.float64)
-    if samples.ndim != 2 or samples.shape[1] != 3 or not np.all(np.isfinite(samples)):
-        raise ValueError("samples must be finite, shape (n, 3), got %s" % (samples.shape,))
-    n = samples.shape[0]
-    R = frame_from(pilot)
-    pz, pp = to_local(pilot, R)
-    ze, pe = _edges(pz, n_z, -1.0, 1.0), _edges(pp, n_phi, -np.pi, np.pi)
-    Z0, P0 = np.meshgrid(ze[:-1], pe[:-1], indexing="ij")
-    Z1, P1 = np.meshgrid(ze[1:], pe[1:], indexing="ij")
-    prob = integrate_cells(pdf, R, Z0, Z1, P0, P1)
-    sz, sp = to_local(samples, R)
-    iz = np.clip(np.searchsorted(ze, sz, side="right") - 1, 0, ze.size - 2)
-    ip = np.clip(np.searchsorted(pe, sp, side="right") - 1, 0, pe.size - 2)
-    obs = np.bincount(iz * (pe.size - 1) + ip, minlength=prob.size).astype(np.float64)
-    expected = prob * n
-    outside = int(np.sum(obs[prob <= 0]))
-    low = expected < min_expected
-    o = np.concatenate([obs[~low], [obs[low].sum()]]) if np.any(low) else obs
-    e = np.concatenate([expected[~low], [expected[low].sum()]]) if np.any(low) else expected
-    if np.any(low) and e[-1] < min_expected:  # the pool itself is too small: fold it in
-        o = np.concatenate([o[:-2], [o[-2] + o[-1]]])
-        e = np.concatenate([e[:-2], [e[-2] + e[-1]]])
-    # Normalise to n: the statistic tests the shape; the integral is reported and tested apart.
-    e = e * (n / e.sum())
-    stat = float(np.sum((o - e) ** 2 / e))
-    dof = o.size - 1
-    p = 0.0 if outside else float(chi2.sf(stat, dof))
-    return Chi2Result(p, stat, dof, float(prob.sum()), o, e, outside)
+    return Chi2Bins(pdf, pilot, n_z, n_phi).test(samples, min_expected)

@@ -346,10 +346,12 @@ PV_FN pv_sggx pv_sggx_fit(const PV_GLOBAL float *d, const PV_GLOBAL float *w, pv
 }
 
 /* ---- 8-bit storage (paper eq. 17): 6 bytes a lobe ------------------------------------
- * sigma_a = sqrt(S_aa) in [0,1] and r_ab = S_ab / sqrt(S_aa S_bb) in [-1,1], one byte each.
- * Rounding bounds the entry errors by 1/255 (diagonal) and 2/255 (off-diagonal); the
- * decoded matrix may then be slightly indefinite, so decode clamps its eigenvalues at
- * PV_SGGX_EPS^2 of the largest (a repair whose size is bounded by the same rounding). */
+ * sigma_a = sqrt(S_aa) in [0,1] and r_ab = S_ab / sqrt(S_aa S_bb) in [-1,1], one byte each,
+ * for a normalised S. With delta = 1/510 (half a step of sigma), rounding bounds the raw
+ * decoded entries' errors by 2 delta + delta^2 = 0.00393 (diagonal) and 0.00787
+ * (off-diagonal), so ||E||_2 <= 0.0205. The raw matrix may then be slightly indefinite:
+ * decode clamps its eigenvalues at PV_SGGX_EPS^2 of the largest and rescales the largest
+ * to 1, which adds at most 2 ||E||_2 (pyvox.sggx.encode8 derives the 0.062 bound). */
 PV_FN pv_u32 pv_quant8(float x) { return (pv_u32)pv_clampf(pv_floorf(x * 255.0f + 0.5f), 0.0f, 255.0f); }
 
 PV_FN void pv_sggx_encode8(pv_sggx S, pv_u32 b[6])
