@@ -15,8 +15,9 @@ from .constants import SGGX_EPS, SGGX_MIN_ROUGHNESS
 
 __all__ = [
     "projected_area", "ndf", "sample_vndf", "sample_ndf", "phase_specular",
-    "sample_phase_specular", "phase_diffuse", "sample_phase_diffuse", "from_normal",
-    "from_tangent", "fit", "encode8", "decode8", "decode8_raw", "eigen", "to_matrix", "from_matrix",
+    "sample_phase_specular", "pdf_phase_specular", "phase_diffuse", "sample_phase_diffuse",
+    "pdf_phase_diffuse", "phase_diffuse_quadrature", "from_normal",
+    "from_tangent", "fit", "lobe_error", "encode8", "decode8", "decode8_raw", "eigen", "to_matrix", "from_matrix",
     "NDF_ATTEMPTS",
 ]
 
@@ -283,11 +284,17 @@ def sample_ndf(S, n, seed=0, lobe=None):
 def phase_specular(S, wi, wo):
     """Specular microflake phase ``f = D(h) / (4 sigma(wi))``, ``h = normalize(wi + wo)``.
 
-    It is also the pdf of :func:`sample_phase_specular`.
+    It is also the pdf of :func:`sample_phase_specular`. ``wi`` and ``wo`` both point
+    away from the scattering point; ``wo == -wi`` (no half vector) gives 0.
+
+    Parameters
+    ----------
+    S : (..., 6) float
+    wi, wo : (..., 3) float, normalised here
 
     Returns
     -------
-    (...,) float64
+    (...,) float64, per steradian
     """
     S = _as_S(S)
     wi = _as_dir(wi, "wi")
@@ -302,12 +309,36 @@ def phase_specular(S, wi, wo):
     return np.where(ok & (sig > 0), f, 0.0)
 
 
-def sample_phase_specular(S, wi, u):
-    """Sample ``wo`` from the specular phase: reflect ``wi`` about ``m ~ D_wi``.
+def pdf_phase_specular(S, wi, wo):
+    """Pdf of :func:`sample_phase_specular`, per steradian: the phase itself.
+
+    The sampler is exact: ``m ~ D_wi`` reflected has density ``D_wi(h) / (4 <wo, h>)``,
+    which is ``D(h) / (4 sigma(wi))`` since ``<wi, h> = <wo, h>``.
+
+    Parameters
+    ----------
+    S : (..., 6) float
+    wi, wo : (..., 3) float, normalised here
 
     Returns
     -------
-    wo : (..., 3) float64
+    (...,) float64
+    """
+    return phase_specular(S, wi, wo)
+
+
+def sample_phase_specular(S, wi, u):
+    """Sample ``wo`` from the specular phase: reflect ``wi`` about ``m ~ D_wi``.
+
+    Parameters
+    ----------
+    S : (..., 6) float
+    wi : (..., 3) float, normalised here
+    u : (..., 2) float in [0, 1)
+
+    Returns
+    -------
+    wo : (..., 3) float64, unit
     """
     S = _as_S(S)
     wi = _as_dir(wi, "wi")
@@ -329,11 +360,18 @@ def phase_diffuse(S, wi, wo, u):
     """One-sample unbiased estimate of the diffuse microflake phase.
 
     ``f(wi, wo) = (1/pi) integral <wo, m>_+ D_wi(m) dm``; with ``m ~ D_wi(u)`` the estimate
-    is ``<wo, m>_+ / pi`` (Heitz et al. 2015). Average over ``u`` for the value.
+    is ``<wo, m>_+ / pi`` (Heitz et al. 2015). Average over ``u`` for the value, or use
+    :func:`phase_diffuse_quadrature`.
 
     Parameters
     ----------
+    S : (..., 6) float
+    wi, wo : (..., 3) float, normalised here
     u : (..., 2) float in [0, 1)
+
+    Returns
+    -------
+    (...,) float64, per steradian
     """
     S = _as_S(S)
     wi = _as_dir(wi, "wi")
@@ -343,12 +381,68 @@ def phase_diffuse(S, wi, wo, u):
     return np.maximum(np.sum(wo * m, -1), 0.0) / np.pi
 
 
+def pdf_phase_diffuse(S, wi, wo, u):
+    """Pdf of :func:`sample_phase_diffuse`: the phase itself, so the same one-sample
+    unbiased estimate as :func:`phase_diffuse` (``pv_sggx_diffuse_pdf``). For its value
+    use :func:`phase_diffuse_quadrature`.
+
+    Returns
+    -------
+    (...,) float64
+    """
+    return phase_diffuse(S, wi, wo, u)
+
+
+def phase_diffuse_quadrature(S, wi, wo, k=64):
+    """The diffuse microflake phase's value, deterministically.
+
+    ``f(wi, wo) = (1/pi) integral <wo, m>_+ D_wi(m) dm`` by the midpoint rule over a
+    ``k x k`` grid of the VNDF sampler's unit square (the map pushes the square's
+    uniform measure onto ``D_wi``), so the error falls like ``1 / k^2`` away from the
+    kink of ``<wo, m>_+`` (measured: the integral over ``wo`` is within 2e-3 of 1 at
+    k = 48 for roughness 0.01..1).
+
+    Parameters
+    ----------
+    S : (6,) float, one lobe
+    wi : (3,) float, normalised here
+    wo : (n, 3) float, normalised here
+    k : int >= 1
+
+    Returns
+    -------
+    (n,) float64
+    """
+    S = _as_S(S)
+    wi = _as_dir(wi, "wi")
+    wo = _as_dir(wo, "wo")
+    if S.shape != (6,) or wi.shape != (3,) or wo.ndim != 2:
+        raise ValueError("phase_diffuse_quadrature takes one lobe (6,), one wi (3,) and wo (n, 3)")
+    k = int(k)
+    if k < 1:
+        raise ValueError("k must be >= 1, got %d" % k)
+    g = (np.arange(k) + 0.5) / k
+    u1, u2 = (a.ravel() for a in np.meshgrid(g, g, indexing="ij"))
+    m = _vndf(np.broadcast_to(S, (k * k, 6)), np.broadcast_to(wi, (k * k, 3)), u1, u2)
+    out = np.empty(len(wo))
+    step = max(1, (1 << 22) // (k * k))
+    for i in range(0, len(wo), step):
+        out[i:i + step] = np.maximum(wo[i:i + step] @ m.T, 0.0).mean(1) / np.pi
+    return out
+
+
 def sample_phase_diffuse(S, wi, u):
     """Sample ``wo``: ``m ~ D_wi`` from ``u[..., :2]``, then cosine about ``m`` from ``u[..., 2:]``.
 
     Parameters
     ----------
+    S : (..., 6) float
+    wi : (..., 3) float, normalised here
     u : (..., 4) float in [0, 1)
+
+    Returns
+    -------
+    wo : (..., 3) float64, unit
     """
     S = _as_S(S)
     wi = _as_dir(wi, "wi")
@@ -441,6 +535,32 @@ def from_axes(vec, s, eps=SGGX_EPS):
     M = np.einsum("...k,...ki,...kj->...ij", s * s, vec, vec)
     out = from_matrix(M)
     return np.where(ok[..., None], out, np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0]))
+
+
+def lobe_error(S_true, S_est, gap=1e-3):
+    """How far a lobe is from another: principal axes and projected-area ratios.
+
+    Parameters
+    ----------
+    S_true, S_est : (6,) float
+    gap : float, eigenvalues of ``S_true`` closer than this are one (degenerate) axis,
+        whose direction is not compared (a surface or fiber lobe has one distinct axis)
+
+    Returns
+    -------
+    axis_deg : float, largest angle (degrees) between a distinct principal axis of
+        ``S_true`` and the same-rank axis of ``S_est``
+    area_ratio : float, largest relative error of ``sigma(e_k) / sigma(e_0)`` over the
+        principal axes ``e_k`` of ``S_true``
+    """
+    lam, vec = eigen(S_true)
+    _, vf = eigen(S_est)
+    distinct = [k for k in range(3) if all(abs(lam[k] - lam[j]) > gap for j in range(3) if j != k)]
+    ang = max((float(np.degrees(np.arccos(min(1.0, abs(float(vec[k] @ vf[k])))))) for k in distinct),
+              default=0.0)
+    ratio_true = projected_area(S_true, vec) / projected_area(S_true, vec[0])
+    ratio_est = projected_area(S_est, vec) / projected_area(S_est, vec[0])
+    return ang, float(np.max(np.abs(ratio_est / ratio_true - 1.0)))
 
 
 def fit(directions, weights=None, kind="normals", offsets=None):

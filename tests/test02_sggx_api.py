@@ -80,28 +80,21 @@ _FIT_LOBES = {
 }
 
 
-def fit_errors(S, S_fit):
-    """(axis error in degrees, max relative error of sigma(e_k) / sigma(e_0)) of a fit.
-
-    Only axes with a distinct eigenvalue are compared (a surface or fiber lobe has one).
-    """
-    lam, vec = sggx.eigen(S)
-    _, vf = sggx.eigen(S_fit)
-    distinct = [k for k in range(3) if all(abs(lam[k] - lam[j]) > 1e-3 for j in range(3) if j != k)]
-    ang = max(np.degrees(np.arccos(min(1.0, abs(float(vec[k] @ vf[k]))))) for k in distinct)
-    ratio_true = sggx.projected_area(S, vec) / sggx.projected_area(S, vec[0])
-    ratio_fit = sggx.projected_area(S_fit, vec) / sggx.projected_area(S_fit, vec[0])
-    return ang, float(np.max(np.abs(ratio_fit / ratio_true - 1.0)))
-
-
 @pytest.mark.parametrize("name", list(_FIT_LOBES))
 def test02_fit_round_trip_at_100k_samples(name, sggx_cl):
     S = _FIT_LOBES[name]
     d = sggx.sample_ndf(S, 100_000, seed=9)
     off = np.array([0, len(d)])
     for b in ("numpy", "c", "opencl"):
-        ang, ratio = fit_errors(S, _fit(b, sggx_cl, d, None, off)[0])
+        ang, ratio = sggx.lobe_error(S, _fit(b, sggx_cl, d, None, off)[0])
         assert ang < 1.0 and ratio < 0.02, (b, ang, ratio)
+    # the metric sees a 2 degree rotation and a 5% change of an area ratio
+    lam, vec = sggx.eigen(S)
+    R = Rotation.from_rotvec(np.radians(2.0) * np.cross(vec[0], vec[2])).as_matrix()
+    assert sggx.lobe_error(S, sggx.from_matrix(R @ sggx.to_matrix(S) @ R.T))[0] == pytest.approx(2.0, abs=1e-6)
+    lam[2] *= 1.05 ** 2
+    ratio = sggx.lobe_error(S, sggx.from_matrix(np.einsum("ki,k,kj->ij", vec, lam, vec)))[1]
+    assert ratio == pytest.approx(0.05, rel=1e-6)
 
 
 def test03_fit_is_weighted_and_segmented(sggx_cl):
@@ -347,3 +340,24 @@ def test13_construction_eigen_fit_agree(sggx_cl):
         assert np.all(ev * gap <= 8 * EPS32), b
         # fit: Kahan sums, then Jacobi (measured 3e-7)
         np.testing.assert_allclose(_fit(b, sggx_cl, dirs, w, off), fit64, atol=2e-6, err_msg=b)
+
+
+def test14_benchmark_quick_run_writes_its_table(tmp_path):
+    """benchmarks/bench_sggx.py --quick runs and its fit error falls with N."""
+    import importlib.util
+    import json
+    import os
+
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "bench_sggx.py")
+    spec = importlib.util.spec_from_file_location("bench_sggx", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "sggx.json"
+    bench.main(["--quick", "--json", str(out)])
+    res = json.loads(out.read_text())
+    rows = res["fit_error"]
+    assert [r["N"] for r in rows] == sorted(r["N"] for r in rows)
+    assert rows[-1]["axis_deg_max"] < min(1.0, rows[0]["axis_deg_median"])
+    assert rows[-1]["area_ratio_max"] < min(0.02, rows[0]["area_ratio_median"])
+    assert {r["op"].split()[0] for r in res["throughput"]} == {"vndf", "ndf_sample", "fit"}
+    assert all(v > 0 for r in res["throughput"] for v in r["per_s"].values())

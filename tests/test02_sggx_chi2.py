@@ -87,18 +87,8 @@ def _check(bins, samples, label):
 
 
 def _diffuse_pdf(S, wi, k=48):
-    """The diffuse phase from its definition (1/pi) E_{m ~ D_wi} <wo, m>_+, by a midpoint
-    rule over a k x k grid of the VNDF's square (error ~1/k^2)."""
-    g = (np.arange(k) + 0.5) / k
-    u = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
-    m = sggx.sample_vndf(S, wi, u)
-
-    def pdf(wo):
-        out = np.empty(len(wo))
-        for i in range(0, len(wo), 4096):
-            out[i:i + 4096] = np.maximum(wo[i:i + 4096] @ m.T, 0.0).mean(1) / np.pi
-        return out
-    return pdf
+    """The diffuse phase from its definition (1/pi) E_{m ~ D_wi} <wo, m>_+ (quadrature)."""
+    return lambda wo: sggx.phase_diffuse_quadrature(S, wi, wo, k)
 
 
 @pytest.mark.parametrize("name,S,wi", VNDF_CASES, ids=["%s wi%d" % (c[0], i % 3) for i, c in enumerate(VNDF_CASES)])
@@ -147,7 +137,8 @@ def test04_diffuse_phase_chi2(name, S, sggx_cl):
 
 
 def test05_diffuse_eval_is_the_mean_of_its_estimates():
-    """phase_diffuse is a one-sample estimate; its mean over u is the phase value."""
+    """phase_diffuse (and its pdf) is a one-sample estimate; its mean over u is the value
+    phase_diffuse_quadrature gives."""
     name, S = LOBES[-1]
     wi = _incident(S, 2)[0]
     wo = np.array([[0.0, 0.0, 1.0], [0.6, -0.8, 0.0], -wi, wi])
@@ -158,6 +149,13 @@ def test05_diffuse_eval_is_the_mean_of_its_estimates():
     se = np.array([sggx.phase_diffuse(S, np.broadcast_to(wi, (N, 3)), np.broadcast_to(w, (N, 3)), u).std()
                    for w in wo]) / np.sqrt(N)
     assert np.all(np.abs(est - exact) < 5 * se + 1e-5), (est, exact, se)
+    # a coarse grid converges to the same value (error ~1/k^2)
+    assert np.abs(_diffuse_pdf(S, wi, k=32)(wo) - exact).max() < 0.05 * exact.max()
+    # pdf == value, for both phases
+    Sb, wib = np.broadcast_to(S, (len(wo), 6)), np.broadcast_to(wi, (len(wo), 3))
+    uu = u[:len(wo)]
+    assert np.array_equal(sggx.pdf_phase_diffuse(Sb, wib, wo, uu), sggx.phase_diffuse(Sb, wib, wo, uu))
+    assert np.array_equal(sggx.pdf_phase_specular(Sb, wib, wo), sggx.phase_specular(Sb, wib, wo))
 
 
 # ---- The test can fail: two known-wrong samplers are rejected ---------------------------

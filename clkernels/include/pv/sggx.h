@@ -180,6 +180,9 @@ PV_FN pv_vec3 pv_sggx_specular_sample(pv_sggx S, pv_vec3 wi, float u1, float u2)
     pv_vec3 m = pv_sggx_sample_vndf(S, wi, u1, u2);
     return pv_normalize3(pv_sub3(pv_scale3(m, 2.0f * pv_dot3(wi, m)), wi));
 }
+/* The sampler is exact (m ~ D_wi, and the reflection's Jacobian 1 / (4 <wo,h>) turns
+ * D_wi(h) into f), so the pdf of wo is the phase itself. */
+PV_FN float pv_sggx_specular_pdf(pv_sggx S, pv_vec3 wi, pv_vec3 wo) { return pv_sggx_specular_eval(S, wi, wo); }
 
 PV_FN pv_vec3 pv_cosine_about(pv_vec3 n, float u1, float u2)
 {
@@ -200,6 +203,12 @@ PV_FN pv_vec3 pv_sggx_diffuse_sample(pv_sggx S, pv_vec3 wi, float u1, float u2, 
 {
     pv_vec3 m = pv_sggx_sample_vndf(S, wi, u1, u2);
     return pv_cosine_about(m, u3, u4);
+}
+/* The sampler draws wo exactly from f, so its pdf is f, known only through the same
+ * unbiased one-sample estimate (pyvox.sggx.phase_diffuse_quadrature gives the value). */
+PV_FN float pv_sggx_diffuse_pdf(pv_sggx S, pv_vec3 wi, pv_vec3 wo, float u1, float u2)
+{
+    return pv_sggx_diffuse_eval(S, wi, wo, u1, u2);
 }
 
 /* ---- Construction --------------------------------------------------------------- */
