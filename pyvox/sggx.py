@@ -59,6 +59,9 @@ def _as_u(u, k, name="u"):
     u = np.asarray(u, dtype=np.float64)
     if u.ndim < 1 or u.shape[-1] != k:
         raise ValueError("%s must have shape (..., %d), got %s" % (name, k, u.shape))
+    if not np.all((u >= 0.0) & (u <= 1.0)):
+        bad = np.argwhere(~((u >= 0.0) & (u <= 1.0)).all(axis=-1))[0]
+        raise ValueError("%s must be in [0, 1] (no NaN); bad at index %s" % (name, tuple(int(i) for i in bad)))
     return u
 
 
@@ -572,6 +575,16 @@ def fit(directions, weights=None, kind="normals", offsets=None):
     the directions are; the rule is the same for both, because the lobe stores the axial
     distribution of the directions themselves (normals for surfaces, tangents for fibers),
     which is what sampling the lobe must return.
+
+    Why tangents are fitted as directions. The paper stores tangent distributions (§4),
+    the fiber phase of the renderer draws a tangent from the lobe and scatters off that
+    fiber, and SGGX-H re-fits pooled lobe samples, so the lobe must reproduce the tangent
+    distribution; with ``d ~ D`` the rule is exact in expectation (``E |e . d| = 2
+    sigma(e) / integral D``, so ``s_k`` is proportional to ``sigma(e_k)``). The
+    alternative, the fibers' microflake lobe (``s_k = mean sqrt(1 - (e_k . t)^2)``, the
+    form of :func:`from_tangent`), spreads the tangent into the band of its normals: the
+    tangent itself can then no longer be sampled, and the round trip of SGGX-H is lost.
+    A fiber-like microflake lobe for SGGX shading is ``from_tangent`` of a sampled tangent.
 
     Parameters
     ----------

@@ -88,6 +88,8 @@ def test02_fit_round_trip_at_100k_samples(name, sggx_cl):
     for b in ("numpy", "c", "opencl"):
         ang, ratio = sggx.lobe_error(S, _fit(b, sggx_cl, d, None, off)[0])
         assert ang < 1.0 and ratio < 0.02, (b, ang, ratio)
+    # tangents are fitted by the same rule (see sggx.fit: the lobe stores the directions)
+    np.testing.assert_array_equal(sggx.fit(d, kind="tangents"), sggx.fit(d, kind="normals"))
     # the metric sees a 2 degree rotation and a 5% change of an area ratio
     lam, vec = sggx.eigen(S)
     R = Rotation.from_rotvec(np.radians(2.0) * np.cross(vec[0], vec[2])).as_matrix()
@@ -185,6 +187,9 @@ def test05_extreme_lobes_give_finite_results_everywhere(what, sggx_cl):
     lambda: sggx.encode8([1, 1, 1, 0, np.nan, 0]),
     lambda: sggx.fit([[1.0, 0.0, 0.0]], weights=[np.nan]),
     lambda: sggx.fit([[1.0, 0.0, 0.0]], kind="binormals"),
+    lambda: sggx.sample_vndf([1, 1, 1, 0, 0, 0], [0, 0, 1], [np.nan, 0.5]),
+    lambda: sggx.sample_phase_diffuse([1, 1, 1, 0, 0, 0], [0, 0, 1], [0.5, 0.5, 1.5, 0.5]),
+    lambda: sggx.phase_diffuse_quadrature([1, 1, 1, 0, 0, 0], [0, 0, 1], [[0, 0, 0]]),
 ], ids=lambda f: "")
 def test06_zero_and_nan_input_raise_value_error(call):
     with pytest.raises(ValueError):
