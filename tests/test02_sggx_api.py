@@ -366,3 +366,25 @@ def test14_benchmark_quick_run_writes_its_table(tmp_path):
     assert rows[-1]["area_ratio_max"] < min(0.02, rows[0]["area_ratio_median"])
     assert {r["op"].split()[0] for r in res["throughput"]} == {"vndf", "ndf_sample", "fit"}
     assert all(v > 0 for r in res["throughput"] for v in r["per_s"].values())
+
+
+def test15_numpy_matches_the_plain_transcription_of_the_paper():
+    """pyvox.sggx (Cholesky forms) == pyvox.reference.sggx (det, inverse, Heitz's Mk/Mj/Mi)
+    in float64, on lobes up to cond 1e4: the stable forms are the same maps."""
+    from pyvox.reference import sggx as ref
+
+    S, kappa = _lobes(300, 91, 4.0)
+    d, u = _dirs(len(S), 92)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    u = u.astype(np.float64)
+    m = sggx.sample_vndf(S, d, u)
+    wo = sggx.sample_phase_specular(S, d, u)
+    tol = 1e-13 * kappa  # ~450 eps64 cond(S); measured <= 8e-16 cond(S)
+    np.testing.assert_allclose(sggx.projected_area(S, d), ref.projected_area(S, d), rtol=1e-13)
+    assert np.all(np.abs(sggx.ndf(S, m) / ref.ndf(S, m) - 1) <= tol)
+    assert np.all(np.abs(sggx.phase_specular(S, d, wo) / ref.phase_specular(S, d, wo) - 1) <= tol)
+    assert np.all(np.linalg.norm(m - ref.sample_vndf(S, d, u), axis=1) <= tol)
+    g = np.random.default_rng(93)
+    for k in range(20):
+        x = g.normal(size=(50 + 10 * k, 3)) * g.uniform(0.05, 1.0, 3)
+        np.testing.assert_allclose(sggx.fit(x), ref.fit(x), atol=1e-12)
