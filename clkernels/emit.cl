@@ -1,9 +1,13 @@
 /* emit.cl: stage 2c (paper §3.2, Table 1): sample emission.
  *
- * One work-item per triangle of the batch loops over its samples: sample j of triangle t
- * is a rotated Hammersley point through Heitz's square-to-triangle map. Its block comes
- * from the vertex map's hash set; a sample whose block belongs to another batch is
- * marked PV_INVALID here and kept by that batch, so every sample lands exactly once.
+ * One work-item per sample, one work-group per chunk of PV_CHUNK consecutive samples of
+ * one triangle (the host lists the chunks), so the per-triangle data are uniform across
+ * a work-group and PoCL vectorizes the work-item loop. Sample j of triangle t is a
+ * rotated Hammersley point through Heitz's square-to-triangle map. Its block is the
+ * triangle's own when the triangle touches one block (tri_block, the common case: one
+ * lookup a chunk), else it comes from the vertex map's hash set per sample; a sample whose
+ * block belongs to another batch is marked PV_INVALID here and kept by that batch, so
+ * every sample lands exactly once.
  * Output per candidate: the batch key (lb * V^3 + lv, or PV_INVALID), aux = L3 index
  * (9 bits) | quantised weight << 16, the octahedral orientation, the material (only when
  * PV_MATERIALS), and the occupied-brick flags for the counting sort.
@@ -33,66 +37,53 @@ PV_FN uint pv_block_rank(uint key, const __global uint *table, const __global ui
     return PV_INVALID;
 }
 
-__kernel void emit_tri(const uint n_bt,                   /* triangles in this batch */
-                       __global const uint *bt_tri,       /* (n_bt,) their ids */
-                       __global const uint *bt_off,       /* (n_bt,) first candidate of each */
-                       const uint r0, const uint r1,      /* the batch's valid-block ranks */
-                       __global const uint *table,        /* vertex map hash set */
-                       __global const uint *slot_rank,
-                       const uint cap_mask,
-                       const uint NBX, const uint NBY,
-                       __global const int *block_org,     /* (r1 - r0, 3) block origin, voxels */
-                       const int DX, const int DY, const int DZ,   /* grid size, voxels */
-                       __global const float *tri,         /* (m, 9) */
-                       __global const uint *tri_n,
-                       __global const float *tri_w,
-                       __global const uint *tri_orient,
-                       __global const uint *tri_mat,      /* (m,) or NULL */
-                       __global const float *tri_uv,      /* (m, 6) or NULL */
-                       __global const float *tri_tbn,     /* (m, 9) T, B, N or NULL */
-                       __global const float *nmap,        /* (H, W, 3) or NULL */
-                       const int map_w, const int map_h,
-                       const uint seed,
-                       __global uint *skey,               /* (n_cand,) */
-                       __global uint *aux,                /* (n_cand,) */
-                       __global uint *orient,             /* (n_cand,) */
-                       __global uint *mat,                /* (n_cand,) or NULL */
-                       __global uint *brick_flag)         /* ((r1 - r0) * PV_NBB,) */
+#ifndef PV_CHUNK
+#define PV_CHUNK 64
+#endif
+
+/* The shared body of both emission kernels: sample j of triangle t into candidate g.
+ * lookup = 0 (a compile-time constant after inlining): the block is the triangle's own,
+ * batch-local index lb_fixed, and the body has no loop, so the work-item loop vectorizes;
+ * lookup = 1: the block comes from the hash set per sample (triangles over several blocks). */
+#define PV_EMIT_ARGS \
+    const uint r0, const uint r1, __global const uint *table, __global const uint *slot_rank, \
+    const uint cap_mask, const uint NBX, const uint NBY, __global const int *block_org, \
+    const int DX, const int DY, const int DZ, __global const float *tri, __global const uint *tri_n, \
+    __global const uint *tri_wq, __global const uint *tri_orient, __global const float *tri_rot, \
+    __global const uint *tri_mat, __global const float *tri_uv, __global const float *tri_tbn, \
+    __global const float *nmap, const int map_w, const int map_h, \
+    __global uint *skey, __global uint *aux, __global uint *orient, __global uint *mat, __global uint *brick_flag
+#define PV_EMIT_PASS r0, r1, table, slot_rank, cap_mask, NBX, NBY, block_org, DX, DY, DZ, tri, tri_n, tri_wq, \
+    tri_orient, tri_rot, tri_mat, tri_uv, tri_tbn, nmap, map_w, map_h, skey, aux, orient, mat, brick_flag
+
+PV_FN void pv_emit_sample(uint t, uint n, uint j, uint g, uint lb_fixed, const int lookup, PV_EMIT_ARGS)
 {
-    uint i = get_global_id(0);
-    if (i >= n_bt) return;
-    uint t = bt_tri[i], n = tri_n[t], base = bt_off[i];
-    pv_f4 r = pv_rand4(seed, t, 0u, 0u, 0x7472u);
+    float rx = tri_rot[2 * t], ry = tri_rot[2 * t + 1];
     pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
     pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
-    uint wq = (uint)clamp(rint(tri_w[t] * 65535.0f), 1.0f, 65535.0f);
-    uint o_face = tri_orient[t];
-    uint last_key = PV_INVALID, last_lb = PV_INVALID, last_flag = PV_INVALID;
-    int ox = 0, oy = 0, oz = 0;
-    for (uint j = 0u; j < n; ++j) {
-        uint g = base + j;
-        float u0, u1, b0, b1;
-        pv_hammersley(j, n, r.x, r.y, &u0, &u1);
-        pv_square_to_triangle(u0, u1, &b0, &b1);
-        /* relative to vertex C keeps the small terms exact before the one large add */
-        pv_vec3 q = pv_add3(C, pv_add3(pv_scale3(CA, b0), pv_scale3(CB, b1)));
-        int ix = clamp((int)floor(q.x), 0, DX - 1), iy = clamp((int)floor(q.y), 0, DY - 1), iz = clamp((int)floor(q.z), 0, DZ - 1);
+    float u0, u1, b0, b1;
+    pv_hammersley(j, n, rx, ry, &u0, &u1);
+    pv_square_to_triangle(u0, u1, &b0, &b1);
+    /* relative to vertex C keeps the small terms exact before the one large add */
+    pv_vec3 q = pv_add3(C, pv_add3(pv_scale3(CA, b0), pv_scale3(CB, b1)));
+    int ix = pv_clampi(pv_ifloor(q.x), 0, DX - 1), iy = pv_clampi(pv_ifloor(q.y), 0, DY - 1), iz = pv_clampi(pv_ifloor(q.z), 0, DZ - 1);
+    uint lb = lb_fixed;
+    if (lookup) {
         uint bk = ((uint)ix >> PV_LOG2V) + NBX * (((uint)iy >> PV_LOG2V) + NBY * ((uint)iz >> PV_LOG2V));
-        if (bk != last_key) {
-            uint rank = pv_block_rank(bk, table, slot_rank, cap_mask);
-            last_key = bk;
-            last_lb = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
-            if (last_lb != PV_INVALID) { ox = block_org[3 * last_lb]; oy = block_org[3 * last_lb + 1]; oz = block_org[3 * last_lb + 2]; }
-        }
-        if (last_lb == PV_INVALID) { skey[g] = PV_INVALID; continue; }
-        uint lv = (uint)(ix - ox) + PV_V * ((uint)(iy - oy) + PV_V * (uint)(iz - oz));
-        /* L3 sub-cell from the position inside the voxel (clamped voxels use the edge cell) */
-        int cx = clamp((int)floor((q.x - (float)ix) * 8.0f), 0, 7);
-        int cy = clamp((int)floor((q.y - (float)iy) * 8.0f), 0, 7);
-        int cz = clamp((int)floor((q.z - (float)iz) * 8.0f), 0, 7);
-        skey[g] = last_lb * PV_V3 + lv;
-        aux[g] = ((uint)cx + 8u * ((uint)cy + 8u * (uint)cz)) | (wq << 16);
-        uint o = o_face;
+        uint rank = pv_block_rank(bk, table, slot_rank, cap_mask);
+        lb = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
+        if (lb == PV_INVALID) { skey[g] = PV_INVALID; return; }
+    }
+    int ox = block_org[3 * lb], oy = block_org[3 * lb + 1], oz = block_org[3 * lb + 2];
+    uint lv = (uint)(ix - ox) + PV_V * ((uint)(iy - oy) + PV_V * (uint)(iz - oz));
+    /* L3 sub-cell from the position inside the voxel (clamped voxels use the edge cell) */
+    int cx = pv_clampi(pv_ifloor((q.x - (float)ix) * 8.0f), 0, 7);
+    int cy = pv_clampi(pv_ifloor((q.y - (float)iy) * 8.0f), 0, 7);
+    int cz = pv_clampi(pv_ifloor((q.z - (float)iz) * 8.0f), 0, 7);
+    uint wq = tri_wq[t];
+    skey[g] = lb * PV_V3 + lv;
+    aux[g] = ((uint)cx + 8u * ((uint)cy + 8u * (uint)cz)) | (wq << 16);
+    uint o = tri_orient[t];
 #ifdef PV_NORMAL_MAP
     {
         float b2 = 1.0f - b0 - b1;
@@ -121,7 +112,36 @@ __kernel void emit_tri(const uint n_bt,                   /* triangles in this b
 #ifdef PV_MATERIALS
     mat[g] = tri_mat[t];
 #endif
-    uint fi = last_lb * PV_NBB + pv_brick_of(lv);
-    if (fi != last_flag) { brick_flag[fi] = 1u; last_flag = fi; }
-    }
+    brick_flag[lb * PV_NBB + pv_brick_of(lv)] = 1u;
+}
+
+/* Chunks of triangles that touch one block (chunk_lb: its batch-local index). */
+__kernel __attribute__((reqd_work_group_size(PV_CHUNK, 1, 1)))
+void emit_tri(const uint n_chunks,
+              __global const uint *chunk_tri,    /* (n_chunks,) triangle of each chunk */
+              __global const uint *chunk_j0,     /* (n_chunks,) its first sample index */
+              __global const uint *chunk_base,   /* (n_chunks,) candidate slot of sample j0 */
+              __global const uint *chunk_lb,     /* (n_chunks,) batch-local block */
+              PV_EMIT_ARGS)
+{
+    uint c = get_group_id(0);
+    if (c >= n_chunks) return;
+    uint t = chunk_tri[c], n = tri_n[t];
+    uint j = chunk_j0[c] + get_local_id(0);
+    if (j < n) pv_emit_sample(t, n, j, chunk_base[c] + get_local_id(0), chunk_lb[c], 0, PV_EMIT_PASS);
+}
+
+/* Chunks of triangles over several blocks: a hash lookup per sample. */
+__kernel __attribute__((reqd_work_group_size(PV_CHUNK, 1, 1)))
+void emit_tri_multi(const uint n_chunks,
+                    __global const uint *chunk_tri,
+                    __global const uint *chunk_j0,
+                    __global const uint *chunk_base,
+                    PV_EMIT_ARGS)
+{
+    uint c = get_group_id(0);
+    if (c >= n_chunks) return;
+    uint t = chunk_tri[c], n = tri_n[t];
+    uint j = chunk_j0[c] + get_local_id(0);
+    if (j < n) pv_emit_sample(t, n, j, chunk_base[c] + get_local_id(0), PV_INVALID, 1, PV_EMIT_PASS);
 }

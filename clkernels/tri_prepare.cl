@@ -11,6 +11,7 @@
  * the numpy reference (pyvox/reference/voxelize.py). */
 #pragma OPENCL FP_CONTRACT OFF
 #include <pv/tri.h>
+#include <pv/rng.h>
 
 __kernel void tri_prepare(const uint n_tri,
                           __global const float *tri,        /* (m, 9) grid-space corners */
@@ -19,7 +20,10 @@ __kernel void tri_prepare(const uint n_tri,
                           const uint max_samples,           /* cap per triangle (host subdivides above) */
                           __global uint *tri_n,             /* (m,) samples */
                           __global float *tri_w,            /* (m,) weight of each sample */
-                          __global uint *tri_orient)        /* (m,) octahedral orientation */
+                          __global uint *tri_orient,        /* (m,) octahedral orientation */
+                          const uint seed,
+                          __global float *tri_rot,          /* (m, 2) point-set rotation */
+                          __global uint *tri_wq)            /* (m,) weight, 16-bit fixed point */
 {
     uint t = get_global_id(0);
     if (t >= n_tri) return;
@@ -31,6 +35,10 @@ __kernel void tri_prepare(const uint n_tri,
     if (area > 0.0f && isfinite(want)) n = (uint)clamp(ceil(want), 1.0f, (float)max_samples);
     tri_n[t] = n;
     tri_w[t] = n ? fmin(want / (float)n, 1.0f) : 0.0f;
+    tri_wq[t] = (uint)clamp(rint(tri_w[t] * 65535.0f), 1.0f, 65535.0f);
     pv_vec3 o = (tangent != 0) ? pv_load3(tangent, t) : pv_normalize3(cr);
     tri_orient[t] = pv_oct_encode(o);
+    pv_f4 r = pv_rand4(seed, t, 0u, 0u, 0x7472u);
+    tri_rot[2 * t] = r.x;
+    tri_rot[2 * t + 1] = r.y;
 }

@@ -21,6 +21,8 @@ _U32 = np.uint32
 _BYTES_PER_CANDIDATE = 16
 #: Grow of the block test (voxels): absorbs float32 rounding of sample positions.
 _GROW = 0.125
+#: Samples per emission work-group (one chunk of one triangle).
+_EMIT_CHUNK = 64
 
 
 #: Work-group size of the 1-D kernels (global sizes are padded to a multiple; every kernel
@@ -178,13 +180,14 @@ class NodeKind:
       grid space (``ctx.grid.to_grid``) and uploading its data;
     - ``block_count(ctx)`` -> (m,) uint32 blocks each node touches (0 for skipped nodes),
       using the grown-box test with ``_GROW``;
-    - ``block_write(ctx, offset_buf, pair_key_buf, pair_node_buf)``: write each node's
-      (block key, ``base + i``) pairs from ``offset[i]`` (device buffers);
+    - ``block_write(ctx, offset_buf, pair_key_buf, pair_node_buf, offsets)``: write each
+      node's (block key, ``base + i``) pairs from ``offset[i]`` (device buffers; ``offsets``
+      is the same (m,) int64 on the host);
     - ``emit(ctx, local_ids, cand_off, common)``: enqueue emission of the samples of nodes
       ``local_ids`` ((k,) uint32, ascending), node ``local_ids[i]``'s candidates starting at
       ``cand_off[i]`` (uint32, absolute in the batch's candidate arrays). ``common`` holds
       the shared arguments (see :func:`voxelize`): ``r0, r1, table, slot_rank, cap_mask,
-      NBX, NBY, block_org, DX, DY, DZ, skey, aux, orient, mat, brick_flag``. Each
+      keys`` (host, sorted valid block keys; rank = index), ``NBX, NBY, block_org, DX, DY, DZ, skey, aux, orient, mat, brick_flag``. Each
       candidate gets key ``lb * V^3 + lv`` or PV_INVALID (not this batch's block), aux =
       L3 index | weight << 16, octahedral orientation, global material (when
       ``n_materials > 1``), and sets its brick flag (see clkernels/emit.cl);
@@ -282,7 +285,8 @@ class MeshNodes(NodeKind):
         b_tan = pool.upload("tan", self.extra["tan"].astype(np.float32)) if self.extra["tan"] is not None else None
         ctx.timer.ev("tri_prepare", ctx.K("tri_prepare", "tri_prepare")(
             ctx.queue, *_launch(m), _U32(m), self.b_tri, b_tan, np.float32(density), _U32(max_samples),
-            pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m)))
+            pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m),
+            _U32(ctx.seed), pool.get("tri_rot", 8 * m), pool.get("tri_wq", 4 * m)))
         self.tri_n, _ = pool.download("tri_n", np.uint32, m)
         self.mat_tri = pool.upload("tri_mat", self.extra["mat"].astype(np.uint32)) if ctx.n_materials > 1 else None
         if self.has_map:
@@ -300,30 +304,60 @@ class MeshNodes(NodeKind):
             ctx.queue, *_launch(m), _U32(m), self.b_tri, pool.get("tri_n", 4 * m), *self._nb_args(ctx.grid),
             pool.get("tri_blocks", 4 * m)))
         counts, _ = pool.download("tri_blocks", np.uint32, m)
+        self.counts = counts
         return counts
 
-    def block_write(self, ctx, offset_buf, pair_key_buf, pair_node_buf):
+    def block_write(self, ctx, offset_buf, pair_key_buf, pair_node_buf, offsets):
         m, pool = self.m, ctx.pool
         ctx.timer.ev("vertex_map", ctx.K("vertex_map", "tri_block_write")(
             ctx.queue, *_launch(m), _U32(m), self.b_tri, pool.get("tri_n", 4 * m), *self._nb_args(ctx.grid),
             offset_buf, pair_key_buf, _U32(self.base), pair_node_buf))
+        # the block of a triangle that touches just one: its samples need no hash lookup
+        end = int(offsets[-1] + self.counts[-1]) if m else 0
+        pk = np.empty(end, np.uint32)
+        import pyopencl as cl
+        if end:
+            cl.enqueue_copy(ctx.queue, pk, pair_key_buf)
+        one = self.counts == 1
+        tb = np.full(m, 0xFFFFFFFF, np.uint32)
+        tb[one] = pk[offsets[one]]
+        self.tri_block = tb
 
     def emit(self, ctx, local_ids, cand_off, c):
         pool, m, g = ctx.pool, self.m, ctx.grid
-        k = len(local_ids)
-        pool.upload("bt_tri", local_ids)
-        pool.upload("bt_off", cand_off)
+        L = _EMIT_CHUNK
+        tb = self.tri_block[local_ids]
+        single = tb != 0xFFFFFFFF
         hm = self.has_map
-        ctx.timer.ev("emit", ctx.K("emit", "emit_tri")(
-            ctx.queue, *_launch(k), _U32(k), pool.get("bt_tri", 4 * k), pool.get("bt_off", 4 * k),
-            _U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
-            _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
-            np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
-            self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m),
-            self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
-            pool._bufs.get("nmap") if hm else None,
-            np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0), _U32(ctx.seed),
-            c["skey"], c["aux"], c["orient"], c["mat"], c["brick_flag"]))
+        rest = (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
+                _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
+                np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
+                self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_wq", 4 * m), pool.get("tri_orient", 4 * m),
+                pool.get("tri_rot", 8 * m),
+                self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
+                pool._bufs.get("nmap") if hm else None,
+                np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0),
+                c["skey"], c["aux"], c["orient"], c["mat"], c["brick_flag"])
+        for kernel, sel in (("emit_tri", single), ("emit_tri_multi", ~single)):
+            ids = local_ids[sel]
+            if not len(ids):
+                continue
+            n = self.tri_n[ids].astype(np.int64)
+            nch = -(-n // L)
+            n_chunks = int(nch.sum())
+            first = np.repeat(np.cumsum(nch) - nch, nch)
+            j0 = (np.arange(n_chunks, dtype=np.int64) - first) * L
+            pre = kernel[-5:]
+            pool.upload("chunk_tri" + pre, np.repeat(ids, nch))
+            pool.upload("chunk_j0" + pre, j0.astype(np.uint32))
+            pool.upload("chunk_base" + pre, (np.repeat(cand_off[sel].astype(np.int64), nch) + j0).astype(np.uint32))
+            args = [_U32(n_chunks), pool.get("chunk_tri" + pre, 4 * n_chunks), pool.get("chunk_j0" + pre, 4 * n_chunks),
+                    pool.get("chunk_base" + pre, 4 * n_chunks)]
+            if kernel == "emit_tri":  # the block's batch-local index, one per chunk
+                lb = np.searchsorted(c["keys"], tb[sel]).astype(np.int64) - c["r0"]
+                pool.upload("chunk_lb", np.repeat(lb, nch).astype(np.uint32))
+                args.append(pool.get("chunk_lb", 4 * n_chunks))
+            ctx.timer.ev("emit", ctx.K("emit", kernel)(ctx.queue, (n_chunks * L,), (L,), *args, *rest))
 
     def conservative(self, ctx, sampled):
         return _conservative(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.tri, self.m, ctx.grid, sampled,
@@ -425,7 +459,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     dev = pcl.select_device(device)
     ctx_cl = pcl.context(dev)
     queue = cl.CommandQueue(ctx_cl, properties=cl.command_queue_properties.PROFILING_ENABLE)
-    opts = ["-DPV_LOG2V=%d" % grid.log2V]
+    opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK]
     if n_materials > 1:
         opts.append("-DPV_MATERIALS")
     for k in kinds:
@@ -458,7 +492,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     for k in kinds:
         pool.upload("node_off", off[k.base:k.base + k.m].astype(np.uint32))
         k.block_write(ctx, pool.get("node_off", 4 * max(k.m, 1)), pool.get("pair_key", 4 * n_pairs),
-                      pool.get("pair_node", 4 * n_pairs))
+                      pool.get("pair_node", 4 * n_pairs), off[k.base:k.base + k.m])
     cap = 1 << max(4, int(math.ceil(math.log2(2 * max(n_pairs, 1)))))
     pool.fill("table", 4 * cap, 0xFFFFFFFF)
     pool.zeros("slot_count", 4 * cap)
@@ -558,7 +592,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         pool.upload("block_org", block_org[b0:b1].astype(np.int32))
         pool.zeros("brick_flag", 4 * nbb * NBB)
         common = {"r0": b0, "r1": b1, "table": pool.get("table", 4 * cap), "slot_rank": pool.get("slot_rank", 4 * cap),
-                  "cap_mask": cap - 1, "NBX": NBX, "NBY": NBY, "block_org": pool.get("block_org", 12 * nbb),
+                  "cap_mask": cap - 1, "keys": keys, "NBX": NBX, "NBY": NBY, "block_org": pool.get("block_org", 12 * nbb),
                   "skey": pool.get("skey", 4 * n_cand), "aux": pool.get("aux", 4 * n_cand),
                   "orient": pool.get("orient", 4 * n_cand), "mat": pool.get("mat", 4 * n_cand) if mp else None,
                   "brick_flag": pool.get("brick_flag", 4 * nbb * NBB)}

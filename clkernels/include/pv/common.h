@@ -57,6 +57,14 @@ typedef int32_t pv_i32;
 
 PV_FN float pv_clampf(float x, float lo, float hi) { return pv_fminf(pv_fmaxf(x, lo), hi); }
 
+/* floor to int for finite |x| < 2^31, and integer clamp, in plain arithmetic: PoCL does not
+ * inline its floor/clamp builtins, and a call in a kernel body stops the work-item loop
+ * from vectorizing. Same results as (int)floor(x) and clamp(). */
+PV_FN int pv_ifloor(float x) { int i = (int)x; return i - (int)(x < (float)i); }
+PV_FN int pv_clampi(int x, int lo, int hi) { return x < lo ? lo : (x > hi ? hi : x); }
+/* x - floor(x) for finite |x| < 2^31 (the same bits as with floorf) */
+PV_FN float pv_fracf(float x) { return x - (float)pv_ifloor(x); }
+
 /* Largest-eigenvalue-normalised SGGX lobes stay well conditioned only above this
  * projected-area ratio; see pv/sggx.h (pv_sggx_fit) for why 1e-3 was chosen. */
 #define PV_SGGX_EPS 1e-3f

@@ -20,7 +20,7 @@ PV_FN float pv_radical_inverse2(pv_u32 i)
     return pv_u01(i);
 }
 
-PV_FN float pv_frac(float x) { return x - pv_floorf(x); }
+PV_FN float pv_frac(float x) { return pv_fracf(x); }
 
 /* Point j of n on the unit square: Hammersley, rotated by (r0, r1). */
 PV_FN void pv_hammersley(pv_u32 j, pv_u32 n, float r0, float r1, float *u0, float *u1)
