@@ -1,8 +1,8 @@
 """LoD builder benchmark (issue 6): throughput, C against numpy, sampler cost, bytes per level.
 
-1. Throughput: coarse voxels per second building LoD 1 of a dense synthetic fabric-like
-   volume (every leaf its own fiber lobe, one of three families, so every coarse voxel
-   gathers 8 distinct lobes: the builder's worst case), for every method, N in
+1. Throughput: coarse voxels per second building LoD 1 of a dense synthetic woven volume
+   (every leaf its own fiber lobe, so every coarse voxel gathers 8 distinct lobes: the
+   builder's full work), for every method, N in
    {64, 256, 1024}, B in {8, 16, 32}, each distance, 1 and 2 threads; wall time (best of
    --reps) and CPU time, so a shared machine's load shows as the gap between the two.
 2. The C builder against the numpy reference (pyvox.reference.lod), same volume cut to a
@@ -31,18 +31,21 @@ from pyvox.reference import lod as rlod
 from pyvox.volume import SparseVolume
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-FAMILIES = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.3, 1.0]])
 TARGETS = {"sggxh_N256_2threads": 20_000, "closed_2threads": 200_000}
 
 
 def fabric_volume(side, seed=0):
-    """A dense side^3 block: fiber lobes about three families (jittered axes, roughness
-    0.1-0.4), counts 1..40, coverage 0.05..0.9 (the leaf data a fabric voxelizes to)."""
+    """A dense side^3 block woven like a fabric: layers 2 leaves thick alternate warp (x) and
+    weft (y) fibers, 15% of the leaves hold binder fibers (z); each leaf its own fiber lobe
+    (axis jittered by 0.1, roughness 0.1-0.4), counts 1..40, coverage 0.05..0.9. Every
+    coarse voxel gathers 8 distinct lobes (the builder's full work), mostly of one family
+    at level 1 and of two or three above, as in a real fabric."""
     rs = np.random.default_rng(seed)
     g = np.stack(np.meshgrid(*[np.arange(side)] * 3, indexing="ij"), -1).reshape(-1, 3)
     n = len(g)
-    t = FAMILIES[rs.integers(0, 3, n)] + rs.normal(scale=0.15, size=(n, 3))
-    S = sggx.from_tangent(t, rs.uniform(0.1, 0.4, n))
+    axis = np.where(((g[:, 2] // 2) % 2 == 0)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    axis[rs.uniform(size=n) < 0.15] = [0.0, 0.0, 1.0]
+    S = sggx.from_tangent(axis + rs.normal(scale=0.1, size=(n, 3)), rs.uniform(0.1, 0.4, n))
     return SparseVolume(g, S, rs.uniform(0.05, 0.9, (n, 3)), count=rs.integers(1, 41, n),
                         material=rs.integers(0, 3, n))
 
@@ -116,7 +119,8 @@ def bytes_table(vol, levels):
     variants = [("average", dict(method="average")), ("fit", dict(method="fit")),
                 ("sggxh K=3", dict(method="sggxh", max_lobes=3)),
                 ("sggxh K=3 tol=0.05", dict(method="sggxh", max_lobes=3, tolerance=0.05)),
-                ("sggxh K=3 closed", dict(method="sggxh", max_lobes=3, distance="closed"))]
+                ("sggxh K=3 closed", dict(method="sggxh", max_lobes=3, distance="closed")),
+                ("sggxh K=3 closed tol=0.1", dict(method="sggxh", max_lobes=3, distance="closed", tolerance=0.1))]
     for name, kw in variants:
         pyr = lod.build_lod(vol, levels=levels, samples=256, bins=16, progress=False, **kw)
         for k, lev in enumerate(pyr.levels):
@@ -177,10 +181,10 @@ def main(argv=None):
     for r in smp:
         print("  %-8s %7.1f ns  x%.2f" % (r["sampler"], r["ns_per_sample"], r["vs_builder"]))
     print("\nBytes per level (compact: lobes in use only; 8-bit: 6-byte lobes, paper eq. 17)")
-    print("  %-20s %5s %8s %6s %12s %12s %12s %12s" % ("method", "level", "voxels", "lobes", "dense", "dense 8bit",
+    print("  %-24s %5s %8s %6s %12s %12s %12s %12s" % ("method", "level", "voxels", "lobes", "dense", "dense 8bit",
                                                          "compact", "compact 8bit"))
     for r in byt:
-        print("  %-20s %5d %8d %6.2f %12d %12d %12d %12d" % (
+        print("  %-24s %5d %8d %6.2f %12d %12d %12d %12d" % (
             r["method"], r["level"], r["voxels"], r["mean_lobes"], r["dense_bytes"], r["dense_bytes_8bit"],
             r["compact_bytes"], r["compact_bytes_8bit"]))
 
