@@ -131,13 +131,14 @@ static int gather(const pv_lod_params *P, const pv_lod_input *in, int64_t b, int
 }
 
 /* One attempt round of pv_lod_sample_ndf over the samples js[0..n) of one lobe. The loop
- * has no branches or inner loops, so compilers vectorize it (4 to 8 lanes of Philox);
- * restrict tells them the outputs do not alias. */
-/* On x86-64 Linux the round is also compiled for AVX2 and AVX-512 and picked at load time
- * (ifunc): 8 or 16 lanes instead of SSE2's 4. Same bits: these targets add no FMA, and
- * -std=c99 keeps contraction off, so every lane does the scalar float ops in order. */
+ * has no branches or inner loops, so compilers vectorize it; restrict tells them the
+ * outputs do not alias. On x86-64 glibc the round is also compiled for AVX2 and AVX-512
+ * and picked at load time (ifunc): 8 or 16 lanes instead of SSE2's 4, 1.3x faster in all
+ * (measured 19 -> 14.5 ns a sample). Same bits: these targets add no FMA and -std=c99 keeps
+ * contraction off, so every lane does the scalar float ops in order (checked by building
+ * with -mavx2 and -march=x86-64-v4 and comparing the samples). */
 #ifndef PV_LOD_CLONES
-#if defined(__GNUC__) && defined(__x86_64__) && defined(__linux__) && defined(__has_attribute)
+#if defined(__GNUC__) && defined(__x86_64__) && defined(__GLIBC__) && defined(__has_attribute)
 #if __has_attribute(target_clones)
 #define PV_LOD_CLONES __attribute__((target_clones("default", "avx2", "avx512f")))
 #endif

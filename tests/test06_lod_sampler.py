@@ -102,7 +102,15 @@ def test05_sign_symmetry_and_sharp_lobes(rs):
     assert np.min(np.abs(sharp @ n)) > 0.99
 
 
-def test06_bad_input():
+def test06_polynomial_sincos():
+    """pv_lod_sincos_2pi (mirrored by the reference) against libm over all quadrants."""
+    u = np.arange(1 << 16) / float(1 << 16)
+    s, c = rlod.sincos_2pi(u)
+    assert np.abs(s - np.sin(2 * np.pi * u)).max() < 2e-7
+    assert np.abs(c - np.cos(2 * np.pi * u)).max() < 2e-7
+
+
+def test07_bad_input():
     with pytest.raises(ValueError, match="sampler"):
         lod.sample_ndf([1, 1, 1, 0, 0, 0], 10, [0, 0], "uniform")
     with pytest.raises(ValueError, match="shape"):

@@ -1,7 +1,7 @@
 /* pv/lod.h: the per-lobe math of the SGGX-H level-of-detail builder (DESIGN §5, paper §4.4).
  *
  * Shared by the C builder (bindings/lod*.c) and any kernel that wants it; restated in
- * numpy by pyvox/reference/lod.py. Three pieces:
+ * numpy by pyvox/reference/lod.py. Four pieces:
  *   - the Philox key of one lobe's sample stream, a pure function of (seed, level, voxel,
  *     lobe), so samples never depend on threads or batching;
  *   - sign-invariant histograms: samples are projected on fixed axial directions u and
@@ -10,8 +10,8 @@
  *     xy plane, the common case in fabrics);
  *   - distances: mean 1D Wasserstein-1 over the directions, or a closed form on matrices;
  *   - a fast exact sampler of the whole-sphere NDF (pv_lod_sample_ndf), written so that a
- *     loop over samples vectorizes: the builder draws 8 K x N samples a coarse voxel, and
- *     pv_sggx_sample_ndf (two nested rejection/VNDF steps) costs ~120 ns a sample there.
+ *     loop over samples vectorizes: the builder draws up to 8 K x N samples a coarse voxel,
+ *     and pv_sggx_sample_ndf (a rejection step, then the VNDF) costs ~100 ns a sample.
  */
 #ifndef PV_LOD_H
 #define PV_LOD_H
@@ -33,25 +33,22 @@ PV_FN pv_u4 pv_lod_key(pv_u32 seed, pv_u32 level, pv_u64 voxel, pv_u32 lobe)
     return pv_philox4x32(c, seed, PV_LOD_KEY_TAG);
 }
 
-/* Projection directions. The paper's per-axis histograms use the first 3 (x, y, z); they
- * cannot tell a direction from its mirror image across a coordinate plane ((1,1,0) and
- * (1,-1,0) have equal |d_a|), which the "sliced" set fixes with the 13 axial directions of
- * the cube: 3 axes, 6 face diagonals, 4 body diagonals (symmetric under the cube's
- * rotations, so no direction of the grid is favoured). */
+/* Projection directions u_p. The paper's per-axis histograms use the first 3 (x, y, z);
+ * they cannot tell a direction from its mirror image across a coordinate plane ((1,1,0)
+ * and (1,-1,0) have equal |d_a|), which the "sliced" set fixes with the 13 axial
+ * directions of the cube (symmetric under its rotations, so no grid direction is
+ * favoured), in this order:
+ *   3 axes            x, y, z
+ *   6 face diagonals  (x+y, x-y, x+z, x-z, y+z, y-z) / sqrt 2
+ *   4 body diagonals  (x+y+z, -x+y+z, x-y+z, x+y-z) / sqrt 3
+ * pv_lod_project writes the dot products out, so zero components cost nothing
+ * (pyvox/reference/lod.py holds the same list as a table, DIRS). */
 #define PV_LOD_AXES 3
 #define PV_LOD_SLICES 13
 #define PV_LOD_R2 0.70710678f
 #define PV_LOD_R3 0.57735027f
-PV_CONSTANT float pv_lod_dirs[PV_LOD_SLICES][3] = {
-    {1.0f, 0.0f, 0.0f}, {0.0f, 1.0f, 0.0f}, {0.0f, 0.0f, 1.0f},
-    {PV_LOD_R2, PV_LOD_R2, 0.0f}, {PV_LOD_R2, -PV_LOD_R2, 0.0f},
-    {PV_LOD_R2, 0.0f, PV_LOD_R2}, {PV_LOD_R2, 0.0f, -PV_LOD_R2},
-    {0.0f, PV_LOD_R2, PV_LOD_R2}, {0.0f, PV_LOD_R2, -PV_LOD_R2},
-    {PV_LOD_R3, PV_LOD_R3, PV_LOD_R3}, {-PV_LOD_R3, PV_LOD_R3, PV_LOD_R3},
-    {PV_LOD_R3, -PV_LOD_R3, PV_LOD_R3}, {PV_LOD_R3, PV_LOD_R3, -PV_LOD_R3}};
 
-/* |d . u_p| for the first np (3 or 13) directions of pv_lod_dirs, written out so the
- * table's zeros cost nothing. */
+/* |d . u_p| for the first np (3 or 13) directions. */
 PV_FN void pv_lod_project(pv_vec3 d, int np, float *t)
 {
     t[0] = pv_fabsf(d.x); t[1] = pv_fabsf(d.y); t[2] = pv_fabsf(d.z);
