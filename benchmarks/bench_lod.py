@@ -76,6 +76,7 @@ def configs():
 
 def throughput(vol, reps):
     m = len(lod.group(vol.coords, vol.dims)[0])
+    lod.build_lod(vol, levels=1, samples=8, progress=False)   # warm-up: imports, first-touch pages
     rows = []
     for cfg in configs():
         w, c = timed(lambda: lod.build_lod(vol, levels=1, progress=False, **cfg), reps)
@@ -187,6 +188,19 @@ def main(argv=None):
         print("  %-24s %5d %8d %6.2f %12d %12d %12d %12d" % (
             r["method"], r["level"], r["voxels"], r["mean_lobes"], r["dense_bytes"], r["dense_bytes_8bit"],
             r["compact_bytes"], r["compact_bytes_8bit"]))
+
+    print("\nREADME table (coarse voxels per second; CPU-s: per second of CPU time, 1 thread)\n")
+    print("| method | distance | N | B | 1 thread | 2 threads | per CPU-s |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: |")
+    for r1 in (r for r in thr if r["threads"] == 1 and r.get("bins", 16) == 16):
+        r2 = next(r for r in thr if r["threads"] == 2 and all(r.get(k) == r1.get(k) for k in
+                                                                ("method", "distance", "samples", "bins", "tolerance")))
+        closed = r1.get("distance") == "closed"
+        print("| %s | %s | %s | %s | %.0f | %.0f | %.0f |" % (
+            r1["method"] + (" tol=%g" % r1["tolerance"] if r1.get("tolerance") else ""),
+            r1.get("distance", "-") if r1["method"] == "sggxh" else "-",
+            r1.get("samples", "-") if not closed else "-", r1.get("bins", "-") if not closed else "-",
+            r1["voxels_per_s"], r2["voxels_per_s"], r1["voxels_per_cpu_s"]))
 
     out = {"machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                        "loadavg_start": load0, "loadavg_end": load1, "shared": True},
