@@ -23,12 +23,14 @@ import os
 import platform
 import time
 
-import numpy as np
+# numpy's BLAS threads spin after a call and would compete with the builder's threads.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import numpy as np  # noqa: E402
 
-from pyvox import lod, sggx
-from pyvox.fileio import write_text
-from pyvox.reference import lod as rlod
-from pyvox.volume import SparseVolume
+from pyvox import lod, sggx  # noqa: E402
+from pyvox.fileio import write_text  # noqa: E402
+from pyvox.reference import lod as rlod  # noqa: E402
+from pyvox.volume import SparseVolume  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 TARGETS = {"sggxh_N256_2threads": 20_000, "closed_2threads": 200_000}
@@ -133,6 +135,14 @@ def bytes_table(vol, levels):
     return rows
 
 
+def cpu_name():
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next(l.split(":", 1)[1].strip() for l in f if l.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--side", type=int, default=32, help="leaf block edge (default 32: 4096 coarse voxels)")
@@ -150,8 +160,8 @@ def main(argv=None):
     byt = bytes_table(vol, 3)
     load1 = os.getloadavg()
 
-    print("LoD 1 of a %d^3 fabric block (%d coarse voxels); load average %.1f -> %.1f on %d cores"
-          % (a.side, thr[0]["coarse_voxels"], load0[0], load1[0], os.cpu_count()))
+    print("LoD 1 of a %d^3 fabric block (%d coarse voxels); %s, %d cores, load average %.1f -> %.1f"
+          % (a.side, thr[0]["coarse_voxels"], cpu_name(), os.cpu_count(), load0[0], load1[0]))
     print("%-7s %-9s %5s %3s %4s %3s %9s %9s %12s %12s" % ("method", "distance", "N", "B", "tol", "thr",
                                                          "wall s", "cpu s", "vox/s", "vox/cpu-s"))
     for r in thr:
@@ -202,7 +212,7 @@ def main(argv=None):
             r1.get("samples", "-") if not closed else "-", r1.get("bins", "-") if not closed else "-",
             r1["voxels_per_s"], r2["voxels_per_s"], r1["voxels_per_cpu_s"]))
 
-    out = {"machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+    out = {"machine": {"cpu": cpu_name(), "cores": os.cpu_count(),
                        "loadavg_start": load0, "loadavg_end": load1, "shared": True},
            "volume": {"side": a.side, "leaves": len(vol), "coarse_voxels": thr[0]["coarse_voxels"]},
            "reps": a.reps, "throughput": thr, "targets": targets, "reference": ref, "samplers": smp, "bytes": byt}
