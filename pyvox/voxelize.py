@@ -695,8 +695,13 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     order = np.argsort(linear_index(coords, grid.dims), kind="stable")
     timer.add_host("assemble", time.perf_counter() - th)
     dev_s = timer.device_seconds()
+    wall = time.perf_counter() - t_all
+    busy = float(sum(v for v in dev_s.values() if v == v))
     stats = {
-        "seconds": time.perf_counter() - t_all,
+        "seconds": wall,
+        # share of the wall time the device spent in kernels: the rest is host work the
+        # device did not overlap (scene assembly, read-back waits, final sort)
+        "device_busy_fraction": busy / wall if wall > 0 else 0.0,
         "device_seconds": dev_s,
         "host_seconds": dict(timer.host),
         "samples": n_samples_total,
