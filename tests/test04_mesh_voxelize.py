@@ -297,3 +297,17 @@ def test_cli_voxelize(tmp_path):
     r = subprocess.run([sys.executable, "-m", "pyvox", "voxelize", str(tmp_path / "none.obj"), "-o", str(out)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode != 0 and "none.obj" in r.stderr
+
+
+def test_helmet_normal_map_from_gltf():
+    mesh = Mesh.load(data_path("helmet", "DamagedHelmet.glb"))
+    assert mesh.normal_map is not None and mesh.uvs is not None
+    flat = Mesh(mesh.vertices, mesh.faces, uvs=mesh.uvs, material_ids=mesh.material_ids)
+    a = pyvox.voxelize(mesh, resolution=48, progress=False)
+    b = pyvox.voxelize(flat, resolution=48, progress=False)
+    assert "normal_map" in a.stats["passes"] and "normal_map" not in b.stats["passes"]
+    np.testing.assert_array_equal(a.coords, b.coords)  # the map moves orientations, not samples
+    # the map's detail spreads the lobes: on average less concentrated than face normals
+    la, _ = pyvox.sggx.eigen(a.sggx.astype(np.float64))
+    lb, _ = pyvox.sggx.eigen(b.sggx.astype(np.float64))
+    assert np.mean(la[:, 1] / la[:, 0]) > np.mean(lb[:, 1] / lb[:, 0])
