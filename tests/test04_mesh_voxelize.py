@@ -311,3 +311,38 @@ def test_helmet_normal_map_from_gltf():
     la, _ = pyvox.sggx.eigen(a.sggx.astype(np.float64))
     lb, _ = pyvox.sggx.eigen(b.sggx.astype(np.float64))
     assert np.mean(la[:, 1] / la[:, 0]) > np.mean(lb[:, 1] / lb[:, 0])
+
+
+@pytest.mark.parametrize("n", [4096, 10007])
+def test_triangle_sampler_uniform_chi2(n):
+    """The rotated-Hammersley square-to-triangle points (kernel bits == reference bits, see
+    test_kernels_match_reference) are uniform over the triangle: chi-square over 256
+    equal-area sub-triangles, for a power-of-two and a prime count."""
+    from scipy import stats
+    tri = np.array([[[0.3, 0.1, 0.0], [7.9, 1.3, 0.5], [2.2, 6.1, 1.7]]], np.float32)
+    pv_rates = []
+    for seed in range(3):
+        q, _ = rv.sample_positions(tri, np.array([n]), seed)
+        A, B, C = tri[0].astype(np.float64)
+        # barycentrics of each sample, then the sub-triangle of a 16x16 split
+        M = np.stack([A - C, B - C], 1)
+        b, *_ = np.linalg.lstsq(M, (q - C).T, rcond=None)
+        b0, b1 = b
+        k = 16
+        i, j = np.floor(b0 * k).astype(int), np.floor(b1 * k).astype(int)
+        i, j = np.clip(i, 0, k - 1), np.clip(j, 0, k - 1)
+        upper = (b0 * k - i) + (b1 * k - j) > 1.0
+        cell = (i * k + j) * 2 + upper
+        counts = np.bincount(cell, minlength=2 * k * k)
+        valid = np.zeros((k, k, 2), bool)
+        for a in range(k):
+            for c in range(k - a):
+                valid[a, c, 0] = True
+                if a + c < k - 1:
+                    valid[a, c, 1] = True
+        valid = valid.reshape(-1)
+        assert counts[~valid].sum() <= 2  # (rounding at the hypotenuse)
+        obs = counts[valid]
+        assert len(obs) == k * k
+        pv_rates.append(stats.chisquare(obs).pvalue)
+    assert min(pv_rates) > 1e-3, pv_rates
