@@ -14,19 +14,6 @@ PV_FN uint pv_bin_of(uint key, const __global uint *brick_rank)
     return brick_rank[lb * PV_NBB + pv_brick_of(lv)] * PV_BV + pv_in_brick(lv);
 }
 
-/* One work-item per candidate sample. */
-__kernel void histogram(const uint n_cand,
-                        __global const uint *skey,
-                        __global const uint *brick_rank,   /* (nb_batch * PV_NBB,) */
-                        __global uint *hist)               /* (n_bricks * PV_BV,) zeroed */
-{
-    uint g = get_global_id(0);
-    if (g >= n_cand) return;
-    uint k = skey[g];
-    if (k == PV_INVALID) return;
-    atomic_inc(&hist[pv_bin_of(k, brick_rank)]);
-}
-
 /* One work-item per occupied brick: its voxel and sample totals. */
 __kernel void brick_totals(const uint n_bricks,
                            __global const uint *hist,
@@ -68,27 +55,76 @@ __kernel void brick_compact(const uint n_bricks,
     }
 }
 
-/* One work-item per candidate sample: move its payload into its voxel's segment, so the
- * per-voxel stages read contiguous memory. */
-__kernel void scatter(const uint n_cand,
-                      __global const uint *skey,
-                      __global const uint *brick_rank,
-                      __global uint *cursor,               /* hist after brick_compact */
-                      __global const uint *aux,
-                      __global const uint *orient,
-                      __global const uint *mat,            /* or NULL */
-                      __global uint *s_aux,                /* (n_samples,) sorted payload */
-                      __global uint *s_orient,
-                      __global uint *s_mat)                /* or NULL */
-{
-    uint g = get_global_id(0);
-    if (g >= n_cand) return;
-    uint k = skey[g];
-    if (k == PV_INVALID) return;
-    uint slot = atomic_inc(&cursor[pv_bin_of(k, brick_rank)]);
-    s_aux[slot] = aux[g];
-    s_orient[slot] = orient[g];
-#ifdef PV_MATERIALS
-    s_mat[slot] = mat[g];
+/* ---- span variants: one work-item per PV_GSPAN consecutive candidates ----------------
+ * Consecutive candidates are one triangle's (or curve span's) samples, which fall in few
+ * voxels: a small cache of (bin, count) pairs turns most per-sample atomics into one
+ * atomic_add a bin a span. Counts are the same; the order of samples inside a voxel's
+ * segment changes, which no later stage depends on (integer sums, ORs, counted modes). */
+#ifndef PV_GSPAN
+#define PV_GSPAN 64u
 #endif
+#define PV_GCACHE 8
+
+__kernel void histogram_span(const uint n_cand,
+                             __global const uint *skey,
+                             __global const uint *brick_rank,
+                             __global uint *hist)
+{
+    uint g0 = get_global_id(0) * PV_GSPAN;
+    if (g0 >= n_cand) return;
+    uint g1 = min(g0 + PV_GSPAN, n_cand);
+    uint bin[PV_GCACHE], cnt[PV_GCACHE];
+    uint used = 0u;
+    for (uint g = g0; g < g1; ++g) {
+        uint k = skey[g];
+        if (k == PV_INVALID) continue;
+        uint b = pv_bin_of(k, brick_rank);
+        uint i = 0u;
+        while (i < used && bin[i] != b) ++i;
+        if (i < used) { ++cnt[i]; continue; }
+        if (used == PV_GCACHE) { atomic_inc(&hist[b]); continue; }
+        bin[used] = b; cnt[used] = 1u; ++used;
+    }
+    for (uint i = 0u; i < used; ++i) atomic_add(&hist[bin[i]], cnt[i]);
+}
+
+__kernel void scatter_span(const uint n_cand,
+                           __global const uint *skey,
+                           __global const uint *brick_rank,
+                           __global uint *cursor,
+                           __global const uint *aux,
+                           __global const uint *orient,
+                           __global const uint *mat,
+                           __global uint *s_aux,
+                           __global uint *s_orient,
+                           __global uint *s_mat)
+{
+    uint g0 = get_global_id(0) * PV_GSPAN;
+    if (g0 >= n_cand) return;
+    uint g1 = min(g0 + PV_GSPAN, n_cand);
+    uint bin[PV_GCACHE], cnt[PV_GCACHE];
+    uint used = 0u;
+    for (uint g = g0; g < g1; ++g) {
+        uint k = skey[g];
+        if (k == PV_INVALID) continue;
+        uint b = pv_bin_of(k, brick_rank);
+        uint i = 0u;
+        while (i < used && bin[i] != b) ++i;
+        if (i < used) { ++cnt[i]; continue; }
+        if (used < PV_GCACHE) { bin[used] = b; cnt[used] = 1u; ++used; }
+    }
+    for (uint i = 0u; i < used; ++i) cnt[i] = atomic_add(&cursor[bin[i]], cnt[i]);  /* now: next slot */
+    for (uint g = g0; g < g1; ++g) {
+        uint k = skey[g];
+        if (k == PV_INVALID) continue;
+        uint b = pv_bin_of(k, brick_rank);
+        uint i = 0u;
+        while (i < used && bin[i] != b) ++i;
+        uint slot = (i < used) ? cnt[i]++ : atomic_inc(&cursor[b]);
+        s_aux[slot] = aux[g];
+        s_orient[slot] = orient[g];
+#ifdef PV_MATERIALS
+        s_mat[slot] = mat[g];
+#endif
+    }
 }

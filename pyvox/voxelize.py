@@ -23,6 +23,8 @@ _BYTES_PER_CANDIDATE = 16
 _GROW = 0.125
 #: Samples per emission work-group (one chunk of one triangle).
 _EMIT_CHUNK = 64
+#: Candidates per gather work-item (histogram_span, scatter_span).
+_GATHER_SPAN = 64
 
 
 #: Work-group size of the 1-D kernels (global sizes are padded to a multiple; every kernel
@@ -459,7 +461,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     dev = pcl.select_device(device)
     ctx_cl = pcl.context(dev)
     queue = cl.CommandQueue(ctx_cl, properties=cl.command_queue_properties.PROFILING_ENABLE)
-    opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK]
+    opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK, "-DPV_GSPAN=%du" % _GATHER_SPAN]
     if n_materials > 1:
         opts.append("-DPV_MATERIALS")
     for k in kinds:
@@ -610,7 +612,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         pool.upload("brick_rank", rank)
         pool.upload("brick_list", brick_list)
         pool.zeros("hist", 4 * n_bricks * BV)
-        timer.ev("gather", K("gather", "histogram")(queue, *_launch(n_cand), _U32(n_cand), pool.get("skey", 4 * n_cand),
+        n_span = -(-n_cand // _GATHER_SPAN)
+        timer.ev("gather", K("gather", "histogram_span")(queue, *_launch(n_span), _U32(n_cand), pool.get("skey", 4 * n_cand),
                                                   pool.get("brick_rank", 4 * nbb * NBB), pool.get("hist", 4 * n_bricks * BV)))
         timer.ev("gather", K("gather", "brick_totals")(queue, *_launch(n_bricks), _U32(n_bricks), pool.get("hist", 4 * n_bricks * BV),
                                                      pool.get("n_vox", 4 * n_bricks), pool.get("n_samp", 4 * n_bricks)))
@@ -630,7 +633,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                                                       pool.get("vox_off", 4 * n_bricks), pool.get("samp_off", 4 * n_bricks),
                                                       pool.get("vox_bin", 4 * n_vox), pool.get("vox_start", 4 * n_vox),
                                                       pool.get("vox_count", 4 * n_vox)))
-        timer.ev("gather", K("gather", "scatter")(queue, *_launch(n_cand), _U32(n_cand), pool.get("skey", 4 * n_cand),
+        timer.ev("gather", K("gather", "scatter_span")(queue, *_launch(n_span), _U32(n_cand), pool.get("skey", 4 * n_cand),
                                                 pool.get("brick_rank", 4 * nbb * NBB), pool.get("hist", 4 * n_bricks * BV),
                                                 pool.get("aux", 4 * n_cand), pool.get("orient", 4 * n_cand),
                                                 pool.get("mat", 4 * n_cand) if mp else None,
