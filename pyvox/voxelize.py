@@ -21,6 +21,10 @@ _U32 = np.uint32
 _BYTES_PER_CANDIDATE = 16
 #: Grow of the block test (voxels): absorbs float32 rounding of sample positions.
 _GROW = 0.125
+#: Samples per emission work-group (one chunk of one triangle).
+_EMIT_CHUNK = 64
+#: Candidates per gather work-item (histogram_span, scatter_span).
+_GATHER_SPAN = 64
 
 
 #: Work-group size of the 1-D kernels (global sizes are padded to a multiple; every kernel
@@ -180,13 +184,14 @@ class NodeKind:
       grid space (``ctx.grid.to_grid``) and uploading its data;
     - ``block_count(ctx)`` -> (m,) uint32 blocks each node touches (0 for skipped nodes),
       using the grown-box test with ``_GROW``;
-    - ``block_write(ctx, offset_buf, pair_key_buf, pair_node_buf)``: write each node's
-      (block key, ``base + i``) pairs from ``offset[i]`` (device buffers);
+    - ``block_write(ctx, offset_buf, pair_key_buf, pair_node_buf, offsets)``: write each
+      node's (block key, ``base + i``) pairs from ``offset[i]`` (device buffers; ``offsets``
+      is the same (m,) int64 on the host);
     - ``emit(ctx, local_ids, cand_off, common)``: enqueue emission of the samples of nodes
       ``local_ids`` ((k,) uint32, ascending), node ``local_ids[i]``'s candidates starting at
       ``cand_off[i]`` (uint32, absolute in the batch's candidate arrays). ``common`` holds
       the shared arguments (see :func:`voxelize`): ``r0, r1, table, slot_rank, cap_mask,
-      NBX, NBY, block_org, DX, DY, DZ, skey, aux, orient, mat, brick_flag``. Each
+      keys`` (host, sorted valid block keys; rank = index), ``NBX, NBY, block_org, DX, DY, DZ, skey, aux, orient, mat, brick_flag``. Each
       candidate gets key ``lb * V^3 + lv`` or PV_INVALID (not this batch's block), aux =
       L3 index | weight << 16, octahedral orientation, global material (when
       ``n_materials > 1``), and sets its brick flag (see clkernels/emit.cl);
@@ -262,17 +267,30 @@ class MeshNodes(NodeKind):
         self.nmap = next((m.normal_map for m in self.meshes if m.normal_map is not None), None)
         return tri, extra
 
+    @staticmethod
+    def density(rate):
+        """Samples per voxel^2 of surface: ``2 (8 rate)^2``, point spacing an L3 cell / (rate sqrt 2).
+
+        A fine (L3) column along the axis closest to a plane's normal meets the plane in a
+        parallelogram that holds a disc of radius c/2 (c the L3 cell); a stratified point set
+        of spacing s has covering radius about s/sqrt(2), so s <= c/sqrt(2) puts a sample in
+        every such column: rate 1 gives continuous per-axis coverage (measured on tilted planes,
+        tests/test04_mesh_voxelize.py::test_plane_coverage; spacing c misses ~15% of columns)."""
+        return 2.0 * (8.0 * rate) ** 2
+
     def prepare(self, ctx):
         g, pool = ctx.grid, ctx.pool
         self.tri, self.extra = self._assemble(g, self.mat_base, ctx.n_materials)
         m = self.m = len(self.tri)
         max_edge = g.V / 2.0
-        max_samples = int(min(2**31, math.ceil(0.5 * max_edge * max_edge * ctx.density) + 1))
+        density = self.density(ctx.sampling_rate)
+        max_samples = int(min(2**31, math.ceil(0.5 * max_edge * max_edge * density) + 1))
         self.b_tri = pool.upload("tri", self.tri.astype(np.float32).reshape(-1, 9))
         b_tan = pool.upload("tan", self.extra["tan"].astype(np.float32)) if self.extra["tan"] is not None else None
         ctx.timer.ev("tri_prepare", ctx.K("tri_prepare", "tri_prepare")(
-            ctx.queue, *_launch(m), _U32(m), self.b_tri, b_tan, np.float32(ctx.density), _U32(max_samples),
-            pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m)))
+            ctx.queue, *_launch(m), _U32(m), self.b_tri, b_tan, np.float32(density), _U32(max_samples),
+            pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m),
+            _U32(ctx.seed), pool.get("tri_rot", 8 * m), pool.get("tri_wq", 4 * m)))
         self.tri_n, _ = pool.download("tri_n", np.uint32, m)
         self.mat_tri = pool.upload("tri_mat", self.extra["mat"].astype(np.uint32)) if ctx.n_materials > 1 else None
         if self.has_map:
@@ -290,30 +308,60 @@ class MeshNodes(NodeKind):
             ctx.queue, *_launch(m), _U32(m), self.b_tri, pool.get("tri_n", 4 * m), *self._nb_args(ctx.grid),
             pool.get("tri_blocks", 4 * m)))
         counts, _ = pool.download("tri_blocks", np.uint32, m)
+        self.counts = counts
         return counts
 
-    def block_write(self, ctx, offset_buf, pair_key_buf, pair_node_buf):
+    def block_write(self, ctx, offset_buf, pair_key_buf, pair_node_buf, offsets):
         m, pool = self.m, ctx.pool
         ctx.timer.ev("vertex_map", ctx.K("vertex_map", "tri_block_write")(
             ctx.queue, *_launch(m), _U32(m), self.b_tri, pool.get("tri_n", 4 * m), *self._nb_args(ctx.grid),
             offset_buf, pair_key_buf, _U32(self.base), pair_node_buf))
+        # the block of a triangle that touches just one: its samples need no hash lookup
+        end = int(offsets[-1] + self.counts[-1]) if m else 0
+        pk = np.empty(end, np.uint32)
+        import pyopencl as cl
+        if end:
+            cl.enqueue_copy(ctx.queue, pk, pair_key_buf)
+        one = self.counts == 1
+        tb = np.full(m, 0xFFFFFFFF, np.uint32)
+        tb[one] = pk[offsets[one]]
+        self.tri_block = tb
 
     def emit(self, ctx, local_ids, cand_off, c):
         pool, m, g = ctx.pool, self.m, ctx.grid
-        k = len(local_ids)
-        pool.upload("bt_tri", local_ids)
-        pool.upload("bt_off", cand_off)
+        L = _EMIT_CHUNK
+        tb = self.tri_block[local_ids]
+        single = tb != 0xFFFFFFFF
         hm = self.has_map
-        ctx.timer.ev("emit", ctx.K("emit", "emit_tri")(
-            ctx.queue, *_launch(k), _U32(k), pool.get("bt_tri", 4 * k), pool.get("bt_off", 4 * k),
-            _U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
-            _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
-            np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
-            self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m),
-            self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
-            pool._bufs.get("nmap") if hm else None,
-            np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0), _U32(ctx.seed),
-            c["skey"], c["aux"], c["orient"], c["mat"], c["brick_flag"]))
+        rest = (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
+                _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
+                np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
+                self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_wq", 4 * m), pool.get("tri_orient", 4 * m),
+                pool.get("tri_rot", 8 * m),
+                self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
+                pool._bufs.get("nmap") if hm else None,
+                np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0),
+                c["skey"], c["aux"], c["orient"], c["mat"], c["brick_flag"])
+        for kernel, sel in (("emit_tri", single), ("emit_tri_multi", ~single)):
+            ids = local_ids[sel]
+            if not len(ids):
+                continue
+            n = self.tri_n[ids].astype(np.int64)
+            nch = -(-n // L)
+            n_chunks = int(nch.sum())
+            first = np.repeat(np.cumsum(nch) - nch, nch)
+            j0 = (np.arange(n_chunks, dtype=np.int64) - first) * L
+            pre = kernel[-5:]
+            pool.upload("chunk_tri" + pre, np.repeat(ids, nch))
+            pool.upload("chunk_j0" + pre, j0.astype(np.uint32))
+            pool.upload("chunk_base" + pre, (np.repeat(cand_off[sel].astype(np.int64), nch) + j0).astype(np.uint32))
+            args = [_U32(n_chunks), pool.get("chunk_tri" + pre, 4 * n_chunks), pool.get("chunk_j0" + pre, 4 * n_chunks),
+                    pool.get("chunk_base" + pre, 4 * n_chunks)]
+            if kernel == "emit_tri":  # the block's batch-local index, one per chunk
+                lb = np.searchsorted(c["keys"], tb[sel]).astype(np.int64) - c["r0"]
+                pool.upload("chunk_lb", np.repeat(lb, nch).astype(np.uint32))
+                args.append(pool.get("chunk_lb", 4 * n_chunks))
+            ctx.timer.ev("emit", ctx.K("emit", kernel)(ctx.queue, (n_chunks * L,), (L,), *args, *rest))
 
     def conservative(self, ctx, sampled):
         return _conservative(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.tri, self.m, ctx.grid, sampled,
@@ -337,7 +385,8 @@ def _kinds_of(prims, orientation):
 
 
 def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orientation="auto",
-             conservative=False, device=None, memory_budget=None, progress=True, seed=0, subdivisions=None):
+             conservative=False, device=None, memory_budget=None, progress=True, seed=0, blocks=None,
+             subdivisions=None):
     """Voxelize triangle meshes (and the other registered primitives) into a sparse SGGX
     volume (paper §3).
 
@@ -346,7 +395,8 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     prims : Mesh, Curves, or a list of them (one volume; material ids kept apart)
     resolution : int in 1..65536, leaf voxels along the longest axis of the scene
     voxels_per_block : power of two in 2..256, leaf voxels per L1 block edge
-    sampling_rate : float > 0, samples per L3 cell length (1 = continuous coverage)
+    sampling_rate : float > 0, sampling density relative to the default (1: point spacing
+        an L3 cell / sqrt 2 on surfaces, an L3 cell along curves; continuous coverage)
     orientation : {"auto", "normals", "tangents"}; "auto" is normals for meshes and
         tangents for curves
     conservative : bool, add the voxels a triangle only grazes (exact overlap test)
@@ -355,6 +405,9 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         device's memory, at most 8 max-allocation units)
     progress : bool, a progress bar over the batches
     seed : int, seed of the per-node point-set rotations
+    blocks : (r0, r1) or None, voxelize only the valid L1 blocks of ranks r0..r1-1 (in block
+        key order, as :func:`plan_blocks` lists them): one shard of a distributed run. The
+        union of the shards' voxels is exactly the whole volume's.
     subdivisions : int >= 1 or None, curves only: samples per span along its centre line
         (the paper's 60); None (default) follows the resolution and ``sampling_rate``
         (spacing <= one L3 cell / rate) and fills the cross-section of wide curves
@@ -365,6 +418,27 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         With ``stats``: per-stage seconds, samples, voxels, blocks, batches, skipped
         degenerate primitives, peak device bytes and the passes that ran.
     """
+    return _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
+                     memory_budget, progress, seed, blocks, plan_only=False, subdivisions=subdivisions)
+
+
+def plan_blocks(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orientation="auto", device=None,
+                memory_budget=None, seed=0, subdivisions=None):
+    """The valid L1 blocks of a scene and the samples each will draw (stages 2a/b and 1
+    only), for partitioning the work (pyvox.cluster).
+
+    Returns
+    -------
+    dict with ``blocks`` (B, 3) int32 block coordinates in key order, ``keys`` (B,) uint32
+    block keys ``bx + NBX (by + NBY bz)``, ``samples`` (B,) int64 candidate samples per block,
+    ``dims`` (3,) grid voxels, ``voxels_per_block``, ``voxel_size``, ``origin``.
+    """
+    return _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, False, device,
+                     memory_budget, False, seed, None, plan_only=True, subdivisions=subdivisions)
+
+
+def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
+              memory_budget, progress, seed, blocks, plan_only, subdivisions=None):
     _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
     _check(subdivisions is None or (isinstance(subdivisions, (int, np.integer)) and not isinstance(subdivisions, bool)
                                     and 1 <= subdivisions <= 65535),
@@ -396,7 +470,7 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     dev = pcl.select_device(device)
     ctx_cl = pcl.context(dev)
     queue = cl.CommandQueue(ctx_cl, properties=cl.command_queue_properties.PROFILING_ENABLE)
-    opts = ["-DPV_LOG2V=%d" % grid.log2V]
+    opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK, "-DPV_GSPAN=%du" % _GATHER_SPAN]
     if n_materials > 1:
         opts.append("-DPV_MATERIALS")
     for k in kinds:
@@ -429,7 +503,7 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     for k in kinds:
         pool.upload("node_off", off[k.base:k.base + k.m].astype(np.uint32))
         k.block_write(ctx, pool.get("node_off", 4 * max(k.m, 1)), pool.get("pair_key", 4 * n_pairs),
-                      pool.get("pair_node", 4 * n_pairs))
+                      pool.get("pair_node", 4 * n_pairs), off[k.base:k.base + k.m])
     cap = 1 << max(4, int(math.ceil(math.log2(2 * max(n_pairs, 1)))))
     pool.fill("table", 4 * cap, 0xFFFFFFFF)
     pool.zeros("slot_count", 4 * cap)
@@ -476,9 +550,18 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     cand_max = max(1, int(avail // (bytes_cand + 8)))  # + 8: voxel and histogram share
     cand_max = min(cand_max, 2**31)
     max_blocks = (2**32 - 1) // (grid.V ** 3)
+    if plan_only:
+        pool.release()
+        return {"blocks": block_mask, "keys": keys.copy(), "samples": per_block.astype(np.int64),
+                "dims": grid.dims.copy(), "voxels_per_block": grid.V, "voxel_size": grid.h, "origin": grid.origin.copy()}
+    r_lo, r_hi = 0, n_blocks
+    if blocks is not None:
+        _check(len(blocks) == 2 and 0 <= int(blocks[0]) <= int(blocks[1]) <= n_blocks,
+               "blocks must be a rank range (r0, r1) within 0..%d, got %r" % (n_blocks, blocks))
+        r_lo, r_hi = int(blocks[0]), int(blocks[1])
     batches = []
-    start, acc = 0, 0
-    for b in range(n_blocks):
+    start, acc = r_lo, 0
+    for b in range(r_lo, r_hi):
         need = int(per_block[b])
         if need > cand_max:
             raise ValueError("block (%d, %d, %d) needs %d samples (%.1f MiB of device memory), over memory_budget=%d bytes; "
@@ -488,14 +571,14 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
             batches.append((start, b))
             start, acc = b, 0
         acc += need
-    if n_blocks:
-        batches.append((start, n_blocks))
+    if r_hi > r_lo:
+        batches.append((start, r_hi))
 
     # ---- stages 2c-5 per batch -----------------------------------------------------------
     bar = None
     if progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=int(per_block.sum()), unit="sample", unit_scale=True, desc="voxelize", leave=False)
+        bar = tqdm(total=int(per_block[r_lo:r_hi].sum()), unit="sample", unit_scale=True, desc="voxelize", leave=False)
     pending, outs = [], []
     n_samples_total = 0
     NBB, BV = _nbb(grid.V), _bv(grid.V)
@@ -504,7 +587,7 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     for (b0, b1) in batches:
         p0, p1 = int(block_off[b0]), int(block_off[b1])
         th = time.perf_counter()
-        if len(batches) == 1:
+        if len(batches) == 1 and (r_lo, r_hi) == (0, n_blocks):
             bt = np.flatnonzero(live).astype(np.uint32)
         else:  # the nodes with a pair in this batch's blocks, in id order (no sort)
             flag = np.zeros(m, bool)
@@ -520,7 +603,7 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         pool.upload("block_org", block_org[b0:b1].astype(np.int32))
         pool.zeros("brick_flag", 4 * nbb * NBB)
         common = {"r0": b0, "r1": b1, "table": pool.get("table", 4 * cap), "slot_rank": pool.get("slot_rank", 4 * cap),
-                  "cap_mask": cap - 1, "NBX": NBX, "NBY": NBY, "block_org": pool.get("block_org", 12 * nbb),
+                  "cap_mask": cap - 1, "keys": keys, "NBX": NBX, "NBY": NBY, "block_org": pool.get("block_org", 12 * nbb),
                   "skey": pool.get("skey", 4 * n_cand), "aux": pool.get("aux", 4 * n_cand),
                   "orient": pool.get("orient", 4 * n_cand), "mat": pool.get("mat", 4 * n_cand) if mp else None,
                   "brick_flag": pool.get("brick_flag", 4 * nbb * NBB)}
@@ -538,7 +621,8 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         pool.upload("brick_rank", rank)
         pool.upload("brick_list", brick_list)
         pool.zeros("hist", 4 * n_bricks * BV)
-        timer.ev("gather", K("gather", "histogram")(queue, *_launch(n_cand), _U32(n_cand), pool.get("skey", 4 * n_cand),
+        n_span = -(-n_cand // _GATHER_SPAN)
+        timer.ev("gather", K("gather", "histogram_span")(queue, *_launch(n_span), _U32(n_cand), pool.get("skey", 4 * n_cand),
                                                   pool.get("brick_rank", 4 * nbb * NBB), pool.get("hist", 4 * n_bricks * BV)))
         timer.ev("gather", K("gather", "brick_totals")(queue, *_launch(n_bricks), _U32(n_bricks), pool.get("hist", 4 * n_bricks * BV),
                                                      pool.get("n_vox", 4 * n_bricks), pool.get("n_samp", 4 * n_bricks)))
@@ -558,7 +642,7 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
                                                       pool.get("vox_off", 4 * n_bricks), pool.get("samp_off", 4 * n_bricks),
                                                       pool.get("vox_bin", 4 * n_vox), pool.get("vox_start", 4 * n_vox),
                                                       pool.get("vox_count", 4 * n_vox)))
-        timer.ev("gather", K("gather", "scatter")(queue, *_launch(n_cand), _U32(n_cand), pool.get("skey", 4 * n_cand),
+        timer.ev("gather", K("gather", "scatter_span")(queue, *_launch(n_span), _U32(n_cand), pool.get("skey", 4 * n_cand),
                                                 pool.get("brick_rank", 4 * nbb * NBB), pool.get("hist", 4 * n_bricks * BV),
                                                 pool.get("aux", 4 * n_cand), pool.get("orient", 4 * n_cand),
                                                 pool.get("mat", 4 * n_cand) if mp else None,
@@ -604,6 +688,12 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         tc = time.perf_counter()
         for k in kinds:
             extra_vox = k.conservative(ctx, coords)
+            if (r_lo, r_hi) != (0, n_blocks):  # a shard keeps the added voxels of its own blocks
+                vb = extra_vox["coords"].astype(np.int64) // grid.V
+                vk = vb[:, 0] + NBX * (vb[:, 1] + NBY * vb[:, 2])
+                rk = np.searchsorted(keys.astype(np.int64), vk)
+                inside = (rk >= r_lo) & (rk < r_hi)
+                extra_vox = {nm_: a[inside] for nm_, a in extra_vox.items()}
             n_add = len(extra_vox["coords"])
             n_added += n_add
             coords = np.concatenate([coords, extra_vox["coords"]])
@@ -617,12 +707,18 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     order = np.argsort(linear_index(coords, grid.dims), kind="stable")
     timer.add_host("assemble", time.perf_counter() - th)
     dev_s = timer.device_seconds()
+    wall = time.perf_counter() - t_all
+    busy = float(sum(v for v in dev_s.values() if v == v))
     stats = {
-        "seconds": time.perf_counter() - t_all,
+        "seconds": wall,
+        # share of the wall time the device spent in kernels: the rest is host work the
+        # device did not overlap (scene assembly, read-back waits, final sort)
+        "device_busy_fraction": busy / wall if wall > 0 else 0.0,
         "device_seconds": dev_s,
         "host_seconds": dict(timer.host),
         "samples": n_samples_total,
-        "candidates": int(per_block.sum()),
+        "candidates": int(per_block[r_lo:r_hi].sum()),
+        "block_range": [r_lo, r_hi],
         "voxels": int(len(cnt)),
         "nodes": {k.name: {"input": int(k.n_input), "after_split": int(k.m)} for k in kinds},
         "triangles": int(sum(k.n_input for k in kinds if isinstance(k, MeshNodes))),

@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from .curves import Curves, _segment_table
-from .voxelize import NODE_KINDS, NodeKind, _GROW, _U32, _check, _launch
+from .voxelize import _EMIT_CHUNK, _GROW, _U32, NODE_KINDS, NodeKind, _check, _launch
 
 #: Most cross-section points a step (a 16-bit field of the per-node record).
 DISC_MAX = 65535
@@ -150,7 +150,7 @@ class CurveNodes(NodeKind):
             nrm = np.concatenate([c.frame_normals() for c in self.curves]) if len(self.curves) > 1 \
                 else self.curves[0].frame_normals()
             self.b_nrm = pool.upload("cv_nrm", np.ascontiguousarray(nrm, np.float32))
-        if self.uses_disc:
+            # the frame kernels read the table whenever they run (see curve_emit.cl)
             self.b_disc = pool.upload("cv_disc", disc_directions())
 
         # pieces: none longer than half a block (or than STEPS_MAX steps)
@@ -182,7 +182,9 @@ class CurveNodes(NodeKind):
             i = int(np.argmax(n))
             raise ValueError("curve span %d needs %d samples; its radius is too wide for sampling_rate=%g "
                              "(lower sampling_rate or pass subdivisions)" % (i, int(n[i]), ctx.sampling_rate))
-        return n.astype(np.uint32)
+        self.node_n = n.astype(np.uint32)
+        self.node_nd = (pack >> np.uint32(16)).astype(np.uint16)
+        return self.node_n
 
     # ---- stage 1 ------------------------------------------------------------------------
     def _args(self, ctx):
@@ -196,29 +198,64 @@ class CurveNodes(NodeKind):
             ctx.queue, *_launch(m), _U32(m), *self._args(ctx), pool.get("cv_blocks", 4 * m)))
         counts, _ = pool.download("cv_blocks", np.uint32, m)
         _drop(pool, "cv_blocks")
+        self.counts = counts
         return counts
 
-    def block_write(self, ctx, offset_buf, pair_key_buf, pair_node_buf):
+    def block_write(self, ctx, offset_buf, pair_key_buf, pair_node_buf, offsets):
         m = self.m
         ctx.timer.ev("vertex_map", ctx.K("curve_prepare", "curve_block_write")(
             ctx.queue, *_launch(m), _U32(m), *self._args(ctx), offset_buf, pair_key_buf, _U32(self.base),
             pair_node_buf))
+        # the block of a node whose box meets just one: its samples need no hash lookup
+        one = self.counts == 1
+        nb = np.full(m, 0xFFFFFFFF, np.uint32)
+        if one.any():
+            import pyopencl as cl
+            end = int(offsets[-1] + self.counts[-1])
+            pk = np.empty(end, np.uint32)
+            cl.enqueue_copy(ctx.queue, pk, pair_key_buf)
+            nb[one] = pk[offsets[one]]
+            del pk
+        self.node_block = nb
+        self.counts = None
 
     # ---- stage 2c -------------------------------------------------------------------------
     def emit(self, ctx, local_ids, cand_off, c):
         pool, g = ctx.pool, ctx.grid
-        k = len(local_ids)
-        pool.upload("cv_bt", local_ids)
-        pool.upload("cv_off", cand_off)
-        ctx.timer.ev("emit", ctx.K("curve_emit", "emit_curve")(
-            ctx.queue, *_launch(k), _U32(k), pool.get("cv_bt", 4 * k), pool.get("cv_off", 4 * k),
-            _U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
-            _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
-            np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
-            self.b_cp, self.b_seg, self.b_nseg, self.b_npart, pool.get("cv_pack", 4 * self.m), self.b_rad,
-            self.b_nrm, self.b_disc, self.rate8, _U32(self.subdivisions), np.int32(1 if self.use_normals else 0),
-            self.b_mat,
-            c["skey"], c["aux"], c["orient"], c["mat"], c["brick_flag"]))
+        L = _EMIT_CHUNK
+        nb = self.node_block[local_ids]
+        single = nb != 0xFFFFFFFF
+        rest = (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
+                _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
+                np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
+                self.b_cp, self.b_seg, self.b_nseg, self.b_npart, pool.get("cv_pack", 4 * self.m), self.b_rad,
+                self.b_nrm, self.b_disc, self.rate8, _U32(self.subdivisions), np.int32(1 if self.use_normals else 0),
+                self.b_mat, c["skey"], c["aux"], c["orient"], c["mat"], c["brick_flag"])
+        frame = (self.node_nd[local_ids] > 1) | self.use_normals
+        stem = "emit_curve%s" + ("_split" if self.split else "")
+        for fr in (False, True):
+            for one in (True, False):
+                sel = (single == one) & (frame == fr)
+                ids = local_ids[sel]
+                if not len(ids):
+                    continue
+                kernel = (stem % ("_frame" if fr else "")) + ("" if one else "_multi")
+                n = self.node_n[ids].astype(np.int64)
+                nch = -(-n // L)
+                n_chunks = int(nch.sum())
+                first = np.repeat(np.cumsum(nch) - nch, nch)
+                j0 = (np.arange(n_chunks, dtype=np.int64) - first) * L
+                del first
+                pool.upload("cv_chunk_node", np.repeat(ids, nch))
+                pool.upload("cv_chunk_j0", j0.astype(np.uint32))
+                pool.upload("cv_chunk_base", (np.repeat(cand_off[sel].astype(np.int64), nch) + j0).astype(np.uint32))
+                lb_buf = None
+                if one:  # the block's batch-local index, one per chunk
+                    lb = np.searchsorted(c["keys"], nb[sel]).astype(np.int64) - c["r0"]
+                    lb_buf = pool.upload("cv_chunk_lb", np.repeat(lb, nch).astype(np.uint32))
+                ctx.timer.ev("emit", ctx.K("curve_emit", kernel)(
+                    ctx.queue, (n_chunks * L,), (L,), _U32(n_chunks), pool.get("cv_chunk_node", 4 * n_chunks),
+                    pool.get("cv_chunk_j0", 4 * n_chunks), pool.get("cv_chunk_base", 4 * n_chunks), lb_buf, *rest))
 
 
 def _drop(pool, name):

@@ -201,7 +201,7 @@ def sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, normals, disc, r
         B = _cross(T, N)
     area_scale = (rate8 * rate8) / snd.astype(f32)
     wa = np.where(snd > 1, np.fmin(((_PI * r) * r) * area_scale, f32(1)), f32(1))
-    wq = np.clip(np.rint((wl * wa) * f32(65535)), 1, 65535) / 65535.0
+    wq = np.clip(np.floor((wl * wa) * f32(65535) + f32(0.5)), 1, 65535) / 65535.0
     o = N if use_normals else T
     # one row per sample
     rep = snd
