@@ -56,8 +56,9 @@ def _cmd_lod(args):
 _CURVE_EXT = (".tfx", ".bcc", ".hair")
 
 
-def load_primitives(path):
-    """A mesh (trimesh formats) or, for curve formats, a curve collection, by extension."""
+def load_primitives(path, curve_radius=0.0):
+    """A mesh (trimesh formats) or, for curve formats, a curve collection, by extension
+    (``curve_radius``: the radius of curves whose file stores none)."""
     import os
     if not os.path.exists(path):
         raise ValueError("no such file: %s" % path)
@@ -66,7 +67,7 @@ def load_primitives(path):
             from .curves import Curves
         except ImportError:
             raise ValueError("%s is a curve file, but this pyvox has no curve support" % path)
-        return Curves.load(path)
+        return Curves.load(path) if path.lower().endswith(".npz") else Curves.load(path, radius=curve_radius)
     from .mesh import Mesh
     return Mesh.load(path)
 
@@ -76,12 +77,12 @@ def _cmd_voxelize(args):
     from .voxelize import voxelize
     t0 = time.perf_counter()
     try:
-        prims = [load_primitives(p) for p in args.input]
+        prims = [load_primitives(p, args.curve_radius) for p in args.input]
         vol = voxelize(prims if len(prims) > 1 else prims[0], resolution=args.resolution,
                        voxels_per_block=args.voxels_per_block, sampling_rate=args.rate,
                        orientation=args.orientation, conservative=args.conservative, device=args.device,
                        memory_budget=(int(args.memory_budget * 2**20) if args.memory_budget else None),
-                       progress=not args.quiet, seed=args.seed)
+                       progress=not args.quiet, seed=args.seed, subdivisions=args.subdivisions)
         vol.save(args.output)
     except ValueError as exc:
         print("pyvox voxelize: %s" % exc, file=sys.stderr)
@@ -131,6 +132,8 @@ def build_parser():
     v.add_argument("--conservative", action="store_true", help="add every voxel a triangle touches")
     v.add_argument("--memory-budget", type=float, default=None, help="device MiB per batch")
     v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--subdivisions", type=int, default=None, help="curves: fixed samples per span (the paper: 60)")
+    v.add_argument("--curve-radius", type=float, default=0.0, help="radius of curves from files that store none")
     v.add_argument("--device", default=None, help="device index or name")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     v.set_defaults(func=_cmd_voxelize)

@@ -1,9 +1,9 @@
 """Catmull-Rom curves in the voxelization pipeline: the :class:`CurveNodes` node kind.
 
 A node is one uniform Catmull-Rom span (paper §3.2: the 4 control points it interpolates),
-cut on the device into pieces no longer than ``V/2`` voxels (as the mesh path splits
-triangles), so a node's grown box meets at most two blocks a side and never draws many
-samples it then discards. Kernels: ``clkernels/curve_prepare.cl`` (pieces, sample counts,
+cut into pieces no longer than ``V/2`` voxels (the device counts the pieces, as the mesh
+path splits triangles), so a node's box meets at most two blocks a side (plus its
+radius) and never draws many samples it then discards. Kernels: ``clkernels/curve_prepare.cl`` (pieces, sample counts,
 block pairs) and ``clkernels/curve_emit.cl`` (samples); everything after emission (hash
 set, node lists, batching, gather, fit, coverage) is the shared pipeline of
 :mod:`pyvox.voxelize`. Importing this module registers the kind for :class:`~pyvox.Curves`.
@@ -180,8 +180,9 @@ class CurveNodes(NodeKind):
         n = (pack & np.uint32(0xFFFF)).astype(np.int64) * (pack >> np.uint32(16)).astype(np.int64)
         if n.size and n.max() >= 2**31:
             i = int(np.argmax(n))
+            span = int(node_seg[i]) if self.split else i
             raise ValueError("curve span %d needs %d samples; its radius is too wide for sampling_rate=%g "
-                             "(lower sampling_rate or pass subdivisions)" % (i, int(n[i]), ctx.sampling_rate))
+                             "(lower sampling_rate or pass subdivisions)" % (span, int(n[i]), ctx.sampling_rate))
         self.node_n = n.astype(np.uint32)
         self.node_nd = (pack >> np.uint32(16)).astype(np.uint16)
         return self.node_n
@@ -240,19 +241,23 @@ class CurveNodes(NodeKind):
                 if not len(ids):
                     continue
                 kernel = (stem % ("_frame" if fr else "")) + ("" if one else "_multi")
-                n = self.node_n[ids].astype(np.int64)
-                nch = -(-n // L)
-                n_chunks = int(nch.sum())
-                first = np.repeat(np.cumsum(nch) - nch, nch)
-                j0 = (np.arange(n_chunks, dtype=np.int64) - first) * L
-                del first
-                pool.upload("cv_chunk_node", np.repeat(ids, nch))
-                pool.upload("cv_chunk_j0", j0.astype(np.uint32))
-                pool.upload("cv_chunk_base", (np.repeat(cand_off[sel].astype(np.int64), nch) + j0).astype(np.uint32))
-                lb_buf = None
-                if one:  # the block's batch-local index, one per chunk
-                    lb = np.searchsorted(c["keys"], nb[sel]).astype(np.int64) - c["r0"]
-                    lb_buf = pool.upload("cv_chunk_lb", np.repeat(lb, nch).astype(np.uint32))
+                n = self.node_n[ids]
+                lb = (np.searchsorted(c["keys"], nb[sel]) - c["r0"]).astype(np.uint32) if one else None
+                if int(n.max()) <= L:  # one chunk a node (e.g. 60 subdivisions): no expansion
+                    n_chunks = len(ids)
+                    chunk_node, j0, base = ids, np.zeros(n_chunks, np.uint32), cand_off[sel]
+                else:
+                    nch = -(-n.astype(np.int64) // L)
+                    n_chunks = int(nch.sum())
+                    j0 = (np.arange(n_chunks, dtype=np.int64) - np.repeat(np.cumsum(nch) - nch, nch)) * L
+                    chunk_node = np.repeat(ids, nch)
+                    base = (np.repeat(cand_off[sel].astype(np.int64), nch) + j0).astype(np.uint32)
+                    j0 = j0.astype(np.uint32)
+                    lb = np.repeat(lb, nch) if one else None
+                pool.upload("cv_chunk_node", chunk_node)
+                pool.upload("cv_chunk_j0", j0)
+                pool.upload("cv_chunk_base", base)
+                lb_buf = pool.upload("cv_chunk_lb", lb) if one else None  # the block's batch-local index
                 ctx.timer.ev("emit", ctx.K("curve_emit", kernel)(
                     ctx.queue, (n_chunks * L,), (L,), _U32(n_chunks), pool.get("cv_chunk_node", 4 * n_chunks),
                     pool.get("cv_chunk_j0", 4 * n_chunks), pool.get("cv_chunk_base", 4 * n_chunks), lb_buf, *rest))

@@ -108,6 +108,46 @@ def test_block_boxes_hold_every_sample(rs):
     assert np.all(hi - lo <= 2)
 
 
+@pytest.mark.parametrize("rate", [1.0, 2.5])
+def test_samples_along_a_curve_are_at_most_one_spacing_apart(rs, rate):
+    """Consecutive samples (within and across spans and pieces) are never farther apart
+    than the spacing, one L3 cell / rate, and do not bunch below a tenth of it on average."""
+    c = pyvox.Curves(_wavy(rs, 1, 12) * 20 + 30, [12], 0.0)
+    cp, seg, rad, nrm, _ = R.grid_arrays([c], np.zeros(3), 1.0)
+    node_seg, node_part = R.nodes(R.split_counts(cp, seg, np.float32(4.0)))
+    nt, nd = R.curve_prepare(cp, seg, node_seg, node_part, rad, 8 * rate, None, 65535)
+    q, _, w, _ = R.sample_curves(cp, seg, node_seg, node_part, nt, nd, rad, None, None, 8 * rate, False)
+    step = np.linalg.norm(np.diff(q.astype(np.float64), axis=0), axis=1)
+    assert len(node_seg) > len(seg) and np.all(nd == 1)
+    assert step.max() <= 1.0 / (8 * rate) * (1 + 1e-4)
+    assert step.mean() > 0.1 / (8 * rate)
+    # length weights: their sum is the arc length in spacings (midpoint rule)
+    assert abs(w.sum() - step.sum() * 8 * rate) < 0.01 * step.sum() * 8 * rate
+
+
+def test_disc_points_are_uniform_over_the_cross_section():
+    """Chi-square on the cross-section points of a wide straight fiber (radius 3 voxels):
+    offsets from the axis over r fall evenly into 16 equal-area cells (4 annuli by r^2,
+    4 sectors), for all samples and for one step alone."""
+    from scipy.stats import chi2
+    x = np.linspace(0, 8, 5)
+    c = pyvox.Curves(np.stack([x, np.full(5, 10.0), np.full(5, 10.0)], 1), [5], 3.0)
+    cp, seg, rad, nrm, _ = R.grid_arrays([c], np.zeros(3), 1.0)
+    node_seg, node_part = R.nodes(R.split_counts(cp, seg, np.float32(8.0)))
+    nt, nd = R.curve_prepare(cp, seg, node_seg, node_part, rad, 8.0, None, 65535)
+    q, _, _, node = R.sample_curves(cp, seg, node_seg, node_part, nt, nd, rad, nrm,
+                                    pyvox.voxelize_curves.disc_directions(), 8.0, False)
+    assert np.all(nd == np.ceil(np.pi * 9 * 64))
+    off = (q[:, 1:].astype(np.float64) - 10.0) / 3.0
+    rho2 = np.sum(off ** 2, axis=1)
+    assert rho2.max() <= 1 + 1e-5
+    cell = np.minimum((rho2 * 4).astype(int), 3) * 4 + ((np.arctan2(off[:, 1], off[:, 0]) + np.pi) / (np.pi / 2)).astype(int) % 4
+    for sel in (slice(None), slice(0, int(nd[0]))):
+        h = np.bincount(cell[sel], minlength=16)
+        e = h.sum() / 16.0
+        assert np.sum((h - e) ** 2 / e) < chi2.ppf(0.999, 15), h
+
+
 # ---- orientation ----------------------------------------------------------------------
 
 def test_straight_fiber_tangent_axis_within_one_degree(rs):
@@ -322,6 +362,15 @@ def test_fibers_from_the_knitted_tube_voxelize():
     vol = pyvox.voxelize(fib, resolution=128, voxels_per_block=16, subdivisions=8, progress=False)
     assert vol.stats["samples"] == 8 * fib.n_segments
     assert len(vol) > 1000 and vol.stats["skipped_degenerate"] == 0
+
+
+def test_cli_voxelizes_a_tressfx_file(tmp_path):
+    from pyvox.cli import main
+    out = tmp_path / "tail.npz"
+    rc = main(["voxelize", data_path("hair", "tfx3_tail.tfx"), "-o", str(out), "--resolution", "64",
+               "--voxels-per-block", "16", "--subdivisions", "8", "--curve-radius", "0.05", "--quiet"])
+    vol = pyvox.load(str(out))
+    assert rc == 0 and len(vol) > 100 and vol.orientation == "tangents" and vol.stats["samples"] == 8 * 474 * 15
 
 
 # ---- bad input ---------------------------------------------------------------------------
