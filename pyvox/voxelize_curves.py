@@ -69,17 +69,21 @@ def to_grid32(points, origin, h):
 
 def _hull_bounds(c):
     """(2, 3) float64 box of every span's Bezier controls grown by its radius (chunked
-    :meth:`Curves.segment_bounds`, without caching the segment table)."""
+    :meth:`Curves.segment_bounds` in float32, without caching the segment table), padded by
+    a few float32 ulps of the scene so rounding cannot put a sample outside it."""
     idx, _ = _segment_table(c.counts, c.offsets, c.closed, c.ends)
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    lo, hi = np.full(3, np.inf, np.float32), np.full(3, -np.inf, np.float32)
+    sixth = _F32(1.0 / 6.0)
     for a in range(0, len(idx), _CHUNK):
         ix = idx[a:a + _CHUNK]
-        p = [c.points[ix[:, k]].astype(np.float64) for k in range(4)]
-        r = np.maximum(c.radius[ix[:, 1]], c.radius[ix[:, 2]]).astype(np.float64)[:, None]
-        b1, b2 = p[1] + (p[2] - p[0]) / 6, p[2] - (p[3] - p[1]) / 6
-        lo = np.minimum(lo, (np.minimum(np.minimum(p[1], p[2]), np.minimum(b1, b2)) - r).min(0))
-        hi = np.maximum(hi, (np.maximum(np.maximum(p[1], p[2]), np.maximum(b1, b2)) + r).max(0))
-    return np.stack([lo, hi])
+        p0, p1, p2, p3 = (c.points[ix[:, k]] for k in range(4))
+        r = np.maximum(c.radius[ix[:, 1]], c.radius[ix[:, 2]])[:, None]
+        b1, b2 = p1 + (p2 - p0) * sixth, p2 - (p3 - p1) * sixth
+        lo = np.minimum(lo, (np.minimum(np.minimum(p1, p2), np.minimum(b1, b2)) - r).min(0))
+        hi = np.maximum(hi, (np.maximum(np.maximum(p1, p2), np.maximum(b1, b2)) + r).max(0))
+    lo, hi = lo.astype(np.float64), hi.astype(np.float64)
+    pad = 4 * np.finfo(np.float32).eps * max(float(np.abs(np.concatenate([lo, hi])).max()), 1e-30)
+    return np.stack([lo - pad, hi + pad])
 
 
 class CurveNodes(NodeKind):
