@@ -21,5 +21,8 @@ static inline PyArrayObject *pv_array(PyObject *obj, int type)
 
 PyObject *pv_batch_philox(PyObject *self, PyObject *args);
 PyObject *pv_batch_sggx(PyObject *self, PyObject *args);
+PyObject *pv_tracer_render(PyObject *self, PyObject *args);
+PyObject *pv_tracer_probe(PyObject *self, PyObject *args);
+PyObject *pv_tracer_sample(PyObject *self, PyObject *args);
 
 #endif

@@ -7,6 +7,13 @@ static PyMethodDef methods[] = {
      "philox4x32(counter (n,4) uint32, key (n,2) uint32) -> (n,4) uint32"},
     {"sggx", pv_batch_sggx, METH_VARARGS,
      "sggx(op: str, *arrays) -> array: batch calls of pv/sggx.h functions (tests)"},
+    {"render", pv_tracer_render, METH_VARARGS,
+     "render(levels, cam, ints, flts, env_map, env_marg, env_cond, albedo, out, progress): path tracer "
+     "(pyvox/render.py packs the arguments; see tracer_py.c)"},
+    {"tracer_probe", pv_tracer_probe, METH_VARARGS,
+     "tracer_probe(op, <scene>, origins, dirs, n_samples) -> (n,) transmittance estimates (tests)"},
+    {"tracer_sample", pv_tracer_sample, METH_VARARGS,
+     "tracer_sample(op, a0, a1, a2): batch calls of the tracer's samplers (tests)"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_ext",

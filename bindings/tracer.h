@@ -1,0 +1,101 @@
+/* tracer.h: the CPU volumetric path tracer's scene description (DESIGN §6).
+ *
+ * pyvox/render.py builds every table below in numpy (block tables, majorants, extinction
+ * per axis, env-map cdfs); tracer_py.c only wraps the arrays; tracer.c walks the medium
+ * (DDA over L1 blocks, delta and ratio tracking); tracer_path.c integrates paths.
+ */
+#ifndef PYVOX_TRACER_H
+#define PYVOX_TRACER_H
+#include <stdint.h>
+#include "pv/sggx.h"
+#include "pv/medium.h"
+
+#define PV_BLOCK 8   /* leaf voxels per L1 block edge */
+#define PV_BLOCK3 512
+#define PV_MAX_LEVELS 16
+#define PV_MAX_LOBES 32  /* per voxel (SGGX-H gathers at most 8K before merging) */
+
+enum { PV_PHASE_ISOTROPIC = 0, PV_PHASE_SPECULAR = 1, PV_PHASE_DIFFUSE = 2, PV_PHASE_FIBER = 3 };
+
+/* One LoD level as a sparse grid of L1 blocks. */
+typedef struct {
+    int dims[3], bdims[3];   /* voxels and blocks per axis */
+    double h, origin[3];     /* voxel edge, world corner of voxel (0,0,0) */
+    int K;                   /* lobes per voxel */
+    const int32_t *block_of; /* (bdims product,) block id or -1 (empty: skipped by the DDA) */
+    const float *maj;        /* (nb, 3) max over the block's voxels of sigma_a, per axis */
+    const int32_t *vox;      /* (nb, 512) voxel id or -1, x fastest inside the block */
+    const float *sigma;      /* (N, 3) sigma_a = -ln(1 - c_a) / h, density_scale not applied */
+    const float *lobes;      /* (N, K, 6) SGGX matrices */
+    const float *weights;    /* (N, K) lobe weights, 0 = unused */
+    const uint32_t *material;/* (N,) material id */
+} pv_level;
+
+typedef struct {
+    /* medium */
+    int n_levels;
+    pv_level levels[PV_MAX_LEVELS];
+    float density_scale;
+    int lod_fixed;           /* fixed level, or -1 for the footprint rule */
+    double fp_scale;         /* camera footprint per unit distance: 2 tan(fov/2) / height */
+    double regular_depth;    /* majorant optical depth per voxel above which a block is
+                                tracked voxel by voxel instead of by delta tracking */
+    /* shading */
+    int phase, mis, max_depth, rr_depth;
+    const float *albedo;     /* (n_albedo, 3) per material id */
+    int n_albedo;
+    /* lights: a constant or lat-long environment plus an optional sun */
+    float env_const[3];
+    const float *env_map, *env_marg, *env_cond; /* (H, W, 3), (H+1,), (H, W+1); NULL = constant */
+    int env_w, env_h;
+    int has_sun;
+    pv_vec3 sun_dir;         /* towards the sun */
+    float sun_cos_max, sun_radiance[3], p_sun; /* p_sun: probability of sampling the sun */
+    /* camera and image */
+    double eye[3], fwd[3], right[3], up[3], tan_half, aspect;
+    int width, height, spp, tile, threads;
+    uint32_t seed;
+    float *out;              /* (height, width, 4) linear RGB + alpha */
+    volatile int64_t *progress; /* [pixels done, cancel flag] */
+} pv_scene;
+
+/* Counter-based stream: key (seed, pixel), counter (sample, event, purpose << 24 | n). */
+typedef struct {
+    uint32_t k0, k1, c0, c1, c2;
+    uint32_t buf[4];
+    int n;
+} pv_stream;
+
+enum { PV_RNG_CAMERA = 1, PV_RNG_FLIGHT = 2, PV_RNG_PHASE = 3, PV_RNG_LIGHT = 4, PV_RNG_RR = 5 };
+
+static inline void pv_stream_init(pv_stream *s, uint32_t k0, uint32_t k1, uint32_t sample, uint32_t event, uint32_t purpose)
+{
+    s->k0 = k0; s->k1 = k1; s->c0 = sample; s->c1 = event; s->c2 = purpose << 24; s->n = 4;
+}
+static inline uint32_t pv_next_u32(pv_stream *s)
+{
+    if (s->n == 4) {
+        pv_u4 c; c.x = s->c0; c.y = s->c1; c.z = s->c2++; c.w = 0u;
+        pv_u4 r = pv_philox4x32(c, s->k0, s->k1);
+        s->buf[0] = r.x; s->buf[1] = r.y; s->buf[2] = r.z; s->buf[3] = r.w;
+        s->n = 0;
+    }
+    return s->buf[s->n++];
+}
+static inline float pv_next(pv_stream *s) { return pv_u01(pv_next_u32(s)); }
+
+/* tracer.c: the medium */
+float pv_sigma_t(const pv_scene *sc, const pv_level *L, int32_t v, pv_vec3 d);
+/* Delta tracking from o along unit d; s0 is the path length from the camera so far (for
+ * the footprint). Returns 1 on a real collision with *t, *level and *voxel set. */
+int pv_free_flight(const pv_scene *sc, const double o[3], pv_vec3 d, double s0, pv_stream *rng,
+                   double *t, int *level, int32_t *voxel);
+/* Ratio-tracking transmittance from o along d to infinity. */
+float pv_transmittance(const pv_scene *sc, const double o[3], pv_vec3 d, double s0, pv_stream *rng);
+
+/* tracer_path.c: one pixel sample -> rgb + alpha; the threaded image loop */
+void pv_trace_sample(const pv_scene *sc, uint32_t px, uint32_t py, uint32_t sample, float out[4]);
+void pv_render_image(pv_scene *sc);
+pv_vec3 pv_fiber_sample(pv_sggx S, pv_vec3 wi, pv_stream *rng);
+
+#endif

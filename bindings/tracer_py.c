@@ -1,0 +1,261 @@
+/* tracer_py.c: Python entry points of the path tracer (pyvox/render.py validates and
+ * packs every argument; this file checks only what would otherwise crash: array sizes
+ * and the ids stored in the block tables).
+ *
+ * Scene arguments, shared by render() and tracer_probe():
+ *   levels  tuple of ((X,Y,Z), (BX,BY,BZ), h, (ox,oy,oz), block_of, maj, vox, sigma, lobes,
+ *           weights, material), arrays as in tracer.h
+ *   cam     float64 (14,): eye, forward, right, up (right and up scaled to unit), tan(fov/2), aspect
+ *   ints    int64 (11,): width, height, spp, seed, max_depth, rr_depth, mis, phase,
+ *           lod_fixed, threads, tile
+ *   flts    float64 (15,): density_scale, fp_scale, regular_depth, p_sun, has_sun,
+ *           sun_dir (3), sun_cos_max, sun_radiance (3), env_const (3)
+ *   env_map, env_marg, env_cond: float32 arrays or None; albedo (M, 3) float32
+ */
+#include "ext.h"
+#include <string.h>
+#include "tracer.h"
+
+#define MAX_REFS (PV_MAX_LEVELS * 7 + 8)
+typedef struct { PyArrayObject *a[MAX_REFS]; int n; } refs_t;
+
+static void refs_free(refs_t *r)
+{
+    for (int i = 0; i < r->n; ++i) Py_XDECREF(r->a[i]);
+    r->n = 0;
+}
+
+/* A contiguous array of `type` with exactly `size` elements (size < 0: any). */
+static const void *take(refs_t *r, PyObject *o, int type, npy_intp size, const char *name)
+{
+    PyArrayObject *a = pv_array(o, type);
+    if (!a) return NULL;
+    r->a[r->n++] = a;
+    if (size >= 0 && PyArray_SIZE(a) != size) {
+        PyErr_Format(PyExc_ValueError, "tracer: %s has %zd elements, expected %zd", name,
+                     (Py_ssize_t)PyArray_SIZE(a), (Py_ssize_t)size);
+        return NULL;
+    }
+    return PyArray_DATA(a);
+}
+
+static int parse_level(refs_t *r, PyObject *t, pv_level *L)
+{
+    PyObject *ob, *om, *ov, *os, *ol, *ow, *omat;
+    if (!PyArg_ParseTuple(t, "(iii)(iii)d(ddd)OOOOOOO", &L->dims[0], &L->dims[1], &L->dims[2], &L->bdims[0],
+                          &L->bdims[1], &L->bdims[2], &L->h, &L->origin[0], &L->origin[1], &L->origin[2], &ob, &om,
+                          &ov, &os, &ol, &ow, &omat))
+        return -1;
+    npy_intp nbt = (npy_intp)L->bdims[0] * L->bdims[1] * L->bdims[2];
+    if (!(L->h > 0.0) || nbt <= 0) { PyErr_SetString(PyExc_ValueError, "tracer: bad level grid"); return -1; }
+    if (!(L->block_of = take(r, ob, NPY_INT32, nbt, "block_of"))) return -1;
+    if (!(L->maj = take(r, om, NPY_FLOAT32, -1, "maj"))) return -1;
+    npy_intp nb = PyArray_SIZE(r->a[r->n - 1]) / 3;
+    if (!(L->vox = take(r, ov, NPY_INT32, nb * PV_BLOCK3, "vox"))) return -1;
+    if (!(L->sigma = take(r, os, NPY_FLOAT32, -1, "sigma"))) return -1;
+    npy_intp n = PyArray_SIZE(r->a[r->n - 1]) / 3;
+    if (!(L->lobes = take(r, ol, NPY_FLOAT32, -1, "lobes"))) return -1;
+    npy_intp nl = PyArray_SIZE(r->a[r->n - 1]);
+    L->K = n > 0 ? (int)(nl / (6 * n)) : 1;
+    if (L->K < 1 || L->K > PV_MAX_LOBES || (n > 0 && nl != 6 * n * L->K)) {
+        PyErr_SetString(PyExc_ValueError, "tracer: lobes must be (N, K, 6) with 1 <= K <= 32");
+        return -1;
+    }
+    if (!(L->weights = take(r, ow, NPY_FLOAT32, n * L->K, "weights"))) return -1;
+    if (!(L->material = take(r, omat, NPY_UINT32, n, "material"))) return -1;
+    for (npy_intp i = 0; i < nbt; ++i)
+        if (L->block_of[i] >= nb) { PyErr_SetString(PyExc_ValueError, "tracer: block id out of range"); return -1; }
+    for (npy_intp i = 0; i < nb * PV_BLOCK3; ++i)
+        if (L->vox[i] >= n) { PyErr_SetString(PyExc_ValueError, "tracer: voxel id out of range"); return -1; }
+    return 0;
+}
+
+static int parse_scene(refs_t *r, PyObject *levels, PyObject *ocam, PyObject *oints, PyObject *oflts,
+                       PyObject *omap, PyObject *omarg, PyObject *ocond, PyObject *oalb, pv_scene *sc)
+{
+    memset(sc, 0, sizeof(*sc));
+    if (!PyTuple_Check(levels) || PyTuple_Size(levels) < 1 || PyTuple_Size(levels) > PV_MAX_LEVELS) {
+        PyErr_SetString(PyExc_ValueError, "tracer: levels must be a tuple of 1 to 16 levels");
+        return -1;
+    }
+    sc->n_levels = (int)PyTuple_Size(levels);
+    for (int k = 0; k < sc->n_levels; ++k)
+        if (parse_level(r, PyTuple_GET_ITEM(levels, k), &sc->levels[k])) return -1;
+    const double *cam = take(r, ocam, NPY_FLOAT64, 14, "cam");
+    const int64_t *in = cam ? take(r, oints, NPY_INT64, 11, "ints") : NULL;
+    const double *fl = in ? take(r, oflts, NPY_FLOAT64, 15, "flts") : NULL;
+    if (!fl) return -1;
+    for (int a = 0; a < 3; ++a) {
+        sc->eye[a] = cam[a]; sc->fwd[a] = cam[3 + a]; sc->right[a] = cam[6 + a]; sc->up[a] = cam[9 + a];
+    }
+    sc->tan_half = cam[12]; sc->aspect = cam[13];
+    sc->width = (int)in[0]; sc->height = (int)in[1]; sc->spp = (int)in[2]; sc->seed = (uint32_t)in[3];
+    sc->max_depth = (int)in[4]; sc->rr_depth = (int)in[5]; sc->mis = (int)in[6]; sc->phase = (int)in[7];
+    sc->lod_fixed = (int)in[8]; sc->threads = (int)in[9]; sc->tile = (int)in[10];
+    if (sc->lod_fixed >= sc->n_levels || sc->tile < 1 || sc->phase < 0 || sc->phase > 3) {
+        PyErr_SetString(PyExc_ValueError, "tracer: bad lod, tile or phase");
+        return -1;
+    }
+    sc->density_scale = (float)fl[0]; sc->fp_scale = fl[1]; sc->regular_depth = fl[2];
+    sc->p_sun = (float)fl[3]; sc->has_sun = fl[4] != 0.0;
+    sc->sun_dir = pv_v3((float)fl[5], (float)fl[6], (float)fl[7]);
+    sc->sun_cos_max = (float)fl[8];
+    for (int c = 0; c < 3; ++c) { sc->sun_radiance[c] = (float)fl[9 + c]; sc->env_const[c] = (float)fl[12 + c]; }
+    if (omap != Py_None) {
+        PyArrayObject *a = pv_array(omap, NPY_FLOAT32);
+        if (!a) return -1;
+        r->a[r->n++] = a;
+        if (PyArray_NDIM(a) != 3 || PyArray_DIM(a, 2) != 3) {
+            PyErr_SetString(PyExc_ValueError, "tracer: env_map must be (H, W, 3)");
+            return -1;
+        }
+        sc->env_map = PyArray_DATA(a);
+        sc->env_h = (int)PyArray_DIM(a, 0); sc->env_w = (int)PyArray_DIM(a, 1);
+        if (!(sc->env_marg = take(r, omarg, NPY_FLOAT32, sc->env_h + 1, "env_marg"))) return -1;
+        if (!(sc->env_cond = take(r, ocond, NPY_FLOAT32, (npy_intp)sc->env_h * (sc->env_w + 1), "env_cond"))) return -1;
+    }
+    if (!(sc->albedo = take(r, oalb, NPY_FLOAT32, -1, "albedo"))) return -1;
+    sc->n_albedo = (int)(PyArray_SIZE(r->a[r->n - 1]) / 3);
+    if (sc->n_albedo < 1) { PyErr_SetString(PyExc_ValueError, "tracer: empty albedo table"); return -1; }
+    return 0;
+}
+
+/* render(levels, cam, ints, flts, env_map, env_marg, env_cond, albedo, out, progress) */
+PyObject *pv_tracer_render(PyObject *self, PyObject *args)
+{
+    PyObject *lv, *cam, *in, *fl, *map, *marg, *cond, *alb, *oout, *oprog;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOO", &lv, &cam, &in, &fl, &map, &marg, &cond, &alb, &oout, &oprog)) return NULL;
+    refs_t r = {{NULL}, 0};
+    pv_scene sc;
+    if (parse_scene(&r, lv, cam, in, fl, map, marg, cond, alb, &sc)) { refs_free(&r); return NULL; }
+    if (!PyArray_Check(oout) || PyArray_TYPE((PyArrayObject *)oout) != NPY_FLOAT32
+        || !PyArray_IS_C_CONTIGUOUS((PyArrayObject *)oout) || !PyArray_ISWRITEABLE((PyArrayObject *)oout)
+        || PyArray_SIZE((PyArrayObject *)oout) != (npy_intp)sc.width * sc.height * 4
+        || !PyArray_Check(oprog) || PyArray_TYPE((PyArrayObject *)oprog) != NPY_INT64
+        || PyArray_SIZE((PyArrayObject *)oprog) != 2 || !PyArray_IS_C_CONTIGUOUS((PyArrayObject *)oprog)) {
+        PyErr_SetString(PyExc_ValueError, "render: out must be a writable (H, W, 4) float32 array, progress (2,) int64");
+        refs_free(&r);
+        return NULL;
+    }
+    sc.out = PyArray_DATA((PyArrayObject *)oout);
+    sc.progress = PyArray_DATA((PyArrayObject *)oprog);
+    Py_BEGIN_ALLOW_THREADS
+    pv_render_image(&sc);
+    Py_END_ALLOW_THREADS
+    refs_free(&r);
+    Py_RETURN_NONE;
+}
+
+/* tracer_probe(op, <scene>, origins (n,3) f64, dirs (n,3) f32, n_samples) -> (n,) float64:
+ * "ratio": mean ratio-tracking transmittance; "delta": fraction of delta-tracking flights
+ * with no collision. Sample j of ray i uses key (seed, i), counter (j, 0, LIGHT). */
+PyObject *pv_tracer_probe(PyObject *self, PyObject *args)
+{
+    const char *op;
+    PyObject *lv, *cam, *in, *fl, *map, *marg, *cond, *alb, *oo, *od;
+    int ns;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "sOOOOOOOOOOi", &op, &lv, &cam, &in, &fl, &map, &marg, &cond, &alb, &oo, &od, &ns))
+        return NULL;
+    int ratio = !strcmp(op, "ratio");
+    if (!ratio && strcmp(op, "delta")) { PyErr_Format(PyExc_ValueError, "tracer_probe: unknown op %s", op); return NULL; }
+    refs_t r = {{NULL}, 0};
+    pv_scene sc;
+    PyObject *res = NULL;
+    if (parse_scene(&r, lv, cam, in, fl, map, marg, cond, alb, &sc)) goto done;
+    const double *o = take(&r, oo, NPY_FLOAT64, -1, "origins");
+    if (!o) goto done;
+    npy_intp n = PyArray_SIZE(r.a[r.n - 1]) / 3;
+    const float *d = take(&r, od, NPY_FLOAT32, 3 * n, "dirs");
+    if (!d) goto done;
+    res = PyArray_SimpleNew(1, &n, NPY_FLOAT64);
+    if (!res) goto done;
+    double *out = PyArray_DATA((PyArrayObject *)res);
+    Py_BEGIN_ALLOW_THREADS
+    for (npy_intp i = 0; i < n; ++i) {
+        double acc = 0.0;
+        pv_vec3 di = pv_v3(d[3 * i], d[3 * i + 1], d[3 * i + 2]);
+        for (int j = 0; j < ns; ++j) {
+            pv_stream rng;
+            pv_stream_init(&rng, sc.seed, (uint32_t)i, (uint32_t)j, 0u, PV_RNG_LIGHT);
+            if (ratio) acc += pv_transmittance(&sc, o + 3 * i, di, 0.0, &rng);
+            else {
+                double t;
+                int level;
+                int32_t v;
+                acc += pv_free_flight(&sc, o + 3 * i, di, 0.0, &rng, &t, &level, &v) ? 0.0 : 1.0;
+            }
+        }
+        out[i] = ns > 0 ? acc / ns : 0.0;
+    }
+    Py_END_ALLOW_THREADS
+done:
+    refs_free(&r);
+    return res;
+}
+
+/* tracer_sample(op, ...): batch calls of the tracer's samplers, for chi-square tests.
+ *   "fiber", S (n,6) f32, wi (n,3) f32, key (n,2) u32 -> wo (n,3) f32
+ *   "envmap", marg (H+1,) f32, cond (H,W+1) f32, u (n,2) f32 -> (dirs (n,3), pdf (n,), pdf_eval (n,))
+ *   "cone", axis (3,) f32, cos_max (1,) f32, u (n,2) f32 -> dirs (n,3) */
+PyObject *pv_tracer_sample(PyObject *self, PyObject *args)
+{
+    const char *op;
+    PyObject *a0, *a1, *a2;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "sOOO", &op, &a0, &a1, &a2)) return NULL;
+    refs_t r = {{NULL}, 0};
+    PyObject *res = NULL;
+    if (!strcmp(op, "fiber")) {
+        const float *S = take(&r, a0, NPY_FLOAT32, -1, "S");
+        if (!S) goto done;
+        npy_intp n = PyArray_SIZE(r.a[r.n - 1]) / 6, dims[2] = {n, 3};
+        const float *wi = take(&r, a1, NPY_FLOAT32, 3 * n, "wi");
+        const uint32_t *key = wi ? take(&r, a2, NPY_UINT32, 2 * n, "key") : NULL;
+        if (!key || !(res = PyArray_SimpleNew(2, dims, NPY_FLOAT32))) goto done;
+        float *o = PyArray_DATA((PyArrayObject *)res);
+        for (npy_intp i = 0; i < n; ++i) {
+            pv_stream rng;
+            pv_stream_init(&rng, key[2 * i], key[2 * i + 1], 0u, 0u, PV_RNG_PHASE);
+            pv_store3(o, (pv_u32)i, pv_fiber_sample(pv_sggx_load(S, (pv_u32)i), pv_load3(wi, (pv_u32)i), &rng));
+        }
+    } else if (!strcmp(op, "envmap")) {
+        const float *marg = take(&r, a0, NPY_FLOAT32, -1, "marg");
+        if (!marg) goto done;
+        int H = (int)PyArray_SIZE(r.a[r.n - 1]) - 1;
+        const float *cond = take(&r, a1, NPY_FLOAT32, -1, "cond");
+        if (!cond) goto done;
+        int W = H > 0 ? (int)(PyArray_SIZE(r.a[r.n - 1]) / H) - 1 : 0;
+        const float *u = take(&r, a2, NPY_FLOAT32, -1, "u");
+        if (!u) goto done;
+        if (H < 1 || W < 1) { PyErr_SetString(PyExc_ValueError, "envmap: empty cdf"); goto done; }
+        npy_intp n = PyArray_SIZE(r.a[r.n - 1]) / 2, dims[2] = {n, 3};
+        PyObject *dirs = PyArray_SimpleNew(2, dims, NPY_FLOAT32), *pdf = PyArray_SimpleNew(1, dims, NPY_FLOAT32),
+                 *pdf2 = PyArray_SimpleNew(1, dims, NPY_FLOAT32);
+        if (!dirs || !pdf || !pdf2) { Py_XDECREF(dirs); Py_XDECREF(pdf); Py_XDECREF(pdf2); goto done; }
+        float *dp = PyArray_DATA((PyArrayObject *)dirs), *pp = PyArray_DATA((PyArrayObject *)pdf),
+              *qp = PyArray_DATA((PyArrayObject *)pdf2);
+        for (npy_intp i = 0; i < n; ++i) {
+            pv_vec3 d = pv_envmap_sample(marg, cond, W, H, u[2 * i], u[2 * i + 1], &pp[i]);
+            pv_store3(dp, (pv_u32)i, d);
+            qp[i] = pv_envmap_pdf(marg, cond, W, H, d);
+        }
+        res = Py_BuildValue("NNN", dirs, pdf, pdf2);
+    } else if (!strcmp(op, "cone")) {
+        const float *ax = take(&r, a0, NPY_FLOAT32, 3, "axis");
+        const float *cm = ax ? take(&r, a1, NPY_FLOAT32, 1, "cos_max") : NULL;
+        const float *u = cm ? take(&r, a2, NPY_FLOAT32, -1, "u") : NULL;
+        if (!u) goto done;
+        npy_intp n = PyArray_SIZE(r.a[r.n - 1]) / 2, dims[2] = {n, 3};
+        if (!(res = PyArray_SimpleNew(2, dims, NPY_FLOAT32))) goto done;
+        float *o = PyArray_DATA((PyArrayObject *)res);
+        for (npy_intp i = 0; i < n; ++i)
+            pv_store3(o, (pv_u32)i, pv_sample_cone(pv_v3(ax[0], ax[1], ax[2]), cm[0], u[2 * i], u[2 * i + 1]));
+    } else {
+        PyErr_Format(PyExc_ValueError, "tracer_sample: unknown op %s", op);
+    }
+done:
+    refs_free(&r);
+    return res;
+}

@@ -1,0 +1,111 @@
+/* pv/medium.h: the path tracer's light and phase math that is not SGGX itself.
+ *
+ * Written in the C99/OpenCL common subset like the other pv/ headers, so a GPU tracer can
+ * reuse it; pyvox/reference/render.py restates it in numpy for the tests.
+ *
+ * Lat-long convention (Mitsuba 3's `envmap`, so exported scenes match): y is up,
+ *   u = atan2(d.x, -d.z) / (2 pi) (wrapped to [0, 1)),  v = acos(d.y) / pi,
+ * row 0 of the image is v = 0 (the zenith), column 0 is u = 0.
+ */
+#ifndef PV_MEDIUM_H
+#define PV_MEDIUM_H
+#include "common.h"
+#include "vec3.h"
+
+/* Direction of lat-long coordinates (u, v) in [0,1]^2. */
+PV_FN pv_vec3 pv_latlong_dir(float u, float v)
+{
+    float theta = PV_PI * v, phi = 2.0f * PV_PI * u, st = pv_sinf(theta);
+    return pv_v3(st * pv_sinf(phi), pv_cosf(theta), -st * pv_cosf(phi));
+}
+
+/* Inverse of pv_latlong_dir for a unit direction. */
+PV_FN void pv_latlong_uv(pv_vec3 d, float *u, float *v)
+{
+    float uu = pv_atan2f(d.x, -d.z) * (0.5f * PV_INV_PI);
+    if (uu < 0.0f) uu += 1.0f;
+    *u = pv_clampf(uu, 0.0f, 1.0f);
+    *v = pv_clampf(pv_acosf(pv_clampf(d.y, -1.0f, 1.0f)) * PV_INV_PI, 0.0f, 1.0f);
+}
+
+/* Uniform direction in the cone of half-angle acos(cos_max) about unit axis a;
+ * pdf = 1 / (2 pi (1 - cos_max)). */
+PV_FN pv_vec3 pv_sample_cone(pv_vec3 a, float cos_max, float u1, float u2)
+{
+    float c = 1.0f - u1 * (1.0f - cos_max), s = pv_sqrtf(pv_fmaxf(1.0f - c * c, 0.0f));
+    float phi = 2.0f * PV_PI * u2;
+    pv_vec3 b1, b2;
+    pv_basis3(a, &b1, &b2);
+    return pv_add3(pv_add3(pv_scale3(b1, s * pv_cosf(phi)), pv_scale3(b2, s * pv_sinf(phi))), pv_scale3(a, c));
+}
+
+/* Power heuristic (beta = 2) weight of the strategy with pdf pa against pb. */
+PV_FN float pv_power_heuristic(float pa, float pb)
+{
+    float a2 = pa * pa, b2 = pb * pb;
+    return (a2 + b2 > 0.0f) ? a2 / (a2 + b2) : 0.0f;
+}
+
+/* Fiber scattering off one straight fiber of unit tangent t: the specular reflection off
+ * a cylinder keeps the component of the ray direction along the fiber and spreads the
+ * rest over the azimuth. Here the azimuth is uniform (a Marschner-free model: the R lobe
+ * of a rough fiber with no azimuthal structure), so wo lies on the cone
+ * wo . t = -wi . t (wi points away from the scattering point). Energy is conserved by
+ * construction; the pdf is a delta in the longitudinal angle, so the tracer samples it
+ * but never evaluates it (no light sampling for the fiber phase). */
+PV_FN pv_vec3 pv_fiber_scatter(pv_vec3 t, pv_vec3 wi, float u)
+{
+    float ct = -pv_dot3(wi, t), st = pv_sqrtf(pv_fmaxf(1.0f - ct * ct, 0.0f));
+    float phi = 2.0f * PV_PI * u;
+    pv_vec3 b1, b2;
+    pv_basis3(t, &b1, &b2);
+    return pv_normalize3(pv_add3(pv_scale3(t, ct),
+                                 pv_add3(pv_scale3(b1, st * pv_cosf(phi)), pv_scale3(b2, st * pv_sinf(phi)))));
+}
+
+/* Index i with cdf[i] <= u < cdf[i+1] in a non-decreasing cdf[0..n] (cdf[0] = 0,
+ * cdf[n] = 1); rows of zero probability are never returned for u in [0, 1). */
+PV_FN int pv_cdf_find(const PV_GLOBAL float *cdf, int n, float u)
+{
+    int lo = 0, hi = n;
+    while (hi - lo > 1) {
+        int mid = (lo + hi) >> 1;
+        if (cdf[mid] <= u) lo = mid; else hi = mid;
+    }
+    return lo;
+}
+
+/* Importance sampling of a W x H lat-long map by a 2D piecewise-constant density whose
+ * texel weights are max(r, g, b) * sin(theta_row) (built in pyvox/render.py):
+ * marg[0..H] is the row cdf, cond[row * (W + 1) + 0..W] the column cdf of each row.
+ * Returns the direction; *pdf is its solid-angle density p_texel W H / (2 pi^2 sin theta). */
+PV_FN pv_vec3 pv_envmap_sample(const PV_GLOBAL float *marg, const PV_GLOBAL float *cond, int W, int H,
+                               float u1, float u2, float *pdf)
+{
+    int row = pv_cdf_find(marg, H, u1);
+    float pr = marg[row + 1] - marg[row];
+    float fv = (pr > 0.0f) ? (u1 - marg[row]) / pr : 0.5f;
+    const PV_GLOBAL float *c = cond + (pv_u64)row * (W + 1);
+    int col = pv_cdf_find(c, W, u2);
+    float pc = c[col + 1] - c[col];
+    float fu = (pc > 0.0f) ? (u2 - c[col]) / pc : 0.5f;
+    float v = ((float)row + pv_clampf(fv, 0.0f, 1.0f)) / (float)H;
+    float u = ((float)col + pv_clampf(fu, 0.0f, 1.0f)) / (float)W;
+    float st = pv_sinf(PV_PI * v);
+    *pdf = (st > 0.0f) ? pr * pc * (float)(W * H) / (2.0f * PV_PI * PV_PI * st) : 0.0f;
+    return pv_latlong_dir(u, v);
+}
+
+/* Solid-angle density of pv_envmap_sample at unit direction d. */
+PV_FN float pv_envmap_pdf(const PV_GLOBAL float *marg, const PV_GLOBAL float *cond, int W, int H, pv_vec3 d)
+{
+    float u, v;
+    pv_latlong_uv(d, &u, &v);
+    int row = (int)pv_fminf(v * (float)H, (float)(H - 1)), col = (int)pv_fminf(u * (float)W, (float)(W - 1));
+    const PV_GLOBAL float *c = cond + (pv_u64)row * (W + 1);
+    float p = (marg[row + 1] - marg[row]) * (c[col + 1] - c[col]);
+    float st = pv_sinf(PV_PI * v);
+    return (st > 0.0f) ? p * (float)(W * H) / (2.0f * PV_PI * PV_PI * st) : 0.0f;
+}
+
+#endif /* PV_MEDIUM_H */

@@ -1,0 +1,483 @@
+"""The CPU volumetric path tracer's Python side: :class:`Camera` and :func:`render`.
+
+The tracer itself is C (``bindings/tracer*.c``, DESIGN §6); this module validates the
+input once, builds the tables the C code walks (L1 blocks of 8^3 voxels with a per-axis
+majorant each, a dense voxel index per block, per-axis extinction ``sigma_a``, env-map
+cdfs) and runs it with the GIL released, threaded over tiles, polling a progress counter.
+"""
+import math
+import os
+import threading
+import weakref
+
+import numpy as np
+
+from .volume import LodLevel, LodPyramid, SparseVolume
+
+__all__ = ["Camera", "render", "PHASES", "DENSITY_MODES"]
+
+PHASES = {"isotropic": 0, "specular": 1, "diffuse": 2, "fiber": 3}
+DENSITY_MODES = ("directional", "isotropic")
+#: Coverage is clamped below 1 so sigma_a = -ln(1 - c) / h stays finite (13.8 / h at most).
+COVERAGE_MAX = 1.0 - 1e-6
+#: Russian roulette starts after this many scattering events (unbiased either way).
+RR_DEPTH = 5
+#: A block whose majorant optical depth per voxel exceeds this is tracked voxel by voxel
+#: (exact) instead of by delta tracking, which would take that many null collisions per voxel.
+REGULAR_DEPTH = 4.0
+BLOCK = 8
+#: Dense block tables are used; beyond this many L1 blocks (a 2048^3 grid) render refuses.
+MAX_BLOCK_TABLE = 1 << 24
+TILE = 16
+
+
+def _vec3(v, name):
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape != (3,):
+        raise ValueError("%s must be 3 numbers, got shape %s" % (name, a.shape))
+    if not np.all(np.isfinite(a)):
+        raise ValueError("%s must be finite, got %s" % (name, a.tolist()))
+    return a
+
+
+def _positive_int(v, name):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        raise TypeError("%s must be an integer, got %r" % (name, v))
+    if v < 1:
+        raise ValueError("%s must be >= 1, got %d" % (name, v))
+    return int(v)
+
+
+class Camera:
+    """A pinhole camera; ``fov`` is the vertical field of view in degrees.
+
+    Parameters
+    ----------
+    origin, target : (3,) float, eye position and the point it looks at
+    up : (3,) float, approximate up direction (not parallel to ``target - origin``)
+    fov : float in (0, 180), vertical field of view, degrees
+    width, height : int >= 1, image size in pixels
+
+    Image row 0 is the top; +x of the image is ``forward x up``.
+    """
+
+    def __init__(self, origin, target, up=(0.0, 1.0, 0.0), fov=40.0, width=256, height=256):
+        self.origin = _vec3(origin, "camera origin")
+        self.target = _vec3(target, "camera target")
+        up = _vec3(up, "camera up")
+        fov = float(fov)
+        if not (np.isfinite(fov) and 0.0 < fov < 180.0):
+            raise ValueError("camera fov must lie in (0, 180) degrees, got %r" % fov)
+        self.fov = fov
+        self.width = _positive_int(width, "camera width")
+        self.height = _positive_int(height, "camera height")
+        f = self.target - self.origin
+        if np.linalg.norm(f) <= 1e-12 * max(1.0, np.abs(self.origin).max()):
+            raise ValueError("camera target must differ from its origin")
+        self.forward = f / np.linalg.norm(f)
+        r = np.cross(self.forward, up)
+        if np.linalg.norm(r) <= 1e-9 * np.linalg.norm(up):
+            raise ValueError("camera up must not be parallel to the view direction")
+        self.right = r / np.linalg.norm(r)
+        self.up = np.cross(self.right, self.forward)
+
+    @property
+    def tan_half(self):
+        return math.tan(math.radians(self.fov) / 2.0)
+
+    @property
+    def footprint_scale(self):
+        """A camera ray's footprint per unit distance, ``2 tan(fov/2) / height``."""
+        return 2.0 * self.tan_half / self.height
+
+    @classmethod
+    def frame(cls, volume, direction=(0.4, 0.5, 1.0), up=(0.0, 1.0, 0.0), fov=40.0, width=256, height=256,
+              margin=1.05):
+        """A camera that looks at the centre of ``volume``'s box from ``direction``.
+
+        The distance fits the box's bounding sphere (times ``margin``) in the narrower
+        field of view. ``volume`` is a SparseVolume, LodLevel or LodPyramid.
+        """
+        lev = _levels(volume)[0]
+        lo = lev.origin
+        hi = lev.origin + lev.dims * lev.voxel_size
+        centre = 0.5 * (lo + hi)
+        radius = 0.5 * float(np.linalg.norm(hi - lo))
+        d = _vec3(direction, "direction")
+        if np.linalg.norm(d) == 0:
+            raise ValueError("direction must be non-zero")
+        d = d / np.linalg.norm(d)
+        half = math.radians(float(fov)) / 2.0
+        if not 0.0 < half < math.pi / 2:
+            raise ValueError("camera fov must lie in (0, 180) degrees, got %r" % fov)
+        half_x = math.atan(math.tan(half) * _positive_int(width, "camera width") / _positive_int(height, "camera height"))
+        dist = margin * radius / math.sin(min(half, half_x))
+        return cls(centre + dist * d, centre, up, fov, width, height)
+
+    def _pack(self):
+        return np.concatenate([self.origin, self.forward, self.right, self.up,
+                               [self.tan_half, self.width / self.height]]).astype(np.float64)
+
+    def __repr__(self):
+        return "Camera(origin=%s, target=%s, fov=%g, %dx%d)" % (
+            self.origin.tolist(), self.target.tolist(), self.fov, self.width, self.height)
+
+
+# ---------------------------------------------------------------------------------------
+# Medium tables
+# ---------------------------------------------------------------------------------------
+
+def _levels(volume):
+    if isinstance(volume, LodPyramid):
+        return volume.levels
+    if isinstance(volume, LodLevel):
+        return [volume]
+    raise TypeError("volume must be a SparseVolume, LodLevel or LodPyramid, got %s" % type(volume).__name__)
+
+
+def _sigma(level, density_mode):
+    """(N, 3) float32 sigma_a = -ln(1 - c_a) / h (DESIGN §6); isotropic: the mean of the axes."""
+    c = np.minimum(level.coverage.astype(np.float64), COVERAGE_MAX)
+    s = -np.log1p(-c) / level.voxel_size
+    if density_mode == "isotropic":
+        s = np.repeat(s.mean(axis=1, keepdims=True), 3, axis=1)
+    return s.astype(np.float32)
+
+
+def convert_lobes(lobes, to):
+    """Switch SGGX lobes between a tangent distribution and its fiber-like flake lobe.
+
+    A tangent lobe with eigenvalues ``l_i`` (fitted to the fiber tangents, so sharp along
+    the fiber) maps to the flake lobe of the same fibers, whose normals lie across the
+    fiber: eigenvalues ``mu_i = sum(l) - l_i`` (a single tangent t gives ``I - t t^T``,
+    Heitz's fiber-like SGGX; an isotropic lobe stays isotropic). ``to="tangents"`` is the
+    inverse, ``l_i = sum(mu)/2 - mu_i``. Results are renormalised (largest eigenvalue 1)
+    with eigenvalues clamped at ``1e-6`` of the largest, the clamp of ``pv_sggx_from_axes``.
+
+    Parameters
+    ----------
+    lobes : (..., 6) float
+    to : {"flakes", "tangents"}
+
+    Returns
+    -------
+    (..., 6) float32
+    """
+    if to not in ("flakes", "tangents"):
+        raise ValueError("to must be 'flakes' or 'tangents', got %r" % (to,))
+    S = np.asarray(lobes, dtype=np.float64)
+    M = np.empty(S.shape[:-1] + (3, 3))
+    M[..., 0, 0], M[..., 1, 1], M[..., 2, 2] = S[..., 0], S[..., 1], S[..., 2]
+    M[..., 0, 1] = M[..., 1, 0] = S[..., 3]
+    M[..., 0, 2] = M[..., 2, 0] = S[..., 4]
+    M[..., 1, 2] = M[..., 2, 1] = S[..., 5]
+    lam, E = np.linalg.eigh(M)
+    tot = lam.sum(axis=-1, keepdims=True)
+    mu = tot - lam if to == "flakes" else 0.5 * tot - lam
+    top = np.maximum(mu.max(axis=-1, keepdims=True), 1e-30)
+    mu = np.maximum(mu / top, 1e-6)
+    R = np.einsum("...ik,...k,...jk->...ij", E, mu, E)
+    out = np.stack([R[..., 0, 0], R[..., 1, 1], R[..., 2, 2], R[..., 0, 1], R[..., 0, 2], R[..., 1, 2]], axis=-1)
+    return out.astype(np.float32)
+
+
+_TABLES = weakref.WeakKeyDictionary()
+
+
+def level_tables(level, density_mode="directional", lobe_map=None):
+    """The tracer's tuple for one level (see ``bindings/tracer_py.c``), memoized per level.
+
+    ``lobe_map`` is None, "flakes" or "tangents" (:func:`convert_lobes`).
+    """
+    memo = _TABLES.setdefault(level, {})
+    key = (density_mode, lobe_map)
+    if key in memo:
+        return memo[key]
+    dims = level.dims.astype(np.int64)
+    bdims = (dims + BLOCK - 1) // BLOCK
+    nbt = int(np.prod(bdims))
+    if nbt > MAX_BLOCK_TABLE:
+        raise ValueError("grid %s has %d L1 blocks; the tracer's dense block table holds at most %d"
+                         % (dims.tolist(), nbt, MAX_BLOCK_TABLE))
+    n = len(level)
+    sigma = _sigma(level, density_mode)
+    lobes = level.lobes if lobe_map is None else convert_lobes(level.lobes, lobe_map)
+    weights, material = level.weights, level.material
+    block_of = np.full(nbt, -1, np.int32)
+    if n:
+        c = level.coords.astype(np.int64)
+        b = c // BLOCK
+        lin = b[:, 0] + bdims[0] * (b[:, 1] + bdims[1] * b[:, 2])
+        ub, inv = np.unique(lin, return_inverse=True)
+        block_of[ub] = np.arange(ub.size, dtype=np.int32)
+        local = c % BLOCK
+        loc = local[:, 0] + BLOCK * (local[:, 1] + BLOCK * local[:, 2])
+        vox = np.full((ub.size, BLOCK ** 3), -1, np.int32)
+        vox[inv.ravel(), loc] = np.arange(n, dtype=np.int32)
+        maj = np.zeros((ub.size, 3), np.float32)
+        np.maximum.at(maj, inv.ravel(), sigma)
+    else:
+        # one dummy block and voxel keep every array non-empty; no table entry points at them
+        vox = np.full((1, BLOCK ** 3), -1, np.int32)
+        maj = np.zeros((1, 3), np.float32)
+        sigma = np.zeros((1, 3), np.float32)
+        lobes = np.array([[[1, 1, 1, 0, 0, 0]]], np.float32)
+        weights = np.ones((1, 1), np.float32)
+        material = np.zeros(1, np.uint32)
+    t = (tuple(int(x) for x in dims), tuple(int(x) for x in bdims), float(level.voxel_size),
+         tuple(float(x) for x in level.origin), block_of, maj, vox, np.ascontiguousarray(sigma),
+         np.ascontiguousarray(lobes, dtype=np.float32), np.ascontiguousarray(weights, dtype=np.float32),
+         np.ascontiguousarray(material, dtype=np.uint32))
+    memo[key] = t
+    return t
+
+
+# ---------------------------------------------------------------------------------------
+# Lights and materials
+# ---------------------------------------------------------------------------------------
+
+def _rgb(v, name):
+    a = np.asarray(v, dtype=np.float64)
+    if a.ndim == 0:
+        a = np.repeat(a, 3)
+    if a.shape != (3,):
+        raise ValueError("%s must be a number or an RGB triple, got shape %s" % (name, a.shape))
+    if not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise ValueError("%s must be finite and >= 0, got %s" % (name, a.tolist()))
+    return a
+
+
+def envmap_cdfs(env_map):
+    """Row and column cdfs of a lat-long map for ``pv_envmap_sample`` (pv/medium.h).
+
+    Texel weight ``max(r, g, b) * sin(theta_row)``: every texel with any radiance can be
+    sampled, and the sin(theta) of the lat-long area element is part of the density.
+
+    Parameters
+    ----------
+    env_map : (H, W, 3) float
+
+    Returns
+    -------
+    marg : (H + 1,) float32, cond : (H, W + 1) float32, power : float (integral of max(rgb) over the sphere)
+    """
+    H, W = env_map.shape[:2]
+    theta = np.pi * (np.arange(H) + 0.5) / H
+    f = env_map.max(axis=2).astype(np.float64) * np.sin(theta)[:, None]
+    power = float(f.sum() * 2.0 * np.pi ** 2 / (W * H))
+    if not f.sum() > 0:
+        f = np.repeat(np.sin(theta)[:, None], W, axis=1)
+    rows = f.sum(axis=1)
+    marg = np.concatenate([[0.0], np.cumsum(rows)]) / rows.sum()
+    safe = np.where(rows > 0, rows, 1.0)[:, None]
+    cond = np.concatenate([np.zeros((H, 1)), np.cumsum(f, axis=1)], axis=1) / safe
+    cond[rows <= 0] = np.linspace(0.0, 1.0, W + 1)
+    marg[-1] = 1.0
+    cond[:, -1] = 1.0
+    return marg.astype(np.float32), np.ascontiguousarray(cond, dtype=np.float32), power
+
+
+def _env(env):
+    """(env_const (3,), env_map or None, marg, cond, power)."""
+    if isinstance(env, (str, os.PathLike)):
+        from .image import read_image
+        env = read_image(env)
+        if env.ndim != 3 or env.shape[2] != 3:
+            raise ValueError("environment image must be RGB (3 channels), got shape %s" % (env.shape,))
+    a = np.asarray(env, dtype=np.float64) if not np.isscalar(env) else np.float64(env)
+    if np.ndim(a) <= 1:
+        c = _rgb(a, "env")
+        return c, None, None, None, 4.0 * np.pi * float(c.max())
+    if a.ndim != 3 or a.shape[2] != 3 or a.shape[0] < 1 or a.shape[1] < 1:
+        raise ValueError("env map must be an (H, W, 3) RGB lat-long array, got shape %s" % (a.shape,))
+    if not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise ValueError("env map must be finite and >= 0")
+    marg, cond, power = envmap_cdfs(a)
+    return np.zeros(3), np.ascontiguousarray(a, dtype=np.float32), marg, cond, power
+
+
+def _sun(sun):
+    """(has_sun, direction (3,), cos_max, radiance (3,), power).
+
+    ``sun`` is None, a dict with "direction" (towards the sun), "angular_radius" (degrees,
+    > 0) and "color" (irradiance on a plane facing the sun, RGB), or that triple. The
+    radiance inside the disc is color / solid angle, so the sun's size changes its
+    shadows' softness, not its brightness.
+    """
+    if sun is None:
+        return 0, np.zeros(3), 1.0, np.zeros(3), 0.0
+    if isinstance(sun, dict):
+        try:
+            d, r, c = sun["direction"], sun["angular_radius"], sun.get("color", 1.0)
+        except KeyError as exc:
+            raise ValueError("sun needs the key %s" % exc) from exc
+    else:
+        try:
+            d, r, c = sun
+        except (TypeError, ValueError) as exc:
+            raise ValueError("sun must be (direction, angular_radius_degrees, color) or a dict") from exc
+    d = _vec3(d, "sun direction")
+    if np.linalg.norm(d) == 0:
+        raise ValueError("sun direction must be non-zero")
+    r = float(r)
+    if not (np.isfinite(r) and 0.0 < r < 90.0):
+        raise ValueError("sun angular_radius must lie in (0, 90) degrees, got %r" % r)
+    c = _rgb(c, "sun color")
+    cos_max = math.cos(math.radians(r))
+    omega = 2.0 * math.pi * (1.0 - cos_max)
+    return 1, d / np.linalg.norm(d), cos_max, c / omega, float(c.max())
+
+
+def _albedo(albedo, levels):
+    a = np.asarray(albedo, dtype=np.float64)
+    if a.ndim == 0 or a.shape == (3,):
+        table = _rgb(a, "albedo")[None, :]
+    elif a.ndim == 1:
+        table = np.repeat(a[:, None], 3, axis=1)
+    elif a.ndim == 2 and a.shape[1] == 3:
+        table = a
+    else:
+        raise ValueError("albedo must be a number, an RGB triple or a table (M,) / (M, 3) per material id, "
+                         "got shape %s" % (a.shape,))
+    if table.shape[0] < 1 or not np.all(np.isfinite(table)) or np.any(table < 0) or np.any(table > 1):
+        raise ValueError("albedo values must lie in [0, 1]")
+    if table.shape[0] > 1:
+        for k, lev in enumerate(levels):
+            if len(lev) and int(lev.material.max()) >= table.shape[0]:
+                raise ValueError("level %d uses material id %d but the albedo table has %d rows"
+                                 % (k, int(lev.material.max()), table.shape[0]))
+    return np.ascontiguousarray(table, dtype=np.float32)
+
+
+# ---------------------------------------------------------------------------------------
+# render
+# ---------------------------------------------------------------------------------------
+
+def _threads(threads):
+    if threads is None:
+        try:
+            return max(1, len(os.sched_getaffinity(0)))
+        except AttributeError:  # pragma: no cover - not Linux
+            return max(1, os.cpu_count() or 1)
+    return _positive_int(threads, "threads")
+
+
+def prepare(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, env=1.0, sun=None,
+            density_scale=1.0, density_mode="directional", max_depth=64, seed=0, threads=None, mis=True,
+            regular_depth=REGULAR_DEPTH):
+    """Validate :func:`render`'s arguments and pack them for the C tracer.
+
+    Returns the argument tuple ``(levels, cam, ints, flts, env_map, marg, cond, albedo)``
+    shared by ``_ext.render`` and ``_ext.tracer_probe``.
+    """
+    levels = _levels(volume)
+    if not isinstance(camera, Camera):
+        raise TypeError("camera must be a pyvox.Camera, got %s" % type(camera).__name__)
+    spp = _positive_int(spp, "spp")
+    if phase not in PHASES:
+        raise ValueError("phase must be one of %s, got %r" % (sorted(PHASES), phase))
+    if density_mode not in DENSITY_MODES:
+        raise ValueError("density_mode must be one of %s, got %r" % (DENSITY_MODES, density_mode))
+    if lod == "auto":
+        lod_fixed = -1
+    elif isinstance(lod, (int, np.integer)) and not isinstance(lod, bool):
+        if not 0 <= lod < len(levels):
+            raise ValueError("lod must be 'auto' or a level in [0, %d), got %d" % (len(levels), lod))
+        lod_fixed = int(lod)
+    else:
+        raise ValueError("lod must be 'auto' or an integer level, got %r" % (lod,))
+    density_scale = float(density_scale)
+    if not (np.isfinite(density_scale) and density_scale >= 0):
+        raise ValueError("density_scale must be finite and >= 0, got %r" % density_scale)
+    if isinstance(max_depth, bool) or not isinstance(max_depth, (int, np.integer)) or max_depth < 0:
+        raise ValueError("max_depth must be an integer >= 0, got %r" % (max_depth,))
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2 ** 32:
+        raise ValueError("seed must be an integer in [0, 2**32), got %r" % (seed,))
+    if len(levels) > 16:
+        raise ValueError("the tracer takes at most 16 levels, got %d" % len(levels))
+    orientation = getattr(levels[0], "orientation", "normals")
+    lobe_map = None
+    if phase in ("specular", "diffuse") and orientation == "tangents":
+        lobe_map = "flakes"
+    elif phase == "fiber" and orientation == "normals":
+        lobe_map = "tangents"
+    if any(lev.max_lobes > 32 for lev in levels):
+        raise ValueError("the tracer takes at most 32 lobes per voxel")
+    tables = tuple(level_tables(lev, density_mode, lobe_map) for lev in levels)
+    env_const, env_map, marg, cond, env_power = _env(env)
+    has_sun, sun_dir, cos_max, sun_rad, sun_power = _sun(sun)
+    p_sun = sun_power / (sun_power + env_power) if has_sun and sun_power + env_power > 0 else 0.0
+    table = _albedo(albedo, levels)
+    ints = np.array([camera.width, camera.height, spp, seed, max_depth, RR_DEPTH, int(bool(mis)), PHASES[phase],
+                     lod_fixed, _threads(threads), TILE], np.int64)
+    flts = np.concatenate([[density_scale, camera.footprint_scale, float(regular_depth), p_sun, has_sun],
+                           sun_dir, [cos_max], sun_rad, env_const]).astype(np.float64)
+    return (tables, camera._pack(), ints, flts, env_map, marg, cond, table)
+
+
+def render(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, env=1.0, sun=None,
+           density_scale=1.0, density_mode="directional", max_depth=64, seed=0, threads=None, progress=True,
+           mis=True):
+    """Path-trace a sparse volume or LoD pyramid (DESIGN §6).
+
+    Parameters
+    ----------
+    volume : SparseVolume, LodLevel or LodPyramid
+    camera : Camera
+    spp : int >= 1, samples per pixel
+    lod : "auto" or int. "auto" picks, at each point of a path, the level whose voxels
+        match the camera footprint ``s * 2 tan(fov/2) / height`` at path length ``s``
+        (level ``floor(log2(footprint / h))``, clamped); an integer renders that level only.
+    phase : {"specular", "diffuse", "fiber", "isotropic"}. SGGX microflake phases use the
+        lobes as flake normals; tangent volumes are converted (:func:`convert_lobes`).
+        "fiber" draws a tangent from the lobe and scatters on its cone (pv/medium.h).
+    albedo : float, RGB triple, or (M,) / (M, 3) table indexed by material id
+    env : float, RGB triple, (H, W, 3) lat-long radiance array, or an image path
+    sun : None, dict(direction, angular_radius (degrees), color (irradiance RGB)), or that triple
+    density_scale : float >= 0, multiplies every extinction
+    density_mode : {"directional", "isotropic"}, sigma_t(w) = sum_a w_a^2 sigma_a or the mean of the axes
+    max_depth : int >= 0, most scattering events per path (0: transmittance only)
+    seed : int in [0, 2**32)
+    threads : int or None (all available cores); images are identical for any value
+    progress : bool, show a tqdm bar
+    mis : bool, light sampling with MIS (power heuristic); False: phase sampling only
+
+    Returns
+    -------
+    (height, width, 4) float32: linear RGB radiance and alpha (the fraction of camera
+    rays that meet the medium, an estimate of 1 - transmittance).
+    """
+    from .native import ext
+    args = prepare(volume, camera, spp, lod, phase, albedo, env, sun, density_scale, density_mode, max_depth,
+                   seed, threads, mis)
+    out = np.zeros((camera.height, camera.width, 4), np.float32)
+    counter = np.zeros(2, np.int64)
+    lib = ext()
+    if not progress:
+        lib.render(*args, out, counter)
+        return out
+    from tqdm import tqdm
+    failure = []
+
+    def run():
+        try:
+            lib.render(*args, out, counter)
+        except BaseException as exc:  # re-raised in the caller's thread
+            failure.append(exc)
+
+    worker = threading.Thread(target=run, daemon=True)
+    total = camera.width * camera.height
+    with tqdm(total=total, unit="px", desc="render") as bar:
+        worker.start()
+        try:
+            while worker.is_alive():
+                worker.join(0.1)
+                bar.update(int(counter[0]) - bar.n)
+        except KeyboardInterrupt:
+            counter[1] = 1  # the C workers stop after their current tile
+            worker.join()
+            raise
+        bar.update(int(counter[0]) - bar.n)
+    if failure:
+        raise failure[0]
+    return out
