@@ -120,8 +120,9 @@ static int block_regular(const pv_scene *sc, const pv_level *L, int32_t bid, con
         t = te;
         if (t >= t1 || !dda_step(&g)) break;
     }
-    if (w->shadow) w->T *= (float)exp(-od);
-    return 0;
+    if (!w->shadow) return 0;
+    w->T *= (float)exp(-od);
+    return !(w->T > 0.0f); /* an opaque block ends the shadow ray, as in block_delta */
 }
 
 /* Delta / ratio tracking through one block over [t0, t1] with majorant m. */

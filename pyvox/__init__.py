@@ -18,3 +18,9 @@ from .volume import LodLevel, LodPyramid, SparseVolume, load  # noqa: E402
 from .voxelize import voxelize  # noqa: E402
 
 __all__ += ["Mesh", "SparseVolume", "LodLevel", "LodPyramid", "load", "voxelize"]
+
+from .render import Camera, render  # noqa: E402
+from .image import read_image, write_image  # noqa: E402
+from . import export  # noqa: E402
+
+__all__ += ["Camera", "render", "read_image", "write_image", "export"]

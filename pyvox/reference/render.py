@@ -6,10 +6,17 @@
 - :func:`slab_single_scatter`: the analytic single-scattering radiance of a homogeneous slab;
 - :func:`latlong_dir`, :func:`latlong_uv`, :func:`envmap_texel_probs`: the lat-long map
   convention and its sampling probabilities;
-- :func:`fiber_scatter`: the fiber phase's cone scatter for a given tangent.
+- :func:`fiber_scatter`: the fiber phase's cone scatter for a given tangent;
+- :func:`path_trace`: a whole volumetric path tracer, vectorized over paths, written the
+  plain way (one global majorant, delta tracking, phase sampling only: no light
+  sampling, no MIS, no Russian roulette, no block DDA), so that it checks the C tracer's
+  tricks statistically rather than repeating them.
 """
+import math
+
 import numpy as np
 
+from .. import sggx
 from ..render import COVERAGE_MAX
 
 
@@ -111,3 +118,211 @@ def fiber_scatter(t, wi, u):
     phi = 2 * np.pi * np.asarray(u)[..., None]
     st = np.sqrt(np.maximum(1 - ct ** 2, 0))
     return ct * t + st * (np.cos(phi) * b1 + np.sin(phi) * b2)
+
+
+# ---------------------------------------------------------------------------------------
+# A plain path tracer
+# ---------------------------------------------------------------------------------------
+
+def _env_lookup(env, d):
+    """Radiance (n, 3) of a constant (3,) or lat-long (H, W, 3) environment, nearest texel."""
+    env = np.asarray(env, np.float64)
+    if env.ndim == 1:
+        return np.broadcast_to(env, d.shape).copy()
+    H, W = env.shape[:2]
+    u, v = latlong_uv(d)
+    col = np.minimum((u * W).astype(np.int64), W - 1)
+    row = np.minimum((v * H).astype(np.int64), H - 1)
+    return env[row, col]
+
+
+def _sun_radiance(sun, d):
+    """(n, 3) radiance of a sun dict(direction, angular_radius, color) seen along d."""
+    if sun is None:
+        return np.zeros(d.shape)
+    a = np.asarray(sun["direction"], np.float64)
+    a = a / np.linalg.norm(a)
+    cos_max = math.cos(math.radians(sun["angular_radius"]))
+    color = np.broadcast_to(np.asarray(sun.get("color", 1.0), np.float64), (3,))
+    inside = (d @ a) >= cos_max
+    return inside[:, None] * (color / (2 * np.pi * (1 - cos_max)))[None, :]
+
+
+def _dense_index(level):
+    """(X, Y, Z) int64 voxel id per grid cell, -1 where empty."""
+    idx = np.full(tuple(int(x) for x in level.dims), -1, np.int64)
+    if len(level):
+        c = level.coords
+        idx[c[:, 0], c[:, 1], c[:, 2]] = np.arange(len(level))
+    return idx
+
+
+def _fiber_sample(S, wi, rs, attempts=64):
+    """Tangent t ~ D(t) |sin(wi, t)| by rejection from exact NDF samples, then the cone."""
+    n = S.shape[0]
+    t = np.zeros((n, 3))
+    todo = np.arange(n)
+    for a in range(attempts):
+        c = sggx.sample_ndf(S[todo], 1, seed=int(rs.integers(0, 2 ** 32)),
+                            lobe=np.arange(todo.size, dtype=np.uint32))[:, 0]
+        t[todo] = c
+        sin = np.sqrt(np.maximum(1 - np.sum(c * wi[todo], axis=1) ** 2, 0))
+        todo = todo[rs.random(todo.size) >= sin]
+        if not todo.size:
+            break
+    return fiber_scatter(t, wi, rs.random(n))
+
+
+def path_trace(volume, camera, spp, lod="auto", phase="isotropic", albedo=0.9, env=1.0, sun=None,
+               density_scale=1.0, density_mode="directional", max_depth=64, seed=0):
+    """Reference estimate of :func:`pyvox.render`, with per-pixel variances.
+
+    Same model as the C tracer (DESIGN §6): per-axis extinction from coverage, the lobe
+    mixture (lobe chosen with probability ~ weight x projected area), LoD level chosen by
+    the footprint ``s * camera.footprint_scale`` at path length ``s``; but sampled the
+    plain way: delta tracking against one majorant for the whole pyramid, directions from
+    the phase function only, radiance collected when a path escapes.
+
+    Parameters
+    ----------
+    volume : SparseVolume, LodLevel or LodPyramid
+    camera : pyvox.Camera
+    spp : int, paths per pixel
+    lod, phase, density_scale, density_mode, max_depth : as :func:`pyvox.render`
+    albedo : float, (3,) or (M, 3) per material id
+    env : float, (3,) constant or (H, W, 3) lat-long radiance
+    sun : None or dict(direction, angular_radius (degrees), color)
+    seed : int, numpy Generator seed
+
+    Returns
+    -------
+    mean : (H, W, 4) float64, RGB and alpha
+    var : (H, W, 4) float64, variance of each mean
+    """
+    from ..render import _levels
+    rs = np.random.default_rng(seed)
+    levels = _levels(volume)
+    sig = [sigma_axes(lev, density_mode) * density_scale for lev in levels]
+    index = [_dense_index(lev) for lev in levels]
+    smax = np.max([s.max(axis=0) if len(s) else np.zeros(3) for s in sig], axis=0)  # (3,) per axis
+    h0 = levels[0].voxel_size
+    alb = np.asarray(albedo, np.float64)
+    alb = np.broadcast_to(alb, (3,))[None, :] if alb.ndim <= 1 and alb.size in (1, 3) else alb.reshape(-1, 3)
+    envv = np.asarray(env, np.float64)
+    envv = np.broadcast_to(envv, (3,)) if envv.ndim == 0 else envv
+    W, H = camera.width, camera.height
+    n = W * H * spp
+    pix = np.repeat(np.arange(W * H), spp)
+    px, py = pix % W, pix // W
+    sx = (2 * (px + rs.random(n)) / W - 1) * camera.tan_half * (W / H)
+    sy = (1 - 2 * (py + rs.random(n)) / H) * camera.tan_half
+    d = camera.forward[None, :] + sx[:, None] * camera.right[None, :] + sy[:, None] * camera.up[None, :]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = np.broadcast_to(camera.origin, (n, 3)).copy()
+    s = np.zeros(n)                       # path length so far (the footprint grows with it)
+    thr = np.ones((n, 3))
+    L = np.zeros((n, 3))
+    alpha = np.zeros(n)
+    alive = np.arange(n)
+    for depth in range(max_depth + 1):
+        if alive.size == 0:
+            break
+        # ---- free flight: delta tracking against the global directional majorant
+        da, oa, sa = d[alive], o[alive], s[alive]
+        maj = (da * da) @ smax
+        t = np.zeros(alive.size)
+        hit = np.full(alive.size, -1, np.int64)
+        lev_hit = np.zeros(alive.size, np.int64)
+        todo = np.nonzero(maj > 0)[0]
+        # distance to leave the grid box (all levels share it, up to rounding of dims)
+        lo = levels[0].origin
+        hi = lo + levels[0].dims * h0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            far = np.where(da != 0, np.maximum((lo - oa) / da, (hi - oa) / da), np.inf)
+        t_exit = far.min(axis=1)
+        while todo.size:
+            t[todo] -= np.log1p(-rs.random(todo.size)) / maj[todo]
+            out = t[todo] >= t_exit[todo]
+            todo = todo[~out]
+            if not todo.size:
+                break
+            p = oa[todo] + t[todo, None] * da[todo]
+            if lod == "auto":
+                fp = (sa[todo] + t[todo]) * camera.footprint_scale
+                with np.errstate(divide="ignore"):
+                    k = np.floor(np.log2(np.maximum(fp, 1e-300) / h0))
+                k = np.clip(k, 0, len(levels) - 1).astype(np.int64)
+            else:
+                k = np.full(todo.size, int(lod), np.int64)
+            st = np.zeros(todo.size)
+            vid = np.full(todo.size, -1, np.int64)
+            for kk in np.unique(k):
+                sel = np.nonzero(k == kk)[0]
+                lev = levels[kk]
+                g = np.floor((p[sel] - lev.origin) / lev.voxel_size).astype(np.int64)
+                inside = np.all((g >= 0) & (g < lev.dims), axis=1)
+                v = np.full(sel.size, -1, np.int64)
+                gi = g[inside]
+                v[inside] = index[kk][gi[:, 0], gi[:, 1], gi[:, 2]]
+                ok = v >= 0
+                st[sel[ok]] = (da[todo[sel[ok]]] ** 2 * sig[kk][v[ok]]).sum(axis=1)
+                vid[sel] = v
+            real = rs.random(todo.size) * maj[todo] < st
+            hit[todo[real]] = vid[real]
+            lev_hit[todo[real]] = k[real]
+            todo = todo[~real]
+        esc = hit < 0
+        ids = alive[esc]
+        L[ids] += thr[ids] * (_env_lookup(envv, d[ids]) + _sun_radiance(sun, d[ids]))
+        if depth == 0:
+            alpha[alive[~esc]] = 1.0
+        col = ~esc
+        alive, t, hit, lev_hit = alive[col], t[col], hit[col], lev_hit[col]
+        if depth == max_depth or alive.size == 0:
+            break
+        # ---- scattering: albedo, lobe choice, phase sampling
+        o[alive] += t[:, None] * d[alive]
+        s[alive] += t
+        wi = -d[alive]
+        wo = np.empty_like(wi)
+        for kk in np.unique(lev_hit):
+            sel = np.nonzero(lev_hit == kk)[0]
+            lev = levels[kk]
+            v = hit[sel]
+            mat = lev.material[v]
+            thr[alive[sel]] *= alb[np.minimum(mat, alb.shape[0] - 1)] if alb.shape[0] > 1 else alb[0]
+            if phase == "isotropic":
+                z = 1 - 2 * rs.random(sel.size)
+                r = np.sqrt(np.maximum(1 - z * z, 0))
+                ph = 2 * np.pi * rs.random(sel.size)
+                wo[sel] = np.stack([r * np.cos(ph), r * np.sin(ph), z], 1)
+                continue
+            lobes = lev.lobes[v].astype(np.float64)          # (m, K, 6)
+            if phase == "fiber" and getattr(levels[0], "orientation", "normals") == "normals":
+                from ..render import convert_lobes
+                lobes = convert_lobes(lobes, "tangents").astype(np.float64)
+            elif phase in ("specular", "diffuse") and getattr(levels[0], "orientation", "normals") == "tangents":
+                from ..render import convert_lobes
+                lobes = convert_lobes(lobes, "flakes").astype(np.float64)
+            w = wi[sel][:, None, :]
+            if phase == "fiber":
+                q = sggx._quad(lobes, np.broadcast_to(w, lobes.shape[:2] + (3,)))
+                area = np.sqrt(np.maximum(lobes[..., 0] + lobes[..., 1] + lobes[..., 2] - q, 0))
+            else:
+                area = sggx.projected_area(lobes, np.broadcast_to(w, lobes.shape[:2] + (3,)))
+            a = lev.weights[v] * area
+            cdf = np.cumsum(a, axis=1)
+            u = rs.random(sel.size) * cdf[:, -1]
+            kl = np.minimum((cdf <= u[:, None]).sum(axis=1), lobes.shape[1] - 1)
+            S = lobes[np.arange(sel.size), kl]
+            if phase == "specular":
+                wo[sel] = sggx.sample_phase_specular(S, wi[sel], rs.random((sel.size, 2)))
+            elif phase == "diffuse":
+                wo[sel] = sggx.sample_phase_diffuse(S, wi[sel], rs.random((sel.size, 4)))
+            else:
+                wo[sel] = _fiber_sample(S, wi[sel], rs)
+        d[alive] = wo
+    out = np.concatenate([L, alpha[:, None]], axis=1).reshape(H * W, spp, 4)
+    mean = out.mean(axis=1)
+    var = out.var(axis=1, ddof=1) / spp if spp > 1 else np.full_like(mean, np.inf)
+    return mean.reshape(H, W, 4), var.reshape(H, W, 4)
