@@ -1,0 +1,188 @@
+"""Path tracer, the medium: delta, ratio and regular tracking against exact optical depth,
+a homogeneous slab against the analytic transmittance and single scattering, empty and
+opaque volumes, extreme densities."""
+import math
+
+import numpy as np
+import pytest
+
+import pyvox
+from pyvox.native import ext
+from pyvox.reference import render as ref
+from pyvox.reference import scenes
+from pyvox.render import prepare
+
+
+def slab(n=32, thickness=4, h=1.0 / 16, coverage=(0.3, 0.5, 0.2)):
+    """An n x thickness x n block of identical voxels: a homogeneous, directional slab in y."""
+    g = np.stack(np.meshgrid(np.arange(n), np.arange(thickness), np.arange(n), indexing="ij"), -1).reshape(-1, 3)
+    S = np.tile([1.0, 1.0, 1.0, 0.0, 0.0, 0.0], (len(g), 1))
+    cov = np.tile(coverage, (len(g), 1))
+    return pyvox.SparseVolume(g, S, cov, voxel_size=h, dims=(n, thickness, n))
+
+
+def slab_sigma(coverage, h, d):
+    """sigma_t(d) of the slab (DESIGN §6)."""
+    s = -np.log1p(-np.asarray(coverage, np.float64)) / h
+    d = np.asarray(d, np.float64) / np.linalg.norm(d)
+    return float(np.sum(d * d * s))
+
+
+def probe(op, volume, origins, dirs, n, density_scale=1.0, regular_depth=4.0, seed=0):
+    """n independent samples of each ray's transmittance estimate, (rays, n) float64.
+
+    Each sample is its own ray id (key) in tracer_probe, so the samples are independent.
+    """
+    cam = pyvox.Camera((0, 0, -5), (0, 0, 0), width=1, height=1)
+    args = prepare(volume, cam, spp=1, lod=0, density_scale=density_scale, regular_depth=regular_depth,
+                   seed=seed, threads=1)
+    o = np.repeat(np.asarray(origins, np.float64), n, axis=0)
+    d = np.repeat(np.asarray(dirs, np.float32), n, axis=0)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return ext().tracer_probe(op, *args, o, d, 1).reshape(len(origins), n)
+
+
+@pytest.mark.parametrize("op", ["delta", "ratio"])
+@pytest.mark.parametrize("regular_depth", [np.inf, 0.0], ids=["woodcock", "regular"])
+def test01_tracking_unbiased_on_heterogeneous_blob(op, regular_depth, rs):
+    # delta (flight escapes or not) and ratio tracking through the SGGX blob, directional
+    # density, against the exact optical depth cut at every voxel plane
+    vol = scenes.blob(16)
+    n_rays, n = 12, 4000
+    dirs = rs.normal(size=(n_rays, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    target = 0.5 + 0.35 * rs.uniform(-1, 1, size=(n_rays, 3))
+    origins = target - 2.0 * dirs
+    T = ref.transmittance(vol, origins, dirs.astype(np.float32).astype(np.float64), density_scale=0.25)
+    assert T.min() < 0.3 and T.max() > 0.6  # the rays see a range of optical depths
+    est = probe(op, vol, origins, dirs, n, density_scale=0.25, regular_depth=regular_depth)
+    mean, se = est.mean(axis=1), est.std(axis=1, ddof=1) / math.sqrt(n)
+    if regular_depth == 0.0 and op == "ratio":
+        # regular tracking of a shadow ray is exact: no variance at all
+        assert np.all(se == 0)
+        np.testing.assert_allclose(mean, T, rtol=2e-5, atol=1e-7)
+        return
+    if op == "delta":
+        assert set(np.unique(est)) <= {0.0, 1.0}
+    z = (mean - T) / se
+    assert np.all(np.abs(z) < 4.5), (mean, T, z)
+
+
+@pytest.mark.parametrize("density_scale,regular_depth", [(0.5, np.inf), (0.5, 0.0), (2.0, 4.0)],
+                         ids=["woodcock", "regular", "default"])
+def test02_slab_transmittance_matches_beer_lambert(density_scale, regular_depth):
+    cov, h, thick = (0.3, 0.5, 0.2), 1.0 / 16, 4
+    vol = slab(coverage=cov, h=h, thickness=thick)
+    dirs = np.array([[0, -1, 0], [0.4, -1, 0.1], [-0.3, -1, 0.6], [0.9, -1, -0.5]], np.float64)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    centre = np.array([1.0, 0.5 * thick * h, 1.0])
+    origins = centre - 0.8 * dirs / -dirs[:, 1:2]  # from above, all cross the slab near its centre
+    tau = np.array([density_scale * slab_sigma(cov, h, d) * thick * h / -d[1] for d in dirs])
+    assert 0.5 < tau.min() and tau.max() < 8
+    T = np.exp(-tau)
+    for op in ("delta", "ratio"):
+        est = probe(op, vol, origins, dirs, 3000, density_scale=density_scale, regular_depth=regular_depth)
+        mean, se = est.mean(axis=1), est.std(axis=1, ddof=1) / math.sqrt(est.shape[1])
+        if regular_depth == 0.0 and op == "ratio":
+            np.testing.assert_allclose(mean, T, rtol=1e-5)
+        else:
+            assert np.all(np.abs(mean - T) < 4.5 * se), (op, mean, T)
+
+
+def test03_slab_single_scattering_matches_analytic():
+    # sun from above, no environment, isotropic phase, max_depth=1: the image is the
+    # single-scattered radiance of an infinite slab (the slab is 12x wider than the sun's
+    # lateral offset and the view's footprint)
+    cov, h, thick = (0.3, 0.5, 0.2), 1.0 / 16, 4
+    vol = slab(n=64, coverage=cov, h=h, thickness=thick)
+    sun_dir = np.array([0.3, 1.0, 0.2])
+    sun_dir /= np.linalg.norm(sun_dir)
+    E, albedo, W = 2.0, 0.8, 12
+    cam = pyvox.Camera((2.0, 2.25, 2.0), (2.0, 0.0, 2.1), up=(0, 0, 1), fov=8.0, width=W, height=W)
+    reps = np.stack([pyvox.render(vol, cam, spp=32, phase="isotropic", albedo=albedo, env=0.0, seed=seed,
+                                  sun=dict(direction=sun_dir, angular_radius=0.5, color=E), max_depth=1,
+                                  progress=False) for seed in range(32)])
+    img, se = reps.mean(axis=0), reps.std(axis=0, ddof=1) / math.sqrt(len(reps))
+    # the analytic value averaged over an 8x8 grid of film positions in each pixel
+    f = (np.arange(8 * W) + 0.5) / (8 * W)
+    sx = (2 * f - 1) * cam.tan_half
+    d = cam.forward[None, None] + sx[None, :, None] * cam.right + (-sx)[:, None, None] * cam.up
+    d = d.reshape(-1, 3) / np.linalg.norm(d.reshape(-1, 3), axis=1, keepdims=True)
+    s_sun = slab_sigma(cov, h, sun_dir)
+    L = np.array([ref.slab_single_scatter(slab_sigma(cov, h, v), s_sun, thick * h, -v[1], sun_dir[1], albedo, E)
+                  for v in d]).reshape(W, 8, W, 8).mean(axis=(1, 3))
+    got, expect = img[..., 0].mean(), L.mean()
+    assert abs(got - expect) < 0.01 * expect, (got, expect)
+    z = (img[..., 0] - L) / se[..., 0]
+    assert np.all(np.abs(z) < 5) and (z ** 2).mean() < 1.5, z
+    np.testing.assert_array_equal(img[..., 0], img[..., 2])  # a grey medium stays grey
+    # a camera ray meets the slab with probability 1 - exp(-2.8) at normal incidence
+    assert 0.9 < img[..., 3].mean() < 0.97
+
+
+def test04_empty_volume_renders_constant_env_exactly_with_alpha_0():
+    vol = pyvox.SparseVolume(np.zeros((0, 3), np.int32), np.zeros((0, 6)), np.zeros((0, 3)), dims=(8, 8, 8),
+                             voxel_size=0.125)
+    cam = pyvox.Camera.frame(vol, width=9, height=7)
+    img = pyvox.render(vol, cam, spp=4, env=(0.25, 0.5, 2.0), progress=False)
+    assert img.shape == (7, 9, 4) and img.dtype == np.float32
+    np.testing.assert_array_equal(img[..., :3], np.broadcast_to(np.float32([0.25, 0.5, 2.0]), (7, 9, 3)))
+    np.testing.assert_array_equal(img[..., 3], 0.0)
+
+
+def test05_empty_volume_renders_env_map_with_the_camera_stream(rs):
+    # the same random counters as pv_trace_sample: key (seed, pixel), counter
+    # (sample, 0xFFFFFFFF, CAMERA << 24), two uniforms for the film jitter
+    from pyvox import rng
+    vol = pyvox.SparseVolume(np.zeros((0, 3), np.int32), np.zeros((0, 6)), np.zeros((0, 3)), dims=(4, 4, 4))
+    env = rs.uniform(0.0, 3.0, size=(8, 16, 3)).astype(np.float32)
+    W, H, spp, seed = 10, 6, 3, 17
+    cam = pyvox.Camera((0.3, -0.2, 5.0), (0.5, 0.4, 0.5), up=(0.1, 1, 0), fov=120.0, width=W, height=H)
+    img = pyvox.render(vol, cam, spp=spp, env=env, seed=seed, progress=False)
+    py, px, k = np.meshgrid(np.arange(H), np.arange(W), np.arange(spp), indexing="ij")
+    u = rng.u01(rng.philox4x32(np.stack([k, np.full_like(k, 0xFFFFFFFF), np.full_like(k, 1 << 24),
+                                         np.zeros_like(k)], -1).astype(np.uint32),
+                               np.stack([np.full_like(k, seed), py * W + px], -1).astype(np.uint32)))
+    sx = (2.0 * (px + u[..., 0].astype(np.float64)) / W - 1.0) * cam.tan_half * (W / H)
+    sy = (1.0 - 2.0 * (py + u[..., 1].astype(np.float64)) / H) * cam.tan_half
+    d = cam.forward + sx[..., None] * cam.right + sy[..., None] * cam.up
+    d = (d / np.linalg.norm(d, axis=-1, keepdims=True)).astype(np.float32).reshape(-1, 3)
+    expect = ref._env_lookup(env, d.astype(np.float64)).reshape(H, W, spp, 3).mean(axis=2)
+    np.testing.assert_allclose(img[..., :3], expect, rtol=1e-6)
+    np.testing.assert_array_equal(img[..., 3], 0.0)
+
+
+def test06_opaque_block_alpha_is_one_behind_it():
+    g = np.stack(np.meshgrid(*[np.arange(8)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    vol = pyvox.SparseVolume(g, np.tile([1.0, 1, 1, 0, 0, 0], (512, 1)), np.ones((512, 3)), voxel_size=1 / 8)
+    # the front face (z = 1) fills the central half of the image, the back face 40%
+    cam = pyvox.Camera((0.5, 0.5, 5.0), (0.5, 0.5, 0.5), fov=2 * math.degrees(math.atan(0.25)), width=20, height=20)
+    img = pyvox.render(vol, cam, spp=16, env=1.0, albedo=0.5, progress=False)
+    a = img[..., 3]
+    inner = slice(6, 14)  # pixels whose footprint lies inside the back face's silhouette
+    np.testing.assert_array_equal(a[inner, inner], 1.0)
+    outer = np.ones_like(a, bool)
+    outer[5:15, 5:15] = False  # pixels entirely outside the front face's silhouette
+    np.testing.assert_array_equal(a[outer], 0.0)
+    assert np.all(img[outer][:, :3] == 1.0)
+    # an opaque block lets no environment light through: what is seen is scattered light
+    assert np.all(img[inner, inner, :3] < 0.6)
+
+
+@pytest.mark.parametrize("density_scale", [0.0, 1e6])
+def test07_extreme_densities_are_finite(density_scale):
+    vol = scenes.blob(16)
+    cam = pyvox.Camera.frame(vol, width=12, height=12, margin=0.7)
+    sun = dict(direction=(0.2, 1, 0.3), angular_radius=2.0, color=3.0)
+    for phase in ("specular", "diffuse", "fiber", "isotropic"):
+        img = pyvox.render(vol, cam, spp=8, phase=phase, env=0.7, sun=sun, albedo=0.95,
+                           density_scale=density_scale, max_depth=32, progress=False)
+        assert np.all(np.isfinite(img)), phase
+        assert np.all(img >= 0)
+        if density_scale == 0.0:
+            assert np.all(img[..., 3] == 0.0)
+            np.testing.assert_array_equal(img[..., :3], np.float32(0.7))
+        else:
+            # every ray that meets a voxel stops in it; light comes back off the surface
+            assert set(np.unique(img[..., 3])) <= set(np.arange(9) / 8.0)
+            assert img[..., 3].max() == 1.0 and img[img[..., 3] == 1.0][:, :3].max() > 0.0
