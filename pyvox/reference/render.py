@@ -95,7 +95,7 @@ def latlong_uv(d):
     """(u, v) in [0, 1) x [0, 1] of unit directions (..., 3)."""
     d = np.asarray(d, np.float64)
     u = np.mod(np.arctan2(d[..., 0], -d[..., 2]) / (2 * np.pi), 1.0)
-    v = np.arccos(np.clip(d[..., 1], -1, 1)) / np.pi
+    v = np.arctan2(np.hypot(d[..., 0], d[..., 2]), d[..., 1]) / np.pi
     return u, v
 
 

@@ -25,7 +25,9 @@ PV_FN void pv_latlong_uv(pv_vec3 d, float *u, float *v)
     float uu = pv_atan2f(d.x, -d.z) * (0.5f * PV_INV_PI);
     if (uu < 0.0f) uu += 1.0f;
     *u = pv_clampf(uu, 0.0f, 1.0f);
-    *v = pv_clampf(pv_acosf(pv_clampf(d.y, -1.0f, 1.0f)) * PV_INV_PI, 0.0f, 1.0f);
+    /* atan2 rather than acos(d.y): acos loses half its digits near the poles, where the
+     * env-map pdf's 1/sin(theta) would then amplify the error */
+    *v = pv_clampf(pv_atan2f(pv_sqrtf(d.x * d.x + d.z * d.z), d.y) * PV_INV_PI, 0.0f, 1.0f);
 }
 
 /* Uniform direction in the cone of half-angle acos(cos_max) about unit axis a;
