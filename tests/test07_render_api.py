@@ -1,0 +1,254 @@
+"""Path tracer, the API: Camera, bad input, LoD selection, determinism across threads,
+image files, the ``pyvox render`` command."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import pyvox
+from pyvox.reference import scenes
+
+
+@pytest.fixture(scope="module")
+def blob16():
+    return scenes.blob(16)
+
+
+def small_cam(vol, **kw):
+    return pyvox.Camera.frame(vol, width=kw.pop("width", 8), height=kw.pop("height", 8), **kw)
+
+
+# ---- Camera ---------------------------------------------------------------------------
+
+def test01_camera_basis_and_frame(blob16):
+    cam = pyvox.Camera((0, 0, 5), (0, 0, 0), up=(0, 2, 0), fov=30, width=40, height=20)
+    np.testing.assert_allclose(cam.forward, [0, 0, -1])
+    np.testing.assert_allclose(cam.right, [1, 0, 0])
+    np.testing.assert_allclose(cam.up, [0, 1, 0])
+    np.testing.assert_allclose(cam.footprint_scale, 2 * np.tan(np.radians(15)) / 20)
+    # frame(): every corner of the volume's box projects inside the image
+    for direction in [(0.4, 0.5, 1.0), (-1, 0.2, 0.1), (0.1, -0.3, -1)]:
+        cam = pyvox.Camera.frame(blob16, direction=direction, width=32, height=24)
+        lo, hi = blob16.bbox
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        v = corners - cam.origin
+        depth = v @ cam.forward
+        assert np.all(depth > 0)
+        fx = (v @ cam.right) / depth / (cam.tan_half * cam.width / cam.height)
+        fy = (v @ cam.up) / depth / cam.tan_half
+        assert np.all(np.abs(fx) < 1) and np.all(np.abs(fy) < 1)
+        assert max(np.abs(fx).max(), np.abs(fy).max()) > 0.5  # and fills a good part of it
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(origin=(np.nan, 0, 0)), "origin must be finite"),
+    (dict(target=(0, np.inf, 0)), "target must be finite"),
+    (dict(fov=0.0), "fov"),
+    (dict(fov=180.0), "fov"),
+    (dict(fov=np.nan), "fov"),
+    (dict(width=0), "width"),
+    (dict(height=-3), "height"),
+    (dict(origin=(0, 0, 0), target=(0, 0, 0)), "target must differ"),
+    (dict(up=(0, 0, 1)), "parallel"),
+    (dict(origin=(1, 2)), "3 numbers"),
+])
+def test02_camera_bad_input(kwargs, match):
+    args = dict(origin=(0, 0, 5), target=(0, 0, 0), up=(0, 1, 0), fov=40, width=8, height=8)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        pyvox.Camera(**args)
+
+
+# ---- render bad input -----------------------------------------------------------------
+
+def test03_render_bad_input(blob16, tmp_path):
+    cam = small_cam(blob16)
+    r = lambda **kw: pyvox.render(blob16, cam, **dict(dict(spp=1, progress=False), **kw))  # noqa: E731
+    with pytest.raises(ValueError, match="spp"):
+        r(spp=0)
+    with pytest.raises(TypeError, match="spp"):
+        r(spp=2.5)
+    with pytest.raises(ValueError, match="phase"):
+        r(phase="glossy")
+    with pytest.raises(ValueError, match="density_mode"):
+        r(density_mode="mean")
+    with pytest.raises(ValueError, match="lod"):
+        r(lod=1)  # a single level has only level 0
+    with pytest.raises(ValueError, match="lod"):
+        r(lod="near")
+    with pytest.raises(ValueError, match="density_scale"):
+        r(density_scale=-1.0)
+    with pytest.raises(ValueError, match="density_scale"):
+        r(density_scale=np.nan)
+    with pytest.raises(ValueError, match="albedo"):
+        r(albedo=1.5)
+    with pytest.raises(ValueError, match="albedo"):
+        r(albedo=np.ones((2, 2)))
+    with pytest.raises(ValueError, match="material id 2"):
+        shifted = pyvox.SparseVolume(blob16.coords, blob16.sggx, blob16.coverage, material=blob16.material + 1,
+                                     voxel_size=blob16.voxel_size, dims=blob16.dims)
+        pyvox.render(shifted, cam, spp=1, albedo=[[0.5] * 3, [0.2] * 3], progress=False)
+    with pytest.raises(ValueError, match="env"):
+        r(env=-1.0)
+    with pytest.raises(ValueError, match="env map"):
+        r(env=np.ones((4, 8, 2)))
+    with pytest.raises(ValueError, match="env map"):
+        r(env=np.full((4, 8, 3), np.nan))
+    with pytest.raises(ValueError, match="sun"):
+        r(sun=dict(direction=(0, 1, 0), angular_radius=0.0))
+    with pytest.raises(ValueError, match="sun"):
+        r(sun=dict(direction=(0, 0, 0), angular_radius=1.0))
+    with pytest.raises(ValueError, match="max_depth"):
+        r(max_depth=-1)
+    with pytest.raises(ValueError, match="seed"):
+        r(seed=-1)
+    with pytest.raises(TypeError, match="camera"):
+        pyvox.render(blob16, "camera", spp=1, progress=False)
+    with pytest.raises(TypeError, match="volume"):
+        pyvox.render(np.zeros((4, 4, 4)), cam, spp=1, progress=False)
+    # an environment image that is not RGB (grey, or RGBA) is refused by name
+    grey = tmp_path / "grey.exr"
+    pyvox.write_image(grey, np.ones((4, 8), np.float32))
+    rgba = tmp_path / "rgba.exr"
+    pyvox.write_image(rgba, np.ones((4, 8, 4), np.float32))
+    for path in (grey, rgba):
+        with pytest.raises(ValueError, match="environment image must be RGB"):
+            r(env=str(path))
+    with pytest.raises(FileNotFoundError):
+        r(env=str(tmp_path / "missing.exr"))
+
+
+def test04_env_image_path_equals_env_array(blob16, tmp_path, rs):
+    env = rs.uniform(0, 2, size=(8, 16, 3)).astype(np.float32)
+    path = tmp_path / "env.exr"
+    pyvox.write_image(path, env)
+    cam = small_cam(blob16)
+    a = pyvox.render(blob16, cam, spp=4, env=str(path), progress=False)
+    b = pyvox.render(blob16, cam, spp=4, env=env, progress=False)
+    np.testing.assert_array_equal(a, b)
+
+
+# ---- LoD ------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def tagged_pyramid():
+    """A 3-level pyramid of the 16^3 blob whose level k has material k."""
+    pyr = scenes.average_pyramid(scenes.blob(16), 3)
+    levels = []
+    for k, lev in enumerate(pyr.levels):
+        mat = np.full(len(lev), k, np.uint32)
+        if k == 0:
+            levels.append(pyvox.SparseVolume(lev.coords, lev.sggx, lev.coverage, material=mat,
+                                             voxel_size=lev.voxel_size, dims=lev.dims))
+        else:
+            levels.append(pyvox.LodLevel(lev.coords, lev.lobes, lev.weights, lev.coverage, material=mat,
+                                         voxel_size=lev.voxel_size, origin=lev.origin, dims=lev.dims))
+    return pyvox.LodPyramid(levels)
+
+
+def level_energy(pyr, distance, lod):
+    """Light scattered first by each level: albedo (1,0,0), (0,1,0), (0,0,1) per level, a sun, no env."""
+    c = np.array([0.5, 0.5, 0.5])
+    d = np.array([0.2, 0.3, 1.0]) / np.linalg.norm([0.2, 0.3, 1.0])
+    cam = pyvox.Camera(c + distance * d, c, fov=40, width=16, height=16)
+    img = pyvox.render(pyr, cam, spp=16, lod=lod, phase="isotropic", albedo=np.eye(3), env=0.0,
+                       sun=dict(direction=(0.3, 1, 0.5), angular_radius=10, color=1.0), max_depth=1,
+                       progress=False)
+    return img[..., :3].astype(np.float64).sum(axis=(0, 1)), cam
+
+
+def test05_lod_auto_coarsens_with_distance(tagged_pyramid):
+    # footprint 2 tan(20 deg)/16 per unit distance, h0 = 1/16: level 1 from path length
+    # 2.75, level 2 from 5.5; the blob spans +-0.45 about its centre
+    e, cam = level_energy(tagged_pyramid, 1.5, "auto")
+    assert e[0] > 0 and e[1] == 0 and e[2] == 0
+    e, _ = level_energy(tagged_pyramid, 4.0, "auto")
+    assert e[1] > 0 and e[0] == 0 and e[2] == 0
+    e, _ = level_energy(tagged_pyramid, 12.0, "auto")
+    assert e[2] > 0 and e[0] == 0 and e[1] == 0
+    # in between, a sweep: the mean level never decreases
+    mean_level = []
+    for dist in (1.5, 2.6, 2.9, 4.0, 5.3, 5.7, 8.0):
+        e, _ = level_energy(tagged_pyramid, dist, "auto")
+        mean_level.append((e * np.arange(3)).sum() / e.sum())
+    assert np.all(np.diff(mean_level) >= 0) and mean_level[0] == 0 and mean_level[-1] == 2, mean_level
+    assert 0 < mean_level[1] < 1  # the level boundary crosses the blob: both levels are seen
+
+
+@pytest.mark.parametrize("level", [0, 1, 2])
+def test06_fixed_level_renders_only_that_level(tagged_pyramid, level):
+    for dist in (1.5, 12.0):
+        e, _ = level_energy(tagged_pyramid, dist, level)
+        assert e[level] > 0 and e.sum() == e[level]
+
+
+# ---- determinism ------------------------------------------------------------------------
+
+def test07_threads_and_runs_bit_identical(blob16, rs):
+    pyr = scenes.average_pyramid(blob16, 2)
+    cam = pyvox.Camera.frame(blob16, width=37, height=21)  # not a multiple of the tile size
+    env = rs.uniform(0, 1, size=(8, 16, 3))
+    kw = dict(spp=4, phase="diffuse", env=env, sun=dict(direction=(1, 1, 0), angular_radius=3, color=2.0),
+              albedo=0.8, density_scale=2.0, progress=False)
+    a = pyvox.render(pyr, cam, threads=1, **kw)
+    b = pyvox.render(pyr, cam, threads=2, **kw)
+    c = pyvox.render(pyr, cam, threads=5, **kw)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, c)
+    d = pyvox.render(pyr, cam, threads=2, **dict(kw, progress=True))
+    np.testing.assert_array_equal(a, d)
+    e = pyvox.render(pyr, cam, threads=2, seed=1, **kw)
+    assert not np.array_equal(a, e)
+
+
+# ---- images -----------------------------------------------------------------------------
+
+def test08_image_files_round_trip(tmp_path, rs):
+    img = rs.uniform(0, 4, size=(5, 7, 4)).astype(np.float32)
+    pyvox.write_image(tmp_path / "a.exr", img)
+    np.testing.assert_array_equal(pyvox.read_image(tmp_path / "a.exr"), img)
+    ldr = rs.uniform(0, 1, size=(5, 7, 3)).astype(np.float32)
+    pyvox.write_image(tmp_path / "a.png", ldr)
+    back = pyvox.read_image(tmp_path / "a.png")
+    from pyvox.image import srgb_encode
+    assert np.abs(srgb_encode(back) - srgb_encode(ldr)).max() <= 0.5 / 255 + 1e-6
+    assert np.abs(back - ldr).max() > 1e-4  # 8 bits: the round trip is not exact
+    with pytest.raises(ValueError, match="not supported"):
+        pyvox.write_image(tmp_path / "a.bmpx", img)
+    with pytest.raises(ValueError, match="NaN"):
+        pyvox.write_image(tmp_path / "b.exr", np.full((2, 2, 3), np.nan))
+    assert not (tmp_path / "b.exr").exists()
+    with pytest.raises(ValueError, match="image must be"):
+        pyvox.write_image(tmp_path / "b.exr", np.ones((2, 2, 5)))
+    with pytest.raises(FileNotFoundError):
+        pyvox.read_image(tmp_path / "none.exr")
+    (tmp_path / "junk.exr").write_bytes(b"not an image at all")
+    with pytest.raises(ValueError, match="cannot read"):
+        pyvox.read_image(tmp_path / "junk.exr")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.exr", "a.png", "junk.exr"]  # no temporaries left
+
+
+# ---- CLI ---------------------------------------------------------------------------------
+
+def test09_cli_render(tmp_path, blob16):
+    src = tmp_path / "blob.npz"
+    scenes.average_pyramid(blob16, 2).save(str(src))
+    out = tmp_path / "out.exr"
+    cmd = [sys.executable, "-m", "pyvox", "render", str(src), "-o", str(out), "--spp", "4", "--lod", "auto",
+           "--width", "12", "--height", "10", "--threads", "2"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "render" in p.stderr and "120/120" in p.stderr  # the progress bar ran to the end
+    img = pyvox.read_image(out)
+    assert img.shape == (10, 12, 4)
+    pyr = pyvox.load(str(src))
+    cam = pyvox.Camera.frame(pyr, width=12, height=10)
+    np.testing.assert_array_equal(img, pyvox.render(pyr, cam, spp=4, progress=False))
+    bad = subprocess.run(cmd[:4] + [str(tmp_path / "missing.npz"), "-o", str(tmp_path / "x.exr")],
+                         capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert bad.returncode == 2 and "missing.npz" in bad.stderr and not (tmp_path / "x.exr").exists()
+    bad = subprocess.run(cmd + ["--lod", "7"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert bad.returncode == 2 and "lod" in bad.stderr
+    assert sorted(os.listdir(tmp_path)) == ["blob.npz", "out.exr"]
