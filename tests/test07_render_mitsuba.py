@@ -1,0 +1,91 @@
+"""Path tracer against Mitsuba 3 on an exported volume, and the export's file format.
+
+Mitsuba 3.9.1's built-in ``sggx`` phase samples the wrong distribution (DESIGN §4), so the
+comparison uses the isotropic phase and the isotropic density mode, where the two
+renderers solve the same transport problem.
+"""
+import math
+import os
+import struct
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+import pyvox
+from pyvox import export
+from pyvox.reference import scenes
+
+
+def read_vol(path):
+    """Mitsuba's .vol (version 3, float32): (grid (Z, Y, X, C), bbox (2, 3))."""
+    with open(path, "rb") as f:
+        raw = f.read()
+    assert raw[:3] == b"VOL" and raw[3] == 3
+    enc, X, Y, Z, C = struct.unpack("<iiiii", raw[4:24])
+    assert enc == 1
+    bbox = np.array(struct.unpack("<6f", raw[24:48])).reshape(2, 3)
+    data = np.frombuffer(raw[48:], dtype="<f4")
+    assert data.size == X * Y * Z * C
+    return data.reshape(Z, Y, X, C), bbox
+
+
+def test01_export_writes_grids_and_scene(tmp_path):
+    vol = scenes.blob(8, origin=(1.0, -2.0, 0.5))
+    cam = pyvox.Camera.frame(vol, width=20, height=10, fov=35)
+    albedo = [[0.9, 0.5, 0.3], [0.3, 0.6, 0.9]]
+    scene = export.mitsuba(vol, str(tmp_path / "m"), camera=cam, env=(0.5, 1, 2), albedo=albedo,
+                           density_scale=3.0, spp=7, max_depth=9)
+    files = sorted(os.listdir(tmp_path / "m"))
+    assert files == ["S.vol", "albedo.vol", "density.vol", "scene.xml"]
+    dens, bbox = read_vol(tmp_path / "m" / "density.vol")
+    np.testing.assert_allclose(bbox, [[1.0, -2.0, 0.5], [2.0, -1.0, 1.5]])
+    assert dens.shape == (8, 8, 8, 1)
+    c = vol.coords
+    sigma = (-np.log1p(-vol.coverage.astype(np.float64)) / vol.voxel_size).mean(axis=1)
+    np.testing.assert_allclose(dens[c[:, 2], c[:, 1], c[:, 0], 0], sigma, rtol=1e-6)
+    empty = np.ones(dens.shape[:3], bool)
+    empty[c[:, 2], c[:, 1], c[:, 0]] = False
+    assert np.all(dens[empty] == 0)
+    alb, _ = read_vol(tmp_path / "m" / "albedo.vol")
+    np.testing.assert_allclose(alb[c[:, 2], c[:, 1], c[:, 0]], np.float32(albedo)[vol.material])
+    S, _ = read_vol(tmp_path / "m" / "S.vol")
+    np.testing.assert_allclose(S[c[:, 2], c[:, 1], c[:, 0]], vol.sggx)
+    root = ET.parse(scene).getroot()
+    assert root.find("integrator/integer[@name='max_depth']").get("value") == "10"
+    assert root.find("sensor/sampler/integer").get("value") == "7"
+    assert root.find("sensor/film/integer[@name='width']").get("value") == "20"
+    assert float(root.find("sensor/float[@name='fov']").get("value")) == 35.0
+    assert root.find("medium/phase").get("type") == "isotropic"
+    with pytest.raises(ValueError, match="phase"):
+        export.mitsuba(vol, str(tmp_path / "n"), phase="hg")
+    with pytest.raises(ValueError, match="env"):
+        export.mitsuba(vol, str(tmp_path / "n"), env=np.ones((4, 8, 3)))
+
+
+def test02_agrees_with_mitsuba_isotropic(tmp_path):
+    mi = pytest.importorskip("mitsuba")
+    mi.set_variant("scalar_rgb")
+    vol = scenes.blob(16)
+    cam = pyvox.Camera.frame(vol, width=16, height=16, margin=0.75)
+    kw = dict(env=(0.8, 1.0, 1.2), albedo=[[0.9, 0.5, 0.3], [0.3, 0.6, 0.9]], density_scale=2.0, max_depth=64)
+    scene = mi.load_file(export.mitsuba(vol, str(tmp_path / "m"), camera=cam, spp=16, **kw))
+    n, spp = 16, 16  # 256 samples per pixel in all, as independent replicates for the noise
+    ours = np.stack([pyvox.render(vol, cam, spp=spp, seed=k, phase="isotropic", density_mode="isotropic",
+                                  progress=False, **kw)[..., :3] for k in range(n)]).astype(np.float64)
+    theirs = np.stack([np.array(mi.render(scene, seed=k, spp=spp))[..., :3] for k in range(n)]).astype(np.float64)
+    assert theirs.shape == ours.shape
+    a, b = ours.mean(axis=0), theirs.mean(axis=0)
+    # noise of both means, floored at float32 rounding (Mitsuba's background pixels vary
+    # in the last bits between runs)
+    se = np.sqrt(ours.var(axis=0, ddof=1) / n + theirs.var(axis=0, ddof=1) / n + (1e-6 * b) ** 2)
+    z = (a - b) / se
+    medium = ours.std(axis=0).max(axis=-1) > 0
+    assert medium.sum() > 0.4 * medium.size  # the medium covers much of the image
+    assert abs(a.mean() - b.mean()) < 0.01 * b.mean(), (a.mean(), b.mean())
+    for ch in range(3):  # per channel too: the albedo per material and the env colour
+        assert abs(a[..., ch].mean() - b[..., ch].mean()) < 0.01 * b[..., ch].mean()
+    assert np.all(np.abs(z) < 5) and (z ** 2).mean() < 1.5, (np.abs(z).max(), (z ** 2).mean())
+    # the medium is visible: the comparison is not of two backgrounds
+    assert np.abs(a - np.array([0.8, 1.0, 1.2])).max() > 0.3
+    assert math.isfinite(float(z.sum()))
