@@ -24,5 +24,8 @@ PyObject *pv_batch_sggx(PyObject *self, PyObject *args);
 PyObject *pv_lod_level(PyObject *self, PyObject *args);
 PyObject *pv_lod_distance(PyObject *self, PyObject *args);
 PyObject *pv_lod_sample(PyObject *self, PyObject *args);
+PyObject *pv_tracer_render(PyObject *self, PyObject *args);
+PyObject *pv_tracer_probe(PyObject *self, PyObject *args);
+PyObject *pv_tracer_sample(PyObject *self, PyObject *args);
 
 #endif

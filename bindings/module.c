@@ -14,6 +14,13 @@ static PyMethodDef methods[] = {
      "lod_distance(kind, a, b, bins) -> float: the SGGX-H lobe distances (tests)"},
     {"lod_sample", pv_lod_sample, METH_VARARGS,
      "lod_sample(S, keys, n, mode) -> (L, n, 3) float32: the LoD NDF samplers (tests, benchmarks)"},
+    {"render", pv_tracer_render, METH_VARARGS,
+     "render(levels, cam, ints, flts, env_map, env_marg, env_cond, albedo, out, progress): path tracer "
+     "(pyvox/render.py packs the arguments; see tracer_py.c)"},
+    {"tracer_probe", pv_tracer_probe, METH_VARARGS,
+     "tracer_probe(op, <scene>, origins, dirs, n_samples) -> (n,) transmittance estimates (tests)"},
+    {"tracer_sample", pv_tracer_sample, METH_VARARGS,
+     "tracer_sample(op, a0, a1, a2): batch calls of the tracer's samplers (tests)"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_ext",
