@@ -25,3 +25,7 @@ from .image import read_image, write_image  # noqa: E402
 from . import export  # noqa: E402
 
 __all__ += ["Camera", "render", "read_image", "write_image", "export"]
+
+from . import metrics  # noqa: E402
+
+__all__ += ["metrics"]

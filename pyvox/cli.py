@@ -1,4 +1,4 @@
-"""The ``pyvox`` command line: ``pyvox devices | demo | voxelize | lod | render``."""
+"""The ``pyvox`` command line: ``pyvox devices | demo | voxelize | lod | render | compare | bench``."""
 import argparse
 import json
 import sys
@@ -31,7 +31,50 @@ def _cmd_devices(args):
 
 def _cmd_demo(args):
     from .demo import run_demo
-    return run_demo(out=args.out, samples=args.samples, device=args.device)
+    try:
+        return run_demo(out=args.out, samples=args.samples, device=args.device, resolution=args.resolution,
+                        width=args.width, spp=args.spp, progress=not args.quiet)
+    except (ValueError, TypeError) as exc:
+        print("pyvox demo: %s" % exc, file=sys.stderr)
+        return 2
+
+
+def _cmd_compare(args):
+    from .evaluate import compare, markdown
+    from .fileio import write_text
+    import os
+    lod = {k: getattr(args, k) for k in ("max_lobes", "samples", "bins", "distance", "tolerance")
+           if getattr(args, k) is not None}
+    results = []
+    try:
+        for name in args.scene:
+            out = os.path.join(args.out, os.path.basename(name)) if args.out else None
+            r = compare(name, resolution=args.resolution, levels=args.levels, methods=args.methods.split(","),
+                        densities=args.densities.split(","), width=args.width, height=args.height, spp=args.spp,
+                        gt_spp=args.gt_spp, out=out, voxels_per_block=args.voxels_per_block,
+                        sampling_rate=args.rate, lod_options=lod, seed=args.seed, threads=args.threads,
+                        device=args.device, data=args.data, progress=not args.quiet)
+            print(markdown(r))
+            results.append(r)
+        if args.json:
+            write_text(args.json, json.dumps(results if len(results) > 1 else results[0], indent=1))
+            print("wrote %s" % args.json)
+    except (ValueError, TypeError) as exc:
+        print("pyvox compare: %s" % exc, file=sys.stderr)
+        return 2
+    return 0
+
+
+def _cmd_bench(args):
+    from .bench import run_bench, summary_table
+    try:
+        merged = run_bench(scenes=args.scene, resolutions=args.resolution, json_path=args.json,
+                           folder=args.benchmarks, quick=args.quick, peers=not args.no_peers)
+    except ValueError as exc:
+        print("pyvox bench: %s" % exc, file=sys.stderr)
+        return 2
+    print(summary_table(merged))
+    return 0
 
 
 def _cmd_lod(args):
@@ -144,9 +187,48 @@ def build_parser():
     lo.set_defaults(func=_cmd_lod)
     m = sub.add_parser("demo", help="run the built-in end-to-end job and write its outputs")
     m.add_argument("--out", default="pyvox_demo", help="output folder (default: pyvox_demo)")
-    m.add_argument("--samples", type=int, default=1 << 20, help="SGGX samples per lobe")
+    m.add_argument("--samples", type=int, default=None, help="N, SGGX samples per lobe of the LoD builder (default 256)")
     m.add_argument("--device", default=None, help="device index or name (default: PYVOX_DEVICE, a GPU, else CPU)")
+    m.add_argument("--resolution", type=int, default=128, help="leaf voxels along the longest axis (default 128)")
+    m.add_argument("--width", type=int, default=128, help="image edge in pixels (default 128)")
+    m.add_argument("--spp", type=int, default=32, help="samples per pixel of LoD images; ground truth 4x (default 32)")
+    m.add_argument("--quiet", action="store_true", help="no progress bars")
     m.set_defaults(func=_cmd_demo)
+    c = sub.add_parser("compare", help="LoD quality table (paper Table 2): FLIP and L1 of every method and level")
+    c.add_argument("scene", nargs="+", help="scene names (fabric, fabric-mesh, scarf, helmet, table, plant, grass, "
+                   "hair) or mesh / curve files")
+    c.add_argument("--resolution", type=int, default=None, help="leaf voxels along the longest axis (default: the scene's)")
+    c.add_argument("--levels", type=int, default=3)
+    c.add_argument("--methods", default="average,fit,sggxh", help="comma-separated (default average,fit,sggxh)")
+    c.add_argument("--densities", default="projection,mean", help="comma-separated (default projection,mean)")
+    c.add_argument("--width", type=int, default=128)
+    c.add_argument("--height", type=int, default=None)
+    c.add_argument("--spp", type=int, default=16, help="samples per pixel of the LoD images (default 16)")
+    c.add_argument("--gt-spp", type=int, default=None, help="samples per pixel of the ground truth (default 4 x spp)")
+    c.add_argument("--voxels-per-block", type=int, default=None)
+    c.add_argument("--rate", type=float, default=1.0, help="sampling rate (default 1)")
+    c.add_argument("--max-lobes", type=int, default=None, help="K (default 3)")
+    c.add_argument("--samples", type=int, default=None, help="N (default 256)")
+    c.add_argument("--bins", type=int, default=None, help="B (default 16)")
+    c.add_argument("--distance", default=None, help="histogram | sliced | closed")
+    c.add_argument("--tolerance", type=float, default=None, help="adaptive K tolerance")
+    c.add_argument("--out", default=None, help="folder for images, grid.png, table.md/json (one subfolder a scene)")
+    c.add_argument("--json", default=None, help="write the table(s) as JSON here")
+    c.add_argument("--data", default=None, help="shared data folder (default PYVOX_DATA or ../shared/data)")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--threads", type=int, default=None)
+    c.add_argument("--device", default=None)
+    c.add_argument("--quiet", action="store_true", help="no progress bars")
+    c.set_defaults(func=_cmd_compare)
+    b = sub.add_parser("bench", help="voxelization table (paper Table 3) from the benchmark scripts")
+    b.add_argument("--scene", action="append", default=None, help="a row's scene (repeatable; default all)")
+    b.add_argument("--resolution", action="append", default=None,
+                   help="BLOCKSxVOXELS, e.g. 32x64, or voxels along the longest axis (repeatable)")
+    b.add_argument("--json", default=None, help="write the merged table as JSON here")
+    b.add_argument("--benchmarks", default=None, help="the benchmarks folder (default ./benchmarks)")
+    b.add_argument("--quick", action="store_true", help="the scripts' reduced tables")
+    b.add_argument("--no-peers", action="store_true", help="skip the other voxelizers")
+    b.set_defaults(func=_cmd_bench)
     v = sub.add_parser("voxelize", help="voxelize meshes (and curves) into a sparse SGGX volume (.npz)")
     v.add_argument("input", nargs="+", help="mesh files (OBJ, PLY, STL, glTF/GLB) or curve files")
     v.add_argument("-o", "--output", required=True, help="output .npz")

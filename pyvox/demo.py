@@ -1,84 +1,76 @@
-"""``pyvox demo``: the end-to-end job on built-in data.
+"""``pyvox demo``: the main job on the built-in procedural fabric, in about a minute on 2 cores.
 
-Until the voxelizers and the renderer land, the demo exercises what exists: it selects
-an OpenCL device, builds the SGGX kernels, draws exact NDF samples of three lobes on the
-device, fits a lobe back to each sample set, compares with the C extension and numpy,
-and writes ``summary.json`` to the output folder.
+It voxelizes the fabric, builds the LoD pyramid with every method (``average``, ``fit``,
+``sggxh``) and density rule, renders the ground truth and every level, prints the FLIP / L1
+table and the timing table, and writes the images, ``grid.png``, ``table.md``,
+``table.json`` and ``timing.md`` into the folder it names (:func:`pyvox.evaluate.compare`
+does the work). Without curve support the fabric is the woven triangle-tube stand-in
+(``fabric-mesh``), and the demo says so.
 """
-import json
 import os
-import time
 
-import numpy as np
-
-from . import sggx
-from .cl import devices, select_device
 from .fileio import write_text
 
-
-def _distinct_axis(lam):
-    """Index of the eigenvalue farthest from the other two (its axis is well defined)."""
-    gaps = [min(abs(lam[k] - lam[j]) for j in range(3) if j != k) for k in range(3)]
-    return int(np.argmax(gaps))
+#: Demo sizes: leaf resolution, image edge, samples per pixel (ground truth: 4x).
+RESOLUTION, WIDTH, SPP = 128, 128, 32
 
 
-def _angle_deg(a, b):
-    c = abs(float(np.dot(a, b)) / (np.linalg.norm(a) * np.linalg.norm(b)))
-    return float(np.degrees(np.arccos(min(c, 1.0))))
+def timing_table(result):
+    """Markdown table of where the time went: voxelization stages, LoD builds, renders."""
+    v = result["voxelize"]
+    st = v["stats"]
+    lines = ["| step | seconds |", "| --- | ---: |",
+             "| load primitives | %.2f |" % v["load_seconds"],
+             "| voxelize (total, %d samples, %d voxels) | %.2f |" % (st.get("samples", 0), v["voxels"], v["seconds"])]
+    for stage, s in st.get("device_seconds", {}).items():
+        lines.append("| &nbsp; device: %s | %.3f |" % (stage, s))
+    for stage, s in st.get("host_seconds", {}).items():
+        lines.append("| &nbsp; host: %s | %.3f |" % (stage, s))
+    seen = set()
+    for r in result["rows"]:
+        key = (r["method"], r["density"])
+        if key not in seen:
+            seen.add(key)
+            lines.append("| LoD build %s / %s (%d levels) | %.2f |" % (r["method"], r["density"],
+                                                                      result["settings"]["levels"], r["build_seconds"]))
+    lines.append("| render ground truth (%d spp) | %.2f |" % (result["gt"]["spp"], result["gt"]["render_seconds"]))
+    rs = [r["render_seconds"] for r in result["rows"]]
+    lines.append("| render %d LoD images (%d spp), total | %.2f |" % (len(rs), result["settings"]["spp"], sum(rs)))
+    return "\n".join(lines) + "\n"
 
 
-def run_demo(out="pyvox_demo", samples=1 << 20, device=None):
-    from .clsggx import SGGXKernels
-    from . import native
+def run_demo(out="pyvox_demo", samples=None, device=None, resolution=RESOLUTION, width=WIDTH, spp=SPP,
+             levels=3, progress=True):
+    """Run the demo and write its outputs into ``out``.
 
-    dev = select_device(device)
-    print("pyvox demo: device %s (%s)" % (dev.name.strip(), dev.platform.name.strip()))
-    t0 = time.perf_counter()
-    k = SGGXKernels(dev)
-    t_build = time.perf_counter() - t0
-    print("  built sggx_batch.cl in %.2f s" % t_build)
+    Parameters
+    ----------
+    out : str, output folder (created)
+    samples : int or None, N: SGGX NDF samples per lobe of the LoD builder (default 256)
+    device : OpenCL device index or name (see :func:`pyvox.select_device`)
+    resolution : int, leaf voxels along the fabric's longest axis
+    width : int, image edge in pixels
+    spp : int, samples per pixel of the LoD images (the ground truth gets 4x)
+    levels : int, coarse levels
+    progress : bool, progress bars
 
-    rs = np.random.default_rng(7)
-    axis = rs.normal(size=3)
-    axis /= np.linalg.norm(axis)
-    lobes = {
-        "fiber a=0.1": sggx.from_tangent(axis, 0.1),
-        "surface a=0.2": sggx.from_normal(axis, 0.2),
-        "anisotropic": sggx.from_axes(np.linalg.qr(rs.normal(size=(3, 3)))[0].T, np.array([1.0, 0.5, 0.1])),
-    }
-    rows = []
-    n = int(samples)
-    for i, (name, S) in enumerate(lobes.items()):
-        Sb = np.broadcast_to(S.astype(np.float32), (n, 6))
-        key = np.tile(np.array([[1, i]], dtype=np.uint32), (n, 1))
-        j = np.arange(n, dtype=np.uint32)
-        t0 = time.perf_counter()
-        m_cl = k.sample_ndf(Sb, key, j)
-        t_cl = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        m_c = native.sggx("ndf_sample", Sb, key, j)
-        t_c = time.perf_counter() - t0
-        S_fit = k.fit(m_cl, None, np.array([0, n]))[0].astype(np.float64)
-        lam0, vec0 = sggx.eigen(S)
-        lam1, vec1 = sggx.eigen(S_fit)
-        rows.append({
-            "lobe": name,
-            "samples": n,
-            "opencl_samples_per_s": n / t_cl,
-            "c_samples_per_s": n / t_c,
-            "opencl_vs_c_max_abs": float(np.max(np.abs(m_cl - m_c))),
-            "fit_axis_error_deg": _angle_deg(vec0[_distinct_axis(lam0)], vec1[_distinct_axis(lam0)]),
-            "fit_sigma_ratio_error": float(np.max(np.abs(np.sqrt(lam1 / lam1[0]) / np.sqrt(lam0 / lam0[0]) - 1.0))),
-        })
-    print("  %-14s %12s %14s %14s %10s %10s" % ("lobe", "samples", "OpenCL M/s", "C M/s", "axis err", "sigma err"))
-    for r in rows:
-        print("  %-14s %12d %14.1f %14.1f %9.3fd %9.2f%%" % (
-            r["lobe"], r["samples"], r["opencl_samples_per_s"] / 1e6, r["c_samples_per_s"] / 1e6,
-            r["fit_axis_error_deg"], 100 * r["fit_sigma_ratio_error"]))
-    summary = {"device": dev.name.strip(), "build_seconds": t_build, "lobes": rows,
-               "devices": devices(),
-               "note": "voxelization, LoD and rendering join the demo as their issues land"}
-    path = os.path.join(out, "summary.json")
-    write_text(path, json.dumps(summary, indent=2))
-    print("pyvox demo: drew and refitted %d SGGX samples per lobe; wrote %s" % (n, path))
+    Returns
+    -------
+    int, 0 (the process exit status)
+    """
+    from . import evaluate, scenes
+    sc = scenes.default_fabric()
+    print("pyvox demo: scene %r: %s" % (sc.name, sc.description))
+    if sc.name != "fabric":
+        print("pyvox demo: this pyvox has no curve support (pyvox.Curves), so the demo's fabric is the woven "
+              "triangle-tube stand-in instead of explicit fibers")
+    lod_options = {} if samples is None else {"samples": int(samples)}
+    result = evaluate.compare(sc, resolution=resolution, levels=levels, width=width, spp=spp, out=out,
+                              lod_options=lod_options, device=device, progress=progress)
+    timing = timing_table(result)
+    write_text(os.path.join(out, "timing.md"), timing)
+    print()
+    print(evaluate.markdown(result))
+    print(timing)
+    print("pyvox demo: wrote the images, grid.png, table.md, table.json and timing.md to %s" % out)
     return 0
