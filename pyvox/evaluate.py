@@ -22,7 +22,7 @@ from . import metrics
 from .fileio import write_text
 from .lod import DENSITIES, METHODS
 
-__all__ = ["compare", "markdown", "write_grid", "used_bytes", "paper_improvement"]
+__all__ = ["compare", "markdown", "write_grid", "used_bytes", "paper_improvement", "view", "summarize"]
 
 
 def used_bytes(level):
@@ -86,7 +86,7 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
     ``build_seconds``, ``render_seconds``, ``image``), ``summary``.
     """
     from .lod import build_lod
-    from .render import Camera, render
+    from .render import render
     from .scenes import get_scene
     from .voxelize import voxelize
 
@@ -129,9 +129,7 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
                 pyramids[(method, density)] = (pyr, time.perf_counter() - t0)
                 bar.update(1)
 
-    cam = Camera.frame(vol, direction=sc.direction, fov=sc.fov, width=width, height=height, margin=sc.margin)
-    rargs = dict(phase=sc.phase, albedo=sc.albedo, env=sc.light.get("env", 1.0), sun=sc.light.get("sun"),
-                 seed=seed, threads=threads)
+    cam, rargs = view(sc, vol, width, height, seed, threads)
     t0 = time.perf_counter()
     gt = render(vol, cam, spp=gt_spp, lod=0, progress=progress, **rargs)
     t_gt = time.perf_counter() - t0
@@ -186,6 +184,20 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
         _write_outputs(out, result, images, levels, methods, densities)
         say("%s: wrote %s" % (sc.name, out))
     return result
+
+
+def view(scene, volume, width, height=None, seed=0, threads=None):
+    """The camera and render arguments ``compare`` uses for ``scene`` (framing ``volume``).
+
+    Returns
+    -------
+    (Camera, dict of :func:`pyvox.render` keyword arguments: phase, albedo, env, sun, seed, threads)
+    """
+    from .render import Camera
+    cam = Camera.frame(volume, direction=scene.direction, fov=scene.fov, width=width,
+                       height=width if height is None else height, margin=scene.margin)
+    return cam, dict(phase=scene.phase, albedo=scene.albedo, env=scene.light.get("env", 1.0),
+                     sun=scene.light.get("sun"), seed=seed, threads=threads)
 
 
 def _pow2_at_most(n):

@@ -218,10 +218,10 @@ def _fabric(scene, paths):
 def _scarf(scene, paths):
     curves, procedural = _need_curves(scene.name)
     yarns = curves.Curves.load(paths[0])
-    lo, hi = yarns.bbox() if callable(yarns.bbox) else yarns.bbox
-    # knittube.bcc carries no radius: a yarn about half the spacing of its loops
-    r = 0.004 * float(np.max(np.asarray(hi) - np.asarray(lo)))
-    return procedural.fibers_from_yarns(yarns, plies=2, fibers_per_ply=6, yarn_radius=r)
+    # knittube.bcc carries no radius. Yarns touch where they interlock: the closest control
+    # points of different yarns are 0.18 apart (5th percentile; the tube spans 19 units),
+    # so the yarn radius is half that.
+    return procedural.fibers_from_yarns(yarns, plies=2, fibers_per_ply=6, yarn_radius=0.09)
 
 
 def _hair(scene, paths):
