@@ -210,6 +210,18 @@ def _table(scene, paths):
     return [table, tea]
 
 
+def _grass(scene, paths):
+    """One clump of grass_medium_01: the file holds 17 variants of a clump (one material each,
+    from 28 to 2,882 triangles) in a row 5.6 units long; the most detailed one frames well."""
+    from .mesh import Mesh
+    m = Mesh.load(paths[0])
+    best = int(np.argmax(np.bincount(m.material_ids)))
+    faces = m.faces[m.material_ids == best]
+    used, inverse = np.unique(faces, return_inverse=True)
+    return Mesh(m.vertices[used], inverse.reshape(-1, 3), uvs=None if m.uvs is None else m.uvs[used],
+                name="%s (clump %d)" % (m.name, best))
+
+
 def _fabric(scene, paths):
     _, procedural = _need_curves(scene.name)
     return procedural.fabric("flat", n_warp=4, n_weft=4, plies=3, fibers_per_ply=8, points_per_spacing=8)
@@ -260,7 +272,7 @@ SCENES = {s.name: s for s in (
           files=("plants/polyhaven_potted_plant_02.glb",), resolution=256, direction=(0.3, 0.3, 1.0),
           attribution=("plants/polyhaven_potted_plant_02.glb: Poly Haven plants (nguyenxuanhuy1/game3d, "
                        "lychees/threejs-water-1, Edward-H26/PersonalWebsite), CC0 (Poly Haven)",)),
-    Scene("grass", "Poly Haven grass_medium_01, 17 clumps of thin blades (vegetation)", build=_meshes,
+    Scene("grass", "Poly Haven grass_medium_01, its most detailed clump of thin blades (vegetation)", build=_grass,
           files=("plants/polyhaven_grass_medium_01.glb",), resolution=256, direction=(0.2, 0.5, 1.0),
           attribution=("plants/polyhaven_grass_medium_01.glb: Poly Haven plants (nguyenxuanhuy1/game3d, "
                        "lychees/threejs-water-1, Edward-H26/PersonalWebsite), CC0 (Poly Haven)",)),
