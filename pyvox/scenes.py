@@ -53,12 +53,14 @@ def _need_curves(name):
 def data_root(data=None):
     """The shared data folder: ``data``, else ``$PYVOX_DATA``, else ``../shared/data`` (cwd or
     beside this source tree). Returns the path, or None when none exists."""
-    for cand in ([data] if data is not None else []) + ([os.environ["PYVOX_DATA"]] if os.environ.get("PYVOX_DATA")
-                                                         else []) + list(_DATA_CANDIDATES):
-        if cand and os.path.isdir(cand):
-            return os.path.normpath(cand)
     if data is not None:
-        raise ValueError("data folder %r does not exist" % data)
+        if not os.path.isdir(data):
+            raise ValueError("data folder %r does not exist" % (data,))
+        return os.path.normpath(data)
+    env = [os.environ["PYVOX_DATA"]] if os.environ.get("PYVOX_DATA") else []
+    for cand in env + list(_DATA_CANDIDATES):
+        if os.path.isdir(cand):
+            return os.path.normpath(cand)
     return None
 
 

@@ -160,20 +160,39 @@ def test_scene_registry_names_and_errors():
         assert scenes.default_fabric().name == "fabric"
 
 
+def _manifest_rows(text):
+    """{file pattern: license cell} from MANIFEST.md's table (first cell: a path, a glob,
+    ``a/{x,y}.ext`` braces, or ``a/x, y`` lists in one folder)."""
+    import re
+    out = {}
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) < 5 or "/" not in cells[0]:
+            continue
+        first = re.sub(r"\s*\(.*\)", "", cells[0])
+        folder = first.split("/")[0]
+        for part in first.split(", "):
+            part = part if "/" in part else folder + "/" + part
+            m = re.match(r"(.*)\{(.*)\}(.*)", part)
+            for alt in (m.group(2).split(",") if m else [None]):
+                out[part if alt is None else m.group(1) + alt + m.group(3)] = cells[-1]
+    return out
+
+
 def test_scene_files_and_attributions_match_the_manifest():
-    manifest = open(data_path("MANIFEST.md"), encoding="utf-8").read()
+    import fnmatch
+    rows = _manifest_rows(open(data_path("MANIFEST.md"), encoding="utf-8").read())
+    assert "hair/tfx3_tail.tfx" in rows and "plants/polyhaven_*.glb" in rows
     for sc in scenes.SCENES.values():
-        for f in sc.files:
-            assert os.path.exists(os.path.join(DATA, f)), f
-        for credit in sc.attribution:
-            # every credit names the manifest's origin and license cells for its file
-            path, rest = credit.split(": ", 1)
-            row = next((line for line in manifest.splitlines() if line.startswith("| " + path.split(",")[0].split("{")[0])), None)
-            assert row is not None, path
-            license_cell = [c.strip() for c in row.strip("|").split("|")][-1]
-            assert license_cell.split(",")[0].split(";")[0] in rest, (credit, license_cell)
         if sc.files:
             assert sc.attribution, sc.name
+        text = " ".join(sc.attribution)
+        for f in sc.files:
+            assert os.path.exists(os.path.join(DATA, f)), f
+            lic = next((v for k, v in rows.items() if fnmatch.fnmatch(f, k)), None)
+            assert lic is not None, f
+            # the credit carries the manifest's license (its first clause)
+            assert lic.split(",")[0].split(";")[0].split(" (")[0] in text, (sc.name, lic)
 
 
 def test_table_scene_puts_the_tea_set_on_the_table():
