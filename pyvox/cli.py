@@ -56,6 +56,9 @@ def _cmd_compare(args):
                         device=args.device, data=args.data, progress=not args.quiet)
             print(markdown(r))
             results.append(r)
+        if len(results) > 1:
+            from .evaluate import table2
+            print(table2(results))
         if args.json:
             write_text(args.json, json.dumps(results if len(results) > 1 else results[0], indent=1))
             print("wrote %s" % args.json)

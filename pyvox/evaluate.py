@@ -22,7 +22,7 @@ from . import metrics
 from .fileio import write_text
 from .lod import DENSITIES, METHODS
 
-__all__ = ["compare", "markdown", "write_grid", "used_bytes", "paper_improvement", "view", "summarize"]
+__all__ = ["compare", "markdown", "write_grid", "used_bytes", "paper_improvement", "view", "summarize", "table2"]
 
 
 def used_bytes(level):
@@ -297,6 +297,34 @@ def markdown(result):
             lines.append(text)
     if result["attribution"]:
         lines += ["", "Data: " + "; ".join(result["attribution"])]
+    return "\n".join(lines) + "\n"
+
+
+def table2(results, density="projection"):
+    """The paper's Table 2 layout over several :func:`compare` results: FLIP per scene and
+    level for each method, the sggxh gain over average, and the paper's numbers where it has them."""
+    from .scenes import SCENES
+    lines = ["| scene (res) | level (res) | average | fit | sggxh | sggxh vs average | paper naive / fit / ours |",
+             "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
+    for r in results:
+        st = r["settings"]
+        if density not in st["densities"]:
+            continue
+        paper = getattr(SCENES.get(r["scene"]["name"]), "paper", None) or {}
+        for k in range(1, st["levels"] + 1):
+            row = {m: _row(r, m, density, k) for m in st["methods"]}
+            best = min(x["flip"] for x in row.values())
+            cells = []
+            for m in ("average", "fit", "sggxh"):
+                x = row.get(m)
+                cells.append("-" if x is None else ("**%.4f**" % x["flip"] if x["flip"] == best else "%.4f" % x["flip"]))
+            gain = ("%+.1f%%" % (100 * (row["average"]["flip"] - row["sggxh"]["flip"]) / row["average"]["flip"])
+                    if "average" in row and "sggxh" in row else "-")
+            p = paper.get(k)
+            lines.append("| %s | %d (%d) | %s | %s | %s |" % (
+                "%s (%d)" % (r["scene"]["name"], st["resolution"]) if k == 1 else "", k,
+                next(iter(row.values()))["level_resolution"], " | ".join(cells), gain,
+                "%.3f / %.3f / %.3f (%+.1f%%)" % (p + (100 * (p[0] - p[2]) / p[0],)) if p else "-"))
     return "\n".join(lines) + "\n"
 
 
