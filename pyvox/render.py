@@ -96,7 +96,18 @@ class Camera:
         """A camera that looks at the centre of ``volume``'s box from ``direction``.
 
         The distance fits the box's bounding sphere (times ``margin``) in the narrower
-        field of view. ``volume`` is a SparseVolume, LodLevel or LodPyramid.
+        field of view.
+
+        Parameters
+        ----------
+        volume : SparseVolume, LodLevel or LodPyramid (its level 0 sets the box)
+        direction : (3,) float, from the centre towards the camera (normalised here)
+        up, fov, width, height : as :class:`Camera`
+        margin : float, the bounding sphere's radius factor (< 1 crops the corners)
+
+        Returns
+        -------
+        Camera
         """
         lev = _levels(volume)[0]
         lo = lev.origin
