@@ -1,7 +1,7 @@
 /* ext.h: what every C file of the pyvox._ext module includes.
  *
  * The module is split by concept (module.c: the method table; batch.c: thin batch
- * wrappers of the shared headers for tests). numpy's C API needs one unique symbol.
+ * wrappers of the shared headers for tests; lod.c: the LoD builder). numpy's C API needs one unique symbol.
  */
 #ifndef PYVOX_EXT_H
 #define PYVOX_EXT_H
@@ -24,5 +24,8 @@ PyObject *pv_batch_sggx(PyObject *self, PyObject *args);
 PyObject *pv_tracer_render(PyObject *self, PyObject *args);
 PyObject *pv_tracer_probe(PyObject *self, PyObject *args);
 PyObject *pv_tracer_sample(PyObject *self, PyObject *args);
+PyObject *pv_lod_level(PyObject *self, PyObject *args);
+PyObject *pv_lod_distance(PyObject *self, PyObject *args);
+PyObject *pv_lod_sample(PyObject *self, PyObject *args);
 
 #endif

@@ -15,8 +15,9 @@ from .constants import SGGX_EPS, SGGX_MIN_ROUGHNESS
 
 __all__ = [
     "projected_area", "ndf", "sample_vndf", "sample_ndf", "phase_specular",
-    "sample_phase_specular", "phase_diffuse", "sample_phase_diffuse", "from_normal",
-    "from_tangent", "fit", "encode8", "decode8", "eigen", "to_matrix", "from_matrix",
+    "sample_phase_specular", "pdf_phase_specular", "phase_diffuse", "sample_phase_diffuse",
+    "pdf_phase_diffuse", "phase_diffuse_quadrature", "from_normal",
+    "from_tangent", "fit", "lobe_error", "encode8", "decode8", "decode8_raw", "eigen", "to_matrix", "from_matrix",
     "NDF_ATTEMPTS",
 ]
 
@@ -58,6 +59,9 @@ def _as_u(u, k, name="u"):
     u = np.asarray(u, dtype=np.float64)
     if u.ndim < 1 or u.shape[-1] != k:
         raise ValueError("%s must have shape (..., %d), got %s" % (name, k, u.shape))
+    if not np.all((u >= 0.0) & (u <= 1.0)):
+        bad = np.argwhere(~((u >= 0.0) & (u <= 1.0)).all(axis=-1))[0]
+        raise ValueError("%s must be in [0, 1] (no NaN); bad at index %s" % (name, tuple(int(i) for i in bad)))
     return u
 
 
@@ -82,14 +86,26 @@ def _quad(S, w):
     return x * x * xx + y * y * yy + z * z * zz + 2.0 * (x * y * xy + x * z * xz + y * z * yz)
 
 
-def _bilin(S, a, b):
-    M = to_matrix(S)
-    return np.einsum("...i,...ij,...j->...", a, M, b)
-
-
-def _det(S):
+def _mul(S, v):
+    """``S v`` as ``pv_sggx_mul``."""
     xx, yy, zz, xy, xz, yz = np.moveaxis(S, -1, 0)
-    return xx * yy * zz - xx * yz * yz - yy * xz * xz - zz * xy * xy + 2.0 * xy * xz * yz
+    x, y, z = np.moveaxis(v, -1, 0)
+    return np.stack([xx * x + xy * y + xz * z, xy * x + yy * y + yz * z, xz * x + yz * y + zz * z], -1)
+
+
+# Floor of a squared Cholesky pivot, as PV_SGGX_PIVOT_MIN.
+_PIVOT_MIN = 1e-18
+
+
+def _chol(S):
+    """Lower Cholesky factor ``(l00, l10, l11, l20, l21, l22)`` of S, as ``pv_sggx_chol``."""
+    xx, yy, zz, xy, xz, yz = np.moveaxis(S, -1, 0)
+    l00 = np.sqrt(np.maximum(xx, _PIVOT_MIN))
+    l10, l20 = xy / l00, xz / l00
+    l11 = np.sqrt(np.maximum(yy - l10 * l10, _PIVOT_MIN))
+    l21 = (yz - l20 * l10) / l11
+    l22 = np.sqrt(np.maximum(zz - l20 * l20 - l21 * l21, _PIVOT_MIN))
+    return l00, l10, l11, l20, l21, l22
 
 
 def _basis(n):
@@ -141,14 +157,15 @@ def ndf(S, m):
     """
     S = _as_S(S)
     m = _as_dir(m, "m")
-    xx, yy, zz, xy, xz, yz = np.moveaxis(S, -1, 0)
-    adj = np.stack([yy * zz - yz * yz, xx * zz - xz * xz, xx * yy - xy * xy,
-                    xz * yz - xy * zz, xy * yz - xz * yy, xy * xz - xx * yz], -1)
-    q = _quad(adj, m)
-    det = np.maximum(_det(S), 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        d = det * np.sqrt(det) / (np.pi * q * q)
-    return np.where(q > 0.0, d, 0.0)
+    l00, l10, l11, l20, l21, l22 = _chol(S)
+    x, y, z = np.moveaxis(m, -1, 0)
+    y0 = x / l00
+    y1 = (y - l10 * y0) / l11
+    y2 = (z - l20 * y0 - l21 * y1) / l22
+    q = y0 * y0 + y1 * y1 + y2 * y2
+    with np.errstate(divide="ignore", over="ignore"):
+        den = np.pi * (l00 * l11 * l22) * q * q
+        return np.where((den > 0) & np.isfinite(den), 1.0 / np.where(den > 0, den, 1.0), 0.0)
 
 
 def sample_vndf(S, wi, u):
@@ -171,22 +188,20 @@ def sample_vndf(S, wi, u):
 
 
 def _vndf(S, wi, u1, u2):
+    """Heitz's map through the Cholesky factor of S in the basis (wk, wj, wi), as the header."""
     r = np.sqrt(u1)
     phi = 2.0 * np.pi * u2
     uu, vv = r * np.cos(phi), r * np.sin(phi)
-    ww = np.sqrt(np.maximum(1.0 - uu * uu - vv * vv, 0.0))
+    ww = np.sqrt(np.maximum(1.0 - u1, 0.0))
     wk, wj = _basis(wi)
-    Skk, Sjj, Sii = _quad(S, wk), _quad(S, wj), _quad(S, wi)
-    Skj, Ski, Sji = _bilin(S, wk, wj), _bilin(S, wk, wi), _bilin(S, wj, wi)
-    det = Skk * Sjj * Sii - Skj * Skj * Sii - Ski * Ski * Sjj - Sji * Sji * Skk + 2.0 * Skj * Ski * Sji
-    sqrt_det = np.sqrt(np.abs(det))
-    Sii = np.maximum(Sii, 1e-30)
-    inv_sqrt_Sii = 1.0 / np.sqrt(Sii)
-    tmp = np.sqrt(np.maximum(Sjj * Sii - Sji * Sji, 1e-30))
-    mx = uu * sqrt_det / tmp - vv * inv_sqrt_Sii * (Ski * Sji - Skj * Sii) / tmp + ww * inv_sqrt_Sii * Ski
-    my = vv * inv_sqrt_Sii * tmp + ww * inv_sqrt_Sii * Sji
-    mz = ww * inv_sqrt_Sii * Sii
-    m = np.stack([mx, my, mz], -1)
+    Sk, Sj, Si = _mul(S, wk), _mul(S, wj), _mul(S, wi)
+    dot = lambda a, b: np.sum(a * b, -1)
+    l_ii = np.sqrt(np.maximum(dot(wi, Si), _PIVOT_MIN))
+    l_ji, l_ki = dot(wj, Si) / l_ii, dot(wk, Si) / l_ii
+    l_jj = np.sqrt(np.maximum(dot(wj, Sj) - l_ji * l_ji, _PIVOT_MIN))
+    l_kj = (dot(wk, Sj) - l_ki * l_ji) / l_jj
+    l_kk = np.sqrt(np.maximum(dot(wk, Sk) - l_ki * l_ki - l_kj * l_kj, 0.0))
+    m = np.stack([uu * l_kk + vv * l_kj + ww * l_ki, vv * l_jj + ww * l_ji, ww * l_ii], -1)
     m /= np.linalg.norm(m, axis=-1, keepdims=True)
     return m[..., :1] * wk + m[..., 1:2] * wj + m[..., 2:3] * wi
 
@@ -199,17 +214,23 @@ def _sphere_uniform(u0, u1):
 
 
 def _lambda_bound(S):
-    xx, yy, zz, xy, xz, yz = np.moveaxis(np.abs(S), -1, 0)
-    return np.maximum(np.maximum(S[..., 0] + xy + xz, S[..., 1] + xy + yz), S[..., 2] + xz + yz)
+    """min(Gershgorin, Frobenius) bound of the largest eigenvalue, as ``pv_sggx_lambda_bound``."""
+    A = np.abs(S)
+    g = np.maximum(np.maximum(S[..., 0] + A[..., 3] + A[..., 4], S[..., 1] + A[..., 3] + A[..., 5]),
+                   S[..., 2] + A[..., 4] + A[..., 5])
+    f = np.sqrt(np.sum(S[..., :3] ** 2, -1) + 2.0 * np.sum(S[..., 3:] ** 2, -1))
+    return np.minimum(g, f)
 
 
 def sample_ndf(S, n, seed=0, lobe=None):
     """Exact samples of the whole-sphere NDF, density ``D(m) / integral D``.
 
     ``wi`` is drawn with density proportional to ``sigma(wi)`` (uniform directions
-    accepted with probability ``sigma(wi) / sqrt(bound)``), then ``m ~ D_wi``; the marginal
-    of ``m`` is then proportional to ``D``. Streams as ``pv_sggx_sample_ndf``: key
-    ``(seed, lobe)``, sample ``j`` attempt ``a`` uses counters ``(j, a, 0)`` and ``(j, a, 1)``.
+    accepted with probability ``p = sigma(wi) / sqrt(bound)``), then ``m ~ D_wi``; the
+    marginal of ``m`` is then proportional to ``D``. Streams as ``pv_sggx_sample_ndf``: key
+    ``(seed, lobe)``; attempt ``a`` of sample ``j`` uses the uniforms ``(x, y, z, w)`` of
+    counter ``(j, a, 0)``: ``x, y`` give ``wi``, ``z < p`` accepts, and the VNDF takes
+    ``(z / p, w)`` (uniform given acceptance).
 
     Parameters
     ----------
@@ -236,9 +257,9 @@ def sample_ndf(S, n, seed=0, lobe=None):
     k0 = np.uint32(seed)
     k1 = np.broadcast_to(lobe[:, None], (L, n))
     j = np.broadcast_to(np.arange(n, dtype=np.uint32)[None, :], (L, n))
-    inv_bound = 1.0 / np.sqrt(np.maximum(_lambda_bound(S), 1e-30))[:, None]
-    attempt = np.full((L, n), NDF_ATTEMPTS - 1, dtype=np.uint32)
+    bound = np.broadcast_to(np.maximum(_lambda_bound(S), 1e-30)[:, None], (L, n))
     wi = np.zeros((L, n, 3))
+    u = np.zeros((L, n, 2))
     todo = np.ones((L, n), dtype=bool)
     for a in range(NDF_ATTEMPTS):
         idx = np.nonzero(todo)
@@ -246,15 +267,16 @@ def sample_ndf(S, n, seed=0, lobe=None):
             break
         r = rng.rand4(k0, k1[idx], j[idx], np.uint32(a), np.uint32(0)).astype(np.float64)
         w = _sphere_uniform(r[:, 0], r[:, 1])
-        acc = r[:, 2] < np.sqrt(np.maximum(_quad(Sb[idx], w), 0.0)) * inv_bound[idx[0], 0]
-        last = a == NDF_ATTEMPTS - 1
-        take = acc | last
+        s2 = _quad(Sb[idx], w)
+        acc = r[:, 2] * r[:, 2] * bound[idx] < s2
+        take = acc | (a == NDF_ATTEMPTS - 1)
         sel = tuple(i[take] for i in idx)
         wi[sel] = w[take]
-        attempt[sel] = a
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u1 = np.where(acc, r[:, 2] * np.sqrt(bound[idx] / s2), r[:, 2])
+        u[sel] = np.stack([u1, r[:, 3]], -1)[take]
         todo[sel] = False
-    r = rng.rand4(k0, k1, j, attempt, np.uint32(1)).astype(np.float64)
-    m = _vndf(Sb, wi, r[..., 0], r[..., 1])
+    m = _vndf(Sb, wi, u[..., 0], u[..., 1])
     return m[0] if single else m
 
 
@@ -265,11 +287,17 @@ def sample_ndf(S, n, seed=0, lobe=None):
 def phase_specular(S, wi, wo):
     """Specular microflake phase ``f = D(h) / (4 sigma(wi))``, ``h = normalize(wi + wo)``.
 
-    It is also the pdf of :func:`sample_phase_specular`.
+    It is also the pdf of :func:`sample_phase_specular`. ``wi`` and ``wo`` both point
+    away from the scattering point; ``wo == -wi`` (no half vector) gives 0.
+
+    Parameters
+    ----------
+    S : (..., 6) float
+    wi, wo : (..., 3) float, normalised here
 
     Returns
     -------
-    (...,) float64
+    (...,) float64, per steradian
     """
     S = _as_S(S)
     wi = _as_dir(wi, "wi")
@@ -284,12 +312,36 @@ def phase_specular(S, wi, wo):
     return np.where(ok & (sig > 0), f, 0.0)
 
 
-def sample_phase_specular(S, wi, u):
-    """Sample ``wo`` from the specular phase: reflect ``wi`` about ``m ~ D_wi``.
+def pdf_phase_specular(S, wi, wo):
+    """Pdf of :func:`sample_phase_specular`, per steradian: the phase itself.
+
+    The sampler is exact: ``m ~ D_wi`` reflected has density ``D_wi(h) / (4 <wo, h>)``,
+    which is ``D(h) / (4 sigma(wi))`` since ``<wi, h> = <wo, h>``.
+
+    Parameters
+    ----------
+    S : (..., 6) float
+    wi, wo : (..., 3) float, normalised here
 
     Returns
     -------
-    wo : (..., 3) float64
+    (...,) float64
+    """
+    return phase_specular(S, wi, wo)
+
+
+def sample_phase_specular(S, wi, u):
+    """Sample ``wo`` from the specular phase: reflect ``wi`` about ``m ~ D_wi``.
+
+    Parameters
+    ----------
+    S : (..., 6) float
+    wi : (..., 3) float, normalised here
+    u : (..., 2) float in [0, 1)
+
+    Returns
+    -------
+    wo : (..., 3) float64, unit
     """
     S = _as_S(S)
     wi = _as_dir(wi, "wi")
@@ -311,11 +363,18 @@ def phase_diffuse(S, wi, wo, u):
     """One-sample unbiased estimate of the diffuse microflake phase.
 
     ``f(wi, wo) = (1/pi) integral <wo, m>_+ D_wi(m) dm``; with ``m ~ D_wi(u)`` the estimate
-    is ``<wo, m>_+ / pi`` (Heitz et al. 2015). Average over ``u`` for the value.
+    is ``<wo, m>_+ / pi`` (Heitz et al. 2015). Average over ``u`` for the value, or use
+    :func:`phase_diffuse_quadrature`.
 
     Parameters
     ----------
+    S : (..., 6) float
+    wi, wo : (..., 3) float, normalised here
     u : (..., 2) float in [0, 1)
+
+    Returns
+    -------
+    (...,) float64, per steradian
     """
     S = _as_S(S)
     wi = _as_dir(wi, "wi")
@@ -325,12 +384,68 @@ def phase_diffuse(S, wi, wo, u):
     return np.maximum(np.sum(wo * m, -1), 0.0) / np.pi
 
 
+def pdf_phase_diffuse(S, wi, wo, u):
+    """Pdf of :func:`sample_phase_diffuse`: the phase itself, so the same one-sample
+    unbiased estimate as :func:`phase_diffuse` (``pv_sggx_diffuse_pdf``). For its value
+    use :func:`phase_diffuse_quadrature`.
+
+    Returns
+    -------
+    (...,) float64
+    """
+    return phase_diffuse(S, wi, wo, u)
+
+
+def phase_diffuse_quadrature(S, wi, wo, k=64):
+    """The diffuse microflake phase's value, deterministically.
+
+    ``f(wi, wo) = (1/pi) integral <wo, m>_+ D_wi(m) dm`` by the midpoint rule over a
+    ``k x k`` grid of the VNDF sampler's unit square (the map pushes the square's
+    uniform measure onto ``D_wi``), so the error falls like ``1 / k^2`` away from the
+    kink of ``<wo, m>_+`` (measured: the integral over ``wo`` is within 2e-3 of 1 at
+    k = 48 for roughness 0.01..1).
+
+    Parameters
+    ----------
+    S : (6,) float, one lobe
+    wi : (3,) float, normalised here
+    wo : (n, 3) float, normalised here
+    k : int >= 1
+
+    Returns
+    -------
+    (n,) float64
+    """
+    S = _as_S(S)
+    wi = _as_dir(wi, "wi")
+    wo = _as_dir(wo, "wo")
+    if S.shape != (6,) or wi.shape != (3,) or wo.ndim != 2:
+        raise ValueError("phase_diffuse_quadrature takes one lobe (6,), one wi (3,) and wo (n, 3)")
+    k = int(k)
+    if k < 1:
+        raise ValueError("k must be >= 1, got %d" % k)
+    g = (np.arange(k) + 0.5) / k
+    u1, u2 = (a.ravel() for a in np.meshgrid(g, g, indexing="ij"))
+    m = _vndf(np.broadcast_to(S, (k * k, 6)), np.broadcast_to(wi, (k * k, 3)), u1, u2)
+    out = np.empty(len(wo))
+    step = max(1, (1 << 22) // (k * k))
+    for i in range(0, len(wo), step):
+        out[i:i + step] = np.maximum(wo[i:i + step] @ m.T, 0.0).mean(1) / np.pi
+    return out
+
+
 def sample_phase_diffuse(S, wi, u):
     """Sample ``wo``: ``m ~ D_wi`` from ``u[..., :2]``, then cosine about ``m`` from ``u[..., 2:]``.
 
     Parameters
     ----------
+    S : (..., 6) float
+    wi : (..., 3) float, normalised here
     u : (..., 4) float in [0, 1)
+
+    Returns
+    -------
+    wo : (..., 3) float64, unit
     """
     S = _as_S(S)
     wi = _as_dir(wi, "wi")
@@ -353,7 +468,13 @@ def _roughness(a):
 
 
 def from_normal(n, roughness):
-    """Surface-like lobe ``S = a^2 I + (1 - a^2) n n^T`` (``a`` clamped to [1e-4, 1]).
+    """Surface-like lobe ``S = a^2 I + (1 - a^2) n n^T``.
+
+    Parameters
+    ----------
+    n : (..., 3) float, normals (normalised here; zero vectors raise ValueError)
+    roughness : (...) float >= 0, clamped to ``[SGGX_MIN_ROUGHNESS, 1]`` (1e-3: smaller
+        values make the lobe indefinite once stored in float32)
 
     Returns
     -------
@@ -369,7 +490,12 @@ def from_normal(n, roughness):
 
 
 def from_tangent(t, roughness):
-    """Fiber-like lobe ``S = I - (1 - a^2) t t^T`` (``a`` clamped to [1e-4, 1]).
+    """Fiber-like lobe ``S = I - (1 - a^2) t t^T``.
+
+    Parameters
+    ----------
+    t : (..., 3) float, tangents (normalised here; zero vectors raise ValueError)
+    roughness : (...) float >= 0, clamped to ``[SGGX_MIN_ROUGHNESS, 1]``
 
     Returns
     -------
@@ -414,6 +540,32 @@ def from_axes(vec, s, eps=SGGX_EPS):
     return np.where(ok[..., None], out, np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0]))
 
 
+def lobe_error(S_true, S_est, gap=1e-3):
+    """How far a lobe is from another: principal axes and projected-area ratios.
+
+    Parameters
+    ----------
+    S_true, S_est : (6,) float
+    gap : float, eigenvalues of ``S_true`` closer than this are one (degenerate) axis,
+        whose direction is not compared (a surface or fiber lobe has one distinct axis)
+
+    Returns
+    -------
+    axis_deg : float, largest angle (degrees) between a distinct principal axis of
+        ``S_true`` and the same-rank axis of ``S_est``
+    area_ratio : float, largest relative error of ``sigma(e_k) / sigma(e_0)`` over the
+        principal axes ``e_k`` of ``S_true``
+    """
+    lam, vec = eigen(S_true)
+    _, vf = eigen(S_est)
+    distinct = [k for k in range(3) if all(abs(lam[k] - lam[j]) > gap for j in range(3) if j != k)]
+    ang = max((float(np.degrees(np.arccos(min(1.0, abs(float(vec[k] @ vf[k])))))) for k in distinct),
+              default=0.0)
+    ratio_true = projected_area(S_true, vec) / projected_area(S_true, vec[0])
+    ratio_est = projected_area(S_est, vec) / projected_area(S_est, vec[0])
+    return ang, float(np.max(np.abs(ratio_est / ratio_true - 1.0)))
+
+
 def fit(directions, weights=None, kind="normals", offsets=None):
     """Fit one SGGX lobe to orientation samples (paper §3.4, §4.1).
 
@@ -423,6 +575,16 @@ def fit(directions, weights=None, kind="normals", offsets=None):
     the directions are; the rule is the same for both, because the lobe stores the axial
     distribution of the directions themselves (normals for surfaces, tangents for fibers),
     which is what sampling the lobe must return.
+
+    Why tangents are fitted as directions. The paper stores tangent distributions (§4),
+    the fiber phase of the renderer draws a tangent from the lobe and scatters off that
+    fiber, and SGGX-H re-fits pooled lobe samples, so the lobe must reproduce the tangent
+    distribution; with ``d ~ D`` the rule is exact in expectation (``E |e . d| = 2
+    sigma(e) / integral D``, so ``s_k`` is proportional to ``sigma(e_k)``). The
+    alternative, the fibers' microflake lobe (``s_k = mean sqrt(1 - (e_k . t)^2)``, the
+    form of :func:`from_tangent`), spreads the tangent into the band of its normals: the
+    tangent itself can then no longer be sampled, and the round trip of SGGX-H is lost.
+    A fiber-like microflake lobe for SGGX shading is ``from_tangent`` of a sampled tangent.
 
     Parameters
     ----------
@@ -480,8 +642,21 @@ def encode8(S):
     """Paper eq. 17: ``sigma_a = sqrt(S_aa)``, ``r_ab = S_ab / sqrt(S_aa S_bb)``, a byte each.
 
     ``S`` must be normalised (largest eigenvalue 1, as every pyvox lobe is).
-    Entry errors of the round trip are at most 1/255 (diagonal) and 2/255 (off-diagonal)
-    before the positive-definite repair of :func:`decode8`.
+
+    Error bound. Rounding ``sigma`` to a step of 1/255 moves it by at most
+    ``delta = 1/510`` and ``r`` by at most 1/255, so the raw decoded matrix (before the
+    repair of :func:`decode8`) has entry errors at most ``2 delta + delta^2 = 0.00393``
+    on the diagonal and ``(1/255)(1 + delta)^2 + 2 delta + delta^2 = 0.00787`` off it;
+    its spectral error is then ``||E||_2 <= ||E||_F <= 0.0205``. The repair (eigenvalues
+    clamped at 1e-6 of the largest, then scaled to a largest eigenvalue of 1) adds at
+    most twice that, so ``||decode8(encode8(S)) - S||_2 <= 3.02 ||E||_2 + 1e-6 <= 0.062``.
+    (Measured over 2e4 random lobes: entry error 0.0081, spectral 0.0088.) The bound is
+    absolute: a lobe sharper than about roughness 0.06 (eigenvalues below 0.004) loses
+    its small eigenvalues to rounding.
+
+    Parameters
+    ----------
+    S : (..., 6) float, normalised
 
     Returns
     -------
@@ -490,19 +665,19 @@ def encode8(S):
     S = _as_S(S)
     s = np.sqrt(np.clip(S[..., :3], 0.0, 1.0))
     sx, sy, sz = s[..., 0], s[..., 1], s[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.stack([S[..., 3] / (sx * sy), S[..., 4] / (sx * sz), S[..., 5] / (sy * sz)], -1)
     den = np.stack([sx * sy, sx * sz, sy * sz], -1)
-    r = np.where(den > 0, r, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(den > 0, S[..., 3:] / den, 0.0)
     q = lambda x: np.clip(np.floor(x * 255.0 + 0.5), 0, 255).astype(np.uint8)
     return np.concatenate([q(s), q(0.5 * (np.clip(r, -1.0, 1.0) + 1.0))], -1)
 
 
-def decode8(b):
-    """Inverse of :func:`encode8`, repaired to be positive definite.
+def decode8_raw(b):
+    """The matrix the bytes of :func:`encode8` spell, before any repair (may be indefinite).
 
-    The decoded matrix's eigenvalues are clamped at ``1e-6`` of the largest (the clamp of
-    :func:`fit`), so the result is a valid, normalised lobe.
+    Parameters
+    ----------
+    b : (..., 6) uint8
 
     Returns
     -------
@@ -515,9 +690,25 @@ def decode8(b):
     s = b[..., :3] / 255.0
     r = b[..., 3:] / 127.5 - 1.0
     sx, sy, sz = s[..., 0], s[..., 1], s[..., 2]
-    S = np.stack([sx * sx, sy * sy, sz * sz, r[..., 0] * sx * sy, r[..., 1] * sx * sz,
-                  r[..., 2] * sy * sz], -1)
-    lam, V = np.linalg.eigh(to_matrix(S))
+    return np.stack([sx * sx, sy * sy, sz * sz, r[..., 0] * sx * sy, r[..., 1] * sx * sz,
+                     r[..., 2] * sy * sz], -1)
+
+
+def decode8(b):
+    """Inverse of :func:`encode8`, repaired to be positive definite and normalised.
+
+    The raw matrix's eigenvalues are clamped at ``1e-6`` of the largest (the clamp of
+    :func:`fit`) and scaled so the largest is 1; see :func:`encode8` for the error bound.
+
+    Parameters
+    ----------
+    b : (..., 6) uint8
+
+    Returns
+    -------
+    (..., 6) float64
+    """
+    lam, V = np.linalg.eigh(to_matrix(decode8_raw(b)))
     lam = lam[..., ::-1]
     vec = np.swapaxes(V, -1, -2)[..., ::-1, :]
     top = np.maximum(lam[..., :1], 1e-30)

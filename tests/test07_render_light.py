@@ -195,3 +195,25 @@ def test06_fiber_sampler_matches_reference_two_sample_chi2(seed, rs):
     assert pval > 1e-3, (chi2, pval)
     # the scatter is not isotropic: the test has power
     assert stats.chisquare(table[0]).pvalue < 1e-6
+
+
+@pytest.mark.parametrize("phase", ["specular", "diffuse"])
+def test07_white_furnace_on_multi_lobe_lod_levels(phase, blob16):
+    # a pyramid from the LoD builder: levels 1 and 2 hold up to 3 weighted lobes a voxel,
+    # so the lobe mixture (lobe chosen ~ weight x projected area, MIS per lobe) is tested
+    from pyvox.lod import build_lod
+    pyr = build_lod(blob16, levels=2, method="sggxh", max_lobes=3, progress=False)
+    assert (pyr.levels[2].weights > 0).sum(axis=1).max() >= 2
+    cam = pyvox.Camera.frame(blob16, width=10, height=10, margin=0.6)
+    for lod in (1, 2):
+        s = per_sample(pyr, cam, 128, lod=lod, phase=phase, albedo=1.0, env=1.0, density_scale=2.0,
+                       max_depth=100000)
+        rgb = s[..., :3]
+        assert abs(rgb.mean() - 1.0) < 0.01, (lod, rgb.mean())
+        mean, se = rgb.mean(axis=0), rgb.std(axis=0, ddof=1) / math.sqrt(len(s))
+        hit = se > 0
+        z = (mean[hit] - 1.0) / se[hit]
+        assert np.all(np.abs(z) < 5) and (z ** 2).mean() < 1.5, (np.abs(z).max(), (z ** 2).mean())
+        flat = pyvox.render(pyr, cam, spp=16, lod=lod, phase=phase, albedo=1.0, env=1.0, density_scale=2.0,
+                            max_depth=100000, mis=False, progress=False)
+        np.testing.assert_array_equal(flat[..., :3], 1.0)
