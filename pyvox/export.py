@@ -8,6 +8,11 @@ environment given, and a ``volpath`` integrator whose ``max_depth`` is pyvox's p
 voxel (the weight-averaged lobe for multi-lobe levels) for a correct SGGX phase plugin;
 Mitsuba 3.9.1's built-in ``sggx`` sampler is wrong (mitsuba3 #1728), so the scene does not
 use it unless asked.
+
+A lat-long environment map is written as ``env.exr`` for Mitsuba's ``envmap`` emitter,
+whose convention pv/medium.h follows (y up, u = atan2(x, -z) / 2 pi); Mitsuba filters the
+map bilinearly where pyvox takes the nearest texel, so maps with sharp texel edges differ
+near those edges.
 """
 import os
 import struct
@@ -15,7 +20,7 @@ import struct
 import numpy as np
 
 from .fileio import atomic_path, write_text
-from .render import COVERAGE_MAX, Camera, _albedo, _levels
+from .render import COVERAGE_MAX, Camera, _albedo, _env, _levels
 
 __all__ = ["mitsuba", "write_vol", "dense"]
 
@@ -58,14 +63,15 @@ def _lookat(v):
 
 def mitsuba(volume, folder, camera=None, env=1.0, albedo=0.9, density_scale=1.0, spp=64, max_depth=64,
             phase="isotropic"):
-    """Write ``density.vol``, ``albedo.vol``, ``S.vol`` and ``scene.xml`` into ``folder``.
+    """Write ``density.vol``, ``albedo.vol``, ``S.vol``, ``scene.xml`` (and ``env.exr``) into ``folder``.
 
     Parameters
     ----------
     volume : SparseVolume or LodLevel (a LodPyramid exports its level 0)
     folder : str, created when missing
     camera : Camera or None (``Camera.frame(volume)``)
-    env : float or RGB triple, constant environment radiance
+    env : float, RGB triple, (H, W, 3) lat-long radiance array or an image path (as
+        :func:`pyvox.render`)
     albedo : float, RGB triple, or a table per material id (as in :func:`pyvox.render`)
     density_scale : float, Mitsuba's medium ``scale``
     spp, max_depth : int, sampler count and pyvox's max_depth (scattering events)
@@ -81,11 +87,14 @@ def mitsuba(volume, folder, camera=None, env=1.0, albedo=0.9, density_scale=1.0,
         raise TypeError("camera must be a pyvox.Camera")
     if phase not in ("isotropic", "sggx"):
         raise ValueError("phase must be 'isotropic' or 'sggx', got %r" % (phase,))
-    env = np.asarray(env, dtype=np.float64)
-    env = np.repeat(env, 3) if env.ndim == 0 else env
-    if env.shape != (3,) or not np.all(np.isfinite(env)) or np.any(env < 0):
-        raise ValueError("env must be a number or an RGB triple >= 0 for the Mitsuba export")
+    env_const, env_map = _env(env)[:2]
     os.makedirs(folder, exist_ok=True)
+    if env_map is None:
+        emitter = '<emitter type="constant"><rgb name="radiance" value="%s"/></emitter>' % _lookat(env_const)
+    else:
+        from .image import write_image
+        write_image(os.path.join(folder, "env.exr"), env_map)
+        emitter = '<emitter type="envmap"><string name="filename" value="env.exr"/></emitter>'
     h = level.voxel_size
     c = np.minimum(level.coverage.astype(np.float64), COVERAGE_MAX)
     sigma = (-np.log1p(-c) / h).mean(axis=1)
@@ -126,7 +135,7 @@ def mitsuba(volume, folder, camera=None, env=1.0, albedo=0.9, density_scale=1.0,
             <rfilter type="box"/>
         </film>
     </sensor>
-    <emitter type="constant"><rgb name="radiance" value="{env}"/></emitter>
+    {emitter}
     <medium type="heterogeneous" id="medium">
         {phase}
         <float name="scale" value="{scale!r}"/>
@@ -152,7 +161,7 @@ def mitsuba(volume, folder, camera=None, env=1.0, albedo=0.9, density_scale=1.0,
 </scene>
 """.format(max_depth=int(max_depth) + 1, fov=float(camera.fov), origin=_lookat(camera.origin),
            target=_lookat(camera.target), up=_lookat(camera.up), spp=int(spp), width=camera.width,
-           height=camera.height, env=_lookat(env), phase=phase_xml, scale=float(density_scale),
+           height=camera.height, emitter=emitter, phase=phase_xml, scale=float(density_scale),
            to_world=grid_to_world, hx=float(size[0] / 2), hy=float(size[1] / 2), hz=float(size[2] / 2),
            cx=float(centre[0]), cy=float(centre[1]), cz=float(centre[2]))
     path = os.path.join(folder, "scene.xml")

@@ -59,8 +59,13 @@ def test01_export_writes_grids_and_scene(tmp_path):
     assert root.find("medium/phase").get("type") == "isotropic"
     with pytest.raises(ValueError, match="phase"):
         export.mitsuba(vol, str(tmp_path / "n"), phase="hg")
+    assert root.find("emitter").get("type") == "constant"
     with pytest.raises(ValueError, match="env"):
-        export.mitsuba(vol, str(tmp_path / "n"), env=np.ones((4, 8, 3)))
+        export.mitsuba(vol, str(tmp_path / "n"), env=np.ones((4, 8, 2)))
+    env = np.random.default_rng(3).uniform(0, 2, size=(4, 8, 3)).astype(np.float32)
+    scene = export.mitsuba(vol, str(tmp_path / "e"), env=env)
+    assert ET.parse(scene).getroot().find("emitter").get("type") == "envmap"
+    np.testing.assert_array_equal(pyvox.read_image(tmp_path / "e" / "env.exr"), env)
 
 
 def test02_agrees_with_mitsuba_isotropic(tmp_path):
@@ -89,3 +94,26 @@ def test02_agrees_with_mitsuba_isotropic(tmp_path):
     # the medium is visible: the comparison is not of two backgrounds
     assert np.abs(a - np.array([0.8, 1.0, 1.2])).max() > 0.3
     assert math.isfinite(float(z.sum()))
+
+
+def test03_agrees_with_mitsuba_under_an_env_map(tmp_path):
+    # the lat-long convention is Mitsuba's; its envmap filters bilinearly, so the map is
+    # given with every texel repeated 8x8 (nearest and bilinear then differ only in thin
+    # bands at the texel edges), and pixels are compared in the mean and on average
+    mi = pytest.importorskip("mitsuba")
+    mi.set_variant("scalar_rgb")
+    vol = scenes.blob(16)
+    cam = pyvox.Camera.frame(vol, direction=(0.3, 0.2, 1.0), width=16, height=16, fov=60, margin=0.6)
+    rs = np.random.default_rng(11)
+    env = np.repeat(np.repeat(rs.uniform(0.1, 2.0, size=(8, 16, 3)), 8, axis=0), 8, axis=1).astype(np.float32)
+    kw = dict(env=env, albedo=0.8, density_scale=2.0, max_depth=64)
+    scene = mi.load_file(export.mitsuba(vol, str(tmp_path / "m"), camera=cam, spp=256, **kw))
+    ours = pyvox.render(vol, cam, spp=256, phase="isotropic", density_mode="isotropic", progress=False,
+                        **kw)[..., :3].astype(np.float64)
+    theirs = np.array(mi.render(scene, seed=3))[..., :3].astype(np.float64)
+    for ch in range(3):
+        assert abs(ours[..., ch].mean() - theirs[..., ch].mean()) < 0.01 * theirs[..., ch].mean()
+    # per pixel: 256-spp noise and the filter bands give ~3% mean absolute difference;
+    # a mirrored, flipped or rotated map gives over 30% (measured)
+    assert np.abs(ours - theirs).mean() < 0.08 * theirs.mean()
+    assert ours.std() > 0.2  # the map shows: the test would see a rotated or mirrored map
