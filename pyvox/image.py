@@ -44,10 +44,20 @@ def _ext(path):
 
 
 def write_image(path, image):
-    """Write an (H, W), (H, W, 3) or (H, W, 4) linear image.
+    """Write a linear image; the format follows the extension.
 
     EXR/HDR/TIFF store float32 as given; PNG/JPEG store sRGB-encoded 8-bit values (alpha
-    stays linear). The file appears atomically (temporary file, then rename).
+    stays linear; JPEG drops it). The file appears atomically (temporary file, then rename).
+
+    Parameters
+    ----------
+    path : str or PathLike, ending in .exr, .hdr, .tif, .tiff, .png, .jpg or .jpeg
+    image : (H, W), (H, W, 3) or (H, W, 4) float, finite
+
+    Raises
+    ------
+    ValueError
+        For an unsupported extension, a bad shape, or NaN/Inf values.
     """
     e = _ext(path)
     img = np.asarray(image, dtype=np.float32)

@@ -198,7 +198,18 @@ _TABLES = weakref.WeakKeyDictionary()
 def level_tables(level, density_mode="directional", lobe_map=None):
     """The tracer's tuple for one level (see ``bindings/tracer_py.c``), memoized per level.
 
-    ``lobe_map`` is None, "flakes" or "tangents" (:func:`convert_lobes`).
+    Parameters
+    ----------
+    level : LodLevel or SparseVolume
+    density_mode : {"directional", "isotropic"}
+    lobe_map : None, "flakes" or "tangents" (:func:`convert_lobes`)
+
+    Returns
+    -------
+    tuple: dims (3 ints), block dims (3 ints), voxel size, origin (3 floats), then
+    block_of (nbt,) int32 (-1: empty block), maj (nb, 3) float32, vox (nb, 512) int32
+    (-1: empty voxel), sigma (N, 3) float32, lobes (N, K, 6) float32, weights (N, K)
+    float32, material (N,) uint32
     """
     memo = _TABLES.setdefault(level, {})
     key = (density_mode, lobe_map)
