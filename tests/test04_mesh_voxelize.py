@@ -184,6 +184,9 @@ def test_save_load_and_bad_files(tmp_path, monkeypatch):
     v.save(p)
     w = pyvox.load(p)
     assert _same(v, w) and w.voxel_size == v.voxel_size
+    umask = os.umask(0)
+    os.umask(umask)
+    assert os.stat(p).st_mode & 0o777 == 0o666 & ~umask  # not mkstemp's 0600
     data = open(p, "rb").read()
     bad = tmp_path / "trunc.npz"
     bad.write_bytes(data[: len(data) // 2])
