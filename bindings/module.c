@@ -7,13 +7,6 @@ static PyMethodDef methods[] = {
      "philox4x32(counter (n,4) uint32, key (n,2) uint32) -> (n,4) uint32"},
     {"sggx", pv_batch_sggx, METH_VARARGS,
      "sggx(op: str, *arrays) -> array: batch calls of pv/sggx.h functions (tests)"},
-    {"lod_level", pv_lod_level, METH_VARARGS,
-     "lod_level(inputs, outputs, p0, p1, method, distance, density, K, N, B, tolerance, seed, "
-     "level, threads): build coarse voxels [p0, p1) of one LoD level (see pyvox/lod.py)"},
-    {"lod_distance", pv_lod_distance, METH_VARARGS,
-     "lod_distance(kind, a, b, bins) -> float: the SGGX-H lobe distances (tests)"},
-    {"lod_sample", pv_lod_sample, METH_VARARGS,
-     "lod_sample(S, keys, n, mode) -> (L, n, 3) float32: the LoD NDF samplers (tests, benchmarks)"},
     {"render", pv_tracer_render, METH_VARARGS,
      "render(levels, cam, ints, flts, env_map, env_marg, env_cond, albedo, out, progress): path tracer "
      "(pyvox/render.py packs the arguments; see tracer_py.c)"},
@@ -21,6 +14,13 @@ static PyMethodDef methods[] = {
      "tracer_probe(op, <scene>, origins, dirs, n_samples) -> (n,) transmittance estimates (tests)"},
     {"tracer_sample", pv_tracer_sample, METH_VARARGS,
      "tracer_sample(op, a0, a1, a2): batch calls of the tracer's samplers (tests)"},
+    {"lod_level", pv_lod_level, METH_VARARGS,
+     "lod_level(inputs, outputs, p0, p1, method, distance, density, K, N, B, tolerance, seed, "
+     "level, threads): build coarse voxels [p0, p1) of one LoD level (see pyvox/lod.py)"},
+    {"lod_distance", pv_lod_distance, METH_VARARGS,
+     "lod_distance(kind, a, b, bins) -> float: the SGGX-H lobe distances (tests)"},
+    {"lod_sample", pv_lod_sample, METH_VARARGS,
+     "lod_sample(S, keys, n, mode) -> (L, n, 3) float32: the LoD NDF samplers (tests, benchmarks)"},
     {NULL, NULL, 0, NULL}};
 
 static struct PyModuleDef moduledef = {PyModuleDef_HEAD_INIT, "_ext",

@@ -80,6 +80,35 @@ def _cmd_bench(args):
     return 0
 
 
+def _float_or_triple(text, name):
+    parts = [float(x) for x in text.split(",")]
+    if len(parts) not in (1, 3):
+        raise ValueError("%s must be a number or r,g,b, got %r" % (name, text))
+    return parts[0] if len(parts) == 1 else parts
+
+
+def _cmd_render(args):
+    import os
+    from .image import write_image
+    from .render import Camera, render
+    from .volume import load
+    try:
+        vol = load(args.input)
+        env = args.env if os.path.exists(args.env) else _float_or_triple(args.env, "--env")
+        lod = args.lod if args.lod == "auto" else int(args.lod)
+        cam = Camera.frame(vol, direction=_float_or_triple(args.direction, "--direction"), fov=args.fov,
+                           width=args.width, height=args.height)
+        img = render(vol, cam, spp=args.spp, lod=lod, phase=args.phase,
+                     albedo=_float_or_triple(args.albedo, "--albedo"), env=env, density_scale=args.density_scale,
+                     density_mode=args.density_mode, max_depth=args.max_depth, seed=args.seed,
+                     threads=args.threads, progress=not args.quiet)
+        write_image(args.output, img)
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        print("pyvox render: %s" % exc, file=sys.stderr)
+        return 2
+    return 0
+
+
 def _cmd_lod(args):
     from .lod import build_lod
     from .volume import SparseVolume, load
@@ -137,32 +166,6 @@ def _cmd_voxelize(args):
         ", ".join(args.input), st["voxels"], st["samples"], "x".join(str(int(d)) for d in vol.dims), st["batches"],
         time.perf_counter() - t0, st["samples"] / max(st["seconds"], 1e-9) / 1e6, st["peak_device_bytes"] / 2**20,
         args.output))
-def _float_or_triple(text, name):
-    parts = [float(x) for x in text.split(",")]
-    if len(parts) not in (1, 3):
-        raise ValueError("%s must be a number or r,g,b, got %r" % (name, text))
-    return parts[0] if len(parts) == 1 else parts
-
-
-def _cmd_render(args):
-    import os
-    from .image import write_image
-    from .render import Camera, render
-    from .volume import load
-    try:
-        vol = load(args.input)
-        env = args.env if os.path.exists(args.env) else _float_or_triple(args.env, "--env")
-        lod = args.lod if args.lod == "auto" else int(args.lod)
-        cam = Camera.frame(vol, direction=_float_or_triple(args.direction, "--direction"), fov=args.fov,
-                           width=args.width, height=args.height)
-        img = render(vol, cam, spp=args.spp, lod=lod, phase=args.phase,
-                     albedo=_float_or_triple(args.albedo, "--albedo"), env=env, density_scale=args.density_scale,
-                     density_mode=args.density_mode, max_depth=args.max_depth, seed=args.seed,
-                     threads=args.threads, progress=not args.quiet)
-        write_image(args.output, img)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
-        print("pyvox render: %s" % exc, file=sys.stderr)
-        return 2
     return 0
 
 
@@ -232,19 +235,6 @@ def build_parser():
     b.add_argument("--quick", action="store_true", help="the scripts' reduced tables")
     b.add_argument("--no-peers", action="store_true", help="skip the other voxelizers")
     b.set_defaults(func=_cmd_bench)
-    v = sub.add_parser("voxelize", help="voxelize meshes (and curves) into a sparse SGGX volume (.npz)")
-    v.add_argument("input", nargs="+", help="mesh files (OBJ, PLY, STL, glTF/GLB) or curve files")
-    v.add_argument("-o", "--output", required=True, help="output .npz")
-    v.add_argument("--resolution", type=int, default=512, help="voxels along the longest axis (default 512)")
-    v.add_argument("--voxels-per-block", type=int, default=64, help="L1 block edge in voxels (default 64)")
-    v.add_argument("--rate", type=float, default=1.0, help="sampling rate, samples per L3 cell length (default 1)")
-    v.add_argument("--orientation", default="auto", choices=["auto", "normals", "tangents"])
-    v.add_argument("--conservative", action="store_true", help="add every voxel a triangle touches")
-    v.add_argument("--memory-budget", type=float, default=None, help="device MiB per batch")
-    v.add_argument("--seed", type=int, default=0)
-    v.add_argument("--device", default=None, help="device index or name")
-    v.add_argument("--quiet", action="store_true", help="no progress bar")
-    v.set_defaults(func=_cmd_voxelize)
     r = sub.add_parser("render", help="path-trace a volume or pyramid (.npz) to an image (EXR, PNG)")
     r.add_argument("input", help="volume or pyramid file written by pyvox (.npz)")
     r.add_argument("-o", "--output", required=True, help="image file (.exr keeps linear float RGBA)")
@@ -264,6 +254,19 @@ def build_parser():
     r.add_argument("--threads", type=int, default=None, help="default: all available cores")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_render)
+    v = sub.add_parser("voxelize", help="voxelize meshes (and curves) into a sparse SGGX volume (.npz)")
+    v.add_argument("input", nargs="+", help="mesh files (OBJ, PLY, STL, glTF/GLB) or curve files")
+    v.add_argument("-o", "--output", required=True, help="output .npz")
+    v.add_argument("--resolution", type=int, default=512, help="voxels along the longest axis (default 512)")
+    v.add_argument("--voxels-per-block", type=int, default=64, help="L1 block edge in voxels (default 64)")
+    v.add_argument("--rate", type=float, default=1.0, help="sampling rate, samples per L3 cell length (default 1)")
+    v.add_argument("--orientation", default="auto", choices=["auto", "normals", "tangents"])
+    v.add_argument("--conservative", action="store_true", help="add every voxel a triangle touches")
+    v.add_argument("--memory-budget", type=float, default=None, help="device MiB per batch")
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--device", default=None, help="device index or name")
+    v.add_argument("--quiet", action="store_true", help="no progress bar")
+    v.set_defaults(func=_cmd_voxelize)
     return p
 
 
