@@ -150,7 +150,7 @@ def group(coords, dims):
 
 
 def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=16, distance="histogram",
-              tolerance=None, density="projection", threads=None, progress=True, seed=0):
+              tolerance=None, density="projection", threads=None, progress=True, seed=0, client=None):
     """Build a LoD pyramid from a leaf volume with the C builder (see the module docstring).
 
     Parameters
@@ -172,6 +172,8 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=1
     threads : int or None (all cores)
     progress : bool, a tqdm bar per level
     seed : int in [0, 2**32)
+    client : dask.distributed.Client, a scheduler address, or None; given, each shard's pyramid
+        is built on a worker (:func:`pyvox.cluster.build_lod`, same pyramid)
 
     Returns
     -------
@@ -180,6 +182,10 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=1
         float32``, ``weights (N, K) float32``, ``coverage (N, 3)``, ``occupancy (N,)``,
         ``material (N,)``, voxel size ``2**k`` times the leaf's.
     """
+    if client is not None:  # scale-out on Dask: shards of whole coarsest cells, merged per level
+        from . import cluster
+        return cluster.build_lod(volume, client, levels, method, max_lobes, samples, bins, distance, tolerance,
+                                 density, threads, progress, seed)
     p = check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed)
     threads = _threads(threads)
     from tqdm import tqdm

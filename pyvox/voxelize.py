@@ -335,7 +335,8 @@ def _kinds_of(prims, orientation):
 
 
 def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orientation="auto",
-             conservative=False, device=None, memory_budget=None, progress=True, seed=0, blocks=None):
+             conservative=False, device=None, memory_budget=None, progress=True, seed=0, blocks=None,
+             client=None):
     """Voxelize triangle meshes (and the other registered primitives) into a sparse SGGX
     volume (paper §3).
 
@@ -356,6 +357,8 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     blocks : (r0, r1) or None, voxelize only the valid L1 blocks of ranks r0..r1-1 (in block
         key order, as :func:`plan_blocks` lists them): one shard of a distributed run. The
         union of the shards' voxels is exactly the whole volume's.
+    client : dask.distributed.Client, a scheduler address, or None; given, the blocks are
+        sharded over the cluster's workers (:func:`pyvox.cluster.voxelize`, same result)
 
     Returns
     -------
@@ -363,6 +366,10 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         With ``stats``: per-stage seconds, samples, voxels, blocks, batches, skipped
         degenerate primitives, peak device bytes and the passes that ran.
     """
+    if client is not None:  # scale-out on Dask: same volume, one task per shard of blocks
+        from . import cluster
+        return cluster.voxelize(prims, client, resolution, voxels_per_block, sampling_rate, orientation,
+                                conservative, device, memory_budget, progress, seed, blocks)
     return _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
                      memory_budget, progress, seed, blocks, plan_only=False)
 
