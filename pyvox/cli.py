@@ -37,18 +37,24 @@ def _cmd_demo(args):
 def _cmd_lod(args):
     from .lod import build_lod
     from .volume import SparseVolume, load
+    from .cluster import client_from_args
+    client = None
     try:
         vol = load(args.input)
         if not isinstance(vol, SparseVolume):
             vol = vol.levels[0]
+        client = client_from_args(args)  # --scheduler: build on the Dask cluster
         pyr = build_lod(vol, levels=args.levels, method=args.method, max_lobes=args.max_lobes,
                         samples=args.samples, bins=args.bins, distance=args.distance,
                         tolerance=args.tolerance, density=args.density, threads=args.threads,
-                        progress=not args.quiet, seed=args.seed)
+                        progress=not args.quiet, seed=args.seed, client=client)
         pyr.save(args.output)
     except (ValueError, TypeError, OSError) as exc:
         print("pyvox lod: %s" % exc, file=sys.stderr)
         return 2
+    finally:
+        if client is not None:
+            client.close()
     print("%s: %s" % (args.output, pyr))
     return 0
 
@@ -74,6 +80,8 @@ def build_parser():
     lo.add_argument("--threads", type=int, default=None, help="threads (default: all cores)")
     lo.add_argument("--seed", type=int, default=0)
     lo.add_argument("--quiet", action="store_true", help="no progress bar")
+    from .cluster import add_cluster_args
+    add_cluster_args(lo)
     lo.set_defaults(func=_cmd_lod)
     m = sub.add_parser("demo", help="run the built-in end-to-end job and write its outputs")
     m.add_argument("--out", default="pyvox_demo", help="output folder (default: pyvox_demo)")

@@ -79,11 +79,51 @@ def connect(address, timeout=10.0):
         raise ValueError("timeout must be > 0 seconds, got %r" % (timeout,))
     t0 = time.perf_counter()
     try:
+        _probe(address, timeout)
         return distributed.Client(address, timeout=timeout, set_as_default=False)
-    except (OSError, TimeoutError) as exc:
-        raise ClusterError("cannot reach the Dask scheduler at %s (gave up after %.1f s: %s); start one with "
+    except ValueError as exc:  # a malformed address
+        raise ValueError("scheduler address %r: %s" % (address, exc)) from exc
+    except Exception as exc:  # refused, timed out, or something that is not a scheduler answered
+        raise ClusterError("cannot reach the Dask scheduler at %s (gave up after %.1f s: %s: %s); start one with "
                            "`dask scheduler` and one `dask worker ADDRESS` per device"
-                           % (address, time.perf_counter() - t0, exc)) from exc
+                           % (address, time.perf_counter() - t0, type(exc).__name__, exc)) from exc
+
+
+def _probe(address, timeout):
+    """Connect and handshake with ``address`` within ``timeout`` seconds, or raise.
+
+    ``Client(timeout=...)`` bounds the TCP connect but not the handshake: a port that accepts
+    and never answers (a black-holed or foreign service) would hang it. The probe runs in its
+    own thread and event loop, so it works under a running loop too (notebooks)."""
+    import asyncio
+    import threading
+    from distributed.comm import connect as comm_connect
+    from distributed.comm.addressing import parse_address
+    from distributed.comm.registry import get_backend
+    scheme, _ = parse_address(address)
+    get_backend(scheme)  # ValueError for an unknown scheme
+    if scheme != "tcp":
+        return  # tls:// and others need the Client's security arguments: let it connect
+    box = {}
+
+    async def handshake():
+        comm = await asyncio.wait_for(comm_connect(address, timeout=timeout), timeout)
+        await comm.close()
+
+    def run():
+        try:
+            asyncio.run(handshake())
+        except BaseException as exc:  # handed to the caller's thread
+            box["exc"] = exc
+
+    t = threading.Thread(target=run, name="pyvox-scheduler-probe", daemon=True)
+    t.start()
+    t.join(timeout + 5.0)
+    if t.is_alive():
+        raise TimeoutError("nothing answered within %g s" % timeout)
+    if "exc" in box:
+        exc = box["exc"]
+        raise TimeoutError("nothing answered within %g s" % timeout) if isinstance(exc, asyncio.TimeoutError) else exc
 
 
 def _client(client, timeout=10.0):
@@ -534,13 +574,12 @@ def _build_lod(volume, client, p, threads, progress, sources, transport, resourc
 # ---------------------------------------------------------------------------------------
 
 def add_cluster_args(parser):
-    """Add ``--scheduler ADDRESS``, ``--scheduler-timeout S`` and ``--shards N`` to an argparse parser."""
+    """Add ``--scheduler ADDRESS`` and ``--scheduler-timeout S`` to an argparse parser (or subparser)."""
     g = parser.add_argument_group("cluster (Dask)")
     g.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help="run on the Dask cluster of this scheduler (tcp://host:8786), one task per shard")
     g.add_argument("--scheduler-timeout", metavar="S", type=float, default=10.0,
                    help="seconds to reach the scheduler (default 10)")
-    g.add_argument("--shards", metavar="N", type=int, default=None, help="shards (default: one per worker)")
     return parser
 
 
