@@ -16,8 +16,10 @@ struct pv_lod_scratch {
     double *wabs, *wfall; /* their masses, and child weights for the massless fallback */
     double *w;            /* normalised weights (sum 1) */
     pv_u32 *id;           /* lobe ids for the sample keys: octant * K_in + slot */
-    float *samples, *sw;  /* N samples per lobe (lobe-major) and their weights w / N */
-    float *pool, *poolw;  /* one cluster's pooled samples, for its refit */
+    float *samples;       /* N unit samples per lobe as rows x, y, z: (cap, 3, N) */
+    double *mom;          /* [cap][6] sum over each lobe's samples of d d^T */
+    float *cx, *cy, *cz;  /* one attempt round's candidates L v (N each) */
+    pv_u32 *acc, *iota, *pend; /* their acceptance, 0..N-1, samples still pending */
     float *hist;          /* [cap][P][B] histograms, merged in place */
     double *W;            /* cluster weights */
     float *A;             /* [cap][6] weighted matrix sums (closed distance) */
@@ -30,7 +32,7 @@ pv_lod_scratch *pv_lod_scratch_new(const pv_lod_params *P)
     pv_lod_scratch *s = (pv_lod_scratch *)calloc(1, sizeof(pv_lod_scratch));
     if (!s) return NULL;
     int cap = 8 * P->K_in;
-    size_t ns = (size_t)cap * (size_t)P->N;
+    size_t N = (size_t)P->N, ns = (size_t)cap * N;
     s->cap = cap;
     s->S = (pv_sggx *)malloc(sizeof(pv_sggx) * cap);
     s->wabs = (double *)malloc(sizeof(double) * cap);
@@ -38,29 +40,35 @@ pv_lod_scratch *pv_lod_scratch_new(const pv_lod_params *P)
     s->w = (double *)malloc(sizeof(double) * cap);
     s->id = (pv_u32 *)malloc(sizeof(pv_u32) * cap);
     s->samples = (float *)malloc(sizeof(float) * 3 * ns);
-    s->sw = (float *)malloc(sizeof(float) * ns);
-    s->pool = (float *)malloc(sizeof(float) * 3 * ns);
-    s->poolw = (float *)malloc(sizeof(float) * ns);
+    s->mom = (double *)malloc(sizeof(double) * 6 * cap);
+    s->cx = (float *)malloc(sizeof(float) * N);
+    s->cy = (float *)malloc(sizeof(float) * N);
+    s->cz = (float *)malloc(sizeof(float) * N);
+    s->acc = (pv_u32 *)malloc(sizeof(pv_u32) * N);
+    s->iota = (pv_u32 *)malloc(sizeof(pv_u32) * N);
+    s->pend = (pv_u32 *)malloc(sizeof(pv_u32) * N);
     s->hist = (float *)malloc(sizeof(float) * cap * PV_LOD_SLICES * P->B);
     s->W = (double *)malloc(sizeof(double) * cap);
     s->A = (float *)malloc(sizeof(float) * 6 * cap);
     s->dist = (float *)malloc(sizeof(float) * cap * cap);
     s->cl = (int *)malloc(sizeof(int) * cap);
     s->active = (int *)malloc(sizeof(int) * cap);
-    if (!s->S || !s->wabs || !s->wfall || !s->w || !s->id || !s->samples || !s->sw || !s->pool ||
-        !s->poolw || !s->hist || !s->W || !s->A || !s->dist || !s->cl || !s->active) {
+    if (!s->S || !s->wabs || !s->wfall || !s->w || !s->id || !s->samples || !s->mom || !s->cx || !s->cy ||
+        !s->cz || !s->acc || !s->iota || !s->pend || !s->hist || !s->W || !s->A || !s->dist || !s->cl ||
+        !s->active) {
         pv_lod_scratch_free(s);
         return NULL;
     }
+    for (size_t j = 0; j < N; ++j) s->iota[j] = (pv_u32)j;
     return s;
 }
 
 void pv_lod_scratch_free(pv_lod_scratch *s)
 {
     if (!s) return;
-    free(s->S); free(s->wabs); free(s->wfall); free(s->w); free(s->id); free(s->samples);
-    free(s->sw); free(s->pool); free(s->poolw); free(s->hist); free(s->W); free(s->A);
-    free(s->dist); free(s->cl); free(s->active);
+    free(s->S); free(s->wabs); free(s->wfall); free(s->w); free(s->id); free(s->samples); free(s->mom);
+    free(s->cx); free(s->cy); free(s->cz); free(s->acc); free(s->iota); free(s->pend); free(s->hist);
+    free(s->W); free(s->A); free(s->dist); free(s->cl); free(s->active);
     free(s);
 }
 
@@ -122,33 +130,153 @@ static int gather(const pv_lod_params *P, const pv_lod_input *in, int64_t b, int
     return j;
 }
 
-/* N exact NDF samples of every lobe, keyed by (seed, level, voxel, lobe id). */
-static void sample_lobes(const pv_lod_params *P, uint64_t voxel, int n, pv_lod_scratch *s)
+/* One attempt round of pv_lod_sample_ndf over the samples js[0..n) of one lobe. The loop
+ * has no branches or inner loops, so compilers vectorize it; restrict tells them the
+ * outputs do not alias. On x86-64 glibc the round is also compiled for AVX2 and AVX-512
+ * and picked at load time (ifunc): 8 or 16 lanes instead of SSE2's 4, 1.3x faster in all
+ * (measured 19 -> 14.5 ns a sample). Same bits: these targets add no FMA and -std=c99 keeps
+ * contraction off, so every lane does the scalar float ops in order (checked by building
+ * with -mavx2 and -march=x86-64-v4 and comparing the samples). */
+#ifndef PV_LOD_CLONES
+#if defined(__GNUC__) && defined(__x86_64__) && defined(__GLIBC__) && defined(__has_attribute)
+#if __has_attribute(target_clones)
+#define PV_LOD_CLONES __attribute__((target_clones("default", "avx2", "avx512f")))
+#endif
+#endif
+#endif
+#ifndef PV_LOD_CLONES
+#define PV_LOD_CLONES
+#endif
+
+PV_LOD_CLONES static void attempt_round(const pv_lod_acg *A_in, pv_u32 k0, pv_u32 k1, const pv_u32 *restrict js, int n,
+                          pv_u32 a, float *restrict x, float *restrict y, float *restrict z,
+                          pv_u32 *restrict acc)
 {
-    for (int i = 0; i < n; ++i) {
-        pv_u4 k = pv_lod_key(P->seed, P->level, voxel, s->id[i]);
-        float wsample = (float)s->w[i] / (float)P->N;
-        float *d = s->samples + (size_t)3 * (size_t)P->N * i;
-        float *w = s->sw + (size_t)P->N * i;
-        for (int j = 0; j < P->N; ++j) {
-            pv_vec3 m = pv_sggx_sample_ndf(s->S[i], k.x, k.y, (pv_u32)j);
-            d[3 * j] = m.x; d[3 * j + 1] = m.y; d[3 * j + 2] = m.z;
-            w[j] = wsample;
+    const pv_lod_acg A = *A_in;
+    for (int i = 0; i < n; ++i) acc[i] = (pv_u32)pv_lod_attempt(&A, k0, k1, js[i], a, x + i, y + i, z + i);
+}
+
+/* N samples of lobe S into (x, y, z) rows of N, the same bits as pv_lod_sample_ndf sample
+ * by sample: round a runs attempt a of every sample still pending. Round 0 writes straight
+ * into the rows; later rounds write candidates to scratch and the accepted ones are copied. */
+void pv_lod_sample_lobe(int N, pv_sggx S, pv_u4 key, float *x, float *y, float *z, pv_lod_scratch *s)
+{
+    pv_lod_acg A = pv_lod_acg_setup(S);
+    attempt_round(&A, key.x, key.y, s->iota, N, 0u, x, y, z, s->acc);
+    int np = 0;
+    for (int i = 0; i < N; ++i) {
+        s->pend[np] = (pv_u32)i;
+        np += !s->acc[i];
+    }
+    for (pv_u32 a = 1; a < PV_LOD_ATTEMPTS && np > 0; ++a) {
+        attempt_round(&A, key.x, key.y, s->pend, np, a, s->cx, s->cy, s->cz, s->acc);
+        pv_u32 keep_all = a + 1u == PV_LOD_ATTEMPTS;
+        int q = 0;
+        for (int i = 0; i < np; ++i) {
+            pv_u32 j = s->pend[i];
+            x[j] = s->cx[i]; y[j] = s->cy[i]; z[j] = s->cz[i];
+            s->pend[q] = j;   /* q <= i: compacting in place is safe */
+            q += !(s->acc[i] | keep_all);
         }
+        np = q;
     }
 }
 
-static void histogram(const pv_lod_params *P, int np, int i, pv_lod_scratch *s)
+/* Sums over j in PV_LOD_LANES interleaved partial sums, added in lane order at the end: a
+ * fixed order (results never depend on threads), and independent lanes the compiler can
+ * keep in vector registers instead of one serial chain of double adds. */
+#define PV_LOD_LANES 8
+
+/* Sum over samples of d d^T, [xx, yy, zz, xy, xz, yz]. */
+static void moments(int N, const float *restrict x, const float *restrict y, const float *restrict z, double m[6])
 {
-    float *h = s->hist + (size_t)i * PV_LOD_SLICES * P->B;
-    const float *d = s->samples + (size_t)3 * (size_t)P->N * i;
-    float inv = 1.0f / (float)P->N;
-    memset(h, 0, sizeof(float) * np * P->B);
-    for (int j = 0; j < P->N; ++j) {
-        pv_vec3 m = pv_v3(d[3 * j], d[3 * j + 1], d[3 * j + 2]);
-        for (int p = 0; p < np; ++p) h[p * P->B + pv_lod_bin(m, (pv_u32)p, (pv_u32)P->B)] += 1.0f;
+    double a[6][PV_LOD_LANES];
+    memset(a, 0, sizeof(a));
+    int j0 = 0;
+#define PV_MOM_LANE(l)                                                      \
+    {                                                                       \
+        double X = x[j0 + (l)], Y = y[j0 + (l)], Z = z[j0 + (l)];          \
+        a[0][l] += X * X; a[1][l] += Y * Y; a[2][l] += Z * Z;              \
+        a[3][l] += X * Y; a[4][l] += X * Z; a[5][l] += Y * Z;              \
     }
-    for (int q = 0; q < np * P->B; ++q) h[q] *= inv;
+    for (; j0 + PV_LOD_LANES <= N; j0 += PV_LOD_LANES)
+        for (int l = 0; l < PV_LOD_LANES; ++l) PV_MOM_LANE(l)
+    for (int l = 0; j0 + l < N; ++l) PV_MOM_LANE(l)
+#undef PV_MOM_LANE
+    for (int q = 0; q < 6; ++q) {
+        double t = 0.0;
+        for (int l = 0; l < PV_LOD_LANES; ++l) t += a[q][l];
+        m[q] = t;
+    }
+}
+
+/* Sum over samples of |e_k . d| for the three axes e. */
+static void abs_projections(int N, const float *restrict x, const float *restrict y, const float *restrict z,
+                            const pv_vec3 e[3], double out[3])
+{
+    double a[3][PV_LOD_LANES];
+    memset(a, 0, sizeof(a));
+    const float e0x = e[0].x, e0y = e[0].y, e0z = e[0].z, e1x = e[1].x, e1y = e[1].y, e1z = e[1].z;
+    const float e2x = e[2].x, e2y = e[2].y, e2z = e[2].z;
+#define PV_ABS_LANE(l)                                                      \
+    {                                                                       \
+        float X = x[j0 + (l)], Y = y[j0 + (l)], Z = z[j0 + (l)];           \
+        a[0][l] += pv_fabsf(e0x * X + e0y * Y + e0z * Z);                  \
+        a[1][l] += pv_fabsf(e1x * X + e1y * Y + e1z * Z);                  \
+        a[2][l] += pv_fabsf(e2x * X + e2y * Y + e2z * Z);                  \
+    }
+    int j0 = 0;
+    for (; j0 + PV_LOD_LANES <= N; j0 += PV_LOD_LANES)
+        for (int l = 0; l < PV_LOD_LANES; ++l) PV_ABS_LANE(l)
+    for (int l = 0; j0 + l < N; ++l) PV_ABS_LANE(l)
+#undef PV_ABS_LANE
+    for (int k = 0; k < 3; ++k) {
+        double t = 0.0;
+        for (int l = 0; l < PV_LOD_LANES; ++l) t += a[k][l];
+        out[k] = t;
+    }
+}
+
+/* Unit-mass histograms of unit directions in rows x, y, z: bins are computed a block of
+ * samples at a time per direction (vectorized), then counted. */
+#define PV_LOD_HBLOCK 128
+void pv_lod_histogram(int N, int np, int B, const float *x, const float *y, const float *z, float *h)
+{
+    int bins[PV_LOD_SLICES][PV_LOD_HBLOCK];
+    memset(h, 0, sizeof(float) * np * B);
+    for (int j0 = 0; j0 < N; j0 += PV_LOD_HBLOCK) {
+        int n = N - j0 < PV_LOD_HBLOCK ? N - j0 : PV_LOD_HBLOCK;
+        const float *X = x + j0, *Y = y + j0, *Z = z + j0;
+        /* np is 3 or 13: one loop each, so the projection unrolls and the loop vectorizes. */
+#define PV_BINS(NP)                                                                 \
+        for (int i = 0; i < n; ++i) {                                               \
+            float t[PV_LOD_SLICES];                                                 \
+            pv_lod_project(pv_v3(X[i], Y[i], Z[i]), NP, t);                         \
+            for (int p = 0; p < NP; ++p) bins[p][i] = (int)pv_lod_bin(t[p], (pv_u32)B); \
+        }
+        if (np == PV_LOD_AXES) PV_BINS(PV_LOD_AXES)
+        else PV_BINS(PV_LOD_SLICES)
+#undef PV_BINS
+        for (int p = 0; p < np; ++p) {
+            float *hp = h + p * B;
+            for (int i = 0; i < n; ++i) hp[bins[p][i]] += 1.0f;
+        }
+    }
+    float inv = 1.0f / (float)N;
+    for (int q = 0; q < np * B; ++q) h[q] *= inv;
+}
+
+/* Sample every gathered lobe (keyed by seed, level, voxel, lobe id) and keep, per lobe, the
+ * sum of d d^T (double) for the refits and, when np > 0, its histograms. */
+static void sample_lobes(const pv_lod_params *P, uint64_t voxel, int n, int np, pv_lod_scratch *s)
+{
+    size_t N = (size_t)P->N;
+    for (int i = 0; i < n; ++i) {
+        float *x = s->samples + 3 * N * i, *y = x + N, *z = y + N;
+        pv_lod_sample_lobe(P->N, s->S[i], pv_lod_key(P->seed, P->level, voxel, s->id[i]), x, y, z, s);
+        moments(P->N, x, y, z, s->mom + 6 * i);
+        if (np > 0) pv_lod_histogram(P->N, np, P->B, x, y, z, s->hist + (size_t)i * PV_LOD_SLICES * P->B);
+    }
 }
 
 static float cluster_distance(const pv_lod_params *P, int np, int a, int b, const pv_lod_scratch *s)
@@ -159,18 +287,34 @@ static float cluster_distance(const pv_lod_params *P, int np, int a, int b, cons
     return pv_lod_hist_distance(s->hist + hs * a, s->hist + hs * b, (pv_u32)np, (pv_u32)P->B);
 }
 
-/* Refit one SGGX to the pooled samples of cluster c's members, in lobe order (so that a
- * single cluster of every lobe reproduces `fit` exactly). */
-static pv_sggx refit(const pv_lod_params *P, int n, int c, pv_lod_scratch *s)
+/* Refit one SGGX (paper §4.1, as pv_sggx_fit) to the pooled samples of the lobes i with
+ * cl[i] == c (every lobe when c < 0), a sample of lobe i weighing w_i / N: the second
+ * moment from the per-lobe sums, its eigenvectors e_k, projected areas s_k = sum w |e_k . d|.
+ * Sums run in double and in lobe order, so the cluster of all lobes (sggxh with K = 1)
+ * reproduces `fit` bit for bit. */
+static pv_sggx refit(const pv_lod_params *P, int n, int c, const pv_lod_scratch *s)
 {
-    size_t m = 0, N = (size_t)P->N;
+    size_t N = (size_t)P->N;
+    double M[6] = {0, 0, 0, 0, 0, 0};
     for (int i = 0; i < n; ++i) {
-        if (s->cl[i] != c) continue;
-        memcpy(s->pool + 3 * m, s->samples + 3 * N * i, sizeof(float) * 3 * N);
-        memcpy(s->poolw + m, s->sw + N * i, sizeof(float) * N);
-        m += N;
+        if (c >= 0 && s->cl[i] != c) continue;
+        double wi = s->w[i] / (double)N;
+        for (int q = 0; q < 6; ++q) M[q] += wi * s->mom[6 * i + q];
     }
-    return pv_sggx_fit(s->pool, s->poolw, 0u, (pv_u32)m);
+    float lam[3];
+    pv_vec3 e[3];
+    pv_eigen_sym3(pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]), lam, e);
+    double sk[3] = {0, 0, 0};
+    for (int i = 0; i < n; ++i) {
+        if (c >= 0 && s->cl[i] != c) continue;
+        const float *x = s->samples + 3 * N * i;
+        double a[3];
+        abs_projections(P->N, x, x + N, x + 2 * N, e, a);
+        double wi = s->w[i] / (double)N;
+        sk[0] += wi * a[0]; sk[1] += wi * a[1]; sk[2] += wi * a[2];
+    }
+    float s3[3] = {(float)sk[0], (float)sk[1], (float)sk[2]};
+    return pv_sggx_from_axes(e, s3);
 }
 
 /* SGGX-H: agglomerative clustering of the n lobes down to at most K (paper eq. 18).
@@ -189,8 +333,7 @@ static int sggxh(const pv_lod_params *P, uint64_t voxel, int n, pv_lod_scratch *
             A[3] = wi * S.xy; A[4] = wi * S.xz; A[5] = wi * S.yz;
         }
     } else {
-        sample_lobes(P, voxel, n, s);
-        for (int i = 0; i < n; ++i) histogram(P, np, i, s);
+        sample_lobes(P, voxel, n, np, s);
     }
     for (int i = 0; i < n; ++i)
         for (int j = i + 1; j < n; ++j) s->dist[i * cap + j] = cluster_distance(P, np, i, j, s);
@@ -290,8 +433,8 @@ void pv_lod_voxel(const pv_lod_params *P, const pv_lod_input *in, const pv_lod_o
                                               (float)A[4], (float)A[5]));
         Wout[0] = 1.0; nout = 1;
     } else if (P->method == PV_LOD_FIT) {
-        sample_lobes(P, in->parent_key[p], n, s);
-        Sout[0] = pv_sggx_fit(s->samples, s->sw, 0u, (pv_u32)(n * P->N));
+        sample_lobes(P, in->parent_key[p], n, 0, s);
+        Sout[0] = refit(P, n, -1, s);
         Wout[0] = 1.0; nout = 1;
     } else if (n <= P->K && P->tolerance < 0.0f) {
         /* Nothing to merge: the lobes are kept exactly. */

@@ -27,10 +27,14 @@ sorted heaviest first; unused slots hold the identity with weight 0. Bit-identic
 gathered from several children are pooled first (weights add), so that repeated lobes cost
 one sample set and, when at most ``max_lobes`` distinct lobes remain, are kept exactly.
 
+NDF samples come from ``pv_lod_sample_ndf`` (``pv/lod.h``; :func:`sample_ndf` here), an exact
+sampler of ``D / integral D`` by rejection from the angular central Gaussian ``L v / |L v|``
+(``L L^T = S``, ``v`` uniform): one Philox block per attempt, vectorized across a lobe's
+samples, about 8x cheaper than ``pv_sggx_sample_ndf`` (which draws ``wi`` then the VNDF).
 Randomness is Philox keyed by ``(seed, level, voxel linear index at that level, lobe id)``
-with lobe id ``octant * K_children + slot`` (``pv_lod_key`` in ``pv/lod.h``), sample ``j``
-as the counter: pyramids are bit-identical across runs, thread counts and batchings.
-``pyvox.reference.lod`` is the same algorithm in numpy.
+with lobe id ``octant * K_children + slot`` (``pv_lod_key``), sample ``j`` and attempt ``a``
+as the counter: pyramids are bit-identical across runs, thread counts, batchings and the
+SIMD width the CPU picks. ``pyvox.reference.lod`` is the same algorithm in numpy.
 """
 import os
 
@@ -47,7 +51,11 @@ MAX_LOBES = 8
 #: Parents per C call: the progress bar advances once per call (results never depend on it).
 CHUNK = 1 << 14
 
-__all__ = ["build_lod", "lobe_distance", "max_levels", "leaf_mass", "METHODS", "DISTANCES", "DENSITIES"]
+__all__ = ["build_lod", "lobe_distance", "sample_ndf", "max_levels", "leaf_mass", "METHODS", "DISTANCES",
+           "DENSITIES", "SAMPLERS"]
+#: ``sample_ndf`` samplers: the builder's vectorized rounds, the same one sample at a time
+#: (``pv_lod_sample_ndf``), and ``pv_sggx_sample_ndf`` (sigma-weighted wi, then the VNDF).
+SAMPLERS = ("builder", "scalar", "vndf")
 
 
 def max_levels(dims):
@@ -57,7 +65,8 @@ def max_levels(dims):
 
 def leaf_mass(volume):
     """(N,) float64 lobe mass of each leaf voxel: ``count * mean(coverage)``."""
-    return volume.count.astype(np.float64) * volume.coverage.astype(np.float64).mean(axis=1)
+    c = volume.coverage.astype(np.float64)
+    return volume.count.astype(np.float64) * ((c[:, 0] + c[:, 1] + c[:, 2]) / 3.0)
 
 
 def _int(x, name, lo, hi=None):
@@ -81,10 +90,10 @@ def check_params(volume, levels, method, max_lobes, samples, bins, distance, tol
                         % type(volume).__name__)
     if len(volume) == 0:
         raise ValueError("volume has no voxels")
+    xx, yy, zz, xy, xz, yz = np.ascontiguousarray(volume.sggx.T)   # rows: contiguous, fast ops
+    bad = ~(xx + yy + zz > 0) | (xx < 0) | (yy < 0) | (zz < 0) | (xy * xy > xx * yy * (1 + 1e-5) + 1e-12) \
+        | (xz * xz > xx * zz * (1 + 1e-5) + 1e-12) | (yz * yz > yy * zz * (1 + 1e-5) + 1e-12)
     S = volume.sggx
-    tr = S[:, 0] + S[:, 1] + S[:, 2]
-    bad = ~(tr > 0) | np.any(S[:, :3] < 0, axis=1) | (S[:, 3] ** 2 > S[:, 0] * S[:, 1] * (1 + 1e-5) + 1e-12) \
-        | (S[:, 4] ** 2 > S[:, 0] * S[:, 2] * (1 + 1e-5) + 1e-12) | (S[:, 5] ** 2 > S[:, 1] * S[:, 2] * (1 + 1e-5) + 1e-12)
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
         raise ValueError("volume has no valid orientation data at voxel %d (sggx %s is not a positive "
@@ -138,7 +147,7 @@ def group(coords, dims):
     """
     coords = np.asarray(coords, dtype=np.int32)
     pdims = (np.asarray(dims, dtype=np.int64) + 1) // 2
-    pc = coords // 2
+    pc = coords >> 1   # coords >= 0
     key = linear_index(pc, pdims)
     order = np.argsort(key, kind="stable")
     sk = key[order]
@@ -208,8 +217,8 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=1
                 p1 = min(p0 + CHUNK, m)
                 ext().lod_level(ins, outs, p0, p1, *codes, K, p["samples"], p["bins"], tol, p["seed"], k, threads)
                 bar.update(p1 - p0)
-        cur = LodLevel(pcoords, outs[0], outs[1], outs[2], outs[3], outs[4], cur.voxel_size * 2.0,
-                       cur.origin, pdims)
+        cur = LodLevel.trusted(pcoords, outs[0], outs[1], outs[2], outs[3], outs[4], cur.voxel_size * 2.0,
+                               cur.origin, pdims)
         mass = outs[5]
         out_levels.append(cur)
     return LodPyramid(out_levels, p)
@@ -244,3 +253,35 @@ def lobe_distance(a, b, distance="histogram", bins=16):
             raise ValueError("%s holds NaN or Inf" % name)
         arrs.append(x)
     return ext().lod_distance(DISTANCES.index(distance), arrs[0], arrs[1], bins)
+
+
+def sample_ndf(S, n, key, sampler="builder"):
+    """Exact samples of the whole-sphere NDF ``D(m) / integral D``, as the C builder draws them.
+
+    Parameters
+    ----------
+    S : (6,) or (L, 6) float, SGGX matrices
+    n : int >= 1, samples per lobe
+    key : (2,) or (L, 2) uint32, the Philox key of each lobe's stream
+    sampler : {"builder", "scalar", "vndf"}
+        ``builder`` and ``scalar`` give the same bits (``pv_lod_sample_ndf``: angular central
+        Gaussian proposal, one Philox block an attempt); ``vndf`` is ``pv_sggx_sample_ndf``
+        (another exact sampler, another stream), for comparisons.
+
+    Returns
+    -------
+    (n, 3) or (L, n, 3) float32 unit vectors
+    """
+    if sampler not in SAMPLERS:
+        raise ValueError("sampler must be one of %s, got %r" % (SAMPLERS, sampler))
+    S = np.asarray(S, dtype=np.float32)
+    single = S.ndim == 1
+    S = np.ascontiguousarray(S.reshape(-1, 6)) if S.shape[-1:] == (6,) else S
+    if S.ndim != 2 or S.shape[1] != 6:
+        raise ValueError("S must have shape (6,) or (L, 6), got %s" % (S.shape,))
+    if not np.all(np.isfinite(S)):
+        raise ValueError("S holds NaN or Inf")
+    key = np.ascontiguousarray(np.broadcast_to(np.asarray(key, dtype=np.uint32), (S.shape[0], 2)))
+    n = _int(n, "n", 1, 1 << 24)
+    out = ext().lod_sample(S, key, n, SAMPLERS.index(sampler))
+    return out[0] if single else out
