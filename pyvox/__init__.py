@@ -19,3 +19,5 @@ from .volume import LodLevel, LodPyramid, SparseVolume, load  # noqa: E402
 from .voxelize import voxelize  # noqa: E402
 
 __all__ += ["Mesh", "SparseVolume", "LodLevel", "LodPyramid", "load", "voxelize"]
+
+from . import cluster  # noqa: E402  (Dask is imported only when a cluster is used)

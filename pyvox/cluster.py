@@ -137,16 +137,27 @@ def _client(client, timeout=10.0):
     return client, False
 
 
-def _n_workers(client):
-    n = len(client.scheduler_info().get("workers", {}))
-    if n == 0:
+def _workers(client, resources=None):
+    """Addresses of the workers that can run a task needing ``resources``, sorted by name
+    (waits up to WORKER_WAIT_S for a first worker)."""
+    if not client.nthreads():
         try:
             client.wait_for_workers(1, timeout=WORKER_WAIT_S)
         except (OSError, TimeoutError) as exc:
             raise ClusterError("the Dask scheduler at %s has no workers (waited %g s); start `dask worker %s`"
                                % (client.scheduler.address, WORKER_WAIT_S, client.scheduler.address)) from exc
-        n = len(client.scheduler_info().get("workers", {}))
-    return max(n, 1)
+    info = {}
+    if resources:
+        try:
+            info = client.scheduler_info(n_workers=-1).get("workers", {})
+        except TypeError:  # distributed before n_workers (it listed them all)
+            info = client.scheduler_info().get("workers", {})
+    out = []
+    for addr in sorted(client.nthreads()):
+        have = info.get(addr, {}).get("resources", {}) if resources else {}
+        if all(have.get(k, 0) >= v for k, v in (resources or {}).items()):
+            out.append((str(info.get(addr, {}).get("name", addr)), addr))
+    return [a for _, a in sorted(out)]
 
 
 # ---------------------------------------------------------------------------------------
@@ -301,7 +312,8 @@ def _volume_bytes(v):
 
 def _wait(client, futures, progress):
     if progress and futures:
-        _distributed().progress(futures)
+        with client.as_current():  # Dask's bar finds its scheduler through the current client
+            _distributed().progress(futures)
     return client.gather(futures)
 
 
@@ -425,7 +437,8 @@ def _voxelize(prims, client, owned, resolution, voxels_per_block, sampling_rate,
     _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
     check_alignment(voxels_per_block, levels)
     t_all = time.perf_counter()
-    n_workers = _n_workers(client)
+    workers = _workers(client, resources)
+    n_workers = max(len(workers), 1)
     token = uuid.uuid4().hex[:10]
 
     # ---- the primitives travel once: a path, or scattered to every worker ----------------
@@ -451,7 +464,11 @@ def _voxelize(prims, client, owned, resolution, voxels_per_block, sampling_rate,
 
     # ---- one task per shard ---------------------------------------------------------------
     kw_shard = dict(kw, conservative=bool(conservative))
-    futures = [client.submit(_shard_task, payload, r0, r1, kw_shard, device, key="pyvox-shard-%d-%s" % (i, token), **sub)
+    # Spread explicitly (round robin, loose, so a dead worker's shard goes elsewhere): the
+    # scheduler would otherwise follow the scattered data, which Dask's memory manager may
+    # keep on one worker only.
+    futures = [client.submit(_shard_task, payload, r0, r1, kw_shard, device, key="pyvox-shard-%d-%s" % (i, token),
+                             workers=[workers[i % len(workers)]] if workers else None, allow_other_workers=True, **sub)
                for i, (r0, r1) in enumerate(ranges)]
     results = _wait(client, futures, progress)
     t0 = time.perf_counter()
@@ -538,8 +555,10 @@ def build_lod(volume, client, levels=3, method="sggxh", max_lobes=3, samples=256
             except _distributed().CancelledError:
                 pass  # the shards' inputs are gone (scattered data lost): send the volume instead
         t0 = time.perf_counter()
-        pieces = split_volume(volume, shards if shards is not None else _n_workers(client), p["levels"])
-        sources = client.scatter(pieces, hash=False)
+        workers = _workers(client, resources)
+        pieces = split_volume(volume, shards if shards is not None else max(len(workers), 1), p["levels"])
+        sources = [client.scatter(v, workers=[workers[i % len(workers)]] if workers else None, hash=False)
+                   for i, v in enumerate(pieces)]
         return _build_lod(volume, client, p, threads, progress, sources, "scatter", resources, retries,
                           sent=[_volume_bytes(v) for v in pieces], scatter_s=time.perf_counter() - t0)
     finally:

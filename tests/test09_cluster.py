@@ -145,8 +145,8 @@ def test05_conservative_from_a_path_in_three_shards(client, mesh, tmp_path):
     trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(path)
     loaded = pyvox.Mesh.load(path)
     ref = pyvox.voxelize(loaded, resolution=RES, voxels_per_block=V, conservative=True, progress=False)
-    vol = cluster.voxelize(path, client, resolution=RES, voxels_per_block=V, conservative=True, progress=False,
-                           shards=3)
+    vol = cluster.voxelize(path, client, resolution=RES, voxels_per_block=V, conservative=True, progress=True,
+                           shards=3)  # progress: Dask's own bar
     assert_same_volume(vol, ref)
     cs = vol.stats["cluster"]
     assert cs["transport"] == "path" and len(cs["shards"]) == 3
@@ -190,7 +190,8 @@ def test07_killed_worker_is_rerun_bit_identical(client, mesh, single, tmp_path):
     finally:
         client.unregister_worker_plugin(KillOnce.name)
     assert os.path.exists(marker), "no worker was killed"
-    key, pid = open(marker).read().split()
+    with open(marker) as f:
+        key, pid = f.read().split()
     assert_same_volume(vol, single[0])
     recs = vol.stats["cluster"]["shards"]
     assert len(recs) == 4 and [r["shard"] for r in recs] == [0, 1, 2, 3]
@@ -242,3 +243,6 @@ def test10_bad_arguments(client, mesh, single):
         pyvox.voxelize(mesh, resolution=0, client=client)
     with pytest.raises(ValueError, match="levels"):
         pyvox.build_lod(single[0], levels=40, client=client)
+    vol = pyvox.voxelize(mesh, resolution=RES, voxels_per_block=V, progress=False, client=client)
+    with pytest.raises(ValueError, match="coarsest LoD cell"):  # kept shards of 8-voxel blocks, 16-voxel cells
+        pyvox.build_lod(vol, levels=4, progress=False, client=client)
