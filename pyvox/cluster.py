@@ -36,8 +36,9 @@ from .volume import LodLevel, LodPyramid, SparseVolume, linear_index
 __all__ = ["ClusterError", "connect", "plan_shards", "voxelize", "build_lod", "add_cluster_args",
            "client_from_args"]
 
-#: Curve file suffixes a worker loads with ``pyvox.Curves.load`` (others: ``pyvox.Mesh.load``).
-CURVE_SUFFIXES = (".tfx", ".bcc")
+#: Curve file suffixes a worker loads with ``pyvox.Curves.load`` (others: ``pyvox.Mesh.load``;
+#: OBJ polylines: pass a ``pyvox.Curves``).
+CURVE_SUFFIXES = (".tfx", ".bcc", ".npz")
 #: Seconds to wait for the first worker when a scheduler has none.
 WORKER_WAIT_S = 30.0
 
@@ -225,18 +226,27 @@ def plan_shards(samples, n_shards, voxels_per_block=None, levels=None):
 # Worker side (module-level so Dask pickles them by reference)
 # ---------------------------------------------------------------------------------------
 
+class _FromPath:
+    """A scene file each worker loads itself (the task carries only its path)."""
+
+    def __init__(self, path):
+        self.path = path
+
+
 @functools.lru_cache(maxsize=4)
 def _load_cached(path, mtime):
     if path.lower().endswith(CURVE_SUFFIXES):
-        from . import Curves  # lands with the curves branch
-        return Curves.load(path)
+        import pyvox
+        if not hasattr(pyvox, "Curves"):
+            raise ValueError("%s is a curve file, but this pyvox has no pyvox.Curves" % path)
+        return pyvox.Curves.load(path)
     from .mesh import Mesh
     return Mesh.load(path)
 
 
 def _resolve(payload):
-    if isinstance(payload, tuple) and len(payload) == 2 and payload[0] == "path":
-        return _load_cached(payload[1], os.path.getmtime(payload[1]))
+    if isinstance(payload, _FromPath):  # once per worker process and file version
+        return _load_cached(payload.path, os.path.getmtime(payload.path))
     return payload
 
 
@@ -394,7 +404,7 @@ def voxelize(prims, client, resolution=512, voxels_per_block=64, sampling_rate=1
     Parameters
     ----------
     prims : Mesh, list of primitives, or a path (str / os.PathLike) every worker can read
-        (loaded there: ``.tfx``/``.bcc`` as curves, others as meshes)
+        (loaded there: ``.tfx``/``.bcc``/``.npz`` as curves, others as meshes)
     client : distributed.Client, or a scheduler address (a connection for this call)
     resolution, voxels_per_block, sampling_rate, orientation, conservative, memory_budget, seed :
         as :func:`pyvox.voxelize` (``memory_budget`` applies per worker device)
@@ -445,7 +455,7 @@ def _voxelize(prims, client, owned, resolution, voxels_per_block, sampling_rate,
     t0 = time.perf_counter()
     if isinstance(prims, (str, os.PathLike)):
         path = os.path.abspath(os.fspath(prims))
-        payload, transport, payload_bytes = ("path", path), "path", len(path.encode())
+        payload, transport, payload_bytes = _FromPath(path), "path", _pickled_bytes(_FromPath(path))
     else:
         from .voxelize import _kinds_of
         _kinds_of(prims, orientation)  # bad input fails here, not in a worker

@@ -246,3 +246,13 @@ def test10_bad_arguments(client, mesh, single):
     vol = pyvox.voxelize(mesh, resolution=RES, voxels_per_block=V, progress=False, client=client)
     with pytest.raises(ValueError, match="coarsest LoD cell"):  # kept shards of 8-voxel blocks, 16-voxel cells
         pyvox.build_lod(vol, levels=4, progress=False, client=client)
+
+
+def test11_device_per_worker(client, mesh, single):
+    from pyvox.errors import DeviceError
+    vol = cluster.voxelize(mesh, client, resolution=RES, voxels_per_block=V, progress=False,
+                           device={"0": "cpu", "1": 0})
+    assert_same_volume(vol, single[0])
+    with pytest.raises(DeviceError, match="no-such-device"):  # worker "1" gets a device that does not exist
+        cluster.voxelize(mesh, client, resolution=RES, voxels_per_block=V, progress=False, shards=2,
+                         device={"0": "cpu", "1": "no-such-device"})
