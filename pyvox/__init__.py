@@ -20,4 +20,10 @@ from .voxelize import voxelize  # noqa: E402
 
 __all__ += ["Mesh", "SparseVolume", "LodLevel", "LodPyramid", "load", "voxelize"]
 
+from .render import Camera, render  # noqa: E402
+from .image import read_image, write_image  # noqa: E402
+from . import export  # noqa: E402
+
+__all__ += ["Camera", "render", "read_image", "write_image", "export"]
+
 from . import cluster  # noqa: E402  (Dask is imported only when a cluster is used)
