@@ -109,18 +109,24 @@ def load_primitives(path):
 def _cmd_voxelize(args):
     import time
     from .voxelize import voxelize
+    from .cluster import client_from_args
     t0 = time.perf_counter()
+    client = None
     try:
         prims = [load_primitives(p) for p in args.input]
+        client = client_from_args(args)  # --scheduler: one task per shard on the Dask cluster
         vol = voxelize(prims if len(prims) > 1 else prims[0], resolution=args.resolution,
                        voxels_per_block=args.voxels_per_block, sampling_rate=args.rate,
                        orientation=args.orientation, conservative=args.conservative, device=args.device,
                        memory_budget=(int(args.memory_budget * 2**20) if args.memory_budget else None),
-                       progress=not args.quiet, seed=args.seed)
+                       progress=not args.quiet, seed=args.seed, client=client)
         vol.save(args.output)
-    except ValueError as exc:
+    except (ValueError, ConnectionError) as exc:
         print("pyvox voxelize: %s" % exc, file=sys.stderr)
         return 2
+    finally:
+        if client is not None:
+            client.close()
     st = vol.stats
     print("%s: %d voxels, %d samples, grid %s, %d batches, %.2f s (%.1f M samples/s), peak device %.1f MiB -> %s" % (
         ", ".join(args.input), st["voxels"], st["samples"], "x".join(str(int(d)) for d in vol.dims), st["batches"],
@@ -189,6 +195,7 @@ def build_parser():
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--device", default=None, help="device index or name")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_cluster_args(v)
     v.set_defaults(func=_cmd_voxelize)
     return p
 

@@ -218,11 +218,18 @@ def test08_unreachable_scheduler_fails_fast_and_clearly(mesh):
         cluster.connect("nonsense://x", timeout=1)
 
 
-def test09_cli_lod_scheduler(client, single, tmp_path, capsys):
+def test09_cli_voxelize_and_lod_scheduler(client, mesh, single, tmp_path, capsys):
+    import trimesh
     from pyvox import cli
-    vol1, pyr1 = single
-    src, dst = str(tmp_path / "v.npz"), str(tmp_path / "p.npz")
-    vol1.save(src)
+    obj, src, dst = str(tmp_path / "m.obj"), str(tmp_path / "v.npz"), str(tmp_path / "p.npz")
+    trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(obj)
+    rc = cli.main(["voxelize", obj, "-o", src, "--resolution", str(RES), "--voxels-per-block", str(V), "--quiet",
+                   "--scheduler", client.scheduler.address])
+    assert rc == 0
+    ref = pyvox.voxelize(pyvox.Mesh.load(obj), resolution=RES, voxels_per_block=V, progress=False)
+    vol1 = pyvox.load(src)
+    assert_same_volume(vol1, ref)
+    pyr1 = pyvox.build_lod(vol1, levels=LEVELS, progress=False)
     rc = cli.main(["lod", src, "-o", dst, "--levels", str(LEVELS), "--quiet", "--scheduler", client.scheduler.address])
     assert rc == 0
     assert_same_pyramid(pyvox.load(dst), pyr1, block_mask=False)  # pyramid files keep no block mask
@@ -230,6 +237,10 @@ def test09_cli_lod_scheduler(client, single, tmp_path, capsys):
                    "tcp://127.0.0.1:%d" % free_port(), "--scheduler-timeout", "1"])
     assert rc == 2 and "cannot reach the Dask scheduler" in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "q.npz")
+    rc = cli.main(["voxelize", obj, "-o", str(tmp_path / "w.npz"), "--quiet", "--scheduler",
+                   "tcp://127.0.0.1:%d" % free_port(), "--scheduler-timeout", "1"])
+    assert rc == 2 and "cannot reach the Dask scheduler" in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "w.npz")
 
 
 def test10_bad_arguments(client, mesh, single):
