@@ -236,10 +236,11 @@ class _FromPath:
 @functools.lru_cache(maxsize=4)
 def _load_cached(path, mtime):
     if path.lower().endswith(CURVE_SUFFIXES):
-        import pyvox
-        if not hasattr(pyvox, "Curves"):
-            raise ValueError("%s is a curve file, but this pyvox has no pyvox.Curves" % path)
-        return pyvox.Curves.load(path)
+        try:
+            from .curves import Curves
+        except ImportError:
+            raise ValueError("%s is a curve file, but this pyvox has no curve support" % path) from None
+        return Curves.load(path)
     from .mesh import Mesh
     return Mesh.load(path)
 

@@ -154,7 +154,10 @@ def test05_conservative_from_a_path_in_three_shards(client, mesh, tmp_path):
 
 
 def test06_curves_bit_identical(client):
-    Curves = getattr(pyvox, "Curves", None)
+    try:
+        from pyvox.curves import Curves
+    except ImportError:
+        Curves = None
     if Curves is None or Curves not in NODE_KINDS:
         pytest.skip("pyvox.Curves is not importable or not registered with the voxelizer on this branch "
                     "(it lands from branch 'curves'); the mesh tests cover the shared path")
