@@ -33,8 +33,8 @@ import numpy as np
 from .errors import PyvoxError
 from .volume import LodLevel, LodPyramid, SparseVolume, linear_index
 
-__all__ = ["ClusterError", "connect", "plan_shards", "voxelize", "build_lod", "add_cluster_args",
-           "client_from_args"]
+__all__ = ["ClusterError", "connect", "plan_shards", "balanced_ranges", "check_alignment", "voxelize", "build_lod",
+           "merge_volumes", "split_volume", "add_cluster_args", "client_from_args"]
 
 #: Curve file suffixes a worker loads with ``pyvox.Curves.load`` (others: ``pyvox.Mesh.load``;
 #: OBJ polylines: pass a ``pyvox.Curves``).
