@@ -100,7 +100,10 @@ def _matches(desc, spec):
         return desc["index"] == int(spec)
     if spec in ("cpu", "gpu", "accelerator"):
         return spec.upper() in desc["type"].upper()
-    return spec in desc["name"].lower() or spec in desc["platform"].lower()
+    hay = [desc["name"].lower(), desc["platform"].lower()]
+    if "portable computing language" in hay[1]:
+        hay.append("pocl")  # PoCL's platform name does not contain its usual short name
+    return any(spec in h for h in hay)
 
 
 def select_device(device=None):

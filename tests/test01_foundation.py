@@ -124,3 +124,10 @@ def test10_package_data_is_installed():
     assert os.path.isfile(os.path.join(kd, "sggx_batch.cl"))
     for h in ("common.h", "vec3.h", "rng.h", "sggx.h"):
         assert os.path.isfile(os.path.join(pcl.include_dir(), "pv", h))
+
+
+def test_select_by_pocl_short_name(monkeypatch):
+    from pyvox import cl
+    monkeypatch.setenv("PYVOX_DEVICE", "pocl")
+    d = cl.select_device()
+    assert "portable computing language" in d.platform.name.lower()
