@@ -26,6 +26,8 @@ from . import export  # noqa: E402
 
 __all__ += ["Camera", "render", "read_image", "write_image", "export"]
 
+from . import cluster  # noqa: E402  (Dask is imported only when a cluster is used)
+
 from . import metrics  # noqa: E402
 
 __all__ += ["metrics"]
