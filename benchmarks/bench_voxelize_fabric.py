@@ -12,10 +12,13 @@ host memory (ru_maxrss) is its own.
 
     python benchmarks/bench_voxelize_fabric.py --quick      # every row at 1/16 the spans (yarns / 4 a side)
     python benchmarks/bench_voxelize_fabric.py              # Table 3 sizes (hanging: see --max-host-gb)
-    python benchmarks/bench_voxelize_fabric.py --kinds flat --res 64    # one row
+    python benchmarks/bench_voxelize_fabric.py --scenes flat --res 64   # one row
+    pyvox bench --scenes flat --resolutions 32x64                          # the same through the CLI
 
-A row whose predicted peak host memory exceeds --max-host-gb is not started; its line says
-what it would need. Writes --json (default benchmarks/results/voxelize_fabric.json).
+``--resolutions R`` (leaf voxels along the longest axis) with ``--voxels-per-block V`` is the
+``pyvox bench`` interface (default V = R / 32: the paper's 32 blocks). A row whose predicted
+peak host memory exceeds --max-host-gb is not started; its line says what it would need.
+Writes --json (default benchmarks/results/voxelize_fabric.json).
 """
 import argparse
 import json
@@ -31,6 +34,7 @@ DATA = os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data"))
 PAPER_SECONDS = {"flat": {32: 3.450, 64: 6.058, 128: 22.339},
                  "folded": {32: 3.521, 64: 6.156, 128: 21.152},
                  "hanging": {32: 20.485, 64: 22.346, 128: 36.113}}
+SCENES = ["flat", "folded", "hanging", "bear", "ponytail"]
 HAIR = {"bear": ["hair/tfx3_bear.tfx"],
         "ponytail": ["hair/tfx3_back.tfx", "hair/tfx3_front_top.tfx", "hair/tfx3_side.tfx", "hair/tfx3_tail.tfx"]}
 #: Peak host memory of a row, extrapolated from the flat fabric rows measured on PoCL
@@ -57,7 +61,7 @@ def run_row(spec):
     import pyvox
     from pyvox import procedural as P
     t0 = time.perf_counter()
-    if spec["scene"] == "fabric":
+    if spec["family"] == "fabric":
         kw = _fabric_args(spec["kind"], spec["quick"])
         prims = P.fabric(spec["kind"], **kw)
         fibers = kw["plies"] * kw["fibers_per_ply"]
@@ -75,16 +79,17 @@ def run_row(spec):
         spans = sum(c.n_segments for c in prims)
     t_gen = time.perf_counter() - t0
     V = spec["V"]
-    kw = dict(resolution=32 * V, voxels_per_block=V, subdivisions=spec["subdivisions"], progress=False)
+    kw = dict(resolution=spec["resolution"], voxels_per_block=V, subdivisions=spec["subdivisions"], progress=False)
     # warm-up on a tiny scene with the same build options (kernel builds are not timed)
     tiny = pyvox.Curves(np.array([[0, 0, 0], [1, 0.5, 0.2], [2, 0, 0.1]]), [3], 0.01,
-                        material_ids=[1] if (spec["scene"] == "fabric" or len(prims) > 1) else None)
+                        material_ids=[1] if (spec["family"] == "fabric" or len(prims) > 1) else None)
     pyvox.voxelize(tiny, **kw)
     t1 = time.perf_counter()
     vol = pyvox.voxelize(prims, **kw)
     t_vox = time.perf_counter() - t1
     st = vol.stats
-    return {"scene": spec["scene"], "kind": spec["kind"], "quick": spec["quick"], "level2": V, "resolution": 32 * V,
+    return {"scene": spec["kind"], "family": spec["family"], "kind": spec["kind"], "quick": spec["quick"],
+            "level1": -(-spec["resolution"] // V), "level2": V, "resolution": spec["resolution"],
             "spans": spans, "nodes_after_split": st["nodes"]["curve spans"]["after_split"], "curves": curves,
             "fibers_per_yarn": fibers, "subdivisions": spec["subdivisions"], "samples": st["samples"],
             "voxels": st["voxels"], "blocks": st["blocks"], "batches": st["batches"], "generate_seconds": t_gen,
@@ -100,10 +105,11 @@ def _predict_host_gb(spans, samples):
 
 def _fmt(row):
     ds = row["device_seconds"]
-    paper = PAPER_SECONDS.get(row["kind"], {}).get(row["level2"]) if row["scene"] == "fabric" and not row["quick"] else None
-    name = row["kind"] + (" (1/16)" if row["quick"] and row["scene"] == "fabric" else "")
-    return "| %s | 32 x %d | %s | %s | %s | %s | %s | %d | %s | %.2f | %.1f | %.2f | %.2f | %.2f | %.1f | %.1f | %s |" % (
-        name, row["level2"], "{:,}".format(row["spans"]), row["fibers_per_yarn"] or "-",
+    fabric = row["family"] == "fabric"
+    paper = PAPER_SECONDS[row["kind"]].get(row["level2"]) if fabric and not row["quick"] and row["level1"] == 32 else None
+    name = row["kind"] + (" (1/16)" if row["quick"] and fabric else "")
+    return "| %s | %d x %d | %s | %s | %s | %s | %s | %d | %s | %.2f | %.1f | %.2f | %.2f | %.2f | %.1f | %.1f | %s |" % (
+        name, row["level1"], row["level2"], "{:,}".format(row["spans"]), row["fibers_per_yarn"] or "-",
         row["subdivisions"] or "adaptive", "{:,}".format(row["samples"]), "{:,}".format(row["voxels"]), row["batches"],
         "%.1f" % row["generate_seconds"], row["seconds"], row["samples_per_s"] / 1e6,
         ds.get("emit", 0), ds.get("gather", 0), ds.get("fit", 0), row["peak_device_bytes"] / 2**30,
@@ -118,8 +124,11 @@ HEADER = ("| scene | 1st x 2nd | spans (nodes) | fibers/yarn | subdiv. | samples
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fabric at 1/16 the Table 3 spans (yarns / 4 a side)")
-    ap.add_argument("--kinds", nargs="*", default=None, help="flat folded hanging bear ponytail")
-    ap.add_argument("--res", nargs="*", type=int, default=None, help="2nd-level sizes: 32 64 128")
+    ap.add_argument("--scenes", "--kinds", nargs="*", default=None, help="flat folded hanging bear ponytail")
+    ap.add_argument("--res", nargs="*", type=int, default=None, help="2nd-level sizes V of 32 x V: 32 64 128")
+    ap.add_argument("--resolutions", nargs="*", type=int, default=None,
+                    help="leaf voxels along the longest axis (instead of --res)")
+    ap.add_argument("--voxels-per-block", type=int, default=None, help="with --resolutions (default R / 32)")
     ap.add_argument("--max-host-gb", type=float, default=22.0)
     ap.add_argument("--json", default=os.path.join(HERE, "results", "voxelize_fabric.json"))
     ap.add_argument("--row", default=None, help=argparse.SUPPRESS)  # internal: run one row, print JSON
@@ -127,32 +136,38 @@ def main(argv=None):
     if a.row:
         print("ROW " + json.dumps(run_row(json.loads(a.row)), default=float))
         return 0
-    kinds = a.kinds or ["flat", "folded", "hanging", "bear", "ponytail"]
-    levels = a.res or [32, 64, 128]
+    kinds = a.scenes or list(SCENES)
+    if a.resolutions:
+        grid = [(r, a.voxels_per_block or max(2, r // 32)) for r in a.resolutions]
+    else:
+        grid = [(32 * V, V) for V in (a.res or [32, 64, 128])]
     specs = []
     for k in kinds:
         if k in PAPER_SECONDS:
-            for V in levels:
-                specs.append({"scene": "fabric", "kind": k, "V": V, "subdivisions": 60, "quick": a.quick})
+            for R, V in grid:
+                specs.append({"family": "fabric", "kind": k, "resolution": R, "V": V, "subdivisions": 60,
+                              "quick": a.quick})
         elif k in HAIR:
-            for V in [v for v in levels if v <= 64]:
+            for R, V in [g for g in grid if g[0] <= 2048]:
                 for sub in (60, None):
-                    specs.append({"scene": "hair", "kind": k, "V": V, "subdivisions": sub, "quick": a.quick})
+                    specs.append({"family": "hair", "kind": k, "resolution": R, "V": V, "subdivisions": sub,
+                                  "quick": a.quick})
         else:
-            ap.error("unknown kind %r" % k)
+            ap.error("unknown scene %r (known: %s)" % (k, ", ".join(SCENES)))
     rows, skipped = [], []
     print("machine: %d CPU cores (shared with other jobs while measured)" % os.cpu_count())
     print(HEADER)
     for spec in specs:
-        if spec["scene"] == "fabric":
+        if spec["family"] == "fabric":
             from pyvox import procedural as P
             size = P.fabric_size(kind=spec["kind"], subdivisions=spec["subdivisions"],
                                  **_fabric_args(spec["kind"], spec["quick"]))
             spans = size["segments"]
             need = _predict_host_gb(spans, size["samples"])
             if need > a.max_host_gb:
-                msg = "%s 32 x %d: not run, %s spans need about %.0f GB of host memory (over --max-host-gb %.0f)" % (
-                    spec["kind"], spec["V"], "{:,}".format(spans), need, a.max_host_gb)
+                msg = "%s %d x %d: not run, %s spans need at least %.0f GB of host memory (over --max-host-gb %.0f)" % (
+                    spec["kind"], -(-spec["resolution"] // spec["V"]), spec["V"], "{:,}".format(spans), need,
+                    a.max_host_gb)
                 print("| " + msg + " |")
                 skipped.append({"spec": spec, "spans": spans, "predicted_host_gb": need, "reason": msg})
                 continue
@@ -161,7 +176,7 @@ def main(argv=None):
         line = next((ln for ln in p.stdout.splitlines() if ln.startswith("ROW ")), None)
         if p.returncode or line is None:
             err = (p.stderr.strip().splitlines() or ["exit %d" % p.returncode])[-1]
-            print("| %s 32 x %d failed: %s |" % (spec["kind"], spec["V"], err))
+            print("| %s at %d (V %d) failed: %s |" % (spec["kind"], spec["resolution"], spec["V"], err))
             skipped.append({"spec": spec, "reason": err})
             continue
         row = json.loads(line[4:])

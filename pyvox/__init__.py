@@ -20,6 +20,18 @@ from .voxelize import voxelize  # noqa: E402
 
 __all__ += ["Mesh", "SparseVolume", "LodLevel", "LodPyramid", "load", "voxelize"]
 
+from .render import Camera, render  # noqa: E402
+from .image import read_image, write_image  # noqa: E402
+from . import export  # noqa: E402
+
+__all__ += ["Camera", "render", "read_image", "write_image", "export"]
+
+from . import cluster  # noqa: E402  (Dask is imported only when a cluster is used)
+
+from . import metrics  # noqa: E402
+
+__all__ += ["metrics"]
+
 from .curves import Curves  # noqa: E402
 from . import procedural  # noqa: E402
 from . import voxelize_curves as _voxelize_curves  # noqa: E402,F401  (registers Curves with voxelize)

@@ -1,4 +1,4 @@
-"""The ``pyvox`` command line: ``pyvox devices | demo | voxelize | lod``."""
+"""The ``pyvox`` command line: ``pyvox devices | demo | voxelize | lod | render | compare | bench``."""
 import argparse
 import json
 import sys
@@ -31,24 +31,105 @@ def _cmd_devices(args):
 
 def _cmd_demo(args):
     from .demo import run_demo
-    return run_demo(out=args.out, samples=args.samples, device=args.device)
+    try:
+        return run_demo(out=args.out, samples=args.samples, device=args.device, resolution=args.resolution,
+                        width=args.width, spp=args.spp, progress=not args.quiet)
+    except (ValueError, TypeError) as exc:
+        print("pyvox demo: %s" % exc, file=sys.stderr)
+        return 2
+
+
+def _cmd_compare(args):
+    from .evaluate import compare, markdown
+    from .fileio import write_text
+    import os
+    lod = {k: getattr(args, k) for k in ("max_lobes", "samples", "bins", "distance", "tolerance")
+           if getattr(args, k) is not None}
+    results = []
+    try:
+        for name in args.scene:
+            out = os.path.join(args.out, os.path.basename(name)) if args.out else None
+            r = compare(name, resolution=args.resolution, levels=args.levels, methods=args.methods.split(","),
+                        densities=args.densities.split(","), width=args.width, height=args.height, spp=args.spp,
+                        gt_spp=args.gt_spp, out=out, voxels_per_block=args.voxels_per_block,
+                        sampling_rate=args.rate, lod_options=lod, seed=args.seed, threads=args.threads,
+                        device=args.device, data=args.data, progress=not args.quiet)
+            print(markdown(r))
+            results.append(r)
+        if len(results) > 1:
+            from .evaluate import table2
+            print(table2(results))
+        if args.json:
+            write_text(args.json, json.dumps(results if len(results) > 1 else results[0], indent=1))
+            print("wrote %s" % args.json)
+    except (ValueError, TypeError) as exc:
+        print("pyvox compare: %s" % exc, file=sys.stderr)
+        return 2
+    return 0
+
+
+def _cmd_bench(args):
+    from .bench import run_bench, summary_table
+    try:
+        merged = run_bench(scenes=args.scene, resolutions=args.resolution, json_path=args.json,
+                           folder=args.benchmarks, quick=args.quick, peers=not args.no_peers)
+    except ValueError as exc:
+        print("pyvox bench: %s" % exc, file=sys.stderr)
+        return 2
+    print(summary_table(merged))
+    return 0
+
+
+def _float_or_triple(text, name):
+    parts = [float(x) for x in text.split(",")]
+    if len(parts) not in (1, 3):
+        raise ValueError("%s must be a number or r,g,b, got %r" % (name, text))
+    return parts[0] if len(parts) == 1 else parts
+
+
+def _cmd_render(args):
+    import os
+    from .image import write_image
+    from .render import Camera, render
+    from .volume import load
+    try:
+        vol = load(args.input)
+        env = args.env if os.path.exists(args.env) else _float_or_triple(args.env, "--env")
+        lod = args.lod if args.lod == "auto" else int(args.lod)
+        cam = Camera.frame(vol, direction=_float_or_triple(args.direction, "--direction"), fov=args.fov,
+                           width=args.width, height=args.height)
+        img = render(vol, cam, spp=args.spp, lod=lod, phase=args.phase,
+                     albedo=_float_or_triple(args.albedo, "--albedo"), env=env, density_scale=args.density_scale,
+                     density_mode=args.density_mode, max_depth=args.max_depth, seed=args.seed,
+                     threads=args.threads, progress=not args.quiet)
+        write_image(args.output, img)
+    except (ValueError, TypeError, FileNotFoundError) as exc:
+        print("pyvox render: %s" % exc, file=sys.stderr)
+        return 2
+    return 0
 
 
 def _cmd_lod(args):
     from .lod import build_lod
     from .volume import SparseVolume, load
+    from .cluster import client_from_args
+    client = None
     try:
         vol = load(args.input)
         if not isinstance(vol, SparseVolume):
             vol = vol.levels[0]
+        client = client_from_args(args)  # --scheduler: build on the Dask cluster
         pyr = build_lod(vol, levels=args.levels, method=args.method, max_lobes=args.max_lobes,
                         samples=args.samples, bins=args.bins, distance=args.distance,
                         tolerance=args.tolerance, density=args.density, threads=args.threads,
-                        progress=not args.quiet, seed=args.seed)
+                        progress=not args.quiet, seed=args.seed, client=client)
         pyr.save(args.output)
     except (ValueError, TypeError, OSError) as exc:
         print("pyvox lod: %s" % exc, file=sys.stderr)
         return 2
+    finally:
+        if client is not None:
+            client.close()
     print("%s: %s" % (args.output, pyr))
     return 0
 
@@ -75,18 +156,25 @@ def load_primitives(path, curve_radius=0.0):
 def _cmd_voxelize(args):
     import time
     from .voxelize import voxelize
+    from .cluster import client_from_args
     t0 = time.perf_counter()
+    client = None
     try:
         prims = [load_primitives(p, args.curve_radius) for p in args.input]
+        client = client_from_args(args)  # --scheduler: one task per shard on the Dask cluster
         vol = voxelize(prims if len(prims) > 1 else prims[0], resolution=args.resolution,
                        voxels_per_block=args.voxels_per_block, sampling_rate=args.rate,
                        orientation=args.orientation, conservative=args.conservative, device=args.device,
                        memory_budget=(int(args.memory_budget * 2**20) if args.memory_budget else None),
-                       progress=not args.quiet, seed=args.seed, subdivisions=args.subdivisions)
+                       progress=not args.quiet, seed=args.seed, client=client,
+                       subdivisions=args.subdivisions)
         vol.save(args.output)
-    except ValueError as exc:
+    except (ValueError, ConnectionError) as exc:
         print("pyvox voxelize: %s" % exc, file=sys.stderr)
         return 2
+    finally:
+        if client is not None:
+            client.close()
     st = vol.stats
     print("%s: %d voxels, %d samples, grid %s, %d batches, %.2f s (%.1f M samples/s), peak device %.1f MiB -> %s" % (
         ", ".join(args.input), st["voxels"], st["samples"], "x".join(str(int(d)) for d in vol.dims), st["batches"],
@@ -116,12 +204,72 @@ def build_parser():
     lo.add_argument("--threads", type=int, default=None, help="threads (default: all cores)")
     lo.add_argument("--seed", type=int, default=0)
     lo.add_argument("--quiet", action="store_true", help="no progress bar")
+    from .cluster import add_cluster_args
+    add_cluster_args(lo)
     lo.set_defaults(func=_cmd_lod)
     m = sub.add_parser("demo", help="run the built-in end-to-end job and write its outputs")
     m.add_argument("--out", default="pyvox_demo", help="output folder (default: pyvox_demo)")
-    m.add_argument("--samples", type=int, default=1 << 20, help="SGGX samples per lobe")
+    m.add_argument("--samples", type=int, default=None, help="N, SGGX samples per lobe of the LoD builder (default 256)")
     m.add_argument("--device", default=None, help="device index or name (default: PYVOX_DEVICE, a GPU, else CPU)")
+    m.add_argument("--resolution", type=int, default=128, help="leaf voxels along the longest axis (default 128)")
+    m.add_argument("--width", type=int, default=128, help="image edge in pixels (default 128)")
+    m.add_argument("--spp", type=int, default=32, help="samples per pixel of LoD images; ground truth 4x (default 32)")
+    m.add_argument("--quiet", action="store_true", help="no progress bars")
     m.set_defaults(func=_cmd_demo)
+    c = sub.add_parser("compare", help="LoD quality table (paper Table 2): FLIP and L1 of every method and level")
+    c.add_argument("scene", nargs="+", help="scene names (fabric, fabric-mesh, scarf, helmet, table, plant, grass, "
+                   "hair) or mesh / curve files")
+    c.add_argument("--resolution", type=int, default=None, help="leaf voxels along the longest axis (default: the scene's)")
+    c.add_argument("--levels", type=int, default=3)
+    c.add_argument("--methods", default="average,fit,sggxh", help="comma-separated (default average,fit,sggxh)")
+    c.add_argument("--densities", default="projection,mean", help="comma-separated (default projection,mean)")
+    c.add_argument("--width", type=int, default=128)
+    c.add_argument("--height", type=int, default=None)
+    c.add_argument("--spp", type=int, default=16, help="samples per pixel of the LoD images (default 16)")
+    c.add_argument("--gt-spp", type=int, default=None, help="samples per pixel of the ground truth (default 4 x spp)")
+    c.add_argument("--voxels-per-block", type=int, default=None)
+    c.add_argument("--rate", type=float, default=1.0, help="sampling rate (default 1)")
+    c.add_argument("--max-lobes", type=int, default=None, help="K (default 3)")
+    c.add_argument("--samples", type=int, default=None, help="N (default 256)")
+    c.add_argument("--bins", type=int, default=None, help="B (default 16)")
+    c.add_argument("--distance", default=None, help="histogram | sliced | closed")
+    c.add_argument("--tolerance", type=float, default=None, help="adaptive K tolerance")
+    c.add_argument("--out", default=None, help="folder for images, grid.png, table.md/json (one subfolder a scene)")
+    c.add_argument("--json", default=None, help="write the table(s) as JSON here")
+    c.add_argument("--data", default=None, help="shared data folder (default PYVOX_DATA or ../shared/data)")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--threads", type=int, default=None)
+    c.add_argument("--device", default=None)
+    c.add_argument("--quiet", action="store_true", help="no progress bars")
+    c.set_defaults(func=_cmd_compare)
+    b = sub.add_parser("bench", help="voxelization table (paper Table 3) from the benchmark scripts")
+    b.add_argument("--scene", action="append", default=None, help="a row's scene (repeatable; default all)")
+    b.add_argument("--resolution", action="append", default=None,
+                   help="BLOCKSxVOXELS, e.g. 32x64, or voxels along the longest axis (repeatable)")
+    b.add_argument("--json", default=None, help="write the merged table as JSON here")
+    b.add_argument("--benchmarks", default=None, help="the benchmarks folder (default ./benchmarks)")
+    b.add_argument("--quick", action="store_true", help="the scripts' reduced tables")
+    b.add_argument("--no-peers", action="store_true", help="skip the other voxelizers")
+    b.set_defaults(func=_cmd_bench)
+    r = sub.add_parser("render", help="path-trace a volume or pyramid (.npz) to an image (EXR, PNG)")
+    r.add_argument("input", help="volume or pyramid file written by pyvox (.npz)")
+    r.add_argument("-o", "--output", required=True, help="image file (.exr keeps linear float RGBA)")
+    r.add_argument("--spp", type=int, default=64, help="samples per pixel (default 64)")
+    r.add_argument("--lod", default="auto", help="'auto' (footprint rule) or a level index (default auto)")
+    r.add_argument("--width", type=int, default=256)
+    r.add_argument("--height", type=int, default=256)
+    r.add_argument("--fov", type=float, default=40.0, help="vertical field of view, degrees")
+    r.add_argument("--direction", default="0.4,0.5,1", help="camera direction from the centre, x,y,z")
+    r.add_argument("--phase", default="specular", help="specular, diffuse, fiber or isotropic")
+    r.add_argument("--albedo", default="0.9", help="number or r,g,b")
+    r.add_argument("--env", default="1.0", help="constant radiance, r,g,b, or a lat-long image path")
+    r.add_argument("--density-scale", type=float, default=1.0)
+    r.add_argument("--density-mode", default="directional", help="directional or isotropic")
+    r.add_argument("--max-depth", type=int, default=64)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--threads", type=int, default=None, help="default: all available cores")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=_cmd_render)
     v = sub.add_parser("voxelize", help="voxelize meshes (and curves) into a sparse SGGX volume (.npz)")
     v.add_argument("input", nargs="+", help="mesh files (OBJ, PLY, STL, glTF/GLB) or curve files")
     v.add_argument("-o", "--output", required=True, help="output .npz")
@@ -136,6 +284,7 @@ def build_parser():
     v.add_argument("--curve-radius", type=float, default=0.0, help="radius of curves from files that store none")
     v.add_argument("--device", default=None, help="device index or name")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_cluster_args(v)
     v.set_defaults(func=_cmd_voxelize)
     return p
 
