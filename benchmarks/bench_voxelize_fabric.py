@@ -13,7 +13,7 @@ host memory (ru_maxrss) is its own.
     python benchmarks/bench_voxelize_fabric.py --quick      # every row at 1/16 the spans (yarns / 4 a side)
     python benchmarks/bench_voxelize_fabric.py              # Table 3 sizes (hanging: see --max-host-gb)
     python benchmarks/bench_voxelize_fabric.py --scenes flat --res 64   # one row
-    pyvox bench --scenes flat --resolutions 32x64                          # the same through the CLI
+    pyvox bench --scene flat --resolution 32x64                            # the same through the CLI
 
 ``--resolutions R`` (leaf voxels along the longest axis) with ``--voxels-per-block V`` is the
 ``pyvox bench`` interface (default V = R / 32: the paper's 32 blocks). A row whose predicted
