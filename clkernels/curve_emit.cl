@@ -32,21 +32,6 @@
 #define PV_CHUNK 64
 #endif
 
-/* hash lookup of a block key in the vertex map's table: its valid-block rank, or
- * PV_INVALID (emit.cl's probe, restated: that file is not a header) */
-PV_FN uint pv_block_rank(uint key, const __global uint *table, const __global uint *slot_rank, uint cap_mask)
-{
-    uint x = key;
-    x ^= x >> 16; x *= 0x7feb352du; x ^= x >> 15; x *= 0x846ca68bu; x ^= x >> 16;
-    uint s = x & cap_mask;
-    for (uint probe = 0u; probe <= cap_mask; ++probe) {
-        uint k = table[s];
-        if (k == key) return slot_rank[s];
-        if (k == PV_INVALID) return PV_INVALID;
-        s = (s + 1u) & cap_mask;
-    }
-    return PV_INVALID;
-}
 
 /* Builtin-free helpers (PoCL does not inline fabs/fmin/floor/copysign, and a call stops
  * the work-item loop from vectorizing; see pv_ifloor in pv/common.h). */

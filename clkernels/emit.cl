@@ -2,7 +2,8 @@
  *
  * One work-item per sample, one work-group per chunk of PV_CHUNK consecutive samples of
  * one triangle (the host lists the chunks), so the per-triangle data are uniform across
- * a work-group and PoCL vectorizes the work-item loop. Sample j of triangle t is a
+ * a work-group (PoCL's vectorizer does not vectorize this body today: its remarks
+ * name the pv_vec3 arithmetic; the chunking still saves the per-sample lookups). Sample j of triangle t is a
  * rotated Hammersley point through Heitz's square-to-triangle map. Its block is the
  * triangle's own when the triangle touches one block (tri_block, the common case: one
  * lookup a chunk), else it comes from the vertex map's hash set per sample; a sample whose
@@ -21,29 +22,13 @@
 #include <pv/tri.h>
 #include <pv/grid.h>
 
-/* hash lookup of a block key in the vertex map's table: its valid-block rank, or
- * PV_INVALID when the key is not a valid block */
-PV_FN uint pv_block_rank(uint key, const __global uint *table, const __global uint *slot_rank, uint cap_mask)
-{
-    uint x = key;
-    x ^= x >> 16; x *= 0x7feb352du; x ^= x >> 15; x *= 0x846ca68bu; x ^= x >> 16;
-    uint s = x & cap_mask;
-    for (uint probe = 0u; probe <= cap_mask; ++probe) {
-        uint k = table[s];
-        if (k == key) return slot_rank[s];
-        if (k == PV_INVALID) return PV_INVALID;
-        s = (s + 1u) & cap_mask;
-    }
-    return PV_INVALID;
-}
-
 #ifndef PV_CHUNK
 #define PV_CHUNK 64
 #endif
 
 /* The shared body of both emission kernels: sample j of triangle t into candidate g.
  * lookup = 0 (a compile-time constant after inlining): the block is the triangle's own,
- * batch-local index lb_fixed, and the body has no loop, so the work-item loop vectorizes;
+ * batch-local index lb_fixed, and the body has no loop;
  * lookup = 1: the block comes from the hash set per sample (triangles over several blocks). */
 #define PV_EMIT_ARGS \
     const uint r0, const uint r1, __global const uint *table, __global const uint *slot_rank, \

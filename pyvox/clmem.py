@@ -31,6 +31,14 @@ class BufferPool:
         self.peak = max(self.peak, self.current)
         return buf
 
+    def free(self, *names):
+        """Release the named buffers (a later ``get`` allocates afresh)."""
+        for name in names:
+            buf = self._bufs.pop(name, None)
+            if buf is not None:
+                self.current -= buf.size
+                buf.release()
+
     def upload(self, name, array, wait_for=None):
         a = np.ascontiguousarray(array)
         buf = self.get(name, a.nbytes)

@@ -511,7 +511,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         pool.upload("node_off", off[k.base:k.base + k.m].astype(np.uint32))
         k.block_write(ctx, pool.get("node_off", 4 * max(k.m, 1)), pool.get("pair_key", 4 * n_pairs),
                       pool.get("pair_node", 4 * n_pairs), off[k.base:k.base + k.m])
-    cap = 1 << max(4, int(math.ceil(math.log2(2 * max(n_pairs, 1)))))
+    # at most one slot per distinct block key: pairs, capped by the blocks the grid has
+    n_keys_max = min(n_pairs, int(np.prod(grid.nb)))
+    cap = 1 << max(4, int(math.ceil(math.log2(2 * max(n_keys_max, 1)))))
     pool.fill("table", 4 * cap, 0xFFFFFFFF)
     pool.zeros("slot_count", 4 * cap)
     timer.ev("vertex_map", K("vertex_map", "hash_insert")(queue, *_launch(n_pairs), _U32(n_pairs), pool.get("pair_key", 4 * n_pairs),
@@ -539,8 +541,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                                                          pool.get("block_off", 4 * (n_blocks + 1)), pool.get("cursor", 4 * max(n_blocks, 1)),
                                                          pool.get("node_list", 4 * n_pairs)))
     node_list, _ = pool.download("node_list", np.uint32, n_pairs)
-    for name in ("pair_key", "pair_slot", "pair_node", "slot_count", "block_list", "cursor", "tri_blocks", "node_off", "node_list"):
-        pool.get(name, 4)  # shrink what batches no longer need
+    pool.queue.finish()  # the node lists are read back; free what the batches do not use
+    pool.free("pair_key", "pair_slot", "pair_node", "slot_count", "block_list", "cursor", "tri_blocks", "cv_blocks", "node_off",
+              "node_list")
     bx = (keys % NBX).astype(np.int64)
     by = (keys // NBX % NBY).astype(np.int64)
     bz = (keys // (NBX * NBY)).astype(np.int64)

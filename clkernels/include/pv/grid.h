@@ -51,4 +51,21 @@ PV_FN pv_u32 pv_find_segment(const PV_GLOBAL pv_u32 *off, pv_u32 n, pv_u32 x)
     return lo;
 }
 
+/* hash lookup of a block key in the vertex map's table: its valid-block rank, or
+ * PV_INVALID when the key is not a valid block */
+PV_FN pv_u32 pv_block_rank(pv_u32 key, const PV_GLOBAL pv_u32 *table, const PV_GLOBAL pv_u32 *slot_rank, pv_u32 cap_mask)
+{
+    pv_u32 x = key;
+    x ^= x >> 16; x *= 0x7feb352du; x ^= x >> 15; x *= 0x846ca68bu; x ^= x >> 16;
+    pv_u32 s = x & cap_mask;
+    for (pv_u32 probe = 0u; probe <= cap_mask; ++probe) {
+        pv_u32 k = table[s];
+        if (k == key) return slot_rank[s];
+        if (k == PV_INVALID) return PV_INVALID;
+        s = (s + 1u) & cap_mask;
+    }
+    return PV_INVALID;
+}
+
+
 #endif /* PV_GRID_H */
