@@ -75,8 +75,8 @@ PV_FN void pv_emit_sample(uint t, uint n, uint j, uint g, uint lb_fixed, const i
         float u = tri_uv[6 * t] * b0 + tri_uv[6 * t + 2] * b1 + tri_uv[6 * t + 4] * b2;
         float v = tri_uv[6 * t + 1] * b0 + tri_uv[6 * t + 3] * b1 + tri_uv[6 * t + 5] * b2;
         /* repeat wrapping; image row 0 is the top (v = 1) */
-        float fx = (u - floor(u)) * (float)map_w - 0.5f, fy = (1.0f - (v - floor(v))) * (float)map_h - 0.5f;
-        int x0 = (int)floor(fx), y0 = (int)floor(fy);
+        float fx = pv_fracf(u) * (float)map_w - 0.5f, fy = (1.0f - pv_fracf(v)) * (float)map_h - 0.5f;
+        int x0 = pv_ifloor(fx), y0 = pv_ifloor(fy);
         float ax = fx - (float)x0, ay = fy - (float)y0;
         float m[3] = {0.0f, 0.0f, 0.0f};
         for (int dy = 0; dy < 2; ++dy)

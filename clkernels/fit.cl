@@ -13,7 +13,7 @@
 #define PV_FIX 268435456.0f
 #define PV_MAT_SLOTS 16
 
-PV_FN long pv_fix(float x) { return (long)rint(x * PV_FIX); }
+PV_FN long pv_fix(float x) { return (long)pv_rintf(x * PV_FIX); }
 
 __kernel void voxel_fit(const uint n_vox,
                         __global const uint *vox_start,
@@ -61,9 +61,9 @@ __kernel void voxel_fit(const uint n_vox,
         if (run > 0) {
             float w = (float)run_w * (1.0f / 65535.0f);
             pv_vec3 d = pv_oct_decode(run_o);
-            P[0] += run * pv_fix(w * fabs(pv_dot3(e[0], d)));
-            P[1] += run * pv_fix(w * fabs(pv_dot3(e[1], d)));
-            P[2] += run * pv_fix(w * fabs(pv_dot3(e[2], d)));
+            P[0] += run * pv_fix(w * pv_fabsf(pv_dot3(e[0], d)));
+            P[1] += run * pv_fix(w * pv_fabsf(pv_dot3(e[1], d)));
+            P[2] += run * pv_fix(w * pv_fabsf(pv_dot3(e[2], d)));
         }
         run_w = wq; run_o = o; run = 1;
     }

@@ -16,18 +16,32 @@
 typedef uint pv_u32;
 typedef ulong pv_u64;
 typedef int pv_i32;
+#if defined(__clang__)
+/* PoCL does not inline its builtins (each sqrt/fabs/floor is a call, and a call stops
+ * vectorization); clang's builtins lower to single instructions with the same IEEE
+ * results (correctly rounded sqrt, exact fabs/copysign/floor, IEEE fmin/fmax). */
+#define pv_sqrtf(x) __builtin_sqrtf(x)
+#define pv_fabsf(x) __builtin_fabsf(x)
+#define pv_fminf(a, b) __builtin_fminf(a, b)
+#define pv_fmaxf(a, b) __builtin_fmaxf(a, b)
+#define pv_floorf(x) __builtin_floorf(x)
+#define pv_copysignf(a, b) __builtin_copysignf(a, b)
+#define pv_rintf(x) __builtin_rintf(x)
+#else
 #define pv_sqrtf(x) sqrt(x)
 #define pv_fabsf(x) fabs(x)
+#define pv_fminf(a, b) fmin(a, b)
+#define pv_fmaxf(a, b) fmax(a, b)
+#define pv_floorf(x) floor(x)
+#define pv_copysignf(a, b) copysign(a, b)
+#define pv_rintf(x) rint(x)
+#endif
 #define pv_cosf(x) cos(x)
 #define pv_sinf(x) sin(x)
 #define pv_expf(x) exp(x)
 #define pv_logf(x) log(x)
 #define pv_atan2f(y, x) atan2(y, x)
 #define pv_acosf(x) acos(x)
-#define pv_fminf(a, b) fmin(a, b)
-#define pv_fmaxf(a, b) fmax(a, b)
-#define pv_floorf(x) floor(x)
-#define pv_copysignf(a, b) copysign(a, b)
 #else
 /* ---- C99 --------------------------------------------------------------------- */
 #include <math.h>
@@ -49,6 +63,7 @@ typedef int32_t pv_i32;
 #define pv_fminf(a, b) fminf(a, b)
 #define pv_fmaxf(a, b) fmaxf(a, b)
 #define pv_floorf(x) floorf(x)
+#define pv_rintf(x) rintf(x)
 #define pv_copysignf(a, b) copysignf(a, b)
 #endif
 
