@@ -37,20 +37,6 @@
  * the work-item loop from vectorizing; see pv_ifloor in pv/common.h). */
 PV_FN float pv_absf(float x) { return x < 0.0f ? -x : x; }
 PV_FN float pv_minf(float a, float b) { return a < b ? a : b; }
-/* correctly rounded square root that clang lowers to an instruction (sqrt() is a call) */
-#if defined(__clang__)
-#define pv_vsqrt(x) __builtin_sqrtf(x)
-#else
-#define pv_vsqrt(x) sqrt(x)
-#endif
-/* pv_normalize3 with pv_vsqrt: the same bits */
-PV_FN pv_vec3 pv_normalize_v(pv_vec3 a)
-{
-    float l2 = pv_dot3(a, a);
-    float inv = 1.0f / pv_vsqrt(l2 > 1e-30f ? l2 : 1.0f);
-    return (l2 > 1e-30f) ? pv_scale3(a, inv) : pv_v3(0.0f, 0.0f, 1.0f);
-}
-
 /* pv_oct_encode (pv/tri.h) without builtins: the same code for every unit vector but those
  * with a signed zero on the fold (where both codes decode to one direction). */
 PV_FN uint pv_oct_encode_v(pv_vec3 n)
@@ -107,20 +93,20 @@ PV_FN void pv_emit_curve_sample(uint node, uint s, uint g, uint lb_fixed, const 
     pv_vec3 c = pv_span_at(sp, t);
     pv_vec3 d = pv_span_deriv(sp, t);
     /* |d| and pv_normalize3(d) from one square root (the same bits) */
-    float l2 = pv_dot3(d, d), speed = pv_vsqrt(l2);
+    float l2 = pv_dot3(d, d), speed = pv_sqrtf(l2);
     float w = pv_minf(speed * len_scale, 1.0f);
     pv_vec3 T = (l2 > 1e-30f) ? pv_scale3(d, 1.0f / speed) : pv_v3(0.0f, 0.0f, 1.0f);
     pv_vec3 q = c, o = T;
     if (frame) {
         pv_vec3 na = pv_load3(normals, i1), nb = pv_load3(normals, i2);
         pv_vec3 N = pv_add3(na, pv_scale3(pv_sub3(nb, na), t));
-        N = pv_normalize_v(pv_sub3(N, pv_scale3(T, pv_dot3(N, T))));
+        N = pv_normalize3(pv_sub3(N, pv_scale3(T, pv_dot3(N, T))));
         o = use_normals ? N : T;
         pv_vec3 B = pv_cross3(T, N);
         float ra = radius[i1], rb = radius[i2];
         float r = ra + t * (rb - ra);
         float wd = w * pv_minf(PV_PI * r * r * ((rate8 * rate8) / (float)nd), 1.0f);
-        float rho = r * pv_vsqrt(((float)p + 0.5f) / (float)nd);
+        float rho = r * pv_sqrtf(((float)p + 0.5f) / (float)nd);
         float cq = disc[2 * (p + it)], sq = disc[2 * (p + it) + 1];
         pv_vec3 qd = pv_add3(c, pv_add3(pv_scale3(N, rho * cq), pv_scale3(B, rho * sq)));
         int filled = nd > 1u;
@@ -129,22 +115,12 @@ PV_FN void pv_emit_curve_sample(uint node, uint s, uint g, uint lb_fixed, const 
     }
     uint wq = (uint)(w * 65535.0f + 0.5f);
     wq = wq < 1u ? 1u : (wq > 65535u ? 65535u : wq);
-    int ix = pv_clampi(pv_ifloor(q.x), 0, DX - 1), iy = pv_clampi(pv_ifloor(q.y), 0, DY - 1), iz = pv_clampi(pv_ifloor(q.z), 0, DZ - 1);
-    uint lb = lb_fixed;
-    if (lookup) {
-        uint bk = ((uint)ix >> PV_LOG2V) + NBX * (((uint)iy >> PV_LOG2V) + NBY * ((uint)iz >> PV_LOG2V));
-        uint rank = pv_block_rank(bk, table, slot_rank, cap_mask);
-        lb = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
-        if (lb == PV_INVALID) { skey[g] = PV_INVALID; return; }
-    }
-    int ox = block_org[3 * lb], oy = block_org[3 * lb + 1], oz = block_org[3 * lb + 2];
-    uint lv = (uint)(ix - ox) + PV_V * ((uint)(iy - oy) + PV_V * (uint)(iz - oz));
-    /* L3 sub-cell from the position inside the voxel (clamped voxels use the edge cell) */
-    int cx = pv_clampi(pv_ifloor((q.x - (float)ix) * 8.0f), 0, 7);
-    int cy = pv_clampi(pv_ifloor((q.y - (float)iy) * 8.0f), 0, 7);
-    int cz = pv_clampi(pv_ifloor((q.z - (float)iz) * 8.0f), 0, 7);
+    uint lv, l3;
+    uint lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, lb_fixed, lookup, table, slot_rank, cap_mask, NBX, NBY, r0, r1,
+                              block_org, &lv, &l3);
+    if (lb == PV_INVALID) { skey[g] = PV_INVALID; return; }
     skey[g] = lb * PV_V3 + lv;
-    aux[g] = ((uint)cx + 8u * ((uint)cy + 8u * (uint)cz)) | (wq << 16);
+    aux[g] = l3 | (wq << 16);
     orient[g] = pv_oct_encode_v(o);
 #ifdef PV_MATERIALS
     mat[g] = seg_mat[sg];

@@ -51,23 +51,13 @@ PV_FN void pv_emit_sample(uint t, uint n, uint j, uint g, uint lb_fixed, const i
     pv_square_to_triangle(u0, u1, &b0, &b1);
     /* relative to vertex C keeps the small terms exact before the one large add */
     pv_vec3 q = pv_add3(C, pv_add3(pv_scale3(CA, b0), pv_scale3(CB, b1)));
-    int ix = pv_clampi(pv_ifloor(q.x), 0, DX - 1), iy = pv_clampi(pv_ifloor(q.y), 0, DY - 1), iz = pv_clampi(pv_ifloor(q.z), 0, DZ - 1);
-    uint lb = lb_fixed;
-    if (lookup) {
-        uint bk = ((uint)ix >> PV_LOG2V) + NBX * (((uint)iy >> PV_LOG2V) + NBY * ((uint)iz >> PV_LOG2V));
-        uint rank = pv_block_rank(bk, table, slot_rank, cap_mask);
-        lb = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
-        if (lb == PV_INVALID) { skey[g] = PV_INVALID; return; }
-    }
-    int ox = block_org[3 * lb], oy = block_org[3 * lb + 1], oz = block_org[3 * lb + 2];
-    uint lv = (uint)(ix - ox) + PV_V * ((uint)(iy - oy) + PV_V * (uint)(iz - oz));
-    /* L3 sub-cell from the position inside the voxel (clamped voxels use the edge cell) */
-    int cx = pv_clampi(pv_ifloor((q.x - (float)ix) * 8.0f), 0, 7);
-    int cy = pv_clampi(pv_ifloor((q.y - (float)iy) * 8.0f), 0, 7);
-    int cz = pv_clampi(pv_ifloor((q.z - (float)iz) * 8.0f), 0, 7);
+    uint lv, l3;
+    uint lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, lb_fixed, lookup, table, slot_rank, cap_mask, NBX, NBY, r0, r1,
+                              block_org, &lv, &l3);
+    if (lb == PV_INVALID) { skey[g] = PV_INVALID; return; }
     uint wq = tri_wq[t];
     skey[g] = lb * PV_V3 + lv;
-    aux[g] = ((uint)cx + 8u * ((uint)cy + 8u * (uint)cz)) | (wq << 16);
+    aux[g] = l3 | (wq << 16);
     uint o = tri_orient[t];
 #ifdef PV_NORMAL_MAP
     {

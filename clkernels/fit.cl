@@ -15,6 +15,38 @@
 
 PV_FN long pv_fix(float x) { return (long)pv_rintf(x * PV_FIX); }
 
+/* One pass over a voxel's samples. Runs of equal (weight, orientation) words -- a flat
+ * triangle's samples, which the counting sort leaves mostly together -- add one term times
+ * the run length: integer products, so the sums are the same bits as term-by-term addition
+ * in any order. pass 0: the second moment (6 sums); pass 1: sum w |e_k . d| (3 sums). */
+PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, uint s0, uint s1,
+                       const int pass, const pv_vec3 *e, long *acc)
+{
+    uint run_w = 0u, run_o = 0u;
+    long run = 0;
+    for (uint s = s0; s <= s1; ++s) {
+        uint wq = 0u, o = 0u;
+        if (s < s1) {
+            wq = aux[s] >> 16; o = orient[s];
+            if (run > 0 && wq == run_w && o == run_o) { ++run; continue; }
+        }
+        if (run > 0) {
+            float w = (float)run_w * (1.0f / 65535.0f);
+            pv_vec3 d = pv_oct_decode(run_o);
+            if (pass == 0) {
+                acc[0] += run * pv_fix(w * d.x * d.x); acc[1] += run * pv_fix(w * d.y * d.y);
+                acc[2] += run * pv_fix(w * d.z * d.z); acc[3] += run * pv_fix(w * d.x * d.y);
+                acc[4] += run * pv_fix(w * d.x * d.z); acc[5] += run * pv_fix(w * d.y * d.z);
+            } else {
+                acc[0] += run * pv_fix(w * pv_fabsf(pv_dot3(e[0], d)));
+                acc[1] += run * pv_fix(w * pv_fabsf(pv_dot3(e[1], d)));
+                acc[2] += run * pv_fix(w * pv_fabsf(pv_dot3(e[2], d)));
+            }
+        }
+        run_w = wq; run_o = o; run = 1;
+    }
+}
+
 __kernel void voxel_fit(const uint n_vox,
                         __global const uint *vox_start,
                         __global const uint *vox_count,
@@ -27,46 +59,12 @@ __kernel void voxel_fit(const uint n_vox,
     uint i = get_global_id(0);
     if (i >= n_vox) return;
     uint s0 = vox_start[i], s1 = s0 + vox_count[i];
-    /* Runs of equal (weight, orientation) words -- a flat triangle's samples, which the
-     * counting sort leaves mostly together -- add one term times the run length: integer
-     * products, so the sums are the same bits as term-by-term addition in any order. */
-    long M[6] = {0, 0, 0, 0, 0, 0};
-    uint run_w = 0u, run_o = 0u;
-    long run = 0;
-    for (uint s = s0; s <= s1; ++s) {
-        uint wq = 0u, o = 0u;
-        if (s < s1) {
-            wq = aux[s] >> 16; o = orient[s];
-            if (run > 0 && wq == run_w && o == run_o) { ++run; continue; }
-        }
-        if (run > 0) {
-            float w = (float)run_w * (1.0f / 65535.0f);
-            pv_vec3 d = pv_oct_decode(run_o);
-            M[0] += run * pv_fix(w * d.x * d.x); M[1] += run * pv_fix(w * d.y * d.y); M[2] += run * pv_fix(w * d.z * d.z);
-            M[3] += run * pv_fix(w * d.x * d.y); M[4] += run * pv_fix(w * d.x * d.z); M[5] += run * pv_fix(w * d.y * d.z);
-        }
-        run_w = wq; run_o = o; run = 1;
-    }
-    float lam[3];
+    long M[6] = {0, 0, 0, 0, 0, 0}, P[6] = {0, 0, 0, 0, 0, 0};
     pv_vec3 e[3];
+    pv_fit_pass(aux, orient, s0, s1, 0, e, M);
+    float lam[3];
     pv_eigen_sym3(pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]), lam, e);
-    long P[3] = {0, 0, 0};
-    run = 0;
-    for (uint s = s0; s <= s1; ++s) {
-        uint wq = 0u, o = 0u;
-        if (s < s1) {
-            wq = aux[s] >> 16; o = orient[s];
-            if (run > 0 && wq == run_w && o == run_o) { ++run; continue; }
-        }
-        if (run > 0) {
-            float w = (float)run_w * (1.0f / 65535.0f);
-            pv_vec3 d = pv_oct_decode(run_o);
-            P[0] += run * pv_fix(w * pv_fabsf(pv_dot3(e[0], d)));
-            P[1] += run * pv_fix(w * pv_fabsf(pv_dot3(e[1], d)));
-            P[2] += run * pv_fix(w * pv_fabsf(pv_dot3(e[2], d)));
-        }
-        run_w = wq; run_o = o; run = 1;
-    }
+    pv_fit_pass(aux, orient, s0, s1, 1, e, P);
     float sk[3] = {(float)P[0], (float)P[1], (float)P[2]};
     pv_sggx_store(sggx, i, pv_sggx_from_axes(e, sk));
 #ifdef PV_MATERIALS

@@ -65,6 +65,30 @@ __kernel void brick_compact(const uint n_bricks,
 #endif
 #define PV_GCACHE 8
 
+/* The candidates [g0, g1) of one span: each one's bin into bins[] (PV_INVALID: not this
+ * batch's), the first PV_GCACHE distinct bins with their counts into bin[]/cnt[], and each
+ * candidate's cache index into ci[] (PV_GCACHE: its bin was not cached). Returns the bins
+ * cached. */
+PV_FN uint pv_span_bins(uint g0, uint g1, const __global uint *skey, const __global uint *brick_rank,
+                        uint *bins, uchar *ci, uint *bin, uint *cnt)
+{
+    uint used = 0u;
+    for (uint g = g0; g < g1; ++g) {
+        uint k = skey[g];
+        uint b = (k == PV_INVALID) ? PV_INVALID : pv_bin_of(k, brick_rank);
+        uint i = 0u;
+        if (b != PV_INVALID) {
+            while (i < used && bin[i] != b) ++i;
+            if (i < used) ++cnt[i];
+            else if (used < PV_GCACHE) { bin[used] = b; cnt[used] = 1u; ++used; }
+            else i = PV_GCACHE;
+        }
+        bins[g - g0] = b;
+        ci[g - g0] = (uchar)i;
+    }
+    return used;
+}
+
 __kernel void histogram_span(const uint n_cand,
                              __global const uint *skey,
                              __global const uint *brick_rank,
@@ -73,19 +97,12 @@ __kernel void histogram_span(const uint n_cand,
     uint g0 = get_global_id(0) * PV_GSPAN;
     if (g0 >= n_cand) return;
     uint g1 = min(g0 + PV_GSPAN, n_cand);
-    uint bin[PV_GCACHE], cnt[PV_GCACHE];
-    uint used = 0u;
-    for (uint g = g0; g < g1; ++g) {
-        uint k = skey[g];
-        if (k == PV_INVALID) continue;
-        uint b = pv_bin_of(k, brick_rank);
-        uint i = 0u;
-        while (i < used && bin[i] != b) ++i;
-        if (i < used) { ++cnt[i]; continue; }
-        if (used == PV_GCACHE) { atomic_inc(&hist[b]); continue; }
-        bin[used] = b; cnt[used] = 1u; ++used;
-    }
+    uint bins[PV_GSPAN], bin[PV_GCACHE], cnt[PV_GCACHE];
+    uchar ci[PV_GSPAN];
+    uint used = pv_span_bins(g0, g1, skey, brick_rank, bins, ci, bin, cnt);
     for (uint i = 0u; i < used; ++i) atomic_add(&hist[bin[i]], cnt[i]);
+    for (uint j = 0u; j < g1 - g0; ++j)  /* bins past the cache: one atomic a sample */
+        if (bins[j] != PV_INVALID && ci[j] == PV_GCACHE) atomic_inc(&hist[bins[j]]);
 }
 
 __kernel void scatter_span(const uint n_cand,
@@ -102,25 +119,14 @@ __kernel void scatter_span(const uint n_cand,
     uint g0 = get_global_id(0) * PV_GSPAN;
     if (g0 >= n_cand) return;
     uint g1 = min(g0 + PV_GSPAN, n_cand);
-    uint bin[PV_GCACHE], cnt[PV_GCACHE];
-    uint used = 0u;
-    for (uint g = g0; g < g1; ++g) {
-        uint k = skey[g];
-        if (k == PV_INVALID) continue;
-        uint b = pv_bin_of(k, brick_rank);
-        uint i = 0u;
-        while (i < used && bin[i] != b) ++i;
-        if (i < used) { ++cnt[i]; continue; }
-        if (used < PV_GCACHE) { bin[used] = b; cnt[used] = 1u; ++used; }
-    }
+    uint bins[PV_GSPAN], bin[PV_GCACHE], cnt[PV_GCACHE];
+    uchar ci[PV_GSPAN];
+    uint used = pv_span_bins(g0, g1, skey, brick_rank, bins, ci, bin, cnt);
     for (uint i = 0u; i < used; ++i) cnt[i] = atomic_add(&cursor[bin[i]], cnt[i]);  /* now: next slot */
     for (uint g = g0; g < g1; ++g) {
-        uint k = skey[g];
-        if (k == PV_INVALID) continue;
-        uint b = pv_bin_of(k, brick_rank);
-        uint i = 0u;
-        while (i < used && bin[i] != b) ++i;
-        uint slot = (i < used) ? cnt[i]++ : atomic_inc(&cursor[b]);
+        uint b = bins[g - g0], i = ci[g - g0];
+        if (b == PV_INVALID) continue;
+        uint slot = (i < PV_GCACHE) ? cnt[i]++ : atomic_inc(&cursor[b]);
         s_aux[slot] = aux[g];
         s_orient[slot] = orient[g];
 #ifdef PV_MATERIALS
