@@ -11,7 +11,9 @@ __kernel void voxel_coverage(const uint n_vox,
                              __global const uint *vox_bin,
                              __global const uint *vox_start,
                              __global const uint *vox_count,
-                             __global const uint *aux,         /* (n_samples,) sorted by voxel */
+                             __global const uint *aux,         /* (n_records,) sorted by voxel */
+                             __global const uint *mref,        /* (n_records,) mask slot of PV_REC_MASK records */
+                             __global const uint *masks,       /* (n_masks, 16) */
                              __global const uint *brick_list,  /* (n_bricks,) lb * NBB + brick */
                              __global const int *block_org,    /* (nb_batch, 3) */
                              __global int *coords,             /* (n_vox, 3) */
@@ -20,13 +22,21 @@ __kernel void voxel_coverage(const uint n_vox,
 {
     uint i = get_global_id(0);
     if (i >= n_vox) return;
-    uchar m[64];
-    for (int k = 0; k < 64; ++k) m[k] = 0;
+    uint mw[16];
+    for (int k = 0; k < 16; ++k) mw[k] = 0u;
     uint s0 = vox_start[i], s1 = s0 + vox_count[i];
     for (uint s = s0; s < s1; ++s) {
-        uint l3 = aux[s] & 511u;
-        m[l3 >> 3] |= (uchar)(1u << (l3 & 7u));
+        uint a = aux[s];
+        if (a & PV_REC_MASK) {
+            const __global uint *mk = masks + 16 * (size_t)mref[s];
+            for (int k = 0; k < 16; ++k) mw[k] |= mk[k];
+        } else {
+            uint l3 = a & 511u;
+            mw[l3 >> 5] |= 1u << (l3 & 31u);
+        }
     }
+    uchar m[64];  /* byte b holds cells 8b .. 8b + 7 */
+    for (int k = 0; k < 64; ++k) m[k] = (uchar)(mw[k >> 2] >> (8 * (k & 3)));
     uint occ = 0u, cx = 0u, cy = 0u, cz = 0u;
     uchar zor[8] = {0, 0, 0, 0, 0, 0, 0, 0};
     for (int z = 0; z < 8; ++z) {

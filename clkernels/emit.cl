@@ -1,17 +1,23 @@
-/* emit.cl: stage 2c (paper §3.2, Table 1): sample emission.
+/* emit.cl: stage 2c (paper §3.2, Table 1): sample emission, merged into records.
  *
- * One work-item per sample, one work-group per chunk of PV_CHUNK consecutive samples of
- * one triangle (the host lists the chunks), so the per-triangle data are uniform across
- * a work-group (PoCL's vectorizer does not vectorize this body today: its remarks
- * name the pv_vec3 arithmetic; the chunking still saves the per-sample lookups). Sample j of triangle t is a
- * rotated Hammersley point through Heitz's square-to-triangle map. Its block is the
- * triangle's own when the triangle touches one block (tri_block, the common case: one
- * lookup a chunk), else it comes from the vertex map's hash set per sample; a sample whose
- * block belongs to another batch is marked PV_INVALID here and kept by that batch, so
- * every sample lands exactly once.
- * Output per candidate: the batch key (lb * V^3 + lv, or PV_INVALID), aux = L3 index
- * (9 bits) | quantised weight << 16, the octahedral orientation, the material (only when
- * PV_MATERIALS), and the occupied-brick flags for the counting sort.
+ * One work-group a chunk of PV_TRI_CHUNK consecutive samples of the batch's selected triangles
+ * (small triangles share a chunk). Sample j of triangle t is a rotated Hammersley point
+ * through Heitz's square-to-triangle map. Its block is the triangle's own when the triangle
+ * touches one block (emit_tri), else it comes from the vertex map's hash set per sample
+ * (emit_tri_multi); a sample whose block belongs to another batch is skipped here and kept
+ * by that batch, so every sample lands exactly once.
+ *
+ * A chunk's samples fall in few voxels and, on a flat-shaded triangle, share weight,
+ * orientation and material, so work-item 0 merges them in a small cache of PV_AGG_SLOTS
+ * (voxel, orientation, triangle) entries, each with its sample count and its 512-bit L3
+ * mask, and writes one record an entry (pv/grid.h, PV_REC_*): the later stages read records,
+ * not samples (bunny at 256: 19.8 M samples, 0.8 M records). Every per-voxel reduction
+ * downstream sums integers or ORs bits, so a record of c samples gives the same bits as its
+ * c samples would. Records go to consecutive slots from counters[0] (one atomic a flush, in
+ * whole cache lines, the padding marked PV_INVALID; the record order is left to the atomics,
+ * which no later stage depends on); a record of more
+ * than one sample stores its mask at masks[16 * mref] (slots from counters[16], a line apart; a slot past
+ * mask_cap is counted, not written, and the host reruns the batch with room for them).
  * Positions are float32 grid coordinates; the voxel is floor(p) clamped to the grid.
  *
  * Options: PV_MATERIALS (per-triangle material ids), PV_NORMAL_MAP (tangent-space map
@@ -22,14 +28,14 @@
 #include <pv/tri.h>
 #include <pv/grid.h>
 
-#ifndef PV_CHUNK
-#define PV_CHUNK 64
+#ifndef PV_TRI_CHUNK
+#define PV_TRI_CHUNK 64
 #endif
+#ifndef PV_AGG_SLOTS
+#define PV_AGG_SLOTS 16
+#endif
+#define PV_REC_PAD 16u
 
-/* The shared body of both emission kernels: sample j of triangle t into candidate g.
- * lookup = 0 (a compile-time constant after inlining): the block is the triangle's own,
- * batch-local index lb_fixed, and the body has no loop;
- * lookup = 1: the block comes from the hash set per sample (triangles over several blocks). */
 #define PV_EMIT_ARGS \
     const uint r0, const uint r1, __global const uint *table, __global const uint *slot_rank, \
     const uint cap_mask, const uint NBX, const uint NBY, __global const int *block_org, \
@@ -37,86 +43,168 @@
     __global const uint *tri_wq, __global const uint *tri_orient, __global const float *tri_rot, \
     __global const uint *tri_mat, __global const float *tri_uv, __global const float *tri_tbn, \
     __global const float *nmap, const int map_w, const int map_h, \
-    __global uint *skey, __global uint *aux, __global uint *orient, __global uint *mat, __global uint *brick_flag
+    __global uint *skey, __global uint *aux, __global uint *orient, __global uint *mat, __global uint *mref, \
+    __global uint *masks, const uint mask_cap, __global uint *counters, __global uint *brick_flag
 #define PV_EMIT_PASS r0, r1, table, slot_rank, cap_mask, NBX, NBY, block_org, DX, DY, DZ, tri, tri_n, tri_wq, \
-    tri_orient, tri_rot, tri_mat, tri_uv, tri_tbn, nmap, map_w, map_h, skey, aux, orient, mat, brick_flag
+    tri_orient, tri_rot, tri_mat, tri_uv, tri_tbn, nmap, map_w, map_h, skey, aux, orient, mat, mref, masks, \
+    mask_cap, counters, brick_flag
 
-PV_FN void pv_emit_sample(uint t, uint n, uint j, uint g, uint lb_fixed, const int lookup, PV_EMIT_ARGS)
-{
-    float rx = tri_rot[2 * t], ry = tri_rot[2 * t + 1];
-    pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
-    pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
-    float u0, u1, b0, b1;
-    pv_hammersley(j, n, rx, ry, &u0, &u1);
-    pv_square_to_triangle(u0, u1, &b0, &b1);
-    /* relative to vertex C keeps the small terms exact before the one large add */
-    pv_vec3 q = pv_add3(C, pv_add3(pv_scale3(CA, b0), pv_scale3(CB, b1)));
-    uint lv, l3;
-    uint lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, lb_fixed, lookup, table, slot_rank, cap_mask, NBX, NBY, r0, r1,
-                              block_org, &lv, &l3);
-    if (lb == PV_INVALID) { skey[g] = PV_INVALID; return; }
-    uint wq = tri_wq[t];
-    skey[g] = lb * PV_V3 + lv;
-    aux[g] = l3 | (wq << 16);
-    uint o = tri_orient[t];
 #ifdef PV_NORMAL_MAP
-    {
-        float b2 = 1.0f - b0 - b1;
-        float u = tri_uv[6 * t] * b0 + tri_uv[6 * t + 2] * b1 + tri_uv[6 * t + 4] * b2;
-        float v = tri_uv[6 * t + 1] * b0 + tri_uv[6 * t + 3] * b1 + tri_uv[6 * t + 5] * b2;
-        /* repeat wrapping; image row 0 is the top (v = 1) */
-        float fx = pv_fracf(u) * (float)map_w - 0.5f, fy = (1.0f - pv_fracf(v)) * (float)map_h - 0.5f;
-        int x0 = pv_ifloor(fx), y0 = pv_ifloor(fy);
-        float ax = fx - (float)x0, ay = fy - (float)y0;
-        float m[3] = {0.0f, 0.0f, 0.0f};
-        for (int dy = 0; dy < 2; ++dy)
-            for (int dx = 0; dx < 2; ++dx) {
-                int xx = (x0 + dx) % map_w, yy = (y0 + dy) % map_h;
-                xx += (xx < 0) ? map_w : 0; yy += (yy < 0) ? map_h : 0;
-                float wgt = (dx ? ax : 1.0f - ax) * (dy ? ay : 1.0f - ay);
-                __global const float *px = nmap + 3 * ((size_t)yy * (size_t)map_w + (size_t)xx);
-                m[0] += wgt * px[0]; m[1] += wgt * px[1]; m[2] += wgt * px[2];
-            }
-        pv_vec3 T = pv_load3(tri_tbn, 3 * t), Bt = pv_load3(tri_tbn, 3 * t + 1), N = pv_load3(tri_tbn, 3 * t + 2);
-        pv_vec3 d = pv_add3(pv_add3(pv_scale3(T, 2.0f * m[0] - 1.0f), pv_scale3(Bt, 2.0f * m[1] - 1.0f)),
-                            pv_scale3(N, 2.0f * m[2] - 1.0f));
-        o = pv_oct_encode(pv_normalize3(d));
-    }
+/* The normal map's direction at barycentrics (b0, b1) of triangle t (bilinear, repeat). */
+PV_FN uint pv_map_orient(uint t, float b0, float b1, __global const float *tri_uv, __global const float *tri_tbn,
+                         __global const float *nmap, const int map_w, const int map_h)
+{
+    float b2 = 1.0f - b0 - b1;
+    float u = tri_uv[6 * t] * b0 + tri_uv[6 * t + 2] * b1 + tri_uv[6 * t + 4] * b2;
+    float v = tri_uv[6 * t + 1] * b0 + tri_uv[6 * t + 3] * b1 + tri_uv[6 * t + 5] * b2;
+    /* repeat wrapping; image row 0 is the top (v = 1) */
+    float fx = pv_fracf(u) * (float)map_w - 0.5f, fy = (1.0f - pv_fracf(v)) * (float)map_h - 0.5f;
+    int x0 = pv_ifloor(fx), y0 = pv_ifloor(fy);
+    float ax = fx - (float)x0, ay = fy - (float)y0;
+    float m[3] = {0.0f, 0.0f, 0.0f};
+    for (int dy = 0; dy < 2; ++dy)
+        for (int dx = 0; dx < 2; ++dx) {
+            int xx = (x0 + dx) % map_w, yy = (y0 + dy) % map_h;
+            xx += (xx < 0) ? map_w : 0; yy += (yy < 0) ? map_h : 0;
+            float wgt = (dx ? ax : 1.0f - ax) * (dy ? ay : 1.0f - ay);
+            __global const float *px = nmap + 3 * ((size_t)yy * (size_t)map_w + (size_t)xx);
+            m[0] += wgt * px[0]; m[1] += wgt * px[1]; m[2] += wgt * px[2];
+        }
+    pv_vec3 T = pv_load3(tri_tbn, 3 * t), Bt = pv_load3(tri_tbn, 3 * t + 1), N = pv_load3(tri_tbn, 3 * t + 2);
+    pv_vec3 d = pv_add3(pv_add3(pv_scale3(T, 2.0f * m[0] - 1.0f), pv_scale3(Bt, 2.0f * m[1] - 1.0f)),
+                        pv_scale3(N, 2.0f * m[2] - 1.0f));
+    return pv_oct_encode(pv_normalize3(d));
+}
 #endif
-    orient[g] = o;
+
+/* The cache of one work-item: PV_AGG_SLOTS (key, orientation) entries. */
+typedef struct {
+    uint key[PV_AGG_SLOTS], o[PV_AGG_SLOTS], cnt[PV_AGG_SLOTS], l3[PV_AGG_SLOTS], sel[PV_AGG_SLOTS];
+    uint mask[PV_AGG_SLOTS][16];
+    uint used;
+} pv_agg;
+
+/* Write the cache's entries as records and empty it. */
+PV_FN void pv_agg_flush(pv_agg *a, __global const uint *sel_tri, __global const uint *tri_wq,
+                        __global const uint *tri_mat, __global uint *skey, __global uint *aux, __global uint *orient,
+                        __global uint *mat, __global uint *mref, __global uint *masks, const uint mask_cap,
+                        __global uint *counters, __global uint *brick_flag)
+{
+    uint n = a->used, nm = 0u;
+    if (n == 0u) return;
+    for (uint i = 0u; i < n; ++i) nm += (a->cnt[i] > 1u);
+    /* slots in whole 64-byte lines (PV_REC_PAD records), so that no two work-groups write one
+     * line: sharing lines between cores costs more than the emission itself */
+    uint n_pad = (n + PV_REC_PAD - 1u) & ~(PV_REC_PAD - 1u);
+    uint g = atomic_add(&counters[0], n_pad);
+    uint ms = nm ? atomic_add(&counters[16], nm) : 0u;
+    for (uint i = n; i < n_pad; ++i) skey[g + i] = PV_INVALID;
+    for (uint i = 0u; i < n; ++i, ++g) {
+        uint k = a->key[i], t = sel_tri[a->sel[i]], wq = tri_wq[t];
+        skey[g] = k;
+        orient[g] = a->o[i];
 #ifdef PV_MATERIALS
-    mat[g] = tri_mat[t];
+        mat[g] = tri_mat[t];
 #endif
-    brick_flag[lb * PV_NBB + pv_brick_of(lv)] = 1u;
+        if (a->cnt[i] == 1u) {
+            aux[g] = a->l3[i] | (wq << 16);
+        } else {
+            aux[g] = a->cnt[i] | PV_REC_MASK | (wq << 16);
+            mref[g] = ms;
+            if (ms < mask_cap)
+                for (int w = 0; w < 16; ++w) masks[16 * (size_t)ms + w] = a->mask[i][w];
+            ++ms;
+        }
+        brick_flag[(k >> (3u * PV_LOG2V)) * PV_NBB + pv_brick_of(k & (PV_V3 - 1u))] = 1u;
+    }
+    a->used = 0u;
 }
 
-/* Chunks of triangles that touch one block (chunk_lb: its batch-local index). */
-__kernel __attribute__((reqd_work_group_size(PV_CHUNK, 1, 1)))
-void emit_tri(const uint n_chunks,
-              __global const uint *chunk_tri,    /* (n_chunks,) triangle of each chunk */
-              __global const uint *chunk_j0,     /* (n_chunks,) its first sample index */
-              __global const uint *chunk_base,   /* (n_chunks,) candidate slot of sample j0 */
-              __global const uint *chunk_lb,     /* (n_chunks,) batch-local block */
-              PV_EMIT_ARGS)
+/* One work-group a chunk of PV_TRI_CHUNK consecutive samples of the selected triangles (the
+ * host packs small triangles together: sample s is sample s - sel_start[i] of triangle
+ * sel_tri[i]). Each work-item places its sample -- straight-line code the work-group loop
+ * runs well -- into local memory; work-item 0 then merges the chunk into records.
+ * lookup = 0 (a compile-time constant after inlining): every selected triangle touches one
+ * block, sel_lb[i]; lookup = 1: the block comes from the hash set per sample. */
+PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const uint *sel_tri,
+                         __global const uint *sel_start, __global const uint *sel_lb,
+                         __global const uint *chunk_first, const int lookup,
+                         __local uint *lkey, __local uint *lo, __local uint *ll3, __local uint *lsel, PV_EMIT_ARGS)
 {
-    uint c = get_group_id(0);
-    if (c >= n_chunks) return;
-    uint t = chunk_tri[c], n = tri_n[t];
-    uint j = chunk_j0[c] + get_local_id(0);
-    if (j < n) pv_emit_sample(t, n, j, chunk_base[c] + get_local_id(0), chunk_lb[c], 0, PV_EMIT_PASS);
+    uint c = get_group_id(0), lid = get_local_id(0);
+    uint s = c * PV_TRI_CHUNK + lid;
+    uint key = PV_INVALID, o = 0u, l3 = 0u, i = chunk_first[c];
+    if (s < n_total) {
+        while (i + 1u < n_sel && sel_start[i + 1u] <= s) ++i;
+        uint t = sel_tri[i], n = tri_n[t], j = s - sel_start[i];
+        float rx = tri_rot[2 * t], ry = tri_rot[2 * t + 1];
+        pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
+        pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
+        float u0, u1, b0, b1;
+        pv_hammersley(j, n, rx, ry, &u0, &u1);
+        pv_square_to_triangle(u0, u1, &b0, &b1);
+        /* relative to vertex C keeps the small terms exact before the one large add */
+        pv_vec3 q = pv_add3(C, pv_add3(pv_scale3(CA, b0), pv_scale3(CB, b1)));
+        uint lv;
+        uint lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, lookup ? PV_INVALID : sel_lb[i], lookup, table, slot_rank,
+                                  cap_mask, NBX, NBY, r0, r1, block_org, &lv, &l3);
+        if (lb != PV_INVALID) {
+            key = lb * PV_V3 + lv;
+            o = tri_orient[t];
+#ifdef PV_NORMAL_MAP
+            o = pv_map_orient(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
+#endif
+        }
+    }
+    lkey[lid] = key; lo[lid] = o; ll3[lid] = l3; lsel[lid] = i;
+    barrier(CLK_LOCAL_MEM_FENCE);
+    if (lid != 0u) return;
+    pv_agg a;
+    a.used = 0u;
+    uint last = 0u;
+    for (uint k = 0u; k < PV_TRI_CHUNK; ++k) {
+        uint kk = lkey[k];
+        if (kk == PV_INVALID) continue;
+        /* one entry a (voxel, orientation, triangle): a triangle's weight and material are its own */
+        uint ko = lo[k], kl = ll3[k], ks = lsel[k];
+        uint e = last;
+        if (e >= a.used || a.key[e] != kk || a.o[e] != ko || a.sel[e] != ks) {
+            e = 0u;
+            while (e < a.used && (a.key[e] != kk || a.o[e] != ko || a.sel[e] != ks)) ++e;
+            if (e == a.used) {
+                if (e == PV_AGG_SLOTS) {
+                    pv_agg_flush(&a, sel_tri, tri_wq, tri_mat, skey, aux, orient, mat, mref, masks, mask_cap, counters,
+                                 brick_flag);
+                    e = 0u;
+                }
+                a.key[e] = kk; a.o[e] = ko; a.cnt[e] = 0u; a.l3[e] = kl; a.sel[e] = ks;
+                for (int w = 0; w < 16; ++w) a.mask[e][w] = 0u;
+                a.used = e + 1u;
+            }
+            last = e;
+        }
+        a.cnt[e] += 1u;
+        a.mask[e][kl >> 5] |= 1u << (kl & 31u);
+    }
+    pv_agg_flush(&a, sel_tri, tri_wq, tri_mat, skey, aux, orient, mat, mref, masks, mask_cap, counters, brick_flag);
 }
 
-/* Chunks of triangles over several blocks: a hash lookup per sample. */
-__kernel __attribute__((reqd_work_group_size(PV_CHUNK, 1, 1)))
-void emit_tri_multi(const uint n_chunks,
-                    __global const uint *chunk_tri,
-                    __global const uint *chunk_j0,
-                    __global const uint *chunk_base,
-                    PV_EMIT_ARGS)
+#define PV_GROUP_ARGS const uint n_sel, const uint n_total, __global const uint *sel_tri, \
+    __global const uint *sel_start, __global const uint *sel_lb, __global const uint *chunk_first
+#define PV_GROUP_LOCALS __local uint lkey[PV_TRI_CHUNK], lo[PV_TRI_CHUNK], ll3[PV_TRI_CHUNK], lsel[PV_TRI_CHUNK]
+
+/* Triangles that touch one block (sel_lb: its batch-local index). */
+__kernel __attribute__((reqd_work_group_size(PV_TRI_CHUNK, 1, 1)))
+void emit_tri(PV_GROUP_ARGS, PV_EMIT_ARGS)
 {
-    uint c = get_group_id(0);
-    if (c >= n_chunks) return;
-    uint t = chunk_tri[c], n = tri_n[t];
-    uint j = chunk_j0[c] + get_local_id(0);
-    if (j < n) pv_emit_sample(t, n, j, chunk_base[c] + get_local_id(0), PV_INVALID, 1, PV_EMIT_PASS);
+    PV_GROUP_LOCALS;
+    pv_emit_group(n_sel, n_total, sel_tri, sel_start, sel_lb, chunk_first, 0, lkey, lo, ll3, lsel, PV_EMIT_PASS);
+}
+
+/* Triangles over several blocks: a hash lookup per sample. */
+__kernel __attribute__((reqd_work_group_size(PV_TRI_CHUNK, 1, 1)))
+void emit_tri_multi(PV_GROUP_ARGS, PV_EMIT_ARGS)
+{
+    PV_GROUP_LOCALS;
+    pv_emit_group(n_sel, n_total, sel_tri, sel_start, sel_lb, chunk_first, 1, lkey, lo, ll3, lsel, PV_EMIT_PASS);
 }

@@ -9,26 +9,29 @@
  * counted exactly for up to PV_MAT_SLOTS distinct ids per voxel. */
 #include <pv/sggx.h>
 #include <pv/tri.h>
+#include <pv/grid.h>
 
 #define PV_FIX 268435456.0f
 #define PV_MAT_SLOTS 16
 
 PV_FN long pv_fix(float x) { return (long)pv_rintf(x * PV_FIX); }
 
-/* One pass over a voxel's samples. Runs of equal (weight, orientation) words -- a flat
- * triangle's samples, which the counting sort leaves mostly together -- add one term times
- * the run length: integer products, so the sums are the same bits as term-by-term addition
- * in any order. pass 0: the second moment (6 sums); pass 1: sum w |e_k . d| (3 sums). */
+/* One pass over a voxel's records. Runs of equal (weight, orientation) words -- a flat
+ * triangle's records, which the counting sort leaves mostly together -- add one term times
+ * the run's sample count: integer products, so the sums are the same bits as term-by-term
+ * addition of the samples in any order. pass 0: the second moment (6 sums); pass 1:
+ * sum w |e_k . d| (3 sums). */
 PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, uint s0, uint s1,
                        const int pass, const pv_vec3 *e, long *acc)
 {
     uint run_w = 0u, run_o = 0u;
     long run = 0;
     for (uint s = s0; s <= s1; ++s) {
-        uint wq = 0u, o = 0u;
+        uint wq = 0u, o = 0u, c = 0u;
         if (s < s1) {
-            wq = aux[s] >> 16; o = orient[s];
-            if (run > 0 && wq == run_w && o == run_o) { ++run; continue; }
+            uint a = aux[s];
+            wq = a >> 16; o = orient[s]; c = pv_rec_count(a);
+            if (run > 0 && wq == run_w && o == run_o) { run += c; continue; }
         }
         if (run > 0) {
             float w = (float)run_w * (1.0f / 65535.0f);
@@ -43,22 +46,26 @@ PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, ui
                 acc[2] += run * pv_fix(w * pv_fabsf(pv_dot3(e[2], d)));
             }
         }
-        run_w = wq; run_o = o; run = 1;
+        run_w = wq; run_o = o; run = c;
     }
 }
 
 __kernel void voxel_fit(const uint n_vox,
                         __global const uint *vox_start,
-                        __global const uint *vox_count,
-                        __global const uint *aux,       /* (n_samples,) sorted by voxel */
+                        __global const uint *vox_count, /* (n_vox,) records a voxel */
+                        __global const uint *aux,       /* (n_records,) sorted by voxel */
                         __global const uint *orient,
                         __global const uint *mat,       /* or NULL */
                         __global float *sggx,           /* (n_vox, 6) */
-                        __global uint *vmat)            /* (n_vox,) or NULL */
+                        __global uint *vmat,            /* (n_vox,) or NULL */
+                        __global uint *vox_samples)     /* (n_vox,) samples a voxel */
 {
     uint i = get_global_id(0);
     if (i >= n_vox) return;
     uint s0 = vox_start[i], s1 = s0 + vox_count[i];
+    uint ns = 0u;
+    for (uint s = s0; s < s1; ++s) ns += pv_rec_count(aux[s]);
+    vox_samples[i] = ns;
     long M[6] = {0, 0, 0, 0, 0, 0}, P[6] = {0, 0, 0, 0, 0, 0};
     pv_vec3 e[3];
     pv_fit_pass(aux, orient, s0, s1, 0, e, M);
@@ -71,14 +78,14 @@ __kernel void voxel_fit(const uint n_vox,
     uint ids[PV_MAT_SLOTS], cnt[PV_MAT_SLOTS];
     uint used = 0u, best = 0xffffffffu, bestc = 0u;
     for (uint s = s0; s < s1; ++s) {
-        uint m = mat[s];
+        uint m = mat[s], c = pv_rec_count(aux[s]);
         uint k = 0u;
         while (k < used && ids[k] != m) ++k;
         if (k == used) {
             if (used == PV_MAT_SLOTS) continue;  /* beyond 16 ids: rarer ids are not counted */
             ids[k] = m; cnt[k] = 0u; ++used;
         }
-        ++cnt[k];
+        cnt[k] += c;
     }
     for (uint k = 0u; k < used; ++k)
         if (cnt[k] > bestc || (cnt[k] == bestc && ids[k] < best)) { best = ids[k]; bestc = cnt[k]; }

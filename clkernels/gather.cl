@@ -5,7 +5,9 @@
  * host's scan of the brick flags), so it grows with the geometry, not the resolution.
  * Counting uses integer atomics only; the order of samples inside a segment is left to
  * the atomics, because every per-voxel reduction downstream is order-independent.
- * Bins are brick_rank * PV_BV + voxel-in-brick; segments come out in bin order. */
+ * Bins are brick_rank * PV_BV + voxel-in-brick; segments come out in bin order. The unit
+ * sorted is the record (pv/grid.h: one sample, or several of one voxel with their L3 mask
+ * apart), so a segment's length counts records; the fit sums their samples. */
 #include <pv/grid.h>
 
 PV_FN uint pv_bin_of(uint key, const __global uint *brick_rank)
@@ -89,14 +91,15 @@ PV_FN uint pv_span_bins(uint g0, uint g1, const __global uint *skey, const __glo
     return used;
 }
 
-__kernel void histogram_span(const uint n_cand,
+/* Both span kernels cover the records [g_base, g_end) of one emitter. */
+__kernel void histogram_span(const uint g_base, const uint g_end,
                              __global const uint *skey,
                              __global const uint *brick_rank,
                              __global uint *hist)
 {
-    uint g0 = get_global_id(0) * PV_GSPAN;
-    if (g0 >= n_cand) return;
-    uint g1 = min(g0 + PV_GSPAN, n_cand);
+    uint g0 = g_base + get_global_id(0) * PV_GSPAN;
+    if (g0 >= g_end) return;
+    uint g1 = min(g0 + PV_GSPAN, g_end);
     uint bins[PV_GSPAN], bin[PV_GCACHE], cnt[PV_GCACHE];
     uchar ci[PV_GSPAN];
     uint used = pv_span_bins(g0, g1, skey, brick_rank, bins, ci, bin, cnt);
@@ -105,20 +108,22 @@ __kernel void histogram_span(const uint n_cand,
         if (bins[j] != PV_INVALID && ci[j] == PV_GCACHE) atomic_inc(&hist[bins[j]]);
 }
 
-__kernel void scatter_span(const uint n_cand,
+__kernel void scatter_span(const uint g_base, const uint g_end,
                            __global const uint *skey,
                            __global const uint *brick_rank,
                            __global uint *cursor,
                            __global const uint *aux,
                            __global const uint *orient,
                            __global const uint *mat,
+                           __global const uint *mref,
                            __global uint *s_aux,
                            __global uint *s_orient,
-                           __global uint *s_mat)
+                           __global uint *s_mat,
+                           __global uint *s_mref)
 {
-    uint g0 = get_global_id(0) * PV_GSPAN;
-    if (g0 >= n_cand) return;
-    uint g1 = min(g0 + PV_GSPAN, n_cand);
+    uint g0 = g_base + get_global_id(0) * PV_GSPAN;
+    if (g0 >= g_end) return;
+    uint g1 = min(g0 + PV_GSPAN, g_end);
     uint bins[PV_GSPAN], bin[PV_GCACHE], cnt[PV_GCACHE];
     uchar ci[PV_GSPAN];
     uint used = pv_span_bins(g0, g1, skey, brick_rank, bins, ci, bin, cnt);
@@ -127,8 +132,10 @@ __kernel void scatter_span(const uint n_cand,
         uint b = bins[g - g0], i = ci[g - g0];
         if (b == PV_INVALID) continue;
         uint slot = (i < PV_GCACHE) ? cnt[i]++ : atomic_inc(&cursor[b]);
-        s_aux[slot] = aux[g];
+        uint a = aux[g];
+        s_aux[slot] = a;
         s_orient[slot] = orient[g];
+        if (a & PV_REC_MASK) s_mref[slot] = mref[g];
 #ifdef PV_MATERIALS
         s_mat[slot] = mat[g];
 #endif

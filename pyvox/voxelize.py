@@ -17,12 +17,16 @@ from .mesh import Mesh
 from .volume import SparseVolume, linear_index
 
 _U32 = np.uint32
-#: Device bytes per candidate sample: key, aux, orientation, order (+ material).
+#: Device bytes per candidate sample: key, aux, orientation, mask slot (+ material); a
+#: kind adds its share of sorted records and L3 masks (NodeKind.bytes_per_sample).
 _BYTES_PER_CANDIDATE = 16
 #: Grow of the block test (voxels): absorbs float32 rounding of sample positions.
 _GROW = 0.125
-#: Samples per emission work-group (one chunk of one triangle).
+#: Samples per curve emission work-group (one chunk of one node).
 _EMIT_CHUNK = 64
+#: Samples per triangle emission work-group (consecutive samples of the batch's triangles,
+#: merged into records by the group).
+_TRI_CHUNK = 256
 #: Candidates per gather work-item (histogram_span, scatter_span).
 _GATHER_SPAN = 64
 
@@ -191,15 +195,22 @@ class NodeKind:
       ``local_ids`` ((k,) uint32, ascending), node ``local_ids[i]``'s candidates starting at
       ``cand_off[i]`` (uint32, absolute in the batch's candidate arrays). ``common`` holds
       the shared arguments (see :func:`voxelize`): ``r0, r1, table, slot_rank, cap_mask,
-      keys`` (host, sorted valid block keys; rank = index), ``NBX, NBY, block_org, DX, DY, DZ, skey, aux, orient, mat, brick_flag``. Each
-      candidate gets key ``lb * V^3 + lv`` or PV_INVALID (not this batch's block), aux =
-      L3 index | weight << 16, octahedral orientation, global material (when
-      ``n_materials > 1``), and sets its brick flag (see clkernels/emit.cl);
+      keys`` (host, sorted valid block keys; rank = index), ``NBX, NBY, block_org, DX, DY, DZ, skey, aux, orient, mat, mref,
+      mask_cap, brick_flag``. It writes records (pv/grid.h): by default one a candidate, with
+      key ``lb * V^3 + lv`` or PV_INVALID (not this batch's block), aux = L3 index | weight
+      << 16, octahedral orientation, global material (when ``n_materials > 1``), setting its
+      brick flag (clkernels/curve_emit.cl); it returns None then. A kind that merges samples
+      (clkernels/emit.cl) returns the slot range ``(start, end)`` it wrote, within its
+      candidates, and keeps the masks of multi-sample records in ``pool "masks"``
+      (``common["mask_cap"]`` slots);
     - optionally ``conservative(ctx, sampled_coords)`` (meshes only).
     """
     name = "nodes"
     orientation = "normals"
     n_materials = 1
+    #: device bytes a sample adds beyond its candidate slot: sorted records and L3 masks
+    #: (one record a sample: 12; see _BYTES_PER_CANDIDATE)
+    bytes_per_sample = 12
     base = 0
     mat_base = 0
     m = 0
@@ -211,6 +222,10 @@ class NodeKind:
     def passes(self):
         return []
 
+    def slot_pad(self, n):
+        """Record slots beyond its ``n`` candidates a kind may write in one batch."""
+        return 0
+
     def conservative(self, ctx, sampled):
         raise ValueError("conservative=True is defined for triangle meshes only, not for %s" % self.name)
 
@@ -218,6 +233,18 @@ class NodeKind:
 class MeshNodes(NodeKind):
     """Triangles of one or more meshes (clkernels/tri_prepare.cl, vertex_map.cl, emit.cl)."""
     name = "triangles"
+    #: flat-shaded triangles merge ~25 samples a record (bunny at 256: 19.8 M samples, 0.78 M
+    #: records): sorted records and masks take ~3 bytes a sample; budget 8, plus 4 for the
+    #: padding of record slots to cache lines. A normal map makes about one record a sample.
+
+    @property
+    def bytes_per_sample(self):
+        return 16 if self.has_map else 12
+
+    def slot_pad(self, n):
+        # emit.cl pads each flush to whole lines of 16 slots; a chunk's last flush at most
+        # 15 (two kernels, each with a partial last chunk)
+        return 16 * (-(-n // _TRI_CHUNK) + 2)
 
     def __init__(self, meshes, orientation):
         self.meshes = list(meshes)
@@ -328,40 +355,66 @@ class MeshNodes(NodeKind):
         self.tri_block = tb
 
     def emit(self, ctx, local_ids, cand_off, c):
+        """Emit the batch's samples of triangles ``local_ids`` as records (emit.cl).
+
+        Records go to consecutive slots from ``cand_off[0]`` (at most one a sample, so they
+        fit the triangles' candidate range); returns the slot range written."""
         pool, m, g = ctx.pool, self.m, ctx.grid
-        L = _EMIT_CHUNK
+        L = _TRI_CHUNK
         tb = self.tri_block[local_ids]
         single = tb != 0xFFFFFFFF
         hm = self.has_map
-        rest = (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
-                _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
-                np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
-                self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_wq", 4 * m), pool.get("tri_orient", 4 * m),
-                pool.get("tri_rot", 8 * m),
-                self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
-                pool._bufs.get("nmap") if hm else None,
-                np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0),
-                c["skey"], c["aux"], c["orient"], c["mat"], c["brick_flag"])
+        start = int(cand_off[0])
+        plans = []
         for kernel, sel in (("emit_tri", single), ("emit_tri_multi", ~single)):
             ids = local_ids[sel]
             if not len(ids):
                 continue
-            n = self.tri_n[ids].astype(np.int64)
-            nch = -(-n // L)
-            n_chunks = int(nch.sum())
-            first = np.repeat(np.cumsum(nch) - nch, nch)
-            j0 = (np.arange(n_chunks, dtype=np.int64) - first) * L
+            # the selected triangles' samples back to back, in chunks of L (small ones share)
+            st = np.zeros(len(ids) + 1, np.int64)
+            np.cumsum(self.tri_n[ids], out=st[1:])
+            total = int(st[-1])
+            n_chunks = -(-total // L)
+            first = np.searchsorted(st, np.arange(n_chunks, dtype=np.int64) * L, side="right") - 1
             pre = kernel[-5:]
-            pool.upload("chunk_tri" + pre, np.repeat(ids, nch))
-            pool.upload("chunk_j0" + pre, j0.astype(np.uint32))
-            pool.upload("chunk_base" + pre, (np.repeat(cand_off[sel].astype(np.int64), nch) + j0).astype(np.uint32))
-            args = [_U32(n_chunks), pool.get("chunk_tri" + pre, 4 * n_chunks), pool.get("chunk_j0" + pre, 4 * n_chunks),
-                    pool.get("chunk_base" + pre, 4 * n_chunks)]
-            if kernel == "emit_tri":  # the block's batch-local index, one per chunk
+            pool.upload("sel_tri" + pre, ids)
+            pool.upload("sel_start" + pre, st.astype(np.uint32))
+            pool.upload("chunk_first" + pre, first.astype(np.uint32))
+            lb_buf = None
+            if kernel == "emit_tri":  # each triangle's block, batch-local
                 lb = np.searchsorted(c["keys"], tb[sel]).astype(np.int64) - c["r0"]
-                pool.upload("chunk_lb", np.repeat(lb, nch).astype(np.uint32))
-                args.append(pool.get("chunk_lb", 4 * n_chunks))
-            ctx.timer.ev("emit", ctx.K("emit", kernel)(ctx.queue, (n_chunks * L,), (L,), *args, *rest))
+                lb_buf = pool.upload("sel_lb", lb.astype(np.uint32))
+            args = [_U32(len(ids)), _U32(total), pool.get("sel_tri" + pre, 4 * len(ids)),
+                    pool.get("sel_start" + pre, 4 * (len(ids) + 1)), lb_buf, pool.get("chunk_first" + pre, 4 * n_chunks)]
+            plans.append((kernel, n_chunks, args))
+        if not c["mask_cap"]:  # mask slots: an eighth of the samples, or what earlier batches used
+            c["mask_cap"] = max(1024, int(self.tri_n[local_ids].sum(dtype=np.int64)) // 8, c["mask_seen"])
+        while True:
+            cap = c["mask_cap"]
+            ctr = np.zeros(1024, np.uint32)  # own 4 KiB: the counters' lines are shared with nothing
+            ctr[0], ctr[16] = start, 0
+            pool.upload("emit_counters", ctr)
+            rest = (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
+                    _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
+                    np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
+                    self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_wq", 4 * m), pool.get("tri_orient", 4 * m),
+                    pool.get("tri_rot", 8 * m),
+                    self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
+                    pool._bufs.get("nmap") if hm else None,
+                    np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0),
+                    c["skey"], c["aux"], c["orient"], c["mat"], c["mref"], pool.get("masks", 64 * cap), _U32(cap),
+                    pool.get("emit_counters", 4096), c["brick_flag"])
+            for kernel, n_chunks, args in plans:
+                ctx.timer.ev("emit", ctx.K("emit", kernel)(ctx.queue, (n_chunks * L,), (L,), *args, *rest))
+            cnt, _ = pool.download("emit_counters", np.uint32, 17)
+            end, n_masks = int(cnt[0]), int(cnt[16])
+            if n_masks <= cap:
+                break
+            # more multi-sample records than mask slots: rerun with room for all of them
+            # (the brick flags already set are the same; records are rewritten)
+            c["mask_cap"] = n_masks
+        c["masks_used"] = max(c.get("masks_used", 0), n_masks)
+        return start, end
 
     def conservative(self, ctx, sampled):
         return _conservative(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.tri, self.m, ctx.grid, sampled,
@@ -477,7 +530,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     dev = pcl.select_device(device)
     ctx_cl = pcl.context(dev)
     queue = cl.CommandQueue(ctx_cl, properties=cl.command_queue_properties.PROFILING_ENABLE)
-    opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK, "-DPV_GSPAN=%du" % _GATHER_SPAN]
+    opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK, "-DPV_TRI_CHUNK=%d" % _TRI_CHUNK, "-DPV_GSPAN=%du" % _GATHER_SPAN]
     if n_materials > 1:
         opts.append("-DPV_MATERIALS")
     for k in kinds:
@@ -554,7 +607,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     pair_n = node_n[node_list].astype(np.int64)
     per_block = np.add.reduceat(pair_n, block_off[:-1]) if n_blocks else np.zeros(0, np.int64)
     per_block[bcount == 0] = 0
-    bytes_cand = _BYTES_PER_CANDIDATE + (4 if n_materials > 1 else 0)
+    bytes_cand = _BYTES_PER_CANDIDATE + max(k.bytes_per_sample for k in kinds) + (4 if n_materials > 1 else 0)
     fixed = pool.current  # the scene itself (nodes, hash set): not batched away
     avail = max(memory_budget - fixed, memory_budget // 8)
     cand_max = max(1, int(avail // (bytes_cand + 8)))  # + 8: voxel and histogram share
@@ -590,7 +643,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         from tqdm.auto import tqdm
         bar = tqdm(total=int(per_block[r_lo:r_hi].sum()), unit="sample", unit_scale=True, desc="voxelize", leave=False)
     pending, outs = [], []
-    n_samples_total = 0
+    n_records_total, mask_seen = 0, 0
     NBB, BV = _nbb(grid.V), _bv(grid.V)
     mp = n_materials > 1
     live = node_n > 0
@@ -612,15 +665,28 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         timer.add_host("batching", time.perf_counter() - th)
         pool.upload("block_org", block_org[b0:b1].astype(np.int32))
         pool.zeros("brick_flag", 4 * nbb * NBB)
-        common = {"r0": b0, "r1": b1, "table": pool.get("table", 4 * cap), "slot_rank": pool.get("slot_rank", 4 * cap),
-                  "cap_mask": cap - 1, "keys": keys, "NBX": NBX, "NBY": NBY, "block_org": pool.get("block_org", 12 * nbb),
-                  "skey": pool.get("skey", 4 * n_cand), "aux": pool.get("aux", 4 * n_cand),
-                  "orient": pool.get("orient", 4 * n_cand), "mat": pool.get("mat", 4 * n_cand) if mp else None,
-                  "brick_flag": pool.get("brick_flag", 4 * nbb * NBB)}
+        # each kind's record slots: its candidates, plus the padding a merging kind needs
+        regions, reg = [], 0
         for k in kinds:
             lo, hi = np.searchsorted(bt, [k.base, k.base + k.m])
             if hi > lo:
-                k.emit(ctx, (bt[lo:hi] - k.base).astype(np.uint32), bt_off[lo:hi].astype(np.uint32), common)
+                n_k = int(bt_off[hi - 1] + bt_n[hi - 1] - bt_off[lo])
+                regions.append((k, lo, hi, reg, n_k))
+                reg += n_k + k.slot_pad(n_k)
+        n_slots = max(reg, 1)
+        common = {"r0": b0, "r1": b1, "table": pool.get("table", 4 * cap), "slot_rank": pool.get("slot_rank", 4 * cap),
+                  "cap_mask": cap - 1, "keys": keys, "NBX": NBX, "NBY": NBY, "block_org": pool.get("block_org", 12 * nbb),
+                  "skey": pool.get("skey", 4 * n_slots), "aux": pool.get("aux", 4 * n_slots),
+                  "orient": pool.get("orient", 4 * n_slots), "mat": pool.get("mat", 4 * n_slots) if mp else None,
+                  "mref": pool.get("mref", 4 * n_slots), "mask_cap": 0, "mask_seen": mask_seen,
+                  "brick_flag": pool.get("brick_flag", 4 * nbb * NBB)}
+        ranges = []  # the record slots each emitter wrote
+        for k, lo, hi, reg, n_k in regions:
+            offs = (bt_off[lo:hi] - bt_off[lo] + reg).astype(np.uint32)
+            r = k.emit(ctx, (bt[lo:hi] - k.base).astype(np.uint32), offs, common)
+            ranges.append(r if r is not None else (reg, reg + n_k))
+        mask_cap = common["mask_cap"]
+        mask_seen = max(mask_seen, common.get("masks_used", 0))
         flags, _ = pool.download("brick_flag", np.uint32, nbb * NBB)
         th = time.perf_counter()
         brick_list = np.flatnonzero(flags).astype(np.uint32)
@@ -631,9 +697,11 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         pool.upload("brick_rank", rank)
         pool.upload("brick_list", brick_list)
         pool.zeros("hist", 4 * n_bricks * BV)
-        n_span = -(-n_cand // _GATHER_SPAN)
-        timer.ev("gather", K("gather", "histogram_span")(queue, *_launch(n_span), _U32(n_cand), pool.get("skey", 4 * n_cand),
-                                                  pool.get("brick_rank", 4 * nbb * NBB), pool.get("hist", 4 * n_bricks * BV)))
+        for g_lo, g_hi in ranges:
+            if g_hi > g_lo:
+                timer.ev("gather", K("gather", "histogram_span")(
+                    queue, *_launch(-(-(g_hi - g_lo) // _GATHER_SPAN)), _U32(g_lo), _U32(g_hi), pool.get("skey", 4 * n_slots),
+                    pool.get("brick_rank", 4 * nbb * NBB), pool.get("hist", 4 * n_bricks * BV)))
         timer.ev("gather", K("gather", "brick_totals")(queue, *_launch(n_bricks), _U32(n_bricks), pool.get("hist", 4 * n_bricks * BV),
                                                      pool.get("n_vox", 4 * n_bricks), pool.get("n_samp", 4 * n_bricks)))
         nv, _ = pool.download("n_vox", np.uint32, n_bricks)
@@ -644,34 +712,39 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
             np.cumsum(nv[:-1], out=vo[1:])
             np.cumsum(ns[:-1], out=so[1:])
         n_vox = int(nv.sum(dtype=np.int64))
-        n_s = int(ns.sum(dtype=np.int64))
-        n_samples_total += n_s
+        n_s = int(ns.sum(dtype=np.int64))  # records
+        n_records_total += n_s
         pool.upload("vox_off", vo.astype(np.uint32))
         pool.upload("samp_off", so.astype(np.uint32))
         timer.ev("gather", K("gather", "brick_compact")(queue, *_launch(n_bricks), _U32(n_bricks), pool.get("hist", 4 * n_bricks * BV),
                                                       pool.get("vox_off", 4 * n_bricks), pool.get("samp_off", 4 * n_bricks),
                                                       pool.get("vox_bin", 4 * n_vox), pool.get("vox_start", 4 * n_vox),
                                                       pool.get("vox_count", 4 * n_vox)))
-        timer.ev("gather", K("gather", "scatter_span")(queue, *_launch(n_span), _U32(n_cand), pool.get("skey", 4 * n_cand),
-                                                pool.get("brick_rank", 4 * nbb * NBB), pool.get("hist", 4 * n_bricks * BV),
-                                                pool.get("aux", 4 * n_cand), pool.get("orient", 4 * n_cand),
-                                                pool.get("mat", 4 * n_cand) if mp else None,
-                                                pool.get("s_aux", 4 * n_s), pool.get("s_orient", 4 * n_s),
-                                                pool.get("s_mat", 4 * n_s) if mp else None))
+        for g_lo, g_hi in ranges:
+            if g_hi > g_lo:
+                timer.ev("gather", K("gather", "scatter_span")(
+                    queue, *_launch(-(-(g_hi - g_lo) // _GATHER_SPAN)), _U32(g_lo), _U32(g_hi), pool.get("skey", 4 * n_slots),
+                    pool.get("brick_rank", 4 * nbb * NBB), pool.get("hist", 4 * n_bricks * BV),
+                    pool.get("aux", 4 * n_slots), pool.get("orient", 4 * n_slots),
+                    pool.get("mat", 4 * n_slots) if mp else None, pool.get("mref", 4 * n_slots),
+                    pool.get("s_aux", 4 * n_s), pool.get("s_orient", 4 * n_s),
+                    pool.get("s_mat", 4 * n_s) if mp else None, pool.get("s_mref", 4 * n_s)))
         timer.ev("fit", K("fit", "voxel_fit")(queue, *_launch(n_vox), _U32(n_vox), pool.get("vox_start", 4 * n_vox),
                                             pool.get("vox_count", 4 * n_vox), pool.get("s_aux", 4 * n_s),
                                             pool.get("s_orient", 4 * n_s), pool.get("s_mat", 4 * n_s) if mp else None,
-                                            pool.get("sggx", 24 * n_vox), pool.get("vmat", 4 * n_vox) if mp else None))
+                                            pool.get("sggx", 24 * n_vox), pool.get("vmat", 4 * n_vox) if mp else None,
+                                            pool.get("vox_samples", 4 * n_vox)))
         timer.ev("coverage", K("coverage", "voxel_coverage")(queue, *_launch(n_vox), _U32(n_vox), pool.get("vox_bin", 4 * n_vox),
                                                            pool.get("vox_start", 4 * n_vox), pool.get("vox_count", 4 * n_vox),
-                                                           pool.get("s_aux", 4 * n_s),
+                                                           pool.get("s_aux", 4 * n_s), pool.get("s_mref", 4 * n_s),
+                                                           pool.get("masks", 64 * mask_cap),
                                                            pool.get("brick_list", 4 * n_bricks), pool.get("block_org", 12 * nbb),
                                                            pool.get("coords", 12 * n_vox), pool.get("coverage", 12 * n_vox),
                                                            pool.get("occupancy", 4 * n_vox)))
         # Non-blocking read-back: the host assembles this batch while the device runs the next.
         batch_out = {}
         for nm_, dt, w in (("coords", np.int32, 3), ("sggx", np.float32, 6), ("coverage", np.float32, 3),
-                           ("occupancy", np.float32, 1), ("vox_count", np.uint32, 1)) + ((("vmat", np.uint32, 1),) if mp else ()):
+                           ("occupancy", np.float32, 1), ("vox_samples", np.uint32, 1)) + ((("vmat", np.uint32, 1),) if mp else ()):
             host, ev = pool.download(nm_, dt, w * n_vox, blocking=False)
             batch_out[nm_] = (host, w, ev)
         pending.append(batch_out)
@@ -691,7 +764,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     sggx = np.concatenate([o["sggx"] for o in outs]) if outs else np.zeros((0, 6), np.float32)
     cov = np.concatenate([o["coverage"] for o in outs]) if outs else np.zeros((0, 3), np.float32)
     occ = np.concatenate([o["occupancy"] for o in outs]) if outs else np.zeros(0, np.float32)
-    cnt = np.concatenate([o["vox_count"] for o in outs]) if outs else np.zeros(0, np.uint32)
+    cnt = np.concatenate([o["vox_samples"] for o in outs]) if outs else np.zeros(0, np.uint32)
+    n_samples_total = int(cnt.sum(dtype=np.int64))
     vmat = (np.concatenate([o["vmat"] for o in outs]) if (outs and n_materials > 1) else np.zeros(len(cnt), np.uint32))
     n_added = 0
     if conservative:
@@ -727,6 +801,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         "device_seconds": dev_s,
         "host_seconds": dict(timer.host),
         "samples": n_samples_total,
+        # the gather's unit: one sample, or a run of one triangle's samples in one voxel
+        "records": n_records_total,
         "candidates": int(per_block[r_lo:r_hi].sum()),
         "block_range": [r_lo, r_hi],
         "voxels": int(len(cnt)),
