@@ -3,8 +3,9 @@
  * columns along each axis that hold an occupied cell (the projections onto the yz, xz
  * and xy planes), and its global voxel coordinates.
  *
- * The mask is 64 bytes, byte y + 8z holding the 8 cells along x: a column along x is a
- * non-zero byte; along y, the OR of the 8 bytes of a z-plane; along z, the OR over z. */
+ * The mask is 64 bytes, byte y + 8z holding the 8 cells along x, read as 8 words (one a
+ * z plane): a column along x is a non-zero byte; along y, the OR of the 8 bytes of a z
+ * plane; along z, the OR of the 8 words. */
 #include <pv/grid.h>
 
 __kernel void voxel_coverage(const uint n_vox,
@@ -18,39 +19,38 @@ __kernel void voxel_coverage(const uint n_vox,
                              __global const int *block_org,    /* (nb_batch, 3) */
                              __global int *coords,             /* (n_vox, 3) */
                              __global float *coverage,         /* (n_vox, 3) */
-                             __global float *occupancy)        /* (n_vox,) */
+                             __global float *occupancy,        /* (n_vox,) */
+                             const uint DX, const uint DY,     /* grid size along x, y */
+                             __global ulong *lin)              /* (n_vox,) x + DX (y + DY z) */
 {
     uint i = get_global_id(0);
     if (i >= n_vox) return;
-    uint mw[16];
-    for (int k = 0; k < 16; ++k) mw[k] = 0u;
+    /* the mask as 8 words, word z holding byte y (bit x) of cells (x, y, z) */
+    ulong mw[8] = {0, 0, 0, 0, 0, 0, 0, 0};
     uint s0 = vox_start[i], s1 = s0 + vox_count[i];
     for (uint s = s0; s < s1; ++s) {
         uint a = aux[s];
         if (a & PV_REC_MASK) {
             const __global uint *mk = masks + 16 * (size_t)mref[s];
-            for (int k = 0; k < 16; ++k) mw[k] |= mk[k];
+            for (int k = 0; k < 8; ++k) mw[k] |= (ulong)mk[2 * k] | ((ulong)mk[2 * k + 1] << 32);
         } else {
             uint l3 = a & 511u;
-            mw[l3 >> 5] |= 1u << (l3 & 31u);
+            mw[l3 >> 6] |= (ulong)1 << (l3 & 63u);
         }
     }
-    uchar m[64];  /* byte b holds cells 8b .. 8b + 7 */
-    for (int k = 0; k < 64; ++k) m[k] = (uchar)(mw[k >> 2] >> (8 * (k & 3)));
-    uint occ = 0u, cx = 0u, cy = 0u, cz = 0u;
-    uchar zor[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    const ulong lo = 0x0101010101010101UL;
+    uint occ = 0u, cx = 0u, cy = 0u;
+    ulong zor = 0;
     for (int z = 0; z < 8; ++z) {
-        uchar yor = 0;
-        for (int y = 0; y < 8; ++y) {
-            uchar b = m[y + 8 * z];
-            occ += popcount((uint)b);
-            cx += (b != 0);
-            yor |= b;
-            zor[y] |= b;
-        }
-        cy += popcount((uint)yor);
+        ulong w = mw[z];
+        occ += (uint)popcount(w);
+        ulong t = w | (w >> 4); t |= t >> 2; t |= t >> 1;
+        cx += (uint)popcount(t & lo);          /* non-zero bytes: x columns of this z plane */
+        ulong y = w | (w >> 32); y |= y >> 16; y |= y >> 8;
+        cy += (uint)popcount(y & 0xffUL);      /* x positions any y row of this plane holds */
+        zor |= w;                              /* (x, y) columns along z */
     }
-    for (int y = 0; y < 8; ++y) cz += popcount((uint)zor[y]);
+    uint cz = (uint)popcount(zor);
     coverage[3 * i] = (float)cx / 64.0f;
     coverage[3 * i + 1] = (float)cy / 64.0f;
     coverage[3 * i + 2] = (float)cz / 64.0f;
@@ -60,7 +60,11 @@ __kernel void voxel_coverage(const uint n_vox,
     uint lb = fb / PV_NBB, br = fb % PV_NBB;
     uint bx = br % PV_NBS, by = (br / PV_NBS) % PV_NBS, bz = br / (PV_NBS * PV_NBS);
     uint vx = v % PV_BS, vy = (v / PV_BS) % PV_BS, vz = v / (PV_BS * PV_BS);
-    coords[3 * i] = block_org[3 * lb] + (int)(bx * PV_BS + vx);
-    coords[3 * i + 1] = block_org[3 * lb + 1] + (int)(by * PV_BS + vy);
-    coords[3 * i + 2] = block_org[3 * lb + 2] + (int)(bz * PV_BS + vz);
+    int x = block_org[3 * lb] + (int)(bx * PV_BS + vx);
+    int y = block_org[3 * lb + 1] + (int)(by * PV_BS + vy);
+    int z = block_org[3 * lb + 2] + (int)(bz * PV_BS + vz);
+    coords[3 * i] = x;
+    coords[3 * i + 1] = y;
+    coords[3 * i + 2] = z;
+    lin[i] = (ulong)x + (ulong)DX * ((ulong)y + (ulong)DY * (ulong)z);  /* the volume's sort key */
 }

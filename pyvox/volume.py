@@ -186,6 +186,23 @@ class SparseVolume(LodLevel):
         self.block_mask = block_mask
         self.stats = dict(stats or {})
 
+    @classmethod
+    def trusted(cls, coords, sggx, coverage, count, occupancy, material, voxel_size, origin, dims,
+                orientation="normals", voxels_per_block=None, block_mask=None, stats=None):
+        """A volume from arrays the voxelizer made, unchecked: (N, 3) int32 coords sorted by
+        linear index without duplicates, (N, 6) float32 sggx, (N, 3) float32 coverage in
+        [0, 1], (N,) uint32 count, float32 occupancy, uint32 material. Validating 30 M
+        voxels costs seconds the pipeline has already guaranteed."""
+        vol = cls.__new__(cls)
+        n = len(coords)
+        vol.coords, vol.lobes, vol.weights, vol.coverage = coords, sggx[:, None, :], np.ones((n, 1), np.float32), coverage
+        vol.occupancy, vol.material, vol.count, vol.voxel_size = occupancy, material, count, float(voxel_size)
+        vol.origin = np.asarray(origin, dtype=np.float64).reshape(3)
+        vol.dims = np.asarray(dims, dtype=np.int64).reshape(3)
+        vol.orientation, vol.voxels_per_block, vol.block_mask = orientation, voxels_per_block, block_mask
+        vol.stats = dict(stats or {})
+        return vol
+
     @property
     def sggx(self):
         """(N, 6) float32 lobe per voxel."""

@@ -740,11 +740,12 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                                                            pool.get("masks", 64 * mask_cap),
                                                            pool.get("brick_list", 4 * n_bricks), pool.get("block_org", 12 * nbb),
                                                            pool.get("coords", 12 * n_vox), pool.get("coverage", 12 * n_vox),
-                                                           pool.get("occupancy", 4 * n_vox)))
+                                                           pool.get("occupancy", 4 * n_vox),
+                                                           _U32(grid.dims[0]), _U32(grid.dims[1]), pool.get("lin", 8 * n_vox)))
         # Non-blocking read-back: the host assembles this batch while the device runs the next.
         batch_out = {}
         for nm_, dt, w in (("coords", np.int32, 3), ("sggx", np.float32, 6), ("coverage", np.float32, 3),
-                           ("occupancy", np.float32, 1), ("vox_samples", np.uint32, 1)) + ((("vmat", np.uint32, 1),) if mp else ()):
+                           ("occupancy", np.float32, 1), ("vox_samples", np.uint32, 1), ("lin", np.int64, 1)) + ((("vmat", np.uint32, 1),) if mp else ()):
             host, ev = pool.download(nm_, dt, w * n_vox, blocking=False)
             batch_out[nm_] = (host, w, ev)
         pending.append(batch_out)
@@ -760,13 +761,17 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     queue.finish()
     if bar is not None:
         bar.close()
-    coords = np.concatenate([o["coords"] for o in outs]) if outs else np.zeros((0, 3), np.int32)
-    sggx = np.concatenate([o["sggx"] for o in outs]) if outs else np.zeros((0, 6), np.float32)
-    cov = np.concatenate([o["coverage"] for o in outs]) if outs else np.zeros((0, 3), np.float32)
-    occ = np.concatenate([o["occupancy"] for o in outs]) if outs else np.zeros(0, np.float32)
-    cnt = np.concatenate([o["vox_samples"] for o in outs]) if outs else np.zeros(0, np.uint32)
+    def cat(name, empty):
+        xs = [o[name] for o in outs]
+        return empty if not xs else xs[0] if len(xs) == 1 else np.concatenate(xs)
+    coords = cat("coords", np.zeros((0, 3), np.int32))
+    sggx = cat("sggx", np.zeros((0, 6), np.float32))
+    cov = cat("coverage", np.zeros((0, 3), np.float32))
+    occ = cat("occupancy", np.zeros(0, np.float32))
+    cnt = cat("vox_samples", np.zeros(0, np.uint32))
+    lin = cat("lin", np.zeros(0, np.int64))
     n_samples_total = int(cnt.sum(dtype=np.int64))
-    vmat = (np.concatenate([o["vmat"] for o in outs]) if (outs and n_materials > 1) else np.zeros(len(cnt), np.uint32))
+    vmat = cat("vmat", None) if (outs and n_materials > 1) else np.zeros(len(cnt), np.uint32)
     n_added = 0
     if conservative:
         tc = time.perf_counter()
@@ -785,10 +790,17 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
             cov = np.concatenate([cov, extra_vox["coverage"]])
             occ = np.concatenate([occ, extra_vox["occupancy"]])
             cnt = np.concatenate([cnt, np.zeros(n_add, np.uint32)])
+            lin = np.concatenate([lin, linear_index(extra_vox["coords"], grid.dims)])
             vmat = np.concatenate([vmat, extra_vox["material"]])
         timer.add_host("conservative", time.perf_counter() - tc)
         passes.append("conservative")
-    order = np.argsort(linear_index(coords, grid.dims), kind="stable")
+    # the volume's order (linear index; keys are unique: a voxel is one block's, in one batch)
+    order = np.argsort(lin)
+    take = lambda a: np.take(a, order, axis=0)
+    vol = SparseVolume.trusted(take(coords), take(sggx), np.clip(take(cov), 0, 1) if n_added else take(cov),
+                               take(cnt), take(occ), take(vmat), voxel_size=grid.h, origin=grid.origin,
+                               dims=grid.dims, orientation=vol_orientation, voxels_per_block=grid.V,
+                               block_mask=block_mask)
     timer.add_host("assemble", time.perf_counter() - th)
     dev_s = timer.device_seconds()
     wall = time.perf_counter() - t_all
@@ -820,9 +832,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         "device": dev.name.strip(),
     }
     pool.release()
-    vol = SparseVolume(coords[order], sggx[order], np.clip(cov[order], 0, 1), cnt[order], occ[order], vmat[order],
-                       voxel_size=grid.h, origin=grid.origin, dims=grid.dims, orientation=vol_orientation,
-                       voxels_per_block=grid.V, block_mask=block_mask, stats=stats)
+    vol.stats = stats
     return vol
 
 
