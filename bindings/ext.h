@@ -27,5 +27,6 @@ PyObject *pv_tracer_sample(PyObject *self, PyObject *args);
 PyObject *pv_lod_level(PyObject *self, PyObject *args);
 PyObject *pv_lod_distance(PyObject *self, PyObject *args);
 PyObject *pv_lod_sample(PyObject *self, PyObject *args);
+PyObject *pv_merge_runs(PyObject *self, PyObject *args);
 
 #endif

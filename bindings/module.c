@@ -3,6 +3,9 @@
 #include "ext.h"
 
 static PyMethodDef methods[] = {
+    {"merge_runs", pv_merge_runs, METH_VARARGS,
+     "merge_runs(lins, fields, out_lin, outs): k-way merge of voxel runs sorted by linear index "
+     "(pyvox/voxelize.py)"},
     {"philox4x32", pv_batch_philox, METH_VARARGS,
      "philox4x32(counter (n,4) uint32, key (n,2) uint32) -> (n,4) uint32"},
     {"sggx", pv_batch_sggx, METH_VARARGS,

@@ -33,7 +33,7 @@ _GATHER_SPAN = 64
 
 #: Work-group size of the 1-D kernels (global sizes are padded to a multiple; every kernel
 #: checks its bound). None lets the driver choose.
-_LOCAL = None
+_LOCAL = 64
 
 
 def _launch(n):
@@ -622,20 +622,16 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         _check(len(blocks) == 2 and 0 <= int(blocks[0]) <= int(blocks[1]) <= n_blocks,
                "blocks must be a rank range (r0, r1) within 0..%d, got %r" % (n_blocks, blocks))
         r_lo, r_hi = int(blocks[0]), int(blocks[1])
-    batches = []
-    start, acc = r_lo, 0
     for b in range(r_lo, r_hi):
-        need = int(per_block[b])
-        if need > cand_max:
+        if int(per_block[b]) > cand_max:
+            need = int(per_block[b])
             raise ValueError("block (%d, %d, %d) needs %d samples (%.1f MiB of device memory), over memory_budget=%d bytes; "
                              "raise memory_budget or lower sampling_rate" % (bx[b], by[b], bz[b], need,
                                                                             need * (bytes_cand + 8) / 2**20, memory_budget))
-        if b > start and (acc + need > cand_max or b - start >= max_blocks):
-            batches.append((start, b))
-            start, acc = b, 0
-        acc += need
-    if r_hi > r_lo:
-        batches.append((start, r_hi))
+    row_start = np.ones(n_blocks, bool)  # a block that starts a row of blocks (new (by, bz))
+    if n_blocks > 1:
+        row_start[1:] = (by[1:] != by[:-1]) | (bz[1:] != bz[:-1])
+    batches = _plan_batches(per_block, row_start, cand_max, max_blocks, r_lo, r_hi)
 
     # ---- stages 2c-5 per batch -----------------------------------------------------------
     bar = None
@@ -761,22 +757,18 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     queue.finish()
     if bar is not None:
         bar.close()
-    def cat(name, empty):
-        xs = [o[name] for o in outs]
-        return empty if not xs else xs[0] if len(xs) == 1 else np.concatenate(xs)
-    coords = cat("coords", np.zeros((0, 3), np.int32))
-    sggx = cat("sggx", np.zeros((0, 6), np.float32))
-    cov = cat("coverage", np.zeros((0, 3), np.float32))
-    occ = cat("occupancy", np.zeros(0, np.float32))
-    cnt = cat("vox_samples", np.zeros(0, np.uint32))
-    lin = cat("lin", np.zeros(0, np.int64))
-    n_samples_total = int(cnt.sum(dtype=np.int64))
-    vmat = cat("vmat", None) if (outs and n_materials > 1) else np.zeros(len(cnt), np.uint32)
+    names = ("coords", "sggx", "coverage", "occupancy", "vox_samples", "lin") + (("vmat",) if mp else ())
+    empty = {"coords": np.zeros((0, 3), np.int32), "sggx": np.zeros((0, 6), np.float32),
+             "coverage": np.zeros((0, 3), np.float32), "occupancy": np.zeros(0, np.float32),
+             "vox_samples": np.zeros(0, np.uint32), "lin": np.zeros(0, np.int64), "vmat": np.zeros(0, np.uint32)}
+    vox = _merge_runs(outs, names, empty)
+    outs = None
+    n_samples_total = int(vox["vox_samples"].sum(dtype=np.int64))
     n_added = 0
     if conservative:
         tc = time.perf_counter()
         for k in kinds:
-            extra_vox = k.conservative(ctx, coords)
+            extra_vox = k.conservative(ctx, vox["coords"])
             if (r_lo, r_hi) != (0, n_blocks):  # a shard keeps the added voxels of its own blocks
                 vb = extra_vox["coords"].astype(np.int64) // grid.V
                 vk = vb[:, 0] + NBX * (vb[:, 1] + NBY * vb[:, 2])
@@ -785,20 +777,16 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                 extra_vox = {nm_: a[inside] for nm_, a in extra_vox.items()}
             n_add = len(extra_vox["coords"])
             n_added += n_add
-            coords = np.concatenate([coords, extra_vox["coords"]])
-            sggx = np.concatenate([sggx, extra_vox["sggx"]])
-            cov = np.concatenate([cov, extra_vox["coverage"]])
-            occ = np.concatenate([occ, extra_vox["occupancy"]])
-            cnt = np.concatenate([cnt, np.zeros(n_add, np.uint32)])
-            lin = np.concatenate([lin, linear_index(extra_vox["coords"], grid.dims)])
-            vmat = np.concatenate([vmat, extra_vox["material"]])
+            run = {"coords": extra_vox["coords"].astype(np.int32), "sggx": extra_vox["sggx"].astype(np.float32),
+                   "coverage": extra_vox["coverage"].astype(np.float32),
+                   "occupancy": extra_vox["occupancy"].astype(np.float32), "vox_samples": np.zeros(n_add, np.uint32),
+                   "lin": linear_index(extra_vox["coords"], grid.dims), "vmat": extra_vox["material"].astype(np.uint32)}
+            vox = _merge_runs([vox, _sort_run(run, names)], names, empty)
         timer.add_host("conservative", time.perf_counter() - tc)
         passes.append("conservative")
-    # the volume's order (linear index; keys are unique: a voxel is one block's, in one batch)
-    order = np.argsort(lin)
-    take = lambda a: np.take(a, order, axis=0)
-    vol = SparseVolume.trusted(take(coords), take(sggx), np.clip(take(cov), 0, 1) if n_added else take(cov),
-                               take(cnt), take(occ), take(vmat), voxel_size=grid.h, origin=grid.origin,
+    vmat = vox["vmat"] if mp else np.zeros(len(vox["lin"]), np.uint32)
+    vol = SparseVolume.trusted(vox["coords"], vox["sggx"], np.clip(vox["coverage"], 0, 1) if n_added else vox["coverage"],
+                               vox["vox_samples"], vox["occupancy"], vmat, voxel_size=grid.h, origin=grid.origin,
                                dims=grid.dims, orientation=vol_orientation, voxels_per_block=grid.V,
                                block_mask=block_mask)
     timer.add_host("assemble", time.perf_counter() - th)
@@ -817,7 +805,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         "records": n_records_total,
         "candidates": int(per_block[r_lo:r_hi].sum()),
         "block_range": [r_lo, r_hi],
-        "voxels": int(len(cnt)),
+        "voxels": int(len(vox["lin"])),
         "nodes": {k.name: {"input": int(k.n_input), "after_split": int(k.m)} for k in kinds},
         "triangles": int(sum(k.n_input for k in kinds if isinstance(k, MeshNodes))),
         "triangles_after_split": int(sum(k.m for k in kinds if isinstance(k, MeshNodes))),
@@ -836,6 +824,31 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     return vol
 
 
+def _plan_batches(per_block, row_start, cand_max, max_blocks, r_lo, r_hi):
+    """Consecutive rank ranges of blocks, each within ``cand_max`` samples and ``max_blocks``.
+
+    A batch that must end ends, where it can, before the last row of blocks it began, so
+    that batches hold whole rows: the voxels of one grid row then come from one batch and
+    the final merge (:func:`_merge_runs`) copies whole rows."""
+    batches = []
+    start, acc, last_row = r_lo, 0, None
+    for b in range(r_lo, r_hi):
+        need = int(per_block[b])
+        if b > start and (acc + need > cand_max or b - start >= max_blocks):
+            cut = last_row if (last_row is not None and last_row > start) else b
+            batches.append((start, cut))
+            start, acc, last_row = cut, int(per_block[cut:b].sum()), None
+            if b > start and (acc + need > cand_max or b - start >= max_blocks):
+                batches.append((start, b))
+                start, acc = b, 0
+        if row_start[b]:
+            last_row = b
+        acc += need
+    if r_hi > r_lo:
+        batches.append((start, r_hi))
+    return batches
+
+
 def _nbb(V):
     bs = min(8, V)
     return (V // bs) ** 3
@@ -847,12 +860,45 @@ def _bv(V):
 
 
 def _finish(batch_out):
+    """Wait for a batch's read-back and sort its voxels by linear index (while the device
+    runs the next batch)."""
     res = {}
     for nm_, (host, w, ev) in batch_out.items():
         if ev is not None:
             ev.wait()
         res[nm_] = host.reshape(-1, w) if w > 1 else host
-    return res
+    return _sort_run(res, tuple(res))
+
+
+def _sort_run(run, names):
+    lin = run["lin"]
+    if len(lin) > 1 and np.any(lin[1:] <= lin[:-1]):
+        order = np.argsort(lin)
+        run = {nm_: np.take(run[nm_], order, axis=0) for nm_ in names}
+    return run
+
+
+def _merge_runs(runs, names, empty):
+    """One voxel set from runs each sorted by ``lin`` (unique keys across runs): runs that
+    follow each other are joined; interleaved ones are merged in C (bindings/merge.c), a
+    block of consecutive voxels of one run at a time."""
+    runs = [r for r in runs if len(r["lin"])]
+    if not runs:
+        return {nm_: empty[nm_] for nm_ in names}
+    if len(runs) == 1:
+        return runs[0]
+    lins = [r["lin"] for r in runs]
+    if all(lins[i][-1] < lins[i + 1][0] for i in range(len(lins) - 1)):
+        return {nm_: np.concatenate([r[nm_] for r in runs]) for nm_ in names}
+    from . import _ext
+    n = sum(len(x) for x in lins)
+    fields = [nm_ for nm_ in names if nm_ != "lin"]
+    out = {nm_: np.empty((n,) + runs[0][nm_].shape[1:], runs[0][nm_].dtype) for nm_ in fields}
+    out["lin"] = np.empty(n, np.int64)
+    _ext.merge_runs([np.ascontiguousarray(x, np.int64) for x in lins],
+                    [[np.ascontiguousarray(r[nm_], out[nm_].dtype) for nm_ in fields] for r in runs],
+                    out["lin"], [out[nm_] for nm_ in fields])
+    return out
 
 
 def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer):
