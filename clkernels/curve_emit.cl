@@ -116,7 +116,7 @@ PV_FN void pv_emit_curve_sample(uint node, uint s, uint g, uint lb_fixed, const 
     uint wq = (uint)(w * 65535.0f + 0.5f);
     wq = wq < 1u ? 1u : (wq > 65535u ? 65535u : wq);
     uint lv, l3;
-    uint lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, lb_fixed, lookup, table, slot_rank, cap_mask, NBX, NBY, r0, r1,
+    uint lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, lb_fixed, PV_INVALID, lookup, table, slot_rank, cap_mask, NBX, NBY, r0, r1,
                               block_org, &lv, &l3);
     if (lb == PV_INVALID) { skey[g] = PV_INVALID; return; }
     skey[g] = lb * PV_V3 + lv;

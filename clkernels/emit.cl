@@ -125,9 +125,10 @@ PV_FN void pv_agg_flush(pv_agg *a, __global const uint *sel_tri, __global const 
  * sel_tri[i]). Each work-item places its sample -- straight-line code the work-group loop
  * runs well -- into local memory; work-item 0 then merges the chunk into records.
  * lookup = 0 (a compile-time constant after inlining): every selected triangle touches one
- * block, sel_lb[i]; lookup = 1: the block comes from the hash set per sample. */
+ * block, sel_lb[i]; lookup = 1: the block comes from the hash set per sample, except for
+ * the block of the triangle's centroid (key sel_home[i], batch-local sel_lb[i] or PV_INVALID). */
 PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const uint *sel_tri,
-                         __global const uint *sel_start, __global const uint *sel_lb,
+                         __global const uint *sel_start, __global const uint *sel_lb, __global const uint *sel_home,
                          __global const uint *chunk_first, const int lookup,
                          __local uint *lkey, __local uint *lo, __local uint *ll3, __local uint *lsel, PV_EMIT_ARGS)
 {
@@ -146,7 +147,7 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
         /* relative to vertex C keeps the small terms exact before the one large add */
         pv_vec3 q = pv_add3(C, pv_add3(pv_scale3(CA, b0), pv_scale3(CB, b1)));
         uint lv;
-        uint lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, lookup ? PV_INVALID : sel_lb[i], lookup, table, slot_rank,
+        uint lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, sel_lb[i], lookup ? sel_home[i] : PV_INVALID, lookup, table, slot_rank,
                                   cap_mask, NBX, NBY, r0, r1, block_org, &lv, &l3);
         if (lb != PV_INVALID) {
             key = lb * PV_V3 + lv;
@@ -190,7 +191,8 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
 }
 
 #define PV_GROUP_ARGS const uint n_sel, const uint n_total, __global const uint *sel_tri, \
-    __global const uint *sel_start, __global const uint *sel_lb, __global const uint *chunk_first
+    __global const uint *sel_start, __global const uint *sel_lb, __global const uint *sel_home, \
+    __global const uint *chunk_first
 #define PV_GROUP_LOCALS __local uint lkey[PV_TRI_CHUNK], lo[PV_TRI_CHUNK], ll3[PV_TRI_CHUNK], lsel[PV_TRI_CHUNK]
 
 /* Triangles that touch one block (sel_lb: its batch-local index). */
@@ -198,7 +200,7 @@ __kernel __attribute__((reqd_work_group_size(PV_TRI_CHUNK, 1, 1)))
 void emit_tri(PV_GROUP_ARGS, PV_EMIT_ARGS)
 {
     PV_GROUP_LOCALS;
-    pv_emit_group(n_sel, n_total, sel_tri, sel_start, sel_lb, chunk_first, 0, lkey, lo, ll3, lsel, PV_EMIT_PASS);
+    pv_emit_group(n_sel, n_total, sel_tri, sel_start, sel_lb, sel_home, chunk_first, 0, lkey, lo, ll3, lsel, PV_EMIT_PASS);
 }
 
 /* Triangles over several blocks: a hash lookup per sample. */
@@ -206,5 +208,5 @@ __kernel __attribute__((reqd_work_group_size(PV_TRI_CHUNK, 1, 1)))
 void emit_tri_multi(PV_GROUP_ARGS, PV_EMIT_ARGS)
 {
     PV_GROUP_LOCALS;
-    pv_emit_group(n_sel, n_total, sel_tri, sel_start, sel_lb, chunk_first, 1, lkey, lo, ll3, lsel, PV_EMIT_PASS);
+    pv_emit_group(n_sel, n_total, sel_tri, sel_start, sel_lb, sel_home, chunk_first, 1, lkey, lo, ll3, lsel, PV_EMIT_PASS);
 }

@@ -380,12 +380,21 @@ class MeshNodes(NodeKind):
             pool.upload("sel_tri" + pre, ids)
             pool.upload("sel_start" + pre, st.astype(np.uint32))
             pool.upload("chunk_first" + pre, first.astype(np.uint32))
-            lb_buf = None
+            home_buf = None
             if kernel == "emit_tri":  # each triangle's block, batch-local
                 lb = np.searchsorted(c["keys"], tb[sel]).astype(np.int64) - c["r0"]
-                lb_buf = pool.upload("sel_lb", lb.astype(np.uint32))
+            else:  # the block of each triangle's centroid: most of its samples need no hash lookup
+                cv = np.clip(np.floor(self.tri[ids].mean(axis=1)).astype(np.int64), 0, g.dims - 1) // g.V
+                home = (cv[:, 0] + c["NBX"] * (cv[:, 1] + c["NBY"] * cv[:, 2])).astype(np.int64)
+                rk = np.searchsorted(c["keys"], home)
+                found = (rk < len(c["keys"])) & (c["keys"][np.minimum(rk, len(c["keys"]) - 1)] == home)
+                ok = found & (rk >= c["r0"]) & (rk < c["r1"])
+                lb = np.where(ok, rk - c["r0"], 0xFFFFFFFF)
+                home_buf = pool.upload("sel_home", home.astype(np.uint32))
+            lb_buf = pool.upload("sel_lb" + pre, lb.astype(np.uint32))
             args = [_U32(len(ids)), _U32(total), pool.get("sel_tri" + pre, 4 * len(ids)),
-                    pool.get("sel_start" + pre, 4 * (len(ids) + 1)), lb_buf, pool.get("chunk_first" + pre, 4 * n_chunks)]
+                    pool.get("sel_start" + pre, 4 * (len(ids) + 1)), lb_buf, home_buf,
+                    pool.get("chunk_first" + pre, 4 * n_chunks)]
             plans.append((kernel, n_chunks, args))
         if not c["mask_cap"]:  # mask slots: an eighth of the samples, or what earlier batches used
             c["mask_cap"] = max(1024, int(self.tri_n[local_ids].sum(dtype=np.int64)) // 8, c["mask_seen"])

@@ -78,10 +78,10 @@ PV_FN pv_u32 pv_block_rank(pv_u32 key, const PV_GLOBAL pv_u32 *table, const PV_G
 
 /* Where a sample at grid position q goes in its batch (both emitters): its voxel (floor,
  * clamped to the grid), the voxel's block -- lb_fixed, or with lookup = 1 from the hash set
- * -- and, when that block is one of the batch's ranks [r0, r1), the block-local voxel *lv
+ * unless its key is home_key (whose batch-local block, or PV_INVALID, is lb_fixed) -- and, when that block is one of the batch's ranks [r0, r1), the block-local voxel *lv
  * and the L3 cell *l3 (clamped voxels use the edge cell). Returns the batch-local block, or
  * PV_INVALID when the sample belongs to another batch. */
-PV_FN pv_u32 pv_place_sample(float qx, float qy, float qz, int DX, int DY, int DZ, pv_u32 lb_fixed, const int lookup,
+PV_FN pv_u32 pv_place_sample(float qx, float qy, float qz, int DX, int DY, int DZ, pv_u32 lb_fixed, pv_u32 home_key, const int lookup,
                              const PV_GLOBAL pv_u32 *table, const PV_GLOBAL pv_u32 *slot_rank, pv_u32 cap_mask,
                              pv_u32 NBX, pv_u32 NBY, pv_u32 r0, pv_u32 r1, const PV_GLOBAL int *block_org,
                              pv_u32 *lv, pv_u32 *l3)
@@ -90,8 +90,10 @@ PV_FN pv_u32 pv_place_sample(float qx, float qy, float qz, int DX, int DY, int D
     pv_u32 lb = lb_fixed;
     if (lookup) {
         pv_u32 bk = ((pv_u32)ix >> PV_LOG2V) + NBX * (((pv_u32)iy >> PV_LOG2V) + NBY * ((pv_u32)iz >> PV_LOG2V));
-        pv_u32 rank = pv_block_rank(bk, table, slot_rank, cap_mask);
-        lb = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
+        if (bk != home_key) {
+            pv_u32 rank = pv_block_rank(bk, table, slot_rank, cap_mask);
+            lb = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
+        }
         if (lb == PV_INVALID) return PV_INVALID;
     }
     int ox = block_org[3 * lb], oy = block_org[3 * lb + 1], oz = block_org[3 * lb + 2];
