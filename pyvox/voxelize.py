@@ -27,6 +27,10 @@ _EMIT_CHUNK = 64
 #: Samples per triangle emission work-group (consecutive samples of the batch's triangles,
 #: merged into records by the group).
 _TRI_CHUNK = 256
+#: L3 mask slots of a batch: one per this many samples in the first batch, then 1.25 times
+#: the most later batches needed a sample (more: the batch's emission reruns with room for
+#: all). Measured: one per 23 samples (bunny 256), one per 6 (potted plant 512).
+_MASK_SHARE = 4
 #: Candidates per gather work-item (histogram_span, scatter_span).
 _GATHER_SPAN = 64
 
@@ -396,8 +400,11 @@ class MeshNodes(NodeKind):
                     pool.get("sel_start" + pre, 4 * (len(ids) + 1)), lb_buf, home_buf,
                     pool.get("chunk_first" + pre, 4 * n_chunks)]
             plans.append((kernel, n_chunks, args))
-        if not c["mask_cap"]:  # mask slots: an eighth of the samples, or what earlier batches used
-            c["mask_cap"] = max(1024, int(self.tri_n[local_ids].sum(dtype=np.int64)) // 8, c["mask_seen"])
+        n_s = int(self.tri_n[local_ids].sum(dtype=np.int64))  # at most: multi-block triangles share samples
+        if not c["mask_cap"]:  # mask slots: a share of the samples, or what earlier batches used
+            share = c["mask_ratio"] * 1.25 if c["mask_ratio"] else 1.0 / _MASK_SHARE
+            c["mask_cap"] = max(1024, int(n_s * share))
+        reruns = 0
         while True:
             cap = c["mask_cap"]
             ctr = np.zeros(1024, np.uint32)  # own 4 KiB: the counters' lines are shared with nothing
@@ -422,7 +429,9 @@ class MeshNodes(NodeKind):
             # more multi-sample records than mask slots: rerun with room for all of them
             # (the brick flags already set are the same; records are rewritten)
             c["mask_cap"] = n_masks
-        c["masks_used"] = max(c.get("masks_used", 0), n_masks)
+            reruns += 1
+        c["mask_ratio_seen"] = max(c.get("mask_ratio_seen", 0.0), n_masks / max(1, n_s))
+        ctx.emit_reruns = getattr(ctx, "emit_reruns", 0) + reruns
         return start, end
 
     def conservative(self, ctx, sampled):
@@ -648,7 +657,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         from tqdm.auto import tqdm
         bar = tqdm(total=int(per_block[r_lo:r_hi].sum()), unit="sample", unit_scale=True, desc="voxelize", leave=False)
     pending, outs = [], []
-    n_records_total, mask_seen = 0, 0
+    n_records_total, mask_ratio = 0, 0.0
     NBB, BV = _nbb(grid.V), _bv(grid.V)
     mp = n_materials > 1
     live = node_n > 0
@@ -683,7 +692,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                   "cap_mask": cap - 1, "keys": keys, "NBX": NBX, "NBY": NBY, "block_org": pool.get("block_org", 12 * nbb),
                   "skey": pool.get("skey", 4 * n_slots), "aux": pool.get("aux", 4 * n_slots),
                   "orient": pool.get("orient", 4 * n_slots), "mat": pool.get("mat", 4 * n_slots) if mp else None,
-                  "mref": pool.get("mref", 4 * n_slots), "mask_cap": 0, "mask_seen": mask_seen,
+                  "mref": pool.get("mref", 4 * n_slots), "mask_cap": 0, "mask_ratio": mask_ratio,
                   "brick_flag": pool.get("brick_flag", 4 * nbb * NBB)}
         ranges = []  # the record slots each emitter wrote
         for k, lo, hi, reg, n_k in regions:
@@ -691,7 +700,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
             r = k.emit(ctx, (bt[lo:hi] - k.base).astype(np.uint32), offs, common)
             ranges.append(r if r is not None else (reg, reg + n_k))
         mask_cap = common["mask_cap"]
-        mask_seen = max(mask_seen, common.get("masks_used", 0))
+        mask_ratio = max(mask_ratio, common.get("mask_ratio_seen", 0.0))
         flags, _ = pool.download("brick_flag", np.uint32, nbb * NBB)
         th = time.perf_counter()
         brick_list = np.flatnonzero(flags).astype(np.uint32)
@@ -812,6 +821,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         "samples": n_samples_total,
         # the gather's unit: one sample, or a run of one triangle's samples in one voxel
         "records": n_records_total,
+        "emit_reruns": int(getattr(ctx, "emit_reruns", 0)),
         "candidates": int(per_block[r_lo:r_hi].sum()),
         "block_range": [r_lo, r_hi],
         "voxels": int(len(vox["lin"])),

@@ -1,0 +1,96 @@
+"""Merged sample records (issue 4, emit.cl): a chunk's samples of one voxel, orientation and
+triangle become one record with a count and an L3 mask. The records must give the very
+bits the samples would: across mask reruns, batchings, and the C merge of batch runs."""
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+import pyvox
+from pyvox.mesh import Mesh
+
+V = sys.modules["pyvox.voxelize"]  # the module (pyvox.voxelize is also the function's name)
+
+
+def _mesh(sub=4):
+    tm = trimesh.creation.icosphere(sub)
+    tm.vertices[:, 1] *= 0.7
+    return Mesh(np.asarray(tm.vertices, np.float64), np.asarray(tm.faces, np.int64))
+
+
+def _same(a, b):
+    return all(np.array_equal(getattr(a, f), getattr(b, f))
+               for f in ("coords", "sggx", "coverage", "occupancy", "count", "material"))
+
+
+def test_records_merge_samples_and_count_them():
+    v = pyvox.voxelize(_mesh(), resolution=96, progress=False)
+    st = v.stats
+    # flat triangles: many samples a record, and every sample counted once
+    assert st["records"] * 4 < st["samples"]
+    assert int(v.count.sum()) == st["samples"]
+    assert v.count.min() >= 1
+
+
+def test_mask_rerun_gives_the_same_volume(monkeypatch):
+    m = _mesh()
+    a = pyvox.voxelize(m, resolution=96, progress=False)
+    monkeypatch.setattr(V, "_MASK_SHARE", 10**9)  # 1024 mask slots: the emission must rerun
+    b = pyvox.voxelize(m, resolution=96, progress=False)
+    assert a.stats["emit_reruns"] == 0 and b.stats["emit_reruns"] >= 1
+    assert _same(a, b)
+
+
+def test_batches_merge_to_the_single_batch_volume():
+    m = _mesh()
+    a = pyvox.voxelize(m, resolution=128, voxels_per_block=16, progress=False)
+    b = pyvox.voxelize(m, resolution=128, voxels_per_block=16, memory_budget=6 << 20, progress=False)
+    assert a.stats["batches"] == 1 and b.stats["batches"] >= 4
+    assert _same(a, b)
+    lin = a.coords[:, 0] + a.dims[0] * (a.coords[:, 1].astype(np.int64) + a.dims[1] * a.coords[:, 2])
+    assert np.all(np.diff(lin) > 0)
+
+
+def _runs(rng, n, k):
+    keys = rng.choice(50 * n, n, replace=False).astype(np.int64)
+    parts = np.array_split(rng.permutation(keys), k)
+    runs = []
+    for p in parts:
+        p = np.sort(p)
+        runs.append({"lin": p, "a": np.stack([p, 2 * p, 3 * p], 1).astype(np.int32), "b": (p * 0.25).astype(np.float32)})
+    return keys, runs
+
+
+@pytest.mark.parametrize("k", [2, 5, 17])
+def test_merge_runs_matches_a_sort(k):
+    rng = np.random.default_rng(k)
+    keys, runs = _runs(rng, 20000, k)
+    m = V._merge_runs(runs, ("a", "b", "lin"), None)
+    o = np.sort(keys)
+    assert np.array_equal(m["lin"], o)
+    assert np.array_equal(m["a"], np.stack([o, 2 * o, 3 * o], 1).astype(np.int32))
+    assert np.array_equal(m["b"], (o * 0.25).astype(np.float32))
+
+
+def test_merge_runs_rejects_a_voxel_in_two_runs():
+    a = {"lin": np.array([1, 5, 9], np.int64), "x": np.zeros(3, np.float32)}
+    b = {"lin": np.array([2, 5], np.int64), "x": np.zeros(2, np.float32)}
+    with pytest.raises(ValueError, match="same voxel"):
+        V._merge_runs([a, b], ("x", "lin"), None)
+
+
+def test_plan_batches_covers_ranks_within_budget_and_cuts_at_rows():
+    rng = np.random.default_rng(3)
+    n = 200
+    need = rng.integers(1, 100, n)
+    row_start = np.zeros(n, bool)
+    row_start[::4] = True
+    batches = V._plan_batches(need, row_start, 400, 10**9, 0, n)
+    assert batches[0][0] == 0 and batches[-1][1] == n
+    assert all(b0 < b1 for b0, b1 in batches)
+    assert all(batches[i][1] == batches[i + 1][0] for i in range(len(batches) - 1))
+    assert all(need[b0:b1].sum() <= 400 for b0, b1 in batches)
+    # a batch that could end at a row start does
+    cuts = [b1 for _, b1 in batches[:-1]]
+    assert np.mean(row_start[cuts]) > 0.5
