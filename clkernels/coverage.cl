@@ -68,3 +68,24 @@ __kernel void voxel_coverage(const uint n_vox,
     coords[3 * i + 2] = z;
     lin[i] = (ulong)x + (ulong)DX * ((ulong)y + (ulong)DY * (ulong)z);  /* the volume's sort key */
 }
+
+/* The batch's voxels in the volume's order: dst_f[i] = src_f[order[i]] for each per-voxel
+ * array f (w_f 32-bit words a voxel), written at word offsets into buffers the gather no
+ * longer needs, so the host reads them back already sorted. */
+__kernel void voxel_permute(const uint n_vox, __global const uint *order,
+                            __global const uint *s0, const uint w0, __global uint *d0, const uint o0,
+                            __global const uint *s1, const uint w1, __global uint *d1, const uint o1,
+                            __global const uint *s2, const uint w2, __global uint *d2, const uint o2,
+                            __global const uint *s3, const uint w3, __global uint *d3, const uint o3,
+                            __global const uint *s4, const uint w4, __global uint *d4, const uint o4,
+                            __global const uint *s5, const uint w5, __global uint *d5, const uint o5,
+                            __global const uint *s6, const uint w6, __global uint *d6, const uint o6)
+{
+    uint i = get_global_id(0);
+    if (i >= n_vox) return;
+    size_t j = order[i];
+#define PV_PERM(s, w, d, o) if (w) for (uint k = 0u; k < w; ++k) d[(size_t)o + (size_t)w * i + k] = s[(size_t)w * j + k];
+    PV_PERM(s0, w0, d0, o0) PV_PERM(s1, w1, d1, o1) PV_PERM(s2, w2, d2, o2) PV_PERM(s3, w3, d3, o3)
+    PV_PERM(s4, w4, d4, o4) PV_PERM(s5, w5, d5, o5) PV_PERM(s6, w6, d6, o6)
+#undef PV_PERM
+}

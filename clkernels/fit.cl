@@ -21,10 +21,16 @@ PV_FN long pv_fix(float x) { return (long)pv_rintf(x * PV_FIX); }
  * the run's sample count: integer products, so the sums are the same bits as term-by-term
  * addition of the samples in any order. pass 0: the second moment (6 sums); pass 1:
  * sum w |e_k . d| (3 sums). */
+#define PV_FIT_RUNS 16
+
+/* pass 0 keeps up to PV_FIT_RUNS runs (weight, direction, count) so that pass 1 of a voxel
+ * with few runs (a fiber's, a few triangles') reads and decodes nothing again; *n_runs is
+ * PV_FIT_RUNS + 1 when the voxel has more. */
 PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, uint s0, uint s1,
-                       const int pass, const pv_vec3 *e, long *acc)
+                       const int pass, const pv_vec3 *e, long *acc,
+                       float *cw, pv_vec3 *cd, long *cr, uint *n_runs)
 {
-    uint run_w = 0u, run_o = 0u;
+    uint run_w = 0u, run_o = 0u, nr = 0u;
     long run = 0;
     for (uint s = s0; s <= s1; ++s) {
         uint wq = 0u, o = 0u, c = 0u;
@@ -40,6 +46,8 @@ PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, ui
                 acc[0] += run * pv_fix(w * d.x * d.x); acc[1] += run * pv_fix(w * d.y * d.y);
                 acc[2] += run * pv_fix(w * d.z * d.z); acc[3] += run * pv_fix(w * d.x * d.y);
                 acc[4] += run * pv_fix(w * d.x * d.z); acc[5] += run * pv_fix(w * d.y * d.z);
+                if (nr < PV_FIT_RUNS) { cw[nr] = w; cd[nr] = d; cr[nr] = run; }
+                nr += (nr <= PV_FIT_RUNS);
             } else {
                 acc[0] += run * pv_fix(w * pv_fabsf(pv_dot3(e[0], d)));
                 acc[1] += run * pv_fix(w * pv_fabsf(pv_dot3(e[1], d)));
@@ -48,6 +56,7 @@ PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, ui
         }
         run_w = wq; run_o = o; run = c;
     }
+    if (pass == 0) *n_runs = nr;
 }
 
 __kernel void voxel_fit(const uint n_vox,
@@ -68,10 +77,24 @@ __kernel void voxel_fit(const uint n_vox,
     vox_samples[i] = ns;
     long M[6] = {0, 0, 0, 0, 0, 0}, P[6] = {0, 0, 0, 0, 0, 0};
     pv_vec3 e[3];
-    pv_fit_pass(aux, orient, s0, s1, 0, e, M);
+    float cw[PV_FIT_RUNS];
+    pv_vec3 cd[PV_FIT_RUNS];
+    long cr[PV_FIT_RUNS];
+    uint nr = 0u;
+    pv_fit_pass(aux, orient, s0, s1, 0, e, M, cw, cd, cr, &nr);
     float lam[3];
     pv_eigen_sym3(pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]), lam, e);
-    pv_fit_pass(aux, orient, s0, s1, 1, e, P);
+    if (nr <= PV_FIT_RUNS) {
+        for (uint r = 0u; r < nr; ++r) {  /* the same terms, in the same order, as pv_fit_pass */
+            float w = cw[r];
+            pv_vec3 d = cd[r];
+            P[0] += cr[r] * pv_fix(w * pv_fabsf(pv_dot3(e[0], d)));
+            P[1] += cr[r] * pv_fix(w * pv_fabsf(pv_dot3(e[1], d)));
+            P[2] += cr[r] * pv_fix(w * pv_fabsf(pv_dot3(e[2], d)));
+        }
+    } else {
+        pv_fit_pass(aux, orient, s0, s1, 1, e, P, cw, cd, cr, &nr);
+    }
     float sk[3] = {(float)P[0], (float)P[1], (float)P[2]};
     pv_sggx_store(sggx, i, pv_sggx_from_axes(e, sk));
 #ifdef PV_MATERIALS

@@ -63,6 +63,14 @@ class BufferPool:
             return host, ev
         return host, None
 
+    def download_at(self, name, dtype, count, offset, blocking=True):
+        """``count`` items of ``dtype`` from byte ``offset`` of buffer ``name``."""
+        host = np.empty(int(count), dtype=dtype)
+        if count:
+            ev = self._cl.enqueue_copy(self.queue, host, self._bufs[name], src_offset=int(offset), is_blocking=blocking)
+            return host, ev
+        return host, None
+
     def release(self):
         for b in self._bufs.values():
             b.release()

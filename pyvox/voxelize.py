@@ -756,11 +756,21 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                                                            pool.get("coords", 12 * n_vox), pool.get("coverage", 12 * n_vox),
                                                            pool.get("occupancy", 4 * n_vox),
                                                            _U32(grid.dims[0]), _U32(grid.dims[1]), pool.get("lin", 8 * n_vox)))
-        # Non-blocking read-back: the host assembles this batch while the device runs the next.
+        # The batch's voxels sorted on the device (host argsort of the linear index, device
+        # gather into buffers the gather stage is done with), then a non-blocking read-back:
+        # the host assembles this batch while the device runs the next, and reads each voxel
+        # once, already in order.
+        fields = (("coords", np.int32, 3), ("sggx", np.float32, 6), ("coverage", np.float32, 3),
+                  ("occupancy", np.float32, 1), ("vox_samples", np.uint32, 1), ("lin", np.int64, 1)) + \
+            ((("vmat", np.uint32, 1),) if mp else ())
+        place = _permute_on_device(pool, K, timer, n_vox, fields) if n_vox > 1 else None
         batch_out = {}
-        for nm_, dt, w in (("coords", np.int32, 3), ("sggx", np.float32, 6), ("coverage", np.float32, 3),
-                           ("occupancy", np.float32, 1), ("vox_samples", np.uint32, 1), ("lin", np.int64, 1)) + ((("vmat", np.uint32, 1),) if mp else ()):
-            host, ev = pool.download(nm_, dt, w * n_vox, blocking=False)
+        for nm_, dt, w in fields:
+            if place is not None:
+                buf, off = place[nm_]
+                host, ev = pool.download_at(buf, dt, w * n_vox, off, blocking=False)
+            else:
+                host, ev = pool.download(nm_, dt, w * n_vox, blocking=False)
             batch_out[nm_] = (host, w, ev)
         pending.append(batch_out)
         th = time.perf_counter()
@@ -887,6 +897,41 @@ def _finish(batch_out):
             ev.wait()
         res[nm_] = host.reshape(-1, w) if w > 1 else host
     return _sort_run(res, tuple(res))
+
+
+def _permute_on_device(pool, K, timer, n_vox, fields):
+    """Sort a batch's voxels by linear index on the device; returns {field: (buffer name,
+    byte offset)} of the sorted copies (in buffers earlier stages are done with, where they
+    have room), or None when they are sorted already."""
+    import pyopencl as cl
+    lin, _ = pool.download("lin", np.int64, n_vox)
+    if np.all(lin[1:] > lin[:-1]):
+        return None
+    order = np.argsort(lin).astype(np.uint32)
+    # buffers the gather and fit no longer need: [name, words, words used]
+    free = [[nm_, pool._bufs[nm_].size // 4, 0] for nm_ in
+            ("skey", "aux", "orient", "mref", "mat", "s_aux", "s_orient", "s_mref", "s_mat", "hist", "vox_start",
+             "vox_count", "masks") if nm_ in pool._bufs]
+    place, args = {}, []
+    for nm_, dt, w in fields:
+        words = (np.dtype(dt).itemsize // 4) * w
+        slot = next((f for f in free if f[1] - f[2] >= words * n_vox), None)
+        if slot is None:  # no room left: a buffer of its own
+            slot = ["perm_" + nm_, words * n_vox, 0]
+            pool.get(slot[0], 4 * words * n_vox)
+        off = slot[2]
+        slot[2] += words * n_vox
+        place[nm_] = (slot[0], 4 * off)
+        args.append((pool.get(nm_, 4 * words * n_vox), words, pool._bufs[slot[0]], off))
+    while len(args) < 7:
+        args.append((None, 0, None, 0))
+    pool.upload("vox_order", order)
+    flat = []
+    for src, w, dst, off in args:
+        flat += [src, _U32(w), dst, _U32(off)]
+    timer.ev("coverage", K("coverage", "voxel_permute")(pool.queue, *_launch(n_vox), _U32(n_vox),
+                                                      pool.get("vox_order", 4 * n_vox), *flat))
+    return place
 
 
 def _sort_run(run, names):
