@@ -27,10 +27,6 @@ _EMIT_CHUNK = 64
 #: Samples per triangle emission work-group (consecutive samples of the batch's triangles,
 #: merged into records by the group).
 _TRI_CHUNK = 256
-#: L3 mask slots of a batch: one per this many samples in the first batch, then 1.25 times
-#: the most later batches needed a sample (more: the batch's emission reruns with room for
-#: all). Measured: one per 23 samples (bunny 256), one per 6 (potted plant 512).
-_MASK_SHARE = 4
 #: Candidates per gather work-item (histogram_span, scatter_span).
 _GATHER_SPAN = 64
 
@@ -401,9 +397,11 @@ class MeshNodes(NodeKind):
                     pool.get("chunk_first" + pre, 4 * n_chunks)]
             plans.append((kernel, n_chunks, args))
         n_s = int(self.tri_n[local_ids].sum(dtype=np.int64))  # at most: multi-block triangles share samples
-        if not c["mask_cap"]:  # mask slots: a share of the samples, or what earlier batches used
-            share = c["mask_ratio"] * 1.25 if c["mask_ratio"] else 1.0 / _MASK_SHARE
-            c["mask_cap"] = max(1024, int(n_s * share))
+        if not c["mask_cap"]:  # mask slots: estimated from the triangles, or what earlier batches used
+            est = int(1.5 * self.mask_estimate(local_ids))  # measured: masks made <= 1.45 x the estimate
+            if c["mask_ratio"]:
+                est = int(n_s * c["mask_ratio"] * 1.25)
+            c["mask_cap"] = max(1024, est)
         reruns = 0
         while True:
             cap = c["mask_cap"]
@@ -431,8 +429,19 @@ class MeshNodes(NodeKind):
             c["mask_cap"] = n_masks
             reruns += 1
         c["mask_ratio_seen"] = max(c.get("mask_ratio_seen", 0.0), n_masks / max(1, n_s))
+        ctx.masks = getattr(ctx, "masks", 0) + n_masks
         ctx.emit_reruns = getattr(ctx, "emit_reruns", 0) + reruns
         return start, end
+
+    def mask_estimate(self, local_ids):
+        """Records of more than one sample the triangles ``local_ids`` will make, from above:
+        a chunk of a triangle is a strip across it, touching about its longest edge + 3
+        voxels, and a record needs two samples."""
+        t = self.tri[local_ids]
+        d = np.max(np.linalg.norm(t - np.roll(t, 1, axis=1), axis=2), axis=1)  # longest edge, voxels
+        n = self.tri_n[local_ids].astype(np.int64)
+        chunks = -(-n // _TRI_CHUNK) + 1  # a triangle may straddle a chunk boundary
+        return int(np.minimum(n // 2, chunks * (np.ceil(d).astype(np.int64) + 3)).sum())
 
     def conservative(self, ctx, sampled):
         return _conservative(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.tri, self.m, ctx.grid, sampled,
@@ -832,6 +841,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         # the gather's unit: one sample, or a run of one triangle's samples in one voxel
         "records": n_records_total,
         "emit_reruns": int(getattr(ctx, "emit_reruns", 0)),
+        "masks": int(getattr(ctx, "masks", 0)),
         "candidates": int(per_block[r_lo:r_hi].sum()),
         "block_range": [r_lo, r_hi],
         "voxels": int(len(vox["lin"])),

@@ -36,7 +36,7 @@ def test_records_merge_samples_and_count_them():
 def test_mask_rerun_gives_the_same_volume(monkeypatch):
     m = _mesh()
     a = pyvox.voxelize(m, resolution=96, progress=False)
-    monkeypatch.setattr(V, "_MASK_SHARE", 10**9)  # 1024 mask slots: the emission must rerun
+    monkeypatch.setattr(V.MeshNodes, "mask_estimate", lambda self, ids: 0)  # 1024 slots: the emission reruns
     b = pyvox.voxelize(m, resolution=96, progress=False)
     assert a.stats["emit_reruns"] == 0 and b.stats["emit_reruns"] >= 1
     assert _same(a, b)
@@ -94,3 +94,18 @@ def test_plan_batches_covers_ranks_within_budget_and_cuts_at_rows():
     # a batch that could end at a row start does
     cuts = [b1 for _, b1 in batches[:-1]]
     assert np.mean(row_start[cuts]) > 0.5
+
+
+def test_mask_estimate_bounds_the_masks_made():
+    m = _mesh(5)
+    for R in (64, 200):
+        v = pyvox.voxelize(m, resolution=R, progress=False)
+        k = V.MeshNodes([m], "normals")
+        g = V.Grid(k.bbox(), R, 64)
+        k.tri, k.extra = k._assemble(g, 0, 1)
+        t32 = k.tri.astype(np.float32)
+        from pyvox.reference import voxelize as rv
+        k.tri_n, _ = rv.tri_prepare(t32, V.MeshNodes.density(1.0), 2**31)
+        est = k.mask_estimate(np.flatnonzero(k.tri_n > 0))
+        assert v.stats["emit_reruns"] == 0
+        assert v.stats["masks"] <= 1.5 * est and est <= 4 * v.stats["masks"] + 1024
