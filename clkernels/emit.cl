@@ -16,8 +16,9 @@
  * c samples would. Records go to consecutive slots from counters[0] (one atomic a flush, in
  * whole cache lines, the padding marked PV_INVALID; the record order is left to the atomics,
  * which no later stage depends on); a record of more
- * than one sample stores its mask at masks[16 * mref] (slots from counters[16], a line apart; a slot past
- * mask_cap is counted, not written, and the host reruns the batch with room for them).
+ * than one sample stores its mask at masks[16 * mref] (slots from counters[16], a line apart;
+ * one that finds the mask_cap slots taken is written as inline records instead, one a cell
+ * with its share of the count: the same sums and cells; the host counts them).
  * Positions are float32 grid coordinates; the voxel is floor(p) clamped to the grid.
  *
  * Options: PV_MATERIALS (per-triangle material ids), PV_NORMAL_MAP (tangent-space map
@@ -35,6 +36,7 @@
 #define PV_AGG_SLOTS 16
 #endif
 #define PV_REC_PAD 16u
+#define PV_REC_INLINE_MAX 64u
 
 #define PV_EMIT_ARGS \
     const uint r0, const uint r1, __global const uint *table, __global const uint *slot_rank, \
@@ -85,6 +87,20 @@ typedef struct {
 } pv_agg;
 
 /* Write the cache's entries as records and empty it. */
+PV_FN uint pv_mask_cells(const uint *m)
+{
+    uint k = 0u;
+    for (int w = 0; w < 16; ++w) k += popcount(m[w]);
+    return k;
+}
+
+/* The records of an entry of c samples over k cells that found no mask slot: one inline
+ * record a cell, the first cell's carrying the surplus c - k + 1 (PV_REC_INLINE_MAX a record). */
+PV_FN uint pv_split_records(uint c, uint k)
+{
+    return (k - 1u) + (c - k + PV_REC_INLINE_MAX) / PV_REC_INLINE_MAX;
+}
+
 PV_FN void pv_agg_flush(pv_agg *a, __global const uint *sel_tri, __global const uint *tri_wq,
                         __global const uint *tri_mat, __global uint *skey, __global uint *aux, __global uint *orient,
                         __global uint *mat, __global uint *mref, __global uint *masks, const uint mask_cap,
@@ -93,29 +109,65 @@ PV_FN void pv_agg_flush(pv_agg *a, __global const uint *sel_tri, __global const 
     uint n = a->used, nm = 0u;
     if (n == 0u) return;
     for (uint i = 0u; i < n; ++i) nm += (a->cnt[i] > 1u);
-    /* slots in whole 64-byte lines (PV_REC_PAD records), so that no two work-groups write one
-     * line: sharing lines between cores costs more than the emission itself */
-    uint n_pad = (n + PV_REC_PAD - 1u) & ~(PV_REC_PAD - 1u);
-    uint g = atomic_add(&counters[0], n_pad);
     uint ms = nm ? atomic_add(&counters[16], nm) : 0u;
-    for (uint i = n; i < n_pad; ++i) skey[g + i] = PV_INVALID;
-    for (uint i = 0u; i < n; ++i, ++g) {
+    /* entries past the mask slots are written as inline records instead (same sums, same
+     * cells: exact; the host sizes the next batch's slots from the count) */
+    uint avail = (ms >= mask_cap) ? 0u : min(nm, mask_cap - ms);
+    uint nrec = 0u, seen = 0u;
+    for (uint i = 0u; i < n; ++i) {
+        if (a->cnt[i] > 1u && seen++ >= avail) nrec += pv_split_records(a->cnt[i], pv_mask_cells(a->mask[i]));
+        else nrec += 1u;
+    }
+    /* slots in whole 64-byte lines (PV_REC_PAD records), so that no two work-groups write one
+     * line: sharing lines between cores costs more than the emission itself (a flush that
+     * split records is not padded: the host's slot bound counts one padding a chunk) */
+    uint n_pad = (nrec == n) ? ((n + PV_REC_PAD - 1u) & ~(PV_REC_PAD - 1u)) : nrec;
+    uint g = atomic_add(&counters[0], n_pad);
+    for (uint i = nrec; i < n_pad; ++i) skey[g + i] = PV_INVALID;
+    seen = 0u;
+    for (uint i = 0u; i < n; ++i) {
         uint k = a->key[i], t = sel_tri[a->sel[i]], wq = tri_wq[t];
-        skey[g] = k;
-        orient[g] = a->o[i];
-#ifdef PV_MATERIALS
-        mat[g] = tri_mat[t];
-#endif
-        if (a->cnt[i] == 1u) {
-            aux[g] = a->l3[i] | (wq << 16);
-        } else {
-            aux[g] = a->cnt[i] | PV_REC_MASK | (wq << 16);
-            mref[g] = ms;
-            if (ms < mask_cap)
-                for (int w = 0; w < 16; ++w) masks[16 * (size_t)ms + w] = a->mask[i][w];
-            ++ms;
-        }
+        uint c = a->cnt[i];
         brick_flag[(k >> (3u * PV_LOG2V)) * PV_NBB + pv_brick_of(k & (PV_V3 - 1u))] = 1u;
+        if (c > 1u && seen++ < avail) {
+            skey[g] = k; orient[g] = a->o[i];
+#ifdef PV_MATERIALS
+            mat[g] = tri_mat[t];
+#endif
+            aux[g] = c | PV_REC_MASK | (wq << 16);
+            mref[g] = ms;
+            for (int w = 0; w < 16; ++w) masks[16 * (size_t)ms + w] = a->mask[i][w];
+            ++ms; ++g;
+            continue;
+        }
+        /* inline records: one a cell; the first cell also takes the surplus */
+        if (c == 1u) {
+            skey[g] = k; orient[g] = a->o[i];
+#ifdef PV_MATERIALS
+            mat[g] = tri_mat[t];
+#endif
+            aux[g] = a->l3[i] | (wq << 16);
+            ++g;
+            continue;
+        }
+        uint take = c - (pv_mask_cells(a->mask[i]) - 1u);
+        for (int w = 0; w < 16; ++w) {
+            uint bits = a->mask[i][w];
+            while (bits) {
+                uint l3 = 32u * (uint)w + (uint)(31 - clz(bits & (0u - bits)));  /* lowest set bit */
+                bits &= bits - 1u;
+                while (take) {
+                    uint q = min(take, PV_REC_INLINE_MAX);
+                    skey[g] = k; orient[g] = a->o[i];
+#ifdef PV_MATERIALS
+                    mat[g] = tri_mat[t];
+#endif
+                    aux[g] = l3 | ((q - 1u) << 9) | (wq << 16);
+                    ++g; take -= q;
+                }
+                take = 1u;
+            }
+        }
     }
     a->used = 0u;
 }

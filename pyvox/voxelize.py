@@ -402,41 +402,36 @@ class MeshNodes(NodeKind):
             if c["mask_ratio"]:
                 est = int(n_s * c["mask_ratio"] * 1.25)
             c["mask_cap"] = max(1024, est)
-        reruns = 0
-        while True:
-            cap = c["mask_cap"]
-            ctr = np.zeros(1024, np.uint32)  # own 4 KiB: the counters' lines are shared with nothing
-            ctr[0], ctr[16] = start, 0
-            pool.upload("emit_counters", ctr)
-            rest = (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
-                    _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
-                    np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
-                    self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_wq", 4 * m), pool.get("tri_orient", 4 * m),
-                    pool.get("tri_rot", 8 * m),
-                    self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
-                    pool._bufs.get("nmap") if hm else None,
-                    np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0),
-                    c["skey"], c["aux"], c["orient"], c["mat"], c["mref"], pool.get("masks", 64 * cap), _U32(cap),
-                    pool.get("emit_counters", 4096), c["brick_flag"])
-            for kernel, n_chunks, args in plans:
-                ctx.timer.ev("emit", ctx.K("emit", kernel)(ctx.queue, (n_chunks * L,), (L,), *args, *rest))
-            cnt, _ = pool.download("emit_counters", np.uint32, 17)
-            end, n_masks = int(cnt[0]), int(cnt[16])
-            if n_masks <= cap:
-                break
-            # more multi-sample records than mask slots: rerun with room for all of them
-            # (the brick flags already set are the same; records are rewritten)
-            c["mask_cap"] = n_masks
-            reruns += 1
+        cap = c["mask_cap"]
+        ctr = np.zeros(1024, np.uint32)  # own 4 KiB: the counters' lines are shared with nothing
+        ctr[0], ctr[16] = start, 0
+        pool.upload("emit_counters", ctr)
+        rest = (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
+                _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
+                np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
+                self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_wq", 4 * m), pool.get("tri_orient", 4 * m),
+                pool.get("tri_rot", 8 * m),
+                self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
+                pool._bufs.get("nmap") if hm else None,
+                np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0),
+                c["skey"], c["aux"], c["orient"], c["mat"], c["mref"], pool.get("masks", 64 * cap), _U32(cap),
+                pool.get("emit_counters", 4096), c["brick_flag"])
+        for kernel, n_chunks, args in plans:
+            ctx.timer.ev("emit", ctx.K("emit", kernel)(ctx.queue, (n_chunks * L,), (L,), *args, *rest))
+        cnt, _ = pool.download("emit_counters", np.uint32, 17)
+        end, n_masks = int(cnt[0]), int(cnt[16])
+        # records past the mask slots were written as inline records (exact; more of them)
+        ctx.mask_overflow = getattr(ctx, "mask_overflow", 0) + max(0, n_masks - cap)
         c["mask_ratio_seen"] = max(c.get("mask_ratio_seen", 0.0), n_masks / max(1, n_s))
-        ctx.masks = getattr(ctx, "masks", 0) + n_masks
-        ctx.emit_reruns = getattr(ctx, "emit_reruns", 0) + reruns
+        ctx.masks = getattr(ctx, "masks", 0) + min(n_masks, cap)
         return start, end
 
     def mask_estimate(self, local_ids):
         """Records of more than one sample the triangles ``local_ids`` will make, from above:
         a chunk of a triangle is a strip across it, touching about its longest edge + 3
         voxels, and a record needs two samples."""
+        if self.has_map:  # a normal map: records follow the texels; measured 1 mask in 12 samples (helmet)
+            return int(self.tri_n[local_ids].sum(dtype=np.int64)) // 6
         t = self.tri[local_ids]
         d = np.max(np.linalg.norm(t - np.roll(t, 1, axis=1), axis=2), axis=1)  # longest edge, voxels
         n = self.tri_n[local_ids].astype(np.int64)
@@ -840,7 +835,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         "samples": n_samples_total,
         # the gather's unit: one sample, or a run of one triangle's samples in one voxel
         "records": n_records_total,
-        "emit_reruns": int(getattr(ctx, "emit_reruns", 0)),
+        # multi-sample records that found no mask slot and were split into inline records
+        "mask_overflow": int(getattr(ctx, "mask_overflow", 0)),
         "masks": int(getattr(ctx, "masks", 0)),
         "candidates": int(per_block[r_lo:r_hi].sum()),
         "block_range": [r_lo, r_hi],

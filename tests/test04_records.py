@@ -1,6 +1,7 @@
 """Merged sample records (issue 4, emit.cl): a chunk's samples of one voxel, orientation and
 triangle become one record with a count and an L3 mask. The records must give the very
-bits the samples would: across mask reruns, batchings, and the C merge of batch runs."""
+bits the samples would: with mask slots to spare or too few, across batchings, and
+through the C merge of batch runs."""
 import sys
 
 import numpy as np
@@ -33,12 +34,13 @@ def test_records_merge_samples_and_count_them():
     assert v.count.min() >= 1
 
 
-def test_mask_rerun_gives_the_same_volume(monkeypatch):
+def test_mask_overflow_gives_the_same_volume(monkeypatch):
     m = _mesh()
     a = pyvox.voxelize(m, resolution=96, progress=False)
-    monkeypatch.setattr(V.MeshNodes, "mask_estimate", lambda self, ids: 0)  # 1024 slots: the emission reruns
+    monkeypatch.setattr(V.MeshNodes, "mask_estimate", lambda self, ids: 0)  # 1024 slots: most records split
     b = pyvox.voxelize(m, resolution=96, progress=False)
-    assert a.stats["emit_reruns"] == 0 and b.stats["emit_reruns"] >= 1
+    assert a.stats["mask_overflow"] == 0 and b.stats["mask_overflow"] > 10000
+    assert b.stats["records"] > a.stats["records"]
     assert _same(a, b)
 
 
@@ -107,5 +109,5 @@ def test_mask_estimate_bounds_the_masks_made():
         from pyvox.reference import voxelize as rv
         k.tri_n, _ = rv.tri_prepare(t32, V.MeshNodes.density(1.0), 2**31)
         est = k.mask_estimate(np.flatnonzero(k.tri_n > 0))
-        assert v.stats["emit_reruns"] == 0
+        assert v.stats["mask_overflow"] == 0
         assert v.stats["masks"] <= 1.5 * est and est <= 4 * v.stats["masks"] + 1024

@@ -29,10 +29,11 @@
 
 /* A record (the unit the gather sorts) is one sample or several samples of one voxel with
  * the same weight and orientation word: aux = wq << 16 | low. Without PV_REC_MASK, low is
- * the one sample's L3 cell (9 bits); with it, low is the sample count (15 bits) and the
+ * an L3 cell (bits 0-8) and the count - 1 (bits 9-14: 1 to 64 samples, all in that cell's
+ * record; a plain sample has 0 there); with it, low is the sample count (15 bits) and the
  * cells are a 512-bit mask stored apart (16 words, bit l3 of word l3 / 32). */
 #define PV_REC_MASK 0x8000u
-PV_FN pv_u32 pv_rec_count(pv_u32 aux) { return (aux & PV_REC_MASK) ? (aux & 0x7fffu) : 1u; }
+PV_FN pv_u32 pv_rec_count(pv_u32 aux) { return (aux & PV_REC_MASK) ? (aux & 0x7fffu) : ((aux >> 9) & 63u) + 1u; }
 
 /* brick of a block-local voxel index lv, and the voxel inside that brick */
 PV_FN pv_u32 pv_brick_of(pv_u32 lv)
