@@ -57,11 +57,7 @@ class BufferPool:
         return buf
 
     def download(self, name, dtype, count, blocking=True):
-        host = np.empty(int(count), dtype=dtype)
-        if count:
-            ev = self._cl.enqueue_copy(self.queue, host, self._bufs[name], is_blocking=blocking)
-            return host, ev
-        return host, None
+        return self.download_at(name, dtype, count, 0, blocking)
 
     def download_at(self, name, dtype, count, offset, blocking=True):
         """``count`` items of ``dtype`` from byte ``offset`` of buffer ``name``."""

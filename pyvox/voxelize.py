@@ -397,10 +397,9 @@ class MeshNodes(NodeKind):
                     pool.get("chunk_first" + pre, 4 * n_chunks)]
             plans.append((kernel, n_chunks, args))
         n_s = int(self.tri_n[local_ids].sum(dtype=np.int64))  # at most: multi-block triangles share samples
-        if not c["mask_cap"]:  # mask slots: estimated from the triangles, or what earlier batches used
-            est = int(1.5 * self.mask_estimate(local_ids))  # measured: masks made <= 1.45 x the estimate
-            if c["mask_ratio"]:
-                est = int(n_s * c["mask_ratio"] * 1.25)
+        if not c["mask_cap"]:  # mask slots: what earlier batches used, or estimated from the triangles
+            est = (int(n_s * c["mask_ratio"] * 1.25) if c["mask_ratio"]
+                   else int(1.5 * self.mask_estimate(local_ids)))  # measured: masks made <= 1.45 x the estimate
             c["mask_cap"] = max(1024, est)
         cap = c["mask_cap"]
         ctr = np.zeros(1024, np.uint32)  # own 4 KiB: the counters' lines are shared with nothing
@@ -644,12 +643,13 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         _check(len(blocks) == 2 and 0 <= int(blocks[0]) <= int(blocks[1]) <= n_blocks,
                "blocks must be a rank range (r0, r1) within 0..%d, got %r" % (n_blocks, blocks))
         r_lo, r_hi = int(blocks[0]), int(blocks[1])
-    for b in range(r_lo, r_hi):
-        if int(per_block[b]) > cand_max:
-            need = int(per_block[b])
-            raise ValueError("block (%d, %d, %d) needs %d samples (%.1f MiB of device memory), over memory_budget=%d bytes; "
-                             "raise memory_budget or lower sampling_rate" % (bx[b], by[b], bz[b], need,
-                                                                            need * (bytes_cand + 8) / 2**20, memory_budget))
+    over = np.flatnonzero(per_block[r_lo:r_hi] > cand_max)
+    if len(over):
+        b = r_lo + int(over[0])
+        need = int(per_block[b])
+        raise ValueError("block (%d, %d, %d) needs %d samples (%.1f MiB of device memory), over memory_budget=%d bytes; "
+                         "raise memory_budget or lower sampling_rate" % (bx[b], by[b], bz[b], need,
+                                                                        need * (bytes_cand + 8) / 2**20, memory_budget))
     row_start = np.ones(n_blocks, bool)  # a block that starts a row of blocks (new (by, bz))
     if n_blocks > 1:
         row_start[1:] = (by[1:] != by[:-1]) | (bz[1:] != bz[:-1])
@@ -895,21 +895,19 @@ def _bv(V):
 
 
 def _finish(batch_out):
-    """Wait for a batch's read-back and sort its voxels by linear index (while the device
-    runs the next batch)."""
+    """Wait for a batch's read-back (already sorted by linear index on the device)."""
     res = {}
     for nm_, (host, w, ev) in batch_out.items():
         if ev is not None:
             ev.wait()
         res[nm_] = host.reshape(-1, w) if w > 1 else host
-    return _sort_run(res, tuple(res))
+    return res
 
 
 def _permute_on_device(pool, K, timer, n_vox, fields):
     """Sort a batch's voxels by linear index on the device; returns {field: (buffer name,
     byte offset)} of the sorted copies (in buffers earlier stages are done with, where they
     have room), or None when they are sorted already."""
-    import pyopencl as cl
     lin, _ = pool.download("lin", np.int64, n_vox)
     if np.all(lin[1:] > lin[:-1]):
         return None

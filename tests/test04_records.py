@@ -11,6 +11,8 @@ import trimesh
 import pyvox
 from pyvox.mesh import Mesh
 
+from tests.test04_mesh_voxelize import _same
+
 V = sys.modules["pyvox.voxelize"]  # the module (pyvox.voxelize is also the function's name)
 
 
@@ -18,11 +20,6 @@ def _mesh(sub=4):
     tm = trimesh.creation.icosphere(sub)
     tm.vertices[:, 1] *= 0.7
     return Mesh(np.asarray(tm.vertices, np.float64), np.asarray(tm.faces, np.int64))
-
-
-def _same(a, b):
-    return all(np.array_equal(getattr(a, f), getattr(b, f))
-               for f in ("coords", "sggx", "coverage", "occupancy", "count", "material"))
 
 
 def test_records_merge_samples_and_count_them():
