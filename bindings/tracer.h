@@ -42,6 +42,7 @@ typedef struct {
                                 tracked voxel by voxel instead of by delta tracking */
     /* shading */
     int phase, mis, max_depth, rr_depth;
+    float fiber_beta;        /* rough fiber's longitudinal roughness; 0: smooth cone */
     const float *albedo;     /* (n_albedo, 3) per material id */
     int n_albedo;
     /* lights: a constant or lat-long environment plus an optional sun */
@@ -96,6 +97,7 @@ float pv_transmittance(const pv_scene *sc, const double o[3], pv_vec3 d, double 
 /* tracer_path.c: one pixel sample -> rgb + alpha; the threaded image loop */
 void pv_trace_sample(const pv_scene *sc, uint32_t px, uint32_t py, uint32_t sample, float out[4]);
 void pv_render_image(pv_scene *sc);
-pv_vec3 pv_fiber_sample(pv_sggx S, pv_vec3 wi, pv_stream *rng);
+pv_vec3 pv_fiber_tangent(pv_sggx S, pv_vec3 wi, pv_stream *rng);
+pv_vec3 pv_fiber_sample(pv_sggx S, pv_vec3 wi, float beta, pv_stream *rng);
 
 #endif

@@ -8,8 +8,9 @@
  *     function) are each replaced by an independent one-sample unbiased estimate
  *     (pv_sggx_diffuse_eval). The two MIS weights sum to 1 for any value of the estimate
  *     and the estimate has the same law in both branches, so the sum stays unbiased;
- *   - the fiber phase is a delta in the longitudinal angle (pv/medium.h): phase sampling
- *     only, no light sampling.
+ *   - the rough fiber phase (pv/medium.h, fiber_beta > 0) is evaluated for one tangent
+ *     drawn per vertex (below); the smooth fiber (fiber_beta 0) is a delta in the
+ *     longitudinal angle: phase sampling only, no light sampling.
  * With several lobes the lobe is chosen once per vertex (probability ~ weight x projected
  * area) and both strategies use that lobe, i.e. MIS per lobe, which is unbiased for the
  * mixture. `mis = 0` turns light sampling off: pure phase sampling for every phase.
@@ -91,9 +92,9 @@ static pv_sggx choose_lobe(const pv_level *L, int32_t v, pv_vec3 wi, int phase, 
 
 /* A tangent t drawn with density ~ D(t) |sin(wi, t)| (the fibers a ray meets, weighted by
  * their cross-section): t ~ D exactly (pv_sggx_sample_ndf, keyed by two words of the
- * path's stream), accepted with probability |sin(wi, t)|; then the cone scatter. After
- * PV_FIBER_ATTEMPTS rejections (wi along every tangent) the last t is used. */
-pv_vec3 pv_fiber_sample(pv_sggx S, pv_vec3 wi, pv_stream *rng)
+ * path's stream), accepted with probability |sin(wi, t)|. After PV_FIBER_ATTEMPTS
+ * rejections (wi along every tangent) the last t is used. */
+pv_vec3 pv_fiber_tangent(pv_sggx S, pv_vec3 wi, pv_stream *rng)
 {
     uint32_t k0 = pv_next_u32(rng), k1 = pv_next_u32(rng);
     pv_vec3 t = pv_v3(0.0f, 0.0f, 1.0f);
@@ -102,24 +103,44 @@ pv_vec3 pv_fiber_sample(pv_sggx S, pv_vec3 wi, pv_stream *rng)
         float c = pv_dot3(t, wi);
         if (pv_next(rng) < sqrtf(fmaxf(1.0f - c * c, 0.0f))) break;
     }
+    return t;
+}
+
+/* Scatter off tangent t: the smooth cone (beta 0) or the rough fiber (pv/medium.h). */
+static pv_vec3 fiber_scatter(pv_vec3 t, pv_vec3 wi, float beta, pv_stream *rng)
+{
+    if (beta > 0.0f) {
+        float u1 = pv_next(rng), u2 = pv_next(rng);
+        return pv_fiber_rough_sample(t, wi, beta, u1, u2);
+    }
     return pv_fiber_scatter(t, wi, pv_next(rng));
 }
 
-/* Phase value (pdf == value for every phase that is evaluated); diffuse: an estimate. */
-static float phase_eval(int phase, pv_sggx S, pv_vec3 wi, pv_vec3 wo, pv_stream *rng)
+/* The fiber phase of lobe S: a tangent, then its scatter. */
+pv_vec3 pv_fiber_sample(pv_sggx S, pv_vec3 wi, float beta, pv_stream *rng)
 {
-    if (phase == PV_PHASE_ISOTROPIC) return 0.25f * PV_INV_PI;
-    if (phase == PV_PHASE_SPECULAR) return pv_sggx_specular_eval(S, wi, wo);
+    return fiber_scatter(pv_fiber_tangent(S, wi, rng), wi, beta, rng);
+}
+
+/* Phase value (pdf == value for every phase that is evaluated); diffuse: an estimate;
+ * fiber: the rough fiber of the vertex's tangent t (the tangent is chosen once per vertex,
+ * like the lobe, so light and phase sampling share it: MIS per tangent, unbiased for the
+ * mixture). */
+static float phase_eval(const pv_scene *sc, pv_sggx S, pv_vec3 t, pv_vec3 wi, pv_vec3 wo, pv_stream *rng)
+{
+    if (sc->phase == PV_PHASE_ISOTROPIC) return 0.25f * PV_INV_PI;
+    if (sc->phase == PV_PHASE_SPECULAR) return pv_sggx_specular_eval(S, wi, wo);
+    if (sc->phase == PV_PHASE_FIBER) return pv_fiber_rough_eval(t, wi, wo, sc->fiber_beta);
     float u1 = pv_next(rng), u2 = pv_next(rng);
     return pv_sggx_diffuse_eval(S, wi, wo, u1, u2);
 }
 
-static pv_vec3 phase_sample(int phase, pv_sggx S, pv_vec3 wi, pv_stream *rng)
+static pv_vec3 phase_sample(const pv_scene *sc, pv_sggx S, pv_vec3 t, pv_vec3 wi, pv_stream *rng)
 {
-    if (phase == PV_PHASE_FIBER) return pv_fiber_sample(S, wi, rng);
+    if (sc->phase == PV_PHASE_FIBER) return fiber_scatter(t, wi, sc->fiber_beta, rng);
     float u1 = pv_next(rng), u2 = pv_next(rng);
-    if (phase == PV_PHASE_ISOTROPIC) return pv_sphere_uniform(u1, u2);
-    if (phase == PV_PHASE_SPECULAR) return pv_sggx_specular_sample(S, wi, u1, u2);
+    if (sc->phase == PV_PHASE_ISOTROPIC) return pv_sphere_uniform(u1, u2);
+    if (sc->phase == PV_PHASE_SPECULAR) return pv_sggx_specular_sample(S, wi, u1, u2);
     float u3 = pv_next(rng), u4 = pv_next(rng);
     return pv_sggx_diffuse_sample(S, wi, u1, u2, u3, u4);
 }
@@ -141,7 +162,7 @@ void pv_trace_sample(const pv_scene *sc, uint32_t px, uint32_t py, uint32_t samp
     pv_vec3 d = pv_v3((float)(dd[0] * n), (float)(dd[1] * n), (float)(dd[2] * n));
     const int lights = sc->has_sun || sc->env_map || sc->env_const[0] > 0.0f || sc->env_const[1] > 0.0f
                        || sc->env_const[2] > 0.0f;
-    const int nee = sc->mis && lights && sc->phase != PV_PHASE_FIBER;
+    const int nee = sc->mis && lights && (sc->phase != PV_PHASE_FIBER || sc->fiber_beta > 0.0f);
     float thr[3] = {1.0f, 1.0f, 1.0f}, L[3] = {0.0f, 0.0f, 0.0f}, alpha = 0.0f;
     float pdf_phase = 0.0f; /* pdf of the last phase sample, for the MIS weight of an escape */
     int mis_escape = 0;     /* whether the last direction was also reachable by light sampling */
@@ -170,26 +191,28 @@ void pv_trace_sample(const pv_scene *sc, uint32_t px, uint32_t py, uint32_t samp
         pv_stream_init(&rng, k0, k1, sample, depth, PV_RNG_PHASE);
         pv_sggx S = pv_sggx_make(1.0f, 1.0f, 1.0f, 0.0f, 0.0f, 0.0f);
         if (sc->phase != PV_PHASE_ISOTROPIC) S = choose_lobe(lev, v, wi, sc->phase, pv_next(&rng));
+        pv_vec3 tan = pv_v3(0.0f, 0.0f, 1.0f);
+        if (sc->phase == PV_PHASE_FIBER) tan = pv_fiber_tangent(S, wi, &rng);
         if (nee) {
             pv_stream lr;
             pv_stream_init(&lr, k0, k1, sample, depth, PV_RNG_LIGHT);
             float pdf_l;
             pv_vec3 wl = light_sample(sc, &lr, &pdf_l);
-            float f = pdf_l > 0.0f ? phase_eval(sc->phase, S, wi, wl, &lr) : 0.0f;
+            float f = pdf_l > 0.0f ? phase_eval(sc, S, tan, wi, wl, &lr) : 0.0f;
             if (f > 0.0f) {
                 float Le[3];
                 env_radiance(sc, wl, Le);
                 if (Le[0] > 0.0f || Le[1] > 0.0f || Le[2] > 0.0f) {
-                    float q = (sc->phase == PV_PHASE_DIFFUSE) ? phase_eval(sc->phase, S, wi, wl, &lr) : f;
+                    float q = (sc->phase == PV_PHASE_DIFFUSE) ? phase_eval(sc, S, tan, wi, wl, &lr) : f;
                     float Tr = pv_transmittance(sc, o, wl, s, &lr);
                     float wgt = f * Tr * pv_power_heuristic(pdf_l, q) / pdf_l;
                     for (int c = 0; c < 3; ++c) L[c] += thr[c] * Le[c] * wgt;
                 }
             }
         }
-        pv_vec3 wo = phase_sample(sc->phase, S, wi, &rng);
+        pv_vec3 wo = phase_sample(sc, S, tan, wi, &rng);
         mis_escape = nee;
-        if (nee) pdf_phase = phase_eval(sc->phase, S, wi, wo, &rng);
+        if (nee) pdf_phase = phase_eval(sc, S, tan, wi, wo, &rng);
         /* Russian roulette as pbrt-v4: survive with probability max(throughput) when it
          * is below 1, so the throughput never grows past 1 (no heavy tail). */
         float q = fmaxf(thr[0], fmaxf(thr[1], thr[2]));

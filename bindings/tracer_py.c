@@ -8,8 +8,8 @@
  *   cam     float64 (14,): eye, forward, right, up (right and up scaled to unit), tan(fov/2), aspect
  *   ints    int64 (11,): width, height, spp, seed, max_depth, rr_depth, mis, phase,
  *           lod_fixed, threads, tile
- *   flts    float64 (15,): density_scale, fp_scale, regular_depth, p_sun, has_sun,
- *           sun_dir (3), sun_cos_max, sun_radiance (3), env_const (3)
+ *   flts    float64 (16,): density_scale, fp_scale, regular_depth, p_sun, has_sun,
+ *           sun_dir (3), sun_cos_max, sun_radiance (3), env_const (3), fiber_beta
  *   env_map, env_marg, env_cond: float32 arrays or None; albedo (M, 3) float32
  */
 #include "ext.h"
@@ -83,7 +83,7 @@ static int parse_scene(refs_t *r, PyObject *levels, PyObject *ocam, PyObject *oi
         if (parse_level(r, PyTuple_GET_ITEM(levels, k), &sc->levels[k])) return -1;
     const double *cam = take(r, ocam, NPY_FLOAT64, 14, "cam");
     const int64_t *in = cam ? take(r, oints, NPY_INT64, 11, "ints") : NULL;
-    const double *fl = in ? take(r, oflts, NPY_FLOAT64, 15, "flts") : NULL;
+    const double *fl = in ? take(r, oflts, NPY_FLOAT64, 16, "flts") : NULL;
     if (!fl) return -1;
     for (int a = 0; a < 3; ++a) {
         sc->eye[a] = cam[a]; sc->fwd[a] = cam[3 + a]; sc->right[a] = cam[6 + a]; sc->up[a] = cam[9 + a];
@@ -101,6 +101,7 @@ static int parse_scene(refs_t *r, PyObject *levels, PyObject *ocam, PyObject *oi
     sc->sun_dir = pv_v3((float)fl[5], (float)fl[6], (float)fl[7]);
     sc->sun_cos_max = (float)fl[8];
     for (int c = 0; c < 3; ++c) { sc->sun_radiance[c] = (float)fl[9 + c]; sc->env_const[c] = (float)fl[12 + c]; }
+    sc->fiber_beta = (float)fl[15];
     if (omap != Py_None) {
         PyArrayObject *a = pv_array(omap, NPY_FLOAT32);
         if (!a) return -1;
@@ -196,15 +197,17 @@ done:
 }
 
 /* tracer_sample(op, ...): batch calls of the tracer's samplers, for chi-square tests.
- *   "fiber", S (n,6) f32, wi (n,3) f32, key (n,2) u32 -> wo (n,3) f32
+ *   "fiber", S (n,6) f32, wi (n,3) f32, key (n,2) u32 [, beta] -> wo (n,3) f32
+ *   "fiber_eval", t (n,3) f32, wi (n,3) f32, wo (n,3) f32, beta -> (n,) f32 (rough fiber phase)
  *   "envmap", marg (H+1,) f32, cond (H,W+1) f32, u (n,2) f32 -> (dirs (n,3), pdf (n,), pdf_eval (n,))
  *   "cone", axis (3,) f32, cos_max (1,) f32, u (n,2) f32 -> dirs (n,3) */
 PyObject *pv_tracer_sample(PyObject *self, PyObject *args)
 {
     const char *op;
     PyObject *a0, *a1, *a2;
+    double beta = 0.0;
     (void)self;
-    if (!PyArg_ParseTuple(args, "sOOO", &op, &a0, &a1, &a2)) return NULL;
+    if (!PyArg_ParseTuple(args, "sOOO|d", &op, &a0, &a1, &a2, &beta)) return NULL;
     refs_t r = {{NULL}, 0};
     PyObject *res = NULL;
     if (!strcmp(op, "fiber")) {
@@ -218,8 +221,22 @@ PyObject *pv_tracer_sample(PyObject *self, PyObject *args)
         for (npy_intp i = 0; i < n; ++i) {
             pv_stream rng;
             pv_stream_init(&rng, key[2 * i], key[2 * i + 1], 0u, 0u, PV_RNG_PHASE);
-            pv_store3(o, (pv_u32)i, pv_fiber_sample(pv_sggx_load(S, (pv_u32)i), pv_load3(wi, (pv_u32)i), &rng));
+            pv_store3(o, (pv_u32)i, pv_fiber_sample(pv_sggx_load(S, (pv_u32)i), pv_load3(wi, (pv_u32)i),
+                                                        (float)beta, &rng));
         }
+    } else if (!strcmp(op, "fiber_eval")) {
+        const float *t = take(&r, a0, NPY_FLOAT32, -1, "t");
+        if (!t) goto done;
+        npy_intp n = PyArray_SIZE(r.a[r.n - 1]) / 3;
+        const float *wi = take(&r, a1, NPY_FLOAT32, 3 * n, "wi");
+        const float *wo = wi ? take(&r, a2, NPY_FLOAT32, 3 * n, "wo") : NULL;
+        if (!wo) goto done;
+        if (!(beta > 0.0)) { PyErr_SetString(PyExc_ValueError, "fiber_eval: beta must be > 0"); goto done; }
+        if (!(res = PyArray_SimpleNew(1, &n, NPY_FLOAT32))) goto done;
+        float *o = PyArray_DATA((PyArrayObject *)res);
+        for (npy_intp i = 0; i < n; ++i)
+            o[i] = pv_fiber_rough_eval(pv_load3(t, (pv_u32)i), pv_load3(wi, (pv_u32)i), pv_load3(wo, (pv_u32)i),
+                                       (float)beta);
     } else if (!strcmp(op, "envmap")) {
         const float *marg = take(&r, a0, NPY_FLOAT32, -1, "marg");
         if (!marg) goto done;

@@ -53,7 +53,8 @@ def _cmd_compare(args):
                         densities=args.densities.split(","), width=args.width, height=args.height, spp=args.spp,
                         gt_spp=args.gt_spp, out=out, voxels_per_block=args.voxels_per_block,
                         sampling_rate=args.rate, lod_options=lod, seed=args.seed, threads=args.threads,
-                        device=args.device, data=args.data, progress=not args.quiet)
+                        device=args.device, data=args.data, progress=not args.quiet,
+                        density_floor=not args.no_density_floor)
             print(markdown(r))
             results.append(r)
         if len(results) > 1:
@@ -101,7 +102,7 @@ def _cmd_render(args):
         img = render(vol, cam, spp=args.spp, lod=lod, phase=args.phase,
                      albedo=_float_or_triple(args.albedo, "--albedo"), env=env, density_scale=args.density_scale,
                      density_mode=args.density_mode, max_depth=args.max_depth, seed=args.seed,
-                     threads=args.threads, progress=not args.quiet)
+                     threads=args.threads, progress=not args.quiet, fiber_roughness=args.fiber_roughness)
         write_image(args.output, img)
     except (ValueError, TypeError, FileNotFoundError) as exc:
         print("pyvox render: %s" % exc, file=sys.stderr)
@@ -240,6 +241,8 @@ def build_parser():
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--threads", type=int, default=None)
     c.add_argument("--device", default=None)
+    c.add_argument("--no-density-floor", action="store_true",
+                   help="skip the isotropic-phase renders that measure the density rule's share of the error")
     c.add_argument("--quiet", action="store_true", help="no progress bars")
     c.set_defaults(func=_cmd_compare)
     b = sub.add_parser("bench", help="voxelization table (paper Table 3) from the benchmark scripts")
@@ -261,6 +264,9 @@ def build_parser():
     r.add_argument("--fov", type=float, default=40.0, help="vertical field of view, degrees")
     r.add_argument("--direction", default="0.4,0.5,1", help="camera direction from the centre, x,y,z")
     r.add_argument("--phase", default="specular", help="specular, diffuse, fiber or isotropic")
+    from .render import FIBER_ROUGHNESS
+    r.add_argument("--fiber-roughness", type=float, default=FIBER_ROUGHNESS,
+                   help="the fiber phase's longitudinal roughness in [0, 1] (0: smooth cone; default %(default)s)")
     r.add_argument("--albedo", default="0.9", help="number or r,g,b")
     r.add_argument("--env", default="1.0", help="constant radiance, r,g,b, or a lat-long image path")
     r.add_argument("--density-scale", type=float, default=1.0)

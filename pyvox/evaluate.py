@@ -55,7 +55,7 @@ def _check_choice(values, allowed, name):
 
 def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITIES, width=128, height=None,
             spp=16, gt_spp=None, out=None, voxels_per_block=None, sampling_rate=1.0, lod_options=None,
-            seed=0, threads=None, device=None, data=None, progress=True, log=print):
+            seed=0, threads=None, device=None, data=None, progress=True, log=print, density_floor=True):
     """Voxelize, build LoD pyramids, render and score them against the ground truth.
 
     Parameters
@@ -77,13 +77,18 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
     device, data : the OpenCL device and the shared data folder
     progress : bool, progress bars
     log : callable or None, prints progress lines
+    density_floor : bool, also render the ground truth and every level with the isotropic
+        phase (orientation plays no part; the coverage of a level is the same for every
+        method): the FLIP / L1 left by the density rule alone, which no orientation method
+        can remove (``density_floor`` in the result, per density rule and level)
 
     Returns
     -------
     dict, JSON-ready: ``scene`` (with attributions), ``settings``, ``voxelize`` (seconds,
     voxels, stats), ``gt``, ``noise`` (FLIP / L1 of LoD 0 at ``spp``), ``rows`` (one per
     method, density and level: ``flip``, ``l1``, ``voxels``, ``bytes``, ``bytes_used``,
-    ``build_seconds``, ``render_seconds``, ``image``), ``summary``.
+    ``build_seconds``, ``render_seconds``, ``image``), ``density_floor`` (``{density:
+    {"L<k>": {"flip", "l1"}}}``, or absent), ``summary``.
     """
     from .lod import build_lod
     from .render import render
@@ -162,6 +167,23 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
                              "image": name})
                 bar.update(1)
 
+    floor = None
+    if density_floor and _uses_lobes(rargs["phase"]):
+        iso = dict(rargs, phase="isotropic")
+        gt_iso = render(vol, cam, spp=gt_spp, lod=0, progress=False, **iso)
+        images["gt_isotropic"] = gt_iso
+        floor = {}
+        with _tqdm(progress, total=len(densities) * levels, desc="density floor", unit="image") as bar:
+            for density in densities:
+                pyr = next(p for (m, d), (p, _) in pyramids.items() if d == density)
+                floor[density] = {}
+                for k in range(1, levels + 1):
+                    img = render(pyr, cam, spp=spp, lod=k, progress=False, **iso)
+                    images["isotropic_%s_L%d" % (density, k)] = img
+                    floor[density]["L%d" % k] = {"flip": metrics.flip(gt_iso, img, mask),
+                                                 "l1": metrics.l1(gt_iso, img, mask)}
+                    bar.update(1)
+
     result = {
         "scene": sc.info(),
         "attribution": list(sc.attribution),
@@ -179,11 +201,18 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
         "noise": noise,
         "rows": rows,
     }
+    if floor is not None:
+        result["density_floor"] = floor
     result["summary"] = summarize(result, sc.paper)
     if out is not None:
         _write_outputs(out, result, images, levels, methods, densities)
         say("%s: wrote %s" % (sc.name, out))
     return result
+
+
+def _uses_lobes(phase):
+    """Whether a phase uses the lobes (every phase but "isotropic")."""
+    return phase != "isotropic"
 
 
 def view(scene, volume, width, height=None, seed=0, threads=None):
@@ -272,6 +301,11 @@ def markdown(result):
     n = result["noise"]
     lines += ["noise floor (LoD 0 at %d spp against the ground truth): FLIP %.4f, L1 %.4f" % (
         st["spp"], n["flip"], n["l1"]), ""]
+    for density, per in (result.get("density_floor") or {}).items():
+        lines += ["density floor, `%s` (isotropic phase, ground truth and levels alike: the error of the "
+                  "density rule alone, shared by every method): %s" % (density, ", ".join(
+                      "L%d FLIP %.4f / L1 %.4f" % (k, per["L%d" % k]["flip"], per["L%d" % k]["l1"])
+                      for k in range(1, levels + 1))), ""]
     lines += ["| method | density | build s | " + " | ".join("L%d bytes (used)" % k for k in range(1, levels + 1)) + " |",
               "| --- | --- | ---: |" + " ---: |" * levels]
     seen = []

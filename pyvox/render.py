@@ -26,6 +26,9 @@ RR_DEPTH = 5
 #: (exact) instead of by delta tracking, which would take that many null collisions per voxel.
 REGULAR_DEPTH = 4.0
 BLOCK = 8
+#: Default longitudinal roughness of the fiber phase (pv/medium.h ``pv_fiber_rough_*``): the
+#: tent half-width in ``wo . t``, about 6 degrees standard deviation near normal incidence.
+FIBER_ROUGHNESS = 0.25
 #: Dense block tables are used; beyond this many L1 blocks (a 2048^3 grid) render refuses.
 MAX_BLOCK_TABLE = 1 << 24
 TILE = 16
@@ -375,6 +378,16 @@ def _albedo(albedo, levels):
 # render
 # ---------------------------------------------------------------------------------------
 
+def _fiber_roughness(beta):
+    try:
+        beta = float(beta)
+    except (TypeError, ValueError) as exc:
+        raise ValueError("fiber_roughness must be a number in [0, 1], got %r" % (beta,)) from exc
+    if not 0.0 <= beta <= 1.0:
+        raise ValueError("fiber_roughness must lie in [0, 1] (0: smooth fiber), got %r" % beta)
+    return beta
+
+
 def _threads(threads):
     if threads is None:
         try:
@@ -386,7 +399,7 @@ def _threads(threads):
 
 def prepare(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, env=1.0, sun=None,
             density_scale=1.0, density_mode="directional", max_depth=64, seed=0, threads=None, mis=True,
-            regular_depth=REGULAR_DEPTH):
+            regular_depth=REGULAR_DEPTH, fiber_roughness=FIBER_ROUGHNESS):
     """Validate :func:`render`'s arguments and pack them for the C tracer.
 
     Returns the argument tuple ``(levels, cam, ints, flts, env_map, marg, cond, albedo)``
@@ -415,6 +428,7 @@ def prepare(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, en
         raise ValueError("max_depth must be an integer >= 0, got %r" % (max_depth,))
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2 ** 32:
         raise ValueError("seed must be an integer in [0, 2**32), got %r" % (seed,))
+    fiber_roughness = _fiber_roughness(fiber_roughness)
     if len(levels) > 16:
         raise ValueError("the tracer takes at most 16 levels, got %d" % len(levels))
     orientation = getattr(levels[0], "orientation", "normals")
@@ -433,13 +447,14 @@ def prepare(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, en
     ints = np.array([camera.width, camera.height, spp, seed, max_depth, RR_DEPTH, int(bool(mis)), PHASES[phase],
                      lod_fixed, _threads(threads), TILE], np.int64)
     flts = np.concatenate([[density_scale, camera.footprint_scale, float(regular_depth), p_sun, has_sun],
-                           sun_dir, [cos_max], sun_rad, env_const]).astype(np.float64)
+                           sun_dir, [cos_max], sun_rad, env_const,
+                           [fiber_roughness]]).astype(np.float64)
     return (tables, camera._pack(), ints, flts, env_map, marg, cond, table)
 
 
 def render(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, env=1.0, sun=None,
            density_scale=1.0, density_mode="directional", max_depth=64, seed=0, threads=None, progress=True,
-           mis=True):
+           mis=True, fiber_roughness=FIBER_ROUGHNESS):
     """Path-trace a sparse volume or LoD pyramid (DESIGN §6).
 
     Parameters
@@ -463,6 +478,10 @@ def render(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, env
     threads : int or None (all available cores); images are identical for any value
     progress : bool, show a tqdm bar
     mis : bool, light sampling with MIS (power heuristic); False: phase sampling only
+    fiber_roughness : float in [0, 1], the fiber phase's longitudinal roughness: ``wo . t``
+        spreads about the smooth cone's ``-wi . t`` with a tent of this half-width (folded at
+        +-1; reciprocal, energy conserving). 0 is the smooth fiber, a delta on the cone that
+        light sampling cannot reach, so a small sun is found only by phase sampling (noisy).
 
     Returns
     -------
@@ -471,7 +490,7 @@ def render(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, env
     """
     from .native import ext
     args = prepare(volume, camera, spp, lod, phase, albedo, env, sun, density_scale, density_mode, max_depth,
-                   seed, threads, mis)
+                   seed, threads, mis, fiber_roughness=fiber_roughness)
     out = np.zeros((camera.height, camera.width, 4), np.float32)
     counter = np.zeros(2, np.int64)
     lib = ext()

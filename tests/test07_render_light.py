@@ -13,7 +13,12 @@ from pyvox.reference import render as ref
 from pyvox.reference import scenes
 from pyvox.render import envmap_cdfs
 
-PHASES = ["isotropic", "specular", "diffuse", "fiber"]
+PHASES = ["isotropic", "specular", "diffuse", "fiber", "fiber-smooth"]
+
+
+def _phase_kw(phase):
+    """render() arguments of a test phase name: "fiber-smooth" is the fiber with roughness 0."""
+    return dict(phase="fiber", fiber_roughness=0.0) if phase == "fiber-smooth" else dict(phase=phase)
 
 
 def per_sample(volume, camera, n, **kw):
@@ -43,13 +48,13 @@ def yarn16():
 def test01_white_furnace(phase, mis, density_scale, blob16, yarn16):
     # albedo 1 in a constant environment 1: every path carries exactly 1 back, whatever
     # the density, phase or sampling strategy; with MIS each sample is noisy but unbiased
-    vol = yarn16 if phase == "fiber" else blob16
+    vol = yarn16 if phase.startswith("fiber") else blob16
     cam = pyvox.Camera.frame(vol, width=10, height=10, margin=0.6)
-    s = per_sample(vol, cam, 128, phase=phase, mis=mis, albedo=1.0, env=1.0, density_scale=density_scale,
-                   max_depth=100000)
+    s = per_sample(vol, cam, 128, mis=mis, albedo=1.0, env=1.0, density_scale=density_scale,
+                   max_depth=100000, **_phase_kw(phase))
     assert s[..., 3].mean() > 0.3  # the medium fills much of the image
     rgb = s[..., :3]
-    if not mis or phase == "fiber":  # the fiber phase is never light-sampled
+    if not mis or phase == "fiber-smooth":  # the smooth fiber is never light-sampled
         np.testing.assert_array_equal(rgb, 1.0)
         return
     mean = rgb.mean(axis=0)
@@ -82,6 +87,13 @@ CASES = {
                                                           color=1.0), density_scale=3.0)),
     "fiber-tangents": ("yarn", dict(phase="fiber", albedo=0.85, env=(0.4, 0.6, 0.9), density_scale=2.0,
                                     sun=dict(direction=(0.1, 1, -0.4), angular_radius=15, color=2.0))),
+    # the sun carries most of the light here: the phase-only reference needs more samples
+    "fiber-rough-sun": ("yarn", dict(phase="fiber", fiber_roughness=0.6, albedo=0.85, env=0.3, density_scale=2.0,
+                                     sun=dict(direction=(0.1, 1, -0.4), angular_radius=15, color=3.0),
+                                     ref_spp=4000)),
+    "fiber-smooth": ("yarn", dict(phase="fiber", fiber_roughness=0.0, albedo=0.85, env=(0.4, 0.6, 0.9),
+                                  density_scale=2.0, sun=dict(direction=(0.1, 1, -0.4), angular_radius=15,
+                                                              color=2.0))),
     "specular-isotropic-density": ("blob", dict(phase="specular", albedo=0.9, env="map", density_mode="isotropic",
                                                 density_scale=2.0)),
 }
@@ -94,6 +106,7 @@ def test02_c_tracer_matches_numpy_reference(case, blob16, yarn16):
     # sampling, MIS weights, env-map and sun pdfs, lobe choice and LoD selection
     kind, kw = CASES[case]
     kw = dict(kw)
+    ref_spp = kw.pop("ref_spp", 1000)
     vol = {"blob": blob16, "yarn": yarn16, "pyramid": None}[kind]
     if kind == "pyramid":
         vol = scenes.average_pyramid(blob16, 3)
@@ -102,7 +115,7 @@ def test02_c_tracer_matches_numpy_reference(case, blob16, yarn16):
     centre = np.array([0.5, 0.5, 0.5])
     d = np.array([0.3, 0.4, 1.0]) / np.linalg.norm([0.3, 0.4, 1.0])
     cam = pyvox.Camera(centre + 1.6 * d, centre, fov=45, width=8, height=8)
-    m, var = ref.path_trace(vol, cam, 1000, max_depth=12, seed=5, **kw)
+    m, var = ref.path_trace(vol, cam, ref_spp, max_depth=12, seed=5, **kw)
     c, se = replicates(vol, cam, 24, 32, max_depth=12, **kw)
     z = (c - m) / np.sqrt(var + se ** 2 + 1e-12)
     assert abs(c[..., :3].mean() - m[..., :3].mean()) < 0.015 * m[..., :3].mean()
@@ -169,10 +182,12 @@ def test05_cone_sampler_chi2(rs):
     assert pval > 1e-3, (chi2, pval)
 
 
+@pytest.mark.parametrize("beta", [0.0, 0.25])
 @pytest.mark.parametrize("seed", [0, 1])
-def test06_fiber_sampler_matches_reference_two_sample_chi2(seed, rs):
-    # pv_fiber_sample draws a tangent t ~ D(t)|sin(wi, t)| and scatters on its cone; the
-    # numpy reference does the same from pyvox.sggx.sample_ndf, with its own numbers
+def test06_fiber_sampler_matches_reference_two_sample_chi2(seed, beta, rs):
+    # pv_fiber_sample draws a tangent t ~ D(t)|sin(wi, t)| and scatters on its cone (beta 0)
+    # or the rough fiber's lobe; the numpy reference does the same from
+    # pyvox.sggx.sample_ndf, with its own numbers
     S = pyvox.sggx.from_normal(np.array([[0.2, 0.9, -0.4]]), 0.35)[0]
     wi = np.array([0.6, -0.2, 0.77])
     wi /= np.linalg.norm(wi)
@@ -180,8 +195,8 @@ def test06_fiber_sampler_matches_reference_two_sample_chi2(seed, rs):
     Sn = np.tile(S, (n, 1)).astype(np.float32)
     win = np.tile(wi, (n, 1)).astype(np.float32)
     key = np.stack([np.full(n, seed + 7), np.arange(n)], 1).astype(np.uint32)
-    wo_c = ext().tracer_sample("fiber", Sn, win, key).astype(np.float64)
-    wo_r = ref._fiber_sample(Sn.astype(np.float64), win.astype(np.float64), np.random.default_rng(seed))
+    wo_c = ext().tracer_sample("fiber", Sn, win, key, beta).astype(np.float64)
+    wo_r = ref._fiber_sample(Sn.astype(np.float64), win.astype(np.float64), np.random.default_rng(seed), beta=beta)
     np.testing.assert_allclose(np.linalg.norm(wo_c, axis=1), 1.0, rtol=1e-5)
 
     def bins(w):
@@ -195,6 +210,66 @@ def test06_fiber_sampler_matches_reference_two_sample_chi2(seed, rs):
     assert pval > 1e-3, (chi2, pval)
     # the scatter is not isotropic: the test has power
     assert stats.chisquare(table[0]).pvalue < 1e-6
+
+
+def _unit(v):
+    v = np.asarray(v, np.float64)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+@pytest.mark.parametrize("beta", [0.05, 0.25, 1.0])
+def test08_rough_fiber_pdf_normalised_reciprocal_and_c_equals_reference(beta, rs):
+    # the C phase value (pv_fiber_rough_eval) equals the reference's sum of tent images,
+    # integrates to 1 over the sphere for every wi, and is reciprocal
+    t = _unit([0.3, -0.5, 0.8])
+    n = 400000
+    d = _unit(rs.normal(size=(n, 3)))
+    for wi in (_unit([0.9, 0.1, -0.2]), t * 0.999 + 0.0447 * _unit(np.cross(t, [1.0, 0, 0])), _unit([-0.2, 0.3, 0.1])):
+        wi = _unit(wi)
+        pc = ext().tracer_sample("fiber_eval", np.tile(t, (n, 1)).astype(np.float32),
+                                 np.tile(wi, (n, 1)).astype(np.float32), d.astype(np.float32), beta)
+        pr = ref.fiber_rough_pdf(t, wi, d, beta)
+        np.testing.assert_allclose(pc, pr, rtol=2e-4, atol=2e-4 * pr.max())
+        f = pr * 4 * np.pi  # uniform directions: E[f] = the integral of the pdf
+        assert abs(f.mean() - 1.0) < 5 * f.std() / math.sqrt(n), (f.mean(), f.std() / math.sqrt(n))
+        np.testing.assert_allclose(ref.fiber_rough_pdf(t, wi, d[:1000], beta),
+                                   ref.fiber_rough_pdf(t, d[:1000], wi, beta), rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="beta"):
+        ext().tracer_sample("fiber_eval", t[None].astype(np.float32), t[None].astype(np.float32),
+                            t[None].astype(np.float32), 0.0)
+
+
+@pytest.mark.parametrize("beta", [0.1, 0.25, 0.8])
+def test09_rough_fiber_sampler_chi2_against_its_pdf(beta, rs):
+    # samples of the rough lobe, binned in (s = wo . t, azimuth), against the pdf's
+    # probability of each bin (1-D quadrature in s; the azimuth is uniform). wi near
+    # grazing makes the fold at s = +-1 matter.
+    t = _unit([0.2, 0.9, -0.4])
+    n = 100000
+    for s0 in (0.1, 0.93):
+        wi = -(s0 * t) + math.sqrt(1 - s0 * s0) * _unit(np.cross(t, [0.0, 0.0, 1.0]))
+        wo = ref.fiber_rough_scatter(np.tile(t, (n, 1)), np.tile(wi, (n, 1)), beta, rs.random(n), rs.random(n))
+        np.testing.assert_allclose(np.linalg.norm(wo, axis=1), 1.0, rtol=1e-12)
+        b1 = _unit(np.cross(t, [1.0, 0, 0]))
+        b2 = np.cross(t, b1)
+        s = wo @ t
+        phi = np.arctan2(wo @ b2, wo @ b1)
+        edges = np.linspace(-1, 1, 41)
+        sb = np.clip(np.searchsorted(edges, s, side="right") - 1, 0, 39)
+        pb = np.minimum(((phi + np.pi) / (2 * np.pi) * 6).astype(int), 5)
+        counts = np.bincount(sb * 6 + pb, minlength=240).reshape(40, 6)
+        # pdf of s along a great circle through t: fiber_rough_pdf * 2 pi, integrated per bin
+        fine = np.linspace(-1, 1, 40 * 400 + 1)
+        mid = 0.5 * (fine[1:] + fine[:-1])
+        w = mid[:, None] * t + np.sqrt(1 - mid[:, None] ** 2) * b1
+        dens = ref.fiber_rough_pdf(t, wi, w, beta) * 2 * np.pi * np.diff(fine)
+        p_s = dens.reshape(40, 400).sum(axis=1)
+        assert abs(p_s.sum() - 1.0) < 1e-6
+        expected = (p_s[:, None] / 6.0 * n).repeat(6, axis=1)
+        keep = expected > 5
+        assert counts[~keep].sum() <= max(5, 1e-3 * n)
+        chi2, pval = stats.chisquare(counts[keep], expected[keep] * counts[keep].sum() / expected[keep].sum())
+        assert pval > 1e-3, (beta, s0, chi2, pval)
 
 
 @pytest.mark.parametrize("phase", ["specular", "diffuse"])

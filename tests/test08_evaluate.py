@@ -6,6 +6,7 @@ import os
 import numpy as np
 import pytest
 
+import pyvox
 from pyvox import evaluate, metrics, scenes
 from pyvox.image import read_image, srgb_encode
 from pyvox.reference import metrics as ref_metrics
@@ -233,6 +234,31 @@ def test_compare_end_to_end_writes_loadable_files(tmp_path):
     # the stored metrics are those of the stored images
     mask = metrics.mask_from_alpha(gt)
     assert metrics.l1(gt, lod, mask) == pytest.approx(by_row(rows, "sggxh", "mean", 2)["l1"], rel=1e-6)
+    # the density floor: isotropic-phase renders of the ground truth and of each level
+    floor = r["density_floor"]
+    assert set(floor) == {"projection", "mean"} and set(floor["mean"]) == {"L1", "L2", "L3"}
+    assert all(0.0 < floor[d]["L%d" % k]["flip"] <= 1.0 for d in floor for k in (1, 2, 3))
+    assert "density floor" in md
+    gt_iso = read_image(os.path.join(out, "gt_isotropic.exr"))
+    iso = read_image(os.path.join(out, "isotropic_mean_L2.exr"))
+    assert metrics.l1(gt_iso, iso, mask) == pytest.approx(floor["mean"]["L2"]["l1"], rel=1e-6)
+    assert not np.array_equal(gt_iso, gt)  # the phase changes the picture
+
+
+def test_density_floor_is_the_same_for_every_method():
+    # the floor renders one method's pyramid per density rule: the levels' coverage is the
+    # same for every method and the isotropic phase reads no lobe, so any method gives the
+    # same image bits
+    from pyvox.lod import build_lod
+    sc = scenes.get_scene("fabric-mesh")
+    vol = pyvox.voxelize(sc.primitives()[0], resolution=32, voxels_per_block=16, progress=False)
+    cam, rargs = evaluate.view(sc, vol, 16)
+    rargs["phase"] = "isotropic"
+    imgs = [pyvox.render(build_lod(vol, levels=2, method=m, progress=False), cam, spp=2, lod=2, progress=False, **rargs)
+            for m in ("average", "sggxh")]
+    np.testing.assert_array_equal(imgs[0], imgs[1])
+    r = evaluate.compare("fabric-mesh", **dict(TINY, levels=1, densities=("projection",), density_floor=False))
+    assert "density_floor" not in r and "density floor" not in evaluate.markdown(r)
 
 
 def by_row(rows, method, density, level):

@@ -6,7 +6,10 @@
 - :func:`slab_single_scatter`: the analytic single-scattering radiance of a homogeneous slab;
 - :func:`latlong_dir`, :func:`latlong_uv`, :func:`envmap_texel_probs`: the lat-long map
   convention and its sampling probabilities;
-- :func:`fiber_scatter`: the fiber phase's cone scatter for a given tangent;
+- :func:`fiber_scatter`: the smooth fiber phase's cone scatter for a given tangent;
+  :func:`fiber_rough_pdf` / :func:`fiber_rough_scatter`: the rough fiber's folded-tent
+  longitudinal lobe, written from its definition (the density of ``s = wo . t`` by
+  summing the tent's images, sampling by the tent's inverse cdf);
 - :func:`path_trace`: a whole volumetric path tracer, vectorized over paths, written the
   plain way (one global majorant, delta tracking, phase sampling only: no light
   sampling, no MIS, no Russian roulette, no block DDA), so that it checks the C tracer's
@@ -17,7 +20,7 @@ import math
 import numpy as np
 
 from .. import sggx
-from ..render import COVERAGE_MAX
+from ..render import COVERAGE_MAX, FIBER_ROUGHNESS
 
 
 def sigma_axes(level, density_mode="directional"):
@@ -120,6 +123,40 @@ def fiber_scatter(t, wi, u):
     return ct * t + st * (np.cos(phi) * b1 + np.sin(phi) * b2)
 
 
+def fiber_rough_pdf(t, wi, wo, beta):
+    """Solid-angle density of the rough fiber's scatter wi -> wo off tangent t.
+
+    ``s = wo . t`` has the density of ``s0 + beta x`` (``s0 = -wi . t``, x ~ tent on
+    [-1, 1]) reflected into [-1, 1] at both ends; the azimuth about t is uniform and the
+    solid angle element is ``ds dphi``, so the density is that of s over ``2 pi``.
+    """
+    t, wi, wo = (np.asarray(a, np.float64) for a in (t, wi, wo))
+    s0 = -np.sum(wi * t, axis=-1)
+    s = np.sum(wo * t, axis=-1)
+    k = np.zeros(np.broadcast(s, s0).shape)
+    for image in (s, 2.0 - s, -2.0 - s):  # the unfolded positions that land on s
+        k += np.maximum(1.0 - np.abs(image - s0) / beta, 0.0) / beta
+    return k / (2 * np.pi)
+
+
+def fiber_rough_scatter(t, wi, beta, u1, u2):
+    """wo with ``wo . t`` drawn from the folded tent about ``-wi . t`` and azimuth 2 pi u2."""
+    t = np.asarray(t, np.float64)
+    wi = np.asarray(wi, np.float64)
+    u1 = np.asarray(u1, np.float64)
+    x = np.where(u1 < 0.5, np.sqrt(2 * u1) - 1, 1 - np.sqrt(np.maximum(2 - 2 * u1, 0)))
+    s = -np.sum(wi * t, axis=-1) + beta * x
+    s = np.where(s > 1, 2 - s, np.where(s < -1, -2 - s, s))
+    s = np.clip(s, -1, 1)
+    a = np.where(np.abs(t[..., :1]) < 0.9, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
+    b1 = np.cross(t, a)
+    b1 /= np.linalg.norm(b1, axis=-1, keepdims=True)
+    b2 = np.cross(t, b1)
+    phi = 2 * np.pi * np.asarray(u2)[..., None]
+    st = np.sqrt(np.maximum(1 - s ** 2, 0))[..., None]
+    return s[..., None] * t + st * (np.cos(phi) * b1 + np.sin(phi) * b2)
+
+
 # ---------------------------------------------------------------------------------------
 # A plain path tracer
 # ---------------------------------------------------------------------------------------
@@ -157,8 +194,9 @@ def _dense_index(level):
     return idx
 
 
-def _fiber_sample(S, wi, rs, attempts=64):
-    """Tangent t ~ D(t) |sin(wi, t)| by rejection from exact NDF samples, then the cone."""
+def _fiber_sample(S, wi, rs, attempts=64, beta=0.0):
+    """Tangent t ~ D(t) |sin(wi, t)| by rejection from exact NDF samples, then the cone
+    (``beta`` 0) or the rough fiber's lobe."""
     n = S.shape[0]
     t = np.zeros((n, 3))
     todo = np.arange(n)
@@ -170,11 +208,14 @@ def _fiber_sample(S, wi, rs, attempts=64):
         todo = todo[rs.random(todo.size) >= sin]
         if not todo.size:
             break
+    if beta > 0:
+        return fiber_rough_scatter(t, wi, beta, rs.random(n), rs.random(n))
     return fiber_scatter(t, wi, rs.random(n))
 
 
 def path_trace(volume, camera, spp, lod="auto", phase="isotropic", albedo=0.9, env=1.0, sun=None,
-               density_scale=1.0, density_mode="directional", max_depth=64, seed=0):
+               density_scale=1.0, density_mode="directional", max_depth=64, seed=0,
+               fiber_roughness=FIBER_ROUGHNESS):
     """Reference estimate of :func:`pyvox.render`, with per-pixel variances.
 
     Same model as the C tracer (DESIGN §6): per-axis extinction from coverage, the lobe
@@ -320,7 +361,7 @@ def path_trace(volume, camera, spp, lod="auto", phase="isotropic", albedo=0.9, e
             elif phase == "diffuse":
                 wo[sel] = sggx.sample_phase_diffuse(S, wi[sel], rs.random((sel.size, 4)))
             else:
-                wo[sel] = _fiber_sample(S, wi[sel], rs)
+                wo[sel] = _fiber_sample(S, wi[sel], rs, beta=fiber_roughness)
         d[alive] = wo
     out = np.concatenate([L, alpha[:, None]], axis=1).reshape(H * W, spp, 4)
     mean = out.mean(axis=1)

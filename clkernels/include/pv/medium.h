@@ -51,18 +51,55 @@ PV_FN float pv_power_heuristic(float pa, float pb)
 /* Fiber scattering off one straight fiber of unit tangent t: the specular reflection off
  * a cylinder keeps the component of the ray direction along the fiber and spreads the
  * rest over the azimuth. Here the azimuth is uniform (a Marschner-free model: the R lobe
- * of a rough fiber with no azimuthal structure), so wo lies on the cone
- * wo . t = -wi . t (wi points away from the scattering point). Energy is conserved by
- * construction; the pdf is a delta in the longitudinal angle, so the tracer samples it
- * but never evaluates it (no light sampling for the fiber phase). */
-PV_FN pv_vec3 pv_fiber_scatter(pv_vec3 t, pv_vec3 wi, float u)
+ * of a fiber with no azimuthal structure). A smooth fiber puts wo on the cone
+ * wo . t = -wi . t (wi points away from the scattering point): a delta in the
+ * longitudinal angle, sampled but never evaluated. */
+PV_FN pv_vec3 pv_fiber_dir(pv_vec3 t, float ct, float u)
 {
-    float ct = -pv_dot3(wi, t), st = pv_sqrtf(pv_fmaxf(1.0f - ct * ct, 0.0f));
+    float st = pv_sqrtf(pv_fmaxf(1.0f - ct * ct, 0.0f));
     float phi = 2.0f * PV_PI * u;
     pv_vec3 b1, b2;
     pv_basis3(t, &b1, &b2);
     return pv_normalize3(pv_add3(pv_scale3(t, ct),
                                  pv_add3(pv_scale3(b1, st * pv_cosf(phi)), pv_scale3(b2, st * pv_sinf(phi)))));
+}
+
+PV_FN pv_vec3 pv_fiber_scatter(pv_vec3 t, pv_vec3 wi, float u)
+{
+    return pv_fiber_dir(t, -pv_dot3(wi, t), u);
+}
+
+/* A rough fiber (longitudinal roughness beta in (0, 1]): s = wo . t spreads about the
+ * smooth cone's s0 = -wi . t with the tent density (1 - |s - s0| / beta) / beta, folded
+ * back into [-1, 1] at the ends (s -> 2 - s, s -> -2 - s), azimuth uniform. The solid
+ * angle element is ds dphi, so the phase is K(s | s0) / (2 pi): it integrates to 1 for
+ * every wi, and the folded tent is symmetric in (s, s0), so the phase is reciprocal
+ * (K(wo . t | -wi . t) = K(wi . t | -wo . t)). Evaluable, so the tracer light-samples it.
+ * beta 0.25 spreads the longitudinal angle by about 6 degrees (standard deviation) near
+ * normal incidence, the R lobe width of measured hair and fibers. */
+PV_FN float pv_tent_inv(float u)
+{
+    return (u < 0.5f) ? pv_sqrtf(2.0f * u) - 1.0f : 1.0f - pv_sqrtf(pv_fmaxf(2.0f - 2.0f * u, 0.0f));
+}
+
+PV_FN float pv_tent(float x)
+{
+    return pv_fmaxf(1.0f - pv_fabsf(x), 0.0f);
+}
+
+PV_FN pv_vec3 pv_fiber_rough_sample(pv_vec3 t, pv_vec3 wi, float beta, float u1, float u2)
+{
+    float s = -pv_dot3(wi, t) + beta * pv_tent_inv(u1);
+    if (s > 1.0f) s = 2.0f - s;
+    else if (s < -1.0f) s = -2.0f - s;
+    return pv_fiber_dir(t, pv_clampf(s, -1.0f, 1.0f), u2);
+}
+
+PV_FN float pv_fiber_rough_eval(pv_vec3 t, pv_vec3 wi, pv_vec3 wo, float beta)
+{
+    float s0 = -pv_dot3(wi, t), s = pv_dot3(wo, t), ib = 1.0f / beta;
+    float k = pv_tent((s - s0) * ib) + pv_tent((2.0f - s - s0) * ib) + pv_tent((-2.0f - s - s0) * ib);
+    return k * ib * (0.5f * PV_INV_PI);
 }
 
 /* Index i with cdf[i] <= u < cdf[i+1] in a non-decreasing cdf[0..n] (cdf[0] = 0,
