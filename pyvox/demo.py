@@ -36,6 +36,11 @@ def timing_table(result):
     lines.append("| render ground truth (%d spp) | %.2f |" % (result["gt"]["spp"], result["gt"]["render_seconds"]))
     rs = [r["render_seconds"] for r in result["rows"]]
     lines.append("| render %d LoD images (%d spp), total | %.2f |" % (len(rs), result["settings"]["spp"], sum(rs)))
+    floor = result.get("density_floor")
+    if floor:
+        per = [v["render_seconds"] for lv in floor["by_density"].values() for v in lv.values()]
+        lines.append("| density floor: isotropic ground truth + %d level images | %.2f |" % (
+            len(per), floor["gt_render_seconds"] + sum(per)))
     return "\n".join(lines) + "\n"
 
 

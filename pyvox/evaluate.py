@@ -6,7 +6,11 @@
 size with the level fixed (``lod=k``), and scores each image against the ground truth with
 FLIP and L1 over the ground truth's foreground (:mod:`pyvox.metrics`). It also renders LoD 0
 at the test ``spp``: that row is the Monte Carlo noise floor, the score perfect geometry gets,
-so differences between methods smaller than it are noise, not geometry.
+so differences between methods smaller than it are noise, not geometry. With
+``density_floor`` it renders the ground truth and every level once more with the isotropic
+phase: no orientation enters those images, and a level's coverage is the same for every
+method, so their error is the density rule's alone, the part no orientation method can
+remove.
 
 Outputs in ``out``: every image as EXR (linear) and PNG, ``grid.png`` (rows LoD 1..3,
 columns ground truth | average | fit | sggxh, the paper's figures), ``table.md`` and
@@ -87,8 +91,9 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
     dict, JSON-ready: ``scene`` (with attributions), ``settings``, ``voxelize`` (seconds,
     voxels, stats), ``gt``, ``noise`` (FLIP / L1 of LoD 0 at ``spp``), ``rows`` (one per
     method, density and level: ``flip``, ``l1``, ``voxels``, ``bytes``, ``bytes_used``,
-    ``build_seconds``, ``render_seconds``, ``image``), ``density_floor`` (``{density:
-    {"L<k>": {"flip", "l1"}}}``, or absent), ``summary``.
+    ``build_seconds``, ``render_seconds``, ``image``), ``density_floor`` (``{"gt_render_seconds",
+    "by_density": {density: {"L<k>": {"flip", "l1", "render_seconds"}}}}``, or absent),
+    ``summary``.
     """
     from .lod import build_lod
     from .render import render
@@ -170,18 +175,21 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
     floor = None
     if density_floor and _uses_lobes(rargs["phase"]):
         iso = dict(rargs, phase="isotropic")
+        t0 = time.perf_counter()
         gt_iso = render(vol, cam, spp=gt_spp, lod=0, progress=False, **iso)
         images["gt_isotropic"] = gt_iso
-        floor = {}
+        floor = {"gt_render_seconds": time.perf_counter() - t0, "by_density": {}}
         with _tqdm(progress, total=len(densities) * levels, desc="density floor", unit="image") as bar:
             for density in densities:
                 pyr = next(p for (m, d), (p, _) in pyramids.items() if d == density)
-                floor[density] = {}
+                per = floor["by_density"][density] = {}
                 for k in range(1, levels + 1):
+                    t0 = time.perf_counter()
                     img = render(pyr, cam, spp=spp, lod=k, progress=False, **iso)
                     images["isotropic_%s_L%d" % (density, k)] = img
-                    floor[density]["L%d" % k] = {"flip": metrics.flip(gt_iso, img, mask),
-                                                 "l1": metrics.l1(gt_iso, img, mask)}
+                    per["L%d" % k] = {"flip": metrics.flip(gt_iso, img, mask),
+                                                 "l1": metrics.l1(gt_iso, img, mask),
+                                                 "render_seconds": time.perf_counter() - t0}
                     bar.update(1)
 
     result = {
@@ -301,10 +309,10 @@ def markdown(result):
     n = result["noise"]
     lines += ["noise floor (LoD 0 at %d spp against the ground truth): FLIP %.4f, L1 %.4f" % (
         st["spp"], n["flip"], n["l1"]), ""]
-    for density, per in (result.get("density_floor") or {}).items():
+    for density, per in (result.get("density_floor") or {}).get("by_density", {}).items():
         lines += ["density floor, `%s` (isotropic phase, ground truth and levels alike: the error of the "
                   "density rule alone, shared by every method): %s" % (density, ", ".join(
-                      "L%d FLIP %.4f / L1 %.4f" % (k, per["L%d" % k]["flip"], per["L%d" % k]["l1"])
+                      "level %d FLIP %.4f, L1 %.4f" % (k, per["L%d" % k]["flip"], per["L%d" % k]["l1"])
                       for k in range(1, levels + 1))), ""]
     lines += ["| method | density | build s | " + " | ".join("L%d bytes (used)" % k for k in range(1, levels + 1)) + " |",
               "| --- | --- | ---: |" + " ---: |" * levels]

@@ -235,7 +235,7 @@ def test_compare_end_to_end_writes_loadable_files(tmp_path):
     mask = metrics.mask_from_alpha(gt)
     assert metrics.l1(gt, lod, mask) == pytest.approx(by_row(rows, "sggxh", "mean", 2)["l1"], rel=1e-6)
     # the density floor: isotropic-phase renders of the ground truth and of each level
-    floor = r["density_floor"]
+    floor = r["density_floor"]["by_density"]
     assert set(floor) == {"projection", "mean"} and set(floor["mean"]) == {"L1", "L2", "L3"}
     assert all(0.0 < floor[d]["L%d" % k]["flip"] <= 1.0 for d in floor for k in (1, 2, 3))
     assert "density floor" in md
