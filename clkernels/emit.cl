@@ -35,6 +35,12 @@
 #ifndef PV_AGG_SLOTS
 #define PV_AGG_SLOTS 16
 #endif
+/* The merge visits a chunk's samples with stride PV_MERGE_S (PV_MERGE_ORDER, a transpose of
+ * the chunk as (PV_TRI_CHUNK / S) x S): see pv_emit_group. */
+#ifndef PV_MERGE_S
+#define PV_MERGE_S 4u
+#endif
+#define PV_MERGE_ORDER(v) (((v) % (PV_TRI_CHUNK / PV_MERGE_S)) * PV_MERGE_S + (v) / (PV_TRI_CHUNK / PV_MERGE_S))
 #define PV_REC_PAD 16u
 #define PV_REC_INLINE_MAX 64u
 
@@ -215,7 +221,18 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
     pv_agg a;
     a.used = 0u;
     uint last = 0u;
-    for (uint k = 0u; k < PV_TRI_CHUNK; ++k) {
+    /* a chunk over several (small) triangles keeps the plain order: transposing it would
+     * alternate between its triangles */
+    const int transpose = lsel[0] == lsel[PV_TRI_CHUNK - 1];
+    for (uint v = 0u; v < PV_TRI_CHUNK; ++v) {
+        /* visit the chunk transposed: samples PV_MERGE_S apart first. Their point indices
+         * share their low bits, so their radical inverses share their top bits (one band of
+         * u1) while u0 steps by S / n: neighbours on the triangle, mostly in one voxel, so
+         * the cache's last entry hits, where consecutive samples alternate across the
+         * square (u1 jumps by 1/2 each step). The order is the merge's only: the records
+         * hold the same samples, so the sums and the volume are the same bits (fewer
+         * records: potted plant 01 at 512, 11.4 M -> 4.9 M). */
+        uint k = transpose ? PV_MERGE_ORDER(v) : v;
         uint kk = lkey[k];
         if (kk == PV_INVALID) continue;
         /* one entry a (voxel, orientation, triangle): a triangle's weight and material are its own */

@@ -108,3 +108,27 @@ def test_mask_estimate_bounds_the_masks_made():
         est = k.mask_estimate(np.flatnonzero(k.tri_n > 0))
         assert v.stats["mask_overflow"] == 0
         assert v.stats["masks"] <= 1.5 * est and est <= 4 * v.stats["masks"] + 1024
+
+
+def test_transposed_merge_order_halves_a_plates_records_and_keeps_its_bits(monkeypatch):
+    # a chunk of one large triangle is a strip across the unit square whose consecutive
+    # samples alternate between the two halves of u1; the merge visits it with stride
+    # PV_MERGE_S (emit.cl), so the cache's last entry hits and evicts less. The order is
+    # the merge's only: same samples, same sums, same volume.
+    rng = np.random.default_rng(3)
+    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    plate = Mesh(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float) @ rot.T,
+                 np.array([[0, 1, 2], [0, 2, 3]]))
+    a = pyvox.voxelize(plate, resolution=128, progress=False)
+    kernel = V.pcl.kernel
+
+    def plain_order(ctx, program, name, options=()):
+        if program == "emit":
+            options = tuple(options) + ("-DPV_MERGE_S=1u",)
+        return kernel(ctx, program, name, options)
+
+    monkeypatch.setattr(V.pcl, "kernel", plain_order)
+    b = pyvox.voxelize(plate, resolution=128, progress=False)
+    assert a.stats["samples"] == b.stats["samples"] > 10 ** 6
+    assert 2 * a.stats["records"] < 1.05 * b.stats["records"]
+    assert _same(a, b)
