@@ -86,10 +86,12 @@ PV_FN uint pv_map_orient(uint t, float b0, float b1, __global const float *tri_u
 #endif
 
 /* The cache of one work-item: PV_AGG_SLOTS (key, orientation) entries. */
+#define PV_AGG_HASH 64u
 typedef struct {
     uint key[PV_AGG_SLOTS], o[PV_AGG_SLOTS], cnt[PV_AGG_SLOTS], l3[PV_AGG_SLOTS], sel[PV_AGG_SLOTS];
     uint mask[PV_AGG_SLOTS][16];
     uint used;
+    uchar idx[PV_AGG_HASH]; /* entry + 1 by a hash of (key, orientation, triangle); 0: none */
 } pv_agg;
 
 /* Write the cache's entries as records and empty it. */
@@ -176,6 +178,7 @@ PV_FN void pv_agg_flush(pv_agg *a, __global const uint *sel_tri, __global const 
         }
     }
     a->used = 0u;
+    for (uint h = 0u; h < PV_AGG_HASH; ++h) a->idx[h] = (uchar)0;
 }
 
 /* One work-group a chunk of PV_TRI_CHUNK consecutive samples of the selected triangles (the
@@ -220,6 +223,7 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
     if (lid != 0u) return;
     pv_agg a;
     a.used = 0u;
+    for (uint h = 0u; h < PV_AGG_HASH; ++h) a.idx[h] = (uchar)0;
     uint last = 0u;
     /* a chunk over several (small) triangles keeps the plain order: transposing it would
      * alternate between its triangles */
@@ -239,6 +243,7 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
         uint ko = lo[k], kl = ll3[k], ks = lsel[k];
         uint e = last;
         if (e >= a.used || a.key[e] != kk || a.o[e] != ko || a.sel[e] != ks) {
+#ifdef PV_AGG_LINEAR
             e = 0u;
             while (e < a.used && (a.key[e] != kk || a.o[e] != ko || a.sel[e] != ks)) ++e;
             if (e == a.used) {
@@ -251,8 +256,36 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
                 for (int w = 0; w < 16; ++w) a.mask[e][w] = 0u;
                 a.used = e + 1u;
             }
+#else
+            /* one probe of a direct-mapped index instead of a scan of the entries: a miss
+             * (every sample of a normal-mapped triangle has its own orientation) costs a
+             * hash, not up to 16 three-word compares. A colliding key takes the slot; the
+             * entry it displaced stays and may get a twin: two records of one (voxel,
+             * orientation, triangle) sum to the bits of one. */
+            uint h = ((kk * 0x9E3779B1u) ^ (ko * 0x85EBCA77u) ^ (ks * 0xC2B2AE3Du)) >> 26;
+            e = (uint)a.idx[h] - 1u;
+            if (e >= a.used || a.key[e] != kk || a.o[e] != ko || a.sel[e] != ks) {
+                if (a.used == PV_AGG_SLOTS)
+                    pv_agg_flush(&a, sel_tri, tri_wq, tri_mat, skey, aux, orient, mat, mref, masks, mask_cap, counters,
+                                 brick_flag);
+                e = a.used;
+                /* a one-sample entry keeps its cell in l3; the mask is cleared when a
+                 * second sample arrives (most entries of a normal-mapped triangle stay single) */
+                a.key[e] = kk; a.o[e] = ko; a.cnt[e] = 1u; a.l3[e] = kl; a.sel[e] = ks;
+                a.used = e + 1u;
+                a.idx[h] = (uchar)(e + 1u);
+                last = e;
+                continue;
+            }
+#endif
             last = e;
         }
+#ifndef PV_AGG_LINEAR
+        if (a.cnt[e] == 1u) {
+            for (int w = 0; w < 16; ++w) a.mask[e][w] = 0u;
+            a.mask[e][a.l3[e] >> 5] = 1u << (a.l3[e] & 31u);
+        }
+#endif
         a.cnt[e] += 1u;
         a.mask[e][kl >> 5] |= 1u << (kl & 31u);
     }

@@ -132,3 +132,36 @@ def test_transposed_merge_order_halves_a_plates_records_and_keeps_its_bits(monke
     assert a.stats["samples"] == b.stats["samples"] > 10 ** 6
     assert 2 * a.stats["records"] < 1.05 * b.stats["records"]
     assert _same(a, b)
+
+
+@pytest.mark.parametrize("mapped", [False, True], ids=["flat", "normal-map"])
+def test_hashed_merge_cache_gives_the_linear_scans_bits(monkeypatch, mapped):
+    # the merge finds a sample's entry by one probe of a hashed index (emit.cl); a collision
+    # can leave two records of one (voxel, orientation, triangle), which must sum to the
+    # bits of one. -DPV_AGG_LINEAR builds the scan it replaced. A random normal map gives
+    # every sample its own orientation: nearly every sample misses.
+    rng = np.random.default_rng(5)
+    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    verts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float) @ rot.T
+    uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    nmap = None
+    if mapped:
+        nmap = rng.uniform(0.2, 0.8, size=(64, 64, 3)).astype(np.float32)
+        nmap[..., 2] = 1.0
+    plate = Mesh(verts, np.array([[0, 1, 2], [0, 2, 3]]), uvs=uvs, normal_map=nmap)
+    a = pyvox.voxelize(plate, resolution=64, progress=False)
+    kernel = V.pcl.kernel
+
+    def linear_scan(ctx, program, name, options=()):
+        if program == "emit":
+            options = tuple(options) + ("-DPV_AGG_LINEAR",)
+        return kernel(ctx, program, name, options)
+
+    monkeypatch.setattr(V.pcl, "kernel", linear_scan)
+    b = pyvox.voxelize(plate, resolution=64, progress=False)
+    assert a.stats["samples"] == b.stats["samples"] > 10 ** 5
+    if mapped:
+        assert a.stats["records"] > 0.5 * a.stats["samples"]  # the map defeats the merging
+    else:
+        assert a.stats["records"] > b.stats["records"]  # collisions left twins: the case is exercised
+    assert _same(a, b)
