@@ -72,8 +72,17 @@ PV_FN uint pv_map_orient(uint t, float b0, float b1, __global const float *tri_u
     float m[3] = {0.0f, 0.0f, 0.0f};
     for (int dy = 0; dy < 2; ++dy)
         for (int dx = 0; dx < 2; ++dx) {
+#ifdef PV_MAP_MODULO
             int xx = (x0 + dx) % map_w, yy = (y0 + dy) % map_h;
             xx += (xx < 0) ? map_w : 0; yy += (yy < 0) ? map_h : 0;
+#else
+            /* x0 lies in [-1, map_w - 1] (fx in [-0.5, map_w - 0.5]), so x0 + dx is at most
+             * one texel outside: a compare wraps it, where % is an integer division
+             * (eight a sample) */
+            int xx = x0 + dx, yy = y0 + dy;
+            xx += (xx < 0) ? map_w : ((xx >= map_w) ? -map_w : 0);
+            yy += (yy < 0) ? map_h : ((yy >= map_h) ? -map_h : 0);
+#endif
             float wgt = (dx ? ax : 1.0f - ax) * (dy ? ay : 1.0f - ay);
             __global const float *px = nmap + 3 * ((size_t)yy * (size_t)map_w + (size_t)xx);
             m[0] += wgt * px[0]; m[1] += wgt * px[1]; m[2] += wgt * px[2];

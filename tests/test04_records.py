@@ -165,3 +165,28 @@ def test_hashed_merge_cache_gives_the_linear_scans_bits(monkeypatch, mapped):
     else:
         assert a.stats["records"] > b.stats["records"]  # collisions left twins: the case is exercised
     assert _same(a, b)
+
+
+def test_normal_map_wrap_by_compare_gives_the_modulo_bits(monkeypatch):
+    # emit.cl wraps the bilinear texel indices by a compare (they are at most one texel
+    # outside the map); -DPV_MAP_MODULO builds the integer-modulo wrap it replaced. UVs from
+    # -1.3 to 2.7 repeat the map and cross every edge, negative ones included.
+    rng = np.random.default_rng(11)
+    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    verts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float) @ rot.T
+    uvs = np.array([[-1.3, -1.3], [2.7, -1.3], [2.7, 2.7], [-1.3, 2.7]])
+    nmap = rng.uniform(0.1, 0.9, size=(7, 5, 3)).astype(np.float32)  # odd sizes: no power-of-two shortcut
+    plate = Mesh(verts, np.array([[0, 1, 2], [0, 2, 3]]), uvs=uvs, normal_map=nmap)
+    a = pyvox.voxelize(plate, resolution=48, progress=False)
+    kernel = V.pcl.kernel
+
+    def modulo_wrap(ctx, program, name, options=()):
+        if program == "emit":
+            options = tuple(options) + ("-DPV_MAP_MODULO",)
+        return kernel(ctx, program, name, options)
+
+    monkeypatch.setattr(V.pcl, "kernel", modulo_wrap)
+    b = pyvox.voxelize(plate, resolution=48, progress=False)
+    assert _same(a, b)
+    flat = pyvox.voxelize(Mesh(verts, np.array([[0, 1, 2], [0, 2, 3]])), resolution=48, progress=False)
+    assert not np.array_equal(a.sggx, flat.sggx)  # the map is in play
