@@ -244,7 +244,7 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
          * the cache's last entry hits, where consecutive samples alternate across the
          * square (u1 jumps by 1/2 each step). The order is the merge's only: the records
          * hold the same samples, so the sums and the volume are the same bits (fewer
-         * records: potted plant 01 at 512, 11.4 M -> 4.9 M). */
+         * records: potted plant 01 at 512, 11.4 M -> 4.75 M). */
         uint k = transpose ? PV_MERGE_ORDER(v) : v;
         uint kk = lkey[k];
         if (kk == PV_INVALID) continue;

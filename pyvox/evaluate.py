@@ -173,7 +173,7 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
                 bar.update(1)
 
     floor = None
-    if density_floor and _uses_lobes(rargs["phase"]):
+    if density_floor and rargs["phase"] != "isotropic":  # an isotropic scene is its own floor
         iso = dict(rargs, phase="isotropic")
         t0 = time.perf_counter()
         gt_iso = render(vol, cam, spp=gt_spp, lod=0, progress=False, **iso)
@@ -216,11 +216,6 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
         _write_outputs(out, result, images, levels, methods, densities)
         say("%s: wrote %s" % (sc.name, out))
     return result
-
-
-def _uses_lobes(phase):
-    """Whether a phase uses the lobes (every phase but "isotropic")."""
-    return phase != "isotropic"
 
 
 def view(scene, volume, width, height=None, seed=0, threads=None):

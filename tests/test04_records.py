@@ -110,24 +110,36 @@ def test_mask_estimate_bounds_the_masks_made():
         assert v.stats["masks"] <= 1.5 * est and est <= 4 * v.stats["masks"] + 1024
 
 
+_PLATE_FACES = np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def _plate(seed, uvs=None, normal_map=None):
+    """A unit square of two large triangles in a random orientation."""
+    rot = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))[0]
+    verts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float) @ rot.T
+    return Mesh(verts, _PLATE_FACES, uvs=uvs, normal_map=normal_map)
+
+
+def _build_emit_with(monkeypatch, option):
+    """From here on, emit.cl is built with ``option`` too (the code path a change replaced)."""
+    kernel = V.pcl.kernel
+
+    def with_option(ctx, program, name, options=()):
+        if program == "emit":
+            options = tuple(options) + (option,)
+        return kernel(ctx, program, name, options)
+
+    monkeypatch.setattr(V.pcl, "kernel", with_option)
+
+
 def test_transposed_merge_order_halves_a_plates_records_and_keeps_its_bits(monkeypatch):
     # a chunk of one large triangle is a strip across the unit square whose consecutive
     # samples alternate between the two halves of u1; the merge visits it with stride
     # PV_MERGE_S (emit.cl), so the cache's last entry hits and evicts less. The order is
     # the merge's only: same samples, same sums, same volume.
-    rng = np.random.default_rng(3)
-    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
-    plate = Mesh(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float) @ rot.T,
-                 np.array([[0, 1, 2], [0, 2, 3]]))
+    plate = _plate(3)
     a = pyvox.voxelize(plate, resolution=128, progress=False)
-    kernel = V.pcl.kernel
-
-    def plain_order(ctx, program, name, options=()):
-        if program == "emit":
-            options = tuple(options) + ("-DPV_MERGE_S=1u",)
-        return kernel(ctx, program, name, options)
-
-    monkeypatch.setattr(V.pcl, "kernel", plain_order)
+    _build_emit_with(monkeypatch, "-DPV_MERGE_S=1u")
     b = pyvox.voxelize(plate, resolution=128, progress=False)
     assert a.stats["samples"] == b.stats["samples"] > 10 ** 6
     assert 2 * a.stats["records"] < 1.05 * b.stats["records"]
@@ -140,24 +152,13 @@ def test_hashed_merge_cache_gives_the_linear_scans_bits(monkeypatch, mapped):
     # can leave two records of one (voxel, orientation, triangle), which must sum to the
     # bits of one. -DPV_AGG_LINEAR builds the scan it replaced. A random normal map gives
     # every sample its own orientation: nearly every sample misses.
-    rng = np.random.default_rng(5)
-    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
-    verts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float) @ rot.T
-    uvs = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
     nmap = None
     if mapped:
-        nmap = rng.uniform(0.2, 0.8, size=(64, 64, 3)).astype(np.float32)
+        nmap = np.random.default_rng(6).uniform(0.2, 0.8, size=(64, 64, 3)).astype(np.float32)
         nmap[..., 2] = 1.0
-    plate = Mesh(verts, np.array([[0, 1, 2], [0, 2, 3]]), uvs=uvs, normal_map=nmap)
+    plate = _plate(5, uvs=np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float), normal_map=nmap)
     a = pyvox.voxelize(plate, resolution=64, progress=False)
-    kernel = V.pcl.kernel
-
-    def linear_scan(ctx, program, name, options=()):
-        if program == "emit":
-            options = tuple(options) + ("-DPV_AGG_LINEAR",)
-        return kernel(ctx, program, name, options)
-
-    monkeypatch.setattr(V.pcl, "kernel", linear_scan)
+    _build_emit_with(monkeypatch, "-DPV_AGG_LINEAR")
     b = pyvox.voxelize(plate, resolution=64, progress=False)
     assert a.stats["samples"] == b.stats["samples"] > 10 ** 5
     if mapped:
@@ -171,22 +172,11 @@ def test_normal_map_wrap_by_compare_gives_the_modulo_bits(monkeypatch):
     # emit.cl wraps the bilinear texel indices by a compare (they are at most one texel
     # outside the map); -DPV_MAP_MODULO builds the integer-modulo wrap it replaced. UVs from
     # -1.3 to 2.7 repeat the map and cross every edge, negative ones included.
-    rng = np.random.default_rng(11)
-    rot = np.linalg.qr(rng.normal(size=(3, 3)))[0]
-    verts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float) @ rot.T
     uvs = np.array([[-1.3, -1.3], [2.7, -1.3], [2.7, 2.7], [-1.3, 2.7]])
-    nmap = rng.uniform(0.1, 0.9, size=(7, 5, 3)).astype(np.float32)  # odd sizes: no power-of-two shortcut
-    plate = Mesh(verts, np.array([[0, 1, 2], [0, 2, 3]]), uvs=uvs, normal_map=nmap)
-    a = pyvox.voxelize(plate, resolution=48, progress=False)
-    kernel = V.pcl.kernel
-
-    def modulo_wrap(ctx, program, name, options=()):
-        if program == "emit":
-            options = tuple(options) + ("-DPV_MAP_MODULO",)
-        return kernel(ctx, program, name, options)
-
-    monkeypatch.setattr(V.pcl, "kernel", modulo_wrap)
-    b = pyvox.voxelize(plate, resolution=48, progress=False)
-    assert _same(a, b)
-    flat = pyvox.voxelize(Mesh(verts, np.array([[0, 1, 2], [0, 2, 3]])), resolution=48, progress=False)
+    nmap = np.random.default_rng(12).uniform(0.1, 0.9, size=(7, 5, 3)).astype(np.float32)  # odd sizes
+    a = pyvox.voxelize(_plate(11, uvs=uvs, normal_map=nmap), resolution=48, progress=False)
+    flat = pyvox.voxelize(_plate(11), resolution=48, progress=False)
     assert not np.array_equal(a.sggx, flat.sggx)  # the map is in play
+    _build_emit_with(monkeypatch, "-DPV_MAP_MODULO")
+    b = pyvox.voxelize(_plate(11, uvs=uvs, normal_map=nmap), resolution=48, progress=False)
+    assert _same(a, b)

@@ -109,11 +109,8 @@ def envmap_texel_probs(env_map):
     return f / f.sum()
 
 
-def fiber_scatter(t, wi, u):
-    """wo on the cone wo . t = -wi . t at azimuth 2 pi u (any fixed azimuth origin)."""
-    t = np.asarray(t, np.float64)
-    wi = np.asarray(wi, np.float64)
-    ct = -np.sum(wi * t, axis=-1, keepdims=True)
+def _cone_dir(t, ct, u):
+    """The unit direction at cosine ``ct`` to ``t`` and azimuth 2 pi u (any fixed origin)."""
     a = np.where(np.abs(t[..., :1]) < 0.9, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
     b1 = np.cross(t, a)
     b1 /= np.linalg.norm(b1, axis=-1, keepdims=True)
@@ -121,6 +118,13 @@ def fiber_scatter(t, wi, u):
     phi = 2 * np.pi * np.asarray(u)[..., None]
     st = np.sqrt(np.maximum(1 - ct ** 2, 0))
     return ct * t + st * (np.cos(phi) * b1 + np.sin(phi) * b2)
+
+
+def fiber_scatter(t, wi, u):
+    """wo on the cone wo . t = -wi . t at azimuth 2 pi u (any fixed azimuth origin)."""
+    t = np.asarray(t, np.float64)
+    wi = np.asarray(wi, np.float64)
+    return _cone_dir(t, -np.sum(wi * t, axis=-1, keepdims=True), u)
 
 
 def fiber_rough_pdf(t, wi, wo, beta):
@@ -147,14 +151,7 @@ def fiber_rough_scatter(t, wi, beta, u1, u2):
     x = np.where(u1 < 0.5, np.sqrt(2 * u1) - 1, 1 - np.sqrt(np.maximum(2 - 2 * u1, 0)))
     s = -np.sum(wi * t, axis=-1) + beta * x
     s = np.where(s > 1, 2 - s, np.where(s < -1, -2 - s, s))
-    s = np.clip(s, -1, 1)
-    a = np.where(np.abs(t[..., :1]) < 0.9, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
-    b1 = np.cross(t, a)
-    b1 /= np.linalg.norm(b1, axis=-1, keepdims=True)
-    b2 = np.cross(t, b1)
-    phi = 2 * np.pi * np.asarray(u2)[..., None]
-    st = np.sqrt(np.maximum(1 - s ** 2, 0))[..., None]
-    return s[..., None] * t + st * (np.cos(phi) * b1 + np.sin(phi) * b2)
+    return _cone_dir(t, np.clip(s, -1, 1)[..., None], u2)
 
 
 # ---------------------------------------------------------------------------------------
