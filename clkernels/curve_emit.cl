@@ -1,10 +1,10 @@
 /* curve_emit.cl: stage 2c (paper §3.2, Table 1): sample emission along Catmull-Rom curves.
  *
- * Work decomposition as emit.cl: one work-item per sample, one work-group per chunk of
- * PV_CHUNK consecutive samples of one node (a piece j of k of one span; the host lists
- * the chunks), so the node's data are uniform across a work-group and PoCL vectorizes the
- * work-item loop; the node's block is fixed per chunk when its grown box meets one block
- * (the common case), else looked up in the hash set per sample (the _multi kernels). Sample s of a node with n_d cross-section points is point
+ * One work-item a chunk of PV_CHUNK consecutive samples of one node (a piece j of k of one
+ * span; the host lists the chunks): it reads the node's span once, walks its samples in
+ * order and merges each run of samples in one voxel into records (below). The node's block
+ * is fixed per chunk when its grown box meets one block (the common case), else looked up
+ * in the hash set per sample (the _multi kernels). Sample s of a node with n_d cross-section points is point
  * p = s mod n_d of step it = s / n_d, at the span parameter
  *     t = (j + (it + 1/2) / n_t) / k               (adaptive), or
  *     t = (first + it + 1/2) / subdivisions        (fixed: the span's samples, pv_piece_first),
@@ -21,7 +21,7 @@
  * disc area per point over spacing^2, clamped to 1; quantised as floor(65535 w + 1/2). A
  * voxel's moments are thus length-weighted for thin curves and volume-weighted for filled
  * ones, as triangles are area-weighted. Keys, L3 index, aux, orientation, material and
- * brick flags follow emit.cl (PV_INVALID for another batch's blocks). */
+ * brick flags follow emit.cl; a sample in another batch's block is that batch's. */
 /* No fused multiply-adds: sample positions must be the same bits on every device and in
  * the numpy reference (pyvox/reference/voxelize_curves.py). */
 #pragma OPENCL FP_CONTRACT OFF
@@ -55,6 +55,25 @@ PV_FN uint pv_oct_encode_v(pv_vec3 n)
     return (s > 0.0f) ? (qx | (qy << 16)) : 0x7fff7fffu;
 }
 
+/* The curve records (pv/grid.h): consecutive samples of a chunk in one voxel are one run.
+ * A run of fewer than PV_RUN_MIN samples is written as that many one-sample records (the
+ * weight and octahedral orientation of each); a longer one as one moment record: its
+ * sample count, its 512-bit L3 mask and the six sums m = sum w T T^T of its samples
+ * (float32, in sample order) at masks[16 mref] and moms[6 mref], with aux's weight field 0
+ * (a sample's quantised weight is at least 1, so the field tells the kinds apart). The fit
+ * (fit.cl) adds the record's m to the voxel's second moment and sqrt(tr(m) e^T m e) to its
+ * projected area along e, where a sample adds w |e . T|: equal for a straight run, an upper
+ * bound (Cauchy-Schwarz) for a bent one, and one term a run instead of one a sample.
+ * Runs are cut by the chunk and by a sample of another voxel, so a batch (which sees
+ * another batch's samples as PV_INVALID, a key that is never a run's) forms the same runs
+ * as a single pass: the volume does not depend on batching. -DPV_RUN_MIN=65u (over a chunk)
+ * writes every sample as its own record. */
+#ifndef PV_RUN_MIN
+#define PV_RUN_MIN 3u
+#endif
+#define PV_RUN_MAX (PV_CHUNK / PV_RUN_MIN + 1u)  /* most moment records of a chunk (+1: never 0) */
+#define PV_RUN_KEEP (PV_RUN_MIN - 1u)           /* the samples a run keeps for one-sample records */
+
 #define PV_CEMIT_ARGS \
     const uint r0, const uint r1, __global const uint *table, __global const uint *slot_rank, \
     const uint cap_mask, const uint NBX, const uint NBY, __global const int *block_org, \
@@ -63,99 +82,153 @@ PV_FN uint pv_oct_encode_v(pv_vec3 n)
     __global const uint *node_part, __global const uint *pack, __global const float *radius, \
     __global const float *normals, __global const float *disc, const float rate8, \
     const uint subdivisions, const int use_normals, __global const uint *seg_mat, \
-    __global uint *skey, __global uint *aux, __global uint *orient, __global uint *mat, __global uint *brick_flag
-#define PV_CEMIT_PASS r0, r1, table, slot_rank, cap_mask, NBX, NBY, block_org, DX, DY, DZ, cp, seg, node_seg, \
-    node_part, pack, radius, normals, disc, rate8, subdivisions, use_normals, seg_mat, skey, aux, orient, mat, brick_flag
+    __global uint *skey, __global uint *aux, __global uint *orient, __global uint *mat, __global uint *mref, \
+    __global uint *masks, __global float *moms, const uint mask_cap, __global uint *counters, __global uint *brick_flag
 
-/* Sample s of node `node` into candidate g. Three flags, constants after inlining, pick
- * the code a chunk needs, so no load sits under a branch (which would stop the work-item
- * loop from vectorizing): lookup (0: the block is lb_fixed; 1: from the hash set), frame
- * (1: N, B, radius and disc are read: orientation "normals" or n_d > 1; 0: n_d = 1) and
- * split (1: node_seg / node_part are read; 0: node i is span i, whole). */
-PV_FN void pv_emit_curve_sample(uint node, uint s, uint g, uint lb_fixed, const int lookup, const int frame,
-                                const int split, PV_CEMIT_ARGS)
+#define PV_CEMIT_PASS r0, r1, table, slot_rank, cap_mask, NBX, NBY, block_org, DX, DY, DZ, cp, seg, node_seg, \
+    node_part, pack, radius, normals, disc, rate8, subdivisions, use_normals, seg_mat, skey, aux, orient, mat, mref, \
+    masks, moms, mask_cap, counters, brick_flag
+
+/* The chunk [j0, j0 + PV_CHUNK) of node `node`, merged into records. Three flags, constants
+ * after inlining, pick the code a kernel needs: lookup (0: the block is lb_fixed; 1: from
+ * the hash set per sample), frame (1: N, B, radius and disc are read: orientation "normals"
+ * or n_d > 1; 0: n_d = 1) and split (1: node_seg / node_part are read; 0: node i is span i,
+ * whole). The node's span, end normals and radii are read once a chunk. */
+PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int lookup, const int frame, const int split,
+                               PV_CEMIT_ARGS)
 {
     uint sg = node, part = 0x10000u;
     if (split) { sg = node_seg[node]; part = node_part[node]; }
     uint pj = part & 0xffffu, pk = part >> 16;
     uint nt = pack[node] & 0xffffu, nd = pack[node] >> 16;
+    uint n = nt * nd, j1 = min(j0 + PV_CHUNK, n);
     uint i1 = seg[4 * sg + 1], i2 = seg[4 * sg + 2];
     pv_span sp = pv_span_make(pv_load3(cp, seg[4 * sg]), pv_load3(cp, i1), pv_load3(cp, i2), pv_load3(cp, seg[4 * sg + 3]));
-    uint it = s, p = 0u;
-    if (frame) { it = s / nd; p = s - it * nd; }
-    /* t and the arc length a sample stands for over the spacing (times |c'|): fixed and
-     * adaptive forms, both computed (no branch) */
     uint first = split ? pv_piece_first(pj, pk, subdivisions ? subdivisions : 1u) : 0u;
-    float num_f = (float)(first + it) + 0.5f;
-    float num_a = (float)pj + ((float)it + 0.5f) / (float)nt;
-    float t = subdivisions ? num_f / (float)subdivisions : num_a / (float)pk;
     float len_scale = subdivisions ? rate8 / (float)subdivisions : rate8 / (float)(nt * pk);
-    pv_vec3 c = pv_span_at(sp, t);
-    pv_vec3 d = pv_span_deriv(sp, t);
-    /* |d| and pv_normalize3(d) from one square root (the same bits) */
-    float l2 = pv_dot3(d, d), speed = pv_sqrtf(l2);
-    float w = pv_minf(speed * len_scale, 1.0f);
-    pv_vec3 T = (l2 > 1e-30f) ? pv_scale3(d, 1.0f / speed) : pv_v3(0.0f, 0.0f, 1.0f);
-    pv_vec3 q = c, o = T;
-    if (frame) {
-        pv_vec3 na = pv_load3(normals, i1), nb = pv_load3(normals, i2);
-        pv_vec3 N = pv_add3(na, pv_scale3(pv_sub3(nb, na), t));
-        N = pv_normalize3(pv_sub3(N, pv_scale3(T, pv_dot3(N, T))));
-        o = use_normals ? N : T;
-        pv_vec3 B = pv_cross3(T, N);
-        float ra = radius[i1], rb = radius[i2];
-        float r = ra + t * (rb - ra);
-        float wd = w * pv_minf(PV_PI * r * r * ((rate8 * rate8) / (float)nd), 1.0f);
-        float rho = r * pv_sqrtf(((float)p + 0.5f) / (float)nd);
-        float cq = disc[2 * (p + it)], sq = disc[2 * (p + it) + 1];
-        pv_vec3 qd = pv_add3(c, pv_add3(pv_scale3(N, rho * cq), pv_scale3(B, rho * sq)));
-        int filled = nd > 1u;
-        q = filled ? qd : c;
-        w = filled ? wd : w;
+    pv_vec3 na = pv_v3(0.0f, 0.0f, 1.0f), nb = na;
+    float ra = 0.0f, rb = 0.0f;
+    if (frame) { na = pv_load3(normals, i1); nb = pv_load3(normals, i2); ra = radius[i1]; rb = radius[i2]; }
+    /* the chunk's records, written at the end with one atomic each for their slots */
+    uint hk[PV_CHUNK], ha[PV_CHUNK], ho[PV_CHUNK];
+    uint pmask[PV_RUN_MAX][16];
+    float pmom[PV_RUN_MAX][6];
+    uint nh = 0u, np = 0u;
+    /* the open run */
+    uint rkey = PV_INVALID, rcnt = 0u, rbf = 0u;
+    uint kl3[PV_RUN_KEEP], kwq[PV_RUN_KEEP], ko[PV_RUN_KEEP];
+    uint mask[16];
+    float m0 = 0.0f, m1 = 0.0f, m2 = 0.0f, m3 = 0.0f, m4 = 0.0f, m5 = 0.0f;
+    for (uint s = j0; s <= j1; ++s) {
+        uint key = PV_INVALID, l3 = 0u, wq = 0u, lv = 0u, lb = PV_INVALID;
+        pv_vec3 o = pv_v3(0.0f, 0.0f, 1.0f);
+        if (s < j1) {
+            uint it = s, p = 0u;
+            if (frame) { it = s / nd; p = s - it * nd; }
+            float num_f = (float)(first + it) + 0.5f;
+            float num_a = (float)pj + ((float)it + 0.5f) / (float)nt;
+            float t = subdivisions ? num_f / (float)subdivisions : num_a / (float)pk;
+            pv_vec3 c = pv_span_at(sp, t);
+            pv_vec3 d = pv_span_deriv(sp, t);
+            /* |d| and pv_normalize3(d) from one square root (the same bits) */
+            float l2 = pv_dot3(d, d), speed = pv_sqrtf(l2);
+            float w = pv_minf(speed * len_scale, 1.0f);
+            pv_vec3 T = (l2 > 1e-30f) ? pv_scale3(d, 1.0f / speed) : pv_v3(0.0f, 0.0f, 1.0f);
+            pv_vec3 q = c;
+            o = T;
+            if (frame) {
+                pv_vec3 N = pv_add3(na, pv_scale3(pv_sub3(nb, na), t));
+                N = pv_normalize3(pv_sub3(N, pv_scale3(T, pv_dot3(N, T))));
+                o = use_normals ? N : T;
+                if (nd > 1u) {
+                    pv_vec3 B = pv_cross3(T, N);
+                    float r = ra + t * (rb - ra);
+                    w = w * pv_minf(PV_PI * r * r * ((rate8 * rate8) / (float)nd), 1.0f);
+                    float rho = r * pv_sqrtf(((float)p + 0.5f) / (float)nd);
+                    float cq = disc[2 * (p + it)], sq = disc[2 * (p + it) + 1];
+                    q = pv_add3(c, pv_add3(pv_scale3(N, rho * cq), pv_scale3(B, rho * sq)));
+                }
+            }
+            wq = (uint)(w * 65535.0f + 0.5f);
+            wq = wq < 1u ? 1u : (wq > 65535u ? 65535u : wq);
+            lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, lb_fixed, PV_INVALID, lookup, table, slot_rank, cap_mask,
+                                 NBX, NBY, r0, r1, block_org, &lv, &l3);
+            if (lb != PV_INVALID) key = lb * PV_V3 + lv;
+        }
+        if (key != PV_INVALID && key == rkey) {  /* the run goes on */
+            if (rcnt < PV_RUN_KEEP) { kl3[rcnt] = l3; kwq[rcnt] = wq; ko[rcnt] = pv_oct_encode_v(o); }
+            mask[l3 >> 5] |= 1u << (l3 & 31u);
+        } else {
+            if (rcnt >= PV_RUN_MIN) {  /* close the run: one moment record */
+                hk[nh] = rkey; ha[nh] = rcnt | PV_REC_MASK; ho[nh] = 0u; ++nh;
+                for (int k = 0; k < 16; ++k) pmask[np][k] = mask[k];
+                pmom[np][0] = m0; pmom[np][1] = m1; pmom[np][2] = m2;
+                pmom[np][3] = m3; pmom[np][4] = m4; pmom[np][5] = m5;
+                ++np;
+            } else {  /* or its samples one a record */
+                for (uint k = 0u; k < rcnt; ++k) { hk[nh] = rkey; ha[nh] = kl3[k] | (kwq[k] << 16); ho[nh] = ko[k]; ++nh; }
+            }
+            if (rcnt) brick_flag[rbf] = 1u;
+            rcnt = 0u;
+            rkey = PV_INVALID;
+            if (key == PV_INVALID) continue;
+            rkey = key;
+            rbf = lb * PV_NBB + pv_brick_of(lv);
+            kl3[0] = l3; kwq[0] = wq; ko[0] = pv_oct_encode_v(o);
+            for (int k = 0; k < 16; ++k) mask[k] = 0u;
+            mask[l3 >> 5] = 1u << (l3 & 31u);
+            m0 = m1 = m2 = m3 = m4 = m5 = 0.0f;
+        }
+        ++rcnt;
+        /* the run's moments: the quantised weight, as a one-sample record carries it */
+        float wf = (float)wq * (1.0f / 65535.0f);
+        m0 += wf * o.x * o.x; m1 += wf * o.y * o.y; m2 += wf * o.z * o.z;
+        m3 += wf * o.x * o.y; m4 += wf * o.x * o.z; m5 += wf * o.y * o.z;
     }
-    uint wq = (uint)(w * 65535.0f + 0.5f);
-    wq = wq < 1u ? 1u : (wq > 65535u ? 65535u : wq);
-    uint lv, l3;
-    uint lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, lb_fixed, PV_INVALID, lookup, table, slot_rank, cap_mask, NBX, NBY, r0, r1,
-                              block_org, &lv, &l3);
-    if (lb == PV_INVALID) { skey[g] = PV_INVALID; return; }
-    skey[g] = lb * PV_V3 + lv;
-    aux[g] = l3 | (wq << 16);
-    orient[g] = pv_oct_encode_v(o);
+    if (nh == 0u) return;
+    uint g = atomic_add(&counters[0], nh);
+    uint ms = np ? atomic_add(&counters[16], np) : 0u;
+    /* past mask_cap the payloads are not written; the host sees counters[16] over mask_cap
+     * and emits the batch again with room for them */
+    int room = ms + np <= mask_cap;
+    uint pm = 0u;
+    for (uint i = 0u; i < nh; ++i) {
+        skey[g + i] = hk[i]; aux[g + i] = ha[i]; orient[g + i] = ho[i];
 #ifdef PV_MATERIALS
-    mat[g] = seg_mat[sg];
+        mat[g + i] = seg_mat[sg];
 #endif
-    brick_flag[lb * PV_NBB + pv_brick_of(lv)] = 1u;
+        if (ha[i] & PV_REC_MASK) {
+            mref[g + i] = ms + pm;
+            if (room) {
+                size_t b = (size_t)(ms + pm);
+                for (int k = 0; k < 16; ++k) masks[16 * b + k] = pmask[pm][k];
+                for (int k = 0; k < 6; ++k) moms[6 * b + k] = pmom[pm][k];
+            }
+            ++pm;
+        }
+    }
 }
 
-/* emit_curve[_multi][_frame][_split]: the kernels the host picks per chunk. Single-block
- * chunks take chunk_lb (the block's batch-local index); _multi ones look blocks up. */
+/* emit_curve[_multi][_frame][_split]: one work-item a chunk, the kernels the host picks per
+ * chunk. Single-block chunks take chunk_lb (the block's batch-local index); _multi ones look
+ * blocks up. */
 #define PV_CURVE_KERNEL(NAME, FRAME, SPLIT)                                                              \
-__kernel __attribute__((reqd_work_group_size(PV_CHUNK, 1, 1)))                                          \
-void NAME(const uint n_chunks,                                                                          \
+__kernel void NAME(const uint n_chunks,                                                                 \
           __global const uint *chunk_node,   /* (n_chunks,) node of each chunk */                       \
           __global const uint *chunk_j0,     /* (n_chunks,) its first sample index */                   \
-          __global const uint *chunk_base,   /* (n_chunks,) candidate slot of sample j0 */              \
           __global const uint *chunk_lb,     /* (n_chunks,) batch-local block */                        \
           PV_CEMIT_ARGS)                                                                                \
 {                                                                                                       \
-    uint c = get_group_id(0);                                                                           \
+    uint c = get_global_id(0);                                                                          \
     if (c >= n_chunks) return;                                                                          \
-    uint node = chunk_node[c], n = (pack[node] & 0xffffu) * (pack[node] >> 16);                         \
-    uint s = chunk_j0[c] + get_local_id(0);                                                             \
-    if (s < n) pv_emit_curve_sample(node, s, chunk_base[c] + get_local_id(0), chunk_lb[c], 0, FRAME, SPLIT, \
-                                    PV_CEMIT_PASS);                                                     \
+    pv_emit_curve_chunk(chunk_node[c], chunk_j0[c], chunk_lb[c], 0, FRAME, SPLIT, PV_CEMIT_PASS);     \
 }                                                                                                       \
-__kernel __attribute__((reqd_work_group_size(PV_CHUNK, 1, 1)))                                          \
-void NAME##_multi(const uint n_chunks, __global const uint *chunk_node, __global const uint *chunk_j0,   \
-                  __global const uint *chunk_base, __global const uint *chunk_lb, PV_CEMIT_ARGS)         \
+__kernel void NAME##_multi(const uint n_chunks, __global const uint *chunk_node, __global const uint *chunk_j0, \
+                           __global const uint *chunk_lb, PV_CEMIT_ARGS)                                \
 {                                                                                                       \
-    uint c = get_group_id(0);                                                                           \
+    uint c = get_global_id(0);                                                                          \
     if (c >= n_chunks) return;                                                                          \
-    uint node = chunk_node[c], n = (pack[node] & 0xffffu) * (pack[node] >> 16);                         \
-    uint s = chunk_j0[c] + get_local_id(0);                                                             \
-    if (s < n) pv_emit_curve_sample(node, s, chunk_base[c] + get_local_id(0), PV_INVALID, 1, FRAME, SPLIT, \
-                                    PV_CEMIT_PASS);                                                     \
+    pv_emit_curve_chunk(chunk_node[c], chunk_j0[c], PV_INVALID, 1, FRAME, SPLIT, PV_CEMIT_PASS);      \
 }
 
 PV_CURVE_KERNEL(emit_curve, 0, 0)

@@ -43,6 +43,21 @@ def _launch(n):
     return (-(-n // _LOCAL) * _LOCAL,), (_LOCAL,)
 
 
+def _grow_keep(pool, name, nbytes, keep):
+    """``pool.get(name, nbytes)``, keeping the first ``keep`` bytes of the buffer it replaces
+    (the payloads of the kinds emitted before, in a mixed scene)."""
+    old = pool._bufs.get(name)
+    if old is None or old.size >= nbytes or keep == 0:
+        return pool.get(name, nbytes)
+    import pyopencl as cl
+    pool._bufs.pop(name)
+    new = pool.get(name, nbytes)
+    cl.enqueue_copy(pool.queue, new, old, byte_count=int(keep))
+    pool.current -= old.size
+    old.release()
+    return new
+
+
 def _check(cond, msg):
     if not cond:
         raise ValueError(msg)
@@ -401,9 +416,12 @@ class MeshNodes(NodeKind):
             est = (int(n_s * c["mask_ratio"] * 1.25) if c["mask_ratio"]
                    else int(1.5 * self.mask_estimate(local_ids)))  # measured: masks made <= 1.45 x the estimate
             c["mask_cap"] = max(1024, est)
+        base = int(c.get("mask_used", 0))  # mask slots the kinds before this one filled
+        if c["mask_cap"] < base + 1024:
+            c["mask_cap"] = base + max(1024, int(c["mask_cap"]))
         cap = c["mask_cap"]
         ctr = np.zeros(1024, np.uint32)  # own 4 KiB: the counters' lines are shared with nothing
-        ctr[0], ctr[16] = start, 0
+        ctr[0], ctr[16] = start, base
         pool.upload("emit_counters", ctr)
         rest = (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
                 _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
@@ -413,7 +431,7 @@ class MeshNodes(NodeKind):
                 self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
                 pool._bufs.get("nmap") if hm else None,
                 np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0),
-                c["skey"], c["aux"], c["orient"], c["mat"], c["mref"], pool.get("masks", 64 * cap), _U32(cap),
+                c["skey"], c["aux"], c["orient"], c["mat"], c["mref"], _grow_keep(pool, "masks", 64 * cap, 64 * base), _U32(cap),
                 pool.get("emit_counters", 4096), c["brick_flag"])
         for kernel, n_chunks, args in plans:
             ctx.timer.ev("emit", ctx.K("emit", kernel)(ctx.queue, (n_chunks * L,), (L,), *args, *rest))
@@ -421,8 +439,9 @@ class MeshNodes(NodeKind):
         end, n_masks = int(cnt[0]), int(cnt[16])
         # records past the mask slots were written as inline records (exact; more of them)
         ctx.mask_overflow = getattr(ctx, "mask_overflow", 0) + max(0, n_masks - cap)
-        c["mask_ratio_seen"] = max(c.get("mask_ratio_seen", 0.0), n_masks / max(1, n_s))
-        ctx.masks = getattr(ctx, "masks", 0) + min(n_masks, cap)
+        c["mask_ratio_seen"] = max(c.get("mask_ratio_seen", 0.0), (n_masks - base) / max(1, n_s))
+        ctx.masks = getattr(ctx, "masks", 0) + min(n_masks, cap) - base
+        c["mask_used"] = min(n_masks, cap)
         return start, end
 
     def mask_estimate(self, local_ids):
@@ -749,8 +768,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                     pool.get("s_mat", 4 * n_s) if mp else None, pool.get("s_mref", 4 * n_s)))
         timer.ev("fit", K("fit", "voxel_fit")(queue, *_launch(n_vox), _U32(n_vox), pool.get("vox_start", 4 * n_vox),
                                             pool.get("vox_count", 4 * n_vox), pool.get("s_aux", 4 * n_s),
-                                            pool.get("s_orient", 4 * n_s), pool.get("s_mat", 4 * n_s) if mp else None,
-                                            pool.get("sggx", 24 * n_vox), pool.get("vmat", 4 * n_vox) if mp else None,
+                                            pool.get("s_orient", 4 * n_s), pool.get("s_mref", 4 * n_s), pool._bufs.get("moms"),
+                                            pool.get("s_mat", 4 * n_s) if mp else None, pool.get("sggx", 24 * n_vox), pool.get("vmat", 4 * n_vox) if mp else None,
                                             pool.get("vox_samples", 4 * n_vox)))
         timer.ev("coverage", K("coverage", "voxel_coverage")(queue, *_launch(n_vox), _U32(n_vox), pool.get("vox_bin", 4 * n_vox),
                                                            pool.get("vox_start", 4 * n_vox), pool.get("vox_count", 4 * n_vox),

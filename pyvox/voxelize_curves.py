@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from .curves import Curves, _segment_table
-from .voxelize import _EMIT_CHUNK, _GROW, _U32, NODE_KINDS, NodeKind, _check, _launch
+from .voxelize import _EMIT_CHUNK, _GROW, _U32, NODE_KINDS, NodeKind, _check, _grow_keep, _launch
 
 #: Most cross-section points a step (a 16-bit field of the per-node record).
 DISC_MAX = 65535
@@ -225,19 +225,28 @@ class CurveNodes(NodeKind):
         self.counts = None
 
     # ---- stage 2c -------------------------------------------------------------------------
+    #: device bytes a sample adds beyond its candidate slot (batch planning): moment records
+    #: of ~1/8 the samples (88 bytes: mask and sums; flat fabric at 32 x 64: one a 10.6
+    #: samples) and the sorted records (12 bytes each)
+    bytes_per_sample = 16
+    #: payload slots a sample needs, before a batch has measured it (a run has >= 3 samples)
+    _PAYLOAD_GUESS = 1.0 / 8.0
+
     def emit(self, ctx, local_ids, cand_off, c):
+        """Emit the batch's samples of nodes ``local_ids`` as records (curve_emit.cl).
+
+        Records go to consecutive slots from ``cand_off[0]`` (at most one a sample: they fit
+        the nodes' candidate range); the moment records' masks and sums go to payload slots
+        after those of the kinds before it in ``pool "masks"`` / ``"moms"``. A batch whose
+        payloads overflow the slots it was given is emitted again with room for all of them
+        (the same records: the volume does not depend on the guess). Returns the slot range."""
         pool, g = ctx.pool, ctx.grid
         L = _EMIT_CHUNK
         nb = self.node_block[local_ids]
         single = nb != 0xFFFFFFFF
-        rest = (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
-                _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
-                np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
-                self.b_cp, self.b_seg, self.b_nseg, self.b_npart, pool.get("cv_pack", 4 * self.m), self.b_rad,
-                self.b_nrm, self.b_disc, self.rate8, _U32(self.subdivisions), np.int32(1 if self.use_normals else 0),
-                self.b_mat, c["skey"], c["aux"], c["orient"], c["mat"], c["brick_flag"])
         frame = (self.node_nd[local_ids] > 1) | self.use_normals
         stem = "emit_curve%s" + ("_split" if self.split else "")
+        plans = []
         for fr in (False, True):
             for one in (True, False):
                 sel = (single == one) & (frame == fr)
@@ -248,23 +257,52 @@ class CurveNodes(NodeKind):
                 n = self.node_n[ids]
                 lb = (np.searchsorted(c["keys"], nb[sel]) - c["r0"]).astype(np.uint32) if one else None
                 if int(n.max()) <= L:  # one chunk a node (e.g. 60 subdivisions): no expansion
-                    n_chunks = len(ids)
-                    chunk_node, j0, base = ids, np.zeros(n_chunks, np.uint32), cand_off[sel]
+                    chunk_node, j0 = ids, np.zeros(len(ids), np.uint32)
                 else:
                     nch = -(-n.astype(np.int64) // L)
-                    n_chunks = int(nch.sum())
-                    j0 = (np.arange(n_chunks, dtype=np.int64) - np.repeat(np.cumsum(nch) - nch, nch)) * L
+                    j0 = ((np.arange(int(nch.sum()), dtype=np.int64) - np.repeat(np.cumsum(nch) - nch, nch)) * L).astype(np.uint32)
                     chunk_node = np.repeat(ids, nch)
-                    base = (np.repeat(cand_off[sel].astype(np.int64), nch) + j0).astype(np.uint32)
-                    j0 = j0.astype(np.uint32)
                     lb = np.repeat(lb, nch) if one else None
+                plans.append((kernel, chunk_node, j0, lb))
+        n_s = int(self.node_n[local_ids].sum(dtype=np.int64))
+        start = int(cand_off[0])
+        base = int(c.get("mask_used", 0))  # payload slots the kinds before this one filled
+        ratio = getattr(self, "_ratio", self._PAYLOAD_GUESS)
+        need = base + max(1024, int(n_s * ratio * 1.25))
+        while True:
+            cap = max(int(c["mask_cap"]), need)
+            _grow_keep(pool, "masks", 64 * cap, 64 * base)
+            _grow_keep(pool, "moms", 24 * cap, 0)
+            c["mask_cap"] = cap
+            ctr = np.zeros(1024, np.uint32)  # own 4 KiB: the counters' lines are shared with nothing
+            ctr[0], ctr[16] = start, base
+            pool.upload("cv_counters", ctr)
+            rest = (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
+                    _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
+                    np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
+                    self.b_cp, self.b_seg, self.b_nseg, self.b_npart, pool.get("cv_pack", 4 * self.m), self.b_rad,
+                    self.b_nrm, self.b_disc, self.rate8, _U32(self.subdivisions), np.int32(1 if self.use_normals else 0),
+                    self.b_mat, c["skey"], c["aux"], c["orient"], c["mat"], c["mref"],
+                    pool.get("masks", 64 * cap), pool.get("moms", 24 * cap), _U32(cap), pool.get("cv_counters", 4096),
+                    c["brick_flag"])
+            for kernel, chunk_node, j0, lb in plans:
+                n_chunks = len(chunk_node)
                 pool.upload("cv_chunk_node", chunk_node)
                 pool.upload("cv_chunk_j0", j0)
-                pool.upload("cv_chunk_base", base)
-                lb_buf = pool.upload("cv_chunk_lb", lb) if one else None  # the block's batch-local index
+                lb_buf = pool.upload("cv_chunk_lb", lb) if lb is not None else None  # the block's batch-local index
                 ctx.timer.ev("emit", ctx.K("curve_emit", kernel)(
-                    ctx.queue, (n_chunks * L,), (L,), _U32(n_chunks), pool.get("cv_chunk_node", 4 * n_chunks),
-                    pool.get("cv_chunk_j0", 4 * n_chunks), pool.get("cv_chunk_base", 4 * n_chunks), lb_buf, *rest))
+                    ctx.queue, *_launch(n_chunks), _U32(n_chunks), pool.get("cv_chunk_node", 4 * n_chunks),
+                    pool.get("cv_chunk_j0", 4 * n_chunks), lb_buf, *rest))
+            cnt, _ = pool.download("cv_counters", np.uint32, 17)
+            end, used = int(cnt[0]), int(cnt[16])
+            if used <= cap:
+                break
+            need = used  # exact now: the same records, with room for their payloads
+            ctx.payload_retries = getattr(ctx, "payload_retries", 0) + 1
+        self._ratio = max(getattr(self, "_ratio", 0.0), (used - base) / max(1, n_s))
+        c["mask_used"] = used
+        ctx.masks = getattr(ctx, "masks", 0) + (used - base)
+        return start, end
 
 
 def _drop(pool, name):

@@ -94,7 +94,58 @@ def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None):
     return voxelize_samples(q, np.asarray(normals)[tid], wq, dims, mat)
 
 
-def voxelize_samples(q, directions, weights, dims, material=None):
+#: Runs of at least this many samples are one moment record (clkernels/curve_emit.cl PV_RUN_MIN).
+RUN_MIN = 3
+
+
+def fit_runs(d, w, offsets, run):
+    """The fit of fit.cl over records: voxel ``i`` holds samples ``offsets[i]:offsets[i+1]``
+    (directions ``d`` (N, 3), weights ``w`` (N,)), grouped into runs by ``run`` (N,) int
+    (None: every sample its own record). A run of ``RUN_MIN`` or more samples is a moment
+    record: with ``m = sum w d d^T`` over it, it adds ``sqrt(tr(m) e^T m e)`` to the projected
+    area along ``e`` where its samples would add ``sum w |e . d|``; the second moment is the
+    samples'. float64 throughout.
+
+    Returns
+    -------
+    (k, 6) float64 SGGX, as :func:`pyvox.sggx.fit`
+    """
+    if run is None:
+        return sggx.fit(d, weights=w, offsets=offsets)
+    d = np.asarray(d, np.float64)
+    w = np.asarray(w, np.float64)
+    offsets = np.asarray(offsets, np.int64)
+    k = len(offsets) - 1
+    seg = np.repeat(np.arange(k), np.diff(offsets))
+    dd = np.stack([d[:, 0] ** 2, d[:, 1] ** 2, d[:, 2] ** 2, d[:, 0] * d[:, 1], d[:, 0] * d[:, 2], d[:, 1] * d[:, 2]], -1)
+    M = np.zeros((k, 6))
+    np.add.at(M, seg, w[:, None] * dd)
+    wsum = np.zeros(k)
+    np.add.at(wsum, seg, w)
+    _, vec = np.linalg.eigh(sggx.to_matrix(M / np.where(wsum > 0, wsum, 1.0)[:, None]))
+    vec = np.swapaxes(vec, -1, -2)[:, ::-1, :]
+    ids, inv, size = np.unique(run, return_inverse=True, return_counts=True)
+    moment = size[inv] >= RUN_MIN
+    s = np.zeros((k, 3))
+    one = ~moment
+    np.add.at(s, seg[one], w[one, None] * np.abs(np.einsum("nki,ni->nk", vec[seg[one]], d[one])))
+    if moment.any():
+        r_seg = np.zeros(len(ids), np.int64)
+        r_seg[inv[moment]] = seg[moment]
+        m = np.zeros((len(ids), 6))
+        np.add.at(m, inv[moment], w[moment, None] * dd[moment])
+        used = size >= RUN_MIN
+        m, r_seg = m[used], r_seg[used]
+        e = vec[r_seg]  # (r, 3, 3): the voxel's axes
+        mm = sggx.to_matrix(m)
+        q = np.einsum("rki,rij,rkj->rk", e, mm, e)
+        np.add.at(s, r_seg, np.sqrt(np.maximum((m[:, 0] + m[:, 1] + m[:, 2])[:, None] * q, 0.0)))
+    S = sggx.from_axes(vec, s)
+    S[wsum <= 0] = [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]
+    return S
+
+
+def voxelize_samples(q, directions, weights, dims, material=None, runs=None):
     """Gather, fit and coverage of a sample set, as gather.cl, fit.cl and coverage.cl.
 
     Shared by every primitive's reference (triangles here, curves in
@@ -107,6 +158,8 @@ def voxelize_samples(q, directions, weights, dims, material=None):
     weights : (N,) float in (0, 1], the quantised per-sample weight
     dims : (3,) grid size in voxels
     material : (N,) int or None
+    runs : (N,) int or None, the record each sample belongs to (see :func:`fit_runs`;
+        curves: :func:`pyvox.reference.voxelize_curves.sample_runs`); None: one a sample
 
     Returns
     -------
@@ -123,7 +176,7 @@ def voxelize_samples(q, directions, weights, dims, material=None):
     d = np.asarray(directions, np.float64)[order]
     wq = np.asarray(weights, np.float64)[order]
     uniq, start, count = np.unique(key, return_index=True, return_counts=True)
-    S = sggx.fit(d, weights=wq, offsets=np.append(start, len(key)))
+    S = fit_runs(d, wq, np.append(start, len(key)), None if runs is None else np.asarray(runs)[order])
     cell = l3[:, 0] + 8 * (l3[:, 1] + 8 * l3[:, 2])
     vox = np.repeat(np.arange(len(uniq)), count)
     occ = np.zeros((len(uniq), 512), bool)

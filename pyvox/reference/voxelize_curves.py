@@ -220,6 +220,33 @@ def sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, normals, disc, r
     return q, o[row], wq[row], step_node[row]
 
 
+def sample_runs(q, node, dims, chunk=64):
+    """The record of each sample (curve_emit.cl): samples in the kernel's order, cut into
+    runs where the node, the chunk of ``chunk`` samples of a node or the voxel changes.
+
+    Parameters
+    ----------
+    q : (N, 3) float32 positions, node : (N,) int, in :func:`sample_curves`' order
+
+    Returns
+    -------
+    (N,) int64 run id
+    """
+    node = np.asarray(node, np.int64)
+    n = len(node)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    first = np.ones(n, bool)
+    first[1:] = node[1:] != node[:-1]
+    start = np.maximum.accumulate(np.where(first, np.arange(n), 0))
+    ck = (np.arange(n) - start) // chunk
+    ix = np.clip(np.floor(np.asarray(q, f32)).astype(np.int64), 0, np.asarray(dims, np.int64) - 1)
+    key = ix[:, 0] + dims[0] * (ix[:, 1] + dims[1] * ix[:, 2])
+    cut = first.copy()
+    cut[1:] |= (ck[1:] != ck[:-1]) | (key[1:] != key[:-1])
+    return np.cumsum(cut) - 1
+
+
 def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=None, normals=None,
                     orientation="tangents", seg_material=None):
     """The whole per-sample curve pipeline in numpy.
@@ -252,7 +279,7 @@ def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=No
     q, d, wq, node = sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, nrm, disc, rate8,
                                    orientation == "normals", subdivisions)
     mat = None if seg_material is None else np.asarray(seg_material)[node_seg[node]]
-    out = voxelize_samples(q, d, wq, dims, mat)
+    out = voxelize_samples(q, d, wq, dims, mat, runs=sample_runs(q, node, dims))
     out["nodes"] = len(node_seg)
     out["samples"] = len(q)
     return out
