@@ -806,6 +806,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     while pending:
         outs.append(_finish(pending.pop(0)))
     queue.finish()
+    # the batch buffers go back before the host merges the batches' voxels: the merge's
+    # output then reuses pages the process has touched (fresh pages cost a fault each: on
+    # this project's VM a 2 GiB output took 4 s to touch, 0.9 s to merge)
+    pool.free(*[nm_ for nm_ in list(pool._bufs) if nm_ in _BATCH_BUFFERS or nm_.startswith(("perm_", "cv_chunk_", "sel_", "chunk_first"))])
     if bar is not None:
         bar.close()
     names = ("coords", "sggx", "coverage", "occupancy", "vox_samples", "lin") + (("vmat",) if mp else ())
@@ -856,6 +860,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         "records": n_records_total,
         # multi-sample records that found no mask slot and were split into inline records
         "mask_overflow": int(getattr(ctx, "mask_overflow", 0)),
+        # curve batches emitted again because their moment records outgrew the payload slots
+        "payload_retries": int(getattr(ctx, "payload_retries", 0)),
         "masks": int(getattr(ctx, "masks", 0)),
         "candidates": int(per_block[r_lo:r_hi].sum()),
         "block_range": [r_lo, r_hi],
@@ -876,6 +882,14 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     pool.release()
     vol.stats = stats
     return vol
+
+
+#: Device buffers of the batch loop (records, their sort, per-voxel results), freed before the merge.
+_BATCH_BUFFERS = frozenset((
+    "skey", "aux", "orient", "mat", "mref", "masks", "moms", "s_aux", "s_orient", "s_mat", "s_mref", "hist",
+    "vox_bin", "vox_start", "vox_count", "brick_flag", "brick_rank", "brick_list", "n_vox", "n_samp", "vox_off",
+    "samp_off", "coords", "sggx", "coverage", "occupancy", "vox_samples", "lin", "vmat", "vox_order",
+    "emit_counters", "cv_counters", "block_org"))
 
 
 def _plan_batches(per_block, row_start, cand_max, max_blocks, r_lo, r_hi):

@@ -248,7 +248,7 @@ def sample_runs(q, node, dims, chunk=64):
 
 
 def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=None, normals=None,
-                    orientation="tangents", seg_material=None):
+                    orientation="tangents", seg_material=None, merge_runs=True):
     """The whole per-sample curve pipeline in numpy.
 
     Parameters
@@ -261,6 +261,8 @@ def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=No
     normals : (P, 3) float32 frame normals (``Curves.frame_normals()``), needed for
         ``orientation="normals"`` and for disc-filled curves
     seg_material : (S,) int or None
+    merge_runs : bool, fit runs of samples as the kernels' moment records (:func:`sample_runs`);
+        False: every sample its own record (the kernels built with ``-DPV_RUN_MIN=65u``)
 
     Returns
     -------
@@ -279,7 +281,7 @@ def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=No
     q, d, wq, node = sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, nrm, disc, rate8,
                                    orientation == "normals", subdivisions)
     mat = None if seg_material is None else np.asarray(seg_material)[node_seg[node]]
-    out = voxelize_samples(q, d, wq, dims, mat, runs=sample_runs(q, node, dims))
+    out = voxelize_samples(q, d, wq, dims, mat, runs=sample_runs(q, node, dims) if merge_runs else None)
     out["nodes"] = len(node_seg)
     out["samples"] = len(q)
     return out

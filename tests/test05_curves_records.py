@@ -1,0 +1,125 @@
+"""Curve records (clkernels/curve_emit.cl): a chunk's runs of samples in one voxel become
+moment records, which keep the voxel set and change only how the fit sums (issue 5)."""
+import numpy as np
+import pytest
+
+import pyvox
+from pyvox import procedural
+from pyvox.reference import voxelize_curves as R
+
+from tests.test04_mesh_voxelize import _same
+from tests.test05_curves_voxelize import SGGX_TOL, _angle_deg, _principal, _reference
+
+V = __import__("sys").modules["pyvox.voxelize"]
+VC = __import__("sys").modules["pyvox.voxelize_curves"]
+
+#: every sample its own record: the emission before runs were merged
+ONE_A_SAMPLE = "-DPV_RUN_MIN=65u"
+
+
+def _build_curve_emit_with(monkeypatch, option):
+    """From here on, curve_emit.cl is built with ``option`` too."""
+    kernel = V.pcl.kernel
+
+    def with_option(ctx, program, name, options=()):
+        if program == "curve_emit":
+            options = tuple(options) + (option,)
+        return kernel(ctx, program, name, options)
+
+    monkeypatch.setattr(V.pcl, "kernel", with_option)
+
+
+def _fabric():
+    return procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
+
+
+_FAB_GRID = dict(resolution=128, voxels_per_block=16, subdivisions=60)
+
+
+def _voxel_fields_equal(a, b):
+    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ("coords", "count", "coverage", "occupancy", "material"))
+
+
+def test_runs_merge_samples_and_keep_the_voxel_set(monkeypatch):
+    fab = _fabric()
+    a = pyvox.voxelize(fab, progress=False, **_FAB_GRID)
+    _build_curve_emit_with(monkeypatch, ONE_A_SAMPLE)
+    b = pyvox.voxelize(fab, progress=False, **_FAB_GRID)
+    assert a.stats["samples"] == b.stats["samples"] == b.stats["records"] > 10 ** 5
+    assert a.stats["records"] < b.stats["records"] / 3 and a.stats["masks"] > 0 == b.stats["masks"]
+    assert _voxel_fields_equal(a, b)
+    # the lobes move by the runs' bend only: principal tangent axes within 2 degrees
+    assert 0 < np.abs(a.sggx - b.sggx).max() < 0.1
+    assert np.percentile(_angle_deg(_principal(a.sggx), _principal(b.sggx)), 99) < 2.0
+
+
+def test_one_record_a_sample_matches_the_per_sample_reference(monkeypatch):
+    fab = _fabric()
+    _build_curve_emit_with(monkeypatch, ONE_A_SAMPLE)
+    vol = pyvox.voxelize(fab, progress=False, **_FAB_GRID)
+    ref = _reference([fab], vol, subdivisions=60, merge_runs=False)
+    merged = _reference([fab], vol, subdivisions=60)
+    assert np.abs(vol.sggx - ref["sggx"]).max() < SGGX_TOL
+    assert np.abs(vol.sggx - merged["sggx"]).max() > 10 * SGGX_TOL  # the two rules differ here
+
+
+def test_a_straight_runs_moment_record_is_exact(rs):
+    # sqrt(tr(m) e^T m e) = sum w |e . T| when every T of the run is the same
+    d = rs.normal(size=3)
+    pts = np.linspace(0, 1, 8)[:, None] * d / np.linalg.norm(d)
+    fib = pyvox.Curves(pts, [8], 0.001)
+    vol = pyvox.voxelize(fib, resolution=64, voxels_per_block=16, progress=False)
+    assert vol.stats["masks"] > 0
+    ref = _reference([fib], vol, merge_runs=False)
+    assert np.abs(vol.sggx - ref["sggx"]).max() < SGGX_TOL
+
+
+def test_sample_runs_cut_at_nodes_chunks_and_voxels():
+    q = np.array([[0.5, 0.5, 0.5]] * 5 + [[1.5, 0.5, 0.5]] * 2 + [[0.5, 0.5, 0.5]] * 3, np.float32)
+    node = np.array([0] * 4 + [1] * 6)
+    run = R.sample_runs(q, node, (4, 4, 4), chunk=2)
+    # node 0: two chunks of one voxel; node 1: chunk [0.5 | 1.5], chunk [1.5 | 0.5], chunk [0.5 0.5]
+    assert run.tolist() == [0, 0, 1, 1, 2, 3, 4, 5, 6, 6]
+
+
+def test_payload_overflow_emits_the_batch_again_with_the_same_bits(monkeypatch):
+    fab = _fabric()
+    monkeypatch.setattr(VC.CurveNodes, "_PAYLOAD_GUESS", 1.0)
+    a = pyvox.voxelize(fab, progress=False, **_FAB_GRID)
+    monkeypatch.setattr(VC.CurveNodes, "_PAYLOAD_GUESS", 1e-9)
+    b = pyvox.voxelize(fab, progress=False, **_FAB_GRID)
+    assert a.stats["payload_retries"] == 0 < b.stats["payload_retries"]
+    assert _same(a, b)
+
+
+def test_moment_records_are_batch_independent():
+    fab = _fabric()
+    a = pyvox.voxelize(fab, progress=False, **_FAB_GRID)
+    b = pyvox.voxelize(fab, progress=False, memory_budget=8 << 20, **_FAB_GRID)
+    assert a.stats["batches"] == 1 < b.stats["batches"]
+    assert _same(a, b)
+
+
+def test_mesh_masks_and_curve_payloads_share_a_batch(monkeypatch):
+    # a plate's merged records keep their L3 masks in the payload slots before the curves':
+    # its voxels are those of the same scene whose curves write no payloads, and the curve
+    # voxels match the reference
+    plate = pyvox.Mesh(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float) + [0, 0, -0.3],
+                       np.array([[0, 1, 2], [0, 2, 3]]))
+    fab = procedural.fabric("flat", n_warp=2, n_weft=2, plies=2, fibers_per_ply=3)
+    lo, hi = fab.bbox
+    fab = pyvox.Curves((fab.points - lo) / (hi - lo).max() * 0.8 + 0.1, fab.counts, fab.radius / (hi - lo).max() * 0.8)
+    grid = dict(resolution=128, voxels_per_block=16, subdivisions=60, progress=False)
+    vol = pyvox.voxelize([plate, fab], **grid)
+    assert vol.stats["batches"] == 1 and vol.stats["masks"] > 100
+    z_plane = int(np.floor((-0.3 - vol.origin[2]) / vol.voxel_size))
+    mv = vol.coords[:, 2] <= z_plane
+    _build_curve_emit_with(monkeypatch, ONE_A_SAMPLE)
+    alone = pyvox.voxelize([plate, fab], **grid)
+    assert np.array_equal(alone.coords, vol.coords) and mv.sum() > 1000
+    for f in ("coverage", "occupancy", "count", "sggx"):
+        assert np.array_equal(getattr(alone, f)[mv], getattr(vol, f)[mv]), f
+    ref = _reference([fab], vol, subdivisions=60, mat_base=1)
+    assert np.array_equal(vol.coords[~mv], ref["coords"])
+    assert np.array_equal(vol.coverage[~mv], ref["coverage"].astype(np.float32))
+    assert np.abs(vol.sggx[~mv] - ref["sggx"]).max() < SGGX_TOL
