@@ -1,7 +1,7 @@
 /* fit.cl: stage 4 (paper §3.4, §4.1): one work-item per leaf voxel fits its SGGX lobe.
  *
  * Two passes over the voxel's segment: the weighted second moment M = sum w d d^T, its
- * eigenvectors e_k (Jacobi), then s_k = sum w |e_k . d| (a curve's moment record adds one
+ * eigenvectors e_k (pv_eigen_axes3: power steps, else Jacobi), then s_k = sum w |e_k . d| (a curve's moment record adds one
  * term for its run, below), and S from pv_sggx_from_axes
  * (degenerate clamp, largest eigenvalue 1). Sums are 64-bit fixed point (2^-28 per unit
  * weight): integer addition is associative, so the result does not depend on the order
@@ -113,8 +113,13 @@ __kernel void voxel_fit(const uint n_vox,
     uint cm[PV_FIT_RUNS];
     uint nr = 0u, nm = 0u;
     pv_fit_pass(aux, orient, mref, moms, s0, s1, 0, e, M, cw, cd, cr, &nr, cm, &nm);
+    pv_sggx Mf = pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]);
+#ifdef PV_FIT_JACOBI
     float lam[3];
-    pv_eigen_sym3(pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]), lam, e);
+    pv_eigen_sym3(Mf, lam, e);
+#else
+    pv_eigen_axes3(Mf, e);
+#endif
     if (nr <= PV_FIT_RUNS && nm <= PV_FIT_RUNS) {
         for (uint r = 0u; r < nr; ++r) {  /* the same terms as pv_fit_pass */
             float w = cw[r];

@@ -180,3 +180,32 @@ def test_normal_map_wrap_by_compare_gives_the_modulo_bits(monkeypatch):
     _build_emit_with(monkeypatch, "-DPV_MAP_MODULO")
     b = pyvox.voxelize(_plate(11, uvs=uvs, normal_map=nmap), resolution=48, progress=False)
     assert _same(a, b)
+
+
+def _build_fit_with(monkeypatch, option):
+    kernel = V.pcl.kernel
+
+    def with_option(ctx, program, name, options=()):
+        if program == "fit":
+            options = tuple(options) + (option,)
+        return kernel(ctx, program, name, options)
+
+    monkeypatch.setattr(V.pcl, "kernel", with_option)
+
+
+@pytest.mark.parametrize("scene", ["sphere", "fabric"])
+def test_power_step_axes_give_the_jacobi_lobes(monkeypatch, scene):
+    # pv_eigen_axes3 (power steps and one 2x2 rotation, Jacobi when they do not converge)
+    # replaces cyclic Jacobi in the leaf fit: the same lobes to float32 rounding, on a
+    # curved surface (where neighbouring normals differ) and on crossing fibers
+    import pyvox.procedural
+    if scene == "sphere":
+        prim, kw = _mesh(4), dict(resolution=96)
+    else:
+        prim = pyvox.procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
+        kw = dict(resolution=128, voxels_per_block=16, subdivisions=60)
+    a = pyvox.voxelize(prim, progress=False, **kw)
+    _build_fit_with(monkeypatch, "-DPV_FIT_JACOBI")
+    b = pyvox.voxelize(prim, progress=False, **kw)
+    assert np.array_equal(a.coords, b.coords) and len(a) > 10 ** 4
+    assert np.abs(a.sggx - b.sggx).max() < 1e-5  # measured: 5e-7 (sphere), 2e-6 (fabric)

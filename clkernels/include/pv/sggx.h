@@ -281,6 +281,58 @@ PV_FN void pv_eigen_sym3(pv_sggx S, float lam[3], pv_vec3 e[3])
     e[2] = pv_normalize3(pv_v3(v[0][o2], v[1][o2], v[2][o2]));
 }
 
+/* Unit eigenvectors e[0..2] of a positive semi-definite S, in no particular order, for
+ * the leaf fit (whose S = sum s_k^2 e_k e_k^T does not depend on the order). A voxel's
+ * second moment is mostly one dominant direction (one fiber, one flat triangle): three
+ * power steps from the column of the largest diagonal converge on it (the error shrinks by
+ * lam1 / lam0 a step), and the other two axes are one exact 2x2 Jacobi rotation in the
+ * plane perpendicular to it. The step is accepted when the residual |S x - lam x| is at
+ * most 1e-5 lam; otherwise (crossing fibers, a curved surface: lam1 near lam0) the cyclic
+ * Jacobi solver above. An accepted x whose residual is that small is an eigenvector of a
+ * matrix within 1e-5 |S| of S, whatever the gap. Deterministic: the same S takes the same
+ * path on every device. */
+PV_FN void pv_eigen_axes3(pv_sggx S, pv_vec3 e[3])
+{
+    float tr = S.xx + S.yy + S.zz;
+    pv_vec3 x = (S.xx >= S.yy && S.xx >= S.zz) ? pv_v3(S.xx, S.xy, S.xz)
+              : ((S.yy >= S.zz) ? pv_v3(S.xy, S.yy, S.yz) : pv_v3(S.xz, S.yz, S.zz));
+    int ok = tr > 0.0f;
+    if (ok) {
+        x = pv_scale3(x, 1.0f / tr);  /* keeps the power steps far from overflow and underflow */
+        for (int k = 0; k < 3; ++k) {
+            x = pv_sggx_mul(S, x);
+            float l2 = pv_dot3(x, x);
+            ok = ok && l2 > 1e-30f * tr * tr;
+            x = pv_scale3(x, 1.0f / pv_sqrtf(ok ? l2 : 1.0f));
+        }
+        pv_vec3 y = pv_sggx_mul(S, x);
+        float lam = pv_dot3(x, y);
+        pv_vec3 r = pv_sub3(y, pv_scale3(x, lam));
+        float tol = 1e-5f * lam;
+        ok = ok && lam > 0.0f && pv_dot3(r, r) <= tol * tol;
+    }
+    if (!ok) {
+        float lam3[3];
+        pv_eigen_sym3(S, lam3, e);
+        return;
+    }
+    /* u, v: the plane perpendicular to x, from the axis x leans on least */
+    float ax = pv_fabsf(x.x), ay = pv_fabsf(x.y), az = pv_fabsf(x.z);
+    pv_vec3 a = (ax <= ay && ax <= az) ? pv_v3(1.0f, 0.0f, 0.0f) : ((ay <= az) ? pv_v3(0.0f, 1.0f, 0.0f) : pv_v3(0.0f, 0.0f, 1.0f));
+    pv_vec3 u = pv_normalize3(pv_cross3(x, a));
+    pv_vec3 v = pv_cross3(x, u);
+    pv_vec3 su = pv_sggx_mul(S, u);
+    float p = pv_dot3(u, su), q = pv_dot3(v, su), w = pv_dot3(v, pv_sggx_mul(S, v));
+    e[0] = x;
+    if (pv_fabsf(q) <= 1e-30f) { e[1] = u; e[2] = v; return; }
+    float theta = (w - p) / (2.0f * q);
+    float t = (pv_fabsf(theta) > 1e15f) ? 0.5f / theta
+            : pv_copysignf(1.0f, theta) / (pv_fabsf(theta) + pv_sqrtf(theta * theta + 1.0f));
+    float c = 1.0f / pv_sqrtf(t * t + 1.0f), sn = t * c;
+    e[1] = pv_normalize3(pv_sub3(pv_scale3(u, c), pv_scale3(v, sn)));
+    e[2] = pv_normalize3(pv_add3(pv_scale3(u, sn), pv_scale3(v, c)));
+}
+
 /* S = sum_k s_k^2 e_k e_k^T with the degenerate clamp s_k >= PV_SGGX_EPS * max s, scaled
  * so the largest eigenvalue is 1. With eps = 1e-3 the eigenvalue ratio is >= 1e-6, so
  * det S >= 1e-12 and D, the VNDF and S^-1 stay finite in float32, while a lobe is still
