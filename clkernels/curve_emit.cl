@@ -1,8 +1,10 @@
 /* curve_emit.cl: stage 2c (paper §3.2, Table 1): sample emission along Catmull-Rom curves.
  *
  * One work-item a chunk of PV_CHUNK consecutive samples of one node (a piece j of k of one
- * span; the host lists the chunks): it reads the node's span once, walks its samples in
- * order and merges each run of samples in one voxel into records (below). The node's block
+ * span; the host lists the chunks): it reads the node's span once, places its samples
+ * eight at a time in float8 (PoCL does not vectorize the loop over work-items of this
+ * kernel; OpenCL vector types vectorize on every device), then walks them in order and
+ * merges each run of samples in one voxel into records (below). The node's block
  * is fixed per chunk when its grown box meets one block (the common case), else looked up
  * in the hash set per sample (the _multi kernels). Sample s of a node with n_d cross-section points is point
  * p = s mod n_d of step it = s / n_d, at the span parameter
@@ -119,40 +121,123 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
     uint kl3[PV_RUN_KEEP], kwq[PV_RUN_KEEP], ko[PV_RUN_KEEP];
     uint mask[16];
     float m0 = 0.0f, m1 = 0.0f, m2 = 0.0f, m3 = 0.0f, m4 = 0.0f, m5 = 0.0f;
-    for (uint s = j0; s <= j1; ++s) {
+    /* pass 1, straight-line code over the chunk's samples that the compiler vectorizes:
+     * position, orientation, weight and, for a chunk of one block, voxel and L3 cell */
+    float sqx[PV_CHUNK], sqy[PV_CHUNK], sqz[PV_CHUNK], sox[PV_CHUNK], soy[PV_CHUNK], soz[PV_CHUNK];
+    uint swq[PV_CHUNK], slv[PV_CHUNK], sl3[PV_CHUNK];
+    /* each sample's w T T^T with its quantised weight (as a one-sample record carries it) */
+    float sm[6][PV_CHUNK];
+    int bx = 0, by = 0, bz = 0;
+    if (!lookup) { bx = block_org[3 * lb_fixed]; by = block_org[3 * lb_fixed + 1]; bz = block_org[3 * lb_fixed + 2]; }
+    uint cnt = j1 > j0 ? j1 - j0 : 0u;
+    if (!frame) {  /* eight samples a step in float8: the scalar loop below, lane for lane */
+        const uint8 lane = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u);
+        const float8 one = (float8)(1.0f);
+        for (uint i0 = 0u; i0 < cnt; i0 += 8u) {
+            uint8 it = (uint8)(j0 + i0) + lane;
+            float8 num_f = convert_float8(it + (uint8)(first)) + 0.5f;
+            float8 num_a = (float)pj + (convert_float8(it) + 0.5f) / (float)nt;
+            float8 t = subdivisions ? num_f / (float)subdivisions : num_a / (float)pk;
+            float8 cx = sp.p1.x + (sp.a1.x + (sp.a2.x + sp.a3.x * t) * t) * t;
+            float8 cy = sp.p1.y + (sp.a1.y + (sp.a2.y + sp.a3.y * t) * t) * t;
+            float8 cz = sp.p1.z + (sp.a1.z + (sp.a2.z + sp.a3.z * t) * t) * t;
+            float8 dx = sp.a1.x + (sp.a2.x * 2.0f + sp.a3.x * 3.0f * t) * t;
+            float8 dy = sp.a1.y + (sp.a2.y * 2.0f + sp.a3.y * 3.0f * t) * t;
+            float8 dz = sp.a1.z + (sp.a2.z * 2.0f + sp.a3.z * 3.0f * t) * t;
+            float8 l2 = dx * dx + dy * dy + dz * dz;
+            float8 speed = sqrt(l2);
+            float8 w = speed * len_scale;
+            w = select(one, w, w < one);
+            float8 inv = one / speed;
+            int8 ok = l2 > 1e-30f;
+            float8 ox = select((float8)(0.0f), dx * inv, ok), oy = select((float8)(0.0f), dy * inv, ok);
+            float8 oz = select(one, dz * inv, ok);
+            vstore8(ox, 0, sox + i0); vstore8(oy, 0, soy + i0); vstore8(oz, 0, soz + i0);
+            uint8 wq = convert_uint8(w * 65535.0f + 0.5f);
+            wq = select(wq, (uint8)(1u), wq < (uint8)(1u));
+            wq = select(wq, (uint8)(65535u), wq > (uint8)(65535u));
+            vstore8(wq, 0, swq + i0);
+            float8 wf = convert_float8(wq) * (1.0f / 65535.0f);
+            vstore8(wf * ox * ox, 0, sm[0] + i0); vstore8(wf * oy * oy, 0, sm[1] + i0); vstore8(wf * oz * oz, 0, sm[2] + i0);
+            vstore8(wf * ox * oy, 0, sm[3] + i0); vstore8(wf * ox * oz, 0, sm[4] + i0); vstore8(wf * oy * oz, 0, sm[5] + i0);
+            vstore8(cx, 0, sqx + i0); vstore8(cy, 0, sqy + i0); vstore8(cz, 0, sqz + i0);
+            if (!lookup) {
+                int8 ix = convert_int8(cx), iy = convert_int8(cy), iz = convert_int8(cz);
+                ix += cx < convert_float8(ix); iy += cy < convert_float8(iy); iz += cz < convert_float8(iz);  /* floor */
+                ix = select(ix, (int8)(0), ix < 0); ix = select(ix, (int8)(DX - 1), ix > DX - 1);
+                iy = select(iy, (int8)(0), iy < 0); iy = select(iy, (int8)(DY - 1), iy > DY - 1);
+                iz = select(iz, (int8)(0), iz < 0); iz = select(iz, (int8)(DZ - 1), iz > DZ - 1);
+                vstore8(as_uint8(ix - bx) + PV_V * (as_uint8(iy - by) + PV_V * as_uint8(iz - bz)), 0, slv + i0);
+                float8 fx = (cx - convert_float8(ix)) * 8.0f, fy = (cy - convert_float8(iy)) * 8.0f, fz = (cz - convert_float8(iz)) * 8.0f;
+                int8 gx = convert_int8(fx), gy = convert_int8(fy), gz = convert_int8(fz);
+                gx += fx < convert_float8(gx); gy += fy < convert_float8(gy); gz += fz < convert_float8(gz);
+                gx = select(select(gx, (int8)(0), gx < 0), (int8)(7), gx > 7);
+                gy = select(select(gy, (int8)(0), gy < 0), (int8)(7), gy > 7);
+                gz = select(select(gz, (int8)(0), gz < 0), (int8)(7), gz > 7);
+                vstore8(as_uint8(gx) + 8u * (as_uint8(gy) + 8u * as_uint8(gz)), 0, sl3 + i0);
+            }
+        }
+    }
+    for (uint i = 0u; i < (frame ? cnt : 0u); ++i) {
+        uint s = j0 + i, it = s, p = 0u;
+        if (frame) { it = s / nd; p = s - it * nd; }
+        float num_f = (float)(first + it) + 0.5f;
+        float num_a = (float)pj + ((float)it + 0.5f) / (float)nt;
+        float t = subdivisions ? num_f / (float)subdivisions : num_a / (float)pk;
+        pv_vec3 c = pv_span_at(sp, t);
+        pv_vec3 d = pv_span_deriv(sp, t);
+        /* |d| and pv_normalize3(d) from one square root (the same bits) */
+        float l2 = pv_dot3(d, d), speed = pv_sqrtf(l2);
+        float w = pv_minf(speed * len_scale, 1.0f);
+        pv_vec3 T = (l2 > 1e-30f) ? pv_scale3(d, 1.0f / speed) : pv_v3(0.0f, 0.0f, 1.0f);
+        pv_vec3 q = c, o = T;
+        if (frame) {
+            pv_vec3 N = pv_add3(na, pv_scale3(pv_sub3(nb, na), t));
+            N = pv_normalize3(pv_sub3(N, pv_scale3(T, pv_dot3(N, T))));
+            o = use_normals ? N : T;
+            pv_vec3 B = pv_cross3(T, N);
+            float r = ra + t * (rb - ra);
+            float wd = w * pv_minf(PV_PI * r * r * ((rate8 * rate8) / (float)nd), 1.0f);
+            float rho = r * pv_sqrtf(((float)p + 0.5f) / (float)nd);
+            float cq = disc[2 * (p + it)], sq = disc[2 * (p + it) + 1];
+            pv_vec3 qd = pv_add3(c, pv_add3(pv_scale3(N, rho * cq), pv_scale3(B, rho * sq)));
+            int filled = nd > 1u;
+            q = filled ? qd : c;
+            w = filled ? wd : w;
+        }
+        uint wq = (uint)(w * 65535.0f + 0.5f);
+        swq[i] = wq < 1u ? 1u : (wq > 65535u ? 65535u : wq);
+        sqx[i] = q.x; sqy[i] = q.y; sqz[i] = q.z;
+        sox[i] = o.x; soy[i] = o.y; soz[i] = o.z;
+        float wf = (float)swq[i] * (1.0f / 65535.0f);
+        sm[0][i] = wf * o.x * o.x; sm[1][i] = wf * o.y * o.y; sm[2][i] = wf * o.z * o.z;
+        sm[3][i] = wf * o.x * o.y; sm[4][i] = wf * o.x * o.z; sm[5][i] = wf * o.y * o.z;
+        if (!lookup) {  /* pv_place_sample with the block fixed, op for op */
+            int ix = pv_clampi(pv_ifloor(q.x), 0, DX - 1), iy = pv_clampi(pv_ifloor(q.y), 0, DY - 1);
+            int iz = pv_clampi(pv_ifloor(q.z), 0, DZ - 1);
+            uint lv = (uint)(ix - bx) + PV_V * ((uint)(iy - by) + PV_V * (uint)(iz - bz));
+            int cx = pv_clampi(pv_ifloor((q.x - (float)ix) * 8.0f), 0, 7);
+            int cy = pv_clampi(pv_ifloor((q.y - (float)iy) * 8.0f), 0, 7);
+            int cz = pv_clampi(pv_ifloor((q.z - (float)iz) * 8.0f), 0, 7);
+            slv[i] = lv;
+            sl3[i] = (uint)cx + 8u * ((uint)cy + 8u * (uint)cz);
+        }
+    }
+    /* pass 2: blocks (looked up where they vary), runs, records */
+    for (uint i = 0u; i <= cnt; ++i) {
         uint key = PV_INVALID, l3 = 0u, wq = 0u, lv = 0u, lb = PV_INVALID;
         pv_vec3 o = pv_v3(0.0f, 0.0f, 1.0f);
-        if (s < j1) {
-            uint it = s, p = 0u;
-            if (frame) { it = s / nd; p = s - it * nd; }
-            float num_f = (float)(first + it) + 0.5f;
-            float num_a = (float)pj + ((float)it + 0.5f) / (float)nt;
-            float t = subdivisions ? num_f / (float)subdivisions : num_a / (float)pk;
-            pv_vec3 c = pv_span_at(sp, t);
-            pv_vec3 d = pv_span_deriv(sp, t);
-            /* |d| and pv_normalize3(d) from one square root (the same bits) */
-            float l2 = pv_dot3(d, d), speed = pv_sqrtf(l2);
-            float w = pv_minf(speed * len_scale, 1.0f);
-            pv_vec3 T = (l2 > 1e-30f) ? pv_scale3(d, 1.0f / speed) : pv_v3(0.0f, 0.0f, 1.0f);
-            pv_vec3 q = c;
-            o = T;
-            if (frame) {
-                pv_vec3 N = pv_add3(na, pv_scale3(pv_sub3(nb, na), t));
-                N = pv_normalize3(pv_sub3(N, pv_scale3(T, pv_dot3(N, T))));
-                o = use_normals ? N : T;
-                if (nd > 1u) {
-                    pv_vec3 B = pv_cross3(T, N);
-                    float r = ra + t * (rb - ra);
-                    w = w * pv_minf(PV_PI * r * r * ((rate8 * rate8) / (float)nd), 1.0f);
-                    float rho = r * pv_sqrtf(((float)p + 0.5f) / (float)nd);
-                    float cq = disc[2 * (p + it)], sq = disc[2 * (p + it) + 1];
-                    q = pv_add3(c, pv_add3(pv_scale3(N, rho * cq), pv_scale3(B, rho * sq)));
-                }
+        if (i < cnt) {
+            wq = swq[i];
+            o = pv_v3(sox[i], soy[i], soz[i]);
+            if (lookup) {
+                lb = pv_place_sample(sqx[i], sqy[i], sqz[i], DX, DY, DZ, lb_fixed, PV_INVALID, 1, table, slot_rank, cap_mask,
+                                     NBX, NBY, r0, r1, block_org, &lv, &l3);
+            } else {
+                lb = lb_fixed;
+                lv = slv[i];
+                l3 = sl3[i];
             }
-            wq = (uint)(w * 65535.0f + 0.5f);
-            wq = wq < 1u ? 1u : (wq > 65535u ? 65535u : wq);
-            lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, lb_fixed, PV_INVALID, lookup, table, slot_rank, cap_mask,
-                                 NBX, NBY, r0, r1, block_org, &lv, &l3);
             if (lb != PV_INVALID) key = lb * PV_V3 + lv;
         }
         if (key != PV_INVALID && key == rkey) {  /* the run goes on */
@@ -180,10 +265,7 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
             m0 = m1 = m2 = m3 = m4 = m5 = 0.0f;
         }
         ++rcnt;
-        /* the run's moments: the quantised weight, as a one-sample record carries it */
-        float wf = (float)wq * (1.0f / 65535.0f);
-        m0 += wf * o.x * o.x; m1 += wf * o.y * o.y; m2 += wf * o.z * o.z;
-        m3 += wf * o.x * o.y; m4 += wf * o.x * o.z; m5 += wf * o.y * o.z;
+        m0 += sm[0][i]; m1 += sm[1][i]; m2 += sm[2][i]; m3 += sm[3][i]; m4 += sm[4][i]; m5 += sm[5][i];
     }
     if (nh == 0u) return;
     uint g = atomic_add(&counters[0], nh);
