@@ -43,14 +43,14 @@ __kernel void voxel_coverage(const uint n_vox,
     ulong zor = 0;
     for (int z = 0; z < 8; ++z) {
         ulong w = mw[z];
-        occ += (uint)popcount(w);
+        occ += (uint)pv_popcount64(w);
         ulong t = w | (w >> 4); t |= t >> 2; t |= t >> 1;
-        cx += (uint)popcount(t & lo);          /* non-zero bytes: x columns of this z plane */
+        cx += (uint)pv_popcount64(t & lo);          /* non-zero bytes: x columns of this z plane */
         ulong y = w | (w >> 32); y |= y >> 16; y |= y >> 8;
-        cy += (uint)popcount(y & 0xffUL);      /* x positions any y row of this plane holds */
+        cy += (uint)pv_popcount64(y & 0xffUL);      /* x positions any y row of this plane holds */
         zor |= w;                              /* (x, y) columns along z */
     }
-    uint cz = (uint)popcount(zor);
+    uint cz = (uint)pv_popcount64(zor);
     coverage[3 * i] = (float)cx / 64.0f;
     coverage[3 * i + 1] = (float)cy / 64.0f;
     coverage[3 * i + 2] = (float)cz / 64.0f;

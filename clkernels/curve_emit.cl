@@ -123,10 +123,12 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
     float m0 = 0.0f, m1 = 0.0f, m2 = 0.0f, m3 = 0.0f, m4 = 0.0f, m5 = 0.0f;
     /* pass 1, straight-line code over the chunk's samples that the compiler vectorizes:
      * position, orientation, weight and, for a chunk of one block, voxel and L3 cell */
-    float sqx[PV_CHUNK], sqy[PV_CHUNK], sqz[PV_CHUNK], sox[PV_CHUNK], soy[PV_CHUNK], soz[PV_CHUNK];
-    uint swq[PV_CHUNK], slv[PV_CHUNK], sl3[PV_CHUNK];
+#define PV_A8 __attribute__((aligned(32)))  /* whole float8 / uint8 stores (PoCL's vstore8 is a call) */
+    float sqx[PV_CHUNK] PV_A8, sqy[PV_CHUNK] PV_A8, sqz[PV_CHUNK] PV_A8;
+    float sox[PV_CHUNK] PV_A8, soy[PV_CHUNK] PV_A8, soz[PV_CHUNK] PV_A8;
+    uint swq[PV_CHUNK] PV_A8, slv[PV_CHUNK] PV_A8, sl3[PV_CHUNK] PV_A8;
     /* each sample's w T T^T with its quantised weight (as a one-sample record carries it) */
-    float sm[6][PV_CHUNK];
+    float sm[6][PV_CHUNK] PV_A8;
     int bx = 0, by = 0, bz = 0;
     if (!lookup) { bx = block_org[3 * lb_fixed]; by = block_org[3 * lb_fixed + 1]; bz = block_org[3 * lb_fixed + 2]; }
     uint cnt = j1 > j0 ? j1 - j0 : 0u;
@@ -147,34 +149,34 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
             float8 l2 = dx * dx + dy * dy + dz * dz;
             float8 speed = sqrt(l2);
             float8 w = speed * len_scale;
-            w = select(one, w, w < one);
+            w = w < one ? w : one;
             float8 inv = one / speed;
             int8 ok = l2 > 1e-30f;
-            float8 ox = select((float8)(0.0f), dx * inv, ok), oy = select((float8)(0.0f), dy * inv, ok);
-            float8 oz = select(one, dz * inv, ok);
-            vstore8(ox, 0, sox + i0); vstore8(oy, 0, soy + i0); vstore8(oz, 0, soz + i0);
+            float8 ox = ok ? dx * inv : (float8)(0.0f), oy = ok ? dy * inv : (float8)(0.0f);
+            float8 oz = ok ? dz * inv : one;
+            *(float8 *)(sox + i0) = ox; *(float8 *)(soy + i0) = oy; *(float8 *)(soz + i0) = oz;
             uint8 wq = convert_uint8(w * 65535.0f + 0.5f);
-            wq = select(wq, (uint8)(1u), wq < (uint8)(1u));
-            wq = select(wq, (uint8)(65535u), wq > (uint8)(65535u));
-            vstore8(wq, 0, swq + i0);
+            wq = wq < (uint8)(1u) ? (uint8)(1u) : wq;
+            wq = wq > (uint8)(65535u) ? (uint8)(65535u) : wq;
+            *(uint8 *)(swq + i0) = wq;
             float8 wf = convert_float8(wq) * (1.0f / 65535.0f);
-            vstore8(wf * ox * ox, 0, sm[0] + i0); vstore8(wf * oy * oy, 0, sm[1] + i0); vstore8(wf * oz * oz, 0, sm[2] + i0);
-            vstore8(wf * ox * oy, 0, sm[3] + i0); vstore8(wf * ox * oz, 0, sm[4] + i0); vstore8(wf * oy * oz, 0, sm[5] + i0);
-            vstore8(cx, 0, sqx + i0); vstore8(cy, 0, sqy + i0); vstore8(cz, 0, sqz + i0);
+            *(float8 *)(sm[0] + i0) = wf * ox * ox; *(float8 *)(sm[1] + i0) = wf * oy * oy; *(float8 *)(sm[2] + i0) = wf * oz * oz;
+            *(float8 *)(sm[3] + i0) = wf * ox * oy; *(float8 *)(sm[4] + i0) = wf * ox * oz; *(float8 *)(sm[5] + i0) = wf * oy * oz;
+            *(float8 *)(sqx + i0) = cx; *(float8 *)(sqy + i0) = cy; *(float8 *)(sqz + i0) = cz;
             if (!lookup) {
                 int8 ix = convert_int8(cx), iy = convert_int8(cy), iz = convert_int8(cz);
                 ix += cx < convert_float8(ix); iy += cy < convert_float8(iy); iz += cz < convert_float8(iz);  /* floor */
-                ix = select(ix, (int8)(0), ix < 0); ix = select(ix, (int8)(DX - 1), ix > DX - 1);
-                iy = select(iy, (int8)(0), iy < 0); iy = select(iy, (int8)(DY - 1), iy > DY - 1);
-                iz = select(iz, (int8)(0), iz < 0); iz = select(iz, (int8)(DZ - 1), iz > DZ - 1);
-                vstore8(as_uint8(ix - bx) + PV_V * (as_uint8(iy - by) + PV_V * as_uint8(iz - bz)), 0, slv + i0);
+                ix = ix < 0 ? (int8)(0) : ix; ix = ix > DX - 1 ? (int8)(DX - 1) : ix;
+                iy = iy < 0 ? (int8)(0) : iy; iy = iy > DY - 1 ? (int8)(DY - 1) : iy;
+                iz = iz < 0 ? (int8)(0) : iz; iz = iz > DZ - 1 ? (int8)(DZ - 1) : iz;
+                *(uint8 *)(slv + i0) = as_uint8(ix - bx) + PV_V * (as_uint8(iy - by) + PV_V * as_uint8(iz - bz));
                 float8 fx = (cx - convert_float8(ix)) * 8.0f, fy = (cy - convert_float8(iy)) * 8.0f, fz = (cz - convert_float8(iz)) * 8.0f;
                 int8 gx = convert_int8(fx), gy = convert_int8(fy), gz = convert_int8(fz);
                 gx += fx < convert_float8(gx); gy += fy < convert_float8(gy); gz += fz < convert_float8(gz);
-                gx = select(select(gx, (int8)(0), gx < 0), (int8)(7), gx > 7);
-                gy = select(select(gy, (int8)(0), gy < 0), (int8)(7), gy > 7);
-                gz = select(select(gz, (int8)(0), gz < 0), (int8)(7), gz > 7);
-                vstore8(as_uint8(gx) + 8u * (as_uint8(gy) + 8u * as_uint8(gz)), 0, sl3 + i0);
+                gx = gx < 0 ? (int8)(0) : gx; gx = gx > 7 ? (int8)(7) : gx;
+                gy = gy < 0 ? (int8)(0) : gy; gy = gy > 7 ? (int8)(7) : gy;
+                gz = gz < 0 ? (int8)(0) : gz; gz = gz > 7 ? (int8)(7) : gz;
+                *(uint8 *)(sl3 + i0) = as_uint8(gx) + 8u * (as_uint8(gy) + 8u * as_uint8(gz));
             }
         }
     }
@@ -268,8 +270,8 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
         m0 += sm[0][i]; m1 += sm[1][i]; m2 += sm[2][i]; m3 += sm[3][i]; m4 += sm[4][i]; m5 += sm[5][i];
     }
     if (nh == 0u) return;
-    uint g = atomic_add(&counters[0], nh);
-    uint ms = np ? atomic_add(&counters[16], np) : 0u;
+    uint g = pv_atomic_add(&counters[0], nh);
+    uint ms = np ? pv_atomic_add(&counters[16], np) : 0u;
     /* past mask_cap the payloads are not written; the host sees counters[16] over mask_cap
      * and emits the batch again with room for them */
     int room = ms + np <= mask_cap;

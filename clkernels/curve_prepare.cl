@@ -45,7 +45,7 @@ __kernel void curve_split(const uint n_seg,
     pv_vec3 lo, hi;
     float v = pv_piece_hull(pv_load_span(cp, seg, s), 0.0f, 1.0f, &lo, &hi);
     uint k = 1u;
-    if (v > max_len && isfinite(v)) k = (uint)fmin(ceil(v / max_len), 65535.0f);
+    if (v > max_len && isfinite(v)) k = (uint)pv_fminf(ceil(v / max_len), 65535.0f);
     if (subdivisions != 0u) k = min(k, subdivisions);
     parts[s] = k;
 }
@@ -76,9 +76,9 @@ __kernel void curve_prepare(const uint m,
         nt = pv_piece_first(j + 1u, k, subdivisions) - pv_piece_first(j, k, subdivisions);
     } else {
         nt = (uint)clamp(ceil(v * rate8), 1.0f, 65535.0f);
-        float r = fmax(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]);
+        float r = pv_fmaxf(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]);
         float area = PV_PI * r * r * (rate8 * rate8);  /* cross-section, in spacing^2 */
-        if (area > 1.0f) nd = (uint)fmin(ceil(area), (float)disc_max);
+        if (area > 1.0f) nd = (uint)pv_fminf(ceil(area), (float)disc_max);
     }
     pack[i] = nt | (nd << 16);
 }
@@ -96,13 +96,13 @@ PV_FN int pv_curve_blocks(uint i, const __global float *cp, const __global uint 
     pv_piece_range(part, &t0, &dt);
     pv_vec3 a, b;
     pv_piece_hull(pv_load_span(cp, seg, s), t0, dt, &a, &b);
-    float g = fmax(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]) + grow;
+    float g = pv_fmaxf(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]) + grow;
     float inv = 1.0f / (float)PV_V;
     int nb[3] = {(int)NBX, (int)NBY, (int)NBZ};
     float mn[3] = {a.x, a.y, a.z}, mx[3] = {b.x, b.y, b.z};
     for (int k = 0; k < 3; ++k) {
-        lo[k] = clamp((int)floor((mn[k] - g) * inv), 0, nb[k] - 1);
-        hi[k] = clamp((int)floor((mx[k] + g) * inv), 0, nb[k] - 1);
+        lo[k] = clamp((int)pv_floorf((mn[k] - g) * inv), 0, nb[k] - 1);
+        hi[k] = clamp((int)pv_floorf((mx[k] + g) * inv), 0, nb[k] - 1);
     }
     return 1;
 }

@@ -107,7 +107,7 @@ typedef struct {
 PV_FN uint pv_mask_cells(const uint *m)
 {
     uint k = 0u;
-    for (int w = 0; w < 16; ++w) k += popcount(m[w]);
+    for (int w = 0; w < 16; ++w) k += pv_popcount(m[w]);
     return k;
 }
 
@@ -126,7 +126,7 @@ PV_FN void pv_agg_flush(pv_agg *a, __global const uint *sel_tri, __global const 
     uint n = a->used, nm = 0u;
     if (n == 0u) return;
     for (uint i = 0u; i < n; ++i) nm += (a->cnt[i] > 1u);
-    uint ms = nm ? atomic_add(&counters[16], nm) : 0u;
+    uint ms = nm ? pv_atomic_add(&counters[16], nm) : 0u;
     /* entries past the mask slots are written as inline records instead (same sums, same
      * cells: exact; the host sizes the next batch's slots from the count) */
     uint avail = (ms >= mask_cap) ? 0u : min(nm, mask_cap - ms);
@@ -139,7 +139,7 @@ PV_FN void pv_agg_flush(pv_agg *a, __global const uint *sel_tri, __global const 
      * line: sharing lines between cores costs more than the emission itself (a flush that
      * split records is not padded: the host's slot bound counts one padding a chunk) */
     uint n_pad = (nrec == n) ? ((n + PV_REC_PAD - 1u) & ~(PV_REC_PAD - 1u)) : nrec;
-    uint g = atomic_add(&counters[0], n_pad);
+    uint g = pv_atomic_add(&counters[0], n_pad);
     for (uint i = nrec; i < n_pad; ++i) skey[g + i] = PV_INVALID;
     seen = 0u;
     for (uint i = 0u; i < n; ++i) {
@@ -171,7 +171,7 @@ PV_FN void pv_agg_flush(pv_agg *a, __global const uint *sel_tri, __global const 
         for (int w = 0; w < 16; ++w) {
             uint bits = a->mask[i][w];
             while (bits) {
-                uint l3 = 32u * (uint)w + (uint)(31 - clz(bits & (0u - bits)));  /* lowest set bit */
+                uint l3 = 32u * (uint)w + (uint)(31 - pv_clz(bits & (0u - bits)));  /* lowest set bit */
                 bits &= bits - 1u;
                 while (take) {
                     uint q = min(take, PV_REC_INLINE_MAX);

@@ -103,9 +103,9 @@ __kernel void histogram_span(const uint g_base, const uint g_end,
     uint bins[PV_GSPAN], bin[PV_GCACHE], cnt[PV_GCACHE];
     uchar ci[PV_GSPAN];
     uint used = pv_span_bins(g0, g1, skey, brick_rank, bins, ci, bin, cnt);
-    for (uint i = 0u; i < used; ++i) atomic_add(&hist[bin[i]], cnt[i]);
+    for (uint i = 0u; i < used; ++i) pv_atomic_add(&hist[bin[i]], cnt[i]);
     for (uint j = 0u; j < g1 - g0; ++j)  /* bins past the cache: one atomic a sample */
-        if (bins[j] != PV_INVALID && ci[j] == PV_GCACHE) atomic_inc(&hist[bins[j]]);
+        if (bins[j] != PV_INVALID && ci[j] == PV_GCACHE) pv_atomic_inc(&hist[bins[j]]);
 }
 
 __kernel void scatter_span(const uint g_base, const uint g_end,
@@ -127,11 +127,11 @@ __kernel void scatter_span(const uint g_base, const uint g_end,
     uint bins[PV_GSPAN], bin[PV_GCACHE], cnt[PV_GCACHE];
     uchar ci[PV_GSPAN];
     uint used = pv_span_bins(g0, g1, skey, brick_rank, bins, ci, bin, cnt);
-    for (uint i = 0u; i < used; ++i) cnt[i] = atomic_add(&cursor[bin[i]], cnt[i]);  /* now: next slot */
+    for (uint i = 0u; i < used; ++i) cnt[i] = pv_atomic_add(&cursor[bin[i]], cnt[i]);  /* now: next slot */
     for (uint g = g0; g < g1; ++g) {
         uint b = bins[g - g0], i = ci[g - g0];
         if (b == PV_INVALID) continue;
-        uint slot = (i < PV_GCACHE) ? cnt[i]++ : atomic_inc(&cursor[b]);
+        uint slot = (i < PV_GCACHE) ? cnt[i]++ : pv_atomic_inc(&cursor[b]);
         uint a = aux[g];
         s_aux[slot] = a;
         s_orient[slot] = orient[g];

@@ -15,11 +15,11 @@ PV_FN void pv_tri_blocks(const __global float *tri, uint t, uint NBX, uint NBY, 
     *a = pv_load3(tri, 3 * t); *b = pv_load3(tri, 3 * t + 1); *c = pv_load3(tri, 3 * t + 2);
     float inv = 1.0f / (float)PV_V;
     int nb[3] = {(int)NBX, (int)NBY, (int)NBZ};
-    float mn[3] = {fmin(a->x, fmin(b->x, c->x)), fmin(a->y, fmin(b->y, c->y)), fmin(a->z, fmin(b->z, c->z))};
-    float mx[3] = {fmax(a->x, fmax(b->x, c->x)), fmax(a->y, fmax(b->y, c->y)), fmax(a->z, fmax(b->z, c->z))};
+    float mn[3] = {pv_fminf(a->x, pv_fminf(b->x, c->x)), pv_fminf(a->y, pv_fminf(b->y, c->y)), pv_fminf(a->z, pv_fminf(b->z, c->z))};
+    float mx[3] = {pv_fmaxf(a->x, pv_fmaxf(b->x, c->x)), pv_fmaxf(a->y, pv_fmaxf(b->y, c->y)), pv_fmaxf(a->z, pv_fmaxf(b->z, c->z))};
     for (int k = 0; k < 3; ++k) {
-        lo[k] = clamp((int)floor((mn[k] - grow) * inv), 0, nb[k] - 1);
-        hi[k] = clamp((int)floor((mx[k] + grow) * inv), 0, nb[k] - 1);
+        lo[k] = clamp((int)pv_floorf((mn[k] - grow) * inv), 0, nb[k] - 1);
+        hi[k] = clamp((int)pv_floorf((mx[k] + grow) * inv), 0, nb[k] - 1);
     }
 }
 
@@ -106,7 +106,7 @@ __kernel void hash_insert(const uint n_pairs,
         s = (s + 1u) & cap_mask;
     }
     pair_slot[p] = s;
-    atomic_inc(&slot_count[s]);
+    pv_atomic_inc(&slot_count[s]);
 }
 
 /* One work-item per slot: append occupied keys to a list (any order; the host sorts). */
@@ -117,7 +117,7 @@ __kernel void hash_compact(const uint cap,
 {
     uint s = get_global_id(0);
     if (s >= cap || table[s] == PV_INVALID) return;
-    out[atomic_inc(n_out)] = table[s];
+    out[pv_atomic_inc(n_out)] = table[s];
 }
 
 /* One work-item per slot: rank of its key in the sorted valid-block list. */
@@ -156,5 +156,5 @@ __kernel void pair_scatter(const uint n_pairs,
     uint p = get_global_id(0);
     if (p >= n_pairs) return;
     uint r = slot_rank[pair_slot[p]];
-    node_list[block_offset[r] + atomic_inc(&cursor[r])] = pair_node[p];
+    node_list[block_offset[r] + pv_atomic_inc(&cursor[r])] = pair_node[p];
 }

@@ -6,7 +6,8 @@ class BufferPool:
     """Named device buffers that grow on demand and report peak device memory.
 
     ``get(name, nbytes)`` returns a buffer of at least ``nbytes`` (reused when big
-    enough, replaced when not); ``upload(name, array)`` copies a host array into one.
+    enough, replaced by one at least 1.5x its size when not: fresh device memory costs a
+    page fault a page on a CPU device); ``upload(name, array)`` copies a host array into one.
     """
 
     def __init__(self, ctx, queue):
@@ -22,7 +23,8 @@ class BufferPool:
         buf = self._bufs.get(name)
         if buf is not None and buf.size >= nbytes:
             return buf
-        if buf is not None:
+        if buf is not None:  # grown by half at least: batch after batch, few replacements
+            nbytes = max(nbytes, buf.size + buf.size // 2)
             self.current -= buf.size
             buf.release()
         buf = self._cl.Buffer(self.ctx, self._cl.mem_flags.READ_WRITE, nbytes)

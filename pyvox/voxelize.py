@@ -51,7 +51,7 @@ def _grow_keep(pool, name, nbytes, keep):
         return pool.get(name, nbytes)
     import pyopencl as cl
     pool._bufs.pop(name)
-    new = pool.get(name, nbytes)
+    new = pool.get(name, max(nbytes, old.size + old.size // 2))
     cl.enqueue_copy(pool.queue, new, old, byte_count=int(keep))
     pool.current -= old.size
     old.release()
@@ -214,10 +214,11 @@ class NodeKind:
       mask_cap, brick_flag``. It writes records (pv/grid.h): by default one a candidate, with
       key ``lb * V^3 + lv`` or PV_INVALID (not this batch's block), aux = L3 index | weight
       << 16, octahedral orientation, global material (when ``n_materials > 1``), setting its
-      brick flag (clkernels/curve_emit.cl); it returns None then. A kind that merges samples
-      (clkernels/emit.cl) returns the slot range ``(start, end)`` it wrote, within its
-      candidates, and keeps the masks of multi-sample records in ``pool "masks"``
-      (``common["mask_cap"]`` slots);
+      brick flag; it returns None then. A kind that merges samples (clkernels/emit.cl,
+      curve_emit.cl) returns the slot range ``(start, end)`` it wrote, within its
+      candidates, and keeps the masks of multi-sample records in ``pool "masks"`` (and a
+      curve's moment sums in ``pool "moms"``), from slot ``common["mask_used"]`` (the
+      kinds before it) up to ``common["mask_cap"]``, and sets ``mask_used`` to its end;
     - optionally ``conservative(ctx, sampled_coords)`` (meshes only).
     """
     name = "nodes"
@@ -684,9 +685,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     NBB, BV = _nbb(grid.V), _bv(grid.V)
     mp = n_materials > 1
     live = node_n > 0
+    th = time.perf_counter()
+    plan = []  # each batch's nodes and each kind's record slots
     for (b0, b1) in batches:
         p0, p1 = int(block_off[b0]), int(block_off[b1])
-        th = time.perf_counter()
         if len(batches) == 1 and (r_lo, r_hi) == (0, n_blocks):
             bt = np.flatnonzero(live).astype(np.uint32)
         else:  # the nodes with a pair in this batch's blocks, in id order (no sort)
@@ -697,11 +699,6 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         bt_off = np.zeros(len(bt), np.int64)
         if len(bt) > 1:
             np.cumsum(bt_n[:-1], out=bt_off[1:])
-        n_cand = int(bt_n.sum())
-        nbb = b1 - b0
-        timer.add_host("batching", time.perf_counter() - th)
-        pool.upload("block_org", block_org[b0:b1].astype(np.int32))
-        pool.zeros("brick_flag", 4 * nbb * NBB)
         # each kind's record slots: its candidates, plus the padding a merging kind needs
         regions, reg = [], 0
         for k in kinds:
@@ -710,7 +707,15 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                 n_k = int(bt_off[hi - 1] + bt_n[hi - 1] - bt_off[lo])
                 regions.append((k, lo, hi, reg, n_k))
                 reg += n_k + k.slot_pad(n_k)
-        n_slots = max(reg, 1)
+        plan.append((b0, b1, bt, bt_off, regions, max(reg, 1)))
+    # the record slots of the largest batch, allocated once: a buffer replaced batch after
+    # batch costs a page fault a page each time (on this project's VM ~1-3 s a GiB)
+    n_slots = max(p[-1] for p in plan) if plan else 1
+    timer.add_host("batching", time.perf_counter() - th)
+    for (b0, b1, bt, bt_off, regions, _) in plan:
+        nbb = b1 - b0
+        pool.upload("block_org", block_org[b0:b1].astype(np.int32))
+        pool.zeros("brick_flag", 4 * nbb * NBB)
         common = {"r0": b0, "r1": b1, "table": pool.get("table", 4 * cap), "slot_rank": pool.get("slot_rank", 4 * cap),
                   "cap_mask": cap - 1, "keys": keys, "NBX": NBX, "NBY": NBY, "block_org": pool.get("block_org", 12 * nbb),
                   "skey": pool.get("skey", 4 * n_slots), "aux": pool.get("aux", 4 * n_slots),

@@ -27,6 +27,13 @@ typedef int pv_i32;
 #define pv_floorf(x) __builtin_floorf(x)
 #define pv_copysignf(a, b) __builtin_copysignf(a, b)
 #define pv_rintf(x) __builtin_rintf(x)
+/* ... and the same for the integer builtins and 32-bit atomics (a call each on PoCL;
+ * relaxed order, as OpenCL 1.2's atomic_add; pv_clz needs x != 0) */
+#define pv_popcount(x) __builtin_popcount(x)
+#define pv_popcount64(x) __builtin_popcountl(x)
+#define pv_clz(x) __builtin_clz(x)
+#define pv_atomic_add(p, v) __atomic_fetch_add((p), (v), __ATOMIC_RELAXED)
+#define pv_atomic_inc(p) __atomic_fetch_add((p), 1u, __ATOMIC_RELAXED)
 #else
 #define pv_sqrtf(x) sqrt(x)
 #define pv_fabsf(x) fabs(x)
@@ -35,6 +42,11 @@ typedef int pv_i32;
 #define pv_floorf(x) floor(x)
 #define pv_copysignf(a, b) copysign(a, b)
 #define pv_rintf(x) rint(x)
+#define pv_popcount(x) popcount(x)
+#define pv_popcount64(x) popcount(x)
+#define pv_clz(x) clz(x)
+#define pv_atomic_add(p, v) atomic_add((p), (v))
+#define pv_atomic_inc(p) atomic_inc(p)
 #endif
 #define pv_cosf(x) cos(x)
 #define pv_sinf(x) sin(x)
