@@ -120,16 +120,21 @@ def _plate(seed, uvs=None, normal_map=None):
     return Mesh(verts, _PLATE_FACES, uvs=uvs, normal_map=normal_map)
 
 
-def _build_emit_with(monkeypatch, option):
-    """From here on, emit.cl is built with ``option`` too (the code path a change replaced)."""
+def _build_with(monkeypatch, program, option):
+    """From here on, clkernels/``program``.cl is built with ``option`` too (the code path a
+    change replaced)."""
     kernel = V.pcl.kernel
 
-    def with_option(ctx, program, name, options=()):
-        if program == "emit":
+    def with_option(ctx, prog, name, options=()):
+        if prog == program:
             options = tuple(options) + (option,)
-        return kernel(ctx, program, name, options)
+        return kernel(ctx, prog, name, options)
 
     monkeypatch.setattr(V.pcl, "kernel", with_option)
+
+
+def _build_emit_with(monkeypatch, option):
+    _build_with(monkeypatch, "emit", option)
 
 
 def test_transposed_merge_order_halves_a_plates_records_and_keeps_its_bits(monkeypatch):
@@ -182,17 +187,6 @@ def test_normal_map_wrap_by_compare_gives_the_modulo_bits(monkeypatch):
     assert _same(a, b)
 
 
-def _build_fit_with(monkeypatch, option):
-    kernel = V.pcl.kernel
-
-    def with_option(ctx, program, name, options=()):
-        if program == "fit":
-            options = tuple(options) + (option,)
-        return kernel(ctx, program, name, options)
-
-    monkeypatch.setattr(V.pcl, "kernel", with_option)
-
-
 @pytest.mark.parametrize("scene", ["sphere", "fabric"])
 def test_power_step_axes_give_the_jacobi_lobes(monkeypatch, scene):
     # pv_eigen_axes3 (power steps and one 2x2 rotation, Jacobi when they do not converge)
@@ -205,7 +199,7 @@ def test_power_step_axes_give_the_jacobi_lobes(monkeypatch, scene):
         prim = pyvox.procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
         kw = dict(resolution=128, voxels_per_block=16, subdivisions=60)
     a = pyvox.voxelize(prim, progress=False, **kw)
-    _build_fit_with(monkeypatch, "-DPV_FIT_JACOBI")
+    _build_with(monkeypatch, "fit", "-DPV_FIT_JACOBI")
     b = pyvox.voxelize(prim, progress=False, **kw)
     assert np.array_equal(a.coords, b.coords) and len(a) > 10 ** 4
     assert np.abs(a.sggx - b.sggx).max() < 1e-5  # measured: 5e-7 (sphere), 2e-6 (fabric)

@@ -8,9 +8,9 @@ from pyvox import procedural
 from pyvox.reference import voxelize_curves as R
 
 from tests.test04_mesh_voxelize import _same
+from tests.test04_records import _build_with
 from tests.test05_curves_voxelize import SGGX_TOL, _angle_deg, _principal, _reference
 
-V = __import__("sys").modules["pyvox.voxelize"]
 VC = __import__("sys").modules["pyvox.voxelize_curves"]
 
 #: every sample its own record: the emission before runs were merged
@@ -18,15 +18,7 @@ ONE_A_SAMPLE = "-DPV_RUN_MIN=65u"
 
 
 def _build_curve_emit_with(monkeypatch, option):
-    """From here on, curve_emit.cl is built with ``option`` too."""
-    kernel = V.pcl.kernel
-
-    def with_option(ctx, program, name, options=()):
-        if program == "curve_emit":
-            options = tuple(options) + (option,)
-        return kernel(ctx, program, name, options)
-
-    monkeypatch.setattr(V.pcl, "kernel", with_option)
+    _build_with(monkeypatch, "curve_emit", option)
 
 
 def _fabric():
