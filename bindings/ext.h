@@ -28,5 +28,6 @@ PyObject *pv_lod_level(PyObject *self, PyObject *args);
 PyObject *pv_lod_distance(PyObject *self, PyObject *args);
 PyObject *pv_lod_sample(PyObject *self, PyObject *args);
 PyObject *pv_merge_runs(PyObject *self, PyObject *args);
+PyObject *pv_curve_bounds(PyObject *self, PyObject *args);
 
 #endif

@@ -6,6 +6,9 @@ static PyMethodDef methods[] = {
     {"merge_runs", pv_merge_runs, METH_VARARGS,
      "merge_runs(lins, fields, out_lin, outs): k-way merge of voxel runs sorted by linear index "
      "(pyvox/voxelize.py)"},
+    {"curve_bounds", pv_curve_bounds, METH_VARARGS,
+     "curve_bounds(points, radius, index, lo, hi): grown Bezier-control box of Catmull-Rom spans, "
+     "lo/hi updated in place (pyvox/voxelize_curves.py)"},
     {"philox4x32", pv_batch_philox, METH_VARARGS,
      "philox4x32(counter (n,4) uint32, key (n,2) uint32) -> (n,4) uint32"},
     {"sggx", pv_batch_sggx, METH_VARARGS,

@@ -67,20 +67,17 @@ def to_grid32(points, origin, h):
     return out
 
 
-def _hull_bounds(c):
+def _hull_bounds(c, table=None):
     """(2, 3) float64 box of every span's Bezier controls grown by its radius (chunked
     :meth:`Curves.segment_bounds` in float32, without caching the segment table), padded by
     a few float32 ulps of the scene so rounding cannot put a sample outside it."""
-    idx, _ = _segment_table(c.counts, c.offsets, c.closed, c.ends)
+    from . import _ext
+    idx, _ = table if table is not None else _segment_table(c.counts, c.offsets, c.closed, c.ends)
     lo, hi = np.full(3, np.inf, np.float32), np.full(3, -np.inf, np.float32)
-    sixth = _F32(1.0 / 6.0)
-    for a in range(0, len(idx), _CHUNK):
-        ix = idx[a:a + _CHUNK]
-        p0, p1, p2, p3 = (c.points[ix[:, k]] for k in range(4))
-        r = np.maximum(c.radius[ix[:, 1]], c.radius[ix[:, 2]])[:, None]
-        b1, b2 = p1 + (p2 - p0) * sixth, p2 - (p3 - p1) * sixth
-        lo = np.minimum(lo, (np.minimum(np.minimum(p1, p2), np.minimum(b1, b2)) - r).min(0))
-        hi = np.maximum(hi, (np.maximum(np.maximum(p1, p2), np.maximum(b1, b2)) + r).max(0))
+    # b1 = p1 + (p2 - p0) / 6, b2 = p2 - (p3 - p1) / 6 in float32 (bindings/curves.c; the
+    # numpy form is in tests/test05_curves_records.py)
+    _ext.curve_bounds(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
+                      np.ascontiguousarray(idx, np.int32), lo, hi)
     lo, hi = lo.astype(np.float64), hi.astype(np.float64)
     pad = 4 * np.finfo(np.float32).eps * max(float(np.abs(np.concatenate([lo, hi])).max()), 1e-30)
     return np.stack([lo - pad, hi + pad])
@@ -109,7 +106,9 @@ class CurveNodes(NodeKind):
         self.split = False
 
     def bbox(self):
-        b = np.stack([_hull_bounds(c) for c in self.curves])
+        # the span tables, kept for prepare() (which drops them): built once a voxelization
+        self._tables = [_segment_table(c.counts, c.offsets, c.closed, c.ends) for c in self.curves]
+        b = np.stack([_hull_bounds(c, t) for c, t in zip(self.curves, self._tables)])
         return np.stack([b[:, 0].min(0), b[:, 1].max(0)])
 
     def passes(self):
@@ -133,7 +132,8 @@ class CurveNodes(NodeKind):
         for c, nm in zip(self.curves, self.mat_counts):
             cp[po:po + c.n_points] = to_grid32(c.points, g.origin, g.h)
             rad[po:po + c.n_points] = (c.radius.astype(np.float64) / g.h).astype(np.float32)
-            idx, cur = _segment_table(c.counts, c.offsets, c.closed, c.ends)
+            tables = getattr(self, "_tables", None)
+            idx, cur = tables.pop(0) if tables else _segment_table(c.counts, c.offsets, c.closed, c.ends)
             seg[so:so + len(idx)] = idx.astype(np.uint32) + np.uint32(po)
             if mats is not None:
                 mats[so:so + len(idx)] = c.material_ids[cur] + np.uint32(mb)

@@ -115,3 +115,39 @@ def test_mesh_masks_and_curve_payloads_share_a_batch(monkeypatch):
     assert np.array_equal(vol.coords[~mv], ref["coords"])
     assert np.array_equal(vol.coverage[~mv], ref["coverage"].astype(np.float32))
     assert np.abs(vol.sggx[~mv] - ref["sggx"]).max() < SGGX_TOL
+
+
+def _hull_bounds_numpy(c):
+    """The numpy form of bindings/curves.c (the expression it replaced)."""
+    from pyvox.curves import _segment_table
+    idx, _ = _segment_table(c.counts, c.offsets, c.closed, c.ends)
+    p0, p1, p2, p3 = (c.points[idx[:, k]] for k in range(4))
+    r = np.maximum(c.radius[idx[:, 1]], c.radius[idx[:, 2]])[:, None]
+    sixth = np.float32(1.0 / 6.0)
+    b1, b2 = p1 + (p2 - p0) * sixth, p2 - (p3 - p1) * sixth
+    lo = (np.minimum(np.minimum(p1, p2), np.minimum(b1, b2)) - r).min(0)
+    hi = (np.maximum(np.maximum(p1, p2), np.maximum(b1, b2)) + r).max(0)
+    return lo, hi
+
+
+@pytest.mark.parametrize("kind", ["fabric", "closed", "phantom", "per-point radius"])
+def test_curve_bounds_in_c_equal_the_numpy_expression(rs, kind):
+    if kind == "fabric":
+        c = _fabric()
+    else:
+        pts = rs.normal(size=(60, 3)) * 10 ** rs.uniform(-3, 3)
+        counts = [5, 7, 12, 36]
+        radius = rs.uniform(0.001, 0.1, 60) if kind == "per-point radius" else 0.01
+        c = pyvox.Curves(pts, counts, radius, closed=[True, False, True, False] if kind == "closed" else None,
+                         ends="phantom" if kind == "phantom" else "duplicate")
+    lo, hi = np.full(3, np.inf, np.float32), np.full(3, -np.inf, np.float32)
+    from pyvox import _ext
+    from pyvox.curves import _segment_table
+    idx, _ = _segment_table(c.counts, c.offsets, c.closed, c.ends)
+    _ext.curve_bounds(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
+                      np.ascontiguousarray(idx, np.int32), lo, hi)
+    nlo, nhi = _hull_bounds_numpy(c)
+    assert np.array_equal(lo, nlo) and np.array_equal(hi, nhi)
+    with pytest.raises(ValueError, match="out of range"):
+        _ext.curve_bounds(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
+                          np.ascontiguousarray(idx + c.n_points, np.int32), lo, hi)
