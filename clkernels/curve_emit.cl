@@ -57,24 +57,24 @@ PV_FN uint pv_oct_encode_v(pv_vec3 n)
     return (s > 0.0f) ? (qx | (qy << 16)) : 0x7fff7fffu;
 }
 
-/* The curve records (pv/grid.h): consecutive samples of a chunk in one voxel are one run.
- * A run of fewer than PV_RUN_MIN samples is written as that many one-sample records (the
- * weight and octahedral orientation of each); a longer one as one moment record: its
- * sample count, its 512-bit L3 mask and the six sums m = sum w T T^T of its samples
- * (float32, in sample order) at masks[16 mref] and moms[6 mref], with aux's weight field 0
- * (a sample's quantised weight is at least 1, so the field tells the kinds apart). The fit
- * (fit.cl) adds the record's m to the voxel's second moment and sqrt(tr(m) e^T m e) to its
- * projected area along e, where a sample adds w |e . T|: equal for a straight run, an upper
- * bound (Cauchy-Schwarz) for a bent one, and one term a run instead of one a sample.
- * Runs are cut by the chunk and by a sample of another voxel, so a batch (which sees
- * another batch's samples as PV_INVALID, a key that is never a run's) forms the same runs
- * as a single pass: the volume does not depend on batching. -DPV_RUN_MIN=65u (over a chunk)
- * writes every sample as its own record. */
+/* The curve records (pv/grid.h): a chunk's samples in one voxel are one group (a run of a
+ * fiber through the voxel; for a curve that fills its disc, the disc points of the chunk's
+ * steps that fall in it). A group of fewer than PV_RUN_MIN samples is written as that many
+ * one-sample records (the weight and octahedral orientation of each); a larger one as one
+ * moment record: its sample count, its 512-bit L3 mask and the six sums m = sum w T T^T of
+ * its samples (float32, in sample order) at masks[16 mref] and moms[6 mref], with aux's
+ * weight field 0 (a sample's quantised weight is at least 1, so the field tells the kinds
+ * apart). The fit (fit.cl) adds the record's m to the voxel's second moment and
+ * sqrt(tr(m) e^T m e) to its projected area along e, where a sample adds w |e . T|: equal
+ * when the group's |e . T| are equal (a straight run), an upper bound (Cauchy-Schwarz)
+ * otherwise, and one term a group instead of one a sample. A group is the chunk's samples
+ * in one voxel whatever else the chunk holds, so a batch (which skips another batch's
+ * samples) forms the same groups as a single pass: the volume does not depend on batching.
+ * -DPV_RUN_MIN=65u (over a chunk) writes every sample as its own record. */
 #ifndef PV_RUN_MIN
 #define PV_RUN_MIN 3u
 #endif
-#define PV_RUN_MAX (PV_CHUNK / PV_RUN_MIN + 1u)  /* most moment records of a chunk (+1: never 0) */
-#define PV_RUN_KEEP (PV_RUN_MIN - 1u)           /* the samples a run keeps for one-sample records */
+#define PV_RUN_KEEP (PV_RUN_MIN - 1u)           /* the samples a group keeps for one-sample records */
 
 #define PV_CEMIT_ARGS \
     const uint r0, const uint r1, __global const uint *table, __global const uint *slot_rank, \
@@ -111,16 +111,6 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
     pv_vec3 na = pv_v3(0.0f, 0.0f, 1.0f), nb = na;
     float ra = 0.0f, rb = 0.0f;
     if (frame) { na = pv_load3(normals, i1); nb = pv_load3(normals, i2); ra = radius[i1]; rb = radius[i2]; }
-    /* the chunk's records, written at the end with one atomic each for their slots */
-    uint hk[PV_CHUNK], ha[PV_CHUNK], ho[PV_CHUNK];
-    uint pmask[PV_RUN_MAX][16];
-    float pmom[PV_RUN_MAX][6];
-    uint nh = 0u, np = 0u;
-    /* the open run */
-    uint rkey = PV_INVALID, rcnt = 0u, rbf = 0u;
-    uint kl3[PV_RUN_KEEP], kwq[PV_RUN_KEEP], ko[PV_RUN_KEEP];
-    uint mask[16];
-    float m0 = 0.0f, m1 = 0.0f, m2 = 0.0f, m3 = 0.0f, m4 = 0.0f, m5 = 0.0f;
     /* pass 1, straight-line code over the chunk's samples that the compiler vectorizes:
      * position, orientation, weight and, for a chunk of one block, voxel and L3 cell */
 #define PV_A8 __attribute__((aligned(32)))  /* whole float8 / uint8 stores (PoCL's vstore8 is a call) */
@@ -225,49 +215,57 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
             sl3[i] = (uint)cx + 8u * ((uint)cy + 8u * (uint)cz);
         }
     }
-    /* pass 2: blocks (looked up where they vary), runs, records */
-    for (uint i = 0u; i <= cnt; ++i) {
-        uint key = PV_INVALID, l3 = 0u, wq = 0u, lv = 0u, lb = PV_INVALID;
-        pv_vec3 o = pv_v3(0.0f, 0.0f, 1.0f);
-        if (i < cnt) {
-            wq = swq[i];
-            o = pv_v3(sox[i], soy[i], soz[i]);
-            if (lookup) {
-                lb = pv_place_sample(sqx[i], sqy[i], sqz[i], DX, DY, DZ, lb_fixed, PV_INVALID, 1, table, slot_rank, cap_mask,
-                                     NBX, NBY, r0, r1, block_org, &lv, &l3);
-            } else {
-                lb = lb_fixed;
-                lv = slv[i];
-                l3 = sl3[i];
-            }
-            if (lb != PV_INVALID) key = lb * PV_V3 + lv;
-        }
-        if (key != PV_INVALID && key == rkey) {  /* the run goes on */
-            if (rcnt < PV_RUN_KEEP) { kl3[rcnt] = l3; kwq[rcnt] = wq; ko[rcnt] = pv_oct_encode_v(o); }
-            mask[l3 >> 5] |= 1u << (l3 & 31u);
+    /* pass 2: each sample's block (looked up where it varies) and voxel; the chunk's samples
+     * grouped by voxel, one group a voxel in order of first appearance (a chunk of 64
+     * samples touches few voxels: the last group hits, else a short scan) */
+    uint gk[PV_CHUNK], gc[PV_CHUNK], gbf[PV_CHUNK];
+    uint gl3[PV_CHUNK][PV_RUN_KEEP], gwq[PV_CHUNK][PV_RUN_KEEP], go[PV_CHUNK][PV_RUN_KEEP];
+    uint gmask[PV_CHUNK][16];
+    float gm[PV_CHUNK][6];
+    uint ng = 0u, last = 0u, cur = PV_INVALID;
+    float m0 = 0.0f, m1 = 0.0f, m2 = 0.0f, m3 = 0.0f, m4 = 0.0f, m5 = 0.0f;  /* group cur's sums */
+    for (uint i = 0u; i < cnt; ++i) {
+        uint l3 = 0u, lv = 0u, lb;
+        if (lookup) {
+            lb = pv_place_sample(sqx[i], sqy[i], sqz[i], DX, DY, DZ, lb_fixed, PV_INVALID, 1, table, slot_rank, cap_mask,
+                                 NBX, NBY, r0, r1, block_org, &lv, &l3);
         } else {
-            if (rcnt >= PV_RUN_MIN) {  /* close the run: one moment record */
-                hk[nh] = rkey; ha[nh] = rcnt | PV_REC_MASK; ho[nh] = 0u; ++nh;
-                for (int k = 0; k < 16; ++k) pmask[np][k] = mask[k];
-                pmom[np][0] = m0; pmom[np][1] = m1; pmom[np][2] = m2;
-                pmom[np][3] = m3; pmom[np][4] = m4; pmom[np][5] = m5;
-                ++np;
-            } else {  /* or its samples one a record */
-                for (uint k = 0u; k < rcnt; ++k) { hk[nh] = rkey; ha[nh] = kl3[k] | (kwq[k] << 16); ho[nh] = ko[k]; ++nh; }
-            }
-            if (rcnt) brick_flag[rbf] = 1u;
-            rcnt = 0u;
-            rkey = PV_INVALID;
-            if (key == PV_INVALID) continue;
-            rkey = key;
-            rbf = lb * PV_NBB + pv_brick_of(lv);
-            kl3[0] = l3; kwq[0] = wq; ko[0] = pv_oct_encode_v(o);
-            for (int k = 0; k < 16; ++k) mask[k] = 0u;
-            mask[l3 >> 5] = 1u << (l3 & 31u);
-            m0 = m1 = m2 = m3 = m4 = m5 = 0.0f;
+            lb = lb_fixed;
+            lv = slv[i];
+            l3 = sl3[i];
         }
-        ++rcnt;
+        if (lb == PV_INVALID) continue;  /* another batch's sample */
+        uint key = lb * PV_V3 + lv, e = last;
+        if (e >= ng || gk[e] != key) {
+            e = 0u;
+            while (e < ng && gk[e] != key) ++e;
+            if (e == ng) {
+                gk[e] = key; gc[e] = 0u; gbf[e] = lb * PV_NBB + pv_brick_of(lv);
+                for (int k = 0; k < 16; ++k) gmask[e][k] = 0u;
+                for (int k = 0; k < 6; ++k) gm[e][k] = 0.0f;
+                ++ng;
+            }
+            last = e;
+        }
+        uint c = gc[e];
+        if (c < PV_RUN_KEEP) {
+            gl3[e][c] = l3; gwq[e][c] = swq[i]; go[e][c] = pv_oct_encode_v(pv_v3(sox[i], soy[i], soz[i]));
+        }
+        gc[e] = c + 1u;
+        gmask[e][l3 >> 5] |= 1u << (l3 & 31u);
+        if (e != cur) {  /* the sums of the group in hand live in registers */
+            if (cur != PV_INVALID) { gm[cur][0] = m0; gm[cur][1] = m1; gm[cur][2] = m2; gm[cur][3] = m3; gm[cur][4] = m4; gm[cur][5] = m5; }
+            m0 = gm[e][0]; m1 = gm[e][1]; m2 = gm[e][2]; m3 = gm[e][3]; m4 = gm[e][4]; m5 = gm[e][5];
+            cur = e;
+        }
         m0 += sm[0][i]; m1 += sm[1][i]; m2 += sm[2][i]; m3 += sm[3][i]; m4 += sm[4][i]; m5 += sm[5][i];
+    }
+    if (cur != PV_INVALID) { gm[cur][0] = m0; gm[cur][1] = m1; gm[cur][2] = m2; gm[cur][3] = m3; gm[cur][4] = m4; gm[cur][5] = m5; }
+    uint nh = 0u, np = 0u;
+    for (uint e = 0u; e < ng; ++e) {
+        uint big = gc[e] >= PV_RUN_MIN;
+        nh += big ? 1u : gc[e];
+        np += big;
     }
     if (nh == 0u) return;
     uint g = pv_atomic_add(&counters[0], nh);
@@ -275,20 +273,27 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
     /* past mask_cap the payloads are not written; the host sees counters[16] over mask_cap
      * and emits the batch again with room for them */
     int room = ms + np <= mask_cap;
-    uint pm = 0u;
-    for (uint i = 0u; i < nh; ++i) {
-        skey[g + i] = hk[i]; aux[g + i] = ha[i]; orient[g + i] = ho[i];
+    for (uint e = 0u; e < ng; ++e) {
+        brick_flag[gbf[e]] = 1u;
+        if (gc[e] >= PV_RUN_MIN) {  /* one moment record */
+            skey[g] = gk[e]; aux[g] = gc[e] | PV_REC_MASK; orient[g] = 0u; mref[g] = ms;
 #ifdef PV_MATERIALS
-        mat[g + i] = seg_mat[sg];
+            mat[g] = seg_mat[sg];
 #endif
-        if (ha[i] & PV_REC_MASK) {
-            mref[g + i] = ms + pm;
             if (room) {
-                size_t b = (size_t)(ms + pm);
-                for (int k = 0; k < 16; ++k) masks[16 * b + k] = pmask[pm][k];
-                for (int k = 0; k < 6; ++k) moms[6 * b + k] = pmom[pm][k];
+                size_t b = (size_t)ms;
+                for (int k = 0; k < 16; ++k) masks[16 * b + k] = gmask[e][k];
+                for (int k = 0; k < 6; ++k) moms[6 * b + k] = gm[e][k];
             }
-            ++pm;
+            ++g; ++ms;
+            continue;
+        }
+        for (uint k = 0u; k < gc[e]; ++k) {  /* or its samples one a record */
+            skey[g] = gk[e]; aux[g] = gl3[e][k] | (gwq[e][k] << 16); orient[g] = go[e][k];
+#ifdef PV_MATERIALS
+            mat[g] = seg_mat[sg];
+#endif
+            ++g;
         }
     }
 }

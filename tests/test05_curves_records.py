@@ -66,12 +66,22 @@ def test_a_straight_runs_moment_record_is_exact(rs):
     assert np.abs(vol.sggx - ref["sggx"]).max() < SGGX_TOL
 
 
-def test_sample_runs_cut_at_nodes_chunks_and_voxels():
-    q = np.array([[0.5, 0.5, 0.5]] * 5 + [[1.5, 0.5, 0.5]] * 2 + [[0.5, 0.5, 0.5]] * 3, np.float32)
+def _canonical(ids):
+    """Group ids renumbered in order of first appearance."""
+    seen = {}
+    return [seen.setdefault(int(i), len(seen)) for i in ids]
+
+
+def test_sample_groups_are_a_chunks_samples_in_one_voxel():
+    a, b = [0.5, 0.5, 0.5], [1.5, 0.5, 0.5]
+    q = np.array([a] * 5 + [b] * 2 + [a] * 3, np.float32)
     node = np.array([0] * 4 + [1] * 6)
     run = R.sample_runs(q, node, (4, 4, 4), chunk=2)
-    # node 0: two chunks of one voxel; node 1: chunk [0.5 | 1.5], chunk [1.5 | 0.5], chunk [0.5 0.5]
-    assert run.tolist() == [0, 0, 1, 1, 2, 3, 4, 5, 6, 6]
+    # node 0: two chunks of one voxel; node 1: chunks [a b], [b a], [a a]
+    assert _canonical(run) == [0, 0, 1, 1, 2, 3, 4, 5, 6, 6]
+    # a chunk that leaves a voxel and comes back: one group a voxel
+    q = np.array([a, a, b, a, b, b, a], np.float32)
+    assert _canonical(R.sample_runs(q, np.zeros(7, int), (4, 4, 4), chunk=64)) == [0, 0, 1, 0, 1, 1, 0]
 
 
 def test_payload_overflow_emits_the_batch_again_with_the_same_bits(monkeypatch):

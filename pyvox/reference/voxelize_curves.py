@@ -221,8 +221,8 @@ def sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, normals, disc, r
 
 
 def sample_runs(q, node, dims, chunk=64):
-    """The record of each sample (curve_emit.cl): samples in the kernel's order, cut into
-    runs where the node, the chunk of ``chunk`` samples of a node or the voxel changes.
+    """The record of each sample (curve_emit.cl): the samples of one chunk of ``chunk``
+    consecutive samples of a node that fall in one voxel are one group.
 
     Parameters
     ----------
@@ -230,7 +230,7 @@ def sample_runs(q, node, dims, chunk=64):
 
     Returns
     -------
-    (N,) int64 run id
+    (N,) int64 group id
     """
     node = np.asarray(node, np.int64)
     n = len(node)
@@ -240,11 +240,12 @@ def sample_runs(q, node, dims, chunk=64):
     first[1:] = node[1:] != node[:-1]
     start = np.maximum.accumulate(np.where(first, np.arange(n), 0))
     ck = (np.arange(n) - start) // chunk
-    ix = np.clip(np.floor(np.asarray(q, f32)).astype(np.int64), 0, np.asarray(dims, np.int64) - 1)
+    dims = np.asarray(dims, np.int64)
+    ix = np.clip(np.floor(np.asarray(q, f32)).astype(np.int64), 0, dims - 1)
     key = ix[:, 0] + dims[0] * (ix[:, 1] + dims[1] * ix[:, 2])
-    cut = first.copy()
-    cut[1:] |= (ck[1:] != ck[:-1]) | (key[1:] != key[:-1])
-    return np.cumsum(cut) - 1
+    chunk_id = np.cumsum(first | np.concatenate([[True], ck[1:] != ck[:-1]])) - 1
+    _, group = np.unique(np.stack([chunk_id, key], 1), axis=0, return_inverse=True)
+    return group.reshape(-1).astype(np.int64)
 
 
 def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=None, normals=None,
