@@ -26,13 +26,14 @@ static npy_intp pv_lower_bound_gallop(const npy_int64 *a, npy_intp n, npy_int64 
 
 /* merge_runs(lins, fields, out_lin, outs): lins a list of k sorted int64 arrays with
  * distinct keys across runs; fields a list of k lists of F arrays (run r's field f has
- * len(lins[r]) rows); out_lin (N,) int64 and outs F arrays of N rows, N the total. */
+ * len(lins[r]) rows); out_lin (N,) int64 or None (the merged keys are not kept) and outs F
+ * arrays of N rows, N the total. */
 PyObject *pv_merge_runs(PyObject *self, PyObject *args)
 {
     PyObject *lins_o, *fields_o, *out_lin_o, *outs_o;
     (void)self;
     if (!PyArg_ParseTuple(args, "O!O!O!O!", &PyList_Type, &lins_o, &PyList_Type, &fields_o,
-                          &PyArray_Type, &out_lin_o, &PyList_Type, &outs_o))
+                          &PyBaseObject_Type, &out_lin_o, &PyList_Type, &outs_o))
         return NULL;
     Py_ssize_t k = PyList_GET_SIZE(lins_o), F = PyList_GET_SIZE(outs_o);
     if (k < 1 || k > PV_MAX_RUNS || F > PV_MAX_FIELDS || PyList_GET_SIZE(fields_o) != k) {
@@ -49,7 +50,12 @@ PyObject *pv_merge_runs(PyObject *self, PyObject *args)
         return PyErr_NoMemory();
     }
     npy_intp row[PV_MAX_FIELDS];
-    PyArrayObject *out_lin = (PyArrayObject *)out_lin_o;
+    PyArrayObject *out_lin = (out_lin_o == Py_None) ? NULL : (PyArrayObject *)out_lin_o;
+    if (out_lin && !PyArray_Check(out_lin_o)) {
+        PyErr_SetString(PyExc_TypeError, "merge_runs: out_lin must be an array or None");
+        PyMem_Free(lin); PyMem_Free(len); PyMem_Free(pos); PyMem_Free(src);
+        return NULL;
+    }
     npy_intp total = 0;
     for (Py_ssize_t r = 0; r < k; ++r) {
         PyArrayObject *a = (PyArrayObject *)PyList_GET_ITEM(lins_o, r);
@@ -64,7 +70,7 @@ PyObject *pv_merge_runs(PyObject *self, PyObject *args)
         pos[r] = 0;
         total += len[r];
     }
-    if (PyArray_TYPE(out_lin) != NPY_INT64 || !PyArray_IS_C_CONTIGUOUS(out_lin) || PyArray_SIZE(out_lin) != total) {
+    if (out_lin && (PyArray_TYPE(out_lin) != NPY_INT64 || !PyArray_IS_C_CONTIGUOUS(out_lin) || PyArray_SIZE(out_lin) != total)) {
         PyErr_SetString(PyExc_ValueError, "merge_runs: out_lin must be a contiguous int64 array of the total length");
         goto fail;
     }
@@ -85,7 +91,7 @@ PyObject *pv_merge_runs(PyObject *self, PyObject *args)
             src[r][f] = (const char *)PyArray_DATA(a);
         }
     }
-    npy_int64 *ol = (npy_int64 *)PyArray_DATA(out_lin);
+    npy_int64 *ol = out_lin ? (npy_int64 *)PyArray_DATA(out_lin) : NULL;
     int dup = 0;
     Py_BEGIN_ALLOW_THREADS
     npy_intp o = 0;
@@ -105,7 +111,7 @@ PyObject *pv_merge_runs(PyObject *self, PyObject *args)
         if (have2 && h1 == h2) { dup = 1; break; }
         npy_intp n = len[best] - pos[best];
         if (have2) n = pv_lower_bound_gallop(lin[best] + pos[best], n, h2);
-        memcpy(ol + o, lin[best] + pos[best], (size_t)n * sizeof(npy_int64));
+        if (ol) memcpy(ol + o, lin[best] + pos[best], (size_t)n * sizeof(npy_int64));
         for (Py_ssize_t f = 0; f < F; ++f)
             memcpy(dst[f] + o * row[f], src[best][f] + pos[best] * row[f], (size_t)(n * row[f]));
         pos[best] += n;

@@ -821,7 +821,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     empty = {"coords": np.zeros((0, 3), np.int32), "sggx": np.zeros((0, 6), np.float32),
              "coverage": np.zeros((0, 3), np.float32), "occupancy": np.zeros(0, np.float32),
              "vox_samples": np.zeros(0, np.uint32), "lin": np.zeros(0, np.int64), "vmat": np.zeros(0, np.uint32)}
-    vox = _merge_runs(outs, names, empty)
+    vox = _merge_runs(outs, names, empty, keep_lin=conservative)  # only the conservative merge needs the keys
     outs = None
     n_samples_total = int(vox["vox_samples"].sum(dtype=np.int64))
     n_added = 0
@@ -844,7 +844,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
             vox = _merge_runs([vox, _sort_run(run, names)], names, empty)
         timer.add_host("conservative", time.perf_counter() - tc)
         passes.append("conservative")
-    vmat = vox["vmat"] if mp else np.zeros(len(vox["lin"]), np.uint32)
+    vmat = vox["vmat"] if mp else np.zeros(len(vox["coords"]), np.uint32)
     vol = SparseVolume.trusted(vox["coords"], vox["sggx"], np.clip(vox["coverage"], 0, 1) if n_added else vox["coverage"],
                                vox["vox_samples"], vox["occupancy"], vmat, voxel_size=grid.h, origin=grid.origin,
                                dims=grid.dims, orientation=vol_orientation, voxels_per_block=grid.V,
@@ -870,7 +870,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         "masks": int(getattr(ctx, "masks", 0)),
         "candidates": int(per_block[r_lo:r_hi].sum()),
         "block_range": [r_lo, r_hi],
-        "voxels": int(len(vox["lin"])),
+        "voxels": int(len(vox["coords"])),
         "nodes": {k.name: {"input": int(k.n_input), "after_split": int(k.m)} for k in kinds},
         "triangles": int(sum(k.n_input for k in kinds if isinstance(k, MeshNodes))),
         "triangles_after_split": int(sum(k.m for k in kinds if isinstance(k, MeshNodes))),
@@ -984,10 +984,11 @@ def _sort_run(run, names):
     return run
 
 
-def _merge_runs(runs, names, empty):
+def _merge_runs(runs, names, empty, keep_lin=True):
     """One voxel set from runs each sorted by ``lin`` (unique keys across runs): runs that
     follow each other are joined; interleaved ones are merged in C (bindings/merge.c), a
-    block of consecutive voxels of one run at a time."""
+    block of consecutive voxels of one run at a time. ``keep_lin=False``: the merged keys
+    are not written (``lin`` absent from the result; 8 of a voxel's 68 bytes)."""
     runs = [r for r in runs if len(r["lin"])]
     if not runs:
         return {nm_: empty[nm_] for nm_ in names}
@@ -995,15 +996,16 @@ def _merge_runs(runs, names, empty):
         return runs[0]
     lins = [r["lin"] for r in runs]
     if all(lins[i][-1] < lins[i + 1][0] for i in range(len(lins) - 1)):
-        return {nm_: np.concatenate([r[nm_] for r in runs]) for nm_ in names}
+        return {nm_: np.concatenate([r[nm_] for r in runs]) for nm_ in names if keep_lin or nm_ != "lin"}
     from . import _ext
     n = sum(len(x) for x in lins)
     fields = [nm_ for nm_ in names if nm_ != "lin"]
     out = {nm_: np.empty((n,) + runs[0][nm_].shape[1:], runs[0][nm_].dtype) for nm_ in fields}
-    out["lin"] = np.empty(n, np.int64)
+    if keep_lin:
+        out["lin"] = np.empty(n, np.int64)
     _ext.merge_runs([np.ascontiguousarray(x, np.int64) for x in lins],
                     [[np.ascontiguousarray(r[nm_], out[nm_].dtype) for nm_ in fields] for r in runs],
-                    out["lin"], [out[nm_] for nm_ in fields])
+                    out["lin"] if keep_lin else None, [out[nm_] for nm_ in fields])
     return out
 
 

@@ -70,6 +70,8 @@ def test_merge_runs_matches_a_sort(k):
     assert np.array_equal(m["lin"], o)
     assert np.array_equal(m["a"], np.stack([o, 2 * o, 3 * o], 1).astype(np.int32))
     assert np.array_equal(m["b"], (o * 0.25).astype(np.float32))
+    n = V._merge_runs(runs, ("a", "b", "lin"), None, keep_lin=False)  # the keys not written
+    assert "lin" not in n and np.array_equal(n["a"], m["a"]) and np.array_equal(n["b"], m["b"])
 
 
 def test_merge_runs_rejects_a_voxel_in_two_runs():
