@@ -111,8 +111,9 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
     pv_vec3 na = pv_v3(0.0f, 0.0f, 1.0f), nb = na;
     float ra = 0.0f, rb = 0.0f;
     if (frame) { na = pv_load3(normals, i1); nb = pv_load3(normals, i2); ra = radius[i1]; rb = radius[i2]; }
-    /* pass 1, straight-line code over the chunk's samples that the compiler vectorizes:
-     * position, orientation, weight and, for a chunk of one block, voxel and L3 cell */
+    /* pass 1: each sample's position, orientation, weight and moment products and, in a
+     * chunk of one block without a frame, its voxel and L3 cell: eight samples a step in
+     * float8, or one at a time where N, B and the disc are read (frame kernels) */
 #define PV_A8 __attribute__((aligned(32)))  /* whole float8 / uint8 stores (PoCL's vstore8 is a call) */
     float sqx[PV_CHUNK] PV_A8, sqy[PV_CHUNK] PV_A8, sqz[PV_CHUNK] PV_A8;
     float sox[PV_CHUNK] PV_A8, soy[PV_CHUNK] PV_A8, soz[PV_CHUNK] PV_A8;
@@ -120,9 +121,9 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
     /* each sample's w T T^T with its quantised weight (as a one-sample record carries it) */
     float sm[6][PV_CHUNK] PV_A8;
     int bx = 0, by = 0, bz = 0;
-    if (!lookup) { bx = block_org[3 * lb_fixed]; by = block_org[3 * lb_fixed + 1]; bz = block_org[3 * lb_fixed + 2]; }
+    if (!lookup && !frame) { bx = block_org[3 * lb_fixed]; by = block_org[3 * lb_fixed + 1]; bz = block_org[3 * lb_fixed + 2]; }
     uint cnt = j1 > j0 ? j1 - j0 : 0u;
-    if (!frame) {  /* eight samples a step in float8: the scalar loop below, lane for lane */
+    if (!frame) {  /* the scalar loop below (with frame = 0), lane for lane */
         const uint8 lane = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u);
         const float8 one = (float8)(1.0f);
         for (uint i0 = 0u; i0 < cnt; i0 += 8u) {
@@ -153,7 +154,7 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
             *(float8 *)(sm[0] + i0) = wf * ox * ox; *(float8 *)(sm[1] + i0) = wf * oy * oy; *(float8 *)(sm[2] + i0) = wf * oz * oz;
             *(float8 *)(sm[3] + i0) = wf * ox * oy; *(float8 *)(sm[4] + i0) = wf * ox * oz; *(float8 *)(sm[5] + i0) = wf * oy * oz;
             *(float8 *)(sqx + i0) = cx; *(float8 *)(sqy + i0) = cy; *(float8 *)(sqz + i0) = cz;
-            if (!lookup) {
+            if (!lookup) {  /* pv_place_sample with the block fixed, lane for lane */
                 int8 ix = convert_int8(cx), iy = convert_int8(cy), iz = convert_int8(cz);
                 ix += cx < convert_float8(ix); iy += cy < convert_float8(iy); iz += cz < convert_float8(iz);  /* floor */
                 ix = ix < 0 ? (int8)(0) : ix; ix = ix > DX - 1 ? (int8)(DX - 1) : ix;
@@ -170,9 +171,8 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
             }
         }
     }
-    for (uint i = 0u; i < (frame ? cnt : 0u); ++i) {
-        uint s = j0 + i, it = s, p = 0u;
-        if (frame) { it = s / nd; p = s - it * nd; }
+    if (frame) for (uint i = 0u; i < cnt; ++i) {
+        uint s = j0 + i, it = s / nd, p = s - it * nd;
         float num_f = (float)(first + it) + 0.5f;
         float num_a = (float)pj + ((float)it + 0.5f) / (float)nt;
         float t = subdivisions ? num_f / (float)subdivisions : num_a / (float)pk;
@@ -182,21 +182,18 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
         float l2 = pv_dot3(d, d), speed = pv_sqrtf(l2);
         float w = pv_minf(speed * len_scale, 1.0f);
         pv_vec3 T = (l2 > 1e-30f) ? pv_scale3(d, 1.0f / speed) : pv_v3(0.0f, 0.0f, 1.0f);
-        pv_vec3 q = c, o = T;
-        if (frame) {
-            pv_vec3 N = pv_add3(na, pv_scale3(pv_sub3(nb, na), t));
-            N = pv_normalize3(pv_sub3(N, pv_scale3(T, pv_dot3(N, T))));
-            o = use_normals ? N : T;
-            pv_vec3 B = pv_cross3(T, N);
-            float r = ra + t * (rb - ra);
-            float wd = w * pv_minf(PV_PI * r * r * ((rate8 * rate8) / (float)nd), 1.0f);
-            float rho = r * pv_sqrtf(((float)p + 0.5f) / (float)nd);
-            float cq = disc[2 * (p + it)], sq = disc[2 * (p + it) + 1];
-            pv_vec3 qd = pv_add3(c, pv_add3(pv_scale3(N, rho * cq), pv_scale3(B, rho * sq)));
-            int filled = nd > 1u;
-            q = filled ? qd : c;
-            w = filled ? wd : w;
-        }
+        pv_vec3 N = pv_add3(na, pv_scale3(pv_sub3(nb, na), t));
+        N = pv_normalize3(pv_sub3(N, pv_scale3(T, pv_dot3(N, T))));
+        pv_vec3 o = use_normals ? N : T;
+        pv_vec3 B = pv_cross3(T, N);
+        float r = ra + t * (rb - ra);
+        float wd = w * pv_minf(PV_PI * r * r * ((rate8 * rate8) / (float)nd), 1.0f);
+        float rho = r * pv_sqrtf(((float)p + 0.5f) / (float)nd);
+        float cq = disc[2 * (p + it)], sq = disc[2 * (p + it) + 1];
+        pv_vec3 qd = pv_add3(c, pv_add3(pv_scale3(N, rho * cq), pv_scale3(B, rho * sq)));
+        int filled = nd > 1u;
+        pv_vec3 q = filled ? qd : c;
+        w = filled ? wd : w;
         uint wq = (uint)(w * 65535.0f + 0.5f);
         swq[i] = wq < 1u ? 1u : (wq > 65535u ? 65535u : wq);
         sqx[i] = q.x; sqy[i] = q.y; sqz[i] = q.z;
@@ -204,16 +201,6 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
         float wf = (float)swq[i] * (1.0f / 65535.0f);
         sm[0][i] = wf * o.x * o.x; sm[1][i] = wf * o.y * o.y; sm[2][i] = wf * o.z * o.z;
         sm[3][i] = wf * o.x * o.y; sm[4][i] = wf * o.x * o.z; sm[5][i] = wf * o.y * o.z;
-        if (!lookup) {  /* pv_place_sample with the block fixed, op for op */
-            int ix = pv_clampi(pv_ifloor(q.x), 0, DX - 1), iy = pv_clampi(pv_ifloor(q.y), 0, DY - 1);
-            int iz = pv_clampi(pv_ifloor(q.z), 0, DZ - 1);
-            uint lv = (uint)(ix - bx) + PV_V * ((uint)(iy - by) + PV_V * (uint)(iz - bz));
-            int cx = pv_clampi(pv_ifloor((q.x - (float)ix) * 8.0f), 0, 7);
-            int cy = pv_clampi(pv_ifloor((q.y - (float)iy) * 8.0f), 0, 7);
-            int cz = pv_clampi(pv_ifloor((q.z - (float)iz) * 8.0f), 0, 7);
-            slv[i] = lv;
-            sl3[i] = (uint)cx + 8u * ((uint)cy + 8u * (uint)cz);
-        }
     }
     /* pass 2: each sample's block (looked up where it varies) and voxel; the chunk's samples
      * grouped by voxel, one group a voxel in order of first appearance (a chunk of 64
@@ -226,10 +213,10 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
     float m0 = 0.0f, m1 = 0.0f, m2 = 0.0f, m3 = 0.0f, m4 = 0.0f, m5 = 0.0f;  /* group cur's sums */
     for (uint i = 0u; i < cnt; ++i) {
         uint l3 = 0u, lv = 0u, lb;
-        if (lookup) {
-            lb = pv_place_sample(sqx[i], sqy[i], sqz[i], DX, DY, DZ, lb_fixed, PV_INVALID, 1, table, slot_rank, cap_mask,
-                                 NBX, NBY, r0, r1, block_org, &lv, &l3);
-        } else {
+        if (lookup || frame) {
+            lb = pv_place_sample(sqx[i], sqy[i], sqz[i], DX, DY, DZ, lb_fixed, PV_INVALID, lookup, table, slot_rank,
+                                 cap_mask, NBX, NBY, r0, r1, block_org, &lv, &l3);
+        } else {  /* placed in pass 1 */
             lb = lb_fixed;
             lv = slv[i];
             l3 = sl3[i];

@@ -1,8 +1,8 @@
 /* fit.cl: stage 4 (paper §3.4, §4.1): one work-item per leaf voxel fits its SGGX lobe.
  *
  * Two passes over the voxel's segment: the weighted second moment M = sum w d d^T, its
- * eigenvectors e_k (pv_eigen_axes3: power steps, else Jacobi), then s_k = sum w |e_k . d| (a curve's moment record adds one
- * term for its run, below), and S from pv_sggx_from_axes
+ * eigenvectors e_k (pv_eigen_axes3: power steps, else Jacobi), then s_k = sum w |e_k . d|
+ * (a curve's moment record adds one term for its group, below), and S from pv_sggx_from_axes
  * (degenerate clamp, largest eigenvalue 1). Sums are 64-bit fixed point (2^-28 per unit
  * weight): integer addition is associative, so the result does not depend on the order
  * the counting sort left the samples in, and is bit-identical across runs and batchings.
@@ -24,11 +24,11 @@ PV_FN long pv_fix(float x) { return (long)pv_rintf(x * PV_FIX); }
  * sum w |e_k . d| (3 sums). */
 #define PV_FIT_RUNS 16
 
-/* A moment record (a curve's run of samples in one voxel, clkernels/curve_emit.cl): aux's
+/* A moment record (a curve chunk's samples in one voxel, clkernels/curve_emit.cl): aux's
  * weight field is 0 and moms[6 mref] holds m = sum w T T^T of its samples. It adds fix(m)
  * to the second moment and fix(sqrt(tr(m) e^T m e)) to the projected area along e, which is
- * sum w |e . T| when the run's |e . T| are equal (a straight run) and bounds it from above
- * otherwise (Cauchy-Schwarz): one term a run. */
+ * sum w |e . T| when the group's |e . T| are equal (a straight run) and bounds it from above
+ * otherwise (Cauchy-Schwarz): one term a group. */
 PV_FN int pv_is_moments(uint a) { return (a & PV_REC_MASK) && (a >> 16) == 0u; }
 
 PV_FN long pv_fix_proj(const __global float *m, pv_vec3 e)
@@ -52,7 +52,7 @@ PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, co
         uint wq = 0u, o = 0u, c = 0u;
         if (s < s1) {
             uint a = aux[s];
-            if (pv_is_moments(a)) {  /* a run of its own: the sample run around it goes on */
+            if (pv_is_moments(a)) {  /* a term of its own: the run of equal records around it goes on */
                 uint r = mref[s];
                 const __global float *m = moms + 6 * (size_t)r;
                 if (pass == 0) {

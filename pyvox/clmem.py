@@ -18,19 +18,24 @@ class BufferPool:
         self.current = 0
         self.peak = 0
 
-    def get(self, name, nbytes):
+    def get(self, name, nbytes, keep=0):
+        """Buffer ``name`` of at least ``nbytes``; a replaced buffer's first ``keep`` bytes
+        are copied into the new one (device to device, on the queue)."""
         nbytes = max(int(nbytes), 4)
-        buf = self._bufs.get(name)
-        if buf is not None and buf.size >= nbytes:
-            return buf
-        if buf is not None:  # grown by half at least: batch after batch, few replacements
-            nbytes = max(nbytes, buf.size + buf.size // 2)
-            self.current -= buf.size
-            buf.release()
+        old = self._bufs.get(name)
+        if old is not None and old.size >= nbytes:
+            return old
+        if old is not None:  # grown by half at least: batch after batch, few replacements
+            nbytes = max(nbytes, old.size + old.size // 2)
         buf = self._cl.Buffer(self.ctx, self._cl.mem_flags.READ_WRITE, nbytes)
-        self._bufs[name] = buf
         self.current += nbytes
         self.peak = max(self.peak, self.current)
+        if old is not None:
+            if keep:
+                self._cl.enqueue_copy(self.queue, buf, old, byte_count=int(min(keep, old.size)))
+            self.current -= old.size
+            old.release()
+        self._bufs[name] = buf
         return buf
 
     def free(self, *names):

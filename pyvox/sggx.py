@@ -566,6 +566,30 @@ def lobe_error(S_true, S_est, gap=1e-3):
     return ang, float(np.max(np.abs(ratio_est / ratio_true - 1.0)))
 
 
+def moment_axes(d, w, seg, k):
+    """Per-segment second moments of unit directions and their principal axes (the first
+    half of :func:`fit`).
+
+    Parameters
+    ----------
+    d : (n, 3) float64 unit directions, w : (n,) float64 weights, seg : (n,) int segment of
+    each direction, k : number of segments
+
+    Returns
+    -------
+    dd : (n, 6) ``d d^T`` of each direction in SGGX order, vec : (k, 3, 3) float64 axes
+    (rows, largest eigenvalue first), wsum : (k,) float64 weight of each segment
+    """
+    dd = np.stack([d[:, 0] ** 2, d[:, 1] ** 2, d[:, 2] ** 2, d[:, 0] * d[:, 1], d[:, 0] * d[:, 2],
+                   d[:, 1] * d[:, 2]], -1)
+    M = np.zeros((k, 6))
+    np.add.at(M, seg, w[:, None] * dd)
+    wsum = np.zeros(k)
+    np.add.at(wsum, seg, w)
+    _, vec = np.linalg.eigh(to_matrix(M / np.where(wsum > 0, wsum, 1.0)[:, None]))
+    return dd, np.swapaxes(vec, -1, -2)[:, ::-1, :], wsum
+
+
 def fit(directions, weights=None, kind="normals", offsets=None):
     """Fit one SGGX lobe to orientation samples (paper §3.4, §4.1).
 
@@ -623,14 +647,7 @@ def fit(directions, weights=None, kind="normals", offsets=None):
         single = False
     seg = np.repeat(np.arange(offsets.size - 1), np.diff(offsets))
     k = offsets.size - 1
-    dd = np.stack([d[:, 0] ** 2, d[:, 1] ** 2, d[:, 2] ** 2, d[:, 0] * d[:, 1], d[:, 0] * d[:, 2],
-                   d[:, 1] * d[:, 2]], -1)
-    M = np.zeros((k, 6))
-    np.add.at(M, seg, w[:, None] * dd)
-    wsum = np.zeros(k)
-    np.add.at(wsum, seg, w)
-    _, vec = np.linalg.eigh(to_matrix(M / np.where(wsum > 0, wsum, 1.0)[:, None]))
-    vec = np.swapaxes(vec, -1, -2)[:, ::-1, :]
+    _, vec, wsum = moment_axes(d, w, seg, k)
     s = np.zeros((k, 3))
     np.add.at(s, seg, w[:, None] * np.abs(np.einsum("nki,ni->nk", vec[seg], d)))
     S = from_axes(vec, s)

@@ -43,19 +43,19 @@ def _launch(n):
     return (-(-n // _LOCAL) * _LOCAL,), (_LOCAL,)
 
 
-def _grow_keep(pool, name, nbytes, keep):
-    """``pool.get(name, nbytes)``, keeping the first ``keep`` bytes of the buffer it replaces
-    (the payloads of the kinds emitted before, in a mixed scene)."""
-    old = pool._bufs.get(name)
-    if old is None or old.size >= nbytes or keep == 0:
-        return pool.get(name, nbytes)
-    import pyopencl as cl
-    pool._bufs.pop(name)
-    new = pool.get(name, max(nbytes, old.size + old.size // 2))
-    cl.enqueue_copy(pool.queue, new, old, byte_count=int(keep))
-    pool.current -= old.size
-    old.release()
-    return new
+def _upload_counters(pool, name, start, mask_base):
+    """An emitter's atomic counters, their own 4 KiB (their lines shared with nothing):
+    [0] the next record slot, [16] the next mask slot."""
+    ctr = np.zeros(1024, np.uint32)
+    ctr[0], ctr[16] = start, mask_base
+    pool.upload(name, ctr)
+
+
+def _place_args(c, g):
+    """The emit kernels' leading arguments (pv_place_sample's): batch ranks, hash set, block
+    grid and origins, grid size."""
+    return (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
+            _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"], np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]))
 
 
 def _check(cond, msg):
@@ -421,18 +421,14 @@ class MeshNodes(NodeKind):
         if c["mask_cap"] < base + 1024:
             c["mask_cap"] = base + max(1024, int(c["mask_cap"]))
         cap = c["mask_cap"]
-        ctr = np.zeros(1024, np.uint32)  # own 4 KiB: the counters' lines are shared with nothing
-        ctr[0], ctr[16] = start, base
-        pool.upload("emit_counters", ctr)
-        rest = (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
-                _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
-                np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
+        _upload_counters(pool, "emit_counters", start, base)
+        rest = _place_args(c, g) + (
                 self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_wq", 4 * m), pool.get("tri_orient", 4 * m),
                 pool.get("tri_rot", 8 * m),
                 self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
                 pool._bufs.get("nmap") if hm else None,
                 np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0),
-                c["skey"], c["aux"], c["orient"], c["mat"], c["mref"], _grow_keep(pool, "masks", 64 * cap, 64 * base), _U32(cap),
+                c["skey"], c["aux"], c["orient"], c["mat"], c["mref"], pool.get("masks", 64 * cap, keep=64 * base), _U32(cap),
                 pool.get("emit_counters", 4096), c["brick_flag"])
         for kernel, n_chunks, args in plans:
             ctx.timer.ev("emit", ctx.K("emit", kernel)(ctx.queue, (n_chunks * L,), (L,), *args, *rest))

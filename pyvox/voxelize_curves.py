@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from .curves import Curves, _segment_table
-from .voxelize import _EMIT_CHUNK, _GROW, _U32, NODE_KINDS, NodeKind, _check, _grow_keep, _launch
+from .voxelize import _EMIT_CHUNK, _GROW, _U32, NODE_KINDS, NodeKind, _check, _launch, _place_args, _upload_counters
 
 #: Most cross-section points a step (a 16-bit field of the per-node record).
 DISC_MAX = 65535
@@ -68,9 +68,9 @@ def to_grid32(points, origin, h):
 
 
 def _hull_bounds(c, table=None):
-    """(2, 3) float64 box of every span's Bezier controls grown by its radius (chunked
-    :meth:`Curves.segment_bounds` in float32, without caching the segment table), padded by
-    a few float32 ulps of the scene so rounding cannot put a sample outside it."""
+    """(2, 3) float64 box of every span's Bezier controls grown by its radius (float32, in
+    C), padded by a few float32 ulps of the scene so rounding cannot put a sample outside
+    it. ``table``: the span table (:func:`pyvox.curves._segment_table`), built if None."""
     from . import _ext
     idx, _ = table if table is not None else _segment_table(c.counts, c.offsets, c.closed, c.ends)
     lo, hi = np.full(3, np.inf, np.float32), np.full(3, -np.inf, np.float32)
@@ -229,7 +229,7 @@ class CurveNodes(NodeKind):
     #: of ~1/8 the samples (88 bytes: mask and sums; flat fabric at 32 x 64: one a 10.6
     #: samples) and the sorted records (12 bytes each)
     bytes_per_sample = 16
-    #: payload slots a sample needs, before a batch has measured it (a run has >= 3 samples)
+    #: payload slots a sample needs, before a batch has measured it (a moment record has >= 3 samples)
     _PAYLOAD_GUESS = 1.0 / 8.0
 
     def emit(self, ctx, local_ids, cand_off, c):
@@ -271,19 +271,13 @@ class CurveNodes(NodeKind):
         need = base + max(1024, int(n_s * ratio * 1.25))
         while True:
             cap = max(int(c["mask_cap"]), need)
-            _grow_keep(pool, "masks", 64 * cap, 64 * base)
-            _grow_keep(pool, "moms", 24 * cap, 0)
             c["mask_cap"] = cap
-            ctr = np.zeros(1024, np.uint32)  # own 4 KiB: the counters' lines are shared with nothing
-            ctr[0], ctr[16] = start, base
-            pool.upload("cv_counters", ctr)
-            rest = (_U32(c["r0"]), _U32(c["r1"]), c["table"], c["slot_rank"], _U32(c["cap_mask"]),
-                    _U32(c["NBX"]), _U32(c["NBY"]), c["block_org"],
-                    np.int32(g.dims[0]), np.int32(g.dims[1]), np.int32(g.dims[2]),
+            _upload_counters(pool, "cv_counters", start, base)
+            rest = _place_args(c, g) + (
                     self.b_cp, self.b_seg, self.b_nseg, self.b_npart, pool.get("cv_pack", 4 * self.m), self.b_rad,
                     self.b_nrm, self.b_disc, self.rate8, _U32(self.subdivisions), np.int32(1 if self.use_normals else 0),
                     self.b_mat, c["skey"], c["aux"], c["orient"], c["mat"], c["mref"],
-                    pool.get("masks", 64 * cap), pool.get("moms", 24 * cap), _U32(cap), pool.get("cv_counters", 4096),
+                    pool.get("masks", 64 * cap, keep=64 * base), pool.get("moms", 24 * cap), _U32(cap), pool.get("cv_counters", 4096),
                     c["brick_flag"])
             for kernel, chunk_node, j0, lb in plans:
                 n_chunks = len(chunk_node)

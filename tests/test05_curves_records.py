@@ -1,4 +1,4 @@
-"""Curve records (clkernels/curve_emit.cl): a chunk's runs of samples in one voxel become
+"""Curve records (clkernels/curve_emit.cl): a chunk's samples in one voxel become
 moment records, which keep the voxel set and change only how the fit sums (issue 5)."""
 import numpy as np
 import pytest
@@ -13,7 +13,7 @@ from tests.test05_curves_voxelize import SGGX_TOL, _angle_deg, _principal, _refe
 
 VC = __import__("sys").modules["pyvox.voxelize_curves"]
 
-#: every sample its own record: the emission before runs were merged
+#: every sample its own record: the emission before samples were merged
 ONE_A_SAMPLE = "-DPV_RUN_MIN=65u"
 
 
@@ -40,7 +40,7 @@ def test_runs_merge_samples_and_keep_the_voxel_set(monkeypatch):
     assert a.stats["samples"] == b.stats["samples"] == b.stats["records"] > 10 ** 5
     assert a.stats["records"] < b.stats["records"] / 3 and a.stats["masks"] > 0 == b.stats["masks"]
     assert _voxel_fields_equal(a, b)
-    # the lobes move by the runs' bend only: principal tangent axes within 2 degrees
+    # the lobes move by the groups' bend only: principal tangent axes within 2 degrees
     assert 0 < np.abs(a.sggx - b.sggx).max() < 0.1
     assert np.percentile(_angle_deg(_principal(a.sggx), _principal(b.sggx)), 99) < 2.0
 
@@ -56,7 +56,7 @@ def test_one_record_a_sample_matches_the_per_sample_reference(monkeypatch):
 
 
 def test_a_straight_runs_moment_record_is_exact(rs):
-    # sqrt(tr(m) e^T m e) = sum w |e . T| when every T of the run is the same
+    # sqrt(tr(m) e^T m e) = sum w |e . T| when every T of the group is the same
     d = rs.normal(size=3)
     pts = np.linspace(0, 1, 8)[:, None] * d / np.linalg.norm(d)
     fib = pyvox.Curves(pts, [8], 0.001)

@@ -94,7 +94,7 @@ def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None):
     return voxelize_samples(q, np.asarray(normals)[tid], wq, dims, mat)
 
 
-#: Runs of at least this many samples are one moment record (clkernels/curve_emit.cl PV_RUN_MIN).
+#: Groups of at least this many samples are one moment record (clkernels/curve_emit.cl PV_RUN_MIN).
 RUN_MIN = 3
 
 
@@ -113,17 +113,12 @@ def fit_runs(d, w, offsets, run):
     if run is None:
         return sggx.fit(d, weights=w, offsets=offsets)
     d = np.asarray(d, np.float64)
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
     w = np.asarray(w, np.float64)
     offsets = np.asarray(offsets, np.int64)
     k = len(offsets) - 1
     seg = np.repeat(np.arange(k), np.diff(offsets))
-    dd = np.stack([d[:, 0] ** 2, d[:, 1] ** 2, d[:, 2] ** 2, d[:, 0] * d[:, 1], d[:, 0] * d[:, 2], d[:, 1] * d[:, 2]], -1)
-    M = np.zeros((k, 6))
-    np.add.at(M, seg, w[:, None] * dd)
-    wsum = np.zeros(k)
-    np.add.at(wsum, seg, w)
-    _, vec = np.linalg.eigh(sggx.to_matrix(M / np.where(wsum > 0, wsum, 1.0)[:, None]))
-    vec = np.swapaxes(vec, -1, -2)[:, ::-1, :]
+    dd, vec, wsum = sggx.moment_axes(d, w, seg, k)
     ids, inv, size = np.unique(run, return_inverse=True, return_counts=True)
     moment = size[inv] >= RUN_MIN
     s = np.zeros((k, 3))

@@ -262,7 +262,7 @@ def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=No
     normals : (P, 3) float32 frame normals (``Curves.frame_normals()``), needed for
         ``orientation="normals"`` and for disc-filled curves
     seg_material : (S,) int or None
-    merge_runs : bool, fit runs of samples as the kernels' moment records (:func:`sample_runs`);
+    merge_runs : bool, fit a chunk's samples in one voxel as the kernels' moment records (:func:`sample_runs`);
         False: every sample its own record (the kernels built with ``-DPV_RUN_MIN=65u``)
 
     Returns
