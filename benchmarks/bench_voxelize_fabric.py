@@ -43,6 +43,10 @@ HAIR = {"bear": ["hair/tfx3_bear.tfx"],
 #: of the device's memory) and ~490 bytes a span (the Curves, their device copy, the
 #: vertex-map pairs and hash table, the output voxels and their sort).
 HOST_FIXED_GB, HOST_PER_SAMPLE_B, HOST_PER_SPAN_B, BUDGET_GB = 1.5, 28.0, 490.0, 5.4
+#: A scene of more spans than pyvox.voxelize_curves.SHARD_SPANS is voxelized in shards of
+#: block rows: the curves (28 bytes a point), their span table and rows (28 bytes a span)
+#: and the generator's concatenation stay, the per-span state is one shard's.
+HOST_SHARDED_PER_SPAN_B = 72.0
 STAGES = ("curve_prepare", "vertex_map", "emit", "gather", "fit", "coverage")
 
 
@@ -92,7 +96,7 @@ def run_row(spec):
             "level1": -(-spec["resolution"] // V), "level2": V, "resolution": spec["resolution"],
             "spans": spans, "nodes_after_split": st["nodes"]["curve spans"]["after_split"], "curves": curves,
             "fibers_per_yarn": fibers, "subdivisions": spec["subdivisions"], "samples": st["samples"],
-            "voxels": st["voxels"], "blocks": st["blocks"], "batches": st["batches"], "generate_seconds": t_gen,
+            "voxels": st["voxels"], "blocks": st["blocks"], "batches": st["batches"], "shards": st.get("shards", 1), "generate_seconds": t_gen,
             "seconds": t_vox, "samples_per_s": st["samples"] / t_vox, "device_seconds": st["device_seconds"],
             "host_seconds": st["host_seconds"], "peak_device_bytes": st["peak_device_bytes"],
             "memory_budget": st["memory_budget"], "peak_host_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
@@ -100,7 +104,11 @@ def run_row(spec):
 
 
 def _predict_host_gb(spans, samples):
-    return HOST_FIXED_GB + min(BUDGET_GB, HOST_PER_SAMPLE_B * samples / 1e9) + HOST_PER_SPAN_B * spans / 1e9
+    from pyvox.voxelize_curves import SHARD_SPANS
+    one_pass = HOST_FIXED_GB + min(BUDGET_GB, HOST_PER_SAMPLE_B * samples / 1e9)
+    if spans > SHARD_SPANS:
+        return one_pass + HOST_PER_SPAN_B * SHARD_SPANS / 1e9 + HOST_SHARDED_PER_SPAN_B * spans / 1e9
+    return one_pass + HOST_PER_SPAN_B * spans / 1e9
 
 
 def _fmt(row):
@@ -108,9 +116,10 @@ def _fmt(row):
     fabric = row["family"] == "fabric"
     paper = PAPER_SECONDS[row["kind"]].get(row["level2"]) if fabric and not row["quick"] and row["level1"] == 32 else None
     name = row["kind"] + (" (1/16)" if row["quick"] and fabric else "")
-    return "| %s | %d x %d | %s | %s | %s | %s | %s | %d | %s | %.2f | %.1f | %.2f | %.2f | %.2f | %.1f | %.1f | %s |" % (
+    return "| %s | %d x %d | %s | %s | %s | %s | %s | %s | %s | %.2f | %.1f | %.2f | %.2f | %.2f | %.1f | %.1f | %s |" % (
         name, row["level1"], row["level2"], "{:,}".format(row["spans"]), row["fibers_per_yarn"] or "-",
-        row["subdivisions"] or "adaptive", "{:,}".format(row["samples"]), "{:,}".format(row["voxels"]), row["batches"],
+        row["subdivisions"] or "adaptive", "{:,}".format(row["samples"]), "{:,}".format(row["voxels"]),
+        ("%d in %d shards" % (row["batches"], row["shards"])) if row.get("shards", 1) > 1 else "%d" % row["batches"],
         "%.1f" % row["generate_seconds"], row["seconds"], row["samples_per_s"] / 1e6,
         ds.get("emit", 0), ds.get("gather", 0), ds.get("fit", 0), row["peak_device_bytes"] / 2**30,
         row["peak_host_bytes"] / 2**30, ("%.1f (%.2fx)" % (paper, row["seconds"] / paper)) if paper else "-")

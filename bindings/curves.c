@@ -4,6 +4,9 @@
  * temporaries (8.4 M spans: 2.2 s -> 0.03 s). */
 #include "ext.h"
 
+#include <math.h>
+#include <stdlib.h>
+
 #if defined(__clang__)
 #pragma clang fp contract(off)
 #define PV_NO_CONTRACT
@@ -68,4 +71,241 @@ PyObject *pv_curve_bounds(PyObject *self, PyObject *args)
     Py_END_ALLOW_THREADS
     for (int k = 0; k < 3; ++k) { ((float *)PyArray_DATA(lo))[k] = l[k]; ((float *)PyArray_DATA(hi))[k] = h[k]; }
     Py_RETURN_NONE;
+}
+
+/* ---- sharded voxelization (pyvox/voxelize_curves.py voxelize_shards) ------------------- */
+
+/* The block rows (by0, by1, bz0, bz1) a span's Bezier-control box, grown by its radius and
+ * one voxel, can meet, in float64 grid units (conservative: the kernels' block test grows
+ * the float32 box by 1/8 voxel). */
+static void pv_span_rows(const float *p, const float *rad, const npy_int32 *idx, npy_intp S, const double *org,
+                         double h, double V, const npy_int64 *nb, npy_int16 *out)
+{
+    for (npy_intp s = 0; s < S; ++s) {
+        const npy_int32 *ix = idx + 4 * s;
+        double g = (double)pv_mx(rad[ix[1]], rad[ix[2]]) / h + 1.0;
+        for (int k = 0; k < 2; ++k) {
+            int axis = k + 1;
+            double q[4];
+            for (int j = 0; j < 4; ++j) q[j] = ((double)p[3 * ix[j] + axis] - org[axis]) / h;
+            double b1 = q[1] + (q[2] - q[0]) / 6.0, b2 = q[2] - (q[3] - q[1]) / 6.0;
+            double lo = fmin(fmin(q[1], q[2]), fmin(b1, b2)) - g, hi = fmax(fmax(q[1], q[2]), fmax(b1, b2)) + g;
+            double top = (double)(nb[axis] - 1);
+            double a = floor(lo / V), b = floor(hi / V);
+            a = a < 0 ? 0 : (a > top ? top : a);
+            b = b < 0 ? 0 : (b > top ? top : b);
+            out[(2 * k) * S + s] = (npy_int16)a;
+            out[(2 * k + 1) * S + s] = (npy_int16)b;
+        }
+    }
+}
+
+/* curve_span_rows(points (P,3) float32, radius (P,) float32, index (S,4) int32, origin (3,)
+ * float64, h, V, nb (3,) int64, out (4, S) int16) */
+PyObject *pv_curve_span_rows(PyObject *self, PyObject *args)
+{
+    PyArrayObject *pts, *rad, *idx, *org, *nb, *out;
+    double h, V;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!O!O!ddO!O!", &PyArray_Type, &pts, &PyArray_Type, &rad, &PyArray_Type, &idx,
+                          &PyArray_Type, &org, &h, &V, &PyArray_Type, &nb, &PyArray_Type, &out))
+        return NULL;
+    if (PyArray_TYPE(pts) != NPY_FLOAT32 || PyArray_NDIM(pts) != 2 || PyArray_DIM(pts, 1) != 3 || !PyArray_IS_C_CONTIGUOUS(pts)
+        || PyArray_TYPE(rad) != NPY_FLOAT32 || PyArray_SIZE(rad) != PyArray_DIM(pts, 0) || !PyArray_IS_C_CONTIGUOUS(rad)
+        || PyArray_TYPE(idx) != NPY_INT32 || PyArray_NDIM(idx) != 2 || PyArray_DIM(idx, 1) != 4 || !PyArray_IS_C_CONTIGUOUS(idx)
+        || PyArray_TYPE(org) != NPY_FLOAT64 || PyArray_SIZE(org) != 3 || !PyArray_IS_C_CONTIGUOUS(org)
+        || PyArray_TYPE(nb) != NPY_INT64 || PyArray_SIZE(nb) != 3 || !PyArray_IS_C_CONTIGUOUS(nb)
+        || PyArray_TYPE(out) != NPY_INT16 || PyArray_NDIM(out) != 2 || PyArray_DIM(out, 0) != 4
+        || PyArray_DIM(out, 1) != PyArray_DIM(idx, 0) || !PyArray_IS_C_CONTIGUOUS(out) || !(h > 0) || !(V > 0)) {
+        PyErr_SetString(PyExc_ValueError, "curve_span_rows: (P,3) float32 points, (P,) float32 radius, (S,4) int32 "
+                                          "index, (3,) float64 origin, h > 0, V > 0, (3,) int64 nb, (4,S) int16 out");
+        return NULL;
+    }
+    npy_intp P = PyArray_DIM(pts, 0), S = PyArray_DIM(idx, 0);
+    const npy_int32 *ix = (const npy_int32 *)PyArray_DATA(idx);
+    for (npy_intp i = 0; i < 4 * S; ++i)
+        if (ix[i] < 0 || ix[i] >= P) {
+            PyErr_SetString(PyExc_ValueError, "curve_span_rows: span index out of range");
+            return NULL;
+        }
+    Py_BEGIN_ALLOW_THREADS
+    pv_span_rows((const float *)PyArray_DATA(pts), (const float *)PyArray_DATA(rad), ix, S,
+                 (const double *)PyArray_DATA(org), h, V, (const npy_int64 *)PyArray_DATA(nb), (npy_int16 *)PyArray_DATA(out));
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
+/* The row intervals of span s (rows = by + NBY * bz): one per z row of blocks it meets
+ * (two at most; a span over three or more z rows gets its whole interval). */
+static int pv_row_intervals(const npy_int16 *rows, npy_intp S, npy_intp s, npy_int64 NBY, npy_int64 iv[4])
+{
+    npy_int64 by0 = rows[s], by1 = rows[S + s], bz0 = rows[2 * S + s], bz1 = rows[3 * S + s];
+    if (bz1 - bz0 >= 2) { iv[0] = by0 + NBY * bz0; iv[1] = by1 + NBY * bz1; return 1; }
+    iv[0] = by0 + NBY * bz0; iv[1] = by1 + NBY * bz0;
+    if (bz1 == bz0) return 1;
+    iv[2] = by0 + NBY * bz1; iv[3] = by1 + NBY * bz1;
+    return 2;
+}
+
+/* curve_row_counts(rows (4,S) int16, NBY, counts (n_rows,) int64): counts[w] += spans that
+ * meet row w. */
+PyObject *pv_curve_row_counts(PyObject *self, PyObject *args)
+{
+    PyArrayObject *rows, *cnt;
+    long long NBY;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!LO!", &PyArray_Type, &rows, &NBY, &PyArray_Type, &cnt))
+        return NULL;
+    if (PyArray_TYPE(rows) != NPY_INT16 || PyArray_NDIM(rows) != 2 || PyArray_DIM(rows, 0) != 4 || !PyArray_IS_C_CONTIGUOUS(rows)
+        || PyArray_TYPE(cnt) != NPY_INT64 || PyArray_NDIM(cnt) != 1 || !PyArray_IS_C_CONTIGUOUS(cnt) || NBY < 1) {
+        PyErr_SetString(PyExc_ValueError, "curve_row_counts: (4,S) int16 rows, NBY >= 1, (n_rows,) int64 counts");
+        return NULL;
+    }
+    npy_intp S = PyArray_DIM(rows, 1), n = PyArray_DIM(cnt, 0);
+    const npy_int16 *r = (const npy_int16 *)PyArray_DATA(rows);
+    npy_int64 *c = (npy_int64 *)PyArray_DATA(cnt);
+    npy_int64 *diff = (npy_int64 *)calloc((size_t)n + 1, sizeof(npy_int64));
+    if (!diff) return PyErr_NoMemory();
+    int bad = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (npy_intp s = 0; s < S && !bad; ++s) {
+        npy_int64 iv[4];
+        int k = pv_row_intervals(r, S, s, NBY, iv);
+        for (int j = 0; j < k; ++j) {
+            if (iv[2 * j] < 0 || iv[2 * j + 1] >= n || iv[2 * j] > iv[2 * j + 1]) { bad = 1; break; }
+            diff[iv[2 * j]] += 1;
+            diff[iv[2 * j + 1] + 1] -= 1;
+        }
+    }
+    npy_int64 acc = 0;
+    for (npy_intp w = 0; w < n; ++w) { acc += diff[w]; c[w] += acc; }
+    Py_END_ALLOW_THREADS
+    free(diff);
+    if (bad) {
+        PyErr_SetString(PyExc_ValueError, "curve_row_counts: a span's rows lie outside 0..n_rows-1");
+        return NULL;
+    }
+    Py_RETURN_NONE;
+}
+
+static npy_intp pv_shard_of(const npy_int64 *starts, npy_intp K, npy_int64 w)
+{   /* the shard k with starts[k] <= w < starts[k + 1] */
+    npy_intp lo = 0, hi = K - 1;
+    while (lo < hi) {
+        npy_intp mid = (lo + hi + 1) / 2;
+        if (starts[mid] <= w) lo = mid; else hi = mid - 1;
+    }
+    return lo;
+}
+
+/* curve_shard_lists(rows (4,S) int16, NBY, starts (K+1,) int64) -> (offsets (K+1,) int64,
+ * spans (n,) int32): the spans of shard k, ascending, are spans[offsets[k]:offsets[k+1]]; a
+ * span is in every shard whose rows [starts[k], starts[k+1]) meet one of its intervals. */
+PyObject *pv_curve_shard_lists(PyObject *self, PyObject *args)
+{
+    PyArrayObject *rows, *st;
+    long long NBY;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!LO!", &PyArray_Type, &rows, &NBY, &PyArray_Type, &st))
+        return NULL;
+    if (PyArray_TYPE(rows) != NPY_INT16 || PyArray_NDIM(rows) != 2 || PyArray_DIM(rows, 0) != 4 || !PyArray_IS_C_CONTIGUOUS(rows)
+        || PyArray_TYPE(st) != NPY_INT64 || PyArray_NDIM(st) != 1 || PyArray_DIM(st, 0) < 2 || !PyArray_IS_C_CONTIGUOUS(st)
+        || NBY < 1 || PyArray_DIM(rows, 1) >= ((npy_intp)1 << 31)) {
+        PyErr_SetString(PyExc_ValueError, "curve_shard_lists: (4,S) int16 rows (S < 2^31), NBY >= 1, (K+1,) int64 starts");
+        return NULL;
+    }
+    npy_intp S = PyArray_DIM(rows, 1), K = PyArray_DIM(st, 0) - 1;
+    const npy_int16 *r = (const npy_int16 *)PyArray_DATA(rows);
+    const npy_int64 *starts = (const npy_int64 *)PyArray_DATA(st);
+    npy_intp dk = K + 1;
+    PyArrayObject *off = (PyArrayObject *)PyArray_ZEROS(1, &dk, NPY_INT64, 0);
+    if (!off) return NULL;
+    npy_int64 *o = (npy_int64 *)PyArray_DATA(off);
+    /* pass 1: spans a shard; pass 2: fill */
+    for (int pass = 0; pass < 2; ++pass) {
+        npy_int32 *out = NULL;
+        npy_int64 *cur = NULL;
+        PyArrayObject *lst = NULL;
+        if (pass == 1) {
+            for (npy_intp k = 0; k < K; ++k) o[k + 1] += o[k];
+            npy_intp n = (npy_intp)o[K];
+            lst = (PyArrayObject *)PyArray_SimpleNew(1, &n, NPY_INT32);
+            cur = (npy_int64 *)malloc(sizeof(npy_int64) * (size_t)K);
+            if (!lst || !cur) { Py_XDECREF(lst); free(cur); Py_DECREF(off); return cur ? NULL : PyErr_NoMemory(); }
+            out = (npy_int32 *)PyArray_DATA(lst);
+            for (npy_intp k = 0; k < K; ++k) cur[k] = o[k];
+        }
+        Py_BEGIN_ALLOW_THREADS
+        for (npy_intp s = 0; s < S; ++s) {
+            npy_int64 iv[4];
+            int n_iv = pv_row_intervals(r, S, s, NBY, iv);
+            npy_intp done = -1;  /* shards up to here already hold s */
+            for (int j = 0; j < n_iv; ++j) {
+                npy_int64 a = iv[2 * j], b = iv[2 * j + 1];
+                if (b < starts[0] || a >= starts[K]) continue;
+                npy_intp k0 = pv_shard_of(starts, K, a < starts[0] ? starts[0] : a);
+                npy_intp k1 = pv_shard_of(starts, K, b >= starts[K] ? starts[K] - 1 : b);
+                if (k0 <= done) k0 = done + 1;
+                for (npy_intp k = k0; k <= k1; ++k) {
+                    if (pass == 0) o[k + 1] += 1; else out[cur[k]++] = (npy_int32)s;
+                }
+                if (k1 > done) done = k1;
+            }
+        }
+        Py_END_ALLOW_THREADS
+        if (pass == 1) {
+            free(cur);
+            PyObject *res = Py_BuildValue("(NN)", off, lst);
+            return res;
+        }
+    }
+    return NULL;
+}
+
+/* curve_subset_points(index (S,4) int32, spans (n,) int32, remap (P,) int32 all -1, local
+ * (n,4) int32, pid (>= min(P, 4n),) int32) -> count: pid[:count] are the points the spans
+ * use (first-use order), local their rows renumbered; remap is left all -1 again. */
+PyObject *pv_curve_subset_points(PyObject *self, PyObject *args)
+{
+    PyArrayObject *idx, *sp, *rm, *loc, *pid;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!O!O!O!", &PyArray_Type, &idx, &PyArray_Type, &sp, &PyArray_Type, &rm,
+                          &PyArray_Type, &loc, &PyArray_Type, &pid))
+        return NULL;
+    if (PyArray_TYPE(idx) != NPY_INT32 || PyArray_NDIM(idx) != 2 || PyArray_DIM(idx, 1) != 4 || !PyArray_IS_C_CONTIGUOUS(idx)
+        || PyArray_TYPE(sp) != NPY_INT32 || PyArray_NDIM(sp) != 1 || !PyArray_IS_C_CONTIGUOUS(sp)
+        || PyArray_TYPE(rm) != NPY_INT32 || PyArray_NDIM(rm) != 1 || !PyArray_IS_C_CONTIGUOUS(rm)
+        || PyArray_TYPE(loc) != NPY_INT32 || PyArray_NDIM(loc) != 2 || PyArray_DIM(loc, 1) != 4
+        || PyArray_DIM(loc, 0) != PyArray_DIM(sp, 0) || !PyArray_IS_C_CONTIGUOUS(loc)
+        || PyArray_TYPE(pid) != NPY_INT32 || PyArray_NDIM(pid) != 1 || !PyArray_IS_C_CONTIGUOUS(pid)) {
+        PyErr_SetString(PyExc_ValueError, "curve_subset_points: (S,4) int32 index, (n,) int32 spans, (P,) int32 remap, "
+                                          "(n,4) int32 local, int32 pid");
+        return NULL;
+    }
+    npy_intp S = PyArray_DIM(idx, 0), n = PyArray_DIM(sp, 0), P = PyArray_DIM(rm, 0), cap = PyArray_DIM(pid, 0);
+    const npy_int32 *ix = (const npy_int32 *)PyArray_DATA(idx), *s = (const npy_int32 *)PyArray_DATA(sp);
+    npy_int32 *remap = (npy_int32 *)PyArray_DATA(rm), *l = (npy_int32 *)PyArray_DATA(loc), *pd = (npy_int32 *)PyArray_DATA(pid);
+    for (npy_intp i = 0; i < n; ++i)
+        if (s[i] < 0 || s[i] >= S) { PyErr_SetString(PyExc_ValueError, "curve_subset_points: span out of range"); return NULL; }
+    npy_intp count = 0;
+    int bad = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (npy_intp i = 0; i < n && !bad; ++i)
+        for (int j = 0; j < 4; ++j) {
+            npy_int32 p = ix[4 * (npy_intp)s[i] + j];
+            if (p < 0 || p >= P) { bad = 1; break; }
+            if (remap[p] < 0) {
+                if (count >= cap) { bad = 2; break; }
+                remap[p] = (npy_int32)count;
+                pd[count++] = p;
+            }
+            l[4 * i + j] = remap[p];
+        }
+    for (npy_intp i = 0; i < count; ++i) remap[pd[i]] = -1;
+    Py_END_ALLOW_THREADS
+    if (bad) {
+        PyErr_SetString(PyExc_ValueError, bad == 1 ? "curve_subset_points: point index out of range" : "curve_subset_points: pid too short");
+        return NULL;
+    }
+    return PyLong_FromSsize_t(count);
 }

@@ -13,6 +13,7 @@ import numpy as np
 
 from . import cl as pcl
 from .clmem import BufferPool
+from .curves import Curves
 from .mesh import Mesh
 from .volume import SparseVolume, linear_index
 
@@ -476,7 +477,7 @@ def _kinds_of(prims, orientation):
 
 def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orientation="auto",
              conservative=False, device=None, memory_budget=None, progress=True, seed=0, blocks=None,
-             client=None, subdivisions=None):
+             client=None, subdivisions=None, shard_spans=None):
     """Voxelize triangle meshes (and the other registered primitives) into a sparse SGGX
     volume (paper §3).
 
@@ -503,6 +504,11 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     subdivisions : int >= 1 or None, curves only: samples per span along its centre line
         (the paper's 60); None (default) follows the resolution and ``sampling_rate``
         (spacing <= one L3 cell / rate) and fills the cross-section of wide curves
+    shard_spans : int or None, curves only: most spans one pass holds (default
+        :data:`pyvox.voxelize_curves.SHARD_SPANS`, 2^24); a scene of more is voxelized in
+        shards of L1 block rows, each a pass over just the spans its rows meet, so host
+        memory follows the largest shard (plus the curves), not the scene. The volume is
+        the same bit for bit.
 
     Returns
     -------
@@ -515,6 +521,18 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         from . import cluster
         return cluster.voxelize(prims, client, resolution, voxels_per_block, sampling_rate, orientation,
                                 conservative, device, memory_budget, progress, seed, blocks)
+    items = prims if isinstance(prims, (list, tuple)) else [prims]
+    if blocks is None and items and all(isinstance(p, Curves) for p in items):
+        from . import voxelize_curves as vc
+        limit = vc.SHARD_SPANS if shard_spans is None else shard_spans
+        _check(isinstance(limit, (int, np.integer)) and not isinstance(limit, bool) and limit >= 1,
+               "shard_spans must be an integer >= 1, got %r" % (shard_spans,))
+        if sum(p.n_segments for p in items) > limit:
+            _check(subdivisions is None or (isinstance(subdivisions, (int, np.integer)) and not isinstance(subdivisions, bool)
+                                            and 1 <= subdivisions <= 65535),
+                   "subdivisions must be None or an integer in 1..65535, got %r" % (subdivisions,))
+            return vc.voxelize_shards(items, resolution, voxels_per_block, sampling_rate, orientation, conservative,
+                                      device, memory_budget, progress, seed, subdivisions, int(limit))
     return _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
                      memory_budget, progress, seed, blocks, plan_only=False, subdivisions=subdivisions)
 
@@ -535,7 +553,10 @@ def plan_blocks(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, o
 
 
 def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
-              memory_budget, progress, seed, blocks, plan_only, subdivisions=None):
+              memory_budget, progress, seed, blocks, plan_only, subdivisions=None, grid=None, block_rows=None):
+    """The whole pipeline; ``grid`` (a :class:`Grid`) replaces the one the scene's bounds
+    give, and ``block_rows=(w0, w1)`` keeps the valid blocks of rows ``w0 <= by + NBY*bz <
+    w1`` (a shard of a sharded voxelization, whose nodes are the spans those rows meet)."""
     _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
     _check(subdivisions is None or (isinstance(subdivisions, (int, np.integer)) and not isinstance(subdivisions, bool)
                                     and 1 <= subdivisions <= 65535),
@@ -550,9 +571,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     for k in kinds:
         k.mat_base = n_materials
         n_materials += k.n_materials
-    bb = np.stack([k.bbox() for k in kinds])
-    _check(np.all(np.isfinite(bb)), "the scene bounds are not finite")
-    grid = Grid(np.stack([bb[:, 0].min(0), bb[:, 1].max(0)]), int(resolution), int(voxels_per_block))
+    if grid is None:
+        bb = np.stack([k.bbox() for k in kinds])
+        _check(np.all(np.isfinite(bb)), "the scene bounds are not finite")
+        grid = Grid(np.stack([bb[:, 0].min(0), bb[:, 1].max(0)]), int(resolution), int(voxels_per_block))
     orientations = sorted({k.orientation for k in kinds})
     vol_orientation = orientations[0] if len(orientations) == 1 else "mixed"
     passes = ["prepare", "vertex_map", "emit", "gather", "fit", "coverage"]
@@ -659,6 +681,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         _check(len(blocks) == 2 and 0 <= int(blocks[0]) <= int(blocks[1]) <= n_blocks,
                "blocks must be a rank range (r0, r1) within 0..%d, got %r" % (n_blocks, blocks))
         r_lo, r_hi = int(blocks[0]), int(blocks[1])
+    if block_rows is not None:  # keys are bx + NBX * row, sorted: a row range is a rank range
+        r_lo, r_hi = (int(x) for x in np.searchsorted(keys.astype(np.int64), np.asarray(block_rows, np.int64) * NBX))
     over = np.flatnonzero(per_block[r_lo:r_hi] > cand_max)
     if len(over):
         b = r_lo + int(over[0])

@@ -16,6 +16,7 @@ spacing^2 also fills its disc with ``n_d`` points a step. Orientation "auto" is 
 Curves draw no random numbers: the ``seed`` of :func:`pyvox.voxelize` does not change them.
 """
 import math
+import time
 
 import numpy as np
 
@@ -67,12 +68,59 @@ def to_grid32(points, origin, h):
     return out
 
 
+class SpanSet:
+    """Chosen spans of some curves, as the voxelizer sees them: a shard of a sharded
+    voxelization (:func:`pyvox.voxelize` with more spans than ``shard_spans``).
+
+    Each span keeps its four control points, radii, material id (already offset to the
+    whole scene's numbering) and, where the voxelizer reads them, the normals of the
+    whole curves, so a span samples exactly as it does among all the others.
+
+    Parameters
+    ----------
+    points : (P, 3) float32, radius : (P,) float32, normals : (P, 3) float32 or None
+    index : (S, 4) int32 control-point indices into ``points``
+    span_material : (S,) uint32, n_materials : int, the whole scene's material count
+    """
+
+    def __init__(self, points, radius, normals, index, span_material, n_materials):
+        self.points, self.radius, self.normals = points, radius, normals
+        self.index, self.span_material, self.n_materials = index, span_material, int(n_materials)
+
+    @property
+    def n_points(self):
+        return len(self.points)
+
+    @property
+    def n_segments(self):
+        return len(self.index)
+
+    def frame_normals(self):
+        _check(self.normals is not None, "this span set was made without normals")
+        return self.normals
+
+
+def _span_table(c):
+    """(S, 4) int32 control indices and (S,) the row of each span's material."""
+    if isinstance(c, SpanSet):
+        return c.index, None
+    return _segment_table(c.counts, c.offsets, c.closed, c.ends)
+
+
+def _span_materials(c, cur):
+    return c.span_material if isinstance(c, SpanSet) else c.material_ids[cur]
+
+
+def _n_materials(c):
+    return c.n_materials if isinstance(c, SpanSet) else int(c.material_ids.max()) + 1
+
+
 def _hull_bounds(c, table=None):
     """(2, 3) float64 box of every span's Bezier controls grown by its radius (float32, in
     C), padded by a few float32 ulps of the scene so rounding cannot put a sample outside
     it. ``table``: the span table (:func:`pyvox.curves._segment_table`), built if None."""
     from . import _ext
-    idx, _ = table if table is not None else _segment_table(c.counts, c.offsets, c.closed, c.ends)
+    idx, _ = table if table is not None else _span_table(c)
     lo, hi = np.full(3, np.inf, np.float32), np.full(3, -np.inf, np.float32)
     # b1 = p1 + (p2 - p0) / 6, b2 = p2 - (p3 - p1) / 6 in float32 (bindings/curves.c; the
     # numpy form is in tests/test05_curves_records.py)
@@ -99,7 +147,7 @@ class CurveNodes(NodeKind):
         self.curves = [c for c in curves if c.n_segments > 0]
         _check(len(self.curves) > 0, "the curves have no spans to voxelize")
         self.orientation = "tangents" if orientation == "auto" else orientation
-        self.mat_counts = [int(c.material_ids.max()) + 1 for c in self.curves]
+        self.mat_counts = [_n_materials(c) for c in self.curves]
         self.n_materials = int(sum(self.mat_counts))
         self.n_input = int(sum(c.n_segments for c in self.curves))
         self.uses_disc = False
@@ -107,7 +155,7 @@ class CurveNodes(NodeKind):
 
     def bbox(self):
         # the span tables, kept for prepare() (which drops them): built once a voxelization
-        self._tables = [_segment_table(c.counts, c.offsets, c.closed, c.ends) for c in self.curves]
+        self._tables = [_span_table(c) for c in self.curves]
         b = np.stack([_hull_bounds(c, t) for c, t in zip(self.curves, self._tables)])
         return np.stack([b[:, 0].min(0), b[:, 1].max(0)])
 
@@ -133,10 +181,10 @@ class CurveNodes(NodeKind):
             cp[po:po + c.n_points] = to_grid32(c.points, g.origin, g.h)
             rad[po:po + c.n_points] = (c.radius.astype(np.float64) / g.h).astype(np.float32)
             tables = getattr(self, "_tables", None)
-            idx, cur = tables.pop(0) if tables else _segment_table(c.counts, c.offsets, c.closed, c.ends)
+            idx, cur = tables.pop(0) if tables else _span_table(c)
             seg[so:so + len(idx)] = idx.astype(np.uint32) + np.uint32(po)
             if mats is not None:
-                mats[so:so + len(idx)] = c.material_ids[cur] + np.uint32(mb)
+                mats[so:so + len(idx)] = _span_materials(c, cur) + np.uint32(mb)
             del idx, cur
             po += c.n_points
             so += c.n_segments
@@ -309,3 +357,184 @@ def _drop(pool, name):
 
 
 NODE_KINDS[Curves] = CurveNodes
+NODE_KINDS[SpanSet] = CurveNodes
+
+
+# ---- sharded voxelization (scenes with more spans than one pass holds) -------------------
+
+#: Most curve spans one pass of the pipeline holds: its host and device state grow by
+#: ~100 bytes a span beside the batches, so more spans go in shards of block rows.
+SHARD_SPANS = 1 << 24
+
+
+def _span_rows(c, idx, grid):
+    """(4, S) int16 ``by0, by1, bz0, bz1``: the block rows each span's Bezier-control box,
+    grown by its radius and one voxel, can meet, in float64 grid units (bindings/curves.c;
+    the kernels' block test grows the float32 box by 1/8 voxel, so no block a span's
+    samples reach is left out; blocks a side are at most 32768)."""
+    from . import _ext
+    out = np.empty((4, len(idx)), np.int16)
+    _ext.curve_span_rows(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
+                         np.ascontiguousarray(idx, np.int32), np.ascontiguousarray(grid.origin, np.float64),
+                         float(grid.h), float(grid.V), np.ascontiguousarray(grid.nb, np.int64), out)
+    return out
+
+
+def _in_rows(rows, NBY, w0, w1):
+    """(n,) int32 ascending: the spans (``rows`` from :func:`_span_rows`) that meet a block
+    row ``w0 <= by + NBY*bz < w1`` (a span over three or more z rows of blocks counts its
+    whole row interval, conservatively)."""
+    from . import _ext
+    off, spans = _ext.curve_shard_lists(rows, int(NBY), np.array([w0, w1], np.int64))
+    return spans
+
+
+def plan_row_shards(span_rows, n_rows, NBY, shard_spans):
+    """Consecutive block-row ranges ``[(w0, w1), ...]`` covering ``0..n_rows``, each meeting
+    at most ``shard_spans`` spans by the per-row counts (a row over it is a shard alone).
+
+    Parameters
+    ----------
+    span_rows : list of (4, S) int16 from :func:`_span_rows`, one per curve set
+    """
+    from . import _ext
+    per = np.zeros(n_rows, np.int64)
+    for rows in span_rows:
+        _ext.curve_row_counts(rows, int(NBY), per)
+    shards, w0, acc = [], 0, 0
+    for w in range(n_rows):
+        if acc and acc + per[w] > shard_spans:
+            shards.append((w0, w))
+            w0, acc = w, 0
+        acc += int(per[w])
+    shards.append((w0, n_rows))
+    return shards
+
+
+def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
+                    memory_budget, progress, seed, subdivisions, shard_spans):
+    """:func:`pyvox.voxelize` of curves in shards of block rows, each shard one pass of the
+    pipeline over only the spans its rows meet (a :class:`SpanSet`). Same grid, same spans,
+    same samples: the volume is bit-identical to one pass, in memory that grows with the
+    largest shard, not with the scene (plus the curves and their span table)."""
+    import sys
+    vx = sys.modules[__package__ + ".voxelize"]  # the module (pyvox.voxelize is the function)
+    from .volume import SparseVolume, linear_index
+    t_all = time.perf_counter()
+    curves = [c for c in curves if c.n_segments > 0]
+    _check(len(curves) > 0, "the curves have no spans to voxelize")
+    vx._validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
+    th = time.perf_counter()
+    tables = [_segment_table(c.counts, c.offsets, c.closed, c.ends) for c in curves]
+    b = np.stack([_hull_bounds(c, t) for c, t in zip(curves, tables)])
+    bb = np.stack([b[:, 0].min(0), b[:, 1].max(0)])
+    _check(np.all(np.isfinite(bb)), "the scene bounds are not finite")
+    grid = vx.Grid(bb, int(resolution), int(voxels_per_block))
+    NBX, NBY, NBZ = (int(x) for x in grid.nb)
+    n_rows = NBY * NBZ
+    rows = [_span_rows(c, t[0], grid) for c, t in zip(curves, tables)]
+    shards = plan_row_shards(rows, n_rows, NBY, int(shard_spans))
+    # normals travel with a shard only where the kernels read them (normal orientation, or
+    # curves wide enough to fill their disc): those of the whole curves (transport frames
+    # depend on the whole curve)
+    r_max = max(float((c.radius.astype(np.float64) / grid.h).astype(np.float32).max()) for c in curves)
+    need_nrm = orientation == "normals" or (
+        subdivisions is None and math.pi * r_max * r_max * float(_F32(8.0 * sampling_rate)) ** 2 > 1.0)
+    normals = [np.ascontiguousarray(c.frame_normals(), np.float32) for c in curves] if need_nrm else None
+    mat_off = np.cumsum([0] + [int(c.material_ids.max()) + 1 for c in curves])
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=len(shards), unit="shard", desc="voxelize", leave=False)
+    from . import _ext
+    starts = np.array([w for w, _ in shards] + [n_rows], np.int64)
+    lists = [_ext.curve_shard_lists(rw, NBY, starts) for rw in rows]  # (offsets, spans) per curve set
+    del rows
+    plan_s = time.perf_counter() - th
+    remaps = [np.full(c.n_points, -1, np.int32) for c in curves]
+    runs, metas, block_keys, shard_spans_used, subset_s = [], [], [], [], 0.0
+    names = ("coords", "sggx", "coverage", "occupancy", "vox_samples", "lin", "vmat")
+    for k, (w0, w1) in enumerate(shards):
+        th = time.perf_counter()
+        parts, base = [], 0
+        for i, (c, (idx, cur), (off, lst)) in enumerate(zip(curves, tables, lists)):
+            sel = lst[off[k]:off[k + 1]]
+            if not len(sel):
+                continue
+            local = np.empty((len(sel), 4), np.int32)
+            pid = np.empty(min(c.n_points, 4 * len(sel)), np.int32)
+            n_p = _ext.curve_subset_points(idx, sel, remaps[i], local, pid)
+            pid = pid[:n_p]
+            if base:
+                local += np.int32(base)
+            parts.append((c.points[pid], c.radius[pid], normals[i][pid] if need_nrm else None, local,
+                          (c.material_ids[cur[sel]] + np.uint32(mat_off[i])).astype(np.uint32)))
+            base += n_p
+            del local, pid
+        subset_s += time.perf_counter() - th
+        if not parts:
+            if bar is not None:
+                bar.update(1)
+            continue
+        cat = [np.concatenate([p[j] for p in parts]) if len(parts) > 1 else parts[0][j] for j in (0, 1, 3, 4)]
+        nrm = (np.concatenate([p[2] for p in parts]) if len(parts) > 1 else parts[0][2]) if need_nrm else None
+        spans = SpanSet(cat[0], cat[1], nrm, cat[2], cat[3], int(mat_off[-1]))
+        del parts, cat, nrm
+        shard_spans_used.append(spans.n_segments)
+        v = vx._pipeline(spans, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
+                         memory_budget, False, seed, None, plan_only=False, subdivisions=subdivisions, grid=grid,
+                         block_rows=(w0, w1))
+        del spans
+        bm = v.block_mask.astype(np.int64)
+        row = bm[:, 1] + NBY * bm[:, 2]
+        block_keys.append(bm[(row >= w0) & (row < w1)])
+        if len(v.coords):
+            runs.append({"coords": v.coords, "sggx": v.sggx, "coverage": v.coverage, "occupancy": v.occupancy,
+                         "vox_samples": v.count, "vmat": v.material, "lin": linear_index(v.coords, grid.dims)})
+        metas.append(v.stats)
+        del v
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    th = time.perf_counter()
+    empty = {"coords": np.zeros((0, 3), np.int32), "sggx": np.zeros((0, 6), np.float32),
+             "coverage": np.zeros((0, 3), np.float32), "occupancy": np.zeros(0, np.float32),
+             "vox_samples": np.zeros(0, np.uint32), "lin": np.zeros(0, np.int64), "vmat": np.zeros(0, np.uint32)}
+    vox = vx._merge_runs(runs, names, empty, keep_lin=False)
+    runs = None
+    merge_s = time.perf_counter() - th
+    bmask = np.concatenate(block_keys).astype(np.int32) if block_keys else np.zeros((0, 3), np.int32)
+    if len(bmask) > 1:  # key order (bx + NBX * row), as one pass lists them
+        bmask = bmask[np.argsort(bmask[:, 0].astype(np.int64) + NBX * (bmask[:, 1] + NBY * bmask[:, 2].astype(np.int64)))]
+    first = metas[0] if metas else {}
+    dev_s, host_s = {}, {"shard_plan": plan_s, "shard_subsets": subset_s, "shard_merge": merge_s}
+    for st in metas:
+        for k, x in st["device_seconds"].items():
+            dev_s[k] = dev_s.get(k, 0.0) + x
+        for k, x in st["host_seconds"].items():
+            host_s[k] = host_s.get(k, 0.0) + x
+    tot = lambda key: int(sum(st.get(key, 0) for st in metas))
+    vol = SparseVolume.trusted(vox["coords"], vox["sggx"], vox["coverage"], vox["vox_samples"], vox["occupancy"],
+                               vox["vmat"], voxel_size=grid.h, origin=grid.origin, dims=grid.dims,
+                               orientation=first.get("orientation_by_kind", {}).get(CurveNodes.name, "tangents")
+                               if first else "tangents", voxels_per_block=grid.V, block_mask=bmask)
+    wall = time.perf_counter() - t_all
+    busy = float(sum(x for x in dev_s.values() if x == x))
+    n_in = int(sum(c.n_segments for c in curves))
+    vol.stats = {
+        "seconds": wall, "device_busy_fraction": busy / wall if wall > 0 else 0.0,
+        "device_seconds": dev_s, "host_seconds": host_s,
+        "samples": int(vox["vox_samples"].sum(dtype=np.int64)), "records": tot("records"),
+        "mask_overflow": tot("mask_overflow"), "payload_retries": tot("payload_retries"), "masks": tot("masks"),
+        "candidates": tot("candidates"), "block_range": [0, len(bmask)], "voxels": int(len(vox["coords"])),
+        "nodes": {CurveNodes.name: {"input": n_in, "after_split": int(sum(st["nodes"][CurveNodes.name]["after_split"]
+                                                                          for st in metas))}},
+        "triangles": 0, "triangles_after_split": 0, "skipped_degenerate": tot("skipped_degenerate"),
+        "conservative_added": tot("conservative_added"), "blocks": len(bmask), "batches": tot("batches"),
+        "shards": len(metas), "shard_spans": shard_spans_used,
+        "peak_device_bytes": int(max((st["peak_device_bytes"] for st in metas), default=0)),
+        "memory_budget": int(first.get("memory_budget", 0)), "passes": list(first.get("passes", [])) + ["shards"],
+        "orientation_by_kind": dict(first.get("orientation_by_kind", {})), "device": first.get("device", ""),
+    }
+    return vol
