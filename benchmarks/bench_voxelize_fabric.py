@@ -11,7 +11,7 @@ column of Table 3, a low-end GPU) as a ratio. Each row runs in its own process s
 host memory (ru_maxrss) is its own.
 
     python benchmarks/bench_voxelize_fabric.py --quick      # every row at 1/16 the spans (yarns / 4 a side)
-    python benchmarks/bench_voxelize_fabric.py              # Table 3 sizes (hanging: see --max-host-gb)
+    python benchmarks/bench_voxelize_fabric.py              # Table 3 sizes (hanging: in shards of block rows)
     python benchmarks/bench_voxelize_fabric.py --scenes flat --res 64   # one row
     pyvox bench --scene flat --resolution 32x64                            # the same through the CLI
 
@@ -44,9 +44,11 @@ HAIR = {"bear": ["hair/tfx3_bear.tfx"],
 #: vertex-map pairs and hash table, the output voxels and their sort).
 HOST_FIXED_GB, HOST_PER_SAMPLE_B, HOST_PER_SPAN_B, BUDGET_GB = 1.5, 28.0, 490.0, 5.4
 #: A scene of more spans than pyvox.voxelize_curves.SHARD_SPANS is voxelized in shards of
-#: block rows: the curves (28 bytes a point), their span table and rows (28 bytes a span)
-#: and the generator's concatenation stay, the per-span state is one shard's.
-HOST_SHARDED_PER_SPAN_B = 72.0
+#: block rows: the curves (28 bytes a point), their span table (20 bytes a span), block rows
+#: (8) and shard lists (~4.4) stay for the run; the batches and per-span state are one
+#: shard's. Measured: the 163 M-span hanging fabric peaks at 11.4 GiB (its generation).
+HOST_SHARDED_PER_SPAN_B = 60.0
+
 STAGES = ("curve_prepare", "vertex_map", "emit", "gather", "fit", "coverage")
 
 
@@ -105,10 +107,10 @@ def run_row(spec):
 
 def _predict_host_gb(spans, samples):
     from pyvox.voxelize_curves import SHARD_SPANS
-    one_pass = HOST_FIXED_GB + min(BUDGET_GB, HOST_PER_SAMPLE_B * samples / 1e9)
+    batches = min(BUDGET_GB, HOST_PER_SAMPLE_B * samples / 1e9)
     if spans > SHARD_SPANS:
-        return one_pass + HOST_PER_SPAN_B * SHARD_SPANS / 1e9 + HOST_SHARDED_PER_SPAN_B * spans / 1e9
-    return one_pass + HOST_PER_SPAN_B * spans / 1e9
+        return HOST_FIXED_GB + batches + HOST_SHARDED_PER_SPAN_B * spans / 1e9
+    return HOST_FIXED_GB + batches + HOST_PER_SPAN_B * spans / 1e9
 
 
 def _fmt(row):

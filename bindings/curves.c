@@ -81,17 +81,19 @@ PyObject *pv_curve_bounds(PyObject *self, PyObject *args)
 static void pv_span_rows(const float *p, const float *rad, const npy_int32 *idx, npy_intp S, const double *org,
                          double h, double V, const npy_int64 *nb, npy_int16 *out)
 {
+    /* products by reciprocals, not quotients: the one-voxel margin dwarfs their rounding */
+    const double ih = 1.0 / h, iV = 1.0 / V, sixth = 1.0 / 6.0;
     for (npy_intp s = 0; s < S; ++s) {
         const npy_int32 *ix = idx + 4 * s;
-        double g = (double)pv_mx(rad[ix[1]], rad[ix[2]]) / h + 1.0;
+        double g = (double)pv_mx(rad[ix[1]], rad[ix[2]]) * ih + 1.0;
         for (int k = 0; k < 2; ++k) {
             int axis = k + 1;
             double q[4];
-            for (int j = 0; j < 4; ++j) q[j] = ((double)p[3 * ix[j] + axis] - org[axis]) / h;
-            double b1 = q[1] + (q[2] - q[0]) / 6.0, b2 = q[2] - (q[3] - q[1]) / 6.0;
+            for (int j = 0; j < 4; ++j) q[j] = ((double)p[3 * ix[j] + axis] - org[axis]) * ih;
+            double b1 = q[1] + (q[2] - q[0]) * sixth, b2 = q[2] - (q[3] - q[1]) * sixth;
             double lo = fmin(fmin(q[1], q[2]), fmin(b1, b2)) - g, hi = fmax(fmax(q[1], q[2]), fmax(b1, b2)) + g;
             double top = (double)(nb[axis] - 1);
-            double a = floor(lo / V), b = floor(hi / V);
+            double a = floor(lo * iV), b = floor(hi * iV);
             a = a < 0 ? 0 : (a > top ? top : a);
             b = b < 0 ? 0 : (b > top ? top : b);
             out[(2 * k) * S + s] = (npy_int16)a;

@@ -6,6 +6,7 @@
  * that stays below every other run's head (found by a galloping search) with one memcpy a
  * field. */
 #include "ext.h"
+#include <stdlib.h>
 #include <string.h>
 
 #define PV_MAX_RUNS 1048576
@@ -24,16 +25,18 @@ static npy_intp pv_lower_bound_gallop(const npy_int64 *a, npy_intp n, npy_int64 
     return lo;
 }
 
-/* merge_runs(lins, fields, out_lin, outs): lins a list of k sorted int64 arrays with
- * distinct keys across runs; fields a list of k lists of F arrays (run r's field f has
- * len(lins[r]) rows); out_lin (N,) int64 or None (the merged keys are not kept) and outs F
- * arrays of N rows, N the total. */
+/* merge_runs(lins, fields, out_lin, outs[, out_coords, X, Y]): lins a list of k sorted int64
+ * arrays with distinct keys across runs; fields a list of k lists of F arrays (run r's
+ * field f has len(lins[r]) rows); out_lin (N,) int64 or None (the merged keys are not
+ * kept) and outs F arrays of N rows, N the total; out_coords (N, 3) int32 or None: the
+ * merged voxels' coordinates, from their keys lin = x + X (y + Y z). */
 PyObject *pv_merge_runs(PyObject *self, PyObject *args)
 {
-    PyObject *lins_o, *fields_o, *out_lin_o, *outs_o;
+    PyObject *lins_o, *fields_o, *out_lin_o, *outs_o, *oc_o = Py_None;
+    long long X = 0, Y = 0;
     (void)self;
-    if (!PyArg_ParseTuple(args, "O!O!O!O!", &PyList_Type, &lins_o, &PyList_Type, &fields_o,
-                          &PyBaseObject_Type, &out_lin_o, &PyList_Type, &outs_o))
+    if (!PyArg_ParseTuple(args, "O!O!O!O!|OLL", &PyList_Type, &lins_o, &PyList_Type, &fields_o,
+                          &PyBaseObject_Type, &out_lin_o, &PyList_Type, &outs_o, &oc_o, &X, &Y))
         return NULL;
     Py_ssize_t k = PyList_GET_SIZE(lins_o), F = PyList_GET_SIZE(outs_o);
     if (k < 1 || k > PV_MAX_RUNS || F > PV_MAX_FIELDS || PyList_GET_SIZE(fields_o) != k) {
@@ -92,7 +95,18 @@ PyObject *pv_merge_runs(PyObject *self, PyObject *args)
         }
     }
     npy_int64 *ol = out_lin ? (npy_int64 *)PyArray_DATA(out_lin) : NULL;
+    npy_int32 *oc = NULL;
+    if (oc_o != Py_None) {
+        PyArrayObject *c = (PyArrayObject *)oc_o;
+        if (!PyArray_Check(oc_o) || PyArray_TYPE(c) != NPY_INT32 || !PyArray_IS_C_CONTIGUOUS(c) || PyArray_NDIM(c) != 2
+            || PyArray_DIM(c, 0) != total || PyArray_DIM(c, 1) != 3 || X < 1 || Y < 1) {
+            PyErr_SetString(PyExc_ValueError, "merge_runs: out_coords must be a contiguous (N, 3) int32 array, X, Y >= 1");
+            goto fail;
+        }
+        oc = (npy_int32 *)PyArray_DATA(c);
+    }
     int dup = 0;
+    const double iX = oc ? 1.0 / (double)X : 0.0, iY = oc ? 1.0 / (double)Y : 0.0;
     Py_BEGIN_ALLOW_THREADS
     npy_intp o = 0;
     while (o < total) {
@@ -112,6 +126,18 @@ PyObject *pv_merge_runs(PyObject *self, PyObject *args)
         npy_intp n = len[best] - pos[best];
         if (have2) n = pv_lower_bound_gallop(lin[best] + pos[best], n, h2);
         if (ol) memcpy(ol + o, lin[best] + pos[best], (size_t)n * sizeof(npy_int64));
+        if (oc)
+            for (npy_intp i = 0; i < n; ++i) {
+                /* quotients by reciprocal and one correction (keys < 2^53; no 64-bit divide) */
+                npy_int64 v = lin[best][pos[best] + i], t = (npy_int64)((double)v * iX), x = v - t * X;
+                if (x < 0) { --t; x += X; } else if (x >= X) { ++t; x -= X; }
+                npy_int64 z = (npy_int64)((double)t * iY), y = t - z * Y;
+                if (y < 0) { --z; y += Y; } else if (y >= Y) { ++z; y -= Y; }
+                npy_int32 *c = oc + 3 * (o + i);
+                c[0] = (npy_int32)x;
+                c[1] = (npy_int32)y;
+                c[2] = (npy_int32)z;
+            }
         for (Py_ssize_t f = 0; f < F; ++f)
             memcpy(dst[f] + o * row[f], src[best][f] + pos[best] * row[f], (size_t)(n * row[f]));
         pos[best] += n;
@@ -127,4 +153,62 @@ PyObject *pv_merge_runs(PyObject *self, PyObject *args)
 fail:
     PyMem_Free(lin); PyMem_Free(len); PyMem_Free(pos); PyMem_Free(src);
     return NULL;
+}
+
+/* order_by_lin(lin (n,) int64 distinct, X, order (n,) uint32) -> bool: the permutation that
+ * sorts lin, by a counting sort on the grid row lin // X (stable) and an insertion sort of
+ * each row (a batch lists a row's voxels in x order, so that pass only checks). False,
+ * with order untouched, when the rows span more than 4 n + 4096 (sort another way). */
+PyObject *pv_order_by_lin(PyObject *self, PyObject *args)
+{
+    PyArrayObject *la, *oa;
+    long long X;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!LO!", &PyArray_Type, &la, &X, &PyArray_Type, &oa))
+        return NULL;
+    if (PyArray_TYPE(la) != NPY_INT64 || PyArray_NDIM(la) != 1 || !PyArray_IS_C_CONTIGUOUS(la)
+        || PyArray_TYPE(oa) != NPY_UINT32 || PyArray_NDIM(oa) != 1 || !PyArray_IS_C_CONTIGUOUS(oa)
+        || PyArray_SIZE(oa) != PyArray_SIZE(la) || X < 1 || PyArray_SIZE(la) >= ((npy_intp)1 << 32)) {
+        PyErr_SetString(PyExc_ValueError, "order_by_lin: (n,) int64 lin (n < 2^32), X >= 1, (n,) uint32 order");
+        return NULL;
+    }
+    npy_intp n = PyArray_SIZE(la);
+    const npy_int64 *lin = (const npy_int64 *)PyArray_DATA(la);
+    npy_uint32 *ord = (npy_uint32 *)PyArray_DATA(oa);
+    if (n == 0) Py_RETURN_TRUE;
+    npy_int64 rmin = lin[0] / X, rmax = rmin;
+    for (npy_intp i = 1; i < n; ++i) {
+        npy_int64 r = lin[i] / X;
+        if (r < rmin) rmin = r;
+        if (r > rmax) rmax = r;
+    }
+    if (lin[0] < 0 || rmax - rmin > 4 * (npy_int64)n + 4096) Py_RETURN_FALSE;
+    npy_intp R = (npy_intp)(rmax - rmin + 1);
+    npy_intp *start = (npy_intp *)calloc((size_t)R + 1, sizeof(npy_intp));
+    if (!start) return PyErr_NoMemory();
+    int dup = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (npy_intp i = 0; i < n; ++i) start[lin[i] / X - rmin + 1] += 1;
+    for (npy_intp r = 0; r < R; ++r) start[r + 1] += start[r];
+    for (npy_intp i = 0; i < n; ++i) ord[start[lin[i] / X - rmin]++] = (npy_uint32)i;  /* start[r] -> end of row r */
+    npy_intp a = 0;
+    for (npy_intp r = 0; r < R && !dup; ++r) {
+        npy_intp b = start[r];
+        for (npy_intp i = a + 1; i < b; ++i) {  /* insertion sort of the row by lin */
+            npy_uint32 v = ord[i];
+            npy_int64 key = lin[v];
+            npy_intp j = i;
+            while (j > a && lin[ord[j - 1]] > key) { ord[j] = ord[j - 1]; --j; }
+            if (j > a && lin[ord[j - 1]] == key) { dup = 1; break; }
+            ord[j] = v;
+        }
+        a = b;
+    }
+    Py_END_ALLOW_THREADS
+    free(start);
+    if (dup) {
+        PyErr_SetString(PyExc_ValueError, "order_by_lin: a linear index appears twice");
+        return NULL;
+    }
+    Py_RETURN_TRUE;
 }

@@ -5,7 +5,9 @@
 static PyMethodDef methods[] = {
     {"merge_runs", pv_merge_runs, METH_VARARGS,
      "merge_runs(lins, fields, out_lin, outs): k-way merge of voxel runs sorted by linear index "
-     "(pyvox/voxelize.py)"},
+     "(pyvox/voxelize.py); optional out_coords, X, Y: coordinates from the keys"},
+    {"order_by_lin", pv_order_by_lin, METH_VARARGS,
+     "order_by_lin(lin, X, order) -> bool: sorting permutation by grid rows (False: rows too sparse)"},
     {"curve_bounds", pv_curve_bounds, METH_VARARGS,
      "curve_bounds(points, radius, index, lo, hi): grown Bezier-control box of Catmull-Rom spans, "
      "lo/hi updated in place (pyvox/voxelize_curves.py)"},

@@ -808,10 +808,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         # gather into buffers the gather stage is done with), then a non-blocking read-back:
         # the host assembles this batch while the device runs the next, and reads each voxel
         # once, already in order.
-        fields = (("coords", np.int32, 3), ("sggx", np.float32, 6), ("coverage", np.float32, 3),
+        fields = (("sggx", np.float32, 6), ("coverage", np.float32, 3),
                   ("occupancy", np.float32, 1), ("vox_samples", np.uint32, 1), ("lin", np.int64, 1)) + \
             ((("vmat", np.uint32, 1),) if mp else ())
-        place = _permute_on_device(pool, K, timer, n_vox, fields) if n_vox > 1 else None
+        place = _permute_on_device(pool, K, timer, n_vox, fields, int(grid.dims[0])) if n_vox > 1 else None
         batch_out = {}
         for nm_, dt, w in fields:
             if place is not None:
@@ -837,11 +837,13 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     pool.free(*[nm_ for nm_ in list(pool._bufs) if nm_ in _BATCH_BUFFERS or nm_.startswith(("perm_", "cv_chunk_", "sel_", "chunk_first"))])
     if bar is not None:
         bar.close()
-    names = ("coords", "sggx", "coverage", "occupancy", "vox_samples", "lin") + (("vmat",) if mp else ())
+    names = ("sggx", "coverage", "occupancy", "vox_samples", "lin") + (("vmat",) if mp else ())
     empty = {"coords": np.zeros((0, 3), np.int32), "sggx": np.zeros((0, 6), np.float32),
              "coverage": np.zeros((0, 3), np.float32), "occupancy": np.zeros(0, np.float32),
              "vox_samples": np.zeros(0, np.uint32), "lin": np.zeros(0, np.int64), "vmat": np.zeros(0, np.uint32)}
-    vox = _merge_runs(outs, names, empty, keep_lin=conservative)  # only the conservative merge needs the keys
+    # only the conservative merge needs the keys; coords come from the keys
+    vox = _merge_runs(outs, names, empty, keep_lin=conservative, dims=grid.dims)
+    names = ("coords",) + names
     outs = None
     n_samples_total = int(vox["vox_samples"].sum(dtype=np.int64))
     n_added = 0
@@ -962,14 +964,18 @@ def _finish(batch_out):
     return res
 
 
-def _permute_on_device(pool, K, timer, n_vox, fields):
+def _permute_on_device(pool, K, timer, n_vox, fields, X):
     """Sort a batch's voxels by linear index on the device; returns {field: (buffer name,
     byte offset)} of the sorted copies (in buffers earlier stages are done with, where they
-    have room), or None when they are sorted already."""
+    have room), or None when they are sorted already. The permutation is a counting sort
+    on the grid rows (bindings/merge.c ``order_by_lin``; ``X`` voxels a row)."""
+    from . import _ext
     lin, _ = pool.download("lin", np.int64, n_vox)
     if np.all(lin[1:] > lin[:-1]):
         return None
-    order = np.argsort(lin).astype(np.uint32)
+    order = np.empty(n_vox, np.uint32)
+    if not _ext.order_by_lin(lin, int(X), order):  # rows too sparse for a counting sort
+        order = np.argsort(lin).astype(np.uint32)
     # buffers the gather and fit no longer need: [name, words, words used]
     free = [[nm_, pool._bufs[nm_].size // 4, 0] for nm_ in
             ("skey", "aux", "orient", "mref", "mat", "s_aux", "s_orient", "s_mref", "s_mat", "hist", "vox_start",
@@ -1004,28 +1010,53 @@ def _sort_run(run, names):
     return run
 
 
-def _merge_runs(runs, names, empty, keep_lin=True):
+def _merge_runs(runs, names, empty, keep_lin=True, dims=None, consume=False):
     """One voxel set from runs each sorted by ``lin`` (unique keys across runs): runs that
     follow each other are joined; interleaved ones are merged in C (bindings/merge.c), a
     block of consecutive voxels of one run at a time. ``keep_lin=False``: the merged keys
-    are not written (``lin`` absent from the result; 8 of a voxel's 68 bytes)."""
-    runs = [r for r in runs if len(r["lin"])]
-    if not runs:
-        return {nm_: empty[nm_] for nm_ in names}
-    if len(runs) == 1:
-        return runs[0]
-    lins = [r["lin"] for r in runs]
-    if all(lins[i][-1] < lins[i + 1][0] for i in range(len(lins) - 1)):
-        return {nm_: np.concatenate([r[nm_] for r in runs]) for nm_ in names if keep_lin or nm_ != "lin"}
+    are not written (``lin`` absent from the result; 8 of a voxel's 68 bytes). ``dims``
+    (X, Y, Z): the runs carry no ``coords``; the merge writes them from the keys (12 bytes
+    a voxel the device does not send back). ``consume``: interleaved runs are merged a
+    field at a time and each run's field dropped once merged, so the peak is the runs plus
+    one merged field, not twice the voxels."""
     from . import _ext
+    runs = [r for r in runs if len(r["lin"])]
+    out_names = tuple(names) + (("coords",) if dims is not None and "coords" not in names else ())
+    if not runs:
+        return {nm_: empty[nm_] for nm_ in out_names}
+    lins = [r["lin"] for r in runs]
+    ordered = all(lins[i][-1] < lins[i + 1][0] for i in range(len(lins) - 1))
+    if ordered:
+        out = runs[0] if len(runs) == 1 else \
+            {nm_: np.concatenate([r.pop(nm_) if consume else r[nm_] for r in runs]) for nm_ in names
+             if keep_lin or nm_ != "lin"}
+        if dims is not None:
+            out = dict(out)
+            out["coords"] = np.empty((sum(len(x) for x in lins), 3), np.int32)
+            _ext.merge_runs([np.ascontiguousarray(x, np.int64) for x in lins], [[] for _ in runs], None, [],
+                            out["coords"], int(dims[0]), int(dims[1]))
+        return out
     n = sum(len(x) for x in lins)
     fields = [nm_ for nm_ in names if nm_ != "lin"]
     out = {nm_: np.empty((n,) + runs[0][nm_].shape[1:], runs[0][nm_].dtype) for nm_ in fields}
     if keep_lin:
         out["lin"] = np.empty(n, np.int64)
+    if dims is not None:
+        out["coords"] = np.empty((n, 3), np.int32)
+    if consume:
+        keys = [np.ascontiguousarray(x, np.int64) for x in lins]
+        if dims is not None:
+            _ext.merge_runs(keys, [[] for _ in runs], None, [], out["coords"], int(dims[0]), int(dims[1]))
+        for nm_ in fields:
+            dst = out[nm_]
+            _ext.merge_runs(keys, [[np.ascontiguousarray(r.pop(nm_), dst.dtype)] for r in runs], None, [dst])
+        if keep_lin:
+            _ext.merge_runs(keys, [[] for _ in runs], out["lin"], [])
+        return out
     _ext.merge_runs([np.ascontiguousarray(x, np.int64) for x in lins],
                     [[np.ascontiguousarray(r[nm_], out[nm_].dtype) for nm_ in fields] for r in runs],
-                    out["lin"] if keep_lin else None, [out[nm_] for nm_ in fields])
+                    out["lin"] if keep_lin else None, [out[nm_] for nm_ in fields],
+                    *((out["coords"], int(dims[0]), int(dims[1])) if dims is not None else ()))
     return out
 
 

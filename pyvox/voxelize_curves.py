@@ -365,6 +365,8 @@ NODE_KINDS[SpanSet] = CurveNodes
 #: Most curve spans one pass of the pipeline holds: its host and device state grow by
 #: ~100 bytes a span beside the batches, so more spans go in shards of block rows.
 SHARD_SPANS = 1 << 24
+#: Default batch memory of a sharded run on a CPU device (its buffers are host memory).
+SHARD_CPU_BUDGET = 2 << 30
 
 
 def _span_rows(c, idx, grid):
@@ -425,23 +427,32 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
     _check(len(curves) > 0, "the curves have no spans to voxelize")
     vx._validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
     th = time.perf_counter()
-    tables = [_segment_table(c.counts, c.offsets, c.closed, c.ends) for c in curves]
-    b = np.stack([_hull_bounds(c, t) for c, t in zip(curves, tables)])
+    tables = [_segment_table(c.counts, c.offsets, c.closed, c.ends)[0] for c in curves]  # (S, 4) int32 each
+    b = np.stack([_hull_bounds(c, (t, None)) for c, t in zip(curves, tables)])
     bb = np.stack([b[:, 0].min(0), b[:, 1].max(0)])
     _check(np.all(np.isfinite(bb)), "the scene bounds are not finite")
     grid = vx.Grid(bb, int(resolution), int(voxels_per_block))
     NBX, NBY, NBZ = (int(x) for x in grid.nb)
     n_rows = NBY * NBZ
-    rows = [_span_rows(c, t[0], grid) for c, t in zip(curves, tables)]
+    rows = [_span_rows(c, t, grid) for c, t in zip(curves, tables)]
+    # a span's curve from the curves' first spans (no (S,) table of curve ids kept)
+    first_span = [np.concatenate([[0], np.cumsum(c.segment_counts)]) for c in curves]
     shards = plan_row_shards(rows, n_rows, NBY, int(shard_spans))
     # normals travel with a shard only where the kernels read them (normal orientation, or
     # curves wide enough to fill their disc): those of the whole curves (transport frames
-    # depend on the whole curve)
-    r_max = max(float((c.radius.astype(np.float64) / grid.h).astype(np.float32).max()) for c in curves)
+    # depend on the whole curve); r_max is the largest radius as prepare() converts it
+    # (both roundings are monotonic)
+    r_max = max(float(np.float32(float(c.radius.max()) / grid.h)) for c in curves)
     need_nrm = orientation == "normals" or (
         subdivisions is None and math.pi * r_max * r_max * float(_F32(8.0 * sampling_rate)) ** 2 > 1.0)
     normals = [np.ascontiguousarray(c.frame_normals(), np.float32) for c in curves] if need_nrm else None
     mat_off = np.cumsum([0] + [int(c.material_ids.max()) + 1 for c in curves])
+    if memory_budget is None:  # a CPU device's buffers share host memory with the scene and the shards' voxels
+        import pyopencl as cl
+        from . import cl as pcl
+        dev = pcl.select_device(device)
+        if dev.type & cl.device_type.CPU:
+            memory_budget = int(min(dev.global_mem_size // 4, 8 * dev.max_mem_alloc_size, SHARD_CPU_BUDGET))
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -453,11 +464,11 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
     plan_s = time.perf_counter() - th
     remaps = [np.full(c.n_points, -1, np.int32) for c in curves]
     runs, metas, block_keys, shard_spans_used, subset_s = [], [], [], [], 0.0
-    names = ("coords", "sggx", "coverage", "occupancy", "vox_samples", "lin", "vmat")
+    names = ("sggx", "coverage", "occupancy", "vox_samples", "lin", "vmat")  # coords: from lin
     for k, (w0, w1) in enumerate(shards):
         th = time.perf_counter()
         parts, base = [], 0
-        for i, (c, (idx, cur), (off, lst)) in enumerate(zip(curves, tables, lists)):
+        for i, (c, idx, (off, lst)) in enumerate(zip(curves, tables, lists)):
             sel = lst[off[k]:off[k + 1]]
             if not len(sel):
                 continue
@@ -467,8 +478,9 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
             pid = pid[:n_p]
             if base:
                 local += np.int32(base)
+            cur = np.searchsorted(first_span[i], sel, side="right") - 1
             parts.append((c.points[pid], c.radius[pid], normals[i][pid] if need_nrm else None, local,
-                          (c.material_ids[cur[sel]] + np.uint32(mat_off[i])).astype(np.uint32)))
+                          (c.material_ids[cur] + np.uint32(mat_off[i])).astype(np.uint32)))
             base += n_p
             del local, pid
         subset_s += time.perf_counter() - th
@@ -489,7 +501,7 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
         row = bm[:, 1] + NBY * bm[:, 2]
         block_keys.append(bm[(row >= w0) & (row < w1)])
         if len(v.coords):
-            runs.append({"coords": v.coords, "sggx": v.sggx, "coverage": v.coverage, "occupancy": v.occupancy,
+            runs.append({"sggx": v.sggx, "coverage": v.coverage, "occupancy": v.occupancy,
                          "vox_samples": v.count, "vmat": v.material, "lin": linear_index(v.coords, grid.dims)})
         metas.append(v.stats)
         del v
@@ -501,7 +513,7 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
     empty = {"coords": np.zeros((0, 3), np.int32), "sggx": np.zeros((0, 6), np.float32),
              "coverage": np.zeros((0, 3), np.float32), "occupancy": np.zeros(0, np.float32),
              "vox_samples": np.zeros(0, np.uint32), "lin": np.zeros(0, np.int64), "vmat": np.zeros(0, np.uint32)}
-    vox = vx._merge_runs(runs, names, empty, keep_lin=False)
+    vox = vx._merge_runs(runs, names, empty, keep_lin=False, dims=grid.dims, consume=True)
     runs = None
     merge_s = time.perf_counter() - th
     bmask = np.concatenate(block_keys).astype(np.int32) if block_keys else np.zeros((0, 3), np.int32)

@@ -291,14 +291,15 @@ def test_cli_voxelize(tmp_path):
     src = tmp_path / "s.obj"
     trimesh.creation.icosphere(2).export(str(src))
     out = tmp_path / "s.npz"
+    # cwd: the installed package, not the source tree (which holds no built extension)
     r = subprocess.run([sys.executable, "-m", "pyvox", "voxelize", str(src), "-o", str(out), "--resolution", "48"],
-                       capture_output=True, text=True, timeout=300)
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "voxels" in r.stdout and "samples" in r.stdout
     v = pyvox.load(str(out))
     assert len(v) > 0 and v.dims.max() == 48
     r = subprocess.run([sys.executable, "-m", "pyvox", "voxelize", str(tmp_path / "none.obj"), "-o", str(out)],
-                       capture_output=True, text=True, timeout=300)
+                       capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert r.returncode != 0 and "none.obj" in r.stderr
 
 

@@ -72,6 +72,42 @@ def test_merge_runs_matches_a_sort(k):
     assert np.array_equal(m["b"], (o * 0.25).astype(np.float32))
     n = V._merge_runs(runs, ("a", "b", "lin"), None, keep_lin=False)  # the keys not written
     assert "lin" not in n and np.array_equal(n["a"], m["a"]) and np.array_equal(n["b"], m["b"])
+    own = [dict(r) for r in runs]  # merged a field at a time, each run's field dropped once merged
+    c = V._merge_runs(own, ("a", "b", "lin"), None, consume=True)
+    assert all(np.array_equal(c[f], m[f]) for f in ("a", "b", "lin")) and all(set(r) <= {"lin"} for r in own)
+
+
+@pytest.mark.parametrize("k", [1, 2, 5])
+def test_merge_runs_writes_coords_from_the_keys(k):
+    rng = np.random.default_rng(10 + k)
+    dims = (37, 23, 11)
+    keys, runs = _runs(rng, 5000, k)
+    keys %= 37 * 23 * 11
+    keys = np.unique(keys)
+    parts = [np.sort(p) for p in np.array_split(rng.permutation(keys), k)]
+    if k == 2:  # runs that follow each other are joined, coords still from the keys
+        parts = [keys[:1000], keys[1000:]]
+    runs = [{"lin": p, "b": (p * 0.25).astype(np.float32)} for p in parts]
+    m = V._merge_runs(runs, ("b", "lin"), None, keep_lin=False, dims=dims)
+    x, t = keys % 37, keys // 37
+    assert np.array_equal(m["coords"], np.stack([x, t % 23, t // 23], 1).astype(np.int32))
+    assert np.array_equal(m["b"], (keys * 0.25).astype(np.float32))
+
+
+def test_order_by_lin_sorts_rows_and_declines_sparse_ones():
+    from pyvox import _ext
+    rng = np.random.default_rng(4)
+    X = 64
+    for lin in (rng.choice(X * 500, 20000, replace=False).astype(np.int64),  # rows in any order, x shuffled
+                np.arange(1000, dtype=np.int64)[::-1].copy()):
+        order = np.empty(len(lin), np.uint32)
+        assert _ext.order_by_lin(lin, X, order)
+        assert np.array_equal(order, np.argsort(lin))
+    sparse = np.array([0, 10 ** 12, 5], np.int64)  # rows far apart: a counting sort would not pay
+    order = np.zeros(3, np.uint32)
+    assert not _ext.order_by_lin(sparse, X, order) and not order.any()
+    with pytest.raises(ValueError, match="twice"):
+        _ext.order_by_lin(np.array([3, 70, 3], np.int64), X, np.empty(3, np.uint32))
 
 
 def test_merge_runs_rejects_a_voxel_in_two_runs():
