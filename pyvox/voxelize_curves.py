@@ -367,6 +367,44 @@ NODE_KINDS[SpanSet] = CurveNodes
 SHARD_SPANS = 1 << 24
 #: Default batch memory of a sharded run on a CPU device (its buffers are host memory).
 SHARD_CPU_BUDGET = 2 << 30
+#: Shard voxels held in memory before the oldest shards' go to temporary files (read back,
+#: memory-mapped, by the final merge): the finished shards of a scene whose volume nears the
+#: host's memory then live in the page cache, which the running shard can reclaim.
+SHARD_SPILL_BYTES = 1 << 30
+
+
+class _Spill:
+    """Shard runs (dicts of arrays), the oldest written to a temporary folder as ``.npy``
+    files and memory-mapped back once those in memory exceed ``limit`` bytes."""
+
+    def __init__(self, limit):
+        self.limit, self.runs, self.dir, self.files = int(limit), [], None, 0
+
+    def add(self, run):
+        self.runs.append(run)
+        held = [r for r in self.runs if not isinstance(r["lin"], np.memmap)]
+        while held and sum(a.nbytes for r in held for a in r.values()) > self.limit:
+            self._write(held.pop(0))
+
+    def _write(self, run):
+        import tempfile
+        if self.dir is None:
+            self.dir = tempfile.TemporaryDirectory(prefix="pyvox-shards-")
+        for name in list(run):
+            path = "%s/%d.npy" % (self.dir.name, self.files)
+            self.files += 1
+            np.save(path, np.ascontiguousarray(run[name]))
+            run[name] = np.load(path, mmap_mode="r")
+
+    @property
+    def spilled_bytes(self):
+        return int(sum(a.nbytes for r in self.runs for a in r.values() if isinstance(a, np.memmap)))
+
+    def close(self):
+        self.runs = []
+        if self.dir is not None:
+            self.dir.cleanup()
+            self.dir = None
 
 
 def _span_rows(c, idx, grid):
@@ -418,10 +456,10 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
     """:func:`pyvox.voxelize` of curves in shards of block rows, each shard one pass of the
     pipeline over only the spans its rows meet (a :class:`SpanSet`). Same grid, same spans,
     same samples: the volume is bit-identical to one pass, in memory that grows with the
-    largest shard, not with the scene (plus the curves and their span table)."""
+    largest shard, not with the scene (plus the curves and their span table); finished
+    shards' voxels beyond :data:`SHARD_SPILL_BYTES` wait in temporary files."""
     import sys
     vx = sys.modules[__package__ + ".voxelize"]  # the module (pyvox.voxelize is the function)
-    from .volume import SparseVolume, linear_index
     t_all = time.perf_counter()
     curves = [c for c in curves if c.n_segments > 0]
     _check(len(curves) > 0, "the curves have no spans to voxelize")
@@ -462,8 +500,25 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
     lists = [_ext.curve_shard_lists(rw, NBY, starts) for rw in rows]  # (offsets, spans) per curve set
     del rows
     plan_s = time.perf_counter() - th
+    spill = _Spill(SHARD_SPILL_BYTES)
+    try:
+        return _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, mat_off, grid, spill, bar,
+                           plan_s, t_all, resolution, voxels_per_block, sampling_rate, orientation, conservative,
+                           device, memory_budget, seed, subdivisions)
+    finally:
+        spill.close()
+
+
+def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, mat_off, grid, spill, bar, plan_s,
+                t_all, resolution, voxels_per_block, sampling_rate, orientation, conservative, device, memory_budget,
+                seed, subdivisions):
+    import sys
+    vx = sys.modules[__package__ + ".voxelize"]
+    from . import _ext
+    from .volume import SparseVolume, linear_index
+    NBX, NBY = int(grid.nb[0]), int(grid.nb[1])
     remaps = [np.full(c.n_points, -1, np.int32) for c in curves]
-    runs, metas, block_keys, shard_spans_used, subset_s = [], [], [], [], 0.0
+    metas, block_keys, shard_spans_used, subset_s = [], [], [], 0.0
     names = ("sggx", "coverage", "occupancy", "vox_samples", "lin", "vmat")  # coords: from lin
     for k, (w0, w1) in enumerate(shards):
         th = time.perf_counter()
@@ -501,8 +556,8 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
         row = bm[:, 1] + NBY * bm[:, 2]
         block_keys.append(bm[(row >= w0) & (row < w1)])
         if len(v.coords):
-            runs.append({"sggx": v.sggx, "coverage": v.coverage, "occupancy": v.occupancy,
-                         "vox_samples": v.count, "vmat": v.material, "lin": linear_index(v.coords, grid.dims)})
+            spill.add({"sggx": v.sggx, "coverage": v.coverage, "occupancy": v.occupancy,
+                       "vox_samples": v.count, "vmat": v.material, "lin": linear_index(v.coords, grid.dims)})
         metas.append(v.stats)
         del v
         if bar is not None:
@@ -513,8 +568,11 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
     empty = {"coords": np.zeros((0, 3), np.int32), "sggx": np.zeros((0, 6), np.float32),
              "coverage": np.zeros((0, 3), np.float32), "occupancy": np.zeros(0, np.float32),
              "vox_samples": np.zeros(0, np.uint32), "lin": np.zeros(0, np.int64), "vmat": np.zeros(0, np.uint32)}
-    vox = vx._merge_runs(runs, names, empty, keep_lin=False, dims=grid.dims, consume=True)
-    runs = None
+    spilled = spill.spilled_bytes
+    if len(spill.runs) == 1:  # a lone run is the volume: in memory, not a mapped file
+        spill.runs = [{k: np.array(a) for k, a in spill.runs[0].items()}]
+    vox = vx._merge_runs(spill.runs, names, empty, keep_lin=False, dims=grid.dims, consume=True)
+    spill.runs = []
     merge_s = time.perf_counter() - th
     bmask = np.concatenate(block_keys).astype(np.int32) if block_keys else np.zeros((0, 3), np.int32)
     if len(bmask) > 1:  # key order (bx + NBX * row), as one pass lists them
@@ -544,7 +602,7 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
                                                                           for st in metas))}},
         "triangles": 0, "triangles_after_split": 0, "skipped_degenerate": tot("skipped_degenerate"),
         "conservative_added": tot("conservative_added"), "blocks": len(bmask), "batches": tot("batches"),
-        "shards": len(metas), "shard_spans": shard_spans_used,
+        "shards": len(metas), "shard_spans": shard_spans_used, "shard_spilled_bytes": spilled,
         "peak_device_bytes": int(max((st["peak_device_bytes"] for st in metas), default=0)),
         "memory_budget": int(first.get("memory_budget", 0)), "passes": list(first.get("passes", [])) + ["shards"],
         "orientation_by_kind": dict(first.get("orientation_by_kind", {})), "device": first.get("device", ""),

@@ -37,6 +37,22 @@ def test_shards_give_the_one_pass_volume_bit_for_bit(kw):
     assert one.stats["blocks"] == sh.stats["blocks"] and one.orientation == sh.orientation
 
 
+def test_spilled_shards_give_the_same_volume(monkeypatch):
+    # finished shards' voxels in temporary files (memory-mapped back for the merge)
+    c = _hanging()
+    kw = dict(resolution=256, voxels_per_block=16, subdivisions=60)
+    one = pyvox.voxelize(c, progress=False, **kw)
+    monkeypatch.setattr(VC, "SHARD_SPILL_BYTES", 0)
+    made = []
+    real = VC._Spill._write
+    monkeypatch.setattr(VC._Spill, "_write", lambda self, run: (made.append(self.dir), real(self, run))[1])
+    sh = pyvox.voxelize(c, progress=False, shard_spans=c.n_segments // 6, **kw)
+    assert sh.stats["shard_spilled_bytes"] > 0 and len(made) >= 5 and _same(one, sh)
+    assert not isinstance(sh.coords, np.memmap) and not isinstance(sh.lobes.base, np.memmap)
+    import os
+    assert made[-1] is not None and not os.path.exists(made[-1].name)  # the files are gone
+
+
 def test_shards_keep_materials_apart_and_closed_curves():
     rs = np.random.default_rng(3)
     fab = _hanging()
