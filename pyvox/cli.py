@@ -168,7 +168,7 @@ def _cmd_voxelize(args):
                        orientation=args.orientation, conservative=args.conservative, device=args.device,
                        memory_budget=(int(args.memory_budget * 2**20) if args.memory_budget else None),
                        progress=not args.quiet, seed=args.seed, client=client,
-                       subdivisions=args.subdivisions)
+                       subdivisions=args.subdivisions, shard_spans=args.shard_spans)
         vol.save(args.output)
     except (ValueError, ConnectionError) as exc:
         print("pyvox voxelize: %s" % exc, file=sys.stderr)
@@ -287,6 +287,8 @@ def build_parser():
     v.add_argument("--memory-budget", type=float, default=None, help="device MiB per batch")
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--subdivisions", type=int, default=None, help="curves: fixed samples per span (the paper: 60)")
+    v.add_argument("--shard-spans", type=int, default=None,
+                   help="curves: most spans one pass holds; more go in shards of block rows (default 2^24)")
     v.add_argument("--curve-radius", type=float, default=0.0, help="radius of curves from files that store none")
     v.add_argument("--device", default=None, help="device index or name")
     v.add_argument("--quiet", action="store_true", help="no progress bar")

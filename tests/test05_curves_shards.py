@@ -96,3 +96,15 @@ def test_bad_shard_spans():
     for bad in (0, -3, 2.5, True):
         with pytest.raises(ValueError, match="shard_spans"):
             pyvox.voxelize(c, progress=False, resolution=64, voxels_per_block=8, shard_spans=bad)
+
+
+def test_cli_shard_spans(tmp_path):
+    from pyvox.cli import main
+    c = _hanging()
+    src, out = tmp_path / "fab.npz", tmp_path / "vol.npz"
+    c.save(str(src))
+    rc = main(["voxelize", str(src), "-o", str(out), "--resolution", "128", "--voxels-per-block", "16",
+               "--subdivisions", "12", "--shard-spans", str(c.n_segments // 4), "--quiet"])
+    sh = pyvox.load(str(out))
+    one = pyvox.voxelize(c, progress=False, resolution=128, voxels_per_block=16, subdivisions=12)
+    assert rc == 0 and sh.stats["shards"] >= 3 and _same(one, sh)
