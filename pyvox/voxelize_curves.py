@@ -509,9 +509,19 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
         spill.close()
 
 
+def _join(parts, field):
+    """One array of ``field`` from the parts of a shard (None stays None)."""
+    if parts[0][field] is None:
+        return None
+    return np.concatenate([p[field] for p in parts]) if len(parts) > 1 else parts[0][field]
+
+
 def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, mat_off, grid, spill, bar, plan_s,
                 t_all, resolution, voxels_per_block, sampling_rate, orientation, conservative, device, memory_budget,
                 seed, subdivisions):
+    """The shard loop of :func:`voxelize_shards`: per shard its :class:`SpanSet` (points
+    renumbered in C), one pass of the pipeline on its rows, its voxels to ``spill``; then
+    the merge and the volume's stats (sums over the shards, peaks as maxima)."""
     import sys
     vx = sys.modules[__package__ + ".voxelize"]
     from . import _ext
@@ -534,8 +544,9 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
             if base:
                 local += np.int32(base)
             cur = np.searchsorted(first_span[i], sel, side="right") - 1
-            parts.append((c.points[pid], c.radius[pid], normals[i][pid] if need_nrm else None, local,
-                          (c.material_ids[cur] + np.uint32(mat_off[i])).astype(np.uint32)))
+            parts.append({"points": c.points[pid], "radius": c.radius[pid],
+                          "normals": normals[i][pid] if need_nrm else None, "index": local,
+                          "span_material": (c.material_ids[cur] + np.uint32(mat_off[i])).astype(np.uint32)})
             base += n_p
             del local, pid
         subset_s += time.perf_counter() - th
@@ -543,10 +554,9 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
             if bar is not None:
                 bar.update(1)
             continue
-        cat = [np.concatenate([p[j] for p in parts]) if len(parts) > 1 else parts[0][j] for j in (0, 1, 3, 4)]
-        nrm = (np.concatenate([p[2] for p in parts]) if len(parts) > 1 else parts[0][2]) if need_nrm else None
-        spans = SpanSet(cat[0], cat[1], nrm, cat[2], cat[3], int(mat_off[-1]))
-        del parts, cat, nrm
+        spans = SpanSet(*(_join(parts, f) for f in ("points", "radius", "normals", "index", "span_material")),
+                        int(mat_off[-1]))
+        del parts
         shard_spans_used.append(spans.n_segments)
         v = vx._pipeline(spans, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
                          memory_budget, False, seed, None, plan_only=False, subdivisions=subdivisions, grid=grid,
