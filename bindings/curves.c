@@ -233,7 +233,13 @@ PyObject *pv_curve_shard_lists(PyObject *self, PyObject *args)
             npy_intp n = (npy_intp)o[K];
             lst = (PyArrayObject *)PyArray_SimpleNew(1, &n, NPY_INT32);
             cur = (npy_int64 *)malloc(sizeof(npy_int64) * (size_t)K);
-            if (!lst || !cur) { Py_XDECREF(lst); free(cur); Py_DECREF(off); return cur ? NULL : PyErr_NoMemory(); }
+            if (!lst || !cur) {
+                int no_mem = lst != NULL;  /* else PyArray_SimpleNew has set the error */
+                Py_XDECREF(lst);
+                free(cur);
+                Py_DECREF(off);
+                return no_mem ? PyErr_NoMemory() : NULL;
+            }
             out = (npy_int32 *)PyArray_DATA(lst);
             for (npy_intp k = 0; k < K; ++k) cur[k] = o[k];
         }

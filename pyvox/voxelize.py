@@ -528,9 +528,6 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         _check(isinstance(limit, (int, np.integer)) and not isinstance(limit, bool) and limit >= 1,
                "shard_spans must be an integer >= 1, got %r" % (shard_spans,))
         if sum(p.n_segments for p in items) > limit:
-            _check(subdivisions is None or (isinstance(subdivisions, (int, np.integer)) and not isinstance(subdivisions, bool)
-                                            and 1 <= subdivisions <= 65535),
-                   "subdivisions must be None or an integer in 1..65535, got %r" % (subdivisions,))
             return vc.voxelize_shards(items, resolution, voxels_per_block, sampling_rate, orientation, conservative,
                                       device, memory_budget, progress, seed, subdivisions, int(limit))
     return _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
@@ -558,9 +555,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     give, and ``block_rows=(w0, w1)`` keeps the valid blocks of rows ``w0 <= by + NBY*bz <
     w1`` (a shard of a sharded voxelization, whose nodes are the spans those rows meet)."""
     _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
-    _check(subdivisions is None or (isinstance(subdivisions, (int, np.integer)) and not isinstance(subdivisions, bool)
-                                    and 1 <= subdivisions <= 65535),
-           "subdivisions must be None or an integer in 1..65535, got %r" % (subdivisions,))
+    _check_subdivisions(subdivisions)
     t_all = time.perf_counter()
     timer = _Timer()
 
@@ -596,7 +591,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         opts += [o for o in k.options() if o not in opts]
     K = lambda prog, name: pcl.kernel(ctx_cl, prog, name, opts)
     if memory_budget is None:
-        memory_budget = int(min(dev.global_mem_size // 4, 8 * dev.max_mem_alloc_size))
+        memory_budget = default_memory_budget(dev)
     pool = BufferPool(ctx_cl, queue)
     ctx = Ctx(queue, K, pool, timer, grid, sampling_rate, seed, n_materials, subdivisions)
 
@@ -919,6 +914,18 @@ _BATCH_BUFFERS = frozenset((
     "emit_counters", "cv_counters", "block_org"))
 
 
+def _check_subdivisions(subdivisions):
+    _check(subdivisions is None or (isinstance(subdivisions, (int, np.integer)) and not isinstance(subdivisions, bool)
+                                    and 1 <= subdivisions <= 65535),
+           "subdivisions must be None or an integer in 1..65535, got %r" % (subdivisions,))
+
+
+def default_memory_budget(dev):
+    """Batch memory when none is given: a quarter of the device's memory, at most 8
+    max-allocation units."""
+    return int(min(dev.global_mem_size // 4, 8 * dev.max_mem_alloc_size))
+
+
 def _plan_batches(per_block, row_start, cand_max, max_blocks, r_lo, r_hi):
     """Consecutive rank ranges of blocks, each within ``cand_max`` samples and ``max_blocks``.
 
@@ -1043,20 +1050,15 @@ def _merge_runs(runs, names, empty, keep_lin=True, dims=None, consume=False):
         out["lin"] = np.empty(n, np.int64)
     if dims is not None:
         out["coords"] = np.empty((n, 3), np.int32)
-    if consume:
-        keys = [np.ascontiguousarray(x, np.int64) for x in lins]
-        if dims is not None:
-            _ext.merge_runs(keys, [[] for _ in runs], None, [], out["coords"], int(dims[0]), int(dims[1]))
-        for nm_ in fields:
-            dst = out[nm_]
-            _ext.merge_runs(keys, [[np.ascontiguousarray(r.pop(nm_), dst.dtype)] for r in runs], None, [dst])
-        if keep_lin:
-            _ext.merge_runs(keys, [[] for _ in runs], out["lin"], [])
-        return out
-    _ext.merge_runs([np.ascontiguousarray(x, np.int64) for x in lins],
-                    [[np.ascontiguousarray(r[nm_], out[nm_].dtype) for nm_ in fields] for r in runs],
-                    out["lin"] if keep_lin else None, [out[nm_] for nm_ in fields],
-                    *((out["coords"], int(dims[0]), int(dims[1])) if dims is not None else ()))
+    # one C merge of every field, or (consume) one a field, each run's field dropped once
+    # merged; the keys and coords go with the first
+    keys = [np.ascontiguousarray(x, np.int64) for x in lins]
+    for i, group in enumerate(([[nm_] for nm_ in fields] if consume else []) or [fields]):
+        first = i == 0
+        _ext.merge_runs(keys, [[np.ascontiguousarray(r.pop(nm_) if consume else r[nm_], out[nm_].dtype) for nm_ in group]
+                               for r in runs],
+                        out["lin"] if keep_lin and first else None, [out[nm_] for nm_ in group],
+                        *((out["coords"], int(dims[0]), int(dims[1])) if dims is not None and first else ()))
     return out
 
 

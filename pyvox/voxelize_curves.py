@@ -115,6 +115,13 @@ def _n_materials(c):
     return c.n_materials if isinstance(c, SpanSet) else int(c.material_ids.max()) + 1
 
 
+def fills_discs(r_max, rate8):
+    """Whether adaptive sampling fills some curve's cross-section disc: its area, ``r_max``
+    (grid units, float32 as prepare() converts it) squared times pi, exceeds one spacing^2
+    (``rate8 = 8 * sampling_rate``)."""
+    return math.pi * float(r_max) * float(r_max) * float(rate8) ** 2 > 1.0
+
+
 def _hull_bounds(c, table=None):
     """(2, 3) float64 box of every span's Bezier controls grown by its radius (float32, in
     C), padded by a few float32 ulps of the scene so rounding cannot put a sample outside
@@ -195,7 +202,7 @@ class CurveNodes(NodeKind):
         self.b_mat = pool.upload("cv_mat", mats) if mats is not None else None
         adaptive = self.subdivisions == 0
         r_max = float(rad.max()) if n_pts else 0.0
-        self.uses_disc = adaptive and math.pi * r_max * r_max * float(self.rate8) ** 2 > 1.0
+        self.uses_disc = adaptive and fills_discs(r_max, self.rate8)
         self.use_normals = self.orientation == "normals"
         self.b_nrm = self.b_disc = None
         if self.use_normals or self.uses_disc:
@@ -464,13 +471,14 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
     curves = [c for c in curves if c.n_segments > 0]
     _check(len(curves) > 0, "the curves have no spans to voxelize")
     vx._validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
+    vx._check_subdivisions(subdivisions)
     th = time.perf_counter()
-    tables = [_segment_table(c.counts, c.offsets, c.closed, c.ends)[0] for c in curves]  # (S, 4) int32 each
+    tables = [_span_table(c)[0] for c in curves]  # (S, 4) int32 each
     b = np.stack([_hull_bounds(c, (t, None)) for c, t in zip(curves, tables)])
     bb = np.stack([b[:, 0].min(0), b[:, 1].max(0)])
     _check(np.all(np.isfinite(bb)), "the scene bounds are not finite")
     grid = vx.Grid(bb, int(resolution), int(voxels_per_block))
-    NBX, NBY, NBZ = (int(x) for x in grid.nb)
+    NBY, NBZ = int(grid.nb[1]), int(grid.nb[2])
     n_rows = NBY * NBZ
     rows = [_span_rows(c, t, grid) for c, t in zip(curves, tables)]
     # a span's curve from the curves' first spans (no (S,) table of curve ids kept)
@@ -481,16 +489,15 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
     # depend on the whole curve); r_max is the largest radius as prepare() converts it
     # (both roundings are monotonic)
     r_max = max(float(np.float32(float(c.radius.max()) / grid.h)) for c in curves)
-    need_nrm = orientation == "normals" or (
-        subdivisions is None and math.pi * r_max * r_max * float(_F32(8.0 * sampling_rate)) ** 2 > 1.0)
+    need_nrm = orientation == "normals" or (subdivisions is None and fills_discs(r_max, _F32(8.0 * sampling_rate)))
     normals = [np.ascontiguousarray(c.frame_normals(), np.float32) for c in curves] if need_nrm else None
-    mat_off = np.cumsum([0] + [int(c.material_ids.max()) + 1 for c in curves])
+    mat_off = np.cumsum([0] + [_n_materials(c) for c in curves])
     if memory_budget is None:  # a CPU device's buffers share host memory with the scene and the shards' voxels
         import pyopencl as cl
         from . import cl as pcl
         dev = pcl.select_device(device)
         if dev.type & cl.device_type.CPU:
-            memory_budget = int(min(dev.global_mem_size // 4, 8 * dev.max_mem_alloc_size, SHARD_CPU_BUDGET))
+            memory_budget = min(vx.default_memory_budget(dev), SHARD_CPU_BUDGET)
     bar = None
     if progress:
         from tqdm.auto import tqdm
