@@ -103,7 +103,12 @@ typedef struct {
     uchar idx[PV_AGG_HASH]; /* entry + 1 by a hash of (key, orientation, triangle); 0: none */
 } pv_agg;
 
-/* Write the cache's entries as records and empty it. */
+PV_FN void pv_agg_init(pv_agg *a)
+{
+    a->used = 0u;
+    for (uint h = 0u; h < PV_AGG_HASH; ++h) a->idx[h] = (uchar)0;
+}
+
 PV_FN uint pv_mask_cells(const uint *m)
 {
     uint k = 0u;
@@ -118,10 +123,13 @@ PV_FN uint pv_split_records(uint c, uint k)
     return (k - 1u) + (c - k + PV_REC_INLINE_MAX) / PV_REC_INLINE_MAX;
 }
 
-PV_FN void pv_agg_flush(pv_agg *a, __global const uint *sel_tri, __global const uint *tri_wq,
-                        __global const uint *tri_mat, __global uint *skey, __global uint *aux, __global uint *orient,
-                        __global uint *mat, __global uint *mref, __global uint *masks, const uint mask_cap,
-                        __global uint *counters, __global uint *brick_flag)
+#define PV_MERGE_ARGS __global const uint *sel_tri, __global const uint *tri_wq, __global const uint *tri_mat, \
+    __global uint *skey, __global uint *aux, __global uint *orient, __global uint *mat, __global uint *mref, \
+    __global uint *masks, const uint mask_cap, __global uint *counters, __global uint *brick_flag
+#define PV_MERGE_PASS sel_tri, tri_wq, tri_mat, skey, aux, orient, mat, mref, masks, mask_cap, counters, brick_flag
+
+/* Write the cache's entries as records and empty it. */
+PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
 {
     uint n = a->used, nm = 0u;
     if (n == 0u) return;
@@ -186,9 +194,70 @@ PV_FN void pv_agg_flush(pv_agg *a, __global const uint *sel_tri, __global const 
             }
         }
     }
-    a->used = 0u;
-    for (uint h = 0u; h < PV_AGG_HASH; ++h) a->idx[h] = (uchar)0;
+    pv_agg_init(a);
 }
+
+/* Sample (voxel key kk, orientation ko, L3 cell kl, selected triangle ks) into the cache:
+ * one entry a (voxel, orientation, triangle), since a triangle's weight and material are its
+ * own. *last: the entry the previous sample went to. */
+PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, uint *last, PV_MERGE_ARGS)
+{
+    uint e = *last;
+    if (e >= a->used || a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks) {
+#ifdef PV_AGG_LINEAR
+        e = 0u;
+        while (e < a->used && (a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks)) ++e;
+        if (e == a->used) {
+            if (e == PV_AGG_SLOTS) {
+                pv_agg_flush(a, PV_MERGE_PASS);
+                e = 0u;
+            }
+            a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 0u; a->l3[e] = kl; a->sel[e] = ks;
+            for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;
+            a->used = e + 1u;
+        }
+#else
+        /* one probe of a direct-mapped index instead of a scan of the entries: a miss
+         * (every sample of a normal-mapped triangle has its own orientation) costs a
+         * hash, not up to 16 three-word compares. A colliding key takes the slot; the
+         * entry it displaced stays and may get a twin: two records of one (voxel,
+         * orientation, triangle) sum to the bits of one. */
+        uint h = ((kk * 0x9E3779B1u) ^ (ko * 0x85EBCA77u) ^ (ks * 0xC2B2AE3Du)) >> 26;
+        e = (uint)a->idx[h] - 1u;
+        if (e >= a->used || a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks) {
+            if (a->used == PV_AGG_SLOTS)
+                pv_agg_flush(a, PV_MERGE_PASS);
+            e = a->used;
+            /* a one-sample entry keeps its cell in l3; the mask is cleared when a
+             * second sample arrives (most entries of a normal-mapped triangle stay single) */
+            a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 1u; a->l3[e] = kl; a->sel[e] = ks;
+            a->used = e + 1u;
+            a->idx[h] = (uchar)(e + 1u);
+            *last = e;
+            return;
+        }
+#endif
+        *last = e;
+    }
+#ifndef PV_AGG_LINEAR
+    if (a->cnt[e] == 1u) {
+        for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;
+        a->mask[e][a->l3[e] >> 5] = 1u << (a->l3[e] & 31u);
+    }
+#endif
+    a->cnt[e] += 1u;
+    a->mask[e][kl >> 5] |= 1u << (kl & 31u);
+}
+
+/* The order work-item 0 visits a chunk's samples in: a chunk over several (small) triangles
+ * keeps the plain order (transposing it would alternate between its triangles); a chunk of
+ * one triangle is visited transposed, samples PV_MERGE_S apart first. Their point indices
+ * share their low bits, so their radical inverses share their top bits (one band of u1)
+ * while u0 steps by S / n: neighbours on the triangle, mostly in one voxel, so the cache's
+ * last entry hits, where consecutive samples alternate across the square (u1 jumps by 1/2
+ * each step). The order is the merge's only: the records hold the same samples, so the sums
+ * and the volume are the same bits (fewer records: potted plant 01 at 512, 11.4 M -> 4.75 M). */
+#define PV_VISIT(v, transpose) ((transpose) ? PV_MERGE_ORDER(v) : (v))
 
 /* One work-group a chunk of PV_TRI_CHUNK consecutive samples of the selected triangles (the
  * host packs small triangles together: sample s is sample s - sel_start[i] of triangle
@@ -231,74 +300,206 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
     barrier(CLK_LOCAL_MEM_FENCE);
     if (lid != 0u) return;
     pv_agg a;
-    a.used = 0u;
-    for (uint h = 0u; h < PV_AGG_HASH; ++h) a.idx[h] = (uchar)0;
+    pv_agg_init(&a);
     uint last = 0u;
-    /* a chunk over several (small) triangles keeps the plain order: transposing it would
-     * alternate between its triangles */
     const int transpose = lsel[0] == lsel[PV_TRI_CHUNK - 1];
     for (uint v = 0u; v < PV_TRI_CHUNK; ++v) {
-        /* visit the chunk transposed: samples PV_MERGE_S apart first. Their point indices
-         * share their low bits, so their radical inverses share their top bits (one band of
-         * u1) while u0 steps by S / n: neighbours on the triangle, mostly in one voxel, so
-         * the cache's last entry hits, where consecutive samples alternate across the
-         * square (u1 jumps by 1/2 each step). The order is the merge's only: the records
-         * hold the same samples, so the sums and the volume are the same bits (fewer
-         * records: potted plant 01 at 512, 11.4 M -> 4.75 M). */
-        uint k = transpose ? PV_MERGE_ORDER(v) : v;
-        uint kk = lkey[k];
-        if (kk == PV_INVALID) continue;
-        /* one entry a (voxel, orientation, triangle): a triangle's weight and material are its own */
-        uint ko = lo[k], kl = ll3[k], ks = lsel[k];
-        uint e = last;
-        if (e >= a.used || a.key[e] != kk || a.o[e] != ko || a.sel[e] != ks) {
-#ifdef PV_AGG_LINEAR
-            e = 0u;
-            while (e < a.used && (a.key[e] != kk || a.o[e] != ko || a.sel[e] != ks)) ++e;
-            if (e == a.used) {
-                if (e == PV_AGG_SLOTS) {
-                    pv_agg_flush(&a, sel_tri, tri_wq, tri_mat, skey, aux, orient, mat, mref, masks, mask_cap, counters,
-                                 brick_flag);
-                    e = 0u;
-                }
-                a.key[e] = kk; a.o[e] = ko; a.cnt[e] = 0u; a.l3[e] = kl; a.sel[e] = ks;
-                for (int w = 0; w < 16; ++w) a.mask[e][w] = 0u;
-                a.used = e + 1u;
+        uint k = PV_VISIT(v, transpose);
+        if (lkey[k] != PV_INVALID) pv_agg_add(&a, lkey[k], lo[k], ll3[k], lsel[k], &last, PV_MERGE_PASS);
+    }
+    pv_agg_flush(&a, PV_MERGE_PASS);
+}
+
+/* ---- One work-item a chunk, eight samples a step (CPU devices) ------------------------
+ * The same samples, cells, orientations and merge as pv_emit_group, for devices where a
+ * work-group runs as a loop over its work-items (PoCL's CPU device, which does not vectorize
+ * that loop): a chunk of one triangle is placed eight samples at a time in float8 / int8
+ * (OpenCL vector types vectorize on every device), lane for lane the same float32 operations
+ * as pv_hammersley, pv_square_to_triangle and pv_place_sample; a chunk of several small
+ * triangles is placed one sample at a time. The samples then go through the same merge. */
+#define PV_A8 __attribute__((aligned(32)))  /* whole uint8 stores (PoCL's vstore8 is a call) */
+
+PV_FN int8 pv_ifloor8(float8 x) { int8 i = convert_int8(x); return i + (x < convert_float8(i)); }  /* pv_ifloor */
+PV_FN float8 pv_frac8(float8 x) { return x - convert_float8(pv_ifloor8(x)); }                       /* pv_fracf */
+PV_FN int8 pv_clamp8(int8 x, int lo, int hi)
+{
+    x = x < (int8)(lo) ? (int8)(lo) : x;
+    return x > (int8)(hi) ? (int8)(hi) : x;
+}
+PV_FN float8 pv_radical_inverse8(uint8 i)  /* pv_radical_inverse2 */
+{
+    i = (i << 16) | (i >> 16);
+    i = ((i & 0x00ff00ffu) << 8) | ((i & 0xff00ff00u) >> 8);
+    i = ((i & 0x0f0f0f0fu) << 4) | ((i & 0xf0f0f0f0u) >> 4);
+    i = ((i & 0x33333333u) << 2) | ((i & 0xccccccccu) >> 2);
+    i = ((i & 0x55555555u) << 1) | ((i & 0xaaaaaaaau) >> 1);
+    return convert_float8(i >> 8) * (1.0f / 16777216.0f);  /* pv_u01 */
+}
+
+#if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
+PV_FN float8 pv_fabs8(float8 x) { return as_float8(as_uint8(x) & 0x7fffffffu); }
+PV_FN float8 pv_sign8(float8 x) { return as_float8((as_uint8(x) & 0x80000000u) | 0x3f800000u); }  /* copysign(1, x) */
+
+/* pv_map_orient for eight samples of triangle t, lane for lane the same operations (the
+ * texels are read one lane at a time) */
+PV_FN uint8 pv_map_orient8(uint t, float8 b0, float8 b1, __global const float *tri_uv, __global const float *tri_tbn,
+                           __global const float *nmap, const int map_w, const int map_h)
+{
+    float8 b2 = 1.0f - b0 - b1;
+    float8 u = tri_uv[6 * t] * b0 + tri_uv[6 * t + 2] * b1 + tri_uv[6 * t + 4] * b2;
+    float8 v = tri_uv[6 * t + 1] * b0 + tri_uv[6 * t + 3] * b1 + tri_uv[6 * t + 5] * b2;
+    float8 fx = pv_frac8(u) * (float)map_w - 0.5f, fy = (1.0f - pv_frac8(v)) * (float)map_h - 0.5f;
+    int8 x0 = pv_ifloor8(fx), y0 = pv_ifloor8(fy);
+    float8 ax = fx - convert_float8(x0), ay = fy - convert_float8(y0);
+    float8 m0 = (float8)(0.0f), m1 = (float8)(0.0f), m2 = (float8)(0.0f);
+    for (int dy = 0; dy < 2; ++dy)
+        for (int dx = 0; dx < 2; ++dx) {
+            int8 xx = x0 + dx, yy = y0 + dy;
+            xx = xx < 0 ? xx + map_w : (xx >= map_w ? xx - map_w : xx);
+            yy = yy < 0 ? yy + map_h : (yy >= map_h ? yy - map_h : yy);
+            float8 wgt = (dx ? ax : 1.0f - ax) * (dy ? ay : 1.0f - ay);
+            int idx[8] PV_A8;
+            float p0[8] PV_A8, p1[8] PV_A8, p2[8] PV_A8;
+            *(int8 *)idx = yy * map_w + xx;
+            for (int l = 0; l < 8; ++l) {
+                __global const float *px = nmap + 3 * (size_t)idx[l];
+                p0[l] = px[0]; p1[l] = px[1]; p2[l] = px[2];
             }
-#else
-            /* one probe of a direct-mapped index instead of a scan of the entries: a miss
-             * (every sample of a normal-mapped triangle has its own orientation) costs a
-             * hash, not up to 16 three-word compares. A colliding key takes the slot; the
-             * entry it displaced stays and may get a twin: two records of one (voxel,
-             * orientation, triangle) sum to the bits of one. */
-            uint h = ((kk * 0x9E3779B1u) ^ (ko * 0x85EBCA77u) ^ (ks * 0xC2B2AE3Du)) >> 26;
-            e = (uint)a.idx[h] - 1u;
-            if (e >= a.used || a.key[e] != kk || a.o[e] != ko || a.sel[e] != ks) {
-                if (a.used == PV_AGG_SLOTS)
-                    pv_agg_flush(&a, sel_tri, tri_wq, tri_mat, skey, aux, orient, mat, mref, masks, mask_cap, counters,
-                                 brick_flag);
-                e = a.used;
-                /* a one-sample entry keeps its cell in l3; the mask is cleared when a
-                 * second sample arrives (most entries of a normal-mapped triangle stay single) */
-                a.key[e] = kk; a.o[e] = ko; a.cnt[e] = 1u; a.l3[e] = kl; a.sel[e] = ks;
-                a.used = e + 1u;
-                a.idx[h] = (uchar)(e + 1u);
-                last = e;
+            m0 = m0 + wgt * *(float8 *)p0; m1 = m1 + wgt * *(float8 *)p1; m2 = m2 + wgt * *(float8 *)p2;
+        }
+    pv_vec3 T = pv_load3(tri_tbn, 3 * t), Bt = pv_load3(tri_tbn, 3 * t + 1), N = pv_load3(tri_tbn, 3 * t + 2);
+    float8 a = 2.0f * m0 - 1.0f, b = 2.0f * m1 - 1.0f, c = 2.0f * m2 - 1.0f;
+    float8 dx = (T.x * a + Bt.x * b) + N.x * c, dy = (T.y * a + Bt.y * b) + N.y * c, dz = (T.z * a + Bt.z * b) + N.z * c;
+    /* pv_normalize3 */
+    float8 l2 = dx * dx + dy * dy + dz * dz;
+    int8 ok = l2 > 1e-30f;
+    float8 inv = 1.0f / sqrt(l2);
+    float8 nx = ok ? dx * inv : (float8)(0.0f), ny = ok ? dy * inv : (float8)(0.0f), nz = ok ? dz * inv : (float8)(1.0f);
+    /* pv_oct_encode */
+    float8 sa = pv_fabs8(nx) + pv_fabs8(ny) + pv_fabs8(nz);
+    float8 x = nx / sa, y = ny / sa;
+    float8 ox = (1.0f - pv_fabs8(y)) * pv_sign8(x), oy = (1.0f - pv_fabs8(x)) * pv_sign8(y);
+    int8 low = nz < 0.0f;
+    x = low ? ox : x;
+    y = low ? oy : y;
+    float8 hx = x * 0.5f + 0.5f, hy = y * 0.5f + 0.5f;
+    hx = hx > 0.0f ? hx : (float8)(0.0f); hx = hx < 1.0f ? hx : (float8)(1.0f);
+    hy = hy > 0.0f ? hy : (float8)(0.0f); hy = hy < 1.0f ? hy : (float8)(1.0f);
+    uint8 q = convert_uint8(hx * 65535.0f + 0.5f) | (convert_uint8(hy * 65535.0f + 0.5f) << 16);  /* floor of a positive */
+    return (sa > 0.0f) ? q : (uint8)(0x7fff7fffu);
+}
+#endif
+
+PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __global const uint *sel_tri,
+                         __global const uint *sel_start, __global const uint *sel_lb, __global const uint *sel_home,
+                         __global const uint *chunk_first, const int lookup, PV_EMIT_ARGS)
+{
+    uint K[PV_TRI_CHUNK] PV_A8, O[PV_TRI_CHUNK] PV_A8, L3[PV_TRI_CHUNK] PV_A8, SEL[PV_TRI_CHUNK];
+    const uint s0 = c * PV_TRI_CHUNK, i0 = chunk_first[c];
+    const uint n_here = min((uint)PV_TRI_CHUNK, n_total - s0);
+    const int single = i0 + 1u >= n_sel || sel_start[i0 + 1u] >= s0 + n_here;
+    if (single) {
+        const uint t = sel_tri[i0], n = tri_n[t], jb = s0 - sel_start[i0];
+        const float rx = tri_rot[2 * t], ry = tri_rot[2 * t + 1], fn = (float)n;
+        const pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
+        const pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
+        const uint lb0 = sel_lb[i0], home = lookup ? sel_home[i0] : PV_INVALID, ot = tri_orient[t];
+        const uint8 lane = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u);
+        for (uint g = 0u; g < PV_TRI_CHUNK; g += 8u) {
+            SEL[g] = SEL[g + 1] = SEL[g + 2] = SEL[g + 3] = SEL[g + 4] = SEL[g + 5] = SEL[g + 6] = SEL[g + 7] = i0;
+            if (g >= n_here) {
+                *(uint8 *)(K + g) = (uint8)(PV_INVALID);
                 continue;
             }
+            uint8 j = (uint8)(jb + g) + lane;
+            float8 u0 = pv_frac8((convert_float8(j) + 0.5f) / fn + rx);
+            float8 u1 = pv_frac8(pv_radical_inverse8(j) + ry);
+            float8 hx = 0.5f * u0, hy = 0.5f * u1;
+            int8 up = u1 > u0;
+            float8 b0 = up ? hx : u0 - hy, b1 = up ? u1 - hx : hy;
+            float8 qx = C.x + (CA.x * b0 + CB.x * b1);
+            float8 qy = C.y + (CA.y * b0 + CB.y * b1);
+            float8 qz = C.z + (CA.z * b0 + CB.z * b1);
+            int8 ix = pv_clamp8(pv_ifloor8(qx), 0, DX - 1), iy = pv_clamp8(pv_ifloor8(qy), 0, DY - 1),
+                 iz = pv_clamp8(pv_ifloor8(qz), 0, DZ - 1);
+            int8 cx = pv_clamp8(pv_ifloor8((qx - convert_float8(ix)) * 8.0f), 0, 7);
+            int8 cy = pv_clamp8(pv_ifloor8((qy - convert_float8(iy)) * 8.0f), 0, 7);
+            int8 cz = pv_clamp8(pv_ifloor8((qz - convert_float8(iz)) * 8.0f), 0, 7);
+            *(uint8 *)(L3 + g) = as_uint8(cx) + 8u * (as_uint8(cy) + 8u * as_uint8(cz));
+            int8 live = as_int8(j - (uint8)(jb) < (uint8)(n_here));
+            if (!lookup) {
+                int ox = block_org[3 * lb0], oy = block_org[3 * lb0 + 1], oz = block_org[3 * lb0 + 2];
+                uint8 lv = as_uint8(ix - ox) + PV_V * (as_uint8(iy - oy) + PV_V * as_uint8(iz - oz));
+                *(uint8 *)(K + g) = live ? (uint8)(lb0 * PV_V3) + lv : (uint8)(PV_INVALID);
+            } else {
+                uint bx[8] PV_A8, by[8] PV_A8, bz[8] PV_A8, lvs[8] PV_A8;
+                *(uint8 *)bx = as_uint8(ix); *(uint8 *)by = as_uint8(iy); *(uint8 *)bz = as_uint8(iz);
+                for (int l = 0; l < 8; ++l) {  /* the block: a hash lookup unless it is the centroid's */
+                    uint kx = bx[l], ky = by[l], kz = bz[l];
+                    uint bk = (kx >> PV_LOG2V) + NBX * ((ky >> PV_LOG2V) + NBY * (kz >> PV_LOG2V));
+                    uint lb = lb0;
+                    if (bk != home) {
+                        uint rank = pv_block_rank(bk, table, slot_rank, cap_mask);
+                        lb = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
+                    }
+                    uint k = PV_INVALID;
+                    if (lb != PV_INVALID && g + (uint)l < n_here)
+                        k = lb * PV_V3 + (kx - (uint)block_org[3 * lb]) +
+                            PV_V * ((ky - (uint)block_org[3 * lb + 1]) + PV_V * (kz - (uint)block_org[3 * lb + 2]));
+                    lvs[l] = k;
+                }
+                *(uint8 *)(K + g) = *(uint8 *)lvs;
+            }
+#if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
+            *(uint8 *)(O + g) = pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
+#elif defined(PV_NORMAL_MAP)
+            {
+                float fb0[8] PV_A8, fb1[8] PV_A8;
+                *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;
+                for (int l = 0; l < 8; ++l) O[g + l] = pv_map_orient(t, fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h);
+            }
+#else
+            *(uint8 *)(O + g) = (uint8)(ot);
 #endif
-            last = e;
         }
-#ifndef PV_AGG_LINEAR
-        if (a.cnt[e] == 1u) {
-            for (int w = 0; w < 16; ++w) a.mask[e][w] = 0u;
-            a.mask[e][a.l3[e] >> 5] = 1u << (a.l3[e] & 31u);
-        }
+    } else {
+        uint i = i0;
+        for (uint v = 0u; v < PV_TRI_CHUNK; ++v) {
+            uint s = s0 + v, key = PV_INVALID, o = 0u, l3 = 0u;
+            if (v < n_here) {
+                while (i + 1u < n_sel && sel_start[i + 1u] <= s) ++i;
+                uint t = sel_tri[i], n = tri_n[t], j = s - sel_start[i];
+                float rx = tri_rot[2 * t], ry = tri_rot[2 * t + 1];
+                pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
+                pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
+                float u0, u1, b0, b1;
+                pv_hammersley(j, n, rx, ry, &u0, &u1);
+                pv_square_to_triangle(u0, u1, &b0, &b1);
+                pv_vec3 q = pv_add3(C, pv_add3(pv_scale3(CA, b0), pv_scale3(CB, b1)));
+                uint lv;
+                uint lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, sel_lb[i], lookup ? sel_home[i] : PV_INVALID, lookup,
+                                          table, slot_rank, cap_mask, NBX, NBY, r0, r1, block_org, &lv, &l3);
+                if (lb != PV_INVALID) {
+                    key = lb * PV_V3 + lv;
+                    o = tri_orient[t];
+#ifdef PV_NORMAL_MAP
+                    o = pv_map_orient(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
 #endif
-        a.cnt[e] += 1u;
-        a.mask[e][kl >> 5] |= 1u << (kl & 31u);
+                }
+            }
+            K[v] = key; O[v] = o; L3[v] = l3; SEL[v] = i;
+        }
     }
-    pv_agg_flush(&a, sel_tri, tri_wq, tri_mat, skey, aux, orient, mat, mref, masks, mask_cap, counters, brick_flag);
+    /* pv_emit_group's test: its partial last chunk's tail holds the chunk's first triangle */
+    const int transpose = single || n_here < PV_TRI_CHUNK;
+    pv_agg a;
+    pv_agg_init(&a);
+    uint last = 0u;
+    for (uint v = 0u; v < PV_TRI_CHUNK; ++v) {
+        uint k = PV_VISIT(v, transpose);
+        if (K[k] != PV_INVALID) pv_agg_add(&a, K[k], O[k], L3[k], SEL[k], &last, PV_MERGE_PASS);
+    }
+    pv_agg_flush(&a, PV_MERGE_PASS);
 }
 
 #define PV_GROUP_ARGS const uint n_sel, const uint n_total, __global const uint *sel_tri, \
@@ -320,4 +521,17 @@ void emit_tri_multi(PV_GROUP_ARGS, PV_EMIT_ARGS)
 {
     PV_GROUP_LOCALS;
     pv_emit_group(n_sel, n_total, sel_tri, sel_start, sel_lb, sel_home, chunk_first, 1, lkey, lo, ll3, lsel, PV_EMIT_PASS);
+}
+
+/* The same, one work-item a chunk (pv_emit_chunk): n_chunks work-items. */
+__kernel void emit_tri_chunk(const uint n_chunks, PV_GROUP_ARGS, PV_EMIT_ARGS)
+{
+    uint c = get_global_id(0);
+    if (c < n_chunks) pv_emit_chunk(c, n_sel, n_total, sel_tri, sel_start, sel_lb, sel_home, chunk_first, 0, PV_EMIT_PASS);
+}
+
+__kernel void emit_tri_chunk_multi(const uint n_chunks, PV_GROUP_ARGS, PV_EMIT_ARGS)
+{
+    uint c = get_global_id(0);
+    if (c < n_chunks) pv_emit_chunk(c, n_sel, n_total, sel_tri, sel_start, sel_lb, sel_home, chunk_first, 1, PV_EMIT_PASS);
 }

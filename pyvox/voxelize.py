@@ -258,6 +258,17 @@ class MeshNodes(NodeKind):
     def bytes_per_sample(self):
         return 16 if self.has_map else 12
 
+    #: emission layout: None picks by device (CPU: one work-item a chunk, placing eight
+    #: samples a step in float8; else a work-group a chunk, a work-item a sample); True /
+    #: False force one (both give the same records)
+    chunk_emit = None
+
+    def chunk_per_work_item(self, device):
+        if self.chunk_emit is not None:
+            return bool(self.chunk_emit)
+        import pyopencl as cl
+        return bool(device.type & cl.device_type.CPU)
+
     def slot_pad(self, n):
         # emit.cl pads each flush to whole lines of 16 slots; a chunk's last flush at most
         # 15 (two kernels, each with a partial last chunk)
@@ -431,8 +442,13 @@ class MeshNodes(NodeKind):
                 np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0),
                 c["skey"], c["aux"], c["orient"], c["mat"], c["mref"], pool.get("masks", 64 * cap, keep=64 * base), _U32(cap),
                 pool.get("emit_counters", 4096), c["brick_flag"])
+        per_item = self.chunk_per_work_item(ctx.queue.device)
         for kernel, n_chunks, args in plans:
-            ctx.timer.ev("emit", ctx.K("emit", kernel)(ctx.queue, (n_chunks * L,), (L,), *args, *rest))
+            if per_item:  # one work-item a chunk, eight samples a step (emit.cl pv_emit_chunk)
+                ctx.timer.ev("emit", ctx.K("emit", kernel.replace("emit_tri", "emit_tri_chunk"))(
+                    ctx.queue, *_launch(n_chunks), _U32(n_chunks), *args, *rest))
+            else:  # one work-group a chunk, a work-item a sample (pv_emit_group)
+                ctx.timer.ev("emit", ctx.K("emit", kernel)(ctx.queue, (n_chunks * L,), (L,), *args, *rest))
         cnt, _ = pool.download("emit_counters", np.uint32, 17)
         end, n_masks = int(cnt[0]), int(cnt[16])
         # records past the mask slots were written as inline records (exact; more of them)

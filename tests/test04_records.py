@@ -225,6 +225,36 @@ def test_normal_map_wrap_by_compare_gives_the_modulo_bits(monkeypatch):
     assert _same(a, b)
 
 
+@pytest.mark.parametrize("scene", ["sphere", "plate", "normal-map"])
+def test_chunk_and_group_emitters_give_the_same_records(monkeypatch, scene):
+    # emit.cl has two layouts of one emission: a work-group a chunk, a work-item a sample
+    # (pv_emit_group, for GPUs) and a work-item a chunk placing eight samples a step in
+    # float8 (pv_emit_chunk, PoCL's CPU device). Same samples, cells, orientations and merge:
+    # the same records and volume. The sphere's small triangles share chunks (the scalar
+    # branch); the plate's two triangles cross blocks (hash lookups per lane).
+    if scene == "sphere":
+        m, kw = _mesh(), dict(resolution=96, voxels_per_block=16)
+    else:
+        nmap = None
+        if scene == "normal-map":
+            nmap = np.random.default_rng(8).uniform(0.1, 0.9, size=(33, 47, 3)).astype(np.float32)
+        m = _plate(9, uvs=np.array([[-0.4, 0], [1.3, 0], [1.3, 1.7], [-0.4, 1.7]], float), normal_map=nmap)
+        kw = dict(resolution=80, voxels_per_block=8)
+    out = {}
+    for flag in (False, True):
+        monkeypatch.setattr(V.MeshNodes, "chunk_emit", flag)
+        out[flag] = pyvox.voxelize(m, progress=False, **kw)
+        out[flag, "batched"] = pyvox.voxelize(m, progress=False, memory_budget=6 << 20, **kw)
+    a, b = out[False], out[True]
+    assert a.stats["samples"] == b.stats["samples"] > 10 ** 5
+    assert a.stats["records"] == b.stats["records"] and a.stats["mask_overflow"] == b.stats["mask_overflow"] == 0
+    if scene == "normal-map":
+        assert a.stats["records"] > 0.5 * a.stats["samples"]  # every sample its own orientation
+    assert _same(a, b)
+    assert out[False, "batched"].stats["batches"] > 1
+    assert _same(out[False, "batched"], a) and _same(out[True, "batched"], a)
+
+
 @pytest.mark.parametrize("scene", ["sphere", "fabric"])
 def test_power_step_axes_give_the_jacobi_lobes(monkeypatch, scene):
     # pv_eigen_axes3 (power steps and one 2x2 rotation, Jacobi when they do not converge)
