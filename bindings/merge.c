@@ -212,3 +212,41 @@ PyObject *pv_order_by_lin(PyObject *self, PyObject *args)
     }
     Py_RETURN_TRUE;
 }
+
+/* unpack_coverage(covocc (n,) uint32, coverage (n, 3) float32, occupancy (n,) float32):
+ * coverage.cl's packed counts (x, y, z columns of 64 in 7 bits each, occupied cells of 512
+ * in 10 from bit 21) as k / 64 and k / 512 (exact in float32). */
+PyObject *pv_unpack_coverage(PyObject *self, PyObject *args)
+{
+    PyArrayObject *wa, *ca, *oa;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!O!", &PyArray_Type, &wa, &PyArray_Type, &ca, &PyArray_Type, &oa))
+        return NULL;
+    npy_intp n = PyArray_SIZE(wa);
+    if (PyArray_TYPE(wa) != NPY_UINT32 || PyArray_NDIM(wa) != 1 || !PyArray_IS_C_CONTIGUOUS(wa)
+        || PyArray_TYPE(ca) != NPY_FLOAT32 || PyArray_NDIM(ca) != 2 || PyArray_DIM(ca, 0) != n || PyArray_DIM(ca, 1) != 3
+        || !PyArray_IS_C_CONTIGUOUS(ca) || PyArray_TYPE(oa) != NPY_FLOAT32 || PyArray_NDIM(oa) != 1
+        || PyArray_SIZE(oa) != n || !PyArray_IS_C_CONTIGUOUS(oa)) {
+        PyErr_SetString(PyExc_ValueError, "unpack_coverage: (n,) uint32 words, (n, 3) and (n,) float32 outputs");
+        return NULL;
+    }
+    const npy_uint32 *w = (const npy_uint32 *)PyArray_DATA(wa);
+    float *cov = (float *)PyArray_DATA(ca), *occ = (float *)PyArray_DATA(oa);
+    int bad = 0;
+    Py_BEGIN_ALLOW_THREADS
+    for (npy_intp i = 0; i < n; ++i) {
+        npy_uint32 x = w[i];
+        npy_uint32 cx = x & 127u, cy = (x >> 7) & 127u, cz = (x >> 14) & 127u, k = x >> 21;
+        bad |= (cx > 64u) | (cy > 64u) | (cz > 64u) | (k > 512u);
+        cov[3 * i] = (float)cx / 64.0f;
+        cov[3 * i + 1] = (float)cy / 64.0f;
+        cov[3 * i + 2] = (float)cz / 64.0f;
+        occ[i] = (float)k / 512.0f;
+    }
+    Py_END_ALLOW_THREADS
+    if (bad) {
+        PyErr_SetString(PyExc_ValueError, "unpack_coverage: a count over its range (64 columns, 512 cells)");
+        return NULL;
+    }
+    Py_RETURN_NONE;
+}

@@ -8,6 +8,8 @@ static PyMethodDef methods[] = {
      "(pyvox/voxelize.py); optional out_coords, X, Y: coordinates from the keys"},
     {"order_by_lin", pv_order_by_lin, METH_VARARGS,
      "order_by_lin(lin, X, order) -> bool: sorting permutation by grid rows (False: rows too sparse)"},
+    {"unpack_coverage", pv_unpack_coverage, METH_VARARGS,
+     "unpack_coverage(covocc, coverage, occupancy): per-axis coverage and occupancy from coverage.cl's packed counts"},
     {"curve_bounds", pv_curve_bounds, METH_VARARGS,
      "curve_bounds(points, radius, index, lo, hi): grown Bezier-control box of Catmull-Rom spans, "
      "lo/hi updated in place (pyvox/voxelize_curves.py)"},

@@ -1,11 +1,16 @@
 /* coverage.cl: stage 5 (paper §3.5, eq. 12): one work-item per leaf voxel, its 512-bit L3
  * occupancy, occupancy = occupied cells / 512, per-axis coverage = fraction of the 64 L3
  * columns along each axis that hold an occupied cell (the projections onto the yz, xz
- * and xy planes), and its global voxel coordinates.
+ * and xy planes), and its linear index in the grid (the volume's sort key).
  *
  * The mask is 64 bytes, byte y + 8z holding the 8 cells along x, read as 8 words (one a
  * z plane): a column along x is a non-zero byte; along y, the OR of the 8 bytes of a z
- * plane; along z, the OR of the 8 words. */
+ * plane; along z, the OR of the 8 words.
+ *
+ * The counts go back packed in one word a voxel (x, y and z columns of 64 in 7 bits each,
+ * occupied cells of 512 in 10): 4 bytes where coverage and occupancy in float32 are 16;
+ * the host expands them (bindings/merge.c unpack_coverage: k / 64 and k / 512, exact). The
+ * voxel's coordinates are not written: the host has them from its linear index. */
 #include <pv/grid.h>
 
 __kernel void voxel_coverage(const uint n_vox,
@@ -17,9 +22,7 @@ __kernel void voxel_coverage(const uint n_vox,
                              __global const uint *masks,       /* (n_masks, 16) */
                              __global const uint *brick_list,  /* (n_bricks,) lb * NBB + brick */
                              __global const int *block_org,    /* (nb_batch, 3) */
-                             __global int *coords,             /* (n_vox, 3) */
-                             __global float *coverage,         /* (n_vox, 3) */
-                             __global float *occupancy,        /* (n_vox,) */
+                             __global uint *covocc,            /* (n_vox,) cx | cy << 7 | cz << 14 | occ << 21 */
                              const uint DX, const uint DY,     /* grid size along x, y */
                              __global ulong *lin)              /* (n_vox,) x + DX (y + DY z) */
 {
@@ -51,10 +54,7 @@ __kernel void voxel_coverage(const uint n_vox,
         zor |= w;                              /* (x, y) columns along z */
     }
     uint cz = (uint)pv_popcount64(zor);
-    coverage[3 * i] = (float)cx / 64.0f;
-    coverage[3 * i + 1] = (float)cy / 64.0f;
-    coverage[3 * i + 2] = (float)cz / 64.0f;
-    occupancy[i] = (float)occ / 512.0f;
+    covocc[i] = cx | (cy << 7) | (cz << 14) | (occ << 21);
     uint bin = vox_bin[i];
     uint fb = brick_list[bin / PV_BV], v = bin % PV_BV;
     uint lb = fb / PV_NBB, br = fb % PV_NBB;
@@ -63,9 +63,6 @@ __kernel void voxel_coverage(const uint n_vox,
     int x = block_org[3 * lb] + (int)(bx * PV_BS + vx);
     int y = block_org[3 * lb + 1] + (int)(by * PV_BS + vy);
     int z = block_org[3 * lb + 2] + (int)(bz * PV_BS + vz);
-    coords[3 * i] = x;
-    coords[3 * i + 1] = y;
-    coords[3 * i + 2] = z;
     lin[i] = (ulong)x + (ulong)DX * ((ulong)y + (ulong)DY * (ulong)z);  /* the volume's sort key */
 }
 

@@ -8,6 +8,9 @@
  * the counting sort left the samples in, and is bit-identical across runs and batchings.
  * With PV_MATERIALS the voxel's material is its most frequent id (ties: the smallest),
  * counted exactly for up to PV_MAT_SLOTS distinct ids per voxel. */
+/* No contraction: voxel_fit and voxel_fit8 give the same bits (and every device the same
+ * operations). */
+#pragma OPENCL FP_CONTRACT OFF
 #include <pv/sggx.h>
 #include <pv/tri.h>
 #include <pv/grid.h>
@@ -87,6 +90,30 @@ PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, co
     if (pass == 0) { *n_runs = nr; *n_mom = nm; }
 }
 
+#ifdef PV_MATERIALS
+/* The most frequent material id of voxel i's records [s0, s1) (ties: the smallest), counted
+ * exactly for up to PV_MAT_SLOTS distinct ids. */
+PV_FN void pv_fit_material(uint i, uint s0, uint s1, __global const uint *aux, __global const uint *mat,
+                           __global uint *vmat)
+{
+    uint ids[PV_MAT_SLOTS], cnt[PV_MAT_SLOTS];
+    uint used = 0u, best = 0xffffffffu, bestc = 0u;
+    for (uint s = s0; s < s1; ++s) {
+        uint m = mat[s], c = pv_rec_count(aux[s]);
+        uint k = 0u;
+        while (k < used && ids[k] != m) ++k;
+        if (k == used) {
+            if (used == PV_MAT_SLOTS) continue;  /* beyond 16 ids: rarer ids are not counted */
+            ids[k] = m; cnt[k] = 0u; ++used;
+        }
+        cnt[k] += c;
+    }
+    for (uint k = 0u; k < used; ++k)
+        if (cnt[k] > bestc || (cnt[k] == bestc && ids[k] < best)) { best = ids[k]; bestc = cnt[k]; }
+    vmat[i] = best;
+}
+#endif
+
 __kernel void voxel_fit(const uint n_vox,
                         __global const uint *vox_start,
                         __global const uint *vox_count, /* (n_vox,) records a voxel */
@@ -138,20 +165,291 @@ __kernel void voxel_fit(const uint n_vox,
     float sk[3] = {(float)P[0], (float)P[1], (float)P[2]};
     pv_sggx_store(sggx, i, pv_sggx_from_axes(e, sk));
 #ifdef PV_MATERIALS
-    uint ids[PV_MAT_SLOTS], cnt[PV_MAT_SLOTS];
-    uint used = 0u, best = 0xffffffffu, bestc = 0u;
-    for (uint s = s0; s < s1; ++s) {
-        uint m = mat[s], c = pv_rec_count(aux[s]);
-        uint k = 0u;
-        while (k < used && ids[k] != m) ++k;
-        if (k == used) {
-            if (used == PV_MAT_SLOTS) continue;  /* beyond 16 ids: rarer ids are not counted */
-            ids[k] = m; cnt[k] = 0u; ++used;
-        }
-        cnt[k] += c;
-    }
-    for (uint k = 0u; k < used; ++k)
-        if (cnt[k] > bestc || (cnt[k] == bestc && ids[k] < best)) { best = ids[k]; bestc = cnt[k]; }
-    vmat[i] = best;
+    pv_fit_material(i, s0, s1, aux, mat, vmat);
 #endif
+}
+
+/* ---- Eight voxels a work-item (CPU devices) ----------------------------------------------
+ * voxel_fit8 gives voxel_fit's results bit for bit (tests/test04_records.py) for devices that
+ * run a work-group as a loop over its work-items (PoCL's CPU device does not vectorize that
+ * loop): work-item g fits voxels 8g .. 8g + 7, one lane each, in float8 / long8, lane for lane
+ * the operations of voxel_fit with contraction off in both. A record step reads each lane's
+ * next record (a lane with fewer is masked), adds it term by term (the runs of voxel_fit add
+ * run x term: the same integer sums), and keeps its decoded term for the second pass. A lane
+ * whose power steps do not converge takes the scalar Jacobi solver. */
+typedef struct { float8 x, y, z; } pv_v8;
+
+PV_FN pv_v8 pv_v8_make(float8 x, float8 y, float8 z) { pv_v8 r; r.x = x; r.y = y; r.z = z; return r; }
+PV_FN float8 pv_dot8(pv_v8 a, pv_v8 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+PV_FN pv_v8 pv_scale8(pv_v8 a, float8 s) { return pv_v8_make(a.x * s, a.y * s, a.z * s); }
+PV_FN pv_v8 pv_sel8(int8 c, pv_v8 a, pv_v8 b) { return pv_v8_make(c ? a.x : b.x, c ? a.y : b.y, c ? a.z : b.z); }
+PV_FN float8 pv_abs8(float8 x) { return as_float8(as_uint8(x) & 0x7fffffffu); }
+PV_FN float8 pv_sign1_8(float8 x) { return as_float8((as_uint8(x) & 0x80000000u) | 0x3f800000u); }
+PV_FN pv_v8 pv_normalize8(pv_v8 a)  /* pv_normalize3 */
+{
+    float8 l2 = pv_dot8(a, a);
+    int8 ok = l2 > 1e-30f;
+    pv_v8 n = pv_scale8(a, 1.0f / sqrt(l2));
+    return pv_v8_make(ok ? n.x : (float8)(0.0f), ok ? n.y : (float8)(0.0f), ok ? n.z : (float8)(1.0f));
+}
+PV_FN pv_v8 pv_cross8(pv_v8 a, pv_v8 b)
+{
+    return pv_v8_make(a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x);
+}
+typedef struct { float8 xx, yy, zz, xy, xz, yz; } pv_s8;
+PV_FN pv_v8 pv_smul8(pv_s8 S, pv_v8 v)  /* pv_sggx_mul */
+{
+    return pv_v8_make(S.xx * v.x + S.xy * v.y + S.xz * v.z, S.xy * v.x + S.yy * v.y + S.yz * v.z,
+                      S.xz * v.x + S.yz * v.y + S.zz * v.z);
+}
+/* (long)rint(x * PV_FIX) of pv_fix without a library call: below 2^23, |v| + 2^23 rounds
+ * to the nearest integer, ties to even (as rint), and the sign goes back on; from 2^23 on a
+ * float32 is an integer already */
+PV_FN long8 pv_fix8(float8 x)
+{
+    float8 v = x * PV_FIX, av = pv_abs8(v);
+    float8 r = (av + 8388608.0f) - 8388608.0f;
+    r = as_float8(as_uint8(r) | (as_uint8(v) & 0x80000000u));
+    return convert_long8(av < 8388608.0f ? r : v);
+}
+
+PV_FN pv_v8 pv_oct_decode8(uint8 q)  /* pv_oct_decode */
+{
+    float8 x = convert_float8(q & 0xffffu) / 65535.0f * 2.0f - 1.0f;
+    float8 y = convert_float8(q >> 16) / 65535.0f * 2.0f - 1.0f;
+    float8 z = 1.0f - pv_abs8(x) - pv_abs8(y);
+    int8 fold = z < 0.0f;
+    float8 ox = (1.0f - pv_abs8(y)) * pv_sign1_8(x), oy = (1.0f - pv_abs8(x)) * pv_sign1_8(y);
+    return pv_normalize8(pv_v8_make(fold ? ox : x, fold ? oy : y, z));
+}
+
+/* pv_eigen_axes3 for eight matrices; *ok: the lanes whose power steps converged (the others
+ * need pv_eigen_sym3) */
+PV_FN void pv_eigen_axes8(pv_s8 S, pv_v8 e[3], int8 *okp)
+{
+    float8 tr = S.xx + S.yy + S.zz;
+    int8 cx = S.xx >= S.yy && S.xx >= S.zz, cy = S.yy >= S.zz;
+    pv_v8 x = pv_sel8(cx, pv_v8_make(S.xx, S.xy, S.xz), pv_sel8(cy, pv_v8_make(S.xy, S.yy, S.yz), pv_v8_make(S.xz, S.yz, S.zz)));
+    int8 ok = tr > 0.0f;
+    x = pv_scale8(x, 1.0f / tr);
+    for (int k = 0; k < 3; ++k) {
+        x = pv_smul8(S, x);
+        float8 l2 = pv_dot8(x, x);
+        ok = ok && l2 > 1e-30f * tr * tr;
+        x = pv_scale8(x, 1.0f / sqrt(ok ? l2 : (float8)(1.0f)));
+    }
+    pv_v8 y = pv_smul8(S, x);
+    float8 lam = pv_dot8(x, y);
+    pv_v8 r = pv_v8_make(y.x - x.x * lam, y.y - x.y * lam, y.z - x.z * lam);
+    float8 tol = 1e-5f * lam;
+    ok = ok && lam > 0.0f && pv_dot8(r, r) <= tol * tol;
+    *okp = ok;
+    float8 ax = pv_abs8(x.x), ay = pv_abs8(x.y), az = pv_abs8(x.z);
+    int8 px = ax <= ay && ax <= az, py = ay <= az;
+    const float8 o = (float8)(1.0f), z0 = (float8)(0.0f);
+    pv_v8 a = pv_sel8(px, pv_v8_make(o, z0, z0), pv_sel8(py, pv_v8_make(z0, o, z0), pv_v8_make(z0, z0, o)));
+    pv_v8 u = pv_normalize8(pv_cross8(x, a));
+    pv_v8 v = pv_cross8(x, u);
+    pv_v8 su = pv_smul8(S, u);
+    float8 p = pv_dot8(u, su), q = pv_dot8(v, su), w = pv_dot8(v, pv_smul8(S, v));
+    e[0] = x;
+    float8 theta = (w - p) / (2.0f * q);
+    float8 t = pv_abs8(theta) > 1e15f ? 0.5f / theta : pv_sign1_8(theta) / (pv_abs8(theta) + sqrt(theta * theta + 1.0f));
+    float8 c = 1.0f / sqrt(t * t + 1.0f), sn = t * c;
+    pv_v8 e1 = pv_normalize8(pv_v8_make(u.x * c - v.x * sn, u.y * c - v.y * sn, u.z * c - v.z * sn));
+    pv_v8 e2 = pv_normalize8(pv_v8_make(u.x * sn + v.x * c, u.y * sn + v.y * c, u.z * sn + v.z * c));
+    int8 flat = pv_abs8(q) <= 1e-30f;
+    e[1] = pv_sel8(flat, u, e1);
+    e[2] = pv_sel8(flat, v, e2);
+}
+
+/* fix(sqrt(tr(m) e^T m e)) of pv_fix_proj for eight records (m: their six sums) */
+PV_FN long8 pv_fix_proj8(const float8 *m, pv_v8 e)
+{
+    float8 tr = m[0] + m[1] + m[2];
+    float8 q = e.x * e.x * m[0] + e.y * e.y * m[1] + e.z * e.z * m[2]
+             + 2.0f * (e.x * e.y * m[3] + e.x * e.z * m[4] + e.y * e.z * m[5]);
+    float8 a = tr * q;
+    return pv_fix8(sqrt(a > 0.0f ? a : (float8)(0.0f)));
+}
+
+#define PV_FIT8_KEEP 8  /* record steps whose decoded terms pass 1 reuses */
+
+__kernel void voxel_fit8(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
+                         __global const uint *aux, __global const uint *orient, __global const uint *mref,
+                         __global const float *moms, __global const uint *mat, __global float *sggx,
+                         __global uint *vmat, __global uint *vox_samples)
+{
+    const uint i0 = 8u * get_global_id(0);
+    if (i0 >= n_vox) return;
+    uint s0[8], cnt[8];
+    uint maxc = 0u;
+    for (int l = 0; l < 8; ++l) {
+        uint i = i0 + (uint)l;
+        s0[l] = i < n_vox ? vox_start[i] : 0u;
+        cnt[l] = i < n_vox ? vox_count[i] : 0u;
+        maxc = max(maxc, cnt[l]);
+    }
+    long8 M0 = (long8)(0), M1 = M0, M2 = M0, M3 = M0, M4 = M0, M5 = M0;
+    uint8 ns = (uint8)(0u);
+    /* pass 0, and the decoded terms of the first steps */
+    float8 kw[PV_FIT8_KEEP], km[PV_FIT8_KEEP][6];
+    pv_v8 kd[PV_FIT8_KEEP];
+    long8 kc[PV_FIT8_KEEP];
+    int8 kmom[PV_FIT8_KEEP], klive[PV_FIT8_KEEP];
+    for (uint r = 0u; r < maxc; ++r) {
+        uint av[8] __attribute__((aligned(32))), ov[8] __attribute__((aligned(32)));
+        int lvv[8] __attribute__((aligned(32)));
+        float mv[6][8] __attribute__((aligned(32)));
+        for (int l = 0; l < 8; ++l) {
+            uint a = 0u, o = 0u;
+            float m6[6] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
+            if (r < cnt[l]) {
+                uint s = s0[l] + r;
+                a = aux[s];
+                if (pv_is_moments(a)) {
+                    const __global float *m = moms + 6 * (size_t)mref[s];
+                    for (int k = 0; k < 6; ++k) m6[k] = m[k];
+                } else {
+                    o = orient[s];
+                }
+            }
+            lvv[l] = r < cnt[l] ? -1 : 0;
+            av[l] = a; ov[l] = o;
+            for (int k = 0; k < 6; ++k) mv[k][l] = m6[k];
+        }
+        uint8 a = *(uint8 *)av;
+        int8 live = *(int8 *)lvv;
+        int8 mom = live && (a & PV_REC_MASK) != (uint8)(0u) && (a >> 16) == (uint8)(0u);
+        uint8 c = (a & PV_REC_MASK) != (uint8)(0u) ? (a & 0x7fffu) : ((a >> 9) & 63u) + 1u;  /* pv_rec_count */
+        ns += live ? c : (uint8)(0u);
+        float8 w = convert_float8(a >> 16) * (1.0f / 65535.0f);
+        pv_v8 d = pv_oct_decode8(*(uint8 *)ov);
+        long8 cl = convert_long8(c);
+        float8 m[6];
+        for (int k = 0; k < 6; ++k) m[k] = *(float8 *)mv[k];
+        /* a sample record: count x fix(w d_a d_b); a moment record: fix(m_ab) */
+        long8 ml = convert_long8(mom);  /* long lanes select long results */
+        long8 t0 = ml ? pv_fix8(m[0]) : cl * pv_fix8(w * d.x * d.x);
+        long8 t1 = ml ? pv_fix8(m[1]) : cl * pv_fix8(w * d.y * d.y);
+        long8 t2 = ml ? pv_fix8(m[2]) : cl * pv_fix8(w * d.z * d.z);
+        long8 t3 = ml ? pv_fix8(m[3]) : cl * pv_fix8(w * d.x * d.y);
+        long8 t4 = ml ? pv_fix8(m[4]) : cl * pv_fix8(w * d.x * d.z);
+        long8 t5 = ml ? pv_fix8(m[5]) : cl * pv_fix8(w * d.y * d.z);
+        const long8 zl = (long8)(0);
+        long8 lv = convert_long8(live);  /* -1 where live */
+        M0 += lv ? t0 : zl; M1 += lv ? t1 : zl; M2 += lv ? t2 : zl;
+        M3 += lv ? t3 : zl; M4 += lv ? t4 : zl; M5 += lv ? t5 : zl;
+        if (r < PV_FIT8_KEEP) {
+            kw[r] = w; kd[r] = d; kc[r] = cl; kmom[r] = mom; klive[r] = live;
+            for (int k = 0; k < 6; ++k) km[r][k] = m[k];
+        }
+    }
+    pv_s8 S;
+    S.xx = convert_float8(M0); S.yy = convert_float8(M1); S.zz = convert_float8(M2);
+    S.xy = convert_float8(M3); S.xz = convert_float8(M4); S.yz = convert_float8(M5);
+    pv_v8 e[3];
+    int8 ok;
+    pv_eigen_axes8(S, e, &ok);
+#ifdef PV_FIT_JACOBI
+    ok = (int8)(0);  /* every lane by Jacobi, as voxel_fit with this option */
+#endif
+    {   /* the lanes the power steps left to Jacobi */
+        int okv[8] __attribute__((aligned(32)));
+        *(int8 *)okv = ok;
+        float ex[3][8] __attribute__((aligned(32))), ey[3][8] __attribute__((aligned(32))), ez[3][8] __attribute__((aligned(32)));
+        int any = 0;
+        for (int l = 0; l < 8; ++l) any |= !okv[l];
+        if (any) {
+            float sv[6][8] __attribute__((aligned(32)));
+            *(float8 *)sv[0] = S.xx; *(float8 *)sv[1] = S.yy; *(float8 *)sv[2] = S.zz;
+            *(float8 *)sv[3] = S.xy; *(float8 *)sv[4] = S.xz; *(float8 *)sv[5] = S.yz;
+            for (int k = 0; k < 3; ++k) { *(float8 *)ex[k] = e[k].x; *(float8 *)ey[k] = e[k].y; *(float8 *)ez[k] = e[k].z; }
+            for (int l = 0; l < 8; ++l) {
+                if (okv[l]) continue;
+                float lam3[3];
+                pv_vec3 el[3];
+                pv_eigen_sym3(pv_sggx_make(sv[0][l], sv[1][l], sv[2][l], sv[3][l], sv[4][l], sv[5][l]), lam3, el);
+                for (int k = 0; k < 3; ++k) { ex[k][l] = el[k].x; ey[k][l] = el[k].y; ez[k][l] = el[k].z; }
+            }
+            for (int k = 0; k < 3; ++k) e[k] = pv_v8_make(*(float8 *)ex[k], *(float8 *)ey[k], *(float8 *)ez[k]);
+        }
+    }
+    /* pass 1: sum w |e_k . d| a sample, fix(sqrt(tr(m) e_k^T m e_k)) a moment record */
+    long8 P[3] = {(long8)(0), (long8)(0), (long8)(0)};
+    for (uint r = 0u; r < maxc; ++r) {
+        float8 w, m[6];
+        pv_v8 d;
+        long8 cl;
+        int8 mom, live;
+        if (r < PV_FIT8_KEEP) {
+            w = kw[r]; d = kd[r]; cl = kc[r]; mom = kmom[r]; live = klive[r];
+            for (int k = 0; k < 6; ++k) m[k] = km[r][k];
+        } else {  /* read and decode again, as in pass 0 */
+            uint av[8] __attribute__((aligned(32))), ov[8] __attribute__((aligned(32)));
+            int lvv[8] __attribute__((aligned(32)));
+            float mv[6][8] __attribute__((aligned(32)));
+            for (int l = 0; l < 8; ++l) {
+                uint a = 0u, o = 0u;
+                float m6[6] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
+                if (r < cnt[l]) {
+                    uint s = s0[l] + r;
+                    a = aux[s];
+                    if (pv_is_moments(a)) {
+                        const __global float *mm = moms + 6 * (size_t)mref[s];
+                        for (int k = 0; k < 6; ++k) m6[k] = mm[k];
+                    } else {
+                        o = orient[s];
+                    }
+                }
+                lvv[l] = r < cnt[l] ? -1 : 0;
+                av[l] = a; ov[l] = o;
+                for (int k = 0; k < 6; ++k) mv[k][l] = m6[k];
+            }
+            uint8 a = *(uint8 *)av;
+            live = *(int8 *)lvv;
+            mom = live && (a & PV_REC_MASK) != (uint8)(0u) && (a >> 16) == (uint8)(0u);
+            uint8 c = (a & PV_REC_MASK) != (uint8)(0u) ? (a & 0x7fffu) : ((a >> 9) & 63u) + 1u;
+            cl = convert_long8(c);
+            w = convert_float8(a >> 16) * (1.0f / 65535.0f);
+            d = pv_oct_decode8(*(uint8 *)ov);
+            for (int k = 0; k < 6; ++k) m[k] = *(float8 *)mv[k];
+        }
+        long8 lv = convert_long8(live), ml = convert_long8(mom);
+        for (int k = 0; k < 3; ++k) {
+            long8 t = ml ? pv_fix_proj8(m, e[k]) : cl * pv_fix8(w * pv_abs8(pv_dot8(e[k], d)));
+            P[k] += lv ? t : (long8)(0);
+        }
+    }
+    /* pv_sggx_from_axes */
+    float8 sk[3] = {convert_float8(P[0]), convert_float8(P[1]), convert_float8(P[2])};
+    float8 smax = sk[0] > sk[1] ? sk[0] : sk[1];
+    smax = smax > sk[2] ? smax : sk[2];
+    pv_s8 R;
+    R.xx = R.yy = R.zz = R.xy = R.xz = R.yz = (float8)(0.0f);
+    for (int k = 0; k < 3; ++k) {
+        float8 lo = PV_SGGX_EPS * smax;
+        float8 s = (sk[k] > lo ? sk[k] : lo) / smax;
+        float8 l = s * s;
+        pv_v8 v = e[k];
+        R.xx += l * v.x * v.x; R.yy += l * v.y * v.y; R.zz += l * v.z * v.z;
+        R.xy += l * v.x * v.y; R.xz += l * v.x * v.z; R.yz += l * v.y * v.z;
+    }
+    int8 none = !(smax > 0.0f);
+    R.xx = none ? (float8)(1.0f) : R.xx; R.yy = none ? (float8)(1.0f) : R.yy; R.zz = none ? (float8)(1.0f) : R.zz;
+    R.xy = none ? (float8)(0.0f) : R.xy; R.xz = none ? (float8)(0.0f) : R.xz; R.yz = none ? (float8)(0.0f) : R.yz;
+    float rv[6][8] __attribute__((aligned(32)));
+    uint nsv[8] __attribute__((aligned(32)));
+    *(float8 *)rv[0] = R.xx; *(float8 *)rv[1] = R.yy; *(float8 *)rv[2] = R.zz;
+    *(float8 *)rv[3] = R.xy; *(float8 *)rv[4] = R.xz; *(float8 *)rv[5] = R.yz;
+    *(uint8 *)nsv = ns;
+    for (int l = 0; l < 8; ++l) {
+        uint i = i0 + (uint)l;
+        if (i >= n_vox) break;
+        for (int k = 0; k < 6; ++k) sggx[6 * (size_t)i + k] = rv[k][l];
+        vox_samples[i] = nsv[l];
+#ifdef PV_MATERIALS
+        pv_fit_material(i, s0[l], s0[l] + cnt[l], aux, mat, vmat);
+#endif
+    }
 }

@@ -802,7 +802,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                     pool.get("mat", 4 * n_slots) if mp else None, pool.get("mref", 4 * n_slots),
                     pool.get("s_aux", 4 * n_s), pool.get("s_orient", 4 * n_s),
                     pool.get("s_mat", 4 * n_s) if mp else None, pool.get("s_mref", 4 * n_s)))
-        timer.ev("fit", K("fit", "voxel_fit")(queue, *_launch(n_vox), _U32(n_vox), pool.get("vox_start", 4 * n_vox),
+        fit8 = _fit_eight_a_work_item(dev)  # voxel_fit8: the same bits, eight voxels a work-item
+        timer.ev("fit", K("fit", "voxel_fit8" if fit8 else "voxel_fit")(
+                                            queue, *_launch(-(-n_vox // 8) if fit8 else n_vox), _U32(n_vox),
+                                            pool.get("vox_start", 4 * n_vox),
                                             pool.get("vox_count", 4 * n_vox), pool.get("s_aux", 4 * n_s),
                                             pool.get("s_orient", 4 * n_s), pool.get("s_mref", 4 * n_s), pool._bufs.get("moms"),
                                             pool.get("s_mat", 4 * n_s) if mp else None, pool.get("sggx", 24 * n_vox), pool.get("vmat", 4 * n_vox) if mp else None,
@@ -812,15 +815,14 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                                                            pool.get("s_aux", 4 * n_s), pool.get("s_mref", 4 * n_s),
                                                            pool.get("masks", 64 * mask_cap),
                                                            pool.get("brick_list", 4 * n_bricks), pool.get("block_org", 12 * nbb),
-                                                           pool.get("coords", 12 * n_vox), pool.get("coverage", 12 * n_vox),
-                                                           pool.get("occupancy", 4 * n_vox),
+                                                           pool.get("covocc", 4 * n_vox),
                                                            _U32(grid.dims[0]), _U32(grid.dims[1]), pool.get("lin", 8 * n_vox)))
         # The batch's voxels sorted on the device (host argsort of the linear index, device
         # gather into buffers the gather stage is done with), then a non-blocking read-back:
         # the host assembles this batch while the device runs the next, and reads each voxel
         # once, already in order.
-        fields = (("sggx", np.float32, 6), ("coverage", np.float32, 3),
-                  ("occupancy", np.float32, 1), ("vox_samples", np.uint32, 1), ("lin", np.int64, 1)) + \
+        fields = (("sggx", np.float32, 6), ("covocc", np.uint32, 1), ("vox_samples", np.uint32, 1),
+                  ("lin", np.int64, 1)) + \
             ((("vmat", np.uint32, 1),) if mp else ())
         place = _permute_on_device(pool, K, timer, n_vox, fields, int(grid.dims[0])) if n_vox > 1 else None
         batch_out = {}
@@ -848,14 +850,17 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     pool.free(*[nm_ for nm_ in list(pool._bufs) if nm_ in _BATCH_BUFFERS or nm_.startswith(("perm_", "cv_chunk_", "sel_", "chunk_first"))])
     if bar is not None:
         bar.close()
-    names = ("sggx", "coverage", "occupancy", "vox_samples", "lin") + (("vmat",) if mp else ())
+    names = ("sggx", "covocc", "vox_samples", "lin") + (("vmat",) if mp else ())
     empty = {"coords": np.zeros((0, 3), np.int32), "sggx": np.zeros((0, 6), np.float32),
-             "coverage": np.zeros((0, 3), np.float32), "occupancy": np.zeros(0, np.float32),
-             "vox_samples": np.zeros(0, np.uint32), "lin": np.zeros(0, np.int64), "vmat": np.zeros(0, np.uint32)}
-    # only the conservative merge needs the keys; coords come from the keys
-    vox = _merge_runs(outs, names, empty, keep_lin=conservative, dims=grid.dims)
-    names = ("coords",) + names
+             "covocc": np.zeros(0, np.uint32), "coverage": np.zeros((0, 3), np.float32),
+             "occupancy": np.zeros(0, np.float32), "vox_samples": np.zeros(0, np.uint32), "lin": np.zeros(0, np.int64),
+             "vmat": np.zeros(0, np.uint32)}
+    # only the conservative merge needs the keys; coords come from the keys; each run's
+    # field is dropped once merged, so the merge's output reuses pages the runs just freed
+    vox = _merge_runs(outs, names, empty, keep_lin=conservative, dims=grid.dims, consume=True)
     outs = None
+    vox["coverage"], vox["occupancy"] = _unpack_coverage(vox.pop("covocc"))
+    names = ("coords", "sggx", "coverage", "occupancy", "vox_samples", "lin") + (("vmat",) if mp else ())
     n_samples_total = int(vox["vox_samples"].sum(dtype=np.int64))
     n_added = 0
     if conservative:
@@ -926,7 +931,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
 _BATCH_BUFFERS = frozenset((
     "skey", "aux", "orient", "mat", "mref", "masks", "moms", "s_aux", "s_orient", "s_mat", "s_mref", "hist",
     "vox_bin", "vox_start", "vox_count", "brick_flag", "brick_rank", "brick_list", "n_vox", "n_samp", "vox_off",
-    "samp_off", "coords", "sggx", "coverage", "occupancy", "vox_samples", "lin", "vmat", "vox_order",
+    "samp_off", "covocc", "sggx", "vox_samples", "lin", "vmat", "vox_order",
     "emit_counters", "cv_counters", "block_org"))
 
 
@@ -985,6 +990,30 @@ def _finish(batch_out):
             ev.wait()
         res[nm_] = host.reshape(-1, w) if w > 1 else host
     return res
+
+
+#: the leaf fit's layout: None picks by device (CPU: clkernels/fit.cl voxel_fit8, eight
+#: voxels a work-item in float8; else voxel_fit, one a work-item); True / False force one
+#: (both give the same bits)
+FIT_EIGHT = None
+
+
+def _fit_eight_a_work_item(dev):
+    if FIT_EIGHT is not None:
+        return bool(FIT_EIGHT)
+    import pyopencl as cl
+    return bool(dev.type & cl.device_type.CPU)
+
+
+def _unpack_coverage(covocc):
+    """Per-axis coverage (n, 3) and occupancy (n,) float32 from coverage.cl's packed counts
+    (columns of 64 along x, y, z in 7 bits each, occupied cells of 512 in 10): k / 64 and
+    k / 512, the kernel's former float32 results bit for bit."""
+    from . import _ext
+    cov = np.empty((len(covocc), 3), np.float32)
+    occ = np.empty(len(covocc), np.float32)
+    _ext.unpack_coverage(np.ascontiguousarray(covocc, np.uint32), cov, occ)
+    return cov, occ
 
 
 def _permute_on_device(pool, K, timer, n_vox, fields, X):

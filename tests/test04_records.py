@@ -271,3 +271,34 @@ def test_power_step_axes_give_the_jacobi_lobes(monkeypatch, scene):
     b = pyvox.voxelize(prim, progress=False, **kw)
     assert np.array_equal(a.coords, b.coords) and len(a) > 10 ** 4
     assert np.abs(a.sggx - b.sggx).max() < 1e-5  # measured: 5e-7 (sphere), 2e-6 (fabric)
+
+
+@pytest.mark.parametrize("scene", ["sphere-materials", "normal-map", "fabric", "fabric-adaptive"])
+def test_eight_voxel_fit_gives_the_one_voxel_fits_bits(monkeypatch, scene):
+    # fit.cl voxel_fit8 (CPU devices: eight voxels a work-item, float8 lanes) against
+    # voxel_fit (one a work-item): the same operations lane for lane, so the same lobes,
+    # sample counts and materials bit for bit. Materials; a normal map (a record a sample,
+    # many a voxel: the steps past the kept terms are read again); crossing fibers (lanes
+    # whose power steps fail take Jacobi) with sample and moment records.
+    import pyvox.procedural
+    if scene == "sphere-materials":
+        a, b = _mesh(3), _mesh(4)
+        b = Mesh(b.vertices * 0.8 + 0.3, b.faces)
+        prim, kw = [a, b], dict(resolution=64)
+    elif scene == "normal-map":
+        nmap = np.random.default_rng(4).uniform(0.1, 0.9, size=(40, 40, 3)).astype(np.float32)
+        prim, kw = _plate(2, uvs=np.array([[0, 0], [3, 0], [3, 3], [0, 3]], float), normal_map=nmap), dict(resolution=24)
+    else:
+        prim = pyvox.procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
+        kw = dict(resolution=96, voxels_per_block=16, subdivisions=60 if scene == "fabric" else None)
+    out = {}
+    for flag in (False, True):
+        monkeypatch.setattr(V, "FIT_EIGHT", flag)
+        out[flag] = pyvox.voxelize(prim, progress=False, **kw)
+    a, b = out[False], out[True]
+    assert len(a) > 500
+    if scene == "normal-map":
+        assert a.stats["records"] > 20 * len(a)  # many records a voxel
+    if scene == "sphere-materials":
+        assert len(np.unique(a.material)) == 2
+    assert _same(a, b)
