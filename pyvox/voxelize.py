@@ -802,7 +802,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                     pool.get("mat", 4 * n_slots) if mp else None, pool.get("mref", 4 * n_slots),
                     pool.get("s_aux", 4 * n_s), pool.get("s_orient", 4 * n_s),
                     pool.get("s_mat", 4 * n_s) if mp else None, pool.get("s_mref", 4 * n_s)))
-        fit8 = _fit_eight_a_work_item(dev)  # voxel_fit8: the same bits, eight voxels a work-item
+        fit8 = _fit_eight_a_work_item(dev, n_s, n_vox)  # voxel_fit8: the same bits, eight voxels a work-item
         timer.ev("fit", K("fit", "voxel_fit8" if fit8 else "voxel_fit")(
                                             queue, *_launch(-(-n_vox // 8) if fit8 else n_vox), _U32(n_vox),
                                             pool.get("vox_start", 4 * n_vox),
@@ -992,17 +992,21 @@ def _finish(batch_out):
     return res
 
 
-#: the leaf fit's layout: None picks by device (CPU: clkernels/fit.cl voxel_fit8, eight
-#: voxels a work-item in float8; else voxel_fit, one a work-item); True / False force one
-#: (both give the same bits)
+#: the leaf fit's layout: None picks by device and batch (clkernels/fit.cl voxel_fit8, eight
+#: voxels a work-item in float8, on a CPU device for batches of at most 8 records a voxel on
+#: average; else voxel_fit, one a work-item); True / False force one (the same bits)
 FIT_EIGHT = None
 
 
-def _fit_eight_a_work_item(dev):
+def _fit_eight_a_work_item(dev, n_records, n_vox):
+    """voxel_fit8's lanes step through their voxels' records together, so a lane with few
+    waits for the one with most: worth it where voxels hold few records (fibers: 1.6 a
+    voxel, flat fabric 32 x 64 fit 4.8 -> 2.9 s), not where every sample is its own record
+    (the normal-mapped helmet at 256, ~80 a voxel: 0.30 -> 0.49 s)."""
     if FIT_EIGHT is not None:
         return bool(FIT_EIGHT)
     import pyopencl as cl
-    return bool(dev.type & cl.device_type.CPU)
+    return bool(dev.type & cl.device_type.CPU) and n_records <= 8 * n_vox
 
 
 def _unpack_coverage(covocc):
