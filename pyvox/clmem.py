@@ -66,11 +66,13 @@ class BufferPool:
     def download(self, name, dtype, count, blocking=True):
         return self.download_at(name, dtype, count, 0, blocking)
 
-    def download_at(self, name, dtype, count, offset, blocking=True):
-        """``count`` items of ``dtype`` from byte ``offset`` of buffer ``name``."""
+    def download_at(self, name, dtype, count, offset, blocking=True, queue=None, wait_for=None):
+        """``count`` items of ``dtype`` from byte ``offset`` of buffer ``name`` (on ``queue``,
+        default the pool's, after the events ``wait_for``)."""
         host = np.empty(int(count), dtype=dtype)
         if count:
-            ev = self._cl.enqueue_copy(self.queue, host, self._bufs[name], src_offset=int(offset), is_blocking=blocking)
+            ev = self._cl.enqueue_copy(queue or self.queue, host, self._bufs[name], src_offset=int(offset),
+                                       is_blocking=blocking, wait_for=wait_for)
             return host, ev
         return host, None
 

@@ -600,6 +600,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     dev = pcl.select_device(device)
     ctx_cl = pcl.context(dev)
     queue = cl.CommandQueue(ctx_cl, properties=cl.command_queue_properties.PROFILING_ENABLE)
+    # the batches' read-backs go on a queue of their own: batch i's voxels travel while the
+    # device runs batch i + 1 (on PoCL the copy is page faults on fresh host memory, ~2.5 s
+    # a GB on this project's VM, that a single queue would put between the batches' kernels)
+    read_queue = cl.CommandQueue(ctx_cl, properties=cl.command_queue_properties.PROFILING_ENABLE)
     opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK, "-DPV_TRI_CHUNK=%d" % _TRI_CHUNK, "-DPV_GSPAN=%du" % _GATHER_SPAN]
     if n_materials > 1:
         opts.append("-DPV_MATERIALS")
@@ -711,7 +715,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     if progress:
         from tqdm.auto import tqdm
         bar = tqdm(total=int(per_block[r_lo:r_hi].sum()), unit="sample", unit_scale=True, desc="voxelize", leave=False)
-    pending, outs = [], []
+    pending, outs, read_events = [], [], []
     n_records_total, mask_ratio = 0, 0.0
     NBB, BV = _nbb(grid.V), _bv(grid.V)
     mp = n_materials > 1
@@ -824,15 +828,16 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         fields = (("sggx", np.float32, 6), ("covocc", np.uint32, 1), ("vox_samples", np.uint32, 1),
                   ("lin", np.int64, 1)) + \
             ((("vmat", np.uint32, 1),) if mp else ())
-        place = _permute_on_device(pool, K, timer, n_vox, fields, int(grid.dims[0])) if n_vox > 1 else None
-        batch_out = {}
+        # sorted into buffers of their own ("out_*"), which the next batch's permutation
+        # overwrites only once these reads are done
+        perm_ev = _permute_on_device(pool, K, timer, n_vox, fields, int(grid.dims[0]), wait_for=read_events)
+        batch_out, read_events = {}, []
         for nm_, dt, w in fields:
-            if place is not None:
-                buf, off = place[nm_]
-                host, ev = pool.download_at(buf, dt, w * n_vox, off, blocking=False)
-            else:
-                host, ev = pool.download(nm_, dt, w * n_vox, blocking=False)
+            host, ev = pool.download_at("out_" + nm_, dt, w * n_vox, 0, blocking=False, queue=read_queue,
+                                        wait_for=[perm_ev])
             batch_out[nm_] = (host, w, ev)
+            if ev is not None:
+                read_events.append(ev)
         pending.append(batch_out)
         th = time.perf_counter()
         while len(pending) > 1:
@@ -844,10 +849,11 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     while pending:
         outs.append(_finish(pending.pop(0)))
     queue.finish()
+    read_queue.finish()
     # the batch buffers go back before the host merges the batches' voxels: the merge's
     # output then reuses pages the process has touched (fresh pages cost a fault each: on
     # this project's VM a 2 GiB output took 4 s to touch, 0.9 s to merge)
-    pool.free(*[nm_ for nm_ in list(pool._bufs) if nm_ in _BATCH_BUFFERS or nm_.startswith(("perm_", "cv_chunk_", "sel_", "chunk_first"))])
+    pool.free(*[nm_ for nm_ in list(pool._bufs) if nm_ in _BATCH_BUFFERS or nm_.startswith(("out_", "cv_chunk_", "sel_", "chunk_first"))])
     if bar is not None:
         bar.close()
     names = ("sggx", "covocc", "vox_samples", "lin") + (("vmat",) if mp else ())
@@ -931,7 +937,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
 _BATCH_BUFFERS = frozenset((
     "skey", "aux", "orient", "mat", "mref", "masks", "moms", "s_aux", "s_orient", "s_mat", "s_mref", "hist",
     "vox_bin", "vox_start", "vox_count", "brick_flag", "brick_rank", "brick_list", "n_vox", "n_samp", "vox_off",
-    "samp_off", "covocc", "sggx", "vox_samples", "lin", "vmat", "vox_order",
+    "samp_off", "covocc", "sggx", "vox_samples", "lin", "vmat", "vox_order", "out_sggx", "out_covocc",
+    "out_vox_samples", "out_lin", "out_vmat",
     "emit_counters", "cv_counters", "block_org"))
 
 
@@ -1020,42 +1027,39 @@ def _unpack_coverage(covocc):
     return cov, occ
 
 
-def _permute_on_device(pool, K, timer, n_vox, fields, X):
-    """Sort a batch's voxels by linear index on the device; returns {field: (buffer name,
-    byte offset)} of the sorted copies (in buffers earlier stages are done with, where they
-    have room), or None when they are sorted already. The permutation is a counting sort
-    on the grid rows (bindings/merge.c ``order_by_lin``; ``X`` voxels a row)."""
+def _permute_on_device(pool, K, timer, n_vox, fields, X, wait_for=()):
+    """The batch's voxels sorted by linear index into buffers ``"out_" + field`` (device
+    gather ``dst_f[i] = src_f[order[i]]``; a plain copy when they are sorted already), after
+    the events ``wait_for`` (the reads of the previous batch's copies). The permutation is a
+    counting sort on the grid rows (bindings/merge.c ``order_by_lin``; ``X`` voxels a row).
+    Returns the event the batch's read-backs wait for."""
     from . import _ext
+    cl = pool._cl
     lin, _ = pool.download("lin", np.int64, n_vox)
-    if np.all(lin[1:] > lin[:-1]):
-        return None
+    dst = {nm_: pool.get("out_" + nm_, np.dtype(dt).itemsize * w * n_vox) for nm_, dt, w in fields}
+    if n_vox < 2 or np.all(lin[1:] > lin[:-1]):
+        evs = [cl.enqueue_copy(pool.queue, dst[nm_], pool.get(nm_, np.dtype(dt).itemsize * w * n_vox),
+                               byte_count=max(1, np.dtype(dt).itemsize * w * n_vox) if n_vox else 4,
+                               wait_for=list(wait_for) or None)
+               for nm_, dt, w in fields]
+        return cl.enqueue_marker(pool.queue, wait_for=evs)
     order = np.empty(n_vox, np.uint32)
     if not _ext.order_by_lin(lin, int(X), order):  # rows too sparse for a counting sort
         order = np.argsort(lin).astype(np.uint32)
-    # buffers the gather and fit no longer need: [name, words, words used]
-    free = [[nm_, pool._bufs[nm_].size // 4, 0] for nm_ in
-            ("skey", "aux", "orient", "mref", "mat", "s_aux", "s_orient", "s_mref", "s_mat", "hist", "vox_start",
-             "vox_count", "masks") if nm_ in pool._bufs]
-    place, args = {}, []
+    args = []
     for nm_, dt, w in fields:
         words = (np.dtype(dt).itemsize // 4) * w
-        slot = next((f for f in free if f[1] - f[2] >= words * n_vox), None)
-        if slot is None:  # no room left: a buffer of its own
-            slot = ["perm_" + nm_, words * n_vox, 0]
-            pool.get(slot[0], 4 * words * n_vox)
-        off = slot[2]
-        slot[2] += words * n_vox
-        place[nm_] = (slot[0], 4 * off)
-        args.append((pool.get(nm_, 4 * words * n_vox), words, pool._bufs[slot[0]], off))
+        args.append((pool.get(nm_, 4 * words * n_vox), words, dst[nm_], 0))
     while len(args) < 7:
         args.append((None, 0, None, 0))
     pool.upload("vox_order", order)
     flat = []
-    for src, w, dst, off in args:
-        flat += [src, _U32(w), dst, _U32(off)]
-    timer.ev("coverage", K("coverage", "voxel_permute")(pool.queue, *_launch(n_vox), _U32(n_vox),
-                                                      pool.get("vox_order", 4 * n_vox), *flat))
-    return place
+    for src, w, d, off in args:
+        flat += [src, _U32(w), d, _U32(off)]
+    ev = K("coverage", "voxel_permute")(pool.queue, *_launch(n_vox), _U32(n_vox), pool.get("vox_order", 4 * n_vox), *flat,
+                                        wait_for=list(wait_for) or None)
+    timer.ev("coverage", ev)
+    return ev
 
 
 def _sort_run(run, names):
