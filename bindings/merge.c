@@ -4,8 +4,12 @@
  * bounds. Runs interleave in blocks (a batch's voxels of one grid row are consecutive in
  * linear order), so each step copies the longest prefix of the run with the smallest head
  * that stays below every other run's head (found by a galloping search) with one memcpy a
- * field. */
-#include "ext.h"
+ * field. The key range is cut into parts at keys of the longest run, and parts merge on
+ * threads of their own (the output is fresh memory: the merge is mostly page faults, which
+ * threads take in parallel); every part writes its own rows, so the result does not depend
+ * on the thread count. */
+#include "ext.h" /* Python.h first: it defines _POSIX_C_SOURCE, which pthread.h needs */
+#include <pthread.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -25,19 +29,85 @@ static npy_intp pv_lower_bound_gallop(const npy_int64 *a, npy_intp n, npy_int64 
     return lo;
 }
 
-/* merge_runs(lins, fields, out_lin, outs[, out_coords, X, Y]): lins a list of k sorted int64
+/* One part of a merge: runs r from pos[r] up to end[r], written from output row o0. */
+typedef struct {
+    Py_ssize_t k, F;
+    const npy_int64 **lin;
+    const char *(*src)[PV_MAX_FIELDS];
+    char **dst;
+    const npy_intp *row;
+    npy_int64 *ol;
+    npy_int32 *oc;
+    npy_int64 X, Y;
+    npy_intp *pos, *end, o0, o1;
+    int dup;
+} pv_merge_part;
+
+static void pv_merge_part_run(pv_merge_part *p)
+{
+    const Py_ssize_t k = p->k;
+    const double iX = p->oc ? 1.0 / (double)p->X : 0.0, iY = p->oc ? 1.0 / (double)p->Y : 0.0;
+    npy_intp o = p->o0;
+    while (o < p->o1) {
+        /* the run with the smallest head, and the smallest head of the others */
+        Py_ssize_t best = -1;
+        npy_int64 h1 = 0, h2 = 0;
+        int have2 = 0;
+        for (Py_ssize_t r = 0; r < k; ++r) {
+            if (p->pos[r] == p->end[r]) continue;
+            npy_int64 h = p->lin[r][p->pos[r]];
+            if (best < 0 || h < h1) {
+                if (best >= 0) { h2 = h1; have2 = 1; }
+                best = r; h1 = h;
+            } else if (!have2 || h < h2) { h2 = h; have2 = 1; }
+        }
+        if (best < 0) break;
+        if (have2 && h1 == h2) { p->dup = 1; break; }
+        npy_intp at = p->pos[best], n = p->end[best] - at;
+        if (have2) n = pv_lower_bound_gallop(p->lin[best] + at, n, h2);
+        if (p->ol) memcpy(p->ol + o, p->lin[best] + at, (size_t)n * sizeof(npy_int64));
+        if (p->oc)
+            for (npy_intp i = 0; i < n; ++i) {
+                /* quotients by reciprocal and one correction (keys < 2^53; no 64-bit divide) */
+                npy_int64 v = p->lin[best][at + i], t = (npy_int64)((double)v * iX), x = v - t * p->X;
+                if (x < 0) { --t; x += p->X; } else if (x >= p->X) { ++t; x -= p->X; }
+                npy_int64 z = (npy_int64)((double)t * iY), y = t - z * p->Y;
+                if (y < 0) { --z; y += p->Y; } else if (y >= p->Y) { ++z; y -= p->Y; }
+                npy_int32 *c = p->oc + 3 * (o + i);
+                c[0] = (npy_int32)x;
+                c[1] = (npy_int32)y;
+                c[2] = (npy_int32)z;
+            }
+        for (Py_ssize_t f = 0; f < p->F; ++f)
+            memcpy(p->dst[f] + o * p->row[f], p->src[best][f] + at * p->row[f], (size_t)(n * p->row[f]));
+        p->pos[best] += n;
+        o += n;
+    }
+}
+
+static void *pv_merge_part_thread(void *arg)
+{
+    pv_merge_part_run((pv_merge_part *)arg);
+    return NULL;
+}
+
+/* merge_runs(lins, fields, out_lin, outs[, out_coords, X, Y[, threads]]): lins a list of k sorted int64
  * arrays with distinct keys across runs; fields a list of k lists of F arrays (run r's
  * field f has len(lins[r]) rows); out_lin (N,) int64 or None (the merged keys are not
  * kept) and outs F arrays of N rows, N the total; out_coords (N, 3) int32 or None: the
- * merged voxels' coordinates, from their keys lin = x + X (y + Y z). */
+ * merged voxels' coordinates, from their keys lin = x + X (y + Y z); threads: parts merged at
+ * once (default 1). */
 PyObject *pv_merge_runs(PyObject *self, PyObject *args)
 {
     PyObject *lins_o, *fields_o, *out_lin_o, *outs_o, *oc_o = Py_None;
     long long X = 0, Y = 0;
+    int threads = 1;
     (void)self;
-    if (!PyArg_ParseTuple(args, "O!O!O!O!|OLL", &PyList_Type, &lins_o, &PyList_Type, &fields_o,
-                          &PyBaseObject_Type, &out_lin_o, &PyList_Type, &outs_o, &oc_o, &X, &Y))
+    if (!PyArg_ParseTuple(args, "O!O!O!O!|OLLi", &PyList_Type, &lins_o, &PyList_Type, &fields_o,
+                          &PyBaseObject_Type, &out_lin_o, &PyList_Type, &outs_o, &oc_o, &X, &Y, &threads))
         return NULL;
+    if (threads < 1) threads = 1;
+    if (threads > 64) threads = 64;
     Py_ssize_t k = PyList_GET_SIZE(lins_o), F = PyList_GET_SIZE(outs_o);
     if (k < 1 || k > PV_MAX_RUNS || F > PV_MAX_FIELDS || PyList_GET_SIZE(fields_o) != k) {
         PyErr_SetString(PyExc_ValueError, "merge_runs: 1..2^20 runs, up to 16 fields, one field list a run");
@@ -106,45 +176,67 @@ PyObject *pv_merge_runs(PyObject *self, PyObject *args)
         oc = (npy_int32 *)PyArray_DATA(c);
     }
     int dup = 0;
-    const double iX = oc ? 1.0 / (double)X : 0.0, iY = oc ? 1.0 / (double)Y : 0.0;
+    /* parts: cut at keys of the longest run, each run's rows below a cut found by bisection */
+    Py_ssize_t longest = 0;
+    for (Py_ssize_t r = 1; r < k; ++r)
+        if (len[r] > len[longest]) longest = r;
+    int T = (total < 65536) ? 1 : threads;
+    if ((npy_intp)T > len[longest]) T = 1;
+    pv_merge_part *parts = PyMem_Calloc((size_t)T, sizeof(*parts));
+    npy_intp *cuts = PyMem_Calloc((size_t)(T + 1) * (size_t)k, sizeof(npy_intp));  /* cuts[t * k + r] */
+    if (!parts || !cuts) {
+        PyMem_Free(parts); PyMem_Free(cuts);
+        PyErr_NoMemory();
+        goto fail;
+    }
     Py_BEGIN_ALLOW_THREADS
-    npy_intp o = 0;
-    while (o < total) {
-        /* the run with the smallest head, and the smallest head of the others */
-        Py_ssize_t best = -1;
-        npy_int64 h1 = 0, h2 = 0;
-        int have2 = 0;
+    for (Py_ssize_t r = 0; r < k; ++r) {
+        cuts[r] = 0;
+        cuts[(npy_intp)T * k + r] = len[r];
+    }
+    for (int t = 1; t < T; ++t) {
+        npy_int64 key = lin[longest][len[longest] * t / T];
         for (Py_ssize_t r = 0; r < k; ++r) {
-            if (pos[r] == len[r]) continue;
-            npy_int64 h = lin[r][pos[r]];
-            if (best < 0 || h < h1) {
-                if (best >= 0) { h2 = h1; have2 = 1; }
-                best = r; h1 = h;
-            } else if (!have2 || h < h2) { h2 = h; have2 = 1; }
-        }
-        if (have2 && h1 == h2) { dup = 1; break; }
-        npy_intp n = len[best] - pos[best];
-        if (have2) n = pv_lower_bound_gallop(lin[best] + pos[best], n, h2);
-        if (ol) memcpy(ol + o, lin[best] + pos[best], (size_t)n * sizeof(npy_int64));
-        if (oc)
-            for (npy_intp i = 0; i < n; ++i) {
-                /* quotients by reciprocal and one correction (keys < 2^53; no 64-bit divide) */
-                npy_int64 v = lin[best][pos[best] + i], t = (npy_int64)((double)v * iX), x = v - t * X;
-                if (x < 0) { --t; x += X; } else if (x >= X) { ++t; x -= X; }
-                npy_int64 z = (npy_int64)((double)t * iY), y = t - z * Y;
-                if (y < 0) { --z; y += Y; } else if (y >= Y) { ++z; y -= Y; }
-                npy_int32 *c = oc + 3 * (o + i);
-                c[0] = (npy_int32)x;
-                c[1] = (npy_int32)y;
-                c[2] = (npy_int32)z;
+            npy_intp lo = 0, hi = len[r];
+            while (lo < hi) {
+                npy_intp mid = lo + (hi - lo) / 2;
+                if (lin[r][mid] < key) lo = mid + 1; else hi = mid;
             }
-        for (Py_ssize_t f = 0; f < F; ++f)
-            memcpy(dst[f] + o * row[f], src[best][f] + pos[best] * row[f], (size_t)(n * row[f]));
-        pos[best] += n;
-        o += n;
+            cuts[(npy_intp)t * k + r] = lo;
+        }
+    }
+    /* part t merges rows cuts[t] .. cuts[t + 1] of every run, from its own copy of the starts */
+    npy_intp *starts = malloc(sizeof(npy_intp) * (size_t)T * (size_t)k);
+    if (starts) {
+        memcpy(starts, cuts, sizeof(npy_intp) * (size_t)T * (size_t)k);
+        npy_intp o = 0;
+        for (int t = 0; t < T; ++t) {
+            pv_merge_part *p = &parts[t];
+            p->k = k; p->F = F; p->lin = lin; p->src = src; p->dst = dst; p->row = row; p->ol = ol; p->oc = oc;
+            p->X = X; p->Y = Y;
+            p->pos = starts + (npy_intp)t * k;
+            p->end = cuts + (npy_intp)(t + 1) * k;
+            p->o0 = o;
+            for (Py_ssize_t r = 0; r < k; ++r) o += p->end[r] - p->pos[r];
+            p->o1 = o;
+        }
+        pthread_t tid[64];
+        int started = 0;
+        for (int t = 1; t < T; ++t) {
+            if (pthread_create(&tid[started], NULL, pv_merge_part_thread, &parts[t]) != 0) break;
+            ++started;
+        }
+        pv_merge_part_run(&parts[0]);
+        for (int t = 1 + started; t < T; ++t) pv_merge_part_run(&parts[t]);  /* threads that did not start */
+        for (int t = 0; t < started; ++t) pthread_join(tid[t], NULL);
+        for (int t = 0; t < T; ++t) dup |= parts[t].dup;
+        free(starts);
+    } else {
+        dup = -1;
     }
     Py_END_ALLOW_THREADS
-    PyMem_Free(lin); PyMem_Free(len); PyMem_Free(pos); PyMem_Free(src);
+    PyMem_Free(lin); PyMem_Free(len); PyMem_Free(pos); PyMem_Free(src); PyMem_Free(parts); PyMem_Free(cuts);
+    if (dup < 0) return PyErr_NoMemory();
     if (dup) {
         PyErr_SetString(PyExc_ValueError, "merge_runs: two runs hold the same voxel");
         return NULL;

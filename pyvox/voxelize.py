@@ -7,6 +7,7 @@ Stages, each an OpenCL file: ``tri_prepare`` (sample counts, orientation), ``ver
 budget; output never depends on the batching.
 """
 import math
+import os
 import time
 
 import numpy as np
@@ -1070,6 +1071,12 @@ def _sort_run(run, names):
     return run
 
 
+#: threads of the host merge (bindings/merge.c cuts the keys into parts; the result does not
+#: depend on their number). The merge writes fresh memory, mostly page faults, which threads
+#: take in parallel.
+_MERGE_THREADS = max(1, min(8, os.cpu_count() or 1))
+
+
 def _merge_runs(runs, names, empty, keep_lin=True, dims=None, consume=False):
     """One voxel set from runs each sorted by ``lin`` (unique keys across runs): runs that
     follow each other are joined; interleaved ones are merged in C (bindings/merge.c), a
@@ -1094,7 +1101,7 @@ def _merge_runs(runs, names, empty, keep_lin=True, dims=None, consume=False):
             out = dict(out)
             out["coords"] = np.empty((sum(len(x) for x in lins), 3), np.int32)
             _ext.merge_runs([np.ascontiguousarray(x, np.int64) for x in lins], [[] for _ in runs], None, [],
-                            out["coords"], int(dims[0]), int(dims[1]))
+                            out["coords"], int(dims[0]), int(dims[1]), _MERGE_THREADS)
         return out
     n = sum(len(x) for x in lins)
     fields = [nm_ for nm_ in names if nm_ != "lin"]
@@ -1111,7 +1118,8 @@ def _merge_runs(runs, names, empty, keep_lin=True, dims=None, consume=False):
         _ext.merge_runs(keys, [[np.ascontiguousarray(r.pop(nm_) if consume else r[nm_], out[nm_].dtype) for nm_ in group]
                                for r in runs],
                         out["lin"] if keep_lin and first else None, [out[nm_] for nm_ in group],
-                        *((out["coords"], int(dims[0]), int(dims[1])) if dims is not None and first else ()))
+                        *((out["coords"], int(dims[0]), int(dims[1])) if dims is not None and first else (None, 1, 1)),
+                        _MERGE_THREADS)
     return out
 
 

@@ -94,6 +94,30 @@ def test_merge_runs_writes_coords_from_the_keys(k):
     assert np.array_equal(m["b"], (keys * 0.25).astype(np.float32))
 
 
+@pytest.mark.parametrize("threads", [2, 3, 8])
+def test_threaded_merge_gives_the_one_thread_merge(monkeypatch, threads):
+    # bindings/merge.c cuts the keys into parts at keys of the longest run and merges the
+    # parts on threads; each part writes its own rows, so the result is the one-thread
+    # merge's. Runs of unequal length (one nearly empty), coords from the keys, and a voxel
+    # in two runs still found when it sits at a cut.
+    rng = np.random.default_rng(threads)
+    dims = (1000, 1000, 1000)
+    keys, runs = _runs(rng, 300000, 4)
+    runs.append({"lin": np.sort(rng.choice(keys, 3, replace=False)) + 50 * 300000, "a": np.zeros((3, 3), np.int32),
+                 "b": np.zeros(3, np.float32)})
+    monkeypatch.setattr(V, "_MERGE_THREADS", 1)
+    one = V._merge_runs([dict(r) for r in runs], ("a", "b", "lin"), None, dims=dims)
+    monkeypatch.setattr(V, "_MERGE_THREADS", threads)
+    many = V._merge_runs([dict(r) for r in runs], ("a", "b", "lin"), None, dims=dims)
+    assert len(one["lin"]) == 300003 and np.all(np.diff(one["lin"]) > 0)
+    assert all(np.array_equal(one[f], many[f]) for f in ("a", "b", "lin", "coords"))
+    longest = max(runs, key=lambda r: len(r["lin"]))["lin"]
+    cut = longest[len(longest) // threads]  # the first cut key
+    twin = {"lin": np.array([cut], np.int64), "a": np.zeros((1, 3), np.int32), "b": np.zeros(1, np.float32)}
+    with pytest.raises(ValueError, match="same voxel"):
+        V._merge_runs([dict(r) for r in runs] + [twin], ("a", "b", "lin"), None)
+
+
 def test_order_by_lin_sorts_rows_and_declines_sparse_ones():
     from pyvox import _ext
     rng = np.random.default_rng(4)
