@@ -305,14 +305,40 @@ PyObject *pv_order_by_lin(PyObject *self, PyObject *args)
     Py_RETURN_TRUE;
 }
 
-/* unpack_coverage(covocc (n,) uint32, coverage (n, 3) float32, occupancy (n,) float32):
+/* unpack_coverage(covocc (n,) uint32, coverage (n, 3) float32, occupancy (n,) float32[, threads]):
  * coverage.cl's packed counts (x, y, z columns of 64 in 7 bits each, occupied cells of 512
- * in 10 from bit 21) as k / 64 and k / 512 (exact in float32). */
+ * in 10 from bit 21) as k / 64 and k / 512 (exact in float32); rows split among threads (the
+ * outputs are fresh memory). */
+typedef struct {
+    const npy_uint32 *w;
+    float *cov, *occ;
+    npy_intp i0, i1;
+    int bad;
+} pv_unpack_part;
+
+static void *pv_unpack_run(void *arg)
+{
+    pv_unpack_part *p = (pv_unpack_part *)arg;
+    int bad = 0;
+    for (npy_intp i = p->i0; i < p->i1; ++i) {
+        npy_uint32 x = p->w[i];
+        npy_uint32 cx = x & 127u, cy = (x >> 7) & 127u, cz = (x >> 14) & 127u, k = x >> 21;
+        bad |= (cx > 64u) | (cy > 64u) | (cz > 64u) | (k > 512u);
+        p->cov[3 * i] = (float)cx / 64.0f;
+        p->cov[3 * i + 1] = (float)cy / 64.0f;
+        p->cov[3 * i + 2] = (float)cz / 64.0f;
+        p->occ[i] = (float)k / 512.0f;
+    }
+    p->bad = bad;
+    return NULL;
+}
+
 PyObject *pv_unpack_coverage(PyObject *self, PyObject *args)
 {
     PyArrayObject *wa, *ca, *oa;
+    int threads = 1;
     (void)self;
-    if (!PyArg_ParseTuple(args, "O!O!O!", &PyArray_Type, &wa, &PyArray_Type, &ca, &PyArray_Type, &oa))
+    if (!PyArg_ParseTuple(args, "O!O!O!|i", &PyArray_Type, &wa, &PyArray_Type, &ca, &PyArray_Type, &oa, &threads))
         return NULL;
     npy_intp n = PyArray_SIZE(wa);
     if (PyArray_TYPE(wa) != NPY_UINT32 || PyArray_NDIM(wa) != 1 || !PyArray_IS_C_CONTIGUOUS(wa)
@@ -322,19 +348,28 @@ PyObject *pv_unpack_coverage(PyObject *self, PyObject *args)
         PyErr_SetString(PyExc_ValueError, "unpack_coverage: (n,) uint32 words, (n, 3) and (n,) float32 outputs");
         return NULL;
     }
-    const npy_uint32 *w = (const npy_uint32 *)PyArray_DATA(wa);
-    float *cov = (float *)PyArray_DATA(ca), *occ = (float *)PyArray_DATA(oa);
+    int T = (n < 65536 || threads < 1) ? 1 : (threads > 64 ? 64 : threads);
+    pv_unpack_part parts[64];
+    for (int t = 0; t < T; ++t) {
+        parts[t].w = (const npy_uint32 *)PyArray_DATA(wa);
+        parts[t].cov = (float *)PyArray_DATA(ca);
+        parts[t].occ = (float *)PyArray_DATA(oa);
+        parts[t].i0 = n * t / T;
+        parts[t].i1 = n * (t + 1) / T;
+        parts[t].bad = 0;
+    }
     int bad = 0;
     Py_BEGIN_ALLOW_THREADS
-    for (npy_intp i = 0; i < n; ++i) {
-        npy_uint32 x = w[i];
-        npy_uint32 cx = x & 127u, cy = (x >> 7) & 127u, cz = (x >> 14) & 127u, k = x >> 21;
-        bad |= (cx > 64u) | (cy > 64u) | (cz > 64u) | (k > 512u);
-        cov[3 * i] = (float)cx / 64.0f;
-        cov[3 * i + 1] = (float)cy / 64.0f;
-        cov[3 * i + 2] = (float)cz / 64.0f;
-        occ[i] = (float)k / 512.0f;
+    pthread_t tid[64];
+    int started = 0;
+    for (int t = 1; t < T; ++t) {
+        if (pthread_create(&tid[started], NULL, pv_unpack_run, &parts[t]) != 0) break;
+        ++started;
     }
+    pv_unpack_run(&parts[0]);
+    for (int t = 1 + started; t < T; ++t) pv_unpack_run(&parts[t]);
+    for (int t = 0; t < started; ++t) pthread_join(tid[t], NULL);
+    for (int t = 0; t < T; ++t) bad |= parts[t].bad;
     Py_END_ALLOW_THREADS
     if (bad) {
         PyErr_SetString(PyExc_ValueError, "unpack_coverage: a count over its range (64 columns, 512 cells)");

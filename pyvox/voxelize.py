@@ -1024,7 +1024,7 @@ def _unpack_coverage(covocc):
     from . import _ext
     cov = np.empty((len(covocc), 3), np.float32)
     occ = np.empty(len(covocc), np.float32)
-    _ext.unpack_coverage(np.ascontiguousarray(covocc, np.uint32), cov, occ)
+    _ext.unpack_coverage(np.ascontiguousarray(covocc, np.uint32), cov, occ, _MERGE_THREADS)
     return cov, occ
 
 

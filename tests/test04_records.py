@@ -326,3 +326,21 @@ def test_eight_voxel_fit_gives_the_one_voxel_fits_bits(monkeypatch, scene):
     if scene == "sphere-materials":
         assert len(np.unique(a.material)) == 2
     assert _same(a, b)
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+def test_unpack_coverage_expands_the_packed_counts(threads):
+    # coverage.cl sends per-axis column counts (of 64) and occupied cells (of 512) packed in
+    # one word a voxel; the host expands them to k / 64 and k / 512 (exact in float32)
+    from pyvox import _ext
+    rng = np.random.default_rng(threads)
+    n = 200003
+    c = rng.integers(0, 65, size=(n, 3)).astype(np.uint32)
+    k = rng.integers(0, 513, size=n).astype(np.uint32)
+    w = c[:, 0] | (c[:, 1] << 7) | (c[:, 2] << 14) | (k << 21)
+    cov, occ = np.empty((n, 3), np.float32), np.empty(n, np.float32)
+    _ext.unpack_coverage(w, cov, occ, threads)
+    assert np.array_equal(cov, c.astype(np.float32) / np.float32(64)) and np.array_equal(occ, k.astype(np.float32) / np.float32(512))
+    w[n // 2] = 65  # 65 of 64 columns: a word coverage.cl cannot write
+    with pytest.raises(ValueError, match="over its range"):
+        _ext.unpack_coverage(w, cov, occ, threads)
