@@ -717,6 +717,26 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         from tqdm.auto import tqdm
         bar = tqdm(total=int(per_block[r_lo:r_hi].sum()), unit="sample", unit_scale=True, desc="voxelize", leave=False)
     pending, outs, read_events = [], [], []
+    deferred = None  # (n_vox, fields, sort) of the batch whose permutation waits for the next emission
+
+    def _read_back(deferred, read_events):
+        """Permute a batch's voxels on the device, after the reads ``read_events`` of the
+        previous one, and read them back on ``read_queue``; returns the reads' events."""
+        n_v, flds, sort = deferred
+        perm_ev = _permute_on_device(pool, K, timer, n_v, flds, sort, wait_for=read_events)
+        batch_out, evs = {}, []
+        for nm_, dt, w in flds:
+            host, ev = pool.download_at("out_" + nm_, dt, w * n_v, 0, blocking=False, queue=read_queue,
+                                        wait_for=[perm_ev])
+            batch_out[nm_] = (host, w, ev)
+            if ev is not None:
+                evs.append(ev)
+        pending.append(batch_out)
+        th = time.perf_counter()
+        while len(pending) > 1:
+            outs.append(_finish(pending.pop(0)))
+        timer.add_host("assemble", time.perf_counter() - th)
+        return evs
     n_records_total, mask_ratio = 0, 0.0
     NBB, BV = _nbb(grid.V), _bv(grid.V)
     mp = n_materials > 1
@@ -763,6 +783,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
             offs = (bt_off[lo:hi] - bt_off[lo] + reg).astype(np.uint32)
             r = k.emit(ctx, (bt[lo:hi] - k.base).astype(np.uint32), offs, common)
             ranges.append(r if r is not None else (reg, reg + n_k))
+        if deferred is not None:  # the previous batch's permutation, sorted on the host meanwhile
+            read_events = _read_back(deferred, read_events)
+            deferred = None
         mask_cap = common["mask_cap"]
         mask_ratio = max(mask_ratio, common.get("mask_ratio_seen", 0.0))
         flags, _ = pool.download("brick_flag", np.uint32, nbb * NBB)
@@ -822,30 +845,19 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                                                            pool.get("brick_list", 4 * n_bricks), pool.get("block_org", 12 * nbb),
                                                            pool.get("covocc", 4 * n_vox),
                                                            _U32(grid.dims[0]), _U32(grid.dims[1]), pool.get("lin", 8 * n_vox)))
-        # The batch's voxels sorted on the device (host argsort of the linear index, device
-        # gather into buffers the gather stage is done with), then a non-blocking read-back:
-        # the host assembles this batch while the device runs the next, and reads each voxel
-        # once, already in order.
+        # The batch's voxels in the volume's order: the host sorts their linear indices (a
+        # thread, while the device emits the next batch's samples), the device gathers them
+        # into buffers of their own ("out_*", which the next permutation overwrites only once
+        # these reads are done) and they travel on the read-back queue while the device runs
+        # the next batch: each voxel read once, already in order.
         fields = (("sggx", np.float32, 6), ("covocc", np.uint32, 1), ("vox_samples", np.uint32, 1),
                   ("lin", np.int64, 1)) + \
             ((("vmat", np.uint32, 1),) if mp else ())
-        # sorted into buffers of their own ("out_*"), which the next batch's permutation
-        # overwrites only once these reads are done
-        perm_ev = _permute_on_device(pool, K, timer, n_vox, fields, int(grid.dims[0]), wait_for=read_events)
-        batch_out, read_events = {}, []
-        for nm_, dt, w in fields:
-            host, ev = pool.download_at("out_" + nm_, dt, w * n_vox, 0, blocking=False, queue=read_queue,
-                                        wait_for=[perm_ev])
-            batch_out[nm_] = (host, w, ev)
-            if ev is not None:
-                read_events.append(ev)
-        pending.append(batch_out)
-        th = time.perf_counter()
-        while len(pending) > 1:
-            outs.append(_finish(pending.pop(0)))
-        timer.add_host("assemble", time.perf_counter() - th)
+        deferred = (n_vox, fields, _order_start(pool, n_vox, int(grid.dims[0])))
         if bar is not None:
             bar.update(int(per_block[b0:b1].sum()))
+    if deferred is not None:
+        read_events = _read_back(deferred, read_events)
     th = time.perf_counter()
     while pending:
         outs.append(_finish(pending.pop(0)))
@@ -1028,32 +1040,55 @@ def _unpack_coverage(covocc):
     return cov, occ
 
 
-def _permute_on_device(pool, K, timer, n_vox, fields, X, wait_for=()):
-    """The batch's voxels sorted by linear index into buffers ``"out_" + field`` (device
-    gather ``dst_f[i] = src_f[order[i]]``; a plain copy when they are sorted already), after
-    the events ``wait_for`` (the reads of the previous batch's copies). The permutation is a
-    counting sort on the grid rows (bindings/merge.c ``order_by_lin``; ``X`` voxels a row).
-    Returns the event the batch's read-backs wait for."""
+def _order_start(pool, n_vox, X):
+    """Read a batch's linear indices back and start sorting them on a host thread
+    (bindings/merge.c ``order_by_lin``: a counting sort on the grid rows, ``X`` voxels a row;
+    ``np.argsort`` where the rows are too sparse). Returns the handle _permute_on_device
+    takes: None when the voxels are in order already."""
+    import threading
     from . import _ext
-    cl = pool._cl
     lin, _ = pool.download("lin", np.int64, n_vox)
-    dst = {nm_: pool.get("out_" + nm_, np.dtype(dt).itemsize * w * n_vox) for nm_, dt, w in fields}
     if n_vox < 2 or np.all(lin[1:] > lin[:-1]):
+        return None
+    out = {}
+
+    def work():
+        try:
+            order = np.empty(n_vox, np.uint32)
+            if not _ext.order_by_lin(lin, int(X), order):
+                order = np.argsort(lin).astype(np.uint32)
+            out["order"] = order
+        except BaseException as exc:  # raised again by the join
+            out["error"] = exc
+
+    t = threading.Thread(target=work, name="pyvox-order", daemon=True)
+    t.start()
+    out["thread"] = t
+    return out
+
+
+def _permute_on_device(pool, K, timer, n_vox, fields, sort, wait_for=()):
+    """The batch's voxels sorted by linear index into buffers ``"out_" + field`` (device
+    gather ``dst_f[i] = src_f[order[i]]``, ``order`` from the :func:`_order_start` handle
+    ``sort``; a plain copy when it is None), after the events ``wait_for`` (the reads of the
+    previous batch's copies). Returns the event the batch's read-backs wait for."""
+    cl = pool._cl
+    dst = {nm_: pool.get("out_" + nm_, np.dtype(dt).itemsize * w * n_vox) for nm_, dt, w in fields}
+    if sort is None:
         evs = [cl.enqueue_copy(pool.queue, dst[nm_], pool.get(nm_, np.dtype(dt).itemsize * w * n_vox),
-                               byte_count=max(1, np.dtype(dt).itemsize * w * n_vox) if n_vox else 4,
-                               wait_for=list(wait_for) or None)
+                               byte_count=max(4, np.dtype(dt).itemsize * w * n_vox), wait_for=list(wait_for) or None)
                for nm_, dt, w in fields]
         return cl.enqueue_marker(pool.queue, wait_for=evs)
-    order = np.empty(n_vox, np.uint32)
-    if not _ext.order_by_lin(lin, int(X), order):  # rows too sparse for a counting sort
-        order = np.argsort(lin).astype(np.uint32)
+    sort["thread"].join()
+    if "error" in sort:
+        raise sort["error"]
     args = []
     for nm_, dt, w in fields:
         words = (np.dtype(dt).itemsize // 4) * w
         args.append((pool.get(nm_, 4 * words * n_vox), words, dst[nm_], 0))
     while len(args) < 7:
         args.append((None, 0, None, 0))
-    pool.upload("vox_order", order)
+    pool.upload("vox_order", sort["order"])
     flat = []
     for src, w, d, off in args:
         flat += [src, _U32(w), d, _U32(off)]
