@@ -709,7 +709,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     row_start = np.ones(n_blocks, bool)  # a block that starts a row of blocks (new (by, bz))
     if n_blocks > 1:
         row_start[1:] = (by[1:] != by[:-1]) | (bz[1:] != bz[:-1])
-    batches = _plan_batches(per_block, row_start, cand_max, max_blocks, r_lo, r_hi)
+    batches = _split_last(_plan_batches(per_block, row_start, cand_max, max_blocks, r_lo, r_hi), per_block, row_start)
 
     # ---- stages 2c-5 per batch -----------------------------------------------------------
     bar = None
@@ -990,6 +990,22 @@ def _plan_batches(per_block, row_start, cand_max, max_blocks, r_lo, r_hi):
     if r_hi > r_lo:
         batches.append((start, r_hi))
     return batches
+
+
+def _split_last(batches, per_block, row_start):
+    """The last of several batches cut in two at a row of blocks near its middle samples:
+    every batch's read-back travels while the device runs the next one, except the last's,
+    which (with its fit and coverage) the host waits for before the final merge; half a
+    batch there halves that wait."""
+    if len(batches) < 2:
+        return batches
+    b0, b1 = batches[-1]
+    c = np.cumsum(per_block[b0:b1], dtype=np.int64)
+    rows = np.flatnonzero(row_start[b0 + 1:b1]) + b0 + 1  # blocks that start a row, inside the batch
+    if not len(rows):
+        return batches
+    cut = int(rows[np.argmin(np.abs(c[rows - b0 - 1] - c[-1] // 2))])
+    return batches[:-1] + [(b0, cut), (cut, b1)]
 
 
 def _nbb(V):

@@ -157,6 +157,24 @@ def test_plan_batches_covers_ranks_within_budget_and_cuts_at_rows():
     assert np.mean(row_start[cuts]) > 0.5
 
 
+def test_split_last_halves_the_last_batch_at_a_row():
+    # the last batch's read-back is the one the final merge waits for: _split_last cuts it
+    # in two at the row start nearest its middle sample
+    rng = np.random.default_rng(3)
+    per_block = rng.integers(1, 1000, size=400).astype(np.int64)
+    row_start = np.zeros(400, bool)
+    row_start[::7] = True
+    batches = V._plan_batches(per_block, row_start, 40000, 10 ** 6, 0, 400)
+    split = V._split_last(batches, per_block, row_start)
+    assert len(batches) >= 2 and split[:-2] == batches[:-1] and len(split) == len(batches) + 1
+    (b0, cut), (c2, b1) = split[-2:]
+    assert (b0, b1) == batches[-1] and cut == c2 and b0 < cut < b1 and row_start[cut]
+    half = per_block[b0:b1].sum() / 2
+    best = min(abs(per_block[b0:r].sum() - half) for r in range(b0 + 1, b1) if row_start[r])
+    assert abs(per_block[b0:cut].sum() - half) == best
+    assert V._split_last(batches[:1], per_block, row_start) == batches[:1]  # one batch: nothing to overlap
+
+
 def test_mask_estimate_bounds_the_masks_made():
     m = _mesh(5)
     for R in (64, 200):
