@@ -462,32 +462,72 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             *(uint8 *)(O + g) = (uint8)(ot);
 #endif
         }
-    } else {
+    } else {  /* several (small) triangles: each lane's triangle read, then eight samples a step as above */
         uint i = i0;
-        for (uint v = 0u; v < PV_TRI_CHUNK; ++v) {
-            uint s = s0 + v, key = PV_INVALID, o = 0u, l3 = 0u;
-            if (v < n_here) {
-                while (i + 1u < n_sel && sel_start[i + 1u] <= s) ++i;
-                uint t = sel_tri[i], n = tri_n[t], j = s - sel_start[i];
-                float rx = tri_rot[2 * t], ry = tri_rot[2 * t + 1];
+        for (uint g = 0u; g < PV_TRI_CHUNK; g += 8u) {
+            uint jv[8] PV_A8, tv[8] PV_A8, lbv[8] PV_A8, hv[8] PV_A8, ov[8] PV_A8;
+            float nv[8] PV_A8, rxv[8] PV_A8, ryv[8] PV_A8, cv[3][8] PV_A8, av[3][8] PV_A8, bv[3][8] PV_A8;
+            for (int l = 0; l < 8; ++l) {
+                uint s = s0 + g + (uint)l;
+                if (g + (uint)l < n_here)
+                    while (i + 1u < n_sel && sel_start[i + 1u] <= s) ++i;
+                SEL[g + l] = i;
+                uint t = sel_tri[i];
+                jv[l] = s - sel_start[i]; tv[l] = t; nv[l] = (float)tri_n[t];
+                rxv[l] = tri_rot[2 * t]; ryv[l] = tri_rot[2 * t + 1];
                 pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
                 pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
-                float u0, u1, b0, b1;
-                pv_hammersley(j, n, rx, ry, &u0, &u1);
-                pv_square_to_triangle(u0, u1, &b0, &b1);
-                pv_vec3 q = pv_add3(C, pv_add3(pv_scale3(CA, b0), pv_scale3(CB, b1)));
-                uint lv;
-                uint lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, sel_lb[i], lookup ? sel_home[i] : PV_INVALID, lookup,
-                                          table, slot_rank, cap_mask, NBX, NBY, r0, r1, block_org, &lv, &l3);
-                if (lb != PV_INVALID) {
-                    key = lb * PV_V3 + lv;
-                    o = tri_orient[t];
-#ifdef PV_NORMAL_MAP
-                    o = pv_map_orient(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
-#endif
-                }
+                cv[0][l] = C.x; cv[1][l] = C.y; cv[2][l] = C.z;
+                av[0][l] = CA.x; av[1][l] = CA.y; av[2][l] = CA.z;
+                bv[0][l] = CB.x; bv[1][l] = CB.y; bv[2][l] = CB.z;
+                lbv[l] = sel_lb[i]; hv[l] = lookup ? sel_home[i] : PV_INVALID; ov[l] = tri_orient[t];
             }
-            K[v] = key; O[v] = o; L3[v] = l3; SEL[v] = i;
+            if (g >= n_here) {
+                *(uint8 *)(K + g) = (uint8)(PV_INVALID);
+                continue;
+            }
+            uint8 j = *(uint8 *)jv;
+            float8 u0 = pv_frac8((convert_float8(j) + 0.5f) / *(float8 *)nv + *(float8 *)rxv);
+            float8 u1 = pv_frac8(pv_radical_inverse8(j) + *(float8 *)ryv);
+            float8 hx = 0.5f * u0, hy = 0.5f * u1;
+            int8 up = u1 > u0;
+            float8 b0 = up ? hx : u0 - hy, b1 = up ? u1 - hx : hy;
+            float8 qx = *(float8 *)cv[0] + (*(float8 *)av[0] * b0 + *(float8 *)bv[0] * b1);
+            float8 qy = *(float8 *)cv[1] + (*(float8 *)av[1] * b0 + *(float8 *)bv[1] * b1);
+            float8 qz = *(float8 *)cv[2] + (*(float8 *)av[2] * b0 + *(float8 *)bv[2] * b1);
+            int8 ix = pv_clamp8(pv_ifloor8(qx), 0, DX - 1), iy = pv_clamp8(pv_ifloor8(qy), 0, DY - 1),
+                 iz = pv_clamp8(pv_ifloor8(qz), 0, DZ - 1);
+            int8 cx = pv_clamp8(pv_ifloor8((qx - convert_float8(ix)) * 8.0f), 0, 7);
+            int8 cy = pv_clamp8(pv_ifloor8((qy - convert_float8(iy)) * 8.0f), 0, 7);
+            int8 cz = pv_clamp8(pv_ifloor8((qz - convert_float8(iz)) * 8.0f), 0, 7);
+            *(uint8 *)(L3 + g) = as_uint8(cx) + 8u * (as_uint8(cy) + 8u * as_uint8(cz));
+            uint bx[8] PV_A8, by[8] PV_A8, bz[8] PV_A8, kv[8] PV_A8;
+            *(uint8 *)bx = as_uint8(ix); *(uint8 *)by = as_uint8(iy); *(uint8 *)bz = as_uint8(iz);
+            for (int l = 0; l < 8; ++l) {  /* the lane's block (pv_place_sample), then its key */
+                uint kx = bx[l], ky = by[l], kz = bz[l], lb = lbv[l];
+                if (lookup) {
+                    uint bk = (kx >> PV_LOG2V) + NBX * ((ky >> PV_LOG2V) + NBY * (kz >> PV_LOG2V));
+                    if (bk != hv[l]) {
+                        uint rank = pv_block_rank(bk, table, slot_rank, cap_mask);
+                        lb = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
+                    }
+                }
+                uint k = PV_INVALID;
+                if (lb != PV_INVALID && g + (uint)l < n_here)
+                    k = lb * PV_V3 + (kx - (uint)block_org[3 * lb]) +
+                        PV_V * ((ky - (uint)block_org[3 * lb + 1]) + PV_V * (kz - (uint)block_org[3 * lb + 2]));
+                kv[l] = k;
+            }
+            *(uint8 *)(K + g) = *(uint8 *)kv;
+#ifdef PV_NORMAL_MAP
+            {
+                float fb0[8] PV_A8, fb1[8] PV_A8;
+                *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;
+                for (int l = 0; l < 8; ++l) O[g + l] = pv_map_orient(tv[l], fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h);
+            }
+#else
+            *(uint8 *)(O + g) = *(uint8 *)ov;
+#endif
         }
     }
     /* pv_emit_group's test: its partial last chunk's tail holds the chunk's first triangle */

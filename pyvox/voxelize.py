@@ -337,6 +337,7 @@ class MeshNodes(NodeKind):
     def prepare(self, ctx):
         g, pool = ctx.grid, ctx.pool
         self.tri, self.extra = self._assemble(g, self.mat_base, ctx.n_materials)
+        self._longest = None  # mask_estimate's longest edges, for this grid
         m = self.m = len(self.tri)
         max_edge = g.V / 2.0
         density = self.density(ctx.sampling_rate)
@@ -465,8 +466,13 @@ class MeshNodes(NodeKind):
         voxels, and a record needs two samples."""
         if self.has_map:  # a normal map: records follow the texels; measured 1 mask in 12 samples (helmet)
             return int(self.tri_n[local_ids].sum(dtype=np.int64)) // 6
-        t = self.tri[local_ids]
-        d = np.max(np.linalg.norm(t - np.roll(t, 1, axis=1), axis=2), axis=1)  # longest edge, voxels
+        if getattr(self, "_longest", None) is None:  # each triangle's longest edge, in voxels
+            t = self.tri
+            d2 = np.maximum(np.maximum(np.einsum("ij,ij->i", t[:, 1] - t[:, 0], t[:, 1] - t[:, 0]),
+                                       np.einsum("ij,ij->i", t[:, 2] - t[:, 1], t[:, 2] - t[:, 1])),
+                            np.einsum("ij,ij->i", t[:, 0] - t[:, 2], t[:, 0] - t[:, 2]))
+            self._longest = np.sqrt(d2)
+        d = self._longest[local_ids]
         n = self.tri_n[local_ids].astype(np.int64)
         chunks = -(-n // _TRI_CHUNK) + 1  # a triangle may straddle a chunk boundary
         return int(np.minimum(n // 2, chunks * (np.ceil(d).astype(np.int64) + 3)).sum())
