@@ -29,6 +29,21 @@ static npy_intp pv_lower_bound_gallop(const npy_int64 *a, npy_intp n, npy_int64 
     return lo;
 }
 
+/* fn(parts + t * size) for t = 0 .. T - 1: parts 1 .. T - 1 on threads of their own (run
+ * here where a thread does not start), part 0 on the calling thread. */
+static void pv_run_parts(void *(*fn)(void *), void *parts, size_t size, int T)
+{
+    pthread_t tid[64];
+    int started = 0;
+    for (int t = 1; t < T && t <= 64; ++t) {
+        if (pthread_create(&tid[started], NULL, fn, (char *)parts + (size_t)t * size) != 0) break;
+        ++started;
+    }
+    fn(parts);
+    for (int t = 1 + started; t < T; ++t) fn((char *)parts + (size_t)t * size);
+    for (int t = 0; t < started; ++t) pthread_join(tid[t], NULL);
+}
+
 /* One part of a merge: runs r from pos[r] up to end[r], written from output row o0. */
 typedef struct {
     Py_ssize_t k, F;
@@ -220,15 +235,7 @@ PyObject *pv_merge_runs(PyObject *self, PyObject *args)
             for (Py_ssize_t r = 0; r < k; ++r) o += p->end[r] - p->pos[r];
             p->o1 = o;
         }
-        pthread_t tid[64];
-        int started = 0;
-        for (int t = 1; t < T; ++t) {
-            if (pthread_create(&tid[started], NULL, pv_merge_part_thread, &parts[t]) != 0) break;
-            ++started;
-        }
-        pv_merge_part_run(&parts[0]);
-        for (int t = 1 + started; t < T; ++t) pv_merge_part_run(&parts[t]);  /* threads that did not start */
-        for (int t = 0; t < started; ++t) pthread_join(tid[t], NULL);
+        pv_run_parts(pv_merge_part_thread, parts, sizeof(*parts), T);
         for (int t = 0; t < T; ++t) dup |= parts[t].dup;
         free(starts);
     } else {
@@ -360,15 +367,7 @@ PyObject *pv_unpack_coverage(PyObject *self, PyObject *args)
     }
     int bad = 0;
     Py_BEGIN_ALLOW_THREADS
-    pthread_t tid[64];
-    int started = 0;
-    for (int t = 1; t < T; ++t) {
-        if (pthread_create(&tid[started], NULL, pv_unpack_run, &parts[t]) != 0) break;
-        ++started;
-    }
-    pv_unpack_run(&parts[0]);
-    for (int t = 1 + started; t < T; ++t) pv_unpack_run(&parts[t]);
-    for (int t = 0; t < started; ++t) pthread_join(tid[t], NULL);
+    pv_run_parts(pv_unpack_run, parts, sizeof(parts[0]), T);
     for (int t = 0; t < T; ++t) bad |= parts[t].bad;
     Py_END_ALLOW_THREADS
     if (bad) {

@@ -273,6 +273,45 @@ PV_FN long8 pv_fix_proj8(const float8 *m, pv_v8 e)
     return pv_fix8(sqrt(a > 0.0f ? a : (float8)(0.0f)));
 }
 
+/* Record step r of the eight voxels (records s0[l] + r of those with more than r): each
+ * lane's count, weight, decoded direction (sample records) or six sums (moment records),
+ * and which lanes hold a record / a moment record. */
+typedef struct { float8 w, m[6]; pv_v8 d; uint8 c; int8 live, mom; } pv_step8;
+
+PV_FN pv_step8 pv_fit8_step(uint r, const uint *s0, const uint *cnt, __global const uint *aux,
+                            __global const uint *orient, __global const uint *mref, __global const float *moms)
+{
+    uint av[8] __attribute__((aligned(32))), ov[8] __attribute__((aligned(32)));
+    int lvv[8] __attribute__((aligned(32)));
+    float mv[6][8] __attribute__((aligned(32)));
+    for (int l = 0; l < 8; ++l) {
+        uint a = 0u, o = 0u;
+        float m6[6] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
+        if (r < cnt[l]) {
+            uint s = s0[l] + r;
+            a = aux[s];
+            if (pv_is_moments(a)) {
+                const __global float *m = moms + 6 * (size_t)mref[s];
+                for (int k = 0; k < 6; ++k) m6[k] = m[k];
+            } else {
+                o = orient[s];
+            }
+        }
+        lvv[l] = r < cnt[l] ? -1 : 0;
+        av[l] = a; ov[l] = o;
+        for (int k = 0; k < 6; ++k) mv[k][l] = m6[k];
+    }
+    pv_step8 t;
+    uint8 a = *(uint8 *)av;
+    t.live = *(int8 *)lvv;
+    t.mom = t.live && (a & PV_REC_MASK) != (uint8)(0u) && (a >> 16) == (uint8)(0u);
+    t.c = (a & PV_REC_MASK) != (uint8)(0u) ? (a & 0x7fffu) : ((a >> 9) & 63u) + 1u;  /* pv_rec_count */
+    t.w = convert_float8(a >> 16) * (1.0f / 65535.0f);
+    t.d = pv_oct_decode8(*(uint8 *)ov);
+    for (int k = 0; k < 6; ++k) t.m[k] = *(float8 *)mv[k];
+    return t;
+}
+
 #define PV_FIT8_KEEP 8  /* record steps whose decoded terms pass 1 reuses */
 
 __kernel void voxel_fit8(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
@@ -293,41 +332,16 @@ __kernel void voxel_fit8(const uint n_vox, __global const uint *vox_start, __glo
     long8 M0 = (long8)(0), M1 = M0, M2 = M0, M3 = M0, M4 = M0, M5 = M0;
     uint8 ns = (uint8)(0u);
     /* pass 0, and the decoded terms of the first steps */
-    float8 kw[PV_FIT8_KEEP], km[PV_FIT8_KEEP][6];
-    pv_v8 kd[PV_FIT8_KEEP];
-    long8 kc[PV_FIT8_KEEP];
-    int8 kmom[PV_FIT8_KEEP], klive[PV_FIT8_KEEP];
+    pv_step8 keep[PV_FIT8_KEEP];
     for (uint r = 0u; r < maxc; ++r) {
-        uint av[8] __attribute__((aligned(32))), ov[8] __attribute__((aligned(32)));
-        int lvv[8] __attribute__((aligned(32)));
-        float mv[6][8] __attribute__((aligned(32)));
-        for (int l = 0; l < 8; ++l) {
-            uint a = 0u, o = 0u;
-            float m6[6] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
-            if (r < cnt[l]) {
-                uint s = s0[l] + r;
-                a = aux[s];
-                if (pv_is_moments(a)) {
-                    const __global float *m = moms + 6 * (size_t)mref[s];
-                    for (int k = 0; k < 6; ++k) m6[k] = m[k];
-                } else {
-                    o = orient[s];
-                }
-            }
-            lvv[l] = r < cnt[l] ? -1 : 0;
-            av[l] = a; ov[l] = o;
-            for (int k = 0; k < 6; ++k) mv[k][l] = m6[k];
-        }
-        uint8 a = *(uint8 *)av;
-        int8 live = *(int8 *)lvv;
-        int8 mom = live && (a & PV_REC_MASK) != (uint8)(0u) && (a >> 16) == (uint8)(0u);
-        uint8 c = (a & PV_REC_MASK) != (uint8)(0u) ? (a & 0x7fffu) : ((a >> 9) & 63u) + 1u;  /* pv_rec_count */
-        ns += live ? c : (uint8)(0u);
-        float8 w = convert_float8(a >> 16) * (1.0f / 65535.0f);
-        pv_v8 d = pv_oct_decode8(*(uint8 *)ov);
-        long8 cl = convert_long8(c);
-        float8 m[6];
-        for (int k = 0; k < 6; ++k) m[k] = *(float8 *)mv[k];
+        pv_step8 st = pv_fit8_step(r, s0, cnt, aux, orient, mref, moms);
+        if (r < PV_FIT8_KEEP) keep[r] = st;
+        int8 live = st.live, mom = st.mom;
+        ns += live ? st.c : (uint8)(0u);
+        float8 w = st.w;
+        pv_v8 d = st.d;
+        long8 cl = convert_long8(st.c);
+        const float8 *m = st.m;
         /* a sample record: count x fix(w d_a d_b); a moment record: fix(m_ab) */
         long8 ml = convert_long8(mom);  /* long lanes select long results */
         long8 t0 = ml ? pv_fix8(m[0]) : cl * pv_fix8(w * d.x * d.x);
@@ -340,10 +354,6 @@ __kernel void voxel_fit8(const uint n_vox, __global const uint *vox_start, __glo
         long8 lv = convert_long8(live);  /* -1 where live */
         M0 += lv ? t0 : zl; M1 += lv ? t1 : zl; M2 += lv ? t2 : zl;
         M3 += lv ? t3 : zl; M4 += lv ? t4 : zl; M5 += lv ? t5 : zl;
-        if (r < PV_FIT8_KEEP) {
-            kw[r] = w; kd[r] = d; kc[r] = cl; kmom[r] = mom; klive[r] = live;
-            for (int k = 0; k < 6; ++k) km[r][k] = m[k];
-        }
     }
     pv_s8 S;
     S.xx = convert_float8(M0); S.yy = convert_float8(M1); S.zz = convert_float8(M2);
@@ -377,44 +387,13 @@ __kernel void voxel_fit8(const uint n_vox, __global const uint *vox_start, __glo
     }
     /* pass 1: sum w |e_k . d| a sample, fix(sqrt(tr(m) e_k^T m e_k)) a moment record */
     long8 P[3] = {(long8)(0), (long8)(0), (long8)(0)};
-    for (uint r = 0u; r < maxc; ++r) {
-        float8 w, m[6];
-        pv_v8 d;
-        long8 cl;
-        int8 mom, live;
-        if (r < PV_FIT8_KEEP) {
-            w = kw[r]; d = kd[r]; cl = kc[r]; mom = kmom[r]; live = klive[r];
-            for (int k = 0; k < 6; ++k) m[k] = km[r][k];
-        } else {  /* read and decode again, as in pass 0 */
-            uint av[8] __attribute__((aligned(32))), ov[8] __attribute__((aligned(32)));
-            int lvv[8] __attribute__((aligned(32)));
-            float mv[6][8] __attribute__((aligned(32)));
-            for (int l = 0; l < 8; ++l) {
-                uint a = 0u, o = 0u;
-                float m6[6] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
-                if (r < cnt[l]) {
-                    uint s = s0[l] + r;
-                    a = aux[s];
-                    if (pv_is_moments(a)) {
-                        const __global float *mm = moms + 6 * (size_t)mref[s];
-                        for (int k = 0; k < 6; ++k) m6[k] = mm[k];
-                    } else {
-                        o = orient[s];
-                    }
-                }
-                lvv[l] = r < cnt[l] ? -1 : 0;
-                av[l] = a; ov[l] = o;
-                for (int k = 0; k < 6; ++k) mv[k][l] = m6[k];
-            }
-            uint8 a = *(uint8 *)av;
-            live = *(int8 *)lvv;
-            mom = live && (a & PV_REC_MASK) != (uint8)(0u) && (a >> 16) == (uint8)(0u);
-            uint8 c = (a & PV_REC_MASK) != (uint8)(0u) ? (a & 0x7fffu) : ((a >> 9) & 63u) + 1u;
-            cl = convert_long8(c);
-            w = convert_float8(a >> 16) * (1.0f / 65535.0f);
-            d = pv_oct_decode8(*(uint8 *)ov);
-            for (int k = 0; k < 6; ++k) m[k] = *(float8 *)mv[k];
-        }
+    for (uint r = 0u; r < maxc; ++r) {  /* the kept steps, or read and decoded again */
+        pv_step8 st = r < PV_FIT8_KEEP ? keep[r] : pv_fit8_step(r, s0, cnt, aux, orient, mref, moms);
+        int8 live = st.live, mom = st.mom;
+        float8 w = st.w;
+        pv_v8 d = st.d;
+        long8 cl = convert_long8(st.c);
+        const float8 *m = st.m;
         long8 lv = convert_long8(live), ml = convert_long8(mom);
         for (int k = 0; k < 3; ++k) {
             long8 t = ml ? pv_fix_proj8(m, e[k]) : cl * pv_fix8(w * pv_abs8(pv_dot8(e[k], d)));
