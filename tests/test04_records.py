@@ -362,3 +362,23 @@ def test_unpack_coverage_expands_the_packed_counts(threads):
     w[n // 2] = 65  # 65 of 64 columns: a word coverage.cl cannot write
     with pytest.raises(ValueError, match="over its range"):
         _ext.unpack_coverage(w, cov, occ, threads)
+
+
+def test_timeline_script_times_every_stage(tmp_path):
+    # benchmarks/timeline.py: every command of one voxelization by its profiling events
+    import json
+    import os
+    import subprocess
+    tm = trimesh.creation.icosphere(3)
+    path = tmp_path / "ball.obj"
+    tm.export(path)
+    out = tmp_path / "tl.json"
+    script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "timeline.py")
+    r = subprocess.run([sys.executable, script, "--mesh", str(path), "--resolution", "48", "--json", str(out)],
+                       capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(out.read_text())
+    names = {c["command"] for c in d["commands"]}
+    assert {"voxel_coverage", "voxel_permute", "read"} <= names and names & {"emit_tri", "emit_tri_chunk"}
+    assert d["stats"]["voxels"] > 1000 and 0 < d["covered"] <= d["span"] + 1e-6
+    assert "| voxel_coverage |" in r.stdout

@@ -1,0 +1,127 @@
+"""Where one voxelization's device time goes: every OpenCL command it enqueues, timed by its
+profiling events, summed by kernel (and read / write / fill / copy), with the device's busy
+and idle time over the run's span.
+
+    python benchmarks/timeline.py --fabric flat --res 64            # Table 3 flat fabric, 32 x 64
+    python benchmarks/timeline.py --fabric flat --res 64 --quarter  # a quarter of its yarns
+    python benchmarks/timeline.py --mesh ../shared/data/meshes/stanford-bunny.obj --resolution 512
+
+Commands on the read-back queue overlap the main queue's kernels, so "busy" (the sum of
+every command's time) can exceed the span. Prints a table and writes JSON (``--json``).
+"""
+import argparse
+import collections
+import json
+import os
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def _hook(events):
+    """Record every kernel launch and transfer pyopencl enqueues (name, event, bytes)."""
+    import pyopencl as cl
+    call, copy, fill = cl.Kernel.__call__, cl.enqueue_copy, cl.enqueue_fill_buffer
+
+    def kcall(self, *a, **k):
+        e = call(self, *a, **k)
+        events.append((self.function_name, e, 0))
+        return e
+
+    def ecopy(queue, dest, src, **kw):
+        e = copy(queue, dest, src, **kw)
+        if isinstance(dest, np.ndarray):
+            events.append(("read", e, dest.nbytes))
+        elif isinstance(src, np.ndarray):
+            events.append(("write", e, src.nbytes))
+        else:
+            events.append(("copy", e, 0))
+        return e
+
+    def efill(*a, **k):
+        e = fill(*a, **k)
+        events.append(("fill", e, 0))
+        return e
+
+    cl.Kernel.__call__, cl.enqueue_copy, cl.enqueue_fill_buffer = kcall, ecopy, efill
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--fabric", choices=["flat", "folded", "hanging"], help="a Table 3 fabric")
+    ap.add_argument("--res", type=int, default=64, help="2nd-level size V of the fabric's 32 x V (default 64)")
+    ap.add_argument("--quarter", action="store_true", help="the fabric with half its yarns a side")
+    ap.add_argument("--mesh", help="a mesh file instead")
+    ap.add_argument("--resolution", type=int, default=512, help="the mesh's resolution")
+    ap.add_argument("--json", default=os.path.join(HERE, "results", "timeline.json"))
+    args = ap.parse_args(argv)
+    if not args.fabric and not args.mesh:
+        ap.error("give --fabric or --mesh")
+    import pyvox
+    from pyvox import procedural
+    if args.fabric:
+        kw = dict(procedural.TABLE3[args.fabric])
+        if args.quarter:
+            kw["n_warp"], kw["n_weft"] = max(1, kw["n_warp"] // 2), max(1, kw["n_weft"] // 2)
+        prims = procedural.fabric(args.fabric, **kw)
+        vkw = dict(resolution=32 * args.res, voxels_per_block=args.res, subdivisions=60)
+        warm = pyvox.Curves(np.array([[0, 0, 0], [1, 0.5, 0.2], [2, 0, 0.1]]), [3], 0.01)
+    else:
+        prims = warm = pyvox.Mesh.load(args.mesh)
+        vkw = dict(resolution=args.resolution)
+    pyvox.voxelize(warm, progress=False, **dict(vkw, resolution=min(vkw["resolution"], 64),
+                                                 voxels_per_block=min(vkw.get("voxels_per_block", 64), 64)))  # builds
+    events = []
+    _hook(events)
+    t = time.perf_counter()
+    vol = pyvox.voxelize(prims, progress=False, **vkw)
+    wall = time.perf_counter() - t
+    st = vol.stats
+    tot, cnt, nbytes = collections.defaultdict(float), collections.Counter(), collections.Counter()
+    spans = []
+    for name, e, nb in events:
+        try:
+            s, en = e.profile.start, e.profile.end
+        except Exception:  # markers and commands without profiling
+            continue
+        tot[name] += (en - s) * 1e-9
+        cnt[name] += 1
+        nbytes[name] += nb
+        spans.append((s, en))
+    spans.sort()
+    span = (spans[-1][1] - spans[0][0]) * 1e-9 if spans else 0.0
+    busy = sum(tot.values())
+    covered, end = 0.0, None  # the union of the commands' intervals: the device's busy wall time
+    for s, en in spans:
+        if end is None or s > end:
+            covered += (en - s) * 1e-9
+            end = en
+        elif en > end:
+            covered += (en - end) * 1e-9
+            end = en
+    print("wall %.2f s, %d samples, %d records, %d voxels, %d batches, %.1f M samples/s"
+          % (wall, st["samples"], st["records"], st["voxels"], st["batches"], st["samples"] / wall / 1e6))
+    print("device span %.2f s, commands %.2f s, some command running %.2f s, idle %.2f s"
+          % (span, busy, covered, span - covered))
+    print("host seconds:", {k: round(v, 2) for k, v in st["host_seconds"].items()})
+    print("| command | seconds | count | GB |")
+    print("|---|---|---|---|")
+    rows = []
+    for name in sorted(tot, key=lambda k: -tot[k]):
+        rows.append({"command": name, "seconds": tot[name], "count": cnt[name], "bytes": nbytes[name]})
+        print("| %s | %.3f | %d | %s |" % (name, tot[name], cnt[name], "%.2f" % (nbytes[name] / 1e9) if nbytes[name] else ""))
+    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
+    tmp = args.json + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump({"args": vars(args), "wall": wall, "span": span, "busy": busy, "covered": covered,
+                   "stats": {k: st[k] for k in ("samples", "records", "voxels", "batches", "host_seconds")},
+                   "commands": rows}, f, indent=1)
+    os.replace(tmp, args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
