@@ -881,7 +881,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
              "occupancy": np.zeros(0, np.float32), "vox_samples": np.zeros(0, np.uint32), "lin": np.zeros(0, np.int64),
              "vmat": np.zeros(0, np.uint32)}
     # only the conservative merge needs the keys; coords come from the keys; each run's
-    # field is dropped once merged, so the merge's output reuses pages the runs just freed
+    # field is dropped once merged (the peak is the runs plus one merged field)
     vox = _merge_runs(outs, names, empty, keep_lin=conservative, dims=grid.dims, consume=True)
     outs = None
     vox["coverage"], vox["occupancy"] = _unpack_coverage(vox.pop("covocc"))
