@@ -390,6 +390,57 @@ PV_FN uint8 pv_map_orient8(uint t, float8 b0, float8 b1, __global const float *t
 }
 #endif
 
+/* Eight samples placed (pv_hammersley, pv_square_to_triangle, pv_place_sample's voxel and
+ * cell): point indices j of fn, rotations (rx, ry), vertex C and edges CA = A - C, CB = B - C
+ * per lane. */
+PV_FN void pv_place8(uint8 j, float8 fn, float8 rx, float8 ry, float8 Cx, float8 Cy, float8 Cz, float8 Ax, float8 Ay,
+                     float8 Az, float8 Bx, float8 By, float8 Bz, int DX, int DY, int DZ, float8 *b0, float8 *b1,
+                     int8 *ix, int8 *iy, int8 *iz, uint8 *l3)
+{
+    float8 u0 = pv_frac8((convert_float8(j) + 0.5f) / fn + rx);
+    float8 u1 = pv_frac8(pv_radical_inverse8(j) + ry);
+    float8 hx = 0.5f * u0, hy = 0.5f * u1;
+    int8 up = u1 > u0;
+    *b0 = up ? hx : u0 - hy;
+    *b1 = up ? u1 - hx : hy;
+    /* relative to vertex C keeps the small terms exact before the one large add */
+    float8 qx = Cx + (Ax * *b0 + Bx * *b1), qy = Cy + (Ay * *b0 + By * *b1), qz = Cz + (Az * *b0 + Bz * *b1);
+    *ix = pv_clamp8(pv_ifloor8(qx), 0, DX - 1);
+    *iy = pv_clamp8(pv_ifloor8(qy), 0, DY - 1);
+    *iz = pv_clamp8(pv_ifloor8(qz), 0, DZ - 1);
+    int8 cx = pv_clamp8(pv_ifloor8((qx - convert_float8(*ix)) * 8.0f), 0, 7);
+    int8 cy = pv_clamp8(pv_ifloor8((qy - convert_float8(*iy)) * 8.0f), 0, 7);
+    int8 cz = pv_clamp8(pv_ifloor8((qz - convert_float8(*iz)) * 8.0f), 0, 7);
+    *l3 = as_uint8(cx) + 8u * (as_uint8(cy) + 8u * as_uint8(cz));
+}
+
+/* pv_place_sample's block and the key of eight placed samples, a lane at a time: lane l's
+ * batch-local block lb[l] or, with lookup, the hash set's unless its block is home[l] (the
+ * triangle centroid's); lanes from n_live on get PV_INVALID. */
+PV_FN uint8 pv_keys8(int8 ix, int8 iy, int8 iz, const uint *lb, const uint *home, const int lookup, uint n_live,
+                     __global const uint *table, __global const uint *slot_rank, const uint cap_mask, const uint NBX,
+                     const uint NBY, const uint r0, const uint r1, __global const int *block_org)
+{
+    uint bx[8] PV_A8, by[8] PV_A8, bz[8] PV_A8, kv[8] PV_A8;
+    *(uint8 *)bx = as_uint8(ix); *(uint8 *)by = as_uint8(iy); *(uint8 *)bz = as_uint8(iz);
+    for (int l = 0; l < 8; ++l) {
+        uint kx = bx[l], ky = by[l], kz = bz[l], b = lb[l];
+        if (lookup) {
+            uint bk = (kx >> PV_LOG2V) + NBX * ((ky >> PV_LOG2V) + NBY * (kz >> PV_LOG2V));
+            if (bk != home[l]) {
+                uint rank = pv_block_rank(bk, table, slot_rank, cap_mask);
+                b = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
+            }
+        }
+        uint k = PV_INVALID;
+        if (b != PV_INVALID && (uint)l < n_live)
+            k = b * PV_V3 + (kx - (uint)block_org[3 * b]) +
+                PV_V * ((ky - (uint)block_org[3 * b + 1]) + PV_V * (kz - (uint)block_org[3 * b + 2]));
+        kv[l] = k;
+    }
+    return *(uint8 *)kv;
+}
+
 PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __global const uint *sel_tri,
                          __global const uint *sel_start, __global const uint *sel_lb, __global const uint *sel_home,
                          __global const uint *chunk_first, const int lookup, PV_EMIT_ARGS)
@@ -403,7 +454,9 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
         const float rx = tri_rot[2 * t], ry = tri_rot[2 * t + 1], fn = (float)n;
         const pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
         const pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
-        const uint lb0 = sel_lb[i0], home = lookup ? sel_home[i0] : PV_INVALID, ot = tri_orient[t];
+        const uint lb0 = sel_lb[i0], ot = tri_orient[t];
+        uint lbv[8], hv[8];  /* every lane's block and home: the triangle's */
+        for (int l = 0; l < 8; ++l) { lbv[l] = lb0; hv[l] = lookup ? sel_home[i0] : PV_INVALID; }
         const uint8 lane = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u);
         for (uint g = 0u; g < PV_TRI_CHUNK; g += 8u) {
             SEL[g] = SEL[g + 1] = SEL[g + 2] = SEL[g + 3] = SEL[g + 4] = SEL[g + 5] = SEL[g + 6] = SEL[g + 7] = i0;
@@ -412,43 +465,21 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                 continue;
             }
             uint8 j = (uint8)(jb + g) + lane;
-            float8 u0 = pv_frac8((convert_float8(j) + 0.5f) / fn + rx);
-            float8 u1 = pv_frac8(pv_radical_inverse8(j) + ry);
-            float8 hx = 0.5f * u0, hy = 0.5f * u1;
-            int8 up = u1 > u0;
-            float8 b0 = up ? hx : u0 - hy, b1 = up ? u1 - hx : hy;
-            float8 qx = C.x + (CA.x * b0 + CB.x * b1);
-            float8 qy = C.y + (CA.y * b0 + CB.y * b1);
-            float8 qz = C.z + (CA.z * b0 + CB.z * b1);
-            int8 ix = pv_clamp8(pv_ifloor8(qx), 0, DX - 1), iy = pv_clamp8(pv_ifloor8(qy), 0, DY - 1),
-                 iz = pv_clamp8(pv_ifloor8(qz), 0, DZ - 1);
-            int8 cx = pv_clamp8(pv_ifloor8((qx - convert_float8(ix)) * 8.0f), 0, 7);
-            int8 cy = pv_clamp8(pv_ifloor8((qy - convert_float8(iy)) * 8.0f), 0, 7);
-            int8 cz = pv_clamp8(pv_ifloor8((qz - convert_float8(iz)) * 8.0f), 0, 7);
-            *(uint8 *)(L3 + g) = as_uint8(cx) + 8u * (as_uint8(cy) + 8u * as_uint8(cz));
-            int8 live = as_int8(j - (uint8)(jb) < (uint8)(n_here));
-            if (!lookup) {
+            float8 b0, b1;
+            int8 ix, iy, iz;
+            uint8 l3;
+            pv_place8(j, (float8)(fn), (float8)(rx), (float8)(ry), (float8)(C.x), (float8)(C.y), (float8)(C.z),
+                      (float8)(CA.x), (float8)(CA.y), (float8)(CA.z), (float8)(CB.x), (float8)(CB.y), (float8)(CB.z),
+                      DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
+            *(uint8 *)(L3 + g) = l3;
+            if (!lookup) {  /* the triangle's one block: the keys in vector form */
                 int ox = block_org[3 * lb0], oy = block_org[3 * lb0 + 1], oz = block_org[3 * lb0 + 2];
                 uint8 lv = as_uint8(ix - ox) + PV_V * (as_uint8(iy - oy) + PV_V * as_uint8(iz - oz));
+                int8 live = as_int8(j - (uint8)(jb) < (uint8)(n_here));
                 *(uint8 *)(K + g) = live ? (uint8)(lb0 * PV_V3) + lv : (uint8)(PV_INVALID);
             } else {
-                uint bx[8] PV_A8, by[8] PV_A8, bz[8] PV_A8, lvs[8] PV_A8;
-                *(uint8 *)bx = as_uint8(ix); *(uint8 *)by = as_uint8(iy); *(uint8 *)bz = as_uint8(iz);
-                for (int l = 0; l < 8; ++l) {  /* the block: a hash lookup unless it is the centroid's */
-                    uint kx = bx[l], ky = by[l], kz = bz[l];
-                    uint bk = (kx >> PV_LOG2V) + NBX * ((ky >> PV_LOG2V) + NBY * (kz >> PV_LOG2V));
-                    uint lb = lb0;
-                    if (bk != home) {
-                        uint rank = pv_block_rank(bk, table, slot_rank, cap_mask);
-                        lb = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
-                    }
-                    uint k = PV_INVALID;
-                    if (lb != PV_INVALID && g + (uint)l < n_here)
-                        k = lb * PV_V3 + (kx - (uint)block_org[3 * lb]) +
-                            PV_V * ((ky - (uint)block_org[3 * lb + 1]) + PV_V * (kz - (uint)block_org[3 * lb + 2]));
-                    lvs[l] = k;
-                }
-                *(uint8 *)(K + g) = *(uint8 *)lvs;
+                *(uint8 *)(K + g) = pv_keys8(ix, iy, iz, lbv, hv, 1, n_here - g, table, slot_rank, cap_mask, NBX, NBY,
+                                             r0, r1, block_org);
             }
 #if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
             *(uint8 *)(O + g) = pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
@@ -465,7 +496,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
     } else {  /* several (small) triangles: each lane's triangle read, then eight samples a step as above */
         uint i = i0;
         for (uint g = 0u; g < PV_TRI_CHUNK; g += 8u) {
-            uint jv[8] PV_A8, tv[8] PV_A8, lbv[8] PV_A8, hv[8] PV_A8, ov[8] PV_A8;
+            uint jv[8] PV_A8, tv[8] PV_A8, lbv[8], hv[8], ov[8] PV_A8;
             float nv[8] PV_A8, rxv[8] PV_A8, ryv[8] PV_A8, cv[3][8] PV_A8, av[3][8] PV_A8, bv[3][8] PV_A8;
             for (int l = 0; l < 8; ++l) {
                 uint s = s0 + g + (uint)l;
@@ -486,39 +517,15 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                 *(uint8 *)(K + g) = (uint8)(PV_INVALID);
                 continue;
             }
-            uint8 j = *(uint8 *)jv;
-            float8 u0 = pv_frac8((convert_float8(j) + 0.5f) / *(float8 *)nv + *(float8 *)rxv);
-            float8 u1 = pv_frac8(pv_radical_inverse8(j) + *(float8 *)ryv);
-            float8 hx = 0.5f * u0, hy = 0.5f * u1;
-            int8 up = u1 > u0;
-            float8 b0 = up ? hx : u0 - hy, b1 = up ? u1 - hx : hy;
-            float8 qx = *(float8 *)cv[0] + (*(float8 *)av[0] * b0 + *(float8 *)bv[0] * b1);
-            float8 qy = *(float8 *)cv[1] + (*(float8 *)av[1] * b0 + *(float8 *)bv[1] * b1);
-            float8 qz = *(float8 *)cv[2] + (*(float8 *)av[2] * b0 + *(float8 *)bv[2] * b1);
-            int8 ix = pv_clamp8(pv_ifloor8(qx), 0, DX - 1), iy = pv_clamp8(pv_ifloor8(qy), 0, DY - 1),
-                 iz = pv_clamp8(pv_ifloor8(qz), 0, DZ - 1);
-            int8 cx = pv_clamp8(pv_ifloor8((qx - convert_float8(ix)) * 8.0f), 0, 7);
-            int8 cy = pv_clamp8(pv_ifloor8((qy - convert_float8(iy)) * 8.0f), 0, 7);
-            int8 cz = pv_clamp8(pv_ifloor8((qz - convert_float8(iz)) * 8.0f), 0, 7);
-            *(uint8 *)(L3 + g) = as_uint8(cx) + 8u * (as_uint8(cy) + 8u * as_uint8(cz));
-            uint bx[8] PV_A8, by[8] PV_A8, bz[8] PV_A8, kv[8] PV_A8;
-            *(uint8 *)bx = as_uint8(ix); *(uint8 *)by = as_uint8(iy); *(uint8 *)bz = as_uint8(iz);
-            for (int l = 0; l < 8; ++l) {  /* the lane's block (pv_place_sample), then its key */
-                uint kx = bx[l], ky = by[l], kz = bz[l], lb = lbv[l];
-                if (lookup) {
-                    uint bk = (kx >> PV_LOG2V) + NBX * ((ky >> PV_LOG2V) + NBY * (kz >> PV_LOG2V));
-                    if (bk != hv[l]) {
-                        uint rank = pv_block_rank(bk, table, slot_rank, cap_mask);
-                        lb = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
-                    }
-                }
-                uint k = PV_INVALID;
-                if (lb != PV_INVALID && g + (uint)l < n_here)
-                    k = lb * PV_V3 + (kx - (uint)block_org[3 * lb]) +
-                        PV_V * ((ky - (uint)block_org[3 * lb + 1]) + PV_V * (kz - (uint)block_org[3 * lb + 2]));
-                kv[l] = k;
-            }
-            *(uint8 *)(K + g) = *(uint8 *)kv;
+            float8 b0, b1;
+            int8 ix, iy, iz;
+            uint8 l3;
+            pv_place8(*(uint8 *)jv, *(float8 *)nv, *(float8 *)rxv, *(float8 *)ryv, *(float8 *)cv[0], *(float8 *)cv[1],
+                      *(float8 *)cv[2], *(float8 *)av[0], *(float8 *)av[1], *(float8 *)av[2], *(float8 *)bv[0],
+                      *(float8 *)bv[1], *(float8 *)bv[2], DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
+            *(uint8 *)(L3 + g) = l3;
+            *(uint8 *)(K + g) = pv_keys8(ix, iy, iz, lbv, hv, lookup, n_here - g, table, slot_rank, cap_mask, NBX, NBY,
+                                         r0, r1, block_org);
 #ifdef PV_NORMAL_MAP
             {
                 float fb0[8] PV_A8, fb1[8] PV_A8;

@@ -265,10 +265,7 @@ class MeshNodes(NodeKind):
     chunk_emit = None
 
     def chunk_per_work_item(self, device):
-        if self.chunk_emit is not None:
-            return bool(self.chunk_emit)
-        import pyopencl as cl
-        return bool(device.type & cl.device_type.CPU)
+        return bool(self.chunk_emit) if self.chunk_emit is not None else _is_cpu(device)
 
     def slot_pad(self, n):
         # emit.cl pads each flush to whole lines of 16 slots; a chunk's last flush at most
@@ -870,8 +867,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     queue.finish()
     read_queue.finish()
     # the batch buffers go back before the host merges the batches' voxels: the merge's
-    # output then reuses pages the process has touched (fresh pages cost a fault each: on
-    # this project's VM a 2 GiB output took 4 s to touch, 0.9 s to merge)
+    # output and the runs are the peak, not the batch buffers as well
     pool.free(*[nm_ for nm_ in list(pool._bufs) if nm_ in _BATCH_BUFFERS or nm_.startswith(("out_", "cv_chunk_", "sel_", "chunk_first"))])
     if bar is not None:
         bar.close()
@@ -1047,8 +1043,15 @@ def _fit_eight_a_work_item(dev, n_records, n_vox):
     (the normal-mapped helmet at 256, ~80 a voxel: 0.30 -> 0.49 s)."""
     if FIT_EIGHT is not None:
         return bool(FIT_EIGHT)
+    return _is_cpu(dev) and n_records <= 8 * n_vox
+
+
+def _is_cpu(dev):
+    """A CPU device (PoCL's): it runs a work-group as a loop over its work-items, which it
+    does not vectorize, so the kernels' vector-typed layouts (emit.cl pv_emit_chunk, fit.cl
+    voxel_fit8) pay there; GPUs keep a work-item a sample or a voxel."""
     import pyopencl as cl
-    return bool(dev.type & cl.device_type.CPU) and n_records <= 8 * n_vox
+    return bool(dev.type & cl.device_type.CPU)
 
 
 def _unpack_coverage(covocc):
