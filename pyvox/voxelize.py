@@ -6,8 +6,10 @@ Stages, each an OpenCL file: ``tri_prepare`` (sample counts, orientation), ``ver
 ``coverage`` (L3 occupancy, per-axis coverage). Batches of blocks are sized to the memory
 budget; output never depends on the batching.
 """
+import functools
 import math
 import os
+import threading
 import time
 
 import numpy as np
@@ -495,6 +497,49 @@ def _kinds_of(prims, orientation):
     return [NODE_KINDS[c](g, orientation) for c, g in groups.items()]
 
 
+#: numpy's transparent huge-page advice on the pipeline's host arrays while it runs: False
+#: turns it off (restored after), None leaves numpy's default (on). On a VM that reports
+#: free memory to its host (virtio-balloon free page reporting, as this project's), a huge
+#: page comes from the reported 2-4 MiB blocks the host must back again at each fault
+#: (measured 2.5 s a GiB), a 4 KiB page first from the unreported fragments and from
+#: blocks freed moments ago (0.37 s a GiB); flat fabric 32 x 64: 17.2-17.4 -> 16.3-16.5 s,
+#: system time 8.4-8.7 -> 5.8-6.7 s. On a machine without a balloon the 4 KiB faults cost
+#: a little more than huge ones.
+HUGE_PAGES = False
+_pages_lock = threading.Lock()
+_pages_state = [0, None]  # callers inside, numpy's setting before the first
+
+
+def _set_numpy_hugepage(on):
+    """numpy's huge-page advice for new arrays (its private switch, numpy >= 1.20); returns
+    the previous setting, or None where this numpy has no switch."""
+    core = getattr(np, "_core", None) or getattr(np, "core", None)
+    setter = getattr(getattr(core, "multiarray", None), "_set_madvise_hugepage", None)
+    return None if setter is None else bool(setter(bool(on)))
+
+
+def _host_pages(fn):
+    """Run ``fn`` with numpy's huge-page advice set to :data:`HUGE_PAGES` (None: untouched);
+    nested and concurrent calls share one change, undone when the last one returns."""
+    @functools.wraps(fn)
+    def run(*args, **kwargs):
+        if HUGE_PAGES is None:
+            return fn(*args, **kwargs)
+        with _pages_lock:
+            if _pages_state[0] == 0:
+                _pages_state[1] = _set_numpy_hugepage(HUGE_PAGES)
+            _pages_state[0] += 1
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            with _pages_lock:
+                _pages_state[0] -= 1
+                if _pages_state[0] == 0 and _pages_state[1] is not None:
+                    _set_numpy_hugepage(_pages_state[1])
+    return run
+
+
+@_host_pages
 def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orientation="auto",
              conservative=False, device=None, memory_budget=None, progress=True, seed=0, blocks=None,
              client=None, subdivisions=None, shard_spans=None):
@@ -569,6 +614,7 @@ def plan_blocks(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, o
                      memory_budget, False, seed, None, plan_only=True, subdivisions=subdivisions)
 
 
+@_host_pages
 def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
               memory_budget, progress, seed, blocks, plan_only, subdivisions=None, grid=None, block_rows=None):
     """The whole pipeline; ``grid`` (a :class:`Grid`) replaces the one the scene's bounds
@@ -617,6 +663,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     if memory_budget is None:
         memory_budget = default_memory_budget(dev)
     pool = BufferPool(ctx_cl, queue)
+    # a CPU device's buffers are host memory: the batches' sorted voxels are written into
+    # the host arrays the merge reads (USE_HOST_PTR), instead of into device buffers copied
+    # into fresh host arrays (flat fabric 32 x 64: 1.3 GB copied, 0.75 GB of buffers)
+    zero_copy = _is_cpu(dev) if ZERO_COPY is None else bool(ZERO_COPY)
     ctx = Ctx(queue, K, pool, timer, grid, sampling_rate, seed, n_materials, subdivisions)
 
     # ---- stage 2a/b: per-node sample counts and orientation ----------------------------
@@ -726,14 +776,28 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         """Permute a batch's voxels on the device, after the reads ``read_events`` of the
         previous one, and read them back on ``read_queue``; returns the reads' events."""
         n_v, flds, sort = deferred
-        perm_ev = _permute_on_device(pool, K, timer, n_v, flds, sort, wait_for=read_events)
         batch_out, evs = {}, []
-        for nm_, dt, w in flds:
-            host, ev = pool.download_at("out_" + nm_, dt, w * n_v, 0, blocking=False, queue=read_queue,
-                                        wait_for=[perm_ev])
-            batch_out[nm_] = (host, w, ev)
-            if ev is not None:
-                evs.append(ev)
+        if zero_copy:  # the permutation writes the host arrays themselves
+            hosts = {nm_: np.empty(w * n_v, dt) for nm_, dt, w in flds}
+            dst = {nm_: cl.Buffer(ctx_cl, cl.mem_flags.USE_HOST_PTR | cl.mem_flags.WRITE_ONLY, hostbuf=hosts[nm_])
+                   for nm_ in hosts} if n_v else None
+            perm_ev = _permute_on_device(pool, K, timer, n_v, flds, sort, wait_for=read_events, dst=dst)
+            for nm_, dt, w in flds:
+                ev = None
+                if n_v:
+                    mapped, ev = cl.enqueue_map_buffer(read_queue, dst[nm_], cl.map_flags.READ, 0, (w * n_v,), dt,
+                                                       wait_for=[perm_ev], is_blocking=False)
+                    ev = _Mapped(hosts[nm_], mapped, dst[nm_], ev, read_queue)
+                    evs.append(ev.event)
+                batch_out[nm_] = (hosts[nm_], w, ev)
+        else:
+            perm_ev = _permute_on_device(pool, K, timer, n_v, flds, sort, wait_for=read_events)
+            for nm_, dt, w in flds:
+                host, ev = pool.download_at("out_" + nm_, dt, w * n_v, 0, blocking=False, queue=read_queue,
+                                            wait_for=[perm_ev])
+                batch_out[nm_] = (host, w, ev)
+                if ev is not None:
+                    evs.append(ev)
         pending.append(batch_out)
         th = time.perf_counter()
         while len(pending) > 1:
@@ -818,6 +882,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         n_vox = int(nv.sum(dtype=np.int64))
         n_s = int(ns.sum(dtype=np.int64))  # records
         n_records_total += n_s
+        if b0 == plan[0][0] and len(plan) > 1:
+            _reserve_batch_buffers(pool, n_s, n_vox, n_bricks, BV, mp, not zero_copy,
+                                   max(int(per_block[p[0]:p[1]].sum()) for p in plan) / max(1, int(per_block[b0:b1].sum())))
         pool.upload("vox_off", vo.astype(np.uint32))
         pool.upload("samp_off", so.astype(np.uint32))
         timer.ev("gather", K("gather", "brick_compact")(queue, *_launch(n_bricks), _U32(n_bricks), pool.get("hist", 4 * n_bricks * BV),
@@ -957,6 +1024,33 @@ _BATCH_BUFFERS = frozenset((
     "emit_counters", "cv_counters", "block_org"))
 
 
+#: headroom on the first batch's records, voxels and bricks a candidate when the per-batch
+#: buffers are sized for the largest batch (a later batch that needs more still grows them)
+_RESERVE_HEADROOM = 1.2
+
+
+def _reserve_batch_buffers(pool, n_s, n_vox, n_bricks, BV, mp, outs, scale):
+    """Size the buffers that follow a batch's records, voxels and bricks for the largest
+    batch, from the first batch's counts scaled by ``scale`` (largest batch's candidates
+    over the first's) with some headroom. Without it each buffer is replaced once or twice
+    as batches grow, and a replaced buffer is fresh memory: on a CPU device a page fault a
+    page (flat fabric 32 x 64: 0.8 GB of replaced buffers). A GPU's budget already counts
+    these bytes a candidate, so the headroom stays within it."""
+    f = max(1.0, scale) * _RESERVE_HEADROOM
+    rs, rv, rb = int(n_s * f), int(n_vox * f), int(n_bricks * f)
+    for nm_ in ("s_aux", "s_orient", "s_mref") + (("s_mat",) if mp else ()):
+        pool.get(nm_, 4 * rs)
+    for nm_, w in (("vox_bin", 4), ("vox_start", 4), ("vox_count", 4), ("sggx", 24), ("vox_samples", 4),
+                   ("covocc", 4), ("lin", 8), ("vox_order", 4)) + ((("vmat", 4),) if mp else ()):
+        pool.get(nm_, w * rv)
+    for nm_, w in (("n_vox", 4), ("n_samp", 4), ("vox_off", 4), ("samp_off", 4)):
+        pool.get(nm_, w * rb)
+    pool.get("hist", 4 * BV * rb, keep=4 * BV * n_bricks)  # the first batch's histogram is in it
+    for nm_, w in (("sggx", 24), ("covocc", 4), ("vox_samples", 4), ("lin", 8)) + ((("vmat", 4),) if mp else ()):
+        if outs:  # the read-back's device copies (not where the permutation writes host arrays)
+            pool.get("out_" + nm_, w * rv)
+
+
 def _check_subdivisions(subdivisions):
     _check(subdivisions is None or (isinstance(subdivisions, (int, np.integer)) and not isinstance(subdivisions, bool)
                                     and 1 <= subdivisions <= 65535),
@@ -1020,6 +1114,23 @@ def _bv(V):
     return bs ** 3
 
 
+class _Mapped:
+    """A batch field the device wrote into host memory (a USE_HOST_PTR buffer) and its map
+    event: ``wait()`` waits for the map, copies only if the map is not the host array
+    itself (on PoCL it is) and unmaps and releases the buffer."""
+
+    def __init__(self, host, mapped, buf, event, queue):
+        self.host, self.mapped, self.buf, self.event, self.queue = host, mapped, buf, event, queue
+
+    def wait(self):
+        self.event.wait()
+        if self.mapped.ctypes.data != self.host.ctypes.data:
+            self.host[...] = self.mapped
+        self.mapped.base.release(self.queue)
+        self.buf.release()
+        self.mapped = self.buf = None
+
+
 def _finish(batch_out):
     """Wait for a batch's read-back (already sorted by linear index on the device)."""
     res = {}
@@ -1029,6 +1140,10 @@ def _finish(batch_out):
         res[nm_] = host.reshape(-1, w) if w > 1 else host
     return res
 
+
+#: the batches' read-back: None writes the sorted voxels straight into host arrays on a CPU
+#: device (USE_HOST_PTR) and copies them from device buffers on a GPU; True / False force one
+ZERO_COPY = None
 
 #: the leaf fit's layout: None picks by device and batch (clkernels/fit.cl voxel_fit8, eight
 #: voxels a work-item in float8, on a CPU device for batches of at most 8 records a voxel on
@@ -1092,13 +1207,15 @@ def _order_start(pool, n_vox, X):
     return out
 
 
-def _permute_on_device(pool, K, timer, n_vox, fields, sort, wait_for=()):
+def _permute_on_device(pool, K, timer, n_vox, fields, sort, wait_for=(), dst=None):
     """The batch's voxels sorted by linear index into buffers ``"out_" + field`` (device
     gather ``dst_f[i] = src_f[order[i]]``, ``order`` from the :func:`_order_start` handle
     ``sort``; a plain copy when it is None), after the events ``wait_for`` (the reads of the
-    previous batch's copies). Returns the event the batch's read-backs wait for."""
+    previous batch's copies), or into the buffers ``dst`` (field name to buffer). Returns
+    the event the batch's read-backs wait for."""
     cl = pool._cl
-    dst = {nm_: pool.get("out_" + nm_, np.dtype(dt).itemsize * w * n_vox) for nm_, dt, w in fields}
+    if dst is None:
+        dst = {nm_: pool.get("out_" + nm_, np.dtype(dt).itemsize * w * n_vox) for nm_, dt, w in fields}
     if sort is None:
         evs = [cl.enqueue_copy(pool.queue, dst[nm_], pool.get(nm_, np.dtype(dt).itemsize * w * n_vox),
                                byte_count=max(4, np.dtype(dt).itemsize * w * n_vox), wait_for=list(wait_for) or None)

@@ -382,3 +382,60 @@ def test_timeline_script_times_every_stage(tmp_path):
     assert {"voxel_coverage", "voxel_permute", "read"} <= names and names & {"emit_tri", "emit_tri_chunk"}
     assert d["stats"]["voxels"] > 1000 and 0 < d["covered"] <= d["span"] + 1e-6
     assert "| voxel_coverage |" in r.stdout
+
+
+@pytest.mark.parametrize("scene", ["fabric", "sphere-materials"])
+def test_host_array_read_back_gives_the_device_copy_bits(monkeypatch, scene):
+    # On a CPU device the batches' sorted voxels are written by the permutation straight
+    # into the host arrays the merge reads (USE_HOST_PTR buffers, mapped then released);
+    # elsewhere they are copied from device buffers. Same volume bit for bit, over several
+    # batches (the buffers the first batch sizes for the largest must hold every later one).
+    import pyvox.procedural
+    if scene == "fabric":
+        prim = pyvox.procedural.fabric("flat")
+        kw = dict(resolution=256, voxels_per_block=16, subdivisions=60, memory_budget=16 << 20)
+    else:
+        a, b = _mesh(3), _mesh(4)
+        prim, kw = [a, Mesh(b.vertices * 0.8 + 0.3, b.faces)], dict(resolution=96, voxels_per_block=16,
+                                                                      memory_budget=24 << 20)
+    out = {}
+    for flag in (False, True):
+        monkeypatch.setattr(V, "ZERO_COPY", flag)
+        out[flag] = pyvox.voxelize(prim, progress=False, **kw)
+    whole = pyvox.voxelize(prim, progress=False, **dict(kw, memory_budget=1 << 30))
+    assert out[False].stats["batches"] >= 3 and whole.stats["batches"] == 1
+    assert len(whole) > 1000 and _same(out[False], out[True]) and _same(out[True], whole)
+
+
+def test_huge_page_switch_is_restored(monkeypatch):
+    # voxelize turns numpy's huge-page advice off while it runs (HUGE_PAGES = False) and
+    # gives numpy back its setting afterwards, after an error too, and nested calls share
+    # one change
+    def current():
+        prev = V._set_numpy_hugepage(False)
+        V._set_numpy_hugepage(prev)
+        return prev
+    if V._set_numpy_hugepage(True) is None:
+        pytest.skip("this numpy has no huge-page switch")
+    seen = []
+
+    @V._host_pages
+    def probe(depth, fail=False):
+        seen.append(current())
+        if depth:
+            probe(depth - 1, fail)
+            seen.append(current())
+        elif fail:
+            raise RuntimeError("inner")
+    probe(2)
+    assert seen == [False, False, False, False, False] and current() is True
+    with pytest.raises(RuntimeError):
+        probe(1, fail=True)
+    assert current() is True
+    with pytest.raises(ValueError, match="resolution"):
+        pyvox.voxelize(_mesh(2), resolution=0, progress=False)
+    assert current() is True
+    monkeypatch.setattr(V, "HUGE_PAGES", None)  # None leaves numpy's setting alone
+    seen.clear()
+    probe(0)
+    assert seen == [True]
