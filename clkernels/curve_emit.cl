@@ -76,6 +76,24 @@ PV_FN uint pv_oct_encode_v(pv_vec3 n)
 #endif
 #define PV_RUN_KEEP (PV_RUN_MIN - 1u)           /* the samples a group keeps for one-sample records */
 
+/* Chunks a work-item takes (the host's -DPV_CURVE_ITEMS: 8 on a CPU device, whose atomic
+ * slot reservations contend between threads, 1 elsewhere). Their groups collect in one
+ * table of PV_CURVE_GCAP and go out together (pv_curve_flush): one pair of atomics for
+ * several chunks. A group never spans chunks (each chunk's search starts past the groups
+ * before it), so the records are those of a work-item a chunk. */
+#ifndef PV_CURVE_ITEMS
+#define PV_CURVE_ITEMS 1
+#endif
+#define PV_CURVE_GCAP (PV_CURVE_ITEMS > 1 ? 2 * PV_CHUNK : PV_CHUNK)
+
+typedef struct {
+    uint ng;                                   /* groups held */
+    uint gk[PV_CURVE_GCAP], gc[PV_CURVE_GCAP], gbf[PV_CURVE_GCAP], gmat[PV_CURVE_GCAP];
+    uint gl3[PV_CURVE_GCAP][PV_RUN_KEEP], gwq[PV_CURVE_GCAP][PV_RUN_KEEP], go[PV_CURVE_GCAP][PV_RUN_KEEP];
+    uint gmask[PV_CURVE_GCAP][16];
+    float gm[PV_CURVE_GCAP][6];
+} pv_cgroups;
+
 #define PV_CEMIT_ARGS \
     const uint r0, const uint r1, __global const uint *table, __global const uint *slot_rank, \
     const uint cap_mask, const uint NBX, const uint NBY, __global const int *block_org, \
@@ -97,7 +115,7 @@ PV_FN uint pv_oct_encode_v(pv_vec3 n)
  * or n_d > 1; 0: n_d = 1) and split (1: node_seg / node_part are read; 0: node i is span i,
  * whole). The node's span, end normals and radii are read once a chunk. */
 PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int lookup, const int frame, const int split,
-                               PV_CEMIT_ARGS)
+                               pv_cgroups *G, PV_CEMIT_ARGS)
 {
     uint sg = node, part = 0x10000u;
     if (split) { sg = node_seg[node]; part = node_part[node]; }
@@ -205,11 +223,11 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
     /* pass 2: each sample's block (looked up where it varies) and voxel; the chunk's samples
      * grouped by voxel, one group a voxel in order of first appearance (a chunk of 64
      * samples touches few voxels: the last group hits, else a short scan) */
-    uint gk[PV_CHUNK], gc[PV_CHUNK], gbf[PV_CHUNK];
-    uint gl3[PV_CHUNK][PV_RUN_KEEP], gwq[PV_CHUNK][PV_RUN_KEEP], go[PV_CHUNK][PV_RUN_KEEP];
-    uint gmask[PV_CHUNK][16];
-    float gm[PV_CHUNK][6];
-    uint ng = 0u, last = 0u, cur = PV_INVALID;
+    uint g0 = G->ng, ng = g0, last = g0, cur = PV_INVALID;  /* this chunk's groups: g0.. */
+    uint chunk_mat = 0u;
+#ifdef PV_MATERIALS
+    chunk_mat = seg_mat[sg];
+#endif
     float m0 = 0.0f, m1 = 0.0f, m2 = 0.0f, m3 = 0.0f, m4 = 0.0f, m5 = 0.0f;  /* group cur's sums */
     for (uint i = 0u; i < cnt; ++i) {
         uint l3 = 0u, lv = 0u, lb;
@@ -223,35 +241,43 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
         }
         if (lb == PV_INVALID) continue;  /* another batch's sample */
         uint key = lb * PV_V3 + lv, e = last;
-        if (e >= ng || gk[e] != key) {
-            e = 0u;
-            while (e < ng && gk[e] != key) ++e;
+        if (e >= ng || G->gk[e] != key) {
+            e = g0;
+            while (e < ng && G->gk[e] != key) ++e;
             if (e == ng) {
-                gk[e] = key; gc[e] = 0u; gbf[e] = lb * PV_NBB + pv_brick_of(lv);
-                for (int k = 0; k < 16; ++k) gmask[e][k] = 0u;
-                for (int k = 0; k < 6; ++k) gm[e][k] = 0.0f;
+                G->gk[e] = key; G->gc[e] = 0u; G->gbf[e] = lb * PV_NBB + pv_brick_of(lv); G->gmat[e] = chunk_mat;
+                for (int k = 0; k < 16; ++k) G->gmask[e][k] = 0u;
+                for (int k = 0; k < 6; ++k) G->gm[e][k] = 0.0f;
                 ++ng;
             }
             last = e;
         }
-        uint c = gc[e];
+        uint c = G->gc[e];
         if (c < PV_RUN_KEEP) {
-            gl3[e][c] = l3; gwq[e][c] = swq[i]; go[e][c] = pv_oct_encode_v(pv_v3(sox[i], soy[i], soz[i]));
+            G->gl3[e][c] = l3; G->gwq[e][c] = swq[i]; G->go[e][c] = pv_oct_encode_v(pv_v3(sox[i], soy[i], soz[i]));
         }
-        gc[e] = c + 1u;
-        gmask[e][l3 >> 5] |= 1u << (l3 & 31u);
+        G->gc[e] = c + 1u;
+        G->gmask[e][l3 >> 5] |= 1u << (l3 & 31u);
         if (e != cur) {  /* the sums of the group in hand live in registers */
-            if (cur != PV_INVALID) { gm[cur][0] = m0; gm[cur][1] = m1; gm[cur][2] = m2; gm[cur][3] = m3; gm[cur][4] = m4; gm[cur][5] = m5; }
-            m0 = gm[e][0]; m1 = gm[e][1]; m2 = gm[e][2]; m3 = gm[e][3]; m4 = gm[e][4]; m5 = gm[e][5];
+            if (cur != PV_INVALID) { G->gm[cur][0] = m0; G->gm[cur][1] = m1; G->gm[cur][2] = m2; G->gm[cur][3] = m3; G->gm[cur][4] = m4; G->gm[cur][5] = m5; }
+            m0 = G->gm[e][0]; m1 = G->gm[e][1]; m2 = G->gm[e][2]; m3 = G->gm[e][3]; m4 = G->gm[e][4]; m5 = G->gm[e][5];
             cur = e;
         }
         m0 += sm[0][i]; m1 += sm[1][i]; m2 += sm[2][i]; m3 += sm[3][i]; m4 += sm[4][i]; m5 += sm[5][i];
     }
-    if (cur != PV_INVALID) { gm[cur][0] = m0; gm[cur][1] = m1; gm[cur][2] = m2; gm[cur][3] = m3; gm[cur][4] = m4; gm[cur][5] = m5; }
-    uint nh = 0u, np = 0u;
+    if (cur != PV_INVALID) { G->gm[cur][0] = m0; G->gm[cur][1] = m1; G->gm[cur][2] = m2; G->gm[cur][3] = m3; G->gm[cur][4] = m4; G->gm[cur][5] = m5; }
+    G->ng = ng;
+}
+
+/* The groups held, written out as records (and the table emptied): one slot reservation
+ * for all of them, one for their moment records' payloads. */
+PV_FN void pv_curve_flush(pv_cgroups *G, PV_CEMIT_ARGS)
+{
+    uint ng = G->ng, nh = 0u, np = 0u;
+    G->ng = 0u;
     for (uint e = 0u; e < ng; ++e) {
-        uint big = gc[e] >= PV_RUN_MIN;
-        nh += big ? 1u : gc[e];
+        uint big = G->gc[e] >= PV_RUN_MIN;
+        nh += big ? 1u : G->gc[e];
         np += big;
     }
     if (nh == 0u) return;
@@ -261,28 +287,47 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
      * and emits the batch again with room for them */
     int room = ms + np <= mask_cap;
     for (uint e = 0u; e < ng; ++e) {
-        brick_flag[gbf[e]] = 1u;
-        if (gc[e] >= PV_RUN_MIN) {  /* one moment record */
-            skey[g] = gk[e]; aux[g] = gc[e] | PV_REC_MASK; orient[g] = 0u; mref[g] = ms;
+        brick_flag[G->gbf[e]] = 1u;
+        if (G->gc[e] >= PV_RUN_MIN) {  /* one moment record */
+            skey[g] = G->gk[e]; aux[g] = G->gc[e] | PV_REC_MASK; orient[g] = 0u; mref[g] = ms;
 #ifdef PV_MATERIALS
-            mat[g] = seg_mat[sg];
+            mat[g] = G->gmat[e];
 #endif
             if (room) {
                 size_t b = (size_t)ms;
-                for (int k = 0; k < 16; ++k) masks[16 * b + k] = gmask[e][k];
-                for (int k = 0; k < 6; ++k) moms[6 * b + k] = gm[e][k];
+                for (int k = 0; k < 16; ++k) masks[16 * b + k] = G->gmask[e][k];
+                for (int k = 0; k < 6; ++k) moms[6 * b + k] = G->gm[e][k];
             }
             ++g; ++ms;
             continue;
         }
-        for (uint k = 0u; k < gc[e]; ++k) {  /* or its samples one a record */
-            skey[g] = gk[e]; aux[g] = gl3[e][k] | (gwq[e][k] << 16); orient[g] = go[e][k];
+        for (uint k = 0u; k < G->gc[e]; ++k) {  /* or its samples one a record */
+            skey[g] = G->gk[e]; aux[g] = G->gl3[e][k] | (G->gwq[e][k] << 16); orient[g] = G->go[e][k];
 #ifdef PV_MATERIALS
-            mat[g] = seg_mat[sg];
+            mat[g] = G->gmat[e];
 #endif
             ++g;
         }
     }
+}
+
+/* Chunks [PV_CURVE_ITEMS c, PV_CURVE_ITEMS (c + 1)) of the list, their groups flushed
+ * whenever the table might not hold one more chunk's. */
+PV_FN void pv_emit_curve_items(uint c, uint n_chunks, __global const uint *chunk_node, __global const uint *chunk_j0,
+                               __global const uint *chunk_lb, const int lookup, const int frame, const int split,
+                               PV_CEMIT_ARGS)
+{
+    uint c0 = PV_CURVE_ITEMS * c;
+    if (c0 >= n_chunks) return;
+    uint c1 = min(c0 + PV_CURVE_ITEMS, n_chunks);
+    pv_cgroups G;
+    G.ng = 0u;
+    for (uint k = c0; k < c1; ++k) {
+        if (G.ng + PV_CHUNK > PV_CURVE_GCAP) pv_curve_flush(&G, PV_CEMIT_PASS);
+        pv_emit_curve_chunk(chunk_node[k], chunk_j0[k], lookup ? PV_INVALID : chunk_lb[k], lookup, frame, split, &G,
+                            PV_CEMIT_PASS);
+    }
+    pv_curve_flush(&G, PV_CEMIT_PASS);
 }
 
 /* emit_curve[_multi][_frame][_split]: one work-item a chunk, the kernels the host picks per
@@ -295,16 +340,12 @@ __kernel void NAME(const uint n_chunks,                                         
           __global const uint *chunk_lb,     /* (n_chunks,) batch-local block */                        \
           PV_CEMIT_ARGS)                                                                                \
 {                                                                                                       \
-    uint c = get_global_id(0);                                                                          \
-    if (c >= n_chunks) return;                                                                          \
-    pv_emit_curve_chunk(chunk_node[c], chunk_j0[c], chunk_lb[c], 0, FRAME, SPLIT, PV_CEMIT_PASS);     \
+    pv_emit_curve_items(get_global_id(0), n_chunks, chunk_node, chunk_j0, chunk_lb, 0, FRAME, SPLIT, PV_CEMIT_PASS); \
 }                                                                                                       \
 __kernel void NAME##_multi(const uint n_chunks, __global const uint *chunk_node, __global const uint *chunk_j0, \
                            __global const uint *chunk_lb, PV_CEMIT_ARGS)                                \
 {                                                                                                       \
-    uint c = get_global_id(0);                                                                          \
-    if (c >= n_chunks) return;                                                                          \
-    pv_emit_curve_chunk(chunk_node[c], chunk_j0[c], PV_INVALID, 1, FRAME, SPLIT, PV_CEMIT_PASS);      \
+    pv_emit_curve_items(get_global_id(0), n_chunks, chunk_node, chunk_j0, chunk_lb, 1, FRAME, SPLIT, PV_CEMIT_PASS); \
 }
 
 PV_CURVE_KERNEL(emit_curve, 0, 0)

@@ -654,7 +654,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     # device runs batch i + 1 (on PoCL the copy is page faults on fresh host memory, ~2.5 s
     # a GB on this project's VM, that a single queue would put between the batches' kernels)
     read_queue = cl.CommandQueue(ctx_cl, properties=cl.command_queue_properties.PROFILING_ENABLE)
-    opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK, "-DPV_TRI_CHUNK=%d" % _TRI_CHUNK, "-DPV_GSPAN=%du" % _GATHER_SPAN]
+    curve_items = int(CURVE_ITEMS) if CURVE_ITEMS is not None else (8 if _is_cpu(dev) else 1)
+    opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK, "-DPV_TRI_CHUNK=%d" % _TRI_CHUNK, "-DPV_GSPAN=%du" % _GATHER_SPAN,
+            "-DPV_CURVE_ITEMS=%d" % curve_items]
     if n_materials > 1:
         opts.append("-DPV_MATERIALS")
     for k in kinds:
@@ -668,6 +670,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     # into fresh host arrays (flat fabric 32 x 64: 1.3 GB copied, 0.75 GB of buffers)
     zero_copy = _is_cpu(dev) if ZERO_COPY is None else bool(ZERO_COPY)
     ctx = Ctx(queue, K, pool, timer, grid, sampling_rate, seed, n_materials, subdivisions)
+    ctx.curve_items = curve_items
 
     # ---- stage 2a/b: per-node sample counts and orientation ----------------------------
     node_n = []
@@ -1144,6 +1147,12 @@ def _finish(batch_out):
 #: the batches' read-back: None writes the sorted voxels straight into host arrays on a CPU
 #: device (USE_HOST_PTR) and copies them from device buffers on a GPU; True / False force one
 ZERO_COPY = None
+
+#: curve chunks a work-item of curve_emit.cl takes (one slot reservation for their records):
+#: None picks 8 on a CPU device (whose threads contend for the counters' cache line: 10%
+#: of emit_curve in a profile at one a work-item) and 1 elsewhere; an int forces it (the same
+#: records)
+CURVE_ITEMS = None
 
 #: the leaf fit's layout: None picks by device and batch (clkernels/fit.cl voxel_fit8, eight
 #: voxels a work-item in float8, on a CPU device for batches of at most 8 records a voxel on

@@ -340,7 +340,7 @@ class CurveNodes(NodeKind):
                 pool.upload("cv_chunk_j0", j0)
                 lb_buf = pool.upload("cv_chunk_lb", lb) if lb is not None else None  # the block's batch-local index
                 ctx.timer.ev("emit", ctx.K("curve_emit", kernel)(
-                    ctx.queue, *_launch(n_chunks), _U32(n_chunks), pool.get("cv_chunk_node", 4 * n_chunks),
+                    ctx.queue, *_launch(-(-n_chunks // ctx.curve_items)), _U32(n_chunks), pool.get("cv_chunk_node", 4 * n_chunks),
                     pool.get("cv_chunk_j0", 4 * n_chunks), lb_buf, *rest))
             cnt, _ = pool.download("cv_counters", np.uint32, 17)
             end, used = int(cnt[0]), int(cnt[16])

@@ -161,3 +161,25 @@ def test_curve_bounds_in_c_equal_the_numpy_expression(rs, kind):
     with pytest.raises(ValueError, match="out of range"):
         _ext.curve_bounds(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
                           np.ascontiguousarray(idx + c.n_points, np.int32), lo, hi)
+
+
+@pytest.mark.parametrize("scene", ["fabric", "fabric-adaptive", "thick"])
+def test_chunks_a_work_item_give_the_same_records(monkeypatch, scene):
+    # curve_emit.cl collects the groups of PV_CURVE_ITEMS chunks before one slot
+    # reservation (8 on a CPU device); a group stays within its chunk, so 1, 3 and 8 chunks
+    # a work-item give the same volume bit for bit: single- and multi-block chunks,
+    # materials, nodes of several chunks (adaptive), filled discs (the frame kernels)
+    if scene == "thick":
+        t = np.linspace(0, 4 * np.pi, 40)
+        pts = np.stack([np.cos(t), np.sin(t), 0.15 * t], 1)
+        prim, kw = pyvox.Curves(pts, [len(pts)], 0.03), dict(resolution=96, voxels_per_block=16)
+    else:
+        prim = _fabric()
+        kw = dict(_FAB_GRID, subdivisions=60) if scene == "fabric" else dict(resolution=64, voxels_per_block=16)
+    out = {}
+    for items in (1, 3, 8):
+        monkeypatch.setattr(__import__("sys").modules["pyvox.voxelize"], "CURVE_ITEMS", items)
+        out[items] = pyvox.voxelize(prim, progress=False, **kw)
+    a = out[1]
+    assert len(a) > 1000 and a.stats["masks"] > 0
+    assert _same(a, out[3]) and _same(a, out[8])
