@@ -1,17 +1,16 @@
 /* coverage.cl: stage 5 (paper §3.5, eq. 12): one work-item per leaf voxel, its 512-bit L3
  * occupancy, occupancy = occupied cells / 512, per-axis coverage = fraction of the 64 L3
  * columns along each axis that hold an occupied cell (the projections onto the yz, xz
- * and xy planes), and its linear index in the grid (the volume's sort key).
- *
- * The mask is 64 bytes, byte y + 8z holding the 8 cells along x, read as 8 words (one a
- * z plane): a column along x is a non-zero byte; along y, the OR of the 8 bytes of a z
- * plane; along z, the OR of the 8 words.
+ * and xy planes), and its linear index in the grid (the volume's sort key); the mask and
+ * the counts as pv/cover.h has them.
  *
  * The counts go back packed in one word a voxel (x, y and z columns of 64 in 7 bits each,
  * occupied cells of 512 in 10): 4 bytes where coverage and occupancy in float32 are 16;
  * the host expands them (bindings/merge.c unpack_coverage: k / 64 and k / 512, exact). The
- * voxel's coordinates are not written: the host has them from its linear index. */
-#include <pv/grid.h>
+ * voxel's coordinates are not written: the host has them from its linear index. Where the
+ * fit runs eight voxels a work-item (CPU devices), fit.cl voxel_fit8_cov does this stage
+ * too, reading each record once. */
+#include <pv/cover.h>
 
 __kernel void voxel_coverage(const uint n_vox,
                              __global const uint *vox_bin,
@@ -28,42 +27,14 @@ __kernel void voxel_coverage(const uint n_vox,
 {
     uint i = get_global_id(0);
     if (i >= n_vox) return;
-    /* the mask as 8 words, word z holding byte y (bit x) of cells (x, y, z) */
     ulong mw[8] = {0, 0, 0, 0, 0, 0, 0, 0};
     uint s0 = vox_start[i], s1 = s0 + vox_count[i];
     for (uint s = s0; s < s1; ++s) {
         uint a = aux[s];
-        if (a & PV_REC_MASK) {
-            const __global uint *mk = masks + 16 * (size_t)mref[s];
-            for (int k = 0; k < 8; ++k) mw[k] |= (ulong)mk[2 * k] | ((ulong)mk[2 * k + 1] << 32);
-        } else {
-            uint l3 = a & 511u;
-            mw[l3 >> 6] |= (ulong)1 << (l3 & 63u);
-        }
+        pv_cover_add(mw, a, (a & PV_REC_MASK) ? mref[s] : 0u, masks);
     }
-    const ulong lo = 0x0101010101010101UL;
-    uint occ = 0u, cx = 0u, cy = 0u;
-    ulong zor = 0;
-    for (int z = 0; z < 8; ++z) {
-        ulong w = mw[z];
-        occ += (uint)pv_popcount64(w);
-        ulong t = w | (w >> 4); t |= t >> 2; t |= t >> 1;
-        cx += (uint)pv_popcount64(t & lo);          /* non-zero bytes: x columns of this z plane */
-        ulong y = w | (w >> 32); y |= y >> 16; y |= y >> 8;
-        cy += (uint)pv_popcount64(y & 0xffUL);      /* x positions any y row of this plane holds */
-        zor |= w;                              /* (x, y) columns along z */
-    }
-    uint cz = (uint)pv_popcount64(zor);
-    covocc[i] = cx | (cy << 7) | (cz << 14) | (occ << 21);
-    uint bin = vox_bin[i];
-    uint fb = brick_list[bin / PV_BV], v = bin % PV_BV;
-    uint lb = fb / PV_NBB, br = fb % PV_NBB;
-    uint bx = br % PV_NBS, by = (br / PV_NBS) % PV_NBS, bz = br / (PV_NBS * PV_NBS);
-    uint vx = v % PV_BS, vy = (v / PV_BS) % PV_BS, vz = v / (PV_BS * PV_BS);
-    int x = block_org[3 * lb] + (int)(bx * PV_BS + vx);
-    int y = block_org[3 * lb + 1] + (int)(by * PV_BS + vy);
-    int z = block_org[3 * lb + 2] + (int)(bz * PV_BS + vz);
-    lin[i] = (ulong)x + (ulong)DX * ((ulong)y + (ulong)DY * (ulong)z);  /* the volume's sort key */
+    covocc[i] = pv_cover_pack(mw);
+    lin[i] = pv_voxel_lin(vox_bin[i], brick_list, block_org, DX, DY);  /* the volume's sort key */
 }
 
 /* The batch's voxels in the volume's order: dst_f[i] = src_f[order[i]] for each per-voxel

@@ -14,6 +14,7 @@
 #include <pv/sggx.h>
 #include <pv/tri.h>
 #include <pv/grid.h>
+#include <pv/cover.h>
 
 #define PV_FIX 268435456.0f
 #define PV_MAT_SLOTS 16
@@ -279,7 +280,8 @@ PV_FN long8 pv_fix_proj8(const float8 *m, pv_v8 e)
 typedef struct { float8 w, m[6]; pv_v8 d; uint8 c; int8 live, mom; } pv_step8;
 
 PV_FN pv_step8 pv_fit8_step(uint r, const uint *s0, const uint *cnt, __global const uint *aux,
-                            __global const uint *orient, __global const uint *mref, __global const float *moms)
+                            __global const uint *orient, __global const uint *mref, __global const float *moms,
+                            const int cov, ulong *mw, __global const uint *masks)
 {
     uint av[8] __attribute__((aligned(32))), ov[8] __attribute__((aligned(32)));
     int lvv[8] __attribute__((aligned(32)));
@@ -290,12 +292,14 @@ PV_FN pv_step8 pv_fit8_step(uint r, const uint *s0, const uint *cnt, __global co
         if (r < cnt[l]) {
             uint s = s0[l] + r;
             a = aux[s];
+            uint ref = (a & PV_REC_MASK) ? mref[s] : 0u;
             if (pv_is_moments(a)) {
-                const __global float *m = moms + 6 * (size_t)mref[s];
+                const __global float *m = moms + 6 * (size_t)ref;
                 for (int k = 0; k < 6; ++k) m6[k] = m[k];
             } else {
                 o = orient[s];
             }
+            if (cov) pv_cover_add(mw + 8 * l, a, ref, masks);  /* coverage.cl's mask, the record read once */
         }
         lvv[l] = r < cnt[l] ? -1 : 0;
         av[l] = a; ov[l] = o;
@@ -314,13 +318,19 @@ PV_FN pv_step8 pv_fit8_step(uint r, const uint *s0, const uint *cnt, __global co
 
 #define PV_FIT8_KEEP 8  /* record steps whose decoded terms pass 1 reuses */
 
-__kernel void voxel_fit8(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
-                         __global const uint *aux, __global const uint *orient, __global const uint *mref,
-                         __global const float *moms, __global const uint *mat, __global float *sggx,
-                         __global uint *vmat, __global uint *vox_samples)
+/* voxel_fit8, and with cov = 1 voxel_coverage's results too (pv/cover.h: the records'
+ * masks ORed while pass 0 reads them) */
+PV_FN void pv_fit8(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
+                   __global const uint *aux, __global const uint *orient, __global const uint *mref,
+                   __global const float *moms, __global const uint *mat, __global float *sggx,
+                   __global uint *vmat, __global uint *vox_samples, const int cov, __global const uint *vox_bin,
+                   __global const uint *masks, __global const uint *brick_list, __global const int *block_org,
+                   __global uint *covocc, const uint DX, const uint DY, __global ulong *lin)
 {
     const uint i0 = 8u * get_global_id(0);
     if (i0 >= n_vox) return;
+    ulong mw[64];  /* lane l's mask: mw[8 l .. 8 l + 8) */
+    if (cov) for (int k = 0; k < 64; ++k) mw[k] = 0;
     uint s0[8], cnt[8];
     uint maxc = 0u;
     for (int l = 0; l < 8; ++l) {
@@ -334,7 +344,7 @@ __kernel void voxel_fit8(const uint n_vox, __global const uint *vox_start, __glo
     /* pass 0, and the decoded terms of the first steps */
     pv_step8 keep[PV_FIT8_KEEP];
     for (uint r = 0u; r < maxc; ++r) {
-        pv_step8 st = pv_fit8_step(r, s0, cnt, aux, orient, mref, moms);
+        pv_step8 st = pv_fit8_step(r, s0, cnt, aux, orient, mref, moms, cov, mw, masks);
         if (r < PV_FIT8_KEEP) keep[r] = st;
         int8 live = st.live, mom = st.mom;
         ns += live ? st.c : (uint8)(0u);
@@ -388,7 +398,7 @@ __kernel void voxel_fit8(const uint n_vox, __global const uint *vox_start, __glo
     /* pass 1: sum w |e_k . d| a sample, fix(sqrt(tr(m) e_k^T m e_k)) a moment record */
     long8 P[3] = {(long8)(0), (long8)(0), (long8)(0)};
     for (uint r = 0u; r < maxc; ++r) {  /* the kept steps, or read and decoded again */
-        pv_step8 st = r < PV_FIT8_KEEP ? keep[r] : pv_fit8_step(r, s0, cnt, aux, orient, mref, moms);
+        pv_step8 st = r < PV_FIT8_KEEP ? keep[r] : pv_fit8_step(r, s0, cnt, aux, orient, mref, moms, 0, mw, masks);
         int8 live = st.live, mom = st.mom;
         float8 w = st.w;
         pv_v8 d = st.d;
@@ -430,5 +440,30 @@ __kernel void voxel_fit8(const uint n_vox, __global const uint *vox_start, __glo
 #ifdef PV_MATERIALS
         pv_fit_material(i, s0[l], s0[l] + cnt[l], aux, mat, vmat);
 #endif
+        if (cov) {
+            covocc[i] = pv_cover_pack(mw + 8 * l);
+            lin[i] = pv_voxel_lin(vox_bin[i], brick_list, block_org, DX, DY);
+        }
     }
+}
+
+__kernel void voxel_fit8(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
+                         __global const uint *aux, __global const uint *orient, __global const uint *mref,
+                         __global const float *moms, __global const uint *mat, __global float *sggx,
+                         __global uint *vmat, __global uint *vox_samples)
+{
+    pv_fit8(n_vox, vox_start, vox_count, aux, orient, mref, moms, mat, sggx, vmat, vox_samples, 0, 0, 0, 0, 0, 0, 0u, 0u, 0);
+}
+
+/* voxel_fit8 and voxel_coverage in one pass over the records (the arguments of both) */
+__kernel void voxel_fit8_cov(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
+                             __global const uint *aux, __global const uint *orient, __global const uint *mref,
+                             __global const float *moms, __global const uint *mat, __global float *sggx,
+                             __global uint *vmat, __global uint *vox_samples, __global const uint *vox_bin,
+                             __global const uint *masks, __global const uint *brick_list,
+                             __global const int *block_org, __global uint *covocc, const uint DX, const uint DY,
+                             __global ulong *lin)
+{
+    pv_fit8(n_vox, vox_start, vox_count, aux, orient, mref, moms, mat, sggx, vmat, vox_samples, 1, vox_bin, masks,
+            brick_list, block_org, covocc, DX, DY, lin);
 }

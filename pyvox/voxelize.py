@@ -904,20 +904,22 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                     pool.get("s_aux", 4 * n_s), pool.get("s_orient", 4 * n_s),
                     pool.get("s_mat", 4 * n_s) if mp else None, pool.get("s_mref", 4 * n_s)))
         fit8 = _fit_eight_a_work_item(dev, n_s, n_vox)  # voxel_fit8: the same bits, eight voxels a work-item
-        timer.ev("fit", K("fit", "voxel_fit8" if fit8 else "voxel_fit")(
-                                            queue, *_launch(-(-n_vox // 8) if fit8 else n_vox), _U32(n_vox),
-                                            pool.get("vox_start", 4 * n_vox),
-                                            pool.get("vox_count", 4 * n_vox), pool.get("s_aux", 4 * n_s),
-                                            pool.get("s_orient", 4 * n_s), pool.get("s_mref", 4 * n_s), pool._bufs.get("moms"),
-                                            pool.get("s_mat", 4 * n_s) if mp else None, pool.get("sggx", 24 * n_vox), pool.get("vmat", 4 * n_vox) if mp else None,
-                                            pool.get("vox_samples", 4 * n_vox)))
-        timer.ev("coverage", K("coverage", "voxel_coverage")(queue, *_launch(n_vox), _U32(n_vox), pool.get("vox_bin", 4 * n_vox),
-                                                           pool.get("vox_start", 4 * n_vox), pool.get("vox_count", 4 * n_vox),
-                                                           pool.get("s_aux", 4 * n_s), pool.get("s_mref", 4 * n_s),
-                                                           pool.get("masks", 64 * mask_cap),
-                                                           pool.get("brick_list", 4 * n_bricks), pool.get("block_org", 12 * nbb),
-                                                           pool.get("covocc", 4 * n_vox),
-                                                           _U32(grid.dims[0]), _U32(grid.dims[1]), pool.get("lin", 8 * n_vox)))
+        fit_args = (_U32(n_vox), pool.get("vox_start", 4 * n_vox),
+                    pool.get("vox_count", 4 * n_vox), pool.get("s_aux", 4 * n_s),
+                    pool.get("s_orient", 4 * n_s), pool.get("s_mref", 4 * n_s), pool._bufs.get("moms"),
+                    pool.get("s_mat", 4 * n_s) if mp else None, pool.get("sggx", 24 * n_vox), pool.get("vmat", 4 * n_vox) if mp else None,
+                    pool.get("vox_samples", 4 * n_vox))
+        cov_args = (pool.get("vox_bin", 4 * n_vox), pool.get("masks", 64 * mask_cap), pool.get("brick_list", 4 * n_bricks),
+                    pool.get("block_org", 12 * nbb), pool.get("covocc", 4 * n_vox), _U32(grid.dims[0]), _U32(grid.dims[1]),
+                    pool.get("lin", 8 * n_vox))
+        if fit8 and FUSE_COVERAGE is not False:  # the fit and the coverage in one pass over the records
+            timer.ev("fit", K("fit", "voxel_fit8_cov")(queue, *_launch(-(-n_vox // 8)), *fit_args, *cov_args))
+        else:
+            timer.ev("fit", K("fit", "voxel_fit8" if fit8 else "voxel_fit")(
+                queue, *_launch(-(-n_vox // 8) if fit8 else n_vox), *fit_args))
+            timer.ev("coverage", K("coverage", "voxel_coverage")(queue, *_launch(n_vox), _U32(n_vox), pool.get("vox_bin", 4 * n_vox),
+                                                               pool.get("vox_start", 4 * n_vox), pool.get("vox_count", 4 * n_vox),
+                                                               pool.get("s_aux", 4 * n_s), pool.get("s_mref", 4 * n_s), *cov_args[1:]))
         # The batch's voxels in the volume's order: the host sorts their linear indices (a
         # thread, while the device emits the next batch's samples), the device gathers them
         # into buffers of their own ("out_*", which the next permutation overwrites only once
@@ -1153,6 +1155,12 @@ ZERO_COPY = None
 #: of emit_curve in a profile at one a work-item) and 1 elsewhere; an int forces it (the same
 #: records)
 CURVE_ITEMS = None
+
+#: voxel_fit8_cov (fit.cl): where the fit runs eight voxels a work-item, it does the coverage
+#: stage too, reading each record and its payloads once (flat fabric 32 x 64: fit 2.2 +
+#: coverage 1.1 s, mostly the random reads of moment and mask payloads); False keeps
+#: voxel_coverage apart (the same bits)
+FUSE_COVERAGE = None
 
 #: the leaf fit's layout: None picks by device and batch (clkernels/fit.cl voxel_fit8, eight
 #: voxels a work-item in float8, on a CPU device for batches of at most 8 records a voxel on

@@ -346,6 +346,32 @@ def test_eight_voxel_fit_gives_the_one_voxel_fits_bits(monkeypatch, scene):
     assert _same(a, b)
 
 
+@pytest.mark.parametrize("scene", ["sphere-materials", "mesh-masks", "fabric"])
+def test_fit_with_coverage_gives_the_separate_stages_bits(monkeypatch, scene):
+    # fit.cl voxel_fit8_cov ORs each record's mask (pv/cover.h) while the fit reads it:
+    # the same coverage, occupancy, coordinates and lobes as voxel_fit8 then voxel_coverage,
+    # for sample records, mesh multi-sample records with masks and curve moment records
+    import pyvox.procedural
+    if scene == "sphere-materials":
+        a, b = _mesh(3), _mesh(4)
+        prim, kw = [a, Mesh(b.vertices * 0.8 + 0.3, b.faces)], dict(resolution=64)
+    elif scene == "mesh-masks":
+        prim, kw = _mesh(4), dict(resolution=40)
+    else:
+        prim = pyvox.procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
+        kw = dict(resolution=96, voxels_per_block=16, subdivisions=60)
+    monkeypatch.setattr(V, "FIT_EIGHT", True)
+    out = {}
+    for flag in (False, None):
+        monkeypatch.setattr(V, "FUSE_COVERAGE", flag)
+        out[flag] = pyvox.voxelize(prim, progress=False, **kw)
+    a, b = out[False], out[None]
+    assert len(a) > 500 and 0 < a.occupancy.min() and a.coverage.max() > 0.25
+    if scene == "mesh-masks":
+        assert a.stats["masks"] > 0
+    assert _same(a, b)
+
+
 @pytest.mark.parametrize("threads", [1, 3])
 def test_unpack_coverage_expands_the_packed_counts(threads):
     # coverage.cl sends per-axis column counts (of 64) and occupied cells (of 512) packed in
@@ -379,9 +405,10 @@ def test_timeline_script_times_every_stage(tmp_path):
     assert r.returncode == 0, r.stderr
     d = json.loads(out.read_text())
     names = {c["command"] for c in d["commands"]}
-    assert {"voxel_coverage", "voxel_permute", "read"} <= names and names & {"emit_tri", "emit_tri_chunk"}
+    assert {"voxel_permute", "read"} <= names and names & {"emit_tri", "emit_tri_chunk"}
+    assert names & {"voxel_coverage", "voxel_fit8_cov"}  # coverage on its own or in the fit's pass
     assert d["stats"]["voxels"] > 1000 and 0 < d["covered"] <= d["span"] + 1e-6
-    assert "| voxel_coverage |" in r.stdout
+    assert "| voxel_permute |" in r.stdout
 
 
 @pytest.mark.parametrize("scene", ["fabric", "sphere-materials"])
