@@ -810,6 +810,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     n_records_total, mask_ratio = 0, 0.0
     NBB, BV = _nbb(grid.V), _bv(grid.V)
     mp = n_materials > 1
+    # the per-voxel results a batch hands the merge: (name, dtype, words a voxel)
+    fields = (("sggx", np.float32, 6), ("covocc", np.uint32, 1), ("vox_samples", np.uint32, 1),
+              ("lin", np.int64, 1)) + ((("vmat", np.uint32, 1),) if mp else ())
     live = node_n > 0
     th = time.perf_counter()
     plan = []  # each batch's nodes and each kind's record slots
@@ -886,7 +889,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         n_s = int(ns.sum(dtype=np.int64))  # records
         n_records_total += n_s
         if b0 == plan[0][0] and len(plan) > 1:
-            _reserve_batch_buffers(pool, n_s, n_vox, n_bricks, BV, mp, not zero_copy,
+            _reserve_batch_buffers(pool, n_s, n_vox, n_bricks, BV, mp, fields, not zero_copy,
                                    max(int(per_block[p[0]:p[1]].sum()) for p in plan) / max(1, int(per_block[b0:b1].sum())))
         pool.upload("vox_off", vo.astype(np.uint32))
         pool.upload("samp_off", so.astype(np.uint32))
@@ -904,9 +907,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                     pool.get("s_aux", 4 * n_s), pool.get("s_orient", 4 * n_s),
                     pool.get("s_mat", 4 * n_s) if mp else None, pool.get("s_mref", 4 * n_s)))
         fit8 = _fit_eight_a_work_item(dev, n_s, n_vox)  # voxel_fit8: the same bits, eight voxels a work-item
-        fit_args = (_U32(n_vox), pool.get("vox_start", 4 * n_vox),
-                    pool.get("vox_count", 4 * n_vox), pool.get("s_aux", 4 * n_s),
-                    pool.get("s_orient", 4 * n_s), pool.get("s_mref", 4 * n_s), pool._bufs.get("moms"),
+        b_start, b_count = pool.get("vox_start", 4 * n_vox), pool.get("vox_count", 4 * n_vox)
+        b_aux, b_mref = pool.get("s_aux", 4 * n_s), pool.get("s_mref", 4 * n_s)
+        fit_args = (_U32(n_vox), b_start, b_count, b_aux, pool.get("s_orient", 4 * n_s), b_mref, pool._bufs.get("moms"),
                     pool.get("s_mat", 4 * n_s) if mp else None, pool.get("sggx", 24 * n_vox), pool.get("vmat", 4 * n_vox) if mp else None,
                     pool.get("vox_samples", 4 * n_vox))
         cov_args = (pool.get("vox_bin", 4 * n_vox), pool.get("masks", 64 * mask_cap), pool.get("brick_list", 4 * n_bricks),
@@ -917,17 +920,13 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         else:
             timer.ev("fit", K("fit", "voxel_fit8" if fit8 else "voxel_fit")(
                 queue, *_launch(-(-n_vox // 8) if fit8 else n_vox), *fit_args))
-            timer.ev("coverage", K("coverage", "voxel_coverage")(queue, *_launch(n_vox), _U32(n_vox), pool.get("vox_bin", 4 * n_vox),
-                                                               pool.get("vox_start", 4 * n_vox), pool.get("vox_count", 4 * n_vox),
-                                                               pool.get("s_aux", 4 * n_s), pool.get("s_mref", 4 * n_s), *cov_args[1:]))
+            timer.ev("coverage", K("coverage", "voxel_coverage")(queue, *_launch(n_vox), _U32(n_vox), cov_args[0], b_start,
+                                                               b_count, b_aux, b_mref, *cov_args[1:]))
         # The batch's voxels in the volume's order: the host sorts their linear indices (a
         # thread, while the device emits the next batch's samples), the device gathers them
-        # into buffers of their own ("out_*", which the next permutation overwrites only once
-        # these reads are done) and they travel on the read-back queue while the device runs
-        # the next batch: each voxel read once, already in order.
-        fields = (("sggx", np.float32, 6), ("covocc", np.uint32, 1), ("vox_samples", np.uint32, 1),
-                  ("lin", np.int64, 1)) + \
-            ((("vmat", np.uint32, 1),) if mp else ())
+        # (on a CPU device into the host arrays themselves; else into buffers "out_*", which
+        # the next permutation overwrites only once these reads are done, read back on the
+        # read-back queue while the device runs the next batch): each voxel once, in order.
         deferred = (n_vox, fields, _order_start(pool, n_vox, int(grid.dims[0])))
         if bar is not None:
             bar.update(int(per_block[b0:b1].sum()))
@@ -1034,9 +1033,10 @@ _BATCH_BUFFERS = frozenset((
 _RESERVE_HEADROOM = 1.2
 
 
-def _reserve_batch_buffers(pool, n_s, n_vox, n_bricks, BV, mp, outs, scale):
-    """Size the buffers that follow a batch's records, voxels and bricks for the largest
-    batch, from the first batch's counts scaled by ``scale`` (largest batch's candidates
+def _reserve_batch_buffers(pool, n_s, n_vox, n_bricks, BV, mp, fields, outs, scale):
+    """Size the buffers that follow a batch's records, voxels (``fields``: the results; with
+    ``outs`` their read-back copies too) and bricks for the largest batch, from the first
+    batch's counts scaled by ``scale`` (largest batch's candidates
     over the first's) with some headroom. Without it each buffer is replaced once or twice
     as batches grow, and a replaced buffer is fresh memory: on a CPU device a page fault a
     page (flat fabric 32 x 64: 0.8 GB of replaced buffers). A GPU's budget already counts
@@ -1045,15 +1045,14 @@ def _reserve_batch_buffers(pool, n_s, n_vox, n_bricks, BV, mp, outs, scale):
     rs, rv, rb = int(n_s * f), int(n_vox * f), int(n_bricks * f)
     for nm_ in ("s_aux", "s_orient", "s_mref") + (("s_mat",) if mp else ()):
         pool.get(nm_, 4 * rs)
-    for nm_, w in (("vox_bin", 4), ("vox_start", 4), ("vox_count", 4), ("sggx", 24), ("vox_samples", 4),
-                   ("covocc", 4), ("lin", 8), ("vox_order", 4)) + ((("vmat", 4),) if mp else ()):
-        pool.get(nm_, w * rv)
-    for nm_, w in (("n_vox", 4), ("n_samp", 4), ("vox_off", 4), ("samp_off", 4)):
-        pool.get(nm_, w * rb)
+    for nm_ in ("vox_bin", "vox_start", "vox_count", "vox_order"):
+        pool.get(nm_, 4 * rv)
+    for nm_, dt, w in fields:  # the results, and the read-back's device copies of them
+        for name in (nm_, "out_" + nm_) if outs else (nm_,):
+            pool.get(name, np.dtype(dt).itemsize * w * rv)
+    for nm_ in ("n_vox", "n_samp", "vox_off", "samp_off"):
+        pool.get(nm_, 4 * rb)
     pool.get("hist", 4 * BV * rb, keep=4 * BV * n_bricks)  # the first batch's histogram is in it
-    for nm_, w in (("sggx", 24), ("covocc", 4), ("vox_samples", 4), ("lin", 8)) + ((("vmat", 4),) if mp else ()):
-        if outs:  # the read-back's device copies (not where the permutation writes host arrays)
-            pool.get("out_" + nm_, w * rv)
 
 
 def _check_subdivisions(subdivisions):
