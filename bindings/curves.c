@@ -38,14 +38,29 @@ PV_NO_CONTRACT static void pv_bounds(const float *p, const float *rad, const npy
     }
 }
 
+typedef struct {
+    const float *p, *rad;
+    const npy_int32 *idx;
+    npy_intp S;
+    float lo[3], hi[3];
+} pv_bounds_part;
+
+static void *pv_bounds_run(void *arg)
+{
+    pv_bounds_part *q = (pv_bounds_part *)arg;
+    pv_bounds(q->p, q->rad, q->idx, q->S, q->lo, q->hi);
+    return NULL;
+}
+
 /* curve_bounds(points (P, 3) float32, radius (P,) float32, index (S, 4) int32, lo (3,) float32,
- * hi (3,) float32): lo/hi updated in place with every span's grown control box. */
+ * hi (3,) float32[, threads]): lo/hi updated in place with every span's grown control box. */
 PyObject *pv_curve_bounds(PyObject *self, PyObject *args)
 {
     PyArrayObject *pts, *rad, *idx, *lo, *hi;
+    int threads = 1;
     (void)self;
-    if (!PyArg_ParseTuple(args, "O!O!O!O!O!", &PyArray_Type, &pts, &PyArray_Type, &rad, &PyArray_Type, &idx,
-                          &PyArray_Type, &lo, &PyArray_Type, &hi))
+    if (!PyArg_ParseTuple(args, "O!O!O!O!O!|i", &PyArray_Type, &pts, &PyArray_Type, &rad, &PyArray_Type, &idx,
+                          &PyArray_Type, &lo, &PyArray_Type, &hi, &threads))
         return NULL;
     if (PyArray_TYPE(pts) != NPY_FLOAT32 || PyArray_NDIM(pts) != 2 || PyArray_DIM(pts, 1) != 3 || !PyArray_IS_C_CONTIGUOUS(pts)
         || PyArray_TYPE(rad) != NPY_FLOAT32 || PyArray_NDIM(rad) != 1 || PyArray_DIM(rad, 0) != PyArray_DIM(pts, 0)
@@ -64,12 +79,24 @@ PyObject *pv_curve_bounds(PyObject *self, PyObject *args)
             PyErr_SetString(PyExc_ValueError, "curve_bounds: span index out of range");
             return NULL;
         }
-    float l[3], h[3];
-    for (int k = 0; k < 3; ++k) { l[k] = ((float *)PyArray_DATA(lo))[k]; h[k] = ((float *)PyArray_DATA(hi))[k]; }
+    int T = (S < 65536 || threads < 1) ? 1 : (threads > 64 ? 64 : threads);
+    pv_bounds_part parts[64];
+    for (int t = 0; t < T; ++t) {  /* each part's box from the caller's; min / max are exact in any order */
+        parts[t].p = (const float *)PyArray_DATA(pts);
+        parts[t].rad = (const float *)PyArray_DATA(rad);
+        parts[t].idx = ix + 4 * (S * t / T);
+        parts[t].S = S * (t + 1) / T - S * t / T;
+        for (int k = 0; k < 3; ++k) { parts[t].lo[k] = ((float *)PyArray_DATA(lo))[k]; parts[t].hi[k] = ((float *)PyArray_DATA(hi))[k]; }
+    }
     Py_BEGIN_ALLOW_THREADS
-    pv_bounds((const float *)PyArray_DATA(pts), (const float *)PyArray_DATA(rad), ix, S, l, h);
+    pv_run_parts(pv_bounds_run, parts, sizeof(parts[0]), T);
     Py_END_ALLOW_THREADS
-    for (int k = 0; k < 3; ++k) { ((float *)PyArray_DATA(lo))[k] = l[k]; ((float *)PyArray_DATA(hi))[k] = h[k]; }
+    for (int t = 0; t < T; ++t)
+        for (int k = 0; k < 3; ++k) {
+            float *l = (float *)PyArray_DATA(lo) + k, *h = (float *)PyArray_DATA(hi) + k;
+            *l = pv_mn(*l, parts[t].lo[k]);
+            *h = pv_mx(*h, parts[t].hi[k]);
+        }
     Py_RETURN_NONE;
 }
 
@@ -316,4 +343,169 @@ PyObject *pv_curve_subset_points(PyObject *self, PyObject *args)
         return NULL;
     }
     return PyLong_FromSsize_t(count);
+}
+
+/* ---- the span table and the grid coordinates (pyvox/curves.py _segment_table,
+ * pyvox/voxelize_curves.py CurveNodes.prepare): the numpy forms' results, in one pass a
+ * part on threads of their own (flat fabric, 8.4 M spans: 0.22 + 0.42 s in numpy) ---------- */
+
+typedef struct {
+    const npy_int64 *counts, *offsets;
+    const npy_bool *closed;
+    int phantom;
+    npy_intp c0, c1;   /* curves of this part */
+    npy_int64 row0;    /* its first span */
+    npy_int32 *index, *curve;
+} pv_segtab_part;
+
+static npy_int64 pv_seg_count(npy_int64 n, npy_bool closed, int phantom)
+{
+    return closed ? n : n - (phantom ? 3 : 1);
+}
+
+static void *pv_segtab_run(void *arg)
+{
+    pv_segtab_part *p = (pv_segtab_part *)arg;
+    npy_int64 r = p->row0;
+    for (npy_intp c = p->c0; c < p->c1; ++c) {
+        npy_int64 n = p->counts[c], f = p->offsets[c], ns = pv_seg_count(n, p->closed[c], p->phantom);
+        for (npy_int64 k = 0; k < ns; ++k, ++r) {
+            npy_int32 *ix = p->index + 4 * r;
+            if (p->closed[c]) {        /* indices wrap */
+                for (int j = 0; j < 4; ++j) ix[j] = (npy_int32)(f + (k + n - 1 + j) % n);
+            } else if (p->phantom) {   /* the end points are control points only */
+                for (int j = 0; j < 4; ++j) ix[j] = (npy_int32)(f + k + j);
+            } else {                   /* duplicated end points */
+                npy_int64 i = f + k;
+                ix[0] = (npy_int32)(k == 0 ? i : i - 1);
+                ix[1] = (npy_int32)i;
+                ix[2] = (npy_int32)(i + 1);
+                ix[3] = (npy_int32)(k + 2 == n ? i + 1 : i + 2);
+            }
+            if (p->curve) p->curve[r] = (npy_int32)c;
+        }
+    }
+    return NULL;
+}
+
+/* curve_segment_table(counts (C,) int64, offsets (C+1,) int64, closed (C,) bool, phantom,
+ * index (S,4) int32, curve (S,) int32 or None[, threads]): every span's four control
+ * indices and its curve; S must be the curves' span count (pyvox/curves.py validates the
+ * counts: >= 2 points, >= 3 closed, >= 4 open with phantom ends). */
+PyObject *pv_curve_segment_table(PyObject *self, PyObject *args)
+{
+    PyArrayObject *ca, *oa, *cl, *ia;
+    PyObject *cur_o;
+    int phantom, threads = 1;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!O!pO!O|i", &PyArray_Type, &ca, &PyArray_Type, &oa, &PyArray_Type, &cl, &phantom,
+                          &PyArray_Type, &ia, &cur_o, &threads))
+        return NULL;
+    PyArrayObject *cu = cur_o == Py_None ? NULL : (PyArrayObject *)cur_o;
+    npy_intp C = PyArray_SIZE(ca);
+    if (PyArray_TYPE(ca) != NPY_INT64 || PyArray_NDIM(ca) != 1 || !PyArray_IS_C_CONTIGUOUS(ca)
+        || PyArray_TYPE(oa) != NPY_INT64 || PyArray_NDIM(oa) != 1 || PyArray_DIM(oa, 0) != C + 1 || !PyArray_IS_C_CONTIGUOUS(oa)
+        || PyArray_TYPE(cl) != NPY_BOOL || PyArray_NDIM(cl) != 1 || PyArray_DIM(cl, 0) != C || !PyArray_IS_C_CONTIGUOUS(cl)
+        || PyArray_TYPE(ia) != NPY_INT32 || PyArray_NDIM(ia) != 2 || PyArray_DIM(ia, 1) != 4 || !PyArray_IS_C_CONTIGUOUS(ia)
+        || (cu && (!PyArray_Check(cur_o) || PyArray_TYPE(cu) != NPY_INT32 || PyArray_NDIM(cu) != 1
+                   || PyArray_DIM(cu, 0) != PyArray_DIM(ia, 0) || !PyArray_IS_C_CONTIGUOUS(cu)))) {
+        PyErr_SetString(PyExc_ValueError, "curve_segment_table: (C,) int64 counts, (C+1,) int64 offsets, (C,) bool closed, "
+                                          "phantom, (S,4) int32 index, (S,) int32 curve or None");
+        return NULL;
+    }
+    const npy_int64 *counts = (const npy_int64 *)PyArray_DATA(ca), *offsets = (const npy_int64 *)PyArray_DATA(oa);
+    const npy_bool *closed = (const npy_bool *)PyArray_DATA(cl);
+    npy_int64 S = 0;
+    for (npy_intp c = 0; c < C; ++c) {
+        npy_int64 need = closed[c] ? 3 : (phantom ? 4 : 2);
+        if (counts[c] < need || offsets[c + 1] - offsets[c] != counts[c] || offsets[c] < 0 || offsets[c + 1] > 0x7fffffff) {
+            PyErr_Format(PyExc_ValueError, "curve_segment_table: curve %zd has %lld points at offset %lld (needs >= %lld)",
+                         (Py_ssize_t)c, (long long)counts[c], (long long)offsets[c], (long long)need);
+            return NULL;
+        }
+        S += pv_seg_count(counts[c], closed[c], phantom);
+    }
+    if (S != PyArray_DIM(ia, 0)) {
+        PyErr_Format(PyExc_ValueError, "curve_segment_table: the curves have %lld spans, index has %zd rows",
+                     (long long)S, (Py_ssize_t)PyArray_DIM(ia, 0));
+        return NULL;
+    }
+    int T = (S < 65536 || threads < 1) ? 1 : (threads > 64 ? 64 : threads);
+    pv_segtab_part parts[64];
+    npy_int64 row = 0;
+    npy_intp c = 0;
+    for (int t = 0; t < T; ++t) {  /* parts of about S / T spans */
+        parts[t].counts = counts; parts[t].offsets = offsets; parts[t].closed = closed; parts[t].phantom = phantom;
+        parts[t].index = (npy_int32 *)PyArray_DATA(ia);
+        parts[t].curve = cu ? (npy_int32 *)PyArray_DATA(cu) : NULL;
+        parts[t].c0 = c;
+        parts[t].row0 = row;
+        npy_int64 goal = S * (t + 1) / T;
+        while (c < C && (row < goal || t == T - 1)) { row += pv_seg_count(counts[c], closed[c], phantom); ++c; }
+        parts[t].c1 = c;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    pv_run_parts(pv_segtab_run, parts, sizeof(parts[0]), T);
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
+typedef struct {
+    const float *p, *r;
+    double o[3], h;
+    float *cp, *rad;
+    npy_intp i0, i1;
+} pv_grid_part;
+
+static void *pv_grid_run(void *arg)
+{
+    pv_grid_part *q = (pv_grid_part *)arg;
+    const double h = q->h;
+    for (npy_intp i = q->i0; i < q->i1; ++i) {
+        for (int k = 0; k < 3; ++k) q->cp[3 * i + k] = (float)(((double)q->p[3 * i + k] - q->o[k]) / h);
+        q->rad[i] = (float)((double)q->r[i] / h);
+    }
+    return NULL;
+}
+
+/* curve_to_grid(points (P,3) float32, radius (P,) float32, origin (3,) float64, h, cp (P,3)
+ * float32, rad (P,) float32[, threads]): cp = float32((p - origin) / h), rad = float32(r / h),
+ * in float64 (the numpy forms in pyvox/voxelize_curves.py to_grid32). */
+PyObject *pv_curve_to_grid(PyObject *self, PyObject *args)
+{
+    PyArrayObject *pa, *ra, *oa, *cpa, *rda;
+    double h;
+    int threads = 1;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!O!dO!O!|i", &PyArray_Type, &pa, &PyArray_Type, &ra, &PyArray_Type, &oa, &h,
+                          &PyArray_Type, &cpa, &PyArray_Type, &rda, &threads))
+        return NULL;
+    npy_intp P = PyArray_NDIM(pa) == 2 ? PyArray_DIM(pa, 0) : -1;
+    if (P < 0 || PyArray_TYPE(pa) != NPY_FLOAT32 || PyArray_DIM(pa, 1) != 3 || !PyArray_IS_C_CONTIGUOUS(pa)
+        || PyArray_TYPE(ra) != NPY_FLOAT32 || PyArray_SIZE(ra) != P || !PyArray_IS_C_CONTIGUOUS(ra)
+        || PyArray_TYPE(oa) != NPY_FLOAT64 || PyArray_SIZE(oa) != 3 || !PyArray_IS_C_CONTIGUOUS(oa)
+        || PyArray_TYPE(cpa) != NPY_FLOAT32 || PyArray_NDIM(cpa) != 2 || PyArray_DIM(cpa, 0) != P
+        || PyArray_DIM(cpa, 1) != 3 || !PyArray_IS_C_CONTIGUOUS(cpa)
+        || PyArray_TYPE(rda) != NPY_FLOAT32 || PyArray_SIZE(rda) != P || !PyArray_IS_C_CONTIGUOUS(rda) || !(h > 0)) {
+        PyErr_SetString(PyExc_ValueError, "curve_to_grid: (P,3) float32 points, (P,) float32 radius, (3,) float64 origin, "
+                                          "h > 0, (P,3) float32 cp, (P,) float32 rad, contiguous");
+        return NULL;
+    }
+    int T = (P < 65536 || threads < 1) ? 1 : (threads > 64 ? 64 : threads);
+    pv_grid_part parts[64];
+    const double *o = (const double *)PyArray_DATA(oa);
+    for (int t = 0; t < T; ++t) {
+        parts[t].p = (const float *)PyArray_DATA(pa);
+        parts[t].r = (const float *)PyArray_DATA(ra);
+        for (int k = 0; k < 3; ++k) parts[t].o[k] = o[k];
+        parts[t].h = h;
+        parts[t].cp = (float *)PyArray_DATA(cpa);
+        parts[t].rad = (float *)PyArray_DATA(rda);
+        parts[t].i0 = P * t / T;
+        parts[t].i1 = P * (t + 1) / T;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    pv_run_parts(pv_grid_run, parts, sizeof(parts[0]), T);
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
 }

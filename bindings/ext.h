@@ -19,6 +19,10 @@ static inline PyArrayObject *pv_array(PyObject *obj, int type)
     return (PyArrayObject *)PyArray_FROMANY(obj, type, 0, 0, NPY_ARRAY_C_CONTIGUOUS | NPY_ARRAY_ALIGNED);
 }
 
+/* fn(parts + t * size) for t = 0 .. T - 1 (T <= 64), parts 1 .. T - 1 on threads of their
+ * own (bindings/merge.c). */
+void pv_run_parts(void *(*fn)(void *), void *parts, size_t size, int T);
+
 PyObject *pv_batch_philox(PyObject *self, PyObject *args);
 PyObject *pv_batch_sggx(PyObject *self, PyObject *args);
 PyObject *pv_tracer_render(PyObject *self, PyObject *args);
@@ -35,5 +39,7 @@ PyObject *pv_curve_span_rows(PyObject *self, PyObject *args);
 PyObject *pv_curve_row_counts(PyObject *self, PyObject *args);
 PyObject *pv_curve_shard_lists(PyObject *self, PyObject *args);
 PyObject *pv_curve_subset_points(PyObject *self, PyObject *args);
+PyObject *pv_curve_segment_table(PyObject *self, PyObject *args);
+PyObject *pv_curve_to_grid(PyObject *self, PyObject *args);
 
 #endif

@@ -30,8 +30,8 @@ static npy_intp pv_lower_bound_gallop(const npy_int64 *a, npy_intp n, npy_int64 
 }
 
 /* fn(parts + t * size) for t = 0 .. T - 1: parts 1 .. T - 1 on threads of their own (run
- * here where a thread does not start), part 0 on the calling thread. */
-static void pv_run_parts(void *(*fn)(void *), void *parts, size_t size, int T)
+ * here where a thread does not start), part 0 on the calling thread (ext.h). */
+void pv_run_parts(void *(*fn)(void *), void *parts, size_t size, int T)
 {
     pthread_t tid[64];
     int started = 0;

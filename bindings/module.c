@@ -21,6 +21,12 @@ static PyMethodDef methods[] = {
      "curve_shard_lists(rows, NBY, starts) -> (offsets, spans): the spans of each shard of block rows"},
     {"curve_subset_points", pv_curve_subset_points, METH_VARARGS,
      "curve_subset_points(index, spans, remap, local, pid) -> count: the points a span subset uses"},
+    {"curve_segment_table", pv_curve_segment_table, METH_VARARGS,
+     "curve_segment_table(counts, offsets, closed, phantom, index, curve[, threads]): the (S, 4) control "
+     "indices and curve ids of Catmull-Rom spans (pyvox/curves.py _segment_table)"},
+    {"curve_to_grid", pv_curve_to_grid, METH_VARARGS,
+     "curve_to_grid(points, radius, origin, h, cp, rad[, threads]): float32 grid coordinates "
+     "((p - origin) / h and r / h in float64)"},
     {"philox4x32", pv_batch_philox, METH_VARARGS,
      "philox4x32(counter (n,4) uint32, key (n,2) uint32) -> (n,4) uint32"},
     {"sggx", pv_batch_sggx, METH_VARARGS,

@@ -361,6 +361,33 @@ def _ranges(starts, lengths):
 def _segment_table(counts, offsets, closed, ends):
     """(S, 4) int32 control indices and (S,) int32 curve ids; see :meth:`Curves.segments`.
 
+    In C (bindings/curves.c ``curve_segment_table``, threaded: flat fabric's 8.4 M spans
+    0.22 -> 0.03 s) where every curve has the points its kind needs (as :class:`Curves`
+    validates); else :func:`_segment_table_numpy`, whose results it gives exactly."""
+    counts = np.ascontiguousarray(counts, np.int64)
+    offsets = np.ascontiguousarray(offsets, np.int64)
+    closed = np.ascontiguousarray(closed, bool)
+    phantom = ends == "phantom"
+    need = np.where(closed, 3, 4 if phantom else 2)
+    if counts.size == 0 or counts.shape != closed.shape or np.any(counts < need) or int(offsets[-1]) >= 2**31:
+        return _segment_table_numpy(counts, offsets, closed, ends)
+    from . import _ext
+    S = int(np.where(closed, counts, counts - (3 if phantom else 1)).sum())
+    index = np.empty((S, 4), np.int32)
+    curve = np.empty(S, np.int32)
+    _ext.curve_segment_table(counts, offsets, closed, phantom, index, curve, _threads())
+    return index, curve
+
+
+def _threads():
+    """Host threads of the C helpers (their results do not depend on the count)."""
+    import os
+    return max(1, min(8, os.cpu_count() or 1))
+
+
+def _segment_table_numpy(counts, offsets, closed, ends):
+    """:func:`_segment_table` in numpy (the reference of the C form).
+
     Works on per-point masks (is this point a curve's first / last?) and fixes only the
     few rows at curve ends, so it costs a handful of passes over P int32 values.
     """

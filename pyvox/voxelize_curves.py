@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from .curves import Curves, _segment_table
+from .curves import Curves, _segment_table, _threads
 from .voxelize import _EMIT_CHUNK, _GROW, _U32, NODE_KINDS, NodeKind, _check, _launch, _place_args, _upload_counters
 
 #: Most cross-section points a step (a 16-bit field of the per-node record).
@@ -132,7 +132,7 @@ def _hull_bounds(c, table=None):
     # b1 = p1 + (p2 - p0) / 6, b2 = p2 - (p3 - p1) / 6 in float32 (bindings/curves.c; the
     # numpy form is in tests/test05_curves_records.py)
     _ext.curve_bounds(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
-                      np.ascontiguousarray(idx, np.int32), lo, hi)
+                      np.ascontiguousarray(idx, np.int32), lo, hi, _threads())
     lo, hi = lo.astype(np.float64), hi.astype(np.float64)
     pad = 4 * np.finfo(np.float32).eps * max(float(np.abs(np.concatenate([lo, hi])).max()), 1e-30)
     return np.stack([lo - pad, hi + pad])
@@ -180,16 +180,24 @@ class CurveNodes(NodeKind):
         _check(n_pts < 2**32 - 1 and S < 2**32 - 1, "too many curve points (%d) or spans (%d)" % (n_pts, S))
         cp = np.empty((n_pts, 3), np.float32)
         rad = np.empty(n_pts, np.float32)
-        seg = np.empty((S, 4), np.uint32)
+        seg = None
         mats = np.empty(S, np.uint32) if ctx.n_materials > 1 else None
         po = so = 0
         mb = self.mat_base
+        from . import _ext
+        origin = np.ascontiguousarray(g.origin, np.float64)
         for c, nm in zip(self.curves, self.mat_counts):
-            cp[po:po + c.n_points] = to_grid32(c.points, g.origin, g.h)
-            rad[po:po + c.n_points] = (c.radius.astype(np.float64) / g.h).astype(np.float32)
+            # to_grid32(c.points) and float32(r / h) in C, on threads (flat fabric: 0.45 -> 0.05 s)
+            _ext.curve_to_grid(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
+                               origin, float(g.h), cp[po:po + c.n_points], rad[po:po + c.n_points], _threads())
             tables = getattr(self, "_tables", None)
             idx, cur = tables.pop(0) if tables else _span_table(c)
-            seg[so:so + len(idx)] = idx.astype(np.uint32) + np.uint32(po)
+            if len(self.curves) == 1 and idx.dtype == np.int32 and idx.flags.c_contiguous:
+                seg = idx.view(np.uint32)  # the table itself (indices >= 0): no copy
+            else:
+                if seg is None:
+                    seg = np.empty((S, 4), np.uint32)
+                seg[so:so + len(idx)] = idx.astype(np.uint32) + np.uint32(po)
             if mats is not None:
                 mats[so:so + len(idx)] = _span_materials(c, cur) + np.uint32(mb)
             del idx, cur
@@ -357,10 +365,7 @@ class CurveNodes(NodeKind):
 def _drop(pool, name):
     """Release a pool buffer the later stages no longer read (its bytes leave the scene's
     fixed share, so batches get them)."""
-    buf = pool._bufs.pop(name, None)
-    if buf is not None:
-        pool.current -= buf.size
-        buf.release()
+    pool.free(name)
 
 
 NODE_KINDS[Curves] = CurveNodes

@@ -191,3 +191,67 @@ def test_subset_and_concatenate_round_trip(rs):
     assert c.subset([4]).n_points == c.counts[4]
     with pytest.raises(ValueError, match="curve id 9 out of range"):
         c.subset([9])
+
+
+def _many_curves(rs, ends):
+    """~120 K spans (the C helpers cut work into threads from 65536 rows on)."""
+    counts = rs.integers(4 if ends == "phantom" else 2, 80, 3000)
+    closed = (rs.random(3000) < 0.3) & (counts >= 3)
+    offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return counts.astype(np.int64), offsets, closed
+
+
+@pytest.mark.parametrize("ends", ["duplicate", "phantom"])
+def test_segment_table_in_c_equals_numpy_for_any_thread_count(rs, ends):
+    from pyvox import _ext
+    from pyvox.curves import _segment_table, _segment_table_numpy
+    counts, offsets, closed = _many_curves(rs, ends)
+    want_idx, want_cid = _segment_table_numpy(counts, offsets, closed, ends)
+    assert len(want_idx) > 65536
+    idx, cid = _segment_table(counts, offsets, closed, ends)
+    np.testing.assert_array_equal(idx, want_idx)
+    np.testing.assert_array_equal(cid, want_cid)
+    for threads in (1, 2, 3, 7):
+        i2, c2 = np.full_like(want_idx, -1), np.full_like(want_cid, -1)
+        _ext.curve_segment_table(counts, offsets, closed, ends == "phantom", i2, c2, threads)
+        assert np.array_equal(i2, want_idx) and np.array_equal(c2, want_cid)
+    with pytest.raises(ValueError, match="spans, index has"):
+        _ext.curve_segment_table(counts, offsets, closed, ends == "phantom", want_idx[:-1].copy(), None)
+    bad = counts.copy()
+    bad[5] = 1
+    with pytest.raises(ValueError, match="curve 5 has 1 points"):
+        _ext.curve_segment_table(bad, offsets, closed, ends == "phantom", want_idx.copy(), None)
+
+
+def test_grid_coordinates_in_c_equal_the_numpy_expression(rs):
+    # CurveNodes.prepare's float32 grid coordinates: (p - origin) / h and r / h in float64,
+    # rounded once; the C form on any number of threads gives the same bits
+    from pyvox import _ext
+    from pyvox.voxelize_curves import to_grid32
+    P = 100_003
+    pts = (rs.normal(size=(P, 3)) * 10 ** rs.uniform(-4, 4, (P, 1)) + 1e3).astype(np.float32)
+    rad = (rs.random(P) * 10 ** rs.uniform(-6, 0, P)).astype(np.float32)
+    origin, h = np.array([999.3, -2.5e3, 1e-7]), 0.0123456789
+    want_cp = to_grid32(pts, origin, h)
+    want_r = (rad.astype(np.float64) / h).astype(np.float32)
+    for threads in (1, 2, 5):
+        cp, r = np.empty_like(want_cp), np.empty_like(want_r)
+        _ext.curve_to_grid(pts, rad, origin, h, cp, r, threads)
+        assert np.array_equal(cp, want_cp) and np.array_equal(r, want_r)
+    with pytest.raises(ValueError, match="h > 0"):
+        _ext.curve_to_grid(pts, rad, origin, 0.0, cp, r)
+
+
+def test_curve_bounds_do_not_depend_on_threads(rs):
+    from pyvox import _ext
+    from pyvox.curves import _segment_table
+    counts, offsets, closed = _many_curves(rs, "duplicate")
+    pts = np.cumsum(rs.normal(size=(int(offsets[-1]), 3)), 0).astype(np.float32)
+    rad = rs.uniform(0, 0.5, len(pts)).astype(np.float32)
+    idx, _ = _segment_table(counts, offsets, closed, "duplicate")
+    boxes = []
+    for threads in (1, 2, 3):
+        lo, hi = np.full(3, np.inf, np.float32), np.full(3, -np.inf, np.float32)
+        _ext.curve_bounds(pts, rad, idx, lo, hi, threads)
+        boxes.append(np.concatenate([lo, hi]))
+    assert all(np.array_equal(b, boxes[0]) for b in boxes) and np.all(np.isfinite(boxes[0]))
