@@ -10,11 +10,15 @@ class BufferPool:
     page fault a page on a CPU device); ``upload(name, array)`` copies a host array into one.
     """
 
-    def __init__(self, ctx, queue):
+    def __init__(self, ctx, queue, host_memory=False):
         import pyopencl as cl
         self._cl = cl
         self.ctx, self.queue = ctx, queue
         self._bufs = {}
+        # host_memory: the device's memory is the host's (a CPU device), so adopt() hands
+        # the device a host array itself instead of a copy
+        self.host_memory = bool(host_memory)
+        self._adopted = {}
         self.current = 0
         self.peak = 0
 
@@ -35,6 +39,7 @@ class BufferPool:
                 self._cl.enqueue_copy(self.queue, buf, old, byte_count=int(min(keep, old.size)))
             self.current -= old.size
             old.release()
+            self._drop_adopted(name)
         self._bufs[name] = buf
         return buf
 
@@ -45,12 +50,29 @@ class BufferPool:
             if buf is not None:
                 self.current -= buf.size
                 buf.release()
+                self._drop_adopted(name)
 
     def upload(self, name, array, wait_for=None):
         a = np.ascontiguousarray(array)
         buf = self.get(name, a.nbytes)
         if a.nbytes:
             self._cl.enqueue_copy(self.queue, buf, a, is_blocking=False, wait_for=wait_for)
+        return buf
+
+    def adopt(self, name, array):
+        """A read-only buffer ``name`` holding ``array``: on a device whose memory is the
+        host's, the array itself (USE_HOST_PTR: no copy, no second set of pages), kept
+        alive by the pool until the buffer is freed; elsewhere (or when ``name`` exists
+        already) an upload. The caller must not write the array while the buffer lives."""
+        a = np.ascontiguousarray(array)
+        if not self.host_memory or name in self._bufs or a.nbytes == 0:
+            return self.upload(name, a)
+        mf = self._cl.mem_flags
+        buf = self._cl.Buffer(self.ctx, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=a)
+        self._bufs[name] = buf
+        self._adopted[name] = a
+        self.current += buf.size
+        self.peak = max(self.peak, self.current)
         return buf
 
     def zeros(self, name, nbytes):
@@ -76,8 +98,17 @@ class BufferPool:
             return host, ev
         return host, None
 
+    def _drop_adopted(self, name):
+        """Let go of an adopted array once no queued command can read it."""
+        if name in self._adopted:
+            self.queue.finish()
+            del self._adopted[name]
+
     def release(self):
         for b in self._bufs.values():
             b.release()
         self._bufs.clear()
+        if self._adopted:
+            self.queue.finish()
+            self._adopted.clear()
         self.current = 0

@@ -341,18 +341,18 @@ class MeshNodes(NodeKind):
         max_edge = g.V / 2.0
         density = self.density(ctx.sampling_rate)
         max_samples = int(min(2**31, math.ceil(0.5 * max_edge * max_edge * density) + 1))
-        self.b_tri = pool.upload("tri", self.tri.astype(np.float32).reshape(-1, 9))
-        b_tan = pool.upload("tan", self.extra["tan"].astype(np.float32)) if self.extra["tan"] is not None else None
+        self.b_tri = pool.adopt("tri", self.tri.astype(np.float32).reshape(-1, 9))
+        b_tan = pool.adopt("tan", self.extra["tan"].astype(np.float32)) if self.extra["tan"] is not None else None
         ctx.timer.ev("tri_prepare", ctx.K("tri_prepare", "tri_prepare")(
             ctx.queue, *_launch(m), _U32(m), self.b_tri, b_tan, np.float32(density), _U32(max_samples),
             pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m),
             _U32(ctx.seed), pool.get("tri_rot", 8 * m), pool.get("tri_wq", 4 * m)))
         self.tri_n, _ = pool.download("tri_n", np.uint32, m)
-        self.mat_tri = pool.upload("tri_mat", self.extra["mat"].astype(np.uint32)) if ctx.n_materials > 1 else None
+        self.mat_tri = pool.adopt("tri_mat", self.extra["mat"].astype(np.uint32)) if ctx.n_materials > 1 else None
         if self.has_map:
-            pool.upload("tri_uv", self.extra["uv"].astype(np.float32).reshape(-1, 6))
-            pool.upload("tri_tbn", self.extra["tbn"].astype(np.float32))
-            pool.upload("nmap", self.nmap.astype(np.float32))
+            pool.adopt("tri_uv", self.extra["uv"].astype(np.float32).reshape(-1, 6))
+            pool.adopt("tri_tbn", self.extra["tbn"].astype(np.float32))
+            pool.adopt("nmap", self.nmap.astype(np.float32))
         return self.tri_n
 
     def _nb_args(self, g):
@@ -664,7 +664,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     K = lambda prog, name: pcl.kernel(ctx_cl, prog, name, opts)
     if memory_budget is None:
         memory_budget = default_memory_budget(dev)
-    pool = BufferPool(ctx_cl, queue)
+    pool = BufferPool(ctx_cl, queue, host_memory=_is_cpu(dev))
     # a CPU device's buffers are host memory: the batches' sorted voxels are written into
     # the host arrays the merge reads (USE_HOST_PTR), instead of into device buffers copied
     # into fresh host arrays (flat fabric 32 x 64: 1.3 GB copied, 0.75 GB of buffers)

@@ -204,10 +204,10 @@ class CurveNodes(NodeKind):
             po += c.n_points
             so += c.n_segments
             mb += nm
-        self.b_cp = pool.upload("cv_cp", cp)
-        self.b_seg = pool.upload("cv_seg", seg)
-        self.b_rad = pool.upload("cv_rad", rad)
-        self.b_mat = pool.upload("cv_mat", mats) if mats is not None else None
+        self.b_cp = pool.adopt("cv_cp", cp)
+        self.b_seg = pool.adopt("cv_seg", seg)
+        self.b_rad = pool.adopt("cv_rad", rad)
+        self.b_mat = pool.adopt("cv_mat", mats) if mats is not None else None
         adaptive = self.subdivisions == 0
         r_max = float(rad.max()) if n_pts else 0.0
         self.uses_disc = adaptive and fills_discs(r_max, self.rate8)
@@ -216,7 +216,7 @@ class CurveNodes(NodeKind):
         if self.use_normals or self.uses_disc:
             nrm = np.concatenate([c.frame_normals() for c in self.curves]) if len(self.curves) > 1 \
                 else self.curves[0].frame_normals()
-            self.b_nrm = pool.upload("cv_nrm", np.ascontiguousarray(nrm, np.float32))
+            self.b_nrm = pool.adopt("cv_nrm", np.ascontiguousarray(nrm, np.float32))
             # the frame kernels read the table whenever they run (see curve_emit.cl)
             self.b_disc = pool.upload("cv_disc", disc_directions())
 
@@ -235,8 +235,8 @@ class CurveNodes(NodeKind):
             first = np.repeat(np.cumsum(parts, dtype=np.int64) - parts, parts)
             node_part = (np.arange(m, dtype=np.int64) - first).astype(np.uint32) | (np.repeat(parts, parts) << np.uint32(16))
             del first
-            self.b_nseg = pool.upload("cv_nseg", node_seg)
-            self.b_npart = pool.upload("cv_npart", node_part)
+            self.b_nseg = pool.adopt("cv_nseg", node_seg)
+            self.b_npart = pool.adopt("cv_npart", node_part)
         else:
             m = S
         self.m = m
