@@ -52,6 +52,14 @@ __kernel void voxel_permute(const uint n_vox, __global const uint *order,
     uint i = get_global_id(0);
     if (i >= n_vox) return;
     size_t j = order[i];
+#ifdef PV_PREFETCH
+    if (i + 16u < n_vox) {  /* the source rows of the work-item 16 on (a random gather) */
+        size_t j2 = order[i + 16u];
+#define PV_PF(s, w) if (w) PV_PREFETCH_LINE(s + (size_t)w * j2);
+        PV_PF(s0, w0) PV_PF(s1, w1) PV_PF(s2, w2) PV_PF(s3, w3) PV_PF(s4, w4) PV_PF(s5, w5) PV_PF(s6, w6)
+#undef PV_PF
+    }
+#endif
 #define PV_PERM(s, w, d, o) if (w) for (uint k = 0u; k < w; ++k) d[(size_t)o + (size_t)w * i + k] = s[(size_t)w * j + k];
     PV_PERM(s0, w0, d0, o0) PV_PERM(s1, w1, d1, o1) PV_PERM(s2, w2, d2, o2) PV_PERM(s3, w3, d3, o3)
     PV_PERM(s4, w4, d4, o4) PV_PERM(s5, w5, d5, o5) PV_PERM(s6, w6, d6, o6)

@@ -339,6 +339,19 @@ PV_FN void pv_fit8(const uint n_vox, __global const uint *vox_start, __global co
         cnt[l] = i < n_vox ? vox_count[i] : 0u;
         maxc = max(maxc, cnt[l]);
     }
+    /* the payloads of the next work-item's first two records a voxel: on a CPU device it
+     * runs next on this thread, and the payloads are random reads (PV_PREFETCH) */
+    for (int l = 0; l < 16; ++l) {
+        uint v = i0 + 8u + (uint)(l >> 1), k = (uint)(l & 1);
+        if (v >= n_vox) break;
+        if (k >= vox_count[v]) continue;
+        uint s = vox_start[v] + k, a = aux[s];
+        if (a & PV_REC_MASK) {
+            uint r = mref[s];
+            if (pv_is_moments(a)) PV_PREFETCH_LINE(moms + 6 * (size_t)r);
+            if (cov) PV_PREFETCH_LINE(masks + 16 * (size_t)r);
+        }
+    }
     long8 M0 = (long8)(0), M1 = M0, M2 = M0, M3 = M0, M4 = M0, M5 = M0;
     uint8 ns = (uint8)(0u);
     /* pass 0, and the decoded terms of the first steps */

@@ -659,6 +659,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
             "-DPV_CURVE_ITEMS=%d" % curve_items]
     if n_materials > 1:
         opts.append("-DPV_MATERIALS")
+    if _is_cpu(dev) if PREFETCH is None else PREFETCH:
+        opts.append("-DPV_PREFETCH")
     for k in kinds:
         opts += [o for o in k.options() if o not in opts]
     K = lambda prog, name: pcl.kernel(ctx_cl, prog, name, opts)
@@ -1160,6 +1162,11 @@ CURVE_ITEMS = None
 #: coverage 1.1 s, mostly the random reads of moment and mask payloads); False keeps
 #: voxel_coverage apart (the same bits)
 FUSE_COVERAGE = None
+
+#: software prefetches in the random gathers (fit.cl's payloads, coverage.cl voxel_permute's
+#: rows): None turns them on for CPU devices (flat fabric 32 x 64: fit
+#: 2.6 -> 2.3 s, permute 0.9 -> 0.6 s), True / False force them (the same bits)
+PREFETCH = None
 
 #: the leaf fit's layout: None picks by device and batch (clkernels/fit.cl voxel_fit8, eight
 #: voxels a work-item in float8, on a CPU device for batches of at most 8 records a voxel on

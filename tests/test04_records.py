@@ -372,6 +372,30 @@ def test_fit_with_coverage_gives_the_separate_stages_bits(monkeypatch, scene):
     assert _same(a, b)
 
 
+@pytest.mark.parametrize("scene", ["mesh-masks", "fabric"])
+def test_prefetches_leave_the_bits(monkeypatch, scene):
+    # PREFETCH (-DPV_PREFETCH, on for CPU devices) adds software prefetches to the fit's
+    # payload reads and to voxel_permute's gather: hints only, the same volume bit for bit,
+    # over several batches (the permutation runs once a batch)
+    import pyvox.procedural
+    from pyvox import cl as pcl
+    if scene == "mesh-masks":
+        prim, kw = _mesh(4), dict(resolution=64, voxels_per_block=16, memory_budget=6 << 20)
+    else:
+        prim = pyvox.procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
+        kw = dict(resolution=96, voxels_per_block=16, subdivisions=60, memory_budget=6 << 20)
+    out = {}
+    for flag in (False, True):
+        monkeypatch.setattr(V, "PREFETCH", flag)
+        n_builds = len(pcl.BUILD_LOG)
+        out[flag] = pyvox.voxelize(prim, progress=False, **kw)
+        opts = [o for entry in pcl.BUILD_LOG[n_builds:] for o in entry[1]]
+        assert ("-DPV_PREFETCH" in opts) == flag or not opts  # built with the flag (or built already)
+    a, b = out[False], out[True]
+    assert a.stats["batches"] >= 2 and len(a) > 500
+    assert _same(a, b)
+
+
 @pytest.mark.parametrize("threads", [1, 3])
 def test_unpack_coverage_expands_the_packed_counts(threads):
     # coverage.cl sends per-axis column counts (of 64) and occupied cells (of 512) packed in

@@ -34,6 +34,12 @@ typedef int pv_i32;
 #define pv_clz(x) __builtin_clz(x)
 #define pv_atomic_add(p, v) __atomic_fetch_add((p), (v), __ATOMIC_RELAXED)
 #define pv_atomic_inc(p) __atomic_fetch_add((p), 1u, __ATOMIC_RELAXED)
+/* PV_PREFETCH(p): a software prefetch of the line at p, where the host asks for them
+ * (-DPV_PREFETCH: CPU devices, where PoCL's prefetch() builtin does nothing and a random
+ * gather otherwise waits on each miss in turn; see pyvox/voxelize.py PREFETCH) */
+#if defined(PV_PREFETCH) && __has_builtin(__builtin_prefetch)
+#define PV_PREFETCH_LINE(p) __builtin_prefetch(p)
+#endif
 #else
 #define pv_sqrtf(x) sqrt(x)
 #define pv_fabsf(x) fabs(x)
@@ -47,6 +53,9 @@ typedef int pv_i32;
 #define pv_clz(x) clz(x)
 #define pv_atomic_add(p, v) atomic_add((p), (v))
 #define pv_atomic_inc(p) atomic_inc(p)
+#endif
+#ifndef PV_PREFETCH_LINE
+#define PV_PREFETCH_LINE(p) ((void)0)
 #endif
 #define pv_cosf(x) cos(x)
 #define pv_sinf(x) sin(x)
