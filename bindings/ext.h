@@ -41,5 +41,7 @@ PyObject *pv_curve_shard_lists(PyObject *self, PyObject *args);
 PyObject *pv_curve_subset_points(PyObject *self, PyObject *args);
 PyObject *pv_curve_segment_table(PyObject *self, PyObject *args);
 PyObject *pv_curve_to_grid(PyObject *self, PyObject *args);
+PyObject *pv_block_samples(PyObject *self, PyObject *args);
+PyObject *pv_batch_nodes(PyObject *self, PyObject *args);
 
 #endif

@@ -27,6 +27,10 @@ static PyMethodDef methods[] = {
     {"curve_to_grid", pv_curve_to_grid, METH_VARARGS,
      "curve_to_grid(points, radius, origin, h, cp, rad[, threads]): float32 grid coordinates "
      "((p - origin) / h and r / h in float64)"},
+    {"block_samples", pv_block_samples, METH_VARARGS,
+     "block_samples(node_list, block_off, node_n, out): each block's samples over its (node, block) pairs"},
+    {"batch_nodes", pv_batch_nodes, METH_VARARGS,
+     "batch_nodes(node_list, block_off, bounds, m) -> (offsets, nodes): each batch's distinct nodes, ascending"},
     {"philox4x32", pv_batch_philox, METH_VARARGS,
      "philox4x32(counter (n,4) uint32, key (n,2) uint32) -> (n,4) uint32"},
     {"sggx", pv_batch_sggx, METH_VARARGS,

@@ -116,16 +116,20 @@ __kernel void curve_block_count(const uint m,
                                 __global const uint *pack,   /* from curve_prepare */
                                 const uint NBX, const uint NBY, const uint NBZ,
                                 const float grow,
-                                __global uint *count)        /* (m,) blocks touched */
+                                __global uint *count,        /* (m,) blocks touched */
+                                __global uint *single)       /* (m,) the block key where one, else PV_INVALID */
 {
     uint i = get_global_id(0);
     if (i >= m) return;
     int lo[3], hi[3];
     if (!pv_curve_blocks(i, cp, seg, node_seg, node_part, radius, pack, NBX, NBY, NBZ, grow, lo, hi)) {
         count[i] = 0u;
+        single[i] = PV_INVALID;
         return;
     }
-    count[i] = (uint)((hi[0] - lo[0] + 1) * (hi[1] - lo[1] + 1) * (hi[2] - lo[2] + 1));
+    uint k = (uint)((hi[0] - lo[0] + 1) * (hi[1] - lo[1] + 1) * (hi[2] - lo[2] + 1));
+    count[i] = k;
+    single[i] = k == 1u ? (uint)lo[0] + NBX * ((uint)lo[1] + NBY * (uint)lo[2]) : PV_INVALID;
 }
 
 __kernel void curve_block_write(const uint m,

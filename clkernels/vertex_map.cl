@@ -29,24 +29,29 @@ __kernel void tri_block_count(const uint n_tri,
                               __global const uint *tri_n,    /* (m,) samples; 0 = skipped */
                               const uint NBX, const uint NBY, const uint NBZ,
                               const float grow,
-                              __global uint *count)          /* (m,) blocks touched */
+                              __global uint *count,          /* (m,) blocks touched */
+                              __global uint *single)         /* (m,) the block key where one, else PV_INVALID */
 {
     uint t = get_global_id(0);
     if (t >= n_tri) return;
-    if (tri_n[t] == 0u) { count[t] = 0u; return; }
+    if (tri_n[t] == 0u) { count[t] = 0u; single[t] = PV_INVALID; return; }
     int lo[3], hi[3];
     pv_vec3 a, b, c;
     pv_tri_blocks(tri, t, NBX, NBY, NBZ, grow, lo, hi, &a, &b, &c);
     float hV = 0.5f * (float)PV_V;
     pv_vec3 h = pv_v3(hV + grow, hV + grow, hV + grow);
-    uint k = 0u;
+    uint k = 0u, key = PV_INVALID;
     for (int z = lo[2]; z <= hi[2]; ++z)
         for (int y = lo[1]; y <= hi[1]; ++y)
             for (int x = lo[0]; x <= hi[0]; ++x) {
                 pv_vec3 ctr = pv_v3(((float)x + 0.5f) * PV_V, ((float)y + 0.5f) * PV_V, ((float)z + 0.5f) * PV_V);
-                k += (uint)pv_tri_box_overlap(a, b, c, ctr, h);
+                if (pv_tri_box_overlap(a, b, c, ctr, h)) {
+                    ++k;
+                    key = (uint)x + NBX * ((uint)y + NBY * (uint)z);
+                }
             }
     count[t] = k;
+    single[t] = k == 1u ? key : PV_INVALID;
 }
 
 /* One work-item per triangle: write its (block key, node) pairs from offset[t]. */

@@ -55,6 +55,14 @@ def _upload_counters(pool, name, start, mask_base):
     pool.upload(name, ctr)
 
 
+def _run_enqueued(c):
+    """An emitter's kernels are in the queue: run the batch's ``c["enqueued"]`` hook (once),
+    which puts the previous batch's permutation behind them before the emitter waits."""
+    hook = c.get("enqueued")
+    if hook is not None:
+        hook()
+
+
 def _place_args(c, g):
     """The emit kernels' leading arguments (pv_place_sample's): batch ranks, hash set, block
     grid and origins, grid size."""
@@ -362,9 +370,11 @@ class MeshNodes(NodeKind):
         m, pool = self.m, ctx.pool
         ctx.timer.ev("vertex_map", ctx.K("vertex_map", "tri_block_count")(
             ctx.queue, *_launch(m), _U32(m), self.b_tri, pool.get("tri_n", 4 * m), *self._nb_args(ctx.grid),
-            pool.get("tri_blocks", 4 * m)))
+            pool.get("tri_blocks", 4 * m), pool.get("tri_single", 4 * m)))
         counts, _ = pool.download("tri_blocks", np.uint32, m)
-        self.counts = counts
+        # the block of a triangle that touches just one: its samples need no hash lookup
+        self.tri_block, _ = pool.download("tri_single", np.uint32, m)
+        pool.free("tri_single")
         return counts
 
     def block_write(self, ctx, offset_buf, pair_key_buf, pair_node_buf, offsets):
@@ -372,16 +382,6 @@ class MeshNodes(NodeKind):
         ctx.timer.ev("vertex_map", ctx.K("vertex_map", "tri_block_write")(
             ctx.queue, *_launch(m), _U32(m), self.b_tri, pool.get("tri_n", 4 * m), *self._nb_args(ctx.grid),
             offset_buf, pair_key_buf, _U32(self.base), pair_node_buf))
-        # the block of a triangle that touches just one: its samples need no hash lookup
-        end = int(offsets[-1] + self.counts[-1]) if m else 0
-        pk = np.empty(end, np.uint32)
-        import pyopencl as cl
-        if end:
-            cl.enqueue_copy(ctx.queue, pk, pair_key_buf)
-        one = self.counts == 1
-        tb = np.full(m, 0xFFFFFFFF, np.uint32)
-        tb[one] = pk[offsets[one]]
-        self.tri_block = tb
 
     def emit(self, ctx, local_ids, cand_off, c):
         """Emit the batch's samples of triangles ``local_ids`` as records (emit.cl).
@@ -450,6 +450,7 @@ class MeshNodes(NodeKind):
                     ctx.queue, *_launch(n_chunks), _U32(n_chunks), *args, *rest))
             else:  # one work-group a chunk, a work-item a sample (pv_emit_group)
                 ctx.timer.ev("emit", ctx.K("emit", kernel)(ctx.queue, (n_chunks * L,), (L,), *args, *rest))
+        _run_enqueued(c)
         cnt, _ = pool.download("emit_counters", np.uint32, 17)
         end, n_masks = int(cnt[0]), int(cnt[16])
         # records past the mask slots were written as inline records (exact; more of them)
@@ -681,20 +682,21 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         k.base = base
         node_n.append(np.asarray(k.prepare(ctx), np.uint32))
         base += k.m
-    node_n = np.concatenate(node_n) if node_n else np.zeros(0, np.uint32)
+    node_n = (node_n[0] if len(node_n) == 1 else np.concatenate(node_n)) if node_n else np.zeros(0, np.uint32)
     m = len(node_n)
     _check(m < 2**32 - 1, "too many nodes: %d" % m)
     skipped = int(np.count_nonzero(node_n == 0))
 
     # ---- stage 1: vertex map, valid blocks, node lists ---------------------------------
     NBX, NBY, NBZ = (int(x) for x in grid.nb)
-    counts = np.concatenate([np.asarray(k.block_count(ctx), np.uint32) for k in kinds])
-    off = np.zeros(m, np.int64)
-    np.cumsum(counts[:-1].astype(np.int64), out=off[1:])
+    counts = [np.asarray(k.block_count(ctx), np.uint32) for k in kinds]
+    counts = counts[0] if len(counts) == 1 else np.concatenate(counts)
     n_pairs = int(counts.sum(dtype=np.int64))
     _check(n_pairs < 2**32 - 1, "too many (node, block) pairs: %d" % n_pairs)
+    off = np.zeros(m, np.uint32)  # exclusive prefix: exact in uint32, the total is below 2^32
+    np.cumsum(counts[:-1], out=off[1:])
     for k in kinds:
-        pool.upload("node_off", off[k.base:k.base + k.m].astype(np.uint32))
+        pool.upload("node_off", off[k.base:k.base + k.m])
         k.block_write(ctx, pool.get("node_off", 4 * max(k.m, 1)), pool.get("pair_key", 4 * n_pairs),
                       pool.get("pair_node", 4 * n_pairs), off[k.base:k.base + k.m])
     # at most one slot per distinct block key: pairs, capped by the blocks the grid has
@@ -737,9 +739,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     block_mask = np.stack([bx, by, bz], 1).astype(np.int32)
 
     # ---- batching by memory ------------------------------------------------------------
-    pair_n = node_n[node_list].astype(np.int64)
-    per_block = np.add.reduceat(pair_n, block_off[:-1]) if n_blocks else np.zeros(0, np.int64)
-    per_block[bcount == 0] = 0
+    from . import _ext
+    per_block = np.zeros(n_blocks, np.int64)  # sum of node_n over each block's pairs (bindings/plan.c)
+    _ext.block_samples(node_list, block_off, node_n, per_block)
     bytes_cand = _BYTES_PER_CANDIDATE + max(k.bytes_per_sample for k in kinds) + (4 if n_materials > 1 else 0)
     fixed = pool.current  # the scene itself (nodes, hash set): not batched away
     avail = max(memory_budget - fixed, memory_budget // 8)
@@ -818,14 +820,12 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     live = node_n > 0
     th = time.perf_counter()
     plan = []  # each batch's nodes and each kind's record slots
-    for (b0, b1) in batches:
-        p0, p1 = int(block_off[b0]), int(block_off[b1])
-        if len(batches) == 1 and (r_lo, r_hi) == (0, n_blocks):
-            bt = np.flatnonzero(live).astype(np.uint32)
-        else:  # the nodes with a pair in this batch's blocks, in id order (no sort)
-            flag = np.zeros(m, bool)
-            flag[node_list[p0:p1]] = True
-            bt = np.flatnonzero(flag).astype(np.uint32)
+    if len(batches) == 1 and (r_lo, r_hi) == (0, n_blocks):
+        b_off, b_nodes = np.array([0, int(live.sum())], np.int64), np.flatnonzero(live).astype(np.uint32)
+    else:  # the nodes with a pair in each batch's blocks, in id order (bindings/plan.c)
+        b_off, b_nodes = _ext.batch_nodes(node_list, block_off, np.array(batches, np.int64).reshape(-1, 2), m)
+    for i_b, (b0, b1) in enumerate(batches):
+        bt = b_nodes[b_off[i_b]:b_off[i_b + 1]]
         bt_n = node_n[bt].astype(np.int64)
         bt_off = np.zeros(len(bt), np.int64)
         if len(bt) > 1:
@@ -854,13 +854,21 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                   "mref": pool.get("mref", 4 * n_slots), "mask_cap": 0, "mask_ratio": mask_ratio,
                   "brick_flag": pool.get("brick_flag", 4 * nbb * NBB)}
         ranges = []  # the record slots each emitter wrote
+        if deferred is not None:
+            # the previous batch's permutation (sorted on the host meanwhile) goes in right
+            # after the first emitter's kernels, before it waits for their counters: the
+            # device runs it instead of waiting for the host between the two
+            def _enqueued(d=deferred):
+                common["enqueued"] = None
+                read_events[:] = _read_back(d, list(read_events))
+            common["enqueued"] = _enqueued
+            deferred = None
         for k, lo, hi, reg, n_k in regions:
             offs = (bt_off[lo:hi] - bt_off[lo] + reg).astype(np.uint32)
             r = k.emit(ctx, (bt[lo:hi] - k.base).astype(np.uint32), offs, common)
             ranges.append(r if r is not None else (reg, reg + n_k))
-        if deferred is not None:  # the previous batch's permutation, sorted on the host meanwhile
-            read_events = _read_back(deferred, read_events)
-            deferred = None
+        if common.get("enqueued"):  # no emitter ran
+            common["enqueued"]()
         mask_cap = common["mask_cap"]
         mask_ratio = max(mask_ratio, common.get("mask_ratio_seen", 0.0))
         flags, _ = pool.download("brick_flag", np.uint32, nbb * NBB)
@@ -1210,13 +1218,18 @@ def _order_start(pool, n_vox, X):
     takes: None when the voxels are in order already."""
     import threading
     from . import _ext
-    lin, _ = pool.download("lin", np.int64, n_vox)
-    if n_vox < 2 or np.all(lin[1:] > lin[:-1]):
+    if n_vox < 2:
         return None
+    # read without waiting: the host goes on to the next batch while the device fits this one
+    lin, ev = pool.download("lin", np.int64, n_vox, blocking=False)
     out = {}
 
     def work():
         try:
+            ev.wait()
+            if np.all(lin[1:] > lin[:-1]):
+                out["order"] = None  # in order already
+                return
             order = np.empty(n_vox, np.uint32)
             if not _ext.order_by_lin(lin, int(X), order):
                 order = np.argsort(lin).astype(np.uint32)
@@ -1239,14 +1252,17 @@ def _permute_on_device(pool, K, timer, n_vox, fields, sort, wait_for=(), dst=Non
     cl = pool._cl
     if dst is None:
         dst = {nm_: pool.get("out_" + nm_, np.dtype(dt).itemsize * w * n_vox) for nm_, dt, w in fields}
+    if sort is not None:
+        sort["thread"].join()
+        if "error" in sort:
+            raise sort["error"]
+        if sort["order"] is None:
+            sort = None
     if sort is None:
         evs = [cl.enqueue_copy(pool.queue, dst[nm_], pool.get(nm_, np.dtype(dt).itemsize * w * n_vox),
                                byte_count=max(4, np.dtype(dt).itemsize * w * n_vox), wait_for=list(wait_for) or None)
                for nm_, dt, w in fields]
         return cl.enqueue_marker(pool.queue, wait_for=evs)
-    sort["thread"].join()
-    if "error" in sort:
-        raise sort["error"]
     args = []
     for nm_, dt, w in fields:
         words = (np.dtype(dt).itemsize // 4) * w

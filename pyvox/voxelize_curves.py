@@ -21,7 +21,8 @@ import time
 import numpy as np
 
 from .curves import Curves, _segment_table, _threads
-from .voxelize import _EMIT_CHUNK, _GROW, _U32, NODE_KINDS, NodeKind, _check, _launch, _place_args, _upload_counters
+from .voxelize import (_EMIT_CHUNK, _GROW, _U32, NODE_KINDS, NodeKind, _check, _launch, _place_args, _run_enqueued,
+                       _upload_counters)
 
 #: Most cross-section points a step (a 16-bit field of the per-node record).
 DISC_MAX = 65535
@@ -244,14 +245,15 @@ class CurveNodes(NodeKind):
             q, *_launch(m), _U32(m), self.b_cp, self.b_seg, self.b_nseg, self.b_npart, self.b_rad,
             self.rate8, _U32(self.subdivisions), _U32(DISC_MAX), pool.get("cv_pack", 4 * m)))
         pack, _ = pool.download("cv_pack", np.uint32, m)
-        n = (pack & np.uint32(0xFFFF)).astype(np.int64) * (pack >> np.uint32(16)).astype(np.int64)
+        nd = pack >> np.uint32(16)
+        n = (pack & np.uint32(0xFFFF)) * nd  # exact in uint32: both factors < 2^16
         if n.size and n.max() >= 2**31:
             i = int(np.argmax(n))
             span = int(node_seg[i]) if self.split else i
             raise ValueError("curve span %d needs %d samples; its radius is too wide for sampling_rate=%g "
                              "(lower sampling_rate or pass subdivisions)" % (span, int(n[i]), ctx.sampling_rate))
-        self.node_n = n.astype(np.uint32)
-        self.node_nd = (pack >> np.uint32(16)).astype(np.uint16)
+        self.node_n = n
+        self.node_nd = nd.astype(np.uint16)
         return self.node_n
 
     # ---- stage 1 ------------------------------------------------------------------------
@@ -263,10 +265,12 @@ class CurveNodes(NodeKind):
     def block_count(self, ctx):
         m, pool = self.m, ctx.pool
         ctx.timer.ev("vertex_map", ctx.K("curve_prepare", "curve_block_count")(
-            ctx.queue, *_launch(m), _U32(m), *self._args(ctx), pool.get("cv_blocks", 4 * m)))
+            ctx.queue, *_launch(m), _U32(m), *self._args(ctx), pool.get("cv_blocks", 4 * m), pool.get("cv_single", 4 * m)))
         counts, _ = pool.download("cv_blocks", np.uint32, m)
+        # the block of a node whose box meets just one: its samples need no hash lookup
+        self.node_block, _ = pool.download("cv_single", np.uint32, m)
         _drop(pool, "cv_blocks")
-        self.counts = counts
+        _drop(pool, "cv_single")
         return counts
 
     def block_write(self, ctx, offset_buf, pair_key_buf, pair_node_buf, offsets):
@@ -274,18 +278,6 @@ class CurveNodes(NodeKind):
         ctx.timer.ev("vertex_map", ctx.K("curve_prepare", "curve_block_write")(
             ctx.queue, *_launch(m), _U32(m), *self._args(ctx), offset_buf, pair_key_buf, _U32(self.base),
             pair_node_buf))
-        # the block of a node whose box meets just one: its samples need no hash lookup
-        one = self.counts == 1
-        nb = np.full(m, 0xFFFFFFFF, np.uint32)
-        if one.any():
-            import pyopencl as cl
-            end = int(offsets[-1] + self.counts[-1])
-            pk = np.empty(end, np.uint32)
-            cl.enqueue_copy(ctx.queue, pk, pair_key_buf)
-            nb[one] = pk[offsets[one]]
-            del pk
-        self.node_block = nb
-        self.counts = None
 
     # ---- stage 2c -------------------------------------------------------------------------
     #: device bytes a sample adds beyond its candidate slot (batch planning): moment records
@@ -350,6 +342,7 @@ class CurveNodes(NodeKind):
                 ctx.timer.ev("emit", ctx.K("curve_emit", kernel)(
                     ctx.queue, *_launch(-(-n_chunks // ctx.curve_items)), _U32(n_chunks), pool.get("cv_chunk_node", 4 * n_chunks),
                     pool.get("cv_chunk_j0", 4 * n_chunks), lb_buf, *rest))
+            _run_enqueued(c)
             cnt, _ = pool.download("cv_counters", np.uint32, 17)
             end, used = int(cnt[0]), int(cnt[16])
             if used <= cap:

@@ -157,6 +157,35 @@ def test_plan_batches_covers_ranks_within_budget_and_cuts_at_rows():
     assert np.mean(row_start[cuts]) > 0.5
 
 
+def test_batch_nodes_and_block_samples_match_numpy():
+    # bindings/plan.c: each block's samples over its (node, block) pairs and each batch's
+    # distinct nodes in id order, whatever order a block's pairs come in (the device's
+    # atomics leave it open); batches may leave blocks out and blocks may be empty
+    from pyvox import _ext
+    rng = np.random.default_rng(3)
+    m, B = 50_000, 300
+    per = rng.integers(0, 900, B)
+    per[[3, 77, 200]] = 0
+    block_off = np.zeros(B + 1, np.int64)
+    np.cumsum(per, out=block_off[1:])
+    node_list = rng.integers(0, m, int(block_off[-1])).astype(np.uint32)
+    node_n = rng.integers(0, 5000, m).astype(np.uint32)
+    got = np.full(B, -1, np.int64)
+    _ext.block_samples(node_list, block_off, node_n, got)
+    want = np.array([node_n[node_list[a:b]].sum(dtype=np.int64) for a, b in zip(block_off[:-1], block_off[1:])])
+    assert np.array_equal(got, want)
+    ranges = np.array([[0, 40], [40, 41], [41, 41], [60, 150], [150, 300]], np.int64)
+    offs, nodes = _ext.batch_nodes(node_list, block_off, ranges, m)
+    assert offs[0] == 0 and offs[-1] == len(nodes) and len(offs) == len(ranges) + 1
+    for k, (b0, b1) in enumerate(ranges):
+        want = np.unique(node_list[block_off[b0]:block_off[b1]])
+        assert np.array_equal(nodes[offs[k]:offs[k + 1]], want)
+    with pytest.raises(ValueError, match="out of range"):
+        _ext.batch_nodes(node_list, block_off, ranges, int(node_list.max()))
+    with pytest.raises(ValueError, match="within the block ranks"):
+        _ext.batch_nodes(node_list, block_off, np.array([[5, 2]], np.int64), m)
+
+
 def test_split_last_halves_the_last_batch_at_a_row():
     # the last batch's read-back is the one the final merge waits for: _split_last cuts it
     # in two at the row start nearest its middle sample
