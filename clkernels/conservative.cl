@@ -5,6 +5,7 @@
  * Coordinates are taken relative to each tested box (small numbers) before the test. */
 #pragma OPENCL FP_CONTRACT OFF
 #include <pv/tri.h>
+#include <pv/grid.h>
 
 PV_FN void pv_tri_range(const __global float *tri, uint t, int DX, int DY, int DZ,
                         pv_vec3 *a, pv_vec3 *b, pv_vec3 *c, int lo[3], int hi[3])
@@ -25,6 +26,35 @@ PV_FN int pv_voxel_hit(pv_vec3 a, pv_vec3 b, pv_vec3 c, int x, int y, int z)
 {
     pv_vec3 o = pv_v3((float)x + 0.5f, (float)y + 0.5f, (float)z + 0.5f);
     return pv_tri_box_overlap(a, b, c, o, pv_v3(0.5f, 0.5f, 0.5f));
+}
+
+/* The sampled voxels' bits: bit lv of block rank r at bits[r PV_V3 / 32 + lv / 32] (a voxel
+ * whose block is not valid is left out; no sample lies there). */
+__kernel void mark_voxels(const uint n, __global const int *coords,  /* (n, 3) */
+                          __global const uint *table, __global const uint *slot_rank, const uint cap_mask,
+                          const uint NBX, const uint NBY, __global uint *bits)
+{
+    uint i = get_global_id(0);
+    if (i >= n) return;
+    uint x = (uint)coords[3 * i], y = (uint)coords[3 * i + 1], z = (uint)coords[3 * i + 2];
+    uint key = (x >> PV_LOG2V) + NBX * ((y >> PV_LOG2V) + NBY * (z >> PV_LOG2V));
+    uint r = pv_block_rank(key, table, slot_rank, cap_mask);
+    if (r == PV_INVALID) return;
+    uint lv = (x & (PV_V - 1u)) + PV_V * ((y & (PV_V - 1u)) + PV_V * (z & (PV_V - 1u)));
+    size_t w = (size_t)r * (PV_V3 / 32u) + lv / 32u;
+    atomic_or(&bits[w], 1u << (lv & 31u));
+}
+
+/* Whether voxel (x, y, z) holds samples (mark_voxels' bits). */
+PV_FN int pv_sampled(int x, int y, int z, __global const uint *table, __global const uint *slot_rank,
+                     uint cap_mask, uint NBX, uint NBY, __global const uint *bits)
+{
+    uint ux = (uint)x, uy = (uint)y, uz = (uint)z;
+    uint key = (ux >> PV_LOG2V) + NBX * ((uy >> PV_LOG2V) + NBY * (uz >> PV_LOG2V));
+    uint r = pv_block_rank(key, table, slot_rank, cap_mask);
+    if (r == PV_INVALID) return 0;
+    uint lv = (ux & (PV_V - 1u)) + PV_V * ((uy & (PV_V - 1u)) + PV_V * (uz & (PV_V - 1u)));
+    return (int)((bits[(size_t)r * (PV_V3 / 32u) + lv / 32u] >> (lv & 31u)) & 1u);
 }
 
 /* One work-item per triangle: how many voxels it overlaps (mode 0) or write them (mode 1). */
@@ -51,6 +81,31 @@ __kernel void overlap_voxels(const uint n_tri, const int mode,
                     ++k;
                 }
     if (mode == 0) count[t] = k;
+}
+
+/* One work-item per triangle, one pass: the (triangle, voxel) pairs whose voxel sampling
+ * missed (mark_voxels' bits), appended at an atomic counter, (t, x, y, z) each; past cap
+ * they are counted, not written (the host runs it again with room for all). The order is
+ * the atomics': the host sorts the pairs. */
+__kernel void overlap_missed(const uint n_tri,
+                             __global const float *tri, __global const uint *tri_n,
+                             const int DX, const int DY, const int DZ,
+                             __global const uint *table, __global const uint *slot_rank, const uint cap_mask,
+                             const uint NBX, const uint NBY, __global const uint *bits,
+                             const uint cap, __global uint *counter, __global int *pairs)  /* (cap, 4) */
+{
+    uint t = get_global_id(0);
+    if (t >= n_tri || tri_n[t] == 0u) return;
+    pv_vec3 a, b, c;
+    int lo[3], hi[3];
+    pv_tri_range(tri, t, DX, DY, DZ, &a, &b, &c, lo, hi);
+    for (int z = lo[2]; z <= hi[2]; ++z)
+        for (int y = lo[1]; y <= hi[1]; ++y)
+            for (int x = lo[0]; x <= hi[0]; ++x)
+                if (pv_voxel_hit(a, b, c, x, y, z) && !pv_sampled(x, y, z, table, slot_rank, cap_mask, NBX, NBY, bits)) {
+                    uint o = atomic_inc(counter);
+                    if (o < cap) { pairs[4 * o] = (int)t; pairs[4 * o + 1] = x; pairs[4 * o + 2] = y; pairs[4 * o + 3] = z; }
+                }
 }
 
 /* One work-item per (triangle, voxel) pair: the 512-bit mask of the voxel's L3 cells the

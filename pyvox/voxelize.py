@@ -479,7 +479,7 @@ class MeshNodes(NodeKind):
 
     def conservative(self, ctx, sampled):
         return _conservative(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.tri, self.m, ctx.grid, sampled,
-                             self.extra["mat"], ctx.timer)
+                             self.extra["mat"], ctx.timer, getattr(ctx, "blocks_hash", None))
 
 
 #: Node kinds beyond meshes register here: ``{class: factory(list_of_prims, orientation)}``.
@@ -719,6 +719,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                                                       pool.get("slot_count", 4 * cap), pool.get("sorted_keys", 4 * n_blocks),
                                                       _U32(n_blocks), pool.get("slot_rank", 4 * cap),
                                                       pool.get("block_count", 4 * n_blocks)))
+    # the valid blocks' hash set, for lookups after the batches (the conservative pass)
+    ctx.blocks_hash = (pool.get("table", 4 * cap), pool.get("slot_rank", 4 * cap), cap - 1, n_blocks, memory_budget)
     bcount, _ = pool.download("block_count", np.uint32, n_blocks)
     block_off = np.zeros(n_blocks + 1, np.int64)
     np.cumsum(bcount, out=block_off[1:])
@@ -1339,33 +1341,71 @@ def _merge_runs(runs, names, empty, keep_lin=True, dims=None, consume=False):
     return out
 
 
-def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer):
+#: the conservative pass marks the sampled voxels in a bitmap over the valid blocks (an
+#: eighth of a byte a block voxel) so the overlap kernels list only the voxels sampling
+#: missed, when the bitmap takes at most this share of the memory budget; else every
+#: overlapping voxel comes back and the host tells them apart (the same voxels)
+CONSERVATIVE_BITMAP_SHARE = 0.25
+
+
+def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, blocks_hash=None):
     """Voxels the exact overlap test finds and sampling missed, with L3 coverage from the
     cells each overlapping triangle touches and a lobe fitted to those triangles' normals.
-    Their sample count is 0 (no samples landed there)."""
+    Their sample count is 0 (no samples landed there). ``blocks_hash``: (table buffer,
+    slot_rank buffer, cap_mask, n_blocks, memory budget) of the vertex map, for the
+    device-side bitmap of the sampled voxels."""
     from . import sggx as _sggx
     U = _U32
     D = tuple(np.int32(x) for x in grid.dims)
-    cnt_buf = pool.get("ov_count", 4 * m)
-    timer.ev("conservative", K("conservative", "overlap_voxels")(
-        queue, *_launch(m), U(m), np.int32(0), b_tri, pool.get("tri_n", 4 * m), *D, cnt_buf, None, None))
-    counts, _ = pool.download("ov_count", np.uint32, m)
-    off = np.zeros(m, np.int64)
-    np.cumsum(counts[:-1].astype(np.int64), out=off[1:])
-    P = int(counts.sum(dtype=np.int64))
-    pool.upload("ov_off", off.astype(np.uint32))
-    timer.ev("conservative", K("conservative", "overlap_voxels")(
-        queue, *_launch(m), U(m), np.int32(1), b_tri, pool.get("tri_n", 4 * m), *D, cnt_buf,
-        pool.get("ov_off", 4 * m), pool.get("ov_vox", 12 * P)))
-    vox, _ = pool.download("ov_vox", np.int32, 3 * P)
-    vox = vox.reshape(-1, 3)
-    keys = linear_index(vox, grid.dims)
-    have = np.sort(linear_index(sampled, grid.dims))
-    pos = np.searchsorted(have, keys)
-    missed = (pos >= len(have)) | (have[np.minimum(pos, len(have) - 1)] != keys) if len(have) else np.ones(P, bool)
-    pt = np.repeat(np.arange(m, dtype=np.uint32), counts)[missed]
-    pv = vox[missed]
-    pk = keys[missed]
+    NBX, NBY = (int(x) for x in grid.nb[:2])
+    bits = hash_args = None
+    if blocks_hash is not None and len(sampled):
+        table, slot_rank, cap_mask, n_blocks, budget = blocks_hash
+        nbytes = n_blocks * grid.V ** 3 // 8
+        if nbytes <= CONSERVATIVE_BITMAP_SHARE * budget:
+            hash_args = (table, slot_rank, U(cap_mask), U(NBX), U(NBY))
+            bits = pool.zeros("ov_bits", max(4, nbytes))
+            n_s = len(sampled)
+            timer.ev("conservative", K("conservative", "mark_voxels")(
+                queue, *_launch(n_s), U(n_s), pool.adopt("ov_coords", np.ascontiguousarray(sampled, np.int32)),
+                *hash_args, bits))
+    if bits is not None:  # one pass: the pairs whose voxel sampling missed, appended
+        cap = max(1 << 16, len(sampled) // 4)
+        while True:
+            pool.zeros("ov_counter", 4)
+            timer.ev("conservative", K("conservative", "overlap_missed")(
+                queue, *_launch(m), U(m), b_tri, pool.get("tri_n", 4 * m), *D, *hash_args, bits, U(cap),
+                pool.get("ov_counter", 4), pool.get("ov_pairs", 16 * cap)))
+            n_p = int(pool.download("ov_counter", np.uint32, 1)[0][0])
+            if n_p <= cap:
+                break
+            cap = n_p  # the same pairs, with room for all of them
+        pairs = pool.download("ov_pairs", np.int32, 4 * n_p)[0].reshape(-1, 4)
+        pool.free("ov_bits", "ov_coords", "ov_pairs", "ov_counter")
+        pt, pv = pairs[:, 0].astype(np.uint32), np.ascontiguousarray(pairs[:, 1:])
+        pk = linear_index(pv, grid.dims)
+    else:  # every overlapping voxel, counted then written; the host drops the sampled ones
+        cnt_buf = pool.get("ov_count", 4 * m)
+        timer.ev("conservative", K("conservative", "overlap_voxels")(
+            queue, *_launch(m), U(m), np.int32(0), b_tri, pool.get("tri_n", 4 * m), *D, cnt_buf, None, None))
+        counts, _ = pool.download("ov_count", np.uint32, m)
+        P = int(counts.sum(dtype=np.int64))
+        _check(P < 2**32 - 1, "too many (triangle, voxel) overlaps: %d" % P)
+        off = np.zeros(m, np.uint32)
+        np.cumsum(counts[:-1], out=off[1:])
+        pool.upload("ov_off", off)
+        timer.ev("conservative", K("conservative", "overlap_voxels")(
+            queue, *_launch(m), U(m), np.int32(1), b_tri, pool.get("tri_n", 4 * m), *D, cnt_buf,
+            pool.get("ov_off", 4 * m), pool.get("ov_vox", 12 * max(P, 1))))
+        vox, _ = pool.download("ov_vox", np.int32, 3 * P)
+        vox = vox.reshape(-1, 3)
+        keys = linear_index(vox, grid.dims)
+        have = np.sort(linear_index(sampled, grid.dims))
+        pos = np.searchsorted(have, keys)
+        missed = (pos >= len(have)) | (have[np.minimum(pos, len(have) - 1)] != keys) if len(have) else np.ones(P, bool)
+        pt = np.repeat(np.arange(m, dtype=np.uint32), counts)[missed]
+        pv = vox[missed]
+        pk = keys[missed]
     empty = {"coords": np.zeros((0, 3), np.int32), "sggx": np.zeros((0, 6), np.float32),
              "coverage": np.zeros((0, 3), np.float32), "occupancy": np.zeros(0, np.float32),
              "material": np.zeros(0, np.uint32)}

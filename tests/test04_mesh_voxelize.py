@@ -3,6 +3,8 @@ conservativeness against the exact overlap test, orientation, coverage, determin
 extremes and bad input (issue 4)."""
 import os
 
+import sys
+
 import numpy as np
 import pytest
 import trimesh
@@ -117,6 +119,22 @@ def test_conservative_on_real_meshes(name, R):
     # area recall at the default rate
     rec = _area_recall(tri, keys_v, g.dims)
     assert rec >= 0.999, rec
+
+
+def test_conservative_bitmap_gives_the_host_filters_voxels(monkeypatch):
+    # the overlap kernels skip the voxels a device bitmap marks as sampled, or (bitmap over
+    # its share of the budget) list every overlap for the host to filter: the same volume
+    mesh = Mesh.load(data_path("meshes/spot.obj"))
+    V_ = sys.modules["pyvox.voxelize"]
+    out = {}
+    for share in (0.0, 0.25):
+        monkeypatch.setattr(V_, "CONSERVATIVE_BITMAP_SHARE", share)
+        out[share] = pyvox.voxelize(mesh, resolution=128, voxels_per_block=32, conservative=True, progress=False)
+    a, b = out[0.0], out[0.25]
+    assert a.stats["conservative_added"] > 0
+    assert a.stats["conservative_added"] == b.stats["conservative_added"]
+    for f in ("coords", "sggx", "coverage", "occupancy", "count", "material"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
 
 
 def test_conservative_plant():
