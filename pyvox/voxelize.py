@@ -1348,6 +1348,32 @@ def _merge_runs(runs, names, empty, keep_lin=True, dims=None, consume=False):
 CONSERVATIVE_BITMAP_SHARE = 0.25
 
 
+def _popcount64(x):
+    """Set bits of each uint64 (SWAR: numpy before 2.0 has no bitwise_count)."""
+    u = np.uint64
+    x = x - ((x >> u(1)) & u(0x5555555555555555))
+    x = (x & u(0x3333333333333333)) + ((x >> u(2)) & u(0x3333333333333333))
+    x = (x + (x >> u(4))) & u(0x0F0F0F0F0F0F0F0F)
+    return ((x * u(0x0101010101010101)) >> u(56)).astype(np.int64)
+
+
+def _cover_counts(w):
+    """pv/cover.h pv_cover_pack's counts in numpy for masks ``w`` (n, 8) uint64 (word z: the
+    z plane, byte y, bit x): columns along x, y, z holding an occupied L3 cell, and occupied
+    cells; each (n,) int64."""
+    u = np.uint64
+    t = w | (w >> u(4))
+    t |= t >> u(2)
+    t |= t >> u(1)
+    cx = _popcount64(t & u(0x0101010101010101)).sum(axis=1)   # non-zero bytes: x columns
+    y = w | (w >> u(32))
+    y |= y >> u(16)
+    y |= y >> u(8)
+    cy = _popcount64(y & u(0xFF)).sum(axis=1)                  # x positions any row of a plane holds
+    cz = _popcount64(np.bitwise_or.reduce(w, axis=1))          # (x, y) columns along z
+    return cx, cy, cz, _popcount64(w).sum(axis=1)
+
+
 def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, blocks_hash=None):
     """Voxels the exact overlap test finds and sampling missed, with L3 coverage from the
     cells each overlapping triangle touches and a lobe fitted to those triangles' normals.
@@ -1423,10 +1449,9 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
     mask = mask.reshape(-1, 16)
     uk, start = np.unique(pk, return_index=True)
     vm = np.bitwise_or.reduceat(mask, start, axis=0)
-    bits = np.unpackbits(vm.view(np.uint8), axis=1, bitorder="little").astype(bool).reshape(-1, 8, 8, 8)  # [z, y, x]
-    cov = np.stack([bits.any(axis=3).sum(axis=(1, 2)), bits.any(axis=2).sum(axis=(1, 2)),
-                    bits.any(axis=1).sum(axis=(1, 2))], 1) / 64.0
-    occ = bits.reshape(len(uk), -1).sum(axis=1) / 512.0
+    cx, cy, cz, n_occ = _cover_counts(np.ascontiguousarray(vm).view(np.uint64))
+    cov = np.stack([cx, cy, cz], 1) / 64.0
+    occ = n_occ / 512.0
     t = tri[pt.astype(np.int64)]
     nrm = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
     S = _sggx.fit(nrm, offsets=np.append(start, npair))

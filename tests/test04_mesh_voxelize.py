@@ -137,6 +137,22 @@ def test_conservative_bitmap_gives_the_host_filters_voxels(monkeypatch):
         assert np.array_equal(getattr(a, f), getattr(b, f)), f
 
 
+def test_cover_counts_match_the_unpacked_bits():
+    # the conservative voxels' coverage counts from 64-bit mask words (pv/cover.h's
+    # pv_cover_pack, in numpy) equal the counts of the unpacked 8x8x8 cells
+    from pyvox.voxelize import _cover_counts
+    rng = np.random.default_rng(1)
+    for density in (0.001, 0.02, 0.3, 1.0):
+        bits = rng.random((500, 512)) < density
+        vm = np.packbits(bits, axis=1, bitorder="little").view(np.uint32)
+        b = bits.reshape(-1, 8, 8, 8)  # [z, y, x]
+        want = (b.any(axis=3).sum(axis=(1, 2)), b.any(axis=2).sum(axis=(1, 2)), b.any(axis=1).sum(axis=(1, 2)),
+                b.reshape(500, -1).sum(1))
+        got = _cover_counts(np.ascontiguousarray(vm).view(np.uint64))
+        for g, w in zip(got, want):
+            assert np.array_equal(g, w), density
+
+
 def test_conservative_plant():
     mesh = Mesh.load(data_path("plants", "polyhaven_potted_plant_01.glb"))
     c = pyvox.voxelize(mesh, resolution=128, conservative=True, progress=False)
