@@ -320,30 +320,29 @@ PV_FN pv_step8 pv_fit8_step(uint r, const uint *s0, const uint *cnt, __global co
 
 /* voxel_fit8, and with cov = 1 voxel_coverage's results too (pv/cover.h: the records'
  * masks ORed while pass 0 reads them) */
-PV_FN void pv_fit8(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
-                   __global const uint *aux, __global const uint *orient, __global const uint *mref,
-                   __global const float *moms, __global const uint *mat, __global float *sggx,
-                   __global uint *vmat, __global uint *vox_samples, const int cov, __global const uint *vox_bin,
-                   __global const uint *masks, __global const uint *brick_list, __global const int *block_org,
-                   __global uint *covocc, const uint DX, const uint DY, __global ulong *lin)
+PV_FN void pv_fit8_lanes(const uint *vid, const uint *nxt, __global const uint *vox_start,
+                         __global const uint *vox_count,
+                         __global const uint *aux, __global const uint *orient, __global const uint *mref,
+                         __global const float *moms, __global const uint *mat, __global float *sggx,
+                         __global uint *vmat, __global uint *vox_samples, const int cov, __global const uint *vox_bin,
+                         __global const uint *masks, __global const uint *brick_list, __global const int *block_org,
+                         __global uint *covocc, const uint DX, const uint DY, __global ulong *lin)
 {
-    const uint i0 = 8u * get_global_id(0);
-    if (i0 >= n_vox) return;
     ulong mw[64];  /* lane l's mask: mw[8 l .. 8 l + 8) */
     if (cov) for (int k = 0; k < 64; ++k) mw[k] = 0;
     uint s0[8], cnt[8];
     uint maxc = 0u;
     for (int l = 0; l < 8; ++l) {
-        uint i = i0 + (uint)l;
-        s0[l] = i < n_vox ? vox_start[i] : 0u;
-        cnt[l] = i < n_vox ? vox_count[i] : 0u;
+        uint i = vid[l];
+        s0[l] = i != PV_INVALID ? vox_start[i] : 0u;
+        cnt[l] = i != PV_INVALID ? vox_count[i] : 0u;
         maxc = max(maxc, cnt[l]);
     }
-    /* the payloads of the next work-item's first two records a voxel: on a CPU device it
-     * runs next on this thread, and the payloads are random reads (PV_PREFETCH) */
+    /* the payloads of the next lanes' first two records a voxel (the next eight voxels this
+     * thread fits), random reads (PV_PREFETCH) */
     for (int l = 0; l < 16; ++l) {
-        uint v = i0 + 8u + (uint)(l >> 1), k = (uint)(l & 1);
-        if (v >= n_vox) break;
+        uint v = nxt[l >> 1], k = (uint)(l & 1);
+        if (v == PV_INVALID) continue;
         if (k >= vox_count[v]) continue;
         uint s = vox_start[v] + k, a = aux[s];
         if (a & PV_REC_MASK) {
@@ -446,8 +445,8 @@ PV_FN void pv_fit8(const uint n_vox, __global const uint *vox_start, __global co
     *(float8 *)rv[3] = R.xy; *(float8 *)rv[4] = R.xz; *(float8 *)rv[5] = R.yz;
     *(uint8 *)nsv = ns;
     for (int l = 0; l < 8; ++l) {
-        uint i = i0 + (uint)l;
-        if (i >= n_vox) break;
+        uint i = vid[l];
+        if (i == PV_INVALID) continue;
         for (int k = 0; k < 6; ++k) sggx[6 * (size_t)i + k] = rv[k][l];
         vox_samples[i] = nsv[l];
 #ifdef PV_MATERIALS
@@ -458,6 +457,47 @@ PV_FN void pv_fit8(const uint n_vox, __global const uint *vox_start, __global co
             lin[i] = pv_voxel_lin(vox_bin[i], brick_list, block_org, DX, DY);
         }
     }
+}
+
+/* Voxels a work-item (the host's -DPV_FIT8_WINDOW, a multiple of 8): it fits them eight at
+ * a time, the eight lanes stepping together through as many record steps as the lane with
+ * most records has; so the window's voxels go to the lanes in order of their record count
+ * (a stable counting sort), and lanes of one step have like counts. A lane's results
+ * depend on its own voxel only: any window gives the same bits. */
+#ifndef PV_FIT8_WINDOW
+#define PV_FIT8_WINDOW 8
+#endif
+#define PV_FIT8_BUCKETS 17  /* record counts 0 .. 15, and 16 or more */
+
+PV_FN void pv_fit8(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
+                   __global const uint *aux, __global const uint *orient, __global const uint *mref,
+                   __global const float *moms, __global const uint *mat, __global float *sggx,
+                   __global uint *vmat, __global uint *vox_samples, const int cov, __global const uint *vox_bin,
+                   __global const uint *masks, __global const uint *brick_list, __global const int *block_org,
+                   __global uint *covocc, const uint DX, const uint DY, __global ulong *lin)
+{
+    const uint w0 = PV_FIT8_WINDOW * get_global_id(0);
+    if (w0 >= n_vox) return;
+    const uint n = min((uint)PV_FIT8_WINDOW, n_vox - w0);
+    uint ord[PV_FIT8_WINDOW + 8];  /* the window's voxels by record count; then the next window's first eight */
+    if (PV_FIT8_WINDOW == 8) {
+        for (uint j = 0u; j < n; ++j) ord[j] = w0 + j;
+    } else {
+        uint start[PV_FIT8_BUCKETS];
+        for (int b = 0; b < PV_FIT8_BUCKETS; ++b) start[b] = 0u;
+        for (uint j = 0u; j < n; ++j) ++start[min(vox_count[w0 + j], (uint)(PV_FIT8_BUCKETS - 1))];
+        uint acc = 0u;
+        for (int b = 0; b < PV_FIT8_BUCKETS; ++b) { uint c = start[b]; start[b] = acc; acc += c; }
+        for (uint j = 0u; j < n; ++j) ord[start[min(vox_count[w0 + j], (uint)(PV_FIT8_BUCKETS - 1))]++] = w0 + j;
+    }
+    for (uint j = n; j < (uint)PV_FIT8_WINDOW; ++j) ord[j] = PV_INVALID;
+    for (uint j = 0u; j < 8u; ++j) {  /* the next work-item's first voxels (prefetched by the last step) */
+        uint v = w0 + PV_FIT8_WINDOW + j;
+        ord[PV_FIT8_WINDOW + j] = v < n_vox ? v : PV_INVALID;
+    }
+    for (uint j = 0u; j < n; j += 8u)
+        pv_fit8_lanes(ord + j, ord + j + 8u, vox_start, vox_count, aux, orient, mref, moms, mat, sggx, vmat,
+                      vox_samples, cov, vox_bin, masks, brick_list, block_org, covocc, DX, DY, lin);
 }
 
 __kernel void voxel_fit8(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,

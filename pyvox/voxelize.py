@@ -656,8 +656,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     # a GB on this project's VM, that a single queue would put between the batches' kernels)
     read_queue = cl.CommandQueue(ctx_cl, properties=cl.command_queue_properties.PROFILING_ENABLE)
     curve_items = int(CURVE_ITEMS) if CURVE_ITEMS is not None else (8 if _is_cpu(dev) else 1)
+    fit_window = int(FIT8_WINDOW)
+    _check(fit_window >= 8 and fit_window % 8 == 0, "FIT8_WINDOW must be a positive multiple of 8, got %r" % FIT8_WINDOW)
     opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK, "-DPV_TRI_CHUNK=%d" % _TRI_CHUNK, "-DPV_GSPAN=%du" % _GATHER_SPAN,
-            "-DPV_CURVE_ITEMS=%d" % curve_items]
+            "-DPV_CURVE_ITEMS=%d" % curve_items, "-DPV_FIT8_WINDOW=%d" % fit_window]
     if n_materials > 1:
         opts.append("-DPV_MATERIALS")
     if _is_cpu(dev) if PREFETCH is None else PREFETCH:
@@ -928,10 +930,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                     pool.get("block_org", 12 * nbb), pool.get("covocc", 4 * n_vox), _U32(grid.dims[0]), _U32(grid.dims[1]),
                     pool.get("lin", 8 * n_vox))
         if fit8 and FUSE_COVERAGE is not False:  # the fit and the coverage in one pass over the records
-            timer.ev("fit", K("fit", "voxel_fit8_cov")(queue, *_launch(-(-n_vox // 8)), *fit_args, *cov_args))
+            timer.ev("fit", K("fit", "voxel_fit8_cov")(queue, *_launch(-(-n_vox // fit_window)), *fit_args, *cov_args))
         else:
             timer.ev("fit", K("fit", "voxel_fit8" if fit8 else "voxel_fit")(
-                queue, *_launch(-(-n_vox // 8) if fit8 else n_vox), *fit_args))
+                queue, *_launch(-(-n_vox // fit_window) if fit8 else n_vox), *fit_args))
             timer.ev("coverage", K("coverage", "voxel_coverage")(queue, *_launch(n_vox), _U32(n_vox), cov_args[0], b_start,
                                                                b_count, b_aux, b_mref, *cov_args[1:]))
         # The batch's voxels in the volume's order: the host sorts their linear indices (a
@@ -1177,6 +1179,11 @@ FUSE_COVERAGE = None
 #: rows): None turns them on for CPU devices (flat fabric 32 x 64: fit
 #: 2.6 -> 2.3 s, permute 0.9 -> 0.6 s), True / False force them (the same bits)
 PREFETCH = None
+
+#: voxels a work-item of voxel_fit8 (fit.cl PV_FIT8_WINDOW, a multiple of 8): it fits them
+#: eight at a time in order of their record counts, so the eight lanes of a step have like
+#: counts (8: consecutive voxels, as they come); the same bits for any window
+FIT8_WINDOW = 64
 
 #: the leaf fit's layout: None picks by device and batch (clkernels/fit.cl voxel_fit8, eight
 #: voxels a work-item in float8, on a CPU device for batches of at most 8 records a voxel on

@@ -402,6 +402,29 @@ def test_fit_with_coverage_gives_the_separate_stages_bits(monkeypatch, scene):
 
 
 @pytest.mark.parametrize("scene", ["mesh-masks", "fabric"])
+def test_fit_windows_give_the_same_bits(monkeypatch, scene):
+    # voxel_fit8(_cov) hands a window of FIT8_WINDOW voxels to its lanes in order of their
+    # record counts (8: as they come); a lane's results are its voxel's alone, so every
+    # window gives the same volume bit for bit (meshes: counts from 1 to dozens)
+    import pyvox.procedural
+    if scene == "mesh-masks":
+        prim, kw = _mesh(4), dict(resolution=40)
+    else:
+        prim = pyvox.procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
+        kw = dict(resolution=96, voxels_per_block=16, subdivisions=60)
+    monkeypatch.setattr(V, "FIT_EIGHT", True)
+    out = {}
+    for w in (8, 24, 64):
+        monkeypatch.setattr(V, "FIT8_WINDOW", w)
+        out[w] = pyvox.voxelize(prim, progress=False, **kw)
+    assert len(out[8]) > 500
+    assert _same(out[8], out[24]) and _same(out[8], out[64])
+    monkeypatch.setattr(V, "FIT8_WINDOW", 12)
+    with pytest.raises(ValueError, match="FIT8_WINDOW"):
+        pyvox.voxelize(prim, progress=False, **kw)
+
+
+@pytest.mark.parametrize("scene", ["mesh-masks", "fabric"])
 def test_prefetches_leave_the_bits(monkeypatch, scene):
     # PREFETCH (-DPV_PREFETCH, on for CPU devices) adds software prefetches to the fit's
     # payload reads and to voxel_permute's gather: hints only, the same volume bit for bit,
