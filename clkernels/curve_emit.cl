@@ -33,6 +33,9 @@
 #ifndef PV_CHUNK
 #define PV_CHUNK 64
 #endif
+#if PV_CHUNK > 256
+#error "PV_CHUNK > 256: a group's kept sample indices are uchar"
+#endif
 
 
 /* Builtin-free helpers (PoCL does not inline fabs/fmin/floor/copysign, and a call stops
@@ -90,6 +93,7 @@ typedef struct {
     uint ng;                                   /* groups held */
     uint gk[PV_CURVE_GCAP], gc[PV_CURVE_GCAP], gbf[PV_CURVE_GCAP], gmat[PV_CURVE_GCAP];
     uint gl3[PV_CURVE_GCAP][PV_RUN_KEEP], gwq[PV_CURVE_GCAP][PV_RUN_KEEP], go[PV_CURVE_GCAP][PV_RUN_KEEP];
+    uchar gsi[PV_CURVE_GCAP][PV_RUN_KEEP];  /* the kept samples' index in their chunk (go is encoded at its end) */
     uint gmask[PV_CURVE_GCAP][16];
     float gm[PV_CURVE_GCAP][6];
 } pv_cgroups;
@@ -254,7 +258,7 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
         }
         uint c = G->gc[e];
         if (c < PV_RUN_KEEP) {
-            G->gl3[e][c] = l3; G->gwq[e][c] = swq[i]; G->go[e][c] = pv_oct_encode_v(pv_v3(sox[i], soy[i], soz[i]));
+            G->gl3[e][c] = l3; G->gwq[e][c] = swq[i]; G->gsi[e][c] = (uchar)i;
         }
         G->gc[e] = c + 1u;
         G->gmask[e][l3 >> 5] |= 1u << (l3 & 31u);
@@ -266,6 +270,17 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
         m0 += sm[0][i]; m1 += sm[1][i]; m2 += sm[2][i]; m3 += sm[3][i]; m4 += sm[4][i]; m5 += sm[5][i];
     }
     if (cur != PV_INVALID) { G->gm[cur][0] = m0; G->gm[cur][1] = m1; G->gm[cur][2] = m2; G->gm[cur][3] = m3; G->gm[cur][4] = m4; G->gm[cur][5] = m5; }
+    /* the orientations of the groups that stay one-sample records (fewer than PV_RUN_MIN
+     * samples; the others become moment records, which carry none): encoded once the chunk's
+     * groups are known, not for every group's first samples */
+    for (uint e = g0; e < ng; ++e) {
+        uint c = G->gc[e];
+        if (c >= PV_RUN_MIN) continue;
+        for (uint k = 0u; k < c; ++k) {
+            uint i = G->gsi[e][k];
+            G->go[e][k] = pv_oct_encode_v(pv_v3(sox[i], soy[i], soz[i]));
+        }
+    }
     G->ng = ng;
 }
 
