@@ -5,6 +5,7 @@ and idle time over the run's span.
     python benchmarks/timeline.py --fabric flat --res 64            # Table 3 flat fabric, 32 x 64
     python benchmarks/timeline.py --fabric flat --res 64 --quarter  # a quarter of its yarns
     python benchmarks/timeline.py --mesh ../shared/data/meshes/stanford-bunny.obj --resolution 512
+    python benchmarks/timeline.py --fabric flat --res 64 --gaps 40   # and where the device waits
 
 Commands on the read-back queue overlap the main queue's kernels, so "busy" (the sum of
 every command's time) can exceed the span. Prints a table and writes JSON (``--json``).
@@ -56,6 +57,8 @@ def main(argv=None):
     ap.add_argument("--quarter", action="store_true", help="the fabric with half its yarns a side")
     ap.add_argument("--mesh", help="a mesh file instead")
     ap.add_argument("--resolution", type=int, default=512, help="the mesh's resolution")
+    ap.add_argument("--gaps", type=float, default=None, metavar="MS",
+                    help="also list the device's idle gaps longer than MS milliseconds, by the command after each")
     ap.add_argument("--json", default=os.path.join(HERE, "results", "timeline.json"))
     args = ap.parse_args(argv)
     if not args.fabric and not args.mesh:
@@ -90,13 +93,16 @@ def main(argv=None):
         tot[name] += (en - s) * 1e-9
         cnt[name] += 1
         nbytes[name] += nb
-        spans.append((s, en))
+        spans.append((s, en, name))
     spans.sort()
     span = (spans[-1][1] - spans[0][0]) * 1e-9 if spans else 0.0
     busy = sum(tot.values())
     covered, end = 0.0, None  # the union of the commands' intervals: the device's busy wall time
-    for s, en in spans:
+    gaps = []  # (start of the idle gap after the first command, seconds, the command after it)
+    for s, en, name in spans:
         if end is None or s > end:
+            if end is not None:
+                gaps.append(((end - spans[0][0]) * 1e-9, (s - end) * 1e-9, name))
             covered += (en - s) * 1e-9
             end = en
         elif en > end:
@@ -107,6 +113,11 @@ def main(argv=None):
     print("device span %.2f s, commands %.2f s, some command running %.2f s, idle %.2f s"
           % (span, busy, covered, span - covered))
     print("host seconds:", {k: round(v, 2) for k, v in st["host_seconds"].items()})
+    if args.gaps is not None:
+        long_gaps = [g for g in gaps if g[1] * 1e3 > args.gaps]
+        print("idle gaps over %g ms: %d, %.2f s in all" % (args.gaps, len(long_gaps), sum(g[1] for g in long_gaps)))
+        for at, sec, name in long_gaps:
+            print("  +%.2f s: idle %.3f s before %s" % (at, sec, name))
     print("| command | seconds | count | GB |")
     print("|---|---|---|---|")
     rows = []
@@ -116,7 +127,7 @@ def main(argv=None):
     os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
     tmp = args.json + ".tmp"
     with open(tmp, "w") as f:
-        json.dump({"args": vars(args), "wall": wall, "span": span, "busy": busy, "covered": covered,
+        json.dump({"args": vars(args), "wall": wall, "span": span, "busy": busy, "covered": covered, "gaps": gaps,
                    "stats": {k: st[k] for k in ("samples", "records", "voxels", "batches", "host_seconds")},
                    "commands": rows}, f, indent=1)
     os.replace(tmp, args.json)

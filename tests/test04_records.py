@@ -476,10 +476,14 @@ def test_timeline_script_times_every_stage(tmp_path):
     tm.export(path)
     out = tmp_path / "tl.json"
     script = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "timeline.py")
-    r = subprocess.run([sys.executable, script, "--mesh", str(path), "--resolution", "48", "--json", str(out)],
-                       capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    r = subprocess.run([sys.executable, script, "--mesh", str(path), "--resolution", "48", "--json", str(out),
+                        "--gaps", "0"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert r.returncode == 0, r.stderr
     d = json.loads(out.read_text())
+    # the idle gaps: each inside the span, together the span less the busy union
+    assert all(0 <= at <= d["span"] and sec > 0 for at, sec, _ in d["gaps"])
+    assert abs(sum(g[1] for g in d["gaps"]) - (d["span"] - d["covered"])) < 1e-6
+    assert "idle gaps over 0 ms" in r.stdout
     names = {c["command"] for c in d["commands"]}
     assert {"voxel_permute", "read"} <= names and names & {"emit_tri", "emit_tri_chunk"}
     assert names & {"voxel_coverage", "voxel_fit8_cov"}  # coverage on its own or in the fit's pass
