@@ -233,10 +233,14 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
     chunk_mat = seg_mat[sg];
 #endif
     float m0 = 0.0f, m1 = 0.0f, m2 = 0.0f, m3 = 0.0f, m4 = 0.0f, m5 = 0.0f;  /* group cur's sums */
+    uint mkey = PV_INVALID, mlb = PV_INVALID;  /* the last block looked up (lookup kernels) */
     for (uint i = 0u; i < cnt; ++i) {
         uint l3 = 0u, lv = 0u, lb;
-        if (lookup || frame) {
-            lb = pv_place_sample(sqx[i], sqy[i], sqz[i], DX, DY, DZ, lb_fixed, PV_INVALID, lookup, table, slot_rank,
+        if (lookup) {
+            lb = pv_place_sample_memo(sqx[i], sqy[i], sqz[i], DX, DY, DZ, &mkey, &mlb, table, slot_rank, cap_mask, NBX, NBY,
+                                      r0, r1, block_org, &lv, &l3);
+        } else if (frame) {
+            lb = pv_place_sample(sqx[i], sqy[i], sqz[i], DX, DY, DZ, lb_fixed, PV_INVALID, 0, table, slot_rank,
                                  cap_mask, NBX, NBY, r0, r1, block_org, &lv, &l3);
         } else {  /* placed in pass 1 */
             lb = lb_fixed;

@@ -77,6 +77,20 @@ PV_FN pv_u32 pv_block_rank(pv_u32 key, const PV_GLOBAL pv_u32 *table, const PV_G
 
 
 
+/* The block-local voxel *lv and L3 cell *l3 of a sample at q in voxel (ix, iy, iz) of the
+ * batch-local block lb; returns lb. */
+PV_FN pv_u32 pv_place_in_block(float qx, float qy, float qz, int ix, int iy, int iz, pv_u32 lb,
+                               const PV_GLOBAL int *block_org, pv_u32 *lv, pv_u32 *l3)
+{
+    int ox = block_org[3 * lb], oy = block_org[3 * lb + 1], oz = block_org[3 * lb + 2];
+    *lv = (pv_u32)(ix - ox) + PV_V * ((pv_u32)(iy - oy) + PV_V * (pv_u32)(iz - oz));
+    int cx = pv_clampi(pv_ifloor((qx - (float)ix) * 8.0f), 0, 7);
+    int cy = pv_clampi(pv_ifloor((qy - (float)iy) * 8.0f), 0, 7);
+    int cz = pv_clampi(pv_ifloor((qz - (float)iz) * 8.0f), 0, 7);
+    *l3 = (pv_u32)cx + 8u * ((pv_u32)cy + 8u * (pv_u32)cz);
+    return lb;
+}
+
 /* Where a sample at grid position q goes in its batch (both emitters): its voxel (floor,
  * clamped to the grid), the voxel's block -- lb_fixed, or with lookup = 1 from the hash set
  * unless its key is home_key (whose batch-local block, or PV_INVALID, is lb_fixed) -- and, when that block is one of the batch's ranks [r0, r1), the block-local voxel *lv
@@ -97,13 +111,27 @@ PV_FN pv_u32 pv_place_sample(float qx, float qy, float qz, int DX, int DY, int D
         }
         if (lb == PV_INVALID) return PV_INVALID;
     }
-    int ox = block_org[3 * lb], oy = block_org[3 * lb + 1], oz = block_org[3 * lb + 2];
-    *lv = (pv_u32)(ix - ox) + PV_V * ((pv_u32)(iy - oy) + PV_V * (pv_u32)(iz - oz));
-    int cx = pv_clampi(pv_ifloor((qx - (float)ix) * 8.0f), 0, 7);
-    int cy = pv_clampi(pv_ifloor((qy - (float)iy) * 8.0f), 0, 7);
-    int cz = pv_clampi(pv_ifloor((qz - (float)iz) * 8.0f), 0, 7);
-    *l3 = (pv_u32)cx + 8u * ((pv_u32)cy + 8u * (pv_u32)cz);
-    return lb;
+    return pv_place_in_block(qx, qy, qz, ix, iy, iz, lb, block_org, lv, l3);
+}
+
+/* pv_place_sample with lookup = 1 and a one-entry memo of the last block key looked up and
+ * its batch-local block (*mkey, *mlb; start with PV_INVALID, PV_INVALID): consecutive samples
+ * of a curve mostly share a block, so most skip the hash lookup. The same results: the
+ * lookup is a function of the key. */
+PV_FN pv_u32 pv_place_sample_memo(float qx, float qy, float qz, int DX, int DY, int DZ, pv_u32 *mkey, pv_u32 *mlb,
+                                  const PV_GLOBAL pv_u32 *table, const PV_GLOBAL pv_u32 *slot_rank, pv_u32 cap_mask,
+                                  pv_u32 NBX, pv_u32 NBY, pv_u32 r0, pv_u32 r1, const PV_GLOBAL int *block_org,
+                                  pv_u32 *lv, pv_u32 *l3)
+{
+    int ix = pv_clampi(pv_ifloor(qx), 0, DX - 1), iy = pv_clampi(pv_ifloor(qy), 0, DY - 1), iz = pv_clampi(pv_ifloor(qz), 0, DZ - 1);
+    pv_u32 bk = ((pv_u32)ix >> PV_LOG2V) + NBX * (((pv_u32)iy >> PV_LOG2V) + NBY * ((pv_u32)iz >> PV_LOG2V));
+    if (bk != *mkey) {
+        pv_u32 rank = pv_block_rank(bk, table, slot_rank, cap_mask);
+        *mlb = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
+        *mkey = bk;
+    }
+    if (*mlb == PV_INVALID) return PV_INVALID;
+    return pv_place_in_block(qx, qy, qz, ix, iy, iz, *mlb, block_org, lv, l3);
 }
 
 #endif /* PV_GRID_H */
