@@ -28,33 +28,36 @@ PV_FN int pv_voxel_hit(pv_vec3 a, pv_vec3 b, pv_vec3 c, int x, int y, int z)
     return pv_tri_box_overlap(a, b, c, o, pv_v3(0.5f, 0.5f, 0.5f));
 }
 
-/* The sampled voxels' bits: bit lv of block rank r at bits[r PV_V3 / 32 + lv / 32] (a voxel
- * whose block is not valid is left out; no sample lies there). */
+/* The sampled voxels' bitmap over the valid blocks: bit lv of block rank r is bit lv % 32 of
+ * word r PV_V3 / 32 + lv / 32. Voxel (x, y, z)'s word (PV_INVALID: its block is not valid,
+ * and no sample lies there) and *bit. */
+PV_FN uint pv_voxel_word(uint x, uint y, uint z, __global const uint *table, __global const uint *slot_rank,
+                         uint cap_mask, uint NBX, uint NBY, uint *bit)
+{
+    uint key = (x >> PV_LOG2V) + NBX * ((y >> PV_LOG2V) + NBY * (z >> PV_LOG2V));
+    uint r = pv_block_rank(key, table, slot_rank, cap_mask);
+    uint lv = (x & (PV_V - 1u)) + PV_V * ((y & (PV_V - 1u)) + PV_V * (z & (PV_V - 1u)));
+    *bit = 1u << (lv & 31u);
+    return r == PV_INVALID ? PV_INVALID : r * (PV_V3 / 32u) + lv / 32u;
+}
+
 __kernel void mark_voxels(const uint n, __global const int *coords,  /* (n, 3) */
                           __global const uint *table, __global const uint *slot_rank, const uint cap_mask,
                           const uint NBX, const uint NBY, __global uint *bits)
 {
     uint i = get_global_id(0);
     if (i >= n) return;
-    uint x = (uint)coords[3 * i], y = (uint)coords[3 * i + 1], z = (uint)coords[3 * i + 2];
-    uint key = (x >> PV_LOG2V) + NBX * ((y >> PV_LOG2V) + NBY * (z >> PV_LOG2V));
-    uint r = pv_block_rank(key, table, slot_rank, cap_mask);
-    if (r == PV_INVALID) return;
-    uint lv = (x & (PV_V - 1u)) + PV_V * ((y & (PV_V - 1u)) + PV_V * (z & (PV_V - 1u)));
-    size_t w = (size_t)r * (PV_V3 / 32u) + lv / 32u;
-    atomic_or(&bits[w], 1u << (lv & 31u));
+    uint bit, w = pv_voxel_word((uint)coords[3 * i], (uint)coords[3 * i + 1], (uint)coords[3 * i + 2], table, slot_rank,
+                                cap_mask, NBX, NBY, &bit);
+    if (w != PV_INVALID) atomic_or(&bits[w], bit);
 }
 
 /* Whether voxel (x, y, z) holds samples (mark_voxels' bits). */
 PV_FN int pv_sampled(int x, int y, int z, __global const uint *table, __global const uint *slot_rank,
                      uint cap_mask, uint NBX, uint NBY, __global const uint *bits)
 {
-    uint ux = (uint)x, uy = (uint)y, uz = (uint)z;
-    uint key = (ux >> PV_LOG2V) + NBX * ((uy >> PV_LOG2V) + NBY * (uz >> PV_LOG2V));
-    uint r = pv_block_rank(key, table, slot_rank, cap_mask);
-    if (r == PV_INVALID) return 0;
-    uint lv = (ux & (PV_V - 1u)) + PV_V * ((uy & (PV_V - 1u)) + PV_V * (uz & (PV_V - 1u)));
-    return (int)((bits[(size_t)r * (PV_V3 / 32u) + lv / 32u] >> (lv & 31u)) & 1u);
+    uint bit, w = pv_voxel_word((uint)x, (uint)y, (uint)z, table, slot_rank, cap_mask, NBX, NBY, &bit);
+    return w != PV_INVALID && (bits[w] & bit) != 0u;
 }
 
 /* One work-item per triangle: how many voxels it overlaps (mode 0) or write them (mode 1). */

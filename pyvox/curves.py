@@ -21,6 +21,8 @@ A closed curve of ``n`` points has ``n`` segments and its indices wrap, whatever
 """
 import numpy as np
 
+from .constants import HOST_THREADS
+
 _ENDS = ("duplicate", "phantom")
 #: Uniform Catmull-Rom basis: c(t) = [1, t, t^2, t^3] @ _CATMULL_ROM @ [p0, p1, p2, p3].
 _CATMULL_ROM = 0.5 * np.array([[0, 2, 0, 0], [-1, 0, 1, 0], [2, -5, 4, -1], [-1, 3, -3, 1]], np.float64)
@@ -375,14 +377,8 @@ def _segment_table(counts, offsets, closed, ends):
     S = int(np.where(closed, counts, counts - (3 if phantom else 1)).sum())
     index = np.empty((S, 4), np.int32)
     curve = np.empty(S, np.int32)
-    _ext.curve_segment_table(counts, offsets, closed, phantom, index, curve, _threads())
+    _ext.curve_segment_table(counts, offsets, closed, phantom, index, curve, HOST_THREADS)
     return index, curve
-
-
-def _threads():
-    """Host threads of the C helpers (their results do not depend on the count)."""
-    import os
-    return max(1, min(8, os.cpu_count() or 1))
 
 
 def _segment_table_numpy(counts, offsets, closed, ends):

@@ -8,7 +8,6 @@ budget; output never depends on the batching.
 """
 import functools
 import math
-import os
 import threading
 import time
 
@@ -16,6 +15,7 @@ import numpy as np
 
 from . import cl as pcl
 from .clmem import BufferPool
+from .constants import HOST_THREADS
 from .curves import Curves
 from .mesh import Mesh
 from .volume import SparseVolume, linear_index
@@ -1299,7 +1299,7 @@ def _sort_run(run, names):
 #: threads of the host merge (bindings/merge.c cuts the keys into parts; the result does not
 #: depend on their number). The merge writes fresh memory, mostly page faults, which threads
 #: take in parallel.
-_MERGE_THREADS = max(1, min(8, os.cpu_count() or 1))
+_MERGE_THREADS = HOST_THREADS
 
 
 def _merge_runs(runs, names, empty, keep_lin=True, dims=None, consume=False):
@@ -1395,7 +1395,7 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
     if blocks_hash is not None and len(sampled):
         table, slot_rank, cap_mask, n_blocks, budget = blocks_hash
         nbytes = n_blocks * grid.V ** 3 // 8
-        if nbytes <= CONSERVATIVE_BITMAP_SHARE * budget:
+        if nbytes <= CONSERVATIVE_BITMAP_SHARE * budget and nbytes // 4 < 2**32 - 1:  # uint32 word indices
             hash_args = (table, slot_rank, U(cap_mask), U(NBX), U(NBY))
             bits = pool.zeros("ov_bits", max(4, nbytes))
             n_s = len(sampled)

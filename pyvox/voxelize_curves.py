@@ -20,7 +20,8 @@ import time
 
 import numpy as np
 
-from .curves import Curves, _segment_table, _threads
+from .constants import HOST_THREADS
+from .curves import Curves, _segment_table
 from .voxelize import (_EMIT_CHUNK, _GROW, _U32, NODE_KINDS, NodeKind, _check, _launch, _place_args, _run_enqueued,
                        _upload_counters)
 
@@ -133,7 +134,7 @@ def _hull_bounds(c, table=None):
     # b1 = p1 + (p2 - p0) / 6, b2 = p2 - (p3 - p1) / 6 in float32 (bindings/curves.c; the
     # numpy form is in tests/test05_curves_records.py)
     _ext.curve_bounds(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
-                      np.ascontiguousarray(idx, np.int32), lo, hi, _threads())
+                      np.ascontiguousarray(idx, np.int32), lo, hi, HOST_THREADS)
     lo, hi = lo.astype(np.float64), hi.astype(np.float64)
     pad = 4 * np.finfo(np.float32).eps * max(float(np.abs(np.concatenate([lo, hi])).max()), 1e-30)
     return np.stack([lo - pad, hi + pad])
@@ -190,7 +191,7 @@ class CurveNodes(NodeKind):
         for c, nm in zip(self.curves, self.mat_counts):
             # to_grid32(c.points) and float32(r / h) in C, on threads (flat fabric: 0.45 -> 0.05 s)
             _ext.curve_to_grid(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
-                               origin, float(g.h), cp[po:po + c.n_points], rad[po:po + c.n_points], _threads())
+                               origin, float(g.h), cp[po:po + c.n_points], rad[po:po + c.n_points], HOST_THREADS)
             tables = getattr(self, "_tables", None)
             idx, cur = tables.pop(0) if tables else _span_table(c)
             if len(self.curves) == 1 and idx.dtype == np.int32 and idx.flags.c_contiguous:

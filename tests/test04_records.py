@@ -326,6 +326,14 @@ def test_chunk_and_group_emitters_give_the_same_records(monkeypatch, scene):
     assert _same(out[False, "batched"], a) and _same(out[True, "batched"], a)
 
 
+def _small_fabric(**kw):
+    """A flat fabric of 3 x 3 yarns, 2 plies of 6 fibers, at resolution 96 in 16-voxel blocks
+    and 60 subdivisions (``kw`` adds voxelize arguments): (prim, voxelize kwargs)."""
+    import pyvox.procedural
+    prim = pyvox.procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
+    return prim, dict(resolution=96, voxels_per_block=16, subdivisions=60, **kw)
+
+
 @pytest.mark.parametrize("scene", ["sphere", "fabric"])
 def test_power_step_axes_give_the_jacobi_lobes(monkeypatch, scene):
     # pv_eigen_axes3 (power steps and one 2x2 rotation, Jacobi when they do not converge)
@@ -380,15 +388,13 @@ def test_fit_with_coverage_gives_the_separate_stages_bits(monkeypatch, scene):
     # fit.cl voxel_fit8_cov ORs each record's mask (pv/cover.h) while the fit reads it:
     # the same coverage, occupancy, coordinates and lobes as voxel_fit8 then voxel_coverage,
     # for sample records, mesh multi-sample records with masks and curve moment records
-    import pyvox.procedural
     if scene == "sphere-materials":
         a, b = _mesh(3), _mesh(4)
         prim, kw = [a, Mesh(b.vertices * 0.8 + 0.3, b.faces)], dict(resolution=64)
     elif scene == "mesh-masks":
         prim, kw = _mesh(4), dict(resolution=40)
     else:
-        prim = pyvox.procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
-        kw = dict(resolution=96, voxels_per_block=16, subdivisions=60)
+        prim, kw = _small_fabric()
     monkeypatch.setattr(V, "FIT_EIGHT", True)
     out = {}
     for flag in (False, None):
@@ -406,12 +412,7 @@ def test_fit_windows_give_the_same_bits(monkeypatch, scene):
     # voxel_fit8(_cov) hands a window of FIT8_WINDOW voxels to its lanes in order of their
     # record counts (8: as they come); a lane's results are its voxel's alone, so every
     # window gives the same volume bit for bit (meshes: counts from 1 to dozens)
-    import pyvox.procedural
-    if scene == "mesh-masks":
-        prim, kw = _mesh(4), dict(resolution=40)
-    else:
-        prim = pyvox.procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
-        kw = dict(resolution=96, voxels_per_block=16, subdivisions=60)
+    prim, kw = (_mesh(4), dict(resolution=40)) if scene == "mesh-masks" else _small_fabric()
     monkeypatch.setattr(V, "FIT_EIGHT", True)
     out = {}
     for w in (8, 24, 64):
@@ -429,13 +430,11 @@ def test_prefetches_leave_the_bits(monkeypatch, scene):
     # PREFETCH (-DPV_PREFETCH, on for CPU devices) adds software prefetches to the fit's
     # payload reads and to voxel_permute's gather: hints only, the same volume bit for bit,
     # over several batches (the permutation runs once a batch)
-    import pyvox.procedural
     from pyvox import cl as pcl
     if scene == "mesh-masks":
         prim, kw = _mesh(4), dict(resolution=64, voxels_per_block=16, memory_budget=6 << 20)
     else:
-        prim = pyvox.procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
-        kw = dict(resolution=96, voxels_per_block=16, subdivisions=60, memory_budget=6 << 20)
+        prim, kw = _small_fabric(memory_budget=6 << 20)
     out = {}
     for flag in (False, True):
         monkeypatch.setattr(V, "PREFETCH", flag)

@@ -91,33 +91,11 @@ PV_FN pv_u32 pv_place_in_block(float qx, float qy, float qz, int ix, int iy, int
     return lb;
 }
 
-/* Where a sample at grid position q goes in its batch (both emitters): its voxel (floor,
- * clamped to the grid), the voxel's block -- lb_fixed, or with lookup = 1 from the hash set
- * unless its key is home_key (whose batch-local block, or PV_INVALID, is lb_fixed) -- and, when that block is one of the batch's ranks [r0, r1), the block-local voxel *lv
- * and the L3 cell *l3 (clamped voxels use the edge cell). Returns the batch-local block, or
- * PV_INVALID when the sample belongs to another batch. */
-PV_FN pv_u32 pv_place_sample(float qx, float qy, float qz, int DX, int DY, int DZ, pv_u32 lb_fixed, pv_u32 home_key, const int lookup,
-                             const PV_GLOBAL pv_u32 *table, const PV_GLOBAL pv_u32 *slot_rank, pv_u32 cap_mask,
-                             pv_u32 NBX, pv_u32 NBY, pv_u32 r0, pv_u32 r1, const PV_GLOBAL int *block_org,
-                             pv_u32 *lv, pv_u32 *l3)
-{
-    int ix = pv_clampi(pv_ifloor(qx), 0, DX - 1), iy = pv_clampi(pv_ifloor(qy), 0, DY - 1), iz = pv_clampi(pv_ifloor(qz), 0, DZ - 1);
-    pv_u32 lb = lb_fixed;
-    if (lookup) {
-        pv_u32 bk = ((pv_u32)ix >> PV_LOG2V) + NBX * (((pv_u32)iy >> PV_LOG2V) + NBY * ((pv_u32)iz >> PV_LOG2V));
-        if (bk != home_key) {
-            pv_u32 rank = pv_block_rank(bk, table, slot_rank, cap_mask);
-            lb = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
-        }
-        if (lb == PV_INVALID) return PV_INVALID;
-    }
-    return pv_place_in_block(qx, qy, qz, ix, iy, iz, lb, block_org, lv, l3);
-}
-
-/* pv_place_sample with lookup = 1 and a one-entry memo of the last block key looked up and
- * its batch-local block (*mkey, *mlb; start with PV_INVALID, PV_INVALID): consecutive samples
- * of a curve mostly share a block, so most skip the hash lookup. The same results: the
- * lookup is a function of the key. */
+/* A sample at grid position q in a block found by hash lookup, with a one-entry memo of the
+ * last block key looked up and its batch-local block (*mkey, *mlb; start with PV_INVALID,
+ * PV_INVALID, or a known key and block): consecutive samples mostly share a block, so most
+ * skip the lookup. The same results as without: the lookup is a function of the key.
+ * Returns the batch-local block, or PV_INVALID when the sample belongs to another batch. */
 PV_FN pv_u32 pv_place_sample_memo(float qx, float qy, float qz, int DX, int DY, int DZ, pv_u32 *mkey, pv_u32 *mlb,
                                   const PV_GLOBAL pv_u32 *table, const PV_GLOBAL pv_u32 *slot_rank, pv_u32 cap_mask,
                                   pv_u32 NBX, pv_u32 NBY, pv_u32 r0, pv_u32 r1, const PV_GLOBAL int *block_org,
@@ -132,6 +110,25 @@ PV_FN pv_u32 pv_place_sample_memo(float qx, float qy, float qz, int DX, int DY, 
     }
     if (*mlb == PV_INVALID) return PV_INVALID;
     return pv_place_in_block(qx, qy, qz, ix, iy, iz, *mlb, block_org, lv, l3);
+}
+
+/* Where a sample at grid position q goes in its batch (both emitters): its voxel (floor,
+ * clamped to the grid), the voxel's block -- lb_fixed, or with lookup = 1 from the hash set
+ * unless its key is home_key (whose batch-local block, or PV_INVALID, is lb_fixed) -- and, when that block is one of the batch's ranks [r0, r1), the block-local voxel *lv
+ * and the L3 cell *l3 (clamped voxels use the edge cell). Returns the batch-local block, or
+ * PV_INVALID when the sample belongs to another batch. */
+PV_FN pv_u32 pv_place_sample(float qx, float qy, float qz, int DX, int DY, int DZ, pv_u32 lb_fixed, pv_u32 home_key, const int lookup,
+                             const PV_GLOBAL pv_u32 *table, const PV_GLOBAL pv_u32 *slot_rank, pv_u32 cap_mask,
+                             pv_u32 NBX, pv_u32 NBY, pv_u32 r0, pv_u32 r1, const PV_GLOBAL int *block_org,
+                             pv_u32 *lv, pv_u32 *l3)
+{
+    if (lookup) {  /* home_key's block is lb_fixed: the memo, kept for this sample only */
+        pv_u32 mkey = home_key, mlb = lb_fixed;
+        return pv_place_sample_memo(qx, qy, qz, DX, DY, DZ, &mkey, &mlb, table, slot_rank, cap_mask, NBX, NBY, r0, r1,
+                                    block_org, lv, l3);
+    }
+    int ix = pv_clampi(pv_ifloor(qx), 0, DX - 1), iy = pv_clampi(pv_ifloor(qy), 0, DY - 1), iz = pv_clampi(pv_ifloor(qz), 0, DZ - 1);
+    return pv_place_in_block(qx, qy, qz, ix, iy, iz, lb_fixed, block_org, lv, l3);
 }
 
 #endif /* PV_GRID_H */
