@@ -321,6 +321,10 @@ def _volume_bytes(v):
     return n + getattr(v, "count", np.zeros(0)).nbytes + (np.asarray(v.block_mask).nbytes if getattr(v, "block_mask", None) is not None else 0)
 
 
+#: times the shards are submitted when the scattered primitives are lost with a dead worker
+_SHARD_ATTEMPTS = 3
+
+
 def _wait(client, futures, progress):
     if progress and futures:
         with client.as_current():  # Dask's bar finds its scheduler through the current client
@@ -478,10 +482,26 @@ def _voxelize(prims, client, owned, resolution, voxels_per_block, sampling_rate,
     # Spread explicitly (round robin, loose, so a dead worker's shard goes elsewhere): the
     # scheduler would otherwise follow the scattered data, which Dask's memory manager may
     # keep on one worker only.
-    futures = [client.submit(_shard_task, payload, r0, r1, kw_shard, device, key="pyvox-shard-%d-%s" % (i, token),
+    def shard(i, payload, attempt):
+        r0, r1 = ranges[i]
+        return client.submit(_shard_task, payload, r0, r1, kw_shard, device,
+                             key="pyvox-shard-%d-%s%s" % (i, token, "-%d" % attempt if attempt else ""),
                              workers=[workers[i % len(workers)]] if workers else None, allow_other_workers=True, **sub)
-               for i, (r0, r1) in enumerate(ranges)]
-    results = _wait(client, futures, progress)
+    futures = [shard(i, payload, 0) for i in range(len(ranges))]
+    resubmitted = 0
+    for attempt in range(1, _SHARD_ATTEMPTS + 1):
+        try:
+            results = _wait(client, futures, progress)
+            break
+        except _distributed().CancelledError:
+            # a worker died holding the last copy of the scattered primitives (Dask's memory
+            # manager may drop the broadcast's other replicas), so the scheduler forgot the
+            # shards that needed them: send the primitives again and rerun those shards
+            if attempt == _SHARD_ATTEMPTS or transport != "scatter":
+                raise
+            payload = client.scatter([prims], broadcast=True, hash=False)[0]
+            resubmitted += sum(f.status != "finished" for f in futures)
+            futures = [f if f.status == "finished" else shard(i, payload, attempt) for i, f in enumerate(futures)]
     t0 = time.perf_counter()
     parts = [r[0] for r in results]
     records = []
@@ -495,7 +515,8 @@ def _voxelize(prims, client, owned, resolution, voxels_per_block, sampling_rate,
     vol.stats["seconds"] = time.perf_counter() - t_all
     vol.stats["cluster"] = {"scheduler": client.scheduler.address, "workers": n_workers, "transport": transport,
                             "payload_bytes": payload_bytes, "payload_seconds": scatter_s,
-                            "plan_seconds": float(plan["seconds"]), "merge_seconds": merge_s, "shards": records}
+                            "plan_seconds": float(plan["seconds"]), "merge_seconds": merge_s, "shards": records,
+                            "shards_resubmitted": resubmitted}
     if keep_shards and not owned:
         _HELD[vol] = _Held(client, futures, ranges, int(voxels_per_block), len(vol))
     return vol

@@ -200,7 +200,29 @@ def test07_killed_worker_is_rerun_bit_identical(client, mesh, single, tmp_path):
     assert len(recs) == 4 and [r["shard"] for r in recs] == [0, 1, 2, 3]
     killed = [r for r in recs if key.startswith("pyvox-shard-%d-" % r["shard"])]
     assert len(killed) == 1 and killed[0]["pid"] != int(pid), "the killed shard was not rerun elsewhere"
+    # when the dead worker held the primitives' last copy, the shards that needed them were
+    # submitted again (with the primitives scattered again); either way the volume is the same
+    assert 0 <= vol.stats["cluster"]["shards_resubmitted"] <= 4
     client.wait_for_workers(2, timeout=60)  # the nanny restarts the worker
+
+
+def test07b_lost_primitives_are_sent_again(client, mesh, single, monkeypatch):
+    # when a dead worker held the scattered primitives' last copy, the scheduler forgets the
+    # shards that need them (CancelledError on gather, seen in CI about one run in five of
+    # test07): the primitives are scattered again and the unfinished shards resubmitted
+    real, calls = cluster._wait, []
+
+    def wait_once_cancelled(client_, futures, progress):
+        calls.append(len(futures))
+        if len(calls) == 1:
+            futures[-1].cancel()  # as the scheduler does with a task whose data is gone
+            client_.gather(futures[:-1])
+        return real(client_, futures, progress)
+
+    monkeypatch.setattr(cluster, "_wait", wait_once_cancelled)
+    vol = cluster.voxelize(mesh, client, resolution=RES, voxels_per_block=V, progress=False, shards=4)
+    assert len(calls) == 2 and vol.stats["cluster"]["shards_resubmitted"] == 1
+    assert_same_volume(vol, single[0])
 
 
 def test08_unreachable_scheduler_fails_fast_and_clearly(mesh):
