@@ -43,6 +43,9 @@
 #define PV_MERGE_ORDER(v) (((v) % (PV_TRI_CHUNK / PV_MERGE_S)) * PV_MERGE_S + (v) / (PV_TRI_CHUNK / PV_MERGE_S))
 #define PV_REC_PAD 16u
 #define PV_REC_INLINE_MAX 64u
+#if PV_TRI_CHUNK > 16383
+#error "PV_TRI_CHUNK > 16383: a mask record's count has 14 bits"
+#endif
 
 #define PV_EMIT_ARGS \
     const uint r0, const uint r1, __global const uint *table, __global const uint *slot_rank, \
@@ -52,10 +55,11 @@
     __global const uint *tri_mat, __global const float *tri_uv, __global const float *tri_tbn, \
     __global const float *nmap, const int map_w, const int map_h, \
     __global uint *skey, __global uint *aux, __global uint *orient, __global uint *mat, __global uint *mref, \
-    __global uint *masks, const uint mask_cap, __global uint *counters, __global uint *brick_flag
+    __global uint *masks, const uint mask_cap, __global uint *counters, __global uint *brick_flag, __global uint *olist, \
+    const uint list_end
 #define PV_EMIT_PASS r0, r1, table, slot_rank, cap_mask, NBX, NBY, block_org, DX, DY, DZ, tri, tri_n, tri_wq, \
     tri_orient, tri_rot, tri_mat, tri_uv, tri_tbn, nmap, map_w, map_h, skey, aux, orient, mat, mref, masks, \
-    mask_cap, counters, brick_flag
+    mask_cap, counters, brick_flag, olist, list_end
 
 #ifdef PV_NORMAL_MAP
 /* The normal map's direction at barycentrics (b0, b1) of triangle t (bilinear, repeat). */
@@ -94,19 +98,37 @@ PV_FN uint pv_map_orient(uint t, float b0, float b1, __global const float *tri_u
 }
 #endif
 
-/* The cache of one work-item: PV_AGG_SLOTS (key, orientation) entries. */
+/* The cache of one work-item: PV_AGG_SLOTS (key, orientation) entries.
+ *
+ * With PV_LIST_RECORDS (a normal map: nearly every sample has an orientation of its own, so
+ * (voxel, orientation, triangle) entries stay single), an entry is a (voxel, triangle) and
+ * keeps no orientation: the cache lists the samples since its last flush (orientation, cell,
+ * entry), and a flush writes an entry of c >= 2 samples as one orientation-list record
+ * (pv/grid.h PV_REC_LIST: count, mask, weight) whose c orientations go to olist in the
+ * order they came. The gather then sorts one record where it sorted up to c, and the fit
+ * sums the list's runs of equal orientations: the same integer terms as records of one
+ * orientation each, the same bits. */
 #define PV_AGG_HASH 64u
 typedef struct {
     uint key[PV_AGG_SLOTS], o[PV_AGG_SLOTS], cnt[PV_AGG_SLOTS], l3[PV_AGG_SLOTS], sel[PV_AGG_SLOTS];
     uint mask[PV_AGG_SLOTS][16];
     uint used;
     uchar idx[PV_AGG_HASH]; /* entry + 1 by a hash of (key, orientation, triangle); 0: none */
+#ifdef PV_LIST_RECORDS
+    uint bo[PV_TRI_CHUNK];       /* the samples since the last flush: orientation, */
+    ushort bl[PV_TRI_CHUNK];     /* L3 cell */
+    uchar be[PV_TRI_CHUNK];      /* and entry */
+    uint nb;
+#endif
 } pv_agg;
 
 PV_FN void pv_agg_init(pv_agg *a)
 {
     a->used = 0u;
     for (uint h = 0u; h < PV_AGG_HASH; ++h) a->idx[h] = (uchar)0;
+#ifdef PV_LIST_RECORDS
+    a->nb = 0u;
+#endif
 }
 
 PV_FN uint pv_mask_cells(const uint *m)
@@ -125,9 +147,81 @@ PV_FN uint pv_split_records(uint c, uint k)
 
 #define PV_MERGE_ARGS __global const uint *sel_tri, __global const uint *tri_wq, __global const uint *tri_mat, \
     __global uint *skey, __global uint *aux, __global uint *orient, __global uint *mat, __global uint *mref, \
-    __global uint *masks, const uint mask_cap, __global uint *counters, __global uint *brick_flag
-#define PV_MERGE_PASS sel_tri, tri_wq, tri_mat, skey, aux, orient, mat, mref, masks, mask_cap, counters, brick_flag
+    __global uint *masks, const uint mask_cap, __global uint *counters, __global uint *brick_flag, __global uint *olist, \
+    const uint list_end
+#define PV_MERGE_PASS sel_tri, tri_wq, tri_mat, skey, aux, orient, mat, mref, masks, mask_cap, counters, brick_flag, olist, \
+    list_end
 
+#ifdef PV_LIST_RECORDS
+/* Write the cache's entries as records and empty it (orientation lists). An entry of c >= 2
+ * samples takes a mask slot and the c olist words from its record's orientation word: its
+ * samples' orientations in the order they came (runs of equal ones, a normal map's flat
+ * texels, stay together: the fit adds a run as one term). An entry that finds no mask slot
+ * or no list room (olist past list_end) becomes one inline record a sample instead: the
+ * same terms and cells, exact (the host counts them). */
+PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
+{
+    uint n = a->used, nm = 0u;
+    if (n == 0u) return;
+    uint lpos[PV_AGG_SLOTS], mslot[PV_AGG_SLOTS];
+    for (uint i = 0u; i < n; ++i) { nm += (a->cnt[i] > 1u); lpos[i] = PV_INVALID; }
+    uint ms = nm ? pv_atomic_add(&counters[16], nm) : 0u;
+    uint avail = (ms >= mask_cap) ? 0u : min(nm, mask_cap - ms);
+    uint words = 0u, seen = 0u;
+    for (uint i = 0u; i < n; ++i)
+        if (a->cnt[i] > 1u && seen++ < avail) { lpos[i] = words; mslot[i] = ms + seen - 1u; words += a->cnt[i]; }
+    if (words) {  /* the lists' words: one atomic a flush (counters[32], a line of its own) */
+        uint lo = pv_atomic_add(&counters[32], words);
+        int room = lo <= list_end && words <= list_end - lo;
+        for (uint i = 0u; i < n; ++i)
+            if (lpos[i] != PV_INVALID) lpos[i] = room ? lpos[i] + lo : PV_INVALID;
+    }
+    uint nrec = 0u;
+    for (uint i = 0u; i < n; ++i) nrec += (a->cnt[i] > 1u && lpos[i] == PV_INVALID) ? a->cnt[i] : 1u;
+    /* whole lines of slots, as pv_agg_flush without lists */
+    uint n_pad = (nrec == n) ? ((n + PV_REC_PAD - 1u) & ~(PV_REC_PAD - 1u)) : nrec;
+    uint g = pv_atomic_add(&counters[0], n_pad);
+    for (uint i = nrec; i < n_pad; ++i) skey[g + i] = PV_INVALID;
+    for (uint i = 0u; i < n; ++i) {
+        uint k = a->key[i], t = sel_tri[a->sel[i]], wq = tri_wq[t];
+        uint c = a->cnt[i];
+        brick_flag[(k >> (3u * PV_LOG2V)) * PV_NBB + pv_brick_of(k & (PV_V3 - 1u))] = 1u;
+        if (c > 1u && lpos[i] != PV_INVALID) {
+            uint m = mslot[i];
+            skey[g] = k; orient[g] = lpos[i];
+            aux[g] = c | PV_REC_MASK | PV_REC_LIST | (wq << 16);
+#ifdef PV_MATERIALS
+            mat[g] = tri_mat[t];
+#endif
+            mref[g] = m;
+            for (int w = 0; w < 16; ++w) masks[16 * (size_t)m + w] = a->mask[i][w];
+            ++g;
+        } else if (c > 1u) {  /* no slot or room: one record a sample (its orientation and cell) */
+            for (uint j = 0u; j < a->nb; ++j) {
+                if (a->be[j] != (uchar)i) continue;
+                skey[g] = k; orient[g] = a->bo[j];
+#ifdef PV_MATERIALS
+                mat[g] = tri_mat[t];
+#endif
+                aux[g] = (uint)a->bl[j] | (wq << 16);
+                ++g;
+            }
+        } else {
+            skey[g] = k; orient[g] = a->o[i];
+#ifdef PV_MATERIALS
+            mat[g] = tri_mat[t];
+#endif
+            aux[g] = a->l3[i] | (wq << 16);
+            ++g;
+        }
+    }
+    for (uint j = 0u; j < a->nb; ++j) {  /* each list's orientations, in the order they came */
+        uint e = a->be[j];
+        if (lpos[e] != PV_INVALID) olist[lpos[e]++] = a->bo[j];
+    }
+    pv_agg_init(a);
+}
+#else
 /* Write the cache's entries as records and empty it. */
 PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
 {
@@ -196,12 +290,37 @@ PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
     }
     pv_agg_init(a);
 }
+#endif
 
 /* Sample (voxel key kk, orientation ko, L3 cell kl, selected triangle ks) into the cache:
  * one entry a (voxel, orientation, triangle), since a triangle's weight and material are its
  * own. *last: the entry the previous sample went to. */
 PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, uint *last, PV_MERGE_ARGS)
 {
+#ifdef PV_LIST_RECORDS
+    /* entries by (voxel, triangle); every sample is listed */
+    uint e = *last;
+    if (e >= a->used || a->key[e] != kk || a->sel[e] != ks) {
+        uint h = ((kk * 0x9E3779B1u) ^ (ks * 0xC2B2AE3Du)) >> 26;
+        e = (uint)a->idx[h] - 1u;
+        if (e >= a->used || a->key[e] != kk || a->sel[e] != ks) {
+            if (a->used == PV_AGG_SLOTS)
+                pv_agg_flush(a, PV_MERGE_PASS);
+            e = a->used;
+            a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 0u; a->l3[e] = kl; a->sel[e] = ks;
+            a->used = e + 1u;
+            a->idx[h] = (uchar)(e + 1u);
+        }
+        *last = e;
+    }
+    a->bo[a->nb] = ko; a->bl[a->nb] = (ushort)kl; a->be[a->nb] = (uchar)e; ++a->nb;
+    if (a->cnt[e] == 1u) {
+        for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;
+        a->mask[e][a->l3[e] >> 5] = 1u << (a->l3[e] & 31u);
+    }
+    a->cnt[e] += 1u;
+    if (a->cnt[e] > 1u) a->mask[e][kl >> 5] |= 1u << (kl & 31u);
+#else
     uint e = *last;
     if (e >= a->used || a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks) {
 #ifdef PV_AGG_LINEAR
@@ -247,6 +366,7 @@ PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, uint *last,
 #endif
     a->cnt[e] += 1u;
     a->mask[e][kl >> 5] |= 1u << (kl & 31u);
+#endif
 }
 
 /* The order work-item 0 visits a chunk's samples in: a chunk over several (small) triangles

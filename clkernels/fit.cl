@@ -46,9 +46,30 @@ PV_FN long pv_fix_proj(const __global float *m, pv_vec3 e)
 /* pass 0 keeps up to PV_FIT_RUNS runs (weight, direction, count) and moment records so
  * that pass 1 of a voxel with few (a fiber's, a few triangles') reads and decodes nothing
  * again; *n_runs / *n_mom is PV_FIT_RUNS + 1 when the voxel has more. */
+/* The run (run_w, run_o) x run samples into acc (pass 0: M, kept as a run for pass 1; pass 1:
+ * the projected areas). */
+PV_FN void pv_fit_run(uint run_w, uint run_o, long run, const int pass, const pv_vec3 *e, long *acc, float *cw,
+                      pv_vec3 *cd, long *cr, uint *nr)
+{
+    float w = (float)run_w * (1.0f / 65535.0f);
+    pv_vec3 d = pv_oct_decode(run_o);
+    if (pass == 0) {
+        acc[0] += run * pv_fix(w * d.x * d.x); acc[1] += run * pv_fix(w * d.y * d.y);
+        acc[2] += run * pv_fix(w * d.z * d.z); acc[3] += run * pv_fix(w * d.x * d.y);
+        acc[4] += run * pv_fix(w * d.x * d.z); acc[5] += run * pv_fix(w * d.y * d.z);
+        if (*nr < PV_FIT_RUNS) { cw[*nr] = w; cd[*nr] = d; cr[*nr] = run; }
+        *nr += (*nr <= PV_FIT_RUNS);
+    } else {
+        acc[0] += run * pv_fix(w * pv_fabsf(pv_dot3(e[0], d)));
+        acc[1] += run * pv_fix(w * pv_fabsf(pv_dot3(e[1], d)));
+        acc[2] += run * pv_fix(w * pv_fabsf(pv_dot3(e[2], d)));
+    }
+}
+
 PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, const __global uint *mref,
-                       const __global float *moms, uint s0, uint s1, const int pass, const pv_vec3 *e, long *acc,
-                       float *cw, pv_vec3 *cd, long *cr, uint *n_runs, uint *cm, uint *n_mom)
+                       const __global float *moms, const __global uint *olist, uint s0, uint s1, const int pass,
+                       const pv_vec3 *e, long *acc, float *cw, pv_vec3 *cd, long *cr, uint *n_runs, uint *cm,
+                       uint *n_mom)
 {
     uint run_w = 0u, run_o = 0u, nr = 0u, nm = 0u;
     long run = 0;
@@ -56,6 +77,19 @@ PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, co
         uint wq = 0u, o = 0u, c = 0u;
         if (s < s1) {
             uint a = aux[s];
+#ifdef PV_LIST_RECORDS
+            if (pv_is_list(a)) {  /* an orientation list: its samples as one-sample records */
+                uint p = orient[s], pe = p + pv_rec_count(a);
+                wq = a >> 16;
+                for (; p < pe; ++p) {
+                    o = olist[p];
+                    if (run > 0 && wq == run_w && o == run_o) { ++run; continue; }
+                    if (run > 0) pv_fit_run(run_w, run_o, run, pass, e, acc, cw, cd, cr, &nr);
+                    run_w = wq; run_o = o; run = 1;
+                }
+                continue;
+            }
+#endif
             if (pv_is_moments(a)) {  /* a term of its own: the run of equal records around it goes on */
                 uint r = mref[s];
                 const __global float *m = moms + 6 * (size_t)r;
@@ -71,21 +105,7 @@ PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, co
             wq = a >> 16; o = orient[s]; c = pv_rec_count(a);
             if (run > 0 && wq == run_w && o == run_o) { run += c; continue; }
         }
-        if (run > 0) {
-            float w = (float)run_w * (1.0f / 65535.0f);
-            pv_vec3 d = pv_oct_decode(run_o);
-            if (pass == 0) {
-                acc[0] += run * pv_fix(w * d.x * d.x); acc[1] += run * pv_fix(w * d.y * d.y);
-                acc[2] += run * pv_fix(w * d.z * d.z); acc[3] += run * pv_fix(w * d.x * d.y);
-                acc[4] += run * pv_fix(w * d.x * d.z); acc[5] += run * pv_fix(w * d.y * d.z);
-                if (nr < PV_FIT_RUNS) { cw[nr] = w; cd[nr] = d; cr[nr] = run; }
-                nr += (nr <= PV_FIT_RUNS);
-            } else {
-                acc[0] += run * pv_fix(w * pv_fabsf(pv_dot3(e[0], d)));
-                acc[1] += run * pv_fix(w * pv_fabsf(pv_dot3(e[1], d)));
-                acc[2] += run * pv_fix(w * pv_fabsf(pv_dot3(e[2], d)));
-            }
-        }
+        if (run > 0) pv_fit_run(run_w, run_o, run, pass, e, acc, cw, cd, cr, &nr);
         run_w = wq; run_o = o; run = c;
     }
     if (pass == 0) { *n_runs = nr; *n_mom = nm; }
@@ -122,6 +142,7 @@ __kernel void voxel_fit(const uint n_vox,
                         __global const uint *orient,
                         __global const uint *mref,      /* (n_records,) payload slot of PV_REC_MASK records */
                         __global const float *moms,     /* (n_payloads, 6) moment records' sums, or NULL */
+                        __global const uint *olist,     /* orientation lists' words (PV_LIST_RECORDS), or NULL */
                         __global const uint *mat,       /* or NULL */
                         __global float *sggx,           /* (n_vox, 6) */
                         __global uint *vmat,            /* (n_vox,) or NULL */
@@ -140,7 +161,7 @@ __kernel void voxel_fit(const uint n_vox,
     long cr[PV_FIT_RUNS];
     uint cm[PV_FIT_RUNS];
     uint nr = 0u, nm = 0u;
-    pv_fit_pass(aux, orient, mref, moms, s0, s1, 0, e, M, cw, cd, cr, &nr, cm, &nm);
+    pv_fit_pass(aux, orient, mref, moms, olist, s0, s1, 0, e, M, cw, cd, cr, &nr, cm, &nm);
     pv_sggx Mf = pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]);
 #ifdef PV_FIT_JACOBI
     float lam[3];
@@ -161,7 +182,7 @@ __kernel void voxel_fit(const uint n_vox,
             for (int k = 0; k < 3; ++k) P[k] += pv_fix_proj(m, e[k]);
         }
     } else {
-        pv_fit_pass(aux, orient, mref, moms, s0, s1, 1, e, P, cw, cd, cr, &nr, cm, &nm);
+        pv_fit_pass(aux, orient, mref, moms, olist, s0, s1, 1, e, P, cw, cd, cr, &nr, cm, &nm);
     }
     float sk[3] = {(float)P[0], (float)P[1], (float)P[2]};
     pv_sggx_store(sggx, i, pv_sggx_from_axes(e, sk));
@@ -279,63 +300,113 @@ PV_FN long8 pv_fix_proj8(const float8 *m, pv_v8 e)
  * and which lanes hold a record / a moment record. */
 typedef struct { float8 w, m[6]; pv_v8 d; uint8 c; int8 live, mom; } pv_step8;
 
-PV_FN pv_step8 pv_fit8_step(uint r, const uint *s0, const uint *cnt, __global const uint *aux,
+/* Each lane's place in its voxel's records: the next record s; with PV_LIST_RECORDS, the
+ * orientation list it is in (its next word p, its end pe) and a one-sample record's aux
+ * word wa with that list's weight. A lane's steps are its terms: a record, or a listed
+ * sample. */
+typedef struct { uint s[8], p[8], pe[8], wa[8]; } pv_cur8;
+
+PV_FN pv_step8 pv_fit8_step(uint r, const uint *cnt, pv_cur8 *cu, __global const uint *aux,
                             __global const uint *orient, __global const uint *mref, __global const float *moms,
-                            const int cov, ulong *mw, __global const uint *masks)
+                            __global const uint *olist, const int cov, ulong *mw, __global const uint *masks)
 {
     uint av[8] __attribute__((aligned(32))), ov[8] __attribute__((aligned(32)));
     int lvv[8] __attribute__((aligned(32)));
+#ifndef PV_NO_MOMENTS
     float mv[6][8] __attribute__((aligned(32)));
+#endif
     for (int l = 0; l < 8; ++l) {
         uint a = 0u, o = 0u;
+#ifndef PV_NO_MOMENTS
         float m6[6] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
+#endif
         if (r < cnt[l]) {
-            uint s = s0[l] + r;
+#ifdef PV_LIST_RECORDS
+            if (cu->p[l] < cu->pe[l]) {  /* the list's next sample */
+                a = cu->wa[l]; o = olist[cu->p[l]++];
+                goto lane_done;
+            }
+#endif
+            uint s = cu->s[l]++;
             a = aux[s];
             uint ref = (a & PV_REC_MASK) ? mref[s] : 0u;
+            if (cov) pv_cover_add(mw + 8 * l, a, ref, masks);  /* coverage.cl's mask, the record read once */
+#ifdef PV_LIST_RECORDS
+            if (pv_is_list(a)) {  /* its first sample; the others in the next steps */
+                uint p = orient[s];
+                cu->pe[l] = p + pv_rec_count(a);
+                cu->wa[l] = a & 0xffff0000u;  /* one sample, no mask */
+                o = olist[p]; a = cu->wa[l];
+                cu->p[l] = p + 1u;
+                goto lane_done;
+            }
+#endif
+#ifndef PV_NO_MOMENTS
             if (pv_is_moments(a)) {
                 const __global float *m = moms + 6 * (size_t)ref;
                 for (int k = 0; k < 6; ++k) m6[k] = m[k];
-            } else {
+            } else
+#endif
+            {
                 o = orient[s];
             }
-            if (cov) pv_cover_add(mw + 8 * l, a, ref, masks);  /* coverage.cl's mask, the record read once */
         }
+#ifdef PV_LIST_RECORDS
+    lane_done:
+#endif
         lvv[l] = r < cnt[l] ? -1 : 0;
         av[l] = a; ov[l] = o;
+#ifndef PV_NO_MOMENTS
         for (int k = 0; k < 6; ++k) mv[k][l] = m6[k];
+#endif
     }
     pv_step8 t;
     uint8 a = *(uint8 *)av;
     t.live = *(int8 *)lvv;
-    t.mom = t.live && (a & PV_REC_MASK) != (uint8)(0u) && (a >> 16) == (uint8)(0u);
-    t.c = (a & PV_REC_MASK) != (uint8)(0u) ? (a & 0x7fffu) : ((a >> 9) & 63u) + 1u;  /* pv_rec_count */
+    t.c = (a & PV_REC_MASK) != (uint8)(0u) ? (a & 0x3fffu) : ((a >> 9) & 63u) + 1u;  /* pv_rec_count */
     t.w = convert_float8(a >> 16) * (1.0f / 65535.0f);
     t.d = pv_oct_decode8(*(uint8 *)ov);
+#ifdef PV_NO_MOMENTS  /* the scene makes no moment records (no curves) */
+    t.mom = (int8)(0);
+#else
+    t.mom = t.live && (a & PV_REC_MASK) != (uint8)(0u) && (a >> 16) == (uint8)(0u);
     for (int k = 0; k < 6; ++k) t.m[k] = *(float8 *)mv[k];
+#endif
     return t;
 }
+
+/* a moment record's term where the scene has them, else the sample record's: the same
+ * value as the select, without computing the moment side */
+#ifdef PV_NO_MOMENTS
+#define PV_MOM_OR(ml, mom_term, rec_term) (rec_term)
+#else
+#define PV_MOM_OR(ml, mom_term, rec_term) ((ml) ? (mom_term) : (rec_term))
+#endif
 
 #define PV_FIT8_KEEP 8  /* record steps whose decoded terms pass 1 reuses */
 
 /* voxel_fit8, and with cov = 1 voxel_coverage's results too (pv/cover.h: the records'
  * masks ORed while pass 0 reads them) */
-PV_FN void pv_fit8_lanes(const uint *vid, const uint *nxt, __global const uint *vox_start,
+PV_FN void pv_fit8_lanes(const uint *vid, const uint *steps, const uint *nxt, __global const uint *vox_start,
                          __global const uint *vox_count,
                          __global const uint *aux, __global const uint *orient, __global const uint *mref,
-                         __global const float *moms, __global const uint *mat, __global float *sggx,
-                         __global uint *vmat, __global uint *vox_samples, const int cov, __global const uint *vox_bin,
-                         __global const uint *masks, __global const uint *brick_list, __global const int *block_org,
-                         __global uint *covocc, const uint DX, const uint DY, __global ulong *lin)
+                         __global const float *moms, __global const uint *olist, __global const uint *mat,
+                         __global float *sggx, __global uint *vmat, __global uint *vox_samples, const int cov,
+                         __global const uint *vox_bin, __global const uint *masks, __global const uint *brick_list,
+                         __global const int *block_org, __global uint *covocc, const uint DX, const uint DY,
+                         __global ulong *lin)
 {
     ulong mw[64];  /* lane l's mask: mw[8 l .. 8 l + 8) */
     if (cov) for (int k = 0; k < 64; ++k) mw[k] = 0;
-    uint s0[8], cnt[8];
+    uint s0[8], cnt[8], nrec[8];  /* cnt: steps (terms) a lane */
     uint maxc = 0u;
+    pv_cur8 cur;
     for (int l = 0; l < 8; ++l) {
         uint i = vid[l];
         s0[l] = i != PV_INVALID ? vox_start[i] : 0u;
-        cnt[l] = i != PV_INVALID ? vox_count[i] : 0u;
+        nrec[l] = i != PV_INVALID ? vox_count[i] : 0u;
+        cnt[l] = i != PV_INVALID ? steps[l] : 0u;
+        cur.s[l] = s0[l]; cur.p[l] = cur.pe[l] = 0u; cur.wa[l] = 0u;
         maxc = max(maxc, cnt[l]);
     }
     /* the payloads of the next lanes' first two records a voxel (the next eight voxels this
@@ -355,9 +426,11 @@ PV_FN void pv_fit8_lanes(const uint *vid, const uint *nxt, __global const uint *
     uint8 ns = (uint8)(0u);
     /* pass 0, and the decoded terms of the first steps */
     pv_step8 keep[PV_FIT8_KEEP];
+    pv_cur8 mid = cur;  /* the lanes' places after the kept steps: pass 1 goes on from there */
     for (uint r = 0u; r < maxc; ++r) {
-        pv_step8 st = pv_fit8_step(r, s0, cnt, aux, orient, mref, moms, cov, mw, masks);
+        pv_step8 st = pv_fit8_step(r, cnt, &cur, aux, orient, mref, moms, olist, cov, mw, masks);
         if (r < PV_FIT8_KEEP) keep[r] = st;
+        if (r + 1u == PV_FIT8_KEEP) mid = cur;
         int8 live = st.live, mom = st.mom;
         ns += live ? st.c : (uint8)(0u);
         float8 w = st.w;
@@ -366,12 +439,12 @@ PV_FN void pv_fit8_lanes(const uint *vid, const uint *nxt, __global const uint *
         const float8 *m = st.m;
         /* a sample record: count x fix(w d_a d_b); a moment record: fix(m_ab) */
         long8 ml = convert_long8(mom);  /* long lanes select long results */
-        long8 t0 = ml ? pv_fix8(m[0]) : cl * pv_fix8(w * d.x * d.x);
-        long8 t1 = ml ? pv_fix8(m[1]) : cl * pv_fix8(w * d.y * d.y);
-        long8 t2 = ml ? pv_fix8(m[2]) : cl * pv_fix8(w * d.z * d.z);
-        long8 t3 = ml ? pv_fix8(m[3]) : cl * pv_fix8(w * d.x * d.y);
-        long8 t4 = ml ? pv_fix8(m[4]) : cl * pv_fix8(w * d.x * d.z);
-        long8 t5 = ml ? pv_fix8(m[5]) : cl * pv_fix8(w * d.y * d.z);
+        long8 t0 = PV_MOM_OR(ml, pv_fix8(m[0]), cl * pv_fix8(w * d.x * d.x));
+        long8 t1 = PV_MOM_OR(ml, pv_fix8(m[1]), cl * pv_fix8(w * d.y * d.y));
+        long8 t2 = PV_MOM_OR(ml, pv_fix8(m[2]), cl * pv_fix8(w * d.z * d.z));
+        long8 t3 = PV_MOM_OR(ml, pv_fix8(m[3]), cl * pv_fix8(w * d.x * d.y));
+        long8 t4 = PV_MOM_OR(ml, pv_fix8(m[4]), cl * pv_fix8(w * d.x * d.z));
+        long8 t5 = PV_MOM_OR(ml, pv_fix8(m[5]), cl * pv_fix8(w * d.y * d.z));
         const long8 zl = (long8)(0);
         long8 lv = convert_long8(live);  /* -1 where live */
         M0 += lv ? t0 : zl; M1 += lv ? t1 : zl; M2 += lv ? t2 : zl;
@@ -410,7 +483,7 @@ PV_FN void pv_fit8_lanes(const uint *vid, const uint *nxt, __global const uint *
     /* pass 1: sum w |e_k . d| a sample, fix(sqrt(tr(m) e_k^T m e_k)) a moment record */
     long8 P[3] = {(long8)(0), (long8)(0), (long8)(0)};
     for (uint r = 0u; r < maxc; ++r) {  /* the kept steps, or read and decoded again */
-        pv_step8 st = r < PV_FIT8_KEEP ? keep[r] : pv_fit8_step(r, s0, cnt, aux, orient, mref, moms, 0, mw, masks);
+        pv_step8 st = r < PV_FIT8_KEEP ? keep[r] : pv_fit8_step(r, cnt, &mid, aux, orient, mref, moms, olist, 0, mw, masks);
         int8 live = st.live, mom = st.mom;
         float8 w = st.w;
         pv_v8 d = st.d;
@@ -418,7 +491,7 @@ PV_FN void pv_fit8_lanes(const uint *vid, const uint *nxt, __global const uint *
         const float8 *m = st.m;
         long8 lv = convert_long8(live), ml = convert_long8(mom);
         for (int k = 0; k < 3; ++k) {
-            long8 t = ml ? pv_fix_proj8(m, e[k]) : cl * pv_fix8(w * pv_abs8(pv_dot8(e[k], d)));
+            long8 t = PV_MOM_OR(ml, pv_fix_proj8(m, e[k]), cl * pv_fix8(w * pv_abs8(pv_dot8(e[k], d))));
             P[k] += lv ? t : (long8)(0);
         }
     }
@@ -450,7 +523,7 @@ PV_FN void pv_fit8_lanes(const uint *vid, const uint *nxt, __global const uint *
         for (int k = 0; k < 6; ++k) sggx[6 * (size_t)i + k] = rv[k][l];
         vox_samples[i] = nsv[l];
 #ifdef PV_MATERIALS
-        pv_fit_material(i, s0[l], s0[l] + cnt[l], aux, mat, vmat);
+        pv_fit_material(i, s0[l], s0[l] + nrec[l], aux, mat, vmat);
 #endif
         if (cov) {
             covocc[i] = pv_cover_pack(mw + 8 * l);
@@ -467,11 +540,29 @@ PV_FN void pv_fit8_lanes(const uint *vid, const uint *nxt, __global const uint *
 #ifndef PV_FIT8_WINDOW
 #define PV_FIT8_WINDOW 8
 #endif
-#define PV_FIT8_BUCKETS 17  /* record counts 0 .. 15, and 16 or more */
+#define PV_FIT8_BUCKETS 17  /* steps 0 .. 15, and 16 or more (with lists: steps / 4) */
+
+/* The steps of voxel i: its records, or with PV_LIST_RECORDS its terms (a list's runs) */
+PV_FN uint pv_fit8_steps(uint i, __global const uint *vox_start, __global const uint *vox_count,
+                         __global const uint *aux, __global const uint *orient, __global const uint *olist)
+{
+#ifdef PV_LIST_RECORDS
+    uint t = 0u, s0 = vox_start[i], s1 = s0 + vox_count[i];
+    for (uint s = s0; s < s1; ++s) { uint a = aux[s]; t += pv_is_list(a) ? pv_rec_count(a) : 1u; }
+    return t;
+#else
+    return vox_count[i];
+#endif
+}
+#ifdef PV_LIST_RECORDS
+#define PV_FIT8_BUCKET(t) min((t) >> 2, (uint)(PV_FIT8_BUCKETS - 1))
+#else
+#define PV_FIT8_BUCKET(t) min((t), (uint)(PV_FIT8_BUCKETS - 1))
+#endif
 
 PV_FN void pv_fit8(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
                    __global const uint *aux, __global const uint *orient, __global const uint *mref,
-                   __global const float *moms, __global const uint *mat, __global float *sggx,
+                   __global const float *moms, __global const uint *olist, __global const uint *mat, __global float *sggx,
                    __global uint *vmat, __global uint *vox_samples, const int cov, __global const uint *vox_bin,
                    __global const uint *masks, __global const uint *brick_list, __global const int *block_org,
                    __global uint *covocc, const uint DX, const uint DY, __global ulong *lin)
@@ -479,44 +570,216 @@ PV_FN void pv_fit8(const uint n_vox, __global const uint *vox_start, __global co
     const uint w0 = PV_FIT8_WINDOW * get_global_id(0);
     if (w0 >= n_vox) return;
     const uint n = min((uint)PV_FIT8_WINDOW, n_vox - w0);
-    uint ord[PV_FIT8_WINDOW + 8];  /* the window's voxels by record count; then the next window's first eight */
+    uint ord[PV_FIT8_WINDOW + 8];  /* the window's voxels by steps; then the next window's first eight */
+    uint stp[PV_FIT8_WINDOW], ost[PV_FIT8_WINDOW];  /* steps a voxel, in window and in ord order */
+    for (uint j = 0u; j < n; ++j) stp[j] = pv_fit8_steps(w0 + j, vox_start, vox_count, aux, orient, olist);
     if (PV_FIT8_WINDOW == 8) {
-        for (uint j = 0u; j < n; ++j) ord[j] = w0 + j;
+        for (uint j = 0u; j < n; ++j) { ord[j] = w0 + j; ost[j] = stp[j]; }
     } else {
         uint start[PV_FIT8_BUCKETS];
         for (int b = 0; b < PV_FIT8_BUCKETS; ++b) start[b] = 0u;
-        for (uint j = 0u; j < n; ++j) ++start[min(vox_count[w0 + j], (uint)(PV_FIT8_BUCKETS - 1))];
+        for (uint j = 0u; j < n; ++j) ++start[PV_FIT8_BUCKET(stp[j])];
         uint acc = 0u;
         for (int b = 0; b < PV_FIT8_BUCKETS; ++b) { uint c = start[b]; start[b] = acc; acc += c; }
-        for (uint j = 0u; j < n; ++j) ord[start[min(vox_count[w0 + j], (uint)(PV_FIT8_BUCKETS - 1))]++] = w0 + j;
+        for (uint j = 0u; j < n; ++j) { uint q = start[PV_FIT8_BUCKET(stp[j])]++; ord[q] = w0 + j; ost[q] = stp[j]; }
     }
-    for (uint j = n; j < (uint)PV_FIT8_WINDOW; ++j) ord[j] = PV_INVALID;
+    for (uint j = n; j < (uint)PV_FIT8_WINDOW; ++j) { ord[j] = PV_INVALID; ost[j] = 0u; }
     for (uint j = 0u; j < 8u; ++j) {  /* the next work-item's first voxels (prefetched by the last step) */
         uint v = w0 + PV_FIT8_WINDOW + j;
         ord[PV_FIT8_WINDOW + j] = v < n_vox ? v : PV_INVALID;
     }
     for (uint j = 0u; j < n; j += 8u)
-        pv_fit8_lanes(ord + j, ord + j + 8u, vox_start, vox_count, aux, orient, mref, moms, mat, sggx, vmat,
+        pv_fit8_lanes(ord + j, ost + j, ord + j + 8u, vox_start, vox_count, aux, orient, mref, moms, olist, mat, sggx, vmat,
                       vox_samples, cov, vox_bin, masks, brick_list, block_org, covocc, DX, DY, lin);
 }
 
 __kernel void voxel_fit8(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
                          __global const uint *aux, __global const uint *orient, __global const uint *mref,
-                         __global const float *moms, __global const uint *mat, __global float *sggx,
-                         __global uint *vmat, __global uint *vox_samples)
+                         __global const float *moms, __global const uint *olist, __global const uint *mat,
+                         __global float *sggx, __global uint *vmat, __global uint *vox_samples)
 {
-    pv_fit8(n_vox, vox_start, vox_count, aux, orient, mref, moms, mat, sggx, vmat, vox_samples, 0, 0, 0, 0, 0, 0, 0u, 0u, 0);
+    pv_fit8(n_vox, vox_start, vox_count, aux, orient, mref, moms, olist, mat, sggx, vmat, vox_samples, 0, 0, 0, 0, 0, 0,
+            0u, 0u, 0);
 }
 
 /* voxel_fit8 and voxel_coverage in one pass over the records (the arguments of both) */
 __kernel void voxel_fit8_cov(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
                              __global const uint *aux, __global const uint *orient, __global const uint *mref,
-                             __global const float *moms, __global const uint *mat, __global float *sggx,
-                             __global uint *vmat, __global uint *vox_samples, __global const uint *vox_bin,
+                             __global const float *moms, __global const uint *olist, __global const uint *mat,
+                             __global float *sggx, __global uint *vmat, __global uint *vox_samples, __global const uint *vox_bin,
                              __global const uint *masks, __global const uint *brick_list,
                              __global const int *block_org, __global uint *covocc, const uint DX, const uint DY,
                              __global ulong *lin)
 {
-    pv_fit8(n_vox, vox_start, vox_count, aux, orient, mref, moms, mat, sggx, vmat, vox_samples, 1, vox_bin, masks,
+    pv_fit8(n_vox, vox_start, vox_count, aux, orient, mref, moms, olist, mat, sggx, vmat, vox_samples, 1, vox_bin, masks,
             brick_list, block_org, covocc, DX, DY, lin);
 }
+
+/* ---- One voxel a work-item, eight terms a step (CPU devices, scenes without moments) ----
+ * voxel_fit's sums for voxels of many terms (a normal map's orientation lists: helmet at
+ * 512, ~60 runs a voxel): the work-item walks its voxel's records and lists, queues each
+ * term (orientation, count, weight) and adds eight at a time in float8 / long8 lanes, the
+ * terms pv_fit_run adds (integer sums: the order and grouping do not change the bits); the
+ * eigenvectors, pass 1 and the lobe as voxel_fit. Where voxel_fit8's lanes each follow a
+ * voxel and gather one term a lane a step, these lanes read one voxel's consecutive runs. */
+#ifdef PV_NO_MOMENTS
+#ifndef PV_TERMS_AHEAD
+#define PV_TERMS_AHEAD 12u
+#endif
+#ifndef PV_TERMS_KEEP
+#define PV_TERMS_KEEP 32  /* groups of eight terms pass 0 keeps decoded for pass 1 */
+#endif
+typedef struct { pv_v8 d; float8 w; long8 c; } pv_tg8;
+typedef struct { uint o[8] __attribute__((aligned(32))), c[8] __attribute__((aligned(32))),
+                 w[8] __attribute__((aligned(32))); uint n, groups; pv_tg8 *keep; } pv_tq8;
+
+/* The queued terms into acc (pass 0: the six second-moment sums; pass 1: the three projected
+ * areas along E), and the queue emptied; lanes from q->n on count 0. */
+PV_FN void pv_tq8_add(pv_tq8 *q, const int pass, const pv_v8 *E, long8 *acc)
+{
+    for (uint l = q->n; l < 8u; ++l) { q->o[l] = 0u; q->c[l] = 0u; q->w[l] = 0u; }
+    q->n = 0u;
+    pv_v8 d = pv_oct_decode8(*(const uint8 *)q->o);
+    float8 w = convert_float8(*(const uint8 *)q->w) * (1.0f / 65535.0f);
+    long8 cl = convert_long8(*(const uint8 *)q->c);
+    if (pass == 0 && q->groups < PV_TERMS_KEEP) { q->keep[q->groups].d = d; q->keep[q->groups].w = w; q->keep[q->groups].c = cl; }
+    q->groups += 1u;
+    if (pass == 0) {
+        acc[0] += cl * pv_fix8(w * d.x * d.x); acc[1] += cl * pv_fix8(w * d.y * d.y);
+        acc[2] += cl * pv_fix8(w * d.z * d.z); acc[3] += cl * pv_fix8(w * d.x * d.y);
+        acc[4] += cl * pv_fix8(w * d.x * d.z); acc[5] += cl * pv_fix8(w * d.y * d.z);
+    } else {
+        for (int k = 0; k < 3; ++k) acc[k] += cl * pv_fix8(w * pv_abs8(pv_dot8(E[k], d)));
+    }
+}
+
+PV_FN void pv_tq8_push(pv_tq8 *q, uint o, uint c, uint wq, const int pass, const pv_v8 *E, long8 *acc)
+{
+    uint n = q->n;
+    if (n && q->o[n - 1u] == o && q->w[n - 1u] == wq) {  /* a run: one term, its count x the term */
+        q->c[n - 1u] += c;
+        return;
+    }
+    if (n == 8u) { pv_tq8_add(q, pass, E, acc); n = 0u; }
+    q->o[n] = o; q->c[n] = c; q->w[n] = wq;
+    q->n = n + 1u;
+}
+
+PV_FN long pv_hsum8(long8 v)
+{
+    long4 h = v.lo + v.hi;
+    long2 g = h.lo + h.hi;
+    return g.lo + g.hi;
+}
+
+/* One pass over voxel [s0, s1)'s records: every term into acc (and with cov, pass 0, the
+ * records' cells into mw) */
+PV_FN uint pv_terms_pass(uint s0, uint s1, __global const uint *aux, __global const uint *orient,
+                         __global const uint *mref, __global const uint *olist, const int pass, const pv_v8 *E,
+                         long8 *acc, const int cov, ulong *mw, __global const uint *masks, pv_tg8 *keep)
+{
+    pv_tq8 q;
+    q.n = 0u; q.groups = 0u; q.keep = keep;
+    for (uint s = s0; s < s1; ++s) {
+        uint a = aux[s], o = orient[s];
+        if (cov && pass == 0) pv_cover_add(mw, a, (a & PV_REC_MASK) ? mref[s] : 0u, masks);
+#ifdef PV_LIST_RECORDS
+        if (pv_is_list(a)) {
+            uint pe = o + pv_rec_count(a), wq = a >> 16;
+            for (uint p = o; p < pe; ++p) pv_tq8_push(&q, olist[p], 1u, wq, pass, E, acc);
+            continue;
+        }
+#endif
+        pv_tq8_push(&q, o, pv_rec_count(a), a >> 16, pass, E, acc);
+    }
+    if (q.n) pv_tq8_add(&q, pass, E, acc);
+    return q.groups;
+}
+
+PV_FN void pv_fit_terms(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
+                        __global const uint *aux, __global const uint *orient, __global const uint *mref,
+                        __global const uint *olist, __global const uint *mat, __global float *sggx,
+                        __global uint *vmat, __global uint *vox_samples, const int cov, __global const uint *vox_bin,
+                        __global const uint *masks, __global const uint *brick_list, __global const int *block_org,
+                        __global uint *covocc, const uint DX, const uint DY, __global ulong *lin)
+{
+    uint i = get_global_id(0);
+    if (i >= n_vox) return;
+    uint s0 = vox_start[i], s1 = s0 + vox_count[i];
+#ifdef PV_PREFETCH
+    /* the lists and masks of the voxel PV_TERMS_AHEAD on (a work-group's work-items run in
+     * turn on a CPU device): random reads, each a miss the walk would wait on */
+    if (i + PV_TERMS_AHEAD < n_vox) {
+        uint v = i + PV_TERMS_AHEAD, t0 = vox_start[v], t1 = t0 + min(vox_count[v], 16u);
+        for (uint s = t0; s < t1; ++s) {
+            uint a = aux[s];
+            if (!(a & PV_REC_MASK)) continue;
+#ifdef PV_LIST_RECORDS
+            if (pv_is_list(a)) {  /* its first and last words (a list may straddle two lines) */
+                PV_PREFETCH_LINE(olist + orient[s]);
+                PV_PREFETCH_LINE(olist + orient[s] + pv_rec_count(a) - 1u);
+            }
+#endif
+            if (cov) PV_PREFETCH_LINE(masks + 16 * (size_t)mref[s]);
+        }
+    }
+#endif
+    uint ns = 0u;
+    for (uint s = s0; s < s1; ++s) ns += pv_rec_count(aux[s]);
+    vox_samples[i] = ns;
+    ulong mw[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    long8 acc[6] = {(long8)(0), (long8)(0), (long8)(0), (long8)(0), (long8)(0), (long8)(0)};
+    pv_v8 E[3];
+    pv_tg8 keep[PV_TERMS_KEEP];  /* pass 0's decoded groups, which pass 1 adds again along e */
+    uint groups = pv_terms_pass(s0, s1, aux, orient, mref, olist, 0, E, acc, cov, mw, masks, keep);
+    long M[6];
+    for (int k = 0; k < 6; ++k) M[k] = pv_hsum8(acc[k]);
+    pv_sggx Mf = pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]);
+    pv_vec3 e[3];
+#ifdef PV_FIT_JACOBI
+    float lam[3];
+    pv_eigen_sym3(Mf, lam, e);
+#else
+    pv_eigen_axes3(Mf, e);
+#endif
+    for (int k = 0; k < 3; ++k) { E[k] = pv_v8_make((float8)(e[k].x), (float8)(e[k].y), (float8)(e[k].z)); acc[k] = (long8)(0); }
+    if (groups <= PV_TERMS_KEEP) {  /* the same groups, the same terms */
+        for (uint g = 0u; g < groups; ++g)
+            for (int k = 0; k < 3; ++k)
+                acc[k] += keep[g].c * pv_fix8(keep[g].w * pv_abs8(pv_dot8(E[k], keep[g].d)));
+    } else {
+        pv_terms_pass(s0, s1, aux, orient, mref, olist, 1, E, acc, 0, mw, masks, keep);
+    }
+    float sk[3] = {(float)pv_hsum8(acc[0]), (float)pv_hsum8(acc[1]), (float)pv_hsum8(acc[2])};
+    pv_sggx_store(sggx, i, pv_sggx_from_axes(e, sk));
+#ifdef PV_MATERIALS
+    pv_fit_material(i, s0, s1, aux, mat, vmat);
+#endif
+    if (cov) {
+        covocc[i] = pv_cover_pack(mw);
+        lin[i] = pv_voxel_lin(vox_bin[i], brick_list, block_org, DX, DY);
+    }
+}
+
+__kernel void voxel_fit_terms(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
+                              __global const uint *aux, __global const uint *orient, __global const uint *mref,
+                              __global const float *moms, __global const uint *olist, __global const uint *mat,
+                              __global float *sggx, __global uint *vmat, __global uint *vox_samples)
+{
+    pv_fit_terms(n_vox, vox_start, vox_count, aux, orient, mref, olist, mat, sggx, vmat, vox_samples, 0, 0, 0, 0, 0,
+                 0, 0u, 0u, 0);
+}
+
+/* voxel_fit_terms and voxel_coverage in one pass over the records (voxel_fit8_cov's arguments) */
+__kernel void voxel_fit_terms_cov(const uint n_vox, __global const uint *vox_start, __global const uint *vox_count,
+                                  __global const uint *aux, __global const uint *orient, __global const uint *mref,
+                                  __global const float *moms, __global const uint *olist, __global const uint *mat,
+                                  __global float *sggx, __global uint *vmat, __global uint *vox_samples,
+                                  __global const uint *vox_bin, __global const uint *masks,
+                                  __global const uint *brick_list, __global const int *block_org,
+                                  __global uint *covocc, const uint DX, const uint DY, __global ulong *lin)
+{
+    pv_fit_terms(n_vox, vox_start, vox_count, aux, orient, mref, olist, mat, sggx, vmat, vox_samples, 1, vox_bin,
+                 masks, brick_list, block_org, covocc, DX, DY, lin);
+}
+#endif

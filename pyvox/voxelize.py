@@ -47,11 +47,11 @@ def _launch(n):
     return (-(-n // _LOCAL) * _LOCAL,), (_LOCAL,)
 
 
-def _upload_counters(pool, name, start, mask_base):
+def _upload_counters(pool, name, start, mask_base, list_start=0):
     """An emitter's atomic counters, their own 4 KiB (their lines shared with nothing):
-    [0] the next record slot, [16] the next mask slot."""
+    [0] the next record slot, [16] the next mask slot, [32] the next orientation-list slot."""
     ctr = np.zeros(1024, np.uint32)
-    ctr[0], ctr[16] = start, mask_base
+    ctr[0], ctr[16], ctr[32] = start, mask_base, list_start
     pool.upload(name, ctr)
 
 
@@ -236,6 +236,8 @@ class NodeKind:
     name = "nodes"
     orientation = "normals"
     n_materials = 1
+    #: whether it writes moment records (fit.cl pv_is_moments: curve chunks)
+    moments = False
     #: device bytes a sample adds beyond its candidate slot: sorted records and L3 masks
     #: (one record a sample: 12; see _BYTES_PER_CANDIDATE)
     bytes_per_sample = 12
@@ -296,7 +298,13 @@ class MeshNodes(NodeKind):
                          np.max([t.reshape(-1, 3).max(0) for t in self.world], 0)])
 
     def options(self):
-        return ["-DPV_NORMAL_MAP"] if self.has_map else []
+        return ["-DPV_NORMAL_MAP"] + (["-DPV_LIST_RECORDS"] if self.lists else []) if self.has_map else []
+
+    @property
+    def lists(self):
+        """Orientation-list records (emit.cl PV_LIST_RECORDS): with a normal map, unless
+        ``LIST_RECORDS`` is False."""
+        return self.has_map and LIST_RECORDS is not False
 
     def passes(self):
         p = []
@@ -434,7 +442,9 @@ class MeshNodes(NodeKind):
         if c["mask_cap"] < base + 1024:
             c["mask_cap"] = base + max(1024, int(c["mask_cap"]))
         cap = c["mask_cap"]
-        _upload_counters(pool, "emit_counters", start, base)
+        # the orientation lists take olist's words of the same candidates (a word a listed
+        # sample; a list past them would be written as inline records, exact)
+        _upload_counters(pool, "emit_counters", start, base, list_start=_LIST_WORDS * start)
         rest = _place_args(c, g) + (
                 self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_wq", 4 * m), pool.get("tri_orient", 4 * m),
                 pool.get("tri_rot", 8 * m),
@@ -442,7 +452,8 @@ class MeshNodes(NodeKind):
                 pool._bufs.get("nmap") if hm else None,
                 np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0),
                 c["skey"], c["aux"], c["orient"], c["mat"], c["mref"], pool.get("masks", 64 * cap, keep=64 * base), _U32(cap),
-                pool.get("emit_counters", 4096), c["brick_flag"])
+                pool.get("emit_counters", 4096), c["brick_flag"], c["olist"] if self.lists else None,
+                _U32(_LIST_WORDS * (start + n_s) if self.lists else 0))
         per_item = self.chunk_per_work_item(ctx.queue.device)
         for kernel, n_chunks, args in plans:
             if per_item:  # one work-item a chunk, eight samples a step (emit.cl pv_emit_chunk)
@@ -451,8 +462,10 @@ class MeshNodes(NodeKind):
             else:  # one work-group a chunk, a work-item a sample (pv_emit_group)
                 ctx.timer.ev("emit", ctx.K("emit", kernel)(ctx.queue, (n_chunks * L,), (L,), *args, *rest))
         _run_enqueued(c)
-        cnt, _ = pool.download("emit_counters", np.uint32, 17)
+        cnt, _ = pool.download("emit_counters", np.uint32, 33)
         end, n_masks = int(cnt[0]), int(cnt[16])
+        if self.lists:  # list words asked for past the room (those entries became inline records: exact)
+            ctx.list_overflow = getattr(ctx, "list_overflow", 0) + max(0, int(cnt[32]) - _LIST_WORDS * (start + n_s))
         # records past the mask slots were written as inline records (exact; more of them)
         ctx.mask_overflow = getattr(ctx, "mask_overflow", 0) + max(0, n_masks - cap)
         c["mask_ratio_seen"] = max(c.get("mask_ratio_seen", 0.0), (n_masks - base) / max(1, n_s))
@@ -666,6 +679,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         opts.append("-DPV_PREFETCH")
     for k in kinds:
         opts += [o for o in k.options() if o not in opts]
+    moments = any(k.moments for k in kinds)
+    if not moments:  # no moment records: fit.cl leaves their terms out
+        opts.append("-DPV_NO_MOMENTS")
     K = lambda prog, name: pcl.kernel(ctx_cl, prog, name, opts)
     if memory_budget is None:
         memory_budget = default_memory_budget(dev)
@@ -746,7 +762,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     from . import _ext
     per_block = np.zeros(n_blocks, np.int64)  # sum of node_n over each block's pairs (bindings/plan.c)
     _ext.block_samples(node_list, block_off, node_n, per_block)
-    bytes_cand = _BYTES_PER_CANDIDATE + max(k.bytes_per_sample for k in kinds) + (4 if n_materials > 1 else 0)
+    lists = any(getattr(k, "lists", False) for k in kinds)  # orientation lists: an olist word a candidate
+    bytes_cand = (_BYTES_PER_CANDIDATE + max(k.bytes_per_sample for k in kinds) + (4 if n_materials > 1 else 0)
+                  + (4 * _LIST_WORDS if lists else 0))
     fixed = pool.current  # the scene itself (nodes, hash set): not batched away
     avail = max(memory_budget - fixed, memory_budget // 8)
     cand_max = max(1, int(avail // (bytes_cand + 8)))  # + 8: voxel and histogram share
@@ -816,6 +834,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         timer.add_host("assemble", time.perf_counter() - th)
         return evs
     n_records_total, mask_ratio = 0, 0.0
+    fit_layouts = set()  # the leaf fit kernels the batches ran
     NBB, BV = _nbb(grid.V), _bv(grid.V)
     mp = n_materials > 1
     # the per-voxel results a batch hands the merge: (name, dtype, words a voxel)
@@ -856,6 +875,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                   "skey": pool.get("skey", 4 * n_slots), "aux": pool.get("aux", 4 * n_slots),
                   "orient": pool.get("orient", 4 * n_slots), "mat": pool.get("mat", 4 * n_slots) if mp else None,
                   "mref": pool.get("mref", 4 * n_slots), "mask_cap": 0, "mask_ratio": mask_ratio,
+                  "olist": pool.get("olist", 4 * max(1, _LIST_WORDS) * n_slots) if lists else None,
                   "brick_flag": pool.get("brick_flag", 4 * nbb * NBB)}
         ranges = []  # the record slots each emitter wrote
         if deferred is not None:
@@ -920,20 +940,23 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                     pool.get("mat", 4 * n_slots) if mp else None, pool.get("mref", 4 * n_slots),
                     pool.get("s_aux", 4 * n_s), pool.get("s_orient", 4 * n_s),
                     pool.get("s_mat", 4 * n_s) if mp else None, pool.get("s_mref", 4 * n_s)))
-        fit8 = _fit_eight_a_work_item(dev, n_s, n_vox)  # voxel_fit8: the same bits, eight voxels a work-item
+        fit8 = _fit_eight_a_work_item(dev, n_s, n_vox, terms=not moments, lists=lists)  # the same bits whichever
+        fk, fn = {"terms": ("voxel_fit_terms", n_vox), True: ("voxel_fit8", -(-n_vox // fit_window)),
+                  False: ("voxel_fit", n_vox)}[fit8]
+        fit_layouts.add(fk)
         b_start, b_count = pool.get("vox_start", 4 * n_vox), pool.get("vox_count", 4 * n_vox)
         b_aux, b_mref = pool.get("s_aux", 4 * n_s), pool.get("s_mref", 4 * n_s)
         fit_args = (_U32(n_vox), b_start, b_count, b_aux, pool.get("s_orient", 4 * n_s), b_mref, pool._bufs.get("moms"),
+                    pool.get("olist", 4 * max(1, _LIST_WORDS) * n_slots) if lists else None,
                     pool.get("s_mat", 4 * n_s) if mp else None, pool.get("sggx", 24 * n_vox), pool.get("vmat", 4 * n_vox) if mp else None,
                     pool.get("vox_samples", 4 * n_vox))
         cov_args = (pool.get("vox_bin", 4 * n_vox), pool.get("masks", 64 * mask_cap), pool.get("brick_list", 4 * n_bricks),
                     pool.get("block_org", 12 * nbb), pool.get("covocc", 4 * n_vox), _U32(grid.dims[0]), _U32(grid.dims[1]),
                     pool.get("lin", 8 * n_vox))
-        if fit8 and FUSE_COVERAGE is not False:  # the fit and the coverage in one pass over the records
-            timer.ev("fit", K("fit", "voxel_fit8_cov")(queue, *_launch(-(-n_vox // fit_window)), *fit_args, *cov_args))
+        if fit8 is not False and FUSE_COVERAGE is not False:  # the fit and the coverage in one pass over the records
+            timer.ev("fit", K("fit", fk + "_cov")(queue, *_launch(fn), *fit_args, *cov_args))
         else:
-            timer.ev("fit", K("fit", "voxel_fit8" if fit8 else "voxel_fit")(
-                queue, *_launch(-(-n_vox // fit_window) if fit8 else n_vox), *fit_args))
+            timer.ev("fit", K("fit", fk)(queue, *_launch(fn), *fit_args))
             timer.ev("coverage", K("coverage", "voxel_coverage")(queue, *_launch(n_vox), _U32(n_vox), cov_args[0], b_start,
                                                                b_count, b_aux, b_mref, *cov_args[1:]))
         # The batch's voxels in the volume's order: the host sorts their linear indices (a
@@ -1009,6 +1032,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         "records": n_records_total,
         # multi-sample records that found no mask slot and were split into inline records
         "mask_overflow": int(getattr(ctx, "mask_overflow", 0)),
+        "fit_layout": "+".join(sorted(fit_layouts)),
+        "list_overflow": int(getattr(ctx, "list_overflow", 0)),
         # curve batches emitted again because their moment records outgrew the payload slots
         "payload_retries": int(getattr(ctx, "payload_retries", 0)),
         "masks": int(getattr(ctx, "masks", 0)),
@@ -1035,7 +1060,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
 
 #: Device buffers of the batch loop (records, their sort, per-voxel results), freed before the merge.
 _BATCH_BUFFERS = frozenset((
-    "skey", "aux", "orient", "mat", "mref", "masks", "moms", "s_aux", "s_orient", "s_mat", "s_mref", "hist",
+    "skey", "aux", "orient", "mat", "mref", "masks", "moms", "olist", "s_aux", "s_orient", "s_mat", "s_mref", "hist",
     "vox_bin", "vox_start", "vox_count", "brick_flag", "brick_rank", "brick_list", "n_vox", "n_samp", "vox_off",
     "samp_off", "covocc", "sggx", "vox_samples", "lin", "vmat", "vox_order", "out_sggx", "out_covocc",
     "out_vox_samples", "out_lin", "out_vmat",
@@ -1185,20 +1210,39 @@ PREFETCH = None
 #: counts (8: consecutive voxels, as they come); the same bits for any window
 FIT8_WINDOW = 64
 
+#: orientation-list records (emit.cl PV_LIST_RECORDS) for a normal-mapped mesh: a chunk's
+#: samples of one voxel and triangle become one record whose orientations are listed apart
+#: (one a sample), where each distinct orientation was a record of its own; None / True: on
+#: with a normal map, False: off (the same bits)
+LIST_RECORDS = None
+
+#: olist words a candidate sample (the emitters' room for orientation lists; 0 sends every
+#: list to the inline fallback, which tests use)
+_LIST_WORDS = 1
+
 #: the leaf fit's layout: None picks by device and batch (clkernels/fit.cl voxel_fit8, eight
 #: voxels a work-item in float8, on a CPU device for batches of at most 8 records a voxel on
 #: average; else voxel_fit, one a work-item); True / False force one (the same bits)
 FIT_EIGHT = None
 
 
-def _fit_eight_a_work_item(dev, n_records, n_vox):
-    """voxel_fit8's lanes step through their voxels' records together, so a lane with few
-    waits for the one with most: worth it where voxels hold few records (fibers: 1.6 a
-    voxel, flat fabric 32 x 64 fit 4.8 -> 2.9 s), not where every sample is its own record
-    (the normal-mapped helmet at 256, ~80 a voxel: 0.30 -> 0.49 s)."""
+def _fit_eight_a_work_item(dev, n_records, n_vox, terms=False, lists=False):
+    """The leaf fit's layout: True for voxel_fit8, "terms" for voxel_fit_terms, False for
+    voxel_fit. voxel_fit8's lanes step through their voxels' records together, so a lane
+    with few waits for the one with most: worth it where voxels hold few records (fibers:
+    1.6 a voxel, flat fabric 32 x 64 fit 4.8 -> 2.9 s), not where every sample is its own
+    record (the normal-mapped helmet at 256, ~80 a voxel: 0.30 -> 0.49 s), nor where
+    orientation lists (``lists``) hold many terms a record; there, in a scene without
+    moment records (``terms``), voxel_fit_terms adds a voxel's terms eight at a time."""
     if FIT_EIGHT is not None:
-        return bool(FIT_EIGHT)
-    return _is_cpu(dev) and n_records <= 8 * n_vox
+        if FIT_EIGHT == "terms":
+            _check(terms, "FIT_EIGHT='terms' needs a scene without moment records (no curves)")
+        return FIT_EIGHT if FIT_EIGHT == "terms" else bool(FIT_EIGHT)
+    if not _is_cpu(dev):
+        return False
+    if terms and (lists or n_records > 8 * n_vox):
+        return "terms"
+    return n_records <= 8 * n_vox
 
 
 def _is_cpu(dev):

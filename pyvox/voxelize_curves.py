@@ -151,6 +151,7 @@ class CurveNodes(NodeKind):
         curves' crimp directions or, without them, a parallel-transport frame
     """
     name = "curve spans"
+    moments = True
 
     def __init__(self, curves, orientation):
         self.curves = [c for c in curves if c.n_segments > 0]

@@ -271,6 +271,7 @@ def test_hashed_merge_cache_gives_the_linear_scans_bits(monkeypatch, mapped):
         nmap = np.random.default_rng(6).uniform(0.2, 0.8, size=(64, 64, 3)).astype(np.float32)
         nmap[..., 2] = 1.0
     plate = _plate(5, uvs=np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float), normal_map=nmap)
+    monkeypatch.setattr(V, "LIST_RECORDS", False)  # the (voxel, orientation, triangle) cache
     a = pyvox.voxelize(plate, resolution=64, progress=False)
     _build_emit_with(monkeypatch, "-DPV_AGG_LINEAR")
     b = pyvox.voxelize(plate, resolution=64, progress=False)
@@ -319,8 +320,8 @@ def test_chunk_and_group_emitters_give_the_same_records(monkeypatch, scene):
     a, b = out[False], out[True]
     assert a.stats["samples"] == b.stats["samples"] > 10 ** 5
     assert a.stats["records"] == b.stats["records"] and a.stats["mask_overflow"] == b.stats["mask_overflow"] == 0
-    if scene == "normal-map":
-        assert a.stats["records"] > 0.5 * a.stats["samples"]  # every sample its own orientation
+    if scene == "normal-map":  # every sample its own orientation: listed, few records
+        assert a.stats["records"] < 0.1 * a.stats["samples"] and a.stats["list_overflow"] == 0
     assert _same(a, b)
     assert out[False, "batched"].stats["batches"] > 1
     assert _same(out[False, "batched"], a) and _same(out[True, "batched"], a)
@@ -371,16 +372,82 @@ def test_eight_voxel_fit_gives_the_one_voxel_fits_bits(monkeypatch, scene):
         prim = pyvox.procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
         kw = dict(resolution=96, voxels_per_block=16, subdivisions=60 if scene == "fabric" else None)
     out = {}
-    for flag in (False, True):
+    layouts = (False, True) if scene.startswith("fabric") else (False, True, "terms")  # terms: no moments
+    if scene == "normal-map":
+        monkeypatch.setattr(V, "LIST_RECORDS", False)  # a record a sample (the lists: below)
+    for flag in layouts:
         monkeypatch.setattr(V, "FIT_EIGHT", flag)
         out[flag] = pyvox.voxelize(prim, progress=False, **kw)
-    a, b = out[False], out[True]
+        assert out[flag].stats["fit_layout"] == {False: "voxel_fit", True: "voxel_fit8", "terms": "voxel_fit_terms"}[flag]
+    a = out[False]
     assert len(a) > 500
     if scene == "normal-map":
         assert a.stats["records"] > 20 * len(a)  # many records a voxel
     if scene == "sphere-materials":
         assert len(np.unique(a.material)) == 2
+    for flag in layouts[1:]:
+        assert _same(a, out[flag])
+    if scene.startswith("fabric"):
+        monkeypatch.setattr(V, "FIT_EIGHT", "terms")
+        with pytest.raises(ValueError, match="moment records"):
+            pyvox.voxelize(prim, progress=False, **kw)
+
+
+def _mapped_scene(kind):
+    """A normal-mapped scene: a plate (two large triangles, UVs repeating a random map) or
+    that plate with a second, unmapped mesh (two materials)."""
+    nmap = np.random.default_rng(21).uniform(0.1, 0.9, size=(48, 40, 3)).astype(np.float32)
+    nmap[8:30, 5:25] = (0.5, 0.5, 1.0)  # a flat patch: runs of one orientation
+    plate = _plate(13, uvs=np.array([[0, 0], [2.5, 0], [2.5, 2.5], [0, 2.5]], float), normal_map=nmap)
+    if kind == "plate":
+        return plate
+    s = _mesh(3)
+    return [plate, Mesh(s.vertices * 0.3 + 0.4, s.faces)]
+
+
+@pytest.mark.parametrize("scene", ["plate", "plate-and-sphere"])
+def test_orientation_lists_give_the_per_orientation_records_bits(monkeypatch, scene):
+    # emit.cl PV_LIST_RECORDS: with a normal map, a chunk's samples of one voxel and triangle
+    # become one record whose orientations go to olist as runs (orientation, count). The fit
+    # (each layout) adds the same integer terms as records of one orientation each: the same
+    # volume bit for bit, in one batch or several, with far fewer records to sort.
+    prim = _mapped_scene(scene)
+    kw = dict(resolution=72, voxels_per_block=8)
+    out = {}
+    for lists in (False, None):
+        monkeypatch.setattr(V, "LIST_RECORDS", lists)
+        for layout in (False, True, "terms"):
+            monkeypatch.setattr(V, "FIT_EIGHT", layout)
+            out[lists, layout] = pyvox.voxelize(prim, progress=False, **kw)
+        out[lists, "batched"] = pyvox.voxelize(prim, progress=False, memory_budget=8 << 20, **kw)
+    ref = out[False, False]
+    assert ref.stats["samples"] > 10 ** 5 and len(ref) > 2000
+    assert out[None, False].stats["records"] * 4 < ref.stats["records"]
+    assert out[None, False].stats["list_overflow"] == 0
+    assert out[None, "batched"].stats["batches"] > 1
+    if scene == "plate-and-sphere":
+        assert len(np.unique(ref.material)) == 2
+    for k, v in out.items():
+        assert v.stats["samples"] == ref.stats["samples"]
+        assert _same(ref, v), k
+
+
+def test_orientation_lists_past_their_room_become_inline_records(monkeypatch):
+    # no olist room (_LIST_WORDS 0) or no mask slots: every list entry is written as one
+    # inline record a sample instead (its orientation and cell), the same terms and cells
+    prim = _mapped_scene("plate")
+    kw = dict(resolution=64, voxels_per_block=8)
+    monkeypatch.setattr(V, "FIT_EIGHT", "terms")
+    a = pyvox.voxelize(prim, progress=False, **kw)
+    monkeypatch.setattr(V, "_LIST_WORDS", 0)
+    b = pyvox.voxelize(prim, progress=False, **kw)
+    assert b.stats["list_overflow"] > 0 and b.stats["records"] > 4 * a.stats["records"]
     assert _same(a, b)
+    monkeypatch.setattr(V, "_LIST_WORDS", 1)
+    monkeypatch.setattr(V.MeshNodes, "mask_estimate", lambda self, ids: 0)  # 1024 mask slots
+    c = pyvox.voxelize(prim, progress=False, **kw)
+    assert c.stats["mask_overflow"] > 0 and c.stats["records"] > 2 * a.stats["records"]
+    assert _same(a, c)
 
 
 @pytest.mark.parametrize("scene", ["sphere-materials", "mesh-masks", "fabric"])

@@ -30,10 +30,15 @@
 /* A record (the unit the gather sorts) is one sample or several samples of one voxel with
  * the same weight and orientation word: aux = wq << 16 | low. Without PV_REC_MASK, low is
  * an L3 cell (bits 0-8) and the count - 1 (bits 9-14: 1 to 64 samples, all in that cell's
- * record; a plain sample has 0 there); with it, low is the sample count (15 bits) and the
- * cells are a 512-bit mask stored apart (16 words, bit l3 of word l3 / 32). */
+ * record; a plain sample has 0 there); with it, low is the sample count (14 bits) and the
+ * cells are a 512-bit mask stored apart (16 words, bit l3 of word l3 / 32). A mask record
+ * with PV_REC_LIST too is an orientation list (emit.cl, PV_LIST_RECORDS): samples of one
+ * voxel and triangle with orientations of their own, one a sample at olist[orient ..
+ * orient + count) (its orientation word holds the list's offset). */
 #define PV_REC_MASK 0x8000u
-PV_FN pv_u32 pv_rec_count(pv_u32 aux) { return (aux & PV_REC_MASK) ? (aux & 0x7fffu) : ((aux >> 9) & 63u) + 1u; }
+#define PV_REC_LIST 0x4000u
+PV_FN pv_u32 pv_rec_count(pv_u32 aux) { return (aux & PV_REC_MASK) ? (aux & 0x3fffu) : ((aux >> 9) & 63u) + 1u; }
+PV_FN int pv_is_list(pv_u32 aux) { return (aux & (PV_REC_MASK | PV_REC_LIST)) == (PV_REC_MASK | PV_REC_LIST); }
 
 /* brick of a block-local voxel index lv, and the voxel inside that brick */
 PV_FN pv_u32 pv_brick_of(pv_u32 lv)
