@@ -312,6 +312,8 @@ class MeshNodes(NodeKind):
             p.append("tangents")
         if self.has_map:
             p.append("normal_map")
+        if self.lists:
+            p.append("orientation_lists")
         return p
 
     def _assemble(self, grid, mat_base, global_materials):
@@ -593,7 +595,10 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     -------
     SparseVolume
         With ``stats``: per-stage seconds, samples, voxels, blocks, batches, skipped
-        degenerate primitives, peak device bytes and the passes that ran.
+        degenerate primitives, peak device bytes and the passes that ran; ``records``
+        (the units the gather sorted), ``fit_layout`` (the leaf fit kernels that ran),
+        ``mask_overflow`` / ``list_overflow`` (records written inline because mask slots or
+        orientation-list room ran out: exact, only slower).
     """
     if client is not None:  # scale-out on Dask: same volume, one task per shard of blocks
         _check(subdivisions is None, "subdivisions is not passed to Dask workers yet; voxelize without client")

@@ -424,6 +424,7 @@ def test_orientation_lists_give_the_per_orientation_records_bits(monkeypatch, sc
     assert ref.stats["samples"] > 10 ** 5 and len(ref) > 2000
     assert out[None, False].stats["records"] * 4 < ref.stats["records"]
     assert out[None, False].stats["list_overflow"] == 0
+    assert "orientation_lists" in out[None, False].stats["passes"] and "orientation_lists" not in ref.stats["passes"]
     assert out[None, "batched"].stats["batches"] > 1
     if scene == "plate-and-sphere":
         assert len(np.unique(ref.material)) == 2
