@@ -122,16 +122,16 @@ def _subdivide(tri, extra, max_edge):
     """Split triangles whose longest edge exceeds ``max_edge`` (grid units) 4-way at edge
     midpoints until none does; ``extra`` arrays (m, 3, k) of per-corner data are split
     alike, and (m, k) per-face arrays are inherited. Keeps every (triangle, block) pair
-    small, so a pair never draws many samples it then discards."""
+    small, so a pair never draws many samples it then discards. Returns the triangles, each
+    one's parent, the split ``extra`` and each triangle's longest edge (float64)."""
     per_corner = {k: v for k, v in extra.items() if v is not None and v.ndim == 3}
     per_face = {k: v for k, v in extra.items() if v is not None and v.ndim != 3}
     parent = np.arange(len(tri))
-    done_tri, done_parent, done_corner = [], [], {k: [] for k in per_corner}
+    done_tri, done_parent, done_edge, done_corner = [], [], [], {k: [] for k in per_corner}
     while len(tri):
-        e = np.stack([np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1), np.linalg.norm(tri[:, 2] - tri[:, 1], axis=1),
-                      np.linalg.norm(tri[:, 0] - tri[:, 2], axis=1)], 1).max(axis=1)
+        e = _longest_edges(tri)
         big = e > max_edge
-        done_tri.append(tri[~big]); done_parent.append(parent[~big])
+        done_tri.append(tri[~big]); done_parent.append(parent[~big]); done_edge.append(e[~big])
         for k in per_corner:
             done_corner[k].append(per_corner[k][~big])
         if not big.any():
@@ -143,7 +143,19 @@ def _subdivide(tri, extra, max_edge):
     out = {k: np.concatenate(v) for k, v in done_corner.items()}
     out.update({k: v[parent] for k, v in per_face.items()})
     out.update({k: None for k, v in extra.items() if v is None})
-    return tri, parent, out
+    return tri, parent, out, np.concatenate(done_edge)
+
+
+def _longest_edges(tri):
+    """(m,) longest edge of (m, 3, 3) float64 triangles: np.linalg.norm's sum of squares
+    (x, then y, then z) and square root, a coordinate column at a time (6x faster than norm
+    over the rows: the reductions run over strided rows of three)."""
+    e = None
+    for a, b in ((1, 0), (2, 1), (0, 2)):
+        d = [tri[:, a, k] - tri[:, b, k] for k in range(3)]
+        n = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        e = n if e is None else np.maximum(e, n)
+    return e
 
 
 def _split4(t):
@@ -294,8 +306,9 @@ class MeshNodes(NodeKind):
         self.n_input = int(sum(len(t) for t in self.world))
 
     def bbox(self):
-        return np.stack([np.min([t.reshape(-1, 3).min(0) for t in self.world], 0),
-                         np.max([t.reshape(-1, 3).max(0) for t in self.world], 0)])
+        # a coordinate column at a time: min / max over rows of three are 6x slower
+        return np.array([[min(float(t[:, :, k].min()) for t in self.world) for k in range(3)],
+                         [max(float(t[:, :, k].max()) for t in self.world) for k in range(3)]])
 
     def options(self):
         return ["-DPV_NORMAL_MAP"] + (["-DPV_LIST_RECORDS"] if self.lists else []) if self.has_map else []
@@ -336,7 +349,7 @@ class MeshNodes(NodeKind):
                  "tan": np.concatenate(tans) if tans else None,
                  "tbn": np.concatenate(tbns).reshape(-1, 9) if self.has_map else None,
                  "uv": np.concatenate(uvs) if self.has_map else None}
-        tri, _, extra = _subdivide(tri, extra, grid.V / 2.0)
+        tri, _, extra, self._longest = _subdivide(tri, extra, grid.V / 2.0)
         self.nmap = next((m.normal_map for m in self.meshes if m.normal_map is not None), None)
         return tri, extra
 
@@ -354,7 +367,6 @@ class MeshNodes(NodeKind):
     def prepare(self, ctx):
         g, pool = ctx.grid, ctx.pool
         self.tri, self.extra = self._assemble(g, self.mat_base, ctx.n_materials)
-        self._longest = None  # mask_estimate's longest edges, for this grid
         m = self.m = len(self.tri)
         max_edge = g.V / 2.0
         density = self.density(ctx.sampling_rate)
@@ -481,13 +493,7 @@ class MeshNodes(NodeKind):
         voxels, and a record needs two samples."""
         if self.has_map:  # a normal map: records follow the texels; measured 1 mask in 12 samples (helmet)
             return int(self.tri_n[local_ids].sum(dtype=np.int64)) // 6
-        if getattr(self, "_longest", None) is None:  # each triangle's longest edge, in voxels
-            t = self.tri
-            d2 = np.maximum(np.maximum(np.einsum("ij,ij->i", t[:, 1] - t[:, 0], t[:, 1] - t[:, 0]),
-                                       np.einsum("ij,ij->i", t[:, 2] - t[:, 1], t[:, 2] - t[:, 1])),
-                            np.einsum("ij,ij->i", t[:, 0] - t[:, 2], t[:, 0] - t[:, 2]))
-            self._longest = np.sqrt(d2)
-        d = self._longest[local_ids]
+        d = self._longest[local_ids]  # each triangle's longest edge in voxels (_subdivide's)
         n = self.tri_n[local_ids].astype(np.int64)
         chunks = -(-n // _TRI_CHUNK) + 1  # a triangle may straddle a chunk boundary
         return int(np.minimum(n // 2, chunks * (np.ceil(d).astype(np.int64) + 3)).sum())
