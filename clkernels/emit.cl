@@ -298,28 +298,29 @@ PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
 PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, uint *last, PV_MERGE_ARGS)
 {
 #ifdef PV_LIST_RECORDS
-    /* entries by (voxel, triangle); every sample is listed */
-    uint e = *last;
+    /* entries by (voxel, triangle); every sample is listed. Always one probe of the hashed
+     * index: consecutive samples alternate between a chunk's few voxels, so a test of the
+     * last entry first mispredicts more than the probe costs. */
+    uint h = ((kk * 0x9E3779B1u) ^ (ks * 0xC2B2AE3Du)) >> 26;
+    uint e = (uint)a->idx[h] - 1u;
     if (e >= a->used || a->key[e] != kk || a->sel[e] != ks) {
-        uint h = ((kk * 0x9E3779B1u) ^ (ks * 0xC2B2AE3Du)) >> 26;
-        e = (uint)a->idx[h] - 1u;
-        if (e >= a->used || a->key[e] != kk || a->sel[e] != ks) {
-            if (a->used == PV_AGG_SLOTS)
-                pv_agg_flush(a, PV_MERGE_PASS);
-            e = a->used;
-            a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 0u; a->l3[e] = kl; a->sel[e] = ks;
-            a->used = e + 1u;
-            a->idx[h] = (uchar)(e + 1u);
-        }
-        *last = e;
+        if (a->used == PV_AGG_SLOTS)
+            pv_agg_flush(a, PV_MERGE_PASS);
+        e = a->used;
+        a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 0u; a->l3[e] = kl; a->sel[e] = ks;
+        a->used = e + 1u;
+        a->idx[h] = (uchar)(e + 1u);
     }
+    (void)last;
     a->bo[a->nb] = ko; a->bl[a->nb] = (ushort)kl; a->be[a->nb] = (uchar)e; ++a->nb;
-    if (a->cnt[e] == 1u) {
+    if (a->cnt[e] == 1u) {  /* the second sample: the mask starts from the first's cell */
         for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;
         a->mask[e][a->l3[e] >> 5] = 1u << (a->l3[e] & 31u);
     }
     a->cnt[e] += 1u;
-    if (a->cnt[e] > 1u) a->mask[e][kl >> 5] |= 1u << (kl & 31u);
+    /* a first sample ORs into a mask its second sample clears (a one-sample entry's mask is
+     * never read) */
+    a->mask[e][kl >> 5] |= 1u << (kl & 31u);
 #else
     uint e = *last;
     if (e >= a->used || a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks) {

@@ -277,11 +277,13 @@ class MeshNodes(NodeKind):
     name = "triangles"
     #: flat-shaded triangles merge ~25 samples a record (bunny at 256: 19.8 M samples, 0.78 M
     #: records): sorted records and masks take ~3 bytes a sample; budget 8, plus 4 for the
-    #: padding of record slots to cache lines. A normal map makes about one record a sample.
+    #: padding of record slots to cache lines. A normal map makes about one record a sample,
+    #: unless its samples go to orientation lists (their own 4 bytes a candidate, counted
+    #: apart), which make about one record in 9 samples (helmet at 512: 16.3 M for 146 M).
 
     @property
     def bytes_per_sample(self):
-        return 16 if self.has_map else 12
+        return 16 if self.has_map and not self.lists else 12
 
     #: emission layout: None picks by device (CPU: one work-item a chunk, placing eight
     #: samples a step in float8; else a work-group a chunk, a work-item a sample); True /
