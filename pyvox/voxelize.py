@@ -1233,9 +1233,11 @@ LIST_RECORDS = None
 #: list to the inline fallback, which tests use)
 _LIST_WORDS = 1
 
-#: the leaf fit's layout: None picks by device and batch (clkernels/fit.cl voxel_fit8, eight
-#: voxels a work-item in float8, on a CPU device for batches of at most 8 records a voxel on
-#: average; else voxel_fit, one a work-item); True / False force one (the same bits)
+#: the leaf fit's layout: None picks by device and batch (on a CPU device clkernels/fit.cl
+#: voxel_fit8, eight voxels a work-item in float8, for batches of at most 8 records a voxel
+#: on average, and voxel_fit_terms, a voxel's terms eight at a time, for the others and for
+#: orientation lists in scenes without curves; else voxel_fit, one voxel a work-item);
+#: True / False / "terms" force one (the same bits)
 FIT_EIGHT = None
 
 
