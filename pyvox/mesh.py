@@ -92,7 +92,7 @@ class Mesh:
         if a.max() > 1.0 + 1e-6:  # 8-bit images
             a = a / 255.0
         _check(np.isfinite(a).all(), "%s holds NaN or Inf" % name)
-        return np.ascontiguousarray(a)
+        return np.array(a, dtype=np.float32, order="C")  # the mesh's own copy (voxelize reads it in place)
 
     @property
     def n_faces(self):

@@ -384,7 +384,7 @@ class MeshNodes(NodeKind):
         if self.has_map:
             pool.adopt("tri_uv", self.extra["uv"].astype(np.float32).reshape(-1, 6))
             pool.adopt("tri_tbn", self.extra["tbn"].astype(np.float32))
-            pool.adopt("nmap", self.nmap.astype(np.float32))
+            pool.adopt("nmap", np.ascontiguousarray(self.nmap, np.float32))  # read in place: no 48 MB copy a call
         return self.tri_n
 
     def _nb_args(self, g):
