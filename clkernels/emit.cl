@@ -152,6 +152,26 @@ PV_FN uint pv_split_records(uint c, uint k)
 #define PV_MERGE_PASS sel_tri, tri_wq, tri_mat, skey, aux, orient, mat, mref, masks, mask_cap, counters, brick_flag, olist, \
     list_end
 
+/* Record slot g: voxel key k, orientation word o, aux word a, triangle t's material. */
+#ifdef PV_MATERIALS
+#define PV_PUT_REC(g, k, o, a, t) do { skey[g] = (k); orient[g] = (o); aux[g] = (a); mat[g] = tri_mat[t]; } while (0)
+#else
+#define PV_PUT_REC(g, k, o, a, t) do { skey[g] = (k); orient[g] = (o); aux[g] = (a); } while (0)
+#endif
+
+/* nrec record slots for a flush of n entries, from counters[0]: in whole 64-byte lines
+ * (PV_REC_PAD records, the padding marked PV_INVALID) when no entry was split, so that no
+ * two work-groups write one line (sharing lines between cores costs more than the emission
+ * itself); a flush that split records is not padded (the host's slot bound counts one
+ * padding a chunk). Returns the first slot. */
+PV_FN uint pv_rec_slots(uint nrec, uint n, __global uint *counters, __global uint *skey)
+{
+    uint n_pad = (nrec == n) ? ((n + PV_REC_PAD - 1u) & ~(PV_REC_PAD - 1u)) : nrec;
+    uint g = pv_atomic_add(&counters[0], n_pad);
+    for (uint i = nrec; i < n_pad; ++i) skey[g + i] = PV_INVALID;
+    return g;
+}
+
 #ifdef PV_LIST_RECORDS
 /* Write the cache's entries as records and empty it (orientation lists). An entry of c >= 2
  * samples takes a mask slot and the c olist words from its record's orientation word: its
@@ -178,40 +198,25 @@ PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
     }
     uint nrec = 0u;
     for (uint i = 0u; i < n; ++i) nrec += (a->cnt[i] > 1u && lpos[i] == PV_INVALID) ? a->cnt[i] : 1u;
-    /* whole lines of slots, as pv_agg_flush without lists */
-    uint n_pad = (nrec == n) ? ((n + PV_REC_PAD - 1u) & ~(PV_REC_PAD - 1u)) : nrec;
-    uint g = pv_atomic_add(&counters[0], n_pad);
-    for (uint i = nrec; i < n_pad; ++i) skey[g + i] = PV_INVALID;
+    uint g = pv_rec_slots(nrec, n, counters, skey);
     for (uint i = 0u; i < n; ++i) {
         uint k = a->key[i], t = sel_tri[a->sel[i]], wq = tri_wq[t];
         uint c = a->cnt[i];
         brick_flag[(k >> (3u * PV_LOG2V)) * PV_NBB + pv_brick_of(k & (PV_V3 - 1u))] = 1u;
         if (c > 1u && lpos[i] != PV_INVALID) {
             uint m = mslot[i];
-            skey[g] = k; orient[g] = lpos[i];
-            aux[g] = c | PV_REC_MASK | PV_REC_LIST | (wq << 16);
-#ifdef PV_MATERIALS
-            mat[g] = tri_mat[t];
-#endif
+            PV_PUT_REC(g, k, lpos[i], c | PV_REC_MASK | PV_REC_LIST | (wq << 16), t);
             mref[g] = m;
             for (int w = 0; w < 16; ++w) masks[16 * (size_t)m + w] = a->mask[i][w];
             ++g;
         } else if (c > 1u) {  /* no slot or room: one record a sample (its orientation and cell) */
             for (uint j = 0u; j < a->nb; ++j) {
                 if (a->be[j] != (uchar)i) continue;
-                skey[g] = k; orient[g] = a->bo[j];
-#ifdef PV_MATERIALS
-                mat[g] = tri_mat[t];
-#endif
-                aux[g] = (uint)a->bl[j] | (wq << 16);
+                PV_PUT_REC(g, k, a->bo[j], (uint)a->bl[j] | (wq << 16), t);
                 ++g;
             }
         } else {
-            skey[g] = k; orient[g] = a->o[i];
-#ifdef PV_MATERIALS
-            mat[g] = tri_mat[t];
-#endif
-            aux[g] = a->l3[i] | (wq << 16);
+            PV_PUT_REC(g, k, a->o[i], a->l3[i] | (wq << 16), t);
             ++g;
         }
     }
@@ -237,23 +242,14 @@ PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
         if (a->cnt[i] > 1u && seen++ >= avail) nrec += pv_split_records(a->cnt[i], pv_mask_cells(a->mask[i]));
         else nrec += 1u;
     }
-    /* slots in whole 64-byte lines (PV_REC_PAD records), so that no two work-groups write one
-     * line: sharing lines between cores costs more than the emission itself (a flush that
-     * split records is not padded: the host's slot bound counts one padding a chunk) */
-    uint n_pad = (nrec == n) ? ((n + PV_REC_PAD - 1u) & ~(PV_REC_PAD - 1u)) : nrec;
-    uint g = pv_atomic_add(&counters[0], n_pad);
-    for (uint i = nrec; i < n_pad; ++i) skey[g + i] = PV_INVALID;
+    uint g = pv_rec_slots(nrec, n, counters, skey);
     seen = 0u;
     for (uint i = 0u; i < n; ++i) {
         uint k = a->key[i], t = sel_tri[a->sel[i]], wq = tri_wq[t];
         uint c = a->cnt[i];
         brick_flag[(k >> (3u * PV_LOG2V)) * PV_NBB + pv_brick_of(k & (PV_V3 - 1u))] = 1u;
         if (c > 1u && seen++ < avail) {
-            skey[g] = k; orient[g] = a->o[i];
-#ifdef PV_MATERIALS
-            mat[g] = tri_mat[t];
-#endif
-            aux[g] = c | PV_REC_MASK | (wq << 16);
+            PV_PUT_REC(g, k, a->o[i], c | PV_REC_MASK | (wq << 16), t);
             mref[g] = ms;
             for (int w = 0; w < 16; ++w) masks[16 * (size_t)ms + w] = a->mask[i][w];
             ++ms; ++g;
@@ -261,11 +257,7 @@ PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
         }
         /* inline records: one a cell; the first cell also takes the surplus */
         if (c == 1u) {
-            skey[g] = k; orient[g] = a->o[i];
-#ifdef PV_MATERIALS
-            mat[g] = tri_mat[t];
-#endif
-            aux[g] = a->l3[i] | (wq << 16);
+            PV_PUT_REC(g, k, a->o[i], a->l3[i] | (wq << 16), t);
             ++g;
             continue;
         }
@@ -277,11 +269,7 @@ PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
                 bits &= bits - 1u;
                 while (take) {
                     uint q = min(take, PV_REC_INLINE_MAX);
-                    skey[g] = k; orient[g] = a->o[i];
-#ifdef PV_MATERIALS
-                    mat[g] = tri_mat[t];
-#endif
-                    aux[g] = l3 | ((q - 1u) << 9) | (wq << 16);
+                    PV_PUT_REC(g, k, a->o[i], l3 | ((q - 1u) << 9) | (wq << 16), t);
                     ++g; take -= q;
                 }
                 take = 1u;

@@ -111,6 +111,19 @@ PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, co
     if (pass == 0) { *n_runs = nr; *n_mom = nm; }
 }
 
+/* The eigenvectors of the second moment M (fixed-point sums): power steps, else Jacobi (only
+ * Jacobi with -DPV_FIT_JACOBI). */
+PV_FN void pv_fit_axes(const long *M, pv_vec3 e[3])
+{
+    pv_sggx Mf = pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]);
+#ifdef PV_FIT_JACOBI
+    float lam[3];
+    pv_eigen_sym3(Mf, lam, e);
+#else
+    pv_eigen_axes3(Mf, e);
+#endif
+}
+
 #ifdef PV_MATERIALS
 /* The most frequent material id of voxel i's records [s0, s1) (ties: the smallest), counted
  * exactly for up to PV_MAT_SLOTS distinct ids. */
@@ -162,13 +175,7 @@ __kernel void voxel_fit(const uint n_vox,
     uint cm[PV_FIT_RUNS];
     uint nr = 0u, nm = 0u;
     pv_fit_pass(aux, orient, mref, moms, olist, s0, s1, 0, e, M, cw, cd, cr, &nr, cm, &nm);
-    pv_sggx Mf = pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]);
-#ifdef PV_FIT_JACOBI
-    float lam[3];
-    pv_eigen_sym3(Mf, lam, e);
-#else
-    pv_eigen_axes3(Mf, e);
-#endif
+    pv_fit_axes(M, e);
     if (nr <= PV_FIT_RUNS && nm <= PV_FIT_RUNS) {
         for (uint r = 0u; r < nr; ++r) {  /* the same terms as pv_fit_pass */
             float w = cw[r];
@@ -734,14 +741,8 @@ PV_FN void pv_fit_terms(const uint n_vox, __global const uint *vox_start, __glob
     uint groups = pv_terms_pass(s0, s1, aux, orient, mref, olist, 0, E, acc, cov, mw, masks, keep);
     long M[6];
     for (int k = 0; k < 6; ++k) M[k] = pv_hsum8(acc[k]);
-    pv_sggx Mf = pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]);
     pv_vec3 e[3];
-#ifdef PV_FIT_JACOBI
-    float lam[3];
-    pv_eigen_sym3(Mf, lam, e);
-#else
-    pv_eigen_axes3(Mf, e);
-#endif
+    pv_fit_axes(M, e);
     for (int k = 0; k < 3; ++k) { E[k] = pv_v8_make((float8)(e[k].x), (float8)(e[k].y), (float8)(e[k].z)); acc[k] = (long8)(0); }
     if (groups <= PV_TERMS_KEEP) {  /* the same groups, the same terms */
         for (uint g = 0u; g < groups; ++g)
