@@ -28,6 +28,7 @@
 #pragma OPENCL FP_CONTRACT OFF
 #include <pv/tri.h>
 #include <pv/grid.h>
+#include <pv/texel.h>
 
 #ifndef PV_TRI_CHUNK
 #define PV_TRI_CHUNK 64
@@ -53,7 +54,7 @@
     const int DX, const int DY, const int DZ, __global const float *tri, __global const uint *tri_n, \
     __global const uint *tri_wq, __global const uint *tri_orient, __global const float *tri_rot, \
     __global const uint *tri_mat, __global const float *tri_uv, __global const float *tri_tbn, \
-    __global const float *nmap, const int map_w, const int map_h, \
+    __global const PV_TEXEL *nmap, const int map_w, const int map_h, \
     __global uint *skey, __global uint *aux, __global uint *orient, __global uint *mat, __global uint *mref, \
     __global uint *masks, const uint mask_cap, __global uint *counters, __global uint *brick_flag, __global uint *olist, \
     const uint list_end
@@ -61,10 +62,16 @@
     tri_orient, tri_rot, tri_mat, tri_uv, tri_tbn, nmap, map_w, map_h, skey, aux, orient, mat, mref, masks, \
     mask_cap, counters, brick_flag, olist, list_end
 
+#ifdef PV_MAP_U8
+#define PV_TEXEL uint  /* r | g << 8 | b << 16 (pv/texel.h) */
+#else
+#define PV_TEXEL float
+#endif
+
 #ifdef PV_NORMAL_MAP
 /* The normal map's direction at barycentrics (b0, b1) of triangle t (bilinear, repeat). */
 PV_FN uint pv_map_orient(uint t, float b0, float b1, __global const float *tri_uv, __global const float *tri_tbn,
-                         __global const float *nmap, const int map_w, const int map_h)
+                         __global const PV_TEXEL *nmap, const int map_w, const int map_h)
 {
     float b2 = 1.0f - b0 - b1;
     float u = tri_uv[6 * t] * b0 + tri_uv[6 * t + 2] * b1 + tri_uv[6 * t + 4] * b2;
@@ -88,8 +95,14 @@ PV_FN uint pv_map_orient(uint t, float b0, float b1, __global const float *tri_u
             yy += (yy < 0) ? map_h : ((yy >= map_h) ? -map_h : 0);
 #endif
             float wgt = (dx ? ax : 1.0f - ax) * (dy ? ay : 1.0f - ay);
+#ifdef PV_MAP_U8
+            uint tx = nmap[(size_t)yy * (size_t)map_w + (size_t)xx];
+            m[0] += wgt * pv_u8_unit(tx & 255u); m[1] += wgt * pv_u8_unit((tx >> 8) & 255u);
+            m[2] += wgt * pv_u8_unit(tx >> 16);
+#else
             __global const float *px = nmap + 3 * ((size_t)yy * (size_t)map_w + (size_t)xx);
             m[0] += wgt * px[0]; m[1] += wgt * px[1]; m[2] += wgt * px[2];
+#endif
         }
     pv_vec3 T = pv_load3(tri_tbn, 3 * t), Bt = pv_load3(tri_tbn, 3 * t + 1), N = pv_load3(tri_tbn, 3 * t + 2);
     pv_vec3 d = pv_add3(pv_add3(pv_scale3(T, 2.0f * m[0] - 1.0f), pv_scale3(Bt, 2.0f * m[1] - 1.0f)),
@@ -449,36 +462,58 @@ PV_FN float8 pv_radical_inverse8(uint8 i)  /* pv_radical_inverse2 */
 PV_FN float8 pv_fabs8(float8 x) { return as_float8(as_uint8(x) & 0x7fffffffu); }
 PV_FN float8 pv_sign8(float8 x) { return as_float8((as_uint8(x) & 0x80000000u) | 0x3f800000u); }  /* copysign(1, x) */
 
-/* pv_map_orient for eight samples of triangle t, lane for lane the same operations (the
- * texels are read one lane at a time) */
-PV_FN uint8 pv_map_orient8(uint t, float8 b0, float8 b1, __global const float *tri_uv, __global const float *tri_tbn,
-                           __global const float *nmap, const int map_w, const int map_h)
+/* pv_map_orient for eight samples, lane for lane the same operations: lane l of triangle
+ * uv UV[k] (tri_uv[6 t + k]) and frame F[k] (tri_tbn[9 t + k]); the texels are read one lane
+ * at a time */
+PV_FN uint8 pv_map_orient8x(float8 b0, float8 b1, const float8 *UV, const float8 *F, __global const PV_TEXEL *nmap,
+                            const int map_w, const int map_h)
 {
     float8 b2 = 1.0f - b0 - b1;
-    float8 u = tri_uv[6 * t] * b0 + tri_uv[6 * t + 2] * b1 + tri_uv[6 * t + 4] * b2;
-    float8 v = tri_uv[6 * t + 1] * b0 + tri_uv[6 * t + 3] * b1 + tri_uv[6 * t + 5] * b2;
+    float8 u = UV[0] * b0 + UV[2] * b1 + UV[4] * b2;
+    float8 v = UV[1] * b0 + UV[3] * b1 + UV[5] * b2;
     float8 fx = pv_frac8(u) * (float)map_w - 0.5f, fy = (1.0f - pv_frac8(v)) * (float)map_h - 0.5f;
     int8 x0 = pv_ifloor8(fx), y0 = pv_ifloor8(fy);
     float8 ax = fx - convert_float8(x0), ay = fy - convert_float8(y0);
-    float8 m0 = (float8)(0.0f), m1 = (float8)(0.0f), m2 = (float8)(0.0f);
-    for (int dy = 0; dy < 2; ++dy)
-        for (int dx = 0; dx < 2; ++dx) {
-            int8 xx = x0 + dx, yy = y0 + dy;
-            xx = xx < 0 ? xx + map_w : (xx >= map_w ? xx - map_w : xx);
-            yy = yy < 0 ? yy + map_h : (yy >= map_h ? yy - map_h : yy);
-            float8 wgt = (dx ? ax : 1.0f - ax) * (dy ? ay : 1.0f - ay);
-            int idx[8] PV_A8;
-            float p0[8] PV_A8, p1[8] PV_A8, p2[8] PV_A8;
-            *(int8 *)idx = yy * map_w + xx;
-            for (int l = 0; l < 8; ++l) {
-                __global const float *px = nmap + 3 * (size_t)idx[l];
-                p0[l] = px[0]; p1[l] = px[1]; p2[l] = px[2];
-            }
-            m0 = m0 + wgt * *(float8 *)p0; m1 = m1 + wgt * *(float8 *)p1; m2 = m2 + wgt * *(float8 *)p2;
-        }
-    pv_vec3 T = pv_load3(tri_tbn, 3 * t), Bt = pv_load3(tri_tbn, 3 * t + 1), N = pv_load3(tri_tbn, 3 * t + 2);
+    /* the four taps written out (a loop over them kept the sums on the stack and issued
+     * the loads one tap at a time); the sums in the loop's order: (0,0), (1,0), (0,1), (1,1) */
+    int8 x1 = x0 + 1, y1 = y0 + 1;
+    x0 = x0 < 0 ? x0 + map_w : (x0 >= map_w ? x0 - map_w : x0);
+    y0 = y0 < 0 ? y0 + map_h : (y0 >= map_h ? y0 - map_h : y0);
+    x1 = x1 < 0 ? x1 + map_w : (x1 >= map_w ? x1 - map_w : x1);
+    y1 = y1 < 0 ? y1 + map_h : (y1 >= map_h ? y1 - map_h : y1);
+    int8 r0 = y0 * map_w, r1 = y1 * map_w;
+    int i00[8] PV_A8, i10[8] PV_A8, i01[8] PV_A8, i11[8] PV_A8;
+    *(int8 *)i00 = r0 + x0; *(int8 *)i10 = r0 + x1; *(int8 *)i01 = r1 + x0; *(int8 *)i11 = r1 + x1;
+    float8 w00 = (1.0f - ax) * (1.0f - ay), w10 = ax * (1.0f - ay), w01 = (1.0f - ax) * ay, w11 = ax * ay;
+#ifdef PV_MAP_U8
+    uint t00[8] PV_A8, t10[8] PV_A8, t01[8] PV_A8, t11[8] PV_A8;
+    for (int l = 0; l < 8; ++l) {
+        t00[l] = nmap[(size_t)i00[l]]; t10[l] = nmap[(size_t)i10[l]];
+        t01[l] = nmap[(size_t)i01[l]]; t11[l] = nmap[(size_t)i11[l]];
+    }
+#define PV_TAP8(T, sh) pv_u8_unit8((*(uint8 *)(T) >> (sh)) & 255u)
+    float8 m0 = (((float8)(0.0f) + w00 * PV_TAP8(t00, 0)) + w10 * PV_TAP8(t10, 0)) + w01 * PV_TAP8(t01, 0);
+    m0 = m0 + w11 * PV_TAP8(t11, 0);
+    float8 m1 = (((float8)(0.0f) + w00 * PV_TAP8(t00, 8)) + w10 * PV_TAP8(t10, 8)) + w01 * PV_TAP8(t01, 8);
+    m1 = m1 + w11 * PV_TAP8(t11, 8);
+    float8 m2 = (((float8)(0.0f) + w00 * PV_TAP8(t00, 16)) + w10 * PV_TAP8(t10, 16)) + w01 * PV_TAP8(t01, 16);
+    m2 = m2 + w11 * PV_TAP8(t11, 16);
+#undef PV_TAP8
+#else
+    float p[4][3][8] PV_A8;
+    for (int l = 0; l < 8; ++l) {
+        __global const float *q00 = nmap + 3 * (size_t)i00[l], *q10 = nmap + 3 * (size_t)i10[l];
+        __global const float *q01 = nmap + 3 * (size_t)i01[l], *q11 = nmap + 3 * (size_t)i11[l];
+        for (int c = 0; c < 3; ++c) { p[0][c][l] = q00[c]; p[1][c][l] = q10[c]; p[2][c][l] = q01[c]; p[3][c][l] = q11[c]; }
+    }
+#define PV_TAP8(k, c) (*(float8 *)p[k][c])
+    float8 m0 = ((((float8)(0.0f) + w00 * PV_TAP8(0, 0)) + w10 * PV_TAP8(1, 0)) + w01 * PV_TAP8(2, 0)) + w11 * PV_TAP8(3, 0);
+    float8 m1 = ((((float8)(0.0f) + w00 * PV_TAP8(0, 1)) + w10 * PV_TAP8(1, 1)) + w01 * PV_TAP8(2, 1)) + w11 * PV_TAP8(3, 1);
+    float8 m2 = ((((float8)(0.0f) + w00 * PV_TAP8(0, 2)) + w10 * PV_TAP8(1, 2)) + w01 * PV_TAP8(2, 2)) + w11 * PV_TAP8(3, 2);
+#undef PV_TAP8
+#endif
     float8 a = 2.0f * m0 - 1.0f, b = 2.0f * m1 - 1.0f, c = 2.0f * m2 - 1.0f;
-    float8 dx = (T.x * a + Bt.x * b) + N.x * c, dy = (T.y * a + Bt.y * b) + N.y * c, dz = (T.z * a + Bt.z * b) + N.z * c;
+    float8 dx = (F[0] * a + F[3] * b) + F[6] * c, dy = (F[1] * a + F[4] * b) + F[7] * c, dz = (F[2] * a + F[5] * b) + F[8] * c;
     /* pv_normalize3 */
     float8 l2 = dx * dx + dy * dy + dz * dz;
     int8 ok = l2 > 1e-30f;
@@ -496,6 +531,31 @@ PV_FN uint8 pv_map_orient8(uint t, float8 b0, float8 b1, __global const float *t
     hy = hy > 0.0f ? hy : (float8)(0.0f); hy = hy < 1.0f ? hy : (float8)(1.0f);
     uint8 q = convert_uint8(hx * 65535.0f + 0.5f) | (convert_uint8(hy * 65535.0f + 0.5f) << 16);  /* floor of a positive */
     return (sa > 0.0f) ? q : (uint8)(0x7fff7fffu);
+}
+
+/* pv_map_orient8x for eight samples of triangle t */
+PV_FN uint8 pv_map_orient8(uint t, float8 b0, float8 b1, __global const float *tri_uv, __global const float *tri_tbn,
+                           __global const PV_TEXEL *nmap, const int map_w, const int map_h)
+{
+    float8 UV[6], F[9];
+    for (int k = 0; k < 6; ++k) UV[k] = (float8)(tri_uv[6 * t + k]);
+    for (int k = 0; k < 9; ++k) F[k] = (float8)(tri_tbn[9 * t + k]);
+    return pv_map_orient8x(b0, b1, UV, F, nmap, map_w, map_h);
+}
+
+/* pv_map_orient8x for lane l's triangle tv[l] */
+PV_FN uint8 pv_map_orient8v(const uint *tv, float8 b0, float8 b1, __global const float *tri_uv,
+                            __global const float *tri_tbn, __global const PV_TEXEL *nmap, const int map_w, const int map_h)
+{
+    float uv[6][8] PV_A8, f[9][8] PV_A8;
+    for (int l = 0; l < 8; ++l) {
+        for (int k = 0; k < 6; ++k) uv[k][l] = tri_uv[6 * tv[l] + k];
+        for (int k = 0; k < 9; ++k) f[k][l] = tri_tbn[9 * tv[l] + k];
+    }
+    float8 UV[6], F[9];
+    for (int k = 0; k < 6; ++k) UV[k] = *(float8 *)uv[k];
+    for (int k = 0; k < 9; ++k) F[k] = *(float8 *)f[k];
+    return pv_map_orient8x(b0, b1, UV, F, nmap, map_w, map_h);
 }
 #endif
 
@@ -635,7 +695,9 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             *(uint8 *)(L3 + g) = l3;
             *(uint8 *)(K + g) = pv_keys8(ix, iy, iz, lbv, hv, lookup, n_here - g, table, slot_rank, cap_mask, NBX, NBY,
                                          r0, r1, block_org);
-#ifdef PV_NORMAL_MAP
+#if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
+            *(uint8 *)(O + g) = pv_map_orient8v(tv, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
+#elif defined(PV_NORMAL_MAP)
             {
                 float fb0[8] PV_A8, fb1[8] PV_A8;
                 *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;

@@ -14,6 +14,20 @@ def _check(cond, msg):
         raise ValueError(msg)
 
 
+#: float32 k / 255, correctly rounded, for k in [0, 255]: the values of an 8-bit map
+UNIT_BYTES = np.arange(256, dtype=np.float32) / np.float32(255)
+
+
+def _pack_unit_bytes(a):
+    """(H, W, 3) float32 in [0, 1] -> (H, W) uint32 ``r | g << 8 | b << 16`` when every
+    value is UNIT_BYTES[k] for some k, else None."""
+    k = np.rint(np.clip(a, 0.0, 1.0) * np.float32(255)).astype(np.uint8)
+    if not np.array_equal(UNIT_BYTES[k], a):
+        return None
+    k = k.astype(np.uint32)
+    return np.ascontiguousarray(k[:, :, 0] | (k[:, :, 1] << 8) | (k[:, :, 2] << 16))
+
+
 class Mesh:
     """A triangle mesh.
 
@@ -92,7 +106,19 @@ class Mesh:
         if a.max() > 1.0 + 1e-6:  # 8-bit images
             a = a / 255.0
         _check(np.isfinite(a).all(), "%s holds NaN or Inf" % name)
-        return np.array(a, dtype=np.float32, order="C")  # the mesh's own copy (voxelize reads it in place)
+        a = np.array(a, dtype=np.float32, order="C")  # the mesh's own copy (voxelize reads it in place)
+        a.flags.writeable = False  # and keeps its packed form (packed_normal_map): make a new Mesh to change it
+        return a
+
+    def packed_normal_map(self):
+        """The normal map as (H, W) uint32 texels ``r | g << 8 | b << 16`` when every value
+        is the float32 ``k / 255`` of an integer k (an 8-bit image; clkernels/emit.cl
+        ``PV_MAP_U8`` decodes them to the same floats), else None. Computed once."""
+        if self.normal_map is None:
+            return None
+        if not hasattr(self, "_packed"):
+            self._packed = _pack_unit_bytes(self.normal_map)
+        return self._packed
 
     @property
     def n_faces(self):

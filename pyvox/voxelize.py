@@ -313,7 +313,18 @@ class MeshNodes(NodeKind):
                          [max(float(t[:, :, k].max()) for t in self.world) for k in range(3)]])
 
     def options(self):
-        return ["-DPV_NORMAL_MAP"] + (["-DPV_LIST_RECORDS"] if self.lists else []) if self.has_map else []
+        if not self.has_map:
+            return []
+        return (["-DPV_NORMAL_MAP"] + (["-DPV_LIST_RECORDS"] if self.lists else [])
+                + (["-DPV_MAP_U8"] if self.packed_map is not None else []))
+
+    @property
+    def packed_map(self):
+        """The normal map as packed bytes (Mesh.packed_normal_map; emit.cl PV_MAP_U8), unless
+        ``PACKED_MAPS`` is False or its values are not all k / 255."""
+        if PACKED_MAPS is False:
+            return None
+        return next((m.packed_normal_map() for m in self.meshes if m.normal_map is not None), None)
 
     @property
     def lists(self):
@@ -327,6 +338,8 @@ class MeshNodes(NodeKind):
             p.append("tangents")
         if self.has_map:
             p.append("normal_map")
+            if self.packed_map is not None:
+                p.append("normal_map_bytes")
         if self.lists:
             p.append("orientation_lists")
         return p
@@ -384,7 +397,8 @@ class MeshNodes(NodeKind):
         if self.has_map:
             pool.adopt("tri_uv", self.extra["uv"].astype(np.float32).reshape(-1, 6))
             pool.adopt("tri_tbn", self.extra["tbn"].astype(np.float32))
-            pool.adopt("nmap", np.ascontiguousarray(self.nmap, np.float32))  # read in place: no 48 MB copy a call
+            packed = self.packed_map  # read in place: no copy a call
+            pool.adopt("nmap", packed if packed is not None else np.ascontiguousarray(self.nmap, np.float32))
         return self.tri_n
 
     def _nb_args(self, g):
@@ -606,7 +620,8 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         degenerate primitives, peak device bytes and the passes that ran; ``records``
         (the units the gather sorted), ``fit_layout`` (the leaf fit kernels that ran),
         ``mask_overflow`` / ``list_overflow`` (records written inline because mask slots or
-        orientation-list room ran out: exact, only slower).
+        orientation-list room ran out: exact, only slower); ``passes`` holds
+        ``"normal_map_bytes"`` where an 8-bit normal map went to the device as packed bytes.
     """
     if client is not None:  # scale-out on Dask: same volume, one task per shard of blocks
         _check(subdivisions is None, "subdivisions is not passed to Dask workers yet; voxelize without client")
@@ -1228,6 +1243,12 @@ FIT8_WINDOW = 64
 #: (one a sample), where each distinct orientation was a record of its own; None / True: on
 #: with a normal map, False: off (the same bits)
 LIST_RECORDS = None
+
+#: a normal map whose values are all k / 255 (8-bit images) goes to the device as packed
+#: bytes, 4 bytes a texel instead of 12 (emit.cl PV_MAP_U8: one load a bilinear tap
+#: instead of three, decoded to the same floats); None / True: on where it applies,
+#: False: float texels (the same bits)
+PACKED_MAPS = None
 
 #: olist words a candidate sample (the emitters' room for orientation lists; 0 sends every
 #: list to the inline fallback, which tests use)

@@ -297,7 +297,80 @@ def test_normal_map_wrap_by_compare_gives_the_modulo_bits(monkeypatch):
     assert _same(a, b)
 
 
-@pytest.mark.parametrize("scene", ["sphere", "plate", "normal-map"])
+def test_packed_texels_decode_to_the_float_of_every_byte(ctx):
+    # pv/texel.h: an 8-bit map's texels go to the device as bytes; pv_u8_unit (scalar and
+    # float8) must give back the float32 k / 255 of numpy's correctly rounded division for
+    # every k (a plain product by 1/255 misses 126 of the 256)
+    import pyopencl as cl
+    from pyvox import cl as pcl
+    from pyvox.mesh import UNIT_BYTES, _pack_unit_bytes
+    src = """#include <pv/texel.h>
+    __kernel void f(__global float *a, __global float *b) {
+        uint k = get_global_id(0);
+        a[k] = pv_u8_unit(k);
+        if (k % 8u == 0u) vstore8(pv_u8_unit8((uint8)(k) + (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u)), 0, b + k);
+    }"""
+    prg = pcl.build_source(ctx, src, "texel_test.cl")
+    q = cl.CommandQueue(ctx)
+    mf = cl.mem_flags
+    a, b = (cl.Buffer(ctx, mf.WRITE_ONLY, 4 * 256) for _ in range(2))
+    prg.f(q, (256,), None, a, b)
+    ha, hb = np.empty(256, np.float32), np.empty(256, np.float32)
+    cl.enqueue_copy(q, ha, a)
+    cl.enqueue_copy(q, hb, b)
+    want = np.arange(256, dtype=np.float32) / np.float32(255)
+    assert np.array_equal(UNIT_BYTES.view(np.uint32), want.view(np.uint32))
+    assert np.array_equal(ha.view(np.uint32), want.view(np.uint32))
+    assert np.array_equal(hb.view(np.uint32), want.view(np.uint32))
+    assert not np.array_equal((np.arange(256, dtype=np.float32) * np.float32(1 / 255)).view(np.uint32),
+                              want.view(np.uint32))
+    # the host packs a map of such values, and declines any other
+    img = np.random.default_rng(3).integers(0, 256, size=(5, 7, 3))
+    packed = _pack_unit_bytes(UNIT_BYTES[img])
+    assert packed.dtype == np.uint32 and packed.shape == (5, 7)
+    assert np.array_equal(packed, img[..., 0] | (img[..., 1] << 8) | (img[..., 2] << 16))
+    off = UNIT_BYTES[img].copy()
+    off[2, 3, 1] = np.nextafter(off[2, 3, 1], np.float32(1))
+    assert _pack_unit_bytes(off) is None
+
+
+def _uv_sphere_mesh(nmap, sub=4):
+    """An icosphere (small triangles: chunks over several of them) with spherical UVs
+    crossing the map's edges."""
+    s = _mesh(sub)
+    v = s.vertices / np.linalg.norm(s.vertices, axis=1, keepdims=True)
+    uvs = np.stack([2.0 * np.arctan2(v[:, 1], v[:, 0]) / np.pi, 1.5 * v[:, 2]], 1)
+    return Mesh(s.vertices, s.faces, uvs=uvs, normal_map=nmap)
+
+
+@pytest.mark.parametrize("scene", ["plate", "sphere"])
+def test_packed_normal_map_gives_the_float_maps_bits(monkeypatch, scene):
+    # an 8-bit map goes to the device as packed bytes (PACKED_MAPS; emit.cl PV_MAP_U8) and
+    # decodes to the floats the float map holds: the same volume, bit for bit. The sphere's
+    # chunks span several triangles (pv_map_orient8v: each lane its own triangle's UVs and
+    # frame), the plate's one triangle (pv_map_orient8).
+    img = np.random.default_rng(31).integers(0, 256, size=(37, 29, 3))
+    img[4:20, 3:15] = (128, 128, 255)  # a flat patch
+    nmap = (img.astype(np.float32) / 255.0).astype(np.float32)
+    if scene == "plate":
+        m = _plate(17, uvs=np.array([[-0.3, 0], [1.7, 0], [1.7, 2.2], [-0.3, 2.2]], float), normal_map=nmap)
+    else:
+        m = _uv_sphere_mesh(nmap)
+    assert m.packed_normal_map() is not None
+    kw = dict(resolution=64, voxels_per_block=8)
+    a = pyvox.voxelize(m, progress=False, **kw)
+    monkeypatch.setattr(V, "PACKED_MAPS", False)
+    b = pyvox.voxelize(m, progress=False, **kw)
+    assert "normal_map_bytes" in a.stats["passes"] and "normal_map_bytes" not in b.stats["passes"]
+    flat = pyvox.voxelize(Mesh(m.vertices, m.faces), progress=False, **kw)
+    assert a.stats["samples"] == b.stats["samples"] > 10 ** 5
+    assert not np.array_equal(a.sggx, flat.sggx)  # the map is in play
+    assert _same(a, b)
+    with pytest.raises(ValueError, match="read-only"):
+        m.normal_map[0, 0, 0] = 0.5  # the packed form stays the map's
+
+
+@pytest.mark.parametrize("scene", ["sphere", "plate", "normal-map", "normal-map-sphere"])
 def test_chunk_and_group_emitters_give_the_same_records(monkeypatch, scene):
     # emit.cl has two layouts of one emission: a work-group a chunk, a work-item a sample
     # (pv_emit_group, for GPUs) and a work-item a chunk placing eight samples a step in
@@ -306,6 +379,9 @@ def test_chunk_and_group_emitters_give_the_same_records(monkeypatch, scene):
     # branch); the plate's two triangles cross blocks (hash lookups per lane).
     if scene == "sphere":
         m, kw = _mesh(), dict(resolution=96, voxels_per_block=16)
+    elif scene == "normal-map-sphere":  # chunks over several small triangles, each lane its own map frame
+        nmap = np.random.default_rng(10).uniform(0.1, 0.9, size=(23, 31, 3)).astype(np.float32)
+        m, kw = _uv_sphere_mesh(nmap), dict(resolution=96, voxels_per_block=16)
     else:
         nmap = None
         if scene == "normal-map":
@@ -320,7 +396,7 @@ def test_chunk_and_group_emitters_give_the_same_records(monkeypatch, scene):
     a, b = out[False], out[True]
     assert a.stats["samples"] == b.stats["samples"] > 10 ** 5
     assert a.stats["records"] == b.stats["records"] and a.stats["mask_overflow"] == b.stats["mask_overflow"] == 0
-    if scene == "normal-map":  # every sample its own orientation: listed, few records
+    if scene.startswith("normal-map"):  # nearly every sample its own orientation: listed, few records
         assert a.stats["records"] < 0.1 * a.stats["samples"] and a.stats["list_overflow"] == 0
     assert _same(a, b)
     assert out[False, "batched"].stats["batches"] > 1

@@ -1,0 +1,41 @@
+/* pv/texel.h: a normal map's texels packed as bytes.
+ *
+ * The host packs a map whose every value is the float32 k / 255 of an integer k (an 8-bit
+ * image) as r | g << 8 | b << 16 in one uint a texel (pyvox/mesh.py _pack_unit_bytes; emit.cl
+ * PV_MAP_U8): one load a bilinear tap instead of three floats, a third of the memory.
+ * pv_u8_unit gives back the very float the host's map holds, the correctly rounded k / 255:
+ * a product by the rounded reciprocal and one correction step (Markstein), of operations
+ * OpenCL rounds correctly on every device; exact for every k in [0, 255] (checked in
+ * tests/test04_records.py against numpy's division).
+ */
+#ifndef PV_TEXEL_H
+#define PV_TEXEL_H
+#include "common.h"
+
+#define PV_INV255 0x1.010102p-8f  /* float32 1 / 255 */
+
+/* clang's fused multiply-add builtin where the compiler has it: PoCL calls its library's
+ * fma out of line, a call an operation; the same correctly rounded operation */
+#if defined(__has_builtin)
+#if __has_builtin(__builtin_elementwise_fma)
+#define PV_FMA(a, b, c) __builtin_elementwise_fma(a, b, c)
+#endif
+#endif
+#ifndef PV_FMA
+#define PV_FMA(a, b, c) fma(a, b, c)
+#endif
+
+/* k / 255, correctly rounded, for k in [0, 255] */
+PV_FN float pv_u8_unit(uint k)
+{
+    float x = (float)k, q = x * PV_INV255;
+    return PV_FMA(PV_FMA(-q, 255.0f, x), PV_INV255, q);
+}
+
+PV_FN float8 pv_u8_unit8(uint8 k)
+{
+    float8 x = convert_float8(k), q = x * PV_INV255;
+    return PV_FMA(PV_FMA(-q, (float8)(255.0f), x), (float8)(PV_INV255), q);
+}
+
+#endif
