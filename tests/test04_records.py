@@ -334,23 +334,6 @@ def test_packed_texels_decode_to_the_float_of_every_byte(ctx):
     assert _pack_unit_bytes(off) is None
 
 
-def test_vector_builtins_give_the_library_calls_bits(monkeypatch):
-    # pv/common.h: the float8 layouts take sqrt and fma from clang's elementwise builtins
-    # (one instruction each) where PoCL calls its library out of line; both are correctly
-    # rounded, so the emission's map lookups and the fit give the same bits
-    # (-DPV_NO_VECTOR_BUILTINS builds the calls)
-    prim = _mapped_scene("plate")
-    kw = dict(resolution=64, voxels_per_block=8)
-    monkeypatch.setattr(V, "FIT_EIGHT", "terms")
-    a = pyvox.voxelize(prim, progress=False, **kw)
-    kernel = V.pcl.kernel
-    monkeypatch.setattr(V.pcl, "kernel", lambda ctx, prog, name, options=(): kernel(
-        ctx, prog, name, tuple(options) + ("-DPV_NO_VECTOR_BUILTINS",)))
-    b = pyvox.voxelize(prim, progress=False, **kw)
-    assert a.stats["samples"] > 10 ** 5 and "voxel_fit_terms" in a.stats["fit_layout"]
-    assert _same(a, b)
-
-
 def _uv_sphere_mesh(nmap, sub=4):
     """An icosphere (small triangles: chunks over several of them) with spherical UVs
     crossing the map's edges."""

@@ -34,13 +34,6 @@ typedef int pv_i32;
 #define pv_clz(x) __builtin_clz(x)
 #define pv_atomic_add(p, v) __atomic_fetch_add((p), (v), __ATOMIC_RELAXED)
 #define pv_atomic_inc(p) __atomic_fetch_add((p), 1u, __ATOMIC_RELAXED)
-/* vector sqrt and fma (float8 layouts on CPU devices): a call each on PoCL, which spills
- * every live vector register around it; the builtins are the instructions (correctly
- * rounded, as PoCL's calls are) */
-#if !defined(PV_NO_VECTOR_BUILTINS) && __has_builtin(__builtin_elementwise_sqrt) && __has_builtin(__builtin_elementwise_fma)
-#define pv_sqrtv(x) __builtin_elementwise_sqrt(x)
-#define pv_fmav(a, b, c) __builtin_elementwise_fma(a, b, c)
-#endif
 /* PV_PREFETCH(p): a software prefetch of the line at p, where the host asks for them
  * (-DPV_PREFETCH: CPU devices, where PoCL's prefetch() builtin does nothing and a random
  * gather otherwise waits on each miss in turn; see pyvox/voxelize.py PREFETCH) */
@@ -63,10 +56,6 @@ typedef int pv_i32;
 #endif
 #ifndef PV_PREFETCH_LINE
 #define PV_PREFETCH_LINE(p) ((void)0)
-#endif
-#ifndef pv_sqrtv
-#define pv_sqrtv(x) sqrt(x)
-#define pv_fmav(a, b, c) fma(a, b, c)
 #endif
 #define pv_cosf(x) cos(x)
 #define pv_sinf(x) sin(x)
