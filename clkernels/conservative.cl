@@ -29,13 +29,16 @@ PV_FN int pv_voxel_hit(pv_vec3 a, pv_vec3 b, pv_vec3 c, int x, int y, int z)
 }
 
 /* The sampled voxels' bitmap over the valid blocks: bit lv of block rank r is bit lv % 32 of
- * word r PV_V3 / 32 + lv / 32. Voxel (x, y, z)'s word (PV_INVALID: its block is not valid,
- * and no sample lies there) and *bit. */
-PV_FN uint pv_voxel_word(uint x, uint y, uint z, __global const uint *table, __global const uint *slot_rank,
-                         uint cap_mask, uint NBX, uint NBY, uint *bit)
+ * word r PV_V3 / 32 + lv / 32. pv_voxel_block: voxel (x, y, z)'s block key; pv_voxel_word:
+ * its word given its block's rank (PV_INVALID: the block is not valid, and no sample lies
+ * there), and *bit. */
+PV_FN uint pv_voxel_block(uint x, uint y, uint z, uint NBX, uint NBY)
 {
-    uint key = (x >> PV_LOG2V) + NBX * ((y >> PV_LOG2V) + NBY * (z >> PV_LOG2V));
-    uint r = pv_block_rank(key, table, slot_rank, cap_mask);
+    return (x >> PV_LOG2V) + NBX * ((y >> PV_LOG2V) + NBY * (z >> PV_LOG2V));
+}
+
+PV_FN uint pv_voxel_word(uint x, uint y, uint z, uint r, uint *bit)
+{
     uint lv = (x & (PV_V - 1u)) + PV_V * ((y & (PV_V - 1u)) + PV_V * (z & (PV_V - 1u)));
     *bit = 1u << (lv & 31u);
     return r == PV_INVALID ? PV_INVALID : r * (PV_V3 / 32u) + lv / 32u;
@@ -47,17 +50,9 @@ __kernel void mark_voxels(const uint n, __global const int *coords,  /* (n, 3) *
 {
     uint i = get_global_id(0);
     if (i >= n) return;
-    uint bit, w = pv_voxel_word((uint)coords[3 * i], (uint)coords[3 * i + 1], (uint)coords[3 * i + 2], table, slot_rank,
-                                cap_mask, NBX, NBY, &bit);
+    uint x = (uint)coords[3 * i], y = (uint)coords[3 * i + 1], z = (uint)coords[3 * i + 2], bit;
+    uint w = pv_voxel_word(x, y, z, pv_block_rank(pv_voxel_block(x, y, z, NBX, NBY), table, slot_rank, cap_mask), &bit);
     if (w != PV_INVALID) atomic_or(&bits[w], bit);
-}
-
-/* Whether voxel (x, y, z) holds samples (mark_voxels' bits). */
-PV_FN int pv_sampled(int x, int y, int z, __global const uint *table, __global const uint *slot_rank,
-                     uint cap_mask, uint NBX, uint NBY, __global const uint *bits)
-{
-    uint bit, w = pv_voxel_word((uint)x, (uint)y, (uint)z, table, slot_rank, cap_mask, NBX, NBY, &bit);
-    return w != PV_INVALID && (bits[w] & bit) != 0u;
 }
 
 /* One work-item per triangle: how many voxels it overlaps (mode 0) or write them (mode 1). */
@@ -102,13 +97,22 @@ __kernel void overlap_missed(const uint n_tri,
     pv_vec3 a, b, c;
     int lo[3], hi[3];
     pv_tri_range(tri, t, DX, DY, DZ, &a, &b, &c, lo, hi);
+    /* the bitmap first: a sampled voxel (most of those the triangle touches) needs no
+     * separating-axis test; the box's voxels share a block or a few, so the last block's
+     * rank is kept rather than probed again a voxel */
+    uint last_key = PV_INVALID, rank = PV_INVALID;
     for (int z = lo[2]; z <= hi[2]; ++z)
         for (int y = lo[1]; y <= hi[1]; ++y)
-            for (int x = lo[0]; x <= hi[0]; ++x)
-                if (pv_voxel_hit(a, b, c, x, y, z) && !pv_sampled(x, y, z, table, slot_rank, cap_mask, NBX, NBY, bits)) {
+            for (int x = lo[0]; x <= hi[0]; ++x) {
+                uint key = pv_voxel_block((uint)x, (uint)y, (uint)z, NBX, NBY), bit;
+                if (key != last_key) { rank = pv_block_rank(key, table, slot_rank, cap_mask); last_key = key; }
+                uint w = pv_voxel_word((uint)x, (uint)y, (uint)z, rank, &bit);
+                if (w != PV_INVALID && (bits[w] & bit) != 0u) continue;
+                if (pv_voxel_hit(a, b, c, x, y, z)) {
                     uint o = atomic_inc(counter);
                     if (o < cap) { pairs[4 * o] = (int)t; pairs[4 * o + 1] = x; pairs[4 * o + 2] = y; pairs[4 * o + 3] = z; }
                 }
+            }
 }
 
 /* One work-item per (triangle, voxel) pair: the 512-bit mask of the voxel's L3 cells the
