@@ -33,8 +33,11 @@
 #ifndef PV_TRI_CHUNK
 #define PV_TRI_CHUNK 64
 #endif
+/* 32 entries (and a 128-slot hashed index, PV_AGG_HASH_BITS below): fewer evictions than 16
+ * and 64, so fewer records (helmet 256: 3.55 M -> 2.88 M, emission -6%, gather -20%; bunny
+ * 512: 4.17 M -> 3.88 M) */
 #ifndef PV_AGG_SLOTS
-#define PV_AGG_SLOTS 16
+#define PV_AGG_SLOTS 32
 #endif
 /* The merge visits a chunk's samples with stride PV_MERGE_S (PV_MERGE_ORDER, a transpose of
  * the chunk as (PV_TRI_CHUNK / S) x S): see pv_emit_group. */
@@ -46,6 +49,9 @@
 #define PV_REC_INLINE_MAX 64u
 #if PV_TRI_CHUNK > 16383
 #error "PV_TRI_CHUNK > 16383: a mask record's count has 14 bits"
+#endif
+#if PV_AGG_SLOTS % PV_REC_PAD != 0 || PV_AGG_SLOTS > 255
+#error "PV_AGG_SLOTS: a full cache's flush must fill whole lines (the host's slot bound pads one flush a chunk), and entries are uchar"
 #endif
 
 #define PV_EMIT_ARGS \
@@ -121,7 +127,10 @@ PV_FN uint pv_map_orient(uint t, float b0, float b1, __global const float *tri_u
  * order they came. The gather then sorts one record where it sorted up to c, and the fit
  * sums the list's runs of equal orientations: the same integer terms as records of one
  * orientation each, the same bits. */
-#define PV_AGG_HASH 64u
+#ifndef PV_AGG_HASH_BITS
+#define PV_AGG_HASH_BITS 7
+#endif
+#define PV_AGG_HASH (1u << PV_AGG_HASH_BITS)
 typedef struct {
     uint key[PV_AGG_SLOTS], o[PV_AGG_SLOTS], cnt[PV_AGG_SLOTS], l3[PV_AGG_SLOTS], sel[PV_AGG_SLOTS];
     uint mask[PV_AGG_SLOTS][16];
@@ -302,7 +311,7 @@ PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, uint *last,
     /* entries by (voxel, triangle); every sample is listed. Always one probe of the hashed
      * index: consecutive samples alternate between a chunk's few voxels, so a test of the
      * last entry first mispredicts more than the probe costs. */
-    uint h = ((kk * 0x9E3779B1u) ^ (ks * 0xC2B2AE3Du)) >> 26;
+    uint h = ((kk * 0x9E3779B1u) ^ (ks * 0xC2B2AE3Du)) >> (32 - PV_AGG_HASH_BITS);
     uint e = (uint)a->idx[h] - 1u;
     if (e >= a->used || a->key[e] != kk || a->sel[e] != ks) {
         if (a->used == PV_AGG_SLOTS)
@@ -343,7 +352,7 @@ PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, uint *last,
          * hash, not up to 16 three-word compares. A colliding key takes the slot; the
          * entry it displaced stays and may get a twin: two records of one (voxel,
          * orientation, triangle) sum to the bits of one. */
-        uint h = ((kk * 0x9E3779B1u) ^ (ko * 0x85EBCA77u) ^ (ks * 0xC2B2AE3Du)) >> 26;
+        uint h = ((kk * 0x9E3779B1u) ^ (ko * 0x85EBCA77u) ^ (ks * 0xC2B2AE3Du)) >> (32 - PV_AGG_HASH_BITS);
         e = (uint)a->idx[h] - 1u;
         if (e >= a->used || a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks) {
             if (a->used == PV_AGG_SLOTS)

@@ -251,13 +251,24 @@ def test_transposed_merge_order_halves_a_plates_records_and_keeps_its_bits(monke
     # samples alternate between the two halves of u1; the merge visits it with stride
     # PV_MERGE_S (emit.cl), so the cache's last entry hits and evicts less. The order is
     # the merge's only: same samples, same sums, same volume.
+    # With the 16-entry cache it was built for the transposed order halves the records; the
+    # 32-entry default evicts less either way, and the order still saves a third.
     plate = _plate(3)
     a = pyvox.voxelize(plate, resolution=128, progress=False)
     _build_emit_with(monkeypatch, "-DPV_MERGE_S=1u")
     b = pyvox.voxelize(plate, resolution=128, progress=False)
     assert a.stats["samples"] == b.stats["samples"] > 10 ** 6
-    assert 2 * a.stats["records"] < 1.05 * b.stats["records"]
+    assert 1.5 * a.stats["records"] < b.stats["records"]
     assert _same(a, b)
+    monkeypatch.undo()
+    _build_emit_with(monkeypatch, "-DPV_AGG_SLOTS=16")
+    _build_emit_with(monkeypatch, "-DPV_AGG_HASH_BITS=6")
+    c = pyvox.voxelize(plate, resolution=128, progress=False)
+    _build_emit_with(monkeypatch, "-DPV_MERGE_S=1u")
+    d = pyvox.voxelize(plate, resolution=128, progress=False)
+    assert 2 * c.stats["records"] < 1.05 * d.stats["records"]
+    assert a.stats["records"] < c.stats["records"]  # the larger cache: fewer records
+    assert _same(a, c) and _same(a, d)
 
 
 @pytest.mark.parametrize("mapped", [False, True], ids=["flat", "normal-map"])
