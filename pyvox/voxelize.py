@@ -28,9 +28,12 @@ _BYTES_PER_CANDIDATE = 16
 _GROW = 0.125
 #: Samples per curve emission work-group (one chunk of one node).
 _EMIT_CHUNK = 64
-#: Samples per triangle emission work-group (consecutive samples of the batch's triangles,
-#: merged into records by the group).
-_TRI_CHUNK = 256
+#: Samples per triangle emission chunk (consecutive samples of the batch's triangles, merged
+#: into records by the chunk's work-item or group): None picks 512 on CPU devices (fewer
+#: records than 256 with the 32-entry merge cache: bunny 512 wall -9%, potted plant 256 -7%,
+#: helmet 512 -5%, interleaved A/B) and 256 elsewhere (the GPU layout's work-group size);
+#: the volume is the same bits whatever the chunk.
+TRI_CHUNK = None
 #: Candidates per gather work-item (histogram_span, scatter_span).
 _GATHER_SPAN = 64
 
@@ -289,6 +292,7 @@ class MeshNodes(NodeKind):
     #: samples a step in float8; else a work-group a chunk, a work-item a sample); True /
     #: False force one (both give the same records)
     chunk_emit = None
+    tri_chunk = 256  # the pipeline sets the device's (TRI_CHUNK)
 
     def chunk_per_work_item(self, device):
         return bool(self.chunk_emit) if self.chunk_emit is not None else _is_cpu(device)
@@ -296,7 +300,7 @@ class MeshNodes(NodeKind):
     def slot_pad(self, n):
         # emit.cl pads each flush to whole lines of 16 slots; a chunk's last flush at most
         # 15 (two kernels, each with a partial last chunk)
-        return 16 * (-(-n // _TRI_CHUNK) + 2)
+        return 16 * (-(-n // self.tri_chunk) + 2)
 
     def __init__(self, meshes, orientation):
         self.meshes = list(meshes)
@@ -427,7 +431,7 @@ class MeshNodes(NodeKind):
         Records go to consecutive slots from ``cand_off[0]`` (at most one a sample, so they
         fit the triangles' candidate range); returns the slot range written."""
         pool, m, g = ctx.pool, self.m, ctx.grid
-        L = _TRI_CHUNK
+        L = self.tri_chunk
         tb = self.tri_block[local_ids]
         single = tb != 0xFFFFFFFF
         hm = self.has_map
@@ -511,7 +515,7 @@ class MeshNodes(NodeKind):
             return int(self.tri_n[local_ids].sum(dtype=np.int64)) // 6
         d = self._longest[local_ids]  # each triangle's longest edge in voxels (_subdivide's)
         n = self.tri_n[local_ids].astype(np.int64)
-        chunks = -(-n // _TRI_CHUNK) + 1  # a triangle may straddle a chunk boundary
+        chunks = -(-n // self.tri_chunk) + 1  # a triangle may straddle a chunk boundary
         return int(np.minimum(n // 2, chunks * (np.ceil(d).astype(np.int64) + 3)).sum())
 
     def conservative(self, ctx, sampled):
@@ -699,7 +703,11 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     curve_items = int(CURVE_ITEMS) if CURVE_ITEMS is not None else (8 if _is_cpu(dev) else 1)
     fit_window = int(FIT8_WINDOW)
     _check(fit_window >= 8 and fit_window % 8 == 0, "FIT8_WINDOW must be a positive multiple of 8, got %r" % FIT8_WINDOW)
-    opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK, "-DPV_TRI_CHUNK=%d" % _TRI_CHUNK, "-DPV_GSPAN=%du" % _GATHER_SPAN,
+    tri_chunk = int(TRI_CHUNK) if TRI_CHUNK is not None else (512 if _is_cpu(dev) else 256)
+    _check(8 <= tri_chunk <= 16383 and tri_chunk % 8 == 0, "TRI_CHUNK must be a multiple of 8 in [8, 16383], got %r" % TRI_CHUNK)
+    for k in kinds:
+        k.tri_chunk = tri_chunk
+    opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK, "-DPV_TRI_CHUNK=%d" % tri_chunk, "-DPV_GSPAN=%du" % _GATHER_SPAN,
             "-DPV_CURVE_ITEMS=%d" % curve_items, "-DPV_FIT8_WINDOW=%d" % fit_window]
     if n_materials > 1:
         opts.append("-DPV_MATERIALS")

@@ -271,6 +271,23 @@ def test_transposed_merge_order_halves_a_plates_records_and_keeps_its_bits(monke
     assert _same(a, c) and _same(a, d)
 
 
+@pytest.mark.parametrize("scene", ["sphere", "normal-map"])
+def test_chunk_sizes_give_the_same_bits(monkeypatch, scene):
+    # TRI_CHUNK (512 on CPU devices, 256 elsewhere) only groups samples into records: integer
+    # sums, the same volume; longer chunks merge more, so fewer records
+    m = _mesh() if scene == "sphere" else _mapped_scene("plate")
+    kw = dict(resolution=80, voxels_per_block=8)
+    out = {}
+    for L in (64, 256, 512):
+        monkeypatch.setattr(V, "TRI_CHUNK", L)
+        out[L] = pyvox.voxelize(m, progress=False, **kw)
+    monkeypatch.setattr(V, "TRI_CHUNK", 12)
+    with pytest.raises(ValueError, match="TRI_CHUNK"):
+        pyvox.voxelize(m, progress=False, **kw)
+    assert out[64].stats["records"] > out[256].stats["records"] > out[512].stats["records"]
+    assert _same(out[64], out[256]) and _same(out[64], out[512])
+
+
 @pytest.mark.parametrize("mapped", [False, True], ids=["flat", "normal-map"])
 def test_hashed_merge_cache_gives_the_linear_scans_bits(monkeypatch, mapped):
     # the merge finds a sample's entry by one probe of a hashed index (emit.cl); a collision
