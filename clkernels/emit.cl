@@ -304,13 +304,14 @@ PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
 
 /* Sample (voxel key kk, orientation ko, L3 cell kl, selected triangle ks) into the cache:
  * one entry a (voxel, orientation, triangle), since a triangle's weight and material are its
- * own. *last: the entry the previous sample went to. */
-PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, uint *last, PV_MERGE_ARGS)
+ * own. The entry is found by one probe of the hashed index, with no test of the previous
+ * sample's entry first: consecutive samples alternate between a chunk's few voxels, so that
+ * test mispredicted more than the probe costs (emission -11% bunny 512, -10% potted plant
+ * 512, interleaved A/B; the same records). */
+PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, PV_MERGE_ARGS)
 {
 #ifdef PV_LIST_RECORDS
-    /* entries by (voxel, triangle); every sample is listed. Always one probe of the hashed
-     * index: consecutive samples alternate between a chunk's few voxels, so a test of the
-     * last entry first mispredicts more than the probe costs. */
+    /* entries by (voxel, triangle); every sample is listed */
     uint h = ((kk * 0x9E3779B1u) ^ (ks * 0xC2B2AE3Du)) >> (32 - PV_AGG_HASH_BITS);
     uint e = (uint)a->idx[h] - 1u;
     if (e >= a->used || a->key[e] != kk || a->sel[e] != ks) {
@@ -321,7 +322,6 @@ PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, uint *last,
         a->used = e + 1u;
         a->idx[h] = (uchar)(e + 1u);
     }
-    (void)last;
     a->bo[a->nb] = ko; a->bl[a->nb] = (ushort)kl; a->be[a->nb] = (uchar)e; ++a->nb;
     if (a->cnt[e] == 1u) {  /* the second sample: the mask starts from the first's cell */
         for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;
@@ -332,44 +332,38 @@ PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, uint *last,
      * never read) */
     a->mask[e][kl >> 5] |= 1u << (kl & 31u);
 #else
-    uint e = *last;
-    if (e >= a->used || a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks) {
 #ifdef PV_AGG_LINEAR
-        e = 0u;
-        while (e < a->used && (a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks)) ++e;
-        if (e == a->used) {
-            if (e == PV_AGG_SLOTS) {
-                pv_agg_flush(a, PV_MERGE_PASS);
-                e = 0u;
-            }
-            a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 0u; a->l3[e] = kl; a->sel[e] = ks;
-            for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;
-            a->used = e + 1u;
+    /* the scan of the entries the hashed index replaced (tests build it) */
+    uint e = 0u;
+    while (e < a->used && (a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks)) ++e;
+    if (e == a->used) {
+        if (e == PV_AGG_SLOTS) {
+            pv_agg_flush(a, PV_MERGE_PASS);
+            e = 0u;
         }
-#else
-        /* one probe of a direct-mapped index instead of a scan of the entries: a miss
-         * (every sample of a normal-mapped triangle has its own orientation) costs a
-         * hash, not up to 16 three-word compares. A colliding key takes the slot; the
-         * entry it displaced stays and may get a twin: two records of one (voxel,
-         * orientation, triangle) sum to the bits of one. */
-        uint h = ((kk * 0x9E3779B1u) ^ (ko * 0x85EBCA77u) ^ (ks * 0xC2B2AE3Du)) >> (32 - PV_AGG_HASH_BITS);
-        e = (uint)a->idx[h] - 1u;
-        if (e >= a->used || a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks) {
-            if (a->used == PV_AGG_SLOTS)
-                pv_agg_flush(a, PV_MERGE_PASS);
-            e = a->used;
-            /* a one-sample entry keeps its cell in l3; the mask is cleared when a
-             * second sample arrives (most entries of a normal-mapped triangle stay single) */
-            a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 1u; a->l3[e] = kl; a->sel[e] = ks;
-            a->used = e + 1u;
-            a->idx[h] = (uchar)(e + 1u);
-            *last = e;
-            return;
-        }
-#endif
-        *last = e;
+        a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 0u; a->l3[e] = kl; a->sel[e] = ks;
+        for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;
+        a->used = e + 1u;
     }
-#ifndef PV_AGG_LINEAR
+#else
+    /* one probe of a direct-mapped index instead of a scan of the entries: a miss (every
+     * sample of a normal-mapped triangle has its own orientation) costs a hash, not up to
+     * PV_AGG_SLOTS three-word compares. A colliding key takes the slot; the entry it
+     * displaced stays and may get a twin: two records of one (voxel, orientation,
+     * triangle) sum to the bits of one. */
+    uint h = ((kk * 0x9E3779B1u) ^ (ko * 0x85EBCA77u) ^ (ks * 0xC2B2AE3Du)) >> (32 - PV_AGG_HASH_BITS);
+    uint e = (uint)a->idx[h] - 1u;
+    if (e >= a->used || a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks) {
+        if (a->used == PV_AGG_SLOTS)
+            pv_agg_flush(a, PV_MERGE_PASS);
+        e = a->used;
+        /* a one-sample entry keeps its cell in l3; the mask is cleared when a second
+         * sample arrives (most entries of a normal-mapped triangle stay single) */
+        a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 1u; a->l3[e] = kl; a->sel[e] = ks;
+        a->used = e + 1u;
+        a->idx[h] = (uchar)(e + 1u);
+        return;
+    }
     if (a->cnt[e] == 1u) {
         for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;
         a->mask[e][a->l3[e] >> 5] = 1u << (a->l3[e] & 31u);
@@ -384,9 +378,9 @@ PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, uint *last,
  * keeps the plain order (transposing it would alternate between its triangles); a chunk of
  * one triangle is visited transposed, samples PV_MERGE_S apart first. Their point indices
  * share their low bits, so their radical inverses share their top bits (one band of u1)
- * while u0 steps by S / n: neighbours on the triangle, mostly in one voxel, so the cache's
- * last entry hits, where consecutive samples alternate across the square (u1 jumps by 1/2
- * each step). The order is the merge's only: the records hold the same samples, so the sums
+ * while u0 steps by S / n: neighbours on the triangle, mostly in one voxel, so a voxel's
+ * samples come together and its entry is seldom evicted before its last sample, where
+ * consecutive samples alternate across the square (u1 jumps by 1/2 each step). The order is the merge's only: the records hold the same samples, so the sums
  * and the volume are the same bits (fewer records: potted plant 01 at 512, 11.4 M -> 4.75 M). */
 #define PV_VISIT(v, transpose) ((transpose) ? PV_MERGE_ORDER(v) : (v))
 
@@ -432,11 +426,10 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
     if (lid != 0u) return;
     pv_agg a;
     pv_agg_init(&a);
-    uint last = 0u;
     const int transpose = lsel[0] == lsel[PV_TRI_CHUNK - 1];
     for (uint v = 0u; v < PV_TRI_CHUNK; ++v) {
         uint k = PV_VISIT(v, transpose);
-        if (lkey[k] != PV_INVALID) pv_agg_add(&a, lkey[k], lo[k], ll3[k], lsel[k], &last, PV_MERGE_PASS);
+        if (lkey[k] != PV_INVALID) pv_agg_add(&a, lkey[k], lo[k], ll3[k], lsel[k], PV_MERGE_PASS);
     }
     pv_agg_flush(&a, PV_MERGE_PASS);
 }
@@ -721,10 +714,9 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
     const int transpose = single || n_here < PV_TRI_CHUNK;
     pv_agg a;
     pv_agg_init(&a);
-    uint last = 0u;
     for (uint v = 0u; v < PV_TRI_CHUNK; ++v) {
         uint k = PV_VISIT(v, transpose);
-        if (K[k] != PV_INVALID) pv_agg_add(&a, K[k], O[k], L3[k], SEL[k], &last, PV_MERGE_PASS);
+        if (K[k] != PV_INVALID) pv_agg_add(&a, K[k], O[k], L3[k], SEL[k], PV_MERGE_PASS);
     }
     pv_agg_flush(&a, PV_MERGE_PASS);
 }
