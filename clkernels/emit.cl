@@ -42,7 +42,7 @@
 /* The merge visits a chunk's samples with stride PV_MERGE_S (PV_MERGE_ORDER, a transpose of
  * the chunk as (PV_TRI_CHUNK / S) x S): see pv_emit_group. */
 #ifndef PV_MERGE_S
-#define PV_MERGE_S 4u
+#define PV_MERGE_S 8u  /* 8 with chunks of 512 (4 with 256): helmet 256 records 2.14 M -> 1.93 M, wall -5% */
 #endif
 #define PV_MERGE_ORDER(v) (((v) % (PV_TRI_CHUNK / PV_MERGE_S)) * PV_MERGE_S + (v) / (PV_TRI_CHUNK / PV_MERGE_S))
 #define PV_REC_PAD 16u
