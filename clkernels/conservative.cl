@@ -140,12 +140,29 @@ __kernel void overlap_l3(const uint n_pairs,
         lo[k] = clamp((int)floor(mn[k]) - 1, 0, 7);
         hi[k] = clamp((int)floor(mx[k]), 0, 7);
     }
+    /* a row's cells that can meet the triangle's plane (|n . centre - d| <= r), widened by a
+     * cell each way: the exact test below then runs on those alone (it includes the plane's
+     * axis, so no cell it accepts lies outside; a triangle that grazes the voxel -- the pairs
+     * here are the voxels sampling missed -- crosses few of its 512 cells) */
+    pv_vec3 nrm = pv_cross3(pv_sub3(b, a), pv_sub3(c, a));
+    float d = nrm.x * a.x + nrm.y * a.y + nrm.z * a.z, r = 0.5f * (fabs(nrm.x) + fabs(nrm.y) + fabs(nrm.z));
+    int use_plane = fabs(nrm.x) > 1e-3f * (fabs(nrm.y) + fabs(nrm.z)) && fabs(nrm.x) > 0.0f;
     for (int z = lo[2]; z <= hi[2]; ++z)
-        for (int y = lo[1]; y <= hi[1]; ++y)
-            for (int x = lo[0]; x <= hi[0]; ++x)
+        for (int y = lo[1]; y <= hi[1]; ++y) {
+            int x0 = lo[0], x1 = hi[0];
+            if (use_plane) {
+                float rest = d - nrm.y * ((float)y + 0.5f) - nrm.z * ((float)z + 0.5f);
+                float u = (rest - r) / nrm.x - 0.5f, v = (rest + r) / nrm.x - 0.5f;
+                float ulo = fmin(u, v), uhi = fmax(u, v);
+                if (ulo > 8.0f || uhi < -1.0f) continue;
+                x0 = max(x0, (int)floor(fmax(ulo, -1.0f)) - 1);
+                x1 = min(x1, (int)floor(fmin(uhi, 8.0f)) + 1);
+            }
+            for (int x = x0; x <= x1; ++x)
                 if (pv_voxel_hit(a, b, c, x, y, z)) {
                     uint bit = (uint)(x + 8 * (y + 8 * z));
                     m[bit >> 5] |= 1u << (bit & 31u);
                 }
+        }
     for (int w = 0; w < 16; ++w) mask[16 * p + w] = m[w];
 }
