@@ -137,6 +137,22 @@ def test_conservative_bitmap_gives_the_host_filters_voxels(monkeypatch):
         assert np.array_equal(getattr(a, f), getattr(b, f)), f
 
 
+def test_conservative_cells_by_rows_give_every_cells_test(monkeypatch):
+    # overlap_l3 runs the exact cell test only on the cells of a row that can meet the
+    # triangle's plane (widened by a cell); -DPV_L3_EVERY_CELL builds the loop over the box's
+    # every cell: the same L3 masks, so the same coverage and occupancy of the added voxels
+    from tests.test04_records import _build_with
+    mesh = Mesh.load(data_path("meshes/spot.obj"))
+    a = pyvox.voxelize(mesh, resolution=128, conservative=True, progress=False)
+    _build_with(monkeypatch, "conservative", "-DPV_L3_EVERY_CELL")
+    b = pyvox.voxelize(mesh, resolution=128, conservative=True, progress=False)
+    assert a.stats["conservative_added"] > 1000
+    added = a.count == 0
+    assert (a.occupancy[added] > 0).all()
+    for f in ("coords", "sggx", "coverage", "occupancy", "count", "material"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+
+
 def test_cover_counts_match_the_unpacked_bits():
     # the conservative voxels' coverage counts from 64-bit mask words (pv/cover.h's
     # pv_cover_pack, in numpy) equal the counts of the unpacked 8x8x8 cells
