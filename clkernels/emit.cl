@@ -514,7 +514,7 @@ PV_FN uint8 pv_map_orient8x(float8 b0, float8 b1, const float8 *UV, const float8
     /* pv_normalize3 */
     float8 l2 = dx * dx + dy * dy + dz * dz;
     int8 ok = l2 > 1e-30f;
-    float8 inv = 1.0f / sqrt(l2);
+    float8 inv = 1.0f / pv_sqrt8(l2);
     float8 nx = ok ? dx * inv : (float8)(0.0f), ny = ok ? dy * inv : (float8)(0.0f), nz = ok ? dz * inv : (float8)(1.0f);
     /* pv_oct_encode */
     float8 sa = pv_fabs8(nx) + pv_fabs8(ny) + pv_fabs8(nz);

@@ -218,7 +218,7 @@ PV_FN pv_v8 pv_normalize8(pv_v8 a)  /* pv_normalize3 */
 {
     float8 l2 = pv_dot8(a, a);
     int8 ok = l2 > 1e-30f;
-    pv_v8 n = pv_scale8(a, 1.0f / sqrt(l2));
+    pv_v8 n = pv_scale8(a, 1.0f / pv_sqrt8(l2));
     return pv_v8_make(ok ? n.x : (float8)(0.0f), ok ? n.y : (float8)(0.0f), ok ? n.z : (float8)(1.0f));
 }
 PV_FN pv_v8 pv_cross8(pv_v8 a, pv_v8 b)
@@ -265,7 +265,7 @@ PV_FN void pv_eigen_axes8(pv_s8 S, pv_v8 e[3], int8 *okp)
         x = pv_smul8(S, x);
         float8 l2 = pv_dot8(x, x);
         ok = ok && l2 > 1e-30f * tr * tr;
-        x = pv_scale8(x, 1.0f / sqrt(ok ? l2 : (float8)(1.0f)));
+        x = pv_scale8(x, 1.0f / pv_sqrt8(ok ? l2 : (float8)(1.0f)));
     }
     pv_v8 y = pv_smul8(S, x);
     float8 lam = pv_dot8(x, y);
@@ -283,8 +283,8 @@ PV_FN void pv_eigen_axes8(pv_s8 S, pv_v8 e[3], int8 *okp)
     float8 p = pv_dot8(u, su), q = pv_dot8(v, su), w = pv_dot8(v, pv_smul8(S, v));
     e[0] = x;
     float8 theta = (w - p) / (2.0f * q);
-    float8 t = pv_abs8(theta) > 1e15f ? 0.5f / theta : pv_sign1_8(theta) / (pv_abs8(theta) + sqrt(theta * theta + 1.0f));
-    float8 c = 1.0f / sqrt(t * t + 1.0f), sn = t * c;
+    float8 t = pv_abs8(theta) > 1e15f ? 0.5f / theta : pv_sign1_8(theta) / (pv_abs8(theta) + pv_sqrt8(theta * theta + 1.0f));
+    float8 c = 1.0f / pv_sqrt8(t * t + 1.0f), sn = t * c;
     pv_v8 e1 = pv_normalize8(pv_v8_make(u.x * c - v.x * sn, u.y * c - v.y * sn, u.z * c - v.z * sn));
     pv_v8 e2 = pv_normalize8(pv_v8_make(u.x * sn + v.x * c, u.y * sn + v.y * c, u.z * sn + v.z * c));
     int8 flat = pv_abs8(q) <= 1e-30f;
@@ -299,7 +299,7 @@ PV_FN long8 pv_fix_proj8(const float8 *m, pv_v8 e)
     float8 q = e.x * e.x * m[0] + e.y * e.y * m[1] + e.z * e.z * m[2]
              + 2.0f * (e.x * e.y * m[3] + e.x * e.z * m[4] + e.y * e.z * m[5]);
     float8 a = tr * q;
-    return pv_fix8(sqrt(a > 0.0f ? a : (float8)(0.0f)));
+    return pv_fix8(pv_sqrt8(a > 0.0f ? a : (float8)(0.0f)));
 }
 
 /* Record step r of the eight voxels (records s0[l] + r of those with more than r): each

@@ -362,6 +362,35 @@ def test_packed_texels_decode_to_the_float_of_every_byte(ctx):
     assert _pack_unit_bytes(off) is None
 
 
+@pytest.mark.parametrize("scene", ["normal-map", "fabric"])
+def test_lane_builtins_give_the_library_calls_bits(monkeypatch, scene):
+    # pv/common.h: the float8 layouts take fma and sqrt lane by lane from clang's scalar
+    # builtins (one vfmadd / vsqrtps) where PoCL calls its library out of line; both are
+    # correctly rounded, so the map's texel decode and normalisation (emission) and the
+    # fits' decodes, rotations and projected areas give the same bits (-DPV_LIBRARY_CALLS
+    # builds the calls)
+    if scene == "normal-map":
+        img = np.random.default_rng(41).integers(0, 256, size=(33, 27, 3))
+        prim = _plate(19, uvs=np.array([[0, 0], [2.1, 0], [2.1, 1.9], [0, 1.9]], float),
+                      normal_map=(img / 255.0).astype(np.float32))
+        kw = dict(resolution=64, voxels_per_block=8)
+        monkeypatch.setattr(V, "FIT_EIGHT", "terms")
+    else:
+        prim, kw = _small_fabric()
+        monkeypatch.setattr(V, "FIT_EIGHT", True)
+    a = pyvox.voxelize(prim, progress=False, **kw)
+    kernel = V.pcl.kernel
+    monkeypatch.setattr(V.pcl, "kernel", lambda ctx, prog, name, options=(): kernel(
+        ctx, prog, name, tuple(options) + ("-DPV_LIBRARY_CALLS",)))
+    b = pyvox.voxelize(prim, progress=False, **kw)
+    assert a.stats["samples"] > 10 ** 5
+    if scene == "normal-map":
+        assert "normal_map_bytes" in a.stats["passes"] and "voxel_fit_terms" in a.stats["fit_layout"]
+    else:
+        assert "voxel_fit8" in a.stats["fit_layout"]
+    assert _same(a, b)
+
+
 def _uv_sphere_mesh(nmap, sub=4):
     """An icosphere (small triangles: chunks over several of them) with spherical UVs
     crossing the map's edges."""

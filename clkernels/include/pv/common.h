@@ -57,6 +57,33 @@ typedef int pv_i32;
 #ifndef PV_PREFETCH_LINE
 #define PV_PREFETCH_LINE(p) ((void)0)
 #endif
+/* float8 fma and sqrt for the CPU devices' float8 layouts: PoCL (clang 14, which has no
+ * elementwise builtins) calls its library out of line, a call an operation that spills the
+ * live vector registers (the normal map's texel decode: 3% of the helmet's run); clang's
+ * scalar builtins lane by lane become one vfmadd / vsqrtps (SLP-vectorized), the same
+ * correctly rounded operations. -DPV_LIBRARY_CALLS builds the calls (a test compares). */
+#if defined(__clang__) && !defined(PV_LIBRARY_CALLS)
+#define pv_fmaf(a, b, c) __builtin_fmaf(a, b, c)
+PV_FN float8 pv_fma8(float8 a, float8 b, float8 c)
+{
+    float x[8] __attribute__((aligned(32))), y[8] __attribute__((aligned(32)));
+    float z[8] __attribute__((aligned(32))), r[8] __attribute__((aligned(32)));
+    *(float8 *)x = a; *(float8 *)y = b; *(float8 *)z = c;
+    for (int l = 0; l < 8; ++l) r[l] = __builtin_fmaf(x[l], y[l], z[l]);
+    return *(float8 *)r;
+}
+PV_FN float8 pv_sqrt8(float8 a)
+{
+    float x[8] __attribute__((aligned(32))), r[8] __attribute__((aligned(32)));
+    *(float8 *)x = a;
+    for (int l = 0; l < 8; ++l) r[l] = __builtin_sqrtf(x[l]);
+    return *(float8 *)r;
+}
+#else
+#define pv_fmaf(a, b, c) fma(a, b, c)
+#define pv_fma8(a, b, c) fma(a, b, c)
+#define pv_sqrt8(a) sqrt(a)
+#endif
 #define pv_cosf(x) cos(x)
 #define pv_sinf(x) sin(x)
 #define pv_expf(x) exp(x)

@@ -14,28 +14,17 @@
 
 #define PV_INV255 0x1.010102p-8f  /* float32 1 / 255 */
 
-/* clang's fused multiply-add builtin where the compiler has it: PoCL calls its library's
- * fma out of line, a call an operation; the same correctly rounded operation */
-#if defined(__has_builtin)
-#if __has_builtin(__builtin_elementwise_fma)
-#define PV_FMA(a, b, c) __builtin_elementwise_fma(a, b, c)
-#endif
-#endif
-#ifndef PV_FMA
-#define PV_FMA(a, b, c) fma(a, b, c)
-#endif
-
 /* k / 255, correctly rounded, for k in [0, 255] */
 PV_FN float pv_u8_unit(uint k)
 {
     float x = (float)k, q = x * PV_INV255;
-    return PV_FMA(PV_FMA(-q, 255.0f, x), PV_INV255, q);
+    return pv_fmaf(pv_fmaf(-q, 255.0f, x), PV_INV255, q);
 }
 
 PV_FN float8 pv_u8_unit8(uint8 k)
 {
     float8 x = convert_float8(k), q = x * PV_INV255;
-    return PV_FMA(PV_FMA(-q, (float8)(255.0f), x), (float8)(PV_INV255), q);
+    return pv_fma8(pv_fma8(-q, (float8)(255.0f), x), (float8)(PV_INV255), q);
 }
 
 #endif
