@@ -96,7 +96,7 @@ def main(argv=None):
             v, t = run_pyvox(mesh, res)
             st = v.stats
             ds = st["device_seconds"]
-            c, tc = run_pyvox(mesh, res, conservative=True, repeat=1)
+            c, tc = run_pyvox(mesh, res, conservative=True)  # best of 2 as well: the first may build kernels
             row = {"scene": name, "resolution": res, "samples": st["samples"], "voxels": st["voxels"], "seconds": t,
                    "samples_per_s": st["samples"] / t, "device_seconds": ds, "host_seconds": st["host_seconds"],
                    "peak_device_bytes": st["peak_device_bytes"], "batches": st["batches"], "passes": st["passes"],
