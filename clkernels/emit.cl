@@ -51,7 +51,9 @@
 #error "PV_TRI_CHUNK > 16383: a mask record's count has 14 bits"
 #endif
 #if PV_AGG_SLOTS % PV_REC_PAD != 0 || PV_AGG_SLOTS > 255
-#error "PV_AGG_SLOTS: a full cache's flush must fill whole lines (the host's slot bound pads one flush a chunk), and entries are uchar"
+/* a full cache's flush fills whole lines (the host's slot bound pads one flush a chunk);
+ * entries are uchar */
+#error "PV_AGG_SLOTS must be a multiple of PV_REC_PAD and at most 255"
 #endif
 
 #define PV_EMIT_ARGS \
@@ -375,8 +377,10 @@ PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, PV_MERGE_AR
  * share their low bits, so their radical inverses share their top bits (one band of u1)
  * while u0 steps by S / n: neighbours on the triangle, mostly in one voxel, so a voxel's
  * samples come together and its entry is seldom evicted before its last sample, where
- * consecutive samples alternate across the square (u1 jumps by 1/2 each step). The order is the merge's only: the records hold the same samples, so the sums
- * and the volume are the same bits (fewer records: potted plant 01 at 512, 11.4 M -> 4.75 M). */
+ * consecutive samples alternate across the square (u1 jumps by 1/2 each step). The order is
+ * the merge's only: the records hold the same samples, so the sums and the volume are the
+ * same bits (fewer records: potted plant 01 at 512, 11.4 M -> 4.75 M with 16 entries and
+ * stride 4). */
 #define PV_VISIT(v, transpose) ((transpose) ? PV_MERGE_ORDER(v) : (v))
 
 /* One work-group a chunk of PV_TRI_CHUNK consecutive samples of the selected triangles (the

@@ -288,6 +288,15 @@ def test_chunk_sizes_give_the_same_bits(monkeypatch, scene):
     assert _same(out[64], out[256]) and _same(out[64], out[512])
 
 
+def test_merge_cache_of_partial_lines_does_not_build(monkeypatch):
+    # the host's record-slot bound pads one flush a chunk: a full cache must flush whole
+    # 16-slot lines, so emit.cl refuses a PV_AGG_SLOTS that is not a multiple of 16
+    from pyvox.errors import BuildError
+    _build_emit_with(monkeypatch, "-DPV_AGG_SLOTS=24")
+    with pytest.raises(BuildError, match="PV_AGG_SLOTS"):
+        pyvox.voxelize(_mesh(2), resolution=32, progress=False)
+
+
 @pytest.mark.parametrize("mapped", [False, True], ids=["flat", "normal-map"])
 def test_hashed_merge_cache_gives_the_linear_scans_bits(monkeypatch, mapped):
     # the merge finds a sample's entry by one probe of a hashed index (emit.cl); a collision
