@@ -304,71 +304,55 @@ PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
 }
 #endif
 
+/* A new entry for (voxel kk, orientation ko, triangle ks), first cell kl, at index slot h
+ * (flushing a full cache first); its mask is cleared here, not tested for on every later
+ * sample (emission -5 to -10% on flat-shaded meshes). Returns the entry. */
+PV_FN uint pv_agg_new(pv_agg *a, uint h, uint kk, uint ko, uint kl, uint ks, PV_MERGE_ARGS)
+{
+    if (a->used == PV_AGG_SLOTS)
+        pv_agg_flush(a, PV_MERGE_PASS);
+    uint e = a->used;
+    a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 0u; a->l3[e] = kl; a->sel[e] = ks;
+    for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;
+    a->used = e + 1u;
+    a->idx[h] = (uchar)(e + 1u);
+    return e;
+}
+
 /* Sample (voxel key kk, orientation ko, L3 cell kl, selected triangle ks) into the cache:
  * one entry a (voxel, orientation, triangle), since a triangle's weight and material are its
- * own. The entry is found by one probe of the hashed index, with no test of the previous
- * sample's entry first: consecutive samples alternate between a chunk's few voxels, so that
- * test mispredicted more than the probe costs (emission -11% bunny 512, -10% potted plant
- * 512, interleaved A/B; the same records). */
+ * own (with orientation lists, a (voxel, triangle): every sample is listed). The entry is
+ * found by one probe of a direct-mapped index, with no test of the previous sample's entry
+ * first: consecutive samples alternate between a chunk's few voxels, so that test
+ * mispredicted more than the probe costs (emission -11% bunny 512, -10% potted plant 512,
+ * interleaved A/B; the same records). A colliding key takes the slot; the entry it displaced
+ * stays and may get a twin: two records of one (voxel, orientation, triangle) sum to the
+ * bits of one. A one-sample entry's record keeps its cell in l3 (its mask is not read). */
 PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, PV_MERGE_ARGS)
 {
-#ifdef PV_LIST_RECORDS
-    /* entries by (voxel, triangle); every sample is listed */
-    uint h = ((kk * 0x9E3779B1u) ^ (ks * 0xC2B2AE3Du)) >> (32 - PV_AGG_HASH_BITS);
-    uint e = (uint)a->idx[h] - 1u;
-    if (e >= a->used || a->key[e] != kk || a->sel[e] != ks) {
-        if (a->used == PV_AGG_SLOTS)
-            pv_agg_flush(a, PV_MERGE_PASS);
-        e = a->used;
-        a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 0u; a->l3[e] = kl; a->sel[e] = ks;
-        a->used = e + 1u;
-        a->idx[h] = (uchar)(e + 1u);
-        for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;  /* cleared here: no test a sample */
-    }
-    a->bo[a->nb] = ko; a->bl[a->nb] = (ushort)kl; a->be[a->nb] = (uchar)e; ++a->nb;
-    a->cnt[e] += 1u;
-    a->mask[e][kl >> 5] |= 1u << (kl & 31u);
-#else
-#ifdef PV_AGG_LINEAR
+#if defined(PV_AGG_LINEAR) && !defined(PV_LIST_RECORDS)
     /* the scan of the entries the hashed index replaced (tests build it) */
     uint e = 0u;
     while (e < a->used && (a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks)) ++e;
-    if (e == a->used) {
-        if (e == PV_AGG_SLOTS) {
-            pv_agg_flush(a, PV_MERGE_PASS);
-            e = 0u;
-        }
-        a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 0u; a->l3[e] = kl; a->sel[e] = ks;
-        for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;
-        a->used = e + 1u;
-    }
+    if (e == a->used)
+        e = pv_agg_new(a, 0u, kk, ko, kl, ks, PV_MERGE_PASS);
 #else
-    /* one probe of a direct-mapped index instead of a scan of the entries: a miss (every
-     * sample of a normal-mapped triangle has its own orientation) costs a hash, not up to
-     * PV_AGG_SLOTS three-word compares. A colliding key takes the slot; the entry it
-     * displaced stays and may get a twin: two records of one (voxel, orientation,
-     * triangle) sum to the bits of one. */
+#ifdef PV_LIST_RECORDS  /* the orientation is not part of the key */
+    uint h = ((kk * 0x9E3779B1u) ^ (ks * 0xC2B2AE3Du)) >> (32 - PV_AGG_HASH_BITS);
+    uint e = (uint)a->idx[h] - 1u;
+    if (e >= a->used || a->key[e] != kk || a->sel[e] != ks)
+#else
     uint h = ((kk * 0x9E3779B1u) ^ (ko * 0x85EBCA77u) ^ (ks * 0xC2B2AE3Du)) >> (32 - PV_AGG_HASH_BITS);
     uint e = (uint)a->idx[h] - 1u;
-    if (e >= a->used || a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks) {
-        if (a->used == PV_AGG_SLOTS)
-            pv_agg_flush(a, PV_MERGE_PASS);
-        e = a->used;
-        /* the mask starts with the first sample's cell (a one-sample entry's record keeps the
-         * cell in l3 and its mask is never read): no test on every later sample (emission
-         * -5 to -10% on flat-shaded meshes; the normal map's entries stay single here, but
-         * maps take orientation lists) */
-        a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 1u; a->l3[e] = kl; a->sel[e] = ks;
-        a->used = e + 1u;
-        a->idx[h] = (uchar)(e + 1u);
-        for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;
-        a->mask[e][kl >> 5] = 1u << (kl & 31u);
-        return;
-    }
+    if (e >= a->used || a->key[e] != kk || a->o[e] != ko || a->sel[e] != ks)
+#endif
+        e = pv_agg_new(a, h, kk, ko, kl, ks, PV_MERGE_PASS);
+#endif
+#ifdef PV_LIST_RECORDS
+    a->bo[a->nb] = ko; a->bl[a->nb] = (ushort)kl; a->be[a->nb] = (uchar)e; ++a->nb;
 #endif
     a->cnt[e] += 1u;
     a->mask[e][kl >> 5] |= 1u << (kl & 31u);
-#endif
 }
 
 /* The order work-item 0 visits a chunk's samples in: a chunk over several (small) triangles
