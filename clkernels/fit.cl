@@ -640,15 +640,13 @@ typedef struct { pv_v8 d; float8 w; long8 c; } pv_tg8;
 typedef struct { uint o[8] __attribute__((aligned(32))), c[8] __attribute__((aligned(32))),
                  w[8] __attribute__((aligned(32))); uint n, groups; pv_tg8 *keep; } pv_tq8;
 
-/* The queued terms into acc (pass 0: the six second-moment sums; pass 1: the three projected
- * areas along E), and the queue emptied; lanes from q->n on count 0. */
-PV_FN void pv_tq8_add(pv_tq8 *q, const int pass, const pv_v8 *E, long8 *acc)
+/* Eight terms (directions o, weights w, counts cl; a count-0 lane adds nothing) into acc
+ * (pass 0: the six second-moment sums; pass 1: the three projected areas along E); pass 0
+ * keeps the group's decoded terms for pass 1 while there is room. */
+PV_FN __attribute__((always_inline)) void pv_tg8_add(pv_tq8 *q, uint8 o, float8 w, long8 cl, const int pass,
+                                                     const pv_v8 *E, long8 *acc)
 {
-    for (uint l = q->n; l < 8u; ++l) { q->o[l] = 0u; q->c[l] = 0u; q->w[l] = 0u; }
-    q->n = 0u;
-    pv_v8 d = pv_oct_decode8(*(const uint8 *)q->o);
-    float8 w = convert_float8(*(const uint8 *)q->w) * (1.0f / 65535.0f);
-    long8 cl = convert_long8(*(const uint8 *)q->c);
+    pv_v8 d = pv_oct_decode8(o);
     if (pass == 0 && q->groups < PV_TERMS_KEEP) { q->keep[q->groups].d = d; q->keep[q->groups].w = w; q->keep[q->groups].c = cl; }
     q->groups += 1u;
     if (pass == 0) {
@@ -658,6 +656,15 @@ PV_FN void pv_tq8_add(pv_tq8 *q, const int pass, const pv_v8 *E, long8 *acc)
     } else {
         for (int k = 0; k < 3; ++k) acc[k] += cl * pv_fix8(w * pv_abs8(pv_dot8(E[k], d)));
     }
+}
+
+/* The queued terms into acc, and the queue emptied; lanes from q->n on count 0. */
+PV_FN void pv_tq8_add(pv_tq8 *q, const int pass, const pv_v8 *E, long8 *acc)
+{
+    for (uint l = q->n; l < 8u; ++l) { q->o[l] = 0u; q->c[l] = 0u; q->w[l] = 0u; }
+    q->n = 0u;
+    pv_tg8_add(q, *(const uint8 *)q->o, convert_float8(*(const uint8 *)q->w) * (1.0f / 65535.0f),
+               convert_long8(*(const uint8 *)q->c), pass, E, acc);
 }
 
 PV_FN void pv_tq8_push(pv_tq8 *q, uint o, uint c, uint wq, const int pass, const pv_v8 *E, long8 *acc)
@@ -692,8 +699,19 @@ PV_FN uint pv_terms_pass(uint s0, uint s1, __global const uint *aux, __global co
         if (cov && pass == 0) pv_cover_add(mw, a, (a & PV_REC_MASK) ? mref[s] : 0u, masks);
 #ifdef PV_LIST_RECORDS
         if (pv_is_list(a)) {
-            uint pe = o + pv_rec_count(a), wq = a >> 16;
-            for (uint p = o; p < pe; ++p) pv_tq8_push(&q, olist[p], 1u, wq, pass, E, acc);
+            uint p = o, pe = o + pv_rec_count(a), wq = a >> 16;
+#ifndef PV_LIST_QUEUED
+            /* the queue filled from the list, then the list's whole groups of eight words
+             * straight from olist, one sample a lane (no queue, no run test: a run's count x
+             * its term is the same integer sum), and the rest queued */
+            while (p < pe && q.n > 0u && q.n < 8u) { pv_tq8_push(&q, olist[p], 1u, wq, pass, E, acc); ++p; }
+            if (pe - p >= 8u) {
+                if (q.n) pv_tq8_add(&q, pass, E, acc);
+                float8 w = (float8)((float)wq * (1.0f / 65535.0f));
+                for (; pe - p >= 8u; p += 8u) pv_tg8_add(&q, vload8(0, olist + p), w, (long8)(1), pass, E, acc);
+            }
+#endif
+            for (; p < pe; ++p) pv_tq8_push(&q, olist[p], 1u, wq, pass, E, acc);
             continue;
         }
 #endif

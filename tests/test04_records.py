@@ -575,6 +575,23 @@ def test_orientation_lists_give_the_per_orientation_records_bits(monkeypatch, sc
         assert _same(ref, v), k
 
 
+def test_list_groups_read_in_place_give_the_queued_terms_bits(monkeypatch):
+    # fit.cl voxel_fit_terms adds a list's whole groups of eight words straight from olist
+    # (one sample a lane, no run test); -DPV_LIST_QUEUED queues every word as before (runs
+    # of equal words one term): integer sums, the same bits
+    prim = _mapped_scene("plate-and-sphere")
+    kw = dict(resolution=72, voxels_per_block=8)
+    monkeypatch.setattr(V, "FIT_EIGHT", "terms")
+    a = pyvox.voxelize(prim, progress=False, **kw)
+    kernel = V.pcl.kernel
+    monkeypatch.setattr(V.pcl, "kernel", lambda ctx, prog, name, options=(): kernel(
+        ctx, prog, name, tuple(options) + (("-DPV_LIST_QUEUED",) if prog == "fit" else ())))
+    b = pyvox.voxelize(prim, progress=False, **kw)
+    assert "orientation_lists" in a.stats["passes"] and "voxel_fit_terms" in a.stats["fit_layout"]
+    assert a.stats["samples"] > 8 * a.stats["records"]  # lists of eight words and more
+    assert _same(a, b)
+
+
 def test_orientation_lists_past_their_room_become_inline_records(monkeypatch):
     # no olist room (_LIST_WORDS 0) or no mask slots: every list entry is written as one
     # inline record a sample instead (its orientation and cell), the same terms and cells
