@@ -1,7 +1,8 @@
 /* emit.cl: stage 2c (paper §3.2, Table 1): sample emission, merged into records.
  *
  * One work-group a chunk of PV_TRI_CHUNK consecutive samples of the batch's selected triangles
- * (small triangles share a chunk). Sample j of triangle t is a rotated Hammersley point
+ * (small triangles share a chunk; a large one's samples are cut into chunks band by band,
+ * pv_sample_j). Sample j of triangle t is a rotated Hammersley point
  * through Heitz's square-to-triangle map. Its block is the triangle's own when the triangle
  * touches one block (emit_tri), else it comes from the vertex map's hash set per sample
  * (emit_tri_multi); a sample whose block belongs to another batch is skipped here and kept
@@ -355,6 +356,49 @@ PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, PV_MERGE_AR
     a->mask[e][kl >> 5] |= 1u << (kl & 31u);
 }
 
+/* The order a triangle's n samples are cut into chunks: position p -> point index j, a
+ * bijection of [0, n). Point j's u1 is the radical inverse of j, whose top kb bits are the
+ * bit reversal of j's low kb bits, and its u0 is (j + 0.5) / n: the points j = r + K m
+ * (K = 2^kb, r fixed) lie in one band of u1, 1/K high, in the order of u0. Positions run
+ * through band 0's points, then band 1's, ..., so a chunk of PV_TRI_CHUNK consecutive
+ * positions is a tile of the square about 1/K wide and 1/K high for K^2 ~ n / PV_TRI_CHUNK
+ * (in plain order, a strip 1/K^2 wide across the whole square): a compact patch of the
+ * triangle, fewer voxels a chunk, so fewer records. The set of points is the same, so
+ * every sum and the volume are the same bits. The largest K with K^2 PV_TRI_CHUNK <= n
+ * keeps a band's Q = n / K points at least PV_TRI_CHUNK (a chunk spans at most two bands);
+ * band r holds Q + 1 points for r < R = n mod K, else Q. */
+PV_FN uint pv_band_bits(uint n)
+{
+#ifdef PV_PLAIN_ORDER
+    return 0u;
+#else
+    uint q = n / PV_TRI_CHUNK;
+    return q ? (31u - clz(q)) >> 1 : 0u;
+#endif
+}
+
+/* Position p's band r and its index m in the band (p = first position of band r + m), and
+ * the band's size *cnt. */
+PV_FN void pv_band_of(uint p, uint n, uint kb, uint *r, uint *m, uint *cnt)
+{
+    uint Q = n >> kb, R = n & ((1u << kb) - 1u), big = R * (Q + 1u);
+    if (p < big) {
+        *r = p / (Q + 1u); *m = p - *r * (Q + 1u); *cnt = Q + 1u;
+    } else {
+        uint q2 = p - big, rr = q2 / Q;
+        *r = R + rr; *m = q2 - rr * Q; *cnt = Q;
+    }
+}
+
+PV_FN uint pv_sample_j(uint p, uint n)
+{
+    if (n < 4u * PV_TRI_CHUNK) return p;  /* pv_band_bits' K = 1 in one compare (chunks of small triangles ask per lane) */
+    uint kb = pv_band_bits(n), r, m, cnt;
+    if (!kb) return p;
+    pv_band_of(p, n, kb, &r, &m, &cnt);
+    return r + (m << kb);
+}
+
 /* The order work-item 0 visits a chunk's samples in: a chunk over several (small) triangles
  * keeps the plain order (transposing it would alternate between its triangles); a chunk of
  * one triangle is visited transposed, samples PV_MERGE_S apart first. Their point indices
@@ -384,7 +428,7 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
     uint key = PV_INVALID, o = 0u, l3 = 0u, i = chunk_first[c];
     if (s < n_total) {
         while (i + 1u < n_sel && sel_start[i + 1u] <= s) ++i;
-        uint t = sel_tri[i], n = tri_n[t], j = s - sel_start[i];
+        uint t = sel_tri[i], n = tri_n[t], j = pv_sample_j(s - sel_start[i], n);
         float rx = tri_rot[2 * t], ry = tri_rot[2 * t + 1];
         pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
         pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
@@ -609,6 +653,11 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
         const pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
         const pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
         const uint lb0 = sel_lb[i0], ot = tri_orient[t];
+        /* pv_sample_j for the chunk's positions jb + d: band b_r from index b_m, the next band
+         * (b_r + 1) past its b_c points */
+        const uint kb = pv_band_bits(n);
+        uint b_r = 0u, b_m = jb, b_c = n;  /* not r0: the batch's first block rank */
+        if (kb) pv_band_of(jb, n, kb, &b_r, &b_m, &b_c);
         uint lbv[8], hv[8];  /* every lane's block and home: the triangle's */
         for (int l = 0; l < 8; ++l) { lbv[l] = lb0; hv[l] = lookup ? sel_home[i0] : PV_INVALID; }
         const uint8 lane = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u);
@@ -618,7 +667,11 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                 *(uint8 *)(K + g) = (uint8)(PV_INVALID);
                 continue;
             }
-            uint8 j = (uint8)(jb + g) + lane;
+            uint8 d = (uint8)(g) + lane, j = (uint8)(jb) + d;
+            if (kb) {
+                uint8 mm = (uint8)(b_m) + d;
+                j = (mm >= (uint8)(b_c)) ? (uint8)(b_r + 1u) + ((mm - (uint8)(b_c)) << kb) : (uint8)(b_r) + (mm << kb);
+            }
             float8 b0, b1;
             int8 ix, iy, iz;
             uint8 l3;
@@ -629,7 +682,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             if (!lookup) {  /* the triangle's one block: the keys in vector form */
                 int ox = block_org[3 * lb0], oy = block_org[3 * lb0 + 1], oz = block_org[3 * lb0 + 2];
                 uint8 lv = as_uint8(ix - ox) + PV_V * (as_uint8(iy - oy) + PV_V * as_uint8(iz - oz));
-                int8 live = as_int8(j - (uint8)(jb) < (uint8)(n_here));
+                int8 live = as_int8(d < (uint8)(n_here));
                 *(uint8 *)(K + g) = live ? (uint8)(lb0 * PV_V3) + lv : (uint8)(PV_INVALID);
             } else {
                 *(uint8 *)(K + g) = pv_keys8(ix, iy, iz, lbv, hv, 1, n_here - g, table, slot_rank, cap_mask, NBX, NBY,
@@ -658,7 +711,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                     while (i + 1u < n_sel && sel_start[i + 1u] <= s) ++i;
                 SEL[g + l] = i;
                 uint t = sel_tri[i];
-                jv[l] = s - sel_start[i]; tv[l] = t; nv[l] = (float)tri_n[t];
+                jv[l] = pv_sample_j(s - sel_start[i], tri_n[t]); tv[l] = t; nv[l] = (float)tri_n[t];
                 rxv[l] = tri_rot[2 * t]; ryv[l] = tri_rot[2 * t + 1];
                 pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
                 pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);

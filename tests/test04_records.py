@@ -253,7 +253,10 @@ def test_transposed_merge_order_halves_a_plates_records_and_keeps_its_bits(monke
     # the merge's only: same samples, same sums, same volume.
     # With the 16-entry cache it was built for the transposed order halves the records; the
     # 32-entry default evicts less either way, and the order still saves a third.
+    # (-DPV_PLAIN_ORDER: chunks in point order, the strips; the default band order's tiles
+    # are compact already, test_band_order_... below.)
     plate = _plate(3)
+    _build_emit_with(monkeypatch, "-DPV_PLAIN_ORDER")
     a = pyvox.voxelize(plate, resolution=128, progress=False)
     _build_emit_with(monkeypatch, "-DPV_MERGE_S=1u")
     b = pyvox.voxelize(plate, resolution=128, progress=False)
@@ -261,6 +264,7 @@ def test_transposed_merge_order_halves_a_plates_records_and_keeps_its_bits(monke
     assert 1.5 * a.stats["records"] < b.stats["records"]
     assert _same(a, b)
     monkeypatch.undo()
+    _build_emit_with(monkeypatch, "-DPV_PLAIN_ORDER")
     _build_emit_with(monkeypatch, "-DPV_AGG_SLOTS=16")
     _build_emit_with(monkeypatch, "-DPV_AGG_HASH_BITS=6")
     c = pyvox.voxelize(plate, resolution=128, progress=False)
@@ -269,6 +273,32 @@ def test_transposed_merge_order_halves_a_plates_records_and_keeps_its_bits(monke
     assert 2 * c.stats["records"] < 1.05 * d.stats["records"]
     assert a.stats["records"] < c.stats["records"]  # the larger cache: fewer records
     assert _same(a, c) and _same(a, d)
+
+
+@pytest.mark.parametrize("scene", ["plate", "sphere", "normal-map"])
+def test_band_order_cuts_records_and_keeps_the_bits(monkeypatch, scene):
+    # emit.cl pv_sample_j: a triangle of n >= 4 chunks of samples is cut into chunks band
+    # by band (K = 2^kb bands of u1, K^2 chunks <= n), so a chunk is a compact tile of the
+    # square, not a strip across it: fewer voxels a chunk, fewer records. A bijection of the
+    # point indices: the same samples, the same volume bit for bit, in one batch or many
+    # (multi-block triangles look their blocks up per sample), whatever the chunk size.
+    if scene == "plate":
+        prim, kw = _plate(5), dict(resolution=128)
+    elif scene == "sphere":  # large triangles of several sizes, split at 32 voxels
+        prim, kw = _mesh(1), dict(resolution=128)
+    else:
+        prim, kw = _mapped_scene("plate"), dict(resolution=128)
+    a = pyvox.voxelize(prim, progress=False, **kw)
+    a_b = pyvox.voxelize(prim, progress=False, memory_budget=48 << 20, **kw)
+    monkeypatch.setattr(V, "TRI_CHUNK", 256)
+    a_256 = pyvox.voxelize(prim, progress=False, **kw)
+    monkeypatch.undo()
+    _build_emit_with(monkeypatch, "-DPV_PLAIN_ORDER")
+    b = pyvox.voxelize(prim, progress=False, **kw)
+    assert a.stats["samples"] == b.stats["samples"] > 10 ** 6
+    assert a_b.stats["batches"] >= 2
+    assert 1.2 * a.stats["records"] < b.stats["records"]
+    assert _same(a, b) and _same(a, a_b) and _same(a, a_256)
 
 
 @pytest.mark.parametrize("scene", ["sphere", "normal-map"])
