@@ -1475,7 +1475,7 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
     Their sample count is 0 (no samples landed there). ``blocks_hash``: (table buffer,
     slot_rank buffer, cap_mask, n_blocks, memory budget) of the vertex map, for the
     device-side bitmap of the sampled voxels."""
-    from . import sggx as _sggx
+    from . import native
     U = _U32
     D = tuple(np.int32(x) for x in grid.dims)
     NBX, NBY = (int(x) for x in grid.nb[:2])
@@ -1549,7 +1549,11 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
     occ = n_occ / 512.0
     t = tri[pt.astype(np.int64)]
     nrm = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    S = _sggx.fit(nrm, offsets=np.append(start, npair))
+    # unit normals in float64 (a tiny triangle's float32 cross product may underflow), then
+    # pv/sggx.h pv_sggx_fit per voxel in C: the kernels' fit (float32), 6x numpy's (eigh)
+    ln = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
+    nrm = nrm / np.where(ln > 0, ln, 1.0)[:, None]
+    S = native.fit(nrm, None, np.append(start, npair))
     mat = tri_mat[pt[start]].astype(np.uint32) if tri_mat is not None else np.zeros(len(uk), np.uint32)
     return {"coords": pv[start].astype(np.int32), "sggx": S.astype(np.float32), "coverage": cov.astype(np.float32),
             "occupancy": occ.astype(np.float32), "material": mat}

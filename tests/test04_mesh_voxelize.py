@@ -108,7 +108,7 @@ def test_conservative_on_real_meshes(name, R):
     k = MeshNodes([mesh], "normals")
     g = Grid(k.bbox(), R, 64)
     tri, _ = k._assemble(g, 0, 1)
-    exact_keys, _ = rv.overlap_voxels(tri, g.dims)
+    exact_keys, pairs = rv.overlap_voxels(tri, g.dims)
     keys_v = linear_index(v.coords, g.dims)
     # sampling never invents a voxel no triangle touches
     assert np.isin(keys_v, exact_keys).all()
@@ -116,6 +116,15 @@ def test_conservative_on_real_meshes(name, R):
     np.testing.assert_array_equal(linear_index(c.coords, g.dims), exact_keys)
     assert np.isfinite(c.sggx).all() and (c.coverage > 0).any(axis=1).all()
     assert c.stats["conservative_added"] == len(exact_keys) - len(keys_v)
+    # an added voxel's lobe: the fit (sggx.fit, float64) of its triangles' normals
+    added = c.count == 0
+    pk = pairs[np.isin(pairs[:, 1], linear_index(c.coords[added], g.dims))]
+    pk = pk[np.lexsort((pk[:, 0], pk[:, 1]))]
+    _, first = np.unique(pk[:, 1], return_index=True)
+    tt = tri[pk[:, 0]]
+    want = pyvox.sggx.fit(np.cross(tt[:, 1] - tt[:, 0], tt[:, 2] - tt[:, 0]), offsets=np.append(first, len(pk)))
+    assert len(first) == added.sum() > 100
+    np.testing.assert_allclose(c.sggx[added], want, atol=2e-5)
     # area recall at the default rate
     rec = _area_recall(tri, keys_v, g.dims)
     assert rec >= 0.999, rec
