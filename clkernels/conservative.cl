@@ -101,9 +101,42 @@ __kernel void overlap_missed(const uint n_tri,
      * separating-axis test; the box's voxels share a block or a few, so the last block's
      * rank is kept rather than probed again a voxel */
     uint last_key = PV_INVALID, rank = PV_INVALID;
-    for (int z = lo[2]; z <= hi[2]; ++z)
-        for (int y = lo[1]; y <= hi[1]; ++y)
-            for (int x = lo[0]; x <= hi[0]; ++x) {
+    /* rows along the axis of the normal's largest component, each cut to the voxels that can
+     * meet the triangle's plane (|n . centre - d| <= r), widened by a voxel each way (the test
+     * below includes the plane's axis: no voxel it accepts lies outside); coordinates from
+     * the box's low corner keep the numbers small */
+    float nv[3], av[3];
+    {
+        pv_vec3 n = pv_cross3(pv_sub3(b, a), pv_sub3(c, a));
+        nv[0] = n.x; nv[1] = n.y; nv[2] = n.z;
+        av[0] = a.x - (float)lo[0]; av[1] = a.y - (float)lo[1]; av[2] = a.z - (float)lo[2];
+    }
+    int ax = (fabs(nv[0]) >= fabs(nv[1]) && fabs(nv[0]) >= fabs(nv[2])) ? 0 : (fabs(nv[1]) >= fabs(nv[2]) ? 1 : 2);
+    int au = ax == 0 ? 1 : 0, aw = ax == 2 ? 1 : 2;
+#ifdef PV_VOXELS_EVERY_CELL  /* the loop over the box's every voxel it replaced (tests build it) */
+    const int use_plane = 0;
+#else
+    const int use_plane = fabs(nv[ax]) > 0.0f && hi[ax] - lo[ax] >= 3;  /* short rows: the cut costs more than it saves */
+#endif
+    float dp = nv[0] * av[0] + nv[1] * av[1] + nv[2] * av[2];
+    float rr = 0.5f * (fabs(nv[0]) + fabs(nv[1]) + fabs(nv[2]));
+    int p[3];
+    for (int iw = lo[aw]; iw <= hi[aw]; ++iw)
+        for (int iu = lo[au]; iu <= hi[au]; ++iu) {
+            int i0 = lo[ax], i1 = hi[ax];
+            if (use_plane) {
+                float rest = dp - nv[au] * ((float)(iu - lo[au]) + 0.5f) - nv[aw] * ((float)(iw - lo[aw]) + 0.5f);
+                float u = (rest - rr) / nv[ax] - 0.5f, v = (rest + rr) / nv[ax] - 0.5f;
+                float ulo = fmin(u, v), uhi = fmax(u, v);
+                float span = (float)(hi[ax] - lo[ax]);
+                if (ulo > span + 1.0f || uhi < -2.0f) continue;
+                i0 = max(i0, lo[ax] + (int)floor(fmax(ulo, -2.0f)) - 1);
+                i1 = min(i1, lo[ax] + (int)floor(fmin(uhi, span + 1.0f)) + 1);
+            }
+            p[au] = iu; p[aw] = iw;
+            for (int i = i0; i <= i1; ++i) {
+                p[ax] = i;
+                int x = p[0], y = p[1], z = p[2];
                 uint key = pv_voxel_block((uint)x, (uint)y, (uint)z, NBX, NBY), bit;
                 if (key != last_key) { rank = pv_block_rank(key, table, slot_rank, cap_mask); last_key = key; }
                 uint w = pv_voxel_word((uint)x, (uint)y, (uint)z, rank, &bit);
@@ -113,6 +146,7 @@ __kernel void overlap_missed(const uint n_tri,
                     if (o < cap) { pairs[4 * o] = (int)t; pairs[4 * o + 1] = x; pairs[4 * o + 2] = y; pairs[4 * o + 3] = z; }
                 }
             }
+        }
 }
 
 /* One work-item per (triangle, voxel) pair: the 512-bit mask of the voxel's L3 cells the

@@ -162,6 +162,26 @@ def test_conservative_cells_by_rows_give_every_cells_test(monkeypatch):
         assert np.array_equal(getattr(a, f), getattr(b, f)), f
 
 
+@pytest.mark.parametrize("scene", ["spot", "sphere"])
+def test_conservative_voxels_by_rows_give_every_voxels_test(monkeypatch, scene):
+    # overlap_missed tests, row by row along the normal's largest axis, only the voxels that
+    # can meet the triangle's plane (widened by a voxel); -DPV_VOXELS_EVERY_CELL builds the
+    # loop over the triangle box's every voxel: the same pairs, the same volume. The
+    # icosphere's large triangles take the cut rows, spot's small ones mostly not.
+    from tests.test04_records import _build_with
+    if scene == "spot":
+        mesh = Mesh.load(data_path("meshes/spot.obj"))
+    else:
+        tm = trimesh.creation.icosphere(1)
+        mesh = Mesh(np.asarray(tm.vertices, np.float64), np.asarray(tm.faces, np.int64))
+    a = pyvox.voxelize(mesh, resolution=160, conservative=True, progress=False)
+    _build_with(monkeypatch, "conservative", "-DPV_VOXELS_EVERY_CELL")
+    b = pyvox.voxelize(mesh, resolution=160, conservative=True, progress=False)
+    assert a.stats["conservative_added"] > 500
+    for f in ("coords", "sggx", "coverage", "occupancy", "count", "material"):
+        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+
+
 def test_cover_counts_match_the_unpacked_bits():
     # the conservative voxels' coverage counts from 64-bit mask words (pv/cover.h's
     # pv_cover_pack, in numpy) equal the counts of the unpacked 8x8x8 cells
