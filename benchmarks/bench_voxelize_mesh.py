@@ -36,10 +36,12 @@ def _timed(fn):
     return out, time.perf_counter() - t
 
 
-def run_pyvox(mesh, res, conservative=False, repeat=2):
+def run_pyvox(mesh, res, conservative=False, repeat=3):
     import pyvox
     best = None
-    for _ in range(repeat):  # the first run of a resolution includes kernel builds
+    # the first run of a scene and resolution includes kernel builds (the scene's options, the
+    # fit layout its batches pick); the best of the warm ones is reported
+    for _ in range(repeat):
         v, t = _timed(lambda: pyvox.voxelize(mesh, resolution=res, conservative=conservative, progress=False))
         if best is None or t < best[1]:
             best = (v, t)
@@ -96,7 +98,7 @@ def main(argv=None):
             v, t = run_pyvox(mesh, res)
             st = v.stats
             ds = st["device_seconds"]
-            c, tc = run_pyvox(mesh, res, conservative=True)  # best of 2 as well: the first may build kernels
+            c, tc = run_pyvox(mesh, res, conservative=True)  # best of 3 as well: the first may build kernels
             row = {"scene": name, "resolution": res, "samples": st["samples"], "voxels": st["voxels"], "seconds": t,
                    "samples_per_s": st["samples"] / t, "device_seconds": ds, "host_seconds": st["host_seconds"],
                    "peak_device_bytes": st["peak_device_bytes"], "batches": st["batches"], "passes": st["passes"],
