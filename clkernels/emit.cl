@@ -399,6 +399,17 @@ PV_FN uint pv_sample_j(uint p, uint n)
     return r + (m << kb);
 }
 
+/* pv_sample_j of the eight positions p0 .. p0 + 7 of one triangle (all below n). */
+PV_FN uint8 pv_sample_j8(uint p0, uint n)
+{
+    const uint8 d = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u);
+    uint kb = (n < 4u * PV_TRI_CHUNK) ? 0u : pv_band_bits(n), r, m, cnt;
+    if (!kb) return (uint8)(p0) + d;
+    pv_band_of(p0, n, kb, &r, &m, &cnt);
+    uint8 mm = (uint8)(m) + d;
+    return (mm >= (uint8)(cnt)) ? (uint8)(r + 1u) + ((mm - (uint8)(cnt)) << kb) : (uint8)(r) + (mm << kb);
+}
+
 /* The order work-item 0 visits a chunk's samples in: a chunk over several (small) triangles
  * keeps the plain order (transposing it would alternate between its triangles); a chunk of
  * one triangle is visited transposed, samples PV_MERGE_S apart first. Their point indices
@@ -703,6 +714,51 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
     } else {  /* several (small) triangles: each lane's triangle read, then eight samples a step as above */
         uint i = i0;
         for (uint g = 0u; g < PV_TRI_CHUNK; g += 8u) {
+#ifndef PV_MULTI_PER_LANE
+            /* a step whose eight samples are all one triangle's (most: a triangle of n samples
+             * has n / 8 steps and at most two shared with another): its data read once and
+             * broadcast, as in the one-triangle chunk, instead of lane by lane through arrays
+             * (eight scalar stores then a vector load, which store forwarding cannot serve) */
+            if (g + 8u <= n_here) {
+                while (i + 1u < n_sel && sel_start[i + 1u] <= s0 + g) ++i;
+                if (i + 1u >= n_sel || sel_start[i + 1u] >= s0 + g + 8u) {
+                    SEL[g] = SEL[g + 1] = SEL[g + 2] = SEL[g + 3] = SEL[g + 4] = SEL[g + 5] = SEL[g + 6] = SEL[g + 7] = i;
+                    const uint t = sel_tri[i], n = tri_n[t];
+                    const pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
+                    const pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
+                    uint8 j = pv_sample_j8(s0 + g - sel_start[i], n);
+                    float8 b0, b1;
+                    int8 ix, iy, iz;
+                    uint8 l3;
+                    pv_place8(j, (float8)((float)n), (float8)(tri_rot[2 * t]), (float8)(tri_rot[2 * t + 1]), (float8)(C.x),
+                              (float8)(C.y), (float8)(C.z), (float8)(CA.x), (float8)(CA.y), (float8)(CA.z), (float8)(CB.x),
+                              (float8)(CB.y), (float8)(CB.z), DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
+                    *(uint8 *)(L3 + g) = l3;
+                    const uint lb = sel_lb[i];
+                    if (!lookup) {
+                        int ox = block_org[3 * lb], oy = block_org[3 * lb + 1], oz = block_org[3 * lb + 2];
+                        *(uint8 *)(K + g) = (uint8)(lb * PV_V3) + as_uint8(ix - ox) + PV_V * (as_uint8(iy - oy) + PV_V * as_uint8(iz - oz));
+                    } else {
+                        uint lbv[8], hv[8];
+                        for (int l = 0; l < 8; ++l) { lbv[l] = lb; hv[l] = sel_home[i]; }
+                        *(uint8 *)(K + g) = pv_keys8(ix, iy, iz, lbv, hv, 1, 8u, table, slot_rank, cap_mask, NBX, NBY, r0,
+                                                     r1, block_org);
+                    }
+#if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
+                    *(uint8 *)(O + g) = pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
+#elif defined(PV_NORMAL_MAP)
+                    {
+                        float fb0[8] PV_A8, fb1[8] PV_A8;
+                        *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;
+                        for (int l = 0; l < 8; ++l) O[g + l] = pv_map_orient(t, fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h);
+                    }
+#else
+                    *(uint8 *)(O + g) = (uint8)(tri_orient[t]);
+#endif
+                    continue;
+                }
+            }
+#endif
             uint jv[8] PV_A8, tv[8] PV_A8, lbv[8], hv[8], ov[8] PV_A8;
             float nv[8] PV_A8, rxv[8] PV_A8, ryv[8] PV_A8, cv[3][8] PV_A8, av[3][8] PV_A8, bv[3][8] PV_A8;
             for (int l = 0; l < 8; ++l) {

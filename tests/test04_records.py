@@ -499,6 +499,30 @@ def test_chunk_and_group_emitters_give_the_same_records(monkeypatch, scene):
     assert _same(out[False, "batched"], a) and _same(out[True, "batched"], a)
 
 
+@pytest.mark.parametrize("scene", ["sphere", "large-sphere", "normal-map-sphere"])
+def test_one_triangle_steps_of_shared_chunks_give_the_per_lane_records(monkeypatch, scene):
+    # pv_emit_chunk, a chunk over several triangles: a step of eight samples of one triangle
+    # broadcasts its data (-DPV_MULTI_PER_LANE reads it lane by lane, as every step did).
+    # The same samples (band order included: the large sphere's triangles span 4 chunks
+    # and more), keys (one block or hash lookups), orientations: the same records, the same
+    # volume, in one batch or several
+    if scene == "sphere":
+        m, kw = _mesh(), dict(resolution=96, voxels_per_block=16)
+    elif scene == "large-sphere":
+        m, kw = _mesh(1), dict(resolution=128)
+    else:
+        nmap = np.random.default_rng(12).uniform(0.1, 0.9, size=(23, 31, 3)).astype(np.float32)
+        m, kw = _uv_sphere_mesh(nmap), dict(resolution=96, voxels_per_block=16)
+    a = pyvox.voxelize(m, progress=False, **kw)
+    a_b = pyvox.voxelize(m, progress=False, memory_budget=(48 if scene == "large-sphere" else 6) << 20, **kw)
+    _build_emit_with(monkeypatch, "-DPV_MULTI_PER_LANE")
+    b = pyvox.voxelize(m, progress=False, **kw)
+    assert a.stats["samples"] == b.stats["samples"] > 10 ** 5
+    assert a.stats["records"] == b.stats["records"]
+    assert a_b.stats["batches"] > 1
+    assert _same(a, b) and _same(a, a_b)
+
+
 def _small_fabric(**kw):
     """A flat fabric of 3 x 3 yarns, 2 plies of 6 fibers, at resolution 96 in 16-voxel blocks
     and 60 subdivisions (``kw`` adds voxelize arguments): (prim, voxelize kwargs)."""
