@@ -338,7 +338,9 @@ PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, PV_MERGE_AR
     if (e == a->used)
         e = pv_agg_new(a, 0u, kk, ko, kl, ks, PV_MERGE_PASS);
 #else
-#ifdef PV_LIST_RECORDS  /* the orientation is not part of the key */
+#if defined(PV_LIST_RECORDS) || (!defined(PV_NORMAL_MAP) && !defined(PV_MERGE_KEYS_ORIENT))
+    /* lists: the orientation is not part of the key; flat shading: it is the triangle's
+     * (tri_orient[t]), so (voxel, triangle) decides it and one compare less a sample */
     uint h = ((kk * 0x9E3779B1u) ^ (ks * 0xC2B2AE3Du)) >> (32 - PV_AGG_HASH_BITS);
     uint e = (uint)a->idx[h] - 1u;
     if (e >= a->used || a->key[e] != kk || a->sel[e] != ks)
