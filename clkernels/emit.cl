@@ -652,6 +652,29 @@ PV_FN uint8 pv_keys8(int8 ix, int8 iy, int8 iz, const uint *lb, const uint *home
     return *(uint8 *)kv;
 }
 
+/* pv_keys8 for eight samples of one triangle (block lb, home key home): when every lane lies
+ * in the home block (most steps) the keys in vector form, else lane by lane (pv_keys8,
+ * whose scalar key stores the returned vector load waits on). */
+PV_FN uint8 pv_keys8u(int8 ix, int8 iy, int8 iz, uint lb, uint home, uint n_live, __global const uint *table,
+                      __global const uint *slot_rank, const uint cap_mask, const uint NBX, const uint NBY,
+                      const uint r0, const uint r1, __global const int *block_org)
+{
+    uint8 ux = as_uint8(ix), uy = as_uint8(iy), uz = as_uint8(iz);
+#ifndef PV_KEYS_PER_LANE
+    uint8 bk = (ux >> PV_LOG2V) + NBX * ((uy >> PV_LOG2V) + NBY * (uz >> PV_LOG2V));
+    if (all(bk == (uint8)(home))) {
+        int8 live = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u) < (uint8)(n_live);
+        if (lb == PV_INVALID) return (uint8)(PV_INVALID);
+        uint ox = (uint)block_org[3 * lb], oy = (uint)block_org[3 * lb + 1], oz = (uint)block_org[3 * lb + 2];
+        uint8 k = (uint8)(lb * PV_V3) + (ux - ox) + PV_V * ((uy - oy) + PV_V * (uz - oz));
+        return live ? k : (uint8)(PV_INVALID);
+    }
+#endif
+    uint lbv[8], hv[8];
+    for (int l = 0; l < 8; ++l) { lbv[l] = lb; hv[l] = home; }
+    return pv_keys8(ix, iy, iz, lbv, hv, 1, n_live, table, slot_rank, cap_mask, NBX, NBY, r0, r1, block_org);
+}
+
 PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __global const uint *sel_tri,
                          __global const uint *sel_start, __global const uint *sel_lb, __global const uint *sel_home,
                          __global const uint *chunk_first, const int lookup, PV_EMIT_ARGS)
@@ -671,8 +694,6 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
         const uint kb = pv_band_bits(n);
         uint b_r = 0u, b_m = jb, b_c = n;  /* not r0: the batch's first block rank */
         if (kb) pv_band_of(jb, n, kb, &b_r, &b_m, &b_c);
-        uint lbv[8], hv[8];  /* every lane's block and home: the triangle's */
-        for (int l = 0; l < 8; ++l) { lbv[l] = lb0; hv[l] = lookup ? sel_home[i0] : PV_INVALID; }
         const uint8 lane = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u);
         for (uint g = 0u; g < PV_TRI_CHUNK; g += 8u) {
             SEL[g] = SEL[g + 1] = SEL[g + 2] = SEL[g + 3] = SEL[g + 4] = SEL[g + 5] = SEL[g + 6] = SEL[g + 7] = i0;
@@ -698,8 +719,8 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                 int8 live = as_int8(d < (uint8)(n_here));
                 *(uint8 *)(K + g) = live ? (uint8)(lb0 * PV_V3) + lv : (uint8)(PV_INVALID);
             } else {
-                *(uint8 *)(K + g) = pv_keys8(ix, iy, iz, lbv, hv, 1, n_here - g, table, slot_rank, cap_mask, NBX, NBY,
-                                             r0, r1, block_org);
+                *(uint8 *)(K + g) = pv_keys8u(ix, iy, iz, lb0, sel_home[i0], n_here - g, table, slot_rank, cap_mask, NBX,
+                                              NBY, r0, r1, block_org);
             }
 #if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
             *(uint8 *)(O + g) = pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
@@ -741,10 +762,8 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                         int ox = block_org[3 * lb], oy = block_org[3 * lb + 1], oz = block_org[3 * lb + 2];
                         *(uint8 *)(K + g) = (uint8)(lb * PV_V3) + as_uint8(ix - ox) + PV_V * (as_uint8(iy - oy) + PV_V * as_uint8(iz - oz));
                     } else {
-                        uint lbv[8], hv[8];
-                        for (int l = 0; l < 8; ++l) { lbv[l] = lb; hv[l] = sel_home[i]; }
-                        *(uint8 *)(K + g) = pv_keys8(ix, iy, iz, lbv, hv, 1, 8u, table, slot_rank, cap_mask, NBX, NBY, r0,
-                                                     r1, block_org);
+                        *(uint8 *)(K + g) = pv_keys8u(ix, iy, iz, lb, sel_home[i], 8u, table, slot_rank, cap_mask, NBX, NBY,
+                                                      r0, r1, block_org);
                     }
 #if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
                     *(uint8 *)(O + g) = pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);

@@ -365,6 +365,21 @@ def test_flat_merge_keyed_without_orientation_gives_the_same_records(monkeypatch
     assert _same(a, b)
 
 
+@pytest.mark.parametrize("scene", ["plate", "large-sphere"])
+def test_home_block_keys_in_vector_form_give_the_per_lane_keys(monkeypatch, scene):
+    # a step of one multi-block triangle whose eight samples all lie in its home block gets
+    # its keys in vector form (pv_keys8u); -DPV_KEYS_PER_LANE looks every lane up as before.
+    # The plate's two triangles cross blocks (8-voxel blocks), as do the sphere's large ones.
+    m, kw = (_plate(9), dict(resolution=80, voxels_per_block=8)) if scene == "plate" else (_mesh(1), dict(resolution=128))
+    a = pyvox.voxelize(m, progress=False, **kw)
+    a_b = pyvox.voxelize(m, progress=False, memory_budget=(6 if scene == "plate" else 48) << 20, **kw)
+    _build_emit_with(monkeypatch, "-DPV_KEYS_PER_LANE")
+    b = pyvox.voxelize(m, progress=False, **kw)
+    assert a.stats["samples"] == b.stats["samples"] > 10 ** 5 and a_b.stats["batches"] > 1
+    assert a.stats["records"] == b.stats["records"]
+    assert _same(a, b) and _same(a, a_b)
+
+
 def test_normal_map_wrap_by_compare_gives_the_modulo_bits(monkeypatch):
     # emit.cl wraps the bilinear texel indices by a compare (they are at most one texel
     # outside the map); -DPV_MAP_MODULO builds the integer-modulo wrap it replaced. UVs from
