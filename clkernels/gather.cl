@@ -59,13 +59,19 @@ __kernel void brick_compact(const uint n_bricks,
 
 /* ---- span variants: one work-item per PV_GSPAN consecutive candidates ----------------
  * Consecutive candidates are one triangle's (or curve span's) samples, which fall in few
- * voxels: a small cache of (bin, count) pairs turns most per-sample atomics into one
- * atomic_add a bin a span. Counts are the same; the order of samples inside a voxel's
+ * voxels: a small cache of (bin, count) pairs turns a run of one bin's atomics into one
+ * atomic_add. Counts are the same; the order of samples inside a voxel's
  * segment changes, which no later stage depends on (integer sums, ORs, counted modes). */
 #ifndef PV_GSPAN
 #define PV_GSPAN 64u
 #endif
-#define PV_GCACHE 8
+/* 1 (was 8): the units are records now, and a flush's records are distinct voxels, so a
+ * larger cache mostly scans without a hit; one entry keeps a run's single atomic (gather:
+ * bunny 512 0.070 -> 0.062 s, potted plant 512 0.059 -> 0.049 s, 32 x 32 flat fabric at 256
+ * 0.173 -> 0.157 s) */
+#ifndef PV_GCACHE
+#define PV_GCACHE 1
+#endif
 
 /* The candidates [g0, g1) of one span: each one's bin into bins[] (PV_INVALID: not this
  * batch's), the first PV_GCACHE distinct bins with their counts into bin[]/cnt[], and each

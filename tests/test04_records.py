@@ -380,6 +380,22 @@ def test_home_block_keys_in_vector_form_give_the_per_lane_keys(monkeypatch, scen
     assert _same(a, b) and _same(a, a_b)
 
 
+@pytest.mark.parametrize("scene", ["sphere-materials", "fabric"])
+def test_gather_cache_sizes_give_the_same_bits(monkeypatch, scene):
+    # gather.cl's span cache (PV_GCACHE, 1; 8 before) only turns a bin's atomics into one
+    # add: the segments hold the same records in another order, integer sums, the same bits
+    if scene == "fabric":
+        prim, kw = _small_fabric()
+    else:
+        s = _mesh(3)
+        prim, kw = [_mesh(), Mesh(s.vertices * 0.3 + 0.4, s.faces)], dict(resolution=96, voxels_per_block=16)
+    a = pyvox.voxelize(prim, progress=False, **kw)
+    _build_with(monkeypatch, "gather", "-DPV_GCACHE=8")
+    b = pyvox.voxelize(prim, progress=False, **kw)
+    assert a.stats["samples"] == b.stats["samples"] > 10 ** 5
+    assert _same(a, b)
+
+
 def test_normal_map_wrap_by_compare_gives_the_modulo_bits(monkeypatch):
     # emit.cl wraps the bilinear texel indices by a compare (they are at most one texel
     # outside the map); -DPV_MAP_MODULO builds the integer-modulo wrap it replaced. UVs from
