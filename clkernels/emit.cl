@@ -402,14 +402,21 @@ PV_FN uint pv_sample_j(uint p, uint n)
 }
 
 /* pv_sample_j of the eight positions p0 .. p0 + 7 of one triangle (all below n). */
+/* The point indices of positions d on from one at index m of band r (cnt points, K = 2^kb):
+ * past the band's end, band r + 1's first points. */
+PV_FN uint8 pv_band_j8(uint r, uint m, uint cnt, uint kb, uint8 d)
+{
+    uint8 mm = (uint8)(m) + d;
+    return (mm >= (uint8)(cnt)) ? (uint8)(r + 1u) + ((mm - (uint8)(cnt)) << kb) : (uint8)(r) + (mm << kb);
+}
+
 PV_FN uint8 pv_sample_j8(uint p0, uint n)
 {
     const uint8 d = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u);
     uint kb = (n < 4u * PV_TRI_CHUNK) ? 0u : pv_band_bits(n), r, m, cnt;
     if (!kb) return (uint8)(p0) + d;
     pv_band_of(p0, n, kb, &r, &m, &cnt);
-    uint8 mm = (uint8)(m) + d;
-    return (mm >= (uint8)(cnt)) ? (uint8)(r + 1u) + ((mm - (uint8)(cnt)) << kb) : (uint8)(r) + (mm << kb);
+    return pv_band_j8(r, m, cnt, kb, d);
 }
 
 /* The order work-item 0 visits a chunk's samples in: a chunk over several (small) triangles
@@ -675,6 +682,42 @@ PV_FN uint8 pv_keys8u(int8 ix, int8 iy, int8 iz, uint lb, uint home, uint n_live
     return pv_keys8(ix, iy, iz, lbv, hv, 1, n_live, table, slot_rank, cap_mask, NBX, NBY, r0, r1, block_org);
 }
 
+/* One step of pv_emit_chunk: eight samples, point indices j, of triangle t (n samples,
+ * rotation (rx, ry), vertex C, edges CA and CB, block lb and home key home, orientation ot)
+ * placed into K, O and L3 at g; lanes from n_live on get PV_INVALID keys. */
+PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t, float fn, float rx, float ry,
+        pv_vec3 C, pv_vec3 CA, pv_vec3 CB, uint lb, uint home, uint ot, uint n_live, const int lookup,
+        uint *K, uint *O, uint *L3, PV_EMIT_ARGS)
+{
+    float8 b0, b1;
+    int8 ix, iy, iz;
+    uint8 l3;
+    pv_place8(j, (float8)(fn), (float8)(rx), (float8)(ry), (float8)(C.x), (float8)(C.y), (float8)(C.z),
+              (float8)(CA.x), (float8)(CA.y), (float8)(CA.z), (float8)(CB.x), (float8)(CB.y), (float8)(CB.z),
+              DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
+    *(uint8 *)(L3 + g) = l3;
+    if (!lookup) {  /* the triangle's one block: the keys in vector form */
+        int ox = block_org[3 * lb], oy = block_org[3 * lb + 1], oz = block_org[3 * lb + 2];
+        uint8 lv = as_uint8(ix - ox) + PV_V * (as_uint8(iy - oy) + PV_V * as_uint8(iz - oz));
+        int8 live = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u) < (uint8)(n_live);
+        *(uint8 *)(K + g) = live ? (uint8)(lb * PV_V3) + lv : (uint8)(PV_INVALID);
+    } else {
+        *(uint8 *)(K + g) = pv_keys8u(ix, iy, iz, lb, home, n_live, table, slot_rank, cap_mask, NBX, NBY, r0, r1,
+                                      block_org);
+    }
+#if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
+    *(uint8 *)(O + g) = pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
+#elif defined(PV_NORMAL_MAP)
+    {
+        float fb0[8] PV_A8, fb1[8] PV_A8;
+        *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;
+        for (int l = 0; l < 8; ++l) O[g + l] = pv_map_orient(t, fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h);
+    }
+#else
+    *(uint8 *)(O + g) = (uint8)(ot);
+#endif
+}
+
 PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __global const uint *sel_tri,
                          __global const uint *sel_start, __global const uint *sel_lb, __global const uint *sel_home,
                          __global const uint *chunk_first, const int lookup, PV_EMIT_ARGS)
@@ -701,38 +744,10 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                 *(uint8 *)(K + g) = (uint8)(PV_INVALID);
                 continue;
             }
-            uint8 d = (uint8)(g) + lane, j = (uint8)(jb) + d;
-            if (kb) {
-                uint8 mm = (uint8)(b_m) + d;
-                j = (mm >= (uint8)(b_c)) ? (uint8)(b_r + 1u) + ((mm - (uint8)(b_c)) << kb) : (uint8)(b_r) + (mm << kb);
-            }
-            float8 b0, b1;
-            int8 ix, iy, iz;
-            uint8 l3;
-            pv_place8(j, (float8)(fn), (float8)(rx), (float8)(ry), (float8)(C.x), (float8)(C.y), (float8)(C.z),
-                      (float8)(CA.x), (float8)(CA.y), (float8)(CA.z), (float8)(CB.x), (float8)(CB.y), (float8)(CB.z),
-                      DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
-            *(uint8 *)(L3 + g) = l3;
-            if (!lookup) {  /* the triangle's one block: the keys in vector form */
-                int ox = block_org[3 * lb0], oy = block_org[3 * lb0 + 1], oz = block_org[3 * lb0 + 2];
-                uint8 lv = as_uint8(ix - ox) + PV_V * (as_uint8(iy - oy) + PV_V * as_uint8(iz - oz));
-                int8 live = as_int8(d < (uint8)(n_here));
-                *(uint8 *)(K + g) = live ? (uint8)(lb0 * PV_V3) + lv : (uint8)(PV_INVALID);
-            } else {
-                *(uint8 *)(K + g) = pv_keys8u(ix, iy, iz, lb0, sel_home[i0], n_here - g, table, slot_rank, cap_mask, NBX,
-                                              NBY, r0, r1, block_org);
-            }
-#if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
-            *(uint8 *)(O + g) = pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
-#elif defined(PV_NORMAL_MAP)
-            {
-                float fb0[8] PV_A8, fb1[8] PV_A8;
-                *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;
-                for (int l = 0; l < 8; ++l) O[g + l] = pv_map_orient(t, fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h);
-            }
-#else
-            *(uint8 *)(O + g) = (uint8)(ot);
-#endif
+            uint8 d = (uint8)(g) + lane;
+            uint8 j = kb ? pv_band_j8(b_r, b_m, b_c, kb, d) : (uint8)(jb) + d;
+            pv_emit_step1(g, j, t, fn, rx, ry, C, CA, CB, lb0, lookup ? sel_home[i0] : PV_INVALID, ot, n_here - g, lookup,
+                          K, O, L3, PV_EMIT_PASS);
         }
     } else {  /* several (small) triangles: each lane's triangle read, then eight samples a step as above */
         uint i = i0;
@@ -748,34 +763,9 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                     SEL[g] = SEL[g + 1] = SEL[g + 2] = SEL[g + 3] = SEL[g + 4] = SEL[g + 5] = SEL[g + 6] = SEL[g + 7] = i;
                     const uint t = sel_tri[i], n = tri_n[t];
                     const pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
-                    const pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
-                    uint8 j = pv_sample_j8(s0 + g - sel_start[i], n);
-                    float8 b0, b1;
-                    int8 ix, iy, iz;
-                    uint8 l3;
-                    pv_place8(j, (float8)((float)n), (float8)(tri_rot[2 * t]), (float8)(tri_rot[2 * t + 1]), (float8)(C.x),
-                              (float8)(C.y), (float8)(C.z), (float8)(CA.x), (float8)(CA.y), (float8)(CA.z), (float8)(CB.x),
-                              (float8)(CB.y), (float8)(CB.z), DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
-                    *(uint8 *)(L3 + g) = l3;
-                    const uint lb = sel_lb[i];
-                    if (!lookup) {
-                        int ox = block_org[3 * lb], oy = block_org[3 * lb + 1], oz = block_org[3 * lb + 2];
-                        *(uint8 *)(K + g) = (uint8)(lb * PV_V3) + as_uint8(ix - ox) + PV_V * (as_uint8(iy - oy) + PV_V * as_uint8(iz - oz));
-                    } else {
-                        *(uint8 *)(K + g) = pv_keys8u(ix, iy, iz, lb, sel_home[i], 8u, table, slot_rank, cap_mask, NBX, NBY,
-                                                      r0, r1, block_org);
-                    }
-#if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
-                    *(uint8 *)(O + g) = pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
-#elif defined(PV_NORMAL_MAP)
-                    {
-                        float fb0[8] PV_A8, fb1[8] PV_A8;
-                        *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;
-                        for (int l = 0; l < 8; ++l) O[g + l] = pv_map_orient(t, fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h);
-                    }
-#else
-                    *(uint8 *)(O + g) = (uint8)(tri_orient[t]);
-#endif
+                    pv_emit_step1(g, pv_sample_j8(s0 + g - sel_start[i], n), t, (float)n, tri_rot[2 * t], tri_rot[2 * t + 1],
+                                  C, pv_sub3(A, C), pv_sub3(B, C), sel_lb[i], lookup ? sel_home[i] : PV_INVALID,
+                                  tri_orient[t], 8u, lookup, K, O, L3, PV_EMIT_PASS);
                     continue;
                 }
             }
