@@ -12,11 +12,11 @@ PV_FN void pv_tri_range(const __global float *tri, uint t, int DX, int DY, int D
 {
     *a = pv_load3(tri, 3 * t); *b = pv_load3(tri, 3 * t + 1); *c = pv_load3(tri, 3 * t + 2);
     int d[3] = {DX, DY, DZ};
-    float mn[3] = {fmin(a->x, fmin(b->x, c->x)), fmin(a->y, fmin(b->y, c->y)), fmin(a->z, fmin(b->z, c->z))};
-    float mx[3] = {fmax(a->x, fmax(b->x, c->x)), fmax(a->y, fmax(b->y, c->y)), fmax(a->z, fmax(b->z, c->z))};
+    float mn[3] = {pv_fminf(a->x, pv_fminf(b->x, c->x)), pv_fminf(a->y, pv_fminf(b->y, c->y)), pv_fminf(a->z, pv_fminf(b->z, c->z))};
+    float mx[3] = {pv_fmaxf(a->x, pv_fmaxf(b->x, c->x)), pv_fmaxf(a->y, pv_fmaxf(b->y, c->y)), pv_fmaxf(a->z, pv_fmaxf(b->z, c->z))};
     for (int k = 0; k < 3; ++k) {
-        lo[k] = clamp((int)floor(mn[k]), 0, d[k] - 1);
-        hi[k] = clamp((int)floor(mx[k]), 0, d[k] - 1);
+        lo[k] = pv_clampi(pv_ifloor(mn[k]), 0, d[k] - 1);
+        hi[k] = pv_clampi(pv_ifloor(mx[k]), 0, d[k] - 1);
         /* a corner exactly on a voxel face also touches the voxel below it */
         if ((float)lo[k] == mn[k] && lo[k] > 0) lo[k] -= 1;
     }
@@ -26,6 +26,87 @@ PV_FN int pv_voxel_hit(pv_vec3 a, pv_vec3 b, pv_vec3 c, int x, int y, int z)
 {
     pv_vec3 o = pv_v3((float)x + 0.5f, (float)y + 0.5f, (float)z + 0.5f);
     return pv_tri_box_overlap(a, b, c, o, pv_v3(0.5f, 0.5f, 0.5f));
+}
+
+/* The cells of a box [lo, hi] that can pass pv_tri_box_overlap, for the two overlap kernels
+ * (cells are voxels, or a voxel's L3 cells; cell (x, y, z) is [x, x + 1] x [y, y + 1] x
+ * [z, z + 1] in the triangle's units): columns along the axis ax of the normal's largest
+ * component, a strip of them (fixed w) at a time cut to the columns whose square meets the
+ * triangle's projection on (u, w) -- the projection's u extent over the strip: its
+ * vertices inside, its edges' crossings of the strip's two lines -- and each column cut to
+ * the cells that can meet the triangle's plane (|n . centre - d| <= r). Both cuts are the
+ * exact bounds widened by eps, more than the rounding of the cut and of the test, so the
+ * test rejects every cell left out (the projection's and the plane's separating axes are
+ * among its 13). Coordinates from the box's low corner keep the numbers small. */
+typedef struct {
+    float U[3], W[3], iwe[3], nv[3], dp, rr, eps, span_u, span_a;
+    int ax, au, aw, cut;
+} pv_cut;
+
+PV_FN void pv_cut_init(pv_cut *C, pv_vec3 a, pv_vec3 b, pv_vec3 c, const int lo[3], const int hi[3], int every)
+{
+    pv_vec3 n = pv_cross3(pv_sub3(b, a), pv_sub3(c, a));
+    float nv[3] = {n.x, n.y, n.z}, l[3] = {(float)lo[0], (float)lo[1], (float)lo[2]};
+    float p0[3] = {a.x - l[0], a.y - l[1], a.z - l[2]}, p1[3] = {b.x - l[0], b.y - l[1], b.z - l[2]},
+          p2[3] = {c.x - l[0], c.y - l[1], c.z - l[2]};
+    int ax = (pv_fabsf(nv[0]) >= pv_fabsf(nv[1]) && pv_fabsf(nv[0]) >= pv_fabsf(nv[2])) ? 0 : (pv_fabsf(nv[1]) >= pv_fabsf(nv[2]) ? 1 : 2);
+    int au = ax == 0 ? 1 : 0, aw = ax == 2 ? 1 : 2;
+    C->ax = ax; C->au = au; C->aw = aw;
+    C->cut = !every && pv_fabsf(nv[ax]) > 0.0f;
+    float big = 0.0f;
+    for (int k = 0; k < 3; ++k) {
+        C->nv[k] = nv[k];
+        big = pv_fmaxf(big, pv_fmaxf(pv_fabsf(p0[k]), pv_fmaxf(pv_fabsf(p1[k]), pv_fabsf(p2[k]))));
+    }
+    C->eps = 1.0f / 64.0f + 1e-5f * pv_fmaxf(big, (float)pv_maxi(hi[0] - lo[0], pv_maxi(hi[1] - lo[1], hi[2] - lo[2])));
+    C->dp = nv[0] * p0[0] + nv[1] * p0[1] + nv[2] * p0[2];
+    C->rr = 0.5f * (pv_fabsf(nv[0]) + pv_fabsf(nv[1]) + pv_fabsf(nv[2]));
+    C->U[0] = p0[au]; C->U[1] = p1[au]; C->U[2] = p2[au];
+    C->W[0] = p0[aw]; C->W[1] = p1[aw]; C->W[2] = p2[aw];
+    for (int k = 0; k < 3; ++k) {  /* 1 / an edge's w extent (0: an edge along u) */
+        float dw = C->W[k == 2 ? 0 : k + 1] - C->W[k];
+        C->iwe[k] = dw != 0.0f ? 1.0f / dw : 0.0f;
+    }
+    C->span_u = (float)(hi[au] - lo[au]);
+    C->span_a = (float)(hi[ax] - lo[ax]);
+}
+
+/* The columns [*u0, *u1] of strip iw (0: none) */
+PV_FN int pv_cut_strip(const pv_cut *C, const int lo[3], const int hi[3], int iw, int *u0, int *u1)
+{
+    *u0 = lo[C->au]; *u1 = hi[C->au];
+    if (!C->cut) return 1;
+    float wl = (float)(iw - lo[C->aw]) - C->eps, wh = (float)(iw - lo[C->aw]) + 1.0f + C->eps;
+    float umn = INFINITY, umx = -INFINITY;
+    for (int k = 0; k < 3; ++k) {
+        int k2 = k == 2 ? 0 : k + 1;
+        float Uk = C->U[k], Wk = C->W[k];
+        if (Wk >= wl && Wk <= wh) { umn = pv_fminf(umn, Uk); umx = pv_fmaxf(umx, Uk); }
+        if (C->iwe[k] != 0.0f) {
+            float ta = (wl - Wk) * C->iwe[k], tb = (wh - Wk) * C->iwe[k];
+            if (ta >= 0.0f && ta <= 1.0f) { float uu = Uk + ta * (C->U[k2] - Uk); umn = pv_fminf(umn, uu); umx = pv_fmaxf(umx, uu); }
+            if (tb >= 0.0f && tb <= 1.0f) { float uu = Uk + tb * (C->U[k2] - Uk); umn = pv_fminf(umn, uu); umx = pv_fmaxf(umx, uu); }
+        }
+    }
+    if (!(umn <= umx)) return 0;
+    /* columns iu with [iu, iu + 1] meeting [umn - eps, umx + eps] */
+    *u0 = pv_maxi(*u0, lo[C->au] + pv_iceil(pv_fmaxf(umn - C->eps, -1.0f)) - 1);
+    *u1 = pv_mini(*u1, lo[C->au] + pv_ifloor(pv_fminf(umx + C->eps, C->span_u + 1.0f)));
+    return *u0 <= *u1;
+}
+
+/* The cells [*i0, *i1] along ax of column (iu, iw) (0: none) */
+PV_FN int pv_cut_row(const pv_cut *C, const int lo[3], const int hi[3], int iu, int iw, int *i0, int *i1)
+{
+    *i0 = lo[C->ax]; *i1 = hi[C->ax];
+    if (!C->cut) return 1;
+    float rest = C->dp - C->nv[C->au] * ((float)(iu - lo[C->au]) + 0.5f) - C->nv[C->aw] * ((float)(iw - lo[C->aw]) + 0.5f);
+    float u = (rest - C->rr) / C->nv[C->ax] - 0.5f, v = (rest + C->rr) / C->nv[C->ax] - 0.5f;
+    float ulo = pv_fminf(u, v) - C->eps, uhi = pv_fmaxf(u, v) + C->eps;
+    if (ulo > C->span_a + 1.0f || uhi < -1.0f) return 0;
+    *i0 = pv_maxi(*i0, lo[C->ax] + pv_iceil(pv_fmaxf(ulo, -1.0f)));
+    *i1 = pv_mini(*i1, lo[C->ax] + pv_ifloor(pv_fminf(uhi, C->span_a + 1.0f)));
+    return *i0 <= *i1;
 }
 
 /* The sampled voxels' bitmap over the valid blocks: bit lv of block rank r is bit lv % 32 of
@@ -55,7 +136,8 @@ __kernel void mark_voxels(const uint n, __global const int *coords,  /* (n, 3) *
     if (w != PV_INVALID) atomic_or(&bits[w], bit);
 }
 
-/* One work-item per triangle: how many voxels it overlaps (mode 0) or write them (mode 1). */
+/* One work-item per triangle: how many voxels it overlaps (mode 0) or write them (mode 1),
+ * the cells pv_cut leaves. */
 __kernel void overlap_voxels(const uint n_tri, const int mode,
                              __global const float *tri,       /* (m, 9) grid space */
                              __global const uint *tri_n,      /* (m,) 0 = skipped */
@@ -71,13 +153,29 @@ __kernel void overlap_voxels(const uint n_tri, const int mode,
     int lo[3], hi[3];
     pv_tri_range(tri, t, DX, DY, DZ, &a, &b, &c, lo, hi);
     uint k = 0u, o = (mode == 1) ? offset[t] : 0u;
-    for (int z = lo[2]; z <= hi[2]; ++z)
-        for (int y = lo[1]; y <= hi[1]; ++y)
-            for (int x = lo[0]; x <= hi[0]; ++x)
-                if (pv_voxel_hit(a, b, c, x, y, z)) {
-                    if (mode == 1) { voxels[3 * (o + k)] = x; voxels[3 * (o + k) + 1] = y; voxels[3 * (o + k) + 2] = z; }
+    pv_cut C;
+#ifdef PV_VOXELS_EVERY_CELL
+    pv_cut_init(&C, a, b, c, lo, hi, 1);
+#else
+    pv_cut_init(&C, a, b, c, lo, hi, 0);
+#endif
+    int p[3];
+    for (int iw = lo[C.aw]; iw <= hi[C.aw]; ++iw) {
+        int u0, u1;
+        if (!pv_cut_strip(&C, lo, hi, iw, &u0, &u1)) continue;
+        for (int iu = u0; iu <= u1; ++iu) {
+            int i0, i1;
+            if (!pv_cut_row(&C, lo, hi, iu, iw, &i0, &i1)) continue;
+            p[C.au] = iu; p[C.aw] = iw;
+            for (int i = i0; i <= i1; ++i) {
+                p[C.ax] = i;
+                if (pv_voxel_hit(a, b, c, p[0], p[1], p[2])) {
+                    if (mode == 1) { voxels[3 * (o + k)] = p[0]; voxels[3 * (o + k) + 1] = p[1]; voxels[3 * (o + k) + 2] = p[2]; }
                     ++k;
                 }
+            }
+        }
+    }
     if (mode == 0) count[t] = k;
 }
 
@@ -101,41 +199,22 @@ __kernel void overlap_missed(const uint n_tri,
      * separating-axis test; the box's voxels share a block or a few, so the last block's
      * rank is kept rather than probed again a voxel */
     uint last_key = PV_INVALID, rank = PV_INVALID;
-    /* rows along the axis of the normal's largest component, each cut to the voxels that can
-     * meet the triangle's plane (|n . centre - d| <= r), widened by a voxel each way (the test
-     * below includes the plane's axis: no voxel it accepts lies outside); coordinates from
-     * the box's low corner keep the numbers small */
-    float nv[3], av[3];
-    {
-        pv_vec3 n = pv_cross3(pv_sub3(b, a), pv_sub3(c, a));
-        nv[0] = n.x; nv[1] = n.y; nv[2] = n.z;
-        av[0] = a.x - (float)lo[0]; av[1] = a.y - (float)lo[1]; av[2] = a.z - (float)lo[2];
-    }
-    int ax = (fabs(nv[0]) >= fabs(nv[1]) && fabs(nv[0]) >= fabs(nv[2])) ? 0 : (fabs(nv[1]) >= fabs(nv[2]) ? 1 : 2);
-    int au = ax == 0 ? 1 : 0, aw = ax == 2 ? 1 : 2;
+    pv_cut C;
 #ifdef PV_VOXELS_EVERY_CELL  /* the loop over the box's every voxel it replaced (tests build it) */
-    const int use_plane = 0;
+    pv_cut_init(&C, a, b, c, lo, hi, 1);
 #else
-    const int use_plane = fabs(nv[ax]) > 0.0f && hi[ax] - lo[ax] >= 3;  /* short rows: the cut costs more than it saves */
+    pv_cut_init(&C, a, b, c, lo, hi, 0);
 #endif
-    float dp = nv[0] * av[0] + nv[1] * av[1] + nv[2] * av[2];
-    float rr = 0.5f * (fabs(nv[0]) + fabs(nv[1]) + fabs(nv[2]));
     int p[3];
-    for (int iw = lo[aw]; iw <= hi[aw]; ++iw)
-        for (int iu = lo[au]; iu <= hi[au]; ++iu) {
-            int i0 = lo[ax], i1 = hi[ax];
-            if (use_plane) {
-                float rest = dp - nv[au] * ((float)(iu - lo[au]) + 0.5f) - nv[aw] * ((float)(iw - lo[aw]) + 0.5f);
-                float u = (rest - rr) / nv[ax] - 0.5f, v = (rest + rr) / nv[ax] - 0.5f;
-                float ulo = fmin(u, v), uhi = fmax(u, v);
-                float span = (float)(hi[ax] - lo[ax]);
-                if (ulo > span + 1.0f || uhi < -2.0f) continue;
-                i0 = max(i0, lo[ax] + (int)floor(fmax(ulo, -2.0f)) - 1);
-                i1 = min(i1, lo[ax] + (int)floor(fmin(uhi, span + 1.0f)) + 1);
-            }
-            p[au] = iu; p[aw] = iw;
+    for (int iw = lo[C.aw]; iw <= hi[C.aw]; ++iw) {
+        int u0, u1;
+        if (!pv_cut_strip(&C, lo, hi, iw, &u0, &u1)) continue;
+        for (int iu = u0; iu <= u1; ++iu) {
+            int i0, i1;
+            if (!pv_cut_row(&C, lo, hi, iu, iw, &i0, &i1)) continue;
+            p[C.au] = iu; p[C.aw] = iw;
             for (int i = i0; i <= i1; ++i) {
-                p[ax] = i;
+                p[C.ax] = i;
                 int x = p[0], y = p[1], z = p[2];
                 uint key = pv_voxel_block((uint)x, (uint)y, (uint)z, NBX, NBY), bit;
                 if (key != last_key) { rank = pv_block_rank(key, table, slot_rank, cap_mask); last_key = key; }
@@ -147,6 +226,7 @@ __kernel void overlap_missed(const uint n_tri,
                 }
             }
         }
+    }
 }
 
 /* One work-item per (triangle, voxel) pair: the 512-bit mask of the voxel's L3 cells the
@@ -168,39 +248,36 @@ __kernel void overlap_l3(const uint n_pairs,
     uint m[16];
     for (int w = 0; w < 16; ++w) m[w] = 0u;
     int lo[3], hi[3];
-    float mn[3] = {fmin(a.x, fmin(b.x, c.x)), fmin(a.y, fmin(b.y, c.y)), fmin(a.z, fmin(b.z, c.z))};
-    float mx[3] = {fmax(a.x, fmax(b.x, c.x)), fmax(a.y, fmax(b.y, c.y)), fmax(a.z, fmax(b.z, c.z))};
+    float mn[3] = {pv_fminf(a.x, pv_fminf(b.x, c.x)), pv_fminf(a.y, pv_fminf(b.y, c.y)), pv_fminf(a.z, pv_fminf(b.z, c.z))};
+    float mx[3] = {pv_fmaxf(a.x, pv_fmaxf(b.x, c.x)), pv_fmaxf(a.y, pv_fmaxf(b.y, c.y)), pv_fmaxf(a.z, pv_fmaxf(b.z, c.z))};
     for (int k = 0; k < 3; ++k) {
-        lo[k] = clamp((int)floor(mn[k]) - 1, 0, 7);
-        hi[k] = clamp((int)floor(mx[k]), 0, 7);
+        lo[k] = pv_clampi(pv_ifloor(mn[k]) - 1, 0, 7);
+        hi[k] = pv_clampi(pv_ifloor(mx[k]), 0, 7);
     }
-    /* a row's cells that can meet the triangle's plane (|n . centre - d| <= r), widened by a
-     * cell each way: the exact test below then runs on those alone (it includes the plane's
-     * axis, so no cell it accepts lies outside; a triangle that grazes the voxel -- the pairs
-     * here are the voxels sampling missed -- crosses few of its 512 cells) */
-    pv_vec3 nrm = pv_cross3(pv_sub3(b, a), pv_sub3(c, a));
-    float d = nrm.x * a.x + nrm.y * a.y + nrm.z * a.z, r = 0.5f * (fabs(nrm.x) + fabs(nrm.y) + fabs(nrm.z));
+    /* the cells pv_cut leaves (a triangle that grazes the voxel -- the pairs here are the
+     * voxels sampling missed -- crosses few of its 512 cells) */
+    pv_cut C;
 #ifdef PV_L3_EVERY_CELL  /* the loop over the box's every cell it replaced (tests build it) */
-    const int use_plane = 0;
+    pv_cut_init(&C, a, b, c, lo, hi, 1);
 #else
-    int use_plane = fabs(nrm.x) > 1e-3f * (fabs(nrm.y) + fabs(nrm.z)) && fabs(nrm.x) > 0.0f;
+    pv_cut_init(&C, a, b, c, lo, hi, 0);
 #endif
-    for (int z = lo[2]; z <= hi[2]; ++z)
-        for (int y = lo[1]; y <= hi[1]; ++y) {
-            int x0 = lo[0], x1 = hi[0];
-            if (use_plane) {
-                float rest = d - nrm.y * ((float)y + 0.5f) - nrm.z * ((float)z + 0.5f);
-                float u = (rest - r) / nrm.x - 0.5f, v = (rest + r) / nrm.x - 0.5f;
-                float ulo = fmin(u, v), uhi = fmax(u, v);
-                if (ulo > 8.0f || uhi < -1.0f) continue;
-                x0 = max(x0, (int)floor(fmax(ulo, -1.0f)) - 1);
-                x1 = min(x1, (int)floor(fmin(uhi, 8.0f)) + 1);
-            }
-            for (int x = x0; x <= x1; ++x)
-                if (pv_voxel_hit(a, b, c, x, y, z)) {
-                    uint bit = (uint)(x + 8 * (y + 8 * z));
+    int q[3];
+    for (int iw = lo[C.aw]; iw <= hi[C.aw]; ++iw) {
+        int u0, u1;
+        if (!pv_cut_strip(&C, lo, hi, iw, &u0, &u1)) continue;
+        for (int iu = u0; iu <= u1; ++iu) {
+            int i0, i1;
+            if (!pv_cut_row(&C, lo, hi, iu, iw, &i0, &i1)) continue;
+            q[C.au] = iu; q[C.aw] = iw;
+            for (int i = i0; i <= i1; ++i) {
+                q[C.ax] = i;
+                if (pv_voxel_hit(a, b, c, q[0], q[1], q[2])) {
+                    uint bit = (uint)(q[0] + 8 * (q[1] + 8 * q[2]));
                     m[bit >> 5] |= 1u << (bit & 31u);
                 }
+            }
         }
+    }
     for (int w = 0; w < 16; ++w) mask[16 * p + w] = m[w];
 }

@@ -162,15 +162,39 @@ def test_conservative_cells_by_rows_give_every_cells_test(monkeypatch):
         assert np.array_equal(getattr(a, f), getattr(b, f)), f
 
 
-@pytest.mark.parametrize("scene", ["spot", "sphere"])
+def _soup(seed=3):
+    """Triangles that stress overlap_missed's cuts: random ones of every size, slivers, and
+    axis-aligned ones with vertices on voxel faces (the grid is the soup's box at 160: a
+    unit of 1/160), whose voxels the box test only touches."""
+    rng = np.random.default_rng(seed)
+    tris = []
+    for s in (0.002, 0.01, 0.05, 0.3):
+        c = rng.uniform(0.1, 0.9, (60, 1, 3))
+        tris.append(c + rng.normal(0, s, (60, 3, 3)))
+    c = rng.uniform(0.1, 0.9, (60, 1, 3))
+    d = rng.normal(0, 0.2, (60, 1, 3))
+    tris.append(np.concatenate([c, c + d, c + d * (1 + 1e-3) + rng.normal(0, 1e-4, (60, 1, 3))], 1))  # slivers
+    q = rng.integers(16, 144, (60, 3, 3)).astype(np.float64) / 160.0
+    ax = rng.integers(0, 3, 60)
+    q[np.arange(60), :, ax] = q[np.arange(60), :1, ax]  # each in a plane x, y or z = k / 160
+    tris.append(q)
+    t = np.concatenate(tris)
+    t = np.concatenate([t, [[[0, 0, 0], [1, 0, 0], [0, 1, 1]], [[1, 1, 1], [0, 1, 1], [1, 0, 0]]]])  # the box
+    return Mesh(t.reshape(-1, 3), np.arange(3 * len(t)).reshape(-1, 3))
+
+
+@pytest.mark.parametrize("scene", ["spot", "sphere", "soup"])
 def test_conservative_voxels_by_rows_give_every_voxels_test(monkeypatch, scene):
-    # overlap_missed tests, row by row along the normal's largest axis, only the voxels that
-    # can meet the triangle's plane (widened by a voxel); -DPV_VOXELS_EVERY_CELL builds the
-    # loop over the triangle box's every voxel: the same pairs, the same volume. The
-    # icosphere's large triangles take the cut rows, spot's small ones mostly not.
+    # overlap_missed visits, along the normal's largest axis, only the columns whose square
+    # meets the triangle's projection and in them only the voxels that can meet its plane
+    # (both cuts widened by eps); -DPV_VOXELS_EVERY_CELL builds the loop over the triangle
+    # box's every voxel: the same pairs, the same volume. The icosphere's triangles are
+    # large, spot's small; the soup mixes sizes, slivers and faces on voxel planes.
     from tests.test04_records import _build_with
     if scene == "spot":
         mesh = Mesh.load(data_path("meshes/spot.obj"))
+    elif scene == "soup":
+        mesh = _soup()
     else:
         tm = trimesh.creation.icosphere(1)
         mesh = Mesh(np.asarray(tm.vertices, np.float64), np.asarray(tm.faces, np.int64))
@@ -180,6 +204,12 @@ def test_conservative_voxels_by_rows_give_every_voxels_test(monkeypatch, scene):
     assert a.stats["conservative_added"] > 500
     for f in ("coords", "sggx", "coverage", "occupancy", "count", "material"):
         assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    if scene == "soup":  # and the exact overlap set of the reference
+        k = MeshNodes([mesh], "normals")
+        g = Grid(k.bbox(), 160, 64)
+        tri, _ = k._assemble(g, 0, 1)
+        exact_keys, _ = rv.overlap_voxels(tri, g.dims)
+        np.testing.assert_array_equal(linear_index(a.coords, g.dims), exact_keys)
 
 
 def test_cover_counts_match_the_unpacked_bits():

@@ -125,6 +125,9 @@ PV_FN float pv_clampf(float x, float lo, float hi) { return pv_fminf(pv_fmaxf(x,
  * from vectorizing. Same results as (int)floor(x) and clamp(). */
 PV_FN int pv_ifloor(float x) { int i = (int)x; return i - (int)(x < (float)i); }
 PV_FN int pv_clampi(int x, int lo, int hi) { return x < lo ? lo : (x > hi ? hi : x); }
+PV_FN int pv_iceil(float x) { return -pv_ifloor(-x); }
+PV_FN int pv_mini(int a, int b) { return a < b ? a : b; }
+PV_FN int pv_maxi(int a, int b) { return a > b ? a : b; }
 /* x - floor(x) for finite |x| < 2^31 (the same bits as with floorf) */
 PV_FN float pv_fracf(float x) { return x - (float)pv_ifloor(x); }
 
