@@ -11,7 +11,8 @@
  * A chunk's samples fall in few voxels and, on a flat-shaded triangle, share weight,
  * orientation and material, so work-item 0 merges them in a small cache of PV_AGG_SLOTS
  * (voxel, orientation, triangle) entries, each with its sample count and its 512-bit L3
- * mask, and writes one record an entry (pv/grid.h, PV_REC_*): the later stages read records,
+ * mask (found by a voxel's offset in the chunk's box, pv_merge_direct, on flat-shaded
+ * meshes; else by a hashed index, pv_agg_add), and writes one record an entry (pv/grid.h, PV_REC_*): the later stages read records,
  * not samples (bunny at 256: 19.8 M samples, 0.8 M records). Every per-voxel reduction
  * downstream sums integers or ORs bits, so a record of c samples gives the same bits as its
  * c samples would. Records go to consecutive slots from counters[0] (one atomic a flush, in
@@ -46,6 +47,10 @@
 #define PV_MERGE_S 8u  /* 8 with chunks of 512 (4 with 256): helmet 256 records 2.14 M -> 1.93 M, wall -5% */
 #endif
 #define PV_MERGE_ORDER(v) (((v) % (PV_TRI_CHUNK / PV_MERGE_S)) * PV_MERGE_S + (v) / (PV_TRI_CHUNK / PV_MERGE_S))
+/* the direct merge (pv_merge_direct) of flat-shaded chunks; -DPV_MERGE_HASHED: the hashed one alone */
+#if !defined(PV_NORMAL_MAP) && !defined(PV_MERGE_HASHED)
+#define PV_DIRECT
+#endif
 #define PV_REC_PAD 16u
 #define PV_REC_INLINE_MAX 64u
 #if PV_TRI_CHUNK > 16383
@@ -687,7 +692,7 @@ PV_FN uint8 pv_keys8u(int8 ix, int8 iy, int8 iz, uint lb, uint home, uint n_live
  * placed into K, O and L3 at g; lanes from n_live on get PV_INVALID keys. */
 PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t, float fn, float rx, float ry,
         pv_vec3 C, pv_vec3 CA, pv_vec3 CB, uint lb, uint home, uint ot, uint n_live, const int lookup,
-        uint *K, uint *O, uint *L3, PV_EMIT_ARGS)
+        uint *K, uint *O, uint *L3, int *X, int *Y, int *Z, PV_EMIT_ARGS)
 {
     float8 b0, b1;
     int8 ix, iy, iz;
@@ -696,6 +701,9 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
               (float8)(CA.x), (float8)(CA.y), (float8)(CA.z), (float8)(CB.x), (float8)(CB.y), (float8)(CB.z),
               DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
     *(uint8 *)(L3 + g) = l3;
+#ifdef PV_DIRECT
+    *(int8 *)(X + g) = ix; *(int8 *)(Y + g) = iy; *(int8 *)(Z + g) = iz;
+#endif
     if (!lookup) {  /* the triangle's one block: the keys in vector form */
         int ox = block_org[3 * lb], oy = block_org[3 * lb + 1], oz = block_org[3 * lb + 2];
         uint8 lv = as_uint8(ix - ox) + PV_V * (as_uint8(iy - oy) + PV_V * as_uint8(iz - oz));
@@ -718,11 +726,87 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
 #endif
 }
 
+#ifdef PV_DIRECT
+/* The direct merge of a one-triangle chunk on a flat-shaded mesh: when its samples' voxels
+ * lie in one block and in a box of at most PV_DIRECT_SLOTS voxels (a chunk is a compact
+ * tile of the triangle, pv_sample_j), each sample's entry is its voxel's offset in the box,
+ * found with no hashing or compare: a vector pass finds the box, a second the samples'
+ * offsets, and the scalar loop only counts and sets the cell bit. The entries then go to
+ * the cache in box order, one a voxel (the hashed merge may leave twins), and are written
+ * as the hashed merge's are: the same samples, counts and cells a (voxel, triangle), so the
+ * same sums and bits downstream. Returns 0 (nothing done) when the chunk does not fit;
+ * -DPV_MERGE_HASHED builds the hashed merge alone (tests compare the two). */
+#ifndef PV_DIRECT_SLOTS
+#define PV_DIRECT_SLOTS 256
+#endif
+PV_FN int pv_min8i(int8 v)
+{
+    int4 h = v.lo < v.hi ? v.lo : v.hi;
+    int2 q = h.lo < h.hi ? h.lo : h.hi;
+    return q.x < q.y ? q.x : q.y;
+}
+PV_FN int pv_max8i(int8 v)
+{
+    int4 h = v.lo > v.hi ? v.lo : v.hi;
+    int2 q = h.lo > h.hi ? h.lo : h.hi;
+    return q.x > q.y ? q.x : q.y;
+}
+
+PV_FN __attribute__((always_inline)) int pv_merge_direct(const uint *K, const uint *L3, const uint *O, const uint *SEL,
+        const int *X, const int *Y, const int *Z, const uint n_here, const int multi, pv_agg *a, PV_MERGE_ARGS)
+{
+    const uint8 inv = (uint8)(PV_INVALID);
+    const int big = 1 << 30;
+    int8 mnx = (int8)(big), mny = (int8)(big), mnz = (int8)(big), mxx = (int8)(-big), mxy = (int8)(-big), mxz = (int8)(-big);
+    for (uint g = 0u; g < n_here; g += 8u) {
+        int8 ok = *(const uint8 *)(K + g) != inv;
+        int8 x = *(const int8 *)(X + g), y = *(const int8 *)(Y + g), z = *(const int8 *)(Z + g);
+        mnx = ok && x < mnx ? x : mnx; mxx = ok && x > mxx ? x : mxx;
+        mny = ok && y < mny ? y : mny; mxy = ok && y > mxy ? y : mxy;
+        mnz = ok && z < mnz ? z : mnz; mxz = ok && z > mxz ? z : mxz;
+    }
+    const int x0 = pv_min8i(mnx), y0 = pv_min8i(mny), z0 = pv_min8i(mnz);
+    if (x0 == big) return 1;  /* no sample of the chunk lands in this batch */
+    const int bx = pv_max8i(mxx) - x0 + 1, by = pv_max8i(mxy) - y0 + 1, bz = pv_max8i(mxz) - z0 + 1;
+    if (bx > PV_DIRECT_SLOTS || by > PV_DIRECT_SLOTS || bz > PV_DIRECT_SLOTS || bx * by * bz > PV_DIRECT_SLOTS) return 0;
+    const int vol = bx * by * bz;
+    uint S[PV_TRI_CHUNK] PV_A8;
+    uchar idx[PV_DIRECT_SLOTS];  /* entry + 1 a box voxel, for the current triangle; 0: none yet */
+    for (uint g = 0u; g < n_here; g += 8u) {  /* the box offsets */
+        int8 x = *(const int8 *)(X + g) - x0, y = *(const int8 *)(Y + g) - y0, z = *(const int8 *)(Z + g) - z0;
+        *(uint8 *)(S + g) = as_uint8(x + bx * (y + by * z));
+    }
+    for (int e = 0; e < vol; ++e) idx[e] = (uchar)0;
+    uint cur = SEL[0];
+    for (uint v = 0u; v < n_here; ++v) {
+        uint k = K[v], l = L3[v];
+        if (k == PV_INVALID) continue;
+        if (multi && SEL[v] != cur) {  /* the next triangle (a chunk's come in order): new entries */
+            cur = SEL[v];
+            for (int f = 0; f < vol; ++f) idx[f] = (uchar)0;
+        }
+        uint o = S[v], e = idx[o];
+        if (e == 0u) {
+            if (a->used == PV_AGG_SLOTS) {  /* a full cache: written, and the index with it */
+                pv_agg_flush(a, PV_MERGE_PASS);
+                for (int f = 0; f < vol; ++f) idx[f] = (uchar)0;
+            }
+            e = pv_agg_new(a, 0u, k, multi ? O[v] : O[0], l, cur, PV_MERGE_PASS) + 1u;
+            idx[o] = (uchar)e;
+        }
+        a->cnt[e - 1u] += 1u;
+        a->mask[e - 1u][l >> 5] |= 1u << (l & 31u);
+    }
+    return 1;
+}
+#endif
+
 PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __global const uint *sel_tri,
                          __global const uint *sel_start, __global const uint *sel_lb, __global const uint *sel_home,
                          __global const uint *chunk_first, const int lookup, PV_EMIT_ARGS)
 {
     uint K[PV_TRI_CHUNK] PV_A8, O[PV_TRI_CHUNK] PV_A8, L3[PV_TRI_CHUNK] PV_A8, SEL[PV_TRI_CHUNK];
+    int X[PV_TRI_CHUNK] PV_A8, Y[PV_TRI_CHUNK] PV_A8, Z[PV_TRI_CHUNK] PV_A8;  /* the voxels (PV_DIRECT) */
     const uint s0 = c * PV_TRI_CHUNK, i0 = chunk_first[c];
     const uint n_here = min((uint)PV_TRI_CHUNK, n_total - s0);
     const int single = i0 + 1u >= n_sel || sel_start[i0 + 1u] >= s0 + n_here;
@@ -747,7 +831,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             uint8 d = (uint8)(g) + lane;
             uint8 j = kb ? pv_band_j8(b_r, b_m, b_c, kb, d) : (uint8)(jb) + d;
             pv_emit_step1(g, j, t, fn, rx, ry, C, CA, CB, lb0, lookup ? sel_home[i0] : PV_INVALID, ot, n_here - g, lookup,
-                          K, O, L3, PV_EMIT_PASS);
+                          K, O, L3, X, Y, Z, PV_EMIT_PASS);
         }
     } else {  /* several (small) triangles: each lane's triangle read, then eight samples a step as above */
         uint i = i0;
@@ -765,7 +849,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                     const pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
                     pv_emit_step1(g, pv_sample_j8(s0 + g - sel_start[i], n), t, (float)n, tri_rot[2 * t], tri_rot[2 * t + 1],
                                   C, pv_sub3(A, C), pv_sub3(B, C), sel_lb[i], lookup ? sel_home[i] : PV_INVALID,
-                                  tri_orient[t], 8u, lookup, K, O, L3, PV_EMIT_PASS);
+                                  tri_orient[t], 8u, lookup, K, O, L3, X, Y, Z, PV_EMIT_PASS);
                     continue;
                 }
             }
@@ -798,6 +882,9 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                       *(float8 *)cv[2], *(float8 *)av[0], *(float8 *)av[1], *(float8 *)av[2], *(float8 *)bv[0],
                       *(float8 *)bv[1], *(float8 *)bv[2], DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
             *(uint8 *)(L3 + g) = l3;
+#ifdef PV_DIRECT
+            *(int8 *)(X + g) = ix; *(int8 *)(Y + g) = iy; *(int8 *)(Z + g) = iz;
+#endif
             *(uint8 *)(K + g) = pv_keys8(ix, iy, iz, lbv, hv, lookup, n_here - g, table, slot_rank, cap_mask, NBX, NBY,
                                          r0, r1, block_org);
 #if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
@@ -817,6 +904,13 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
     const int transpose = single || n_here < PV_TRI_CHUNK;
     pv_agg a;
     pv_agg_init(&a);
+#ifdef PV_DIRECT
+    if (single ? pv_merge_direct(K, L3, O, SEL, X, Y, Z, n_here, 0, &a, PV_MERGE_PASS)
+               : pv_merge_direct(K, L3, O, SEL, X, Y, Z, n_here, 1, &a, PV_MERGE_PASS)) {
+        pv_agg_flush(&a, PV_MERGE_PASS);
+        return;
+    }
+#endif
     for (uint v = 0u; v < PV_TRI_CHUNK; ++v) {
         uint k = PV_VISIT(v, transpose);
         if (K[k] != PV_INVALID) pv_agg_add(&a, K[k], O[k], L3[k], SEL[k], PV_MERGE_PASS);

@@ -254,8 +254,10 @@ def test_transposed_merge_order_halves_a_plates_records_and_keeps_its_bits(monke
     # With the 16-entry cache it was built for the transposed order halves the records; the
     # 32-entry default evicts less either way, and the order still saves a third.
     # (-DPV_PLAIN_ORDER: chunks in point order, the strips; the default band order's tiles
-    # are compact already, test_band_order_... below.)
+    # are compact already, test_band_order_... below.) The visit order is the hashed merge's
+    # (-DPV_MERGE_HASHED; the direct merge's entries do not depend on it).
     plate = _plate(3)
+    _build_emit_with(monkeypatch, "-DPV_MERGE_HASHED")
     _build_emit_with(monkeypatch, "-DPV_PLAIN_ORDER")
     a = pyvox.voxelize(plate, resolution=128, progress=False)
     _build_emit_with(monkeypatch, "-DPV_MERGE_S=1u")
@@ -264,6 +266,7 @@ def test_transposed_merge_order_halves_a_plates_records_and_keeps_its_bits(monke
     assert 1.5 * a.stats["records"] < b.stats["records"]
     assert _same(a, b)
     monkeypatch.undo()
+    _build_emit_with(monkeypatch, "-DPV_MERGE_HASHED")
     _build_emit_with(monkeypatch, "-DPV_PLAIN_ORDER")
     _build_emit_with(monkeypatch, "-DPV_AGG_SLOTS=16")
     _build_emit_with(monkeypatch, "-DPV_AGG_HASH_BITS=6")
@@ -518,7 +521,9 @@ def test_chunk_and_group_emitters_give_the_same_records(monkeypatch, scene):
     # (pv_emit_group, for GPUs) and a work-item a chunk placing eight samples a step in
     # float8 (pv_emit_chunk, PoCL's CPU device). Same samples, cells, orientations and merge:
     # the same records and volume. The sphere's small triangles share chunks (the scalar
-    # branch); the plate's two triangles cross blocks (hash lookups per lane).
+    # branch); the plate's two triangles cross blocks (hash lookups per lane). The group
+    # layout merges through the hashed index: the records are compared with the chunk
+    # layout's hashed merge (-DPV_MERGE_HASHED), the volume with its direct merge too.
     if scene == "sphere":
         m, kw = _mesh(), dict(resolution=96, voxels_per_block=16)
     elif scene == "normal-map-sphere":  # chunks over several small triangles, each lane its own map frame
@@ -531,11 +536,15 @@ def test_chunk_and_group_emitters_give_the_same_records(monkeypatch, scene):
         m = _plate(9, uvs=np.array([[-0.4, 0], [1.3, 0], [1.3, 1.7], [-0.4, 1.7]], float), normal_map=nmap)
         kw = dict(resolution=80, voxels_per_block=8)
     out = {}
+    monkeypatch.setattr(V.MeshNodes, "chunk_emit", True)
+    direct = pyvox.voxelize(m, progress=False, **kw)
+    _build_emit_with(monkeypatch, "-DPV_MERGE_HASHED")
     for flag in (False, True):
         monkeypatch.setattr(V.MeshNodes, "chunk_emit", flag)
         out[flag] = pyvox.voxelize(m, progress=False, **kw)
         out[flag, "batched"] = pyvox.voxelize(m, progress=False, memory_budget=6 << 20, **kw)
     a, b = out[False], out[True]
+    assert _same(a, direct)
     assert a.stats["samples"] == b.stats["samples"] > 10 ** 5
     assert a.stats["records"] == b.stats["records"] and a.stats["mask_overflow"] == b.stats["mask_overflow"] == 0
     if scene.startswith("normal-map"):  # nearly every sample its own orientation: listed, few records
@@ -872,3 +881,37 @@ def test_huge_page_switch_is_restored(monkeypatch):
     seen.clear()
     probe(0)
     assert seen == [True]
+
+
+@pytest.mark.parametrize("scene", ["sphere", "large-sphere", "materials"])
+@pytest.mark.parametrize("option", ["", "-DPV_DIRECT_SLOTS=12", "-DPV_AGG_SLOTS=16"])
+def test_direct_merge_gives_the_hashed_merges_bits(monkeypatch, scene, option):
+    # pv_merge_direct: a flat-shaded chunk whose voxels fit a box of PV_DIRECT_SLOTS finds
+    # each sample's entry by its offset in the box (the current triangle's entries; a chunk's
+    # triangles come in order), with no hashing: one entry a (voxel, triangle), so no twins
+    # and fewer records, the same counts and cells. -DPV_MERGE_HASHED builds the hashed
+    # merge alone. A box of 12 sends most chunks to the hashed merge (both in one run); a
+    # cache of 16 entries fills inside the direct loop (a flush mid-chunk). Small triangles
+    # in 16-voxel blocks (chunks over several triangles and blocks), large ones (one-triangle
+    # chunks), and per-face materials; one batch or several.
+    if scene == "sphere":
+        m, kw = _mesh(), dict(resolution=96, voxels_per_block=16)
+    elif scene == "large-sphere":
+        m, kw = _mesh(1), dict(resolution=128)
+    else:
+        s = _mesh(3)
+        mats = (np.arange(s.n_faces) * 7919 % 3).astype(np.int64)
+        m, kw = Mesh(s.vertices, s.faces, material_ids=mats), dict(resolution=80, voxels_per_block=16)
+    if option:
+        _build_emit_with(monkeypatch, option)
+    a = pyvox.voxelize(m, progress=False, **kw)
+    a_b = pyvox.voxelize(m, progress=False, memory_budget=(48 if scene == "large-sphere" else 6) << 20, **kw)
+    _build_emit_with(monkeypatch, "-DPV_MERGE_HASHED")
+    b = pyvox.voxelize(m, progress=False, **kw)
+    assert a.stats["samples"] == b.stats["samples"] > 10 ** 5
+    if not option:
+        assert a.stats["records"] < b.stats["records"]
+    assert a_b.stats["batches"] > 1
+    assert _same(a, b) and _same(a, a_b)
+    if scene == "materials":
+        assert len(np.unique(a.material)) == 3
