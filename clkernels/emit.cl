@@ -47,8 +47,9 @@
 #define PV_MERGE_S 8u  /* 8 with chunks of 512 (4 with 256): helmet 256 records 2.14 M -> 1.93 M, wall -5% */
 #endif
 #define PV_MERGE_ORDER(v) (((v) % (PV_TRI_CHUNK / PV_MERGE_S)) * PV_MERGE_S + (v) / (PV_TRI_CHUNK / PV_MERGE_S))
-/* the direct merge (pv_merge_direct) of flat-shaded chunks; -DPV_MERGE_HASHED: the hashed one alone */
-#if !defined(PV_NORMAL_MAP) && !defined(PV_MERGE_HASHED)
+/* the direct merge (pv_merge_direct) where entries are (voxel, triangle): flat-shaded chunks and
+ * orientation lists; -DPV_MERGE_HASHED (and the old orientation key): the hashed one alone */
+#if (!defined(PV_NORMAL_MAP) || defined(PV_LIST_RECORDS)) && !defined(PV_MERGE_HASHED) && !defined(PV_MERGE_KEYS_ORIENT)
 #define PV_DIRECT
 #endif
 #define PV_REC_PAD 16u
@@ -727,15 +728,17 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
 }
 
 #ifdef PV_DIRECT
-/* The direct merge of a one-triangle chunk on a flat-shaded mesh: when its samples' voxels
- * lie in one block and in a box of at most PV_DIRECT_SLOTS voxels (a chunk is a compact
- * tile of the triangle, pv_sample_j), each sample's entry is its voxel's offset in the box,
- * found with no hashing or compare: a vector pass finds the box, a second the samples'
- * offsets, and the scalar loop only counts and sets the cell bit. The entries then go to
- * the cache in box order, one a voxel (the hashed merge may leave twins), and are written
- * as the hashed merge's are: the same samples, counts and cells a (voxel, triangle), so the
- * same sums and bits downstream. Returns 0 (nothing done) when the chunk does not fit;
- * -DPV_MERGE_HASHED builds the hashed merge alone (tests compare the two). */
+/* The direct merge, where entries are (voxel, triangle) (flat shading, orientation lists):
+ * when a chunk's voxels fit a box of at most PV_DIRECT_SLOTS (a chunk is a compact tile of
+ * a triangle, pv_sample_j, or a few small neighbouring triangles), a sample's entry is found
+ * by its voxel's offset in the box, an index of the current triangle's entries (a chunk's
+ * triangles come in order; the index is cleared at each), with no hashing or key compare:
+ * a vector pass finds the box from the voxels pv_emit_step1 kept, a second the offsets,
+ * and the scalar loop counts, sets the cell bit (and lists the orientation). One entry a
+ * (voxel, triangle) -- the hashed merge may leave twins, so fewer records -- written as
+ * the hashed merge's are: the same samples, counts, cells and lists, so the same sums and
+ * bits downstream. Returns 0 (nothing done) when the box is larger; -DPV_MERGE_HASHED
+ * builds the hashed merge alone (tests compare the two). */
 #ifndef PV_DIRECT_SLOTS
 #define PV_DIRECT_SLOTS 256
 #endif
@@ -791,9 +794,16 @@ PV_FN __attribute__((always_inline)) int pv_merge_direct(const uint *K, const ui
                 pv_agg_flush(a, PV_MERGE_PASS);
                 for (int f = 0; f < vol; ++f) idx[f] = (uchar)0;
             }
+#ifdef PV_LIST_RECORDS
+            e = pv_agg_new(a, 0u, k, O[v], l, cur, PV_MERGE_PASS) + 1u;
+#else
             e = pv_agg_new(a, 0u, k, multi ? O[v] : O[0], l, cur, PV_MERGE_PASS) + 1u;
+#endif
             idx[o] = (uchar)e;
         }
+#ifdef PV_LIST_RECORDS  /* the sample's orientation for its entry's list, as pv_agg_add */
+        a->bo[a->nb] = O[v]; a->bl[a->nb] = (ushort)l; a->be[a->nb] = (uchar)(e - 1u); ++a->nb;
+#endif
         a->cnt[e - 1u] += 1u;
         a->mask[e - 1u][l >> 5] |= 1u << (l & 31u);
     }

@@ -883,7 +883,7 @@ def test_huge_page_switch_is_restored(monkeypatch):
     assert seen == [True]
 
 
-@pytest.mark.parametrize("scene", ["sphere", "large-sphere", "materials"])
+@pytest.mark.parametrize("scene", ["sphere", "large-sphere", "materials", "normal-map-sphere"])
 @pytest.mark.parametrize("option", ["", "-DPV_DIRECT_SLOTS=12", "-DPV_AGG_SLOTS=16"])
 def test_direct_merge_gives_the_hashed_merges_bits(monkeypatch, scene, option):
     # pv_merge_direct: a flat-shaded chunk whose voxels fit a box of PV_DIRECT_SLOTS finds
@@ -893,8 +893,12 @@ def test_direct_merge_gives_the_hashed_merges_bits(monkeypatch, scene, option):
     # merge alone. A box of 12 sends most chunks to the hashed merge (both in one run); a
     # cache of 16 entries fills inside the direct loop (a flush mid-chunk). Small triangles
     # in 16-voxel blocks (chunks over several triangles and blocks), large ones (one-triangle
-    # chunks), and per-face materials; one batch or several.
-    if scene == "sphere":
+    # chunks), per-face materials, and a normal map (orientation lists: each entry's samples
+    # listed in the order they came); one batch or several.
+    if scene == "normal-map-sphere":
+        nmap = np.random.default_rng(14).uniform(0.1, 0.9, size=(23, 31, 3)).astype(np.float32)
+        m, kw = _uv_sphere_mesh(nmap), dict(resolution=96, voxels_per_block=16)
+    elif scene == "sphere":
         m, kw = _mesh(), dict(resolution=96, voxels_per_block=16)
     elif scene == "large-sphere":
         m, kw = _mesh(1), dict(resolution=128)
