@@ -2,8 +2,9 @@
 
 For each scene and resolution: samples, voxels, seconds per stage, samples per second,
 peak device memory; pyvox with ``conservative=True`` (the exact overlap set, what Open3D
-returns); Open3D's ``VoxelGrid.create_from_triangle_mesh`` and trimesh's ``voxelize``
-(``ray`` and ``subdivide``) at the same voxel size, as time ratios (peer / pyvox).
+returns); Open3D's ``VoxelGrid.create_from_triangle_mesh`` (best of 3, as pyvox) and
+trimesh's ``voxelize`` (``ray`` and ``subdivide``, one run) at the same voxel size, as time
+ratios (peer / pyvox).
 
     python benchmarks/bench_voxelize_mesh.py                 # full table
     python benchmarks/bench_voxelize_mesh.py --quick         # 256 and 512, two scenes
@@ -48,7 +49,9 @@ def run_pyvox(mesh, res, conservative=False, repeat=3):
     return best
 
 
-def run_open3d(path, voxel_size, bounds):
+def run_open3d(path, voxel_size, bounds, repeat=3):
+    """Open3D's voxel set at ``voxel_size`` in ``bounds``: (voxels, best seconds of ``repeat``
+    runs, as pyvox's; the mesh is loaded once, outside the timing)."""
     import open3d as o3d
     m = o3d.io.read_triangle_mesh(path) if not path.endswith(".glb") else None
     if m is None or len(m.triangles) == 0:
@@ -56,9 +59,12 @@ def run_open3d(path, voxel_size, bounds):
         tm = trimesh.load(path, force="mesh")
         m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(tm.vertices, np.float64)),
                                       o3d.utility.Vector3iVector(np.asarray(tm.faces, np.int32)))
-    g, t = _timed(lambda: o3d.geometry.VoxelGrid.create_from_triangle_mesh_within_bounds(
-        m, voxel_size, bounds[0], bounds[1]))
-    return len(g.get_voxels()), t
+    best = None
+    for _ in range(repeat):
+        g, t = _timed(lambda: o3d.geometry.VoxelGrid.create_from_triangle_mesh_within_bounds(
+            m, voxel_size, bounds[0], bounds[1]))
+        best = t if best is None else min(best, t)
+    return len(g.get_voxels()), best
 
 
 def run_trimesh(path, voxel_size, method):
