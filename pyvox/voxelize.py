@@ -118,7 +118,10 @@ class Grid:
                % int(np.prod(self.nb)))
 
     def to_grid(self, p):
-        return (np.asarray(p, np.float64) - self.origin) / self.h
+        """(p - origin) / h in float64 (a new array; in place on the difference)."""
+        g = np.subtract(np.asarray(p, np.float64), self.origin)
+        g /= self.h
+        return g
 
 
 def _subdivide(tri, extra, max_edge):
@@ -131,8 +134,11 @@ def _subdivide(tri, extra, max_edge):
     per_face = {k: v for k, v in extra.items() if v is not None and v.ndim != 3}
     parent = np.arange(len(tri))
     done_tri, done_parent, done_edge, done_corner = [], [], [], {k: [] for k in per_corner}
+    e = _longest_edges(tri)
+    if not (e > max_edge).any():  # nothing to split (most scenes): the arrays as they are
+        return tri, parent, dict(extra), e
     while len(tri):
-        e = _longest_edges(tri)
+        e = _longest_edges(tri) if e is None else e
         big = e > max_edge
         done_tri.append(tri[~big]); done_parent.append(parent[~big]); done_edge.append(e[~big])
         for k in per_corner:
@@ -141,6 +147,7 @@ def _subdivide(tri, extra, max_edge):
             break
         tri, parent = _split4(tri[big]), np.repeat(parent[big], 4)
         per_corner = {k: _split4(v[big]) for k, v in per_corner.items()}
+        e = None
     tri = np.concatenate(done_tri)
     parent = np.concatenate(done_parent)
     out = {k: np.concatenate(v) for k, v in done_corner.items()}
