@@ -2,9 +2,10 @@
 
 For each scene and resolution: samples, voxels, seconds per stage, samples per second,
 peak device memory; pyvox with ``conservative=True`` (the exact overlap set, what Open3D
-returns); Open3D's ``VoxelGrid.create_from_triangle_mesh`` (best of 3, as pyvox) and
-trimesh's ``voxelize`` (``ray`` and ``subdivide``, one run) at the same voxel size, as time
-ratios (peer / pyvox).
+returns); Open3D's ``VoxelGrid.create_from_triangle_mesh`` and trimesh's ``voxelize``
+(``ray`` and ``subdivide``) at the same voxel size, as time ratios (peer / pyvox). pyvox's
+two runs and Open3D's are interleaved, best of ``--rounds`` (3) each after an untimed round
+that builds the kernels; trimesh (11-120x slower) runs once.
 
     python benchmarks/bench_voxelize_mesh.py                 # full table
     python benchmarks/bench_voxelize_mesh.py --quick         # 256 and 512, two scenes
@@ -37,21 +38,13 @@ def _timed(fn):
     return out, time.perf_counter() - t
 
 
-def run_pyvox(mesh, res, conservative=False, repeat=3):
+def run_pyvox(mesh, res, conservative=False):
     import pyvox
-    best = None
-    # the first run of a scene and resolution includes kernel builds (the scene's options, the
-    # fit layout its batches pick); the best of the warm ones is reported
-    for _ in range(repeat):
-        v, t = _timed(lambda: pyvox.voxelize(mesh, resolution=res, conservative=conservative, progress=False))
-        if best is None or t < best[1]:
-            best = (v, t)
-    return best
+    return _timed(lambda: pyvox.voxelize(mesh, resolution=res, conservative=conservative, progress=False))
 
 
-def run_open3d(path, voxel_size, bounds, repeat=3):
-    """Open3D's voxel set at ``voxel_size`` in ``bounds``: (voxels, best seconds of ``repeat``
-    runs, as pyvox's; the mesh is loaded once, outside the timing)."""
+def open3d_mesh(path):
+    """The scene as an Open3D TriangleMesh (loaded once, outside the timing)."""
     import open3d as o3d
     m = o3d.io.read_triangle_mesh(path) if not path.endswith(".glb") else None
     if m is None or len(m.triangles) == 0:
@@ -59,12 +52,35 @@ def run_open3d(path, voxel_size, bounds, repeat=3):
         tm = trimesh.load(path, force="mesh")
         m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(tm.vertices, np.float64)),
                                       o3d.utility.Vector3iVector(np.asarray(tm.faces, np.int32)))
-    best = None
-    for _ in range(repeat):
-        g, t = _timed(lambda: o3d.geometry.VoxelGrid.create_from_triangle_mesh_within_bounds(
-            m, voxel_size, bounds[0], bounds[1]))
-        best = t if best is None else min(best, t)
-    return len(g.get_voxels()), best
+    return m
+
+
+def run_open3d(m, voxel_size, bounds):
+    """Open3D's voxel set of mesh ``m`` at ``voxel_size`` in ``bounds``: (voxels, seconds)."""
+    import open3d as o3d
+    g, t = _timed(lambda: o3d.geometry.VoxelGrid.create_from_triangle_mesh_within_bounds(
+        m, voxel_size, bounds[0], bounds[1]))
+    return len(g.get_voxels()), t
+
+
+def best_of_rounds(mesh, res, rounds, o3d_mesh=None):
+    """pyvox's default run, its conservative run and Open3D's, interleaved ``rounds`` times
+    (this VM's speed drifts over minutes: interleaving puts the three in the same phases);
+    the best time of each. A first untimed round builds the kernels. Returns ((volume, s),
+    (conservative volume, s), (Open3D voxels, s) or None)."""
+    import pyvox
+    run_pyvox(mesh, res)
+    run_pyvox(mesh, res, conservative=True)
+    best = [None, None, None]
+    for _ in range(rounds):
+        runs = [run_pyvox(mesh, res), run_pyvox(mesh, res, conservative=True)]
+        if o3d_mesh is not None:
+            v = runs[0][0]
+            runs.append(run_open3d(o3d_mesh, v.voxel_size, (v.origin, v.origin + v.dims * v.voxel_size)))
+        for i, r in enumerate(runs):
+            if best[i] is None or r[1] < best[i][1]:
+                best[i] = r
+    return best
 
 
 def run_trimesh(path, voxel_size, method):
@@ -81,6 +97,7 @@ def main(argv=None):
     ap.add_argument("--resolutions", nargs="*", type=int, default=None)
     ap.add_argument("--peer-limit", type=float, default=120.0)
     ap.add_argument("--no-peers", action="store_true")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved timed rounds (best of)")
     ap.add_argument("--json", default=os.path.join(HERE, "results", "voxelize_mesh.json"))
     a = ap.parse_args(argv)
     if not os.path.isdir(DATA):
@@ -100,19 +117,26 @@ def main(argv=None):
         path = os.path.join(DATA, SCENES[name])
         mesh = Mesh.load(path, normal_map=True)
         prev = {}
+        o3d_m = None
+        if not a.no_peers:
+            try:
+                o3d_m = open3d_mesh(path)
+            except Exception as exc:  # a peer missing or failing is reported, not fatal
+                o3d_m = "%s: %s" % (type(exc).__name__, exc)
         for res in resolutions:
-            v, t = run_pyvox(mesh, res)
+            (v, t), (c, tc), o3d = best_of_rounds(mesh, res, a.rounds, o3d_m if not isinstance(o3d_m, str) else None)
             st = v.stats
             ds = st["device_seconds"]
-            c, tc = run_pyvox(mesh, res, conservative=True)  # best of 3 as well: the first may build kernels
             row = {"scene": name, "resolution": res, "samples": st["samples"], "voxels": st["voxels"], "seconds": t,
                    "samples_per_s": st["samples"] / t, "device_seconds": ds, "host_seconds": st["host_seconds"],
                    "peak_device_bytes": st["peak_device_bytes"], "batches": st["batches"], "passes": st["passes"],
                    "conservative_seconds": tc, "conservative_voxels": c.stats["voxels"], "peers": {}}
-            bounds = (v.origin, v.origin + v.dims * v.voxel_size)
             if not a.no_peers:
-                for peer, fn in (("open3d", lambda: run_open3d(path, v.voxel_size, bounds)),
-                                 ("trimesh_ray", lambda: run_trimesh(path, v.voxel_size, "ray")),
+                if o3d is not None:
+                    row["peers"]["open3d"] = {"voxels": o3d[0], "seconds": o3d[1]}
+                elif isinstance(o3d_m, str):
+                    row["peers"]["open3d"] = {"error": o3d_m}
+                for peer, fn in (("trimesh_ray", lambda: run_trimesh(path, v.voxel_size, "ray")),
                                  ("trimesh_subdivide", lambda: run_trimesh(path, v.voxel_size, "subdivide"))):
                     if prev.get(peer, 0) * 4.5 > a.peer_limit:  # time grows ~ res^2 for surfaces
                         row["peers"][peer] = {"skipped": "predicted over %.0f s" % a.peer_limit}
