@@ -356,16 +356,20 @@ def test_hashed_merge_cache_gives_the_linear_scans_bits(monkeypatch, mapped):
 def test_flat_merge_keyed_without_orientation_gives_the_same_records(monkeypatch):
     # without a normal map a sample's orientation is its triangle's, so the merge keys its
     # entries by (voxel, triangle) alone; -DPV_MERGE_KEYS_ORIENT hashes and compares the
-    # orientation as well, as before: the same records (two materials: per-triangle ids)
+    # orientation as well, as before: the same records (two materials: per-triangle ids).
+    # Both through the hashed merge (the direct merge, keyed by (voxel, triangle) too, is the
+    # default: the same volume)
     s = _mesh(3)
     prim = [_mesh(), Mesh(s.vertices * 0.3 + 0.4, s.faces)]
     kw = dict(resolution=96, voxels_per_block=16)
+    direct = pyvox.voxelize(prim, progress=False, **kw)
+    _build_emit_with(monkeypatch, "-DPV_MERGE_HASHED")
     a = pyvox.voxelize(prim, progress=False, **kw)
     _build_emit_with(monkeypatch, "-DPV_MERGE_KEYS_ORIENT")
     b = pyvox.voxelize(prim, progress=False, **kw)
     assert a.stats["samples"] == b.stats["samples"] > 10 ** 5 and len(np.unique(a.material)) == 2
     assert abs(a.stats["records"] - b.stats["records"]) < 0.01 * a.stats["records"]  # hash collisions differ
-    assert _same(a, b)
+    assert _same(a, b) and _same(a, direct)
 
 
 @pytest.mark.parametrize("scene", ["plate", "large-sphere"])
