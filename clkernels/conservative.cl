@@ -109,6 +109,35 @@ PV_FN int pv_cut_row(const pv_cut *C, const int lo[3], const int hi[3], int iu, 
     return *i0 <= *i1;
 }
 
+/* for every cell (p[0], p[1], p[2]) of the box [lo, hi] that pv_cut C leaves: BODY (a
+ * `continue` in it moves to the next cell) */
+#define PV_CUT_CELLS(C, lo, hi, p, ...) \
+    for (int iw_ = (lo)[(C).aw]; iw_ <= (hi)[(C).aw]; ++iw_) { \
+        int u0_, u1_; \
+        if (!pv_cut_strip(&(C), lo, hi, iw_, &u0_, &u1_)) continue; \
+        for (int iu_ = u0_; iu_ <= u1_; ++iu_) { \
+            int i0_, i1_; \
+            if (!pv_cut_row(&(C), lo, hi, iu_, iw_, &i0_, &i1_)) continue; \
+            (p)[(C).au] = iu_; (p)[(C).aw] = iw_; \
+            for (int i_ = i0_; i_ <= i1_; ++i_) { \
+                (p)[(C).ax] = i_; \
+                __VA_ARGS__ \
+            } \
+        } \
+    }
+
+/* the every-cell loops the cuts replaced (tests build them) */
+#ifdef PV_VOXELS_EVERY_CELL
+#define PV_VOXELS_UNCUT 1
+#else
+#define PV_VOXELS_UNCUT 0
+#endif
+#ifdef PV_L3_EVERY_CELL
+#define PV_L3_UNCUT 1
+#else
+#define PV_L3_UNCUT 0
+#endif
+
 /* The sampled voxels' bitmap over the valid blocks: bit lv of block rank r is bit lv % 32 of
  * word r PV_V3 / 32 + lv / 32. pv_voxel_block: voxel (x, y, z)'s block key; pv_voxel_word:
  * its word given its block's rank (PV_INVALID: the block is not valid, and no sample lies
@@ -154,28 +183,13 @@ __kernel void overlap_voxels(const uint n_tri, const int mode,
     pv_tri_range(tri, t, DX, DY, DZ, &a, &b, &c, lo, hi);
     uint k = 0u, o = (mode == 1) ? offset[t] : 0u;
     pv_cut C;
-#ifdef PV_VOXELS_EVERY_CELL
-    pv_cut_init(&C, a, b, c, lo, hi, 1);
-#else
-    pv_cut_init(&C, a, b, c, lo, hi, 0);
-#endif
+    pv_cut_init(&C, a, b, c, lo, hi, PV_VOXELS_UNCUT);
     int p[3];
-    for (int iw = lo[C.aw]; iw <= hi[C.aw]; ++iw) {
-        int u0, u1;
-        if (!pv_cut_strip(&C, lo, hi, iw, &u0, &u1)) continue;
-        for (int iu = u0; iu <= u1; ++iu) {
-            int i0, i1;
-            if (!pv_cut_row(&C, lo, hi, iu, iw, &i0, &i1)) continue;
-            p[C.au] = iu; p[C.aw] = iw;
-            for (int i = i0; i <= i1; ++i) {
-                p[C.ax] = i;
-                if (pv_voxel_hit(a, b, c, p[0], p[1], p[2])) {
-                    if (mode == 1) { voxels[3 * (o + k)] = p[0]; voxels[3 * (o + k) + 1] = p[1]; voxels[3 * (o + k) + 2] = p[2]; }
-                    ++k;
-                }
-            }
-        }
-    }
+    PV_CUT_CELLS(C, lo, hi, p,
+        if (pv_voxel_hit(a, b, c, p[0], p[1], p[2])) {
+            if (mode == 1) { voxels[3 * (o + k)] = p[0]; voxels[3 * (o + k) + 1] = p[1]; voxels[3 * (o + k) + 2] = p[2]; }
+            ++k;
+        })
     if (mode == 0) count[t] = k;
 }
 
@@ -200,33 +214,18 @@ __kernel void overlap_missed(const uint n_tri,
      * rank is kept rather than probed again a voxel */
     uint last_key = PV_INVALID, rank = PV_INVALID;
     pv_cut C;
-#ifdef PV_VOXELS_EVERY_CELL  /* the loop over the box's every voxel it replaced (tests build it) */
-    pv_cut_init(&C, a, b, c, lo, hi, 1);
-#else
-    pv_cut_init(&C, a, b, c, lo, hi, 0);
-#endif
+    pv_cut_init(&C, a, b, c, lo, hi, PV_VOXELS_UNCUT);
     int p[3];
-    for (int iw = lo[C.aw]; iw <= hi[C.aw]; ++iw) {
-        int u0, u1;
-        if (!pv_cut_strip(&C, lo, hi, iw, &u0, &u1)) continue;
-        for (int iu = u0; iu <= u1; ++iu) {
-            int i0, i1;
-            if (!pv_cut_row(&C, lo, hi, iu, iw, &i0, &i1)) continue;
-            p[C.au] = iu; p[C.aw] = iw;
-            for (int i = i0; i <= i1; ++i) {
-                p[C.ax] = i;
-                int x = p[0], y = p[1], z = p[2];
-                uint key = pv_voxel_block((uint)x, (uint)y, (uint)z, NBX, NBY), bit;
-                if (key != last_key) { rank = pv_block_rank(key, table, slot_rank, cap_mask); last_key = key; }
-                uint w = pv_voxel_word((uint)x, (uint)y, (uint)z, rank, &bit);
-                if (w != PV_INVALID && (bits[w] & bit) != 0u) continue;
-                if (pv_voxel_hit(a, b, c, x, y, z)) {
-                    uint o = atomic_inc(counter);
-                    if (o < cap) { pairs[4 * o] = (int)t; pairs[4 * o + 1] = x; pairs[4 * o + 2] = y; pairs[4 * o + 3] = z; }
-                }
-            }
-        }
-    }
+    PV_CUT_CELLS(C, lo, hi, p,
+        int x = p[0], y = p[1], z = p[2];
+        uint key = pv_voxel_block((uint)x, (uint)y, (uint)z, NBX, NBY), bit;
+        if (key != last_key) { rank = pv_block_rank(key, table, slot_rank, cap_mask); last_key = key; }
+        uint w = pv_voxel_word((uint)x, (uint)y, (uint)z, rank, &bit);
+        if (w != PV_INVALID && (bits[w] & bit) != 0u) continue;
+        if (pv_voxel_hit(a, b, c, x, y, z)) {
+            uint o = atomic_inc(counter);
+            if (o < cap) { pairs[4 * o] = (int)t; pairs[4 * o + 1] = x; pairs[4 * o + 2] = y; pairs[4 * o + 3] = z; }
+        })
 }
 
 /* One work-item per (triangle, voxel) pair: the 512-bit mask of the voxel's L3 cells the
@@ -257,27 +256,12 @@ __kernel void overlap_l3(const uint n_pairs,
     /* the cells pv_cut leaves (a triangle that grazes the voxel -- the pairs here are the
      * voxels sampling missed -- crosses few of its 512 cells) */
     pv_cut C;
-#ifdef PV_L3_EVERY_CELL  /* the loop over the box's every cell it replaced (tests build it) */
-    pv_cut_init(&C, a, b, c, lo, hi, 1);
-#else
-    pv_cut_init(&C, a, b, c, lo, hi, 0);
-#endif
+    pv_cut_init(&C, a, b, c, lo, hi, PV_L3_UNCUT);
     int q[3];
-    for (int iw = lo[C.aw]; iw <= hi[C.aw]; ++iw) {
-        int u0, u1;
-        if (!pv_cut_strip(&C, lo, hi, iw, &u0, &u1)) continue;
-        for (int iu = u0; iu <= u1; ++iu) {
-            int i0, i1;
-            if (!pv_cut_row(&C, lo, hi, iu, iw, &i0, &i1)) continue;
-            q[C.au] = iu; q[C.aw] = iw;
-            for (int i = i0; i <= i1; ++i) {
-                q[C.ax] = i;
-                if (pv_voxel_hit(a, b, c, q[0], q[1], q[2])) {
-                    uint bit = (uint)(q[0] + 8 * (q[1] + 8 * q[2]));
-                    m[bit >> 5] |= 1u << (bit & 31u);
-                }
-            }
-        }
-    }
+    PV_CUT_CELLS(C, lo, hi, q,
+        if (pv_voxel_hit(a, b, c, q[0], q[1], q[2])) {
+            uint bit = (uint)(q[0] + 8 * (q[1] + 8 * q[2]));
+            m[bit >> 5] |= 1u << (bit & 31u);
+        })
     for (int w = 0; w < 16; ++w) mask[16 * p + w] = m[w];
 }

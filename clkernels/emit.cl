@@ -11,8 +11,9 @@
  * A chunk's samples fall in few voxels and, on a flat-shaded triangle, share weight,
  * orientation and material, so work-item 0 merges them in a small cache of PV_AGG_SLOTS
  * (voxel, orientation, triangle) entries, each with its sample count and its 512-bit L3
- * mask (found by a voxel's offset in the chunk's box, pv_merge_direct, on flat-shaded
- * meshes; else by a hashed index, pv_agg_add), and writes one record an entry (pv/grid.h, PV_REC_*): the later stages read records,
+ * mask (found by a voxel's offset in the chunk's box, pv_merge_direct, where entries are
+ * (voxel, triangle): flat shading and orientation lists; else by a hashed index,
+ * pv_agg_add), and writes one record an entry (pv/grid.h, PV_REC_*): the later stages read records,
  * not samples (bunny at 256: 19.8 M samples, 0.8 M records). Every per-voxel reduction
  * downstream sums integers or ORs bits, so a record of c samples gives the same bits as its
  * c samples would. Records go to consecutive slots from counters[0] (one atomic a flush, in
@@ -794,11 +795,7 @@ PV_FN __attribute__((always_inline)) int pv_merge_direct(const uint *K, const ui
                 pv_agg_flush(a, PV_MERGE_PASS);
                 for (int f = 0; f < vol; ++f) idx[f] = (uchar)0;
             }
-#ifdef PV_LIST_RECORDS
-            e = pv_agg_new(a, 0u, k, O[v], l, cur, PV_MERGE_PASS) + 1u;
-#else
-            e = pv_agg_new(a, 0u, k, multi ? O[v] : O[0], l, cur, PV_MERGE_PASS) + 1u;
-#endif
+            e = pv_agg_new(a, 0u, k, O[v], l, cur, PV_MERGE_PASS) + 1u;  /* the first sample's, as pv_agg_add */
             idx[o] = (uchar)e;
         }
 #ifdef PV_LIST_RECORDS  /* the sample's orientation for its entry's list, as pv_agg_add */
