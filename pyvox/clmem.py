@@ -1,5 +1,83 @@
-"""Device buffers with accounting: current and peak bytes, reuse by capacity."""
+"""Device buffers with accounting (current and peak bytes, reuse by capacity) and a cache
+of idle buffers kept between calls.
+
+The cache: a buffer of at least ``CACHE_MIN_BYTES`` that a pool frees or holds when it is
+released goes to an idle list of its OpenCL context instead of back to the driver, and a
+later pool of that context takes it for a request it fits (at most ``CACHE_FIT`` times the
+request). Fresh memory on a CPU device costs a page fault a 4 KiB page when first written
+(0.8 us a page on the 2-core VM; 11% of the CPU time of a warm run of the dragon at 512 went
+to the kernel's page faults and unmapping), so repeated calls of a process (a benchmark's
+rounds, a sequence of frames, a worker's tasks) write into memory that is mapped already.
+Bounds: a pool made with ``limit`` (voxelize passes its ``memory_budget``) releases idle
+buffers, oldest first, before a fresh allocation would take what it holds plus the idle
+buffers past ``limit``, and leaves at most ``limit`` idle bytes when released; without a
+limit, at most its own peak. ``clear_cache()`` hands every idle buffer back;
+``BUFFER_CACHE = False`` (or ``PYVOX_BUFFER_CACHE=0`` in the environment) turns the cache
+off. A cached buffer's contents are whatever its last user left: every stage writes before
+it reads or fills explicitly (``zeros``, ``fill``), which the determinism tests check
+(bit-identical volumes from fresh and reused buffers).
+"""
+import os
+import threading
+
 import numpy as np
+
+#: keep idle buffers between calls (see the module docstring)
+BUFFER_CACHE = os.environ.get("PYVOX_BUFFER_CACHE", "1") != "0"
+#: smaller buffers are released as before (their pages are few; the lists stay short)
+CACHE_MIN_BYTES = 1 << 20
+#: an idle buffer serves a request of n bytes when it holds at most CACHE_FIT x n
+CACHE_FIT = 1.25
+
+_IDLE = {}  # context int_ptr -> [buffer], oldest first
+_LOCK = threading.Lock()
+
+
+def cached_bytes(ctx=None):
+    """Bytes held by idle cached buffers (of context ``ctx``, or of every context)."""
+    with _LOCK:
+        lists = [_IDLE.get(ctx.int_ptr, [])] if ctx is not None else list(_IDLE.values())
+        return sum(b.size for bufs in lists for b in bufs)
+
+
+def clear_cache(ctx=None):
+    """Release the idle cached buffers (of context ``ctx``, or of every context) to the
+    driver. Returns the bytes released."""
+    with _LOCK:
+        keys = [ctx.int_ptr] if ctx is not None else list(_IDLE)
+        bufs = [b for k in keys for b in _IDLE.pop(k, [])]
+    total = sum(b.size for b in bufs)
+    for b in bufs:
+        b.release()
+    return total
+
+
+def _take(ctx, nbytes):
+    """The smallest idle buffer of ``ctx`` that fits ``nbytes`` (within CACHE_FIT), removed
+    from the idle list; None when none fits."""
+    with _LOCK:
+        bufs = _IDLE.get(ctx.int_ptr)
+        if not bufs:
+            return None
+        best = None
+        for i, b in enumerate(bufs):
+            if nbytes <= b.size <= CACHE_FIT * nbytes and (best is None or b.size < bufs[best].size):
+                best = i
+        return bufs.pop(best) if best is not None else None
+
+
+def _trim(ctx, keep):
+    """Release ``ctx``'s oldest idle buffers until at most ``keep`` bytes stay idle."""
+    out = []
+    with _LOCK:
+        bufs = _IDLE.get(ctx.int_ptr, [])
+        total = sum(b.size for b in bufs)
+        while bufs and total > max(0, keep):
+            b = bufs.pop(0)
+            total -= b.size
+            out.append(b)
+    for b in out:
+        b.release()
 
 
 class BufferPool:
@@ -8,19 +86,52 @@ class BufferPool:
     ``get(name, nbytes)`` returns a buffer of at least ``nbytes`` (reused when big
     enough, replaced by one at least 1.5x its size when not: fresh device memory costs a
     page fault a page on a CPU device); ``upload(name, array)`` copies a host array into one.
+    ``current`` and ``peak`` count the bytes asked for (what the call needs; a cached
+    buffer may be up to CACHE_FIT times larger). ``limit``: the most bytes this pool's
+    buffers and the context's idle cached ones may hold together (see the module docstring);
+    None: no bound at allocation.
     """
 
-    def __init__(self, ctx, queue, host_memory=False):
+    def __init__(self, ctx, queue, host_memory=False, limit=None):
         import pyopencl as cl
         self._cl = cl
         self.ctx, self.queue = ctx, queue
         self._bufs = {}
+        self._asked = {}  # name -> bytes counted in current
         # host_memory: the device's memory is the host's (a CPU device), so adopt() hands
         # the device a host array itself instead of a copy
         self.host_memory = bool(host_memory)
         self._adopted = {}
+        self._retired = []  # freed buffers the cache takes once the queue is done with them
+        self.limit = None if limit is None else int(limit)
         self.current = 0
         self.peak = 0
+        self.reused = 0  # bytes of the buffers taken from the cache
+        if self.limit is not None:
+            _trim(ctx, self.limit)
+
+    def _held(self):
+        """Bytes this pool holds: its buffers and the freed ones not yet handed back."""
+        return sum(b.size for b in self._bufs.values()) + sum(b.size for b in self._retired)
+
+    def _alloc(self, nbytes):
+        if BUFFER_CACHE and nbytes >= CACHE_MIN_BYTES:
+            buf = _take(self.ctx, nbytes)
+            if buf is not None:
+                self.reused += buf.size
+                return buf
+            if self.limit is not None:
+                _trim(self.ctx, self.limit - self._held() - nbytes)
+        return self._cl.Buffer(self.ctx, self._cl.mem_flags.READ_WRITE, nbytes)
+
+    def _retire(self, name, buf):
+        """A buffer leaves the pool: to the cache when the pool is released, else back to
+        the driver now."""
+        if BUFFER_CACHE and buf.size >= CACHE_MIN_BYTES and name not in self._adopted:
+            self._retired.append(buf)
+        else:
+            buf.release()
+        self._drop_adopted(name)
 
     def get(self, name, nbytes, keep=0):
         """Buffer ``name`` of at least ``nbytes``; a replaced buffer's first ``keep`` bytes
@@ -31,26 +142,26 @@ class BufferPool:
             return old
         if old is not None:  # grown by half at least: batch after batch, few replacements
             nbytes = max(nbytes, old.size + old.size // 2)
-        buf = self._cl.Buffer(self.ctx, self._cl.mem_flags.READ_WRITE, nbytes)
+        buf = self._alloc(nbytes)
         self.current += nbytes
         self.peak = max(self.peak, self.current)
         if old is not None:
             if keep:
                 self._cl.enqueue_copy(self.queue, buf, old, byte_count=int(min(keep, old.size)))
-            self.current -= old.size
-            old.release()
-            self._drop_adopted(name)
+            self.current -= self._asked.pop(name)
+            self._retire(name, old)
         self._bufs[name] = buf
+        self._asked[name] = nbytes
         return buf
 
     def free(self, *names):
-        """Release the named buffers (a later ``get`` allocates afresh)."""
+        """Release the named buffers (a later ``get`` allocates afresh, or takes one from
+        the cache once this pool is released)."""
         for name in names:
             buf = self._bufs.pop(name, None)
             if buf is not None:
-                self.current -= buf.size
-                buf.release()
-                self._drop_adopted(name)
+                self.current -= self._asked.pop(name)
+                self._retire(name, buf)
 
     def upload(self, name, array, wait_for=None):
         a = np.ascontiguousarray(array)
@@ -70,6 +181,7 @@ class BufferPool:
         mf = self._cl.mem_flags
         buf = self._cl.Buffer(self.ctx, mf.READ_ONLY | mf.USE_HOST_PTR, hostbuf=a)
         self._bufs[name] = buf
+        self._asked[name] = buf.size
         self._adopted[name] = a
         self.current += buf.size
         self.peak = max(self.peak, self.current)
@@ -105,10 +217,20 @@ class BufferPool:
             del self._adopted[name]
 
     def release(self):
-        for b in self._bufs.values():
-            b.release()
-        self._bufs.clear()
+        """Hand every buffer back: those the cache takes to the context's idle list (once
+        the pool's queue has finished: call this after every other queue that used them
+        has), the rest to the driver."""
+        names = list(self._bufs)
+        for name in names:
+            self._retire(name, self._bufs.pop(name))
+        self._asked.clear()
         if self._adopted:
             self.queue.finish()
             self._adopted.clear()
+        if self._retired:
+            self.queue.finish()
+            with _LOCK:
+                _IDLE.setdefault(self.ctx.int_ptr, []).extend(self._retired)
+            self._retired = []
+            _trim(self.ctx, self.limit if self.limit is not None else self.peak)
         self.current = 0

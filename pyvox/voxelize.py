@@ -607,7 +607,9 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     conservative : bool, add the voxels a triangle only grazes (exact overlap test)
     device : see :func:`pyvox.cl.select_device`
     memory_budget : int bytes of device memory per batch (default: a quarter of the
-        device's memory, at most 8 max-allocation units)
+        device's memory, at most 8 max-allocation units); it also bounds the idle buffers
+        kept for the next call (:mod:`pyvox.clmem`: reused memory takes no page faults;
+        ``pyvox.clmem.clear_cache()`` hands them back, ``PYVOX_BUFFER_CACHE=0`` keeps none)
     progress : bool, a progress bar over the batches
     seed : int, seed of the per-node point-set rotations
     blocks : (r0, r1) or None, voxelize only the valid L1 blocks of ranks r0..r1-1 (in block
@@ -728,7 +730,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     K = lambda prog, name: pcl.kernel(ctx_cl, prog, name, opts)
     if memory_budget is None:
         memory_budget = default_memory_budget(dev)
-    pool = BufferPool(ctx_cl, queue, host_memory=_is_cpu(dev))
+    # limit: the batches' buffers and the idle ones a previous call left (clmem's cache) stay
+    # within the budget together
+    pool = BufferPool(ctx_cl, queue, host_memory=_is_cpu(dev), limit=memory_budget)
     # a CPU device's buffers are host memory: the batches' sorted voxels are written into
     # the host arrays the merge reads (USE_HOST_PTR), instead of into device buffers copied
     # into fresh host arrays (flat fabric 32 x 64: 1.3 GB copied, 0.75 GB of buffers)
@@ -1091,6 +1095,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         "blocks": n_blocks,
         "batches": len(batches),
         "peak_device_bytes": int(pool.peak),
+        # buffers this call took from the cache a previous one left (bytes)
+        "reused_device_bytes": int(pool.reused),
         "memory_budget": int(memory_budget),
         "passes": passes,
         "orientation_by_kind": {k.name: k.orientation for k in kinds},

@@ -1,0 +1,108 @@
+"""The cache of idle device buffers between calls (pyvox/clmem.py): a later call writes into
+buffers an earlier one left, so every stage must write before it reads. Poisoned buffers
+(every byte 0xA5) must give the volume fresh ones give, bit for bit, for each kind of scene
+and path (meshes flat and normal-mapped, several batches, materials, conservative, curves);
+and the cache must stay within its bounds."""
+import numpy as np
+import pyopencl as cl
+import pytest
+import trimesh
+
+import pyvox
+from pyvox import clmem, procedural
+from pyvox.mesh import Mesh
+
+_FIELDS = ("coords", "lobes", "coverage", "occupancy", "count", "material", "block_mask", "dims", "origin")
+
+
+def _same(a, b):
+    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in _FIELDS) and a.voxel_size == b.voxel_size
+
+
+def _poison():
+    """Every idle cached buffer filled with 0xA5 bytes; returns their bytes."""
+    total = 0
+    for bufs in list(clmem._IDLE.values()):
+        for b in bufs:
+            q = cl.CommandQueue(b.context)
+            cl.enqueue_fill_buffer(q, b, np.uint8(0xA5), 0, b.size)
+            q.finish()
+            total += b.size
+    return total
+
+
+def _mapped_grid(n=24, float_map=False, seed=5):
+    """A wavy n x n quad grid with UVs, two materials and a random normal map (8-bit values,
+    the packed path, or arbitrary floats)."""
+    rs = np.random.default_rng(seed)
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    V = np.stack([u, v, 0.1 * np.sin(6 * u) * np.cos(4 * v)], -1).reshape(-1, 3)
+    i = np.arange(n - 1)
+    a = (i[:, None] * n + i[None, :]).ravel()
+    F = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
+    nm = rs.random((16, 16, 3)) if float_map else rs.integers(0, 256, (16, 16, 3)) / 255.0
+    nm[..., 2] = 0.5 + 0.5 * nm[..., 2]
+    mat = (np.arange(len(F)) % 2).astype(np.uint32)
+    return Mesh(V, F, uvs=np.stack([u, v], -1).reshape(-1, 2), normal_map=nm, material_ids=mat)
+
+
+def _sphere():
+    s = trimesh.creation.icosphere(subdivisions=4)
+    return Mesh(np.asarray(s.vertices), np.asarray(s.faces))
+
+
+_CASES = {
+    "sphere-batches-conservative": (_sphere, dict(resolution=160, memory_budget=32 << 20, conservative=True)),
+    "map-u8-materials": (_mapped_grid, dict(resolution=96)),
+    "map-float-batches": (lambda: _mapped_grid(float_map=True), dict(resolution=96, voxels_per_block=16, memory_budget=12 << 20)),
+    "curves": (lambda: procedural.fabric("hanging", n_warp=4, n_weft=4, plies=2, fibers_per_ply=3,
+                                         points_per_spacing=6), dict(resolution=96, voxels_per_block=8)),
+}
+
+
+@pytest.mark.parametrize("case", list(_CASES))
+def test_poisoned_cached_buffers_give_the_fresh_volume(case, monkeypatch):
+    make, kw = _CASES[case]
+    prims = make()
+    monkeypatch.setattr(clmem, "BUFFER_CACHE", False)
+    clmem.clear_cache()
+    fresh = pyvox.voxelize(prims, progress=False, **kw)
+    assert fresh.stats["reused_device_bytes"] == 0 and clmem.cached_bytes() == 0
+    monkeypatch.setattr(clmem, "BUFFER_CACHE", True)
+    pyvox.voxelize(prims, progress=False, **kw)  # leaves its buffers idle
+    assert _poison() > 0
+    again = pyvox.voxelize(prims, progress=False, **kw)
+    assert again.stats["reused_device_bytes"] > 0
+    if "batches" in case:
+        assert again.stats["batches"] > 1
+    assert len(fresh.coords) > 100 and _same(fresh, again)
+    assert again.stats["samples"] == fresh.stats["samples"] and again.stats["records"] == fresh.stats["records"]
+
+
+def test_cache_bounds_and_clear():
+    mesh = _sphere()
+    clmem.clear_cache()
+    big = pyvox.voxelize(mesh, resolution=200, progress=False)
+    held = clmem.cached_bytes()
+    assert 0 < held <= big.stats["memory_budget"]
+    # a call with a small budget leaves the idle buffers within it (the larger ones go back)
+    small = pyvox.voxelize(mesh, resolution=200, memory_budget=32 << 20, progress=False)
+    assert small.stats["batches"] > 1 and clmem.cached_bytes() <= 32 << 20
+    assert clmem.clear_cache() >= 0 and clmem.cached_bytes() == 0
+    # a pool with a limit releases idle buffers before a fresh one would pass it
+    q = cl.CommandQueue(cl.Context([pyvox.select_device()]))  # a context of its own: no other idle buffers
+    p = clmem.BufferPool(q.context, q, limit=6 << 20)
+    p.get("a", 4 << 20)
+    p.release()
+    assert clmem.cached_bytes(q.context) == 4 << 20
+    p = clmem.BufferPool(q.context, q, limit=6 << 20)
+    p.get("b", 3 << 20)  # 4 MiB idle fit 3 MiB? no (over 1.25x): a fresh one, the idle one released first
+    assert p.reused == 0 and clmem.cached_bytes(q.context) == 0
+    p.get("c", 4 << 20)
+    p.release()
+    assert clmem.cached_bytes(q.context) <= 6 << 20
+    p = clmem.BufferPool(q.context, q, limit=64 << 20)
+    p.get("d", int(3.5 * (1 << 20)))  # the idle 4 MiB buffer fits 3.5 MiB
+    assert p.reused == 4 << 20
+    p.release()
+    clmem.clear_cache()
