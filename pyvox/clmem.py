@@ -10,8 +10,9 @@ to the kernel's page faults and unmapping), so repeated calls of a process (a be
 rounds, a sequence of frames, a worker's tasks) write into memory that is mapped already.
 Bounds: a pool made with ``limit`` (voxelize passes its ``memory_budget``) releases idle
 buffers, oldest first, before a fresh allocation would take what it holds plus the idle
-buffers past ``limit``, and leaves at most ``limit`` idle bytes when released; without a
-limit, at most its own peak. ``clear_cache()`` hands every idle buffer back;
+buffers past ``limit``; a released pool leaves at most CACHE_FIT x its own peak idle (and at
+most ``limit``), the older calls' buffers released first: the process holds between calls
+about what its last call used. ``clear_cache()`` hands every idle buffer back;
 ``BUFFER_CACHE = False`` (or ``PYVOX_BUFFER_CACHE=0`` in the environment) turns the cache
 off. A cached buffer's contents are whatever its last user left: every stage writes before
 it reads or fills explicitly (``zeros``, ``fill``), which the determinism tests check
@@ -232,5 +233,8 @@ class BufferPool:
             with _LOCK:
                 _IDLE.setdefault(self.ctx.int_ptr, []).extend(self._retired)
             self._retired = []
-            _trim(self.ctx, self.limit if self.limit is not None else self.peak)
+            # the idle buffers a later call may take: at most what this call held at its
+            # peak (older calls' leftovers go first), and within the limit
+            keep = int(CACHE_FIT * self.peak)
+            _trim(self.ctx, min(self.limit, keep) if self.limit is not None else keep)
         self.current = 0

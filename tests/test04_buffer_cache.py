@@ -84,7 +84,11 @@ def test_cache_bounds_and_clear():
     clmem.clear_cache()
     big = pyvox.voxelize(mesh, resolution=200, progress=False)
     held = clmem.cached_bytes()
-    assert 0 < held <= big.stats["memory_budget"]
+    # idle after a call: at most (1.25x) what it held at its peak
+    assert 0 < held <= clmem.CACHE_FIT * big.stats["peak_device_bytes"] <= big.stats["memory_budget"]
+    # a smaller call after it: the larger call's leftovers go back
+    tiny = pyvox.voxelize(mesh, resolution=40, progress=False)
+    assert clmem.cached_bytes() <= clmem.CACHE_FIT * tiny.stats["peak_device_bytes"] < held
     # a call with a small budget leaves the idle buffers within it (the larger ones go back)
     small = pyvox.voxelize(mesh, resolution=200, memory_budget=32 << 20, progress=False)
     assert small.stats["batches"] > 1 and clmem.cached_bytes() <= 32 << 20
