@@ -27,7 +27,8 @@ def _sphere(sub=3):
 
 
 def _reference(mesh, R, V, rate=1.0, seed=0):
-    """The numpy pipeline on exactly the host's grid-space triangles."""
+    """The numpy pipeline on exactly the host's grid-space triangles (and their UVs and
+    frames where the mesh has a normal map)."""
     k = MeshNodes([mesh], "normals")
     g = Grid(k.bbox(), R, V)
     tri, extra = k._assemble(g, 0, mesh.n_materials)
@@ -37,7 +38,10 @@ def _reference(mesh, R, V, rate=1.0, seed=0):
     ok = np.linalg.norm(nrm, axis=1) > 0
     nrm[ok] /= np.linalg.norm(nrm[ok], axis=1)[:, None]
     nrm[~ok] = (0, 0, 1)
-    r = rv.voxelize_mesh(t32, nrm, n, w, g.dims, seed=seed, material=extra["mat"])
+    # the kernels read the UVs and frames as float32 (emit.cl tri_uv, tri_tbn)
+    mp = {} if mesh.normal_map is None else {
+        "uv": extra["uv"].astype(np.float32), "tbn": extra["tbn"].astype(np.float32), "nmap": mesh.normal_map}
+    r = rv.voxelize_mesh(t32, nrm, n, w, g.dims, seed=seed, material=extra["mat"], **mp)
     return r, g, tri
 
 
@@ -81,6 +85,62 @@ def test_materials_match_reference():
     assert set(np.unique(v.material)) == {0, 1}
     single = pyvox.voxelize(_sphere(2), resolution=32, progress=False)
     assert "materials" not in single.stats["passes"] and "tangents" not in single.stats["passes"]
+
+
+def _mapped_grid(n=20, float_map=False, seed=5):
+    """A wavy n x n quad grid with UVs repeating twice (the wrap) and a random normal map
+    (8-bit values: the packed path; or arbitrary floats)."""
+    rs = np.random.default_rng(seed)
+    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    V = np.stack([u, v, 0.15 * np.sin(6 * u) * np.cos(4 * v)], -1).reshape(-1, 3)
+    i = np.arange(n - 1)
+    a = (i[:, None] * n + i[None, :]).ravel()
+    F = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
+    if float_map:
+        nm = rs.random((13, 11, 3))
+        nm[..., 2] = 0.4 + 0.6 * nm[..., 2]
+    else:
+        k = rs.integers(0, 256, (13, 11, 3))
+        k[..., 2] = rs.integers(102, 256, (13, 11))
+        nm = k / 255.0
+    return Mesh(V, F, uvs=2.0 * np.stack([u, v], -1).reshape(-1, 2), normal_map=nm)
+
+
+@pytest.mark.parametrize("float_map,R,budget", [(False, 48, None), (True, 40, 1 << 20)])
+def test_normal_map_matches_reference(float_map, R, budget):
+    mesh = _mapped_grid(float_map=float_map)
+    v = pyvox.voxelize(mesh, resolution=R, voxels_per_block=8, memory_budget=budget, progress=False)
+    r, g, _ = _reference(mesh, R, 8)
+    assert "normal_map" in v.stats["passes"] and ("normal_map_bytes" in v.stats["passes"]) != float_map
+    assert v.stats["batches"] >= (2 if budget else 1)
+    np.testing.assert_array_equal(v.coords, r["coords"])
+    np.testing.assert_array_equal(v.count, r["count"])
+    np.testing.assert_array_equal(v.coverage, r["coverage"].astype(np.float32))
+    np.testing.assert_array_equal(v.occupancy, r["occupancy"].astype(np.float32))
+    np.testing.assert_allclose(v.sggx, r["sggx"], atol=2e-4)
+    # the map matters: flat normals give other lobes
+    flat = rv.voxelize_mesh(*_flat_args(mesh, R))
+    assert np.abs(flat["sggx"] - r["sggx"]).max() > 0.05
+
+
+def _flat_args(mesh, R):
+    k = MeshNodes([mesh], "normals")
+    g = Grid(k.bbox(), R, 8)
+    tri, _ = k._assemble(g, 0, 1)
+    t32 = tri.astype(np.float32)
+    n, w = rv.tri_prepare(t32, MeshNodes.density(1.0), 2**31)
+    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
+    return t32, nrm, n, w, g.dims
+
+
+def test_helmet_normal_map_matches_reference():
+    mesh = Mesh.load(data_path("helmet/DamagedHelmet.glb"))
+    v = pyvox.voxelize(mesh, resolution=48, voxels_per_block=16, progress=False)
+    r, _, _ = _reference(mesh, 48, 16)
+    np.testing.assert_array_equal(v.coords, r["coords"])
+    np.testing.assert_array_equal(v.count, r["count"])
+    np.testing.assert_allclose(v.sggx, r["sggx"], atol=2e-4)
 
 
 # ---- conservativeness against the exact overlap test -------------------------------------

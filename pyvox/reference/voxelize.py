@@ -53,8 +53,10 @@ def _frac(x):
     return (x - np.floor(x)).astype(f32)
 
 
-def sample_positions(tri, n, seed):
-    """All samples of every triangle: positions (float32, kernel order) and triangle ids."""
+def sample_positions(tri, n, seed, barycentrics=False):
+    """All samples of every triangle: positions (float32, kernel order) and triangle ids;
+    with ``barycentrics``, also each sample's (b0, b1) (float32, the weights of corners 0
+    and 1)."""
     tri = np.asarray(tri, f32)
     tid = np.repeat(np.arange(len(n), dtype=np.int64), n)
     start = np.repeat(np.cumsum(n) - n, n)
@@ -69,10 +71,75 @@ def sample_positions(tri, n, seed):
     b1 = np.where(up, u1 - hx, hy).astype(f32)
     A, B, C = tri[tid, 0], tri[tid, 1], tri[tid, 2]
     q = (C + ((A - C) * b0[:, None] + (B - C) * b1[:, None])).astype(f32)
+    if barycentrics:
+        return q, tid, b0, b1
     return q, tid
 
 
-def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None):
+def oct_quantize(d):
+    """Unit directions ``d`` (N, 3) through the kernels' 32-bit octahedral orientation word
+    (pv/tri.h pv_oct_encode, 16 bits an axis, then pv_oct_decode), in float64: the
+    direction a sample's record holds (zero vectors give (0, 0, 1))."""
+    d = np.asarray(d, np.float64)
+    s = np.abs(d).sum(axis=1)
+    ok = s > 0
+    x = np.where(ok, d[:, 0] / np.where(ok, s, 1.0), 0.0)
+    y = np.where(ok, d[:, 1] / np.where(ok, s, 1.0), 0.0)
+    low = d[:, 2] < 0
+    sx, sy = np.where(x < 0, -1.0, 1.0), np.where(y < 0, -1.0, 1.0)
+    x, y = np.where(low, (1 - np.abs(y)) * sx, x), np.where(low, (1 - np.abs(x)) * sy, y)
+    qx = np.floor(np.clip(x * 0.5 + 0.5, 0.0, 1.0) * 65535.0 + 0.5)
+    qy = np.floor(np.clip(y * 0.5 + 0.5, 0.0, 1.0) * 65535.0 + 0.5)
+    qx, qy = np.where(ok, qx, 32767.0), np.where(ok, qy, 32767.0)
+    x, y = qx / 65535.0 * 2.0 - 1.0, qy / 65535.0 * 2.0 - 1.0
+    z = 1.0 - np.abs(x) - np.abs(y)
+    fold = z < 0
+    sx, sy = np.where(x < 0, -1.0, 1.0), np.where(y < 0, -1.0, 1.0)
+    x, y = np.where(fold, (1 - np.abs(y)) * sx, x), np.where(fold, (1 - np.abs(x)) * sy, y)
+    o = np.stack([x, y, z], 1)
+    return o / np.linalg.norm(o, axis=1, keepdims=True)
+
+
+def map_directions(b0, b1, uv, tbn, nmap):
+    """emit.cl pv_map_orient in float64: the tangent-space normal map's direction at each
+    sample (bilinear, repeat wrapping, image row 0 at v = 1).
+
+    Parameters
+    ----------
+    b0, b1 : (N,) barycentric weights of corners 0 and 1 (corner 2 takes the rest)
+    uv : (N, 3, 2) the corners' texture coordinates
+    tbn : (N, 9) the triangle's frame, rows T, B, N
+    nmap : (H, W, 3) float in [0, 1]
+
+    Returns
+    -------
+    (N, 3) float64 unit directions ((0, 0, 1) where the map's vector is zero)
+    """
+    b0, b1 = np.asarray(b0, np.float64), np.asarray(b1, np.float64)
+    uv = np.asarray(uv, np.float64)
+    nmap = np.asarray(nmap, np.float64)
+    H, W = nmap.shape[:2]
+    b2 = 1.0 - b0 - b1
+    u = uv[:, 0, 0] * b0 + uv[:, 1, 0] * b1 + uv[:, 2, 0] * b2
+    v = uv[:, 0, 1] * b0 + uv[:, 1, 1] * b1 + uv[:, 2, 1] * b2
+    fx = (u - np.floor(u)) * W - 0.5
+    fy = (1.0 - (v - np.floor(v))) * H - 0.5
+    x0, y0 = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+    ax, ay = (fx - x0)[:, None], (fy - y0)[:, None]
+    x1, y1 = (x0 + 1) % W, (y0 + 1) % H
+    x0, y0 = x0 % W, y0 % H
+    m = ((1 - ax) * (1 - ay) * nmap[y0, x0] + ax * (1 - ay) * nmap[y0, x1]
+         + (1 - ax) * ay * nmap[y1, x0] + ax * ay * nmap[y1, x1])
+    f = np.asarray(tbn, np.float64).reshape(-1, 3, 3)
+    d = np.einsum("nk,nki->ni", 2.0 * m - 1.0, f)
+    ln = np.linalg.norm(d, axis=1)
+    ok = ln > 1e-15
+    d[ok] /= ln[ok, None]
+    d[~ok] = (0.0, 0.0, 1.0)
+    return d
+
+
+def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None, uv=None, tbn=None, nmap=None):
     """The whole per-sample pipeline in numpy.
 
     Parameters
@@ -82,16 +149,23 @@ def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None):
     n, w : from :func:`tri_prepare`
     dims : (3,) grid size in voxels
     material : (m,) int or None
+    uv, tbn, nmap : a normal map (:func:`map_directions`) and each triangle's (m, 3, 2)
+        corner UVs and (m, 9) frame: each sample's direction from the map instead of
+        ``normals``
 
     Returns
     -------
     dict of coords (N,3) int32, count, sggx (N,6), coverage (N,3), occupancy, material,
     sorted by linear index.
     """
-    q, tid = sample_positions(tri, n, seed)
+    q, tid, b0, b1 = sample_positions(tri, n, seed, barycentrics=True)
     wq = np.clip(np.rint(w[tid] * f32(65535)), 1, 65535) / 65535.0
     mat = None if material is None else np.asarray(material)[tid]
-    return voxelize_samples(q, np.asarray(normals)[tid], wq, dims, mat)
+    if nmap is not None:  # each sample's own, through its record's orientation word
+        d = oct_quantize(map_directions(b0, b1, np.asarray(uv)[tid], np.asarray(tbn)[tid], nmap))
+    else:
+        d = np.asarray(normals)[tid]
+    return voxelize_samples(q, d, wq, dims, mat)
 
 
 #: Groups of at least this many samples are one moment record (clkernels/curve_emit.cl PV_RUN_MIN).
