@@ -110,3 +110,30 @@ def test_cache_bounds_and_clear():
     assert p.reused == 4 << 20
     p.release()
     clmem.clear_cache()
+
+
+def test_concurrent_calls_share_the_cache_safely():
+    """Calls from several threads take and return buffers of one context at once: each gets
+    its sequential volume (a buffer is handed on only once its queue is done with it)."""
+    import threading
+    scenes = [(_sphere(), dict(resolution=120, voxels_per_block=16, memory_budget=32 << 20)), (_mapped_grid(), dict(resolution=80))]
+    want = [pyvox.voxelize(p, progress=False, **kw) for p, kw in scenes]
+    _poison()
+    got, errors = {}, []
+
+    def work(i):
+        try:
+            for r in range(3):
+                p, kw = scenes[i]
+                got[(i, r)] = pyvox.voxelize(p, progress=False, **kw)
+        except BaseException as exc:  # reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(len(scenes))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert all(_same(got[(i, r)], want[i]) for i in range(len(scenes)) for r in range(3))
+    assert any(got[k].stats["reused_device_bytes"] > 0 for k in got)
