@@ -11,6 +11,7 @@ import trimesh
 import pyvox
 from pyvox import clmem, procedural
 from pyvox.mesh import Mesh
+from tests.conftest import mapped_grid
 
 _FIELDS = ("coords", "lobes", "coverage", "occupancy", "count", "material", "block_mask", "dims", "origin")
 
@@ -31,21 +32,6 @@ def _poison():
     return total
 
 
-def _mapped_grid(n=24, float_map=False, seed=5):
-    """A wavy n x n quad grid with UVs, two materials and a random normal map (8-bit values,
-    the packed path, or arbitrary floats)."""
-    rs = np.random.default_rng(seed)
-    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    V = np.stack([u, v, 0.1 * np.sin(6 * u) * np.cos(4 * v)], -1).reshape(-1, 3)
-    i = np.arange(n - 1)
-    a = (i[:, None] * n + i[None, :]).ravel()
-    F = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
-    nm = rs.random((16, 16, 3)) if float_map else rs.integers(0, 256, (16, 16, 3)) / 255.0
-    nm[..., 2] = 0.5 + 0.5 * nm[..., 2]
-    mat = (np.arange(len(F)) % 2).astype(np.uint32)
-    return Mesh(V, F, uvs=np.stack([u, v], -1).reshape(-1, 2), normal_map=nm, material_ids=mat)
-
-
 def _sphere():
     s = trimesh.creation.icosphere(subdivisions=4)
     return Mesh(np.asarray(s.vertices), np.asarray(s.faces))
@@ -53,8 +39,9 @@ def _sphere():
 
 _CASES = {
     "sphere-batches-conservative": (_sphere, dict(resolution=160, memory_budget=32 << 20, conservative=True)),
-    "map-u8-materials": (_mapped_grid, dict(resolution=96)),
-    "map-float-batches": (lambda: _mapped_grid(float_map=True), dict(resolution=96, voxels_per_block=16, memory_budget=12 << 20)),
+    "map-u8-materials": (lambda: mapped_grid(materials=True), dict(resolution=96)),
+    "map-float-batches": (lambda: mapped_grid(float_map=True, materials=True),
+                          dict(resolution=96, voxels_per_block=16, memory_budget=12 << 20)),
     "curves": (lambda: procedural.fabric("hanging", n_warp=4, n_weft=4, plies=2, fibers_per_ply=3,
                                          points_per_spacing=6), dict(resolution=96, voxels_per_block=8)),
 }
@@ -75,6 +62,9 @@ def test_poisoned_cached_buffers_give_the_fresh_volume(case, monkeypatch):
     assert again.stats["reused_device_bytes"] > 0
     if "batches" in case:
         assert again.stats["batches"] > 1
+    if case.startswith("map"):  # the 8-bit map takes the packed path, the float one does not
+        assert ("normal_map_bytes" in again.stats["passes"]) == ("u8" in case)
+        assert "materials" in again.stats["passes"]
     assert len(fresh.coords) > 100 and _same(fresh, again)
     assert again.stats["samples"] == fresh.stats["samples"] and again.stats["records"] == fresh.stats["records"]
 
@@ -116,7 +106,8 @@ def test_concurrent_calls_share_the_cache_safely():
     """Calls from several threads take and return buffers of one context at once: each gets
     its sequential volume (a buffer is handed on only once its queue is done with it)."""
     import threading
-    scenes = [(_sphere(), dict(resolution=120, voxels_per_block=16, memory_budget=32 << 20)), (_mapped_grid(), dict(resolution=80))]
+    scenes = [(_sphere(), dict(resolution=120, voxels_per_block=16, memory_budget=32 << 20)),
+              (mapped_grid(materials=True), dict(resolution=80))]
     want = [pyvox.voxelize(p, progress=False, **kw) for p, kw in scenes]
     _poison()
     got, errors = {}, []

@@ -15,7 +15,7 @@ from pyvox.reference import voxelize as rv
 from pyvox.volume import linear_index
 from pyvox.voxelize import Grid, MeshNodes
 
-from tests.conftest import data_path
+from tests.conftest import data_path, mapped_grid
 
 
 def _mesh(tm):
@@ -87,28 +87,9 @@ def test_materials_match_reference():
     assert "materials" not in single.stats["passes"] and "tangents" not in single.stats["passes"]
 
 
-def _mapped_grid(n=20, float_map=False, seed=5):
-    """A wavy n x n quad grid with UVs repeating twice (the wrap) and a random normal map
-    (8-bit values: the packed path; or arbitrary floats)."""
-    rs = np.random.default_rng(seed)
-    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    V = np.stack([u, v, 0.15 * np.sin(6 * u) * np.cos(4 * v)], -1).reshape(-1, 3)
-    i = np.arange(n - 1)
-    a = (i[:, None] * n + i[None, :]).ravel()
-    F = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
-    if float_map:
-        nm = rs.random((13, 11, 3))
-        nm[..., 2] = 0.4 + 0.6 * nm[..., 2]
-    else:
-        k = rs.integers(0, 256, (13, 11, 3))
-        k[..., 2] = rs.integers(102, 256, (13, 11))
-        nm = k / 255.0
-    return Mesh(V, F, uvs=2.0 * np.stack([u, v], -1).reshape(-1, 2), normal_map=nm)
-
-
 @pytest.mark.parametrize("float_map,R,budget", [(False, 48, None), (True, 40, 1 << 20)])
 def test_normal_map_matches_reference(float_map, R, budget):
-    mesh = _mapped_grid(float_map=float_map)
+    mesh = mapped_grid(float_map=float_map)
     v = pyvox.voxelize(mesh, resolution=R, voxels_per_block=8, memory_budget=budget, progress=False)
     r, g, _ = _reference(mesh, R, 8)
     assert "normal_map" in v.stats["passes"] and ("normal_map_bytes" in v.stats["passes"]) != float_map
@@ -118,20 +99,10 @@ def test_normal_map_matches_reference(float_map, R, budget):
     np.testing.assert_array_equal(v.coverage, r["coverage"].astype(np.float32))
     np.testing.assert_array_equal(v.occupancy, r["occupancy"].astype(np.float32))
     np.testing.assert_allclose(v.sggx, r["sggx"], atol=2e-4)
-    # the map matters: flat normals give other lobes
-    flat = rv.voxelize_mesh(*_flat_args(mesh, R))
+    # the map matters: the same mesh's flat normals give other lobes
+    flat, _, _ = _reference(Mesh(mesh.vertices, mesh.faces), R, 8)
+    np.testing.assert_array_equal(flat["coords"], r["coords"])
     assert np.abs(flat["sggx"] - r["sggx"]).max() > 0.05
-
-
-def _flat_args(mesh, R):
-    k = MeshNodes([mesh], "normals")
-    g = Grid(k.bbox(), R, 8)
-    tri, _ = k._assemble(g, 0, 1)
-    t32 = tri.astype(np.float32)
-    n, w = rv.tri_prepare(t32, MeshNodes.density(1.0), 2**31)
-    nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    nrm /= np.linalg.norm(nrm, axis=1)[:, None]
-    return t32, nrm, n, w, g.dims
 
 
 def test_helmet_normal_map_matches_reference():
