@@ -689,12 +689,84 @@ PV_FN uint8 pv_keys8u(int8 ix, int8 iy, int8 iz, uint lb, uint home, uint n_live
     return pv_keys8(ix, iy, iz, lbv, hv, 1, n_live, table, slot_rank, cap_mask, NBX, NBY, r0, r1, block_org);
 }
 
+/* The blocks a triangle's samples have fallen in so far (pv_keys8c): key, batch-local
+ * block (PV_INVALID: another batch's) and origin, the home block first. */
+#ifndef PV_BCACHE
+#define PV_BCACHE 8
+#endif
+typedef struct {
+    uint n, next, key[PV_BCACHE], lb[PV_BCACHE];
+    int ox[PV_BCACHE], oy[PV_BCACHE], oz[PV_BCACHE];
+} pv_bcache;
+
+PV_FN void pv_bcache_init(pv_bcache *bc, uint home, uint lb, __global const int *block_org)
+{
+    bc->n = 1u; bc->next = 1u; bc->key[0] = home; bc->lb[0] = lb;
+    bc->ox[0] = lb != PV_INVALID ? block_org[3 * lb] : 0;
+    bc->oy[0] = lb != PV_INVALID ? block_org[3 * lb + 1] : 0;
+    bc->oz[0] = lb != PV_INVALID ? block_org[3 * lb + 2] : 0;
+}
+
+/* pv_keys8u's keys with the triangle's blocks cached: a lane whose block is in the cache
+ * takes its batch-local block and origin by vector compares and selects, where pv_keys8
+ * probed the hash set and read the origin lane by lane; a lane whose block is not is
+ * probed as before and its block cached (when full, in place of the oldest entry after
+ * the home block's). The same keys (-DPV_KEYS_UNCACHED builds pv_keys8u, -DPV_KEYS_PER_LANE
+ * pv_keys8: tests compare the three); emission -6% on the potted plant and the bunny at 512,
+ * -8% on the dragon, interleaved A/B, where 37% of the plant's chunks are of triangles
+ * that cross blocks. */
+PV_FN uint8 pv_keys8c(int8 ix, int8 iy, int8 iz, pv_bcache *bc, uint n_live, __global const uint *table,
+                      __global const uint *slot_rank, const uint cap_mask, const uint NBX, const uint NBY,
+                      const uint r0, const uint r1, __global const int *block_org)
+{
+    uint8 ux = as_uint8(ix), uy = as_uint8(iy), uz = as_uint8(iz);
+    uint8 bk = (ux >> PV_LOG2V) + NBX * ((uy >> PV_LOG2V) + NBY * (uz >> PV_LOG2V));
+    int8 live = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u) < (uint8)(n_live);
+    uint8 b = (uint8)(PV_INVALID);
+    int8 ox = (int8)(0), oy = (int8)(0), oz = (int8)(0), found = (int8)(0);
+    for (uint c = 0u; c < bc->n; ++c) {
+        int8 m = bk == (uint8)(bc->key[c]);
+        found |= m;
+        b = m ? (uint8)(bc->lb[c]) : b;
+        ox = m ? (int8)(bc->ox[c]) : ox; oy = m ? (int8)(bc->oy[c]) : oy; oz = m ? (int8)(bc->oz[c]) : oz;
+    }
+    if (any(live && !found)) {
+        uint bkv[8] PV_A8, bv[8] PV_A8;
+        int fv[8] PV_A8, oxv[8] PV_A8, oyv[8] PV_A8, ozv[8] PV_A8;
+        *(uint8 *)bkv = bk; *(uint8 *)bv = b; *(int8 *)fv = found;
+        *(int8 *)oxv = ox; *(int8 *)oyv = oy; *(int8 *)ozv = oz;
+        for (uint l = 0u; l < min(n_live, 8u); ++l) {
+            if (fv[l]) continue;
+            uint key = bkv[l], c = 0u;
+            while (c < bc->n && bc->key[c] != key) ++c;  /* an earlier lane of this step cached it */
+            if (c == bc->n) {
+                uint rank = pv_block_rank(key, table, slot_rank, cap_mask);
+                uint lbk = (rank != PV_INVALID && rank >= r0 && rank < r1) ? rank - r0 : PV_INVALID;
+                if (bc->n < PV_BCACHE) {
+                    bc->n += 1u;
+                } else {
+                    c = bc->next;
+                    bc->next = (bc->next + 1u == PV_BCACHE) ? 1u : bc->next + 1u;
+                }
+                bc->key[c] = key; bc->lb[c] = lbk;
+                bc->ox[c] = lbk != PV_INVALID ? block_org[3 * lbk] : 0;
+                bc->oy[c] = lbk != PV_INVALID ? block_org[3 * lbk + 1] : 0;
+                bc->oz[c] = lbk != PV_INVALID ? block_org[3 * lbk + 2] : 0;
+            }
+            bv[l] = bc->lb[c]; oxv[l] = bc->ox[c]; oyv[l] = bc->oy[c]; ozv[l] = bc->oz[c];
+        }
+        b = *(uint8 *)bv; ox = *(int8 *)oxv; oy = *(int8 *)oyv; oz = *(int8 *)ozv;
+    }
+    uint8 k = b * (uint8)(PV_V3) + (ux - as_uint8(ox)) + PV_V * ((uy - as_uint8(oy)) + PV_V * (uz - as_uint8(oz)));
+    return (live && b != (uint8)(PV_INVALID)) ? k : (uint8)(PV_INVALID);
+}
+
 /* One step of pv_emit_chunk: eight samples, point indices j, of triangle t (n samples,
  * rotation (rx, ry), vertex C, edges CA and CB, block lb and home key home, orientation ot)
  * placed into K, O and L3 at g; lanes from n_live on get PV_INVALID keys. */
 PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t, float fn, float rx, float ry,
         pv_vec3 C, pv_vec3 CA, pv_vec3 CB, uint lb, uint home, uint ot, uint n_live, const int lookup,
-        uint *K, uint *O, uint *L3, int *X, int *Y, int *Z, PV_EMIT_ARGS)
+        uint *K, uint *O, uint *L3, int *X, int *Y, int *Z, pv_bcache *bc, PV_EMIT_ARGS)
 {
     float8 b0, b1;
     int8 ix, iy, iz;
@@ -712,8 +784,12 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
         int8 live = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u) < (uint8)(n_live);
         *(uint8 *)(K + g) = live ? (uint8)(lb * PV_V3) + lv : (uint8)(PV_INVALID);
     } else {
+#if defined(PV_KEYS_UNCACHED) || defined(PV_KEYS_PER_LANE)
         *(uint8 *)(K + g) = pv_keys8u(ix, iy, iz, lb, home, n_live, table, slot_rank, cap_mask, NBX, NBY, r0, r1,
                                       block_org);
+#else
+        *(uint8 *)(K + g) = pv_keys8c(ix, iy, iz, bc, n_live, table, slot_rank, cap_mask, NBX, NBY, r0, r1, block_org);
+#endif
     }
 #if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
     *(uint8 *)(O + g) = pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
@@ -829,6 +905,8 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
         uint b_r = 0u, b_m = jb, b_c = n;  /* not r0: the batch's first block rank */
         if (kb) pv_band_of(jb, n, kb, &b_r, &b_m, &b_c);
         const uint8 lane = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u);
+        pv_bcache bc;
+        if (lookup) pv_bcache_init(&bc, sel_home[i0], lb0, block_org);
         for (uint g = 0u; g < PV_TRI_CHUNK; g += 8u) {
             SEL[g] = SEL[g + 1] = SEL[g + 2] = SEL[g + 3] = SEL[g + 4] = SEL[g + 5] = SEL[g + 6] = SEL[g + 7] = i0;
             if (g >= n_here) {
@@ -838,10 +916,11 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             uint8 d = (uint8)(g) + lane;
             uint8 j = kb ? pv_band_j8(b_r, b_m, b_c, kb, d) : (uint8)(jb) + d;
             pv_emit_step1(g, j, t, fn, rx, ry, C, CA, CB, lb0, lookup ? sel_home[i0] : PV_INVALID, ot, n_here - g, lookup,
-                          K, O, L3, X, Y, Z, PV_EMIT_PASS);
+                          K, O, L3, X, Y, Z, &bc, PV_EMIT_PASS);
         }
     } else {  /* several (small) triangles: each lane's triangle read, then eight samples a step as above */
-        uint i = i0;
+        uint i = i0, bc_i = PV_INVALID;
+        pv_bcache bc;
         for (uint g = 0u; g < PV_TRI_CHUNK; g += 8u) {
 #ifndef PV_MULTI_PER_LANE
             /* a step whose eight samples are all one triangle's (most: a triangle of n samples
@@ -854,9 +933,10 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                     SEL[g] = SEL[g + 1] = SEL[g + 2] = SEL[g + 3] = SEL[g + 4] = SEL[g + 5] = SEL[g + 6] = SEL[g + 7] = i;
                     const uint t = sel_tri[i], n = tri_n[t];
                     const pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
+                    if (lookup && bc_i != i) { pv_bcache_init(&bc, sel_home[i], sel_lb[i], block_org); bc_i = i; }
                     pv_emit_step1(g, pv_sample_j8(s0 + g - sel_start[i], n), t, (float)n, tri_rot[2 * t], tri_rot[2 * t + 1],
                                   C, pv_sub3(A, C), pv_sub3(B, C), sel_lb[i], lookup ? sel_home[i] : PV_INVALID,
-                                  tri_orient[t], 8u, lookup, K, O, L3, X, Y, Z, PV_EMIT_PASS);
+                                  tri_orient[t], 8u, lookup, K, O, L3, X, Y, Z, &bc, PV_EMIT_PASS);
                     continue;
                 }
             }

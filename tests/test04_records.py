@@ -387,6 +387,37 @@ def test_home_block_keys_in_vector_form_give_the_per_lane_keys(monkeypatch, scen
     assert _same(a, b) and _same(a, a_b)
 
 
+@pytest.mark.parametrize("scene", ["plate", "large-sphere", "normal-map-plate"])
+def test_cached_block_keys_give_the_uncached_keys(monkeypatch, scene):
+    # pv_keys8c: a multi-block triangle's blocks cached (key, batch-local block, origin) and
+    # found by vector compares, where pv_keys8u probed the hash set lane by lane
+    # (-DPV_KEYS_UNCACHED). The plate's two triangles cross up to 100 8-voxel blocks each,
+    # so a 2-entry cache (-DPV_BCACHE=2) replaces entries on nearly every step; the small
+    # budget puts a triangle's blocks in several batches (blocks of other batches cached as
+    # such). The same keys: the same records and volume.
+    if scene == "large-sphere":
+        m, kw = _mesh(1), dict(resolution=128)
+    else:
+        nmap = np.random.default_rng(5).uniform(0.1, 0.9, size=(17, 13, 3)).astype(np.float32)
+        m = (_plate(9) if scene == "plate" else
+             _plate(9, uvs=np.array([[-0.4, 0], [1.3, 0], [1.3, 1.7], [-0.4, 1.7]], float), normal_map=nmap))
+        kw = dict(resolution=80, voxels_per_block=8)
+    budget = (48 if scene == "large-sphere" else 6) << 20
+    out = {}
+    for opt in (None, "-DPV_BCACHE=2", "-DPV_KEYS_UNCACHED"):
+        if opt:
+            monkeypatch.undo()
+            _build_emit_with(monkeypatch, opt)
+        out[opt] = (pyvox.voxelize(m, progress=False, **kw), pyvox.voxelize(m, progress=False, memory_budget=budget, **kw))
+    a, a_b = out[None]
+    assert a.stats["samples"] > 10 ** 5 and a_b.stats["batches"] > 1
+    for opt in ("-DPV_BCACHE=2", "-DPV_KEYS_UNCACHED"):
+        b, b_b = out[opt]
+        assert b.stats["records"] == a.stats["records"] and b_b.stats["records"] == a_b.stats["records"]
+        assert _same(a, b) and _same(a_b, b_b)
+    assert _same(a, a_b)
+
+
 @pytest.mark.parametrize("scene", ["sphere-materials", "fabric"])
 def test_gather_cache_sizes_give_the_same_bits(monkeypatch, scene):
     # gather.cl's span cache (PV_GCACHE, 1; 8 before) only turns a bin's atomics into one
