@@ -252,6 +252,15 @@ PV_FN pv_v8 pv_oct_decode8(uint8 q)  /* pv_oct_decode */
     return pv_normalize8(pv_v8_make(fold ? ox : x, fold ? oy : y, z));
 }
 
+PV_FN pv_s8 pv_sq8(pv_s8 S)  /* pv_sggx_sq */
+{
+    pv_s8 R;
+    R.xx = S.xx * S.xx + S.xy * S.xy + S.xz * S.xz; R.yy = S.xy * S.xy + S.yy * S.yy + S.yz * S.yz;
+    R.zz = S.xz * S.xz + S.yz * S.yz + S.zz * S.zz; R.xy = S.xx * S.xy + S.xy * S.yy + S.xz * S.yz;
+    R.xz = S.xx * S.xz + S.xy * S.yz + S.xz * S.zz; R.yz = S.xy * S.xz + S.yy * S.yz + S.yz * S.zz;
+    return R;
+}
+
 /* pv_eigen_axes3 for eight matrices; *ok: the lanes whose power steps converged (the others
  * need pv_eigen_sym3) */
 PV_FN void pv_eigen_axes8(pv_s8 S, pv_v8 e[3], int8 *okp)
@@ -260,13 +269,26 @@ PV_FN void pv_eigen_axes8(pv_s8 S, pv_v8 e[3], int8 *okp)
     int8 cx = S.xx >= S.yy && S.xx >= S.zz, cy = S.yy >= S.zz;
     pv_v8 x = pv_sel8(cx, pv_v8_make(S.xx, S.xy, S.xz), pv_sel8(cy, pv_v8_make(S.xy, S.yy, S.yz), pv_v8_make(S.xz, S.yz, S.zz)));
     int8 ok = tr > 0.0f;
-    x = pv_scale8(x, 1.0f / tr);
+    float8 it = 1.0f / tr;
+    x = pv_scale8(x, it);
+#ifdef PV_POWER_PLAIN
     for (int k = 0; k < 3; ++k) {
         x = pv_smul8(S, x);
         float8 l2 = pv_dot8(x, x);
         ok = ok && l2 > 1e-30f * tr * tr;
         x = pv_scale8(x, 1.0f / pv_sqrt8(ok ? l2 : (float8)(1.0f)));
     }
+#else
+    pv_s8 N;  /* pv_eigen_axes3's P = (S / tr)^4 */
+    N.xx = S.xx * it; N.yy = S.yy * it; N.zz = S.zz * it; N.xy = S.xy * it; N.xz = S.xz * it; N.yz = S.yz * it;
+    pv_s8 P = pv_sq8(pv_sq8(N));
+    for (int k = 0; k < 3; ++k) {
+        x = pv_smul8(P, x);
+        float8 l2 = pv_dot8(x, x);
+        ok = ok && l2 > 1e-30f;
+        x = pv_scale8(x, 1.0f / pv_sqrt8(ok ? l2 : (float8)(1.0f)));
+    }
+#endif
     pv_v8 y = pv_smul8(S, x);
     float8 lam = pv_dot8(x, y);
     pv_v8 r = pv_v8_make(y.x - x.x * lam, y.y - x.y * lam, y.z - x.z * lam);

@@ -621,22 +621,28 @@ def _small_fabric(**kw):
     return prim, dict(resolution=96, voxels_per_block=16, subdivisions=60, **kw)
 
 
+@pytest.mark.parametrize("steps", ["squared", "plain"])
 @pytest.mark.parametrize("scene", ["sphere", "fabric"])
-def test_power_step_axes_give_the_jacobi_lobes(monkeypatch, scene):
+def test_power_step_axes_give_the_jacobi_lobes(monkeypatch, scene, steps):
     # pv_eigen_axes3 (power steps and one 2x2 rotation, Jacobi when they do not converge)
     # replaces cyclic Jacobi in the leaf fit: the same lobes to float32 rounding, on a
-    # curved surface (where neighbouring normals differ) and on crossing fibers
+    # curved surface (where neighbouring normals differ) and on crossing fibers; the steps
+    # of (S / tr)^4 (default) or of S (-DPV_POWER_PLAIN)
     import pyvox.procedural
     if scene == "sphere":
         prim, kw = _mesh(4), dict(resolution=96)
     else:
         prim = pyvox.procedural.fabric("flat", n_warp=3, n_weft=3, plies=2, fibers_per_ply=6)
         kw = dict(resolution=128, voxels_per_block=16, subdivisions=60)
+    if steps == "plain":
+        _build_with(monkeypatch, "fit", "-DPV_POWER_PLAIN")
     a = pyvox.voxelize(prim, progress=False, **kw)
+    monkeypatch.undo()
     _build_with(monkeypatch, "fit", "-DPV_FIT_JACOBI")
     b = pyvox.voxelize(prim, progress=False, **kw)
     assert np.array_equal(a.coords, b.coords) and len(a) > 10 ** 4
-    assert np.abs(a.sggx - b.sggx).max() < 1e-5  # measured: 5e-7 (sphere), 2e-6 (fabric)
+    # measured: 4.8e-7 (both scenes, squared steps; sphere, plain), 2.3e-6 (fabric, plain)
+    assert np.abs(a.sggx - b.sggx).max() < 1e-5
 
 
 @pytest.mark.parametrize("scene", ["sphere-materials", "normal-map", "fabric", "fabric-adaptive"])

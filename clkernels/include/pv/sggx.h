@@ -281,16 +281,27 @@ PV_FN void pv_eigen_sym3(pv_sggx S, float lam[3], pv_vec3 e[3])
     e[2] = pv_normalize3(pv_v3(v[0][o2], v[1][o2], v[2][o2]));
 }
 
+/* S S of a symmetric S (the same operations as pv_sggx_sq8 in fit.cl) */
+PV_FN pv_sggx pv_sggx_sq(pv_sggx S)
+{
+    return pv_sggx_make(S.xx * S.xx + S.xy * S.xy + S.xz * S.xz, S.xy * S.xy + S.yy * S.yy + S.yz * S.yz,
+                        S.xz * S.xz + S.yz * S.yz + S.zz * S.zz, S.xx * S.xy + S.xy * S.yy + S.xz * S.yz,
+                        S.xx * S.xz + S.xy * S.yz + S.xz * S.zz, S.xy * S.xz + S.yy * S.yz + S.yz * S.zz);
+}
+
 /* Unit eigenvectors e[0..2] of a positive semi-definite S, in no particular order, for
  * the leaf fit (whose S = sum s_k^2 e_k e_k^T does not depend on the order). A voxel's
- * second moment is mostly one dominant direction (one fiber, one flat triangle): three
- * power steps from the column of the largest diagonal converge on it (the error shrinks by
- * lam1 / lam0 a step), and the other two axes are one exact 2x2 Jacobi rotation in the
- * plane perpendicular to it. The step is accepted when the residual |S x - lam x| is at
- * most 1e-5 lam; otherwise (crossing fibers, a curved surface: lam1 near lam0) the cyclic
- * Jacobi solver above. An accepted x whose residual is that small is an eigenvector of a
- * matrix within 1e-5 |S| of S, whatever the gap. Deterministic: the same S takes the same
- * path on every device. */
+ * second moment is mostly one dominant direction (one fiber, one flat triangle): power
+ * steps from the column of the largest diagonal converge on it, and the other two axes are
+ * one exact 2x2 Jacobi rotation in the plane perpendicular to it. The steps are three of
+ * P = (S / tr S)^4 (two squarings), twelve steps of S: the error shrinks by (lam1 / lam0)^4
+ * a step, so gaps down to lam1 / lam0 ~ 0.4 converge, where three plain steps converged
+ * for ~0.02 and left a curved surface's voxels to Jacobi (potted plant at 512: the leaf fit
+ * -20%; -DPV_POWER_PLAIN builds the three steps of S). The result is accepted when the
+ * residual |S x - lam x| is at most 1e-5 lam; otherwise (crossing fibers, a fold: lam1 near
+ * lam0) the cyclic Jacobi solver above. An accepted x whose residual is that small is an
+ * eigenvector of a matrix within 1e-5 |S| of S, whatever the gap. Deterministic: the same
+ * S takes the same path on every device. */
 PV_FN void pv_eigen_axes3(pv_sggx S, pv_vec3 e[3])
 {
     float tr = S.xx + S.yy + S.zz;
@@ -298,13 +309,24 @@ PV_FN void pv_eigen_axes3(pv_sggx S, pv_vec3 e[3])
               : ((S.yy >= S.zz) ? pv_v3(S.xy, S.yy, S.yz) : pv_v3(S.xz, S.yz, S.zz));
     int ok = tr > 0.0f;
     if (ok) {
-        x = pv_scale3(x, 1.0f / tr);  /* keeps the power steps far from overflow and underflow */
+        float it = 1.0f / tr;
+        x = pv_scale3(x, it);  /* keeps the power steps far from overflow and underflow */
+#ifdef PV_POWER_PLAIN
         for (int k = 0; k < 3; ++k) {
             x = pv_sggx_mul(S, x);
             float l2 = pv_dot3(x, x);
             ok = ok && l2 > 1e-30f * tr * tr;
             x = pv_scale3(x, 1.0f / pv_sqrtf(ok ? l2 : 1.0f));
         }
+#else
+        pv_sggx P = pv_sggx_sq(pv_sggx_sq(pv_sggx_make(S.xx * it, S.yy * it, S.zz * it, S.xy * it, S.xz * it, S.yz * it)));
+        for (int k = 0; k < 3; ++k) {
+            x = pv_sggx_mul(P, x);
+            float l2 = pv_dot3(x, x);
+            ok = ok && l2 > 1e-30f;
+            x = pv_scale3(x, 1.0f / pv_sqrtf(ok ? l2 : 1.0f));
+        }
+#endif
         pv_vec3 y = pv_sggx_mul(S, x);
         float lam = pv_dot3(x, y);
         pv_vec3 r = pv_sub3(y, pv_scale3(x, lam));
