@@ -315,13 +315,18 @@ class MeshNodes(NodeKind):
         self.has_map = any(m.normal_map is not None for m in self.meshes)
         _check(sum(m.normal_map is not None for m in self.meshes) <= 1, "only one mesh may carry a normal map")
         self.n_materials = int(sum(m.n_materials for m in self.meshes))
-        self.world = [m.triangles() for m in self.meshes]
-        self.n_input = int(sum(len(t) for t in self.world))
+        self.n_input = int(sum(m.n_faces for m in self.meshes))
 
     def bbox(self):
-        # a coordinate column at a time: min / max over rows of three are 6x slower
-        return np.array([[min(float(t[:, :, k].min()) for t in self.world) for k in range(3)],
-                         [max(float(t[:, :, k].max()) for t in self.world) for k in range(3)]])
+        # the vertices the faces use (a mesh may hold others), a coordinate column at a
+        # time: min / max over rows of three are 6x slower
+        used = []
+        for m in self.meshes:
+            mask = np.zeros(len(m.vertices), bool)
+            mask[m.faces.ravel()] = True
+            used.append(m.vertices[mask])
+        return np.array([[min(float(v[:, k].min()) for v in used) for k in range(3)],
+                         [max(float(v[:, k].max()) for v in used) for k in range(3)]])
 
     def options(self):
         if not self.has_map:
@@ -370,7 +375,9 @@ class MeshNodes(NodeKind):
                 t = m.face_tangents()
                 tbns.append(np.stack([t, np.cross(n, t), n], 1))
                 uvs.append(m.uvs[m.faces] if m.normal_map is not None else np.zeros((m.n_faces, 3, 2)))
-        tri = grid.to_grid(np.concatenate(self.world))
+        # to grid space a vertex at a time, then the corners: the same float64 operations
+        # on each coordinate as on the corners, on a third of the values or fewer
+        tri = np.concatenate([grid.to_grid(m.vertices)[m.faces] for m in self.meshes])
         extra = {"mat": np.concatenate(mats) if global_materials > 1 else None,
                  "tan": np.concatenate(tans) if tans else None,
                  "tbn": np.concatenate(tbns).reshape(-1, 9) if self.has_map else None,
