@@ -6,6 +6,8 @@
 #pragma OPENCL FP_CONTRACT OFF
 #include <pv/tri.h>
 #include <pv/grid.h>
+#include <pv/sggx.h>
+#include <pv/cover.h>
 
 PV_FN void pv_tri_range(const __global float *tri, uint t, int DX, int DY, int DZ,
                         pv_vec3 *a, pv_vec3 *b, pv_vec3 *c, int lo[3], int hi[3])
@@ -264,4 +266,24 @@ __kernel void overlap_l3(const uint n_pairs,
             m[bit >> 5] |= 1u << (bit & 31u);
         })
     for (int w = 0; w < 16; ++w) mask[16 * p + w] = m[w];
+}
+
+/* One work-item per voxel sampling missed (its pairs [start[i], start[i + 1]), sorted by
+ * voxel): its L3 mask, the OR of its pairs' masks (overlap_l3), as packed coverage counts
+ * (pv_cover_pack, the sampled voxels' format), and its lobe fitted to the pairs' triangles'
+ * unit normals (pv_sggx_fit, as pyvox.native.fit did on the host: the same function). */
+__kernel void overlap_finish(const uint n_vox, __global const uint *start,  /* (n_vox + 1,) */
+                             __global const uint *mask,                     /* (P, 16) */
+                             __global const float *nrm,                     /* (P, 3) */
+                             __global float *sggx,                          /* (n_vox, 6) */
+                             __global uint *covocc)                         /* (n_vox,) */
+{
+    uint i = get_global_id(0);
+    if (i >= n_vox) return;
+    uint s0 = start[i], s1 = start[i + 1];
+    ulong mw[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    for (uint p = s0; p < s1; ++p)
+        for (int k = 0; k < 8; ++k) mw[k] |= (ulong)mask[16 * (size_t)p + 2 * k] | ((ulong)mask[16 * (size_t)p + 2 * k + 1] << 32);
+    covocc[i] = pv_cover_pack(mw);
+    pv_sggx_store(sggx, i, pv_sggx_fit(nrm, 0, s0, s1));
 }

@@ -1463,39 +1463,12 @@ def _merge_runs(runs, names, empty, keep_lin=True, dims=None, consume=False):
 CONSERVATIVE_BITMAP_SHARE = 0.25
 
 
-def _popcount64(x):
-    """Set bits of each uint64 (SWAR: numpy before 2.0 has no bitwise_count)."""
-    u = np.uint64
-    x = x - ((x >> u(1)) & u(0x5555555555555555))
-    x = (x & u(0x3333333333333333)) + ((x >> u(2)) & u(0x3333333333333333))
-    x = (x + (x >> u(4))) & u(0x0F0F0F0F0F0F0F0F)
-    return ((x * u(0x0101010101010101)) >> u(56)).astype(np.int64)
-
-
-def _cover_counts(w):
-    """pv/cover.h pv_cover_pack's counts in numpy for masks ``w`` (n, 8) uint64 (word z: the
-    z plane, byte y, bit x): columns along x, y, z holding an occupied L3 cell, and occupied
-    cells; each (n,) int64."""
-    u = np.uint64
-    t = w | (w >> u(4))
-    t |= t >> u(2)
-    t |= t >> u(1)
-    cx = _popcount64(t & u(0x0101010101010101)).sum(axis=1)   # non-zero bytes: x columns
-    y = w | (w >> u(32))
-    y |= y >> u(16)
-    y |= y >> u(8)
-    cy = _popcount64(y & u(0xFF)).sum(axis=1)                  # x positions any row of a plane holds
-    cz = _popcount64(np.bitwise_or.reduce(w, axis=1))          # (x, y) columns along z
-    return cx, cy, cz, _popcount64(w).sum(axis=1)
-
-
 def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, blocks_hash=None):
     """Voxels the exact overlap test finds and sampling missed, with L3 coverage from the
     cells each overlapping triangle touches and a lobe fitted to those triangles' normals.
     Their sample count is 0 (no samples landed there). ``blocks_hash``: (table buffer,
     slot_rank buffer, cap_mask, n_blocks, memory budget) of the vertex map, for the
     device-side bitmap of the sampled voxels."""
-    from . import native
     U = _U32
     D = tuple(np.int32(x) for x in grid.dims)
     NBX, NBY = (int(x) for x in grid.nb[:2])
@@ -1560,20 +1533,26 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
     timer.ev("conservative", K("conservative", "overlap_l3")(
         queue, *_launch(npair), U(npair), b_tri, pool.get("ov_pt", 4 * npair), pool.get("ov_pv", 12 * npair),
         pool.get("ov_mask", 64 * npair)))
-    mask, _ = pool.download("ov_mask", np.uint32, 16 * npair)
-    mask = mask.reshape(-1, 16)
-    uk, start = np.unique(pk, return_index=True)
-    vm = np.bitwise_or.reduceat(mask, start, axis=0)
-    cx, cy, cz, n_occ = _cover_counts(np.ascontiguousarray(vm).view(np.uint64))
-    cov = np.stack([cx, cy, cz], 1) / 64.0
-    occ = n_occ / 512.0
+    first = np.ones(npair, bool)
+    first[1:] = pk[1:] != pk[:-1]
+    start = np.flatnonzero(first)
+    n_vox = len(start)
     t = tri[pt.astype(np.int64)]
     nrm = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    # unit normals in float64 (a tiny triangle's float32 cross product may underflow), then
-    # pv/sggx.h pv_sggx_fit per voxel in C: the kernels' fit (float32), 6x numpy's (eigh)
+    # unit normals in float64 (a tiny triangle's float32 cross product may underflow); the
+    # device ORs each voxel's pair masks into packed coverage counts and fits its lobe
+    # (conservative.cl overlap_finish: pv/sggx.h pv_sggx_fit, pyvox.native.fit's function)
     ln = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
     nrm = nrm / np.where(ln > 0, ln, 1.0)[:, None]
-    S = native.fit(nrm, None, np.append(start, npair))
-    mat = tri_mat[pt[start]].astype(np.uint32) if tri_mat is not None else np.zeros(len(uk), np.uint32)
+    pool.upload("ov_start", np.append(start, npair).astype(np.uint32))
+    pool.upload("ov_nrm", np.ascontiguousarray(nrm, np.float32))
+    timer.ev("conservative", K("conservative", "overlap_finish")(
+        queue, *_launch(n_vox), U(n_vox), pool.get("ov_start", 4 * (n_vox + 1)), pool.get("ov_mask", 64 * npair),
+        pool.get("ov_nrm", 12 * npair), pool.get("ov_sggx", 24 * n_vox), pool.get("ov_covocc", 4 * n_vox)))
+    S, _ = pool.download("ov_sggx", np.float32, 6 * n_vox)
+    covocc, _ = pool.download("ov_covocc", np.uint32, n_vox)
+    cov, occ = _unpack_coverage(covocc)
+    S = S.reshape(-1, 6)
+    mat = tri_mat[pt[start]].astype(np.uint32) if tri_mat is not None else np.zeros(n_vox, np.uint32)
     return {"coords": pv[start].astype(np.int32), "sggx": S.astype(np.float32), "coverage": cov.astype(np.float32),
             "occupancy": occ.astype(np.float32), "material": mat}

@@ -246,7 +246,7 @@ def test_conservative_voxels_by_rows_give_every_voxels_test(monkeypatch, scene):
 def test_cover_counts_match_the_unpacked_bits():
     # the conservative voxels' coverage counts from 64-bit mask words (pv/cover.h's
     # pv_cover_pack, in numpy) equal the counts of the unpacked 8x8x8 cells
-    from pyvox.voxelize import _cover_counts
+    _cover_counts = rv.cover_counts
     rng = np.random.default_rng(1)
     for density in (0.001, 0.02, 0.3, 1.0):
         bits = rng.random((500, 512)) < density
@@ -257,6 +257,43 @@ def test_cover_counts_match_the_unpacked_bits():
         got = _cover_counts(np.ascontiguousarray(vm).view(np.uint64))
         for g, w in zip(got, want):
             assert np.array_equal(g, w), density
+
+
+def test_overlap_finish_matches_the_reference(ctx):
+    # conservative.cl overlap_finish, a work-item a missed voxel: its pairs' L3 masks ORed
+    # into packed coverage counts (the numpy reference rv.cover_counts) and its lobe fitted
+    # to its triangles' unit normals (pv_sggx_fit, pyvox.native.fit on the host: the same
+    # function, the same bits), on groups of 1 to 7 pairs, masks of every density, and a
+    # zero normal (a skipped direction)
+    import pyopencl as cl
+    from pyvox import cl as pcl, native
+    from pyvox.voxelize import _unpack_coverage
+    rng = np.random.default_rng(7)
+    sizes = rng.integers(1, 8, size=300)
+    start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.uint32)
+    P = int(start[-1])
+    bits = rng.random((P, 512)) < rng.choice([0.002, 0.05, 0.5, 1.0], size=P)[:, None]
+    mask = np.packbits(bits, axis=1, bitorder="little").view(np.uint32).copy()
+    nrm = rng.normal(size=(P, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    nrm[5] = 0.0
+    nrm = nrm.astype(np.float32)
+    q = cl.CommandQueue(ctx)
+    mf = cl.mem_flags
+    bufs = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a) for a in (start, mask, nrm)]
+    n = len(sizes)
+    sggx, covocc = np.zeros((n, 6), np.float32), np.zeros(n, np.uint32)
+    out = [cl.Buffer(ctx, mf.WRITE_ONLY, a.nbytes) for a in (sggx, covocc)]
+    pcl.kernel(ctx, "conservative", "overlap_finish", ("-DPV_LOG2V=4",))(q, (n,), None, np.uint32(n), *bufs, *out)
+    cl.enqueue_copy(q, sggx, out[0])
+    cl.enqueue_copy(q, covocc, out[1])
+    vm = np.bitwise_or.reduceat(mask, start[:-1].astype(np.int64), axis=0)
+    cx, cy, cz, occ = rv.cover_counts(np.ascontiguousarray(vm).view(np.uint64))
+    cov, occ_k = _unpack_coverage(covocc)
+    np.testing.assert_array_equal(cov, np.stack([cx, cy, cz], 1) / 64.0)
+    np.testing.assert_array_equal(occ_k, occ / 512.0)
+    assert (occ == 512).any() and (occ < 16).any()
+    np.testing.assert_array_equal(sggx, native.fit(nrm, None, start))
 
 
 def test_conservative_plant():

@@ -369,3 +369,30 @@ def clipped_area(tri, lo, hi):
         a = np.cross(poly[:, i] - poly[:, 0], poly[:, i + 1] - poly[:, 0])
         area += np.where(m, 0.5 * np.linalg.norm(np.nan_to_num(a), axis=1), 0.0)
     return area
+
+
+def _popcount64(x):
+    """Set bits of each uint64 (SWAR: numpy before 2.0 has no bitwise_count)."""
+    u = np.uint64
+    x = x - ((x >> u(1)) & u(0x5555555555555555))
+    x = (x & u(0x3333333333333333)) + ((x >> u(2)) & u(0x3333333333333333))
+    x = (x + (x >> u(4))) & u(0x0F0F0F0F0F0F0F0F)
+    return ((x * u(0x0101010101010101)) >> u(56)).astype(np.int64)
+
+
+def cover_counts(w):
+    """pv/cover.h pv_cover_pack's counts (coverage.cl, fit.cl voxel_fit8_cov, conservative.cl
+    overlap_finish) in numpy for masks ``w`` (n, 8) uint64 (word z: the z plane, byte y,
+    bit x): columns along x, y, z holding an occupied L3 cell, and occupied cells; each
+    (n,) int64."""
+    u = np.uint64
+    t = w | (w >> u(4))
+    t |= t >> u(2)
+    t |= t >> u(1)
+    cx = _popcount64(t & u(0x0101010101010101)).sum(axis=1)   # non-zero bytes: x columns
+    y = w | (w >> u(32))
+    y |= y >> u(16)
+    y |= y >> u(8)
+    cy = _popcount64(y & u(0xFF)).sum(axis=1)                  # x positions any row of a plane holds
+    cz = _popcount64(np.bitwise_or.reduce(w, axis=1))          # (x, y) columns along z
+    return cx, cy, cz, _popcount64(w).sum(axis=1)
