@@ -14,7 +14,7 @@ ext = Extension(
     include_dirs=["clkernels/include", numpy.get_include()],
     depends=sorted(glob.glob("bindings/*.h") + glob.glob("clkernels/include/pv/*.h")),
     define_macros=[("NPY_NO_DEPRECATED_API", "NPY_1_7_API_VERSION")],
-    extra_compile_args=["-O3", "-std=c99", "-fno-math-errno", "-pthread"],
+    extra_compile_args=["-O3", "-std=c99", "-fno-math-errno", "-ffp-contract=off", "-pthread"],
     extra_link_args=["-pthread"],
 )
 

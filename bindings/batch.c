@@ -164,3 +164,39 @@ done:
     for (int i = 0; i < MAXARG; ++i) Py_XDECREF(a[i]);
     return result;
 }
+
+/* longest_edges(tri, out): (m,) longest edge of (m, 3, 3) float64 triangles, the operations
+ * of pyvox.voxelize._longest_edges in numpy (edges b - a, c - b, a - c; sqrt of x^2 + y^2,
+ * then + z^2; no contraction, -ffp-contract=off): the same bits, without numpy's strided
+ * column copies (the potted plant's 153,761 triangles: 8 ms in numpy). */
+PyObject *pv_longest_edges(PyObject *self, PyObject *args)
+{
+    PyArrayObject *ta, *ea;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!", &PyArray_Type, &ta, &PyArray_Type, &ea))
+        return NULL;
+    if (PyArray_TYPE(ta) != NPY_FLOAT64 || PyArray_NDIM(ta) != 3 || PyArray_DIM(ta, 1) != 3 || PyArray_DIM(ta, 2) != 3
+        || !PyArray_IS_C_CONTIGUOUS(ta) || PyArray_TYPE(ea) != NPY_FLOAT64 || PyArray_NDIM(ea) != 1
+        || PyArray_DIM(ea, 0) != PyArray_DIM(ta, 0) || !PyArray_IS_C_CONTIGUOUS(ea)) {
+        PyErr_SetString(PyExc_ValueError, "longest_edges: (m, 3, 3) float64 triangles and an (m,) float64 output");
+        return NULL;
+    }
+    const npy_intp m = PyArray_DIM(ta, 0);
+    const double *t = (const double *)PyArray_DATA(ta);
+    double *e = (double *)PyArray_DATA(ea);
+    static const int A[3] = {1, 2, 0}, B[3] = {0, 1, 2};
+    Py_BEGIN_ALLOW_THREADS
+    for (npy_intp i = 0; i < m; ++i) {
+        const double *p = t + 9 * i;
+        double best = 0.0;
+        for (int k = 0; k < 3; ++k) {
+            const double *a = p + 3 * A[k], *b = p + 3 * B[k];
+            double dx = a[0] - b[0], dy = a[1] - b[1], dz = a[2] - b[2];
+            double n = sqrt(dx * dx + dy * dy + dz * dz);
+            best = (k == 0 || n > best) ? n : best;  /* np.maximum of finite values */
+        }
+        e[i] = best;
+    }
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}

@@ -27,6 +27,8 @@ static PyMethodDef methods[] = {
     {"curve_to_grid", pv_curve_to_grid, METH_VARARGS,
      "curve_to_grid(points, radius, origin, h, cp, rad[, threads]): float32 grid coordinates "
      "((p - origin) / h and r / h in float64)"},
+    {"longest_edges", pv_longest_edges, METH_VARARGS,
+     "longest_edges(tri, out): (m,) longest edge of (m, 3, 3) float64 triangles (voxelize._longest_edges)"},
     {"block_samples", pv_block_samples, METH_VARARGS,
      "block_samples(node_list, block_off, node_n, out): each block's samples over its (node, block) pairs"},
     {"batch_nodes", pv_batch_nodes, METH_VARARGS,

@@ -259,6 +259,23 @@ def test_cover_counts_match_the_unpacked_bits():
             assert np.array_equal(g, w), density
 
 
+def test_longest_edges_in_c_give_numpys_bits():
+    # _ext.longest_edges (the split test of every triangle, each call) against the numpy
+    # columns it replaced: the same float64 operations in the same order, so the same bits,
+    # at every scale, on degenerate triangles, and on a strided view (numpy's path)
+    import importlib
+    V_ = importlib.import_module("pyvox.voxelize")
+    rng = np.random.default_rng(3)
+    for scale in (1e-12, 1.0, 1e6):
+        t = rng.normal(size=(20000, 3, 3)) * scale + rng.normal(size=(20000, 1, 3)) * 10 * scale
+        t[:100, 1] = t[:100, 0]  # a zero-length edge
+        t[100:200] = t[100:200, :1]  # a point
+        got = V_._longest_edges(t)
+        assert np.array_equal(got, V_._longest_edges_np(t)) and (got[100:200] == 0).all()
+    view = np.repeat(t, 2, axis=0)[::2]
+    assert not view.flags.c_contiguous and np.array_equal(V_._longest_edges(view), V_._longest_edges(t))
+
+
 def test_overlap_finish_matches_the_reference(ctx):
     # conservative.cl overlap_finish, a work-item a missed voxel: its pairs' L3 masks ORed
     # into packed coverage counts (the numpy reference rv.cover_counts) and its lobe fitted
