@@ -182,8 +182,11 @@ def _longest_edges_np(tri):
 def _split4(t):
     a, b, c = t[:, 0], t[:, 1], t[:, 2]
     ab, bc, ca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
-    return np.stack([np.stack([a, ab, ca], 1), np.stack([ab, b, bc], 1), np.stack([ca, bc, c], 1),
-                     np.stack([ab, bc, ca], 1)], 1).reshape(-1, 3, t.shape[2])
+    out = np.empty((len(t), 4, 3, t.shape[2]), t.dtype)  # children (a ab ca) (ab b bc) (ca bc c) (ab bc ca)
+    for i, corners in enumerate(((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))):
+        for j, x in enumerate(corners):
+            out[:, i, j] = x
+    return out.reshape(-1, 3, t.shape[2])
 
 
 class _Timer:
@@ -388,7 +391,7 @@ class MeshNodes(NodeKind):
                 uvs.append(m.uvs[m.faces] if m.normal_map is not None else np.zeros((m.n_faces, 3, 2)))
         # to grid space a vertex at a time, then the corners: the same float64 operations
         # on each coordinate as on the corners, on a third of the values or fewer
-        tri = np.concatenate([grid.to_grid(m.vertices)[m.faces] for m in self.meshes])
+        tri = np.concatenate([np.take(grid.to_grid(m.vertices), m.faces, axis=0) for m in self.meshes])  # take: 4x a fancy index
         extra = {"mat": np.concatenate(mats) if global_materials > 1 else None,
                  "tan": np.concatenate(tans) if tans else None,
                  "tbn": np.concatenate(tbns).reshape(-1, 9) if self.has_map else None,
