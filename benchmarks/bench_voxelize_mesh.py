@@ -104,6 +104,7 @@ def main(argv=None):
     ap.add_argument("--resolutions", nargs="*", type=int, default=None)
     ap.add_argument("--peer-limit", type=float, default=120.0)
     ap.add_argument("--no-peers", action="store_true")
+    ap.add_argument("--no-trimesh", action="store_true", help="Open3D as the only peer (trimesh takes minutes a row)")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved timed rounds (best of)")
     ap.add_argument("--json", default=os.path.join(HERE, "results", "voxelize_mesh.json"))
     a = ap.parse_args(argv)
@@ -145,6 +146,9 @@ def main(argv=None):
                     row["peers"]["open3d"] = {"error": o3d_m}
                 for peer, fn in (("trimesh_ray", lambda: run_trimesh(path, v.voxel_size, "ray")),
                                  ("trimesh_subdivide", lambda: run_trimesh(path, v.voxel_size, "subdivide"))):
+                    if a.no_trimesh:
+                        row["peers"][peer] = {"skipped": "--no-trimesh"}
+                        continue
                     if prev.get(peer, 0) * 4.5 > a.peer_limit:  # time grows ~ res^2 for surfaces
                         row["peers"][peer] = {"skipped": "predicted over %.0f s" % a.peer_limit}
                         continue
