@@ -1565,8 +1565,7 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
         pool.get("ov_nrm", 12 * npair), pool.get("ov_sggx", 24 * n_vox), pool.get("ov_covocc", 4 * n_vox)))
     S, _ = pool.download("ov_sggx", np.float32, 6 * n_vox)
     covocc, _ = pool.download("ov_covocc", np.uint32, n_vox)
-    cov, occ = _unpack_coverage(covocc)
-    S = S.reshape(-1, 6)
+    cov, occ = _unpack_coverage(covocc)  # float32, as the sampled voxels'
     mat = tri_mat[pt[start]].astype(np.uint32) if tri_mat is not None else np.zeros(n_vox, np.uint32)
-    return {"coords": pv[start].astype(np.int32), "sggx": S.astype(np.float32), "coverage": cov.astype(np.float32),
-            "occupancy": occ.astype(np.float32), "material": mat}
+    return {"coords": pv[start].astype(np.int32), "sggx": S.reshape(-1, 6), "coverage": cov, "occupancy": occ,
+            "material": mat}

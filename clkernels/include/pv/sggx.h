@@ -281,7 +281,7 @@ PV_FN void pv_eigen_sym3(pv_sggx S, float lam[3], pv_vec3 e[3])
     e[2] = pv_normalize3(pv_v3(v[0][o2], v[1][o2], v[2][o2]));
 }
 
-/* S S of a symmetric S (the same operations as pv_sggx_sq8 in fit.cl) */
+/* S S of a symmetric S (the same operations as pv_sq8 in fit.cl) */
 PV_FN pv_sggx pv_sggx_sq(pv_sggx S)
 {
     return pv_sggx_make(S.xx * S.xx + S.xy * S.xy + S.xz * S.xz, S.xy * S.xy + S.yy * S.yy + S.yz * S.yz,
@@ -296,8 +296,8 @@ PV_FN pv_sggx pv_sggx_sq(pv_sggx S)
  * one exact 2x2 Jacobi rotation in the plane perpendicular to it. The steps are three of
  * P = (S / tr S)^4 (two squarings), twelve steps of S: the error shrinks by (lam1 / lam0)^4
  * a step, so gaps down to lam1 / lam0 ~ 0.4 converge, where three plain steps converged
- * for ~0.02 and left a curved surface's voxels to Jacobi (potted plant at 512: the leaf fit
- * -20%; -DPV_POWER_PLAIN builds the three steps of S). The result is accepted when the
+ * for ~0.02 and left a curved surface's voxels to Jacobi (potted plant at 512: voxel_fit8
+ * -15%; -DPV_POWER_PLAIN builds the three steps of S). The result is accepted when the
  * residual |S x - lam x| is at most 1e-5 lam; otherwise (crossing fibers, a fold: lam1 near
  * lam0) the cyclic Jacobi solver above. An accepted x whose residual is that small is an
  * eigenvector of a matrix within 1e-5 |S| of S, whatever the gap. Deterministic: the same
