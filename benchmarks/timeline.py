@@ -57,6 +57,7 @@ def main(argv=None):
     ap.add_argument("--quarter", action="store_true", help="the fabric with half its yarns a side")
     ap.add_argument("--mesh", help="a mesh file instead")
     ap.add_argument("--resolution", type=int, default=512, help="the mesh's resolution")
+    ap.add_argument("--conservative", action="store_true", help="voxelize with conservative=True")
     ap.add_argument("--gaps", type=float, default=None, metavar="MS",
                     help="also list the device's idle gaps longer than MS milliseconds, by the command after each")
     ap.add_argument("--json", default=os.path.join(HERE, "results", "timeline.json"))
@@ -75,6 +76,8 @@ def main(argv=None):
     else:
         prims = warm = pyvox.Mesh.load(args.mesh)
         vkw = dict(resolution=args.resolution)
+    if args.conservative:
+        vkw["conservative"] = True
     pyvox.voxelize(warm, progress=False, **dict(vkw, resolution=min(vkw["resolution"], 64),
                                                  voxels_per_block=min(vkw.get("voxels_per_block", 64), 64)))  # builds
     events = []

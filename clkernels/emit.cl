@@ -25,7 +25,9 @@
  * Positions are float32 grid coordinates; the voxel is floor(p) clamped to the grid.
  *
  * Options: PV_MATERIALS (per-triangle material ids), PV_NORMAL_MAP (tangent-space map
- * through UVs; needs the per-triangle TBN frame). */
+ * through UVs; needs the per-triangle TBN frame); PV_MAP_NO_LOOKUP, for the benchmark that
+ * prices the map's lookup alone (benchmarks/bench_map_cost.py): a mapped mesh's samples
+ * keep their triangle's orientation but go through the same orientation lists. */
 /* No fused multiply-adds: sample positions must be the same bits on every device and in
  * the numpy reference (pyvox/reference/voxelize.py). */
 #pragma OPENCL FP_CONTRACT OFF
@@ -470,7 +472,7 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
         if (lb != PV_INVALID) {
             key = lb * PV_V3 + lv;
             o = tri_orient[t];
-#ifdef PV_NORMAL_MAP
+#if defined(PV_NORMAL_MAP) && !defined(PV_MAP_NO_LOOKUP)
             o = pv_map_orient(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
 #endif
         }
@@ -791,7 +793,9 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
         *(uint8 *)(K + g) = pv_keys8c(ix, iy, iz, bc, n_live, table, slot_rank, cap_mask, NBX, NBY, r0, r1, block_org);
 #endif
     }
-#if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
+#if defined(PV_NORMAL_MAP) && defined(PV_MAP_NO_LOOKUP)
+    *(uint8 *)(O + g) = (uint8)(ot);
+#elif defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
     *(uint8 *)(O + g) = pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
 #elif defined(PV_NORMAL_MAP)
     {
@@ -974,7 +978,9 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
 #endif
             *(uint8 *)(K + g) = pv_keys8(ix, iy, iz, lbv, hv, lookup, n_here - g, table, slot_rank, cap_mask, NBX, NBY,
                                          r0, r1, block_org);
-#if defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
+#if defined(PV_NORMAL_MAP) && defined(PV_MAP_NO_LOOKUP)
+            *(uint8 *)(O + g) = *(uint8 *)ov;
+#elif defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
             *(uint8 *)(O + g) = pv_map_orient8v(tv, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
 #elif defined(PV_NORMAL_MAP)
             {

@@ -346,7 +346,8 @@ class MeshNodes(NodeKind):
         if not self.has_map:
             return []
         return (["-DPV_NORMAL_MAP"] + (["-DPV_LIST_RECORDS"] if self.lists else [])
-                + (["-DPV_MAP_U8"] if self.packed_map is not None else []))
+                + (["-DPV_MAP_U8"] if self.packed_map is not None else [])
+                + (["-DPV_MAP_NO_LOOKUP"] if MAP_LOOKUP is False else []))
 
     @property
     def packed_map(self):
@@ -420,6 +421,8 @@ class MeshNodes(NodeKind):
         max_samples = int(min(2**31, math.ceil(0.5 * max_edge * max_edge * density) + 1))
         self.b_tri = pool.adopt("tri", self.tri.astype(np.float32).reshape(-1, 9))
         b_tan = pool.adopt("tan", self.extra["tan"].astype(np.float32)) if self.extra["tan"] is not None else None
+        if MAP_LOOKUP is False and self.has_map and self.orientation != "tangents":
+            b_tan = None  # the triangle's orientation the samples keep: its normal, as flat shading's
         ctx.timer.ev("tri_prepare", ctx.K("tri_prepare", "tri_prepare")(
             ctx.queue, *_launch(m), _U32(m), self.b_tri, b_tan, np.float32(density), _U32(max_samples),
             pool.get("tri_n", 4 * m), pool.get("tri_w", 4 * m), pool.get("tri_orient", 4 * m),
@@ -1291,6 +1294,13 @@ LIST_RECORDS = None
 #: instead of three, decoded to the same floats); None / True: on where it applies,
 #: False: float texels (the same bits)
 PACKED_MAPS = None
+
+#: False: a normal-mapped mesh's samples skip the map's lookup and keep their triangle's
+#: orientation, through the same orientation lists (emit.cl PV_MAP_NO_LOOKUP). Not a
+#: setting: the volume is then the flat-shaded one; benchmarks/bench_map_cost.py uses it
+#: to price the lookup apart from the lists, and a test checks that those lists give the
+#: flat-shaded volume's bits.
+MAP_LOOKUP = True
 
 #: olist words a candidate sample (the emitters' room for orientation lists; 0 sends every
 #: list to the inline fallback, which tests use)

@@ -742,6 +742,27 @@ def test_list_groups_read_in_place_give_the_queued_terms_bits(monkeypatch):
     assert _same(a, b)
 
 
+@pytest.mark.parametrize("layout", [False, "terms"])
+def test_lists_without_the_maps_lookup_give_the_flat_volumes_bits(monkeypatch, layout):
+    # MAP_LOOKUP False (emit.cl PV_MAP_NO_LOOKUP, what benchmarks/bench_map_cost.py uses to
+    # price the lookup): a mapped mesh's samples keep their triangle's orientation but still
+    # go through the orientation lists; their integer terms must be the flat-shaded volume's
+    # (no map, no lists) bit for bit, in one batch or several
+    prim = _mapped_scene("plate-and-sphere")
+    flat = [Mesh(prim[0].vertices, prim[0].faces, uvs=prim[0].uvs), prim[1]]
+    kw = dict(resolution=72, voxels_per_block=8)
+    monkeypatch.setattr(V, "FIT_EIGHT", layout)
+    ref = pyvox.voxelize(flat, progress=False, **kw)
+    mapped = pyvox.voxelize(prim, progress=False, **kw)
+    monkeypatch.setattr(V, "MAP_LOOKUP", False)
+    for budget in (None, 8 << 20):
+        v = pyvox.voxelize(prim, progress=False, memory_budget=budget, **kw)
+        assert "orientation_lists" in v.stats["passes"] and "orientation_lists" not in ref.stats["passes"]
+        assert budget is None or v.stats["batches"] > 1
+        assert _same(ref, v), budget
+    assert not np.array_equal(mapped.sggx, ref.sggx)  # the map does change the lobes
+
+
 def test_orientation_lists_past_their_room_become_inline_records(monkeypatch):
     # no olist room (_LIST_WORDS 0) or no mask slots: every list entry is written as one
     # inline record a sample instead (its orientation and cell), the same terms and cells
