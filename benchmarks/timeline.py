@@ -131,7 +131,7 @@ def main(argv=None):
     tmp = args.json + ".tmp"
     with open(tmp, "w") as f:
         json.dump({"args": vars(args), "wall": wall, "span": span, "busy": busy, "covered": covered, "gaps": gaps,
-                   "stats": {k: st[k] for k in ("samples", "records", "voxels", "batches", "host_seconds")},
+                   "stats": {k: st[k] for k in ("samples", "records", "voxels", "batches", "host_seconds", "passes")},
                    "commands": rows}, f, indent=1)
     os.replace(tmp, args.json)
     return 0

@@ -886,6 +886,14 @@ def test_timeline_script_times_every_stage(tmp_path):
     assert names & {"voxel_coverage", "voxel_fit8_cov"}  # coverage on its own or in the fit's pass
     assert d["stats"]["voxels"] > 1000 and 0 < d["covered"] <= d["span"] + 1e-6
     assert "| voxel_permute |" in r.stdout
+    assert not names & {"overlap_missed", "overlap_voxels"}
+    # --conservative: the conservative pass's kernels among the commands
+    r = subprocess.run([sys.executable, script, "--mesh", str(path), "--resolution", "48", "--json", str(out),
+                        "--conservative"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(out.read_text())
+    assert {c["command"] for c in d["commands"]} & {"overlap_missed", "overlap_voxels"}
+    assert "conservative" in d["stats"]["passes"]
 
 
 @pytest.mark.parametrize("scene", ["fabric", "sphere-materials"])
