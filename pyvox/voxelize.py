@@ -338,7 +338,7 @@ class MeshNodes(NodeKind):
         for m in self.meshes:
             mask = np.zeros(len(m.vertices), bool)
             mask[m.faces.ravel()] = True
-            used.append(m.vertices[mask])
+            used.append(m.vertices if mask.all() else m.vertices[mask])  # all used: no copy
         return np.array([[min(float(v[:, k].min()) for v in used) for k in range(3)],
                          [max(float(v[:, k].max()) for v in used) for k in range(3)]])
 

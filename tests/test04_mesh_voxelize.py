@@ -439,6 +439,19 @@ def test_offset_and_tiny_triangles():
     assert len(t) == 2 and np.isfinite(t.sggx).all() and (t.count == 1).all()
 
 
+def test_vertices_no_face_uses_leave_the_grid():
+    # the grid's box is the used vertices' (a file may carry stray ones): a far vertex no
+    # face names, first or last in the array, changes nothing
+    base = _sphere(2)
+    a = pyvox.voxelize(base, resolution=40, progress=False)
+    far = np.array([[50.0, -70.0, 9.0]])
+    last = Mesh(np.vstack([base.vertices, far]), base.faces)
+    first = Mesh(np.vstack([far, base.vertices]), base.faces + 1)
+    for m in (last, first):
+        b = pyvox.voxelize(m, resolution=40, progress=False)
+        assert np.array_equal(a.origin, b.origin) and np.array_equal(a.dims, b.dims) and _same(a, b)
+
+
 def test_normal_map_needs_uvs():
     with pytest.raises(ValueError, match="uvs"):
         Mesh(np.eye(3), np.array([[0, 1, 2]]), normal_map=np.ones((4, 4, 3)))
