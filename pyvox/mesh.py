@@ -176,7 +176,10 @@ class Mesh:
 
         Multi-part scenes are flattened with their transforms applied; each part gets its
         own material id (in scene order). With ``normal_map=True``, a glTF normal texture
-        is used when exactly one part carries one (the Damaged Helmet).
+        is used when exactly one part carries one (the Damaged Helmet). The map costs a
+        bilinear lookup and an orientation of its own for every sample: the helmet at 512
+        voxelizes in about 2.3x the time of the same mesh loaded with ``normal_map=False``
+        (flat shading, the same voxel set; ``benchmarks/bench_map_cost.py``).
 
         Raises
         ------
