@@ -178,7 +178,7 @@ class Mesh:
         own material id (in scene order). With ``normal_map=True``, a glTF normal texture
         is used when exactly one part carries one (the Damaged Helmet). The map costs a
         bilinear lookup and an orientation of its own for every sample: the helmet at 512
-        voxelizes in about 2.3x the time of the same mesh loaded with ``normal_map=False``
+        voxelizes in 1.8-2.4x the time of the same mesh loaded with ``normal_map=False``
         (flat shading, the same voxel set; ``benchmarks/bench_map_cost.py``).
 
         Raises
