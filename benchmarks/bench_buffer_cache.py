@@ -14,7 +14,6 @@ Needs ../shared/data.
 """
 import argparse
 import hashlib
-import json
 import os
 import sys
 import time
@@ -88,9 +87,8 @@ def main(argv=None):
         clmem.BUFFER_CACHE = saved
     out = {"device": dev, "cpu_count": os.cpu_count(), "rounds": a.rounds, "rows": rows}
     if a.json:
-        from pyvox.fileio import write_text
-        write_text(a.json, json.dumps(out, indent=1, default=float))
-        print("wrote %s" % a.json)
+        from pyvox.fileio import write_json
+        print("wrote %s" % write_json(a.json, out))
     return 0 if all(r["same_bits"] for r in rows) else 1
 
 

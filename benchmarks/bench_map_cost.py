@@ -105,10 +105,8 @@ def main(argv=None):
         sys.stdout.flush()
     out = {"device": dev, "cpu_count": os.cpu_count(), "rows": rows}
     if a.json:
-        import json
-        from pyvox.fileio import write_text
-        write_text(a.json, json.dumps(out, indent=1, default=float))
-        print("wrote %s" % a.json)
+        from pyvox.fileio import write_json
+        print("wrote %s" % write_json(a.json, out))
     return 0
 
 

@@ -7,7 +7,6 @@ boxes by the numpy reference). ``conservative=True`` adds the rest.
     python benchmarks/bench_recall_mesh.py [--json PATH]
 """
 import argparse
-import json
 import os
 import sys
 
@@ -55,9 +54,8 @@ def main(argv=None):
             "%.3f / %.5f" % (row["rates"][str(r)]["count_recall"], row["rates"][str(r)]["area_recall"]) for r in RATES)))
         sys.stdout.flush()
     if a.json:
-        from pyvox.fileio import write_text
-        write_text(a.json, json.dumps({"rows": rows}, indent=1))
-        print("wrote %s" % a.json)
+        from pyvox.fileio import write_json
+        print("wrote %s" % write_json(a.json, {"rows": rows}))
     return 0
 
 

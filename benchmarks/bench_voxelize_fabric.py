@@ -197,9 +197,8 @@ def main(argv=None):
     out = {"cpu_count": os.cpu_count(), "command": " ".join(["python", "benchmarks/bench_voxelize_fabric.py"] + (argv or sys.argv[1:])),
            "note": "machine shared with other jobs while measured", "rows": rows, "not_run": skipped}
     if a.json:
-        from pyvox.fileio import write_text
-        write_text(a.json, json.dumps(out, indent=1, default=float))
-        print("wrote %s" % a.json)
+        from pyvox.fileio import write_json
+        print("wrote %s" % write_json(a.json, out))
     return 0
 
 

@@ -17,7 +17,6 @@ Peers that would take more than ``--peer-limit`` seconds (predicted from their t
 the previous resolution) are skipped and marked so. Needs ../shared/data.
 """
 import argparse
-import json
 import os
 import sys
 import time
@@ -173,9 +172,8 @@ def main(argv=None):
             sys.stdout.flush()
     out = {"device": dev, "cpu_count": os.cpu_count(), "rows": rows}
     if a.json:
-        from pyvox.fileio import write_text
-        write_text(a.json, json.dumps(out, indent=1, default=float))
-        print("wrote %s" % a.json)
+        from pyvox.fileio import write_json
+        print("wrote %s" % write_json(a.json, out))
     return 0
 
 

@@ -34,3 +34,10 @@ def write_text(path, text):
     with atomic_path(path) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:
             f.write(text)
+
+
+def write_json(path, obj):
+    """Write ``obj`` as JSON to ``path`` atomically (numpy scalars as floats); returns ``path``."""
+    import json
+    write_text(path, json.dumps(obj, indent=1, default=float))
+    return path
