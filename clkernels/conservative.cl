@@ -167,6 +167,21 @@ __kernel void mark_voxels(const uint n, __global const int *coords,  /* (n, 3) *
     if (w != PV_INVALID) atomic_or(&bits[w], bit);
 }
 
+/* mark_voxels for one batch's voxels by their linear indices lin = x + DX (y + DY z)
+ * (fit.cl's, pv/cover.h pv_voxel_lin), marked as each batch's fit ends: the host need not
+ * merge the batches and upload the coordinates before overlap_missed can start. */
+__kernel void mark_voxels_lin(const uint n, __global const ulong *lin, const uint DX, const uint DY,
+                              __global const uint *table, __global const uint *slot_rank, const uint cap_mask,
+                              const uint NBX, const uint NBY, __global uint *bits)
+{
+    uint i = get_global_id(0);
+    if (i >= n) return;
+    ulong l = lin[i], row = l / DX;
+    uint x = (uint)(l - row * DX), y = (uint)(row % DY), z = (uint)(row / DY), bit;
+    uint w = pv_voxel_word(x, y, z, pv_block_rank(pv_voxel_block(x, y, z, NBX, NBY), table, slot_rank, cap_mask), &bit);
+    if (w != PV_INVALID) atomic_or(&bits[w], bit);
+}
+
 /* One work-item per triangle: how many voxels it overlaps (mode 0) or write them (mode 1),
  * the cells pv_cut leaves. */
 __kernel void overlap_voxels(const uint n_tri, const int mode,

@@ -549,9 +549,16 @@ class MeshNodes(NodeKind):
         chunks = -(-n // self.tri_chunk) + 1  # a triangle may straddle a chunk boundary
         return int(np.minimum(n // 2, chunks * (np.ceil(d).astype(np.int64) + 3)).sum())
 
-    def conservative(self, ctx, sampled):
+    def conservative(self, ctx, sampled, started=None):
         return _conservative(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.tri, self.m, ctx.grid, sampled,
-                             self.extra["mat"], ctx.timer, getattr(ctx, "blocks_hash", None))
+                             self.extra["mat"], ctx.timer, getattr(ctx, "blocks_hash", None), started)
+
+    def missed_start(self, ctx, bits, hash_args, n_sampled):
+        """Enqueue overlap_missed over the bitmap ``bits`` of ``n_sampled`` voxels: the
+        ``started`` argument of :meth:`conservative`."""
+        cap = _missed_start(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.m, ctx.grid, hash_args, bits,
+                            _missed_cap(n_sampled), ctx.timer)
+        return bits, hash_args, cap
 
 
 #: Node kinds beyond meshes register here: ``{class: factory(list_of_prims, orientation)}``.
@@ -836,7 +843,14 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     lists = any(getattr(k, "lists", False) for k in kinds)  # orientation lists: an olist word a candidate
     bytes_cand = (_BYTES_PER_CANDIDATE + max(k.bytes_per_sample for k in kinds) + (4 if n_materials > 1 else 0)
                   + (4 * _LIST_WORDS if lists else 0))
-    fixed = pool.current  # the scene itself (nodes, hash set): not batched away
+    # conservative: the sampled voxels' bitmap, marked from each batch's voxels as its fit
+    # ends, so that overlap_missed runs on the device while the host merges the batches
+    # (allocated before the batches' budget is set: it lives through them)
+    early_bits = early_args = None
+    mesh_kinds = [k for k in kinds if isinstance(k, MeshNodes)]
+    if conservative and mesh_kinds and EARLY_MARKS is not False:
+        early_bits, early_args = _bitmap_args(pool, grid, getattr(ctx, "blocks_hash", None))
+    fixed = pool.current  # the scene itself (nodes, hash set, that bitmap): not batched away
     avail = max(memory_budget - fixed, memory_budget // 8)
     cand_max = max(1, int(avail // (bytes_cand + 8)))  # + 8: voxel and histogram share
     cand_max = min(cand_max, 2**31)
@@ -937,6 +951,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     # batch costs a page fault a page each time (on this project's VM ~1-3 s a GiB)
     n_slots = max(p[-1] for p in plan) if plan else 1
     timer.add_host("batching", time.perf_counter() - th)
+    n_vox_total = 0
     for (b0, b1, bt, bt_off, regions, _) in plan:
         nbb = b1 - b0
         pool.upload("block_org", block_org[b0:b1].astype(np.int32))
@@ -1030,6 +1045,11 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
             timer.ev("fit", K("fit", fk)(queue, *_launch(fn), *fit_args))
             timer.ev("coverage", K("coverage", "voxel_coverage")(queue, *_launch(n_vox), _U32(n_vox), cov_args[0], b_start,
                                                                b_count, b_aux, b_mref, *cov_args[1:]))
+        if early_bits is not None and n_vox:
+            timer.ev("conservative", K("conservative", "mark_voxels_lin")(
+                queue, *_launch(n_vox), _U32(n_vox), pool.get("lin", 8 * n_vox), _U32(grid.dims[0]),
+                _U32(grid.dims[1]), *early_args, early_bits))
+        n_vox_total += n_vox
         # The batch's voxels in the volume's order: the host sorts their linear indices (a
         # thread, while the device emits the next batch's samples), the device gathers them
         # (on a CPU device into the host arrays themselves; else into buffers "out_*", which
@@ -1040,11 +1060,17 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
             bar.update(int(per_block[b0:b1].sum()))
     if deferred is not None:
         read_events = _read_back(deferred, read_events)
+    started = None
+    if early_bits is not None and n_vox_total:  # behind the last permutation on the queue
+        started = mesh_kinds[0].missed_start(ctx, early_bits, early_args, n_vox_total)
+    elif early_bits is not None:
+        pool.free("ov_bits")
     th = time.perf_counter()
     while pending:
         outs.append(_finish(pending.pop(0)))
-    queue.finish()
     read_queue.finish()
+    if started is None:
+        queue.finish()  # else overlap_missed may still run: the conservative pass waits for it
     # the batch buffers go back before the host merges the batches' voxels: the merge's
     # output and the runs are the peak, not the batch buffers as well
     pool.free(*[nm_ for nm_ in list(pool._bufs) if nm_ in _BATCH_BUFFERS or nm_.startswith(("out_", "cv_chunk_", "sel_", "chunk_first"))])
@@ -1066,7 +1092,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     if conservative:
         tc = time.perf_counter()
         for k in kinds:
-            extra_vox = k.conservative(ctx, vox["coords"])
+            extra_vox = (k.conservative(ctx, vox["coords"], started) if started is not None and k is mesh_kinds[0]
+                         else k.conservative(ctx, vox["coords"]))
             if (r_lo, r_hi) != (0, n_blocks):  # a shard keeps the added voxels of its own blocks
                 vb = extra_vox["coords"].astype(np.int64) // grid.V
                 vk = vb[:, 0] + NBX * (vb[:, 1] + NBY * vb[:, 2])
@@ -1302,6 +1329,11 @@ PACKED_MAPS = None
 #: flat-shaded volume's bits.
 MAP_LOOKUP = True
 
+#: conservative runs: mark the sampled voxels' bitmap from each batch's voxels on the
+#: device as its fit ends and start overlap_missed before the host merges the batches
+#: (None / True); False marks from the merged coordinates afterwards (the same volume)
+EARLY_MARKS = None
+
 #: olist words a candidate sample (the emitters' room for orientation lists; 0 sends every
 #: list to the inline fallback, which tests use)
 _LIST_WORDS = 1
@@ -1487,37 +1519,63 @@ def _merge_runs(runs, names, empty, keep_lin=True, dims=None, consume=False):
 CONSERVATIVE_BITMAP_SHARE = 0.25
 
 
-def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, blocks_hash=None):
+def _bitmap_args(pool, grid, blocks_hash):
+    """The sampled-voxel bitmap of the conservative pass (a bit a voxel of the valid
+    blocks), zeroed, and the hash-set arguments its kernels take; (None, None) when there
+    is no hash set or the bitmap would take more than ``CONSERVATIVE_BITMAP_SHARE`` of the
+    memory budget (the host then filters the overlap set instead)."""
+    if blocks_hash is None:
+        return None, None
+    table, slot_rank, cap_mask, n_blocks, budget = blocks_hash
+    nbytes = n_blocks * grid.V ** 3 // 8
+    if nbytes > CONSERVATIVE_BITMAP_SHARE * budget or nbytes // 4 >= 2**32 - 1:  # uint32 word indices
+        return None, None
+    NBX, NBY = (int(x) for x in grid.nb[:2])
+    return pool.zeros("ov_bits", max(4, nbytes)), (table, slot_rank, _U32(cap_mask), _U32(NBX), _U32(NBY))
+
+
+def _missed_start(queue, K, pool, b_tri, m, grid, hash_args, bits, cap, timer):
+    """Enqueue overlap_missed: the (triangle, voxel) pairs of the exact overlap set whose
+    voxel the bitmap does not hold, room for ``cap``; returns ``cap``."""
+    D = tuple(np.int32(x) for x in grid.dims)
+    pool.zeros("ov_counter", 4)
+    timer.ev("conservative", K("conservative", "overlap_missed")(
+        queue, *_launch(m), _U32(m), b_tri, pool.get("tri_n", 4 * m), *D, *hash_args, bits, _U32(cap),
+        pool.get("ov_counter", 4), pool.get("ov_pairs", 16 * cap)))
+    return cap
+
+
+def _missed_cap(n_sampled):
+    return max(1 << 16, n_sampled // 4)
+
+
+def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, blocks_hash=None, started=None):
     """Voxels the exact overlap test finds and sampling missed, with L3 coverage from the
     cells each overlapping triangle touches and a lobe fitted to those triangles' normals.
     Their sample count is 0 (no samples landed there). ``blocks_hash``: (table buffer,
     slot_rank buffer, cap_mask, n_blocks, memory budget) of the vertex map, for the
-    device-side bitmap of the sampled voxels."""
+    device-side bitmap of the sampled voxels. ``started``: (bitmap, hash arguments, cap)
+    where the pipeline marked the batches' voxels and enqueued overlap_missed already
+    (``EARLY_MARKS``)."""
     U = _U32
     D = tuple(np.int32(x) for x in grid.dims)
-    NBX, NBY = (int(x) for x in grid.nb[:2])
     bits = hash_args = None
-    if blocks_hash is not None and len(sampled):
-        table, slot_rank, cap_mask, n_blocks, budget = blocks_hash
-        nbytes = n_blocks * grid.V ** 3 // 8
-        if nbytes <= CONSERVATIVE_BITMAP_SHARE * budget and nbytes // 4 < 2**32 - 1:  # uint32 word indices
-            hash_args = (table, slot_rank, U(cap_mask), U(NBX), U(NBY))
-            bits = pool.zeros("ov_bits", max(4, nbytes))
+    if started is not None:
+        bits, hash_args, cap = started
+    elif len(sampled):
+        bits, hash_args = _bitmap_args(pool, grid, blocks_hash)
+        if bits is not None:
             n_s = len(sampled)
             timer.ev("conservative", K("conservative", "mark_voxels")(
                 queue, *_launch(n_s), U(n_s), pool.adopt("ov_coords", np.ascontiguousarray(sampled, np.int32)),
                 *hash_args, bits))
+            cap = _missed_start(queue, K, pool, b_tri, m, grid, hash_args, bits, _missed_cap(n_s), timer)
     if bits is not None:  # one pass: the pairs whose voxel sampling missed, appended
-        cap = max(1 << 16, len(sampled) // 4)
         while True:
-            pool.zeros("ov_counter", 4)
-            timer.ev("conservative", K("conservative", "overlap_missed")(
-                queue, *_launch(m), U(m), b_tri, pool.get("tri_n", 4 * m), *D, *hash_args, bits, U(cap),
-                pool.get("ov_counter", 4), pool.get("ov_pairs", 16 * cap)))
             n_p = int(pool.download("ov_counter", np.uint32, 1)[0][0])
             if n_p <= cap:
                 break
-            cap = n_p  # the same pairs, with room for all of them
+            cap = _missed_start(queue, K, pool, b_tri, m, grid, hash_args, bits, n_p, timer)  # room for all
         pairs = pool.download("ov_pairs", np.int32, 4 * n_p)[0].reshape(-1, 4)
         pool.free("ov_bits", "ov_coords", "ov_pairs", "ov_counter")
         pt, pv = pairs[:, 0].astype(np.uint32), np.ascontiguousarray(pairs[:, 1:])

@@ -177,6 +177,37 @@ def test_conservative_bitmap_gives_the_host_filters_voxels(monkeypatch):
         assert np.array_equal(getattr(a, f), getattr(b, f)), f
 
 
+def test_early_marks_give_the_late_marks_volume(monkeypatch):
+    # EARLY_MARKS: the sampled voxels' bitmap marked from each batch's voxels on the device
+    # (mark_voxels_lin) and overlap_missed started before the host merges the batches, or
+    # marked from the merged coordinates afterwards (mark_voxels): the same volume, in one
+    # batch or several, in a shard, and with the pairs' room too small at first (the retry)
+    mesh = _sphere(3)
+    V_ = sys.modules["pyvox.voxelize"]
+    kw = dict(resolution=96, voxels_per_block=16, conservative=True, progress=False)
+    n_blocks = len(V_.plan_blocks(mesh, resolution=96, voxels_per_block=16)["keys"])
+    ran = []
+    kernel = V_.pcl.kernel
+    monkeypatch.setattr(V_.pcl, "kernel", lambda ctx, prog, name, options=(): ran.append(name) or kernel(
+        ctx, prog, name, options))
+
+    def run(early, **extra):
+        monkeypatch.setattr(V_, "EARLY_MARKS", early)
+        ran.clear()
+        v = pyvox.voxelize(mesh, **kw, **extra)
+        assert ("mark_voxels_lin" in ran) == (early is None) and ("mark_voxels" in ran) == (early is False)
+        return v
+    for extra in (dict(), dict(memory_budget=4 << 20), dict(blocks=(n_blocks // 3, n_blocks))):
+        a, b = run(None, **extra), run(False, **extra)
+        assert a.stats["conservative_added"] > 0, extra
+        assert _same(a, b), extra
+        if "memory_budget" in extra:
+            assert a.stats["batches"] > 1
+    ref = run(False)
+    monkeypatch.setattr(V_, "_missed_cap", lambda n: 1)  # overlap_missed runs again with room for all
+    assert _same(run(None), ref) and _same(run(False), ref)
+
+
 def test_conservative_cells_by_rows_give_every_cells_test(monkeypatch):
     # overlap_l3 runs the exact cell test only on the cells of a row that can meet the
     # triangle's plane (widened by a cell); -DPV_L3_EVERY_CELL builds the loop over the box's
