@@ -149,6 +149,7 @@ typedef struct {
     uint used;
     uchar idx[PV_AGG_HASH]; /* entry + 1 by a hash of (key, orientation, triangle); 0: none */
 #ifdef PV_LIST_RECORDS
+    uint diff[PV_AGG_SLOTS];     /* an entry's samples' orientations xor its first's, or-ed: 0, all one */
     uint bo[PV_TRI_CHUNK];       /* the samples since the last flush: orientation, */
     ushort bl[PV_TRI_CHUNK];     /* L3 cell */
     uchar be[PV_TRI_CHUNK];      /* and entry */
@@ -218,28 +219,43 @@ PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
     uint n = a->used, nm = 0u;
     if (n == 0u) return;
     uint lpos[PV_AGG_SLOTS], mslot[PV_AGG_SLOTS];
-    for (uint i = 0u; i < n; ++i) { nm += (a->cnt[i] > 1u); lpos[i] = PV_INVALID; }
+    uchar uni[PV_AGG_SLOTS];  /* every sample of the entry has its first one's orientation */
+    for (uint i = 0u; i < n; ++i) { nm += (a->cnt[i] > 1u); lpos[i] = mslot[i] = PV_INVALID; uni[i] = (uchar)1; }
+#ifndef PV_LIST_UNIFORM_AS_LISTS
+    for (uint i = 0u; i < n; ++i) uni[i] = (uchar)(a->diff[i] == 0u);
+#else
+    for (uint i = 0u; i < n; ++i) uni[i] = (uchar)0;
+#endif
     uint ms = nm ? pv_atomic_add(&counters[16], nm) : 0u;
     uint avail = (ms >= mask_cap) ? 0u : min(nm, mask_cap - ms);
     uint words = 0u, seen = 0u;
     for (uint i = 0u; i < n; ++i)
-        if (a->cnt[i] > 1u && seen++ < avail) { lpos[i] = words; mslot[i] = ms + seen - 1u; words += a->cnt[i]; }
+        if (a->cnt[i] > 1u && seen++ < avail) {
+            mslot[i] = ms + seen - 1u;
+            if (!uni[i]) { lpos[i] = words; words += a->cnt[i]; }
+        }
     if (words) {  /* the lists' words: one atomic a flush (counters[32], a line of its own) */
         uint lo = pv_atomic_add(&counters[32], words);
         int room = lo <= list_end && words <= list_end - lo;
         for (uint i = 0u; i < n; ++i)
             if (lpos[i] != PV_INVALID) lpos[i] = room ? lpos[i] + lo : PV_INVALID;
     }
+    /* an entry of c >= 2 samples with a mask slot: one orientation (a normal map's texels of
+     * one value; a third of the helmet's lists at 512) a mask record of count c, the terms
+     * c x its term of a list of c equal words, the same bits; else a list with room; else
+     * one inline record a sample */
     uint nrec = 0u;
-    for (uint i = 0u; i < n; ++i) nrec += (a->cnt[i] > 1u && lpos[i] == PV_INVALID) ? a->cnt[i] : 1u;
+    for (uint i = 0u; i < n; ++i)
+        nrec += (a->cnt[i] > 1u && !(mslot[i] != PV_INVALID && uni[i]) && lpos[i] == PV_INVALID) ? a->cnt[i] : 1u;
     uint g = pv_rec_slots(nrec, n, counters, skey);
     for (uint i = 0u; i < n; ++i) {
         uint k = a->key[i], t = sel_tri[a->sel[i]], wq = tri_wq[t];
         uint c = a->cnt[i];
         brick_flag[(k >> (3u * PV_LOG2V)) * PV_NBB + pv_brick_of(k & (PV_V3 - 1u))] = 1u;
-        if (c > 1u && lpos[i] != PV_INVALID) {
+        if (c > 1u && mslot[i] != PV_INVALID && (uni[i] || lpos[i] != PV_INVALID)) {
             uint m = mslot[i];
-            PV_PUT_REC(g, k, lpos[i], c | PV_REC_MASK | PV_REC_LIST | (wq << 16), t);
+            if (uni[i]) PV_PUT_REC(g, k, a->o[i], c | PV_REC_MASK | (wq << 16), t);
+            else PV_PUT_REC(g, k, lpos[i], c | PV_REC_MASK | PV_REC_LIST | (wq << 16), t);
             mref[g] = m;
             for (int w = 0; w < 16; ++w) masks[16 * (size_t)m + w] = a->mask[i][w];
             ++g;
@@ -323,6 +339,9 @@ PV_FN uint pv_agg_new(pv_agg *a, uint h, uint kk, uint ko, uint kl, uint ks, PV_
         pv_agg_flush(a, PV_MERGE_PASS);
     uint e = a->used;
     a->key[e] = kk; a->o[e] = ko; a->cnt[e] = 0u; a->l3[e] = kl; a->sel[e] = ks;
+#ifdef PV_LIST_RECORDS
+    a->diff[e] = 0u;
+#endif
     for (int w = 0; w < 16; ++w) a->mask[e][w] = 0u;
     a->used = e + 1u;
     a->idx[h] = (uchar)(e + 1u);
@@ -362,6 +381,7 @@ PV_FN void pv_agg_add(pv_agg *a, uint kk, uint ko, uint kl, uint ks, PV_MERGE_AR
 #endif
 #ifdef PV_LIST_RECORDS
     a->bo[a->nb] = ko; a->bl[a->nb] = (ushort)kl; a->be[a->nb] = (uchar)e; ++a->nb;
+    a->diff[e] |= ko ^ a->o[e];
 #endif
     a->cnt[e] += 1u;
     a->mask[e][kl >> 5] |= 1u << (kl & 31u);
@@ -880,6 +900,7 @@ PV_FN __attribute__((always_inline)) int pv_merge_direct(const uint *K, const ui
         }
 #ifdef PV_LIST_RECORDS  /* the sample's orientation for its entry's list, as pv_agg_add */
         a->bo[a->nb] = O[v]; a->bl[a->nb] = (ushort)l; a->be[a->nb] = (uchar)(e - 1u); ++a->nb;
+        a->diff[e - 1u] |= O[v] ^ a->o[e - 1u];
 #endif
         a->cnt[e - 1u] += 1u;
         a->mask[e - 1u][l >> 5] |= 1u << (l & 31u);

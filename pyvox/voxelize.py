@@ -530,7 +530,9 @@ class MeshNodes(NodeKind):
         cnt, _ = pool.download("emit_counters", np.uint32, 33)
         end, n_masks = int(cnt[0]), int(cnt[16])
         if self.lists:  # list words asked for past the room (those entries became inline records: exact)
+            asked = int(cnt[32]) - _LIST_WORDS * start
             ctx.list_overflow = getattr(ctx, "list_overflow", 0) + max(0, int(cnt[32]) - _LIST_WORDS * (start + n_s))
+            ctx.list_samples = getattr(ctx, "list_samples", 0) + min(asked, _LIST_WORDS * n_s)
         # records past the mask slots were written as inline records (exact; more of them)
         ctx.mask_overflow = getattr(ctx, "mask_overflow", 0) + max(0, n_masks - cap)
         c["mask_ratio_seen"] = max(c.get("mask_ratio_seen", 0.0), (n_masks - base) / max(1, n_s))
@@ -663,6 +665,7 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         With ``stats``: per-stage seconds, samples, voxels, blocks, batches, skipped
         degenerate primitives, peak device bytes and the passes that ran; ``records``
         (the units the gather sorted), ``fit_layout`` (the leaf fit kernels that ran),
+        ``list_samples`` (samples whose orientations went to orientation lists),
         ``mask_overflow`` / ``list_overflow`` (records written inline because mask slots or
         orientation-list room ran out: exact, only slower); ``passes`` holds
         ``"normal_map_bytes"`` where an 8-bit normal map went to the device as packed bytes.
@@ -1132,6 +1135,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         "mask_overflow": int(getattr(ctx, "mask_overflow", 0)),
         "fit_layout": "+".join(sorted(fit_layouts)),
         "list_overflow": int(getattr(ctx, "list_overflow", 0)),
+        # samples whose orientations went to orientation lists (a normal map's; an entry whose
+        # samples share one orientation is a plain record instead)
+        "list_samples": int(getattr(ctx, "list_samples", 0)),
         # curve batches emitted again because their moment records outgrew the payload slots
         "payload_retries": int(getattr(ctx, "payload_retries", 0)),
         "masks": int(getattr(ctx, "masks", 0)),

@@ -725,6 +725,25 @@ def test_orientation_lists_give_the_per_orientation_records_bits(monkeypatch, sc
         assert _same(ref, v), k
 
 
+@pytest.mark.parametrize("layout", [False, True, "terms"])
+def test_one_orientation_lists_as_plain_records_keep_the_bits(monkeypatch, layout):
+    # emit.cl pv_agg_flush: an entry whose samples all share one orientation word (the map's
+    # flat patch, texels of one value) is written as a mask record of count c, not a list of
+    # c equal words (-DPV_LIST_UNIFORM_AS_LISTS): the fit's c x term is the list's sum, so
+    # the same volume with fewer listed samples, in one batch or several
+    prim = _mapped_scene("plate-and-sphere")
+    kw = dict(resolution=72, voxels_per_block=8)
+    monkeypatch.setattr(V, "FIT_EIGHT", layout)
+    a = pyvox.voxelize(prim, progress=False, **kw)
+    ab = pyvox.voxelize(prim, progress=False, memory_budget=8 << 20, **kw)
+    _build_emit_with(monkeypatch, "-DPV_LIST_UNIFORM_AS_LISTS")
+    b = pyvox.voxelize(prim, progress=False, **kw)
+    assert ab.stats["batches"] > 1 and a.stats["list_overflow"] == b.stats["list_overflow"] == 0
+    assert a.stats["records"] == b.stats["records"]
+    assert b.stats["list_samples"] > a.stats["list_samples"] + 1000 > 2000  # the flat patch's
+    assert _same(a, b) and _same(a, ab)
+
+
 def test_list_groups_read_in_place_give_the_queued_terms_bits(monkeypatch):
     # fit.cl voxel_fit_terms adds a list's whole groups of eight words straight from olist
     # (one sample a lane, no run test); -DPV_LIST_QUEUED queues every word as before (runs
