@@ -9,7 +9,9 @@ builds the kernels (this VM's speed drifts over minutes), best of each:
   flat shading;
 - ``lists, no lookup``: the mapped mesh with ``pyvox.voxelize.MAP_LOOKUP = False``: every
   sample keeps its triangle's orientation but goes through the orientation lists the map
-  needs (one word a sample, the fit's per-sample terms); a test checks that this gives the
+  needs (one word a sample, the fit's per-sample terms; here every entry stays a list,
+  where the map's entries of one orientation become plain records, so this is the lists'
+  cost from above and ``lookup`` below from below); a test checks that this gives the
   ``no map`` volume's bits, so the difference is the lists' cost alone;
 - ``map``: the mapped mesh as a user runs it: each sample's bilinear lookup as well.
 

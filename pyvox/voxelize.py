@@ -347,7 +347,7 @@ class MeshNodes(NodeKind):
             return []
         return (["-DPV_NORMAL_MAP"] + (["-DPV_LIST_RECORDS"] if self.lists else [])
                 + (["-DPV_MAP_U8"] if self.packed_map is not None else [])
-                + (["-DPV_MAP_NO_LOOKUP"] if MAP_LOOKUP is False else []))
+                + (["-DPV_MAP_NO_LOOKUP", "-DPV_LIST_UNIFORM_AS_LISTS"] if MAP_LOOKUP is False else []))
 
     @property
     def packed_map(self):
@@ -1329,7 +1329,8 @@ LIST_RECORDS = None
 PACKED_MAPS = None
 
 #: False: a normal-mapped mesh's samples skip the map's lookup and keep their triangle's
-#: orientation, through the same orientation lists (emit.cl PV_MAP_NO_LOOKUP). Not a
+#: orientation, through the same orientation lists (emit.cl PV_MAP_NO_LOOKUP; lists of one
+#: orientation stay lists, PV_LIST_UNIFORM_AS_LISTS, where the map's become records). Not a
 #: setting: the volume is then the flat-shaded one; benchmarks/bench_map_cost.py uses it
 #: to price the lookup apart from the lists, and a test checks that those lists give the
 #: flat-shaded volume's bits.
