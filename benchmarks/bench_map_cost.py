@@ -65,7 +65,8 @@ def measure(path, res, rounds):
                 v = None
             else:
                 v, t = _pyvox_run(plan[name][0], res, plan[name][1])
-                grid = grid or v
+                if grid is None:
+                    grid = v  # pyvox's grid, for Open3D's voxel size and bounds
             if r and (name not in best or t < best[name]["seconds"]):
                 best[name] = {"seconds": t}
                 if v is not None:

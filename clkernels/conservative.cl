@@ -156,15 +156,23 @@ PV_FN uint pv_voxel_word(uint x, uint y, uint z, uint r, uint *bit)
     return r == PV_INVALID ? PV_INVALID : r * (PV_V3 / 32u) + lv / 32u;
 }
 
+/* voxel (x, y, z)'s bit set in the sampled voxels' bitmap (a valid block's voxels only) */
+PV_FN void pv_mark_voxel(uint x, uint y, uint z, __global const uint *table, __global const uint *slot_rank,
+                         const uint cap_mask, const uint NBX, const uint NBY, __global uint *bits)
+{
+    uint bit, w = pv_voxel_word(x, y, z, pv_block_rank(pv_voxel_block(x, y, z, NBX, NBY), table, slot_rank, cap_mask),
+                                &bit);
+    if (w != PV_INVALID) atomic_or(&bits[w], bit);
+}
+
 __kernel void mark_voxels(const uint n, __global const int *coords,  /* (n, 3) */
                           __global const uint *table, __global const uint *slot_rank, const uint cap_mask,
                           const uint NBX, const uint NBY, __global uint *bits)
 {
     uint i = get_global_id(0);
     if (i >= n) return;
-    uint x = (uint)coords[3 * i], y = (uint)coords[3 * i + 1], z = (uint)coords[3 * i + 2], bit;
-    uint w = pv_voxel_word(x, y, z, pv_block_rank(pv_voxel_block(x, y, z, NBX, NBY), table, slot_rank, cap_mask), &bit);
-    if (w != PV_INVALID) atomic_or(&bits[w], bit);
+    pv_mark_voxel((uint)coords[3 * i], (uint)coords[3 * i + 1], (uint)coords[3 * i + 2], table, slot_rank, cap_mask,
+                  NBX, NBY, bits);
 }
 
 /* mark_voxels for one batch's voxels by their linear indices lin = x + DX (y + DY z)
@@ -177,9 +185,7 @@ __kernel void mark_voxels_lin(const uint n, __global const ulong *lin, const uin
     uint i = get_global_id(0);
     if (i >= n) return;
     ulong l = lin[i], row = l / DX;
-    uint x = (uint)(l - row * DX), y = (uint)(row % DY), z = (uint)(row / DY), bit;
-    uint w = pv_voxel_word(x, y, z, pv_block_rank(pv_voxel_block(x, y, z, NBX, NBY), table, slot_rank, cap_mask), &bit);
-    if (w != PV_INVALID) atomic_or(&bits[w], bit);
+    pv_mark_voxel((uint)(l - row * DX), (uint)(row % DY), (uint)(row / DY), table, slot_rank, cap_mask, NBX, NBY, bits);
 }
 
 /* One work-item per triangle: how many voxels it overlaps (mode 0) or write them (mode 1),

@@ -220,12 +220,14 @@ PV_FN void pv_agg_flush(pv_agg *a, PV_MERGE_ARGS)
     if (n == 0u) return;
     uint lpos[PV_AGG_SLOTS], mslot[PV_AGG_SLOTS];
     uchar uni[PV_AGG_SLOTS];  /* every sample of the entry has its first one's orientation */
-    for (uint i = 0u; i < n; ++i) { nm += (a->cnt[i] > 1u); lpos[i] = mslot[i] = PV_INVALID; uni[i] = (uchar)1; }
+    for (uint i = 0u; i < n; ++i) {
+        nm += (a->cnt[i] > 1u); lpos[i] = mslot[i] = PV_INVALID;
 #ifndef PV_LIST_UNIFORM_AS_LISTS
-    for (uint i = 0u; i < n; ++i) uni[i] = (uchar)(a->diff[i] == 0u);
+        uni[i] = (uchar)(a->diff[i] == 0u);
 #else
-    for (uint i = 0u; i < n; ++i) uni[i] = (uchar)0;
+        uni[i] = (uchar)0;  /* every entry a list, as before */
 #endif
+    }
     uint ms = nm ? pv_atomic_add(&counters[16], nm) : 0u;
     uint avail = (ms >= mask_cap) ? 0u : min(nm, mask_cap - ms);
     uint words = 0u, seen = 0u;

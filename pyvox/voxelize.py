@@ -551,16 +551,17 @@ class MeshNodes(NodeKind):
         chunks = -(-n // self.tri_chunk) + 1  # a triangle may straddle a chunk boundary
         return int(np.minimum(n // 2, chunks * (np.ceil(d).astype(np.int64) + 3)).sum())
 
-    def conservative(self, ctx, sampled, started=None):
+    def conservative(self, ctx, sampled):
         return _conservative(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.tri, self.m, ctx.grid, sampled,
-                             self.extra["mat"], ctx.timer, getattr(ctx, "blocks_hash", None), started)
+                             self.extra["mat"], ctx.timer, getattr(ctx, "blocks_hash", None),
+                             getattr(ctx, "missed_started", None))
 
     def missed_start(self, ctx, bits, hash_args, n_sampled):
-        """Enqueue overlap_missed over the bitmap ``bits`` of ``n_sampled`` voxels: the
-        ``started`` argument of :meth:`conservative`."""
+        """Enqueue overlap_missed over the bitmap ``bits`` of ``n_sampled`` voxels, for
+        :meth:`conservative` to collect (``ctx.missed_started``)."""
         cap = _missed_start(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.m, ctx.grid, hash_args, bits,
                             _missed_cap(n_sampled), ctx.timer)
-        return bits, hash_args, cap
+        ctx.missed_started = (bits, hash_args, cap)
 
 
 #: Node kinds beyond meshes register here: ``{class: factory(list_of_prims, orientation)}``.
@@ -1063,16 +1064,16 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
             bar.update(int(per_block[b0:b1].sum()))
     if deferred is not None:
         read_events = _read_back(deferred, read_events)
-    started = None
-    if early_bits is not None and n_vox_total:  # behind the last permutation on the queue
-        started = mesh_kinds[0].missed_start(ctx, early_bits, early_args, n_vox_total)
+    started = early_bits is not None and n_vox_total > 0
+    if started:  # behind the last permutation on the queue
+        mesh_kinds[0].missed_start(ctx, early_bits, early_args, n_vox_total)
     elif early_bits is not None:
         pool.free("ov_bits")
     th = time.perf_counter()
     while pending:
         outs.append(_finish(pending.pop(0)))
     read_queue.finish()
-    if started is None:
+    if not started:
         queue.finish()  # else overlap_missed may still run: the conservative pass waits for it
     # the batch buffers go back before the host merges the batches' voxels: the merge's
     # output and the runs are the peak, not the batch buffers as well
@@ -1095,8 +1096,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     if conservative:
         tc = time.perf_counter()
         for k in kinds:
-            extra_vox = (k.conservative(ctx, vox["coords"], started) if started is not None and k is mesh_kinds[0]
-                         else k.conservative(ctx, vox["coords"]))
+            extra_vox = k.conservative(ctx, vox["coords"])
             if (r_lo, r_hi) != (0, n_blocks):  # a shard keeps the added voxels of its own blocks
                 vb = extra_vox["coords"].astype(np.int64) // grid.V
                 vk = vb[:, 0] + NBX * (vb[:, 1] + NBY * vb[:, 2])
