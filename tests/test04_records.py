@@ -1008,3 +1008,25 @@ def test_direct_merge_gives_the_hashed_merges_bits(monkeypatch, scene, option):
     assert _same(a, b) and _same(a, a_b)
     if scene == "materials":
         assert len(np.unique(a.material)) == 3
+
+
+def test_map_floor_walks_the_pipelines_samples():
+    # benchmarks/bench_map_floor.py: the bare lookup kernel must walk the very sample set
+    # the emission does (its floor is priced against the pipeline's runs), run emit.cl's
+    # lookup (the words differ from the placement's alone) and be deterministic
+    import os
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
+    import bench_map_floor as BF
+    prim = _mapped_scene("plate")
+    fl = BF.Floor(prim, 72)
+    v = pyvox.voxelize(prim, resolution=72, progress=False)
+    assert fl.samples == v.stats["samples"] > 10 ** 5
+    n = fl.tri_n.astype(np.int64)[fl.chunk_tri]  # each chunk's points j0 .. j0 + 511 of its triangle's n
+    assert np.all(fl.chunk_j0 < n) and np.minimum(512, n - fl.chunk_j0).sum() == fl.samples
+    words = {}
+    for mode in BF.MODES + ("lookup",):
+        fl.run(mode)
+        w = fl.chunk_words()
+        assert mode not in words or np.array_equal(words[mode], w)
+        words[mode] = w
+    assert (words["place"] != words["lookup"]).mean() > 0.9
