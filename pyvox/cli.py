@@ -158,30 +158,58 @@ def _cmd_voxelize(args):
     import time
     from .voxelize import voxelize
     from .cluster import client_from_args
+    from .errors import PyvoxError
     t0 = time.perf_counter()
     client = None
     try:
+        _check_output(args.output)  # before the work, not after it
         prims = [load_primitives(p, args.curve_radius) for p in args.input]
         client = client_from_args(args)  # --scheduler: one task per shard on the Dask cluster
         vol = voxelize(prims if len(prims) > 1 else prims[0], resolution=args.resolution,
                        voxels_per_block=args.voxels_per_block, sampling_rate=args.rate,
                        orientation=args.orientation, conservative=args.conservative, device=args.device,
-                       memory_budget=(int(args.memory_budget * 2**20) if args.memory_budget else None),
+                       memory_budget=_mib(args.memory_budget),
                        progress=not args.quiet, seed=args.seed, client=client,
                        subdivisions=args.subdivisions, shard_spans=args.shard_spans)
         vol.save(args.output)
-    except (ValueError, ConnectionError) as exc:
+    except (ValueError, ConnectionError, OSError, PyvoxError) as exc:
         print("pyvox voxelize: %s" % exc, file=sys.stderr)
         return 2
     finally:
         if client is not None:
             client.close()
     st = vol.stats
-    print("%s: %d voxels, %d samples, grid %s, %d batches, %.2f s (%.1f M samples/s), peak device %.1f MiB -> %s" % (
-        ", ".join(args.input), st["voxels"], st["samples"], "x".join(str(int(d)) for d in vol.dims), st["batches"],
-        time.perf_counter() - t0, st["samples"] / max(st["seconds"], 1e-9) / 1e6, st["peak_device_bytes"] / 2**20,
-        args.output))
+    print("%s: %d voxels, %d samples, grid %s, %d batches, voxelized in %.2f s (%.1f M samples/s), %.2f s with "
+          "loading and saving, peak device %.1f MiB -> %s" % (
+              ", ".join(args.input), st["voxels"], st["samples"], "x".join(str(int(d)) for d in vol.dims),
+              st["batches"], st["seconds"], st["samples"] / max(st["seconds"], 1e-9) / 1e6, time.perf_counter() - t0,
+              st["peak_device_bytes"] / 2**20, args.output))
     return 0
+
+
+def _mib(x):
+    """--memory-budget MiB -> bytes (None: the default); 0 or a non-finite value is left to
+    voxelize's check, which names it."""
+    import math
+    if x is None:
+        return None
+    return int(x * 2**20) if math.isfinite(x) else x
+
+
+def _check_output(path):
+    """A clear error for an output path that cannot be written, before any work."""
+    import os
+    if not str(path).endswith(".npz"):
+        raise ValueError("the output must be a .npz file, got %r" % path)
+    if os.path.isdir(path):
+        raise ValueError("the output %s is a directory" % path)
+    folder = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(folder):  # saving creates the missing folders: the first existing one decides
+        folder = os.path.dirname(folder)
+    if not os.path.isdir(folder):
+        raise ValueError("the output %s lies under %s, which is a file" % (path, folder))
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ValueError("the output folder %s is not writable" % folder)
 
 
 def build_parser():
@@ -281,11 +309,19 @@ def build_parser():
     v.add_argument("-o", "--output", required=True, help="output .npz")
     v.add_argument("--resolution", type=int, default=512, help="voxels along the longest axis (default 512)")
     v.add_argument("--voxels-per-block", type=int, default=64, help="L1 block edge in voxels (default 64)")
-    v.add_argument("--rate", type=float, default=1.0, help="sampling rate, samples per L3 cell length (default 1)")
-    v.add_argument("--orientation", default="auto", choices=["auto", "normals", "tangents"])
+    v.add_argument("--rate", type=float, default=1.0,
+                   help="sampling rate in (0, 64]: surface samples are spaced an L3 cell (1/8 voxel) / "
+                   "(rate sqrt 2) (default 1)")
+    v.add_argument("--orientation", default="auto", choices=["auto", "normals", "tangents"],
+                   help="what each sample's lobe is fitted to: surface normals, or tangents (curves, "
+                   "brushed surfaces); auto: each primitive's own (default auto)")
     v.add_argument("--conservative", action="store_true", help="add every voxel a triangle touches")
-    v.add_argument("--memory-budget", type=float, default=None, help="device MiB per batch")
-    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--memory-budget", type=float, default=None,
+                   help="device memory in MiB the call may use, at least 1 (default: a safe fraction of the "
+                   "device's memory and largest allocation)")
+    v.add_argument("--seed", type=int, default=0,
+                   help="seed of the point sets' rotations, 0 .. 2^32 - 1 (default 0; the same seed gives "
+                   "the same volume)")
     v.add_argument("--subdivisions", type=int, default=None, help="curves: fixed samples per span (the paper: 60)")
     v.add_argument("--shard-spans", type=int, default=None,
                    help="curves: most spans one pass holds; more go in shards of block rows (default 2^24)")

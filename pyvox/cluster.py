@@ -449,7 +449,7 @@ def voxelize(prims, client, resolution=512, voxels_per_block=64, sampling_rate=1
 def _voxelize(prims, client, owned, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
               memory_budget, progress, seed, shards, levels, keep_shards, resources, retries):
     from .voxelize import _validate
-    _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
+    _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget, seed)
     check_alignment(voxels_per_block, levels)
     t_all = time.perf_counter()
     workers = _workers(client, resources)

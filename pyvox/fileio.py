@@ -9,12 +9,17 @@ def atomic_path(path, suffix=""):
     """Yield a temporary path beside ``path``; on success it replaces ``path`` atomically.
 
     On any exception the temporary file is removed and ``path`` is left as it was, so an
-    interrupted save never leaves a half-written file.
+    interrupted save never leaves a half-written file. Missing folders are created; an
+    ``OSError`` (no permission, a full disk, a file where a folder should be) is raised
+    again with a message that names ``path``, not the temporary file.
     """
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".%s." % os.path.basename(path), suffix=suffix or ".tmp", dir=folder)
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".%s." % os.path.basename(path), suffix=suffix or ".tmp", dir=folder)
+    except OSError as exc:
+        raise _named(exc, path) from exc
     os.close(fd)
     # mkstemp creates 0600; give the file the mode a plain open() would (0666 & ~umask)
     umask = os.umask(0)
@@ -23,10 +28,17 @@ def atomic_path(path, suffix=""):
     try:
         yield tmp
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and getattr(exc, "errno", None) is not None:
+            raise _named(exc, path) from exc  # the user's path, not the temporary one
         raise
+
+
+def _named(exc, path):
+    """``exc`` (an OSError) again, its message naming ``path``."""
+    return type(exc)(exc.errno, "cannot write %s: %s" % (path, exc.strerror or exc))
 
 
 def write_text(path, text):

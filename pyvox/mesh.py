@@ -39,17 +39,20 @@ class Mesh:
         consistently with the shading normals; sample orientation is the face normal
         unless a normal map is given)
     uvs : (n, 2) float, optional texture coordinates (needed by ``normal_map``)
-    material_ids : (m,) int, optional material id per face (default 0)
-    normal_map : (H, W, 3) float in [0, 1], optional tangent-space normal map
-        (OpenGL convention: +y up, as glTF), sampled bilinearly through ``uvs``
-    tangent_map : (H, W, 3) float in [0, 1], optional tangent-space tangent map
+    material_ids : (m,) int in [0, 2^23), optional material id per face (default 0)
+    normal_map : (H, W, 3) float in [0, 1] or unsigned integers (uint8: k / 255, uint16:
+        k / 65535), optional tangent-space normal map, a direction d stored as (d + 1) / 2
+        (OpenGL convention: +y up, as glTF), sampled bilinearly through ``uvs``; a fourth
+        channel is ignored
+    tangent_map : (H, W, 3), the same encoding, optional tangent-space tangent map
         (brushed metal: the x/y components rotate the tangent about the normal)
     name : str, optional
 
     Raises
     ------
     ValueError
-        Naming the first bad vertex or face, an empty mesh, or a map without UVs.
+        Naming the first bad vertex or face, an empty mesh, a map without UVs or with
+        values outside [0, 1].
     """
 
     def __init__(self, vertices, faces, normals=None, uvs=None, material_ids=None,
@@ -99,13 +102,22 @@ class Mesh:
             return None
         if self.uvs is None:
             raise ValueError("%s needs texture coordinates, but the mesh has no uvs" % name)
-        a = np.asarray(img, dtype=np.float32)
-        if a.ndim != 3 or a.shape[2] < 3:
-            raise ValueError("%s must be an (H, W, 3) image, got %s" % (name, a.shape))
-        a = a[:, :, :3]
-        if a.max() > 1.0 + 1e-6:  # 8-bit images
-            a = a / 255.0
-        _check(np.isfinite(a).all(), "%s holds NaN or Inf" % name)
+        raw = np.asarray(img)
+        if raw.ndim != 3 or raw.shape[2] < 3:
+            raise ValueError("%s must be an (H, W, 3) image, got %s" % (name, raw.shape))
+        _check(raw.shape[0] > 0 and raw.shape[1] > 0, "%s is empty: %s" % (name, raw.shape))
+        raw = raw[:, :, :3]
+        if np.issubdtype(raw.dtype, np.unsignedinteger):  # 8- or 16-bit texels: k / (2^bits - 1)
+            a = raw.astype(np.float32) / np.float32(np.iinfo(raw.dtype).max)  # as Mesh.load's k / 255
+        else:
+            _check(np.issubdtype(raw.dtype, np.floating), "%s must hold floats in [0, 1] or unsigned integers, got %s"
+                   % (name, raw.dtype))
+            a = raw.astype(np.float32)
+            _check(np.isfinite(a).all(), "%s holds NaN or Inf" % name)
+            lo, hi = float(a.min()), float(a.max())
+            _check(lo >= 0.0 and hi <= 1.0,
+                   "%s values must lie in [0, 1] (a direction d stored as (d + 1) / 2), got %.4g .. %.4g; pass an "
+                   "8-bit image as uint8, or a map in [-1, 1] as (map + 1) / 2" % (name, lo, hi))
         a = np.array(a, dtype=np.float32, order="C")  # the mesh's own copy (voxelize reads it in place)
         a.flags.writeable = False  # and keeps its packed form (packed_normal_map): make a new Mesh to change it
         return a
@@ -183,6 +195,8 @@ class Mesh:
 
         Raises
         ------
+        FileNotFoundError
+            When ``path`` does not exist.
         ValueError
             When the file cannot be read or holds no triangles.
         """

@@ -8,6 +8,7 @@ to ``K`` weighted lobes per voxel. Both save to ``.npz`` atomically with a forma
 """
 import json
 import zipfile
+import zlib
 
 import numpy as np
 
@@ -291,15 +292,29 @@ def load(path):
     """
     path = str(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
+        z = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise
+    except ValueError as exc:  # numpy reads a file that is neither .npy nor .npz as a pickle
+        raise ValueError("%s is not a pyvox file (not an .npz archive)" % path) from exc
+    except (zipfile.BadZipFile, EOFError, OSError) as exc:
+        raise ValueError("%s is truncated or corrupt: %s" % (path, exc)) from exc
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise ValueError("%s is not a pyvox file (a single array, not an .npz archive)" % path)
+    try:
+        with z:
             if "__meta__" not in z.files:
                 raise ValueError("%s is not a pyvox file (no __meta__ record)" % path)
             meta = json.loads(bytes(z["__meta__"]).decode())
             data = {k: z[k] for k in z.files if k != "__meta__"}
-    except FileNotFoundError:
-        raise
-    except (zipfile.BadZipFile, EOFError, OSError, KeyError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except ValueError as exc:
+        if str(exc).startswith(path):
+            raise
         raise ValueError("%s is truncated or corrupt: %s" % (path, exc)) from exc
+    except (zipfile.BadZipFile, EOFError, OSError, KeyError, UnicodeDecodeError, zlib.error) as exc:
+        raise ValueError("%s is truncated or corrupt: %s" % (path, exc)) from exc
+    if not isinstance(meta, dict):
+        raise ValueError("%s is not a pyvox file (its __meta__ is not a record)" % path)
     if meta.get("version") != FORMAT_VERSION:
         raise ValueError("%s has format version %r; this pyvox reads version %d" % (path, meta.get("version"), FORMAT_VERSION))
     try:
@@ -322,4 +337,6 @@ def load(path):
             return LodPyramid(levels, meta.get("params"))
     except KeyError as exc:
         raise ValueError("%s lacks the record %s" % (path, exc)) from exc
+    except (IndexError, TypeError) as exc:
+        raise ValueError("%s holds malformed records: %s" % (path, exc)) from exc
     raise ValueError("%s holds an unknown kind %r" % (path, meta.get("kind")))

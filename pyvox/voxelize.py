@@ -78,7 +78,7 @@ def _check(cond, msg):
         raise ValueError(msg)
 
 
-def _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget):
+def _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget, seed=0):
     _check(isinstance(resolution, (int, np.integer)) and not isinstance(resolution, bool),
            "resolution must be an integer, got %r" % (resolution,))
     _check(1 <= int(resolution) <= 65536, "resolution must lie in 1..65536, got %d" % resolution)
@@ -90,7 +90,11 @@ def _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_b
     _check(orientation in ("auto", "normals", "tangents"),
            "orientation must be 'auto', 'normals' or 'tangents', got %r" % (orientation,))
     if memory_budget is not None:
-        _check(memory_budget >= 1 << 20, "memory_budget must be at least 1 MiB, got %r" % (memory_budget,))
+        _check(isinstance(memory_budget, (int, float, np.integer, np.floating)) and not isinstance(memory_budget, bool)
+               and math.isfinite(memory_budget) and memory_budget >= 1 << 20,
+               "memory_budget must be a finite number of bytes, at least 1 MiB, got %r" % (memory_budget,))
+    _check(isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and 0 <= int(seed) < 2**32,
+           "seed must be an integer in 0 .. 2^32 - 1, got %r" % (seed,))
 
 
 class Grid:
@@ -102,7 +106,10 @@ class Grid:
 
     def __init__(self, bbox, resolution, voxels_per_block):
         lo, hi = np.asarray(bbox[0], np.float64), np.asarray(bbox[1], np.float64)
-        ext = hi - lo
+        with np.errstate(over="ignore"):
+            ext = hi - lo
+        _check(np.all(np.isfinite(ext)), "the scene's extent %s overflows float64 (bounds %s .. %s)"
+               % (ext.tolist(), lo.tolist(), hi.tolist()))
         longest = float(ext.max())
         if not longest > 0:  # a point-like scene: one voxel around it
             longest = max(1e-6, 1e-6 * float(np.abs(lo).max()))
@@ -710,7 +717,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     """The whole pipeline; ``grid`` (a :class:`Grid`) replaces the one the scene's bounds
     give, and ``block_rows=(w0, w1)`` keeps the valid blocks of rows ``w0 <= by + NBY*bz <
     w1`` (a shard of a sharded voxelization, whose nodes are the spans those rows meet)."""
-    _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
+    _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget, seed)
     _check_subdivisions(subdivisions)
     t_all = time.perf_counter()
     timer = _Timer()
@@ -855,7 +862,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     if conservative and mesh_kinds and EARLY_MARKS is not False:
         early_bits, early_args = _bitmap_args(pool, grid, getattr(ctx, "blocks_hash", None))
     fixed = pool.current  # the scene itself (nodes, hash set, that bitmap): not batched away
-    avail = max(memory_budget - fixed, memory_budget // 8)
+    avail = memory_budget - fixed  # what the batches may take
     cand_max = max(1, int(avail // (bytes_cand + 8)))  # + 8: voxel and histogram share
     cand_max = min(cand_max, 2**31)
     max_blocks = (2**32 - 1) // (grid.V ** 3)
@@ -870,13 +877,23 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         r_lo, r_hi = int(blocks[0]), int(blocks[1])
     if block_rows is not None:  # keys are bx + NBX * row, sorted: a row range is a rank range
         r_lo, r_hi = (int(x) for x in np.searchsorted(keys.astype(np.int64), np.asarray(block_rows, np.int64) * NBX))
-    over = np.flatnonzero(per_block[r_lo:r_hi] > cand_max)
-    if len(over):
-        b = r_lo + int(over[0])
-        need = int(per_block[b])
-        raise ValueError("block (%d, %d, %d) needs %d samples (%.1f MiB of device memory), over memory_budget=%d bytes; "
-                         "raise memory_budget or lower sampling_rate" % (bx[b], by[b], bz[b], need,
-                                                                        need * (bytes_cand + 8) / 2**20, memory_budget))
+    # the least budget this call can keep to: the vertex map's peak so far (its pairs and
+    # node lists), and the scene's own buffers with the largest block's batch
+    big = r_lo + int(np.argmax(per_block[r_lo:r_hi])) if r_hi > r_lo else None
+    need = int(per_block[big]) * (bytes_cand + 8) if big is not None else 0
+    least = max(pool.peak, fixed + need)
+    if least > memory_budget or (big is not None and per_block[big] > cand_max):
+        at_least = math.ceil(max(least, memory_budget + 1) / 2**20 * 10) / 10
+        if big is not None and fixed + need >= pool.peak:
+            raise ValueError(
+                "block (%d, %d, %d) needs %d samples (%.1f MiB of device memory) beside the scene's own %.1f MiB "
+                "on the device (triangles, node lists, block table, textures), over memory_budget=%.1f MiB; raise it "
+                "to at least %.1f MiB, or use a smaller voxels_per_block (now %d; the volume changes with it) or a "
+                "lower sampling_rate" % (bx[big], by[big], bz[big], int(per_block[big]), need / 2**20, fixed / 2**20,
+                                         memory_budget / 2**20, at_least, grid.V))
+        raise ValueError("the scene's vertex map (its triangle-block pairs and node lists) takes %.1f MiB of device "
+                         "memory, over memory_budget=%.1f MiB; raise it to at least %.1f MiB"
+                         % (pool.peak / 2**20, memory_budget / 2**20, at_least))
     row_start = np.ones(n_blocks, bool)  # a block that starts a row of blocks (new (by, bz))
     if n_blocks > 1:
         row_start[1:] = (by[1:] != by[:-1]) | (bz[1:] != bz[:-1])
@@ -886,7 +903,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     bar = None
     if progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=int(per_block[r_lo:r_hi].sum()), unit="sample", unit_scale=True, desc="voxelize", leave=False)
+        # the blocks' candidate samples (the node-count estimate the batches are planned from;
+        # stats["samples"] counts those that were drawn)
+        bar = tqdm(total=int(per_block[r_lo:r_hi].sum()), unit="candidate", unit_scale=True, desc="voxelize",
+                   leave=False)
     pending, outs, read_events = [], [], []
     deferred = None  # (n_vox, fields, sort) of the batch whose permutation waits for the next emission
 

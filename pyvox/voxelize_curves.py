@@ -470,7 +470,7 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
     t_all = time.perf_counter()
     curves = [c for c in curves if c.n_segments > 0]
     _check(len(curves) > 0, "the curves have no spans to voxelize")
-    vx._validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget)
+    vx._validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget, seed)
     vx._check_subdivisions(subdivisions)
     th = time.perf_counter()
     tables = [_span_table(c)[0] for c in curves]  # (S, 4) int32 each

@@ -429,6 +429,34 @@ def test_save_load_and_bad_files(tmp_path, monkeypatch):
     assert _same(pyvox.load(p), v)
     with pytest.raises(ValueError, match=".npz"):
         v.save(str(tmp_path / "v.vol"))
+    # an OSError names the file the user asked for, not the temporary one
+    (tmp_path / "afile").write_bytes(b"")
+    with pytest.raises(OSError, match="cannot write .*afile/x.npz"):
+        v.save(str(tmp_path / "afile" / "x.npz"))
+
+
+def test_load_names_files_that_are_not_volumes(tmp_path):
+    import json
+    v = pyvox.voxelize(_sphere(2), resolution=24, progress=False)
+    good = tmp_path / "v.npz"
+    v.save(str(good))
+    (tmp_path / "text.npz").write_text("v 0 0 0\nf 1 1 1\n")
+    np.save(tmp_path / "arr.npy", np.zeros(3))
+    b = bytearray(good.read_bytes())
+    mid = len(b) // 2
+    b[mid:mid + 64] = bytes(64)
+    (tmp_path / "flipped.npz").write_bytes(bytes(b))
+    np.savez(tmp_path / "metalist.npz", __meta__=np.frombuffer(json.dumps([1, 2]).encode(), np.uint8))
+    z = dict(np.load(good))
+    z["lobes"] = z["lobes"][:, 0, :]
+    np.savez(tmp_path / "lobes2d.npz", **z)
+    for name, what in (("text.npz", "not a pyvox file"), ("arr.npy", "not a pyvox file"),
+                       ("flipped.npz", "truncated or corrupt"), ("metalist.npz", "not a pyvox file"),
+                       ("lobes2d.npz", "malformed")):
+        with pytest.raises(ValueError, match=what) as err:
+            pyvox.load(str(tmp_path / name))
+        assert name in str(err.value)
+    assert _same(pyvox.load(str(good)), v)
 
 
 # ---- extremes -------------------------------------------------------------------------------
@@ -517,10 +545,58 @@ def test_normal_map_perturbs_orientation():
     (lambda: pyvox.voxelize([]), "nothing"),
     (lambda: pyvox.voxelize("bunny.obj"), "pyvox.Mesh"),
     (lambda: pyvox.voxelize(_sphere(1), resolution=64, memory_budget=1 << 20, sampling_rate=64), "memory_budget"),
+    (lambda: pyvox.voxelize(_sphere(1), resolution=16, memory_budget=float("inf")), "memory_budget"),
+    (lambda: pyvox.voxelize(_sphere(1), resolution=16, memory_budget="64"), "memory_budget"),
+    (lambda: pyvox.voxelize(_sphere(1), resolution=16, seed=-1), "seed"),
+    (lambda: pyvox.voxelize(_sphere(1), resolution=16, seed=2**32), "seed"),
+    (lambda: pyvox.voxelize(_sphere(1), resolution=16, seed=1.5), "seed"),
+    (lambda: pyvox.voxelize(Mesh([[-1e308, 0, 0], [1e308, 0, 0], [0, 1e308, 0]], [[0, 1, 2]]), resolution=16),
+     "extent"),
+    (lambda: _quad_map(-np.ones((8, 8, 3))), r"normal_map values must lie in \[0, 1\]"),
+    (lambda: _quad_map(np.full((8, 8, 3), 1.5)), r"\(map \+ 1\) / 2"),
+    (lambda: _quad_map(np.zeros((0, 0, 3))), "normal_map is empty"),
+    (lambda: _quad_map(np.zeros((4, 4, 3), np.int32)), "unsigned integers"),
+    (lambda: _quad_map(np.full((4, 4, 3), np.nan, np.float32)), "NaN"),
 ])
 def test_bad_input(make, match):
     with pytest.raises(ValueError, match=match):
         make()
+
+
+def _quad_map(nmap):
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    return Mesh(V, [[0, 1, 2], [0, 2, 3]], uvs=V[:, :2], normal_map=nmap)
+
+
+def test_normal_map_integer_texels_are_unit_fractions():
+    # a uint8 map is k / 255 (Mesh.load's conversion), a uint16 map k / 65535: the same
+    # volume as the float map of those values, and an 8-bit map still goes packed
+    img = np.random.default_rng(3).integers(0, 256, (12, 10, 3)).astype(np.uint8)
+    u8, f = _quad_map(img), _quad_map(img.astype(np.float32) / np.float32(255))
+    assert np.array_equal(u8.normal_map, f.normal_map) and u8.packed_normal_map() is not None
+    a = pyvox.voxelize(u8, resolution=24, progress=False)
+    b = pyvox.voxelize(f, resolution=24, progress=False)
+    assert _same(a, b) and "normal_map_bytes" in a.stats["passes"]
+    w = (img.astype(np.uint16) * 257)  # k / 255 == 257 k / 65535
+    assert np.allclose(_quad_map(w).normal_map, f.normal_map, atol=1e-7, rtol=0)
+    rgba = np.concatenate([img, np.full(img.shape[:2] + (1,), 255, np.uint8)], 2)
+    assert np.array_equal(_quad_map(rgba).normal_map, f.normal_map)  # alpha ignored
+
+
+@pytest.mark.parametrize("res,vpb,short", [(160, 8, 2 << 20), (256, 16, 3 << 20), (200, 64, 8 << 20)])
+def test_memory_budget_error_names_a_budget_that_works(res, vpb, short):
+    # a budget too small for the scene (its vertex map, or its own buffers and the largest
+    # block's batch) is refused up front with the least budget that fits; that budget runs,
+    # stays within itself, and gives the default budget's volume bit for bit
+    import re
+    m = _sphere(4)
+    with pytest.raises(ValueError, match="over memory_budget") as err:
+        pyvox.voxelize(m, resolution=res, voxels_per_block=vpb, memory_budget=short, progress=False)
+    least = int(float(re.search(r"at least ([0-9.]+) MiB", str(err.value)).group(1)) * 2**20)
+    assert least > short
+    v = pyvox.voxelize(m, resolution=res, voxels_per_block=vpb, memory_budget=least, progress=False)
+    assert v.stats["peak_device_bytes"] <= least and v.stats["batches"] > 1
+    assert _same(v, pyvox.voxelize(m, resolution=res, voxels_per_block=vpb, progress=False))
 
 
 def test_cli_voxelize(tmp_path):
@@ -539,6 +615,16 @@ def test_cli_voxelize(tmp_path):
     r = subprocess.run([sys.executable, "-m", "pyvox", "voxelize", str(tmp_path / "none.obj"), "-o", str(out)],
                        capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert r.returncode != 0 and "none.obj" in r.stderr
+    # errors a user makes: one line and status 2, no traceback, nothing written
+    (tmp_path / "afile").write_bytes(b"")
+    for extra, what in ((["--device", "no-such-device"], "no-such-device"), (["--seed", "-1"], "seed"),
+                        (["--memory-budget", "0"], "memory_budget"), (["--memory-budget", "inf"], "memory_budget"),
+                        (["-o", str(tmp_path / "v.vox")], "npz"), (["-o", str(tmp_path / "afile" / "v.npz")], "afile")):
+        args = ["-o", str(tmp_path / "new.npz")] + extra if extra[0] != "-o" else extra
+        r = subprocess.run([sys.executable, "-m", "pyvox", "voxelize", str(src), "--resolution", "24", "--quiet"] + args,
+                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
+        assert r.returncode == 2 and what in r.stderr and "Traceback" not in r.stderr, (extra, r.stderr)
+    assert not (tmp_path / "new.npz").exists() and not (tmp_path / "v.vox").exists()
 
 
 def test_helmet_normal_map_from_gltf():
