@@ -641,18 +641,22 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     prims : Mesh, Curves, or a list of them (one volume; material ids kept apart)
     resolution : int in 1..65536, leaf voxels along the longest axis of the scene
     voxels_per_block : power of two in 2..256, leaf voxels per L1 block edge
-    sampling_rate : float > 0, sampling density relative to the default (1: point spacing
+    sampling_rate : float in (0, 64], sampling density relative to the default (1: point spacing
         an L3 cell / sqrt 2 on surfaces, an L3 cell along curves; continuous coverage)
     orientation : {"auto", "normals", "tangents"}; "auto" is normals for meshes and
         tangents for curves
     conservative : bool, add the voxels a triangle only grazes (exact overlap test)
     device : see :func:`pyvox.cl.select_device`
-    memory_budget : int bytes of device memory per batch (default: a quarter of the
-        device's memory, at most 8 max-allocation units); it also bounds the idle buffers
+    memory_budget : int bytes of device memory the call may use, at least 1 MiB (default: a
+        quarter of the device's memory, at most 8 max-allocation units): the scene's own
+        buffers and each batch's; a budget the scene cannot keep to (its vertex map, or its
+        own buffers and the largest block's batch) raises ValueError naming the least one
+        that fits (the batches then change, the volume does not); it also bounds the idle buffers
         kept for the next call (:mod:`pyvox.clmem`: reused memory takes no page faults;
         ``pyvox.clmem.clear_cache()`` hands them back, ``PYVOX_BUFFER_CACHE=0`` keeps none)
     progress : bool, a progress bar over the batches
-    seed : int, seed of the per-node point-set rotations
+    seed : int in 0 .. 2^32 - 1, seed of the per-node point-set rotations (the same seed
+        gives the same volume, bit for bit)
     blocks : (r0, r1) or None, voxelize only the valid L1 blocks of ranks r0..r1-1 (in block
         key order, as :func:`plan_blocks` lists them): one shard of a distributed run. The
         union of the shards' voxels is exactly the whole volume's.
