@@ -220,7 +220,18 @@ class SparseVolume(LodLevel):
         return np.stack([self.origin, self.origin + self.dims * self.voxel_size])
 
     def save(self, path):
-        """Write an ``.npz`` (format version, atomic)."""
+        """Write the volume to ``path``, an ``.npz`` with a format version, atomically: a
+        temporary file beside it, then renamed over it, so a failed or interrupted save
+        leaves any old file as it was. Missing folders are created.
+
+        Raises
+        ------
+        ValueError
+            When ``path`` does not end in ``.npz``.
+        OSError
+            When the file cannot be written (no permission, a full disk); the message
+            names ``path``.
+        """
         arrays = self._arrays("")
         arrays["count"] = self.count
         meta = {"kind": "volume", "version": FORMAT_VERSION, "voxel_size": self.voxel_size,
@@ -251,6 +262,7 @@ class LodPyramid:
         return len(self.levels)
 
     def save(self, path):
+        """Write the pyramid to ``path`` (``.npz``), as :meth:`SparseVolume.save` does."""
         v = self.levels[0]
         arrays = {}
         arrays.update(v._arrays("l0_"))
