@@ -78,11 +78,14 @@ def measure(path, res, rounds):
             "open3d_over_map": s["open3d"] / s["map"], "open3d_over_no_map": s["open3d"] / s["no map"]}
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def helmet_rows(argv, doc, json_name, header, measure, cells):
+    """The helmet benchmarks' command line: ``--resolutions``, ``--rounds``, ``--json``;
+    one row ``measure(path, res, rounds)`` a resolution, printed as the table row
+    ``cells(row)`` under ``header`` (column names), and the rows written as JSON."""
+    ap = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--resolutions", nargs="*", type=int, default=[512])
     ap.add_argument("--rounds", type=int, default=3, help="interleaved timed rounds (best of)")
-    ap.add_argument("--json", default=os.path.join(HERE, "results", "map_cost.json"))
+    ap.add_argument("--json", default=os.path.join(HERE, "results", json_name))
     a = ap.parse_args(argv)
     path = os.path.join(BM.DATA, BM.SCENES["helmet"])
     if not os.path.exists(path):
@@ -90,27 +93,36 @@ def main(argv=None):
         return 1
     import pyvox
     dev = pyvox.select_device().name.strip()
-    print("| res | samples | open3d s | no map s | lists, no lookup s | map s | emit (no map / lists / map) "
-          "| fit (no map / lists / map) | lookup s | lists s | margin s | Open3D/map | Open3D/no map |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| " + " | ".join(header) + " |")
+    print("|" + "---|" * len(header))
     rows = []
     for res in a.resolutions:
         row = measure(path, res, a.rounds)
         rows.append(row)
-        R = row["runs"]
-
-        def stage(k):
-            return " / ".join("%.2f" % R[n]["device_seconds"].get(k, 0.0) for n in RUNS[1:])
-        print(" | ".join(str(x) for x in (
-            "", res, "%.1f M" % (R["map"]["samples"] / 1e6), *("%.2f" % R[n]["seconds"] for n in RUNS),
-            stage("emit"), stage("fit"), "%.2f" % row["lookup_s"], "%.2f" % row["lists_s"], "%.2f" % row["margin_s"],
-            "%.2f" % row["open3d_over_map"], "%.2f" % row["open3d_over_no_map"], "")).strip())
+        print("| " + " | ".join(str(x) for x in cells(row)) + " |")
         sys.stdout.flush()
     out = {"device": dev, "cpu_count": os.cpu_count(), "rows": rows}
     if a.json:
         from pyvox.fileio import write_json
         print("wrote %s" % write_json(a.json, out))
     return 0
+
+
+def _cells(row):
+    R = row["runs"]
+
+    def stage(k):
+        return " / ".join("%.2f" % R[n]["device_seconds"].get(k, 0.0) for n in RUNS[1:])
+    return (row["resolution"], "%.1f M" % (R["map"]["samples"] / 1e6), *("%.2f" % R[n]["seconds"] for n in RUNS),
+            stage("emit"), stage("fit"), "%.2f" % row["lookup_s"], "%.2f" % row["lists_s"], "%.2f" % row["margin_s"],
+            "%.2f" % row["open3d_over_map"], "%.2f" % row["open3d_over_no_map"])
+
+
+def main(argv=None):
+    return helmet_rows(argv, __doc__, "map_cost.json",
+                       ("res", "samples", "open3d s", "no map s", "lists, no lookup s", "map s",
+                        "emit (no map / lists / map)", "fit (no map / lists / map)", "lookup s", "lists s", "margin s",
+                        "Open3D/map", "Open3D/no map"), measure, _cells)
 
 
 if __name__ == "__main__":

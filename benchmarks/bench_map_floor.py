@@ -26,7 +26,6 @@ Open3D - no map: what the map may add for the mapped run to stay faster than Ope
 
 Prints a table and writes JSON. Needs ../shared/data.
 """
-import argparse
 import os
 import sys
 import time
@@ -191,38 +190,19 @@ def measure(path, res, rounds):
             "map_adds_s": best["map"] - best["no map"], "margin_s": margin}
 
 
+def _cells(row):
+    s, floor = row["seconds"], row["lookup_floor_s"]
+    return (row["resolution"], "%.1f M" % (row["samples"] / 1e6), *("%.2f" % s[k] for k in MODES), "%.2f" % floor,
+            "%.0f" % (row["samples"] / floor / 1e6), "%.2f" % s["open3d"], "%.2f" % s["no map"], "%.2f" % s["map"],
+            "%.2f" % row["map_adds_s"], "%.2f" % row["margin_s"],
+            "%.2f" % (floor / row["margin_s"]) if row["margin_s"] > 0 else "-")
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--resolutions", nargs="*", type=int, default=[512])
-    ap.add_argument("--rounds", type=int, default=3, help="interleaved timed rounds (best of)")
-    ap.add_argument("--json", default=os.path.join(HERE, "results", "map_floor.json"))
-    a = ap.parse_args(argv)
-    path = os.path.join(BM.DATA, BM.SCENES["helmet"])
-    if not os.path.exists(path):
-        print("shared data not found at %s" % BM.DATA)
-        return 1
-    import pyvox
-    dev = pyvox.select_device().name.strip()
-    print("| res | samples | place s | lookup s | lookup floor s | M lookups/s | Open3D s | no map s | map s "
-          "| map adds s | margin s | lookup floor / margin |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    rows = []
-    for res in a.resolutions:
-        row = measure(path, res, a.rounds)
-        rows.append(row)
-        s = row["seconds"]
-        print(" | ".join(str(x) for x in (
-            "", res, "%.1f M" % (row["samples"] / 1e6), *("%.2f" % s[k] for k in MODES),
-            "%.2f" % row["lookup_floor_s"], "%.0f" % (row["samples"] / row["lookup_floor_s"] / 1e6),
-            "%.2f" % s["open3d"], "%.2f" % s["no map"],
-            "%.2f" % s["map"], "%.2f" % row["map_adds_s"], "%.2f" % row["margin_s"],
-            "%.2f" % (row["lookup_floor_s"] / row["margin_s"]) if row["margin_s"] > 0 else "-", "")).strip())
-        sys.stdout.flush()
-    out = {"device": dev, "cpu_count": os.cpu_count(), "rows": rows}
-    if a.json:
-        from pyvox.fileio import write_json
-        print("wrote %s" % write_json(a.json, out))
-    return 0
+    import bench_map_cost as BC
+    return BC.helmet_rows(argv, __doc__, "map_floor.json",
+                          ("res", "samples", "place s", "lookup s", "lookup alone s", "M lookups/s", "Open3D s",
+                           "no map s", "map s", "map adds s", "margin s", "lookup alone / margin"), measure, _cells)
 
 
 if __name__ == "__main__":
