@@ -2,33 +2,66 @@
  * `conservative=True`: point sampling misses voxels a triangle only grazes; this pass
  * finds every voxel a triangle's closed box test accepts, and the L3 cells it touches in
  * the voxels sampling missed, so those voxels get coverage and orientation too.
- * Coordinates are taken relative to each tested box (small numbers) before the test. */
+ * Coordinates are taken relative to each tested box (small numbers) before the test.
+ *
+ * The float32 grid-space triangles stand for the host's float64 ones: each coordinate is
+ * within 2^-24 of its magnitude of the float64 value, and the test rounds as well. So a
+ * box is tested grown and shrunk by pv_grow's bound g: a triangle that misses the grown
+ * box misses the float64 test's box, one that meets the shrunk box meets it; the pairs in
+ * between (within g of the box, ~1e-4 voxel at 256) are written flagged *borderline*, and
+ * the host decides them in float64 (voxelize.py _exact_overlap): the overlap set is the
+ * float64 triangles' exactly, as the reference's (pyvox/reference/voxelize.py). */
 #pragma OPENCL FP_CONTRACT OFF
 #include <pv/tri.h>
 #include <pv/grid.h>
 #include <pv/sggx.h>
 #include <pv/cover.h>
 
+/* The bound g (in the coordinates' units) by which a float32 triangle (a, b, c) may stand
+ * off its float64 one in a box test: the coordinates' rounding (2^-24 of the largest, taken
+ * twice) and the test's own (2^-19 of the triangle's extent and the box). */
+PV_FN float pv_grow(pv_vec3 a, pv_vec3 b, pv_vec3 c)
+{
+    float m = pv_fmaxf(pv_fmaxf(pv_fmaxf(pv_fabsf(a.x), pv_fabsf(a.y)), pv_fmaxf(pv_fabsf(a.z), pv_fabsf(b.x))),
+                       pv_fmaxf(pv_fmaxf(pv_fabsf(b.y), pv_fabsf(b.z)), pv_fmaxf(pv_fabsf(c.x), pv_fmaxf(pv_fabsf(c.y), pv_fabsf(c.z)))));
+    float e = pv_fmaxf(pv_fmaxf(pv_fmaxf(a.x, b.x), c.x) - pv_fminf(pv_fminf(a.x, b.x), c.x),
+                       pv_fmaxf(pv_fmaxf(pv_fmaxf(a.y, b.y), c.y) - pv_fminf(pv_fminf(a.y, b.y), c.y),
+                                pv_fmaxf(pv_fmaxf(a.z, b.z), c.z) - pv_fminf(pv_fminf(a.z, b.z), c.z)));
+    return m * 0x1p-23f + (e + 1.0f) * 0x1p-19f;
+}
+
+/* Triangle t's corners, its bound g (pv_grow) and the voxels [lo, hi] its box grown by g
+ * meets */
 PV_FN void pv_tri_range(const __global float *tri, uint t, int DX, int DY, int DZ,
-                        pv_vec3 *a, pv_vec3 *b, pv_vec3 *c, int lo[3], int hi[3])
+                        pv_vec3 *a, pv_vec3 *b, pv_vec3 *c, float *g, int lo[3], int hi[3])
 {
     *a = pv_load3(tri, 3 * t); *b = pv_load3(tri, 3 * t + 1); *c = pv_load3(tri, 3 * t + 2);
+    *g = pv_grow(*a, *b, *c);
     int d[3] = {DX, DY, DZ};
     float mn[3] = {pv_fminf(a->x, pv_fminf(b->x, c->x)), pv_fminf(a->y, pv_fminf(b->y, c->y)), pv_fminf(a->z, pv_fminf(b->z, c->z))};
     float mx[3] = {pv_fmaxf(a->x, pv_fmaxf(b->x, c->x)), pv_fmaxf(a->y, pv_fmaxf(b->y, c->y)), pv_fmaxf(a->z, pv_fmaxf(b->z, c->z))};
     for (int k = 0; k < 3; ++k) {
-        lo[k] = pv_clampi(pv_ifloor(mn[k]), 0, d[k] - 1);
-        hi[k] = pv_clampi(pv_ifloor(mx[k]), 0, d[k] - 1);
+        lo[k] = pv_clampi(pv_ifloor(mn[k] - *g), 0, d[k] - 1);
+        hi[k] = pv_clampi(pv_ifloor(mx[k] + *g), 0, d[k] - 1);
         /* a corner exactly on a voxel face also touches the voxel below it */
         if ((float)lo[k] == mn[k] && lo[k] > 0) lo[k] -= 1;
     }
 }
 
-PV_FN int pv_voxel_hit(pv_vec3 a, pv_vec3 b, pv_vec3 c, int x, int y, int z)
+/* Does the triangle meet voxel (x, y, z) grown by g on every side (g < 0: shrunk)? */
+PV_FN int pv_voxel_hit(pv_vec3 a, pv_vec3 b, pv_vec3 c, int x, int y, int z, float g)
 {
     pv_vec3 o = pv_v3((float)x + 0.5f, (float)y + 0.5f, (float)z + 0.5f);
-    return pv_tri_box_overlap(a, b, c, o, pv_v3(0.5f, 0.5f, 0.5f));
+    return pv_tri_box_overlap(a, b, c, o, pv_v3(0.5f + g, 0.5f + g, 0.5f + g));
 }
+
+/* 0: the float64 triangle misses voxel (x, y, z); 1: it meets it; 2: borderline (within g) */
+PV_FN int pv_voxel_class(pv_vec3 a, pv_vec3 b, pv_vec3 c, int x, int y, int z, float g)
+{
+    if (!pv_voxel_hit(a, b, c, x, y, z, g)) return 0;
+    return pv_voxel_hit(a, b, c, x, y, z, -g) ? 1 : 2;
+}
+#define PV_BORDERLINE 0x40000000  /* a pair's flag: the host decides it in float64 */
 
 /* The cells of a box [lo, hi] that can pass pv_tri_box_overlap, for the two overlap kernels
  * (cells are voxels, or a voxel's L3 cells; cell (x, y, z) is [x, x + 1] x [y, y + 1] x
@@ -37,15 +70,15 @@ PV_FN int pv_voxel_hit(pv_vec3 a, pv_vec3 b, pv_vec3 c, int x, int y, int z)
  * triangle's projection on (u, w) -- the projection's u extent over the strip: its
  * vertices inside, its edges' crossings of the strip's two lines -- and each column cut to
  * the cells that can meet the triangle's plane (|n . centre - d| <= r). Both cuts are the
- * exact bounds widened by eps, more than the rounding of the cut and of the test, so the
- * test rejects every cell left out (the projection's and the plane's separating axes are
+ * exact bounds widened by eps, more than the rounding of the cut and of the test and than
+ * the boxes' growth (grow: pv_grow's), so the test rejects every cell left out (the projection's and the plane's separating axes are
  * among its 13). Coordinates from the box's low corner keep the numbers small. */
 typedef struct {
     float U[3], W[3], iwe[3], nv[3], dp, rr, eps, span_u, span_a;
     int ax, au, aw, cut;
 } pv_cut;
 
-PV_FN void pv_cut_init(pv_cut *C, pv_vec3 a, pv_vec3 b, pv_vec3 c, const int lo[3], const int hi[3], int every)
+PV_FN void pv_cut_init(pv_cut *C, pv_vec3 a, pv_vec3 b, pv_vec3 c, const int lo[3], const int hi[3], int every, float grow)
 {
     pv_vec3 n = pv_cross3(pv_sub3(b, a), pv_sub3(c, a));
     float nv[3] = {n.x, n.y, n.z}, l[3] = {(float)lo[0], (float)lo[1], (float)lo[2]};
@@ -60,7 +93,7 @@ PV_FN void pv_cut_init(pv_cut *C, pv_vec3 a, pv_vec3 b, pv_vec3 c, const int lo[
         C->nv[k] = nv[k];
         big = pv_fmaxf(big, pv_fmaxf(pv_fabsf(p0[k]), pv_fmaxf(pv_fabsf(p1[k]), pv_fabsf(p2[k]))));
     }
-    C->eps = 1.0f / 64.0f + 1e-5f * pv_fmaxf(big, (float)pv_maxi(hi[0] - lo[0], pv_maxi(hi[1] - lo[1], hi[2] - lo[2])));
+    C->eps = 1.0f / 64.0f + grow + 1e-5f * pv_fmaxf(big, (float)pv_maxi(hi[0] - lo[0], pv_maxi(hi[1] - lo[1], hi[2] - lo[2])));
     C->dp = nv[0] * p0[0] + nv[1] * p0[1] + nv[2] * p0[2];
     C->rr = 0.5f * (pv_fabsf(nv[0]) + pv_fabsf(nv[1]) + pv_fabsf(nv[2]));
     C->U[0] = p0[au]; C->U[1] = p1[au]; C->U[2] = p2[au];
@@ -189,7 +222,7 @@ __kernel void mark_voxels_lin(const uint n, __global const ulong *lin, const uin
 }
 
 /* One work-item per triangle: how many voxels it overlaps (mode 0) or write them (mode 1),
- * the cells pv_cut leaves. */
+ * the cells pv_cut leaves; a borderline voxel's x carries PV_BORDERLINE. */
 __kernel void overlap_voxels(const uint n_tri, const int mode,
                              __global const float *tri,       /* (m, 9) grid space */
                              __global const uint *tri_n,      /* (m,) 0 = skipped */
@@ -202,22 +235,28 @@ __kernel void overlap_voxels(const uint n_tri, const int mode,
     if (t >= n_tri) return;
     if (tri_n[t] == 0u) { if (mode == 0) count[t] = 0u; return; }
     pv_vec3 a, b, c;
+    float g;
     int lo[3], hi[3];
-    pv_tri_range(tri, t, DX, DY, DZ, &a, &b, &c, lo, hi);
+    pv_tri_range(tri, t, DX, DY, DZ, &a, &b, &c, &g, lo, hi);
     uint k = 0u, o = (mode == 1) ? offset[t] : 0u;
     pv_cut C;
-    pv_cut_init(&C, a, b, c, lo, hi, PV_VOXELS_UNCUT);
+    pv_cut_init(&C, a, b, c, lo, hi, PV_VOXELS_UNCUT, g);
     int p[3];
     PV_CUT_CELLS(C, lo, hi, p,
-        if (pv_voxel_hit(a, b, c, p[0], p[1], p[2])) {
-            if (mode == 1) { voxels[3 * (o + k)] = p[0]; voxels[3 * (o + k) + 1] = p[1]; voxels[3 * (o + k) + 2] = p[2]; }
+        int cls = pv_voxel_class(a, b, c, p[0], p[1], p[2], g);
+        if (cls) {
+            if (mode == 1) {
+                voxels[3 * (o + k)] = p[0] | (cls == 2 ? PV_BORDERLINE : 0);
+                voxels[3 * (o + k) + 1] = p[1]; voxels[3 * (o + k) + 2] = p[2];
+            }
             ++k;
         })
     if (mode == 0) count[t] = k;
 }
 
 /* One work-item per triangle, one pass: the (triangle, voxel) pairs whose voxel sampling
- * missed (mark_voxels' bits), appended at an atomic counter, (t, x, y, z) each; past cap
+ * missed (mark_voxels' bits), appended at an atomic counter, (t, x, y, z) each (t with
+ * PV_BORDERLINE for a pair the host decides); past cap
  * they are counted, not written (the host runs it again with room for all). The order is
  * the atomics': the host sorts the pairs. */
 __kernel void overlap_missed(const uint n_tri,
@@ -230,14 +269,15 @@ __kernel void overlap_missed(const uint n_tri,
     uint t = get_global_id(0);
     if (t >= n_tri || tri_n[t] == 0u) return;
     pv_vec3 a, b, c;
+    float g;
     int lo[3], hi[3];
-    pv_tri_range(tri, t, DX, DY, DZ, &a, &b, &c, lo, hi);
+    pv_tri_range(tri, t, DX, DY, DZ, &a, &b, &c, &g, lo, hi);
     /* the bitmap first: a sampled voxel (most of those the triangle touches) needs no
      * separating-axis test; the box's voxels share a block or a few, so the last block's
      * rank is kept rather than probed again a voxel */
     uint last_key = PV_INVALID, rank = PV_INVALID;
     pv_cut C;
-    pv_cut_init(&C, a, b, c, lo, hi, PV_VOXELS_UNCUT);
+    pv_cut_init(&C, a, b, c, lo, hi, PV_VOXELS_UNCUT, g);
     int p[3];
     PV_CUT_CELLS(C, lo, hi, p,
         int x = p[0], y = p[1], z = p[2];
@@ -245,9 +285,13 @@ __kernel void overlap_missed(const uint n_tri,
         if (key != last_key) { rank = pv_block_rank(key, table, slot_rank, cap_mask); last_key = key; }
         uint w = pv_voxel_word((uint)x, (uint)y, (uint)z, rank, &bit);
         if (w != PV_INVALID && (bits[w] & bit) != 0u) continue;
-        if (pv_voxel_hit(a, b, c, x, y, z)) {
+        int cls = pv_voxel_class(a, b, c, x, y, z, g);
+        if (cls) {
             uint o = atomic_inc(counter);
-            if (o < cap) { pairs[4 * o] = (int)t; pairs[4 * o + 1] = x; pairs[4 * o + 2] = y; pairs[4 * o + 3] = z; }
+            if (o < cap) {
+                pairs[4 * o] = (int)t | (cls == 2 ? PV_BORDERLINE : 0);
+                pairs[4 * o + 1] = x; pairs[4 * o + 2] = y; pairs[4 * o + 3] = z;
+            }
         })
 }
 
@@ -263,6 +307,9 @@ __kernel void overlap_l3(const uint n_pairs,
     if (p >= n_pairs) return;
     uint t = pair_tri[p];
     float vx = (float)pair_vox[3 * p], vy = (float)pair_vox[3 * p + 1], vz = (float)pair_vox[3 * p + 2];
+    /* the cells the triangle meets grown by its bound (in L3 units): a voxel the float64
+     * triangle meets by less than the float32 one can show keeps the cells it grazes */
+    float g = 8.0f * pv_grow(pv_load3(tri, 3 * t), pv_load3(tri, 3 * t + 1), pv_load3(tri, 3 * t + 2));
     /* voxel-local, in L3 units */
     pv_vec3 a = pv_scale3(pv_sub3(pv_load3(tri, 3 * t), pv_v3(vx, vy, vz)), 8.0f);
     pv_vec3 b = pv_scale3(pv_sub3(pv_load3(tri, 3 * t + 1), pv_v3(vx, vy, vz)), 8.0f);
@@ -274,15 +321,15 @@ __kernel void overlap_l3(const uint n_pairs,
     float mx[3] = {pv_fmaxf(a.x, pv_fmaxf(b.x, c.x)), pv_fmaxf(a.y, pv_fmaxf(b.y, c.y)), pv_fmaxf(a.z, pv_fmaxf(b.z, c.z))};
     for (int k = 0; k < 3; ++k) {
         lo[k] = pv_clampi(pv_ifloor(mn[k]) - 1, 0, 7);
-        hi[k] = pv_clampi(pv_ifloor(mx[k]), 0, 7);
+        hi[k] = pv_clampi(pv_ifloor(mx[k] + g), 0, 7);
     }
     /* the cells pv_cut leaves (a triangle that grazes the voxel -- the pairs here are the
      * voxels sampling missed -- crosses few of its 512 cells) */
     pv_cut C;
-    pv_cut_init(&C, a, b, c, lo, hi, PV_L3_UNCUT);
+    pv_cut_init(&C, a, b, c, lo, hi, PV_L3_UNCUT, g);
     int q[3];
     PV_CUT_CELLS(C, lo, hi, q,
-        if (pv_voxel_hit(a, b, c, q[0], q[1], q[2])) {
+        if (pv_voxel_hit(a, b, c, q[0], q[1], q[2], g)) {
             uint bit = (uint)(q[0] + 8 * (q[1] + 8 * q[2]));
             m[bit >> 5] |= 1u << (bit & 31u);
         })

@@ -1550,6 +1550,32 @@ def _merge_runs(runs, names, empty, keep_lin=True, dims=None, consume=False):
 CONSERVATIVE_BITMAP_SHARE = 0.25
 
 
+_BORDERLINE = 0x40000000  # conservative.cl PV_BORDERLINE: a pair within the float32 test's bound
+
+
+def _exact_overlap(t, cells):
+    """float64 separating-axis test (Akenine-Moller) of triangles ``t`` (k, 3, 3) in grid
+    space against the closed voxels ``cells`` (k, 3) int: (k,) bool."""
+    v = np.asarray(t, np.float64) - (np.asarray(cells, np.float64) + 0.5)[:, None, :]
+    e = np.roll(v, -1, axis=1) - v  # v1 - v0, v2 - v1, v0 - v2
+    eye = np.eye(3)
+    axes = np.concatenate([np.broadcast_to(eye, (len(v), 3, 3)), np.cross(e[:, 0], e[:, 1])[:, None, :],
+                           np.cross(eye[None, :, None, :], e[:, None, :, :]).reshape(len(v), 9, 3)], axis=1)
+    p = np.einsum("kvi,kai->kav", v, axes)  # (k, 13 axes, 3 corners)
+    r = 0.5 * np.abs(axes).sum(axis=2)
+    return ~((p.min(axis=2) > r) | (p.max(axis=2) < -r)).any(axis=1)
+
+
+def _decide_borderline(tri, pt, pv, border):
+    """Which (triangle, voxel) pairs of the conservative kernels to keep: the sure ones, and
+    of the ``border`` ones those the float64 triangles ``tri`` meet (None: keep all)."""
+    if not border.any():
+        return None
+    keep = ~border
+    keep[border] = _exact_overlap(tri[pt[border].astype(np.int64)], pv[border])
+    return keep
+
+
 def _bitmap_args(pool, grid, blocks_hash):
     """The sampled-voxel bitmap of the conservative pass (a bit a voxel of the valid
     blocks), zeroed, and the hash-set arguments its kernels take; (None, None) when there
@@ -1609,7 +1635,10 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
             cap = _missed_start(queue, K, pool, b_tri, m, grid, hash_args, bits, n_p, timer)  # room for all
         pairs = pool.download("ov_pairs", np.int32, 4 * n_p)[0].reshape(-1, 4)
         pool.free("ov_bits", "ov_coords", "ov_pairs", "ov_counter")
-        pt, pv = pairs[:, 0].astype(np.uint32), np.ascontiguousarray(pairs[:, 1:])
+        pt, pv = (pairs[:, 0] & ~_BORDERLINE).astype(np.uint32), np.ascontiguousarray(pairs[:, 1:])
+        keep = _decide_borderline(tri, pt, pv, (pairs[:, 0] & _BORDERLINE) != 0)
+        if keep is not None:
+            pt, pv = pt[keep], pv[keep]
         pk = linear_index(pv, grid.dims)
     else:  # every overlapping voxel, counted then written; the host drops the sampled ones
         cnt_buf = pool.get("ov_count", 4 * m)
@@ -1626,11 +1655,17 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
             pool.get("ov_off", 4 * m), pool.get("ov_vox", 12 * max(P, 1))))
         vox, _ = pool.download("ov_vox", np.int32, 3 * P)
         vox = vox.reshape(-1, 3)
+        pt_all = np.repeat(np.arange(m, dtype=np.uint32), counts)
+        border = (vox[:, 0] & _BORDERLINE) != 0
+        vox[:, 0] &= ~_BORDERLINE
+        keep = _decide_borderline(tri, pt_all, vox, border)
+        if keep is not None:
+            pt_all, vox = pt_all[keep], vox[keep]
         keys = linear_index(vox, grid.dims)
         have = np.sort(linear_index(sampled, grid.dims))
         pos = np.searchsorted(have, keys)
-        missed = (pos >= len(have)) | (have[np.minimum(pos, len(have) - 1)] != keys) if len(have) else np.ones(P, bool)
-        pt = np.repeat(np.arange(m, dtype=np.uint32), counts)[missed]
+        missed = (pos >= len(have)) | (have[np.minimum(pos, len(have) - 1)] != keys) if len(have) else np.ones(len(keys), bool)
+        pt = pt_all[missed]
         pv = vox[missed]
         pk = keys[missed]
     empty = {"coords": np.zeros((0, 3), np.int32), "sggx": np.zeros((0, 6), np.float32),

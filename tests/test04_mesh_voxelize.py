@@ -130,15 +130,19 @@ def _area_recall(tri, found_keys, dims):
     return area[inside].sum() / area.sum()
 
 
-@pytest.mark.parametrize("name,R", [("meshes/spot.obj", 128), ("meshes/fandisk.obj", 128),
-                                    ("meshes/stanford-bunny.obj", 256)])
+@pytest.mark.parametrize("R", [128, 256])
+@pytest.mark.parametrize("name", ["meshes/spot.obj", "meshes/fandisk.obj", "meshes/stanford-bunny.obj",
+                                  "plants/polyhaven_potted_plant_01.glb"])
 def test_conservative_on_real_meshes(name, R):
-    mesh = Mesh.load(data_path(name))
+    # the float32 kernels' sets against the float64 reference's: fandisk and the plant at
+    # 256 each have a voxel the float64 triangles meet by less than float32 resolves (or
+    # miss by less), decided on the host (conservative.cl PV_BORDERLINE)
+    mesh = Mesh.load(data_path(*name.split("/")))
     v = pyvox.voxelize(mesh, resolution=R, progress=False)
     c = pyvox.voxelize(mesh, resolution=R, conservative=True, progress=False)
     k = MeshNodes([mesh], "normals")
     g = Grid(k.bbox(), R, 64)
-    tri, _ = k._assemble(g, 0, 1)
+    tri, _ = k._assemble(g, 0, mesh.n_materials)
     exact_keys, pairs = rv.overlap_voxels(tri, g.dims)
     keys_v = linear_index(v.coords, g.dims)
     # sampling never invents a voxel no triangle touches
@@ -175,6 +179,13 @@ def test_conservative_bitmap_gives_the_host_filters_voxels(monkeypatch):
     assert a.stats["conservative_added"] == b.stats["conservative_added"]
     for f in ("coords", "sggx", "coverage", "occupancy", "count", "material"):
         assert np.array_equal(getattr(a, f), getattr(b, f)), f
+    # fandisk at 256 has borderline pairs (test_conservative_on_real_meshes): both paths
+    # decide them the same
+    fan = Mesh.load(data_path("meshes/fandisk.obj"))
+    for share in (0.0, 0.25):
+        monkeypatch.setattr(V_, "CONSERVATIVE_BITMAP_SHARE", share)
+        out[share] = pyvox.voxelize(fan, resolution=256, conservative=True, progress=False)
+    assert _same(out[0.0], out[0.25])
 
 
 def test_early_marks_give_the_late_marks_volume(monkeypatch):
@@ -344,14 +355,16 @@ def test_overlap_finish_matches_the_reference(ctx):
     np.testing.assert_array_equal(sggx, native.fit(nrm, None, start))
 
 
-def test_conservative_plant():
-    mesh = Mesh.load(data_path("plants", "polyhaven_potted_plant_01.glb"))
-    c = pyvox.voxelize(mesh, resolution=128, conservative=True, progress=False)
-    k = MeshNodes([mesh], "normals")
-    g = Grid(k.bbox(), 128, 64)
-    tri, _ = k._assemble(g, 0, mesh.n_materials)
-    exact_keys, _ = rv.overlap_voxels(tri, g.dims)
-    np.testing.assert_array_equal(linear_index(c.coords, g.dims), exact_keys)
+def test_host_float64_overlap_is_the_references():
+    # voxelize._exact_overlap (the host's decision on the kernels' borderline pairs) against
+    # the reference's separating-axis test, on triangles near and across their cells' faces
+    rng = np.random.default_rng(8)
+    cells = rng.integers(0, 50, (4000, 3))
+    tri = cells[:, None, :] + rng.uniform(-0.6, 1.6, (4000, 3, 3))
+    tri[:1000] = np.round(tri[:1000] * 4) / 4  # corners on faces and edges: touching counts
+    got = sys.modules["pyvox.voxelize"]._exact_overlap(tri, cells)
+    want = rv.tri_box_overlap(tri, cells.astype(np.float64), cells + 1.0)
+    assert np.array_equal(got, want) and 0.2 < got.mean() < 0.95
 
 
 # ---- orientation and coverage -------------------------------------------------------------
@@ -471,17 +484,14 @@ def _two_small_spheres(gap):
 
 def test_resolution_65536_memory_does_not_grow():
     # two unit spheres 2047 apart along x: at resolution 65536 each spans ~64 voxels; the
-    # same spheres 3 apart at resolution 1024 with the sampling rate scaled to draw the
-    # same samples. Memory must follow the samples, not the grid's length.
+    # same geometry at resolution 1024 with the sampling rate 64x (the voxel 64x larger)
+    # draws the same samples. Memory must follow the samples, not the grid's length.
     far = _two_small_spheres(2047.0)
     v = pyvox.voxelize(far, resolution=65536, sampling_rate=1.0, progress=False)
     assert tuple(v.dims)[0] == 65536 and len(v) > 0
-    h = v.voxel_size
-    near = _two_small_spheres(3.0)  # extent 5 => at resolution 1024 the voxel is 5/1024
-    rate = (5.0 / 1024) / h  # same samples per unit area as the far run
-    w = pyvox.voxelize(near, resolution=1024, sampling_rate=float(min(rate, 64)), progress=False)
+    w = pyvox.voxelize(far, resolution=1024, sampling_rate=64.0, progress=False)
     ratio = v.stats["samples"] / w.stats["samples"]
-    assert 0.8 < ratio < 1.25, ratio
+    assert 0.99 < ratio < 1.01, ratio
     assert v.stats["peak_device_bytes"] <= 1.5 * w.stats["peak_device_bytes"]
 
 
@@ -490,9 +500,10 @@ def test_offset_and_tiny_triangles():
     off = Mesh(base.vertices + 1e6, base.faces)
     a = pyvox.voxelize(base, resolution=64, progress=False)
     b = pyvox.voxelize(off, resolution=64, progress=False)
-    # float64 host assembly: the offset scene is the same grid, up to rounding of 1e6
-    assert abs(len(a) - len(b)) <= 0.01 * len(a)
-    assert np.isfinite(b.sggx).all()
+    # float64 host assembly: the offset scene is the same grid (1e6 rounds away ~1e-10 of a
+    # unit, far below float32 grid coordinates' precision): the same volume bit for bit
+    assert np.allclose(b.origin - a.origin, 1e6, rtol=0, atol=1e-6)
+    assert _same(a, b) and np.isfinite(b.sggx).all()
     tiny = np.array([[0, 0, 0], [1e-6, 0, 0], [0, 2e-6, 0], [1, 1, 1], [1, 1 + 1e-6, 1], [1, 1, 1 + 1e-6]])
     t = pyvox.voxelize(Mesh(tiny, np.array([[0, 1, 2], [3, 4, 5]])), resolution=16, progress=False)
     assert len(t) == 2 and np.isfinite(t.sggx).all() and (t.count == 1).all()
