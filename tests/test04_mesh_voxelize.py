@@ -685,3 +685,41 @@ def test_triangle_sampler_uniform_chi2(n):
         assert len(obs) == k * k
         pv_rates.append(stats.chisquare(obs).pvalue)
     assert min(pv_rates) > 1e-3, pv_rates
+
+
+def test_passes_are_what_the_scene_needs():
+    # one material, normals, no map: no material, tangent or map pass; a second material
+    # adds the material pass; a normal map needs the tangent frame and its lookup
+    one = pyvox.voxelize(_sphere(2), resolution=24, progress=False)
+    assert not {"materials", "tangents", "normal_map", "orientation_lists"} & set(one.stats["passes"])
+    two = pyvox.voxelize([_sphere(2), Mesh(_sphere(1).vertices * 0.5, _sphere(1).faces)], resolution=24,
+                         progress=False)
+    assert "materials" in two.stats["passes"] and "tangents" not in two.stats["passes"]
+    mapped = pyvox.voxelize(_quad_map(np.full((4, 4, 3), 0.5, np.float32)), resolution=24, progress=False)
+    assert {"tangents", "normal_map"} <= set(mapped.stats["passes"]) and "materials" not in mapped.stats["passes"]
+
+
+def test_non_cubic_grids_get_only_the_blocks_they_need():
+    # a 4 x 2 x 0.25 slab at resolution 64, 8 voxels a block: 64 x 32 x 4 voxels, so 8 x 4
+    # x 1 blocks at most, and only those the slab's faces meet
+    box = trimesh.creation.box(extents=(4.0, 2.0, 0.25))
+    v = pyvox.voxelize(Mesh(box.vertices, box.faces), resolution=64, voxels_per_block=8, progress=False)
+    assert tuple(v.dims) == (64, 32, 4)
+    bm = np.asarray(v.block_mask)
+    assert bm.shape[1] == 3 and (bm.max(axis=0) < (8, 4, 1)).all() and v.stats["blocks"] == len(bm) <= 32
+    assert (v.coords.max(axis=0) < v.dims).all()
+
+
+def test_load_refuses_other_format_versions(tmp_path):
+    import json
+    v = pyvox.voxelize(_sphere(1), resolution=16, progress=False)
+    p = tmp_path / "v.npz"
+    v.save(str(p))
+    z = dict(np.load(p))
+    meta = json.loads(bytes(z["__meta__"]).decode())
+    assert meta["version"] == pyvox.volume.FORMAT_VERSION
+    meta["version"] = pyvox.volume.FORMAT_VERSION + 1
+    z["__meta__"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    np.savez(tmp_path / "w.npz", **z)
+    with pytest.raises(ValueError, match="format version"):
+        pyvox.load(str(tmp_path / "w.npz"))
