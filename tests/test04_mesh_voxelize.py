@@ -549,6 +549,7 @@ def test_normal_map_perturbs_orientation():
     (lambda: Mesh([[0, 0, 0], [1, 0, np.inf], [0, 1, 0]], [[0, 1, 2]]), "NaN or Inf"),
     (lambda: Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 3]]), "out of range"),
     (lambda: Mesh(np.zeros((0, 3)), np.zeros((0, 3), int)), "empty"),
+    (lambda: Mesh(np.eye(3), np.zeros((0, 3), int)), "no faces"),
     (lambda: pyvox.voxelize(_sphere(1), resolution=0), "resolution"),
     (lambda: pyvox.voxelize(_sphere(1), resolution=70000), "resolution"),
     (lambda: pyvox.voxelize(_sphere(1), orientation="bogus"), "orientation"),
