@@ -724,3 +724,50 @@ def test_load_refuses_other_format_versions(tmp_path):
     np.savez(tmp_path / "w.npz", **z)
     with pytest.raises(ValueError, match="format version"):
         pyvox.load(str(tmp_path / "w.npz"))
+
+
+def test_vertex_map_matches_the_reference():
+    # vertex_map.cl (the valid blocks and every block's node list, seen through the plan's
+    # per-block candidate sums) against pyvox.reference.voxelize.block_pairs on the float32
+    # triangles the kernels read; a sphere and a large sloped triangle that crosses blocks
+    s = _sphere(3)
+    big = np.array([[-1.1, -0.9, -0.8], [1.2, -0.7, 0.9], [0.1, 1.1, -0.3]])
+    mesh = Mesh(np.vstack([s.vertices, big]), np.vstack([s.faces, [[len(s.vertices), len(s.vertices) + 1,
+                                                                    len(s.vertices) + 2]]]))
+    R, Vb = 96, 16
+    plan = sys.modules["pyvox.voxelize"].plan_blocks(mesh, resolution=R, voxels_per_block=Vb)
+    k = MeshNodes([mesh], "normals")
+    g = Grid(k.bbox(), R, Vb)
+    tri, _ = k._assemble(g, 0, 1)
+    tri32 = tri.astype(np.float32).astype(np.float64)
+    density = MeshNodes.density(1.0)
+    n, _ = rv.tri_prepare(tri32, density, int(np.ceil(0.5 * (Vb / 2.0) ** 2 * density) + 1))
+    pairs = rv.block_pairs(tri32, Vb, g.nb, sys.modules["pyvox.voxelize"]._GROW)
+    keys = np.unique(pairs[:, 1])
+    np.testing.assert_array_equal(np.asarray(plan["keys"], np.int64), keys)
+    want = np.bincount(np.searchsorted(keys, pairs[:, 1]), weights=n[pairs[:, 0]], minlength=len(keys))
+    np.testing.assert_array_equal(np.asarray(plan["samples"], np.int64), want.astype(np.int64))
+    assert len(keys) > 20 and (np.bincount(pairs[:, 0]) > 1).sum() > 10  # triangles across blocks
+
+
+def test_subdivide_keeps_the_surface():
+    # _subdivide (triangles split 4-way until no edge exceeds half a block): the children of
+    # a triangle tile it -- their areas sum to its area, their corners lie in it -- and no
+    # child edge is longer than the bound
+    V_ = sys.modules["pyvox.voxelize"]
+    rng = np.random.default_rng(4)
+    tri = rng.uniform(0, 40, (60, 3, 3))
+    out, parent, _, edge = V_._subdivide(tri, {"mat": None}, 8.0)
+    assert len(out) > 4 * len(tri) and (edge <= 8.0).all()
+    assert np.allclose(edge, V_._longest_edges(out))
+
+    def area(t):
+        return 0.5 * np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    np.testing.assert_allclose(np.bincount(parent, weights=area(out), minlength=len(tri)), area(tri), rtol=1e-12)
+    p = tri[parent]  # each child corner as barycentrics of its parent: all in [0, 1]
+    A = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]], 2)  # (k, 3, 2)
+    for c in range(3):
+        sol = np.array([np.linalg.lstsq(A[i], out[i, c] - p[i, 0], rcond=None)[0] for i in range(len(out))])
+        res = np.einsum("kij,kj->ki", A, sol) - (out[:, c] - p[:, 0])
+        assert np.abs(res).max() < 1e-9  # in the parent's plane
+        assert (sol >= -1e-12).all() and (sol.sum(1) <= 1 + 1e-12).all()  # inside it

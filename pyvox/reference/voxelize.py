@@ -396,3 +396,31 @@ def cover_counts(w):
     cy = _popcount64(y & u(0xFF)).sum(axis=1)                  # x positions any row of a plane holds
     cz = _popcount64(np.bitwise_or.reduce(w, axis=1))          # (x, y) columns along z
     return cx, cy, cz, _popcount64(w).sum(axis=1)
+
+
+def block_pairs(tri, V, nb, grow):
+    """The vertex map's (triangle, L1 block) pairs, as ``vertex_map.cl``: a triangle
+    touches a block when it overlaps the block's box grown by ``grow`` voxels.
+
+    Parameters
+    ----------
+    tri : (m, 3, 3) float grid-space corners; V : int voxels per block edge;
+    nb : (3,) int blocks per axis; grow : float
+
+    Returns
+    -------
+    (P, 2) int64 (triangle, block key ``bx + NBX (by + NBY bz)``), by triangle then key
+    """
+    tri = np.asarray(tri, np.float64)
+    nb = np.asarray(nb, np.int64)
+    lo = np.clip(np.floor((tri.min(axis=1) - grow) / V).astype(np.int64), 0, nb - 1)
+    hi = np.clip(np.floor((tri.max(axis=1) + grow) / V).astype(np.int64), 0, nb - 1)
+    out = []
+    for t in range(len(tri)):
+        g = np.stack(np.meshgrid(*[np.arange(lo[t, k], hi[t, k] + 1) for k in range(3)], indexing="ij"), -1)
+        g = g.reshape(-1, 3)
+        hit = tri_box_overlap(np.repeat(tri[t:t + 1], len(g), 0), g * float(V) - grow, (g + 1) * float(V) + grow)
+        b = g[hit]
+        keys = np.sort(b[:, 0] + nb[0] * (b[:, 1] + nb[1] * b[:, 2]))
+        out.append(np.stack([np.full(len(keys), t), keys], 1))
+    return np.concatenate(out) if out else np.zeros((0, 2), np.int64)
