@@ -771,3 +771,60 @@ def test_subdivide_keeps_the_surface():
         res = np.einsum("kij,kj->ki", A, sol) - (out[:, c] - p[:, 0])
         assert np.abs(res).max() < 1e-9  # in the parent's plane
         assert (sol >= -1e-12).all() and (sol.sum(1) <= 1 + 1e-12).all()  # inside it
+
+
+def test_gather_matches_the_reference(monkeypatch):
+    # gather.cl (histogram_span, brick_totals, brick_compact, scatter_span) on each batch's
+    # records against pyvox.reference.voxelize.gather_records: the same voxels in bin order,
+    # the same segments, and each segment the same records (aux, orientation) as a multiset
+    import pyopencl as cl
+    import pyvox.cl as PCL
+    seen = []
+    orig = PCL.kernel
+
+    class Spy:
+        def __init__(self, k, name):
+            self.k, self.name = k, name
+
+        def __getattr__(self, a):
+            return getattr(self.k, a)
+
+        def __call__(self, queue, g, l, *args):
+            ev = self.k(queue, g, l, *args)
+            ev.wait()
+            host = [np.empty(a.size // 4, np.uint32) if isinstance(a, cl.Buffer) else a for a in args]
+            for h, a in zip(host, args):
+                if isinstance(a, cl.Buffer):
+                    cl.enqueue_copy(queue, h, a)
+            seen.append((self.name, host))
+            return ev
+
+    def spy(ctx, program, name, options=()):
+        k = orig(ctx, program, name, options)
+        return Spy(k, name) if program == "gather" and name in ("brick_compact", "scatter_span") else k
+    monkeypatch.setattr(PCL, "kernel", spy)
+    mesh = _sphere(4)
+    for budget in (None, 4 << 20):
+        seen.clear()
+        v = pyvox.voxelize(mesh, resolution=96, voxels_per_block=16, memory_budget=budget, progress=False)
+        compacts = [h for n, h in seen if n == "brick_compact"]
+        scatters = [h for n, h in seen if n == "scatter_span"]
+        assert len(compacts) == v.stats["batches"] and len(scatters) >= len(compacts)
+        checked = 0
+        for comp, sc in zip(compacts, scatters):  # one emitter (triangles): one scatter a batch
+            n_vox = len(comp[4])
+            g_lo, g_hi, skey, rank, _, aux, orient = sc[0], sc[1], sc[2], sc[3], sc[4], sc[5], sc[6]
+            s_aux, s_orient = sc[9], sc[10]
+            vb, vs, vc, order = rv.gather_records(skey[int(g_lo):int(g_hi)], rank, 16)
+            n = len(vb)
+            assert n <= n_vox
+            np.testing.assert_array_equal(comp[4][:n], vb)
+            np.testing.assert_array_equal(comp[5][:n], vs)
+            np.testing.assert_array_equal(comp[6][:n], vc)
+            order = order + int(g_lo)
+            want = aux[order].astype(np.uint64) << 32 | orient[order]
+            got = s_aux[:len(order)].astype(np.uint64) << 32 | s_orient[:len(order)]
+            seg = np.repeat(np.arange(n), vc)  # each sorted record's voxel: compare segments as sets
+            assert np.array_equal(got[np.lexsort((got, seg))], want[np.lexsort((want, seg))])
+            checked += n
+        assert checked == len(v) > 1000

@@ -424,3 +424,37 @@ def block_pairs(tri, V, nb, grow):
         keys = np.sort(b[:, 0] + nb[0] * (b[:, 1] + nb[1] * b[:, 2]))
         out.append(np.stack([np.full(len(keys), t), keys], 1))
     return np.concatenate(out) if out else np.zeros((0, 2), np.int64)
+
+
+def gather_records(skey, brick_rank, V):
+    """The gather (``gather.cl``): a counting sort of records by leaf voxel over the
+    occupied 8^3 bricks.
+
+    Parameters
+    ----------
+    skey : (n,) uint32 record keys ``block * V^3 + x + V (y + V z)`` (0xFFFFFFFF: none)
+    brick_rank : (blocks * bricks a block,) uint32 rank of each occupied brick
+    V : int voxels per block edge
+
+    Returns
+    -------
+    vox_bin : (n_vox,) bin ``rank * BV + voxel in brick`` of each voxel, ascending;
+    vox_start, vox_count : (n_vox,) each voxel's segment of the sorted records;
+    order : (n_records,) a stable sort of the valid records into those segments (the
+    kernels' order inside a segment is the atomics', so compare segments as sets)
+    """
+    skey = np.asarray(skey, np.int64)
+    lg = int(round(np.log2(V)))
+    bs = min(8, V)
+    nbs = V // bs
+    ok = np.flatnonzero(skey != 0xFFFFFFFF)
+    k = skey[ok]
+    lb, lv = k >> (3 * lg), k & (V ** 3 - 1)
+    x, y, z = lv & (V - 1), (lv >> lg) & (V - 1), lv >> (2 * lg)
+    brick = x // bs + nbs * (y // bs + nbs * (z // bs))
+    inb = x % bs + bs * (y % bs + bs * (z % bs))
+    b = np.asarray(brick_rank, np.int64)[lb * nbs ** 3 + brick] * bs ** 3 + inb
+    order = np.argsort(b, kind="stable")
+    vox_bin, vox_count = np.unique(b, return_counts=True)
+    vox_start = np.concatenate([[0], np.cumsum(vox_count)[:-1]]).astype(np.int64)
+    return vox_bin, vox_start, vox_count, ok[order]
