@@ -295,6 +295,10 @@ class NodeKind:
     def passes(self):
         return []
 
+    def skipped(self, n):
+        """The user's primitives this kind skips, given its nodes' sample counts ``n``."""
+        return int(np.count_nonzero(n == 0))
+
     def slot_pad(self, n):
         """Record slots beyond its ``n`` candidates a kind may write in one batch."""
         return 0
@@ -404,7 +408,7 @@ class MeshNodes(NodeKind):
                  "tan": np.concatenate(tans) if tans else None,
                  "tbn": np.concatenate(tbns).reshape(-1, 9) if self.has_map else None,
                  "uv": np.concatenate(uvs) if self.has_map else None}
-        tri, _, extra, self._longest = _subdivide(tri, extra, grid.V / 2.0)
+        tri, self._parent, extra, self._longest = _subdivide(tri, extra, grid.V / 2.0)
         self.nmap = next((m.normal_map for m in self.meshes if m.normal_map is not None), None)
         return tri, extra
 
@@ -442,6 +446,15 @@ class MeshNodes(NodeKind):
             packed = self.packed_map  # read in place: no copy a call
             pool.adopt("nmap", packed if packed is not None else np.ascontiguousarray(self.nmap, np.float32))
         return self.tri_n
+
+    def skipped(self, n):
+        """Faces whose every split part drew no sample (zero area): a degenerate face with a
+        long edge is split like any other, into parts of zero area."""
+        if not (n == 0).any():
+            return 0
+        drew = np.zeros(int(self._parent.max()) + 1, bool)
+        drew[self._parent[n > 0]] = True
+        return int(np.count_nonzero(~drew[np.unique(self._parent[n == 0])]))
 
     def _nb_args(self, g):
         return (_U32(g.nb[0]), _U32(g.nb[1]), _U32(g.nb[2]), np.float32(_GROW))
@@ -796,7 +809,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     node_n = (node_n[0] if len(node_n) == 1 else np.concatenate(node_n)) if node_n else np.zeros(0, np.uint32)
     m = len(node_n)
     _check(m < 2**32 - 1, "too many nodes: %d" % m)
-    skipped = int(np.count_nonzero(node_n == 0))
+    skipped = sum(k.skipped(node_n[k.base:k.base + k.m]) for k in kinds)
 
     # ---- stage 1: vertex map, valid blocks, node lists ---------------------------------
     NBX, NBY, NBZ = (int(x) for x in grid.nb)

@@ -773,14 +773,12 @@ def test_subdivide_keeps_the_surface():
         assert (sol >= -1e-12).all() and (sol.sum(1) <= 1 + 1e-12).all()  # inside it
 
 
-def test_gather_matches_the_reference(monkeypatch):
-    # gather.cl (histogram_span, brick_totals, brick_compact, scatter_span) on each batch's
-    # records against pyvox.reference.voxelize.gather_records: the same voxels in bin order,
-    # the same segments, and each segment the same records (aux, orientation) as a multiset
+def _spy_kernels(monkeypatch, program, names):
+    """Record every call of ``program``'s kernels ``names`` in the pipeline: a list of
+    (name, args), each buffer argument read back (uint32) once the kernel is done."""
     import pyopencl as cl
     import pyvox.cl as PCL
-    seen = []
-    orig = PCL.kernel
+    seen, orig = [], PCL.kernel
 
     class Spy:
         def __init__(self, k, name):
@@ -799,10 +797,36 @@ def test_gather_matches_the_reference(monkeypatch):
             seen.append((self.name, host))
             return ev
 
-    def spy(ctx, program, name, options=()):
-        k = orig(ctx, program, name, options)
-        return Spy(k, name) if program == "gather" and name in ("brick_compact", "scatter_span") else k
+    def spy(ctx, prog, name, options=()):
+        k = orig(ctx, prog, name, options)
+        return Spy(k, name) if prog == program and name in names else k
     monkeypatch.setattr(PCL, "kernel", spy)
+    return seen
+
+
+def test_tri_prepare_matches_the_reference(monkeypatch):
+    # tri_prepare.cl's sample counts and weights against pyvox.reference.voxelize.tri_prepare
+    # (the same float32 operations: exact), degenerate triangles included
+    seen = _spy_kernels(monkeypatch, "tri_prepare", ("tri_prepare",))
+    s = _sphere(3)
+    faces = np.vstack([s.faces, [[0, 0, 1], [2, 3, 3]]])  # two zero-area triangles
+    mesh = Mesh(s.vertices, faces)
+    v = pyvox.voxelize(mesh, resolution=80, voxels_per_block=16, progress=False)
+    (_, args), = seen
+    m = int(args[0])
+    tri32 = args[1][:9 * m].view(np.float32).reshape(m, 3, 3)
+    n, w = rv.tri_prepare(tri32, float(args[3]), int(args[4]))
+    np.testing.assert_array_equal(args[5][:m], n)
+    np.testing.assert_array_equal(args[6][:m].view(np.float32), w)
+    assert n.sum() == v.stats["samples"] and (n == 0).sum() > 2  # the two faces' split parts
+    assert v.stats["skipped_degenerate"] == 2  # counted as the user's faces, not their parts
+
+
+def test_gather_matches_the_reference(monkeypatch):
+    # gather.cl (histogram_span, brick_totals, brick_compact, scatter_span) on each batch's
+    # records against pyvox.reference.voxelize.gather_records: the same voxels in bin order,
+    # the same segments, and each segment the same records (aux, orientation) as a multiset
+    seen = _spy_kernels(monkeypatch, "gather", ("brick_compact", "scatter_span"))
     mesh = _sphere(4)
     for budget in (None, 4 << 20):
         seen.clear()
