@@ -25,6 +25,25 @@ def sggx_cl():
     return SGGXKernels()
 
 
+VOLUME_FIELDS = ("coords", "sggx", "coverage", "occupancy", "count", "material")
+
+
+def same_bits(a, b, fields=VOLUME_FIELDS, grid=True):
+    """Volumes ``a`` and ``b`` bit for bit: each field's dtype, shape and bytes (so -0.0 is
+    not 0.0, nor one NaN another), and (``grid``) the same voxel size, origin and dims."""
+    for f in fields:
+        x, y = getattr(a, f), getattr(b, f)
+        if x is None or y is None:
+            if x is not y:
+                return False
+            continue
+        x, y = np.asarray(x), np.asarray(y)
+        if x.dtype != y.dtype or x.shape != y.shape or x.tobytes() != y.tobytes():
+            return False
+    return not grid or (a.voxel_size == b.voxel_size and np.array_equal(a.origin, b.origin)
+                        and np.array_equal(a.dims, b.dims))
+
+
 def data_path(*parts):
     """Path under ../shared/data; skips the test when the folder is absent."""
     p = os.path.normpath(os.path.join(DATA, *parts))

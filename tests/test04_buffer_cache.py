@@ -11,13 +11,13 @@ import trimesh
 import pyvox
 from pyvox import clmem, procedural
 from pyvox.mesh import Mesh
-from tests.conftest import mapped_grid
+from tests.conftest import mapped_grid, same_bits
 
 _FIELDS = ("coords", "lobes", "coverage", "occupancy", "count", "material", "block_mask", "dims", "origin")
 
 
 def _same(a, b):
-    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in _FIELDS) and a.voxel_size == b.voxel_size
+    return same_bits(a, b, _FIELDS)
 
 
 def _poison():

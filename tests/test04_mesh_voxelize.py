@@ -15,7 +15,7 @@ from pyvox.reference import voxelize as rv
 from pyvox.volume import linear_index
 from pyvox.voxelize import Grid, MeshNodes
 
-from tests.conftest import data_path, mapped_grid
+from tests.conftest import data_path, mapped_grid, same_bits
 
 
 def _mesh(tm):
@@ -46,10 +46,7 @@ def _reference(mesh, R, V, rate=1.0, seed=0):
 
 
 def _same(a, b):
-    for f in ("coords", "sggx", "coverage", "occupancy", "count", "material"):
-        if not np.array_equal(getattr(a, f), getattr(b, f)):
-            return False
-    return True
+    return same_bits(a, b)
 
 
 # ---- kernels against the reference ------------------------------------------------------
@@ -178,7 +175,7 @@ def test_conservative_bitmap_gives_the_host_filters_voxels(monkeypatch):
     assert a.stats["conservative_added"] > 0
     assert a.stats["conservative_added"] == b.stats["conservative_added"]
     for f in ("coords", "sggx", "coverage", "occupancy", "count", "material"):
-        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+        assert same_bits(a, b, (f,), grid=False), f
     # fandisk at 256 has borderline pairs (test_conservative_on_real_meshes): both paths
     # decide them the same
     fan = Mesh.load(data_path("meshes/fandisk.obj"))
@@ -232,7 +229,7 @@ def test_conservative_cells_by_rows_give_every_cells_test(monkeypatch):
     added = a.count == 0
     assert (a.occupancy[added] > 0).all()
     for f in ("coords", "sggx", "coverage", "occupancy", "count", "material"):
-        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+        assert same_bits(a, b, (f,), grid=False), f
 
 
 def _soup(seed=3):
@@ -276,7 +273,7 @@ def test_conservative_voxels_by_rows_give_every_voxels_test(monkeypatch, scene):
     b = pyvox.voxelize(mesh, resolution=160, conservative=True, progress=False)
     assert a.stats["conservative_added"] > 500
     for f in ("coords", "sggx", "coverage", "occupancy", "count", "material"):
-        assert np.array_equal(getattr(a, f), getattr(b, f)), f
+        assert same_bits(a, b, (f,), grid=False), f
     if scene == "soup":  # and the exact overlap set of the reference
         k = MeshNodes([mesh], "normals")
         g = Grid(k.bbox(), 160, 64)
@@ -503,7 +500,7 @@ def test_offset_and_tiny_triangles():
     # float64 host assembly: the offset scene is the same grid (1e6 rounds away ~1e-10 of a
     # unit, far below float32 grid coordinates' precision): the same volume bit for bit
     assert np.allclose(b.origin - a.origin, 1e6, rtol=0, atol=1e-6)
-    assert _same(a, b) and np.isfinite(b.sggx).all()
+    assert same_bits(a, b, grid=False) and np.array_equal(a.dims, b.dims) and np.isfinite(b.sggx).all()
     tiny = np.array([[0, 0, 0], [1e-6, 0, 0], [0, 2e-6, 0], [1, 1, 1], [1, 1 + 1e-6, 1], [1, 1, 1 + 1e-6]])
     t = pyvox.voxelize(Mesh(tiny, np.array([[0, 1, 2], [3, 4, 5]])), resolution=16, progress=False)
     assert len(t) == 2 and np.isfinite(t.sggx).all() and (t.count == 1).all()

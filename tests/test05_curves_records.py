@@ -10,6 +10,7 @@ from pyvox.reference import voxelize_curves as R
 from tests.test04_mesh_voxelize import _same
 from tests.test04_records import _build_with
 from tests.test05_curves_voxelize import SGGX_TOL, _angle_deg, _principal, _reference
+from tests.conftest import same_bits
 
 VC = __import__("sys").modules["pyvox.voxelize_curves"]
 
@@ -29,7 +30,7 @@ _FAB_GRID = dict(resolution=128, voxels_per_block=16, subdivisions=60)
 
 
 def _voxel_fields_equal(a, b):
-    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ("coords", "count", "coverage", "occupancy", "material"))
+    return same_bits(a, b, ("coords", "count", "coverage", "occupancy", "material"), grid=False)
 
 
 def test_runs_merge_samples_and_keep_the_voxel_set(monkeypatch):

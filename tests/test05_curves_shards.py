@@ -7,6 +7,7 @@ import pytest
 
 import pyvox
 from pyvox import procedural
+from tests.conftest import same_bits
 
 VC = __import__("sys").modules["pyvox.voxelize_curves"]
 
@@ -14,7 +15,7 @@ _FIELDS = ("coords", "lobes", "coverage", "occupancy", "count", "material", "blo
 
 
 def _same(a, b):
-    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in _FIELDS) and a.voxel_size == b.voxel_size
+    return same_bits(a, b, _FIELDS)
 
 
 def _hanging():
