@@ -12,7 +12,6 @@ every command's time) can exceed the span. Prints a table and writes JSON (``--j
 """
 import argparse
 import collections
-import json
 import os
 import sys
 import time
@@ -127,13 +126,11 @@ def main(argv=None):
     for name in sorted(tot, key=lambda k: -tot[k]):
         rows.append({"command": name, "seconds": tot[name], "count": cnt[name], "bytes": nbytes[name]})
         print("| %s | %.3f | %d | %s |" % (name, tot[name], cnt[name], "%.2f" % (nbytes[name] / 1e9) if nbytes[name] else ""))
-    os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-    tmp = args.json + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump({"args": vars(args), "wall": wall, "span": span, "busy": busy, "covered": covered, "gaps": gaps,
-                   "stats": {k: st[k] for k in ("samples", "records", "voxels", "batches", "host_seconds", "passes")},
-                   "commands": rows}, f, indent=1)
-    os.replace(tmp, args.json)
+    from pyvox.fileio import write_json
+    write_json(args.json, {"args": vars(args), "wall": wall, "span": span, "busy": busy, "covered": covered,
+                           "gaps": gaps, "commands": rows,
+                           "stats": {k: st[k] for k in ("samples", "records", "voxels", "batches", "host_seconds",
+                                                       "passes")}})
     return 0
 
 

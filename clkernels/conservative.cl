@@ -309,11 +309,11 @@ __kernel void overlap_l3(const uint n_pairs,
     float vx = (float)pair_vox[3 * p], vy = (float)pair_vox[3 * p + 1], vz = (float)pair_vox[3 * p + 2];
     /* the cells the triangle meets grown by its bound (in L3 units): a voxel the float64
      * triangle meets by less than the float32 one can show keeps the cells it grazes */
-    float g = 8.0f * pv_grow(pv_load3(tri, 3 * t), pv_load3(tri, 3 * t + 1), pv_load3(tri, 3 * t + 2));
+    pv_vec3 a = pv_load3(tri, 3 * t), b = pv_load3(tri, 3 * t + 1), c = pv_load3(tri, 3 * t + 2);
+    float g = 8.0f * pv_grow(a, b, c);
     /* voxel-local, in L3 units */
-    pv_vec3 a = pv_scale3(pv_sub3(pv_load3(tri, 3 * t), pv_v3(vx, vy, vz)), 8.0f);
-    pv_vec3 b = pv_scale3(pv_sub3(pv_load3(tri, 3 * t + 1), pv_v3(vx, vy, vz)), 8.0f);
-    pv_vec3 c = pv_scale3(pv_sub3(pv_load3(tri, 3 * t + 2), pv_v3(vx, vy, vz)), 8.0f);
+    pv_vec3 o = pv_v3(vx, vy, vz);
+    a = pv_scale3(pv_sub3(a, o), 8.0f); b = pv_scale3(pv_sub3(b, o), 8.0f); c = pv_scale3(pv_sub3(c, o), 8.0f);
     uint m[16];
     for (int w = 0; w < 16; ++w) m[w] = 0u;
     int lo[3], hi[3];

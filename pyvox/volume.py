@@ -313,18 +313,14 @@ def load(path):
         raise ValueError("%s is truncated or corrupt: %s" % (path, exc)) from exc
     if not isinstance(z, np.lib.npyio.NpzFile):
         raise ValueError("%s is not a pyvox file (a single array, not an .npz archive)" % path)
-    try:
-        with z:
-            if "__meta__" not in z.files:
-                raise ValueError("%s is not a pyvox file (no __meta__ record)" % path)
+    with z:
+        if "__meta__" not in z.files:  # the archive's directory: nothing decompressed yet
+            raise ValueError("%s is not a pyvox file (no __meta__ record)" % path)
+        try:  # a bad CRC, a cut stream, a broken array header or JSON: all ValueError or below
             meta = json.loads(bytes(z["__meta__"]).decode())
             data = {k: z[k] for k in z.files if k != "__meta__"}
-    except ValueError as exc:
-        if str(exc).startswith(path):
-            raise
-        raise ValueError("%s is truncated or corrupt: %s" % (path, exc)) from exc
-    except (zipfile.BadZipFile, EOFError, OSError, KeyError, UnicodeDecodeError, zlib.error) as exc:
-        raise ValueError("%s is truncated or corrupt: %s" % (path, exc)) from exc
+        except (ValueError, zipfile.BadZipFile, EOFError, OSError, KeyError, zlib.error) as exc:
+            raise ValueError("%s is truncated or corrupt: %s" % (path, exc)) from exc
     if not isinstance(meta, dict):
         raise ValueError("%s is not a pyvox file (its __meta__ is not a record)" % path)
     if meta.get("version") != FORMAT_VERSION:

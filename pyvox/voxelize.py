@@ -898,10 +898,14 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     # node lists), and the scene's own buffers with the largest block's batch
     big = r_lo + int(np.argmax(per_block[r_lo:r_hi])) if r_hi > r_lo else None
     need = int(per_block[big]) * (bytes_cand + 8) if big is not None else 0
-    least = max(pool.peak, fixed + need)
-    if least > memory_budget or (big is not None and per_block[big] > cand_max):
-        at_least = math.ceil(max(least, memory_budget + 1) / 2**20 * 10) / 10
-        if big is not None and fixed + need >= pool.peak:
+    _check(big is None or per_block[big] <= 2**31,
+           "block (%d, %d, %d) needs %d samples, over the 2^31 one batch can index; use a smaller "
+           "voxels_per_block or a lower sampling_rate" % ((bx[big], by[big], bz[big], int(per_block[big]))
+                                                          if big is not None else (0, 0, 0, 0)))
+    least = max(pool.peak, fixed + need)  # > memory_budget exactly when a block exceeds cand_max
+    if least > memory_budget:
+        at_least = math.ceil(least / 2**20 * 10) / 10
+        if fixed + need >= pool.peak:
             raise ValueError(
                 "block (%d, %d, %d) needs %d samples (%.1f MiB of device memory) beside the scene's own %.1f MiB "
                 "on the device (triangles, node lists, block table, textures), over memory_budget=%.1f MiB; raise it "
@@ -1568,7 +1572,9 @@ _BORDERLINE = 0x40000000  # conservative.cl PV_BORDERLINE: a pair within the flo
 
 def _exact_overlap(t, cells):
     """float64 separating-axis test (Akenine-Moller) of triangles ``t`` (k, 3, 3) in grid
-    space against the closed voxels ``cells`` (k, 3) int: (k,) bool."""
+    space against the closed voxels ``cells`` (k, 3) int: (k,) bool. The pipeline's own
+    (the reference, pyvox/reference/voxelize.py tri_box_overlap, is the oracle it is
+    tested against, as the kernels are)."""
     v = np.asarray(t, np.float64) - (np.asarray(cells, np.float64) + 0.5)[:, None, :]
     e = np.roll(v, -1, axis=1) - v  # v1 - v0, v2 - v1, v0 - v2
     eye = np.eye(3)
