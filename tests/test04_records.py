@@ -1030,3 +1030,28 @@ def test_map_floor_walks_the_pipelines_samples():
         assert mode not in words or np.array_equal(words[mode], w)
         words[mode] = w
     assert (words["place"] != words["lookup"]).mean() > 0.9
+
+
+def test_map_rate_errors_measure_what_they_say():
+    # benchmarks/bench_map_rate.py prices sampling_rate by these errors against a reference:
+    # zero against itself, the relative Frobenius distance of the lobes (0.1 for S x 1.1),
+    # the mean coverage / occupancy differences, and a refusal for different voxel sets
+    import os
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
+    import bench_map_rate as BR
+    prim = _mapped_scene("plate")
+    ref = pyvox.voxelize(prim, resolution=48, sampling_rate=2.0, conservative=True, progress=False)
+    low = pyvox.voxelize(prim, resolution=48, sampling_rate=0.5, conservative=True, progress=False)
+    assert BR.errors(ref, ref) == (0.0, 0.0, 0.0, 0.0)
+    cov = np.clip(ref.coverage - 0.25, 0.0, 1.0)
+    scaled = pyvox.SparseVolume(ref.coords, ref.sggx * 1.1, cov, occupancy=ref.occupancy * 0.5,
+                                voxel_size=ref.voxel_size, origin=ref.origin, dims=ref.dims)
+    med, p95, c, o = BR.errors(scaled, ref)
+    assert abs(med - 0.1) < 1e-6 and abs(p95 - 0.1) < 1e-6
+    assert abs(c - np.abs(cov - ref.coverage).mean()) < 1e-6 and abs(o - 0.5 * ref.occupancy.mean()) < 1e-6
+    med, p95, c, o = BR.errors(low, ref)
+    assert 0.0 < med <= p95 and c > 0.0
+    part = pyvox.SparseVolume(ref.coords[1:], ref.sggx[1:], ref.coverage[1:], voxel_size=ref.voxel_size,
+                              origin=ref.origin, dims=ref.dims)
+    with pytest.raises(AssertionError, match="different voxels"):
+        BR.errors(part, ref)
