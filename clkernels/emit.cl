@@ -127,6 +127,14 @@ PV_FN uint pv_map_orient(uint t, float b0, float b1, __global const float *tri_u
                         pv_scale3(N, 2.0f * m[2] - 1.0f));
     return pv_oct_encode(pv_normalize3(d));
 }
+
+/* Whether the map covers triangle t: MeshNodes._assemble writes a zero frame for the faces
+ * it does not (another mesh's, a glTF part without the texture), which keep tri_orient. */
+PV_FN int pv_tri_mapped(uint t, __global const float *tri_tbn)
+{
+    const __global float *n = tri_tbn + 9 * (size_t)t + 6;
+    return n[0] != 0.0f || n[1] != 0.0f || n[2] != 0.0f;
+}
 #endif
 
 /* The cache of one work-item: PV_AGG_SLOTS (key, orientation) entries.
@@ -495,7 +503,7 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
             key = lb * PV_V3 + lv;
             o = tri_orient[t];
 #if defined(PV_NORMAL_MAP) && !defined(PV_MAP_NO_LOOKUP)
-            o = pv_map_orient(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
+            if (pv_tri_mapped(t, tri_tbn)) o = pv_map_orient(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
 #endif
         }
     }
@@ -818,12 +826,15 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
 #if defined(PV_NORMAL_MAP) && defined(PV_MAP_NO_LOOKUP)
     *(uint8 *)(O + g) = (uint8)(ot);
 #elif defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
-    *(uint8 *)(O + g) = pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
+    *(uint8 *)(O + g) = pv_tri_mapped(t, tri_tbn) ? pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h)
+                                                  : (uint8)(ot);
 #elif defined(PV_NORMAL_MAP)
     {
         float fb0[8] PV_A8, fb1[8] PV_A8;
         *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;
-        for (int l = 0; l < 8; ++l) O[g + l] = pv_map_orient(t, fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h);
+        const int mp = pv_tri_mapped(t, tri_tbn);
+        for (int l = 0; l < 8; ++l)
+            O[g + l] = mp ? pv_map_orient(t, fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h) : ot;
     }
 #else
     *(uint8 *)(O + g) = (uint8)(ot);
@@ -1004,12 +1015,19 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
 #if defined(PV_NORMAL_MAP) && defined(PV_MAP_NO_LOOKUP)
             *(uint8 *)(O + g) = *(uint8 *)ov;
 #elif defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
-            *(uint8 *)(O + g) = pv_map_orient8v(tv, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
+            {
+                int mk[8] PV_A8;
+                for (int l = 0; l < 8; ++l) mk[l] = pv_tri_mapped(tv[l], tri_tbn) ? -1 : 0;
+                uint8 mo = pv_map_orient8v(tv, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
+                *(uint8 *)(O + g) = *(int8 *)mk ? mo : *(uint8 *)ov;
+            }
 #elif defined(PV_NORMAL_MAP)
             {
                 float fb0[8] PV_A8, fb1[8] PV_A8;
                 *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;
-                for (int l = 0; l < 8; ++l) O[g + l] = pv_map_orient(tv[l], fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h);
+                for (int l = 0; l < 8; ++l)
+                    O[g + l] = pv_tri_mapped(tv[l], tri_tbn)
+                               ? pv_map_orient(tv[l], fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h) : ov[l];
             }
 #else
             *(uint8 *)(O + g) = *(uint8 *)ov;

@@ -184,6 +184,9 @@ def _cmd_voxelize(args):
               ", ".join(args.input), st["voxels"], st["samples"], "x".join(str(int(d)) for d in vol.dims),
               st["batches"], st["seconds"], st["samples"] / max(st["seconds"], 1e-9) / 1e6, time.perf_counter() - t0,
               st["peak_device_bytes"] / 2**20, args.output))
+    if st.get("skipped_degenerate"):
+        print("pyvox voxelize: %d zero-area faces drew no samples and are not in the volume (conservative=True skips "
+              "them too)" % st["skipped_degenerate"], file=sys.stderr)
     return 0
 
 

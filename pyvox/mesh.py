@@ -5,6 +5,7 @@ normals and UVs, a material id per face, and optional textured orientation data 
 tangent-space normal map, or a tangent map) sampled through the UVs.
 """
 import os
+import warnings
 
 import numpy as np
 
@@ -44,8 +45,11 @@ class Mesh:
         k / 65535), optional tangent-space normal map, a direction d stored as (d + 1) / 2
         (OpenGL convention: +y up, as glTF), sampled bilinearly through ``uvs``; a fourth
         channel is ignored
-    tangent_map : (H, W, 3), the same encoding, optional tangent-space tangent map
-        (brushed metal: the x/y components rotate the tangent about the normal)
+    tangent_map : (H, W, 3), the same encoding, optional tangent-space tangent map:
+        with ``orientation="tangents"`` each sample's tangent is the map's direction in the
+        face's frame (brushed metal)
+    map_faces : (m,) bool, optional: the faces the maps apply to (default: all); the
+        others keep their face orientation (a glTF part without the texture)
     name : str, optional
 
     Raises
@@ -56,7 +60,7 @@ class Mesh:
     """
 
     def __init__(self, vertices, faces, normals=None, uvs=None, material_ids=None,
-                 normal_map=None, tangent_map=None, name=None):
+                 normal_map=None, tangent_map=None, name=None, map_faces=None):
         v = np.asarray(vertices, dtype=np.float64)
         _check(v.ndim == 2 and v.shape[1] == 3, "vertices must be (n, 3), got %s" % (v.shape,))
         _check(v.shape[0] > 0, "the mesh is empty (no vertices)")
@@ -95,6 +99,14 @@ class Mesh:
             self.material_ids = mid.astype(np.uint32)
         self.normal_map = self._map(normal_map, "normal_map")
         self.tangent_map = self._map(tangent_map, "tangent_map")
+        self.map_faces = None
+        if map_faces is not None:
+            mf = np.asarray(map_faces)
+            _check(mf.shape == (m,) and mf.dtype == bool, "map_faces must be (%d,) bool, got %s %s"
+                   % (m, mf.shape, mf.dtype))
+            _check(self.normal_map is not None or self.tangent_map is not None,
+                   "map_faces needs a normal_map or a tangent_map")
+            self.map_faces = None if mf.all() else mf.copy()
         self.name = name
 
     def _map(self, img, name):
@@ -123,14 +135,21 @@ class Mesh:
         return a
 
     def packed_normal_map(self):
-        """The normal map as (H, W) uint32 texels ``r | g << 8 | b << 16`` when every value
-        is the float32 ``k / 255`` of an integer k (an 8-bit image; clkernels/emit.cl
-        ``PV_MAP_U8`` decodes them to the same floats), else None. Computed once."""
-        if self.normal_map is None:
+        """:meth:`packed_map` of the normal map."""
+        return self.packed_map("normal_map")
+
+    def packed_map(self, which="normal_map"):
+        """The map ``which`` ("normal_map" or "tangent_map") as (H, W) uint32 texels
+        ``r | g << 8 | b << 16`` when every value is the float32 ``k / 255`` of an integer k
+        (an 8-bit image; clkernels/emit.cl ``PV_MAP_U8`` decodes them to the same floats),
+        else None. Computed once."""
+        img = getattr(self, which)
+        if img is None:
             return None
-        if not hasattr(self, "_packed"):
-            self._packed = _pack_unit_bytes(self.normal_map)
-        return self._packed
+        cache = self.__dict__.setdefault("_packed_maps", {})
+        if which not in cache:
+            cache[which] = _pack_unit_bytes(img)
+        return cache[which]
 
     @property
     def n_faces(self):
@@ -182,13 +201,34 @@ class Mesh:
         l = np.linalg.norm(tan, axis=1, keepdims=True)
         return np.where(l > 0, tan / np.where(l > 0, l, 1.0), 0.0)
 
+    def face_frames(self):
+        """(m, 9) float64 tangent frames, rows T, B, N: T from :meth:`face_tangents`, N the
+        face normal and B = s (N x T), where s = -1 on faces whose UVs are mirrored (dP/dv
+        points against N x T; MikkTSpace's bitangent sign), so a map's +y (green) follows
+        +v on both halves of a mirrored unwrap."""
+        n, _ = self.face_normals()
+        t = self.face_tangents()
+        b = np.cross(n, t)
+        if self.uvs is not None:
+            tr = self.triangles()
+            e1, e2 = tr[:, 1] - tr[:, 0], tr[:, 2] - tr[:, 0]
+            uv = self.uvs[self.faces]
+            d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+            det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+            dpdv = (e2 * d1[:, 0:1] - e1 * d2[:, 0:1]) * np.sign(det)[:, None]  # dP/dv times |det|
+            b = np.where((np.sum(dpdv * b, axis=1) < 0.0)[:, None], -b, b)
+        return np.stack([t, b, n], 1).reshape(-1, 9)
+
     @classmethod
     def load(cls, path, normal_map=True):
         """Load OBJ, PLY, STL, glTF/GLB, ... through trimesh.
 
         Multi-part scenes are flattened with their transforms applied; each part gets its
-        own material id (in scene order). With ``normal_map=True``, a glTF normal texture
-        is used when exactly one part carries one (the Damaged Helmet). The map costs a
+        own material id (in scene order). With ``normal_map=True``, the glTF normal texture
+        on the most faces (of parts with UVs) is the mesh's normal map, on every part with
+        that image (``map_faces``); a part with another texture keeps its face
+        orientation, with a warning (one map a mesh), and so does a part without UVs. The
+        texture's ``scale`` and ``texCoord`` fields are not read (TEXCOORD_0, scale 1). The map costs a
         bilinear lookup and an orientation of its own for every sample: the helmet at 512
         voxelizes in 1.8-2.4x the time of the same mesh loaded with ``normal_map=False``
         (flat shading, the same voxel set; ``benchmarks/bench_map_cost.py``).
@@ -211,24 +251,39 @@ class Mesh:
         parts = [g for g in scene.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         if not parts:
             raise ValueError("%s holds no triangles" % path)
-        verts, faces, mids, uvs, nmaps = [], [], [], [], []
+        verts, faces, mids, uvs, texs = [], [], [], [], []
         base = 0
-        have_uv = all(getattr(p.visual, "uv", None) is not None and len(p.visual.uv) == len(p.vertices) for p in parts)
+        part_uv = [getattr(p.visual, "uv", None) is not None and len(p.visual.uv) == len(p.vertices) for p in parts]
         for i, p in enumerate(parts):
             verts.append(np.asarray(p.vertices, dtype=np.float64))
             faces.append(np.asarray(p.faces, dtype=np.int64) + base)
             mids.append(np.full(len(p.faces), i, dtype=np.uint32))
-            if have_uv:
-                uvs.append(np.asarray(p.visual.uv, dtype=np.float64))
+            uvs.append(np.asarray(p.visual.uv, dtype=np.float64) if part_uv[i] else np.zeros((len(p.vertices), 2)))
             mat = getattr(p.visual, "material", None)
             tex = getattr(mat, "normalTexture", None) if mat is not None else None
-            if tex is not None:
-                nmaps.append(np.asarray(tex.convert("RGB"), dtype=np.float32) / 255.0)
+            texs.append(np.asarray(tex.convert("RGB"), dtype=np.float32) / 255.0 if tex is not None else None)
             base += len(p.vertices)
-        nm = nmaps[0] if (normal_map and have_uv and len(nmaps) == 1) else None
+        nm, mapped = None, None
+        if normal_map:
+            # the texture on the most faces (with UVs to read it by; ties: the first part's);
+            # the parts with that image take it, the others keep their face orientation
+            def _same(a, b):
+                return a is not None and b is not None and a.shape == b.shape and np.array_equal(a, b)
+            cand = [i for i, t in enumerate(texs) if t is not None and part_uv[i]]
+            faces_of = [sum(len(parts[j].faces) for j in cand if _same(texs[j], texs[i])) for i in cand]
+            first = cand[int(np.argmax(faces_of))] if cand else None
+            if first is not None:
+                nm = texs[first]
+                same = [part_uv[i] and _same(t, nm) for i, t in enumerate(texs)]
+                other = [i for i, t in enumerate(texs) if t is not None and not same[i]]
+                if other:
+                    warnings.warn("%s: parts %s carry a normal texture other than part %d's or no UVs; pyvox uses one "
+                                  "map a mesh, so they keep their face orientation" % (path, other, first), stacklevel=2)
+                mapped = np.concatenate([np.full(len(p.faces), same[i]) for i, p in enumerate(parts)])
+        keep_uv = all(part_uv) or nm is not None
         return cls(np.concatenate(verts), np.concatenate(faces),
-                   uvs=np.concatenate(uvs) if have_uv else None,
-                   material_ids=np.concatenate(mids), normal_map=nm,
+                   uvs=np.concatenate(uvs) if keep_uv else None,
+                   material_ids=np.concatenate(mids), normal_map=nm, map_faces=mapped,
                    name=os.path.basename(path))
 
     def __repr__(self):

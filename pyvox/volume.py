@@ -7,6 +7,7 @@ to ``K`` weighted lobes per voxel. Both save to ``.npz`` atomically with a forma
 :func:`load` reads either and names what is wrong with a bad file.
 """
 import json
+import os
 import zipfile
 import zlib
 
@@ -301,8 +302,12 @@ def load(path):
     ValueError
         When the file is not a pyvox file, is truncated or corrupt, or has an unknown
         format version; the message names the file and the problem.
+    FileNotFoundError, IsADirectoryError
+        When ``path`` does not exist, or is a folder.
     """
     path = str(path)
+    if os.path.isdir(path):
+        raise IsADirectoryError("%s is a folder, not a pyvox file" % path)
     try:
         z = np.load(path, allow_pickle=False)
     except FileNotFoundError:

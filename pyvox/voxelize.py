@@ -85,6 +85,8 @@ def _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_b
     _check(isinstance(voxels_per_block, (int, np.integer)) and 2 <= voxels_per_block <= 256
            and (voxels_per_block & (voxels_per_block - 1)) == 0,
            "voxels_per_block must be a power of two in 2..256, got %r" % (voxels_per_block,))
+    _check(isinstance(sampling_rate, (int, float, np.integer, np.floating)) and not isinstance(sampling_rate, bool),
+           "sampling_rate must be a number, got %r" % (sampling_rate,))
     _check(np.isfinite(sampling_rate) and 0 < sampling_rate <= 64,
            "sampling_rate must lie in (0, 64], got %r" % (sampling_rate,))
     _check(orientation in ("auto", "normals", "tangents"),
@@ -337,8 +339,19 @@ class MeshNodes(NodeKind):
     def __init__(self, meshes, orientation):
         self.meshes = list(meshes)
         self.orientation = "normals" if orientation == "auto" else orientation
-        self.has_map = any(m.normal_map is not None for m in self.meshes)
-        _check(sum(m.normal_map is not None for m in self.meshes) <= 1, "only one mesh may carry a normal map")
+        # the map of the lobes' orientation: a normal map perturbs normals, a tangent map
+        # tangents; the other kind has nothing to act on
+        self.map_attr = "tangent_map" if self.orientation == "tangents" else "normal_map"
+        other = "normal_map" if self.orientation == "tangents" else "tangent_map"
+        for i, m in enumerate(self.meshes):
+            if getattr(m, other) is not None and getattr(m, self.map_attr) is None:
+                raise ValueError("mesh %d carries a %s, which orientation=%r does not read (a %s perturbs %s); %s"
+                                 % (i, other, self.orientation, other, "normals" if other == "normal_map" else "tangents",
+                                    "load it with normal_map=False or give a tangent_map" if other == "normal_map"
+                                    else "voxelize it with orientation='tangents'"))
+        self.has_map = any(getattr(m, self.map_attr) is not None for m in self.meshes)
+        _check(sum(getattr(m, self.map_attr) is not None for m in self.meshes) <= 1,
+               "only one mesh may carry a %s" % self.map_attr.replace("_", " "))
         self.n_materials = int(sum(m.n_materials for m in self.meshes))
         self.n_input = int(sum(m.n_faces for m in self.meshes))
 
@@ -366,7 +379,7 @@ class MeshNodes(NodeKind):
         ``PACKED_MAPS`` is False or its values are not all k / 255."""
         if PACKED_MAPS is False:
             return None
-        return next((m.packed_normal_map() for m in self.meshes if m.normal_map is not None), None)
+        return next((m.packed_map(self.map_attr) for m in self.meshes if getattr(m, self.map_attr) is not None), None)
 
     @property
     def lists(self):
@@ -379,9 +392,9 @@ class MeshNodes(NodeKind):
         if self.orientation == "tangents" or self.has_map:
             p.append("tangents")
         if self.has_map:
-            p.append("normal_map")
+            p.append(self.map_attr)
             if self.packed_map is not None:
-                p.append("normal_map_bytes")
+                p.append(self.map_attr + "_bytes")
         if self.lists:
             p.append("orientation_lists")
         return p
@@ -394,22 +407,29 @@ class MeshNodes(NodeKind):
         for m in self.meshes:
             mats.append(m.material_ids.astype(np.int64) + base)
             base += m.n_materials
-            if self.orientation == "tangents" or self.has_map:
+            if self.orientation == "tangents":  # the triangles' own orientation (tri_prepare)
                 tans.append(m.face_tangents())
             if self.has_map:
-                n, _ = m.face_normals()
-                t = m.face_tangents()
-                tbns.append(np.stack([t, np.cross(n, t), n], 1))
-                uvs.append(m.uvs[m.faces] if m.normal_map is not None else np.zeros((m.n_faces, 3, 2)))
+                # faces the map does not cover: a zero frame, which emit.cl reads as "the
+                # face's own orientation" (pv_tri_mapped)
+                if getattr(m, self.map_attr) is None:
+                    tbns.append(np.zeros((m.n_faces, 9)))
+                    uvs.append(np.zeros((m.n_faces, 3, 2)))
+                else:
+                    f = m.face_frames()
+                    if m.map_faces is not None:
+                        f[~m.map_faces] = 0.0
+                    tbns.append(f)
+                    uvs.append(m.uvs[m.faces])
         # to grid space a vertex at a time, then the corners: the same float64 operations
         # on each coordinate as on the corners, on a third of the values or fewer
         tri = np.concatenate([np.take(grid.to_grid(m.vertices), m.faces, axis=0) for m in self.meshes])  # take: 4x a fancy index
         extra = {"mat": np.concatenate(mats) if global_materials > 1 else None,
                  "tan": np.concatenate(tans) if tans else None,
-                 "tbn": np.concatenate(tbns).reshape(-1, 9) if self.has_map else None,
+                 "tbn": np.concatenate(tbns) if self.has_map else None,
                  "uv": np.concatenate(uvs) if self.has_map else None}
         tri, self._parent, extra, self._longest = _subdivide(tri, extra, grid.V / 2.0)
-        self.nmap = next((m.normal_map for m in self.meshes if m.normal_map is not None), None)
+        self.nmap = next((getattr(m, self.map_attr) for m in self.meshes if getattr(m, self.map_attr) is not None), None)
         return tri, extra
 
     @staticmethod
@@ -574,7 +594,7 @@ class MeshNodes(NodeKind):
     def conservative(self, ctx, sampled):
         return _conservative(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.tri, self.m, ctx.grid, sampled,
                              self.extra["mat"], ctx.timer, getattr(ctx, "blocks_hash", None),
-                             getattr(ctx, "missed_started", None))
+                             getattr(ctx, "missed_started", None), dirs=self.extra["tan"])
 
     def missed_start(self, ctx, bits, hash_args, n_sampled):
         """Enqueue overlap_missed over the bitmap ``bits`` of ``n_sampled`` voxels, for
@@ -1625,9 +1645,11 @@ def _missed_cap(n_sampled):
     return max(1 << 16, n_sampled // 4)
 
 
-def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, blocks_hash=None, started=None):
+def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, blocks_hash=None, started=None,
+                  dirs=None):
     """Voxels the exact overlap test finds and sampling missed, with L3 coverage from the
-    cells each overlapping triangle touches and a lobe fitted to those triangles' normals.
+    cells each overlapping triangle touches and a lobe fitted to those triangles' normals
+    (or to ``dirs``, (m, 3) unit directions a triangle: its tangents).
     Their sample count is 0 (no samples landed there). ``blocks_hash``: (table buffer,
     slot_rank buffer, cap_mask, n_blocks, memory budget) of the vertex map, for the
     device-side bitmap of the sampled voxels. ``started``: (bitmap, hash arguments, cap)
@@ -1705,7 +1727,7 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
     start = np.flatnonzero(first)
     n_vox = len(start)
     t = tri[pt.astype(np.int64)]
-    nrm = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+    nrm = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]) if dirs is None else np.asarray(dirs, np.float64)[pt]
     # unit normals in float64 (a tiny triangle's float32 cross product may underflow); the
     # device ORs each voxel's pair masks into packed coverage counts and fits its lobe
     # (conservative.cl overlap_finish: pv/sggx.h pv_sggx_fit, pyvox.native.fit's function)

@@ -466,6 +466,8 @@ def test_load_names_files_that_are_not_volumes(tmp_path):
         with pytest.raises(ValueError, match=what) as err:
             pyvox.load(str(tmp_path / name))
         assert name in str(err.value)
+    with pytest.raises(IsADirectoryError, match="is a folder"):
+        pyvox.load(str(tmp_path))
     assert _same(pyvox.load(str(good)), v)
 
 
@@ -539,6 +541,122 @@ def test_normal_map_perturbs_orientation():
     assert np.median(np.abs(d @ expect)) > np.cos(np.radians(2.0))
 
 
+
+_QUAD_V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+_QUAD_F = np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def _unit_map(d, shape=(8, 8)):
+    """A constant tangent-space map storing the direction d as (d + 1) / 2."""
+    d = np.asarray(d, np.float64) / np.linalg.norm(d)
+    return np.broadcast_to(((d + 1.0) / 2.0).astype(np.float32), shape + (3,)).copy()
+
+
+def _principal(v):
+    _, e = pyvox.sggx.eigen(v.sggx.astype(np.float64))
+    return e[:, 0, :]
+
+
+def test_map_covers_only_its_faces():
+    # a mapped quad beside a plain one: the plain quad keeps its face normal (it used to read
+    # the map at uv (0, 0)); two meshes, or one mesh with map_faces, give the same volume
+    tilt = np.array([0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
+    nm = _unit_map(tilt)
+    mapped = Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=nm)
+    plain = Mesh(_QUAD_V + (2, 0, 0), _QUAD_F)
+    two = pyvox.voxelize([mapped, plain], resolution=48, voxels_per_block=8, progress=False)
+    one_mesh = Mesh(np.r_[_QUAD_V, _QUAD_V + (2, 0, 0)], np.r_[_QUAD_F, _QUAD_F + 4],
+                    uvs=np.r_[_QUAD_V[:, :2], np.zeros((4, 2))], material_ids=[0, 0, 1, 1], normal_map=nm,
+                    map_faces=np.array([True, True, False, False]))
+    one = pyvox.voxelize(one_mesh, resolution=48, voxels_per_block=8, progress=False)
+    assert same_bits(one, two)
+    d = _principal(one)
+    on_map, off_map = one.material == 0, one.material == 1
+    assert on_map.sum() > 100 and off_map.sum() > 100
+    assert np.median(np.abs(d[on_map] @ tilt)) > np.cos(np.radians(2.0))
+    assert np.abs(d[off_map, 2]).min() > np.cos(np.radians(1.0))
+    r, _, _ = _reference(one_mesh, 48, 8)
+    np.testing.assert_array_equal(one.coords, r["coords"])
+    np.testing.assert_allclose(one.sggx, r["sggx"], atol=2e-4)
+
+
+def test_mirrored_uvs_keep_the_maps_v_axis():
+    # a map tilting normals toward +v; on a quad whose u runs against x (a mirrored unwrap,
+    # half of the Damaged Helmet) +v is still +y, so the tilt must be toward +y on both
+    tilt = np.array([0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
+    nm = _unit_map(tilt)
+    for uv in (_QUAD_V[:, :2], np.c_[1.0 - _QUAD_V[:, 0], _QUAD_V[:, 1]]):
+        mesh = Mesh(_QUAD_V, _QUAD_F, uvs=uv, normal_map=nm)
+        f = mesh.face_frames().reshape(-1, 3, 3)
+        np.testing.assert_allclose(f[:, 1], np.tile([0, 1, 0], (2, 1)), atol=1e-12)  # B = dP/dv
+        np.testing.assert_allclose(f[:, 0], np.tile([np.sign(uv[1, 0] - uv[0, 0]), 0, 0], (2, 1)), atol=1e-12)
+        v = pyvox.voxelize(mesh, resolution=16, progress=False)
+        assert np.median(np.abs(_principal(v) @ tilt)) > np.cos(np.radians(2.0))
+
+
+def test_tangent_map_orients_tangents():
+    # orientation="tangents" reads the tangent map: each sample's tangent is the map's
+    # direction in the face frame (here 30 degrees from dP/du about the normal)
+    a = np.radians(30.0)
+    want = np.array([np.cos(a), np.sin(a), 0.0])
+    plain = Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2])
+    mapped = Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], tangent_map=_unit_map(want))
+    v0 = pyvox.voxelize(plain, resolution=16, orientation="tangents", progress=False)
+    v1 = pyvox.voxelize(mapped, resolution=16, orientation="tangents", progress=False)
+    assert "tangent_map" in v1.stats["passes"] and "tangent_map" not in v0.stats["passes"]
+    assert np.median(np.abs(_principal(v0)[:, 0])) > np.cos(np.radians(1.0))
+    assert np.median(np.abs(_principal(v1) @ want)) > np.cos(np.radians(2.0))
+
+
+def test_conservative_tangents_keep_tangent_lobes():
+    # the voxels conservative=True adds take their triangles' orientation of the run's kind:
+    # tangents (in the sphere's tangent plane), like the sampled voxels, not normals
+    tm = trimesh.creation.icosphere(3)
+    mesh = Mesh(tm.vertices, tm.faces, uvs=0.5 + 0.5 * tm.vertices[:, :2])
+    v = pyvox.voxelize(mesh, resolution=48, orientation="tangents", conservative=True, progress=False)
+    added = v.count == 0
+    assert added.sum() > 50
+    centre = (v.coords + 0.5) * v.voxel_size + v.origin
+    radial = centre / np.linalg.norm(centre, axis=1, keepdims=True)
+    dot = np.abs(np.sum(_principal(v) * radial, axis=1))
+    assert np.median(dot[~added]) < 0.1 and np.median(dot[added]) < 0.1
+
+
+def test_gltf_parts_without_the_texture_keep_face_normals(tmp_path):
+    from PIL import Image
+    tilt = np.array([0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
+    tex = np.rint(_unit_map(tilt) * 255).astype(np.uint8)
+    other = np.rint(_unit_map((0.3, 0.0, 1.0)) * 255).astype(np.uint8)
+
+    def part(off, img=None, uv=True):
+        V = _QUAD_V + off
+        if not uv:
+            return trimesh.Trimesh(V, _QUAD_F, process=False)
+        mat = trimesh.visual.material.PBRMaterial(normalTexture=Image.fromarray(img) if img is not None else None)
+        return trimesh.Trimesh(V, _QUAD_F, visual=trimesh.visual.TextureVisuals(uv=_QUAD_V[:, :2], material=mat),
+                               process=False)
+    sc = trimesh.Scene()
+    for i, (img, uv) in enumerate([(tex, True), (None, True), (None, False), (tex, True), (other, True)]):
+        sc.add_geometry(part((2 * i, 0, 0), img, uv), geom_name="p%d" % i)
+    path = str(tmp_path / "parts.glb")
+    sc.export(path)
+    with pytest.warns(UserWarning, match=r"parts \[\d\] carry a normal texture other than"):
+        mesh = Mesh.load(path)  # the texture of two parts is the map; the other's part warns
+    np.testing.assert_array_equal(mesh.normal_map, tex / np.float32(255))
+    x = mesh.triangles()[:, :, 0].mean(1)
+    np.testing.assert_array_equal(mesh.map_faces, (x < 2) | ((x > 6) & (x < 8)))
+    v = pyvox.voxelize(mesh, resolution=64, progress=False)
+    d = _principal(v)
+    cx = (v.coords[:, 0] + 0.5) * v.voxel_size + v.origin[0]
+    for i in range(5):
+        sel = (cx > 2 * i + 0.05) & (cx < 2 * i + 0.95)
+        assert sel.sum() > 20
+        if i in (0, 3):
+            assert np.median(np.abs(d[sel] @ tilt)) > np.cos(np.radians(2.0)), i
+        else:
+            assert np.abs(d[sel, 2]).min() > np.cos(np.radians(1.0)), i
+
+
 # ---- bad input ------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("make,match", [
@@ -551,6 +669,7 @@ def test_normal_map_perturbs_orientation():
     (lambda: pyvox.voxelize(_sphere(1), resolution=70000), "resolution"),
     (lambda: pyvox.voxelize(_sphere(1), orientation="bogus"), "orientation"),
     (lambda: pyvox.voxelize(_sphere(1), sampling_rate=0), "sampling_rate"),
+    (lambda: pyvox.voxelize(_sphere(1), sampling_rate="1"), "sampling_rate must be a number"),
     (lambda: pyvox.voxelize([]), "nothing"),
     (lambda: pyvox.voxelize("bunny.obj"), "pyvox.Mesh"),
     (lambda: pyvox.voxelize(_sphere(1), resolution=64, memory_budget=1 << 20, sampling_rate=64), r"over the 2\^31"),
@@ -567,6 +686,13 @@ def test_normal_map_perturbs_orientation():
     (lambda: _quad_map(np.zeros((0, 0, 3))), "normal_map is empty"),
     (lambda: _quad_map(np.zeros((4, 4, 3), np.int32)), "unsigned integers"),
     (lambda: _quad_map(np.full((4, 4, 3), np.nan, np.float32)), "NaN"),
+    (lambda: pyvox.voxelize(_quad_map(np.full((4, 4, 3), 0.5)), resolution=8, orientation="tangents"),
+     "carries a normal_map, which orientation='tangents' does not read"),
+    (lambda: pyvox.voxelize(Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], tangent_map=np.full((4, 4, 3), 0.5)),
+                            resolution=8), "orientation='tangents'"),
+    (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=np.full((4, 4, 3), 0.5), map_faces=[1, 0]),
+     "map_faces must be"),
+    (lambda: Mesh(_QUAD_V, _QUAD_F, map_faces=np.ones(2, bool)), "map_faces needs"),
 ])
 def test_bad_input(make, match):
     with pytest.raises(ValueError, match=match):
@@ -635,6 +761,12 @@ def test_cli_voxelize(tmp_path):
                            capture_output=True, text=True, timeout=300, cwd=tmp_path)
         assert r.returncode == 2 and what in r.stderr and "Traceback" not in r.stderr, (extra, r.stderr)
     assert not (tmp_path / "new.npz").exists() and not (tmp_path / "v.vox").exists()
+    # zero-area faces are in no volume: the summary says how many
+    with open(src, "a") as f:
+        f.write("f 1 1 2\nf 3 3 3\n")
+    r = subprocess.run([sys.executable, "-m", "pyvox", "voxelize", str(src), "-o", str(out), "--resolution", "24",
+                        "--quiet"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert r.returncode == 0 and "2 zero-area faces" in r.stderr, r.stderr
 
 
 def test_helmet_normal_map_from_gltf():

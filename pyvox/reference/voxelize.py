@@ -151,7 +151,7 @@ def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None, uv=None, tbn=
     material : (m,) int or None
     uv, tbn, nmap : a normal map (:func:`map_directions`) and each triangle's (m, 3, 2)
         corner UVs and (m, 9) frame: each sample's direction from the map instead of
-        ``normals``
+        ``normals``, except on triangles whose frame is zero (faces the map does not cover)
 
     Returns
     -------
@@ -162,7 +162,10 @@ def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None, uv=None, tbn=
     wq = np.clip(np.rint(w[tid] * f32(65535)), 1, 65535) / 65535.0
     mat = None if material is None else np.asarray(material)[tid]
     if nmap is not None:  # each sample's own, through its record's orientation word
-        d = oct_quantize(map_directions(b0, b1, np.asarray(uv)[tid], np.asarray(tbn)[tid], nmap))
+        f = np.asarray(tbn)[tid]
+        d = oct_quantize(map_directions(b0, b1, np.asarray(uv)[tid], f, nmap))
+        flat = ~np.any(f[:, 6:9] != 0.0, axis=1)  # a zero frame: a face the map does not cover
+        d[flat] = np.asarray(normals)[tid[flat]]
     else:
         d = np.asarray(normals)[tid]
     return voxelize_samples(q, d, wq, dims, mat)
