@@ -224,11 +224,12 @@ class Mesh:
         """Load OBJ, PLY, STL, glTF/GLB, ... through trimesh.
 
         Multi-part scenes are flattened with their transforms applied; each part gets its
-        own material id (in scene order). With ``normal_map=True``, the glTF normal texture
-        on the most faces (of parts with UVs) is the mesh's normal map, on every part with
-        that image (``map_faces``); a part with another texture keeps its face
-        orientation, with a warning (one map a mesh), and so does a part without UVs. The
-        texture's ``scale`` and ``texCoord`` fields are not read (TEXCOORD_0, scale 1). The map costs a
+        own material id (in scene order). With ``normal_map=True``, a glTF normal texture
+        is the mesh's normal map on every part that carries it (``map_faces``); parts
+        without it, or without UVs, keep their face orientation. Parts with several
+        different normal textures give no map, with a warning (one map a mesh: the potted
+        plant's two). The texture's ``scale`` and ``texCoord`` fields are not read
+        (TEXCOORD_0, scale 1). The map costs a
         bilinear lookup and an orientation of its own for every sample: the helmet at 512
         voxelizes in 1.8-2.4x the time of the same mesh loaded with ``normal_map=False``
         (flat shading, the same voxel set; ``benchmarks/bench_map_cost.py``).
@@ -265,21 +266,23 @@ class Mesh:
             base += len(p.vertices)
         nm, mapped = None, None
         if normal_map:
-            # the texture on the most faces (with UVs to read it by; ties: the first part's);
-            # the parts with that image take it, the others keep their face orientation
+            # one texture (on every part that has it, with UVs to read it by); several
+            # different ones: none (one map a mesh), said
             def _same(a, b):
                 return a is not None and b is not None and a.shape == b.shape and np.array_equal(a, b)
             cand = [i for i, t in enumerate(texs) if t is not None and part_uv[i]]
-            faces_of = [sum(len(parts[j].faces) for j in cand if _same(texs[j], texs[i])) for i in cand]
-            first = cand[int(np.argmax(faces_of))] if cand else None
-            if first is not None:
-                nm = texs[first]
-                same = [part_uv[i] and _same(t, nm) for i, t in enumerate(texs)]
-                other = [i for i, t in enumerate(texs) if t is not None and not same[i]]
-                if other:
-                    warnings.warn("%s: parts %s carry a normal texture other than part %d's or no UVs; pyvox uses one "
-                                  "map a mesh, so they keep their face orientation" % (path, other, first), stacklevel=2)
-                mapped = np.concatenate([np.full(len(p.faces), same[i]) for i, p in enumerate(parts)])
+            kinds = [i for i in cand if not any(_same(texs[i], texs[j]) for j in cand if j < i)]
+            if len(kinds) > 1:
+                warnings.warn("%s: parts %s carry %d different normal textures; pyvox reads one map a mesh, so none "
+                              "is used (flat shading)" % (path, cand, len(kinds)), stacklevel=2)
+            elif kinds:
+                nm = texs[kinds[0]]
+                mapped = np.concatenate([np.full(len(p.faces), bool(part_uv[i] and _same(texs[i], nm)))
+                                         for i, p in enumerate(parts)])
+                bare = [i for i, t in enumerate(texs) if t is not None and not part_uv[i]]
+                if bare:
+                    warnings.warn("%s: parts %s carry the normal texture but no UVs; they keep their face "
+                                  "orientation" % (path, bare), stacklevel=2)
         keep_uv = all(part_uv) or nm is not None
         return cls(np.concatenate(verts), np.concatenate(faces),
                    uvs=np.concatenate(uvs) if keep_uv else None,

@@ -635,20 +635,27 @@ def test_gltf_parts_without_the_texture_keep_face_normals(tmp_path):
         mat = trimesh.visual.material.PBRMaterial(normalTexture=Image.fromarray(img) if img is not None else None)
         return trimesh.Trimesh(V, _QUAD_F, visual=trimesh.visual.TextureVisuals(uv=_QUAD_V[:, :2], material=mat),
                                process=False)
-    sc = trimesh.Scene()
-    for i, (img, uv) in enumerate([(tex, True), (None, True), (None, False), (tex, True), (other, True)]):
-        sc.add_geometry(part((2 * i, 0, 0), img, uv), geom_name="p%d" % i)
-    path = str(tmp_path / "parts.glb")
-    sc.export(path)
-    with pytest.warns(UserWarning, match=r"parts \[\d\] carry a normal texture other than"):
-        mesh = Mesh.load(path)  # the texture of two parts is the map; the other's part warns
+    def scene(spec, name):
+        sc = trimesh.Scene()
+        for i, (img, uv) in enumerate(spec):
+            sc.add_geometry(part((2 * i, 0, 0), img, uv), geom_name="p%d" % i)
+        path = str(tmp_path / name)
+        sc.export(path)
+        return path
+    # one texture on two parts: their map; a part without it, or without UVs, stays flat
+    # (a part without UVs used to drop the map for all)
+    mesh = Mesh.load(scene([(tex, True), (None, True), (None, False), (tex, True)], "parts.glb"))
     np.testing.assert_array_equal(mesh.normal_map, tex / np.float32(255))
     x = mesh.triangles()[:, :, 0].mean(1)
     np.testing.assert_array_equal(mesh.map_faces, (x < 2) | ((x > 6) & (x < 8)))
+    # two different textures: no map (one a mesh), said
+    with pytest.warns(UserWarning, match="2 different normal textures"):
+        two = Mesh.load(scene([(tex, True), (other, True)], "two.glb"))
+    assert two.normal_map is None and two.map_faces is None
     v = pyvox.voxelize(mesh, resolution=64, progress=False)
     d = _principal(v)
     cx = (v.coords[:, 0] + 0.5) * v.voxel_size + v.origin[0]
-    for i in range(5):
+    for i in range(4):
         sel = (cx > 2 * i + 0.05) & (cx < 2 * i + 0.95)
         assert sel.sum() > 20
         if i in (0, 3):
