@@ -546,6 +546,8 @@ class MeshNodes(NodeKind):
         base = int(c.get("mask_used", 0))  # mask slots the kinds before this one filled
         if c["mask_cap"] < base + 1024:
             c["mask_cap"] = base + max(1024, int(c["mask_cap"]))
+        if c.get("mask_room"):  # the slots the batch's memory plan gives the masks (past them: inline records)
+            c["mask_cap"] = min(c["mask_cap"], max(int(c["mask_room"]), base + 1024))
         cap = c["mask_cap"]
         # the orientation lists take olist's words of the same candidates (a word a listed
         # sample; a list past them would be written as inline records, exact)
@@ -586,10 +588,41 @@ class MeshNodes(NodeKind):
         voxels, and a record needs two samples."""
         if self.has_map:  # a normal map: records follow the texels; measured 1 mask in 12 samples (helmet)
             return int(self.tri_n[local_ids].sum(dtype=np.int64)) // 6
-        d = self._longest[local_ids]  # each triangle's longest edge in voxels (_subdivide's)
+        return int(self._mask_estimates(local_ids).sum())
+
+    def _mask_estimates(self, local_ids):
+        """mask_estimate's terms, a triangle each (int64)."""
         n = self.tri_n[local_ids].astype(np.int64)
+        if self.has_map:
+            return n / 6.0
+        d = self._longest[local_ids]  # each triangle's longest edge in voxels (_subdivide's)
         chunks = -(-n // self.tri_chunk) + 1  # a triangle may straddle a chunk boundary
-        return int(np.minimum(n // 2, chunks * (np.ceil(d).astype(np.int64) + 3)).sum())
+        return np.minimum(n // 2, chunks * (np.ceil(d).astype(np.int64) + 3))
+
+    def plan_bounds(self, grid):
+        """Per triangle, for the batches' memory plan (uint32 each): the leaf voxels its samples
+        can land in, the 8^3 bricks of those, and the mask slots its records are given
+        (1.5x :meth:`mask_estimate`, the emitter's own first guess; records past them are
+        written inline: the same volume).
+
+        Voxels: a voxel holding a sample lies within the triangle grown by the voxel (and
+        _GROW's float32 slack) on every side, so the voxels are at most the volume of that
+        Minkowski sum, ``s^3 + s^2/2 sum |e|_1 + s/2 |e1 x e2|_1`` for a cube of side ``s``
+        (mixed volumes; the L1 norms are the cube's projections), and at most its samples.
+        Bricks: the same in brick units. Unlike candidates a voxel, this holds at any rate."""
+        t = self.tri
+        n = self.tri_n.astype(np.float64)
+        e = [t[:, 1] - t[:, 0], t[:, 2] - t[:, 1], t[:, 0] - t[:, 2]]
+        l1 = sum(np.abs(x).sum(axis=1) for x in e)
+        a1 = np.abs(np.cross(e[0], -e[2])).sum(axis=1)
+
+        def cells(size):
+            sd = 2.0 + 2.0 * _GROW / size
+            return sd ** 3 + 0.5 * sd * sd * l1 / size + 0.5 * sd * a1 / (size * size)
+        vox = np.minimum(np.ceil(cells(1.0)), n)
+        bricks = np.minimum(np.ceil(cells(float(min(8, grid.V)))), vox)
+        masks = np.ceil(1.5 * self._mask_estimates(np.arange(self.m)))
+        return tuple(np.minimum(x, 2**32 - 1).astype(np.uint32) for x in (vox, bricks, masks))
 
     def conservative(self, ctx, sampled):
         return _conservative(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.tri, self.m, ctx.grid, sampled,
@@ -599,8 +632,9 @@ class MeshNodes(NodeKind):
     def missed_start(self, ctx, bits, hash_args, n_sampled):
         """Enqueue overlap_missed over the bitmap ``bits`` of ``n_sampled`` voxels, for
         :meth:`conservative` to collect (``ctx.missed_started``)."""
+        room = (ctx.pool.limit - ctx.pool.current - 4096) // 16 if ctx.pool.limit is not None else _missed_cap(n_sampled)
         cap = _missed_start(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.m, ctx.grid, hash_args, bits,
-                            _missed_cap(n_sampled), ctx.timer)
+                            max(1, min(_missed_cap(n_sampled), room)), ctx.timer)
         ctx.missed_started = (bits, hash_args, cap)
 
 
@@ -889,8 +923,6 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     per_block = np.zeros(n_blocks, np.int64)  # sum of node_n over each block's pairs (bindings/plan.c)
     _ext.block_samples(node_list, block_off, node_n, per_block)
     lists = any(getattr(k, "lists", False) for k in kinds)  # orientation lists: an olist word a candidate
-    bytes_cand = (_BYTES_PER_CANDIDATE + max(k.bytes_per_sample for k in kinds) + (4 if n_materials > 1 else 0)
-                  + (4 * _LIST_WORDS if lists else 0))
     # conservative: the sampled voxels' bitmap, marked from each batch's voxels as its fit
     # ends, so that overlap_missed runs on the device while the host merges the batches
     # (allocated before the batches' budget is set: it lives through them)
@@ -900,8 +932,6 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         early_bits, early_args = _bitmap_args(pool, grid, getattr(ctx, "blocks_hash", None))
     fixed = pool.current  # the scene itself (nodes, hash set, that bitmap): not batched away
     avail = memory_budget - fixed  # what the batches may take
-    cand_max = max(1, int(avail // (bytes_cand + 8)))  # + 8: voxel and histogram share
-    cand_max = min(cand_max, 2**31)
     max_blocks = (2**32 - 1) // (grid.V ** 3)
     if plan_only:
         pool.release()
@@ -914,31 +944,55 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         r_lo, r_hi = int(blocks[0]), int(blocks[1])
     if block_rows is not None:  # keys are bx + NBX * row, sorted: a row range is a rank range
         r_lo, r_hi = (int(x) for x in np.searchsorted(keys.astype(np.int64), np.asarray(block_rows, np.int64) * NBX))
+    # each block's device bytes in a batch, from above (_MemoryPlan), and what a batch of
+    # them holds at most: the batches are planned on those bytes
+    mplan = _MemoryPlan(kinds, grid, node_n, node_list, block_off, per_block, bcount, n_materials > 1, lists,
+                        zero_copy, tri_chunk)
+    cost = mplan.cost
     # the least budget this call can keep to: the vertex map's peak so far (its pairs and
-    # node lists), and the scene's own buffers with the largest block's batch
-    big = r_lo + int(np.argmax(per_block[r_lo:r_hi])) if r_hi > r_lo else None
-    need = int(per_block[big]) * (bytes_cand + 8) if big is not None else 0
+    # node lists), the scene's own buffers with the dearest block's batch (and with every
+    # batch buffer at its largest over one-block batches), and the conservative pass's least
+    big = r_lo + int(np.argmax(cost[r_lo:r_hi])) if r_hi > r_lo else None
+    need = max(int(cost[big]) + mplan.batch_bytes, mplan.reserve([(b, b + 1) for b in range(r_lo, r_hi)])) \
+        if big is not None else 0
     _check(big is None or per_block[big] <= 2**31,
            "block (%d, %d, %d) needs %d samples, over the 2^31 one batch can index; use a smaller "
            "voxels_per_block or a lower sampling_rate" % ((bx[big], by[big], bz[big], int(per_block[big]))
                                                           if big is not None else (0, 0, 0, 0)))
-    least = max(pool.peak, fixed + need)  # > memory_budget exactly when a block exceeds cand_max
+    cons_need = _conservative_least(mesh_kinds) if conservative else 0
+    least = max(pool.peak, fixed + need, fixed + cons_need)  # > memory_budget exactly when a batch cannot fit
     if least > memory_budget:
         at_least = math.ceil(least / 2**20 * 10) / 10
-        if fixed + need >= pool.peak:
+        if fixed + need >= max(pool.peak, fixed + cons_need):
             raise ValueError(
                 "block (%d, %d, %d) needs %d samples (%.1f MiB of device memory) beside the scene's own %.1f MiB "
                 "on the device (triangles, node lists, block table, textures), over memory_budget=%.1f MiB; raise it "
                 "to at least %.1f MiB, or use a smaller voxels_per_block (now %d; the volume changes with it) or a "
                 "lower sampling_rate" % (bx[big], by[big], bz[big], int(per_block[big]), need / 2**20, fixed / 2**20,
                                          memory_budget / 2**20, at_least, grid.V))
+        if fixed + cons_need >= pool.peak:
+            raise ValueError(
+                "the conservative pass needs %.1f MiB of device memory (its per-triangle overlap counts and one "
+                "chunk of overlaps) beside the scene's own %.1f MiB, over memory_budget=%.1f MiB; raise it to at "
+                "least %.1f MiB" % (cons_need / 2**20, fixed / 2**20, memory_budget / 2**20, at_least))
         raise ValueError("the scene's vertex map (its triangle-block pairs and node lists) takes %.1f MiB of device "
                          "memory, over memory_budget=%.1f MiB; raise it to at least %.1f MiB"
                          % (pool.peak / 2**20, memory_budget / 2**20, at_least))
     row_start = np.ones(n_blocks, bool)  # a block that starts a row of blocks (new (by, bz))
     if n_blocks > 1:
         row_start[1:] = (by[1:] != by[:-1]) | (bz[1:] != bz[:-1])
-    batches = _split_last(_plan_batches(per_block, row_start, cand_max, max_blocks, r_lo, r_hi), per_block, row_start)
+    # each batch within avail; the batch buffers, kept from batch to batch, take each one's
+    # largest over the batches: plan tighter until those fit too (one-block batches do: least)
+    limit = min(avail - mplan.batch_bytes, 28 * 2**31)  # >= 28 bytes a candidate: <= 2^31 a batch
+    for _ in range(12):
+        batches = _split_last(_plan_batches(cost, row_start, max(1, limit), max_blocks, r_lo, r_hi), per_block,
+                              row_start)
+        held = mplan.reserve(batches)
+        if held <= avail or all(b1 - b0 <= 1 for b0, b1 in batches):
+            break
+        limit = int(limit * min(0.95, avail / held))
+    else:
+        batches = [(b, b + 1) for b in range(r_lo, r_hi)]
 
     # ---- stages 2c-5 per batch -----------------------------------------------------------
     bar = None
@@ -1016,6 +1070,15 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     # batch costs a page fault a page each time (on this project's VM ~1-3 s a GiB)
     n_slots = max(p[-1] for p in plan) if plan else 1
     timer.add_host("batching", time.perf_counter() - th)
+    # the batch buffers sized once for the largest batch's bounds (a buffer replaced as batches
+    # grow holds its old and new memory at once, and is fresh memory: on a CPU device a page
+    # fault a page); one batch sizes them on its counts, within the same bounds
+    room = {}
+    for b0, b1 in batches:
+        for nm_, v in mplan.batch(b0, b1).items():
+            room[nm_] = max(room.get(nm_, 0), v)
+    if len(plan) > 1:
+        _reserve_batch_buffers(pool, n_slots, room, BV, NBB, mp, fields, not zero_copy)
     n_vox_total = 0
     for (b0, b1, bt, bt_off, regions, _) in plan:
         nbb = b1 - b0
@@ -1026,6 +1089,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                   "skey": pool.get("skey", 4 * n_slots), "aux": pool.get("aux", 4 * n_slots),
                   "orient": pool.get("orient", 4 * n_slots), "mat": pool.get("mat", 4 * n_slots) if mp else None,
                   "mref": pool.get("mref", 4 * n_slots), "mask_cap": 0, "mask_ratio": mask_ratio,
+                  "mask_room": room.get("masks"),
                   "olist": pool.get("olist", 4 * max(1, _LIST_WORDS) * n_slots) if lists else None,
                   "brick_flag": pool.get("brick_flag", 4 * nbb * NBB)}
         ranges = []  # the record slots each emitter wrote
@@ -1073,9 +1137,6 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         n_vox = int(nv.sum(dtype=np.int64))
         n_s = int(ns.sum(dtype=np.int64))  # records
         n_records_total += n_s
-        if b0 == plan[0][0] and len(plan) > 1:
-            _reserve_batch_buffers(pool, n_s, n_vox, n_bricks, BV, mp, fields, not zero_copy,
-                                   max(int(per_block[p[0]:p[1]].sum()) for p in plan) / max(1, int(per_block[b0:b1].sum())))
         pool.upload("vox_off", vo.astype(np.uint32))
         pool.upload("samp_off", so.astype(np.uint32))
         timer.ev("gather", K("gather", "brick_compact")(queue, *_launch(n_bricks), _U32(n_bricks), pool.get("hist", 4 * n_bricks * BV),
@@ -1125,7 +1186,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
             bar.update(int(per_block[b0:b1].sum()))
     if deferred is not None:
         read_events = _read_back(deferred, read_events)
-    started = early_bits is not None and n_vox_total > 0
+    # overlap_missed starts while the batch buffers are still held: with what room they leave
+    started = early_bits is not None and n_vox_total > 0 and memory_budget - pool.current >= 16 * 1024 + 4096
     if started:  # behind the last permutation on the queue
         mesh_kinds[0].missed_start(ctx, early_bits, early_args, n_vox_total)
     elif early_bits is not None:
@@ -1234,31 +1296,29 @@ _BATCH_BUFFERS = frozenset((
     "emit_counters", "cv_counters", "block_org"))
 
 
-#: headroom on the first batch's records, voxels and bricks a candidate when the per-batch
-#: buffers are sized for the largest batch (a later batch that needs more still grows them)
-_RESERVE_HEADROOM = 1.2
-
-
-def _reserve_batch_buffers(pool, n_s, n_vox, n_bricks, BV, mp, fields, outs, scale):
-    """Size the buffers that follow a batch's records, voxels (``fields``: the results; with
-    ``outs`` their read-back copies too) and bricks for the largest batch, from the first
-    batch's counts scaled by ``scale`` (largest batch's candidates
-    over the first's) with some headroom. Without it each buffer is replaced once or twice
-    as batches grow, and a replaced buffer is fresh memory: on a CPU device a page fault a
-    page (flat fabric 32 x 64: 0.8 GB of replaced buffers). A GPU's budget already counts
-    these bytes a candidate, so the headroom stays within it."""
-    f = max(1.0, scale) * _RESERVE_HEADROOM
-    rs, rv, rb = int(n_s * f), int(n_vox * f), int(n_bricks * f)
+def _reserve_batch_buffers(pool, n_slots, room, BV, NBB, mp, fields, outs):
+    """Size the buffers that follow a batch's records (at most ``n_slots``), voxels and
+    bricks (``room``: :meth:`_MemoryPlan.batch`'s bounds, the largest over the batches),
+    the results (``fields``; with ``outs`` their read-back copies too) and the masks, before
+    the first batch: no later batch replaces them (a replaced buffer holds its old and new
+    memory at once, and is fresh memory: on a CPU device a page fault a page; flat fabric
+    32 x 64: 0.8 GB of replaced buffers). The memory plan counts these bytes, so they stay
+    within the budget; on a CPU device pages a batch does not write are never touched."""
+    rv, rb = room["vox"], room["bricks"]
     for nm_ in ("s_aux", "s_orient", "s_mref") + (("s_mat",) if mp else ()):
-        pool.get(nm_, 4 * rs)
+        pool.get(nm_, 4 * n_slots)
     for nm_ in ("vox_bin", "vox_start", "vox_count", "vox_order"):
         pool.get(nm_, 4 * rv)
     for nm_, dt, w in fields:  # the results, and the read-back's device copies of them
         for name in (nm_, "out_" + nm_) if outs else (nm_,):
             pool.get(name, np.dtype(dt).itemsize * w * rv)
-    for nm_ in ("n_vox", "n_samp", "vox_off", "samp_off"):
+    for nm_ in ("n_vox", "n_samp", "vox_off", "samp_off", "brick_list"):
         pool.get(nm_, 4 * rb)
-    pool.get("hist", 4 * BV * rb, keep=4 * BV * n_bricks)  # the first batch's histogram is in it
+    pool.get("hist", 4 * BV * rb)
+    pool.get("masks", 64 * room["masks"])
+    for nm_ in ("brick_flag", "brick_rank"):
+        pool.get(nm_, 4 * NBB * room["blocks"])
+    pool.get("block_org", 12 * room["blocks"])
 
 
 def _check_subdivisions(subdivisions):
@@ -1271,6 +1331,89 @@ def default_memory_budget(dev):
     """Batch memory when none is given: a quarter of the device's memory, at most 8
     max-allocation units."""
     return int(min(dev.global_mem_size // 4, 8 * dev.max_mem_alloc_size))
+
+
+class _MemoryPlan:
+    """The device bytes of the batches, from above, for planning them within the budget.
+
+    A block's bytes (``cost``): its candidates' record slots (with the emitters' padding)
+    and sorted records (at most one a slot), and, for triangles, the voxels and bricks its
+    triangles' samples can land in (:meth:`MeshNodes.plan_bounds`, at most the block's
+    V^3 voxels and its bricks), the mask slots they are given, and their per-triangle
+    emission arrays; other kinds keep a share a candidate (their ``bytes_per_sample`` + 8
+    for voxels and histogram). ``reserve(batches)``: the batch buffers' bytes when each
+    is as large as the largest batch needs (they are kept from batch to batch);
+    ``batch_bytes``: a batch's fixed part (counters, the least mask slots, padding)."""
+
+    def __init__(self, kinds, grid, node_n, node_list, block_off, per_block, bcount, mp, lists, zero_copy, tri_chunk):
+        from . import _ext
+        nb = len(per_block)
+        NBB, BV = _nbb(grid.V), _bv(grid.V)
+        self.rec_bytes = (_BYTES_PER_CANDIDATE + (4 if mp else 0) + (4 * _LIST_WORDS if lists else 0)  # slots
+                          + 12 + (4 if mp else 0))  # s_aux, s_orient, s_mref (+ s_mat)
+        self.vox_bytes = 16 + (40 + (4 if mp else 0)) * (1 if zero_copy else 2)  # bins, order; results (+ copies)
+        self.brick_bytes = 4 * BV + 20  # histogram, totals, offsets, list
+        self.block_bytes = 8 * NBB + 12  # brick flags and ranks, origin
+        self.pair_bytes = 20  # the emitter's per-triangle selections
+        self.batch_bytes = 4096 + 64 * 1024 + 48 * len(kinds) * self.rec_bytes + 4096
+        z = lambda: np.zeros(nb, np.int64)
+        self.slots, self.vox, self.bricks, self.masks, self.soft = z(), z(), z(), z(), z()
+        for k in kinds:
+            if len(kinds) == 1:
+                cand = per_block
+            else:
+                sub = np.zeros(len(node_n), np.uint32)
+                sub[k.base:k.base + k.m] = node_n[k.base:k.base + k.m]
+                cand = z()
+                _ext.block_samples(node_list, block_off, sub, cand)
+            self.slots += cand + 16 * (-(-cand // tri_chunk)) if isinstance(k, MeshNodes) else cand
+            if isinstance(k, MeshNodes):
+                sums = []
+                for arr in k.plan_bounds(grid):
+                    full = np.zeros(len(node_n), np.uint32)
+                    full[k.base:k.base + k.m] = arr
+                    out = z()
+                    _ext.block_samples(node_list, block_off, full, out)
+                    sums.append(out)
+                vox = np.minimum(np.minimum(sums[0], cand), grid.V ** 3)
+                self.vox += vox
+                self.bricks += np.minimum(np.minimum(sums[1], vox), NBB)
+                self.masks += sums[2]
+            else:
+                self.soft += cand * max(0, k.bytes_per_sample + 8 - 12)
+        self.pairs = np.asarray(bcount, np.int64)
+        self.cost = (self.slots * self.rec_bytes + self.vox * self.vox_bytes + self.bricks * self.brick_bytes
+                     + 64 * self.masks + self.pairs * self.pair_bytes + self.block_bytes + self.soft)
+        self._pre = {nm_: np.concatenate([[0], np.cumsum(getattr(self, nm_))])
+                     for nm_ in ("slots", "vox", "bricks", "masks", "pairs", "soft")}
+
+    def batch(self, b0, b1):
+        """Bounds of the batch of blocks b0..b1-1: {slots, vox, bricks, masks, pairs, soft, blocks}."""
+        out = {nm_: int(p[b1] - p[b0]) for nm_, p in self._pre.items()}
+        out["blocks"] = b1 - b0
+        out["masks"] += 1024
+        return out
+
+    def reserve(self, batches):
+        """Device bytes of the batch buffers sized for the largest of ``batches``, each buffer apart."""
+        if not batches:
+            return 0
+        m = {}
+        for b0, b1 in batches:
+            for nm_, v in self.batch(b0, b1).items():
+                m[nm_] = max(m.get(nm_, 0), v)
+        return (m["slots"] * self.rec_bytes + m["vox"] * self.vox_bytes + m["bricks"] * self.brick_bytes
+                + 64 * m["masks"] + m["pairs"] * self.pair_bytes + m["blocks"] * self.block_bytes + m["soft"]
+                + self.batch_bytes)
+
+
+#: device bytes a conservative pass needs beside the scene's own at the least (per-triangle
+#: counts, offsets and selection, and a chunk of overlaps): see _conservative
+_CONSERVATIVE_CHUNK_MIN = 1 << 18
+
+
+def _conservative_least(mesh_kinds):
+    return sum(12 * k.m for k in mesh_kinds) + _CONSERVATIVE_CHUNK_MIN if mesh_kinds else 0
 
 
 def _plan_batches(per_block, row_start, cand_max, max_blocks, r_lo, r_hi):
@@ -1615,16 +1758,19 @@ def _decide_borderline(tri, pt, pv, border):
     return keep
 
 
-def _bitmap_args(pool, grid, blocks_hash):
+def _bitmap_args(pool, grid, blocks_hash, extra=None):
     """The sampled-voxel bitmap of the conservative pass (a bit a voxel of the valid
     blocks), zeroed, and the hash-set arguments its kernels take; (None, None) when there
     is no hash set or the bitmap would take more than ``CONSERVATIVE_BITMAP_SHARE`` of the
-    memory budget (the host then filters the overlap set instead)."""
+    memory budget, or (``extra`` bytes given) it and ``extra`` would not fit in what the budget
+    has left (the host then filters the overlap set instead)."""
     if blocks_hash is None:
         return None, None
     table, slot_rank, cap_mask, n_blocks, budget = blocks_hash
     nbytes = n_blocks * grid.V ** 3 // 8
     if nbytes > CONSERVATIVE_BITMAP_SHARE * budget or nbytes // 4 >= 2**32 - 1:  # uint32 word indices
+        return None, None
+    if extra is not None and pool.current + nbytes + extra > budget:
         return None, None
     NBX, NBY = (int(x) for x in grid.nb[:2])
     return pool.zeros("ov_bits", max(4, nbytes)), (table, slot_rank, _U32(cap_mask), _U32(NBX), _U32(NBY))
@@ -1661,19 +1807,28 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
     if started is not None:
         bits, hash_args, cap = started
     elif len(sampled):
-        bits, hash_args = _bitmap_args(pool, grid, blocks_hash)
+        bits, hash_args = _bitmap_args(pool, grid, blocks_hash, extra=12 * len(sampled) + 16 * _missed_cap(len(sampled)))
         if bits is not None:
             n_s = len(sampled)
             timer.ev("conservative", K("conservative", "mark_voxels")(
                 queue, *_launch(n_s), U(n_s), pool.adopt("ov_coords", np.ascontiguousarray(sampled, np.int32)),
                 *hash_args, bits))
             cap = _missed_start(queue, K, pool, b_tri, m, grid, hash_args, bits, _missed_cap(n_s), timer)
+    budget = blocks_hash[4] if blocks_hash is not None else pool.limit
+    budget = budget if budget is not None else 2**62
     if bits is not None:  # one pass: the pairs whose voxel sampling missed, appended
         while True:
             n_p = int(pool.download("ov_counter", np.uint32, 1)[0][0])
             if n_p <= cap:
                 break
-            cap = _missed_start(queue, K, pool, b_tri, m, grid, hash_args, bits, n_p, timer)  # room for all
+            pool.free("ov_pairs")  # room for all, where the budget has it (else the host filters below)
+            if pool.current + 16 * n_p + 4096 > budget:
+                break
+            cap = _missed_start(queue, K, pool, b_tri, m, grid, hash_args, bits, n_p, timer)
+        if n_p > cap:
+            pool.free("ov_bits", "ov_coords", "ov_pairs", "ov_counter")
+            bits = None
+    if bits is not None:
         pairs = pool.download("ov_pairs", np.int32, 4 * n_p)[0].reshape(-1, 4)
         pool.free("ov_bits", "ov_coords", "ov_pairs", "ov_counter")
         pt, pv = (pairs[:, 0] & ~_BORDERLINE).astype(np.uint32), np.ascontiguousarray(pairs[:, 1:])
@@ -1688,27 +1843,48 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
         counts, _ = pool.download("ov_count", np.uint32, m)
         P = int(counts.sum(dtype=np.int64))
         _check(P < 2**32 - 1, "too many (triangle, voxel) overlaps: %d" % P)
-        off = np.zeros(m, np.uint32)
-        np.cumsum(counts[:-1], out=off[1:])
-        pool.upload("ov_off", off)
-        timer.ev("conservative", K("conservative", "overlap_voxels")(
-            queue, *_launch(m), U(m), np.int32(1), b_tri, pool.get("tri_n", 4 * m), *D, cnt_buf,
-            pool.get("ov_off", 4 * m), pool.get("ov_vox", 12 * max(P, 1))))
-        vox, _ = pool.download("ov_vox", np.int32, 3 * P)
-        vox = vox.reshape(-1, 3)
-        pt_all = np.repeat(np.arange(m, dtype=np.uint32), counts)
-        border = (vox[:, 0] & _BORDERLINE) != 0
-        vox[:, 0] &= ~_BORDERLINE
-        keep = _decide_borderline(tri, pt_all, vox, border)
-        if keep is not None:
-            pt_all, vox = pt_all[keep], vox[keep]
-        keys = linear_index(vox, grid.dims)
+        tri_n, _ = pool.download("tri_n", np.uint32, m)
         have = np.sort(linear_index(sampled, grid.dims))
-        pos = np.searchsorted(have, keys)
-        missed = (pos >= len(have)) | (have[np.minimum(pos, len(have) - 1)] != keys) if len(have) else np.ones(len(keys), bool)
-        pt = pt_all[missed]
-        pv = vox[missed]
-        pk = keys[missed]
+        # the triangles in runs whose overlaps fit what the budget leaves (one run: all of them);
+        # a run's triangles keep their sample counts, the others read 0 (overlap_voxels skips them)
+        room = max(12, budget - pool.current - 8 * m - 4096) // 12
+        cum = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)])
+        runs, t0 = [], 0
+        while t0 < m:
+            t1 = max(t0 + 1, int(np.searchsorted(cum, cum[t0] + room, side="right")) - 1)
+            runs.append((t0, min(t1, m)))
+            t0 = min(t1, m)
+        out_pt, out_pv, out_pk = [], [], []
+        pool.get("ov_vox", 12 * max(1, max(int(cum[b] - cum[a]) for a, b in runs)))
+        for a, b in runs:
+            Pr = int(cum[b] - cum[a])
+            if not Pr:
+                continue
+            sel_n = tri_n if (a, b) == (0, m) else np.where((np.arange(m) >= a) & (np.arange(m) < b), tri_n, 0).astype(np.uint32)
+            off = np.zeros(m, np.uint32)
+            off[a:b] = (cum[a:b] - cum[a]).astype(np.uint32)
+            pool.upload("ov_off", off)
+            timer.ev("conservative", K("conservative", "overlap_voxels")(
+                queue, *_launch(m), U(m), np.int32(1), b_tri, pool.upload("ov_n", sel_n), *D, cnt_buf,
+                pool.get("ov_off", 4 * m), pool.get("ov_vox", 12 * Pr)))
+            vox, _ = pool.download("ov_vox", np.int32, 3 * Pr)
+            vox = vox.reshape(-1, 3)
+            pt_all = np.repeat(np.arange(a, b, dtype=np.uint32), counts[a:b])
+            border = (vox[:, 0] & _BORDERLINE) != 0
+            vox[:, 0] &= ~_BORDERLINE
+            keep = _decide_borderline(tri, pt_all, vox, border)
+            if keep is not None:
+                pt_all, vox = pt_all[keep], vox[keep]
+            keys = linear_index(vox, grid.dims)
+            pos = np.searchsorted(have, keys)
+            missed = (pos >= len(have)) | (have[np.minimum(pos, len(have) - 1)] != keys) if len(have) else np.ones(len(keys), bool)
+            out_pt.append(pt_all[missed])
+            out_pv.append(vox[missed])
+            out_pk.append(keys[missed])
+        pool.free("ov_vox", "ov_off", "ov_n", "ov_count")
+        pt = np.concatenate(out_pt) if out_pt else np.zeros(0, np.uint32)
+        pv = np.concatenate(out_pv) if out_pv else np.zeros((0, 3), np.int32)
+        pk = np.concatenate(out_pk) if out_pk else np.zeros(0, np.int64)
     empty = {"coords": np.zeros((0, 3), np.int32), "sggx": np.zeros((0, 6), np.float32),
              "coverage": np.zeros((0, 3), np.float32), "occupancy": np.zeros(0, np.float32),
              "material": np.zeros(0, np.uint32)}
@@ -1717,11 +1893,6 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
     o = np.lexsort((pt, pk))
     pt, pv, pk = pt[o], pv[o], pk[o]
     npair = len(pt)
-    pool.upload("ov_pt", pt)
-    pool.upload("ov_pv", np.ascontiguousarray(pv))
-    timer.ev("conservative", K("conservative", "overlap_l3")(
-        queue, *_launch(npair), U(npair), b_tri, pool.get("ov_pt", 4 * npair), pool.get("ov_pv", 12 * npair),
-        pool.get("ov_mask", 64 * npair)))
     first = np.ones(npair, bool)
     first[1:] = pk[1:] != pk[:-1]
     start = np.flatnonzero(first)
@@ -1733,13 +1904,43 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
     # (conservative.cl overlap_finish: pv/sggx.h pv_sggx_fit, pyvox.native.fit's function)
     ln = np.sqrt(np.einsum("ij,ij->i", nrm, nrm))
     nrm = nrm / np.where(ln > 0, ln, 1.0)[:, None]
-    pool.upload("ov_start", np.append(start, npair).astype(np.uint32))
-    pool.upload("ov_nrm", np.ascontiguousarray(nrm, np.float32))
-    timer.ev("conservative", K("conservative", "overlap_finish")(
-        queue, *_launch(n_vox), U(n_vox), pool.get("ov_start", 4 * (n_vox + 1)), pool.get("ov_mask", 64 * npair),
-        pool.get("ov_nrm", 12 * npair), pool.get("ov_sggx", 24 * n_vox), pool.get("ov_covocc", 4 * n_vox)))
-    S, _ = pool.download("ov_sggx", np.float32, 6 * n_vox)
-    covocc, _ = pool.download("ov_covocc", np.uint32, n_vox)
+    nrm = np.ascontiguousarray(nrm, np.float32)
+    pv = np.ascontiguousarray(pv)
+    # runs of whole voxels whose pairs (92 bytes each: triangle, voxel, mask, normal) and
+    # voxels (32: start, lobe, coverage) fit what the budget leaves, each its share of it
+    # (one run: all of them); each voxel's result depends on its own pairs only
+    room = max(0, budget - pool.current - 4096)
+    share = 92.0 * npair / (92.0 * npair + 32.0 * n_vox)
+    pmax, vmax = max(1, int(room * share) // 92), max(1, int(room * (1 - share)) // 32 - 1)
+    bounds = np.append(start, npair)
+    cuts, v0 = [], 0
+    while v0 < n_vox:
+        v1 = min(n_vox, v0 + vmax, int(np.searchsorted(bounds, bounds[v0] + pmax, side="right")) - 1)
+        v1 = max(v1, v0 + 1)
+        cuts.append((v0, v1))
+        v0 = v1
+    big_p = max(int(bounds[b1] - bounds[b0]) for b0, b1 in cuts)
+    big_v = max(b1 - b0 for b0, b1 in cuts)
+    for nm_, nb in (("ov_pt", 4 * big_p), ("ov_pv", 12 * big_p), ("ov_mask", 64 * big_p), ("ov_nrm", 12 * big_p),
+                    ("ov_start", 4 * (big_v + 1)), ("ov_sggx", 24 * big_v), ("ov_covocc", 4 * big_v)):
+        pool.get(nm_, nb)  # the largest run's, once
+    S, covocc = np.empty(6 * n_vox, np.float32), np.empty(n_vox, np.uint32)
+    for v0, v1 in cuts:
+        p0, p1 = int(bounds[v0]), int(bounds[v1])
+        np_, nv_ = p1 - p0, v1 - v0
+        pool.upload("ov_pt", pt[p0:p1])
+        pool.upload("ov_pv", pv[p0:p1])
+        timer.ev("conservative", K("conservative", "overlap_l3")(
+            queue, *_launch(np_), U(np_), b_tri, pool.get("ov_pt", 4 * np_), pool.get("ov_pv", 12 * np_),
+            pool.get("ov_mask", 64 * np_)))
+        pool.upload("ov_start", (bounds[v0:v1 + 1] - p0).astype(np.uint32))
+        pool.upload("ov_nrm", nrm[p0:p1])
+        timer.ev("conservative", K("conservative", "overlap_finish")(
+            queue, *_launch(nv_), U(nv_), pool.get("ov_start", 4 * (nv_ + 1)), pool.get("ov_mask", 64 * np_),
+            pool.get("ov_nrm", 12 * np_), pool.get("ov_sggx", 24 * nv_), pool.get("ov_covocc", 4 * nv_)))
+        S[6 * v0:6 * v1] = pool.download("ov_sggx", np.float32, 6 * nv_)[0]
+        covocc[v0:v1] = pool.download("ov_covocc", np.uint32, nv_)[0]
+    pool.free("ov_pt", "ov_pv", "ov_mask", "ov_nrm", "ov_start", "ov_sggx", "ov_covocc")
     cov, occ = _unpack_coverage(covocc)  # float32, as the sampled voxels'
     mat = tri_mat[pt[start]].astype(np.uint32) if tri_mat is not None else np.zeros(n_vox, np.uint32)
     return {"coords": pv[start].astype(np.int32), "sggx": S.reshape(-1, 6), "coverage": cov, "occupancy": occ,

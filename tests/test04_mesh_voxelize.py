@@ -742,6 +742,27 @@ def test_memory_budget_error_names_a_budget_that_works(res, vpb, short):
     assert _same(v, pyvox.voxelize(m, resolution=res, voxels_per_block=vpb, progress=False))
 
 
+@pytest.mark.parametrize("rate,vpb,budget,conservative,share", [
+    (0.25, 64, 6 << 20, False, None), (0.25, 64, 8 << 20, True, None), (0.25, 64, 8 << 20, True, 0.0),
+    (1.0, 32, 16 << 20, False, None)])
+def test_memory_budget_holds_at_low_rates_and_conservative(monkeypatch, rate, vpb, budget, conservative, share):
+    # the batches' bytes are planned from above at any rate (at 0.25 a voxel holds few
+    # samples: its buffers and the masks outweigh a candidate's share; the audit's icosphere
+    # at 768, rate 0.25 and 48 MiB peaked at 62 MiB), and the conservative pass's overlaps go
+    # in runs within what the budget leaves (it was counted nowhere: 80 MiB under 32), with
+    # the bitmap or (share 0) the host's filter; the volume is the default budget's, bit for bit
+    if share is not None:
+        monkeypatch.setattr(sys.modules["pyvox.voxelize"], "CONSERVATIVE_BITMAP_SHARE", share)
+    m = _sphere(4)
+    kw = dict(resolution=256, voxels_per_block=vpb, sampling_rate=rate, conservative=conservative, progress=False)
+    v = pyvox.voxelize(m, memory_budget=budget, **kw)
+    assert v.stats["batches"] > 1 and v.stats["peak_device_bytes"] <= budget
+    w = pyvox.voxelize(m, **kw)
+    assert w.stats["batches"] == 1 and _same(v, w)
+    if conservative:
+        assert v.stats["conservative_added"] > 1000
+
+
 def test_cli_voxelize(tmp_path):
     import subprocess
     import sys
