@@ -3,7 +3,7 @@ time it may cost: the Damaged Helmet's lookups in a bare kernel, beside Open3D a
 
 ``bench_map_cost.py`` prices the map inside the pipeline. This script asks what any
 implementation must spend: a bare kernel ``map_floor`` walks the same sample set as the
-emission (each triangle's ``tri_n`` Hammersley points, in chunks of 512 consecutive
+emission (each triangle's ``tri_n`` points (``pv_lattice_point``), in chunks of 512 consecutive
 points of one triangle, eight a step in ``float8``), and in mode
 
 - ``place``: computes each point's barycentrics (pv_place8's operations) and XORs them
@@ -60,7 +60,7 @@ __kernel void map_floor(const uint n_chunks, __global const uint *chunk_tri, __g
         int8 live = d < (uint8)(m);
         uint8 j = (uint8)(j0) + select((uint8)(0u), d, live);
         float8 u0 = pv_frac8((convert_float8(j) + 0.5f) / fn + rx);
-        float8 u1 = pv_frac8(pv_radical_inverse8(j) + ry);
+        float8 u1 = pv_frac8(pv_lattice_u1_8(j, (uint8)(pv_lattice_bits(n))) + ry);
         float8 hx = 0.5f * u0, hy = 0.5f * u1;
         int8 up = u1 > u0;
         float8 b0 = up ? hx : u0 - hy, b1 = up ? u1 - hx : hy;

@@ -2,7 +2,8 @@
  *
  * One work-group a chunk of PV_TRI_CHUNK consecutive samples of the batch's selected triangles
  * (small triangles share a chunk; a large one's samples are cut into chunks band by band,
- * pv_sample_j). Sample j of triangle t is a rotated Hammersley point
+ * pv_sample_j). Sample j of triangle t is a rotated low-discrepancy point (pv/tri.h
+ * pv_lattice_point)
  * through Heitz's square-to-triangle map. Its block is the triangle's own when the triangle
  * touches one block (emit_tri), else it comes from the vertex map's hash set per sample
  * (emit_tri_multi); a sample whose block belongs to another batch is skipped here and kept
@@ -492,7 +493,7 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
         pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
         pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
         float u0, u1, b0, b1;
-        pv_hammersley(j, n, rx, ry, &u0, &u1);
+        pv_lattice_point(j, n, rx, ry, &u0, &u1);
         pv_square_to_triangle(u0, u1, &b0, &b1);
         /* relative to vertex C keeps the small terms exact before the one large add */
         pv_vec3 q = pv_add3(C, pv_add3(pv_scale3(CA, b0), pv_scale3(CB, b1)));
@@ -525,7 +526,7 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
  * work-group runs as a loop over its work-items (PoCL's CPU device, which does not vectorize
  * that loop): a chunk of one triangle is placed eight samples at a time in float8 / int8
  * (OpenCL vector types vectorize on every device), lane for lane the same float32 operations
- * as pv_hammersley, pv_square_to_triangle and pv_place_sample; a chunk of several small
+ * as pv_lattice_point, pv_square_to_triangle and pv_place_sample; a chunk of several small
  * triangles is placed one sample at a time. The samples then go through the same merge. */
 #define PV_A8 __attribute__((aligned(32)))  /* whole uint8 stores (PoCL's vstore8 is a call) */
 
@@ -536,13 +537,15 @@ PV_FN int8 pv_clamp8(int8 x, int lo, int hi)
     x = x < (int8)(lo) ? (int8)(lo) : x;
     return x > (int8)(hi) ? (int8)(hi) : x;
 }
-PV_FN float8 pv_radical_inverse8(uint8 i)  /* pv_radical_inverse2 */
+PV_FN float8 pv_lattice_u1_8(uint8 j, uint8 kb)  /* pv_lattice_u1 */
 {
+    uint8 i = j & (((uint8)(1u) << kb) - 1u);
     i = (i << 16) | (i >> 16);
     i = ((i & 0x00ff00ffu) << 8) | ((i & 0xff00ff00u) >> 8);
     i = ((i & 0x0f0f0f0fu) << 4) | ((i & 0xf0f0f0f0u) >> 4);
     i = ((i & 0x33333333u) << 2) | ((i & 0xccccccccu) >> 2);
     i = ((i & 0x55555555u) << 1) | ((i & 0xaaaaaaaau) >> 1);
+    i |= ((j >> kb) * 2654435769u) >> kb;
     return convert_float8(i >> 8) * (1.0f / 16777216.0f);  /* pv_u01 */
 }
 
@@ -647,15 +650,15 @@ PV_FN uint8 pv_map_orient8v(const uint *tv, float8 b0, float8 b1, __global const
 }
 #endif
 
-/* Eight samples placed (pv_hammersley, pv_square_to_triangle, pv_place_sample's voxel and
- * cell): point indices j of fn, rotations (rx, ry), vertex C and edges CA = A - C, CB = B - C
- * per lane. */
-PV_FN void pv_place8(uint8 j, float8 fn, float8 rx, float8 ry, float8 Cx, float8 Cy, float8 Cz, float8 Ax, float8 Ay,
+/* Eight samples placed (pv_lattice_point, pv_square_to_triangle, pv_place_sample's voxel and
+ * cell): point indices j of fn with kb = pv_lattice_bits, rotations (rx, ry), vertex C and
+ * edges CA = A - C, CB = B - C per lane. */
+PV_FN void pv_place8(uint8 j, float8 fn, uint8 kb, float8 rx, float8 ry, float8 Cx, float8 Cy, float8 Cz, float8 Ax, float8 Ay,
                      float8 Az, float8 Bx, float8 By, float8 Bz, int DX, int DY, int DZ, float8 *b0, float8 *b1,
                      int8 *ix, int8 *iy, int8 *iz, uint8 *l3)
 {
     float8 u0 = pv_frac8((convert_float8(j) + 0.5f) / fn + rx);
-    float8 u1 = pv_frac8(pv_radical_inverse8(j) + ry);
+    float8 u1 = pv_frac8(pv_lattice_u1_8(j, kb) + ry);
     float8 hx = 0.5f * u0, hy = 0.5f * u1;
     int8 up = u1 > u0;
     *b0 = up ? hx : u0 - hy;
@@ -796,14 +799,14 @@ PV_FN uint8 pv_keys8c(int8 ix, int8 iy, int8 iz, pv_bcache *bc, uint n_live, __g
 /* One step of pv_emit_chunk: eight samples, point indices j, of triangle t (n samples,
  * rotation (rx, ry), vertex C, edges CA and CB, block lb and home key home, orientation ot)
  * placed into K, O and L3 at g; lanes from n_live on get PV_INVALID keys. */
-PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t, float fn, float rx, float ry,
+PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t, float fn, uint ks, float rx, float ry,
         pv_vec3 C, pv_vec3 CA, pv_vec3 CB, uint lb, uint home, uint ot, uint n_live, const int lookup,
         uint *K, uint *O, uint *L3, int *X, int *Y, int *Z, pv_bcache *bc, PV_EMIT_ARGS)
 {
     float8 b0, b1;
     int8 ix, iy, iz;
     uint8 l3;
-    pv_place8(j, (float8)(fn), (float8)(rx), (float8)(ry), (float8)(C.x), (float8)(C.y), (float8)(C.z),
+    pv_place8(j, (float8)(fn), (uint8)(ks), (float8)(rx), (float8)(ry), (float8)(C.x), (float8)(C.y), (float8)(C.z),
               (float8)(CA.x), (float8)(CA.y), (float8)(CA.z), (float8)(CB.x), (float8)(CB.y), (float8)(CB.z),
               DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
     *(uint8 *)(L3 + g) = l3;
@@ -939,7 +942,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
         const uint lb0 = sel_lb[i0], ot = tri_orient[t];
         /* pv_sample_j for the chunk's positions jb + d: band b_r from index b_m, the next band
          * (b_r + 1) past its b_c points */
-        const uint kb = pv_band_bits(n);
+        const uint kb = pv_band_bits(n), ks = pv_lattice_bits(n);
         uint b_r = 0u, b_m = jb, b_c = n;  /* not r0: the batch's first block rank */
         if (kb) pv_band_of(jb, n, kb, &b_r, &b_m, &b_c);
         const uint8 lane = (uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u);
@@ -953,7 +956,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             }
             uint8 d = (uint8)(g) + lane;
             uint8 j = kb ? pv_band_j8(b_r, b_m, b_c, kb, d) : (uint8)(jb) + d;
-            pv_emit_step1(g, j, t, fn, rx, ry, C, CA, CB, lb0, lookup ? sel_home[i0] : PV_INVALID, ot, n_here - g, lookup,
+            pv_emit_step1(g, j, t, fn, ks, rx, ry, C, CA, CB, lb0, lookup ? sel_home[i0] : PV_INVALID, ot, n_here - g, lookup,
                           K, O, L3, X, Y, Z, &bc, PV_EMIT_PASS);
         }
     } else {  /* several (small) triangles: each lane's triangle read, then eight samples a step as above */
@@ -972,14 +975,15 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                     const uint t = sel_tri[i], n = tri_n[t];
                     const pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
                     if (lookup && bc_i != i) { pv_bcache_init(&bc, sel_home[i], sel_lb[i], block_org); bc_i = i; }
-                    pv_emit_step1(g, pv_sample_j8(s0 + g - sel_start[i], n), t, (float)n, tri_rot[2 * t], tri_rot[2 * t + 1],
+                    pv_emit_step1(g, pv_sample_j8(s0 + g - sel_start[i], n), t, (float)n, pv_lattice_bits(n), tri_rot[2 * t],
+                                  tri_rot[2 * t + 1],
                                   C, pv_sub3(A, C), pv_sub3(B, C), sel_lb[i], lookup ? sel_home[i] : PV_INVALID,
                                   tri_orient[t], 8u, lookup, K, O, L3, X, Y, Z, &bc, PV_EMIT_PASS);
                     continue;
                 }
             }
 #endif
-            uint jv[8] PV_A8, tv[8] PV_A8, lbv[8], hv[8], ov[8] PV_A8;
+            uint jv[8] PV_A8, tv[8] PV_A8, kv[8] PV_A8, lbv[8], hv[8], ov[8] PV_A8;
             float nv[8] PV_A8, rxv[8] PV_A8, ryv[8] PV_A8, cv[3][8] PV_A8, av[3][8] PV_A8, bv[3][8] PV_A8;
             for (int l = 0; l < 8; ++l) {
                 uint s = s0 + g + (uint)l;
@@ -988,6 +992,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                 SEL[g + l] = i;
                 uint t = sel_tri[i];
                 jv[l] = pv_sample_j(s - sel_start[i], tri_n[t]); tv[l] = t; nv[l] = (float)tri_n[t];
+                kv[l] = pv_lattice_bits(tri_n[t]);
                 rxv[l] = tri_rot[2 * t]; ryv[l] = tri_rot[2 * t + 1];
                 pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
                 pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
@@ -1003,7 +1008,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             float8 b0, b1;
             int8 ix, iy, iz;
             uint8 l3;
-            pv_place8(*(uint8 *)jv, *(float8 *)nv, *(float8 *)rxv, *(float8 *)ryv, *(float8 *)cv[0], *(float8 *)cv[1],
+            pv_place8(*(uint8 *)jv, *(float8 *)nv, *(uint8 *)kv, *(float8 *)rxv, *(float8 *)ryv, *(float8 *)cv[0], *(float8 *)cv[1],
                       *(float8 *)cv[2], *(float8 *)av[0], *(float8 *)av[1], *(float8 *)av[2], *(float8 *)bv[0],
                       *(float8 *)bv[1], *(float8 *)bv[2], DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
             *(uint8 *)(L3 + g) = l3;

@@ -202,13 +202,15 @@ def _meshes(scene, paths):
 
 
 def _table(scene, paths):
-    """The Poly Haven table with the tea set standing on its top (the files share one origin)."""
+    """The Poly Haven table with the tea set standing on its top (the files share one origin);
+    the table carries its normal map, the tea set is flat-shaded (one mapped mesh a call; the
+    tables' scene since the start)."""
     from .mesh import Mesh
-    table, tea = (Mesh.load(p) for p in paths)
+    table, tea = Mesh.load(paths[0]), Mesh.load(paths[1], normal_map=False)
     top = table.bbox()[1, 1]
     lift = top - tea.bbox()[0, 1]
     tea = Mesh(tea.vertices + [0.0, lift, 0.0], tea.faces, uvs=tea.uvs, material_ids=tea.material_ids,
-               normal_map=tea.normal_map, name=tea.name)
+               normal_map=tea.normal_map, map_faces=tea.map_faces, name=tea.name)
     return [table, tea]
 
 

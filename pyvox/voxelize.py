@@ -350,8 +350,9 @@ class MeshNodes(NodeKind):
                                     "load it with normal_map=False or give a tangent_map" if other == "normal_map"
                                     else "voxelize it with orientation='tangents'"))
         self.has_map = any(getattr(m, self.map_attr) is not None for m in self.meshes)
-        _check(sum(getattr(m, self.map_attr) is not None for m in self.meshes) <= 1,
-               "only one mesh may carry a %s" % self.map_attr.replace("_", " "))
+        mapped = [i for i, m in enumerate(self.meshes) if getattr(m, self.map_attr) is not None]
+        _check(len(mapped) <= 1, "only one mesh a call may carry a %s (meshes %s do); load the others with "
+               "%s=False" % (self.map_attr.replace("_", " "), mapped, self.map_attr))
         self.n_materials = int(sum(m.n_materials for m in self.meshes))
         self.n_input = int(sum(m.n_faces for m in self.meshes))
 

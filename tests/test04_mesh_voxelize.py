@@ -51,7 +51,7 @@ def _same(a, b):
 
 # ---- kernels against the reference ------------------------------------------------------
 
-@pytest.mark.parametrize("R,V,rate,budget", [(40, 8, 1.0, None), (64, 16, 0.5, 1 << 20), (24, 4, 2.0, 1 << 20)])
+@pytest.mark.parametrize("R,V,rate,budget", [(40, 8, 1.0, None), (64, 16, 0.5, 2 << 20), (24, 4, 2.0, 1 << 20)])
 def test_kernels_match_reference(R, V, rate, budget):
     tm = trimesh.creation.icosphere(2)
     tm.vertices[:, 2] *= 0.6  # not a cube: short axes get fewer blocks
@@ -84,7 +84,7 @@ def test_materials_match_reference():
     assert "materials" not in single.stats["passes"] and "tangents" not in single.stats["passes"]
 
 
-@pytest.mark.parametrize("float_map,R,budget", [(False, 48, None), (True, 40, 1 << 20)])
+@pytest.mark.parametrize("float_map,R,budget", [(False, 48, None), (True, 40, 2 << 20)])
 def test_normal_map_matches_reference(float_map, R, budget):
     mesh = mapped_grid(float_map=float_map)
     v = pyvox.voxelize(mesh, resolution=R, voxels_per_block=8, memory_budget=budget, progress=False)

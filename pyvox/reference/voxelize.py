@@ -41,12 +41,35 @@ def tri_prepare(tri, density, max_samples):
     return n, w
 
 
-def _radical_inverse2(j):
+def _bitrev32(j):
     j = np.asarray(j, np.uint32)
     x = np.zeros_like(j)
     for bit in range(32):
         x |= ((j >> np.uint32(bit)) & np.uint32(1)) << np.uint32(31 - bit)
-    return rng.u01(x)
+    return x
+
+
+def lattice_bits(n):
+    """pv/tri.h pv_lattice_bits: the sample set's 2^kb bands for n points, floor(log2(n /
+    512)) / 2 (0 below 2048)."""
+    q = np.asarray(n, np.int64) >> 9
+    k = np.zeros(q.shape, np.int64)
+    while np.any(q >= 4):
+        big = q >= 4
+        q = np.where(big, q >> 2, q)
+        k += big
+    return k
+
+
+def _lattice_u1(j, kb):
+    """pv/tri.h pv_lattice_u1: band (j mod 2^kb) at the radical inverse of its kb bits, and
+    within it the golden-ratio Kronecker sequence of j >> kb (32-bit fixed point)."""
+    j = np.asarray(j, np.uint32)
+    kb = np.asarray(kb, np.uint32)
+    lo = j & ((np.uint32(1) << kb) - np.uint32(1))
+    with np.errstate(over="ignore"):
+        within = ((j >> kb) * np.uint32(2654435769)) >> kb
+    return rng.u01(_bitrev32(lo) | within)
 
 
 def _frac(x):
@@ -64,7 +87,7 @@ def sample_positions(tri, n, seed, barycentrics=False):
     nn = n[tid].astype(f32)
     r = rng.rand4(seed, tid.astype(np.uint32), 0, 0, 0x7472)
     u0 = _frac(((j.astype(f32) + f32(0.5)) / nn).astype(f32) + r[:, 0])
-    u1 = _frac(_radical_inverse2(j) + r[:, 1])
+    u1 = _frac(_lattice_u1(j, lattice_bits(n)[tid]) + r[:, 1])
     up = u1 > u0
     hx, hy = f32(0.5) * u0, f32(0.5) * u1
     b0 = np.where(up, hx, u0 - hy).astype(f32)

@@ -1,6 +1,7 @@
 /* pv/tri.h: triangle sampling and the triangle/box overlap test.
  *
- * Samples: deterministic Hammersley points (Cranley-Patterson rotated per triangle by a
+ * Samples: deterministic low-discrepancy points (pv_lattice_point: Hammersley's bands with
+ * a golden-ratio Kronecker sequence in each; Cranley-Patterson rotated per triangle by a
  * Philox draw) mapped through Heitz's 2019 low-distortion square-to-triangle map, written
  * branch-free as in DESIGN §3. Overlap: the separating-axis test of Akenine-Moller 2001
  * (13 axes), used for block validity and for conservative voxelization.
@@ -10,23 +11,45 @@
 #include "vec3.h"
 #include "rng.h"
 
-PV_FN float pv_radical_inverse2(pv_u32 i)
+PV_FN pv_u32 pv_bitrev32(pv_u32 i)
 {
     i = (i << 16) | (i >> 16);
     i = ((i & 0x00ff00ffu) << 8) | ((i & 0xff00ff00u) >> 8);
     i = ((i & 0x0f0f0f0fu) << 4) | ((i & 0xf0f0f0f0u) >> 4);
     i = ((i & 0x33333333u) << 2) | ((i & 0xccccccccu) >> 2);
     i = ((i & 0x55555555u) << 1) | ((i & 0xaaaaaaaau) >> 1);
-    return pv_u01(i);
+    return i;
 }
 
 PV_FN float pv_frac(float x) { return pv_fracf(x); }
 
-/* Point j of n on the unit square: Hammersley, rotated by (r0, r1). */
-PV_FN void pv_hammersley(pv_u32 j, pv_u32 n, float r0, float r1, float *u0, float *u1)
+/* The sample set's bands for n points: 2^kb of them, kb = floor(log2(n / 512)) / 2, so a
+ * band's runs of 512 points are compact tiles (emit.cl's order, pv_band_bits, on CPU
+ * devices); a constant here, so the set is the same on every device. */
+PV_FN pv_u32 pv_lattice_bits(pv_u32 n)
+{
+    pv_u32 q = n >> 9, k = 0u;
+    while (q >= 4u) { q >>= 2; ++k; }
+    return k;
+}
+
+/* u1 of point j with 2^kb bands: band (j mod 2^kb) at the radical inverse of those kb
+ * bits, as Hammersley's, and within it the golden-ratio Kronecker sequence of j >> kb
+ * (frac(i / phi) in 32-bit fixed point: 2654435769 = round(2^32 / phi)). The Kronecker
+ * points leave no holes the size of a cell at two points a cell (a rank-1 lattice's
+ * covering radius), where the radical inverse's do: a plane on a voxel face at rate 1 had
+ * 5.5% of its L3 columns empty with Hammersley points, 0.5-0.7% with these. */
+PV_FN float pv_lattice_u1(pv_u32 j, pv_u32 kb)
+{
+    pv_u32 lo = j & ((1u << kb) - 1u);
+    return pv_u01(pv_bitrev32(lo) | (((j >> kb) * 2654435769u) >> kb));
+}
+
+/* Point j of n on the unit square, rotated by (r0, r1): u0 = (j + 1/2) / n, u1 as above. */
+PV_FN void pv_lattice_point(pv_u32 j, pv_u32 n, float r0, float r1, float *u0, float *u1)
 {
     *u0 = pv_frac(((float)j + 0.5f) / (float)n + r0);
-    *u1 = pv_frac(pv_radical_inverse2(j) + r1);
+    *u1 = pv_frac(pv_lattice_u1(j, pv_lattice_bits(n)) + r1);
 }
 
 /* Heitz 2019, "A Low-Distortion Map Between Triangle and Square": barycentrics (b0, b1)
