@@ -557,6 +557,15 @@ def _principal(v):
     return e[:, 0, :]
 
 
+def test_coverage_of_a_plane_on_voxel_faces():
+    # a quad lying on voxel faces covers every L3 column of its voxels: at rate 1 the points
+    # must leave few empty (pv_lattice_point; the Hammersley points left 5.5% empty, down to
+    # 0.72 coverage in a voxel, where rate 2 leaves none)
+    v = pyvox.voxelize(Mesh(_QUAD_V, _QUAD_F), resolution=32, progress=False)
+    cz = v.coverage[:, 2]
+    assert len(v) == 1024 and tuple(v.dims) == (32, 32, 1)
+    assert cz.mean() > 0.99 and cz.min() >= 0.9 and np.percentile(cz, 5) >= 0.95
+
 def test_map_covers_only_its_faces():
     # a mapped quad beside a plain one: the plain quad keeps its face normal (it used to read
     # the map at uv (0, 0)); two meshes, or one mesh with map_faces, give the same volume
