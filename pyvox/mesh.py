@@ -183,19 +183,28 @@ class Mesh:
             n = np.where((np.sum(vn * n, axis=1) < 0)[:, None], -n, n)
         return n, 0.5 * l
 
+    def _uv_derivatives(self):
+        """Per face, the edges' UV determinant and dP/du, dP/dv times it: (det (m,),
+        dpdu (m, 3), dpdv (m, 3)), or None without UVs."""
+        if self.uvs is None:
+            return None
+        t = self.triangles()
+        e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
+        uv = self.uvs[self.faces]
+        d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+        det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+        return det, e1 * d2[:, 1:2] - e2 * d1[:, 1:2], e2 * d1[:, 0:1] - e1 * d2[:, 0:1]
+
     def face_tangents(self):
         """(m, 3) float64 unit tangents: from UV derivatives (dP/du) where UVs exist and
         are not degenerate, else the first edge; orthogonalised against the face normal."""
         t = self.triangles()
-        e1, e2 = t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]
-        tan = e1.copy()
-        if self.uvs is not None:
-            uv = self.uvs[self.faces]
-            d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
-            det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+        tan = t[:, 1] - t[:, 0]
+        uvd = self._uv_derivatives()
+        if uvd is not None:
+            det, dpdu, _ = uvd
             ok = np.abs(det) > 1e-20
-            dpdu = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) / np.where(ok, det, 1.0)[:, None]
-            tan = np.where(ok[:, None], dpdu, e1)
+            tan = np.where(ok[:, None], dpdu / np.where(ok, det, 1.0)[:, None], tan)
         n, _ = self.face_normals()
         tan = tan - np.sum(tan * n, axis=1, keepdims=True) * n
         l = np.linalg.norm(tan, axis=1, keepdims=True)
@@ -209,14 +218,10 @@ class Mesh:
         n, _ = self.face_normals()
         t = self.face_tangents()
         b = np.cross(n, t)
-        if self.uvs is not None:
-            tr = self.triangles()
-            e1, e2 = tr[:, 1] - tr[:, 0], tr[:, 2] - tr[:, 0]
-            uv = self.uvs[self.faces]
-            d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
-            det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
-            dpdv = (e2 * d1[:, 0:1] - e1 * d2[:, 0:1]) * np.sign(det)[:, None]  # dP/dv times |det|
-            b = np.where((np.sum(dpdv * b, axis=1) < 0.0)[:, None], -b, b)
+        uvd = self._uv_derivatives()
+        if uvd is not None:
+            det, _, dpdv = uvd  # dpdv * sign(det): dP/dv times |det|
+            b = np.where((np.sum(dpdv * np.sign(det)[:, None] * b, axis=1) < 0.0)[:, None], -b, b)
         return np.stack([t, b, n], 1).reshape(-1, 9)
 
     @classmethod
@@ -262,7 +267,7 @@ class Mesh:
             uvs.append(np.asarray(p.visual.uv, dtype=np.float64) if part_uv[i] else np.zeros((len(p.vertices), 2)))
             mat = getattr(p.visual, "material", None)
             tex = getattr(mat, "normalTexture", None) if mat is not None else None
-            texs.append(np.asarray(tex.convert("RGB"), dtype=np.float32) / 255.0 if tex is not None else None)
+            texs.append(np.asarray(tex.convert("RGB")) if tex is not None else None)  # uint8: compared as bytes
             base += len(p.vertices)
         nm, mapped = None, None
         if normal_map:
@@ -276,9 +281,9 @@ class Mesh:
                 warnings.warn("%s: parts %s carry %d different normal textures; pyvox reads one map a mesh, so none "
                               "is used (flat shading)" % (path, cand, len(kinds)), stacklevel=2)
             elif kinds:
-                nm = texs[kinds[0]]
-                mapped = np.concatenate([np.full(len(p.faces), bool(part_uv[i] and _same(texs[i], nm)))
+                mapped = np.concatenate([np.full(len(p.faces), bool(part_uv[i] and _same(texs[i], texs[kinds[0]])))
                                          for i, p in enumerate(parts)])
+                nm = texs[kinds[0]].astype(np.float32) / np.float32(255)
                 bare = [i for i, t in enumerate(texs) if t is not None and not part_uv[i]]
                 if bare:
                     warnings.warn("%s: parts %s carry the normal texture but no UVs; they keep their face "

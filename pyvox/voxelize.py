@@ -1074,10 +1074,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     # the batch buffers sized once for the largest batch's bounds (a buffer replaced as batches
     # grow holds its old and new memory at once, and is fresh memory: on a CPU device a page
     # fault a page); one batch sizes them on its counts, within the same bounds
-    room = {}
-    for b0, b1 in batches:
-        for nm_, v in mplan.batch(b0, b1).items():
-            room[nm_] = max(room.get(nm_, 0), v)
+    room = mplan.largest(batches) if batches else {}
     if len(plan) > 1:
         _reserve_batch_buffers(pool, n_slots, room, BV, NBB, mp, fields, not zero_copy)
     n_vox_total = 0
@@ -1299,7 +1296,7 @@ _BATCH_BUFFERS = frozenset((
 
 def _reserve_batch_buffers(pool, n_slots, room, BV, NBB, mp, fields, outs):
     """Size the buffers that follow a batch's records (at most ``n_slots``), voxels and
-    bricks (``room``: :meth:`_MemoryPlan.batch`'s bounds, the largest over the batches),
+    bricks (``room``: :meth:`_MemoryPlan.largest` over the batches),
     the results (``fields``; with ``outs`` their read-back copies too) and the masks, before
     the first batch: no later batch replaces them (a replaced buffer holds its old and new
     memory at once, and is fresh memory: on a CPU device a page fault a page; flat fabric
@@ -1343,7 +1340,7 @@ class _MemoryPlan:
     V^3 voxels and its bricks), the mask slots they are given, and their per-triangle
     emission arrays; other kinds keep a share a candidate (their ``bytes_per_sample`` + 8
     for voxels and histogram). ``reserve(batches)``: the batch buffers' bytes when each
-    is as large as the largest batch needs (they are kept from batch to batch);
+    is as large as the largest batch needs (they are kept from batch to batch; :meth:`largest`);
     ``batch_bytes``: a batch's fixed part (counters, the least mask slots, padding)."""
 
     def __init__(self, kinds, grid, node_n, node_list, block_off, per_block, bcount, mp, lists, zero_copy, tri_chunk):
@@ -1388,10 +1385,12 @@ class _MemoryPlan:
         self._pre = {nm_: np.concatenate([[0], np.cumsum(getattr(self, nm_))])
                      for nm_ in ("slots", "vox", "bricks", "masks", "pairs", "soft")}
 
-    def batch(self, b0, b1):
-        """Bounds of the batch of blocks b0..b1-1: {slots, vox, bricks, masks, pairs, soft, blocks}."""
-        out = {nm_: int(p[b1] - p[b0]) for nm_, p in self._pre.items()}
-        out["blocks"] = b1 - b0
+    def largest(self, batches):
+        """The bounds of a batch of blocks b0..b1-1 ({slots, vox, bricks, masks, pairs, soft,
+        blocks}), each the largest over ``batches`` (a non-empty list of (b0, b1))."""
+        b = np.asarray(batches, np.int64)
+        out = {nm_: int((p[b[:, 1]] - p[b[:, 0]]).max()) for nm_, p in self._pre.items()}
+        out["blocks"] = int((b[:, 1] - b[:, 0]).max())
         out["masks"] += 1024
         return out
 
@@ -1399,10 +1398,7 @@ class _MemoryPlan:
         """Device bytes of the batch buffers sized for the largest of ``batches``, each buffer apart."""
         if not batches:
             return 0
-        m = {}
-        for b0, b1 in batches:
-            for nm_, v in self.batch(b0, b1).items():
-                m[nm_] = max(m.get(nm_, 0), v)
+        m = self.largest(batches)
         return (m["slots"] * self.rec_bytes + m["vox"] * self.vox_bytes + m["bricks"] * self.brick_bytes
                 + 64 * m["masks"] + m["pairs"] * self.pair_bytes + m["blocks"] * self.block_bytes + m["soft"]
                 + self.batch_bytes)
@@ -1788,6 +1784,18 @@ def _missed_start(queue, K, pool, b_tri, m, grid, hash_args, bits, cap, timer):
     return cap
 
 
+def _cut_runs(bounds, room, most=None):
+    """Consecutive runs (a, b) of the items whose cumulative sizes are ``bounds`` ((n + 1,),
+    from 0), each within ``room`` (at least one item) and at most ``most`` items."""
+    n, runs, a = len(bounds) - 1, [], 0
+    while a < n:
+        b = int(np.searchsorted(bounds, bounds[a] + room, side="right")) - 1
+        b = max(a + 1, min(n, b, a + most if most else n))
+        runs.append((a, b))
+        a = b
+    return runs
+
+
 def _missed_cap(n_sampled):
     return max(1 << 16, n_sampled // 4)
 
@@ -1850,11 +1858,7 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
         # a run's triangles keep their sample counts, the others read 0 (overlap_voxels skips them)
         room = max(12, budget - pool.current - 8 * m - 4096) // 12
         cum = np.concatenate([[0], np.cumsum(counts, dtype=np.int64)])
-        runs, t0 = [], 0
-        while t0 < m:
-            t1 = max(t0 + 1, int(np.searchsorted(cum, cum[t0] + room, side="right")) - 1)
-            runs.append((t0, min(t1, m)))
-            t0 = min(t1, m)
+        runs = _cut_runs(cum, room)
         out_pt, out_pv, out_pk = [], [], []
         pool.get("ov_vox", 12 * max(1, max(int(cum[b] - cum[a]) for a, b in runs)))
         for a, b in runs:
@@ -1914,12 +1918,7 @@ def _conservative(queue, K, pool, b_tri, tri, m, grid, sampled, tri_mat, timer, 
     share = 92.0 * npair / (92.0 * npair + 32.0 * n_vox)
     pmax, vmax = max(1, int(room * share) // 92), max(1, int(room * (1 - share)) // 32 - 1)
     bounds = np.append(start, npair)
-    cuts, v0 = [], 0
-    while v0 < n_vox:
-        v1 = min(n_vox, v0 + vmax, int(np.searchsorted(bounds, bounds[v0] + pmax, side="right")) - 1)
-        v1 = max(v1, v0 + 1)
-        cuts.append((v0, v1))
-        v0 = v1
+    cuts = _cut_runs(bounds, pmax, vmax)
     big_p = max(int(bounds[b1] - bounds[b0]) for b0, b1 in cuts)
     big_v = max(b1 - b0 for b0, b1 in cuts)
     for nm_, nb in (("ov_pt", 4 * big_p), ("ov_pv", 12 * big_p), ("ov_mask", 64 * big_p), ("ov_nrm", 12 * big_p),
