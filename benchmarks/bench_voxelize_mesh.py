@@ -4,8 +4,9 @@ For each scene and resolution: samples, voxels, seconds per stage, samples per s
 peak device memory; pyvox with ``conservative=True`` (the exact overlap set, what Open3D
 returns); Open3D's ``VoxelGrid.create_from_triangle_mesh`` and trimesh's ``voxelize``
 (``ray`` and ``subdivide``) at the same voxel size, as time ratios (peer / pyvox). The
-helmet runs twice: with its normal map, and as ``helmet_no_map`` (the same geometry, flat
-shading) for the like-for-like comparison with Open3D, which reads no texture. pyvox's
+helmet and the potted plant (two normal maps, pot and leaves) run twice: with their maps,
+and as ``helmet_no_map`` / ``potted_plant_no_map`` (the same geometry, flat shading) for
+the like-for-like comparison with Open3D, which reads no texture. pyvox's
 two runs and Open3D's are interleaved, best of ``--rounds`` (3) each after an untimed round
 that builds the kernels; trimesh (11-120x slower) runs once.
 
@@ -29,13 +30,14 @@ SCENES = {
     "bunny": "meshes/stanford-bunny.obj",
     "dragon": "meshes/dragon_small.obj",
     "potted_plant": "plants/polyhaven_potted_plant_01.glb",
+    "potted_plant_no_map": "plants/polyhaven_potted_plant_01.glb",
     "helmet": "helmet/DamagedHelmet.glb",
     "helmet_no_map": "helmet/DamagedHelmet.glb",
 }
 #: scenes loaded without their normal map: the same geometry and voxel set, flat shading, so
 #: the conservative run does Open3D's work plus the sampling, without the per-sample map
 #: lookup and orientation lists (the like-for-like row against Open3D)
-NO_MAP = {"helmet_no_map"}
+NO_MAP = {"helmet_no_map", "potted_plant_no_map"}
 
 
 def _timed(fn):

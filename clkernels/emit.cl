@@ -73,12 +73,12 @@
     const int DX, const int DY, const int DZ, __global const float *tri, __global const uint *tri_n, \
     __global const uint *tri_wq, __global const uint *tri_orient, __global const float *tri_rot, \
     __global const uint *tri_mat, __global const float *tri_uv, __global const float *tri_tbn, \
-    __global const PV_TEXEL *nmap, const int map_w, const int map_h, \
+    __global const PV_TEXEL *nmap, const int map_w, const int map_h, __global const int *tri_map, \
     __global uint *skey, __global uint *aux, __global uint *orient, __global uint *mat, __global uint *mref, \
     __global uint *masks, const uint mask_cap, __global uint *counters, __global uint *brick_flag, __global uint *olist, \
     const uint list_end
 #define PV_EMIT_PASS r0, r1, table, slot_rank, cap_mask, NBX, NBY, block_org, DX, DY, DZ, tri, tri_n, tri_wq, \
-    tri_orient, tri_rot, tri_mat, tri_uv, tri_tbn, nmap, map_w, map_h, skey, aux, orient, mat, mref, masks, \
+    tri_orient, tri_rot, tri_mat, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map, skey, aux, orient, mat, mref, masks, \
     mask_cap, counters, brick_flag, olist, list_end
 
 #ifdef PV_MAP_U8
@@ -88,38 +88,53 @@
 #endif
 
 #ifdef PV_NORMAL_MAP
+/* Several maps (PV_MULTI_MAP: a mesh's parts, or several meshes, each with its own texture):
+ * their texels one after another in nmap, and each triangle's map as tri_map[3 t ..] =
+ * (width, height, first texel); one map: the kernel's map_w, map_h from texel 0. */
+#ifdef PV_MULTI_MAP
+#define PV_MAP_W(t) tri_map[3 * (size_t)(t)]
+#define PV_MAP_H(t) tri_map[3 * (size_t)(t) + 1]
+#define PV_MAP_O(t) tri_map[3 * (size_t)(t) + 2]
+#else
+#define PV_MAP_W(t) map_w
+#define PV_MAP_H(t) map_h
+#define PV_MAP_O(t) 0
+#endif
+
 /* The normal map's direction at barycentrics (b0, b1) of triangle t (bilinear, repeat). */
 PV_FN uint pv_map_orient(uint t, float b0, float b1, __global const float *tri_uv, __global const float *tri_tbn,
-                         __global const PV_TEXEL *nmap, const int map_w, const int map_h)
+                         __global const PV_TEXEL *nmap, const int map_w, const int map_h, __global const int *tri_map)
 {
+    const int mw = PV_MAP_W(t), mh = PV_MAP_H(t);
+    const size_t mo = (size_t)PV_MAP_O(t);
     float b2 = 1.0f - b0 - b1;
     float u = tri_uv[6 * t] * b0 + tri_uv[6 * t + 2] * b1 + tri_uv[6 * t + 4] * b2;
     float v = tri_uv[6 * t + 1] * b0 + tri_uv[6 * t + 3] * b1 + tri_uv[6 * t + 5] * b2;
     /* repeat wrapping; image row 0 is the top (v = 1) */
-    float fx = pv_fracf(u) * (float)map_w - 0.5f, fy = (1.0f - pv_fracf(v)) * (float)map_h - 0.5f;
+    float fx = pv_fracf(u) * (float)mw - 0.5f, fy = (1.0f - pv_fracf(v)) * (float)mh - 0.5f;
     int x0 = pv_ifloor(fx), y0 = pv_ifloor(fy);
     float ax = fx - (float)x0, ay = fy - (float)y0;
     float m[3] = {0.0f, 0.0f, 0.0f};
     for (int dy = 0; dy < 2; ++dy)
         for (int dx = 0; dx < 2; ++dx) {
 #ifdef PV_MAP_MODULO
-            int xx = (x0 + dx) % map_w, yy = (y0 + dy) % map_h;
-            xx += (xx < 0) ? map_w : 0; yy += (yy < 0) ? map_h : 0;
+            int xx = (x0 + dx) % mw, yy = (y0 + dy) % mh;
+            xx += (xx < 0) ? mw : 0; yy += (yy < 0) ? mh : 0;
 #else
-            /* x0 lies in [-1, map_w - 1] (fx in [-0.5, map_w - 0.5]), so x0 + dx is at most
+            /* x0 lies in [-1, mw - 1] (fx in [-0.5, mw - 0.5]), so x0 + dx is at most
              * one texel outside: a compare wraps it, where % is an integer division
              * (eight a sample) */
             int xx = x0 + dx, yy = y0 + dy;
-            xx += (xx < 0) ? map_w : ((xx >= map_w) ? -map_w : 0);
-            yy += (yy < 0) ? map_h : ((yy >= map_h) ? -map_h : 0);
+            xx += (xx < 0) ? mw : ((xx >= mw) ? -mw : 0);
+            yy += (yy < 0) ? mh : ((yy >= mh) ? -mh : 0);
 #endif
             float wgt = (dx ? ax : 1.0f - ax) * (dy ? ay : 1.0f - ay);
 #ifdef PV_MAP_U8
-            uint tx = nmap[(size_t)yy * (size_t)map_w + (size_t)xx];
+            uint tx = nmap[mo + (size_t)yy * (size_t)mw + (size_t)xx];
             m[0] += wgt * pv_u8_unit(tx & 255u); m[1] += wgt * pv_u8_unit((tx >> 8) & 255u);
             m[2] += wgt * pv_u8_unit(tx >> 16);
 #else
-            __global const float *px = nmap + 3 * ((size_t)yy * (size_t)map_w + (size_t)xx);
+            __global const float *px = nmap + 3 * (mo + (size_t)yy * (size_t)mw + (size_t)xx);
             m[0] += wgt * px[0]; m[1] += wgt * px[1]; m[2] += wgt * px[2];
 #endif
         }
@@ -504,7 +519,7 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
             key = lb * PV_V3 + lv;
             o = tri_orient[t];
 #if defined(PV_NORMAL_MAP) && !defined(PV_MAP_NO_LOOKUP)
-            if (pv_tri_mapped(t, tri_tbn)) o = pv_map_orient(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
+            if (pv_tri_mapped(t, tri_tbn)) o = pv_map_orient(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map);
 #endif
         }
     }
@@ -554,25 +569,32 @@ PV_FN float8 pv_fabs8(float8 x) { return as_float8(as_uint8(x) & 0x7fffffffu); }
 PV_FN float8 pv_sign8(float8 x) { return as_float8((as_uint8(x) & 0x80000000u) | 0x3f800000u); }  /* copysign(1, x) */
 
 /* pv_map_orient for eight samples, lane for lane the same operations: lane l of triangle
- * uv UV[k] (tri_uv[6 t + k]) and frame F[k] (tri_tbn[9 t + k]); the texels are read one lane
- * at a time */
+ * uv UV[k] (tri_uv[6 t + k]) and frame F[k] (tri_tbn[9 t + k]), its map's size (MW, MH) and
+ * first texel MO; the texels are read one lane at a time */
+#ifdef PV_MULTI_MAP
+typedef int8 pv_msize;  /* a lane's map */
+#define PV_MSIZE_F(x) convert_float8(x)
+#else
+typedef int pv_msize;  /* the one map: scalars, as before there were several */
+#define PV_MSIZE_F(x) ((float)(x))
+#endif
 PV_FN uint8 pv_map_orient8x(float8 b0, float8 b1, const float8 *UV, const float8 *F, __global const PV_TEXEL *nmap,
-                            const int map_w, const int map_h)
+                            const pv_msize MW, const pv_msize MH, const pv_msize MO)
 {
     float8 b2 = 1.0f - b0 - b1;
     float8 u = UV[0] * b0 + UV[2] * b1 + UV[4] * b2;
     float8 v = UV[1] * b0 + UV[3] * b1 + UV[5] * b2;
-    float8 fx = pv_frac8(u) * (float)map_w - 0.5f, fy = (1.0f - pv_frac8(v)) * (float)map_h - 0.5f;
+    float8 fx = pv_frac8(u) * PV_MSIZE_F(MW) - 0.5f, fy = (1.0f - pv_frac8(v)) * PV_MSIZE_F(MH) - 0.5f;
     int8 x0 = pv_ifloor8(fx), y0 = pv_ifloor8(fy);
     float8 ax = fx - convert_float8(x0), ay = fy - convert_float8(y0);
     /* the four taps written out (a loop over them kept the sums on the stack and issued
      * the loads one tap at a time); the sums in the loop's order: (0,0), (1,0), (0,1), (1,1) */
     int8 x1 = x0 + 1, y1 = y0 + 1;
-    x0 = x0 < 0 ? x0 + map_w : (x0 >= map_w ? x0 - map_w : x0);
-    y0 = y0 < 0 ? y0 + map_h : (y0 >= map_h ? y0 - map_h : y0);
-    x1 = x1 < 0 ? x1 + map_w : (x1 >= map_w ? x1 - map_w : x1);
-    y1 = y1 < 0 ? y1 + map_h : (y1 >= map_h ? y1 - map_h : y1);
-    int8 r0 = y0 * map_w, r1 = y1 * map_w;
+    x0 = x0 < 0 ? x0 + MW : (x0 >= MW ? x0 - MW : x0);
+    y0 = y0 < 0 ? y0 + MH : (y0 >= MH ? y0 - MH : y0);
+    x1 = x1 < 0 ? x1 + MW : (x1 >= MW ? x1 - MW : x1);
+    y1 = y1 < 0 ? y1 + MH : (y1 >= MH ? y1 - MH : y1);
+    int8 r0 = y0 * MW + MO, r1 = y1 * MW + MO;  /* the host keeps every texel index below 2^31 */
     int i00[8] PV_A8, i10[8] PV_A8, i01[8] PV_A8, i11[8] PV_A8;
     *(int8 *)i00 = r0 + x0; *(int8 *)i10 = r0 + x1; *(int8 *)i01 = r1 + x0; *(int8 *)i11 = r1 + x1;
     float8 w00 = (1.0f - ax) * (1.0f - ay), w10 = ax * (1.0f - ay), w01 = (1.0f - ax) * ay, w11 = ax * ay;
@@ -626,17 +648,18 @@ PV_FN uint8 pv_map_orient8x(float8 b0, float8 b1, const float8 *UV, const float8
 
 /* pv_map_orient8x for eight samples of triangle t */
 PV_FN uint8 pv_map_orient8(uint t, float8 b0, float8 b1, __global const float *tri_uv, __global const float *tri_tbn,
-                           __global const PV_TEXEL *nmap, const int map_w, const int map_h)
+                           __global const PV_TEXEL *nmap, const int map_w, const int map_h, __global const int *tri_map)
 {
     float8 UV[6], F[9];
     for (int k = 0; k < 6; ++k) UV[k] = (float8)(tri_uv[6 * t + k]);
     for (int k = 0; k < 9; ++k) F[k] = (float8)(tri_tbn[9 * t + k]);
-    return pv_map_orient8x(b0, b1, UV, F, nmap, map_w, map_h);
+    return pv_map_orient8x(b0, b1, UV, F, nmap, (pv_msize)(PV_MAP_W(t)), (pv_msize)(PV_MAP_H(t)), (pv_msize)(PV_MAP_O(t)));
 }
 
 /* pv_map_orient8x for lane l's triangle tv[l] */
 PV_FN uint8 pv_map_orient8v(const uint *tv, float8 b0, float8 b1, __global const float *tri_uv,
-                            __global const float *tri_tbn, __global const PV_TEXEL *nmap, const int map_w, const int map_h)
+                            __global const float *tri_tbn, __global const PV_TEXEL *nmap, const int map_w, const int map_h,
+                            __global const int *tri_map)
 {
     float uv[6][8] PV_A8, f[9][8] PV_A8;
     for (int l = 0; l < 8; ++l) {
@@ -646,7 +669,13 @@ PV_FN uint8 pv_map_orient8v(const uint *tv, float8 b0, float8 b1, __global const
     float8 UV[6], F[9];
     for (int k = 0; k < 6; ++k) UV[k] = *(float8 *)uv[k];
     for (int k = 0; k < 9; ++k) F[k] = *(float8 *)f[k];
-    return pv_map_orient8x(b0, b1, UV, F, nmap, map_w, map_h);
+#ifdef PV_MULTI_MAP
+    int mw[8] PV_A8, mh[8] PV_A8, mo[8] PV_A8;
+    for (int l = 0; l < 8; ++l) { mw[l] = PV_MAP_W(tv[l]); mh[l] = PV_MAP_H(tv[l]); mo[l] = PV_MAP_O(tv[l]); }
+    return pv_map_orient8x(b0, b1, UV, F, nmap, *(int8 *)mw, *(int8 *)mh, *(int8 *)mo);
+#else
+    return pv_map_orient8x(b0, b1, UV, F, nmap, map_w, map_h, 0);
+#endif
 }
 #endif
 
@@ -829,7 +858,7 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
 #if defined(PV_NORMAL_MAP) && defined(PV_MAP_NO_LOOKUP)
     *(uint8 *)(O + g) = (uint8)(ot);
 #elif defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
-    *(uint8 *)(O + g) = pv_tri_mapped(t, tri_tbn) ? pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h)
+    *(uint8 *)(O + g) = pv_tri_mapped(t, tri_tbn) ? pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map)
                                                   : (uint8)(ot);
 #elif defined(PV_NORMAL_MAP)
     {
@@ -837,7 +866,7 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
         *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;
         const int mp = pv_tri_mapped(t, tri_tbn);
         for (int l = 0; l < 8; ++l)
-            O[g + l] = mp ? pv_map_orient(t, fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h) : ot;
+            O[g + l] = mp ? pv_map_orient(t, fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h, tri_map) : ot;
     }
 #else
     *(uint8 *)(O + g) = (uint8)(ot);
@@ -1023,7 +1052,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             {
                 int mk[8] PV_A8;
                 for (int l = 0; l < 8; ++l) mk[l] = pv_tri_mapped(tv[l], tri_tbn) ? -1 : 0;
-                uint8 mo = pv_map_orient8v(tv, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h);
+                uint8 mo = pv_map_orient8v(tv, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map);
                 *(uint8 *)(O + g) = *(int8 *)mk ? mo : *(uint8 *)ov;
             }
 #elif defined(PV_NORMAL_MAP)
@@ -1032,7 +1061,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                 *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;
                 for (int l = 0; l < 8; ++l)
                     O[g + l] = pv_tri_mapped(tv[l], tri_tbn)
-                               ? pv_map_orient(tv[l], fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h) : ov[l];
+                               ? pv_map_orient(tv[l], fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h, tri_map) : ov[l];
             }
 #else
             *(uint8 *)(O + g) = *(uint8 *)ov;

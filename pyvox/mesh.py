@@ -29,6 +29,46 @@ def _pack_unit_bytes(a):
     return np.ascontiguousarray(k[:, :, 0] | (k[:, :, 1] << 8) | (k[:, :, 2] << 16))
 
 
+def _gltf_normal_textures(path):
+    """{material name: (scale, texCoord, mime type)} of a glTF/GLB file's materials that
+    name a normal texture (trimesh keeps the image alone); {} for other files."""
+    import json
+    import struct
+    ext = os.path.splitext(path)[1].lower()
+    try:
+        if ext == ".glb":
+            with open(path, "rb") as fh:
+                head = fh.read(20)
+                if len(head) < 20 or head[:4] != b"glTF" or head[16:20] != b"JSON":
+                    return {}
+                doc = json.loads(fh.read(struct.unpack_from("<I", head, 12)[0]))
+        elif ext == ".gltf":
+            with open(path, "rb") as fh:
+                doc = json.loads(fh.read())
+        else:
+            return {}
+    except (OSError, ValueError, UnicodeDecodeError):
+        return {}  # trimesh has read it; what it did not keep stays at its defaults
+    out = {}
+    textures, images = doc.get("textures", []), doc.get("images", [])
+    names = [m.get("name") for m in doc.get("materials", [])]
+    for mat in doc.get("materials", []):
+        nt = mat.get("normalTexture")
+        if not isinstance(nt, dict) or not mat.get("name") or names.count(mat.get("name")) > 1:
+            continue  # a part finds its material by name (trimesh keeps no index): unnamed or shared, defaults
+        mime = None
+        try:
+            tex = textures[int(nt.get("index", -1))]
+            src = tex.get("source")
+            for e in tex.get("extensions", {}).values():  # KHR_texture_basisu, EXT_texture_webp
+                src = e.get("source", src) if src is None else src
+            mime = images[int(src)].get("mimeType") if src is not None else None
+        except (IndexError, TypeError, ValueError, AttributeError):
+            pass
+        out[mat.get("name")] = (float(nt.get("scale", 1.0)), int(nt.get("texCoord", 0)), mime)
+    return out
+
+
 class Mesh:
     """A triangle mesh.
 
@@ -44,12 +84,18 @@ class Mesh:
     normal_map : (H, W, 3) float in [0, 1] or unsigned integers (uint8: k / 255, uint16:
         k / 65535), optional tangent-space normal map, a direction d stored as (d + 1) / 2
         (OpenGL convention: +y up, as glTF), sampled bilinearly through ``uvs``; a fourth
-        channel is ignored
-    tangent_map : (H, W, 3), the same encoding, optional tangent-space tangent map:
-        with ``orientation="tangents"`` each sample's tangent is the map's direction in the
-        face's frame (brushed metal)
-    map_faces : (m,) bool, optional: the faces the maps apply to (default: all); the
-        others keep their face orientation (a glTF part without the texture)
+        channel is ignored. A list of such maps (of any sizes) gives each face the map
+        ``map_faces`` names (a glTF scene's parts, each with its own texture).
+    tangent_map : (H, W, 3), the same encoding (or a list, as ``normal_map``), optional
+        tangent-space tangent map: with ``orientation="tangents"`` each sample's tangent is
+        the map's direction in the face's frame (brushed metal)
+    map_faces : (m,) bool or int, optional: the map of each face. bool: the faces the (one)
+        map applies to; int: an index into the list of maps, -1 for none. Faces without a
+        map keep their face orientation (a glTF part without a texture). Default: every
+        face reads map 0; needed with several maps.
+    normal_scale : float or (m,) float, optional glTF ``normalTexture.scale`` per face: the
+        map's tangent-space x and y are scaled by it before the direction is normalized
+        (the face frame's T and B rows are; default 1)
     name : str, optional
 
     Raises
@@ -60,7 +106,7 @@ class Mesh:
     """
 
     def __init__(self, vertices, faces, normals=None, uvs=None, material_ids=None,
-                 normal_map=None, tangent_map=None, name=None, map_faces=None):
+                 normal_map=None, tangent_map=None, name=None, map_faces=None, normal_scale=None):
         v = np.asarray(vertices, dtype=np.float64)
         _check(v.ndim == 2 and v.shape[1] == 3, "vertices must be (n, 3), got %s" % (v.shape,))
         _check(v.shape[0] > 0, "the mesh is empty (no vertices)")
@@ -97,21 +143,78 @@ class Mesh:
             _check(np.issubdtype(mid.dtype, np.integer) and (mid >= 0).all() and (mid < 2**23).all(),
                    "material_ids must be integers in [0, 2^23)")
             self.material_ids = mid.astype(np.uint32)
-        self.normal_map = self._map(normal_map, "normal_map")
-        self.tangent_map = self._map(tangent_map, "tangent_map")
+        self.normal_maps = self._maps(normal_map, "normal_map")
+        self.tangent_maps = self._maps(tangent_map, "tangent_map")
+        counts = [len(x) for x in (self.normal_maps, self.tangent_maps) if x is not None]
         self.map_faces = None
         if map_faces is not None:
             mf = np.asarray(map_faces)
-            _check(mf.shape == (m,) and mf.dtype == bool, "map_faces must be (%d,) bool, got %s %s"
-                   % (m, mf.shape, mf.dtype))
-            _check(self.normal_map is not None or self.tangent_map is not None,
-                   "map_faces needs a normal_map or a tangent_map")
-            self.map_faces = None if mf.all() else mf.copy()
+            _check(mf.shape == (m,) and (mf.dtype == bool or np.issubdtype(mf.dtype, np.integer)),
+                   "map_faces must be (%d,) bool or int, got %s %s" % (m, mf.shape, mf.dtype))
+            _check(bool(counts), "map_faces needs a normal_map or a tangent_map")
+            if mf.dtype == bool:
+                _check(max(counts) == 1, "map_faces must name each face's map (int, -1 for none) with %d maps"
+                       % max(counts))
+                self.map_faces = None if mf.all() else mf.copy()
+            else:
+                bad = (mf < -1) | (mf >= min(counts))
+                _check(not bad.any(), "map_faces[%d] = %d is not a map index in [-1, %d)"
+                       % (int(np.argmax(bad)), int(mf[np.argmax(bad)]) if bad.any() else 0, min(counts)))
+                if max(counts) == 1:
+                    self.map_faces = None if (mf == 0).all() else mf == 0
+                else:
+                    self.map_faces = mf.astype(np.int32)
+        elif counts and max(counts) > 1:
+            raise ValueError("%d maps need map_faces: the map of each face (int, -1 for none)" % max(counts))
+        self.normal_scale = None
+        if normal_scale is not None:
+            ns = np.broadcast_to(np.asarray(normal_scale, dtype=np.float64), (m,))
+            _check(np.isfinite(ns).all(), "normal_scale holds NaN or Inf")
+            _check(self.normal_maps is not None, "normal_scale needs a normal_map")
+            self.normal_scale = None if (ns == 1.0).all() else ns.copy()
         self.name = name
 
-    def _map(self, img, name):
+    def _maps(self, img, name):
+        """A map or a list of maps -> a tuple of checked float32 maps, or None."""
         if img is None:
             return None
+        if isinstance(img, (list, tuple)) and img and all(np.ndim(x) == 3 for x in img):
+            return tuple(self._map(x, "%s[%d]" % (name, k)) for k, x in enumerate(img))
+        _check(not (isinstance(img, (list, tuple)) and not img), "%s is an empty list" % name)
+        return (self._map(img, name),)
+
+    @staticmethod
+    def _one(maps):
+        return None if maps is None else (maps[0] if len(maps) == 1 else maps)
+
+    @property
+    def normal_map(self):
+        """The normal map, (H, W, 3) float32 (read-only); with several, the tuple of them
+        (``normal_maps``); None without one."""
+        return self._one(self.normal_maps)
+
+    @property
+    def tangent_map(self):
+        """The tangent map, as :attr:`normal_map`."""
+        return self._one(self.tangent_maps)
+
+    @property
+    def n_maps(self):
+        """How many maps the faces index (normal or tangent maps; 0 without)."""
+        return max(len(x) for x in (self.normal_maps, self.tangent_maps, ()) if x is not None)
+
+    def face_map(self):
+        """(m,) int32: each face's map index, -1 for none (every face 0 without
+        ``map_faces``), or None without maps."""
+        if not self.n_maps:
+            return None
+        if self.map_faces is None:
+            return np.zeros(self.n_faces, np.int32)
+        if self.map_faces.dtype == bool:
+            return np.where(self.map_faces, 0, -1).astype(np.int32)
+        return self.map_faces
+
+    def _map(self, img, name):
         if self.uvs is None:
             raise ValueError("%s needs texture coordinates, but the mesh has no uvs" % name)
         raw = np.asarray(img)
@@ -138,18 +241,18 @@ class Mesh:
         """:meth:`packed_map` of the normal map."""
         return self.packed_map("normal_map")
 
-    def packed_map(self, which="normal_map"):
-        """The map ``which`` ("normal_map" or "tangent_map") as (H, W) uint32 texels
+    def packed_map(self, which="normal_map", k=0):
+        """Map k of ``which`` ("normal_map" or "tangent_map") as (H, W) uint32 texels
         ``r | g << 8 | b << 16`` when every value is the float32 ``k / 255`` of an integer k
         (an 8-bit image; clkernels/emit.cl ``PV_MAP_U8`` decodes them to the same floats),
         else None. Computed once."""
-        img = getattr(self, which)
-        if img is None:
+        maps = getattr(self, which + "s")
+        if maps is None:
             return None
         cache = self.__dict__.setdefault("_packed_maps", {})
-        if which not in cache:
-            cache[which] = _pack_unit_bytes(img)
-        return cache[which]
+        if (which, k) not in cache:
+            cache[(which, k)] = _pack_unit_bytes(maps[k])
+        return cache[(which, k)]
 
     @property
     def n_faces(self):
@@ -229,12 +332,13 @@ class Mesh:
         """Load OBJ, PLY, STL, glTF/GLB, ... through trimesh.
 
         Multi-part scenes are flattened with their transforms applied; each part gets its
-        own material id (in scene order). With ``normal_map=True``, a glTF normal texture
-        is the mesh's normal map on every part that carries it (``map_faces``); parts
-        without it, or without UVs, keep their face orientation. Parts with several
-        different normal textures give no map, with a warning (one map a mesh: the potted
-        plant's two). The texture's ``scale`` and ``texCoord`` fields are not read
-        (TEXCOORD_0, scale 1). The map costs a
+        own material id (in scene order). With ``normal_map=True``, each distinct glTF
+        normal texture is one of the mesh's normal maps, on every part that carries it
+        (``map_faces``: one map a face; a potted plant's pot and leaves, each its own),
+        with the material's ``normalTexture.scale`` (``normal_scale``). Parts without a
+        texture, or without UVs, keep their face orientation; so do, with a warning, parts
+        whose texture reads ``texCoord`` 1 or more (trimesh loads TEXCOORD_0 alone) or
+        could not be decoded (KTX2/Basis textures: the Poly Haven grass). A map costs a
         bilinear lookup and an orientation of its own for every sample: the helmet at 512
         voxelizes in 1.8-2.4x the time of the same mesh loaded with ``normal_map=False``
         (flat shading, the same voxel set; ``benchmarks/bench_map_cost.py``).
@@ -257,7 +361,8 @@ class Mesh:
         parts = [g for g in scene.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         if not parts:
             raise ValueError("%s holds no triangles" % path)
-        verts, faces, mids, uvs, texs = [], [], [], [], []
+        verts, faces, mids, uvs, texs, info, other_uv = [], [], [], [], [], [], []
+        declared = _gltf_normal_textures(path) if normal_map else {}
         base = 0
         part_uv = [getattr(p.visual, "uv", None) is not None and len(p.visual.uv) == len(p.vertices) for p in parts]
         for i, p in enumerate(parts):
@@ -267,34 +372,53 @@ class Mesh:
             uvs.append(np.asarray(p.visual.uv, dtype=np.float64) if part_uv[i] else np.zeros((len(p.vertices), 2)))
             mat = getattr(p.visual, "material", None)
             tex = getattr(mat, "normalTexture", None) if mat is not None else None
+            info.append(declared.get(getattr(mat, "name", None)) if mat is not None else None)
+            if tex is not None and info[-1] is not None and info[-1][1] != 0:
+                other_uv.append(i)  # trimesh reads TEXCOORD_0 alone
+                tex = None
             texs.append(np.asarray(tex.convert("RGB")) if tex is not None else None)  # uint8: compared as bytes
             base += len(p.vertices)
-        nm, mapped = None, None
+        nm, mapped, scale = None, None, None
         if normal_map:
-            # one texture (on every part that has it, with UVs to read it by); several
-            # different ones: none (one map a mesh), said
+            # each distinct texture (compared as bytes) a map, on every part that carries
+            # it with UVs to read it by
             def _same(a, b):
                 return a is not None and b is not None and a.shape == b.shape and np.array_equal(a, b)
             cand = [i for i, t in enumerate(texs) if t is not None and part_uv[i]]
             kinds = [i for i in cand if not any(_same(texs[i], texs[j]) for j in cand if j < i)]
-            if len(kinds) > 1:
-                warnings.warn("%s: parts %s carry %d different normal textures; pyvox reads one map a mesh, so none "
-                              "is used (flat shading)" % (path, cand, len(kinds)), stacklevel=2)
-            elif kinds:
-                mapped = np.concatenate([np.full(len(p.faces), bool(part_uv[i] and _same(texs[i], texs[kinds[0]])))
-                                         for i, p in enumerate(parts)])
-                nm = texs[kinds[0]].astype(np.float32) / np.float32(255)
+            if kinds:
+                part_map = [next((k for k, j in enumerate(kinds) if i in cand and _same(texs[i], texs[j])), -1)
+                            for i in range(len(parts))]
+                nm = [texs[j].astype(np.float32) / np.float32(255) for j in kinds]
+                face_map = np.concatenate([np.full(len(p.faces), part_map[i], np.int32) for i, p in enumerate(parts)])
+                mapped = face_map if len(kinds) > 1 else face_map == 0
+                if len(kinds) == 1:
+                    nm = nm[0]
+                scales = [info[i][0] if info[i] is not None and part_map[i] >= 0 else 1.0 for i in range(len(parts))]
+                if any(s != 1.0 for s in scales):
+                    scale = np.concatenate([np.full(len(p.faces), scales[i]) for i, p in enumerate(parts)])
                 bare = [i for i, t in enumerate(texs) if t is not None and not part_uv[i]]
                 if bare:
-                    warnings.warn("%s: parts %s carry the normal texture but no UVs; they keep their face "
+                    warnings.warn("%s: parts %s carry a normal texture but no UVs; they keep their face "
                                   "orientation" % (path, bare), stacklevel=2)
+            if other_uv:
+                warnings.warn("%s: the normal textures of parts %s read texture coordinates other than TEXCOORD_0, "
+                              "which trimesh does not load; they keep their face orientation" % (path, other_uv),
+                              stacklevel=2)
+            lost = [i for i in range(len(parts)) if texs[i] is None and info[i] is not None and i not in other_uv]
+            if lost:
+                mimes = sorted({str(info[i][2]) for i in lost})
+                warnings.warn("%s: the normal textures of parts %s (%s) could not be decoded; they keep their face "
+                              "orientation" % (path, lost, ", ".join(mimes)), stacklevel=2)
         keep_uv = all(part_uv) or nm is not None
         return cls(np.concatenate(verts), np.concatenate(faces),
                    uvs=np.concatenate(uvs) if keep_uv else None,
-                   material_ids=np.concatenate(mids), normal_map=nm, map_faces=mapped,
+                   material_ids=np.concatenate(mids), normal_map=nm, map_faces=mapped, normal_scale=scale,
                    name=os.path.basename(path))
 
     def __repr__(self):
         return "Mesh(%s%d vertices, %d faces, %d materials%s)" % (
             (self.name + ": ") if self.name else "", len(self.vertices), self.n_faces, self.n_materials,
-            ", normal map %dx%d" % self.normal_map.shape[1::-1] if self.normal_map is not None else "")
+            "".join(", %s %s" % (w.replace("_", " ") + ("s" if len(x) > 1 else ""),
+                                 ", ".join("%dx%d" % a.shape[1::-1] for a in x))
+                    for w, x in (("normal_map", self.normal_maps), ("tangent_map", self.tangent_maps)) if x is not None))

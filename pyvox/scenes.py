@@ -203,8 +203,8 @@ def _meshes(scene, paths):
 
 def _table(scene, paths):
     """The Poly Haven table with the tea set standing on its top (the files share one origin);
-    the table carries its normal map, the tea set is flat-shaded (one mapped mesh a call; the
-    tables' scene since the start)."""
+    the table carries its normal map, the tea set is flat-shaded (the tables' scene since
+    the start)."""
     from .mesh import Mesh
     table, tea = Mesh.load(paths[0]), Mesh.load(paths[1], normal_map=False)
     top = table.bbox()[1, 1]

@@ -349,10 +349,16 @@ class MeshNodes(NodeKind):
                                  % (i, other, self.orientation, other, "normals" if other == "normal_map" else "tangents",
                                     "load it with normal_map=False or give a tangent_map" if other == "normal_map"
                                     else "voxelize it with orientation='tangents'"))
-        self.has_map = any(getattr(m, self.map_attr) is not None for m in self.meshes)
-        mapped = [i for i, m in enumerate(self.meshes) if getattr(m, self.map_attr) is not None]
-        _check(len(mapped) <= 1, "only one mesh a call may carry a %s (meshes %s do); load the others with "
-               "%s=False" % (self.map_attr.replace("_", " "), mapped, self.map_attr))
+        # every mesh's maps, one list: a face's map is its mesh's first index here plus its own
+        self.maps, self.map_base = [], []
+        for m in self.meshes:
+            self.map_base.append(len(self.maps))
+            self.maps += list(getattr(m, self.map_attr + "s") or ())
+        self.has_map = bool(self.maps)
+        self.multi_map = len(self.maps) > 1
+        texels = sum(a.shape[0] * a.shape[1] for a in self.maps)
+        _check(texels < 2**31, "the %ss hold %d texels together; at most 2^31 - 1 fit the kernels' texel index"
+               % (self.map_attr.replace("_", " "), texels))
         self.n_materials = int(sum(m.n_materials for m in self.meshes))
         self.n_input = int(sum(m.n_faces for m in self.meshes))
 
@@ -372,15 +378,38 @@ class MeshNodes(NodeKind):
             return []
         return (["-DPV_NORMAL_MAP"] + (["-DPV_LIST_RECORDS"] if self.lists else [])
                 + (["-DPV_MAP_U8"] if self.packed_map is not None else [])
+                + (["-DPV_MULTI_MAP"] if self.multi_map else [])
                 + (["-DPV_MAP_NO_LOOKUP", "-DPV_LIST_UNIFORM_AS_LISTS"] if MAP_LOOKUP is False else []))
 
     @property
     def packed_map(self):
-        """The normal map as packed bytes (Mesh.packed_normal_map; emit.cl PV_MAP_U8), unless
-        ``PACKED_MAPS`` is False or its values are not all k / 255."""
-        if PACKED_MAPS is False:
+        """The maps' texels as packed bytes (Mesh.packed_map; emit.cl PV_MAP_U8), one map
+        after another, unless ``PACKED_MAPS`` is False or some map's values are not all k / 255."""
+        if PACKED_MAPS is False or not self.has_map:
             return None
-        return next((m.packed_map(self.map_attr) for m in self.meshes if getattr(m, self.map_attr) is not None), None)
+        if "_packed" not in self.__dict__:
+            packed = [m.packed_map(self.map_attr, k) for m in self.meshes
+                      for k in range(len(getattr(m, self.map_attr + "s") or ()))]
+            self._packed = (None if any(p is None for p in packed) else
+                            packed[0] if len(packed) == 1 else np.concatenate([p.ravel() for p in packed]))
+        return self._packed
+
+    @property
+    def nmap(self):
+        """The maps' float32 texels, (H, W, 3) for one map (read in place), (texels, 3) for several."""
+        if not self.has_map:
+            return None
+        if len(self.maps) == 1:
+            return self.maps[0]
+        if "_nmap" not in self.__dict__:
+            self._nmap = np.concatenate([a.reshape(-1, 3) for a in self.maps])
+        return self._nmap
+
+    def map_table(self):
+        """(maps, 3) int32 (width, height, first texel) of each map in :attr:`nmap`."""
+        size = np.array([a.shape[1::-1] for a in self.maps], np.int64).reshape(-1, 2)
+        first = np.cumsum(size[:, 0] * size[:, 1]) - size[:, 0] * size[:, 1]
+        return np.column_stack([size, first]).astype(np.int32)
 
     @property
     def lists(self):
@@ -403,9 +432,9 @@ class MeshNodes(NodeKind):
     def _assemble(self, grid, mat_base, global_materials):
         """Grid-space triangles, split so none spans more than two blocks per axis, and
         their per-triangle data."""
-        mats, tans, uvs, tbns = [], [], [], []
+        mats, tans, uvs, tbns, mapi = [], [], [], [], []
         base = mat_base
-        for m in self.meshes:
+        for mi, m in enumerate(self.meshes):
             mats.append(m.material_ids.astype(np.int64) + base)
             base += m.n_materials
             if self.orientation == "tangents":  # the triangles' own orientation (tri_prepare)
@@ -416,21 +445,25 @@ class MeshNodes(NodeKind):
                 if getattr(m, self.map_attr) is None:
                     tbns.append(np.zeros((m.n_faces, 9)))
                     uvs.append(np.zeros((m.n_faces, 3, 2)))
+                    mapi.append(np.full(m.n_faces, -1, np.int32))
                 else:
                     f = m.face_frames()
-                    if m.map_faces is not None:
-                        f[~m.map_faces] = 0.0
+                    fm = m.face_map()
+                    if self.map_attr == "normal_map" and m.normal_scale is not None:
+                        f[:, :6] *= m.normal_scale[:, None]  # glTF scale: the map's x and y, before the normalization
+                    f[fm < 0] = 0.0
                     tbns.append(f)
                     uvs.append(m.uvs[m.faces])
+                    mapi.append(np.where(fm >= 0, fm + self.map_base[mi], -1).astype(np.int32))
         # to grid space a vertex at a time, then the corners: the same float64 operations
         # on each coordinate as on the corners, on a third of the values or fewer
         tri = np.concatenate([np.take(grid.to_grid(m.vertices), m.faces, axis=0) for m in self.meshes])  # take: 4x a fancy index
         extra = {"mat": np.concatenate(mats) if global_materials > 1 else None,
                  "tan": np.concatenate(tans) if tans else None,
                  "tbn": np.concatenate(tbns) if self.has_map else None,
-                 "uv": np.concatenate(uvs) if self.has_map else None}
+                 "uv": np.concatenate(uvs) if self.has_map else None,
+                 "mapi": np.concatenate(mapi) if self.multi_map else None}
         tri, self._parent, extra, self._longest = _subdivide(tri, extra, grid.V / 2.0)
-        self.nmap = next((getattr(m, self.map_attr) for m in self.meshes if getattr(m, self.map_attr) is not None), None)
         return tri, extra
 
     @staticmethod
@@ -464,8 +497,10 @@ class MeshNodes(NodeKind):
         if self.has_map:
             pool.adopt("tri_uv", self.extra["uv"].astype(np.float32).reshape(-1, 6))
             pool.adopt("tri_tbn", self.extra["tbn"].astype(np.float32))
-            packed = self.packed_map  # read in place: no copy a call
+            packed = self.packed_map  # one map: read in place, no copy a call
             pool.adopt("nmap", packed if packed is not None else np.ascontiguousarray(self.nmap, np.float32))
+            if self.multi_map:  # each triangle's map (w, h, first texel); uncovered faces' any (a zero frame)
+                pool.adopt("tri_map", self.map_table()[np.maximum(self.extra["mapi"], 0)])
         return self.tri_n
 
     def skipped(self, n):
@@ -558,7 +593,8 @@ class MeshNodes(NodeKind):
                 pool.get("tri_rot", 8 * m),
                 self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
                 pool._bufs.get("nmap") if hm else None,
-                np.int32(self.nmap.shape[1] if hm else 0), np.int32(self.nmap.shape[0] if hm else 0),
+                np.int32(self.maps[0].shape[1] if hm else 0), np.int32(self.maps[0].shape[0] if hm else 0),
+                pool._bufs.get("tri_map") if self.multi_map else None,
                 c["skey"], c["aux"], c["orient"], c["mat"], c["mref"], pool.get("masks", 64 * cap, keep=64 * base), _U32(cap),
                 pool.get("emit_counters", 4096), c["brick_flag"], c["olist"] if self.lists else None,
                 _U32(_LIST_WORDS * (start + n_s) if self.lists else 0))

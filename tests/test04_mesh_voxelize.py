@@ -40,7 +40,8 @@ def _reference(mesh, R, V, rate=1.0, seed=0):
     nrm[~ok] = (0, 0, 1)
     # the kernels read the UVs and frames as float32 (emit.cl tri_uv, tri_tbn)
     mp = {} if mesh.normal_map is None else {
-        "uv": extra["uv"].astype(np.float32), "tbn": extra["tbn"].astype(np.float32), "nmap": mesh.normal_map}
+        "uv": extra["uv"].astype(np.float32), "tbn": extra["tbn"].astype(np.float32), "nmap": mesh.normal_maps,
+        "mapi": extra["mapi"]}
     r = rv.voxelize_mesh(t32, nrm, n, w, g.dims, seed=seed, material=extra["mat"], **mp)
     return r, g, tri
 
@@ -102,8 +103,11 @@ def test_normal_map_matches_reference(float_map, R, budget):
     assert np.abs(flat["sggx"] - r["sggx"]).max() > 0.05
 
 
-def test_helmet_normal_map_matches_reference():
-    mesh = Mesh.load(data_path("helmet/DamagedHelmet.glb"))
+@pytest.mark.parametrize("path", ["helmet/DamagedHelmet.glb", "plants/polyhaven_potted_plant_02.glb"])
+def test_real_normal_maps_match_reference(path):
+    # the helmet's one 2048^2 map; the potted plant's two 1024^2 maps, pot and leaves
+    mesh = Mesh.load(data_path(path))
+    assert len(mesh.normal_maps) == (1 if "helmet" in path else 2)
     v = pyvox.voxelize(mesh, resolution=48, voxels_per_block=16, progress=False)
     r, _, _ = _reference(mesh, 48, 16)
     np.testing.assert_array_equal(v.coords, r["coords"])
@@ -589,6 +593,84 @@ def test_map_covers_only_its_faces():
     np.testing.assert_allclose(one.sggx, r["sggx"], atol=2e-4)
 
 
+def _two_maps(n, float_second, seed=3):
+    """mapped_grid's surface with two maps of other sizes: faces k % 3 = 0, 1, 2 read map 0,
+    map 1 and none."""
+    g = mapped_grid(seed=seed, n=n)
+    rs = np.random.default_rng(seed + 1)
+    if float_second:
+        m1 = rs.random((5, 9, 3))
+        m1[..., 2] = 0.5 + 0.5 * m1[..., 2]
+    else:
+        m1 = np.concatenate([rs.integers(0, 256, (5, 9, 2)), rs.integers(128, 256, (5, 9, 1))], -1) / 255.0
+    mf = (np.arange(g.n_faces) % 3).astype(np.int32)
+    mf[mf == 2] = -1
+    return Mesh(g.vertices, g.faces, uvs=g.uvs, normal_map=[g.normal_map, m1], map_faces=mf)
+
+
+@pytest.mark.parametrize("layout", ["default", "group", "modulo"])
+@pytest.mark.parametrize("n,float_second,budget", [(5, False, None), (30, True, None), (30, False, 2 << 20)])
+def test_several_maps_match_reference(monkeypatch, layout, n, float_second, budget):
+    # each face reads its own map (emit.cl PV_MULTI_MAP: the maps' texels one after another,
+    # each triangle's (width, height, first texel)): large triangles (n = 5: chunks of one
+    # triangle, pv_map_orient8) and small ones (chunks of several, pv_map_orient8v, lanes of
+    # other maps), the group layout's and the modulo wrap's scalar lookups, packed bytes and
+    # float texels, one batch and several
+    V = sys.modules["pyvox.voxelize"]  # the module (pyvox.voxelize is also the function)
+    if layout == "group":
+        monkeypatch.setattr(V.MeshNodes, "chunk_emit", False)
+    elif layout == "modulo":
+        kernel = V.pcl.kernel
+        monkeypatch.setattr(V.pcl, "kernel", lambda ctx, prog, name, options=(): kernel(
+            ctx, prog, name, tuple(options) + (("-DPV_MAP_MODULO",) if prog == "emit" else ())))
+    mesh = _two_maps(n, float_second)
+    v = pyvox.voxelize(mesh, resolution=48, voxels_per_block=8, memory_budget=budget, progress=False)
+    assert "normal_map" in v.stats["passes"] and ("normal_map_bytes" in v.stats["passes"]) == (not float_second)
+    assert v.stats["batches"] >= (2 if budget else 1)
+    r, _, _ = _reference(mesh, 48, 8)
+    np.testing.assert_array_equal(v.coords, r["coords"])
+    np.testing.assert_array_equal(v.count, r["count"])
+    np.testing.assert_array_equal(v.coverage, r["coverage"].astype(np.float32))
+    np.testing.assert_array_equal(v.occupancy, r["occupancy"].astype(np.float32))
+    np.testing.assert_allclose(v.sggx, r["sggx"], atol=2e-4)
+    # map 1 matters: the same faces reading map 0 give other lobes
+    mf = mesh.map_faces.copy()
+    mf[mf == 1] = 0
+    one = Mesh(mesh.vertices, mesh.faces, uvs=mesh.uvs, normal_map=mesh.normal_maps, map_faces=mf)
+    assert np.abs(pyvox.voxelize(one, resolution=48, voxels_per_block=8, progress=False).sggx - v.sggx).max() > 0.05
+
+
+def test_maps_of_several_meshes_are_one_list():
+    # a call's meshes may each carry maps (the table's tea set beside a mapped table): the
+    # same volume as one mesh with both maps
+    a, b = mapped_grid(seed=1, n=12), mapped_grid(seed=2, n=9)
+    b = Mesh(b.vertices + (1.5, 0, 0), b.faces, uvs=b.uvs, normal_map=b.normal_map)
+    plain = Mesh(a.vertices + (0, 1.5, 0), a.faces)  # a call's meshes: material ids 0, 1, 2
+    two = pyvox.voxelize([a, b, plain], resolution=40, progress=False)
+    one = Mesh(np.r_[a.vertices, b.vertices, plain.vertices],
+               np.r_[a.faces, b.faces + len(a.vertices), plain.faces + len(a.vertices) + len(b.vertices)],
+               uvs=np.r_[a.uvs, b.uvs, np.zeros((len(plain.vertices), 2))],
+               material_ids=np.r_[np.zeros(a.n_faces, int), np.ones(b.n_faces, int), np.full(a.n_faces, 2)],
+               normal_map=[a.normal_map, b.normal_map],
+               map_faces=np.r_[np.zeros(a.n_faces, int), np.ones(b.n_faces, int), np.full(a.n_faces, -1)])
+    assert same_bits(pyvox.voxelize(one, resolution=40, progress=False), two)
+    assert "normal_map" in two.stats["passes"]
+
+
+def test_normal_scale_scales_the_maps_tilt():
+    # glTF normalTexture.scale: the map's x and y times s before the normalization; scale 0
+    # is the face normal, and s = 0.5 halves tan(tilt)
+    tilt = np.array([0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
+    nm = _unit_map(tilt)
+    for s, want in ((0.0, (0.0, 0.0, 1.0)), (0.5, (0.0, 0.5, 1.0)), (1.0, tilt)):
+        mesh = Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=nm, normal_scale=s)
+        v = pyvox.voxelize(mesh, resolution=16, progress=False)
+        w = np.asarray(want) / np.linalg.norm(want)
+        assert np.median(np.abs(_principal(v) @ w)) > np.cos(np.radians(1.0)), s
+        r, _, _ = _reference(mesh, 16, 64)
+        np.testing.assert_allclose(v.sggx, r["sggx"], atol=2e-4)
+
+
 def test_mirrored_uvs_keep_the_maps_v_axis():
     # a map tilting normals toward +v; on a quad whose u runs against x (a mirrored unwrap,
     # half of the Damaged Helmet) +v is still +y, so the tilt must be toward +y on both
@@ -657,10 +739,19 @@ def test_gltf_parts_without_the_texture_keep_face_normals(tmp_path):
     np.testing.assert_array_equal(mesh.normal_map, tex / np.float32(255))
     x = mesh.triangles()[:, :, 0].mean(1)
     np.testing.assert_array_equal(mesh.map_faces, (x < 2) | ((x > 6) & (x < 8)))
-    # two different textures: no map (one a mesh), said
-    with pytest.warns(UserWarning, match="2 different normal textures"):
-        two = Mesh.load(scene([(tex, True), (other, True)], "two.glb"))
-    assert two.normal_map is None and two.map_faces is None
+    # two different textures: a map each, on the faces of the part that carries it
+    two = Mesh.load(scene([(tex, True), (other, True), (None, True), (tex, True)], "two.glb"))
+    assert len(two.normal_maps) == 2 and two.map_faces.dtype == np.int32
+    np.testing.assert_array_equal(two.normal_maps[1], other / np.float32(255))
+    part = np.floor(two.triangles()[:, :, 0].mean(1) / 2).astype(int)  # the scene's part (dump keeps no order)
+    np.testing.assert_array_equal(two.map_faces, np.array([0, 1, -1, 0])[part])
+    v2 = pyvox.voxelize(two, resolution=64, progress=False)
+    d2 = _principal(v2)
+    cx2 = (v2.coords[:, 0] + 0.5) * v2.voxel_size + v2.origin[0]
+    want = np.array([0.3, 0.0, 1.0]) / np.linalg.norm([0.3, 0.0, 1.0])
+    for i, axis in enumerate((tilt, want, (0.0, 0.0, 1.0), tilt)):
+        sel = (cx2 > 2 * i + 0.05) & (cx2 < 2 * i + 0.95)
+        assert sel.sum() > 20 and np.median(np.abs(d2[sel] @ axis)) > np.cos(np.radians(2.0)), i
     v = pyvox.voxelize(mesh, resolution=64, progress=False)
     d = _principal(v)
     cx = (v.coords[:, 0] + 0.5) * v.voxel_size + v.origin[0]
@@ -706,8 +797,17 @@ def test_gltf_parts_without_the_texture_keep_face_normals(tmp_path):
      "carries a normal_map, which orientation='tangents' does not read"),
     (lambda: pyvox.voxelize(Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], tangent_map=np.full((4, 4, 3), 0.5)),
                             resolution=8), "orientation='tangents'"),
-    (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=np.full((4, 4, 3), 0.5), map_faces=[1, 0]),
+    (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=np.full((4, 4, 3), 0.5), map_faces=[0.5, 0]),
      "map_faces must be"),
+    (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=np.full((4, 4, 3), 0.5), map_faces=[1, 0]),
+     r"map_faces\[0\] = 1 is not a map index in \[-1, 1\)"),
+    (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=[np.full((4, 4, 3), 0.5)] * 2), "2 maps need map_faces"),
+    (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=[np.full((4, 4, 3), 0.5)] * 2,
+                  map_faces=np.ones(2, bool)), "must name each face's map"),
+    (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=[np.full((4, 4, 3), 0.5), np.full((2, 2, 3), 2.0)],
+                  map_faces=[0, 1]), r"normal_map\[1\] values must lie"),
+    (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=[]), "normal_map is an empty list"),
+    (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_scale=2.0), "normal_scale needs a normal_map"),
     (lambda: Mesh(_QUAD_V, _QUAD_F, map_faces=np.ones(2, bool)), "map_faces needs"),
 ])
 def test_bad_input(make, match):

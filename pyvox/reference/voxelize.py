@@ -162,7 +162,7 @@ def map_directions(b0, b1, uv, tbn, nmap):
     return d
 
 
-def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None, uv=None, tbn=None, nmap=None):
+def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None, uv=None, tbn=None, nmap=None, mapi=None):
     """The whole per-sample pipeline in numpy.
 
     Parameters
@@ -174,7 +174,8 @@ def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None, uv=None, tbn=
     material : (m,) int or None
     uv, tbn, nmap : a normal map (:func:`map_directions`) and each triangle's (m, 3, 2)
         corner UVs and (m, 9) frame: each sample's direction from the map instead of
-        ``normals``, except on triangles whose frame is zero (faces the map does not cover)
+        ``normals``, except on triangles whose frame is zero (faces the map does not cover);
+        ``nmap`` may be a list of maps, with ``mapi`` (m,) int each triangle's (-1: none)
 
     Returns
     -------
@@ -185,8 +186,15 @@ def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None, uv=None, tbn=
     wq = np.clip(np.rint(w[tid] * f32(65535)), 1, 65535) / 65535.0
     mat = None if material is None else np.asarray(material)[tid]
     if nmap is not None:  # each sample's own, through its record's orientation word
-        f = np.asarray(tbn)[tid]
-        d = oct_quantize(map_directions(b0, b1, np.asarray(uv)[tid], f, nmap))
+        f, uvs = np.asarray(tbn)[tid], np.asarray(uv)[tid]
+        maps = list(nmap) if isinstance(nmap, (list, tuple)) else [nmap]
+        ids = np.zeros(len(tid), np.int64) if mapi is None else np.asarray(mapi, np.int64)[tid]
+        d = np.tile([0.0, 0.0, 1.0], (len(tid), 1))
+        for k, img in enumerate(maps):
+            sel = ids == k
+            if sel.any():
+                d[sel] = map_directions(b0[sel], b1[sel], uvs[sel], f[sel], img)
+        d = oct_quantize(d)
         flat = ~np.any(f[:, 6:9] != 0.0, axis=1)  # a zero frame: a face the map does not cover
         d[flat] = np.asarray(normals)[tid[flat]]
     else:
