@@ -69,8 +69,34 @@ def _gltf_normal_textures(path):
     return out
 
 
+def _frozen(a):
+    """A read-only C-contiguous copy of a (the mesh's own: a caller's later writes to the
+    array it passed do not reach it, and its derived arrays are computed once)."""
+    a = np.array(a, order="C")
+    a.flags.writeable = False
+    return a
+
+
+def _cached(fn):
+    """A Mesh method computed once (the mesh's arrays are read-only): its read-only result."""
+    name = "_" + fn.__name__
+
+    def get(self):
+        cache = self.__dict__.setdefault("_derived", {})
+        if name not in cache:
+            out = fn(self)
+            for a in (out if isinstance(out, tuple) else (out,)):
+                if isinstance(a, np.ndarray):
+                    a.flags.writeable = False
+            cache[name] = out
+        return cache[name]
+    get.__name__, get.__doc__ = fn.__name__, fn.__doc__
+    return get
+
+
 class Mesh:
-    """A triangle mesh.
+    """A triangle mesh. Its arrays are read-only copies of the ones given (make a new Mesh
+    to change one), so its face normals and frames are computed once, on first use.
 
     Parameters
     ----------
@@ -120,29 +146,29 @@ class Mesh:
         if oob.any():
             i = int(np.argmax(oob.any(axis=1)))
             raise ValueError("face %d has a vertex index out of range [0, %d): %s" % (i, v.shape[0], f[i].tolist()))
-        self.vertices = v
-        self.faces = np.ascontiguousarray(f, dtype=np.int64)
+        self.vertices = _frozen(v)
+        self.faces = _frozen(f.astype(np.int64))
         m = self.faces.shape[0]
         self.normals = None
         if normals is not None:
             nv = np.asarray(normals, dtype=np.float64)
             _check(nv.shape == v.shape, "normals must be %s, got %s" % (v.shape, nv.shape))
             _check(np.isfinite(nv).all(), "normals hold NaN or Inf")
-            self.normals = nv
+            self.normals = _frozen(nv)
         self.uvs = None
         if uvs is not None:
             uv = np.asarray(uvs, dtype=np.float64)
             _check(uv.shape == (v.shape[0], 2), "uvs must be (%d, 2), got %s" % (v.shape[0], uv.shape))
             _check(np.isfinite(uv).all(), "uvs hold NaN or Inf")
-            self.uvs = uv
+            self.uvs = _frozen(uv)
         if material_ids is None:
-            self.material_ids = np.zeros(m, dtype=np.uint32)
+            self.material_ids = _frozen(np.zeros(m, dtype=np.uint32))
         else:
             mid = np.asarray(material_ids)
             _check(mid.shape == (m,), "material_ids must be (%d,), got %s" % (m, mid.shape))
             _check(np.issubdtype(mid.dtype, np.integer) and (mid >= 0).all() and (mid < 2**23).all(),
                    "material_ids must be integers in [0, 2^23)")
-            self.material_ids = mid.astype(np.uint32)
+            self.material_ids = _frozen(mid.astype(np.uint32))
         self.normal_maps = self._maps(normal_map, "normal_map")
         self.tangent_maps = self._maps(tangent_map, "tangent_map")
         counts = [len(x) for x in (self.normal_maps, self.tangent_maps) if x is not None]
@@ -155,15 +181,15 @@ class Mesh:
             if mf.dtype == bool:
                 _check(max(counts) == 1, "map_faces must name each face's map (int, -1 for none) with %d maps"
                        % max(counts))
-                self.map_faces = None if mf.all() else mf.copy()
+                self.map_faces = None if mf.all() else _frozen(mf)
             else:
                 bad = (mf < -1) | (mf >= min(counts))
                 _check(not bad.any(), "map_faces[%d] = %d is not a map index in [-1, %d)"
                        % (int(np.argmax(bad)), int(mf[np.argmax(bad)]) if bad.any() else 0, min(counts)))
                 if max(counts) == 1:
-                    self.map_faces = None if (mf == 0).all() else mf == 0
+                    self.map_faces = None if (mf == 0).all() else _frozen(mf == 0)
                 else:
-                    self.map_faces = mf.astype(np.int32)
+                    self.map_faces = _frozen(mf.astype(np.int32))
         elif counts and max(counts) > 1:
             raise ValueError("%d maps need map_faces: the map of each face (int, -1 for none)" % max(counts))
         self.normal_scale = None
@@ -171,7 +197,7 @@ class Mesh:
             ns = np.broadcast_to(np.asarray(normal_scale, dtype=np.float64), (m,))
             _check(np.isfinite(ns).all(), "normal_scale holds NaN or Inf")
             _check(self.normal_maps is not None, "normal_scale needs a normal_map")
-            self.normal_scale = None if (ns == 1.0).all() else ns.copy()
+            self.normal_scale = None if (ns == 1.0).all() else _frozen(ns)
         self.name = name
 
     def _maps(self, img, name):
@@ -270,6 +296,7 @@ class Mesh:
         """(m, 3, 3) float64 corner positions."""
         return np.take(self.vertices, self.faces, axis=0)  # 4x faster than a fancy index
 
+    @_cached
     def face_normals(self):
         """(m, 3) float64 unit face normals, (m,) float64 areas.
 
@@ -286,6 +313,7 @@ class Mesh:
             n = np.where((np.sum(vn * n, axis=1) < 0)[:, None], -n, n)
         return n, 0.5 * l
 
+    @_cached
     def _uv_derivatives(self):
         """Per face, the edges' UV determinant and dP/du, dP/dv times it: (det (m,),
         dpdu (m, 3), dpdv (m, 3)), or None without UVs."""
@@ -298,6 +326,7 @@ class Mesh:
         det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
         return det, e1 * d2[:, 1:2] - e2 * d1[:, 1:2], e2 * d1[:, 0:1] - e1 * d2[:, 0:1]
 
+    @_cached
     def face_tangents(self):
         """(m, 3) float64 unit tangents: from UV derivatives (dP/du) where UVs exist and
         are not degenerate, else the first edge; orthogonalised against the face normal."""
@@ -313,6 +342,7 @@ class Mesh:
         l = np.linalg.norm(tan, axis=1, keepdims=True)
         return np.where(l > 0, tan / np.where(l > 0, l, 1.0), 0.0)
 
+    @_cached
     def face_frames(self):
         """(m, 9) float64 tangent frames, rows T, B, N: T from :meth:`face_tangents`, N the
         face normal and B = s (N x T), where s = -1 on faces whose UVs are mirrored (dP/dv

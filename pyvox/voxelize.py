@@ -447,7 +447,7 @@ class MeshNodes(NodeKind):
                     uvs.append(np.zeros((m.n_faces, 3, 2)))
                     mapi.append(np.full(m.n_faces, -1, np.int32))
                 else:
-                    f = m.face_frames()
+                    f = np.array(m.face_frames())  # the mesh's is read-only
                     fm = m.face_map()
                     if self.map_attr == "normal_map" and m.normal_scale is not None:
                         f[:, :6] *= m.normal_scale[:, None]  # glTF scale: the map's x and y, before the normalization
