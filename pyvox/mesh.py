@@ -69,10 +69,10 @@ def _gltf_normal_textures(path):
     return out
 
 
-def _frozen(a):
+def _frozen(a, dtype=None):
     """A read-only C-contiguous copy of a (the mesh's own: a caller's later writes to the
     array it passed do not reach it, and its derived arrays are computed once)."""
-    a = np.array(a, order="C")
+    a = np.array(a, dtype=dtype, order="C")
     a.flags.writeable = False
     return a
 
@@ -147,7 +147,7 @@ class Mesh:
             i = int(np.argmax(oob.any(axis=1)))
             raise ValueError("face %d has a vertex index out of range [0, %d): %s" % (i, v.shape[0], f[i].tolist()))
         self.vertices = _frozen(v)
-        self.faces = _frozen(f.astype(np.int64))
+        self.faces = _frozen(f, np.int64)
         m = self.faces.shape[0]
         self.normals = None
         if normals is not None:
@@ -168,7 +168,7 @@ class Mesh:
             _check(mid.shape == (m,), "material_ids must be (%d,), got %s" % (m, mid.shape))
             _check(np.issubdtype(mid.dtype, np.integer) and (mid >= 0).all() and (mid < 2**23).all(),
                    "material_ids must be integers in [0, 2^23)")
-            self.material_ids = _frozen(mid.astype(np.uint32))
+            self.material_ids = _frozen(mid, np.uint32)
         self.normal_maps = self._maps(normal_map, "normal_map")
         self.tangent_maps = self._maps(tangent_map, "tangent_map")
         counts = [len(x) for x in (self.normal_maps, self.tangent_maps) if x is not None]
@@ -204,7 +204,7 @@ class Mesh:
         """A map or a list of maps -> a tuple of checked float32 maps, or None."""
         if img is None:
             return None
-        if isinstance(img, (list, tuple)) and img and all(np.ndim(x) == 3 for x in img):
+        if isinstance(img, (list, tuple)) and img and all(isinstance(x, np.ndarray) or np.ndim(x) == 3 for x in img):
             return tuple(self._map(x, "%s[%d]" % (name, k)) for k, x in enumerate(img))
         _check(not (isinstance(img, (list, tuple)) and not img), "%s is an empty list" % name)
         return (self._map(img, name),)

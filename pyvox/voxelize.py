@@ -425,6 +425,8 @@ class MeshNodes(NodeKind):
             p.append(self.map_attr)
             if self.packed_map is not None:
                 p.append(self.map_attr + "_bytes")
+            if self.multi_map:
+                p.append("multi_map")
         if self.lists:
             p.append("orientation_lists")
         return p
@@ -784,7 +786,8 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         ``list_samples`` (samples whose orientations went to orientation lists),
         ``mask_overflow`` / ``list_overflow`` (records written inline because mask slots or
         orientation-list room ran out: exact, only slower); ``passes`` holds
-        ``"normal_map_bytes"`` where an 8-bit normal map went to the device as packed bytes.
+        ``"normal_map_bytes"`` where an 8-bit normal map went to the device as packed bytes,
+        and ``"multi_map"`` where the faces read several maps (emit.cl PV_MULTI_MAP).
     """
     if client is not None:  # scale-out on Dask: same volume, one task per shard of blocks
         _check(subdivisions is None, "subdivisions is not passed to Dask workers yet; voxelize without client")

@@ -625,7 +625,8 @@ def test_several_maps_match_reference(monkeypatch, layout, n, float_second, budg
             ctx, prog, name, tuple(options) + (("-DPV_MAP_MODULO",) if prog == "emit" else ())))
     mesh = _two_maps(n, float_second)
     v = pyvox.voxelize(mesh, resolution=48, voxels_per_block=8, memory_budget=budget, progress=False)
-    assert "normal_map" in v.stats["passes"] and ("normal_map_bytes" in v.stats["passes"]) == (not float_second)
+    assert {"normal_map", "multi_map"} <= set(v.stats["passes"])
+    assert ("normal_map_bytes" in v.stats["passes"]) == (not float_second)
     assert v.stats["batches"] >= (2 if budget else 1)
     r, _, _ = _reference(mesh, 48, 8)
     np.testing.assert_array_equal(v.coords, r["coords"])
@@ -654,7 +655,8 @@ def test_maps_of_several_meshes_are_one_list():
                normal_map=[a.normal_map, b.normal_map],
                map_faces=np.r_[np.zeros(a.n_faces, int), np.ones(b.n_faces, int), np.full(a.n_faces, -1)])
     assert same_bits(pyvox.voxelize(one, resolution=40, progress=False), two)
-    assert "normal_map" in two.stats["passes"]
+    assert {"normal_map", "multi_map"} <= set(two.stats["passes"])
+    assert "multi_map" not in pyvox.voxelize(a, resolution=16, progress=False).stats["passes"]
 
 
 def test_normal_scale_scales_the_maps_tilt():
