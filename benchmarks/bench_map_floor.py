@@ -65,7 +65,7 @@ __kernel void map_floor(const uint n_chunks, __global const uint *chunk_tri, __g
         int8 up = u1 > u0;
         float8 b0 = up ? hx : u0 - hy, b1 = up ? u1 - hx : hy;
         if (mode == 0) { x ^= as_uint8(b0) ^ as_uint8(b1); continue; }
-        x ^= pv_map_orient8x(b0, b1, UV, F, nmap, map_w, map_h, 0);
+        x ^= pv_map_orient8x(b0, b1, UV, F, nmap, map_w, map_h, 0, (uint8)(0u));
     }
     uint4 h = x.lo ^ x.hi;
     out[c] = h.x ^ h.y ^ h.z ^ h.w;

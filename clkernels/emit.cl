@@ -101,9 +101,11 @@
 #define PV_MAP_O(t) 0
 #endif
 
-/* The normal map's direction at barycentrics (b0, b1) of triangle t (bilinear, repeat). */
+/* The normal map's direction at barycentrics (b0, b1) of triangle t (bilinear, repeat); where
+ * the map's vector is zero (a (0.5, 0.5, 0.5) texel), the word fb: the face's own orientation. */
 PV_FN uint pv_map_orient(uint t, float b0, float b1, __global const float *tri_uv, __global const float *tri_tbn,
-                         __global const PV_TEXEL *nmap, const int map_w, const int map_h, __global const int *tri_map)
+                         __global const PV_TEXEL *nmap, const int map_w, const int map_h, __global const int *tri_map,
+                         const uint fb)
 {
     const int mw = PV_MAP_W(t), mh = PV_MAP_H(t);
     const size_t mo = (size_t)PV_MAP_O(t);
@@ -139,8 +141,12 @@ PV_FN uint pv_map_orient(uint t, float b0, float b1, __global const float *tri_u
 #endif
         }
     pv_vec3 T = pv_load3(tri_tbn, 3 * t), Bt = pv_load3(tri_tbn, 3 * t + 1), N = pv_load3(tri_tbn, 3 * t + 2);
-    pv_vec3 d = pv_add3(pv_add3(pv_scale3(T, 2.0f * m[0] - 1.0f), pv_scale3(Bt, 2.0f * m[1] - 1.0f)),
-                        pv_scale3(N, 2.0f * m[2] - 1.0f));
+    const float ta = 2.0f * m[0] - 1.0f, tb = 2.0f * m[1] - 1.0f, tc = 2.0f * m[2] - 1.0f;
+    pv_vec3 d = pv_add3(pv_add3(pv_scale3(T, ta), pv_scale3(Bt, tb)), pv_scale3(N, tc));
+    /* the map's vector zero (|v| < 1e-6 in tangent space: rounding of a (0.5, 0.5, 0.5) texel's
+     * weights leaves ~1e-7 of an arbitrary direction; 8-bit maps have none below 1 / 255), or
+     * pv_normalize3's zero: the face's own orientation */
+    if (!(ta * ta + tb * tb + tc * tc > 1e-12f) || !(pv_dot3(d, d) > 1e-30f)) return fb;
     return pv_oct_encode(pv_normalize3(d));
 }
 
@@ -519,7 +525,7 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
             key = lb * PV_V3 + lv;
             o = tri_orient[t];
 #if defined(PV_NORMAL_MAP) && !defined(PV_MAP_NO_LOOKUP)
-            if (pv_tri_mapped(t, tri_tbn)) o = pv_map_orient(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map);
+            if (pv_tri_mapped(t, tri_tbn)) o = pv_map_orient(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map, o);
 #endif
         }
     }
@@ -579,7 +585,7 @@ typedef int pv_msize;  /* the one map: scalars, as before there were several */
 #define PV_MSIZE_F(x) ((float)(x))
 #endif
 PV_FN uint8 pv_map_orient8x(float8 b0, float8 b1, const float8 *UV, const float8 *F, __global const PV_TEXEL *nmap,
-                            const pv_msize MW, const pv_msize MH, const pv_msize MO)
+                            const pv_msize MW, const pv_msize MH, const pv_msize MO, const uint8 fb)
 {
     float8 b2 = 1.0f - b0 - b1;
     float8 u = UV[0] * b0 + UV[2] * b1 + UV[4] * b2;
@@ -629,7 +635,7 @@ PV_FN uint8 pv_map_orient8x(float8 b0, float8 b1, const float8 *UV, const float8
     float8 dx = (F[0] * a + F[3] * b) + F[6] * c, dy = (F[1] * a + F[4] * b) + F[7] * c, dz = (F[2] * a + F[5] * b) + F[8] * c;
     /* pv_normalize3 */
     float8 l2 = dx * dx + dy * dy + dz * dz;
-    int8 ok = l2 > 1e-30f;
+    int8 ok = (l2 > 1e-30f) & (a * a + b * b + c * c > 1e-12f);  /* pv_map_orient's zero tests */
     float8 inv = 1.0f / pv_sqrt8(l2);
     float8 nx = ok ? dx * inv : (float8)(0.0f), ny = ok ? dy * inv : (float8)(0.0f), nz = ok ? dz * inv : (float8)(1.0f);
     /* pv_oct_encode */
@@ -643,23 +649,25 @@ PV_FN uint8 pv_map_orient8x(float8 b0, float8 b1, const float8 *UV, const float8
     hx = hx > 0.0f ? hx : (float8)(0.0f); hx = hx < 1.0f ? hx : (float8)(1.0f);
     hy = hy > 0.0f ? hy : (float8)(0.0f); hy = hy < 1.0f ? hy : (float8)(1.0f);
     uint8 q = convert_uint8(hx * 65535.0f + 0.5f) | (convert_uint8(hy * 65535.0f + 0.5f) << 16);  /* floor of a positive */
-    return (sa > 0.0f) ? q : (uint8)(0x7fff7fffu);
+    return ok ? q : fb;  /* a zero vector: the face's own orientation (pv_map_orient) */
 }
 
 /* pv_map_orient8x for eight samples of triangle t */
 PV_FN uint8 pv_map_orient8(uint t, float8 b0, float8 b1, __global const float *tri_uv, __global const float *tri_tbn,
-                           __global const PV_TEXEL *nmap, const int map_w, const int map_h, __global const int *tri_map)
+                           __global const PV_TEXEL *nmap, const int map_w, const int map_h, __global const int *tri_map,
+                           const uint fb)
 {
     float8 UV[6], F[9];
     for (int k = 0; k < 6; ++k) UV[k] = (float8)(tri_uv[6 * t + k]);
     for (int k = 0; k < 9; ++k) F[k] = (float8)(tri_tbn[9 * t + k]);
-    return pv_map_orient8x(b0, b1, UV, F, nmap, (pv_msize)(PV_MAP_W(t)), (pv_msize)(PV_MAP_H(t)), (pv_msize)(PV_MAP_O(t)));
+    return pv_map_orient8x(b0, b1, UV, F, nmap, (pv_msize)(PV_MAP_W(t)), (pv_msize)(PV_MAP_H(t)), (pv_msize)(PV_MAP_O(t)),
+                           (uint8)(fb));
 }
 
 /* pv_map_orient8x for lane l's triangle tv[l] */
 PV_FN uint8 pv_map_orient8v(const uint *tv, float8 b0, float8 b1, __global const float *tri_uv,
                             __global const float *tri_tbn, __global const PV_TEXEL *nmap, const int map_w, const int map_h,
-                            __global const int *tri_map)
+                            __global const int *tri_map, const uint8 fb)
 {
     float uv[6][8] PV_A8, f[9][8] PV_A8;
     for (int l = 0; l < 8; ++l) {
@@ -672,9 +680,9 @@ PV_FN uint8 pv_map_orient8v(const uint *tv, float8 b0, float8 b1, __global const
 #ifdef PV_MULTI_MAP
     int mw[8] PV_A8, mh[8] PV_A8, mo[8] PV_A8;
     for (int l = 0; l < 8; ++l) { mw[l] = PV_MAP_W(tv[l]); mh[l] = PV_MAP_H(tv[l]); mo[l] = PV_MAP_O(tv[l]); }
-    return pv_map_orient8x(b0, b1, UV, F, nmap, *(int8 *)mw, *(int8 *)mh, *(int8 *)mo);
+    return pv_map_orient8x(b0, b1, UV, F, nmap, *(int8 *)mw, *(int8 *)mh, *(int8 *)mo, fb);
 #else
-    return pv_map_orient8x(b0, b1, UV, F, nmap, map_w, map_h, 0);
+    return pv_map_orient8x(b0, b1, UV, F, nmap, map_w, map_h, 0, fb);
 #endif
 }
 #endif
@@ -858,7 +866,7 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
 #if defined(PV_NORMAL_MAP) && defined(PV_MAP_NO_LOOKUP)
     *(uint8 *)(O + g) = (uint8)(ot);
 #elif defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
-    *(uint8 *)(O + g) = pv_tri_mapped(t, tri_tbn) ? pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map)
+    *(uint8 *)(O + g) = pv_tri_mapped(t, tri_tbn) ? pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map, ot)
                                                   : (uint8)(ot);
 #elif defined(PV_NORMAL_MAP)
     {
@@ -866,7 +874,7 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
         *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;
         const int mp = pv_tri_mapped(t, tri_tbn);
         for (int l = 0; l < 8; ++l)
-            O[g + l] = mp ? pv_map_orient(t, fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h, tri_map) : ot;
+            O[g + l] = mp ? pv_map_orient(t, fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h, tri_map, ot) : ot;
     }
 #else
     *(uint8 *)(O + g) = (uint8)(ot);
@@ -1052,7 +1060,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             {
                 int mk[8] PV_A8;
                 for (int l = 0; l < 8; ++l) mk[l] = pv_tri_mapped(tv[l], tri_tbn) ? -1 : 0;
-                uint8 mo = pv_map_orient8v(tv, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map);
+                uint8 mo = pv_map_orient8v(tv, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map, *(uint8 *)ov);
                 *(uint8 *)(O + g) = *(int8 *)mk ? mo : *(uint8 *)ov;
             }
 #elif defined(PV_NORMAL_MAP)
@@ -1061,7 +1069,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                 *(float8 *)fb0 = b0; *(float8 *)fb1 = b1;
                 for (int l = 0; l < 8; ++l)
                     O[g + l] = pv_tri_mapped(tv[l], tri_tbn)
-                               ? pv_map_orient(tv[l], fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h, tri_map) : ov[l];
+                               ? pv_map_orient(tv[l], fb0[l], fb1[l], tri_uv, tri_tbn, nmap, map_w, map_h, tri_map, ov[l]) : ov[l];
             }
 #else
             *(uint8 *)(O + g) = *(uint8 *)ov;

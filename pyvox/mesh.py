@@ -51,22 +51,33 @@ def _gltf_normal_textures(path):
         return {}  # trimesh has read it; what it did not keep stays at its defaults
     out = {}
     textures, images = doc.get("textures", []), doc.get("images", [])
-    names = [m.get("name") for m in doc.get("materials", [])]
     for mat in doc.get("materials", []):
         nt = mat.get("normalTexture")
-        if not isinstance(nt, dict) or not mat.get("name") or names.count(mat.get("name")) > 1:
-            continue  # a part finds its material by name (trimesh keeps no index): unnamed or shared, defaults
-        mime = None
+        if not isinstance(nt, dict) or not mat.get("name"):
+            continue  # a part finds its material by name (trimesh keeps no index): unnamed, defaults
+        what = None  # the image: its type, or the file it names
         try:
             tex = textures[int(nt.get("index", -1))]
             src = tex.get("source")
             for e in tex.get("extensions", {}).values():  # KHR_texture_basisu, EXT_texture_webp
                 src = e.get("source", src) if src is None else src
-            mime = images[int(src)].get("mimeType") if src is not None else None
+            img = images[int(src)] if src is not None else {}
+            what = img.get("mimeType")
+            if what is None and isinstance(img.get("uri"), str) and not img["uri"].startswith("data:"):
+                f = os.path.join(os.path.dirname(path), img["uri"])
+                what = ("file %s" if os.path.exists(f) else "missing file %s") % img["uri"]
         except (IndexError, TypeError, ValueError, AttributeError):
             pass
-        out[mat.get("name")] = (float(nt.get("scale", 1.0)), int(nt.get("texCoord", 0)), mime)
+        entry = (float(nt.get("scale", 1.0)), int(nt.get("texCoord", 0)), what)
+        name = mat.get("name")
+        # materials sharing a name that differ in what pyvox reads: no telling which is whose
+        old = out.get(name, entry)
+        out[name] = old if old is not AMBIGUOUS and old[:2] == entry[:2] else AMBIGUOUS
     return out
+
+
+#: ``_gltf_normal_textures``'s entry for a name two materials with different settings share
+AMBIGUOUS = ("ambiguous",)
 
 
 def _frozen(a, dtype=None):
@@ -194,17 +205,33 @@ class Mesh:
             raise ValueError("%d maps need map_faces: the map of each face (int, -1 for none)" % max(counts))
         self.normal_scale = None
         if normal_scale is not None:
-            ns = np.broadcast_to(np.asarray(normal_scale, dtype=np.float64), (m,))
+            ns = np.asarray(normal_scale, dtype=np.float64)
+            _check(ns.shape in ((), (m,)), "normal_scale must be a number or (%d,), got %s" % (m, ns.shape))
+            ns = np.broadcast_to(ns, (m,))
             _check(np.isfinite(ns).all(), "normal_scale holds NaN or Inf")
             _check(self.normal_maps is not None, "normal_scale needs a normal_map")
             self.normal_scale = None if (ns == 1.0).all() else _frozen(ns)
         self.name = name
+        self.__dict__["_sealed"] = True
+
+    #: the arrays a Mesh fixes at construction (its derived arrays are computed from them once)
+    _FIXED = frozenset({"vertices", "faces", "normals", "uvs", "material_ids", "normal_maps", "tangent_maps",
+                        "map_faces", "normal_scale"})
+
+    def __setattr__(self, name, value):
+        if name in self._FIXED and self.__dict__.get("_sealed"):
+            raise AttributeError("Mesh.%s is fixed once the mesh is made (its normals and frames are computed "
+                                 "from it once): make a new Mesh" % name)
+        object.__setattr__(self, name, value)
 
     def _maps(self, img, name):
         """A map or a list of maps -> a tuple of checked float32 maps, or None."""
         if img is None:
             return None
-        if isinstance(img, (list, tuple)) and img and all(isinstance(x, np.ndarray) or np.ndim(x) == 3 for x in img):
+        if isinstance(img, (list, tuple)) and img and any(isinstance(x, np.ndarray) or x is None or np.ndim(x) == 3
+                                                          for x in img):
+            for k, x in enumerate(img):
+                _check(x is not None, "%s[%d] is None (a list of maps holds images)" % (name, k))
             return tuple(self._map(x, "%s[%d]" % (name, k)) for k, x in enumerate(img))
         _check(not (isinstance(img, (list, tuple)) and not img), "%s is an empty list" % name)
         return (self._map(img, name),)
@@ -391,7 +418,7 @@ class Mesh:
         parts = [g for g in scene.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         if not parts:
             raise ValueError("%s holds no triangles" % path)
-        verts, faces, mids, uvs, texs, info, other_uv = [], [], [], [], [], [], []
+        verts, faces, mids, uvs, texs, info, other_uv, ambiguous = [], [], [], [], [], [], [], []
         declared = _gltf_normal_textures(path) if normal_map else {}
         base = 0
         part_uv = [getattr(p.visual, "uv", None) is not None and len(p.visual.uv) == len(p.vertices) for p in parts]
@@ -403,6 +430,9 @@ class Mesh:
             mat = getattr(p.visual, "material", None)
             tex = getattr(mat, "normalTexture", None) if mat is not None else None
             info.append(declared.get(getattr(mat, "name", None)) if mat is not None else None)
+            if info[-1] is AMBIGUOUS:
+                ambiguous.append(i)
+                info[-1] = None
             if tex is not None and info[-1] is not None and info[-1][1] != 0:
                 other_uv.append(i)  # trimesh reads TEXCOORD_0 alone
                 tex = None
@@ -427,10 +457,14 @@ class Mesh:
                 scales = [info[i][0] if info[i] is not None and part_map[i] >= 0 else 1.0 for i in range(len(parts))]
                 if any(s != 1.0 for s in scales):
                     scale = np.concatenate([np.full(len(p.faces), scales[i]) for i, p in enumerate(parts)])
-                bare = [i for i, t in enumerate(texs) if t is not None and not part_uv[i]]
-                if bare:
-                    warnings.warn("%s: parts %s carry a normal texture but no UVs; they keep their face "
-                                  "orientation" % (path, bare), stacklevel=2)
+            bare = [i for i, t in enumerate(texs) if t is not None and not part_uv[i]]
+            if bare:
+                warnings.warn("%s: parts %s carry a normal texture but no UVs; they keep their face "
+                              "orientation" % (path, bare), stacklevel=2)
+            if ambiguous:
+                warnings.warn("%s: parts %s use materials whose name other materials with another normalTexture "
+                              "scale or texCoord share (trimesh keeps no material index): scale 1 and TEXCOORD_0 "
+                              "assumed" % (path, ambiguous), stacklevel=2)
             if other_uv:
                 warnings.warn("%s: the normal textures of parts %s read texture coordinates other than TEXCOORD_0, "
                               "which trimesh does not load; they keep their face orientation" % (path, other_uv),

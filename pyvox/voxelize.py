@@ -133,6 +133,17 @@ class Grid:
         return g
 
 
+def _scale_frames(f, scale):
+    """glTF ``normalTexture.scale`` on (m, 9) frames T, B, N in place: the map's x and y times
+    s before the normalization, i.e. d = s a T + s b B + c N. |s| <= 1 scales T and B; a larger
+    one divides N by s instead (the same line, so the same axial lobe, where s T in float32
+    would overflow the squared length past |s| ~ 1e19), s clipped to 1e6 (1e-6 rad)."""
+    small = np.abs(scale) <= 1.0
+    f[small, :6] *= scale[small, None]
+    big = ~small
+    f[big, 6:9] /= np.clip(scale[big], -1e6, 1e6)[:, None]
+
+
 def _subdivide(tri, extra, max_edge):
     """Split triangles whose longest edge exceeds ``max_edge`` (grid units) 4-way at edge
     midpoints until none does; ``extra`` arrays (m, 3, k) of per-corner data are split
@@ -350,10 +361,14 @@ class MeshNodes(NodeKind):
                                     "load it with normal_map=False or give a tangent_map" if other == "normal_map"
                                     else "voxelize it with orientation='tangents'"))
         # every mesh's maps, one list: a face's map is its mesh's first index here plus its own
-        self.maps, self.map_base = [], []
+        self.maps, self.map_base, self.mesh_mapped = [], [], []
         for m in self.meshes:
+            # a mesh whose faces read none of its maps (map_faces all -1) is flat: no map pass for it
+            fm = m.face_map() if getattr(m, self.map_attr) is not None else None
+            self.mesh_mapped.append(fm is not None and bool((fm >= 0).any()))
             self.map_base.append(len(self.maps))
-            self.maps += list(getattr(m, self.map_attr + "s") or ())
+            if self.mesh_mapped[-1]:
+                self.maps += list(getattr(m, self.map_attr + "s"))
         self.has_map = bool(self.maps)
         self.multi_map = len(self.maps) > 1
         texels = sum(a.shape[0] * a.shape[1] for a in self.maps)
@@ -388,8 +403,8 @@ class MeshNodes(NodeKind):
         if PACKED_MAPS is False or not self.has_map:
             return None
         if "_packed" not in self.__dict__:
-            packed = [m.packed_map(self.map_attr, k) for m in self.meshes
-                      for k in range(len(getattr(m, self.map_attr + "s") or ()))]
+            packed = [m.packed_map(self.map_attr, k) for m, on in zip(self.meshes, self.mesh_mapped) if on
+                      for k in range(len(getattr(m, self.map_attr + "s")))]
             self._packed = (None if any(p is None for p in packed) else
                             packed[0] if len(packed) == 1 else np.concatenate([p.ravel() for p in packed]))
         return self._packed
@@ -444,7 +459,7 @@ class MeshNodes(NodeKind):
             if self.has_map:
                 # faces the map does not cover: a zero frame, which emit.cl reads as "the
                 # face's own orientation" (pv_tri_mapped)
-                if getattr(m, self.map_attr) is None:
+                if not self.mesh_mapped[mi]:
                     tbns.append(np.zeros((m.n_faces, 9)))
                     uvs.append(np.zeros((m.n_faces, 3, 2)))
                     mapi.append(np.full(m.n_faces, -1, np.int32))
@@ -452,7 +467,7 @@ class MeshNodes(NodeKind):
                     f = np.array(m.face_frames())  # the mesh's is read-only
                     fm = m.face_map()
                     if self.map_attr == "normal_map" and m.normal_scale is not None:
-                        f[:, :6] *= m.normal_scale[:, None]  # glTF scale: the map's x and y, before the normalization
+                        _scale_frames(f, m.normal_scale)
                     f[fm < 0] = 0.0
                     tbns.append(f)
                     uvs.append(m.uvs[m.faces])

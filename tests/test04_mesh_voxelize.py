@@ -673,6 +673,110 @@ def test_normal_scale_scales_the_maps_tilt():
         np.testing.assert_allclose(v.sggx, r["sggx"], atol=2e-4)
 
 
+def _edited_glb(src, dst, edit):
+    """A copy of GLB ``src`` at ``dst`` with its JSON chunk passed through ``edit(doc)``."""
+    import json
+    import struct
+    b = open(src, "rb").read()
+    n = struct.unpack_from("<I", b, 12)[0]
+    doc = json.loads(b[20:20 + n])
+    edit(doc)
+    j = json.dumps(doc).encode()
+    j += b" " * (-len(j) % 4)
+    body = struct.pack("<I", len(j)) + b"JSON" + j + b[20 + n:]
+    open(dst, "wb").write(b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body)
+    return str(dst)
+
+
+def test_gltf_normal_texture_fields(tmp_path):
+    # what trimesh drops from a glTF normalTexture, read from the file's JSON: scale (the
+    # leaves' 0.5), texCoord (1: trimesh has no such UVs, so flat, said), a name two materials
+    # share with other settings (defaults, said), parts without UVs (flat, said)
+    src = data_path("plants/polyhaven_potted_plant_02.glb")
+    base = Mesh.load(src)
+    assert len(base.normal_maps) == 2 and base.normal_scale is None
+    seen = {}
+    _edited_glb(src, tmp_path / "copy.glb", lambda doc: seen.update(doc=doc))
+    leaves = next(i for i, mt in enumerate(seen["doc"]["materials"]) if "leaves" in mt["name"])
+
+    def scale(doc):
+        doc["materials"][leaves]["normalTexture"]["scale"] = 0.5
+    m = Mesh.load(_edited_glb(src, tmp_path / "scale.glb", scale))
+    on_leaves = m.normal_scale == 0.5
+    assert 0 < on_leaves.sum() < m.n_faces and set(np.unique(m.normal_scale)) == {0.5, 1.0}
+    np.testing.assert_array_equal(m.face_map(), base.face_map())
+    assert len(np.unique(base.face_map()[on_leaves])) == 1  # the leaves' faces: one map
+
+    def texcoord(doc):
+        doc["materials"][leaves]["normalTexture"]["texCoord"] = 1
+    with pytest.warns(UserWarning, match="other than TEXCOORD_0"):
+        m = Mesh.load(_edited_glb(src, tmp_path / "tc.glb", texcoord))
+    assert len(m.normal_maps) == 1
+    assert (m.face_map()[on_leaves] == -1).all() and (m.face_map()[~on_leaves] == 0).all()
+
+    def dupname(doc):
+        doc["materials"][leaves]["normalTexture"]["scale"] = 0.5
+        for mt in doc["materials"]:
+            mt["name"] = "same"
+    with pytest.warns(UserWarning, match="scale 1 and TEXCOORD_0 assumed"):
+        m = Mesh.load(_edited_glb(src, tmp_path / "dup.glb", dupname))
+    assert m.normal_scale is None and len(m.normal_maps) == 2
+
+    def no_uvs(doc):
+        for me in doc["meshes"]:
+            for pr in me["primitives"]:
+                pr["attributes"].pop("TEXCOORD_0", None)
+    with pytest.warns(UserWarning, match="no UVs"):
+        m = Mesh.load(_edited_glb(src, tmp_path / "nouv.glb", no_uvs))
+    assert m.normal_map is None
+
+
+def test_zero_map_vectors_and_extreme_scales_keep_the_face():
+    # a (0.5, 0.5, 0.5) texel (no direction), or a z-only map under scale 0, gives a sample
+    # its face's own orientation (it used to be world +z), in the kernels and the reference
+    # alike; a scale of 1e20 (s T's squared length past float32) gives the in-plane tilt, as
+    # glTF's normalize((2c - 1) (s, s, 1)) does
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 0, 1], [0, 0, 1]], float)  # a vertical quad, normal +-y
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    flat = np.full((4, 4, 3), 0.5, np.float32)
+    z_only = np.full((4, 4, 3), 0.5, np.float32)
+    z_only[..., 2] = 1.0
+    tilt = _unit_map(np.array([np.sin(0.3), 0.0, np.cos(0.3)]))
+    for nm, sc, axis in ((flat, None, (0, 1, 0)), (z_only, 0.0, (0, 1, 0)), (tilt, 1e20, (1, 0, 0)),
+                         (tilt, -1e20, (1, 0, 0)), (tilt, 1e6, (1, 0, 0))):
+        mesh = Mesh(V, F, uvs=V[:, [0, 2]], normal_map=nm, normal_scale=sc)
+        v = pyvox.voxelize(mesh, resolution=16, progress=False)
+        assert np.abs(_principal(v) @ np.asarray(axis, float)).min() > np.cos(np.radians(1.0)), (sc, axis)
+        r, _, _ = _reference(mesh, 16, 64)
+        np.testing.assert_allclose(v.sggx, r["sggx"], atol=2e-4)
+
+
+def test_mesh_arrays_are_fixed():
+    # the frames are computed once, so a mesh's arrays cannot change under them: neither in
+    # place nor by rebinding (which used to give the old frames' volume), nor through the
+    # caller's array
+    V = _QUAD_V.copy()
+    m = Mesh(V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=_unit_map((0.0, 0.0, 1.0)))
+    m.face_frames()
+    with pytest.raises(ValueError, match="read-only"):
+        m.vertices[0, 0] = 5.0
+    for name in ("vertices", "faces", "uvs", "normal_maps", "map_faces", "normal_scale"):
+        with pytest.raises(AttributeError, match="make a new Mesh"):
+            setattr(m, name, getattr(m, name))
+    V[0, 0] = 5.0
+    assert m.vertices[0, 0] == 0.0
+    m.name = "renamed"  # not geometry
+
+
+def test_faces_reading_no_map_run_flat():
+    # map_faces all -1: no face reads a map, so no map pass (model what the scene needs)
+    nm = _unit_map((0.3, 0.0, 1.0))
+    none = Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=[nm, nm], map_faces=[-1, -1])
+    v = pyvox.voxelize(none, resolution=16, progress=False)
+    assert not {"normal_map", "multi_map", "orientation_lists"} & set(v.stats["passes"])
+    assert same_bits(v, pyvox.voxelize(Mesh(_QUAD_V, _QUAD_F), resolution=16, progress=False))
+
+
 def test_mirrored_uvs_keep_the_maps_v_axis():
     # a map tilting normals toward +v; on a quad whose u runs against x (a mirrored unwrap,
     # half of the Damaged Helmet) +v is still +y, so the tilt must be toward +y on both
@@ -809,6 +913,10 @@ def test_gltf_parts_without_the_texture_keep_face_normals(tmp_path):
     (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=[np.full((4, 4, 3), 0.5), np.full((2, 2, 3), 2.0)],
                   map_faces=[0, 1]), r"normal_map\[1\] values must lie"),
     (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=[]), "normal_map is an empty list"),
+    (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=[np.full((4, 4, 3), 0.5), None], map_faces=[0, 1]),
+     r"normal_map\[1\] is None"),
+    (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_map=np.full((4, 4, 3), 0.5), normal_scale=[1, 2, 3]),
+     r"normal_scale must be a number or \(2,\)"),
     (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_scale=2.0), "normal_scale needs a normal_map"),
     (lambda: Mesh(_QUAD_V, _QUAD_F, map_faces=np.ones(2, bool)), "map_faces needs"),
 ])

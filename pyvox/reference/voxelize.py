@@ -136,7 +136,8 @@ def map_directions(b0, b1, uv, tbn, nmap):
 
     Returns
     -------
-    (N, 3) float64 unit directions ((0, 0, 1) where the map's vector is zero)
+    (N, 3) float64 unit directions (NaN where the map's vector is zero: emit.cl gives such a
+    sample its face's own orientation)
     """
     b0, b1 = np.asarray(b0, np.float64), np.asarray(b1, np.float64)
     uv = np.asarray(uv, np.float64)
@@ -156,9 +157,9 @@ def map_directions(b0, b1, uv, tbn, nmap):
     f = np.asarray(tbn, np.float64).reshape(-1, 3, 3)
     d = np.einsum("nk,nki->ni", 2.0 * m - 1.0, f)
     ln = np.linalg.norm(d, axis=1)
-    ok = ln > 1e-15
+    ok = (ln > 1e-15) & (np.sum((2.0 * m - 1.0) ** 2, axis=1) > 1e-12)  # emit.cl's zero tests
     d[ok] /= ln[ok, None]
-    d[~ok] = (0.0, 0.0, 1.0)
+    d[~ok] = np.nan
     return d
 
 
@@ -194,8 +195,10 @@ def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None, uv=None, tbn=
             sel = ids == k
             if sel.any():
                 d[sel] = map_directions(b0[sel], b1[sel], uvs[sel], f[sel], img)
+        zero = np.isnan(d[:, 0])  # the map's vector is zero there: the face's orientation
+        d[zero] = (0.0, 0.0, 1.0)
         d = oct_quantize(d)
-        flat = ~np.any(f[:, 6:9] != 0.0, axis=1)  # a zero frame: a face the map does not cover
+        flat = ~np.any(f[:, 6:9] != 0.0, axis=1) | zero  # a zero frame: a face the map does not cover
         d[flat] = np.asarray(normals)[tid[flat]]
     else:
         d = np.asarray(normals)[tid]
