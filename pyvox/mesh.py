@@ -444,11 +444,13 @@ class Mesh:
             # it with UVs to read it by
             def _same(a, b):
                 return a is not None and b is not None and a.shape == b.shape and np.array_equal(a, b)
-            cand = [i for i, t in enumerate(texs) if t is not None and part_uv[i]]
-            kinds = [i for i in cand if not any(_same(texs[i], texs[j]) for j in cand if j < i)]
+            kinds, part_map = [], [-1] * len(parts)  # kinds: the first part of each distinct texture
+            for i, t in enumerate(texs):
+                if t is not None and part_uv[i]:
+                    k = next((k for k, j in enumerate(kinds) if _same(t, texs[j])), len(kinds))
+                    kinds += [i] if k == len(kinds) else []
+                    part_map[i] = k
             if kinds:
-                part_map = [next((k for k, j in enumerate(kinds) if i in cand and _same(texs[i], texs[j])), -1)
-                            for i in range(len(parts))]
                 nm = [texs[j].astype(np.float32) / np.float32(255) for j in kinds]
                 face_map = np.concatenate([np.full(len(p.faces), part_map[i], np.int32) for i, p in enumerate(parts)])
                 mapped = face_map if len(kinds) > 1 else face_map == 0

@@ -673,17 +673,24 @@ def test_normal_scale_scales_the_maps_tilt():
         np.testing.assert_allclose(v.sggx, r["sggx"], atol=2e-4)
 
 
-def _edited_glb(src, dst, edit):
-    """A copy of GLB ``src`` at ``dst`` with its JSON chunk passed through ``edit(doc)``."""
+def _glb_json(src):
+    """GLB ``src``'s JSON chunk as a dict, and the bytes after it (the BIN chunk)."""
     import json
     import struct
     b = open(src, "rb").read()
     n = struct.unpack_from("<I", b, 12)[0]
-    doc = json.loads(b[20:20 + n])
+    return json.loads(b[20:20 + n]), b[20 + n:]
+
+
+def _edited_glb(src, dst, edit):
+    """A copy of GLB ``src`` at ``dst`` with its JSON chunk passed through ``edit(doc)``."""
+    import json
+    import struct
+    doc, rest = _glb_json(src)
     edit(doc)
     j = json.dumps(doc).encode()
     j += b" " * (-len(j) % 4)
-    body = struct.pack("<I", len(j)) + b"JSON" + j + b[20 + n:]
+    body = struct.pack("<I", len(j)) + b"JSON" + j + rest
     open(dst, "wb").write(b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body)
     return str(dst)
 
@@ -695,9 +702,7 @@ def test_gltf_normal_texture_fields(tmp_path):
     src = data_path("plants/polyhaven_potted_plant_02.glb")
     base = Mesh.load(src)
     assert len(base.normal_maps) == 2 and base.normal_scale is None
-    seen = {}
-    _edited_glb(src, tmp_path / "copy.glb", lambda doc: seen.update(doc=doc))
-    leaves = next(i for i, mt in enumerate(seen["doc"]["materials"]) if "leaves" in mt["name"])
+    leaves = next(i for i, mt in enumerate(_glb_json(src)[0]["materials"]) if "leaves" in mt["name"])
 
     def scale(doc):
         doc["materials"][leaves]["normalTexture"]["scale"] = 0.5

@@ -155,9 +155,10 @@ def map_directions(b0, b1, uv, tbn, nmap):
     m = ((1 - ax) * (1 - ay) * nmap[y0, x0] + ax * (1 - ay) * nmap[y0, x1]
          + (1 - ax) * ay * nmap[y1, x0] + ax * ay * nmap[y1, x1])
     f = np.asarray(tbn, np.float64).reshape(-1, 3, 3)
-    d = np.einsum("nk,nki->ni", 2.0 * m - 1.0, f)
+    t = 2.0 * m - 1.0  # the tangent-space vector
+    d = np.einsum("nk,nki->ni", t, f)
     ln = np.linalg.norm(d, axis=1)
-    ok = (ln > 1e-15) & (np.sum((2.0 * m - 1.0) ** 2, axis=1) > 1e-12)  # emit.cl's zero tests
+    ok = (ln > 1e-15) & (np.sum(t * t, axis=1) > 1e-12)  # emit.cl's zero tests
     d[ok] /= ln[ok, None]
     d[~ok] = np.nan
     return d
