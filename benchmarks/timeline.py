@@ -57,6 +57,7 @@ def main(argv=None):
     ap.add_argument("--mesh", help="a mesh file instead")
     ap.add_argument("--resolution", type=int, default=512, help="the mesh's resolution")
     ap.add_argument("--conservative", action="store_true", help="voxelize with conservative=True")
+    ap.add_argument("--no-map", action="store_true", help="load the mesh without its normal maps (flat shading)")
     ap.add_argument("--gaps", type=float, default=None, metavar="MS",
                     help="also list the device's idle gaps longer than MS milliseconds, by the command after each")
     ap.add_argument("--json", default=os.path.join(HERE, "results", "timeline.json"))
@@ -73,7 +74,7 @@ def main(argv=None):
         vkw = dict(resolution=32 * args.res, voxels_per_block=args.res, subdivisions=60)
         warm = pyvox.Curves(np.array([[0, 0, 0], [1, 0.5, 0.2], [2, 0, 0.1]]), [3], 0.01)
     else:
-        prims = warm = pyvox.Mesh.load(args.mesh)
+        prims = warm = pyvox.Mesh.load(args.mesh, normal_map=not args.no_map)
         vkw = dict(resolution=args.resolution)
     if args.conservative:
         vkw["conservative"] = True

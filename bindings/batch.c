@@ -200,3 +200,73 @@ PyObject *pv_longest_edges(PyObject *self, PyObject *args)
     Py_END_ALLOW_THREADS
     Py_RETURN_NONE;
 }
+
+/* plan_cells(tri (m, 3, 3) float64, n (m,) uint32, sizes (k,) float64, grow, out (k, m) uint32):
+ * out[j][i] = min(ceil(cells), n[i], out[j-1][i]) (with 2^32 - 1 as the cap), cells the
+ * volume in cubes of side sizes[j] of triangle i grown by a cube of side 2 + 2 grow / size
+ * (voxelize.MeshNodes.plan_bounds: sd^3 + 0.5 sd^2 sum |e|_1 / s + 0.5 sd |e0 x -e2|_1 / s^2),
+ * numpy's operations in numpy's order: the same bits. */
+PyObject *pv_plan_cells(PyObject *self, PyObject *args)
+{
+    PyArrayObject *ta, *na, *sa, *oa;
+    double grow;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!O!dO!", &PyArray_Type, &ta, &PyArray_Type, &na, &PyArray_Type, &sa, &grow,
+                          &PyArray_Type, &oa))
+        return NULL;
+    if (PyArray_TYPE(ta) != NPY_FLOAT64 || PyArray_NDIM(ta) != 3 || PyArray_DIM(ta, 1) != 3 || PyArray_DIM(ta, 2) != 3
+        || !PyArray_IS_C_CONTIGUOUS(ta) || PyArray_TYPE(na) != NPY_UINT32 || PyArray_NDIM(na) != 1
+        || PyArray_DIM(na, 0) != PyArray_DIM(ta, 0) || !PyArray_IS_C_CONTIGUOUS(na) || PyArray_TYPE(sa) != NPY_FLOAT64
+        || PyArray_NDIM(sa) != 1 || !PyArray_IS_C_CONTIGUOUS(sa) || PyArray_TYPE(oa) != NPY_UINT32
+        || PyArray_NDIM(oa) != 2 || PyArray_DIM(oa, 0) != PyArray_DIM(sa, 0) || PyArray_DIM(oa, 1) != PyArray_DIM(ta, 0)
+        || !PyArray_IS_C_CONTIGUOUS(oa)) {
+        PyErr_SetString(PyExc_ValueError, "plan_cells: (m, 3, 3) float64 triangles, (m,) uint32 counts, (k,) float64 "
+                                          "sizes, a float grow and a (k, m) uint32 output");
+        return NULL;
+    }
+    const npy_intp m = PyArray_DIM(ta, 0), k = PyArray_DIM(sa, 0);
+    const double *t = (const double *)PyArray_DATA(ta), *sz = (const double *)PyArray_DATA(sa);
+    const npy_uint32 *n = (const npy_uint32 *)PyArray_DATA(na);
+    npy_uint32 *o = (npy_uint32 *)PyArray_DATA(oa);
+    if (k > 8) {
+        PyErr_SetString(PyExc_ValueError, "plan_cells: at most 8 sizes");
+        return NULL;
+    }
+    double cf[32];  /* each size's sd^3 (Python's float pow), 0.5 sd sd, 0.5 sd and s^2 */
+    for (npy_intp j = 0; j < k; ++j) {
+        double s = sz[j], sd = 2.0 + 2.0 * grow / s;
+        cf[4 * j] = pow(sd, 3.0);
+        cf[4 * j + 1] = 0.5 * sd * sd;
+        cf[4 * j + 2] = 0.5 * sd;
+        cf[4 * j + 3] = s * s;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (npy_intp i = 0; i < m; ++i) {
+        const double *p = t + 9 * i;
+        double e[3][3];
+        for (int c = 0; c < 3; ++c) {
+            e[0][c] = p[3 + c] - p[c];
+            e[1][c] = p[6 + c] - p[3 + c];
+            e[2][c] = p[c] - p[6 + c];
+        }
+        /* sum(np.abs(x).sum(axis=1) for x in e): 0 + each edge's (|x| + |y|) + |z| */
+        double l1 = 0.0;
+        for (int j = 0; j < 3; ++j)
+            l1 = l1 + ((fabs(e[j][0]) + fabs(e[j][1])) + fabs(e[j][2]));
+        /* np.cross(e0, -e2) */
+        double b0 = -e[2][0], b1 = -e[2][1], b2 = -e[2][2];
+        double cx = e[0][1] * b2 - e[0][2] * b1, cy = e[0][2] * b0 - e[0][0] * b2, cz = e[0][0] * b1 - e[0][1] * b0;
+        double a1 = (fabs(cx) + fabs(cy)) + fabs(cz);
+        double prev = (double)n[i];
+        for (npy_intp j = 0; j < k; ++j) {
+            const double *q = cf + 4 * j;
+            double cells = q[0] + q[1] * l1 / sz[j] + q[2] * a1 / q[3];
+            double v = ceil(cells);
+            v = v < prev ? v : prev;  /* np.minimum of finite values */
+            prev = v;
+            o[j * m + i] = v < 4294967295.0 ? (npy_uint32)v : 4294967295u;
+        }
+    }
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}

@@ -29,6 +29,8 @@ static PyMethodDef methods[] = {
      "((p - origin) / h and r / h in float64)"},
     {"longest_edges", pv_longest_edges, METH_VARARGS,
      "longest_edges(tri, out): (m,) longest edge of (m, 3, 3) float64 triangles (voxelize._longest_edges)"},
+    {"plan_cells", pv_plan_cells, METH_VARARGS,
+     "plan_cells(tri, n, sizes, grow, out): each triangle's grown-cell bound at each size (MeshNodes.plan_bounds)"},
     {"block_samples", pv_block_samples, METH_VARARGS,
      "block_samples(node_list, block_off, node_n, out): each block's samples over its (node, block) pairs"},
     {"batch_nodes", pv_batch_nodes, METH_VARARGS,

@@ -190,6 +190,21 @@ def _longest_edges(tri):
     return _longest_edges_np(tri)
 
 
+def _plan_cells_np(tri, n, sizes):
+    """(len(sizes), m) uint32: MeshNodes.plan_bounds's cell bounds of (m, 3, 3) triangles
+    with ``n`` samples each, at each cube size, each capped by the one before (and by n)."""
+    n = np.asarray(n).astype(np.float64)
+    e = [tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1], tri[:, 0] - tri[:, 2]]
+    l1 = sum(np.abs(x).sum(axis=1) for x in e)
+    a1 = np.abs(np.cross(e[0], -e[2])).sum(axis=1)
+    out, prev = [], n
+    for size in sizes:
+        sd = 2.0 + 2.0 * _GROW / size
+        prev = np.minimum(np.ceil(sd ** 3 + 0.5 * sd * sd * l1 / size + 0.5 * sd * a1 / (size * size)), prev)
+        out.append(np.minimum(prev, 2**32 - 1).astype(np.uint32))
+    return np.stack(out)
+
+
 def _longest_edges_np(tri):
     e = None
     for a, b in ((1, 0), (2, 1), (0, 2)):
@@ -663,20 +678,20 @@ class MeshNodes(NodeKind):
         _GROW's float32 slack) on every side, so the voxels are at most the volume of that
         Minkowski sum, ``s^3 + s^2/2 sum |e|_1 + s/2 |e1 x e2|_1`` for a cube of side ``s``
         (mixed volumes; the L1 norms are the cube's projections), and at most its samples.
-        Bricks: the same in brick units. Unlike candidates a voxel, this holds at any rate."""
+        Bricks: the same in brick units. Unlike candidates a voxel, this holds at any rate.
+        The voxels and bricks in C (``_ext.plan_cells``, 30x faster: 28 ms of host time
+        between the vertex map and the first batch on the potted plant at 512, the device
+        idle), :func:`_plan_cells_np` elsewhere; the same bits."""
         t = self.tri
-        n = self.tri_n.astype(np.float64)
-        e = [t[:, 1] - t[:, 0], t[:, 2] - t[:, 1], t[:, 0] - t[:, 2]]
-        l1 = sum(np.abs(x).sum(axis=1) for x in e)
-        a1 = np.abs(np.cross(e[0], -e[2])).sum(axis=1)
-
-        def cells(size):
-            sd = 2.0 + 2.0 * _GROW / size
-            return sd ** 3 + 0.5 * sd * sd * l1 / size + 0.5 * sd * a1 / (size * size)
-        vox = np.minimum(np.ceil(cells(1.0)), n)
-        bricks = np.minimum(np.ceil(cells(float(min(8, grid.V)))), vox)
-        masks = np.ceil(1.5 * self._mask_estimates(np.arange(self.m)))
-        return tuple(np.minimum(x, 2**32 - 1).astype(np.uint32) for x in (vox, bricks, masks))
+        sizes = np.array([1.0, float(min(8, grid.V))])
+        if t.dtype == np.float64 and t.flags.c_contiguous and t.ndim == 3 and self.tri_n.dtype == np.uint32:
+            from . import _ext
+            vb = np.empty((2, len(t)), np.uint32)
+            _ext.plan_cells(t, np.ascontiguousarray(self.tri_n), sizes, float(_GROW), vb)
+        else:
+            vb = _plan_cells_np(t, self.tri_n, sizes)
+        masks = np.minimum(np.ceil(1.5 * self._mask_estimates(np.arange(self.m))), 2**32 - 1).astype(np.uint32)
+        return vb[0], vb[1], masks
 
     def conservative(self, ctx, sampled):
         return _conservative(ctx.queue, ctx.K, ctx.pool, self.b_tri, self.tri, self.m, ctx.grid, sampled,

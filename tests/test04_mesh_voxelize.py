@@ -319,6 +319,33 @@ def test_longest_edges_in_c_give_numpys_bits():
     assert not view.flags.c_contiguous and np.array_equal(V_._longest_edges(view), V_._longest_edges(t))
 
 
+def test_plan_cells_in_c_give_numpys_bits():
+    # _ext.plan_cells (the memory plan's voxel and brick bounds a triangle) against
+    # _plan_cells_np: the same bits at every scale, with counts that cap the bound (0, small,
+    # 2^32 - 1), on degenerate triangles, and the bricks capped by the voxels (that the
+    # bound holds: test_memory_budget_holds_at_low_rates_and_conservative)
+    import importlib
+    V_ = importlib.import_module("pyvox.voxelize")
+    from pyvox import _ext
+    rng = np.random.default_rng(5)
+    for scale in (1e-9, 0.3, 40.0, 3e4):
+        t = rng.normal(size=(30000, 3, 3)) * scale + rng.normal(size=(30000, 1, 3)) * 100
+        t[:100, 1] = t[:100, 0]
+        t[100:200] = t[100:200, :1]
+        n = rng.integers(0, 5000, len(t)).astype(np.uint32)
+        n[:50] = 0
+        n[200:300] = 2**32 - 1
+        for sizes in ([1.0, 8.0], [1.0, 2.0, 4.0]):
+            sz = np.array(sizes)
+            got = np.empty((len(sz), len(t)), np.uint32)
+            _ext.plan_cells(t, n, sz, float(V_._GROW), got)
+            want = V_._plan_cells_np(t, n, sz)
+            assert np.array_equal(got, want), (scale, sizes)
+            assert (got[1:] <= got[:-1]).all() and (got[0] <= n).all() and (got[:, :50] == 0).all()
+    with pytest.raises(ValueError, match="plan_cells"):
+        _ext.plan_cells(t.astype(np.float32), n, np.array([1.0]), 0.125, np.empty((1, len(t)), np.uint32))
+
+
 def test_overlap_finish_matches_the_reference(ctx):
     # conservative.cl overlap_finish, a work-item a missed voxel: its pairs' L3 masks ORed
     # into packed coverage counts (the numpy reference rv.cover_counts) and its lobe fitted
