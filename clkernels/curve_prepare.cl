@@ -159,3 +159,60 @@ __kernel void curve_block_write(const uint m,
                 ++o;
             }
 }
+
+/* The batch plan's bounds for node i (pyvox/voxelize.py _MemoryPlan), from above: the leaf
+ * voxels its samples can land in, the bricks (cells of side `brick`) of those, and the
+ * moment records (payload slots) it can make.
+ * A cell of side s that holds a sample meets the node's grown box (the block test's), so
+ * cells <= the box's cells; and it lies within s sqrt(3) of the node's tube (its piece's
+ * points within g = the larger end radius + grow of the centre line, of length <= the
+ * speed bound v), so cells <= Vol(tube of radius g + s sqrt 3) / s^3 <= (pi rho^2 v +
+ * 4/3 pi rho^3) / s^3 (the volume of a curve's neighbourhood; cells are disjoint). Both
+ * in float32 with 1e-3 slack and rounded up, capped by the samples n (voxels), by the voxels
+ * (bricks), and the payloads by n / PV_RUN_MIN (a moment record holds >= 3 of the
+ * chunk's samples) and by the voxels times the node's chunks of `chunk` samples. */
+PV_FN float pv_cells_bound(pv_vec3 lo, pv_vec3 hi, float g, float v, float s)
+{
+    float inv = 1.0f / s, box = 1.0f;
+    float mn[3] = {lo.x, lo.y, lo.z}, mx[3] = {hi.x, hi.y, hi.z};
+    for (int k = 0; k < 3; ++k)
+        box *= pv_floorf((mx[k] + g) * inv) - pv_floorf((mn[k] - g) * inv) + 1.0f;
+    float rho = (g + 1.7320508f * s) * inv, len = v * inv;
+    float tube = PV_PI * rho * rho * len + 4.18879020f * rho * rho * rho;
+    return ceil(pv_fminf(box, tube) * 1.001f) + 1.0f;
+}
+
+__kernel void curve_plan_bounds(const uint m,
+                                __global const float *cp,
+                                __global const uint *seg,
+                                __global const uint *node_seg,
+                                __global const uint *node_part,
+                                __global const float *radius,
+                                __global const uint *pack,
+                                const float grow,
+                                const float brick,       /* a brick's side in voxels */
+                                const uint chunk,        /* samples a chunk (curve_emit.cl PV_CHUNK) */
+                                const uint run_min,      /* samples a moment record holds at least */
+                                __global uint *vox,      /* (m,) */
+                                __global uint *bricks,   /* (m,) */
+                                __global uint *payload)  /* (m,) */
+{
+    uint i = get_global_id(0);
+    if (i >= m) return;
+    uint p = pack[i];
+    uint n = (p & 0xffffu) * (p >> 16);
+    if (n == 0u) { vox[i] = bricks[i] = payload[i] = 0u; return; }
+    uint s, part;
+    pv_node_of(i, node_seg, node_part, &s, &part);
+    float t0, dt;
+    pv_piece_range(part, &t0, &dt);
+    pv_vec3 lo, hi;
+    float v = pv_piece_hull(pv_load_span(cp, seg, s), t0, dt, &lo, &hi);
+    float g = pv_fmaxf(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]) + grow;
+    float fv = pv_fminf(pv_cells_bound(lo, hi, g, v, 1.0f), (float)n);
+    float fb = pv_fminf(pv_cells_bound(lo, hi, g, v, brick), fv);
+    uint nv = (uint)fv, chunks = (n + chunk - 1u) / chunk;
+    vox[i] = nv;
+    bricks[i] = (uint)fb;
+    payload[i] = (uint)pv_fminf((float)(n / run_min), (float)nv * (float)chunks);
+}

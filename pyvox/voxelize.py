@@ -1383,6 +1383,8 @@ def _reserve_batch_buffers(pool, n_slots, room, BV, NBB, mp, fields, outs):
         pool.get(nm_, 4 * rb)
     pool.get("hist", 4 * BV * rb)
     pool.get("masks", 64 * room["masks"])
+    if room.get("moms"):
+        pool.get("moms", 24 * room["moms"])
     for nm_ in ("brick_flag", "brick_rank"):
         pool.get(nm_, 4 * NBB * room["blocks"])
     pool.get("block_org", 12 * room["blocks"])
@@ -1404,11 +1406,12 @@ class _MemoryPlan:
     """The device bytes of the batches, from above, for planning them within the budget.
 
     A block's bytes (``cost``): its candidates' record slots (with the emitters' padding)
-    and sorted records (at most one a slot), and, for triangles, the voxels and bricks its
-    triangles' samples can land in (:meth:`MeshNodes.plan_bounds`, at most the block's
-    V^3 voxels and its bricks), the mask slots they are given, and their per-triangle
-    emission arrays; other kinds keep a share a candidate (their ``bytes_per_sample`` + 8
-    for voxels and histogram). ``reserve(batches)``: the batch buffers' bytes when each
+    and sorted records (at most one a slot), and, for triangles and curves, the voxels and
+    bricks its nodes' samples can land in (``plan_bounds``: :meth:`MeshNodes.plan_bounds`,
+    :meth:`CurveNodes.plan_bounds`; at most the block's V^3 voxels and its bricks), the
+    mask slots they are given (a curve's moment records: a mask and six sums each), and a
+    mesh's per-triangle emission arrays; a kind without bounds keeps a share a candidate
+    (its ``bytes_per_sample`` + 8 for voxels and histogram). ``reserve(batches)``: the batch buffers' bytes when each
     is as large as the largest batch needs (they are kept from batch to batch; :meth:`largest`);
     ``batch_bytes``: a batch's fixed part (counters, the least mask slots, padding)."""
 
@@ -1424,7 +1427,7 @@ class _MemoryPlan:
         self.pair_bytes = 20  # the emitter's per-triangle selections
         self.batch_bytes = 4096 + 64 * 1024 + 48 * len(kinds) * self.rec_bytes + 4096
         z = lambda: np.zeros(nb, np.int64)
-        self.slots, self.vox, self.bricks, self.masks, self.soft = z(), z(), z(), z(), z()
+        self.slots, self.vox, self.bricks, self.masks, self.moms, self.soft = z(), z(), z(), z(), z(), z()
         for k in kinds:
             if len(kinds) == 1:
                 cand = per_block
@@ -1434,13 +1437,16 @@ class _MemoryPlan:
                 cand = z()
                 _ext.block_samples(node_list, block_off, sub, cand)
             self.slots += cand + 16 * (-(-cand // tri_chunk)) if isinstance(k, MeshNodes) else cand
-            if isinstance(k, MeshNodes):
+            if hasattr(k, "plan_bounds"):  # triangles and curves: voxels, bricks, payloads from above
                 sums = []
                 for arr in k.plan_bounds(grid):
-                    full = np.zeros(len(node_n), np.uint32)
-                    full[k.base:k.base + k.m] = arr
+                    if len(kinds) == 1:
+                        full = arr
+                    else:
+                        full = np.zeros(len(node_n), np.uint32)
+                        full[k.base:k.base + k.m] = arr
                     out = z()
-                    _ext.block_samples(node_list, block_off, full, out)
+                    _ext.block_samples(node_list, block_off, np.ascontiguousarray(full, np.uint32), out)
                     sums.append(out)
                 vox = np.minimum(np.minimum(sums[0], cand), grid.V ** 3)
                 self.vox += vox
@@ -1448,11 +1454,13 @@ class _MemoryPlan:
                 self.masks += sums[2]
             else:
                 self.soft += cand * max(0, k.bytes_per_sample + 8 - 12)
+        if any(getattr(k, "moments", False) for k in kinds):  # six sums a slot too (moms, indexed as masks)
+            self.moms = self.masks.copy()
         self.pairs = np.asarray(bcount, np.int64)
         self.cost = (self.slots * self.rec_bytes + self.vox * self.vox_bytes + self.bricks * self.brick_bytes
-                     + 64 * self.masks + self.pairs * self.pair_bytes + self.block_bytes + self.soft)
+                     + 64 * self.masks + 24 * self.moms + self.pairs * self.pair_bytes + self.block_bytes + self.soft)
         self._pre = {nm_: np.concatenate([[0], np.cumsum(getattr(self, nm_))])
-                     for nm_ in ("slots", "vox", "bricks", "masks", "pairs", "soft")}
+                     for nm_ in ("slots", "vox", "bricks", "masks", "moms", "pairs", "soft")}
 
     def largest(self, batches):
         """The bounds of a batch of blocks b0..b1-1 ({slots, vox, bricks, masks, pairs, soft,
@@ -1461,6 +1469,8 @@ class _MemoryPlan:
         out = {nm_: int((p[b[:, 1]] - p[b[:, 0]]).max()) for nm_, p in self._pre.items()}
         out["blocks"] = int((b[:, 1] - b[:, 0]).max())
         out["masks"] += 1024
+        if out["moms"]:
+            out["moms"] = out["masks"]
         return out
 
     def reserve(self, batches):
@@ -1469,8 +1479,8 @@ class _MemoryPlan:
             return 0
         m = self.largest(batches)
         return (m["slots"] * self.rec_bytes + m["vox"] * self.vox_bytes + m["bricks"] * self.brick_bytes
-                + 64 * m["masks"] + m["pairs"] * self.pair_bytes + m["blocks"] * self.block_bytes + m["soft"]
-                + self.batch_bytes)
+                + 64 * m["masks"] + 24 * m["moms"] + m["pairs"] * self.pair_bytes + m["blocks"] * self.block_bytes
+                + m["soft"] + self.batch_bytes)
 
 
 #: device bytes a conservative pass needs beside the scene's own at the least (per-triangle

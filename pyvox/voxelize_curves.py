@@ -140,6 +140,11 @@ def _hull_bounds(c, table=None):
     return np.stack([lo - pad, hi + pad])
 
 
+#: samples a moment record holds at least (curve_emit.cl PV_RUN_MIN): the batch plan's
+#: bound on a node's payload slots
+_RUN_MIN = 3
+
+
 class CurveNodes(NodeKind):
     """Spans of one or more :class:`~pyvox.Curves` (clkernels/curve_prepare.cl, curve_emit.cl).
 
@@ -268,12 +273,28 @@ class CurveNodes(NodeKind):
         m, pool = self.m, ctx.pool
         ctx.timer.ev("vertex_map", ctx.K("curve_prepare", "curve_block_count")(
             ctx.queue, *_launch(m), _U32(m), *self._args(ctx), pool.get("cv_blocks", 4 * m), pool.get("cv_single", 4 * m)))
+        # the batch plan's bounds a node (plan_bounds), while the block counts come back
+        g = ctx.grid
+        ctx.timer.ev("vertex_map", ctx.K("curve_prepare", "curve_plan_bounds")(
+            ctx.queue, *_launch(m), _U32(m), self.b_cp, self.b_seg, self.b_nseg, self.b_npart, self.b_rad,
+            pool.get("cv_pack", 4 * m), np.float32(_GROW), np.float32(min(8, g.V)), _U32(_EMIT_CHUNK), _U32(_RUN_MIN),
+            pool.get("cv_pb_vox", 4 * m), pool.get("cv_pb_bricks", 4 * m), pool.get("cv_pb_pay", 4 * m)))
         counts, _ = pool.download("cv_blocks", np.uint32, m)
         # the block of a node whose box meets just one: its samples need no hash lookup
         self.node_block, _ = pool.download("cv_single", np.uint32, m)
-        _drop(pool, "cv_blocks")
-        _drop(pool, "cv_single")
+        self._bounds = tuple(pool.download(nm_, np.uint32, m)[0] for nm_ in ("cv_pb_vox", "cv_pb_bricks", "cv_pb_pay"))
+        for nm_ in ("cv_blocks", "cv_single", "cv_pb_vox", "cv_pb_bricks", "cv_pb_pay"):
+            _drop(pool, nm_)
         return counts
+
+    def plan_bounds(self, grid):
+        """Per node, for the batches' memory plan (uint32 each): the leaf voxels its samples
+        can land in, the 8^3 bricks of those, and the moment records (payload slots: a
+        mask and six sums each) it can make, from above (curve_prepare.cl
+        ``curve_plan_bounds``: the cells its grown box or the neighbourhood of its tube
+        meets, capped by its samples). Unlike a share a candidate, this holds at any rate
+        (at rate 0.1 a fabric's voxels are 0.7x its samples)."""
+        return self._bounds
 
     def block_write(self, ctx, offset_buf, pair_key_buf, pair_node_buf, offsets):
         m = self.m
@@ -326,6 +347,8 @@ class CurveNodes(NodeKind):
         base = int(c.get("mask_used", 0))  # payload slots the kinds before this one filled
         ratio = getattr(self, "_ratio", self._PAYLOAD_GUESS)
         need = base + max(1024, int(n_s * ratio * 1.25))
+        if c.get("mask_room"):  # the slots the batch's memory plan gives the payloads (their bound: enough)
+            need = min(need, max(int(c["mask_room"]), base + 1024))
         while True:
             cap = max(int(c["mask_cap"]), need)
             c["mask_cap"] = cap

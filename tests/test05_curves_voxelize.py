@@ -321,6 +321,35 @@ def test_disc_filled_fiber_fills_its_cross_section():
 
 # ---- batching, runs, mixed scenes ------------------------------------------------------
 
+@pytest.mark.parametrize("rate, budget_mib", [(0.1, 12), (0.25, 64)])
+def test_memory_budget_holds_for_curves_at_any_rate(rate, budget_mib):
+    # the batches' bytes from above for curves as for triangles (a node's voxels, bricks and
+    # moment records: curve_plan_bounds), not a share a candidate: at rate 0.1 a fabric's
+    # voxels are 0.7x its samples, and the old plan peaked at 1.5x a 12 MiB budget (1.26x
+    # 64 MiB at rate 0.25; at rate 1 the Table 3 flat fabric at 32 x 64 took 6017 MiB of a
+    # 5526 MiB default); the volume is the default budget's, bit for bit, and the mixed
+    # scene's too
+    fab = pyvox.procedural.fabric("flat", n_warp=8, n_weft=8)
+    kw = dict(resolution=256, sampling_rate=rate, progress=False)
+    budget = budget_mib << 20
+    v = pyvox.voxelize(fab, memory_budget=budget, **kw)
+    assert v.stats["batches"] > 1 and v.stats["peak_device_bytes"] <= budget
+    w = pyvox.voxelize(fab, **kw)
+    assert w.stats["batches"] == 1
+    for f in ("coords", "count", "sggx", "coverage", "occupancy", "material"):
+        assert np.array_equal(getattr(v, f), getattr(w, f)), f
+    if rate == 0.25:  # a mesh beside the curves: its masks and the curves' payloads share slots
+        import trimesh
+        t = trimesh.creation.icosphere(3)
+        lo, hi = fab.bbox
+        mesh = pyvox.Mesh(t.vertices * 0.2 * (hi - lo).max() + (lo + hi) / 2, t.faces)
+        a = pyvox.voxelize([fab, mesh], memory_budget=budget, **kw)
+        b = pyvox.voxelize([fab, mesh], **kw)
+        assert a.stats["batches"] > 1 and a.stats["peak_device_bytes"] <= budget
+        for f in ("coords", "count", "sggx", "coverage", "occupancy", "material"):
+            assert np.array_equal(getattr(a, f), getattr(b, f)), f
+
+
 def test_deterministic_across_memory_budgets_and_runs():
     fab = pyvox.procedural.fabric("folded")
     kw = dict(resolution=384, voxels_per_block=16, subdivisions=500, progress=False)
