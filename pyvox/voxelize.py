@@ -302,6 +302,10 @@ class NodeKind:
       candidates, and keeps the masks of multi-sample records in ``pool "masks"`` (and a
       curve's moment sums in ``pool "moms"``), from slot ``common["mask_used"]`` (the
       kinds before it) up to ``common["mask_cap"]``, and sets ``mask_used`` to its end;
+    - optionally ``plan_bounds(grid)`` -> three (m,) uint32 arrays, after ``block_count``:
+      per node, from above, the leaf voxels and 8^3 bricks its samples can land in and the
+      mask slots (payloads) its records take, for the batches' memory plan
+      (:class:`_MemoryPlan`; a kind without it is planned at ``bytes_per_sample`` a candidate);
     - optionally ``conservative(ctx, sampled_coords)`` (meshes only).
     """
     name = "nodes"

@@ -303,11 +303,9 @@ class CurveNodes(NodeKind):
             pair_node_buf))
 
     # ---- stage 2c -------------------------------------------------------------------------
-    #: device bytes a sample adds beyond its candidate slot (batch planning): moment records
-    #: of ~1/8 the samples (88 bytes: mask and sums; flat fabric at 32 x 64: one a 10.6
-    #: samples) and the sorted records (12 bytes each)
-    bytes_per_sample = 16
-    #: payload slots a sample needs, before a batch has measured it (a moment record has >= 3 samples)
+    #: payload slots a sample needs, before a batch has measured it (flat fabric at 32 x 64:
+    #: one moment record a 10.6 samples); the batch plan bounds them from above
+    #: (plan_bounds), and a batch that needs more than its guess is emitted again within that
     _PAYLOAD_GUESS = 1.0 / 8.0
 
     def emit(self, ctx, local_ids, cand_off, c):
