@@ -219,9 +219,10 @@ PyObject *pv_plan_cells(PyObject *self, PyObject *args)
         || PyArray_DIM(na, 0) != PyArray_DIM(ta, 0) || !PyArray_IS_C_CONTIGUOUS(na) || PyArray_TYPE(sa) != NPY_FLOAT64
         || PyArray_NDIM(sa) != 1 || !PyArray_IS_C_CONTIGUOUS(sa) || PyArray_TYPE(oa) != NPY_UINT32
         || PyArray_NDIM(oa) != 2 || PyArray_DIM(oa, 0) != PyArray_DIM(sa, 0) || PyArray_DIM(oa, 1) != PyArray_DIM(ta, 0)
-        || !PyArray_IS_C_CONTIGUOUS(oa)) {
+        || !PyArray_IS_C_CONTIGUOUS(oa) || !PyArray_ISNOTSWAPPED(ta) || !PyArray_ISNOTSWAPPED(na)
+        || !PyArray_ISNOTSWAPPED(sa) || !PyArray_ISNOTSWAPPED(oa) || !PyArray_ISWRITEABLE(oa)) {
         PyErr_SetString(PyExc_ValueError, "plan_cells: (m, 3, 3) float64 triangles, (m,) uint32 counts, (k,) float64 "
-                                          "sizes, a float grow and a (k, m) uint32 output");
+                                          "sizes (native byte order), a float grow and a writeable (k, m) uint32 output");
         return NULL;
     }
     const npy_intp m = PyArray_DIM(ta, 0), k = PyArray_DIM(sa, 0);

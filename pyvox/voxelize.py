@@ -1389,6 +1389,9 @@ def _reserve_batch_buffers(pool, n_slots, room, BV, NBB, mp, fields, outs):
     pool.get("masks", 64 * room["masks"])
     if room.get("moms"):
         pool.get("moms", 24 * room["moms"])
+    if room.get("chunks"):  # the curve emitter's chunk lists (CurveNodes.emit)
+        for nm_ in ("cv_chunk_node", "cv_chunk_j0", "cv_chunk_lb"):
+            pool.get(nm_, 4 * room["chunks"])
     for nm_ in ("brick_flag", "brick_rank"):
         pool.get(nm_, 4 * NBB * room["blocks"])
     pool.get("block_org", 12 * room["blocks"])
@@ -1432,6 +1435,7 @@ class _MemoryPlan:
         self.batch_bytes = 4096 + 64 * 1024 + 48 * len(kinds) * self.rec_bytes + 4096
         z = lambda: np.zeros(nb, np.int64)
         self.slots, self.vox, self.bricks, self.masks, self.moms, self.soft = z(), z(), z(), z(), z(), z()
+        self.chunks = z()  # the curve emitter's chunk lists (node, first sample, block: 12 bytes a chunk)
         for k in kinds:
             if len(kinds) == 1:
                 cand = per_block
@@ -1456,19 +1460,22 @@ class _MemoryPlan:
                 self.vox += vox
                 self.bricks += np.minimum(np.minimum(sums[1], vox), NBB)
                 self.masks += sums[2]
+                if getattr(k, "moments", False):  # a node's chunks of _EMIT_CHUNK: <= its samples / 64 + 1
+                    self.chunks += -(-cand // _EMIT_CHUNK) + np.asarray(bcount, np.int64)
             else:
                 self.soft += cand * max(0, k.bytes_per_sample + 8 - 12)
         if any(getattr(k, "moments", False) for k in kinds):  # six sums a slot too (moms, indexed as masks)
             self.moms = self.masks.copy()
         self.pairs = np.asarray(bcount, np.int64)
         self.cost = (self.slots * self.rec_bytes + self.vox * self.vox_bytes + self.bricks * self.brick_bytes
-                     + 64 * self.masks + 24 * self.moms + self.pairs * self.pair_bytes + self.block_bytes + self.soft)
+                     + 64 * self.masks + 24 * self.moms + 12 * self.chunks + self.pairs * self.pair_bytes
+                     + self.block_bytes + self.soft)
         self._pre = {nm_: np.concatenate([[0], np.cumsum(getattr(self, nm_))])
-                     for nm_ in ("slots", "vox", "bricks", "masks", "moms", "pairs", "soft")}
+                     for nm_ in ("slots", "vox", "bricks", "masks", "moms", "chunks", "pairs", "soft")}
 
     def largest(self, batches):
-        """The bounds of a batch of blocks b0..b1-1 ({slots, vox, bricks, masks, pairs, soft,
-        blocks}), each the largest over ``batches`` (a non-empty list of (b0, b1))."""
+        """The bounds of a batch of blocks b0..b1-1 ({slots, vox, bricks, masks, moms, chunks,
+        pairs, soft, blocks}), each the largest over ``batches`` (a non-empty list of (b0, b1))."""
         b = np.asarray(batches, np.int64)
         out = {nm_: int((p[b[:, 1]] - p[b[:, 0]]).max()) for nm_, p in self._pre.items()}
         out["blocks"] = int((b[:, 1] - b[:, 0]).max())
@@ -1483,8 +1490,8 @@ class _MemoryPlan:
             return 0
         m = self.largest(batches)
         return (m["slots"] * self.rec_bytes + m["vox"] * self.vox_bytes + m["bricks"] * self.brick_bytes
-                + 64 * m["masks"] + 24 * m["moms"] + m["pairs"] * self.pair_bytes + m["blocks"] * self.block_bytes
-                + m["soft"] + self.batch_bytes)
+                + 64 * m["masks"] + 24 * m["moms"] + 12 * m["chunks"] + m["pairs"] * self.pair_bytes
+                + m["blocks"] * self.block_bytes + m["soft"] + self.batch_bytes)
 
 
 #: device bytes a conservative pass needs beside the scene's own at the least (per-triangle

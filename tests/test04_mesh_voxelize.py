@@ -342,8 +342,14 @@ def test_plan_cells_in_c_give_numpys_bits():
             want = V_._plan_cells_np(t, n, sz)
             assert np.array_equal(got, want), (scale, sizes)
             assert (got[1:] <= got[:-1]).all() and (got[0] <= n).all() and (got[:, :50] == 0).all()
+    out = np.empty((1, len(t)), np.uint32)
+    for bad in ((t.astype(np.float32), n, np.array([1.0]), 0.125, out), (t.astype(">f8"), n, np.array([1.0]), 0.125, out),
+                (t, n, np.array([1.0]), 0.125, np.empty((2, len(t)), np.uint32))):
+        with pytest.raises(ValueError, match="plan_cells"):
+            _ext.plan_cells(*bad)
+    out.flags.writeable = False
     with pytest.raises(ValueError, match="plan_cells"):
-        _ext.plan_cells(t.astype(np.float32), n, np.array([1.0]), 0.125, np.empty((1, len(t)), np.uint32))
+        _ext.plan_cells(t, n, np.array([1.0]), 0.125, out)
 
 
 def test_overlap_finish_matches_the_reference(ctx):

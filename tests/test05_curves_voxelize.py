@@ -350,6 +350,23 @@ def test_memory_budget_holds_for_curves_at_any_rate(rate, budget_mib):
             assert np.array_equal(getattr(a, f), getattr(b, f)), f
 
 
+def test_least_curve_budget_named_by_the_error_holds():
+    # a budget too small is refused naming the least that fits; that one runs within itself
+    # (the curve emitter's chunk lists, 12 bytes a chunk, were unplanned: a hanging fabric
+    # at its least budget went 8 KB over, at the upload of cv_chunk_j0), with the default's bits
+    import re
+    fab = pyvox.procedural.fabric("hanging", n_warp=3, n_weft=3, plies=1, fibers_per_ply=3)
+    kw = dict(resolution=256, sampling_rate=0.1, progress=False)
+    with pytest.raises(ValueError, match="raise it to at least") as exc:
+        pyvox.voxelize(fab, memory_budget=4 << 20, **kw)
+    least = int(float(re.search(r"at least ([0-9.]+) MiB", str(exc.value)).group(1)) * 2**20)
+    v = pyvox.voxelize(fab, memory_budget=least, **kw)
+    assert v.stats["batches"] > 1 and v.stats["peak_device_bytes"] <= least
+    w = pyvox.voxelize(fab, **kw)
+    for f in ("coords", "count", "sggx", "coverage", "occupancy", "material"):
+        assert np.array_equal(getattr(v, f), getattr(w, f)), f
+
+
 def test_deterministic_across_memory_budgets_and_runs():
     fab = pyvox.procedural.fabric("folded")
     kw = dict(resolution=384, voxels_per_block=16, subdivisions=500, progress=False)
