@@ -350,6 +350,11 @@ class CurveNodes(NodeKind):
         while True:
             cap = max(int(c["mask_cap"]), need)
             c["mask_cap"] = cap
+            held = pool._bufs.get("masks")
+            if base == 0 and held is not None and held.size < 64 * cap:
+                # nothing of an earlier kind to keep: the old payload slots go before the new
+                # ones are taken (a replaced buffer is held with its successor, grown by half)
+                pool.free("masks", "moms")
             _upload_counters(pool, "cv_counters", start, base)
             rest = _place_args(c, g) + (
                     self.b_cp, self.b_seg, self.b_nseg, self.b_npart, pool.get("cv_pack", 4 * self.m), self.b_rad,
