@@ -83,6 +83,20 @@ __kernel void curve_prepare(const uint m,
     pack[i] = nt | (nd << 16);
 }
 
+/* Node i's piece: its control box [*a, *b], the box's grow *g (the larger end radius + grow:
+ * the radius is linear between the end points) and its speed bound (pv_piece_hull). */
+PV_FN float pv_node_hull(uint i, const __global float *cp, const __global uint *seg,
+                         const __global uint *node_seg, const __global uint *node_part,
+                         const __global float *radius, float grow, pv_vec3 *a, pv_vec3 *b, float *g)
+{
+    uint s, part;
+    pv_node_of(i, node_seg, node_part, &s, &part);
+    float t0, dt;
+    pv_piece_range(part, &t0, &dt);
+    *g = pv_fmaxf(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]) + grow;
+    return pv_piece_hull(pv_load_span(cp, seg, s), t0, dt, a, b);
+}
+
 /* The block range of node i's grown box; 0 when the node is skipped. */
 PV_FN int pv_curve_blocks(uint i, const __global float *cp, const __global uint *seg,
                           const __global uint *node_seg, const __global uint *node_part,
@@ -90,13 +104,9 @@ PV_FN int pv_curve_blocks(uint i, const __global float *cp, const __global uint 
                           uint NBX, uint NBY, uint NBZ, float grow, int *lo, int *hi)
 {
     if (pack[i] == 0u) return 0;
-    uint s, part;
-    pv_node_of(i, node_seg, node_part, &s, &part);
-    float t0, dt;
-    pv_piece_range(part, &t0, &dt);
     pv_vec3 a, b;
-    pv_piece_hull(pv_load_span(cp, seg, s), t0, dt, &a, &b);
-    float g = pv_fmaxf(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]) + grow;
+    float g;
+    pv_node_hull(i, cp, seg, node_seg, node_part, radius, grow, &a, &b, &g);
     float inv = 1.0f / (float)PV_V;
     int nb[3] = {(int)NBX, (int)NBY, (int)NBZ};
     float mn[3] = {a.x, a.y, a.z}, mx[3] = {b.x, b.y, b.z};
@@ -202,13 +212,9 @@ __kernel void curve_plan_bounds(const uint m,
     uint p = pack[i];
     uint n = (p & 0xffffu) * (p >> 16);
     if (n == 0u) { vox[i] = bricks[i] = payload[i] = 0u; return; }
-    uint s, part;
-    pv_node_of(i, node_seg, node_part, &s, &part);
-    float t0, dt;
-    pv_piece_range(part, &t0, &dt);
     pv_vec3 lo, hi;
-    float v = pv_piece_hull(pv_load_span(cp, seg, s), t0, dt, &lo, &hi);
-    float g = pv_fmaxf(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]) + grow;
+    float g;
+    float v = pv_node_hull(i, cp, seg, node_seg, node_part, radius, grow, &lo, &hi, &g);
     float fv = pv_fminf(pv_cells_bound(lo, hi, g, v, 1.0f), (float)n);
     float fb = pv_fminf(pv_cells_bound(lo, hi, g, v, brick), fv);
     uint nv = (uint)fv, chunks = (n + chunk - 1u) / chunk;
