@@ -117,13 +117,13 @@ PV_FN int pv_curve_blocks(uint i, const __global float *cp, const __global uint 
     return 1;
 }
 
-__kernel void curve_block_count(const uint m,
-                                __global const float *cp,
-                                __global const uint *seg,
-                                __global const uint *node_seg,
-                                __global const uint *node_part,
-                                __global const float *radius,
-                                __global const uint *pack,   /* from curve_prepare */
+/* The node arguments of the kernels after curve_prepare: nodes, grid-space control points,
+ * span table, node spans and pieces (or NULL), radii, and curve_prepare's sample packs. */
+#define PV_NODE_ARGS const uint m, __global const float *cp, __global const uint *seg, \
+    __global const uint *node_seg, __global const uint *node_part, __global const float *radius, \
+    __global const uint *pack
+
+__kernel void curve_block_count(PV_NODE_ARGS,
                                 const uint NBX, const uint NBY, const uint NBZ,
                                 const float grow,
                                 __global uint *count,        /* (m,) blocks touched */
@@ -142,13 +142,7 @@ __kernel void curve_block_count(const uint m,
     single[i] = k == 1u ? (uint)lo[0] + NBX * ((uint)lo[1] + NBY * (uint)lo[2]) : PV_INVALID;
 }
 
-__kernel void curve_block_write(const uint m,
-                                __global const float *cp,
-                                __global const uint *seg,
-                                __global const uint *node_seg,
-                                __global const uint *node_part,
-                                __global const float *radius,
-                                __global const uint *pack,
+__kernel void curve_block_write(PV_NODE_ARGS,
                                 const uint NBX, const uint NBY, const uint NBZ,
                                 const float grow,
                                 __global const uint *offset,  /* (m,) exclusive prefix of count */
@@ -192,13 +186,7 @@ PV_FN float pv_cells_bound(pv_vec3 lo, pv_vec3 hi, float g, float v, float s)
     return ceil(pv_fminf(box, tube) * 1.001f) + 1.0f;
 }
 
-__kernel void curve_plan_bounds(const uint m,
-                                __global const float *cp,
-                                __global const uint *seg,
-                                __global const uint *node_seg,
-                                __global const uint *node_part,
-                                __global const float *radius,
-                                __global const uint *pack,
+__kernel void curve_plan_bounds(PV_NODE_ARGS,
                                 const float grow,
                                 const float brick,       /* a brick's side in voxels */
                                 const uint chunk,        /* samples a chunk (curve_emit.cl PV_CHUNK) */
