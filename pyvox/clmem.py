@@ -136,13 +136,17 @@ class BufferPool:
 
     def get(self, name, nbytes, keep=0):
         """Buffer ``name`` of at least ``nbytes``; a replaced buffer's first ``keep`` bytes
-        are copied into the new one (device to device, on the queue)."""
+        are copied into the new one (device to device, on the queue). With nothing to keep,
+        the replaced buffer leaves the pool first, so it is not counted beside its successor."""
         nbytes = max(int(nbytes), 4)
         old = self._bufs.get(name)
         if old is not None and old.size >= nbytes:
             return old
         if old is not None:  # grown by half at least: batch after batch, few replacements
             nbytes = max(nbytes, old.size + old.size // 2)
+            if not keep:
+                self.free(name)
+                old = None
         buf = self._alloc(nbytes)
         self.current += nbytes
         self.peak = max(self.peak, self.current)

@@ -276,8 +276,8 @@ class CurveNodes(NodeKind):
         # the batch plan's bounds a node (plan_bounds), while the block counts come back
         g = ctx.grid
         ctx.timer.ev("vertex_map", ctx.K("curve_prepare", "curve_plan_bounds")(
-            ctx.queue, *_launch(m), _U32(m), self.b_cp, self.b_seg, self.b_nseg, self.b_npart, self.b_rad,
-            pool.get("cv_pack", 4 * m), np.float32(_GROW), np.float32(min(8, g.V)), _U32(_EMIT_CHUNK), _U32(_RUN_MIN),
+            ctx.queue, *_launch(m), _U32(m), *self._args(ctx)[:6], np.float32(_GROW), np.float32(min(8, g.V)),
+            _U32(_EMIT_CHUNK), _U32(_RUN_MIN),
             pool.get("cv_pb_vox", 4 * m), pool.get("cv_pb_bricks", 4 * m), pool.get("cv_pb_pay", 4 * m)))
         counts, _ = pool.download("cv_blocks", np.uint32, m)
         # the block of a node whose box meets just one: its samples need no hash lookup
@@ -350,11 +350,6 @@ class CurveNodes(NodeKind):
         while True:
             cap = max(int(c["mask_cap"]), need)
             c["mask_cap"] = cap
-            held = pool._bufs.get("masks")
-            if base == 0 and held is not None and held.size < 64 * cap:
-                # nothing of an earlier kind to keep: the old payload slots go before the new
-                # ones are taken (a replaced buffer is held with its successor, grown by half)
-                pool.free("masks", "moms")
             _upload_counters(pool, "cv_counters", start, base)
             rest = _place_args(c, g) + (
                     self.b_cp, self.b_seg, self.b_nseg, self.b_npart, pool.get("cv_pack", 4 * self.m), self.b_rad,
