@@ -14,10 +14,15 @@ error against a reference at rate ``--ref-rate`` (4x the samples of rate 1 at 2)
 - ``occ err``: the mean |occupancy - reference occupancy|.
 
 The same rows for rate 1 against the reference are the default's own sampling error, the
-floor the lower rates are read against.
+floor the lower rates are read against. ``--reuse K ...`` adds rows at rate 1 whose chunks
+of one triangle look the map up at one step of eight samples in K and reuse those words
+(``pyvox.voxelize.MAP_REUSE``, not a setting): "fewer orientation lookups than positions",
+every sample still listed with its word; ``--flat`` a row without the map (what ignoring it
+costs in error).
 
     python benchmarks/bench_map_rate.py                        # 512, rates 0.25 0.5 1
     python benchmarks/bench_map_rate.py --resolutions 256 512 --rates 0.25 0.354 0.5 0.707 1
+    python benchmarks/bench_map_rate.py --rates 0.5 1 --reuse 2 4 8 --flat
 
 Prints a table and writes JSON. Needs ../shared/data.
 """
@@ -34,8 +39,9 @@ sys.path.insert(0, HERE)
 import bench_voxelize_mesh as BM  # noqa: E402
 
 
-def _run(mesh, res, rate):
+def _run(mesh, res, rate, reuse=1):
     import pyvox
+    sys.modules["pyvox.voxelize"].MAP_REUSE = reuse  # the module (pyvox.voxelize is also the function)
     t = time.perf_counter()
     v = pyvox.voxelize(mesh, resolution=res, sampling_rate=rate, conservative=True, progress=False)
     return v, time.perf_counter() - t
@@ -55,26 +61,31 @@ def errors(v, ref):
     return float(np.median(rel)), float(np.percentile(rel, 95)), cov, occ
 
 
-def measure(path, res, rounds, rates, ref_rate):
+def measure(path, res, rounds, rates, ref_rate, reuse=(), flat=False):
     import pyvox
-    mesh, o3d_mesh = pyvox.Mesh.load(path), BM.open3d_mesh(path)
-    ref, ref_s = _run(mesh, res, ref_rate)
+    meshes = {False: pyvox.Mesh.load(path)}
+    if flat:
+        meshes[True] = pyvox.Mesh.load(path, normal_map=False)
+    o3d_mesh = BM.open3d_mesh(path)
+    ref, ref_s = _run(meshes[False], res, ref_rate)
+    runs = [(rate, 1, False) for rate in rates] + [(1.0, k, False) for k in reuse] + ([(1.0, 1, True)] if flat else [])
     best, vols = {}, {}
     for r in range(rounds + 1):
-        for rate in ("open3d",) + tuple(rates):
-            if rate == "open3d":
+        for run in ("open3d",) + tuple(runs):
+            if run == "open3d":
                 _, t = BM.run_open3d(o3d_mesh, ref.voxel_size, (ref.origin, ref.origin + ref.dims * ref.voxel_size))
             else:
-                v, t = _run(mesh, res, rate)
-                vols[rate] = v
-            if r and t < best.get(rate, float("inf")):
-                best[rate] = t
+                v, t = _run(meshes[run[2]], res, run[0], run[1])
+                vols[run] = v
+            if r and t < best.get(run, float("inf")):
+                best[run] = t
     rows = []
-    for rate in rates:
-        med, p95, cov, occ = errors(vols[rate], ref)
-        rows.append({"rate": rate, "seconds": best[rate], "samples": int(vols[rate].stats["samples"]),
+    for run in runs:
+        rate, k, no_map = run
+        med, p95, cov, occ = errors(vols[run], ref)
+        rows.append({"rate": rate, "reuse": k, "no_map": no_map, "seconds": best[run], "samples": int(vols[run].stats["samples"]),
                      "lobe_err_median": med, "lobe_err_p95": p95, "coverage_err": cov, "occupancy_err": occ,
-                     "open3d_over_pyvox": best["open3d"] / best[rate]})
+                     "open3d_over_pyvox": best["open3d"] / best[run]})
     return {"resolution": res, "voxels": len(ref), "ref_rate": ref_rate, "ref_seconds": ref_s,
             "open3d_seconds": best["open3d"], "rates": rows}
 
@@ -84,27 +95,32 @@ def main(argv=None):
     ap.add_argument("--resolutions", nargs="*", type=int, default=[512])
     ap.add_argument("--rates", nargs="*", type=float, default=[0.25, 0.5, 1.0])
     ap.add_argument("--ref-rate", type=float, default=2.0)
+    ap.add_argument("--reuse", nargs="*", type=int, default=[],
+                    help="rows at rate 1 with one map lookup every K steps of eight samples (MAP_REUSE)")
+    ap.add_argument("--flat", action="store_true", help="and a row at rate 1 without the map (normal_map=False)")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved timed rounds (best of)")
     ap.add_argument("--json", default=os.path.join(HERE, "results", "map_rate.json"))
     a = ap.parse_args(argv)
     if not a.rates or any(not 0.0 < r <= 64.0 for r in a.rates + [a.ref_rate]):
         ap.error("--rates and --ref-rate must be in (0, 64]")
+    if any(k < 2 for k in a.reuse):
+        ap.error("--reuse takes K >= 2 (K = 1 is the rate-1 row)")
     path = os.path.join(BM.DATA, BM.SCENES["helmet"])
     if not os.path.exists(path):
         print("shared data not found at %s" % BM.DATA)
         return 1
     import pyvox
     dev = pyvox.select_device().name.strip()
-    head = ("res", "rate", "samples", "s", "Open3D s", "Open3D/pyvox", "lobe err median / p95", "cov err", "occ err")
+    head = ("res", "rate", "lookups", "samples", "s", "Open3D s", "Open3D/pyvox", "lobe err median / p95", "cov err", "occ err")
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     out = []
     for res in a.resolutions:
-        row = measure(path, res, a.rounds, a.rates, a.ref_rate)
+        row = measure(path, res, a.rounds, a.rates, a.ref_rate, a.reuse, a.flat)
         out.append(row)
         for q in row["rates"]:
-            print("| %d | %g | %.1f M | %.2f | %.2f | %.2f | %.4f / %.4f | %.4f | %.4f |" % (
-                res, q["rate"], q["samples"] / 1e6, q["seconds"], row["open3d_seconds"], q["open3d_over_pyvox"],
+            print("| %d | %g | %s | %.1f M | %.2f | %.2f | %.2f | %.4f / %.4f | %.4f | %.4f |" % (
+                res, q["rate"], "none (no map)" if q["no_map"] else "1/%d" % q["reuse"] if q["reuse"] > 1 else "all", q["samples"] / 1e6, q["seconds"], row["open3d_seconds"], q["open3d_over_pyvox"],
                 q["lobe_err_median"], q["lobe_err_p95"], q["coverage_err"], q["occupancy_err"]))
         sys.stdout.flush()
     if a.json:

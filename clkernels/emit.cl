@@ -866,6 +866,13 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
 #if defined(PV_NORMAL_MAP) && defined(PV_MAP_NO_LOOKUP)
     *(uint8 *)(O + g) = (uint8)(ot);
 #elif defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
+#ifdef PV_MAP_REUSE
+    /* Not a setting (pyvox.voxelize.MAP_REUSE, benchmarks/bench_map_rate.py --reuse): one
+     * lookup every PV_MAP_REUSE steps, whose eight words the next steps' lanes take, lane for
+     * lane (chunk positions 8 apart: neighbours on the triangle), so a chunk of one triangle
+     * makes 1 / PV_MAP_REUSE of its lookups and still lists a word a sample. New bits. */
+    if (g % (8u * PV_MAP_REUSE) != 0u) *(uint8 *)(O + g) = *(const uint8 *)(O + g - 8u); else
+#endif
     *(uint8 *)(O + g) = pv_tri_mapped(t, tri_tbn) ? pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map, ot)
                                                   : (uint8)(ot);
 #elif defined(PV_NORMAL_MAP)

@@ -782,6 +782,33 @@ def test_lists_without_the_maps_lookup_give_the_flat_volumes_bits(monkeypatch, l
     assert not np.array_equal(mapped.sggx, ref.sggx)  # the map does change the lobes
 
 
+def test_map_reuse_keeps_the_samples_and_moves_only_the_lobes(monkeypatch):
+    # MAP_REUSE k (emit.cl PV_MAP_REUSE, what benchmarks/bench_map_rate.py --reuse prices):
+    # a chunk of one triangle looks the map up every k-th step and reuses those words, so
+    # the samples' positions -- voxels, counts, coverage, occupancy -- are the default's
+    # bits; only the lobes move, and further the fewer the lookups
+    prim = _mapped_scene("plate")
+    kw = dict(resolution=64, voxels_per_block=8)
+    ref = pyvox.voxelize(prim, progress=False, **kw)
+    w = np.array([1, 1, 1, 2, 2, 2], np.float64)
+    err = {}
+    for k in (2, 8):
+        monkeypatch.setattr(V, "MAP_REUSE", k)
+        v = pyvox.voxelize(prim, progress=False, **kw)
+        assert np.array_equal(v.coords, ref.coords) and np.array_equal(v.coverage, ref.coverage)
+        assert np.array_equal(v.occupancy, ref.occupancy) and v.stats["samples"] == ref.stats["samples"]
+        d = np.sqrt((((v.sggx - ref.sggx).astype(np.float64)) ** 2 * w).sum(1) / (ref.sggx.astype(np.float64) ** 2 * w).sum(1))
+        err[k] = float(np.median(d))
+    assert 0 < err[2] < err[8], err  # a random map: 0.09 and 0.38 here
+    monkeypatch.setattr(V, "MAP_REUSE", 0)
+    with pytest.raises(ValueError, match="MAP_REUSE"):
+        pyvox.voxelize(prim, progress=False, **kw)
+    monkeypatch.setattr(V, "MAP_REUSE", 2)
+    monkeypatch.setattr(V.MeshNodes, "chunk_emit", False)  # the GPUs' layout: not modelled there
+    with pytest.raises(ValueError, match="CPU emission layout"):
+        pyvox.voxelize(prim, progress=False, **kw)
+
+
 def test_orientation_lists_past_their_room_become_inline_records(monkeypatch):
     # no olist room (_LIST_WORDS 0) or no mask slots: every list entry is written as one
     # inline record a sample instead (its orientation and cell), the same terms and cells
