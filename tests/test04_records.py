@@ -940,6 +940,16 @@ def test_timeline_script_times_every_stage(tmp_path):
     d = json.loads(out.read_text())
     assert {c["command"] for c in d["commands"]} & {"overlap_missed", "overlap_voxels"}
     assert "conservative" in d["stats"]["passes"]
+    # --budget: several batches; the host-only ends on PoCL's clock (CLOCK_MONOTONIC_RAW) fall
+    # inside the wall time with the span, and the reads' hidden part within the reads
+    r = subprocess.run([sys.executable, script, "--mesh", str(path), "--resolution", "128", "--json", str(out),
+                        "--budget", "64"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert r.returncode == 0, r.stderr
+    d = json.loads(out.read_text())
+    assert d["stats"]["batches"] > 1
+    assert 0 <= d["host_only_before"] and 0 <= d["host_only_after"]
+    assert d["host_only_before"] + d["span"] + d["host_only_after"] <= d["wall"] + 1e-3
+    assert 0 <= d["read_hidden_seconds"] <= d["read_seconds"] + 1e-9 and d["read_seconds"] > 0
 
 
 @pytest.mark.parametrize("scene", ["fabric", "sphere-materials"])
