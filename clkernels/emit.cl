@@ -837,7 +837,7 @@ PV_FN uint8 pv_keys8c(int8 ix, int8 iy, int8 iz, pv_bcache *bc, uint n_live, __g
  * rotation (rx, ry), vertex C, edges CA and CB, block lb and home key home, orientation ot)
  * placed into K, O and L3 at g; lanes from n_live on get PV_INVALID keys. */
 PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t, float fn, uint ks, float rx, float ry,
-        pv_vec3 C, pv_vec3 CA, pv_vec3 CB, uint lb, uint home, uint ot, uint n_live, const int lookup,
+        pv_vec3 C, pv_vec3 CA, pv_vec3 CB, uint lb, uint home, uint ot, uint n_live, const int lookup, const int reuse,
         uint *K, uint *O, uint *L3, int *X, int *Y, int *Z, pv_bcache *bc, PV_EMIT_ARGS)
 {
     float8 b0, b1;
@@ -867,11 +867,13 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
     *(uint8 *)(O + g) = (uint8)(ot);
 #elif defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
 #ifdef PV_MAP_REUSE
-    /* Not a setting (pyvox.voxelize.MAP_REUSE, benchmarks/bench_map_rate.py --reuse): one
-     * lookup every PV_MAP_REUSE steps, whose eight words the next steps' lanes take, lane for
-     * lane (chunk positions 8 apart: neighbours on the triangle), so a chunk of one triangle
-     * makes 1 / PV_MAP_REUSE of its lookups and still lists a word a sample. New bits. */
-    if (g % (8u * PV_MAP_REUSE) != 0u) *(uint8 *)(O + g) = *(const uint8 *)(O + g - 8u); else
+    /* Not a setting (pyvox.voxelize.MAP_REUSE, benchmarks/bench_map_rate.py --reuse): where
+     * the caller says the previous step was this triangle's eight samples and fewer than
+     * PV_MAP_REUSE - 1 steps have reused its lookup (reuse), this step's lanes take those
+     * words, lane for lane (chunk positions 8 apart: neighbours on the triangle), so a
+     * triangle makes about 1 / PV_MAP_REUSE of its lookups and still lists a word a sample.
+     * New bits. */
+    if (reuse) *(uint8 *)(O + g) = *(const uint8 *)(O + g - 8u); else
 #endif
     *(uint8 *)(O + g) = pv_tri_mapped(t, tri_tbn) ? pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map, ot)
                                                   : (uint8)(ot);
@@ -969,6 +971,14 @@ PV_FN __attribute__((always_inline)) int pv_merge_direct(const uint *K, const ui
 }
 #endif
 
+/* MAP_REUSE: whether this step takes the previous step's words (same: the previous step was
+ * this step's triangle's); rs counts the steps since the last lookup */
+#ifdef PV_MAP_REUSE
+#define PV_REUSE_STEP(same) (rs = ((same) && rs + 1u < PV_MAP_REUSE) ? rs + 1u : 0u)
+#else
+#define PV_REUSE_STEP(same) 0
+#endif
+
 PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __global const uint *sel_tri,
                          __global const uint *sel_start, __global const uint *sel_lb, __global const uint *sel_home,
                          __global const uint *chunk_first, const int lookup, PV_EMIT_ARGS)
@@ -977,6 +987,9 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
     int X[PV_TRI_CHUNK] PV_A8, Y[PV_TRI_CHUNK] PV_A8, Z[PV_TRI_CHUNK] PV_A8;  /* the voxels (PV_DIRECT) */
     const uint s0 = c * PV_TRI_CHUNK, i0 = chunk_first[c];
     const uint n_here = min((uint)PV_TRI_CHUNK, n_total - s0);
+#ifdef PV_MAP_REUSE
+    uint rs = 0u;
+#endif
     const int single = i0 + 1u >= n_sel || sel_start[i0 + 1u] >= s0 + n_here;
     if (single) {
         const uint t = sel_tri[i0], n = tri_n[t], jb = s0 - sel_start[i0];
@@ -1001,10 +1014,10 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             uint8 d = (uint8)(g) + lane;
             uint8 j = kb ? pv_band_j8(b_r, b_m, b_c, kb, d) : (uint8)(jb) + d;
             pv_emit_step1(g, j, t, fn, ks, rx, ry, C, CA, CB, lb0, lookup ? sel_home[i0] : PV_INVALID, ot, n_here - g, lookup,
-                          K, O, L3, X, Y, Z, &bc, PV_EMIT_PASS);
+                          PV_REUSE_STEP(g != 0u), K, O, L3, X, Y, Z, &bc, PV_EMIT_PASS);
         }
     } else {  /* several (small) triangles: each lane's triangle read, then eight samples a step as above */
-        uint i = i0, bc_i = PV_INVALID;
+        uint i = i0, bc_i = PV_INVALID, prev_i = PV_INVALID;  /* prev_i: the previous step's one triangle */
         pv_bcache bc;
         for (uint g = 0u; g < PV_TRI_CHUNK; g += 8u) {
 #ifndef PV_MULTI_PER_LANE
@@ -1022,11 +1035,14 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                     pv_emit_step1(g, pv_sample_j8(s0 + g - sel_start[i], n), t, (float)n, pv_lattice_bits(n), tri_rot[2 * t],
                                   tri_rot[2 * t + 1],
                                   C, pv_sub3(A, C), pv_sub3(B, C), sel_lb[i], lookup ? sel_home[i] : PV_INVALID,
-                                  tri_orient[t], 8u, lookup, K, O, L3, X, Y, Z, &bc, PV_EMIT_PASS);
+                                  tri_orient[t], 8u, lookup, PV_REUSE_STEP(prev_i == i), K, O, L3, X, Y, Z, &bc,
+                                  PV_EMIT_PASS);
+                    prev_i = i;
                     continue;
                 }
             }
 #endif
+            prev_i = PV_INVALID;  /* a step of several triangles looks every lane up */
             uint jv[8] PV_A8, tv[8] PV_A8, kv[8] PV_A8, lbv[8], hv[8], ov[8] PV_A8;
             float nv[8] PV_A8, rxv[8] PV_A8, ryv[8] PV_A8, cv[3][8] PV_A8, av[3][8] PV_A8, bv[3][8] PV_A8;
             for (int l = 0; l < 8; ++l) {

@@ -809,6 +809,41 @@ def test_map_reuse_keeps_the_samples_and_moves_only_the_lobes(monkeypatch):
         pyvox.voxelize(prim, progress=False, **kw)
 
 
+def test_map_reuse_stays_within_a_triangle(monkeypatch):
+    # MAP_REUSE in chunks of several small triangles: a step takes the previous step's words
+    # only where both are one triangle's. Two planes apart in one block, their small faces
+    # interleaved in index order (so chunks hold both), the lower one mapped and the upper
+    # not: the upper plane's voxels keep its face orientation's bits, and the lower plane's
+    # take no word of the upper's
+    n = 24
+    g = np.stack(np.meshgrid(np.linspace(0.1, 0.9, n + 1), np.linspace(0.1, 0.9, n + 1), indexing="ij"), -1).reshape(-1, 2)
+    q = np.arange(n * n)
+    a = (q // n) * (n + 1) + q % n
+    quad = np.concatenate([np.stack([a, a + n + 1, a + n + 2], 1), np.stack([a, a + n + 2, a + 1], 1)])
+    lo, hi = np.c_[g, np.full(len(g), 0.3)], np.c_[g, np.full(len(g), 0.7)]
+    faces = np.empty((2 * len(quad), 3), np.int64)
+    faces[0::2], faces[1::2] = quad, quad + len(g)  # lower and upper faces interleaved
+    uvs = np.concatenate([g, g])
+    nmap = np.random.default_rng(5).uniform(0.1, 0.9, size=(16, 16, 3)).astype(np.float32)
+    mapped = np.zeros(len(faces), bool)
+    mapped[0::2] = True
+    mesh = Mesh(np.concatenate([lo, hi]), faces, uvs=uvs, normal_map=nmap, map_faces=mapped)
+    kw = dict(resolution=64, voxels_per_block=64)
+    ref = pyvox.voxelize(mesh, progress=False, **kw)
+    monkeypatch.setattr(V, "MAP_REUSE", 4)
+    v = pyvox.voxelize(mesh, progress=False, **kw)
+    assert np.array_equal(v.coords, ref.coords)
+    z = (ref.coords[:, 2] + 0.5) * ref.voxel_size + ref.origin[2]
+    up = z > 0.5
+    assert up.sum() > 100 and (~up).sum() > 100
+    assert np.array_equal(v.sggx[up], ref.sggx[up])  # the unmapped plane: its face's lobes
+    flat = pyvox.voxelize(Mesh(np.concatenate([lo, hi]), faces), progress=False, **kw)
+    assert np.array_equal(flat.sggx[up], ref.sggx[up])
+    # the mapped plane's lobes moved (fewer lookups), yet none is its flat face's
+    assert not np.array_equal(v.sggx[~up], ref.sggx[~up])
+    assert not (v.sggx[~up] == flat.sggx[~up]).all(1).any()
+
+
 def test_orientation_lists_past_their_room_become_inline_records(monkeypatch):
     # no olist room (_LIST_WORDS 0) or no mask slots: every list entry is written as one
     # inline record a sample instead (its orientation and cell), the same terms and cells
