@@ -14,11 +14,11 @@ error against a reference at rate ``--ref-rate`` (4x the samples of rate 1 at 2)
 - ``occ err``: the mean |occupancy - reference occupancy|.
 
 The same rows for rate 1 against the reference are the default's own sampling error, the
-floor the lower rates are read against. ``--reuse K ...`` adds rows at rate 1 whose chunks
-of one triangle look the map up at one step of eight samples in K and reuse those words
-(``pyvox.voxelize.MAP_REUSE``, not a setting): "fewer orientation lookups than positions",
-every sample still listed with its word; ``--flat`` a row without the map (what ignoring it
-costs in error).
+floor the lower rates are read against. ``--reuse K ...`` adds rows at rate 1 whose steps
+of eight samples of one triangle take the previous step's words for up to K - 1 steps after
+a lookup (``pyvox.voxelize.MAP_REUSE``, not a setting; the CPU layout): "fewer orientation
+lookups than positions", every sample still listed with its word; ``--flat`` a row without
+the map (what ignoring it costs in error).
 
     python benchmarks/bench_map_rate.py                        # 512, rates 0.25 0.5 1
     python benchmarks/bench_map_rate.py --resolutions 256 512 --rates 0.25 0.354 0.5 0.707 1
@@ -41,10 +41,14 @@ import bench_voxelize_mesh as BM  # noqa: E402
 
 def _run(mesh, res, rate, reuse=1):
     import pyvox
-    sys.modules["pyvox.voxelize"].MAP_REUSE = reuse  # the module (pyvox.voxelize is also the function)
-    t = time.perf_counter()
-    v = pyvox.voxelize(mesh, resolution=res, sampling_rate=rate, conservative=True, progress=False)
-    return v, time.perf_counter() - t
+    V = sys.modules["pyvox.voxelize"]  # the module (pyvox.voxelize is also the function)
+    V.MAP_REUSE = reuse
+    try:
+        t = time.perf_counter()
+        v = pyvox.voxelize(mesh, resolution=res, sampling_rate=rate, conservative=True, progress=False)
+        return v, time.perf_counter() - t
+    finally:
+        V.MAP_REUSE = 1
 
 
 def errors(v, ref):
@@ -105,12 +109,18 @@ def main(argv=None):
         ap.error("--rates and --ref-rate must be in (0, 64]")
     if any(k < 2 for k in a.reuse):
         ap.error("--reuse takes K >= 2 (K = 1 is the rate-1 row)")
+    if a.rounds < 1:
+        ap.error("--rounds must be at least 1")
     path = os.path.join(BM.DATA, BM.SCENES["helmet"])
     if not os.path.exists(path):
         print("shared data not found at %s" % BM.DATA)
         return 1
     import pyvox
-    dev = pyvox.select_device().name.strip()
+    from pyvox.voxelize import _is_cpu
+    device = pyvox.select_device()
+    dev = device.name.strip()
+    if a.reuse and not _is_cpu(device):
+        ap.error("--reuse needs a CPU device (MAP_REUSE is modelled in the CPU emission layout only)")
     head = ("res", "rate", "lookups", "samples", "s", "Open3D s", "Open3D/pyvox", "lobe err median / p95", "cov err", "occ err")
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))

@@ -39,6 +39,11 @@ def measure(mesh, res, budget_mib, conservative, rounds):
     return best
 
 
+def _s(x):
+    """Seconds as %.2f, or '-' where not known (None: the device's clock is not the host's)."""
+    return "-" if x is None else "%.2f" % x
+
+
 def row_of(scene, res, budget_mib, r):
     st = r["volume"].stats
     idle = r["span"] - r["covered"]
@@ -58,9 +63,12 @@ def main(argv=None):
     ap.add_argument("--budgets", nargs="*", type=float, default=[0, 400, 120],
                     help="memory budgets in MiB (0: the default)")
     ap.add_argument("--conservative", action="store_true", help="conservative=True runs")
-    ap.add_argument("--rounds", type=int, default=2, help="runs of each (best wall kept) after an untimed one")
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="runs of each (best wall kept); one untimed run a scene and resolution builds the kernels")
     ap.add_argument("--json", default=os.path.join(HERE, "results", "overlap.json"))
     a = ap.parse_args(argv)
+    if a.rounds < 1:
+        ap.error("--rounds must be at least 1")
     if not os.path.isdir(BM.DATA):
         print("shared data not found at %s" % BM.DATA)
         return 1
@@ -84,9 +92,9 @@ def main(argv=None):
                     continue
                 q = row_of(scene, res, budget, r)
                 rows.append(q)
-                print("| %s | %d | %s | %d | %.2f | %.2f | %.3f (%.1f%%) | %.0f | %.2f / %.2f | %.3f (%.0f%%) |" % (
+                print("| %s | %d | %s | %d | %.2f | %.2f | %.3f (%.1f%%) | %.0f | %s / %s | %.3f (%.0f%%) |" % (
                     scene, res, "%g" % budget if budget else "default", q["batches"], q["wall"], q["span"], q["idle"],
-                    100 * q["idle_fraction"], 1e3 * q["longest_gap"], q["host_only_before"], q["host_only_after"],
+                    100 * q["idle_fraction"], 1e3 * q["longest_gap"], _s(q["host_only_before"]), _s(q["host_only_after"]),
                     q["read_seconds"], 100 * q["read_hidden_seconds"] / q["read_seconds"] if q["read_seconds"] else 0))
                 sys.stdout.flush()
     if a.json:

@@ -21,35 +21,42 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def _hook(events):
-    """Record every kernel launch and transfer pyopencl enqueues (name, event, bytes)."""
+def _hook(events, gate=None):
+    """Record every kernel launch and transfer pyopencl enqueues (name, event, bytes) into
+    ``events``; with ``gate`` (a one-element list), only while gate[0] is true (an event
+    holds its host array, so nothing is kept between recordings)."""
     import pyopencl as cl
     call, copy, fill = cl.Kernel.__call__, cl.enqueue_copy, cl.enqueue_fill_buffer
 
+    def put(item):
+        if gate is None or gate[0]:
+            events.append(item)
+
     def kcall(self, *a, **k):
         e = call(self, *a, **k)
-        events.append((self.function_name, e, 0))
+        put((self.function_name, e, 0))
         return e
 
     def ecopy(queue, dest, src, **kw):
         e = copy(queue, dest, src, **kw)
         if isinstance(dest, np.ndarray):
-            events.append(("read", e, dest.nbytes))
+            put(("read", e, dest.nbytes))
         elif isinstance(src, np.ndarray):
-            events.append(("write", e, src.nbytes))
+            put(("write", e, src.nbytes))
         else:
-            events.append(("copy", e, 0))
+            put(("copy", e, 0))
         return e
 
     def efill(*a, **k):
         e = fill(*a, **k)
-        events.append(("fill", e, 0))
+        put(("fill", e, 0))
         return e
 
     cl.Kernel.__call__, cl.enqueue_copy, cl.enqueue_fill_buffer = kcall, ecopy, efill
 
 
 _EVENTS = None
+_GATE = [False]  # record() on: the hook keeps events only then
 _TRANSFERS = ("read", "write", "fill", "copy")
 
 
@@ -83,21 +90,27 @@ def record(prims, **vkw):
     a dict of the volume, wall seconds, the device's span (first command's start to the last
     one's end), busy (the sum of the commands' times), covered (their union: the device's
     busy wall time), idle gaps [(seconds after the first command, seconds, the command after
-    it)], host-only seconds before the first command and after the last (NaN where the
+    it)], host-only seconds before the first command and after the last (None where the
     device's profiling clock is not the host's CLOCK_MONOTONIC_RAW, PoCL's), and per
     command totals: seconds, count, bytes."""
     import pyvox
     global _EVENTS
     if _EVENTS is None:
         _EVENTS = []
-        _hook(_EVENTS)
+        _hook(_EVENTS, _GATE)
     events = _EVENTS
     del events[:]
-    raw0 = time.clock_gettime_ns(time.CLOCK_MONOTONIC_RAW)
-    t = time.perf_counter()
-    vol = pyvox.voxelize(prims, progress=False, **vkw)
-    wall = time.perf_counter() - t
-    raw1 = time.clock_gettime_ns(time.CLOCK_MONOTONIC_RAW)
+    _GATE[0] = True
+    try:
+        raw0 = time.clock_gettime_ns(time.CLOCK_MONOTONIC_RAW)
+        t = time.perf_counter()
+        vol = pyvox.voxelize(prims, progress=False, **vkw)
+        wall = time.perf_counter() - t
+        raw1 = time.clock_gettime_ns(time.CLOCK_MONOTONIC_RAW)
+    finally:
+        _GATE[0] = False
+        if sys.exc_info()[0] is not None:
+            del events[:]
     tot, cnt, nbytes = collections.defaultdict(float), collections.Counter(), collections.Counter()
     spans = []
     for name, e, nb in events:
@@ -111,7 +124,8 @@ def record(prims, **vkw):
         spans.append((s, en, name))
     del events[:]
     spans.sort()
-    span = (spans[-1][1] - spans[0][0]) * 1e-9 if spans else 0.0
+    last_end = max(en for _, en, _ in spans) if spans else 0  # not the last-started one's end
+    span = (last_end - spans[0][0]) * 1e-9 if spans else 0.0
     covered, end = 0.0, None  # the union of the commands' intervals: the device's busy wall time
     gaps = []  # (start of the idle gap after the first command, seconds, the command after it)
     for s, en, name in spans:
@@ -130,9 +144,9 @@ def record(prims, **vkw):
     read_s = sum(e1 - e0 for e0, e1 in reads) * 1e-9
     read_hidden = _intersection(reads, kern) * 1e-9
     before = (spans[0][0] - raw0) * 1e-9 if spans else 0.0
-    after = (raw1 - spans[-1][1]) * 1e-9 if spans else 0.0
+    after = (raw1 - last_end) * 1e-9 if spans else 0.0
     if not (0.0 <= before <= wall and 0.0 <= after <= wall):
-        before = after = float("nan")  # the device's clock is not the host's
+        before = after = None  # the device's clock is not the host's
     return {"volume": vol, "wall": wall, "span": span, "busy": sum(tot.values()), "covered": covered, "gaps": gaps,
             "host_only_before": before, "host_only_after": after, "read_seconds": read_s,
             "read_hidden_seconds": read_hidden,
@@ -185,9 +199,10 @@ def main(argv=None):
     print("device span %.2f s, commands %.2f s, some command running %.2f s, idle %.2f s"
           % (span, busy, covered, span - covered))
     print("host seconds:", {k: round(v, 2) for k, v in st["host_seconds"].items()})
-    print("host only: %.2f s before the first command, %.2f s after the last; inside the span the "
-          "device idles %.2f s (%.1f%% of it)" % (before, after, span - covered,
-                                                  100.0 * (span - covered) / span if span else 0.0))
+    ends = ("%.2f s before the first command, %.2f s after the last" % (before, after) if before is not None
+            else "not known (the device's clock is not the host's)")
+    print("host only: %s; inside the span the device idles %.2f s (%.1f%% of it)"
+          % (ends, span - covered, 100.0 * (span - covered) / span if span else 0.0))
     print("read-backs %.3f s, %.3f s of it (%.0f%%) while a kernel ran" % (
         r["read_seconds"], r["read_hidden_seconds"],
         100.0 * r["read_hidden_seconds"] / r["read_seconds"] if r["read_seconds"] else 0.0))

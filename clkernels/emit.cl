@@ -870,9 +870,12 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
     /* Not a setting (pyvox.voxelize.MAP_REUSE, benchmarks/bench_map_rate.py --reuse): where
      * the caller says the previous step was this triangle's eight samples and fewer than
      * PV_MAP_REUSE - 1 steps have reused its lookup (reuse), this step's lanes take those
-     * words, lane for lane (chunk positions 8 apart: neighbours on the triangle), so a
-     * triangle makes about 1 / PV_MAP_REUSE of its lookups and still lists a word a sample.
-     * New bits. */
+     * words, lane for lane, so a triangle makes about 1 / PV_MAP_REUSE of its lookups and
+     * still lists a word a sample. Chunk positions 8 apart are near on the triangle, not
+     * neighbours: within a band u1 moves ~0.056 a step (the Kronecker sequence), a chain of
+     * k - 1 copies k - 1 times that, and ~6% of steps cross the rotation's wrap or a band
+     * edge and take a word from farther off; this first form prices the lookups' share of
+     * the time, and its lobes are worse than a nearest-sample reuse's would be. New bits. */
     if (reuse) *(uint8 *)(O + g) = *(const uint8 *)(O + g - 8u); else
 #endif
     *(uint8 *)(O + g) = pv_tri_mapped(t, tri_tbn) ? pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map, ot)

@@ -636,7 +636,6 @@ class MeshNodes(NodeKind):
                 pool.get("emit_counters", 4096), c["brick_flag"], c["olist"] if self.lists else None,
                 _U32(_LIST_WORDS * (start + n_s) if self.lists else 0))
         per_item = self.chunk_per_work_item(ctx.queue.device)
-        _check(MAP_REUSE == 1 or per_item, "MAP_REUSE applies to the CPU emission layout only")
         for kernel, n_chunks, args in plans:
             if per_item:  # one work-item a chunk, eight samples a step (emit.cl pv_emit_chunk)
                 ctx.timer.ev("emit", ctx.K("emit", kernel.replace("emit_tri", "emit_tri_chunk"))(
@@ -903,7 +902,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     _check(fit_window >= 8 and fit_window % 8 == 0, "FIT8_WINDOW must be a positive multiple of 8, got %r" % FIT8_WINDOW)
     tri_chunk = int(TRI_CHUNK) if TRI_CHUNK is not None else (512 if _is_cpu(dev) else 256)
     _check(8 <= tri_chunk <= 16383 and tri_chunk % 8 == 0, "TRI_CHUNK must be a multiple of 8 in [8, 16383], got %r" % TRI_CHUNK)
-    _check(isinstance(MAP_REUSE, int) and MAP_REUSE >= 1, "MAP_REUSE must be an int >= 1, got %r" % (MAP_REUSE,))
+    _check(isinstance(MAP_REUSE, int) and not isinstance(MAP_REUSE, bool) and MAP_REUSE >= 1,
+           "MAP_REUSE must be an int >= 1, got %r" % (MAP_REUSE,))
+    _check(MAP_REUSE == 1 or all(k.chunk_per_work_item(dev) for k in kinds if getattr(k, "has_map", False)),
+           "MAP_REUSE applies to the CPU emission layout only")
     for k in kinds:
         k.tri_chunk = tri_chunk
     opts = ["-DPV_LOG2V=%d" % grid.log2V, "-DPV_CHUNK=%d" % _EMIT_CHUNK, "-DPV_TRI_CHUNK=%d" % tri_chunk, "-DPV_GSPAN=%du" % _GATHER_SPAN,
@@ -1630,11 +1632,12 @@ PACKED_MAPS = None
 #: flat-shaded volume's bits.
 MAP_LOOKUP = True
 
-#: k > 1: a chunk of one triangle looks the map up at every k-th step of eight samples and
-#: the steps between take those words, lane for lane (emit.cl PV_MAP_REUSE): 1 / k of its
-#: lookups, still a listed word a sample. Not a setting (new bits; the CPU layout only):
-#: benchmarks/bench_map_rate.py --reuse prices "fewer orientation lookups than positions"
-#: with it.
+#: k > 1: a step of eight samples of one triangle takes the previous step's words, lane for
+#: lane, where that step was the same triangle's, for up to k - 1 steps after a lookup
+#: (emit.cl PV_MAP_REUSE; steps that straddle two triangles look every lane up): about 1 / k
+#: of the lookups, still a listed word a sample. Not a setting (new bits; the CPU layout
+#: only): benchmarks/bench_map_rate.py --reuse prices "fewer orientation lookups than
+#: positions" with it.
 MAP_REUSE = 1
 
 #: conservative runs: mark the sampled voxels' bitmap from each batch's voxels on the

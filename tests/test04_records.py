@@ -809,39 +809,57 @@ def test_map_reuse_keeps_the_samples_and_moves_only_the_lobes(monkeypatch):
         pyvox.voxelize(prim, progress=False, **kw)
 
 
-def test_map_reuse_stays_within_a_triangle(monkeypatch):
-    # MAP_REUSE in chunks of several small triangles: a step takes the previous step's words
-    # only where both are one triangle's. Two planes apart in one block, their small faces
-    # interleaved in index order (so chunks hold both), the lower one mapped and the upper
-    # not: the upper plane's voxels keep its face orientation's bits, and the lower plane's
-    # take no word of the upper's
-    n = 24
+def _two_planes(n):
+    """Two planes (z = 0.3 and 0.7) of n x n quads, their faces interleaved in index order,
+    the lower plane's faces mapped (a smooth 16 x 16 map), the upper's not; and the same
+    mesh without the map."""
     g = np.stack(np.meshgrid(np.linspace(0.1, 0.9, n + 1), np.linspace(0.1, 0.9, n + 1), indexing="ij"), -1).reshape(-1, 2)
     q = np.arange(n * n)
     a = (q // n) * (n + 1) + q % n
     quad = np.concatenate([np.stack([a, a + n + 1, a + n + 2], 1), np.stack([a, a + n + 2, a + 1], 1)])
-    lo, hi = np.c_[g, np.full(len(g), 0.3)], np.c_[g, np.full(len(g), 0.7)]
+    verts = np.concatenate([np.c_[g, np.full(len(g), 0.3)], np.c_[g, np.full(len(g), 0.7)]])
     faces = np.empty((2 * len(quad), 3), np.int64)
     faces[0::2], faces[1::2] = quad, quad + len(g)  # lower and upper faces interleaved
-    uvs = np.concatenate([g, g])
-    nmap = np.random.default_rng(5).uniform(0.1, 0.9, size=(16, 16, 3)).astype(np.float32)
+    u = (np.arange(16) + 0.5) / 16  # a smooth map: normals tilted by up to ~17 degrees
+    tx, ty = 0.3 * np.sin(2 * np.pi * u)[None, :], 0.3 * np.cos(2 * np.pi * u)[:, None]
+    t = np.stack(np.broadcast_arrays(tx, ty, np.ones((16, 16))), -1)
+    nmap = (0.5 + 0.5 * t / np.linalg.norm(t, axis=-1, keepdims=True)).astype(np.float32)
     mapped = np.zeros(len(faces), bool)
     mapped[0::2] = True
-    mesh = Mesh(np.concatenate([lo, hi]), faces, uvs=uvs, normal_map=nmap, map_faces=mapped)
+    return (Mesh(verts, faces, uvs=np.concatenate([g, g]), normal_map=nmap, map_faces=mapped), Mesh(verts, faces))
+
+
+@pytest.mark.parametrize("n", [24, 8])
+def test_map_reuse_stays_within_a_triangle(monkeypatch, n):
+    # MAP_REUSE: a step takes the previous step's words only where both are one triangle's.
+    # n = 24: faces of ~200 samples, so chunks hold several triangles (interleaved in index
+    # order, the two planes' faces share chunks); n = 8: faces of ~2600 samples, chunks of
+    # one triangle. The upper plane's voxels keep its face orientation's bits, the lower
+    # plane's take no word of the upper's, and reusing a lookup once (K = 2) moves the
+    # lower plane's lobes (a smooth map) by little. A copy before a chunk's first step (of
+    # stack garbage) fails the upper plane's check at n = 8, a copy across a chunk's
+    # triangles (42757de) at n = 24
+    mesh, flat_mesh = _two_planes(n)
     kw = dict(resolution=64, voxels_per_block=64)
     ref = pyvox.voxelize(mesh, progress=False, **kw)
-    monkeypatch.setattr(V, "MAP_REUSE", 4)
-    v = pyvox.voxelize(mesh, progress=False, **kw)
-    assert np.array_equal(v.coords, ref.coords)
+    flat = pyvox.voxelize(flat_mesh, progress=False, **kw)
     z = (ref.coords[:, 2] + 0.5) * ref.voxel_size + ref.origin[2]
     up = z > 0.5
     assert up.sum() > 100 and (~up).sum() > 100
-    assert np.array_equal(v.sggx[up], ref.sggx[up])  # the unmapped plane: its face's lobes
-    flat = pyvox.voxelize(Mesh(np.concatenate([lo, hi]), faces), progress=False, **kw)
     assert np.array_equal(flat.sggx[up], ref.sggx[up])
-    # the mapped plane's lobes moved (fewer lookups), yet none is its flat face's
-    assert not np.array_equal(v.sggx[~up], ref.sggx[~up])
-    assert not (v.sggx[~up] == flat.sggx[~up]).all(1).any()
+    w = np.array([1, 1, 1, 2, 2, 2], np.float64)
+    for k in (2, 4):
+        monkeypatch.setattr(V, "MAP_REUSE", k)
+        v = pyvox.voxelize(mesh, progress=False, **kw)
+        assert np.array_equal(v.coords, ref.coords) and np.array_equal(v.coverage, ref.coverage)
+        assert np.array_equal(v.sggx[up], ref.sggx[up])  # the unmapped plane: its face's lobes
+        # the mapped plane's lobes moved (fewer lookups), yet none is its flat face's
+        assert not np.array_equal(v.sggx[~up], ref.sggx[~up])
+        assert not (v.sggx[~up] == flat.sggx[~up]).all(1).any()
+        if k == 2:
+            A, B = ref.sggx[~up].astype(np.float64), v.sggx[~up].astype(np.float64)
+            err = np.median(np.sqrt(((B - A) ** 2 * w).sum(1) / (A ** 2 * w).sum(1)))
+            assert err < 0.01, err  # 0.0011 (n = 24) and 0.0025 (n = 8) here
 
 
 def test_orientation_lists_past_their_room_become_inline_records(monkeypatch):
@@ -976,15 +994,42 @@ def test_timeline_script_times_every_stage(tmp_path):
     assert {c["command"] for c in d["commands"]} & {"overlap_missed", "overlap_voxels"}
     assert "conservative" in d["stats"]["passes"]
     # --budget: several batches; the host-only ends on PoCL's clock (CLOCK_MONOTONIC_RAW) fall
-    # inside the wall time with the span, and the reads' hidden part within the reads
+    # inside the wall time with the span, and the reads' hidden part within the reads (the
+    # interval logic: test_timeline_intervals)
     r = subprocess.run([sys.executable, script, "--mesh", str(path), "--resolution", "128", "--json", str(out),
                         "--budget", "64"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert r.returncode == 0, r.stderr
     d = json.loads(out.read_text())
     assert d["stats"]["batches"] > 1
-    assert 0 <= d["host_only_before"] and 0 <= d["host_only_after"]
-    assert d["host_only_before"] + d["span"] + d["host_only_after"] <= d["wall"] + 1e-3
+    if d["host_only_before"] is not None:  # None: a device clock that is not the host's (not PoCL's)
+        assert 0 <= d["host_only_before"] and 0 <= d["host_only_after"]
+        assert d["host_only_before"] + d["span"] + d["host_only_after"] <= d["wall"] + 1e-3
     assert 0 <= d["read_hidden_seconds"] <= d["read_seconds"] + 1e-9 and d["read_seconds"] > 0
+
+
+def test_timeline_intervals():
+    # benchmarks/timeline.py's interval union and intersection against a brute-force count
+    # over integer points
+    import importlib.util
+    import os
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks", "timeline.py")
+    spec = importlib.util.spec_from_file_location("pv_timeline", path)
+    tl = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tl)
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        a = [tuple(sorted(rng.integers(0, 60, 2))) for _ in range(rng.integers(0, 6))]
+        b = [tuple(sorted(rng.integers(0, 60, 2))) for _ in range(rng.integers(0, 6))]
+        ua, ub = tl._union(a), tl._union(b)
+        pa = np.zeros(60, bool)
+        pb = np.zeros(60, bool)
+        for s0, s1 in a:
+            pa[s0:s1] = True
+        for s0, s1 in b:
+            pb[s0:s1] = True
+        assert sum(e - s for s, e in ua) == pa.sum()
+        assert all(ua[i][1] < ua[i + 1][0] for i in range(len(ua) - 1))  # disjoint, sorted
+        assert tl._intersection(ua, ub) == (pa & pb).sum()
 
 
 @pytest.mark.parametrize("scene", ["fabric", "sphere-materials"])
