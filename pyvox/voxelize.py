@@ -580,7 +580,33 @@ class MeshNodes(NodeKind):
         single = tb != 0xFFFFFFFF
         hm = self.has_map
         start = int(cand_off[0])
-        plans = []
+        n_s = int(self.tri_n[local_ids].sum(dtype=np.int64))  # at most: multi-block triangles share samples
+        if not c["mask_cap"]:  # mask slots: what earlier batches used, or estimated from the triangles
+            est = (int(n_s * c["mask_ratio"] * 1.25) if c["mask_ratio"]
+                   else int(1.5 * self.mask_estimate(local_ids)))  # measured: masks made <= 1.45 x the estimate
+            c["mask_cap"] = max(1024, est)
+        base = int(c.get("mask_used", 0))  # mask slots the kinds before this one filled
+        if c["mask_cap"] < base + 1024:
+            c["mask_cap"] = base + max(1024, int(c["mask_cap"]))
+        if c.get("mask_room"):  # the slots the batch's memory plan gives the masks (past them: inline records)
+            c["mask_cap"] = min(c["mask_cap"], max(int(c["mask_room"]), base + 1024))
+        cap = c["mask_cap"]
+        # the orientation lists take olist's words of the same candidates (a word a listed
+        # sample; a list past them would be written as inline records, exact)
+        _upload_counters(pool, "emit_counters", start, base, list_start=_LIST_WORDS * start)
+        rest = _place_args(c, g) + (
+                self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_wq", 4 * m), pool.get("tri_orient", 4 * m),
+                pool.get("tri_rot", 8 * m),
+                self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
+                pool._bufs.get("nmap") if hm else None,
+                np.int32(self.maps[0].shape[1] if hm else 0), np.int32(self.maps[0].shape[0] if hm else 0),
+                pool._bufs.get("tri_map") if self.multi_map else None,
+                c["skey"], c["aux"], c["orient"], c["mat"], c["mref"], pool.get("masks", 64 * cap, keep=64 * base), _U32(cap),
+                pool.get("emit_counters", 4096), c["brick_flag"], c["olist"] if self.lists else None,
+                _U32(_LIST_WORDS * (start + n_s) if self.lists else 0))
+        # each kernel goes to the device as soon as its plan is made: the second plan's host
+        # work runs beside the first kernel (the same queue, the same order, the same records)
+        per_item = self.chunk_per_work_item(ctx.queue.device)
         for kernel, sel in (("emit_tri", single), ("emit_tri_multi", ~single)):
             ids = local_ids[sel]
             if not len(ids):
@@ -610,33 +636,6 @@ class MeshNodes(NodeKind):
             args = [_U32(len(ids)), _U32(total), pool.get("sel_tri" + pre, 4 * len(ids)),
                     pool.get("sel_start" + pre, 4 * (len(ids) + 1)), lb_buf, home_buf,
                     pool.get("chunk_first" + pre, 4 * n_chunks)]
-            plans.append((kernel, n_chunks, args))
-        n_s = int(self.tri_n[local_ids].sum(dtype=np.int64))  # at most: multi-block triangles share samples
-        if not c["mask_cap"]:  # mask slots: what earlier batches used, or estimated from the triangles
-            est = (int(n_s * c["mask_ratio"] * 1.25) if c["mask_ratio"]
-                   else int(1.5 * self.mask_estimate(local_ids)))  # measured: masks made <= 1.45 x the estimate
-            c["mask_cap"] = max(1024, est)
-        base = int(c.get("mask_used", 0))  # mask slots the kinds before this one filled
-        if c["mask_cap"] < base + 1024:
-            c["mask_cap"] = base + max(1024, int(c["mask_cap"]))
-        if c.get("mask_room"):  # the slots the batch's memory plan gives the masks (past them: inline records)
-            c["mask_cap"] = min(c["mask_cap"], max(int(c["mask_room"]), base + 1024))
-        cap = c["mask_cap"]
-        # the orientation lists take olist's words of the same candidates (a word a listed
-        # sample; a list past them would be written as inline records, exact)
-        _upload_counters(pool, "emit_counters", start, base, list_start=_LIST_WORDS * start)
-        rest = _place_args(c, g) + (
-                self.b_tri, pool.get("tri_n", 4 * m), pool.get("tri_wq", 4 * m), pool.get("tri_orient", 4 * m),
-                pool.get("tri_rot", 8 * m),
-                self.mat_tri, pool._bufs.get("tri_uv") if hm else None, pool._bufs.get("tri_tbn") if hm else None,
-                pool._bufs.get("nmap") if hm else None,
-                np.int32(self.maps[0].shape[1] if hm else 0), np.int32(self.maps[0].shape[0] if hm else 0),
-                pool._bufs.get("tri_map") if self.multi_map else None,
-                c["skey"], c["aux"], c["orient"], c["mat"], c["mref"], pool.get("masks", 64 * cap, keep=64 * base), _U32(cap),
-                pool.get("emit_counters", 4096), c["brick_flag"], c["olist"] if self.lists else None,
-                _U32(_LIST_WORDS * (start + n_s) if self.lists else 0))
-        per_item = self.chunk_per_work_item(ctx.queue.device)
-        for kernel, n_chunks, args in plans:
             if per_item:  # one work-item a chunk, eight samples a step (emit.cl pv_emit_chunk)
                 ctx.timer.ev("emit", ctx.K("emit", kernel.replace("emit_tri", "emit_tri_chunk"))(
                     ctx.queue, *_launch(n_chunks), _U32(n_chunks), *args, *rest))
