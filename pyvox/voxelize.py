@@ -144,6 +144,12 @@ def _scale_frames(f, scale):
     f[big, 6:9] /= np.clip(scale[big], -1e6, 1e6)[:, None]
 
 
+def _cat(arrays):
+    """np.concatenate, without the copy of a single array (one mesh: 11 MB of triangles for
+    the potted plant, 2-7 ms)."""
+    return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
+
+
 def _subdivide(tri, extra, max_edge):
     """Split triangles whose longest edge exceeds ``max_edge`` (grid units) 4-way at edge
     midpoints until none does; ``extra`` arrays (m, 3, k) of per-corner data are split
@@ -494,12 +500,12 @@ class MeshNodes(NodeKind):
                     mapi.append(np.where(fm >= 0, fm + self.map_base[mi], -1).astype(np.int32))
         # to grid space a vertex at a time, then the corners: the same float64 operations
         # on each coordinate as on the corners, on a third of the values or fewer
-        tri = np.concatenate([np.take(grid.to_grid(m.vertices), m.faces, axis=0) for m in self.meshes])  # take: 4x a fancy index
-        extra = {"mat": np.concatenate(mats) if global_materials > 1 else None,
-                 "tan": np.concatenate(tans) if tans else None,
-                 "tbn": np.concatenate(tbns) if self.has_map else None,
-                 "uv": np.concatenate(uvs) if self.has_map else None,
-                 "mapi": np.concatenate(mapi) if self.multi_map else None}
+        tri = _cat([np.take(grid.to_grid(m.vertices), m.faces, axis=0) for m in self.meshes])  # take: 4x a fancy index
+        extra = {"mat": _cat(mats) if global_materials > 1 else None,
+                 "tan": _cat(tans) if tans else None,
+                 "tbn": _cat(tbns) if self.has_map else None,
+                 "uv": _cat(uvs) if self.has_map else None,
+                 "mapi": _cat(mapi) if self.multi_map else None}
         tri, self._parent, extra, self._longest = _subdivide(tri, extra, grid.V / 2.0)
         return tri, extra
 
