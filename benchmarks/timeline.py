@@ -126,17 +126,13 @@ def record(prims, **vkw):
     spans.sort()
     last_end = max(en for _, en, _ in spans) if spans else 0  # not the last-started one's end
     span = (last_end - spans[0][0]) * 1e-9 if spans else 0.0
-    covered, end = 0.0, None  # the union of the commands' intervals: the device's busy wall time
-    gaps = []  # (start of the idle gap after the first command, seconds, the command after it)
-    for s, en, name in spans:
-        if end is None or s > end:
-            if end is not None:
-                gaps.append(((end - spans[0][0]) * 1e-9, (s - end) * 1e-9, name))
-            covered += (en - s) * 1e-9
-            end = en
-        elif en > end:
-            covered += (en - end) * 1e-9
-            end = en
+    busy_iv = _union([(s0, s1) for s0, s1, _ in spans])  # the device's busy wall time
+    covered = sum(e1 - e0 for e0, e1 in busy_iv) * 1e-9
+    first_name = {}  # the command that starts at each time (spans are sorted: the first one)
+    for s0, _, name in spans:
+        first_name.setdefault(s0, name)
+    # (start of the idle gap after the first command, seconds, the command after it)
+    gaps = [((a[1] - spans[0][0]) * 1e-9, (b[0] - a[1]) * 1e-9, first_name[b[0]]) for a, b in zip(busy_iv, busy_iv[1:])]
     # the read-backs (their own queue) against the kernels: the share of the reads' time
     # that ran while some kernel ran
     kern = _union([(s0, s1) for s0, s1, name in spans if name not in _TRANSFERS])

@@ -145,8 +145,8 @@ def _scale_frames(f, scale):
 
 
 def _cat(arrays):
-    """np.concatenate, without the copy of a single array (one mesh: 11 MB of triangles for
-    the potted plant, 2-7 ms)."""
+    """np.concatenate, without the copy of a single array (one mesh: the potted plant's 11 MB
+    of triangles, 1.7-7 ms a copy in isolation; no gain the VM's noise lets a whole call show)."""
     return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
 
 
