@@ -144,6 +144,35 @@ def _scale_frames(f, scale):
     f[big, 6:9] /= np.clip(scale[big], -1e6, 1e6)[:, None]
 
 
+# Texture coordinates past this magnitude are moved by whole repeats, face by face, before
+# the float32 upload: the kernels' wrap (pv_fracf, pv_frac8) converts to int, valid below
+# 2^31, and a float32 u past 2^10 resolves less than 1/8192 of a repeat.
+_UV_WRAP_FROM = 1024.0
+_UV_SPAN_MAX = 2.0 ** 20
+
+
+def _wrap_face_uvs(fuv, mesh_index=0):
+    """A mapped mesh's corner texture coordinates, ``(n_faces, 3, 2)`` float64, with each face
+    whose coordinates exceed ``_UV_WRAP_FROM`` in magnitude moved by a whole number of
+    repeats (the floor of its corners' least u and least v): the map repeats with period 1,
+    so its texels are the same, and every other face keeps its bits. A face whose
+    coordinates span more than ``_UV_SPAN_MAX`` repeats is refused (float32 cannot place a
+    sample on its map)."""
+    far = np.abs(fuv).max(axis=(1, 2)) > _UV_WRAP_FROM
+    if not far.any():
+        return fuv
+    fuv = np.array(fuv)
+    lo = np.floor(fuv[far].min(axis=1))
+    fuv[far] -= lo[:, None, :]
+    span = fuv[far].max(axis=(1, 2))
+    if (span > _UV_SPAN_MAX).any():
+        k = int(np.argmax(span > _UV_SPAN_MAX))
+        raise ValueError("mesh %d face %d: its texture coordinates span %.3g map repeats (at most %d): "
+                         "the map cannot be sampled across it"
+                         % (mesh_index, np.flatnonzero(far)[k], span[k], _UV_SPAN_MAX))
+    return fuv
+
+
 def _cat(arrays):
     """np.concatenate, without the copy of a single array (one mesh: the potted plant's 11 MB
     of triangles, 1.7-7 ms a copy in isolation; no gain the VM's noise lets a whole call show)."""
@@ -496,7 +525,7 @@ class MeshNodes(NodeKind):
                         _scale_frames(f, m.normal_scale)
                     f[fm < 0] = 0.0
                     tbns.append(f)
-                    uvs.append(m.uvs[m.faces])
+                    uvs.append(_wrap_face_uvs(m.uvs[m.faces], mi))
                     mapi.append(np.where(fm >= 0, fm + self.map_base[mi], -1).astype(np.int32))
         # to grid space a vertex at a time, then the corners: the same float64 operations
         # on each coordinate as on the corners, on a third of the values or fewer

@@ -578,6 +578,33 @@ def test_normal_map_perturbs_orientation():
     assert np.median(np.abs(d @ expect)) > np.cos(np.radians(2.0))
 
 
+@pytest.mark.parametrize("shift", [3e9, -2.2e9, 1e12, 1e20])
+def test_far_texture_coordinates_are_whole_repeats(shift):
+    # a map repeats with period 1: UVs moved by a whole number of repeats read the same
+    # texels. Past 2^31 the kernels' wrap used to convert out of int range and read far
+    # outside the map (a segmentation fault); the host now moves far faces back.
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    F = np.array([[0, 1, 2], [0, 2, 3]])
+    rng = np.random.default_rng(3)
+    nm = rng.random((8, 8, 3)).astype(np.float32)
+    uv = np.array([[0.25, 0.125], [2.75, 0.0625], [2.5, 3.0], [0.0, 2.875]])  # dyadic: shifts are exact
+    whole = float(np.floor(shift))
+    a = pyvox.voxelize(Mesh(V, F, uvs=uv, normal_map=nm), resolution=16, progress=False)
+    b = pyvox.voxelize(Mesh(V, F, uvs=uv + whole, normal_map=nm), resolution=16, progress=False)
+    if abs(whole) < 2.0 ** 52:  # the shift keeps the fractions: the same bits
+        assert same_bits(a, b)
+    else:  # 1e20 leaves no fraction in float64: it runs, with the texels at whole coordinates
+        assert np.array_equal(a.coords, b.coords) and np.isfinite(b.sggx).all()
+
+
+def test_texture_coordinates_spanning_too_many_repeats_are_refused():
+    V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0]], float)
+    uv = np.array([[0.0, 0.0], [3e6, 0.0], [0.0, 1.0]])
+    m = Mesh(V, np.array([[0, 1, 2]]), uvs=uv, normal_map=np.full((4, 4, 3), 0.5))
+    with pytest.raises(ValueError, match="face 0: its texture coordinates span 3e\\+06 map repeats"):
+        pyvox.voxelize(m, resolution=8, progress=False)
+
+
 
 _QUAD_V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
 _QUAD_F = np.array([[0, 1, 2], [0, 2, 3]])
