@@ -104,7 +104,7 @@ def _cmd_render(args):
                      density_mode=args.density_mode, max_depth=args.max_depth, seed=args.seed,
                      threads=args.threads, progress=not args.quiet, fiber_roughness=args.fiber_roughness)
         write_image(args.output, img)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, OSError) as exc:
         print("pyvox render: %s" % exc, file=sys.stderr)
         return 2
     return 0
@@ -336,10 +336,24 @@ def build_parser():
     return p
 
 
+def _exit_on_sigterm(signum, frame):
+    # SIGTERM (timeout, kill, a batch scheduler) ends Python without unwinding, so an
+    # atomic write in progress would leave its temporary file; as SystemExit it unwinds
+    raise SystemExit(128 + signum)
+
+
 def main(argv=None):
+    import signal
+    import threading
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
-    return args.func(args)
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGTERM, _exit_on_sigterm) if main_thread else None
+    try:
+        return args.func(args)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, old)

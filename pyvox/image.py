@@ -46,8 +46,12 @@ def _ext(path):
 def write_image(path, image):
     """Write a linear image; the format follows the extension.
 
-    EXR/HDR/TIFF store float32 as given; PNG/JPEG store sRGB-encoded 8-bit values (alpha
-    stays linear; JPEG drops it). The file appears atomically (temporary file, then rename).
+    EXR/TIFF store float32 as given; HDR (Radiance RGBE) stores RGB float (alpha dropped, a
+    grey image as three equal channels); PNG/JPEG store sRGB-encoded 8-bit values (alpha
+    stays linear and is not applied to the colours; JPEG drops it). The file appears atomically (temporary file, then rename)
+    and only once it reads back whole: some of OpenImageIO's writers report a full disk as
+    success, with an empty file, and libjpeg ends the process on a write error, so the
+    folder's free space is checked first.
 
     Parameters
     ----------
@@ -58,6 +62,9 @@ def write_image(path, image):
     ------
     ValueError
         For an unsupported extension, a bad shape, or NaN/Inf values.
+    OSError
+        When the file cannot be written whole (no permission, not enough free space); the
+        file at ``path``, if any, is left as it was.
     """
     e = _ext(path)
     img = np.asarray(image, dtype=np.float32)
@@ -68,10 +75,12 @@ def write_image(path, image):
     if not np.all(np.isfinite(img)):
         raise ValueError("image holds NaN or Inf")
     oiio = _oiio()
+    if e in (".jpg", ".jpeg", ".hdr") and img.shape[2] == 4:
+        img = img[:, :, :3]
+    if e == ".hdr" and img.shape[2] == 1:
+        img = np.repeat(img, 3, axis=2)
     h, w, c = img.shape
     if e in _EIGHT_BIT:
-        if e != ".png" and c == 4:
-            img, c = img[:, :, :3], 3
         out = img.astype(np.float64).copy()
         n = 3 if c >= 3 else 1
         out[:, :, :n] = srgb_encode(out[:, :, :n])
@@ -79,16 +88,72 @@ def write_image(path, image):
         fmt = oiio.UINT8
     else:
         data, fmt = np.ascontiguousarray(img), oiio.FLOAT
+    _check_room(path, data.nbytes)
     with atomic_path(path, suffix=e) as tmp:
         spec = oiio.ImageSpec(w, h, c, fmt)
+        spec.attribute("oiio:UnassociatedAlpha", 1)  # the channels as given (see _as_given)
         o = oiio.ImageOutput.create(tmp)
         if o is None or not o.open(tmp, spec):
-            raise OSError("cannot write %s: %s" % (path, oiio.geterror()))
+            raise OSError("cannot write %s: %s" % (path, (o.geterror() if o is not None else "") or oiio.geterror()))
         ok = o.write_image(np.ascontiguousarray(data))
         err = o.geterror()
-        o.close()
+        ok = o.close() and ok
+        err = err or o.geterror()
         if not ok:
-            raise OSError("cannot write %s: %s" % (path, err))
+            raise OSError("cannot write %s: %s" % (path, err or "the writer failed"))
+        _check_written(oiio, tmp, path, w, h, c)
+
+
+# An encoded image is at most its raw pixels (float or 8-bit) times this, plus the margin:
+# PNG's and TIFF's worst case is ~1.001x, JPEG's at quality 100 on noise ~0.6x, RGBE 1/3.
+_ROOM_FACTOR = 1.5
+_ROOM_MARGIN = 1 << 20
+
+
+def _as_given(oiio):
+    """Open configuration that reads the channels as stored. PNG's alpha is unassociated,
+    and OpenImageIO by default divides the colours by alpha on write (clipping at 1) and
+    multiplies them on read, so an RGBA render's partly covered pixels came back dimmed
+    or clipped, and its alpha-0 pixels black; pyvox writes and reads every format's
+    channels as given, as EXR's are."""
+    cfg = oiio.ImageSpec()
+    cfg.attribute("oiio:UnassociatedAlpha", 1)
+    return cfg
+
+
+def _check_room(path, raw_bytes):
+    """Refuse (OSError, ENOSPC) to start writing ``raw_bytes`` of pixels where the folder has
+    less free space than the worst-case encoding needs."""
+    import errno
+    import shutil
+    folder = os.path.dirname(os.path.abspath(os.fspath(path)))
+    while folder and not os.path.isdir(folder):  # atomic_path makes the missing folders
+        folder = os.path.dirname(folder)
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return  # no figure to check against: the write and read-back decide
+    need = int(raw_bytes * _ROOM_FACTOR) + _ROOM_MARGIN
+    if free < need:
+        raise OSError(errno.ENOSPC, "cannot write %s: %d bytes free in %s, the image may need %d"
+                      % (path, free, folder, need))
+
+
+def _check_written(oiio, tmp, path, w, h, c):
+    """Read the written file back whole (OpenImageIO's PNG writer reports a full disk as
+    success and leaves an empty file); an OSError naming ``path`` if it does not match."""
+    inp = oiio.ImageInput.open(tmp, _as_given(oiio))
+    if inp is None:
+        raise OSError("cannot write %s: the written file does not read back (%s)" % (path, oiio.geterror()))
+    try:
+        spec = inp.spec()
+        pixels = inp.read_image(oiio.FLOAT)
+        err = inp.geterror()
+    finally:
+        inp.close()
+    if pixels is None or (spec.width, spec.height, spec.nchannels) != (w, h, c) or err:
+        raise OSError("cannot write %s: the written file does not read back whole (%s)"
+                      % (path, err or "%dx%dx%d of %dx%dx%d" % (spec.width, spec.height, spec.nchannels, w, h, c)))
 
 
 def read_image(path):
@@ -102,7 +167,7 @@ def read_image(path):
     if not os.path.exists(path):
         raise FileNotFoundError(path)
     oiio = _oiio()
-    inp = oiio.ImageInput.open(path)
+    inp = oiio.ImageInput.open(path, _as_given(oiio))
     if inp is None:
         raise ValueError("cannot read image %s: %s" % (path, oiio.geterror()))
     try:

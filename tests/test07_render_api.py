@@ -230,6 +230,57 @@ def test08_image_files_round_trip(tmp_path, rs):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.exr", "a.png", "junk.exr"]  # no temporaries left
 
 
+@pytest.mark.parametrize("ext", [".exr", ".hdr", ".tif", ".tiff", ".png", ".jpg", ".jpeg"])
+def test08_every_format_takes_rgba_and_grey(tmp_path, rs, ext):
+    # render returns RGBA: every format listed must take it (.hdr has no alpha and failed
+    # with an empty message); a grey image too
+    channels = {".hdr": (3, 3), ".jpg": (3, 1), ".jpeg": (3, 1)}.get(ext, (4, 1))
+    y, x = np.mgrid[0:16, 0:16] / 15.0  # smooth: JPEG's chroma subsampling smears noise
+    rgba = np.stack([x, y, 0.5 * (x + y), 1.0 - 0.9 * x * y], axis=2)
+    for img, c in ((rgba, channels[0]), (x * y, channels[1])):
+        img = img.astype(np.float32)
+        img[0, 0, ...] = 0.0  # alpha 0 (and a black grey pixel)
+        pyvox.write_image(tmp_path / ("a" + ext), img)
+        back = pyvox.read_image(tmp_path / ("a" + ext))
+        assert back.shape == (16, 16, c)
+        tol = {".hdr": 0.02, ".jpg": 0.02, ".jpeg": 0.02, ".png": 0.01}.get(ext, 0.0)
+        ref = img if img.ndim == 3 else img[:, :, None]
+        # the channels as given: PNG's colours are not divided or multiplied by alpha
+        err = np.abs(back[:, :, :min(c, 3)] - ref[:, :, :min(c, 3)])
+        assert (err.mean() if ext in (".jpg", ".jpeg") else err.max()) <= tol  # JPEG: lossy
+        if c == 4:
+            assert np.abs(back[:, :, 3] - ref[:, :, 3]).max() <= (0.5 / 255 + 1e-6 if ext == ".png" else 0.0)
+    assert os.listdir(tmp_path) == ["a" + ext]
+
+
+def test08_image_writes_that_cannot_finish_keep_the_old_file(tmp_path, monkeypatch):
+    import errno
+    import shutil
+    from pyvox import image
+    good = tmp_path / "keep.png"
+    pyvox.write_image(good, np.full((4, 4, 4), 0.5, np.float32))
+    before = good.read_bytes()
+    # too little room: refused before the writer starts (libjpeg ends the process on a
+    # write error; OpenImageIO's PNG writer reports success with an empty file)
+    real = shutil.disk_usage
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: real(p)._replace(free=4096))
+    for name in ("keep.png", "keep.jpg"):
+        with pytest.raises(OSError, match="bytes free") as e:
+            pyvox.write_image(tmp_path / name, np.ones((64, 64, 4), np.float32))
+        assert e.value.errno == errno.ENOSPC and name in str(e.value)
+    monkeypatch.setattr(shutil, "disk_usage", real)
+    # a written file that does not read back whole (the PNG writer's empty file)
+    empty = tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    with pytest.raises(OSError, match="keep.png: the written file does not read back"):
+        image._check_written(image._oiio(), str(empty), str(good), 4, 4, 4)
+    monkeypatch.setattr(image, "_check_written", lambda *a: (_ for _ in ()).throw(OSError("cannot write: test")))
+    with pytest.raises(OSError):
+        pyvox.write_image(good, np.zeros((8, 8, 4), np.float32))
+    assert good.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.png", "keep.png"]
+
+
 # ---- CLI ---------------------------------------------------------------------------------
 
 def test09_cli_render(tmp_path, blob16):
@@ -252,3 +303,31 @@ def test09_cli_render(tmp_path, blob16):
     bad = subprocess.run(cmd + ["--lod", "7"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert bad.returncode == 2 and "lod" in bad.stderr
     assert sorted(os.listdir(tmp_path)) == ["blob.npz", "out.exr"]
+    # any OSError is a user's error, said in one line (a folder given as input, an output
+    # under a file): exit 2, no traceback
+    for inp, outp in ((str(tmp_path), str(tmp_path / "y.exr")), (str(src), str(src / "sub.png"))):
+        bad = subprocess.run(cmd[:4] + [inp, "-o", outp], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        last = bad.stderr.strip().splitlines()[-1]
+        assert bad.returncode == 2 and last.startswith("pyvox render: ") and "Traceback" not in bad.stderr
+
+
+def test09_cli_sigterm_during_a_write_leaves_no_temporary(tmp_path, blob16):
+    # SIGTERM (timeout, kill, schedulers) used to end Python without unwinding atomic_path,
+    # leaving the temporary file beside the output; it now exits 143 and cleans up
+    src = tmp_path / "blob.npz"
+    scenes.average_pyramid(blob16, 2).save(str(src))
+    out = tmp_path / "out.png"
+    out.write_bytes(b"old")
+    script = (
+        "import os, signal, time, sys\n"
+        "from pyvox import image, cli\n"
+        "def stop(*a):\n"
+        "    os.kill(os.getpid(), signal.SIGTERM)\n"
+        "    time.sleep(30)\n"
+        "image._check_written = stop\n"
+        "sys.exit(cli.main(['render', %r, '-o', %r, '--spp', '1', '--width', '8', '--height', '8', '--quiet']))\n"
+        % (str(src), str(out)))
+    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert p.returncode == 143, p.stderr
+    assert out.read_bytes() == b"old"
+    assert sorted(os.listdir(tmp_path)) == ["blob.npz", "out.png"]
