@@ -79,17 +79,19 @@ def run_bench(scenes=None, resolutions=None, json_path=None, folder=None, quick=
     res = [parse_resolution(r) for r in (resolutions or [])]
     merged = {"scripts": {}, "rows": [], "skipped": []}
     wanted = set(scenes or [])
-    found = set()
+    scripts = []
     for name in SCRIPTS:
         path = os.path.join(folder, name)
         if not os.path.exists(path):
             merged["skipped"].append("%s: not in %s" % (name, folder))
             continue
-        source = open(path, encoding="utf-8").read()
-        mod = _load(path)
+        scripts.append((name, open(path, encoding="utf-8").read(), _load(path)))
+    missing = wanted - {s for _, _, mod in scripts for s in getattr(mod, "SCENES", [])}
+    if missing:  # before any script runs, not after
+        raise ValueError("no benchmark script has the scene(s) %s" % ", ".join(sorted(missing)))
+    for name, source, mod in scripts:
         known = list(getattr(mod, "SCENES", []))
         pick = [s for s in known if s in wanted] if wanted else None
-        found.update(pick or [])
         if wanted and not pick:
             continue
         groups = {}
@@ -124,9 +126,6 @@ def run_bench(scenes=None, resolutions=None, json_path=None, folder=None, quick=
             merged["scripts"].setdefault(name, []).append(data)
             for row in data.get("rows", []):
                 merged["rows"].append(dict(row, script=name))
-    missing = wanted - found
-    if missing:
-        raise ValueError("no benchmark script has the scene(s) %s" % ", ".join(sorted(missing)))
     if json_path:
         write_text(json_path, json.dumps(merged, indent=1, default=float))
         log("pyvox bench: wrote %s" % json_path)

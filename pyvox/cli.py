@@ -32,6 +32,7 @@ def _cmd_devices(args):
 def _cmd_demo(args):
     from .demo import run_demo
     try:
+        _check_writable(args.out, folder_ok=True)
         return run_demo(out=args.out, samples=args.samples, device=args.device, resolution=args.resolution,
                         width=args.width, spp=args.spp, progress=not args.quiet)
     except (ValueError, TypeError) as exc:
@@ -47,6 +48,10 @@ def _cmd_compare(args):
            if getattr(args, k) is not None}
     results = []
     try:
+        if args.out:
+            _check_writable(args.out, folder_ok=True)
+        if args.json:
+            _check_writable(args.json)
         for name in args.scene:
             out = os.path.join(args.out, os.path.basename(name)) if args.out else None
             r = compare(name, resolution=args.resolution, levels=args.levels, methods=args.methods.split(","),
@@ -72,6 +77,8 @@ def _cmd_compare(args):
 def _cmd_bench(args):
     from .bench import run_bench, summary_table
     try:
+        if args.json:
+            _check_writable(args.json)
         merged = run_bench(scenes=args.scene, resolutions=args.resolution, json_path=args.json,
                            folder=args.benchmarks, quick=args.quick, peers=not args.no_peers)
     except ValueError as exc:
@@ -88,15 +95,42 @@ def _float_or_triple(text, name):
     return parts[0] if len(parts) == 1 else parts
 
 
+def _env_arg(text):
+    """--env: a number, r,g,b, or an image file that exists."""
+    import os
+    if os.path.exists(text):
+        return text
+    try:
+        return _float_or_triple(text, "--env")
+    except ValueError:
+        raise ValueError("--env %s: no such image file, and not a number or r,g,b" % text) from None
+
+
+def _lod_arg(text):
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError("--lod must be a level number or auto, got %r" % text) from None
+
+
+def _check_image_output(path):
+    from .image import _ext
+    _ext(path)
+    _check_writable(path)
+
+
 def _cmd_render(args):
     import os
     from .image import write_image
     from .render import Camera, render
     from .volume import load
     try:
+        _check_image_output(args.output)  # before the work, not after it
+        env = _env_arg(args.env)
+        lod = _lod_arg(args.lod)
         vol = load(args.input)
-        env = args.env if os.path.exists(args.env) else _float_or_triple(args.env, "--env")
-        lod = args.lod if args.lod == "auto" else int(args.lod)
         cam = Camera.frame(vol, direction=_float_or_triple(args.direction, "--direction"), fov=args.fov,
                            width=args.width, height=args.height)
         img = render(vol, cam, spp=args.spp, lod=lod, phase=args.phase,
@@ -116,6 +150,7 @@ def _cmd_lod(args):
     from .cluster import client_from_args
     client = None
     try:
+        _check_output(args.output)  # before the work, not after it
         vol = load(args.input)
         if not isinstance(vol, SparseVolume):
             vol = vol.levels[0]
@@ -135,7 +170,20 @@ def _cmd_lod(args):
     return 0
 
 
-_CURVE_EXT = (".tfx", ".bcc", ".hair")
+_CURVE_EXT = (".tfx", ".bcc")
+
+
+def _obj_has_faces(path):
+    """Whether an OBJ file holds faces (``f``); one that holds none but polylines (``l``)
+    is read as curves."""
+    lines = False
+    with open(path, "rb") as f:
+        for line in f:
+            s = line.lstrip()
+            if s.startswith(b"f ") or s.startswith(b"f\t"):
+                return True
+            lines = lines or s.startswith(b"l ") or s.startswith(b"l\t")
+    return not lines
 
 
 def load_primitives(path, curve_radius=0.0):
@@ -144,7 +192,8 @@ def load_primitives(path, curve_radius=0.0):
     import os
     if not os.path.exists(path):
         raise ValueError("no such file: %s" % path)
-    if path.lower().endswith(_CURVE_EXT) or path.lower().endswith(".npz"):
+    low = path.lower()
+    if low.endswith(_CURVE_EXT) or low.endswith(".npz") or (low.endswith(".obj") and not _obj_has_faces(path)):
         try:
             from .curves import Curves
         except ImportError:
@@ -201,16 +250,27 @@ def _mib(x):
 
 def _check_output(path):
     """A clear error for an output path that cannot be written, before any work."""
-    import os
     if not str(path).endswith(".npz"):
         raise ValueError("the output must be a .npz file, got %r" % path)
-    if os.path.isdir(path):
+    _check_writable(path)
+
+
+def _check_writable(path, folder_ok=False):
+    """A clear error, before any work, for a path no file (or, ``folder_ok``, no folder)
+    can be written at."""
+    import os
+    path = shown = str(path)
+    if folder_ok:
+        if os.path.exists(path) and not os.path.isdir(path):
+            raise ValueError("the output folder %s is a file" % path)
+        path = os.path.join(path, "x")
+    elif os.path.isdir(path):
         raise ValueError("the output %s is a directory" % path)
     folder = os.path.dirname(os.path.abspath(path))
     while not os.path.exists(folder):  # saving creates the missing folders: the first existing one decides
         folder = os.path.dirname(folder)
     if not os.path.isdir(folder):
-        raise ValueError("the output %s lies under %s, which is a file" % (path, folder))
+        raise ValueError("the output %s lies under %s, which is a file" % (shown, folder))
     if not os.access(folder, os.W_OK | os.X_OK):
         raise ValueError("the output folder %s is not writable" % folder)
 
@@ -352,8 +412,12 @@ def main(argv=None):
         return 0
     main_thread = threading.current_thread() is threading.main_thread()
     old = signal.signal(signal.SIGTERM, _exit_on_sigterm) if main_thread else None
+    from .errors import PyvoxError
     try:
         return args.func(args)
+    except (ValueError, OSError, ConnectionError, PyvoxError) as exc:  # a user's error, in one line
+        print("pyvox %s: %s" % (args.command, exc), file=sys.stderr)
+        return 2
     finally:
         if main_thread:
             signal.signal(signal.SIGTERM, old)

@@ -307,8 +307,10 @@ def _env(env):
     if isinstance(env, (str, os.PathLike)):
         from .image import read_image
         env = read_image(env)
+        if env.ndim == 3 and env.shape[2] == 4:
+            env = env[:, :, :3]  # RGBA (pyvox's own renders, many HDRIs): the alpha plays no part
         if env.ndim != 3 or env.shape[2] != 3:
-            raise ValueError("environment image must be RGB (3 channels), got shape %s" % (env.shape,))
+            raise ValueError("environment image must be RGB or RGBA, got shape %s" % (env.shape,))
     a = np.asarray(env, dtype=np.float64) if not np.isscalar(env) else np.float64(env)
     if np.ndim(a) <= 1:
         c = _rgb(a, "env")
@@ -494,10 +496,6 @@ def render(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, env
     out = np.zeros((camera.height, camera.width, 4), np.float32)
     counter = np.zeros(2, np.int64)
     lib = ext()
-    if not progress:
-        lib.render(*args, out, counter)
-        return out
-    from tqdm import tqdm
     failure = []
 
     def run():
@@ -506,19 +504,31 @@ def render(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, env
         except BaseException as exc:  # re-raised in the caller's thread
             failure.append(exc)
 
+    # the tracer runs on a thread, with or without the bar, so that the caller's thread can
+    # take Ctrl-C (a C call from this thread holds Python's signal handling until it returns)
     worker = threading.Thread(target=run, daemon=True)
     total = camera.width * camera.height
-    with tqdm(total=total, unit="px", desc="render") as bar:
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=total, unit="px", desc="render")
+    else:
+        bar = None
+    try:
         worker.start()
         try:
             while worker.is_alive():
                 worker.join(0.1)
-                bar.update(int(counter[0]) - bar.n)
+                if bar is not None:
+                    bar.update(int(counter[0]) - bar.n)
         except KeyboardInterrupt:
             counter[1] = 1  # the C workers stop after their current tile
             worker.join()
             raise
-        bar.update(int(counter[0]) - bar.n)
+        if bar is not None:
+            bar.update(int(counter[0]) - bar.n)
+    finally:
+        if bar is not None:
+            bar.close()
     if failure:
         raise failure[0]
     return out

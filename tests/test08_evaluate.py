@@ -295,6 +295,60 @@ def test_cli_compare_json(tmp_path):
     assert main(["compare", "no-such-scene", "--quiet"]) == 2
 
 
+def test_cli_user_errors_in_one_line_before_the_work(tmp_path, capsys, monkeypatch):
+    # every command: a bad device, an output that cannot be written, a bad flag value is one
+    # line and exit 2, found before the work (these used to be tracebacks, or came after
+    # minutes of rendering / building)
+    from pyvox import bench, cli
+    with monkeypatch.context() as mp:
+        mp.setenv("PYVOX_DEVICE", "no-such-device")
+        assert cli.main(["demo", "--out", str(tmp_path / "d"), "--resolution", "16", "--quiet"]) == 2
+        assert "no-such-device" in capsys.readouterr().err.strip().splitlines()[-1]
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    ran = []
+    monkeypatch.setattr(evaluate, "compare", lambda *a, **k: ran.append("compare"))
+    monkeypatch.setattr(bench, "_load", lambda path: type("M", (), {
+        "SCENES": ["bunny"], "main": staticmethod(lambda argv: ran.append(path) or 1)}))
+    monkeypatch.setattr(bench, "find_benchmarks", lambda folder: str(tmp_path))
+    for name in bench.SCRIPTS:
+        (tmp_path / name).write_text("")
+    cases = [
+        (["demo", "--out", str(blocker), "--quiet"], "is a file"),
+        (["compare", "fabric-mesh", "--out", str(blocker), "--quiet"], "is a file"),
+        (["compare", "fabric-mesh", "--json", str(blocker / "t.json"), "--quiet"], "which is a file"),
+        (["bench", "--scene", "bunny", "--json", str(blocker / "b.json")], "which is a file"),
+        (["bench", "--scene", "bunny", "--scene", "nosuch"], "nosuch"),
+        (["render", str(tmp_path / "none.npz"), "-o", str(tmp_path / "o.xyz")], "not supported"),
+        (["render", str(tmp_path / "none.npz"), "-o", str(blocker / "o.exr")], "which is a file"),
+        (["render", str(tmp_path / "none.npz"), "-o", str(tmp_path / "o.exr"), "--env", "nosuch.exr"],
+         "--env nosuch.exr: no such image file"),
+        (["render", str(tmp_path / "none.npz"), "-o", str(tmp_path / "o.exr"), "--lod", "abc"], "--lod must be"),
+        (["lod", str(tmp_path / "none.npz"), "-o", str(tmp_path / "o.txt")], "must be a .npz"),
+    ]
+    for argv, said in cases:
+        capsys.readouterr()
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err and err[-1].startswith("pyvox %s: " % argv[0]) and said in err[-1], (argv, err)
+    assert ran == []  # no comparison, no benchmark script ran (none was even run for "bunny")
+
+
+def test_cli_voxelizes_obj_polylines(tmp_path, capsys):
+    from pyvox import cli
+    src = tmp_path / "lines.obj"
+    src.write_text("v 0 0 0\nv 1 0.2 0\nv 2 0 0.1\nv 3 0.3 0\nl 1 2 3 4\n")
+    out = tmp_path / "lines.npz"
+    assert cli.main(["voxelize", str(src), "-o", str(out), "--resolution", "32", "--curve-radius", "0.01",
+                     "--quiet"]) == 0
+    v = pyvox.load(str(out))
+    direct = pyvox.voxelize(pyvox.Curves.load(str(src), radius=0.01), resolution=32, progress=False)
+    assert len(v) > 0 and np.array_equal(v.coords, direct.coords)
+    tri = tmp_path / "tri.obj"
+    tri.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\nf 1 2 3\n")  # faces: a mesh
+    assert cli.load_primitives(str(tri)).__class__.__name__ == "Mesh"
+
+
 def test_demo_end_to_end(tmp_path, capsys):
     from pyvox.cli import main
     out = str(tmp_path / "demo")
