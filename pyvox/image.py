@@ -48,10 +48,11 @@ def write_image(path, image):
 
     EXR/TIFF store float32 as given; HDR (Radiance RGBE) stores RGB float (alpha dropped, a
     grey image as three equal channels); PNG/JPEG store sRGB-encoded 8-bit values (alpha
-    stays linear and is not applied to the colours; JPEG drops it). The file appears atomically (temporary file, then rename)
-    and only once it reads back whole: some of OpenImageIO's writers report a full disk as
-    success, with an empty file, and libjpeg ends the process on a write error, so the
-    folder's free space is checked first.
+    stays linear and is not applied to the colours; JPEG drops it). The file appears
+    atomically (temporary file, then rename) and only once it reads back whole. PNG and
+    JPEG are encoded in memory and written by Python, so a full disk or a quota raises
+    OSError: OpenImageIO's PNG writer reports a failed write as success, with an empty
+    file, and libjpeg's error handler ends the process.
 
     Parameters
     ----------
@@ -63,7 +64,7 @@ def write_image(path, image):
     ValueError
         For an unsupported extension, a bad shape, or NaN/Inf values.
     OSError
-        When the file cannot be written whole (no permission, not enough free space); the
+        When the file cannot be written whole (no permission, a full disk, a quota); the
         file at ``path``, if any, is left as it was.
     """
     e = _ext(path)
@@ -88,14 +89,20 @@ def write_image(path, image):
         fmt = oiio.UINT8
     else:
         data, fmt = np.ascontiguousarray(img), oiio.FLOAT
-    _check_room(path, data.nbytes)
+    if e in _EIGHT_BIT and os.path.isdir("/dev/fd"):
+        blob = _encode_through_pipe(oiio, path, e, data, fmt)
+        with atomic_path(path, suffix=e) as tmp:
+            with open(tmp, "wb") as f:
+                f.write(blob)
+                f.flush()
+                os.fsync(f.fileno())
+            _check_written(oiio, tmp, path, w, h, c)
+        return
     with atomic_path(path, suffix=e) as tmp:
-        spec = oiio.ImageSpec(w, h, c, fmt)
-        spec.attribute("oiio:UnassociatedAlpha", 1)  # the channels as given (see _as_given)
         o = oiio.ImageOutput.create(tmp)
-        if o is None or not o.open(tmp, spec):
+        if o is None or not o.open(tmp, _spec(oiio, w, h, c, fmt)):
             raise OSError("cannot write %s: %s" % (path, (o.geterror() if o is not None else "") or oiio.geterror()))
-        ok = o.write_image(np.ascontiguousarray(data))
+        ok = o.write_image(data)
         err = o.geterror()
         ok = o.close() and ok
         err = err or o.geterror()
@@ -104,10 +111,10 @@ def write_image(path, image):
         _check_written(oiio, tmp, path, w, h, c)
 
 
-# An encoded image is at most its raw pixels (float or 8-bit) times this, plus the margin:
-# PNG's and TIFF's worst case is ~1.001x, JPEG's at quality 100 on noise ~0.6x, RGBE 1/3.
-_ROOM_FACTOR = 1.5
-_ROOM_MARGIN = 1 << 20
+def _spec(oiio, w, h, c, fmt):
+    spec = oiio.ImageSpec(w, h, c, fmt)
+    spec.attribute("oiio:UnassociatedAlpha", 1)  # the channels as given (see _as_given)
+    return spec
 
 
 def _as_given(oiio):
@@ -121,22 +128,37 @@ def _as_given(oiio):
     return cfg
 
 
-def _check_room(path, raw_bytes):
-    """Refuse (OSError, ENOSPC) to start writing ``raw_bytes`` of pixels where the folder has
-    less free space than the worst-case encoding needs."""
-    import errno
-    import shutil
-    folder = os.path.dirname(os.path.abspath(os.fspath(path)))
-    while folder and not os.path.isdir(folder):  # atomic_path makes the missing folders
-        folder = os.path.dirname(folder)
+def _encode_through_pipe(oiio, path, e, data, fmt):
+    """The bytes of ``data`` (H, W, C) uint8 encoded as PNG or JPEG (extension ``e``):
+    OpenImageIO writes them into a pipe (neither format seeks) that a thread drains."""
+    import threading
+    r, wfd = os.pipe()
+    chunks = []
+
+    def drain():
+        while True:
+            b = os.read(r, 1 << 16)
+            if not b:
+                return
+            chunks.append(b)
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    ok, err = False, ""
     try:
-        free = shutil.disk_usage(folder).free
-    except OSError:
-        return  # no figure to check against: the write and read-back decide
-    need = int(raw_bytes * _ROOM_FACTOR) + _ROOM_MARGIN
-    if free < need:
-        raise OSError(errno.ENOSPC, "cannot write %s: %d bytes free in %s, the image may need %d"
-                      % (path, free, folder, need))
+        o = oiio.ImageOutput.create("png" if e == ".png" else "jpeg")
+        h, w, c = data.shape
+        if o is not None and o.open("/dev/fd/%d" % wfd, _spec(oiio, w, h, c, fmt)):
+            ok = o.write_image(data)
+            err = o.geterror()
+            ok = o.close() and ok
+        err = err or (o.geterror() if o is not None else "") or oiio.geterror()
+    finally:
+        os.close(wfd)
+        reader.join()
+        os.close(r)
+    if not ok:
+        raise OSError("cannot write %s: %s" % (path, err or "the encoder failed"))
+    return b"".join(chunks)
 
 
 def _check_written(oiio, tmp, path, w, h, c):

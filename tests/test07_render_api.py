@@ -254,31 +254,37 @@ def test08_every_format_takes_rgba_and_grey(tmp_path, rs, ext):
 
 
 def test08_image_writes_that_cannot_finish_keep_the_old_file(tmp_path, monkeypatch):
-    import errno
-    import shutil
+    # a write that fails part way (a file-size limit stands in for a full disk or a quota):
+    # an OSError naming the file, the old file kept, no temporary left, the process alive.
+    # OpenImageIO's PNG writer reported such a write as success and left an empty file;
+    # libjpeg's ended the process (exit 1, no exception).
     from pyvox import image
-    good = tmp_path / "keep.png"
-    pyvox.write_image(good, np.full((4, 4, 4), 0.5, np.float32))
-    before = good.read_bytes()
-    # too little room: refused before the writer starts (libjpeg ends the process on a
-    # write error; OpenImageIO's PNG writer reports success with an empty file)
-    real = shutil.disk_usage
-    monkeypatch.setattr(shutil, "disk_usage", lambda p: real(p)._replace(free=4096))
-    for name in ("keep.png", "keep.jpg"):
-        with pytest.raises(OSError, match="bytes free") as e:
-            pyvox.write_image(tmp_path / name, np.ones((64, 64, 4), np.float32))
-        assert e.value.errno == errno.ENOSPC and name in str(e.value)
-    monkeypatch.setattr(shutil, "disk_usage", real)
+    script = (
+        "import os, resource, sys, numpy as np, pyvox\n"
+        "os.chdir(sys.argv[1])\n"
+        "for name in ('keep.png', 'keep.jpg', 'keep.exr'):\n"
+        "    pyvox.write_image(name, np.full((4, 4, 3), 0.5, np.float32))\n"
+        "before = {n: open(n, 'rb').read() for n in os.listdir('.')}\n"
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))\n"
+        "big = np.random.default_rng(0).random((200, 200, 3)).astype(np.float32)\n"
+        "for name in before:\n"
+        "    try:\n"
+        "        pyvox.write_image(name, big)\n"
+        "        print(name, 'no error')\n"
+        "    except OSError as e:\n"
+        "        print(name, 'OSError', name in str(e))\n"
+        "print('same', all(open(n, 'rb').read() == b for n, b in before.items()), sorted(os.listdir('.')))\n")
+    p = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    lines = p.stdout.strip().splitlines()
+    assert sorted(lines[:3]) == ["keep.exr OSError True", "keep.jpg OSError True", "keep.png OSError True"], p.stdout
+    assert lines[3] == "same True ['keep.exr', 'keep.jpg', 'keep.png']", p.stdout
     # a written file that does not read back whole (the PNG writer's empty file)
+    good = tmp_path / "keep.png"
     empty = tmp_path / "empty.png"
     empty.write_bytes(b"")
     with pytest.raises(OSError, match="keep.png: the written file does not read back"):
         image._check_written(image._oiio(), str(empty), str(good), 4, 4, 4)
-    monkeypatch.setattr(image, "_check_written", lambda *a: (_ for _ in ()).throw(OSError("cannot write: test")))
-    with pytest.raises(OSError):
-        pyvox.write_image(good, np.zeros((8, 8, 4), np.float32))
-    assert good.read_bytes() == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.png", "keep.png"]
 
 
 # ---- CLI ---------------------------------------------------------------------------------
