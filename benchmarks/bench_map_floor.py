@@ -113,7 +113,7 @@ class Floor:
         tri, extra = nodes._assemble(grid, 0, 1)
         density = nodes.density(1.0)
         max_samples = int(min(2**31, np.ceil(0.5 * (grid.V / 2.0) ** 2 * density) + 1))  # MeshNodes.prepare's cap
-        n, _ = R.tri_prepare(tri.astype(np.float32), density, max_samples)
+        n, _ = R.tri_prepare(R.relative_triangles(tri)[0], density, max_samples)
         n = self.tri_n = n.astype(np.uint32)
         self.samples = int(n.sum(dtype=np.int64))
         per = (n.astype(np.int64) + 511) // 512

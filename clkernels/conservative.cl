@@ -4,8 +4,8 @@
  * the voxels sampling missed, so those voxels get coverage and orientation too.
  * Coordinates are taken relative to each tested box (small numbers) before the test.
  *
- * The float32 grid-space triangles stand for the host's float64 ones: each coordinate is
- * within 2^-24 of its magnitude of the float64 value, and the test rounds as well. So a
+ * The float32 triangles (corners from their origin cell, pv/tri.h) stand for the host's
+ * float64 ones: each coordinate is within 2^-24 of its magnitude of the float64 value, and the test rounds as well. So a
  * box is tested grown and shrunk by pv_grow's bound g: a triangle that misses the grown
  * box misses the float64 test's box, one that meets the shrunk box meets it; the pairs in
  * between (within g of the box, ~1e-4 voxel at 256) are written flagged *borderline*, and
@@ -30,21 +30,24 @@ PV_FN float pv_grow(pv_vec3 a, pv_vec3 b, pv_vec3 c)
     return m * 0x1p-23f + (e + 1.0f) * 0x1p-19f;
 }
 
-/* Triangle t's corners, its bound g (pv_grow) and the voxels [lo, hi] its box grown by g
- * meets */
+/* Triangle t's corners from its origin cell org (pv/tri.h), its bound g (pv_grow) and the
+ * voxels [lo, hi] its box grown by g meets, clamped to the grid, as indices from org (the
+ * tests below work from org; the voxels written add it back) */
 PV_FN void pv_tri_range(const __global float *tri, uint t, int DX, int DY, int DZ,
-                        pv_vec3 *a, pv_vec3 *b, pv_vec3 *c, float *g, int lo[3], int hi[3])
+                        pv_vec3 *a, pv_vec3 *b, pv_vec3 *c, float *g, int lo[3], int hi[3], int org[3])
 {
-    *a = pv_load3(tri, 3 * t); *b = pv_load3(tri, 3 * t + 1); *c = pv_load3(tri, 3 * t + 2);
+    *a = pv_tri_corner(tri, t, 0); *b = pv_tri_corner(tri, t, 1); *c = pv_tri_corner(tri, t, 2);
+    pv_tri_org(tri, t, &org[0], &org[1], &org[2]);
     *g = pv_grow(*a, *b, *c);
     int d[3] = {DX, DY, DZ};
     float mn[3] = {pv_fminf(a->x, pv_fminf(b->x, c->x)), pv_fminf(a->y, pv_fminf(b->y, c->y)), pv_fminf(a->z, pv_fminf(b->z, c->z))};
     float mx[3] = {pv_fmaxf(a->x, pv_fmaxf(b->x, c->x)), pv_fmaxf(a->y, pv_fmaxf(b->y, c->y)), pv_fmaxf(a->z, pv_fmaxf(b->z, c->z))};
     for (int k = 0; k < 3; ++k) {
-        lo[k] = pv_clampi(pv_ifloor(mn[k] - *g), 0, d[k] - 1);
-        hi[k] = pv_clampi(pv_ifloor(mx[k] + *g), 0, d[k] - 1);
+        int l = pv_clampi(org[k] + pv_ifloor(mn[k] - *g), 0, d[k] - 1);
+        hi[k] = pv_clampi(org[k] + pv_ifloor(mx[k] + *g), 0, d[k] - 1) - org[k];
+        lo[k] = l - org[k];
         /* a corner exactly on a voxel face also touches the voxel below it */
-        if ((float)lo[k] == mn[k] && lo[k] > 0) lo[k] -= 1;
+        if ((float)lo[k] == mn[k] && l > 0) lo[k] -= 1;
     }
 }
 
@@ -224,7 +227,7 @@ __kernel void mark_voxels_lin(const uint n, __global const ulong *lin, const uin
 /* One work-item per triangle: how many voxels it overlaps (mode 0) or write them (mode 1),
  * the cells pv_cut leaves; a borderline voxel's x carries PV_BORDERLINE. */
 __kernel void overlap_voxels(const uint n_tri, const int mode,
-                             __global const float *tri,       /* (m, 9) grid space */
+                             __global const float *tri,       /* (m, 12): pv/tri.h */
                              __global const uint *tri_n,      /* (m,) 0 = skipped */
                              const int DX, const int DY, const int DZ,
                              __global uint *count,            /* (m,) mode 0 */
@@ -236,8 +239,8 @@ __kernel void overlap_voxels(const uint n_tri, const int mode,
     if (tri_n[t] == 0u) { if (mode == 0) count[t] = 0u; return; }
     pv_vec3 a, b, c;
     float g;
-    int lo[3], hi[3];
-    pv_tri_range(tri, t, DX, DY, DZ, &a, &b, &c, &g, lo, hi);
+    int lo[3], hi[3], org[3];
+    pv_tri_range(tri, t, DX, DY, DZ, &a, &b, &c, &g, lo, hi, org);
     uint k = 0u, o = (mode == 1) ? offset[t] : 0u;
     pv_cut C;
     pv_cut_init(&C, a, b, c, lo, hi, PV_VOXELS_UNCUT, g);
@@ -246,8 +249,8 @@ __kernel void overlap_voxels(const uint n_tri, const int mode,
         int cls = pv_voxel_class(a, b, c, p[0], p[1], p[2], g);
         if (cls) {
             if (mode == 1) {
-                voxels[3 * (o + k)] = p[0] | (cls == 2 ? PV_BORDERLINE : 0);
-                voxels[3 * (o + k) + 1] = p[1]; voxels[3 * (o + k) + 2] = p[2];
+                voxels[3 * (o + k)] = (p[0] + org[0]) | (cls == 2 ? PV_BORDERLINE : 0);
+                voxels[3 * (o + k) + 1] = p[1] + org[1]; voxels[3 * (o + k) + 2] = p[2] + org[2];
             }
             ++k;
         })
@@ -270,8 +273,8 @@ __kernel void overlap_missed(const uint n_tri,
     if (t >= n_tri || tri_n[t] == 0u) return;
     pv_vec3 a, b, c;
     float g;
-    int lo[3], hi[3];
-    pv_tri_range(tri, t, DX, DY, DZ, &a, &b, &c, &g, lo, hi);
+    int lo[3], hi[3], org[3];
+    pv_tri_range(tri, t, DX, DY, DZ, &a, &b, &c, &g, lo, hi, org);
     /* the bitmap first: a sampled voxel (most of those the triangle touches) needs no
      * separating-axis test; the box's voxels share a block or a few, so the last block's
      * rank is kept rather than probed again a voxel */
@@ -280,12 +283,12 @@ __kernel void overlap_missed(const uint n_tri,
     pv_cut_init(&C, a, b, c, lo, hi, PV_VOXELS_UNCUT, g);
     int p[3];
     PV_CUT_CELLS(C, lo, hi, p,
-        int x = p[0], y = p[1], z = p[2];
+        int x = p[0] + org[0], y = p[1] + org[1], z = p[2] + org[2];
         uint key = pv_voxel_block((uint)x, (uint)y, (uint)z, NBX, NBY), bit;
         if (key != last_key) { rank = pv_block_rank(key, table, slot_rank, cap_mask); last_key = key; }
         uint w = pv_voxel_word((uint)x, (uint)y, (uint)z, rank, &bit);
         if (w != PV_INVALID && (bits[w] & bit) != 0u) continue;
-        int cls = pv_voxel_class(a, b, c, x, y, z, g);
+        int cls = pv_voxel_class(a, b, c, p[0], p[1], p[2], g);
         if (cls) {
             uint o = atomic_inc(counter);
             if (o < cap) {
@@ -306,10 +309,12 @@ __kernel void overlap_l3(const uint n_pairs,
     uint p = get_global_id(0);
     if (p >= n_pairs) return;
     uint t = pair_tri[p];
-    float vx = (float)pair_vox[3 * p], vy = (float)pair_vox[3 * p + 1], vz = (float)pair_vox[3 * p + 2];
+    int ox, oy, oz;
+    pv_tri_org(tri, t, &ox, &oy, &oz);
+    float vx = (float)(pair_vox[3 * p] - ox), vy = (float)(pair_vox[3 * p + 1] - oy), vz = (float)(pair_vox[3 * p + 2] - oz);
     /* the cells the triangle meets grown by its bound (in L3 units): a voxel the float64
      * triangle meets by less than the float32 one can show keeps the cells it grazes */
-    pv_vec3 a = pv_load3(tri, 3 * t), b = pv_load3(tri, 3 * t + 1), c = pv_load3(tri, 3 * t + 2);
+    pv_vec3 a = pv_tri_corner(tri, t, 0), b = pv_tri_corner(tri, t, 1), c = pv_tri_corner(tri, t, 2);
     float g = 8.0f * pv_grow(a, b, c);
     /* voxel-local, in L3 units */
     pv_vec3 o = pv_v3(vx, vy, vz);

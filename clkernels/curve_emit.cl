@@ -237,10 +237,10 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
     for (uint i = 0u; i < cnt; ++i) {
         uint l3 = 0u, lv = 0u, lb;
         if (lookup) {
-            lb = pv_place_sample_memo(sqx[i], sqy[i], sqz[i], DX, DY, DZ, &mkey, &mlb, table, slot_rank, cap_mask, NBX, NBY,
-                                      r0, r1, block_org, &lv, &l3);
+            lb = pv_place_sample_memo(sqx[i], sqy[i], sqz[i], 0, 0, 0, DX, DY, DZ, &mkey, &mlb, table, slot_rank, cap_mask,
+                                      NBX, NBY, r0, r1, block_org, &lv, &l3);
         } else if (frame) {
-            lb = pv_place_sample(sqx[i], sqy[i], sqz[i], DX, DY, DZ, lb_fixed, PV_INVALID, 0, table, slot_rank,
+            lb = pv_place_sample(sqx[i], sqy[i], sqz[i], 0, 0, 0, DX, DY, DZ, lb_fixed, PV_INVALID, 0, table, slot_rank,
                                  cap_mask, NBX, NBY, r0, r1, block_org, &lv, &l3);
         } else {  /* placed in pass 1 */
             lb = lb_fixed;

@@ -23,7 +23,8 @@
  * than one sample stores its mask at masks[16 * mref] (slots from counters[16], a line apart;
  * one that finds the mask_cap slots taken is written as inline records instead, one a cell
  * with its share of the count: the same sums and cells; the host counts them).
- * Positions are float32 grid coordinates; the voxel is floor(p) clamped to the grid.
+ * Positions are float32, from each triangle's origin cell (pv/tri.h); the voxel is
+ * origin + floor(p), clamped to the grid.
  *
  * Options: PV_MATERIALS (per-triangle material ids), PV_NORMAL_MAP (tangent-space map
  * through UVs; needs the per-triangle TBN frame); PV_MAP_NO_LOOKUP, for the benchmark that
@@ -511,15 +512,17 @@ PV_FN void pv_emit_group(const uint n_sel, const uint n_total, __global const ui
         while (i + 1u < n_sel && sel_start[i + 1u] <= s) ++i;
         uint t = sel_tri[i], n = tri_n[t], j = pv_sample_j(s - sel_start[i], n);
         float rx = tri_rot[2 * t], ry = tri_rot[2 * t + 1];
-        pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
+        pv_vec3 A = pv_tri_corner(tri, t, 0), B = pv_tri_corner(tri, t, 1), C = pv_tri_corner(tri, t, 2);
         pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
+        int ox, oy, oz;
+        pv_tri_org(tri, t, &ox, &oy, &oz);
         float u0, u1, b0, b1;
         pv_lattice_point(j, n, rx, ry, &u0, &u1);
         pv_square_to_triangle(u0, u1, &b0, &b1);
         /* relative to vertex C keeps the small terms exact before the one large add */
         pv_vec3 q = pv_add3(C, pv_add3(pv_scale3(CA, b0), pv_scale3(CB, b1)));
         uint lv;
-        uint lb = pv_place_sample(q.x, q.y, q.z, DX, DY, DZ, sel_lb[i], lookup ? sel_home[i] : PV_INVALID, lookup, table, slot_rank,
+        uint lb = pv_place_sample(q.x, q.y, q.z, ox, oy, oz, DX, DY, DZ, sel_lb[i], lookup ? sel_home[i] : PV_INVALID, lookup, table, slot_rank,
                                   cap_mask, NBX, NBY, r0, r1, block_org, &lv, &l3);
         if (lb != PV_INVALID) {
             key = lb * PV_V3 + lv;
@@ -689,10 +692,10 @@ PV_FN uint8 pv_map_orient8v(const uint *tv, float8 b0, float8 b1, __global const
 
 /* Eight samples placed (pv_lattice_point, pv_square_to_triangle, pv_place_sample's voxel and
  * cell): point indices j of fn with kb = pv_lattice_bits, rotations (rx, ry), vertex C and
- * edges CA = A - C, CB = B - C per lane. */
+ * edges CA = A - C, CB = B - C per lane, from the origin cell (Ox, Oy, Oz) (pv/tri.h). */
 PV_FN void pv_place8(uint8 j, float8 fn, uint8 kb, float8 rx, float8 ry, float8 Cx, float8 Cy, float8 Cz, float8 Ax, float8 Ay,
-                     float8 Az, float8 Bx, float8 By, float8 Bz, int DX, int DY, int DZ, float8 *b0, float8 *b1,
-                     int8 *ix, int8 *iy, int8 *iz, uint8 *l3)
+                     float8 Az, float8 Bx, float8 By, float8 Bz, int8 Ox, int8 Oy, int8 Oz, int DX, int DY, int DZ,
+                     float8 *b0, float8 *b1, int8 *ix, int8 *iy, int8 *iz, uint8 *l3)
 {
     float8 u0 = pv_frac8((convert_float8(j) + 0.5f) / fn + rx);
     float8 u1 = pv_frac8(pv_lattice_u1_8(j, kb) + ry);
@@ -702,12 +705,12 @@ PV_FN void pv_place8(uint8 j, float8 fn, uint8 kb, float8 rx, float8 ry, float8 
     *b1 = up ? u1 - hx : hy;
     /* relative to vertex C keeps the small terms exact before the one large add */
     float8 qx = Cx + (Ax * *b0 + Bx * *b1), qy = Cy + (Ay * *b0 + By * *b1), qz = Cz + (Az * *b0 + Bz * *b1);
-    *ix = pv_clamp8(pv_ifloor8(qx), 0, DX - 1);
-    *iy = pv_clamp8(pv_ifloor8(qy), 0, DY - 1);
-    *iz = pv_clamp8(pv_ifloor8(qz), 0, DZ - 1);
-    int8 cx = pv_clamp8(pv_ifloor8((qx - convert_float8(*ix)) * 8.0f), 0, 7);
-    int8 cy = pv_clamp8(pv_ifloor8((qy - convert_float8(*iy)) * 8.0f), 0, 7);
-    int8 cz = pv_clamp8(pv_ifloor8((qz - convert_float8(*iz)) * 8.0f), 0, 7);
+    *ix = pv_clamp8(Ox + pv_ifloor8(qx), 0, DX - 1);
+    *iy = pv_clamp8(Oy + pv_ifloor8(qy), 0, DY - 1);
+    *iz = pv_clamp8(Oz + pv_ifloor8(qz), 0, DZ - 1);
+    int8 cx = pv_clamp8(pv_ifloor8((qx - convert_float8(*ix - Ox)) * 8.0f), 0, 7);
+    int8 cy = pv_clamp8(pv_ifloor8((qy - convert_float8(*iy - Oy)) * 8.0f), 0, 7);
+    int8 cz = pv_clamp8(pv_ifloor8((qz - convert_float8(*iz - Oz)) * 8.0f), 0, 7);
     *l3 = as_uint8(cx) + 8u * (as_uint8(cy) + 8u * as_uint8(cz));
 }
 
@@ -837,7 +840,8 @@ PV_FN uint8 pv_keys8c(int8 ix, int8 iy, int8 iz, pv_bcache *bc, uint n_live, __g
  * rotation (rx, ry), vertex C, edges CA and CB, block lb and home key home, orientation ot)
  * placed into K, O and L3 at g; lanes from n_live on get PV_INVALID keys. */
 PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t, float fn, uint ks, float rx, float ry,
-        pv_vec3 C, pv_vec3 CA, pv_vec3 CB, uint lb, uint home, uint ot, uint n_live, const int lookup, const int reuse,
+        pv_vec3 C, pv_vec3 CA, pv_vec3 CB, int ox, int oy, int oz, uint lb, uint home, uint ot, uint n_live,
+        const int lookup, const int reuse,
         uint *K, uint *O, uint *L3, int *X, int *Y, int *Z, pv_bcache *bc, PV_EMIT_ARGS)
 {
     float8 b0, b1;
@@ -845,7 +849,7 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
     uint8 l3;
     pv_place8(j, (float8)(fn), (uint8)(ks), (float8)(rx), (float8)(ry), (float8)(C.x), (float8)(C.y), (float8)(C.z),
               (float8)(CA.x), (float8)(CA.y), (float8)(CA.z), (float8)(CB.x), (float8)(CB.y), (float8)(CB.z),
-              DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
+              (int8)(ox), (int8)(oy), (int8)(oz), DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
     *(uint8 *)(L3 + g) = l3;
 #ifdef PV_DIRECT
     *(int8 *)(X + g) = ix; *(int8 *)(Y + g) = iy; *(int8 *)(Z + g) = iz;
@@ -997,8 +1001,10 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
     if (single) {
         const uint t = sel_tri[i0], n = tri_n[t], jb = s0 - sel_start[i0];
         const float rx = tri_rot[2 * t], ry = tri_rot[2 * t + 1], fn = (float)n;
-        const pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
+        const pv_vec3 A = pv_tri_corner(tri, t, 0), B = pv_tri_corner(tri, t, 1), C = pv_tri_corner(tri, t, 2);
         const pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
+        int ox, oy, oz;
+        pv_tri_org(tri, t, &ox, &oy, &oz);
         const uint lb0 = sel_lb[i0], ot = tri_orient[t];
         /* pv_sample_j for the chunk's positions jb + d: band b_r from index b_m, the next band
          * (b_r + 1) past its b_c points */
@@ -1016,7 +1022,8 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             }
             uint8 d = (uint8)(g) + lane;
             uint8 j = kb ? pv_band_j8(b_r, b_m, b_c, kb, d) : (uint8)(jb) + d;
-            pv_emit_step1(g, j, t, fn, ks, rx, ry, C, CA, CB, lb0, lookup ? sel_home[i0] : PV_INVALID, ot, n_here - g, lookup,
+            pv_emit_step1(g, j, t, fn, ks, rx, ry, C, CA, CB, ox, oy, oz, lb0, lookup ? sel_home[i0] : PV_INVALID, ot,
+                          n_here - g, lookup,
                           PV_REUSE_STEP(g != 0u), K, O, L3, X, Y, Z, &bc, PV_EMIT_PASS);
         }
     } else {  /* several (small) triangles: each lane's triangle read, then eight samples a step as above */
@@ -1033,11 +1040,13 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                 if (i + 1u >= n_sel || sel_start[i + 1u] >= s0 + g + 8u) {
                     SEL[g] = SEL[g + 1] = SEL[g + 2] = SEL[g + 3] = SEL[g + 4] = SEL[g + 5] = SEL[g + 6] = SEL[g + 7] = i;
                     const uint t = sel_tri[i], n = tri_n[t];
-                    const pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
+                    const pv_vec3 A = pv_tri_corner(tri, t, 0), B = pv_tri_corner(tri, t, 1), C = pv_tri_corner(tri, t, 2);
+                    int ox, oy, oz;
+                    pv_tri_org(tri, t, &ox, &oy, &oz);
                     if (lookup && bc_i != i) { pv_bcache_init(&bc, sel_home[i], sel_lb[i], block_org); bc_i = i; }
                     pv_emit_step1(g, pv_sample_j8(s0 + g - sel_start[i], n), t, (float)n, pv_lattice_bits(n), tri_rot[2 * t],
                                   tri_rot[2 * t + 1],
-                                  C, pv_sub3(A, C), pv_sub3(B, C), sel_lb[i], lookup ? sel_home[i] : PV_INVALID,
+                                  C, pv_sub3(A, C), pv_sub3(B, C), ox, oy, oz, sel_lb[i], lookup ? sel_home[i] : PV_INVALID,
                                   tri_orient[t], 8u, lookup, PV_REUSE_STEP(prev_i == i), K, O, L3, X, Y, Z, &bc,
                                   PV_EMIT_PASS);
                     prev_i = i;
@@ -1048,6 +1057,7 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             prev_i = PV_INVALID;  /* a step of several triangles looks every lane up */
             uint jv[8] PV_A8, tv[8] PV_A8, kv[8] PV_A8, lbv[8], hv[8], ov[8] PV_A8;
             float nv[8] PV_A8, rxv[8] PV_A8, ryv[8] PV_A8, cv[3][8] PV_A8, av[3][8] PV_A8, bv[3][8] PV_A8;
+            int orv[3][8] PV_A8;
             for (int l = 0; l < 8; ++l) {
                 uint s = s0 + g + (uint)l;
                 if (g + (uint)l < n_here)
@@ -1057,8 +1067,9 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
                 jv[l] = pv_sample_j(s - sel_start[i], tri_n[t]); tv[l] = t; nv[l] = (float)tri_n[t];
                 kv[l] = pv_lattice_bits(tri_n[t]);
                 rxv[l] = tri_rot[2 * t]; ryv[l] = tri_rot[2 * t + 1];
-                pv_vec3 A = pv_load3(tri, 3 * t), B = pv_load3(tri, 3 * t + 1), C = pv_load3(tri, 3 * t + 2);
+                pv_vec3 A = pv_tri_corner(tri, t, 0), B = pv_tri_corner(tri, t, 1), C = pv_tri_corner(tri, t, 2);
                 pv_vec3 CA = pv_sub3(A, C), CB = pv_sub3(B, C);
+                pv_tri_org(tri, t, &orv[0][l], &orv[1][l], &orv[2][l]);
                 cv[0][l] = C.x; cv[1][l] = C.y; cv[2][l] = C.z;
                 av[0][l] = CA.x; av[1][l] = CA.y; av[2][l] = CA.z;
                 bv[0][l] = CB.x; bv[1][l] = CB.y; bv[2][l] = CB.z;
@@ -1073,7 +1084,8 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
             uint8 l3;
             pv_place8(*(uint8 *)jv, *(float8 *)nv, *(uint8 *)kv, *(float8 *)rxv, *(float8 *)ryv, *(float8 *)cv[0], *(float8 *)cv[1],
                       *(float8 *)cv[2], *(float8 *)av[0], *(float8 *)av[1], *(float8 *)av[2], *(float8 *)bv[0],
-                      *(float8 *)bv[1], *(float8 *)bv[2], DX, DY, DZ, &b0, &b1, &ix, &iy, &iz, &l3);
+                      *(float8 *)bv[1], *(float8 *)bv[2], *(int8 *)orv[0], *(int8 *)orv[1], *(int8 *)orv[2], DX, DY, DZ,
+                      &b0, &b1, &ix, &iy, &iz, &l3);
             *(uint8 *)(L3 + g) = l3;
 #ifdef PV_DIRECT
             *(int8 *)(X + g) = ix; *(int8 *)(Y + g) = iy; *(int8 *)(Z + g) = iz;

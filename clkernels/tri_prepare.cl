@@ -14,7 +14,7 @@
 #include <pv/rng.h>
 
 __kernel void tri_prepare(const uint n_tri,
-                          __global const float *tri,        /* (m, 9) grid-space corners */
+                          __global const float *tri,        /* (m, 12) corners from their origin cell (pv/tri.h) */
                           __global const float *tangent,    /* (m, 3) or NULL: orientation = normal */
                           const float density,              /* samples per voxel^2 */
                           const uint max_samples,           /* cap per triangle (host subdivides above) */
@@ -27,7 +27,7 @@ __kernel void tri_prepare(const uint n_tri,
 {
     uint t = get_global_id(0);
     if (t >= n_tri) return;
-    pv_vec3 a = pv_load3(tri, 3 * t), b = pv_load3(tri, 3 * t + 1), c = pv_load3(tri, 3 * t + 2);
+    pv_vec3 a = pv_tri_corner(tri, t, 0), b = pv_tri_corner(tri, t, 1), c = pv_tri_corner(tri, t, 2);
     pv_vec3 cr = pv_cross3(pv_sub3(b, a), pv_sub3(c, a));
     float area = 0.5f * pv_length3(cr);
     float want = area * density;

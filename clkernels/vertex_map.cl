@@ -3,29 +3,40 @@
  * the resolution), and the node list of every valid block.
  *
  * Block key = bx + NBX*(by + NBY*bz) (< 2^32 - 1, checked by the host).
- * Nodes here are triangles in grid units (voxel = 1), 9 floats each; a node touches a block
+ * Nodes here are triangles in grid units (voxel = 1), 12 floats each (pv/tri.h); a node touches a block
  * when the triangle overlaps the block's box grown by `grow` (voxels): the grown-box
  * distance test, which absorbs float rounding of the sample positions. */
 #include <pv/tri.h>
 #include <pv/grid.h>
 
 PV_FN void pv_tri_blocks(const __global float *tri, uint t, uint NBX, uint NBY, uint NBZ, float grow,
-                         int *lo, int *hi, pv_vec3 *a, pv_vec3 *b, pv_vec3 *c)
+                         int *lo, int *hi, pv_vec3 *a, pv_vec3 *b, pv_vec3 *c, int *org)
 {
-    *a = pv_load3(tri, 3 * t); *b = pv_load3(tri, 3 * t + 1); *c = pv_load3(tri, 3 * t + 2);
-    float inv = 1.0f / (float)PV_V;
+    /* corners from the triangle's origin cell org (pv/tri.h); blocks: floor((org + x) / V),
+     * computed as (org + floor(x)) >> log2 V, exact */
+    *a = pv_tri_corner(tri, t, 0); *b = pv_tri_corner(tri, t, 1); *c = pv_tri_corner(tri, t, 2);
+    pv_tri_org(tri, t, &org[0], &org[1], &org[2]);
     int nb[3] = {(int)NBX, (int)NBY, (int)NBZ};
     float mn[3] = {pv_fminf(a->x, pv_fminf(b->x, c->x)), pv_fminf(a->y, pv_fminf(b->y, c->y)), pv_fminf(a->z, pv_fminf(b->z, c->z))};
     float mx[3] = {pv_fmaxf(a->x, pv_fmaxf(b->x, c->x)), pv_fmaxf(a->y, pv_fmaxf(b->y, c->y)), pv_fmaxf(a->z, pv_fmaxf(b->z, c->z))};
     for (int k = 0; k < 3; ++k) {
-        lo[k] = clamp((int)pv_floorf((mn[k] - grow) * inv), 0, nb[k] - 1);
-        hi[k] = clamp((int)pv_floorf((mx[k] + grow) * inv), 0, nb[k] - 1);
+        int l = org[k] + (int)pv_floorf(mn[k] - grow), h = org[k] + (int)pv_floorf(mx[k] + grow);
+        lo[k] = l < 0 ? 0 : pv_mini(l >> PV_LOG2V, nb[k] - 1);
+        hi[k] = h < 0 ? 0 : pv_mini(h >> PV_LOG2V, nb[k] - 1);
     }
+}
+
+/* The centre of block (x, y, z) from the origin cell org */
+PV_FN pv_vec3 pv_block_centre(int x, int y, int z, const int *org)
+{
+    const int V = (int)PV_V;
+    return pv_v3((float)(x * V - org[0]) + 0.5f * (float)V, (float)(y * V - org[1]) + 0.5f * (float)V,
+                 (float)(z * V - org[2]) + 0.5f * (float)V);
 }
 
 /* One work-item per triangle: number of blocks it touches (0 for skipped triangles). */
 __kernel void tri_block_count(const uint n_tri,
-                              __global const float *tri,     /* (m, 9) grid-space corners */
+                              __global const float *tri,     /* (m, 12) corners from their origin cell (pv/tri.h) */
                               __global const uint *tri_n,    /* (m,) samples; 0 = skipped */
                               const uint NBX, const uint NBY, const uint NBZ,
                               const float grow,
@@ -35,16 +46,16 @@ __kernel void tri_block_count(const uint n_tri,
     uint t = get_global_id(0);
     if (t >= n_tri) return;
     if (tri_n[t] == 0u) { count[t] = 0u; single[t] = PV_INVALID; return; }
-    int lo[3], hi[3];
+    int lo[3], hi[3], org[3];
     pv_vec3 a, b, c;
-    pv_tri_blocks(tri, t, NBX, NBY, NBZ, grow, lo, hi, &a, &b, &c);
+    pv_tri_blocks(tri, t, NBX, NBY, NBZ, grow, lo, hi, &a, &b, &c, org);
     float hV = 0.5f * (float)PV_V;
     pv_vec3 h = pv_v3(hV + grow, hV + grow, hV + grow);
     uint k = 0u, key = PV_INVALID;
     for (int z = lo[2]; z <= hi[2]; ++z)
         for (int y = lo[1]; y <= hi[1]; ++y)
             for (int x = lo[0]; x <= hi[0]; ++x) {
-                pv_vec3 ctr = pv_v3(((float)x + 0.5f) * PV_V, ((float)y + 0.5f) * PV_V, ((float)z + 0.5f) * PV_V);
+                pv_vec3 ctr = pv_block_centre(x, y, z, org);
                 if (pv_tri_box_overlap(a, b, c, ctr, h)) {
                     ++k;
                     key = (uint)x + NBX * ((uint)y + NBY * (uint)z);
@@ -67,16 +78,16 @@ __kernel void tri_block_write(const uint n_tri,
 {
     uint t = get_global_id(0);
     if (t >= n_tri || tri_n[t] == 0u) return;
-    int lo[3], hi[3];
+    int lo[3], hi[3], org[3];
     pv_vec3 a, b, c;
-    pv_tri_blocks(tri, t, NBX, NBY, NBZ, grow, lo, hi, &a, &b, &c);
+    pv_tri_blocks(tri, t, NBX, NBY, NBZ, grow, lo, hi, &a, &b, &c, org);
     float hV = 0.5f * (float)PV_V;
     pv_vec3 h = pv_v3(hV + grow, hV + grow, hV + grow);
     uint o = offset[t];
     for (int z = lo[2]; z <= hi[2]; ++z)
         for (int y = lo[1]; y <= hi[1]; ++y)
             for (int x = lo[0]; x <= hi[0]; ++x) {
-                pv_vec3 ctr = pv_v3(((float)x + 0.5f) * PV_V, ((float)y + 0.5f) * PV_V, ((float)z + 0.5f) * PV_V);
+                pv_vec3 ctr = pv_block_centre(x, y, z, org);
                 if (pv_tri_box_overlap(a, b, c, ctr, h)) {
                     pair_key[o] = (uint)x + NBX * ((uint)y + NBY * (uint)z);
                     pair_node[o] = node_base + t;

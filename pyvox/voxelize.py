@@ -173,6 +173,20 @@ def _wrap_face_uvs(fuv, mesh_index=0):
     return fuv
 
 
+def _pack_triangles(tri):
+    """The kernels' triangles (``clkernels/include/pv/tri.h``): ``(m, 12)`` float32, each
+    triangle's corners ``tri (m, 3, 3)`` float64 grid coordinates taken from its origin
+    cell ``floor(C)`` (C the third corner), then the cell's int32 bits. Small numbers in
+    float32 wherever the triangle lies (absolute float32 coordinates resolved 1/256 voxel
+    at 65536), and a triangle moved by whole voxels gives the same floats."""
+    tri = np.asarray(tri, np.float64)
+    org = np.floor(tri[:, 2])
+    out = np.empty((len(tri), 12), np.float32)
+    out[:, :9] = (tri - org[:, None, :]).reshape(-1, 9)
+    out[:, 9:] = org.astype(np.int32).view(np.float32)
+    return out
+
+
 def _cat(arrays):
     """np.concatenate, without the copy of a single array (one mesh: the potted plant's 11 MB
     of triangles, 1.7-7 ms a copy in isolation; no gain the VM's noise lets a whole call show)."""
@@ -556,7 +570,7 @@ class MeshNodes(NodeKind):
         max_edge = g.V / 2.0
         density = self.density(ctx.sampling_rate)
         max_samples = int(min(2**31, math.ceil(0.5 * max_edge * max_edge * density) + 1))
-        self.b_tri = pool.adopt("tri", self.tri.astype(np.float32).reshape(-1, 9))
+        self.b_tri = pool.adopt("tri", _pack_triangles(self.tri))
         b_tan = pool.adopt("tan", self.extra["tan"].astype(np.float32)) if self.extra["tan"] is not None else None
         if MAP_LOOKUP is False and self.has_map and self.orientation != "tangents":
             b_tan = None  # the triangle's orientation the samples keep: its normal, as flat shading's

@@ -32,7 +32,7 @@ def _reference(mesh, R, V, rate=1.0, seed=0):
     k = MeshNodes([mesh], "normals")
     g = Grid(k.bbox(), R, V)
     tri, extra = k._assemble(g, 0, mesh.n_materials)
-    t32 = tri.astype(np.float32)
+    t32, org = rv.relative_triangles(tri)  # the kernels' triangles (pv/tri.h)
     n, w = rv.tri_prepare(t32, MeshNodes.density(rate), 2**31)
     nrm = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     ok = np.linalg.norm(nrm, axis=1) > 0
@@ -42,7 +42,7 @@ def _reference(mesh, R, V, rate=1.0, seed=0):
     mp = {} if mesh.normal_map is None else {
         "uv": extra["uv"].astype(np.float32), "tbn": extra["tbn"].astype(np.float32), "nmap": mesh.normal_maps,
         "mapi": extra["mapi"]}
-    r = rv.voxelize_mesh(t32, nrm, n, w, g.dims, seed=seed, material=extra["mat"], **mp)
+    r = rv.voxelize_mesh(t32, nrm, n, w, g.dims, seed=seed, material=extra["mat"], org=org, **mp)
     return r, g, tri
 
 
@@ -543,6 +543,40 @@ def test_offset_and_tiny_triangles():
     tiny = np.array([[0, 0, 0], [1e-6, 0, 0], [0, 2e-6, 0], [1, 1, 1], [1, 1 + 1e-6, 1], [1, 1, 1 + 1e-6]])
     t = pyvox.voxelize(Mesh(tiny, np.array([[0, 1, 2], [3, 4, 5]])), resolution=16, progress=False)
     assert len(t) == 2 and np.isfinite(t.sggx).all() and (t.count == 1).all()
+
+
+def _far_grid_scene(shift):
+    """A sphere at x = shift in a grid 65536 voxels long (two tiny triangles pin the box to
+    [0, 65536] x [0, 64]^2: voxel size 1, origin 0); coordinates dyadic, so the shift is exact."""
+    s = trimesh.creation.icosphere(2)
+    v = np.round((np.asarray(s.vertices) * 7.3 + [20.123, 20.37, 20.51]) * 2.0**16) / 2.0**16
+    pins = np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [65536, 64, 64], [65535.99, 64, 64], [65536, 63.99, 64]])
+    n = len(v)
+    return Mesh(np.vstack([v + [shift, 0, 0], pins]),
+                np.vstack([np.asarray(s.faces), [[n, n + 1, n + 2], [n + 3, n + 4, n + 5]]]))
+
+
+@pytest.mark.parametrize("conservative", [False, True])
+def test_whole_voxel_shifts_keep_the_bits_across_a_65536_grid(conservative):
+    # DESIGN §2: precision must not fall with the place in the grid. The kernels' triangles
+    # are taken from their own origin cell (pv/tri.h), so a mesh moved by whole voxels is
+    # the same floats and the same volume, moved. With absolute float32 grid coordinates
+    # (1/256 voxel apart at x ~ 65536) the far copies changed samples, voxels, coverage and
+    # lobes (up to 5.9 degrees).
+    def sphere_part(shift):
+        v = pyvox.voxelize(_far_grid_scene(shift), resolution=65536, conservative=conservative, progress=False)
+        assert np.array_equal(v.dims, [65536, 64, 64]) and v.voxel_size == 1.0 and (np.asarray(v.origin) == 0).all()
+        c = np.asarray(v.coords)
+        sel = (c[:, 0] >= shift) & (c[:, 0] < shift + 60) & (c[:, 1] > 2)
+        return c[sel] - [int(shift), 0, 0], {f: np.asarray(getattr(v, f))[sel]
+                                              for f in ("count", "sggx", "coverage", "occupancy")}
+    c0, f0 = sphere_part(0.0)
+    assert len(c0) > 300
+    for shift in (1.0, 4097.0, 65472.0):
+        c, f = sphere_part(shift)
+        assert np.array_equal(c, c0), shift
+        for k in f0:
+            assert f[k].tobytes() == f0[k].tobytes(), (shift, k)
 
 
 def test_vertices_no_face_uses_leave_the_grid():
@@ -1181,10 +1215,10 @@ def test_vertex_map_matches_the_reference():
     k = MeshNodes([mesh], "normals")
     g = Grid(k.bbox(), R, Vb)
     tri, _ = k._assemble(g, 0, 1)
-    tri32 = tri.astype(np.float32).astype(np.float64)
+    tri32, org = rv.relative_triangles(tri)
     density = MeshNodes.density(1.0)
     n, _ = rv.tri_prepare(tri32, density, int(np.ceil(0.5 * (Vb / 2.0) ** 2 * density) + 1))
-    pairs = rv.block_pairs(tri32, Vb, g.nb, sys.modules["pyvox.voxelize"]._GROW)
+    pairs = rv.block_pairs(tri32.astype(np.float64), Vb, g.nb, sys.modules["pyvox.voxelize"]._GROW, org=org)
     keys = np.unique(pairs[:, 1])
     np.testing.assert_array_equal(np.asarray(plan["keys"], np.int64), keys)
     want = np.bincount(np.searchsorted(keys, pairs[:, 1]), weights=n[pairs[:, 0]], minlength=len(keys))
@@ -1256,7 +1290,7 @@ def test_tri_prepare_matches_the_reference(monkeypatch):
     v = pyvox.voxelize(mesh, resolution=80, voxels_per_block=16, progress=False)
     (_, args), = seen
     m = int(args[0])
-    tri32 = args[1][:9 * m].view(np.float32).reshape(m, 3, 3)
+    tri32 = args[1][:12 * m].view(np.float32).reshape(m, 12)[:, :9].reshape(m, 3, 3)
     n, w = rv.tri_prepare(tri32, float(args[3]), int(args[4]))
     np.testing.assert_array_equal(args[5][:m], n)
     np.testing.assert_array_equal(args[6][:m].view(np.float32), w)

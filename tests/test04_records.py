@@ -211,8 +211,8 @@ def test_mask_estimate_bounds_the_masks_made():
         k = V.MeshNodes([m], "normals")
         g = V.Grid(k.bbox(), R, 64)
         k.tri, k.extra = k._assemble(g, 0, 1)
-        t32 = k.tri.astype(np.float32)
         from pyvox.reference import voxelize as rv
+        t32, _ = rv.relative_triangles(k.tri)
         k.tri_n, _ = rv.tri_prepare(t32, V.MeshNodes.density(1.0), 2**31)
         est = k.mask_estimate(np.flatnonzero(k.tri_n > 0))
         assert v.stats["mask_overflow"] == 0

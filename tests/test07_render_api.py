@@ -108,14 +108,16 @@ def test03_render_bad_input(blob16, tmp_path):
         pyvox.render(blob16, "camera", spp=1, progress=False)
     with pytest.raises(TypeError, match="volume"):
         pyvox.render(np.zeros((4, 4, 4)), cam, spp=1, progress=False)
-    # an environment image that is not RGB (grey, or RGBA) is refused by name
+    # a grey environment image is refused by name; an RGBA one (pyvox's own renders, many
+    # HDRIs) is its RGB
     grey = tmp_path / "grey.exr"
     pyvox.write_image(grey, np.ones((4, 8), np.float32))
+    with pytest.raises(ValueError, match="environment image must be RGB or RGBA"):
+        r(env=str(grey))
     rgba = tmp_path / "rgba.exr"
-    pyvox.write_image(rgba, np.ones((4, 8, 4), np.float32))
-    for path in (grey, rgba):
-        with pytest.raises(ValueError, match="environment image must be RGB"):
-            r(env=str(path))
+    env = np.random.default_rng(2).uniform(0, 2, (4, 8, 4)).astype(np.float32)
+    pyvox.write_image(rgba, env)
+    np.testing.assert_array_equal(r(env=str(rgba)), r(env=env[:, :, :3]))
     with pytest.raises(FileNotFoundError):
         r(env=str(tmp_path / "missing.exr"))
 

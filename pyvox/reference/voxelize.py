@@ -15,12 +15,30 @@ from ..volume import linear_index
 f32 = np.float32
 
 
+def relative_triangles(tri):
+    """The kernels' float32 triangles (``voxelize.py`` ``_pack_triangles``, pv/tri.h): each
+    triangle's corners from its origin cell ``floor(C)`` (C the third corner), in float64
+    then rounded to float32.
+
+    Parameters
+    ----------
+    tri : (m, 3, 3) float64 grid-space corners
+
+    Returns
+    -------
+    rel : (m, 3, 3) float32, org : (m, 3) int64
+    """
+    tri = np.asarray(tri, np.float64)
+    org = np.floor(tri[:, 2])
+    return (tri - org[:, None, :]).astype(f32), org.astype(np.int64)
+
+
 def tri_prepare(tri, density, max_samples):
     """Per-triangle sample count and weight, as ``tri_prepare.cl``.
 
     Parameters
     ----------
-    tri : (m, 3, 3) float32 grid-space corners
+    tri : (m, 3, 3) float32 corners (from their origin cell: :func:`relative_triangles`)
     density : float, (8 rate)^2
 
     Returns
@@ -77,9 +95,10 @@ def _frac(x):
 
 
 def sample_positions(tri, n, seed, barycentrics=False):
-    """All samples of every triangle: positions (float32, kernel order) and triangle ids;
-    with ``barycentrics``, also each sample's (b0, b1) (float32, the weights of corners 0
-    and 1)."""
+    """All samples of every triangle: positions (float32, kernel order, in ``tri``'s
+    coordinates: from each triangle's origin cell for :func:`relative_triangles`) and
+    triangle ids; with ``barycentrics``, also each sample's (b0, b1) (float32, the weights
+    of corners 0 and 1)."""
     tri = np.asarray(tri, f32)
     tid = np.repeat(np.arange(len(n), dtype=np.int64), n)
     start = np.repeat(np.cumsum(n) - n, n)
@@ -164,12 +183,13 @@ def map_directions(b0, b1, uv, tbn, nmap):
     return d
 
 
-def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None, uv=None, tbn=None, nmap=None, mapi=None):
+def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None, uv=None, tbn=None, nmap=None, mapi=None, org=None):
     """The whole per-sample pipeline in numpy.
 
     Parameters
     ----------
-    tri : (m, 3, 3) float32 grid-space corners (after the host's subdivision)
+    tri : (m, 3, 3) float32 corners (after the host's subdivision), from the origin cells
+        ``org`` (m, 3) int (:func:`relative_triangles`; None: grid coordinates)
     normals : (m, 3) float64 orientation per triangle
     n, w : from :func:`tri_prepare`
     dims : (3,) grid size in voxels
@@ -203,7 +223,7 @@ def voxelize_mesh(tri, normals, n, w, dims, seed=0, material=None, uv=None, tbn=
         d[flat] = np.asarray(normals)[tid[flat]]
     else:
         d = np.asarray(normals)[tid]
-    return voxelize_samples(q, d, wq, dims, mat)
+    return voxelize_samples(q, d, wq, dims, mat, org=None if org is None else np.asarray(org)[tid])
 
 
 #: Groups of at least this many samples are one moment record (clkernels/curve_emit.cl PV_RUN_MIN).
@@ -252,7 +272,7 @@ def fit_runs(d, w, offsets, run):
     return S
 
 
-def voxelize_samples(q, directions, weights, dims, material=None, runs=None):
+def voxelize_samples(q, directions, weights, dims, material=None, runs=None, org=None):
     """Gather, fit and coverage of a sample set, as gather.cl, fit.cl and coverage.cl.
 
     Shared by every primitive's reference (triangles here, curves in
@@ -260,7 +280,8 @@ def voxelize_samples(q, directions, weights, dims, material=None, runs=None):
 
     Parameters
     ----------
-    q : (N, 3) float32 grid-space sample positions
+    q : (N, 3) float32 sample positions: grid coordinates, or from the cells ``org`` (N, 3)
+        int (a triangle's origin, pv/tri.h): voxel ``org + floor(q)``
     directions : (N, 3) float orientation vector of each sample
     weights : (N,) float in (0, 1], the quantised per-sample weight
     dims : (3,) grid size in voxels
@@ -275,8 +296,9 @@ def voxelize_samples(q, directions, weights, dims, material=None, runs=None):
     """
     dims = np.asarray(dims, np.int64)
     q = np.asarray(q, f32)
-    ix = np.clip(np.floor(q).astype(np.int64), 0, dims - 1)
-    l3 = np.clip(np.floor((q - ix.astype(f32)) * f32(8)).astype(np.int64), 0, 7)
+    o = np.zeros((len(q), 3), np.int64) if org is None else np.asarray(org, np.int64)
+    ix = np.clip(o + np.floor(q).astype(np.int64), 0, dims - 1)
+    l3 = np.clip(np.floor((q - (ix - o).astype(f32)) * f32(8)).astype(np.int64), 0, 7)
     key = linear_index(ix, dims)
     order = np.argsort(key, kind="stable")
     key, ix, l3 = key[order], ix[order], l3[order]
@@ -436,14 +458,14 @@ def cover_counts(w):
     return cx, cy, cz, _popcount64(w).sum(axis=1)
 
 
-def block_pairs(tri, V, nb, grow):
+def block_pairs(tri, V, nb, grow, org=None):
     """The vertex map's (triangle, L1 block) pairs, as ``vertex_map.cl``: a triangle
     touches a block when it overlaps the block's box grown by ``grow`` voxels.
 
     Parameters
     ----------
-    tri : (m, 3, 3) float grid-space corners; V : int voxels per block edge;
-    nb : (3,) int blocks per axis; grow : float
+    tri : (m, 3, 3) float corners, from the origin cells ``org`` (m, 3) int (None: grid
+    coordinates); V : int voxels per block edge; nb : (3,) int blocks per axis; grow : float
 
     Returns
     -------
@@ -451,13 +473,15 @@ def block_pairs(tri, V, nb, grow):
     """
     tri = np.asarray(tri, np.float64)
     nb = np.asarray(nb, np.int64)
-    lo = np.clip(np.floor((tri.min(axis=1) - grow) / V).astype(np.int64), 0, nb - 1)
-    hi = np.clip(np.floor((tri.max(axis=1) + grow) / V).astype(np.int64), 0, nb - 1)
+    o = np.zeros((len(tri), 3), np.int64) if org is None else np.asarray(org, np.int64)
+    lo = np.clip((o + np.floor(tri.min(axis=1) - grow).astype(np.int64)) // V, 0, nb - 1)
+    hi = np.clip((o + np.floor(tri.max(axis=1) + grow).astype(np.int64)) // V, 0, nb - 1)
     out = []
     for t in range(len(tri)):
         g = np.stack(np.meshgrid(*[np.arange(lo[t, k], hi[t, k] + 1) for k in range(3)], indexing="ij"), -1)
         g = g.reshape(-1, 3)
-        hit = tri_box_overlap(np.repeat(tri[t:t + 1], len(g), 0), g * float(V) - grow, (g + 1) * float(V) + grow)
+        b = g * V - o[t]
+        hit = tri_box_overlap(np.repeat(tri[t:t + 1], len(g), 0), b - grow, b + V + grow)
         b = g[hit]
         keys = np.sort(b[:, 0] + nb[0] * (b[:, 1] + nb[1] * b[:, 2]))
         out.append(np.stack([np.full(len(keys), t), keys], 1))

@@ -82,16 +82,17 @@ PV_FN pv_u32 pv_block_rank(pv_u32 key, const PV_GLOBAL pv_u32 *table, const PV_G
 
 
 
-/* The block-local voxel *lv and L3 cell *l3 of a sample at q in voxel (ix, iy, iz) of the
- * batch-local block lb; returns lb. */
-PV_FN pv_u32 pv_place_in_block(float qx, float qy, float qz, int ix, int iy, int iz, pv_u32 lb,
+/* The block-local voxel *lv and L3 cell *l3 of a sample at q (relative to the cell (ox, oy,
+ * oz): a triangle's origin, pv/tri.h, or 0 for grid coordinates) in voxel (ix, iy, iz) of
+ * the batch-local block lb; returns lb. */
+PV_FN pv_u32 pv_place_in_block(float qx, float qy, float qz, int ox, int oy, int oz, int ix, int iy, int iz, pv_u32 lb,
                                const PV_GLOBAL int *block_org, pv_u32 *lv, pv_u32 *l3)
 {
-    int ox = block_org[3 * lb], oy = block_org[3 * lb + 1], oz = block_org[3 * lb + 2];
-    *lv = (pv_u32)(ix - ox) + PV_V * ((pv_u32)(iy - oy) + PV_V * (pv_u32)(iz - oz));
-    int cx = pv_clampi(pv_ifloor((qx - (float)ix) * 8.0f), 0, 7);
-    int cy = pv_clampi(pv_ifloor((qy - (float)iy) * 8.0f), 0, 7);
-    int cz = pv_clampi(pv_ifloor((qz - (float)iz) * 8.0f), 0, 7);
+    int bx = block_org[3 * lb], by = block_org[3 * lb + 1], bz = block_org[3 * lb + 2];
+    *lv = (pv_u32)(ix - bx) + PV_V * ((pv_u32)(iy - by) + PV_V * (pv_u32)(iz - bz));
+    int cx = pv_clampi(pv_ifloor((qx - (float)(ix - ox)) * 8.0f), 0, 7);
+    int cy = pv_clampi(pv_ifloor((qy - (float)(iy - oy)) * 8.0f), 0, 7);
+    int cz = pv_clampi(pv_ifloor((qz - (float)(iz - oz)) * 8.0f), 0, 7);
     *l3 = (pv_u32)cx + 8u * ((pv_u32)cy + 8u * (pv_u32)cz);
     return lb;
 }
@@ -101,12 +102,14 @@ PV_FN pv_u32 pv_place_in_block(float qx, float qy, float qz, int ix, int iy, int
  * PV_INVALID, or a known key and block): consecutive samples mostly share a block, so most
  * skip the lookup. The same results as without: the lookup is a function of the key.
  * Returns the batch-local block, or PV_INVALID when the sample belongs to another batch. */
-PV_FN pv_u32 pv_place_sample_memo(float qx, float qy, float qz, int DX, int DY, int DZ, pv_u32 *mkey, pv_u32 *mlb,
+PV_FN pv_u32 pv_place_sample_memo(float qx, float qy, float qz, int ox, int oy, int oz, int DX, int DY, int DZ,
+                                  pv_u32 *mkey, pv_u32 *mlb,
                                   const PV_GLOBAL pv_u32 *table, const PV_GLOBAL pv_u32 *slot_rank, pv_u32 cap_mask,
                                   pv_u32 NBX, pv_u32 NBY, pv_u32 r0, pv_u32 r1, const PV_GLOBAL int *block_org,
                                   pv_u32 *lv, pv_u32 *l3)
 {
-    int ix = pv_clampi(pv_ifloor(qx), 0, DX - 1), iy = pv_clampi(pv_ifloor(qy), 0, DY - 1), iz = pv_clampi(pv_ifloor(qz), 0, DZ - 1);
+    int ix = pv_clampi(ox + pv_ifloor(qx), 0, DX - 1), iy = pv_clampi(oy + pv_ifloor(qy), 0, DY - 1),
+        iz = pv_clampi(oz + pv_ifloor(qz), 0, DZ - 1);
     pv_u32 bk = ((pv_u32)ix >> PV_LOG2V) + NBX * (((pv_u32)iy >> PV_LOG2V) + NBY * ((pv_u32)iz >> PV_LOG2V));
     if (bk != *mkey) {
         pv_u32 rank = pv_block_rank(bk, table, slot_rank, cap_mask);
@@ -114,26 +117,28 @@ PV_FN pv_u32 pv_place_sample_memo(float qx, float qy, float qz, int DX, int DY, 
         *mkey = bk;
     }
     if (*mlb == PV_INVALID) return PV_INVALID;
-    return pv_place_in_block(qx, qy, qz, ix, iy, iz, *mlb, block_org, lv, l3);
+    return pv_place_in_block(qx, qy, qz, ox, oy, oz, ix, iy, iz, *mlb, block_org, lv, l3);
 }
 
-/* Where a sample at grid position q goes in its batch (both emitters): its voxel (floor,
- * clamped to the grid), the voxel's block -- lb_fixed, or with lookup = 1 from the hash set
+/* Where a sample at q goes in its batch (both emitters; q relative to the cell (ox, oy, oz),
+ * 0 for grid coordinates): its voxel (o + floor(q), clamped to the grid), the voxel's block -- lb_fixed, or with lookup = 1 from the hash set
  * unless its key is home_key (whose batch-local block, or PV_INVALID, is lb_fixed) -- and, when that block is one of the batch's ranks [r0, r1), the block-local voxel *lv
  * and the L3 cell *l3 (clamped voxels use the edge cell). Returns the batch-local block, or
  * PV_INVALID when the sample belongs to another batch. */
-PV_FN pv_u32 pv_place_sample(float qx, float qy, float qz, int DX, int DY, int DZ, pv_u32 lb_fixed, pv_u32 home_key, const int lookup,
+PV_FN pv_u32 pv_place_sample(float qx, float qy, float qz, int ox, int oy, int oz, int DX, int DY, int DZ,
+                             pv_u32 lb_fixed, pv_u32 home_key, const int lookup,
                              const PV_GLOBAL pv_u32 *table, const PV_GLOBAL pv_u32 *slot_rank, pv_u32 cap_mask,
                              pv_u32 NBX, pv_u32 NBY, pv_u32 r0, pv_u32 r1, const PV_GLOBAL int *block_org,
                              pv_u32 *lv, pv_u32 *l3)
 {
     if (lookup) {  /* home_key's block is lb_fixed: the memo, kept for this sample only */
         pv_u32 mkey = home_key, mlb = lb_fixed;
-        return pv_place_sample_memo(qx, qy, qz, DX, DY, DZ, &mkey, &mlb, table, slot_rank, cap_mask, NBX, NBY, r0, r1,
-                                    block_org, lv, l3);
+        return pv_place_sample_memo(qx, qy, qz, ox, oy, oz, DX, DY, DZ, &mkey, &mlb, table, slot_rank, cap_mask, NBX,
+                                    NBY, r0, r1, block_org, lv, l3);
     }
-    int ix = pv_clampi(pv_ifloor(qx), 0, DX - 1), iy = pv_clampi(pv_ifloor(qy), 0, DY - 1), iz = pv_clampi(pv_ifloor(qz), 0, DZ - 1);
-    return pv_place_in_block(qx, qy, qz, ix, iy, iz, lb_fixed, block_org, lv, l3);
+    int ix = pv_clampi(ox + pv_ifloor(qx), 0, DX - 1), iy = pv_clampi(oy + pv_ifloor(qy), 0, DY - 1),
+        iz = pv_clampi(oz + pv_ifloor(qz), 0, DZ - 1);
+    return pv_place_in_block(qx, qy, qz, ox, oy, oz, ix, iy, iz, lb_fixed, block_org, lv, l3);
 }
 
 #endif /* PV_GRID_H */

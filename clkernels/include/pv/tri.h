@@ -11,6 +11,25 @@
 #include "vec3.h"
 #include "rng.h"
 
+/* A triangle in the kernels' buffer `tri` (MeshNodes.prepare): 12 floats, its corners A, B,
+ * C relative to its origin cell, then the cell's int bits. The origin is floor(C) in float64
+ * on the host, so every coordinate a kernel computes with is small (|x| < the triangle's
+ * extent + 1) and keeps float32's precision wherever the triangle lies in the grid (the
+ * absolute grid coordinates they replaced resolved 1/256 voxel at x ~ 65536: the sample
+ * counts, cells, voxels and lobes of a mesh moved with its place in the grid). A triangle
+ * moved by whole voxels is the same floats. OpenCL only (as_int). */
+#define PV_TRI_FLOATS 12
+PV_FN pv_vec3 pv_tri_corner(const PV_GLOBAL float *tri, pv_u32 t, int k)
+{
+    return pv_load3(tri, 4u * t + (pv_u32)k);
+}
+PV_FN void pv_tri_org(const PV_GLOBAL float *tri, pv_u32 t, int *ox, int *oy, int *oz)
+{
+    *ox = as_int(tri[PV_TRI_FLOATS * (size_t)t + 9]);
+    *oy = as_int(tri[PV_TRI_FLOATS * (size_t)t + 10]);
+    *oz = as_int(tri[PV_TRI_FLOATS * (size_t)t + 11]);
+}
+
 PV_FN pv_u32 pv_bitrev32(pv_u32 i)
 {
     i = (i << 16) | (i >> 16);
