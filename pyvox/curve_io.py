@@ -292,7 +292,7 @@ def write_bcc(curves, path):
     body.view("<i4")[heads] = counts
     mask = np.ones(body.shape[0], bool)
     mask[heads] = False
-    body[mask] = curves.points.astype("<f4").reshape(-1)
+    body[mask] = curves.world_points().astype("<f4").reshape(-1)  # BCC: float32 world coordinates
     with atomic_path(path, suffix=".bcc") as tmp:
         with open(tmp, "wb") as f:
             f.write(bytes(header))
@@ -371,7 +371,8 @@ def _logical_lines(text):
 def write_obj(curves, path):
     """Write ``v`` and ``l`` records (a closed curve repeats its first index)."""
     lines = ["# pyvox curves: %d curves, %d points" % (curves.n_curves, curves.n_points)]
-    lines += ["v %.9g %.9g %.9g" % tuple(p) for p in curves.points]
+    lines += ["v %.17g %.17g %.17g" % tuple(p) if curves.origin.any() else "v %.9g %.9g %.9g" % tuple(p)
+              for p in (curves.world_points() if curves.origin.any() else curves.points)]
     for c in range(curves.n_curves):
         ids = list(range(int(curves.offsets[c]) + 1, int(curves.offsets[c + 1]) + 1))
         if curves.closed[c]:
@@ -388,11 +389,19 @@ def write_npz(curves, path):
     meta = {"kind": "curves", "version": NPZ_VERSION, "ends": curves.ends}
     arrays = {"points": curves.points, "counts": curves.counts, "radius": curves.radius,
               "material_ids": curves.material_ids, "closed": curves.closed}
+    if curves.origin.any():  # points from it (Curves: origin); absent, (0, 0, 0), as before
+        arrays["origin"] = curves.origin
     if curves.normals is not None:
         arrays["normals"] = curves.normals
     with atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as f:
             np.savez_compressed(f, __meta__=np.frombuffer(json.dumps(meta).encode(), np.uint8), **arrays)
+
+
+def _check_origin(path, origin):
+    if np.shape(origin) != (3,) or not np.issubdtype(np.asarray(origin).dtype, np.floating) \
+            or not np.isfinite(origin).all():
+        raise ValueError("%s: its curves' origin must be 3 finite floats, got %r" % (path, origin))
 
 
 def read_npz(path):
@@ -415,7 +424,10 @@ def read_npz(path):
     if meta.get("version") != NPZ_VERSION:
         raise ValueError("%s has curves format version %r; this pyvox reads %d" % (path, meta.get("version"), NPZ_VERSION))
     try:
+        origin = data.get("origin", np.zeros(3))
+        _check_origin(path, origin)
         return Curves(data["points"], data["counts"], data["radius"], data.get("normals"),
-                      data["material_ids"], data["closed"], meta.get("ends", "duplicate"))
+                      data["material_ids"], data["closed"], meta.get("ends", "duplicate"), origin=origin,
+                      _stored=True)
     except KeyError as exc:
         raise ValueError("%s lacks the record %s" % (path, exc)) from exc

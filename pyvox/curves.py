@@ -37,6 +37,32 @@ def _first_bad(mask):
     return int(np.flatnonzero(mask)[0])
 
 
+# Points farther from (0, 0, 0) than this many times their extent are stored from their
+# centre: float32 world coordinates would keep 4 bits fewer of the extent there (1/16 voxel
+# at resolution 65536), and more the farther they lie.
+_FAR = 16.0
+
+
+def _stored_points(points, origin, stored):
+    """(P, 3) float32 points from the origin, and the (3,) float64 origin (Curves' doc)."""
+    if stored:  # already float32 from ``origin`` (subset, resample, files)
+        return np.ascontiguousarray(points, dtype=np.float32), np.asarray(origin, np.float64).reshape(3).copy()
+    p = np.asarray(points)
+    if origin is None:
+        origin = np.zeros(3)
+        if p.dtype != np.float32 and p.ndim == 2 and p.shape[0] and p.shape[1] == 3 and np.isfinite(p).all():
+            p64 = p.astype(np.float64, copy=False)
+            lo, hi = p64.min(axis=0), p64.max(axis=0)
+            centre = 0.5 * (lo + hi)
+            if np.abs(centre).max() > _FAR * (hi - lo).max():
+                origin = centre
+    origin = np.asarray(origin, np.float64).reshape(3)
+    _check(np.isfinite(origin).all(), "origin must be finite, got %s" % (origin,))
+    if not origin.any():
+        return np.ascontiguousarray(p, dtype=np.float32), origin.copy()
+    return np.ascontiguousarray(np.asarray(p, np.float64) - origin, dtype=np.float32), origin.copy()
+
+
 class Curves:
     """A collection of uniform Catmull-Rom curves.
 
@@ -52,10 +78,16 @@ class Curves:
     material_ids : (C,) int, optional, material per curve (default 0)
     closed : bool or (C,) bool, optional, closed curves wrap (default open)
     ends : {"duplicate", "phantom"}, how open ends are completed (see the module doc)
+    origin : (3,) float, optional
+        The point ``points`` are stored from. Default: the centre of the points' box when
+        they are given in float64 and lie farther from (0, 0, 0) than 16 times their own
+        extent (a hair or fabric placed in a world scene), else (0, 0, 0). float32 storage then keeps
+        2^-24 of the curves' extent, not of their distance from the world's origin.
 
     Attributes
     ----------
-    points : (P, 3) float32
+    points : (P, 3) float32, control points from ``origin`` (world: :meth:`world_points`)
+    origin : (3,) float64
     counts : (C,) int64
     radius : (P,) float32, per-point radius
     normals : (P, 3) float32 or None
@@ -71,10 +103,10 @@ class Curves:
     """
 
     def __init__(self, points, counts, radius, normals=None, material_ids=None, closed=None,
-                 ends="duplicate"):
+                 ends="duplicate", origin=None, _stored=False):
         _check(ends in _ENDS, "ends must be one of %s, got %r" % (_ENDS, ends))
         self.ends = ends
-        points = np.ascontiguousarray(points, dtype=np.float32)
+        points, self.origin = _stored_points(points, origin, _stored)
         _check(points.ndim == 2 and points.shape[1] == 3, "points must be (P, 3), got %s" % (points.shape,))
         counts_in = np.asarray(counts)
         _check(counts_in.ndim == 1, "counts must be 1-D, got shape %s" % (counts_in.shape,))
@@ -160,6 +192,10 @@ class Curves:
     def n_points(self):
         return int(self.points.shape[0])
 
+    def world_points(self):
+        """(P, 3) float64: the control points in world coordinates, ``points + origin``."""
+        return self.points.astype(np.float64) + self.origin
+
     @property
     def segment_counts(self):
         """(C,) int64: segments per curve (closed: n, open: n - 1, phantom open: n - 3)."""
@@ -202,7 +238,7 @@ class Curves:
 
         Returns
         -------
-        lo, hi : (S, 3) float32
+        lo, hi : (S, 3) float32, from ``origin``
         """
         idx, _ = self.segments()
         p = [self.points[idx[:, k]] for k in range(4)]
@@ -219,7 +255,7 @@ class Curves:
         if self.n_points == 0:
             return np.zeros((2, 3))
         lo, hi = self.segment_bounds()
-        return np.array([lo.min(axis=0), hi.max(axis=0)], dtype=np.float64)
+        return np.array([lo.min(axis=0), hi.max(axis=0)], dtype=np.float64) + self.origin
 
     def point_tangents(self):
         """(P, 3) float64: Catmull-Rom derivative at each control point, ``(p_{i+1} - p_{i-1}) / 2``.
@@ -287,7 +323,8 @@ class Curves:
             if nrm is not None:
                 nrm = np.insert(nrm, at, self.normals[last], axis=0)
         counts = seg_counts * k + np.where(self.closed, 0, 1)
-        return Curves(pts, counts, r, nrm, self.material_ids, self.closed)
+        return Curves(pts.astype(np.float32), counts, r, nrm, self.material_ids, self.closed, origin=self.origin,
+                      _stored=True)
 
     def subset(self, curve_ids):
         """A new Curves holding the listed curves, in that order."""
@@ -298,7 +335,7 @@ class Curves:
         pick = _ranges(self.offsets[ids], self.counts[ids])
         return Curves(self.points[pick], self.counts[ids], self.radius[pick],
                       None if self.normals is None else self.normals[pick], self.material_ids[ids],
-                      self.closed[ids], self.ends)
+                      self.closed[ids], self.ends, origin=self.origin, _stored=True)
 
     @staticmethod
     def concatenate(parts):
@@ -309,10 +346,14 @@ class Curves:
         normals = None
         if all(c.normals is not None for c in parts):
             normals = np.concatenate([c.normals for c in parts])
-        return Curves(np.concatenate([c.points for c in parts]), np.concatenate([c.counts for c in parts]),
+        one = all(np.array_equal(c.origin, parts[0].origin) for c in parts)
+        # one origin: the stored points as they are; several: world points, a new origin
+        pts = np.concatenate([c.points if one else c.world_points() for c in parts])
+        return Curves(pts, np.concatenate([c.counts for c in parts]),
                       np.concatenate([c.radius for c in parts]), normals,
                       np.concatenate([c.material_ids for c in parts]),
-                      np.concatenate([c.closed for c in parts]), parts[0].ends)
+                      np.concatenate([c.closed for c in parts]), parts[0].ends,
+                      origin=parts[0].origin if one else None, _stored=one)
 
     # ---- files -------------------------------------------------------------------------
     def save(self, path):
@@ -338,7 +379,7 @@ class Curves:
             return NotImplemented
         same_n = (self.normals is None) == (other.normals is None)
         return (same_n and self.ends == other.ends and np.array_equal(self.counts, other.counts)
-                and np.array_equal(self.points, other.points) and np.array_equal(self.radius, other.radius)
+                and np.array_equal(self.origin, other.origin) and np.array_equal(self.points, other.points) and np.array_equal(self.radius, other.radius)
                 and np.array_equal(self.material_ids, other.material_ids)
                 and np.array_equal(self.closed, other.closed)
                 and (self.normals is None or np.array_equal(self.normals, other.normals)))

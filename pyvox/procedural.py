@@ -276,7 +276,7 @@ def fibers_from_yarns(curves, plies=3, fibers_per_ply=16, yarn_radius=None, fibe
     else:
         r_yarn = _positive(yarn_radius, "yarn_radius")
     dense = curves.resample(_positive_int(points_per_segment, "points_per_segment"))
-    pts = dense.points.astype(np.float64)
+    pts = dense.world_points()
     tangent = dense.point_tangents()
     tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-300)
     normal = dense.frame_normals().astype(np.float64)
@@ -359,5 +359,5 @@ def hair(n_strands=500, points_per_strand=16, length=1.0, scalp_radius=1.0, cap_
     w = np.linspace(0.0, 1.0, m)[None, :]
     ang = (2 * np.pi * _positive(curl_turns, "curl_turns", True) * w + 2 * np.pi * rng.random(n)[:, None]).reshape(-1)
     amp = (_positive(curl_radius, "curl_radius", True) * np.minimum(1.0, 3 * w) * np.ones((n, 1))).reshape(-1, 1)
-    curled = base.points + amp * (np.cos(ang)[:, None] * nrm + np.sin(ang)[:, None] * bin_)
+    curled = base.world_points() + amp * (np.cos(ang)[:, None] * nrm + np.sin(ang)[:, None] * bin_)
     return Curves(curled, np.full(n, m), radius)

@@ -80,13 +80,15 @@ class SpanSet:
 
     Parameters
     ----------
-    points : (P, 3) float32, radius : (P,) float32, normals : (P, 3) float32 or None
+    points : (P, 3) float32 from ``origin`` (3,) float64 (as :class:`pyvox.Curves`' points),
+    radius : (P,) float32, normals : (P, 3) float32 or None
     index : (S, 4) int32 control-point indices into ``points``
     span_material : (S,) uint32, n_materials : int, the whole scene's material count
     """
 
-    def __init__(self, points, radius, normals, index, span_material, n_materials):
+    def __init__(self, points, radius, normals, index, span_material, n_materials, origin=(0.0, 0.0, 0.0)):
         self.points, self.radius, self.normals = points, radius, normals
+        self.origin = np.asarray(origin, np.float64).reshape(3)
         self.index, self.span_material, self.n_materials = index, span_material, int(n_materials)
 
     @property
@@ -137,7 +139,7 @@ def _hull_bounds(c, table=None):
                       np.ascontiguousarray(idx, np.int32), lo, hi, HOST_THREADS)
     lo, hi = lo.astype(np.float64), hi.astype(np.float64)
     pad = 4 * np.finfo(np.float32).eps * max(float(np.abs(np.concatenate([lo, hi])).max()), 1e-30)
-    return np.stack([lo - pad, hi + pad])
+    return np.stack([lo - pad, hi + pad]) + c.origin  # the points are stored from c.origin
 
 
 #: samples a moment record holds at least (curve_emit.cl PV_RUN_MIN): the batch plan's
@@ -193,9 +195,10 @@ class CurveNodes(NodeKind):
         po = so = 0
         mb = self.mat_base
         from . import _ext
-        origin = np.ascontiguousarray(g.origin, np.float64)
         for c, nm in zip(self.curves, self.mat_counts):
-            # to_grid32(c.points) and float32(r / h) in C, on threads (flat fabric: 0.45 -> 0.05 s)
+            # to_grid32(c.points) and float32(r / h) in C, on threads (flat fabric: 0.45 -> 0.05 s);
+            # the points are stored from c.origin: the grid's origin taken from it, in float64
+            origin = np.ascontiguousarray(np.asarray(g.origin, np.float64) - c.origin, np.float64)
             _ext.curve_to_grid(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
                                origin, float(g.h), cp[po:po + c.n_points], rad[po:po + c.n_points], HOST_THREADS)
             tables = getattr(self, "_tables", None)
@@ -443,7 +446,8 @@ def _span_rows(c, idx, grid):
     from . import _ext
     out = np.empty((4, len(idx)), np.int16)
     _ext.curve_span_rows(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
-                         np.ascontiguousarray(idx, np.int32), np.ascontiguousarray(grid.origin, np.float64),
+                         np.ascontiguousarray(idx, np.int32),
+                         np.ascontiguousarray(np.asarray(grid.origin, np.float64) - c.origin, np.float64),
                          float(grid.h), float(grid.V), np.ascontiguousarray(grid.nb, np.int64), out)
     return out
 
@@ -572,7 +576,10 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
             if base:
                 local += np.int32(base)
             cur = np.searchsorted(first_span[i], sel, side="right") - 1
-            parts.append({"points": c.points[pid], "radius": c.radius[pid],
+            pts = c.points[pid]
+            if not np.array_equal(c.origin, curves[0].origin):  # one origin a shard: the first curves'
+                pts = (pts.astype(np.float64) + (c.origin - curves[0].origin)).astype(np.float32)
+            parts.append({"points": pts, "radius": c.radius[pid],
                           "normals": normals[i][pid] if need_nrm else None, "index": local,
                           "span_material": (c.material_ids[cur] + np.uint32(mat_off[i])).astype(np.uint32)})
             base += n_p
@@ -583,7 +590,7 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
                 bar.update(1)
             continue
         spans = SpanSet(*(_join(parts, f) for f in ("points", "radius", "normals", "index", "span_material")),
-                        int(mat_off[-1]))
+                        int(mat_off[-1]), origin=curves[0].origin)
         del parts
         shard_spans_used.append(spans.n_segments)
         v = vx._pipeline(spans, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,

@@ -120,6 +120,23 @@ def test_round_trips(rs, tmp_path, ext):
     assert [p.name for p in tmp_path.iterdir()] == [path.name]  # no temporary left behind
 
 
+@pytest.mark.parametrize("ext", [".npz", ".bcc", ".obj"])
+def test_round_trips_of_far_curves(rs, tmp_path, ext):
+    # far float64 curves are stored from their origin (Curves.origin): .npz keeps it and the
+    # stored points bit for bit; .obj writes world coordinates in full (17 digits), .bcc in
+    # float32 (its format)
+    world = rs.normal(size=(15, 3)) + [2e6, -3e5, 7e4]
+    c = Curves(world, [5, 3, 7], 0.01)
+    assert c.origin.any()
+    c.save(tmp_path / ("c" + ext))
+    back = Curves.load(tmp_path / ("c" + ext), radius=0.01)
+    if ext == ".npz":
+        assert back == c and np.array_equal(back.origin, c.origin)
+    else:
+        tol = 1e-9 if ext == ".obj" else 0.25  # float32 at 2e6: 0.125 apart
+        assert np.abs(back.world_points() - c.world_points()).max() <= tol
+
+
 def test_npz_keeps_phantom_ends(tmp_path, rs):
     c = curve_io.polyline_to_catmull_rom(rs.normal(size=(4, 3)), [4], [False], 0.2)
     c.save(tmp_path / "p.npz")

@@ -84,6 +84,41 @@ def test_kernels_match_reference(rs, name):
         assert vol.stats["samples"] == 60 * c.n_segments
 
 
+def test_curves_far_from_the_world_origin_keep_their_precision(rs):
+    # Curves given in float64 far from (0, 0, 0) (hair or fabric placed in a world scene) are
+    # stored in float32 from their box's centre (Curves.origin): the voxels are those of the
+    # same curves near the origin, and the kernels still match the reference. Stored as
+    # float32 world coordinates they moved 1 voxel at an offset of 1e5 and became a
+    # staircase at 1e6 (402 voxels instead of 966 here).
+    t = np.linspace(0, 1, 20)[:, None]
+    P = np.hstack([t, 0.3 * np.sin(5 * t), 0.2 * np.cos(3 * t)])
+    near = pyvox.voxelize(pyvox.Curves(P, [20], 0.001), resolution=256, progress=False)
+    assert not pyvox.Curves(P, [20], 0.001).origin.any()  # near the origin: stored as given, as before
+    for off in (1e5, 1e6, 1e7):
+        c = pyvox.Curves(P + off, [20], 0.001)
+        assert np.abs(c.world_points() - (P + off)).max() < 1e-6 and np.abs(c.origin - off).max() < 1
+        far = pyvox.voxelize(c, resolution=256, progress=False)
+        np.testing.assert_allclose(far.origin - near.origin, off, rtol=0, atol=1e-6)
+        assert np.array_equal(far.coords, near.coords) and np.array_equal(far.dims, near.dims), off
+        np.testing.assert_allclose(far.count, near.count, rtol=0.02, atol=1)
+        np.testing.assert_allclose(far.sggx, near.sggx, atol=2e-3)
+    # the kernels against the reference on far curves, several batches and two curve sets
+    # with different origins in one call (their points joined from one origin)
+    pts = _wavy(rs)
+    a = pyvox.Curves(pts + [3e5, -2e5, 1e5], [10, 10, 10], 0.01)
+    b = pyvox.Curves(pts[::-1] * 0.5 + [3e5 + 0.4, -2e5, 1e5], [15, 15], 0.005)
+    assert not np.array_equal(a.origin, b.origin)
+    vol = pyvox.voxelize([a, b], resolution=96, voxels_per_block=16, memory_budget=8 << 20, progress=False)
+    assert vol.stats["batches"] > 1
+    _assert_same(vol, _reference([a, b], vol))
+    joined = pyvox.Curves.concatenate([a, b])
+    # two origins: one new one for the joined points, each within float32 of the joined extent
+    np.testing.assert_allclose(joined.world_points(), np.vstack([a.world_points(), b.world_points()]), rtol=0,
+                               atol=1e-6)
+    sub = a.subset([2, 0])
+    assert np.array_equal(sub.origin, a.origin) and np.array_equal(sub.points[:10], a.points[20:])
+
+
 def test_kernels_match_reference_on_tressfx_hair():
     c = pyvox.Curves.load(data_path("hair", "tfx3_tail.tfx"), radius=0.05)
     vol = pyvox.voxelize(c, resolution=128, voxels_per_block=16, progress=False)

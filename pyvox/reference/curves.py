@@ -55,7 +55,7 @@ def evaluate(curves, t):
     """
     idx, curve = curves.segments()
     t = np.asarray(t, np.float64).reshape(1, -1)
-    p = curves.points.astype(np.float64)
+    p = curves.world_points()
     ctrl = [p[idx[:, k]][:, None, :] for k in range(4)]
     pos = catmull_rom(*ctrl, t)
     d = catmull_rom_derivative(*ctrl, t)
@@ -84,7 +84,7 @@ def transport_normals(curves):
     """
     t_all = curves.point_tangents()
     t_all = t_all / np.maximum(np.linalg.norm(t_all, axis=1, keepdims=True), 1e-300)
-    x_all = curves.points.astype(np.float64)
+    x_all = curves.world_points()
     out = np.zeros_like(x_all)
     for c in range(curves.n_curves):
         o, n = int(curves.offsets[c]), int(curves.counts[c])

@@ -304,7 +304,7 @@ def grid_arrays(curves, origin, h, mat_base=0):
     po, mb = 0, int(mat_base)
     for c in curves:
         seg, cur = c.segments()
-        cps.append(to_grid32(c.points, origin, h))
+        cps.append(to_grid32(c.points, np.asarray(origin, np.float64) - c.origin, h))  # points from c.origin
         segs.append(seg.astype(np.int64) + po)
         rads.append((c.radius.astype(np.float64) / h).astype(f32))
         nrms.append(c.frame_normals())
