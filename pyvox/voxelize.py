@@ -181,10 +181,10 @@ def _pack_triangles(tri):
     at 65536), and a triangle moved by whole voxels gives the same floats."""
     tri = np.asarray(tri, np.float64)
     org = np.floor(tri[:, 2])
-    out = np.empty((len(tri), 12), np.float32)
-    out[:, :9] = (tri - org[:, None, :]).reshape(-1, 9)
-    out[:, 9:] = org.astype(np.int32).view(np.float32)
-    return out
+    out = np.empty((len(tri), 4, 3), np.float32)
+    np.subtract(tri, org[:, None, :], out=out[:, :3], casting="unsafe")  # in float64, then rounded
+    out[:, 3].view(np.int32)[:] = org
+    return out.reshape(-1, 12)
 
 
 def _cat(arrays):
