@@ -413,9 +413,10 @@ class Mesh:
             raise FileNotFoundError(path)
         try:
             scene = trimesh.load(path, force="scene", process=False)
+            geoms = scene.dump()  # applies the scene's transforms: a damaged file can fail here too
         except Exception as exc:  # trimesh raises many kinds for bad files
-            raise ValueError("could not read mesh %s: %s" % (path, exc)) from exc
-        parts = [g for g in scene.dump() if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+            raise ValueError("could not read mesh %s (truncated or corrupt?): %s" % (path, exc)) from exc
+        parts = [g for g in geoms if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         if not parts:
             raise ValueError("%s holds no triangles" % path)
         verts, faces, mids, uvs, texs, info, other_uv, ambiguous = [], [], [], [], [], [], [], []

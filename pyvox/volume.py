@@ -268,6 +268,8 @@ class LodPyramid:
         arrays = {}
         arrays.update(v._arrays("l0_"))
         arrays["l0_count"] = v.count
+        if v.block_mask is not None:
+            arrays["l0_block_mask"] = np.asarray(v.block_mask)
         meta = {"kind": "pyramid", "version": FORMAT_VERSION, "n_levels": len(self.levels),
                 "params": _jsonable(self.params), "orientation": v.orientation,
                 "stats": _jsonable(v.stats), "voxels_per_block": v.voxels_per_block,
@@ -340,7 +342,8 @@ def load(path):
             L = meta["levels"]
             l0 = SparseVolume(data["l0_coords"], data["l0_lobes"][:, 0, :], data["l0_coverage"], data["l0_count"],
                               data["l0_occupancy"], data["l0_material"], L[0]["voxel_size"], L[0]["origin"],
-                              L[0]["dims"], meta["orientation"], meta.get("voxels_per_block"), None, meta.get("stats"))
+                              L[0]["dims"], meta["orientation"], meta.get("voxels_per_block"),
+                              data.get("l0_block_mask"), meta.get("stats"))
             levels = [l0]
             for k in range(1, meta["n_levels"]):
                 p = "l%d_" % k

@@ -482,6 +482,15 @@ def test_save_load_and_bad_files(tmp_path, monkeypatch):
         v.save(str(tmp_path / "afile" / "x.npz"))
 
 
+def test_damaged_mesh_files_are_named(tmp_path):
+    # a truncated OBJ (its last vertex cut: trimesh's scene transform fails) used to give
+    # numpy's "operands could not be broadcast" with no file name
+    bad = tmp_path / "cut.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\nv 0 1\n")
+    with pytest.raises(ValueError, match="cut.obj"):
+        Mesh.load(str(bad))
+
+
 def test_load_names_files_that_are_not_volumes(tmp_path):
     import json
     v = pyvox.voxelize(_sphere(2), resolution=24, progress=False)

@@ -263,6 +263,12 @@ def test14_save_load_and_cli(rs, tmp_path, capsys):
     for a, b in zip(pyr.levels, back.levels):
         np.testing.assert_array_equal(a.lobes, b.lobes)
         np.testing.assert_array_equal(a.weights, b.weights)
+    # level 0's block mask (a voxelized volume's) survives the pyramid's file: it was dropped
+    mask = np.array([[1, 0, 1]], np.uint8)
+    vol.block_mask = mask
+    lod.LodPyramid([vol] + pyr.levels[1:], pyr.params).save(str(tmp_path / "m.npz"))
+    np.testing.assert_array_equal(load(str(tmp_path / "m.npz")).levels[0].block_mask, mask)
+    vol.block_mask = None
     vol.save(str(tmp_path / "v.npz"))
     rc = main(["lod", str(tmp_path / "v.npz"), "-o", str(tmp_path / "c.npz"), "--levels", "2", "--samples", "32",
                "--tolerance", "0.05", "--quiet"])
