@@ -198,7 +198,12 @@ def load_primitives(path, curve_radius=0.0):
             from .curves import Curves
         except ImportError:
             raise ValueError("%s is a curve file, but this pyvox has no curve support" % path)
-        return Curves.load(path) if path.lower().endswith(".npz") else Curves.load(path, radius=curve_radius)
+        if low.endswith(".npz"):
+            if curve_radius:
+                print("pyvox voxelize: --curve-radius is ignored for %s, which stores its curves' radius" % path,
+                      file=sys.stderr)
+            return Curves.load(path)
+        return Curves.load(path, radius=curve_radius)
     from .mesh import Mesh
     return Mesh.load(path)
 
@@ -388,7 +393,7 @@ def build_parser():
     v.add_argument("--subdivisions", type=int, default=None, help="curves: fixed samples per span (the paper: 60)")
     v.add_argument("--shard-spans", type=int, default=None,
                    help="curves: most spans one pass holds; more go in shards of block rows (default 2^24)")
-    v.add_argument("--curve-radius", type=float, default=0.0, help="radius of curves from files that store none")
+    v.add_argument("--curve-radius", type=float, default=0.0, help="radius of curves from files that store none (.tfx, .bcc, .obj; a .npz keeps its own)")
     v.add_argument("--device", default=None, help="device index or name")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
     add_cluster_args(v)

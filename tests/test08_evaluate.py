@@ -344,6 +344,12 @@ def test_cli_voxelizes_obj_polylines(tmp_path, capsys):
     v = pyvox.load(str(out))
     direct = pyvox.voxelize(pyvox.Curves.load(str(src), radius=0.01), resolution=32, progress=False)
     assert len(v) > 0 and np.array_equal(v.coords, direct.coords)
+    # a .npz keeps its own radius: --curve-radius is ignored there, and says so
+    pyvox.Curves.load(str(src), radius=0.0).save(str(tmp_path / "zero.npz"))
+    capsys.readouterr()
+    assert cli.main(["voxelize", str(tmp_path / "zero.npz"), "-o", str(tmp_path / "z.npz"), "--resolution", "32",
+                     "--curve-radius", "0.01", "--quiet"]) == 0
+    assert "--curve-radius is ignored for" in capsys.readouterr().err
     tri = tmp_path / "tri.obj"
     tri.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\nf 1 2 3\n")  # faces: a mesh
     assert cli.load_primitives(str(tri)).__class__.__name__ == "Mesh"
