@@ -161,18 +161,24 @@ def _encode_through_pipe(oiio, path, e, data, fmt):
     return b"".join(chunks)
 
 
+def _read_whole(oiio, path):
+    """(spec, float pixels or None, error text) of the file at ``path``, its channels as
+    stored (:func:`_as_given`); spec None when it does not open."""
+    inp = oiio.ImageInput.open(path, _as_given(oiio))
+    if inp is None:
+        return None, None, oiio.geterror()
+    try:
+        return inp.spec(), inp.read_image(oiio.FLOAT), inp.geterror()
+    finally:
+        inp.close()
+
+
 def _check_written(oiio, tmp, path, w, h, c):
     """Read the written file back whole (OpenImageIO's PNG writer reports a full disk as
     success and leaves an empty file); an OSError naming ``path`` if it does not match."""
-    inp = oiio.ImageInput.open(tmp, _as_given(oiio))
-    if inp is None:
-        raise OSError("cannot write %s: the written file does not read back (%s)" % (path, oiio.geterror()))
-    try:
-        spec = inp.spec()
-        pixels = inp.read_image(oiio.FLOAT)
-        err = inp.geterror()
-    finally:
-        inp.close()
+    spec, pixels, err = _read_whole(oiio, tmp)
+    if spec is None:
+        raise OSError("cannot write %s: the written file does not read back (%s)" % (path, err))
     if pixels is None or (spec.width, spec.height, spec.nchannels) != (w, h, c) or err:
         raise OSError("cannot write %s: the written file does not read back whole (%s)"
                       % (path, err or "%dx%dx%d of %dx%dx%d" % (spec.width, spec.height, spec.nchannels, w, h, c)))
@@ -189,16 +195,9 @@ def read_image(path):
     if not os.path.exists(path):
         raise FileNotFoundError(path)
     oiio = _oiio()
-    inp = oiio.ImageInput.open(path, _as_given(oiio))
-    if inp is None:
-        raise ValueError("cannot read image %s: %s" % (path, oiio.geterror()))
-    try:
-        spec = inp.spec()
-        data = inp.read_image(oiio.FLOAT)
-        if data is None:
-            raise ValueError("cannot read image %s: %s" % (path, inp.geterror()))
-    finally:
-        inp.close()
+    spec, data, err = _read_whole(oiio, path)
+    if spec is None or data is None:
+        raise ValueError("cannot read image %s: %s" % (path, err))
     img = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
     if os.path.splitext(path)[1].lower() in _EIGHT_BIT:
         n = 3 if spec.nchannels >= 3 else 1
