@@ -415,10 +415,15 @@ class Mesh:
             scene = trimesh.load(path, force="scene", process=False)
             geoms = scene.dump()  # applies the scene's transforms: a damaged file can fail here too
         except Exception as exc:  # trimesh raises many kinds for bad files
+            name = exc.args[0] if isinstance(exc, (KeyError, FileNotFoundError)) and len(exc.args) == 1 else None
+            if isinstance(name, str) and not os.path.exists(os.path.join(os.path.dirname(path), name)) \
+                    and os.path.splitext(name)[1]:
+                # trimesh's resolver names a missing buffer or image (a .gltf without its .bin)
+                raise ValueError("could not read mesh %s: the file %s it refers to is missing" % (path, name)) from exc
             raise ValueError("could not read mesh %s (truncated or corrupt?): %s" % (path, exc)) from exc
         parts = [g for g in geoms if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         if not parts:
-            raise ValueError("%s holds no triangles" % path)
+            raise ValueError("%s holds no triangles (an empty, truncated or point-only file?)" % path)
         verts, faces, mids, uvs, texs, info, other_uv, ambiguous = [], [], [], [], [], [], [], []
         declared = _gltf_normal_textures(path) if normal_map else {}
         base = 0

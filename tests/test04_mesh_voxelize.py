@@ -489,6 +489,16 @@ def test_damaged_mesh_files_are_named(tmp_path):
     bad.write_text("v 0 0 0\nv 1 0 0\nv 0 1\n")
     with pytest.raises(ValueError, match="cut.obj"):
         Mesh.load(str(bad))
+    # a .gltf whose buffer file is missing names it (trimesh's bare 'gone.bin')
+    (tmp_path / "t.gltf").write_text(
+        '{"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],'
+        ' "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],'
+        ' "buffers": [{"uri": "gone.bin", "byteLength": 42}],'
+        ' "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 36}, {"buffer": 0, "byteOffset": 36, "byteLength": 6}],'
+        ' "accessors": [{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "max": [1, 1, 0],'
+        ' "min": [0, 0, 0]}, {"bufferView": 1, "componentType": 5123, "count": 3, "type": "SCALAR"}]}')
+    with pytest.raises(ValueError, match="the file gone.bin it refers to is missing"):
+        Mesh.load(str(tmp_path / "t.gltf"))
 
 
 def test_load_names_files_that_are_not_volumes(tmp_path):
