@@ -41,7 +41,7 @@ import os
 import numpy as np
 
 from .native import ext
-from .volume import LodLevel, LodPyramid, SparseVolume, linear_index
+from .volume import LodLevel, LodPyramid, SparseVolume, check_sggx_rows, linear_index
 
 METHODS = ("average", "fit", "sggxh")
 DISTANCES = ("histogram", "sliced", "closed")
@@ -90,14 +90,7 @@ def check_params(volume, levels, method, max_lobes, samples, bins, distance, tol
                         % type(volume).__name__)
     if len(volume) == 0:
         raise ValueError("volume has no voxels")
-    xx, yy, zz, xy, xz, yz = np.ascontiguousarray(volume.sggx.T)   # rows: contiguous, fast ops
-    bad = ~(xx + yy + zz > 0) | (xx < 0) | (yy < 0) | (zz < 0) | (xy * xy > xx * yy * (1 + 1e-5) + 1e-12) \
-        | (xz * xz > xx * zz * (1 + 1e-5) + 1e-12) | (yz * yz > yy * zz * (1 + 1e-5) + 1e-12)
-    S = volume.sggx
-    if np.any(bad):
-        i = int(np.flatnonzero(bad)[0])
-        raise ValueError("volume has no valid orientation data at voxel %d (sggx %s is not a positive "
-                         "semi-definite SGGX matrix)" % (i, S[i].tolist()))
+    check_sggx_rows(volume.sggx)  # a volume made with SparseVolume.trusted, or changed after it was made
     top = max_levels(volume.dims)
     levels = _int(levels, "levels", 1)
     if levels > top:

@@ -139,6 +139,18 @@ class LodLevel:
         return {prefix + k: getattr(self, k) for k in ("coords", "lobes", "weights", "coverage", "occupancy", "material")}
 
 
+def check_sggx_rows(S):
+    """A ValueError naming the first row of ``S`` (N, 6) (xx, yy, zz, xy, xz, yz) that is not
+    an SGGX matrix: zero, a negative diagonal, or a 2x2 minor below zero (float32 slack)."""
+    xx, yy, zz, xy, xz, yz = np.ascontiguousarray(np.asarray(S).T)   # rows: contiguous, fast ops
+    bad = ~(xx + yy + zz > 0) | (xx < 0) | (yy < 0) | (zz < 0) | (xy * xy > xx * yy * (1 + 1e-5) + 1e-12) \
+        | (xz * xz > xx * zz * (1 + 1e-5) + 1e-12) | (yz * yz > yy * zz * (1 + 1e-5) + 1e-12)
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError("volume has no valid orientation data at voxel %d (sggx %s is not a positive "
+                         "semi-definite SGGX matrix)" % (i, np.asarray(S)[i].tolist()))
+
+
 class SparseVolume(LodLevel):
     """LoD 0: one SGGX lobe per occupied leaf voxel (DESIGN §2).
 
@@ -171,6 +183,7 @@ class SparseVolume(LodLevel):
         _check(sggx.shape == (n, 6), "sggx must be (%d, 6), got %s" % (n, sggx.shape))
         if n:
             _finite(sggx, "sggx")
+            check_sggx_rows(sggx)
         _check(orientation in ("normals", "tangents", "mixed"), "orientation must be 'normals', 'tangents' or 'mixed', got %r" % (orientation,))
         super().__init__(coords, sggx[:, None, :], np.ones((n, 1), np.float32), coverage, occupancy,
                          material, voxel_size, origin, dims)
@@ -355,4 +368,6 @@ def load(path):
         raise ValueError("%s lacks the record %s" % (path, exc)) from exc
     except (IndexError, TypeError) as exc:
         raise ValueError("%s holds malformed records: %s" % (path, exc)) from exc
+    except ValueError as exc:  # the volume's own checks: name the file they read
+        raise ValueError("%s: %s" % (path, exc)) from exc
     raise ValueError("%s holds an unknown kind %r" % (path, meta.get("kind")))

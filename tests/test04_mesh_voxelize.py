@@ -516,9 +516,16 @@ def test_load_names_files_that_are_not_volumes(tmp_path):
     z = dict(np.load(good))
     z["lobes"] = z["lobes"][:, 0, :]
     np.savez(tmp_path / "lobes2d.npz", **z)
+    z = dict(np.load(good))
+    z["coverage"] = z["coverage"][:10]  # well-formed arrays that the volume's checks refuse
+    np.savez(tmp_path / "short.npz", **z)
+    z = dict(np.load(good))
+    z["lobes"][3] = 0.0
+    np.savez(tmp_path / "zerolobe.npz", **z)
     for name, what in (("text.npz", "not a pyvox file"), ("arr.npy", "not a pyvox file"),
                        ("flipped.npz", "truncated or corrupt"), ("metalist.npz", "not a pyvox file"),
-                       ("lobes2d.npz", "malformed")):
+                       ("lobes2d.npz", "malformed"), ("short.npz", "coverage must be"),
+                       ("zerolobe.npz", "orientation data at voxel 3")):
         with pytest.raises(ValueError, match=what) as err:
             pyvox.load(str(tmp_path / name))
         assert name in str(err.value)

@@ -320,6 +320,14 @@ def test15_bad_input(rs):
     S[5] = [1, 1, 1, 2, 0, 0]   # not positive semi-definite
     with pytest.raises(ValueError, match="voxel 5"):
         build(SparseVolume(vol.coords, S, vol.coverage))
+    # refused where the volume is made (it used to be taken, and fail only here), and here
+    # for a volume changed after it was made
+    with pytest.raises(ValueError, match="orientation data at voxel 5"):
+        SparseVolume(vol.coords, S, vol.coverage)
+    changed = SparseVolume(vol.coords, vol.sggx, vol.coverage)
+    changed.lobes[7, 0] = 0.0
+    with pytest.raises(ValueError, match="orientation data at voxel 7"):
+        build(changed)
     with pytest.raises(ValueError, match="no voxels"):
         build(SparseVolume(np.zeros((0, 3), int), np.zeros((0, 6)), np.zeros((0, 3))))
     with pytest.raises(ValueError, match="beyond"):
