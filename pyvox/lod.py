@@ -48,8 +48,16 @@ DISTANCES = ("histogram", "sliced", "closed")
 DENSITIES = ("projection", "mean")
 #: Upper bound on ``max_lobes`` (the C builder gathers at most 8 x 8 lobes a voxel).
 MAX_LOBES = 8
-#: Parents per C call: the progress bar advances once per call (results never depend on it).
+#: Parents per C call at N = 256 samples a lobe, fewer for larger N (:func:`_chunk`): the
+#: progress bar advances, and Ctrl-C is taken, between calls (results never depend on it).
 CHUNK = 1 << 14
+
+
+def _chunk(samples, max_lobes):
+    """Parents per C call: CHUNK at N = 256 and K = 3, scaled down with N K (a call's work),
+    so each call stays short (a level of the helmet at 64 with N = 8192 took ~5 s in one call,
+    and Ctrl-C waited for it)."""
+    return max(1, min(CHUNK, CHUNK * 768 // max(1, int(samples) * int(max_lobes))))
 
 __all__ = ["build_lod", "lobe_distance", "sample_ndf", "max_levels", "leaf_mass", "METHODS", "DISTANCES",
            "DENSITIES", "SAMPLERS"]
@@ -206,8 +214,9 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=1
                offsets, pkey)
         with tqdm(total=m, desc="LoD %d/%d %s" % (k, p["levels"], method), unit="voxel",
                   disable=not progress, leave=False) as bar:
-            for p0 in range(0, m, CHUNK):
-                p1 = min(p0 + CHUNK, m)
+            step = _chunk(p["samples"], K)
+            for p0 in range(0, m, step):
+                p1 = min(p0 + step, m)
                 ext().lod_level(ins, outs, p0, p1, *codes, K, p["samples"], p["bins"], tol, p["seed"], k, threads)
                 bar.update(p1 - p0)
         cur = LodLevel.trusted(pcoords, outs[0], outs[1], outs[2], outs[3], outs[4], cur.voxel_size * 2.0,
