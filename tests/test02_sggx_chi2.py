@@ -48,7 +48,7 @@ def _incident(S, k):
 
 
 VNDF_CASES = [(name, S, wi) for name, S in LOBES for wi in _incident(S, 3)]
-N_TESTS = len(BACKENDS) * (len(VNDF_CASES) + 3 * len(LOBES))
+N_TESTS = len(BACKENDS) * (len(VNDF_CASES) + 3 * len(LOBES) + 4)  # + 4: test07's two samplers x two KS
 ALPHA = 1e-3
 THRESHOLD = ALPHA / N_TESTS
 
@@ -190,3 +190,46 @@ def test06_chi2_rejects_known_wrong_samplers():
     w = np.stack([np.sqrt(1 - z * z) * np.cos(2 * np.pi * u[:, 1]), np.sqrt(1 - z * z) * np.sin(2 * np.pi * u[:, 1]), z], -1)
     res = bins.test(sggx.sample_vndf(S, w, u[:, 2:]))
     assert res.p_value < THRESHOLD, res
+
+
+def test07_clamped_surface_lobes_sample_their_slopes(sggx_cl):
+    """The lobe every flat triangle fits sits at the clamp (roughness SGGX_MIN_ROUGHNESS, an
+    eigenvalue ratio of 1e-6), where the binned density above cannot be integrated (the
+    harness finds 0.964 for D_wi there). It is tested through GGX's slopes instead: S = a^2 I
+    + (1 - a^2) n n^T is GGX of roughness a about n, and at normal incidence D_wi = <n, m> D
+    makes the slope t = tan(theta_m) / a distributed as t / (1 + t^2)^2, so u = t^2 / (1 +
+    t^2) = s^2 / (s^2 + a^2 c^2) (s, c: sine and cosine of m to n) is uniform, and so is the
+    azimuth about n, for any a. The whole-sphere NDF sampler (m ~ D, no cosine) gives the
+    same u within O(a^2 log(1 / a)) ~ 1e-5. Kolmogorov-Smirnov in all three backends, and a
+    sampler of the wrong roughness (2a) must fail."""
+    from scipy import stats
+    from pyvox.constants import SGGX_MIN_ROUGHNESS
+    a = SGGX_MIN_ROUGHNESS
+    R = Rotation.random(1, random_state=23).as_matrix()[0]
+    n, t1, t2 = R[:, 2], R[:, 0], R[:, 1]
+    S = sggx.from_normal(n, a).astype(np.float32).astype(np.float64)
+    wrong = sggx.from_normal(n, 2 * a).astype(np.float32).astype(np.float64)
+    wi = n.astype(np.float32).astype(np.float64)
+
+    def uniforms(m):
+        m = np.asarray(m, np.float64)
+        m = m / np.linalg.norm(m, axis=1, keepdims=True)
+        c = np.abs(m @ n)
+        s2 = np.sum(np.cross(m, n) ** 2, axis=1)  # not 1 - c^2: float32 samples' c is 1 - 5e-7 at t ~ 1
+        u = s2 / (s2 + a * a * c * c)
+        sign = np.where(m @ n < 0, -1.0, 1.0)  # the whole sphere: fold -m onto +m
+        phi = (np.arctan2(sign * (m @ t2), sign * (m @ t1)) / (2 * np.pi)) % 1.0
+        return u, phi
+
+    u2 = _u(7, N, 2)
+    for b in BACKENDS:
+        for what, m in (("vndf", _sample(b, "vndf", S, wi, u2, sggx_cl)),
+                        ("ndf", _sample_ndf(b, S, 7, N, sggx_cl))):
+            assert np.all(np.isfinite(m)), (b, what)
+            u, phi = uniforms(m)
+            for name, x in (("slope", u), ("azimuth", phi)):
+                p = stats.kstest(x, "uniform").pvalue
+                assert p > THRESHOLD, "%s %s %s: KS p = %g" % (b, what, name, p)
+    u, _ = uniforms(_sample("numpy", "vndf", wrong, wi, u2, None))
+    assert stats.kstest(u, "uniform").pvalue < THRESHOLD  # the test can fail
+
