@@ -8,12 +8,7 @@ from . import __version__
 
 def _cmd_devices(args):
     from .cl import devices
-    from .errors import DeviceError
-    try:
-        devs = devices()
-    except DeviceError as exc:
-        print("pyvox: %s" % exc, file=sys.stderr)
-        return 2
+    devs = devices()
     if args.json:
         print(json.dumps(devs, indent=2))
         return 0
@@ -31,13 +26,9 @@ def _cmd_devices(args):
 
 def _cmd_demo(args):
     from .demo import run_demo
-    try:
-        _check_writable(args.out, folder_ok=True)
-        return run_demo(out=args.out, samples=args.samples, device=args.device, resolution=args.resolution,
-                        width=args.width, spp=args.spp, progress=not args.quiet)
-    except (ValueError, TypeError) as exc:
-        print("pyvox demo: %s" % exc, file=sys.stderr)
-        return 2
+    _check_writable(args.out, folder_ok=True)
+    return run_demo(out=args.out, samples=args.samples, device=args.device, resolution=args.resolution,
+                    width=args.width, spp=args.spp, progress=not args.quiet)
 
 
 def _cmd_compare(args):
@@ -47,43 +38,35 @@ def _cmd_compare(args):
     lod = {k: getattr(args, k) for k in ("max_lobes", "samples", "bins", "distance", "tolerance")
            if getattr(args, k) is not None}
     results = []
-    try:
-        if args.out:
-            _check_writable(args.out, folder_ok=True)
-        if args.json:
-            _check_writable(args.json)
-        for name in args.scene:
-            out = os.path.join(args.out, os.path.basename(name)) if args.out else None
-            r = compare(name, resolution=args.resolution, levels=args.levels, methods=args.methods.split(","),
-                        densities=args.densities.split(","), width=args.width, height=args.height, spp=args.spp,
-                        gt_spp=args.gt_spp, out=out, voxels_per_block=args.voxels_per_block,
-                        sampling_rate=args.rate, lod_options=lod, seed=args.seed, threads=args.threads,
-                        device=args.device, data=args.data, progress=not args.quiet,
-                        density_floor=not args.no_density_floor)
-            print(markdown(r))
-            results.append(r)
-        if len(results) > 1:
-            from .evaluate import table2
-            print(table2(results))
-        if args.json:
-            write_text(args.json, json.dumps(results if len(results) > 1 else results[0], indent=1))
-            print("wrote %s" % args.json)
-    except (ValueError, TypeError) as exc:
-        print("pyvox compare: %s" % exc, file=sys.stderr)
-        return 2
+    if args.out:
+        _check_writable(args.out, folder_ok=True)
+    if args.json:
+        _check_writable(args.json)
+    for name in args.scene:
+        out = os.path.join(args.out, os.path.basename(name)) if args.out else None
+        r = compare(name, resolution=args.resolution, levels=args.levels, methods=args.methods.split(","),
+                    densities=args.densities.split(","), width=args.width, height=args.height, spp=args.spp,
+                    gt_spp=args.gt_spp, out=out, voxels_per_block=args.voxels_per_block,
+                    sampling_rate=args.rate, lod_options=lod, seed=args.seed, threads=args.threads,
+                    device=args.device, data=args.data, progress=not args.quiet,
+                    density_floor=not args.no_density_floor)
+        print(markdown(r))
+        results.append(r)
+    if len(results) > 1:
+        from .evaluate import table2
+        print(table2(results))
+    if args.json:
+        write_text(args.json, json.dumps(results if len(results) > 1 else results[0], indent=1))
+        print("wrote %s" % args.json)
     return 0
 
 
 def _cmd_bench(args):
     from .bench import run_bench, summary_table
-    try:
-        if args.json:
-            _check_writable(args.json)
-        merged = run_bench(scenes=args.scene, resolutions=args.resolution, json_path=args.json,
-                           folder=args.benchmarks, quick=args.quick, peers=not args.no_peers)
-    except ValueError as exc:
-        print("pyvox bench: %s" % exc, file=sys.stderr)
-        return 2
+    if args.json:
+        _check_writable(args.json)
+    merged = run_bench(scenes=args.scene, resolutions=args.resolution, json_path=args.json,
+                       folder=args.benchmarks, quick=args.quick, peers=not args.no_peers)
     print(summary_table(merged))
     return 0
 
@@ -122,25 +105,20 @@ def _check_image_output(path):
 
 
 def _cmd_render(args):
-    import os
     from .image import write_image
     from .render import Camera, render
     from .volume import load
-    try:
-        _check_image_output(args.output)  # before the work, not after it
-        env = _env_arg(args.env)
-        lod = _lod_arg(args.lod)
-        vol = load(args.input)
-        cam = Camera.frame(vol, direction=_float_or_triple(args.direction, "--direction"), fov=args.fov,
-                           width=args.width, height=args.height)
-        img = render(vol, cam, spp=args.spp, lod=lod, phase=args.phase,
-                     albedo=_float_or_triple(args.albedo, "--albedo"), env=env, density_scale=args.density_scale,
-                     density_mode=args.density_mode, max_depth=args.max_depth, seed=args.seed,
-                     threads=args.threads, progress=not args.quiet, fiber_roughness=args.fiber_roughness)
-        write_image(args.output, img)
-    except (ValueError, TypeError, OSError) as exc:
-        print("pyvox render: %s" % exc, file=sys.stderr)
-        return 2
+    _check_image_output(args.output)  # before the work, not after it
+    env = _env_arg(args.env)
+    lod = _lod_arg(args.lod)
+    vol = load(args.input)
+    cam = Camera.frame(vol, direction=_float_or_triple(args.direction, "--direction"), fov=args.fov,
+                       width=args.width, height=args.height)
+    img = render(vol, cam, spp=args.spp, lod=lod, phase=args.phase,
+                 albedo=_float_or_triple(args.albedo, "--albedo"), env=env, density_scale=args.density_scale,
+                 density_mode=args.density_mode, max_depth=args.max_depth, seed=args.seed,
+                 threads=args.threads, progress=not args.quiet, fiber_roughness=args.fiber_roughness)
+    write_image(args.output, img)
     return 0
 
 
@@ -160,9 +138,6 @@ def _cmd_lod(args):
                         tolerance=args.tolerance, density=args.density, threads=args.threads,
                         progress=not args.quiet, seed=args.seed, client=client)
         pyr.save(args.output)
-    except (ValueError, TypeError, OSError) as exc:
-        print("pyvox lod: %s" % exc, file=sys.stderr)
-        return 2
     finally:
         if client is not None:
             client.close()
@@ -212,7 +187,6 @@ def _cmd_voxelize(args):
     import time
     from .voxelize import voxelize
     from .cluster import client_from_args
-    from .errors import PyvoxError
     t0 = time.perf_counter()
     client = None
     try:
@@ -226,9 +200,6 @@ def _cmd_voxelize(args):
                        progress=not args.quiet, seed=args.seed, client=client,
                        subdivisions=args.subdivisions, shard_spans=args.shard_spans)
         vol.save(args.output)
-    except (ValueError, ConnectionError, OSError, PyvoxError) as exc:
-        print("pyvox voxelize: %s" % exc, file=sys.stderr)
-        return 2
     finally:
         if client is not None:
             client.close()
@@ -420,7 +391,7 @@ def main(argv=None):
     from .errors import PyvoxError
     try:
         return args.func(args)
-    except (ValueError, OSError, ConnectionError, PyvoxError) as exc:  # a user's error, in one line
+    except (ValueError, TypeError, OSError, ConnectionError, PyvoxError) as exc:  # a user's error, in one line
         print("pyvox %s: %s" % (args.command, exc), file=sys.stderr)
         return 2
     finally:

@@ -371,8 +371,9 @@ def _logical_lines(text):
 def write_obj(curves, path):
     """Write ``v`` and ``l`` records (a closed curve repeats its first index)."""
     lines = ["# pyvox curves: %d curves, %d points" % (curves.n_curves, curves.n_points)]
-    lines += ["v %.17g %.17g %.17g" % tuple(p) if curves.origin.any() else "v %.9g %.9g %.9g" % tuple(p)
-              for p in (curves.world_points() if curves.origin.any() else curves.points)]
+    far = curves.origin.any()  # stored from an origin: world coordinates in full
+    fmt, pts = ("v %.17g %.17g %.17g", curves.world_points()) if far else ("v %.9g %.9g %.9g", curves.points)
+    lines += [fmt % tuple(p) for p in pts]
     for c in range(curves.n_curves):
         ids = list(range(int(curves.offsets[c]) + 1, int(curves.offsets[c + 1]) + 1))
         if curves.closed[c]:

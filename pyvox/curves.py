@@ -379,7 +379,8 @@ class Curves:
             return NotImplemented
         same_n = (self.normals is None) == (other.normals is None)
         return (same_n and self.ends == other.ends and np.array_equal(self.counts, other.counts)
-                and np.array_equal(self.origin, other.origin) and np.array_equal(self.points, other.points) and np.array_equal(self.radius, other.radius)
+                and np.array_equal(self.origin, other.origin) and np.array_equal(self.points, other.points)
+                and np.array_equal(self.radius, other.radius)
                 and np.array_equal(self.material_ids, other.material_ids)
                 and np.array_equal(self.closed, other.closed)
                 and (self.normals is None or np.array_equal(self.normals, other.normals)))

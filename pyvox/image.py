@@ -90,13 +90,14 @@ def write_image(path, image):
     else:
         data, fmt = np.ascontiguousarray(img), oiio.FLOAT
     if e in _EIGHT_BIT and os.path.isdir("/dev/fd"):
+        # the encoder's bytes, whole, written by Python: its write raises on a full disk or
+        # a quota, so no read-back is needed (the writers below are read back)
         blob = _encode_through_pipe(oiio, path, e, data, fmt)
         with atomic_path(path, suffix=e) as tmp:
             with open(tmp, "wb") as f:
                 f.write(blob)
                 f.flush()
                 os.fsync(f.fileno())
-            _check_written(oiio, tmp, path, w, h, c)
         return
     with atomic_path(path, suffix=e) as tmp:
         o = oiio.ImageOutput.create(tmp)

@@ -415,11 +415,10 @@ class Mesh:
             scene = trimesh.load(path, force="scene", process=False)
             geoms = scene.dump()  # applies the scene's transforms: a damaged file can fail here too
         except Exception as exc:  # trimesh raises many kinds for bad files
-            name = exc.args[0] if isinstance(exc, (KeyError, FileNotFoundError)) and len(exc.args) == 1 else None
-            if isinstance(name, str) and not os.path.exists(os.path.join(os.path.dirname(path), name)) \
-                    and os.path.splitext(name)[1]:
+            if isinstance(exc, FileNotFoundError) and len(exc.args) == 1:
                 # trimesh's resolver names a missing buffer or image (a .gltf without its .bin)
-                raise ValueError("could not read mesh %s: the file %s it refers to is missing" % (path, name)) from exc
+                raise ValueError("could not read mesh %s: the file %s it refers to is missing"
+                                 % (path, exc.args[0])) from exc
             raise ValueError("could not read mesh %s (truncated or corrupt?): %s" % (path, exc)) from exc
         parts = [g for g in geoms if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         if not parts:

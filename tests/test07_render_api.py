@@ -324,7 +324,7 @@ def test09_cli_sigterm_during_a_write_leaves_no_temporary(tmp_path, blob16):
     # leaving the temporary file beside the output; it now exits 143 and cleans up
     src = tmp_path / "blob.npz"
     scenes.average_pyramid(blob16, 2).save(str(src))
-    out = tmp_path / "out.png"
+    out = tmp_path / "out.exr"  # EXR: written by OpenImageIO into the temporary, then read back
     out.write_bytes(b"old")
     script = (
         "import os, signal, time, sys\n"
@@ -338,4 +338,4 @@ def test09_cli_sigterm_during_a_write_leaves_no_temporary(tmp_path, blob16):
     p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert p.returncode == 143, p.stderr
     assert out.read_bytes() == b"old"
-    assert sorted(os.listdir(tmp_path)) == ["blob.npz", "out.png"]
+    assert sorted(os.listdir(tmp_path)) == ["blob.npz", "out.exr"]
