@@ -303,7 +303,9 @@ static pv_sggx refit(const pv_lod_params *P, int n, int c, const pv_lod_scratch 
     }
     float lam[3];
     pv_vec3 e[3];
-    pv_eigen_sym3(pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]), lam, e);
+    pv_sggx Ms = pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]);
+    pv_eigen_sym3(Ms, lam, e);
+    pv_fit_canon(Ms, lam, e);  /* one basis where eigenvalues are tied, as the leaf fit */
     double sk[3] = {0, 0, 0};
     for (int i = 0; i < n; ++i) {
         if (c >= 0 && s->cl[i] != c) continue;

@@ -56,7 +56,7 @@ PV_FN uint pv_oct_encode_v(pv_vec3 n)
     float fx = x * 0.5f + 0.5f, fy = y * 0.5f + 0.5f;
     fx = fx < 0.0f ? 0.0f : (fx > 1.0f ? 1.0f : fx);
     fy = fy < 0.0f ? 0.0f : (fy > 1.0f ? 1.0f : fy);
-    uint qx = (uint)(fx * 65535.0f + 0.5f), qy = (uint)(fy * 65535.0f + 0.5f);
+    uint qx = (uint)(fx * PV_OCT_SCALE + 0.5f), qy = (uint)(fy * PV_OCT_SCALE + 0.5f);
     return (s > 0.0f) ? (qx | (qy << 16)) : 0x7fff7fffu;
 }
 

@@ -651,7 +651,7 @@ PV_FN uint8 pv_map_orient8x(float8 b0, float8 b1, const float8 *UV, const float8
     float8 hx = x * 0.5f + 0.5f, hy = y * 0.5f + 0.5f;
     hx = hx > 0.0f ? hx : (float8)(0.0f); hx = hx < 1.0f ? hx : (float8)(1.0f);
     hy = hy > 0.0f ? hy : (float8)(0.0f); hy = hy < 1.0f ? hy : (float8)(1.0f);
-    uint8 q = convert_uint8(hx * 65535.0f + 0.5f) | (convert_uint8(hy * 65535.0f + 0.5f) << 16);  /* floor of a positive */
+    uint8 q = convert_uint8(hx * PV_OCT_SCALE + 0.5f) | (convert_uint8(hy * PV_OCT_SCALE + 0.5f) << 16);  /* floor of a positive */
     return ok ? q : fb;  /* a zero vector: the face's own orientation (pv_map_orient) */
 }
 

@@ -116,12 +116,13 @@ PV_FN void pv_fit_pass(const __global uint *aux, const __global uint *orient, co
 PV_FN void pv_fit_axes(const long *M, pv_vec3 e[3])
 {
     pv_sggx Mf = pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]);
-#ifdef PV_FIT_JACOBI
     float lam[3];
+#ifdef PV_FIT_JACOBI
     pv_eigen_sym3(Mf, lam, e);
 #else
-    pv_eigen_axes3(Mf, e);
+    pv_eigen_axes3(Mf, e, lam);
 #endif
+    pv_fit_canon(Mf, lam, e);  /* one basis where eigenvalues are tied (pv/sggx.h) */
 }
 
 #ifdef PV_MATERIALS
@@ -244,8 +245,8 @@ PV_FN long8 pv_fix8(float8 x)
 
 PV_FN pv_v8 pv_oct_decode8(uint8 q)  /* pv_oct_decode */
 {
-    float8 x = convert_float8(q & 0xffffu) / 65535.0f * 2.0f - 1.0f;
-    float8 y = convert_float8(q >> 16) / 65535.0f * 2.0f - 1.0f;
+    float8 x = convert_float8(q & 0xffffu) / PV_OCT_SCALE * 2.0f - 1.0f;
+    float8 y = convert_float8(q >> 16) / PV_OCT_SCALE * 2.0f - 1.0f;
     float8 z = 1.0f - pv_abs8(x) - pv_abs8(y);
     int8 fold = z < 0.0f;
     float8 ox = (1.0f - pv_abs8(y)) * pv_sign1_8(x), oy = (1.0f - pv_abs8(x)) * pv_sign1_8(y);
@@ -261,9 +262,27 @@ PV_FN pv_s8 pv_sq8(pv_s8 S)  /* pv_sggx_sq */
     return R;
 }
 
+/* The lanes whose axes pv_fit_canon (pv/sggx.h) may change, from above: its tests in float8
+ * with doubled tie thresholds, and its kept case (the small pair tied and clamped) at half
+ * its bound. A lane left out has no tie, or only that kept one, by pv_fit_canon's own tests. */
+PV_FN int8 pv_fit_canon_lanes8(pv_s8 S, const float8 lam[3])
+{
+    float8 l0 = lam[0], l1 = lam[1], l2 = lam[2];
+    float8 tr = S.xx + S.yy + S.zz, ta = (2.0f * PV_FIT_TIE_ABS) * tr;
+    float8 m01 = l0 > l1 ? l0 : l1, m02 = l0 > l2 ? l0 : l2, m12 = l1 > l2 ? l1 : l2;
+    int8 tie = (pv_abs8(l0 - l1) <= (2.0f * PV_FIT_TIE) * m01 + ta) | (pv_abs8(l0 - l2) <= (2.0f * PV_FIT_TIE) * m02 + ta)
+             | (pv_abs8(l1 - l2) <= (2.0f * PV_FIT_TIE) * m12 + ta);
+    float8 lp = m01 > l2 ? m01 : l2;
+    /* the middle one, exactly (selects): max(min(l0, l1), min(max(l0, l1), l2)) */
+    float8 n01 = l0 < l1 ? l0 : l1, c2 = m01 < l2 ? m01 : l2;
+    float8 lmid = n01 > c2 ? n01 : c2;
+    int8 kept = (lmid * tr <= (0.5f * PV_FIT_CLAMPED) * lp * lp) & (tr > 0.0f);
+    return tie & ~kept;
+}
+
 /* pv_eigen_axes3 for eight matrices; *ok: the lanes whose power steps converged (the others
  * need pv_eigen_sym3) */
-PV_FN void pv_eigen_axes8(pv_s8 S, pv_v8 e[3], int8 *okp)
+PV_FN void pv_eigen_axes8(pv_s8 S, pv_v8 e[3], float8 lam3[3], int8 *okp)
 {
     float8 tr = S.xx + S.yy + S.zz;
     int8 cx = S.xx >= S.yy && S.xx >= S.zz, cy = S.yy >= S.zz;
@@ -312,6 +331,9 @@ PV_FN void pv_eigen_axes8(pv_s8 S, pv_v8 e[3], int8 *okp)
     int8 flat = pv_abs8(q) <= 1e-30f;
     e[1] = pv_sel8(flat, u, e1);
     e[2] = pv_sel8(flat, v, e2);
+    lam3[0] = lam;
+    lam3[1] = flat ? p : p - t * q;
+    lam3[2] = flat ? w : w + t * q;
 }
 
 /* fix(sqrt(tr(m) e^T m e)) of pv_fix_proj for eight records (m: their six sums) */
@@ -483,27 +505,38 @@ PV_FN void pv_fit8_lanes(const uint *vid, const uint *steps, const uint *nxt, __
     S.xx = convert_float8(M0); S.yy = convert_float8(M1); S.zz = convert_float8(M2);
     S.xy = convert_float8(M3); S.xz = convert_float8(M4); S.yz = convert_float8(M5);
     pv_v8 e[3];
+    float8 lam8[3];
     int8 ok;
-    pv_eigen_axes8(S, e, &ok);
+    pv_eigen_axes8(S, e, lam8, &ok);
 #ifdef PV_FIT_JACOBI
     ok = (int8)(0);  /* every lane by Jacobi, as voxel_fit with this option */
 #endif
-    {   /* the lanes the power steps left to Jacobi */
-        int okv[8] __attribute__((aligned(32)));
+    {   /* the lanes the power steps left to Jacobi, and those whose axes pv_fit_canon may set */
+        int okv[8] __attribute__((aligned(32))), cav[8] __attribute__((aligned(32)));
         *(int8 *)okv = ok;
-        float ex[3][8] __attribute__((aligned(32))), ey[3][8] __attribute__((aligned(32))), ez[3][8] __attribute__((aligned(32)));
+        *(int8 *)cav = pv_fit_canon_lanes8(S, lam8);
         int any = 0;
-        for (int l = 0; l < 8; ++l) any |= !okv[l];
+        for (int l = 0; l < 8; ++l) any |= !okv[l] | cav[l];
         if (any) {
+            float ex[3][8] __attribute__((aligned(32))), ey[3][8] __attribute__((aligned(32))), ez[3][8] __attribute__((aligned(32)));
             float sv[6][8] __attribute__((aligned(32)));
             *(float8 *)sv[0] = S.xx; *(float8 *)sv[1] = S.yy; *(float8 *)sv[2] = S.zz;
             *(float8 *)sv[3] = S.xy; *(float8 *)sv[4] = S.xz; *(float8 *)sv[5] = S.yz;
-            for (int k = 0; k < 3; ++k) { *(float8 *)ex[k] = e[k].x; *(float8 *)ey[k] = e[k].y; *(float8 *)ez[k] = e[k].z; }
+            float lv[3][8] __attribute__((aligned(32)));
+            for (int k = 0; k < 3; ++k) {
+                *(float8 *)ex[k] = e[k].x; *(float8 *)ey[k] = e[k].y; *(float8 *)ez[k] = e[k].z; *(float8 *)lv[k] = lam8[k];
+            }
             for (int l = 0; l < 8; ++l) {
-                if (okv[l]) continue;
-                float lam3[3];
+                if (okv[l] && !cav[l]) continue;
+                pv_sggx Sl = pv_sggx_make(sv[0][l], sv[1][l], sv[2][l], sv[3][l], sv[4][l], sv[5][l]);
                 pv_vec3 el[3];
-                pv_eigen_sym3(pv_sggx_make(sv[0][l], sv[1][l], sv[2][l], sv[3][l], sv[4][l], sv[5][l]), lam3, el);
+                float lam3[3];
+                if (okv[l]) {
+                    for (int k = 0; k < 3; ++k) { el[k] = pv_v3(ex[k][l], ey[k][l], ez[k][l]); lam3[k] = lv[k][l]; }
+                } else {
+                    pv_eigen_sym3(Sl, lam3, el);
+                }
+                pv_fit_canon(Sl, lam3, el);
                 for (int k = 0; k < 3; ++k) { ex[k][l] = el[k].x; ey[k][l] = el[k].y; ez[k][l] = el[k].z; }
             }
             for (int k = 0; k < 3; ++k) e[k] = pv_v8_make(*(float8 *)ex[k], *(float8 *)ey[k], *(float8 *)ez[k]);

@@ -566,9 +566,63 @@ def lobe_error(S_true, S_est, gap=1e-3):
     return ang, float(np.max(np.abs(ratio_est / ratio_true - 1.0)))
 
 
+#: Eigenvalues of a fit's second moment closer than ``FIT_TIE max + FIT_TIE_ABS tr`` are
+#: one (clkernels/include/pv/sggx.h PV_FIT_TIE, PV_FIT_TIE_ABS; see :func:`canonical_axes`).
+FIT_TIE = 1e-3
+FIT_TIE_ABS = 1e-6
+
+
+def canonical_axes(M, vec):
+    """The fit's axes where the second moment does not fix them (pv/sggx.h ``pv_fit_canon``).
+
+    The projected areas ``s_k = sum w |e_k . d|`` depend on which eigenbasis of ``M`` is
+    taken where ``M`` has a repeated eigenvalue (a box's corner voxel, ``M = I / 3``: the
+    identity in the axes' basis, ``diag(0.5, 1, 1)`` in one turned 45 degrees), and
+    rounding alone would pick it. Where two eigenvalues are tied (``|l_i - l_j| <= FIT_TIE
+    max(l_i, l_j) + FIT_TIE_ABS tr M``) the basis is one that depends on the tied space
+    alone, the same on every device: all three tied, the coordinate axes; one pair tied
+    (the closer pair where two are), the untied eigenvector ``x``, ``u = x x a / |x x a|``
+    and ``v = x x u`` with ``a`` the x axis, or the y axis where ``|x_x| > 0.9``. Elsewhere
+    the eigenvectors are kept.
+
+    Parameters
+    ----------
+    M : (k, 3, 3) float64 second moments (any positive scale)
+    vec : (k, 3, 3) float64 unit eigenvectors, one a row
+
+    Returns
+    -------
+    (k, 3, 3) float64 axes, one a row
+    """
+    vec = np.array(vec, dtype=np.float64)
+    lam = np.einsum("kri,kij,krj->kr", vec, M, vec)
+    ta = FIT_TIE_ABS * np.trace(M, axis1=1, axis2=2)
+
+    def tied(a, b):
+        return np.abs(a - b) <= FIT_TIE * np.maximum(a, b) + ta
+
+    l0, l1, l2 = lam[:, 0], lam[:, 1], lam[:, 2]
+    t01, t02, t12 = tied(l0, l1), tied(l0, l2), tied(l1, l2)
+    big = np.inf
+    g01 = np.where(t01, np.abs(l0 - l1), big)
+    g02 = np.where(t02, np.abs(l0 - l2), big)
+    g12 = np.where(t12, np.abs(l1 - l2), big)
+    pair = (t01 | t02 | t12) & ~(t01 & t02 & t12)
+    untied = np.where((g01 <= g02) & (g01 <= g12), 2, np.where(g02 <= g12, 1, 0))
+    x = vec[np.arange(len(vec)), untied]
+    a = np.where((np.abs(x[:, 0]) <= 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    u = np.cross(x, a)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(x, u)
+    out = vec.copy()
+    out[pair] = np.stack([x, u, v], 1)[pair]
+    out[t01 & t02 & t12] = np.eye(3)
+    return out
+
+
 def moment_axes(d, w, seg, k):
     """Per-segment second moments of unit directions and their principal axes (the first
-    half of :func:`fit`).
+    half of :func:`fit`; tied eigenvalues take :func:`canonical_axes`).
 
     Parameters
     ----------
@@ -586,8 +640,9 @@ def moment_axes(d, w, seg, k):
     np.add.at(M, seg, w[:, None] * dd)
     wsum = np.zeros(k)
     np.add.at(wsum, seg, w)
-    _, vec = np.linalg.eigh(to_matrix(M / np.where(wsum > 0, wsum, 1.0)[:, None]))
-    return dd, np.swapaxes(vec, -1, -2)[:, ::-1, :], wsum
+    Mm = to_matrix(M / np.where(wsum > 0, wsum, 1.0)[:, None])
+    _, vec = np.linalg.eigh(Mm)
+    return dd, canonical_axes(Mm, np.swapaxes(vec, -1, -2)[:, ::-1, :]), wsum
 
 
 def fit(directions, weights=None, kind="normals", offsets=None):

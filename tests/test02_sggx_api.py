@@ -140,6 +140,73 @@ def test04_degenerate_fits_are_finite_positive_definite_normalised(name, sggx_cl
         assert abs(sggx.eigen(sggx.fit(d))[1][0] @ v) == pytest.approx(1.0, abs=1e-9)
 
 
+def _tied_sets():
+    """Directions whose second moment has a repeated eigenvalue, and what the fit must give."""
+    ax = np.array([[1.0, 0, 0], [0, 1, 0], [0, 0, 1], [-1, 0, 0], [0, -1, 0], [0, 0, -1]])
+    return {
+        # a box's corner voxel (three equal faces): M = I / 3; isotropic in any basis the
+        # data suggest, diag(0.5, 1, 1) in the axes turned 45 degrees about x
+        "cube": (ax, np.eye(3)),
+        # one face twice the others' weight: M = diag(1/2, 1/4, 1/4), (y, z) tied; the
+        # axes' basis gives s = (1/2, 1/4, 1/4), a basis turned 45 degrees (1/2, .35, .35)
+        "corner 2:1:1": (np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 1, 0], [0, 0, 1]]), np.diag([1.0, 0.25, 0.25])),
+    }
+
+
+@pytest.mark.parametrize("name", list(_tied_sets()))
+def test04b_fit_at_tied_eigenvalues_is_the_same_everywhere_and_under_noise(name, sggx_cl):
+    """pv_fit_canon / sggx.canonical_axes: where two eigenvalues of M are tied the fit takes
+    one basis of the tied space that depends on the space alone, so numpy (float64), C and
+    OpenCL (float32) agree, and noise far below the data's own does not move the lobe.
+    Without it numpy gave the identity for the cube and S_zz = 0.55 under 1e-9 of noise,
+    and the kernels diag(0.5, 1, 1) at a box's corner."""
+    d, want = _tied_sets()[name]
+    g = np.random.default_rng(7)
+    for noise in (0.0, 1e-9, 1e-7, 1e-5):
+        dn = d + noise * g.standard_normal(d.shape)
+        off = np.array([0, len(dn)])
+        for b in ("numpy", "c", "opencl"):
+            S = np.asarray(_fit(b, sggx_cl, dn, None, off), np.float64)[0]
+            np.testing.assert_allclose(sggx.to_matrix(S), want, atol=1e-4, err_msg="%s noise %g" % (b, noise))
+    # turned: the tied space turns with the data and its basis is then the rule's (the
+    # axes, or the untied axis' frame), the same in every backend
+    R = Rotation.random(20, random_state=8).as_matrix()
+    for Ri in R:
+        dn = d @ Ri.T + 1e-7 * g.standard_normal(d.shape)
+        off = np.array([0, len(dn)])
+        got = [np.asarray(_fit(b, sggx_cl, dn, None, off), np.float64)[0] for b in ("numpy", "c", "opencl")]
+        np.testing.assert_allclose(got[1], got[0], atol=1e-4)
+        np.testing.assert_allclose(got[2], got[0], atol=1e-4)
+    # a near tie that is data (1% apart) keeps its eigenvectors: the 2:1:1 corner with z at
+    # 0.99 of y's weight gives s along the axes themselves
+    if name == "corner 2:1:1":
+        w = np.array([1.0, 1.0, 1.0, 0.99])
+        S = sggx.fit(d @ R[0].T, w)
+        M = R[0] @ np.diag([1.0, 0.25, 0.2475 ** 2 / 0.25 ** 2 * 0.25]) @ R[0].T
+        np.testing.assert_allclose(sggx.to_matrix(S), M, atol=1e-9)
+
+
+def test04c_canonical_axes_keep_untied_and_fix_tied_bases():
+    g = np.random.default_rng(9)
+    R = Rotation.random(50, random_state=10).as_matrix()
+    lam = np.stack([np.ones(50), g.uniform(0.1, 0.9, 50), g.uniform(0.0, 0.05, 50)], 1)
+    M = np.einsum("nij,nj,nkj->nik", R, lam, R)
+    vec = np.swapaxes(R, 1, 2)  # rows: eigenvectors
+    np.testing.assert_array_equal(sggx.canonical_axes(M, vec), vec)  # no ties: kept
+    # (y, z) tied: any in-plane basis in gives the same one out, orthonormal, x kept
+    M2 = np.einsum("nij,nj,nkj->nik", R, np.stack([np.ones(50), np.full(50, 0.3), np.full(50, 0.3)], 1), R)
+    th = g.uniform(0, np.pi, 50)
+    c, s_ = np.cos(th)[:, None], np.sin(th)[:, None]
+    turned = np.stack([R[:, :, 0], c * R[:, :, 1] + s_ * R[:, :, 2], -s_ * R[:, :, 1] + c * R[:, :, 2]], 1)
+    a, b = sggx.canonical_axes(M2, vec), sggx.canonical_axes(M2, turned)
+    np.testing.assert_allclose(a, b, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("nij,nkj->nik", a, a), np.broadcast_to(np.eye(3), (50, 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(np.abs(np.einsum("ni,ni->n", a[:, 0], R[:, :, 0])), 1.0, atol=1e-12)
+    # all tied: the coordinate axes
+    np.testing.assert_array_equal(sggx.canonical_axes(np.broadcast_to(np.eye(3), (50, 3, 3)), turned),
+                                  np.broadcast_to(np.eye(3), (50, 3, 3)))
+
+
 @pytest.mark.parametrize("what", ["roughness 1e-4", "eigenvalue ratio 1e-6"])
 def test05_extreme_lobes_give_finite_results_everywhere(what, sggx_cl):
     n = 4000

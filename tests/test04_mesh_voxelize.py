@@ -70,6 +70,44 @@ def test_kernels_match_reference(R, V, rate, budget):
     assert v.stats["samples"] == int(r["count"].sum())
 
 
+def _box_scene():
+    """A 16^3 box in a 16^3 grid with three inner planes (on a block boundary, on a voxel
+    boundary, inside voxels): corner and edge voxels whose faces hold equal or nearly equal
+    samples, so their second moments have tied or close eigenvalues."""
+    b = trimesh.creation.box(extents=[16, 16, 16])
+    v, f, o = [np.asarray(b.vertices) + 8], [np.asarray(b.faces)], 8
+    for P in ([[8, 1, 1], [8, 15, 1], [8, 15, 15], [8, 1, 15]], [[1, 5, 1], [15, 5, 1], [15, 5, 15], [1, 5, 15]],
+              [[2.5, 2, 3], [2.5, 9, 3], [2.5, 9, 11], [2.5, 2, 11]]):
+        v.append(np.array(P, float))
+        f.append(np.array([[0, 1, 2], [0, 2, 3]]) + o)
+        o += 4
+    return Mesh(np.vstack(v), np.vstack(f))
+
+
+def test_box_corners_match_reference():
+    # An axis-aligned box: its corner voxels hold three faces (M = I / 3 where the counts are
+    # equal), where the paper's s_k depend on the eigenbasis chosen. The kernels gave
+    # diag(0.5, 1, 1) at a unit cube's voxel and differed from the reference by up to 0.49
+    # at this scene's corners; then, with ties given one basis (pv_fit_canon), by 0.0076
+    # where the counts were 130 : 127 : 128, from the 16-bit normal words' 1.5e-5 tilt of
+    # every axis (now exact: PV_OCT_SCALE).
+    cube = trimesh.creation.box(extents=[1, 1, 1])
+    one = pyvox.voxelize(Mesh(np.asarray(cube.vertices) + 0.5, np.asarray(cube.faces)), resolution=1,
+                         voxels_per_block=2, progress=False)
+    np.testing.assert_allclose(one.sggx, [[1, 1, 1, 0, 0, 0]], atol=1e-6)
+    mesh = _box_scene()
+    v = pyvox.voxelize(mesh, resolution=16, voxels_per_block=8, progress=False)
+    r, _, _ = _reference(mesh, 16, 8)
+    np.testing.assert_array_equal(v.coords, r["coords"])
+    np.testing.assert_array_equal(v.count, r["count"])
+    np.testing.assert_allclose(v.sggx, r["sggx"], atol=1e-6)
+    # the eight box corners: one lobe per its three faces' counts, near-isotropic
+    c = np.asarray(v.coords)
+    corner = np.all((c == 0) | (c == 15), axis=1)
+    assert corner.sum() == 8
+    assert np.all(np.asarray(v.sggx)[corner][:, :3] > 0.9) and np.abs(np.asarray(v.sggx)[corner][:, 3:]).max() < 1e-6
+
+
 def test_materials_match_reference():
     a, b = trimesh.creation.icosphere(2), trimesh.creation.box((1.5, 1.5, 1.5))
     both = trimesh.util.concatenate([a, b])

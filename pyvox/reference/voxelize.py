@@ -118,6 +118,10 @@ def sample_positions(tri, n, seed, barycentrics=False):
     return q, tid
 
 
+#: Codes a component of the octahedral word (pv/tri.h PV_OCT_SCALE): 0 is code 32767.
+OCT_SCALE = 65534.0
+
+
 def oct_quantize(d):
     """Unit directions ``d`` (N, 3) through the kernels' 32-bit octahedral orientation word
     (pv/tri.h pv_oct_encode, 16 bits an axis, then pv_oct_decode), in float64: the
@@ -130,10 +134,10 @@ def oct_quantize(d):
     low = d[:, 2] < 0
     sx, sy = np.where(x < 0, -1.0, 1.0), np.where(y < 0, -1.0, 1.0)
     x, y = np.where(low, (1 - np.abs(y)) * sx, x), np.where(low, (1 - np.abs(x)) * sy, y)
-    qx = np.floor(np.clip(x * 0.5 + 0.5, 0.0, 1.0) * 65535.0 + 0.5)
-    qy = np.floor(np.clip(y * 0.5 + 0.5, 0.0, 1.0) * 65535.0 + 0.5)
+    qx = np.floor(np.clip(x * 0.5 + 0.5, 0.0, 1.0) * OCT_SCALE + 0.5)
+    qy = np.floor(np.clip(y * 0.5 + 0.5, 0.0, 1.0) * OCT_SCALE + 0.5)
     qx, qy = np.where(ok, qx, 32767.0), np.where(ok, qy, 32767.0)
-    x, y = qx / 65535.0 * 2.0 - 1.0, qy / 65535.0 * 2.0 - 1.0
+    x, y = qx / OCT_SCALE * 2.0 - 1.0, qy / OCT_SCALE * 2.0 - 1.0
     z = 1.0 - np.abs(x) - np.abs(y)
     fold = z < 0
     sx, sy = np.where(x < 0, -1.0, 1.0), np.where(y < 0, -1.0, 1.0)

@@ -140,4 +140,8 @@ PV_FN float pv_fracf(float x) { return x - (float)pv_ifloor(x); }
  * came out indefinite in float32 (measured). */
 #define PV_SGGX_MIN_ROUGHNESS PV_SGGX_EPS
 
+/* Codes a component of the 32-bit octahedral orientation word (pv/tri.h pv_oct_encode):
+ * 0 .. 65534, so that 0 is a code (32767) and the axes decode exactly. */
+#define PV_OCT_SCALE 65534.0f
+
 #endif /* PV_COMMON_H */

@@ -302,12 +302,13 @@ PV_FN pv_sggx pv_sggx_sq(pv_sggx S)
  * lam0) the cyclic Jacobi solver above. An accepted x whose residual is that small is an
  * eigenvector of a matrix within 1e-5 |S| of S, whatever the gap. Deterministic: the same
  * S takes the same path on every device. */
-PV_FN void pv_eigen_axes3(pv_sggx S, pv_vec3 e[3])
+PV_FN void pv_eigen_axes3(pv_sggx S, pv_vec3 e[3], float lam3[3])
 {
     float tr = S.xx + S.yy + S.zz;
     pv_vec3 x = (S.xx >= S.yy && S.xx >= S.zz) ? pv_v3(S.xx, S.xy, S.xz)
               : ((S.yy >= S.zz) ? pv_v3(S.xy, S.yy, S.yz) : pv_v3(S.xz, S.yz, S.zz));
     int ok = tr > 0.0f;
+    float lam = 0.0f;
     if (ok) {
         float it = 1.0f / tr;
         x = pv_scale3(x, it);  /* keeps the power steps far from overflow and underflow */
@@ -328,13 +329,12 @@ PV_FN void pv_eigen_axes3(pv_sggx S, pv_vec3 e[3])
         }
 #endif
         pv_vec3 y = pv_sggx_mul(S, x);
-        float lam = pv_dot3(x, y);
+        lam = pv_dot3(x, y);
         pv_vec3 r = pv_sub3(y, pv_scale3(x, lam));
         float tol = 1e-5f * lam;
         ok = ok && lam > 0.0f && pv_dot3(r, r) <= tol * tol;
     }
     if (!ok) {
-        float lam3[3];
         pv_eigen_sym3(S, lam3, e);
         return;
     }
@@ -346,13 +346,73 @@ PV_FN void pv_eigen_axes3(pv_sggx S, pv_vec3 e[3])
     pv_vec3 su = pv_sggx_mul(S, u);
     float p = pv_dot3(u, su), q = pv_dot3(v, su), w = pv_dot3(v, pv_sggx_mul(S, v));
     e[0] = x;
-    if (pv_fabsf(q) <= 1e-30f) { e[1] = u; e[2] = v; return; }
+    lam3[0] = lam;
+    if (pv_fabsf(q) <= 1e-30f) { e[1] = u; e[2] = v; lam3[1] = p; lam3[2] = w; return; }
     float theta = (w - p) / (2.0f * q);
     float t = (pv_fabsf(theta) > 1e15f) ? 0.5f / theta
             : pv_copysignf(1.0f, theta) / (pv_fabsf(theta) + pv_sqrtf(theta * theta + 1.0f));
     float c = 1.0f / pv_sqrtf(t * t + 1.0f), sn = t * c;
     e[1] = pv_normalize3(pv_sub3(pv_scale3(u, c), pv_scale3(v, sn)));
     e[2] = pv_normalize3(pv_add3(pv_scale3(u, sn), pv_scale3(v, c)));
+    lam3[1] = p - t * q;  /* the rotation's diagonal (as pv_eigen_sym3's) */
+    lam3[2] = w + t * q;
+}
+
+/* ---- The fit's axes where M does not fix them (repeated eigenvalues) -------------------
+ * The paper's s_k = sum w |e_k . d| depends on which eigenbasis of M = sum w d d^T is taken
+ * where M has a repeated eigenvalue: a box's corner voxel (three equal faces, M = I / 3)
+ * gives the identity in the axes' basis and diag(0.5, 1, 1) in one turned 45 degrees about
+ * x, and float32 rounding picks one (the kernels gave the second, numpy's float64 the first).
+ * So the fit takes, wherever two eigenvalues of M are tied, one basis of the tied space that
+ * depends on the space alone, and every device and the numpy reference
+ * (pyvox.sggx.canonical_axes) the same one:
+ *   - lam_i, lam_j tied when |lam_i - lam_j| <= PV_FIT_TIE max(lam_i, lam_j) + PV_FIT_TIE_ABS tr M
+ *     (lam: the solver's eigenvalues of e; the absolute part is above float32's eigenvalue noise, ~1e-7 tr,
+ *     and below what the clamp resolves: an eigenvalue 1e-6 tr is a spread of 1e-3 rad);
+ *   - all three tied: the coordinate axes;
+ *   - one pair tied (the closer pair, where two are): the third eigenvector x, then
+ *     u = x x a / |x x a| and v = x x u, with a the x axis, or the y axis where |x.x| > 0.9
+ *     (a threshold no symmetric arrangement sits at: axes, face and body diagonals have |x.x|
+ *     in {0, 0.577, 0.707, 1}), so an axis-aligned box's voxels get the axes themselves.
+ * A flat triangle's or a straight fiber's voxel (lam = 1, 0, 0) keeps e: both its small s_k
+ * clamp, so its lobe is the same in any basis of their plane (below). Elsewhere e is kept. */
+#define PV_FIT_TIE 1e-3f
+#define PV_FIT_TIE_ABS 1e-6f
+#define PV_FIT_CLAMPED (0.25f * PV_SGGX_EPS * PV_SGGX_EPS)
+
+PV_FN int pv_fit_tied(float a, float b, float ta)
+{
+    return pv_fabsf(a - b) <= PV_FIT_TIE * pv_fmaxf(a, b) + ta;
+}
+
+PV_FN void pv_fit_canon(pv_sggx M, const float lam[3], pv_vec3 e[3])
+{
+    float l0 = lam[0], l1 = lam[1], l2 = lam[2];
+    float ta = PV_FIT_TIE_ABS * (M.xx + M.yy + M.zz);
+    int t01 = pv_fit_tied(l0, l1, ta), t02 = pv_fit_tied(l0, l2, ta), t12 = pv_fit_tied(l1, l2, ta);
+    if (t01 && t02 && t12) {
+        e[0] = pv_v3(1.0f, 0.0f, 0.0f); e[1] = pv_v3(0.0f, 1.0f, 0.0f); e[2] = pv_v3(0.0f, 0.0f, 1.0f);
+        return;
+    }
+    if (!(t01 || t02 || t12)) return;
+    float g01 = t01 ? pv_fabsf(l0 - l1) : 3e38f, g02 = t02 ? pv_fabsf(l0 - l2) : 3e38f;
+    float g12 = t12 ? pv_fabsf(l1 - l2) : 3e38f;
+    /* the untied axis: 2 when (0, 1) is the closest tied pair, 1 for (0, 2), 0 for (1, 2) */
+    int k = (g01 <= g02 && g01 <= g12) ? 2 : ((g02 <= g12) ? 1 : 0);
+    /* Where the tied pair is the small one and both its s clamp, S does not depend on the
+     * pair's basis (beyond rounding) and e is kept: sum w |e . d| <= sqrt(tr M lam) and the
+     * clamp is eps max s >= eps lam_max, so lam <= eps^2 lam_max^2 / (4 tr M) clamps with room
+     * (a flat triangle's or a straight fiber's voxel, most of a mesh's). */
+    float lk = k == 0 ? l0 : (k == 1 ? l1 : l2), lp = pv_fmaxf(pv_fmaxf(l0, l1), l2);
+    float lo = k == 0 ? pv_fmaxf(l1, l2) : (k == 1 ? pv_fmaxf(l0, l2) : pv_fmaxf(l0, l1));
+    float tr = M.xx + M.yy + M.zz;
+    if (lk >= lp && lo * tr <= PV_FIT_CLAMPED * lp * lp) return;
+    pv_vec3 x = e[k];
+    pv_vec3 a = (pv_fabsf(x.x) <= 0.9f) ? pv_v3(1.0f, 0.0f, 0.0f) : pv_v3(0.0f, 1.0f, 0.0f);
+    pv_vec3 u = pv_normalize3(pv_cross3(x, a));
+    e[0] = x;
+    e[1] = u;
+    e[2] = pv_cross3(x, u);
 }
 
 /* S = sum_k s_k^2 e_k e_k^T with the degenerate clamp s_k >= PV_SGGX_EPS * max s, scaled
@@ -415,7 +475,9 @@ PV_FN pv_sggx pv_sggx_fit(const PV_GLOBAL float *d, const PV_GLOBAL float *w, pv
     if (!(wsum > 0.0f)) return pv_sggx_make(1.0f, 1.0f, 1.0f, 0.0f, 0.0f, 0.0f);
     float lam[3];
     pv_vec3 e[3];
-    pv_eigen_sym3(pv_sggx_make(M[0], M[1], M[2], M[3], M[4], M[5]), lam, e);
+    pv_sggx Ms = pv_sggx_make(M[0], M[1], M[2], M[3], M[4], M[5]);
+    pv_eigen_sym3(Ms, lam, e);
+    pv_fit_canon(Ms, lam, e);
     float s[3] = {0.0f, 0.0f, 0.0f}, sc[3] = {0.0f, 0.0f, 0.0f};
     for (pv_u32 i = begin; i < end; ++i) {
         pv_vec3 v = pv_load3(d, i);

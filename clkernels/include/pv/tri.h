@@ -116,7 +116,12 @@ PV_FN int pv_tri_box_overlap(pv_vec3 v0, pv_vec3 v1, pv_vec3 v2, pv_vec3 c, pv_v
 
 /* ---- Octahedral unit-vector encoding, 16 bits a component -------------------------- */
 /* Max angular error about 0.003 degrees: far finer than Table 1's 3 x uint8. Axial data
- * would allow a hemisphere map, but keeping signs lets tangents feed parallel frames. */
+ * would allow a hemisphere map, but keeping signs lets tangents feed parallel frames.
+ * Codes 0 .. PV_OCT_SCALE = 65534 a component, so that the centre 0 is a code (32767): the
+ * axes and the diagonals of the octahedron decode to themselves, and an axis-aligned face's
+ * normal is exact (with 65535 steps the centre fell between two codes and every axis came
+ * back 1.5e-5 off, which tilted a box voxel's fit by up to 0.4% where its eigenvalues were
+ * close). The zero vector's word 0x7fff7fff decodes to (0, 0, 1). PV_OCT_SCALE: pv/common.h. */
 PV_FN pv_u32 pv_oct_encode(pv_vec3 n)
 {
     float s = pv_fabsf(n.x) + pv_fabsf(n.y) + pv_fabsf(n.z);
@@ -127,15 +132,15 @@ PV_FN pv_u32 pv_oct_encode(pv_vec3 n)
         float oy = (1.0f - pv_fabsf(x)) * pv_copysignf(1.0f, y);
         x = ox; y = oy;
     }
-    pv_u32 qx = (pv_u32)pv_floorf(pv_clampf(x * 0.5f + 0.5f, 0.0f, 1.0f) * 65535.0f + 0.5f);
-    pv_u32 qy = (pv_u32)pv_floorf(pv_clampf(y * 0.5f + 0.5f, 0.0f, 1.0f) * 65535.0f + 0.5f);
+    pv_u32 qx = (pv_u32)pv_floorf(pv_clampf(x * 0.5f + 0.5f, 0.0f, 1.0f) * PV_OCT_SCALE + 0.5f);
+    pv_u32 qy = (pv_u32)pv_floorf(pv_clampf(y * 0.5f + 0.5f, 0.0f, 1.0f) * PV_OCT_SCALE + 0.5f);
     return qx | (qy << 16);
 }
 
 PV_FN pv_vec3 pv_oct_decode(pv_u32 q)
 {
-    float x = (float)(q & 0xffffu) / 65535.0f * 2.0f - 1.0f;
-    float y = (float)(q >> 16) / 65535.0f * 2.0f - 1.0f;
+    float x = (float)(q & 0xffffu) / PV_OCT_SCALE * 2.0f - 1.0f;
+    float y = (float)(q >> 16) / PV_OCT_SCALE * 2.0f - 1.0f;
     float z = 1.0f - pv_fabsf(x) - pv_fabsf(y);
     if (z < 0.0f) {
         float ox = (1.0f - pv_fabsf(y)) * pv_copysignf(1.0f, x);
