@@ -298,15 +298,20 @@ PyObject *pv_curve_shard_lists(PyObject *self, PyObject *args)
 }
 
 /* curve_subset_points(index (S,4) int32, spans (n,) int32, remap (P,) int32 all -1, local
- * (n,4) int32, pid (>= min(P, 4n),) int32) -> count: pid[:count] are the points the spans
- * use (first-use order), local their rows renumbered; remap is left all -1 again. */
+ * (n,4) int32, pid (>= min(P, 4n),) int32[, chunk]) -> count: pid[:count] are the points the
+ * spans use (first-use order), local their rows renumbered; remap is left all -1 again. With
+ * chunk > 1 the unit is a chunk of that many points (remap and pid over chunks p / chunk):
+ * the spans' chunks whole, each point keeping its place p % chunk in its chunk (a shard's
+ * points then form the chunks of the whole scene, and the kernels' origin cells with them). */
 PyObject *pv_curve_subset_points(PyObject *self, PyObject *args)
 {
     PyArrayObject *idx, *sp, *rm, *loc, *pid;
+    int chunk = 1;
     (void)self;
-    if (!PyArg_ParseTuple(args, "O!O!O!O!O!", &PyArray_Type, &idx, &PyArray_Type, &sp, &PyArray_Type, &rm,
-                          &PyArray_Type, &loc, &PyArray_Type, &pid))
+    if (!PyArg_ParseTuple(args, "O!O!O!O!O!|i", &PyArray_Type, &idx, &PyArray_Type, &sp, &PyArray_Type, &rm,
+                          &PyArray_Type, &loc, &PyArray_Type, &pid, &chunk))
         return NULL;
+    if (chunk < 1) { PyErr_SetString(PyExc_ValueError, "curve_subset_points: chunk >= 1"); return NULL; }
     if (PyArray_TYPE(idx) != NPY_INT32 || PyArray_NDIM(idx) != 2 || PyArray_DIM(idx, 1) != 4 || !PyArray_IS_C_CONTIGUOUS(idx)
         || PyArray_TYPE(sp) != NPY_INT32 || PyArray_NDIM(sp) != 1 || !PyArray_IS_C_CONTIGUOUS(sp)
         || PyArray_TYPE(rm) != NPY_INT32 || PyArray_NDIM(rm) != 1 || !PyArray_IS_C_CONTIGUOUS(rm)
@@ -327,14 +332,16 @@ PyObject *pv_curve_subset_points(PyObject *self, PyObject *args)
     Py_BEGIN_ALLOW_THREADS
     for (npy_intp i = 0; i < n && !bad; ++i)
         for (int j = 0; j < 4; ++j) {
-            npy_int32 p = ix[4 * (npy_intp)s[i] + j];
-            if (p < 0 || p >= P) { bad = 1; break; }
+            npy_int32 q = ix[4 * (npy_intp)s[i] + j];
+            if (q < 0) { bad = 1; break; }
+            npy_int32 p = q / chunk;
+            if (p >= P) { bad = 1; break; }
             if (remap[p] < 0) {
                 if (count >= cap) { bad = 2; break; }
                 remap[p] = (npy_int32)count;
                 pd[count++] = p;
             }
-            l[4 * i + j] = remap[p];
+            l[4 * i + j] = remap[p] * chunk + q % chunk;
         }
     for (npy_intp i = 0; i < count; ++i) remap[pd[i]] = -1;
     Py_END_ALLOW_THREADS
@@ -454,31 +461,55 @@ typedef struct {
     const float *p, *r;
     double o[3], h;
     float *cp, *rad;
+    npy_int32 *corg;  /* NULL: absolute grid coordinates */
+    int V;
     npy_intp i0, i1;
 } pv_grid_part;
+
+/* Control points in chunks of PV_CP_CHUNK (clkernels/include/pv/curve.h), each stored from
+ * its chunk's origin cell: V floor(min g / V) over the chunk's points g = (p - origin) / h. */
+#define PV_CP_CHUNK 64
 
 static void *pv_grid_run(void *arg)
 {
     pv_grid_part *q = (pv_grid_part *)arg;
     const double h = q->h;
-    for (npy_intp i = q->i0; i < q->i1; ++i) {
-        for (int k = 0; k < 3; ++k) q->cp[3 * i + k] = (float)(((double)q->p[3 * i + k] - q->o[k]) / h);
-        q->rad[i] = (float)((double)q->r[i] / h);
+    for (npy_intp a = q->i0; a < q->i1; a += PV_CP_CHUNK) {
+        npy_intp b = a + PV_CP_CHUNK < q->i1 ? a + PV_CP_CHUNK : q->i1;
+        double O[3] = {0.0, 0.0, 0.0};
+        if (q->corg) {
+            double mn[3] = {INFINITY, INFINITY, INFINITY};
+            for (npy_intp i = a; i < b; ++i)
+                for (int k = 0; k < 3; ++k) {
+                    double g = ((double)q->p[3 * i + k] - q->o[k]) / h;
+                    mn[k] = g < mn[k] ? g : mn[k];
+                }
+            for (int k = 0; k < 3; ++k) {
+                O[k] = (double)q->V * floor(mn[k] / (double)q->V);
+                q->corg[3 * (a / PV_CP_CHUNK) + k] = (npy_int32)O[k];
+            }
+        }
+        for (npy_intp i = a; i < b; ++i) {
+            for (int k = 0; k < 3; ++k) q->cp[3 * i + k] = (float)(((double)q->p[3 * i + k] - q->o[k]) / h - O[k]);
+            q->rad[i] = (float)((double)q->r[i] / h);
+        }
     }
     return NULL;
 }
 
 /* curve_to_grid(points (P,3) float32, radius (P,) float32, origin (3,) float64, h, cp (P,3)
- * float32, rad (P,) float32[, threads]): cp = float32((p - origin) / h), rad = float32(r / h),
- * in float64 (the numpy forms in pyvox/voxelize_curves.py to_grid32). */
+ * float32, rad (P,) float32[, threads[, V, corg (ceil(P / 64), 3) int32]]):
+ * cp = float32((p - origin) / h), rad = float32(r / h), in float64 (the numpy forms in
+ * pyvox/voxelize_curves.py to_grid32); with V, each chunk of 64 points from its origin cell
+ * (to_grid_cells): cp = float32((p - origin) / h - O), O = corg[chunk] = V floor(min / V). */
 PyObject *pv_curve_to_grid(PyObject *self, PyObject *args)
 {
-    PyArrayObject *pa, *ra, *oa, *cpa, *rda;
+    PyArrayObject *pa, *ra, *oa, *cpa, *rda, *ca = NULL;
     double h;
-    int threads = 1;
+    int threads = 1, V = 0;
     (void)self;
-    if (!PyArg_ParseTuple(args, "O!O!O!dO!O!|i", &PyArray_Type, &pa, &PyArray_Type, &ra, &PyArray_Type, &oa, &h,
-                          &PyArray_Type, &cpa, &PyArray_Type, &rda, &threads))
+    if (!PyArg_ParseTuple(args, "O!O!O!dO!O!|iiO!", &PyArray_Type, &pa, &PyArray_Type, &ra, &PyArray_Type, &oa, &h,
+                          &PyArray_Type, &cpa, &PyArray_Type, &rda, &threads, &V, &PyArray_Type, &ca))
         return NULL;
     npy_intp P = PyArray_NDIM(pa) == 2 ? PyArray_DIM(pa, 0) : -1;
     if (P < 0 || PyArray_TYPE(pa) != NPY_FLOAT32 || PyArray_DIM(pa, 1) != 3 || !PyArray_IS_C_CONTIGUOUS(pa)
@@ -486,14 +517,18 @@ PyObject *pv_curve_to_grid(PyObject *self, PyObject *args)
         || PyArray_TYPE(oa) != NPY_FLOAT64 || PyArray_SIZE(oa) != 3 || !PyArray_IS_C_CONTIGUOUS(oa)
         || PyArray_TYPE(cpa) != NPY_FLOAT32 || PyArray_NDIM(cpa) != 2 || PyArray_DIM(cpa, 0) != P
         || PyArray_DIM(cpa, 1) != 3 || !PyArray_IS_C_CONTIGUOUS(cpa)
-        || PyArray_TYPE(rda) != NPY_FLOAT32 || PyArray_SIZE(rda) != P || !PyArray_IS_C_CONTIGUOUS(rda) || !(h > 0)) {
+        || PyArray_TYPE(rda) != NPY_FLOAT32 || PyArray_SIZE(rda) != P || !PyArray_IS_C_CONTIGUOUS(rda) || !(h > 0)
+        || (ca && (V < 1 || PyArray_TYPE(ca) != NPY_INT32 || PyArray_SIZE(ca) != 3 * ((P + PV_CP_CHUNK - 1) / PV_CP_CHUNK)
+                   || !PyArray_IS_C_CONTIGUOUS(ca)))) {
         PyErr_SetString(PyExc_ValueError, "curve_to_grid: (P,3) float32 points, (P,) float32 radius, (3,) float64 origin, "
-                                          "h > 0, (P,3) float32 cp, (P,) float32 rad, contiguous");
+                                          "h > 0, (P,3) float32 cp, (P,) float32 rad, contiguous; with corg, V >= 1 "
+                                          "and (ceil(P / 64), 3) int32");
         return NULL;
     }
     int T = (P < 65536 || threads < 1) ? 1 : (threads > 64 ? 64 : threads);
     pv_grid_part parts[64];
     const double *o = (const double *)PyArray_DATA(oa);
+    npy_intp nch = (P + PV_CP_CHUNK - 1) / PV_CP_CHUNK;
     for (int t = 0; t < T; ++t) {
         parts[t].p = (const float *)PyArray_DATA(pa);
         parts[t].r = (const float *)PyArray_DATA(ra);
@@ -501,8 +536,10 @@ PyObject *pv_curve_to_grid(PyObject *self, PyObject *args)
         parts[t].h = h;
         parts[t].cp = (float *)PyArray_DATA(cpa);
         parts[t].rad = (float *)PyArray_DATA(rda);
-        parts[t].i0 = P * t / T;
-        parts[t].i1 = P * (t + 1) / T;
+        parts[t].corg = ca ? (npy_int32 *)PyArray_DATA(ca) : NULL;
+        parts[t].V = V;
+        parts[t].i0 = PV_CP_CHUNK * (nch * t / T);  /* whole chunks a thread */
+        parts[t].i1 = t == T - 1 ? P : PV_CP_CHUNK * (nch * (t + 1) / T);
     }
     Py_BEGIN_ALLOW_THREADS
     pv_run_parts(pv_grid_run, parts, sizeof(parts[0]), T);

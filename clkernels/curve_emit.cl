@@ -102,14 +102,14 @@ typedef struct {
     const uint r0, const uint r1, __global const uint *table, __global const uint *slot_rank, \
     const uint cap_mask, const uint NBX, const uint NBY, __global const int *block_org, \
     const int DX, const int DY, const int DZ, \
-    __global const float *cp, __global const uint *seg, __global const uint *node_seg, \
+    __global const float *cp, __global const int *corg, __global const uint *seg, __global const uint *node_seg, \
     __global const uint *node_part, __global const uint *pack, __global const float *radius, \
     __global const float *normals, __global const float *disc, const float rate8, \
     const uint subdivisions, const int use_normals, __global const uint *seg_mat, \
     __global uint *skey, __global uint *aux, __global uint *orient, __global uint *mat, __global uint *mref, \
     __global uint *masks, __global float *moms, const uint mask_cap, __global uint *counters, __global uint *brick_flag
 
-#define PV_CEMIT_PASS r0, r1, table, slot_rank, cap_mask, NBX, NBY, block_org, DX, DY, DZ, cp, seg, node_seg, \
+#define PV_CEMIT_PASS r0, r1, table, slot_rank, cap_mask, NBX, NBY, block_org, DX, DY, DZ, cp, corg, seg, node_seg, \
     node_part, pack, radius, normals, disc, rate8, subdivisions, use_normals, seg_mat, skey, aux, orient, mat, mref, \
     masks, moms, mask_cap, counters, brick_flag
 
@@ -127,7 +127,9 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
     uint nt = pack[node] & 0xffffu, nd = pack[node] >> 16;
     uint n = nt * nd, j1 = min(j0 + PV_CHUNK, n);
     uint i1 = seg[4 * sg + 1], i2 = seg[4 * sg + 2];
-    pv_span sp = pv_span_make(pv_load3(cp, seg[4 * sg]), pv_load3(cp, i1), pv_load3(cp, i2), pv_load3(cp, seg[4 * sg + 3]));
+    int o[3];  /* the span's origin cell (pv/curve.h): positions below are from it */
+    pv_span sp = pv_load_span_at(cp, corg, seg, sg, o);
+    const int cox = o[0], coy = o[1], coz = o[2];
     uint first = split ? pv_piece_first(pj, pk, subdivisions ? subdivisions : 1u) : 0u;
     float len_scale = subdivisions ? rate8 / (float)subdivisions : rate8 / (float)(nt * pk);
     pv_vec3 na = pv_v3(0.0f, 0.0f, 1.0f), nb = na;
@@ -179,11 +181,13 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
             if (!lookup) {  /* pv_place_sample with the block fixed, lane for lane */
                 int8 ix = convert_int8(cx), iy = convert_int8(cy), iz = convert_int8(cz);
                 ix += cx < convert_float8(ix); iy += cy < convert_float8(iy); iz += cz < convert_float8(iz);  /* floor */
+                ix += cox; iy += coy; iz += coz;  /* the voxel, from the span's cell */
                 ix = ix < 0 ? (int8)(0) : ix; ix = ix > DX - 1 ? (int8)(DX - 1) : ix;
                 iy = iy < 0 ? (int8)(0) : iy; iy = iy > DY - 1 ? (int8)(DY - 1) : iy;
                 iz = iz < 0 ? (int8)(0) : iz; iz = iz > DZ - 1 ? (int8)(DZ - 1) : iz;
                 *(uint8 *)(slv + i0) = as_uint8(ix - bx) + PV_V * (as_uint8(iy - by) + PV_V * as_uint8(iz - bz));
-                float8 fx = (cx - convert_float8(ix)) * 8.0f, fy = (cy - convert_float8(iy)) * 8.0f, fz = (cz - convert_float8(iz)) * 8.0f;
+                float8 fx = (cx - convert_float8(ix - cox)) * 8.0f, fy = (cy - convert_float8(iy - coy)) * 8.0f;
+                float8 fz = (cz - convert_float8(iz - coz)) * 8.0f;
                 int8 gx = convert_int8(fx), gy = convert_int8(fy), gz = convert_int8(fz);
                 gx += fx < convert_float8(gx); gy += fy < convert_float8(gy); gz += fz < convert_float8(gz);
                 gx = gx < 0 ? (int8)(0) : gx; gx = gx > 7 ? (int8)(7) : gx;
@@ -237,10 +241,10 @@ PV_FN void pv_emit_curve_chunk(uint node, uint j0, uint lb_fixed, const int look
     for (uint i = 0u; i < cnt; ++i) {
         uint l3 = 0u, lv = 0u, lb;
         if (lookup) {
-            lb = pv_place_sample_memo(sqx[i], sqy[i], sqz[i], 0, 0, 0, DX, DY, DZ, &mkey, &mlb, table, slot_rank, cap_mask,
+            lb = pv_place_sample_memo(sqx[i], sqy[i], sqz[i], cox, coy, coz, DX, DY, DZ, &mkey, &mlb, table, slot_rank, cap_mask,
                                       NBX, NBY, r0, r1, block_org, &lv, &l3);
         } else if (frame) {
-            lb = pv_place_sample(sqx[i], sqy[i], sqz[i], 0, 0, 0, DX, DY, DZ, lb_fixed, PV_INVALID, 0, table, slot_rank,
+            lb = pv_place_sample(sqx[i], sqy[i], sqz[i], cox, coy, coz, DX, DY, DZ, lb_fixed, PV_INVALID, 0, table, slot_rank,
                                  cap_mask, NBX, NBY, r0, r1, block_org, &lv, &l3);
         } else {  /* placed in pass 1 */
             lb = lb_fixed;

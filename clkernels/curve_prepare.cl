@@ -1,7 +1,7 @@
 /* curve_prepare.cl: stages 2a/2b and 1 (paper §3.1-3.2) for Catmull-Rom curves.
  *
  * A node is one piece of a span: span s (control point indices seg[4 s .. 4 s + 3] into
- * the grid-space points), piece j of k packed as part = j | k << 16 (NULL arrays: node i
+ * the control points, each chunk of 64 from its origin cell: pv/curve.h), piece j of k packed as part = j | k << 16 (NULL arrays: node i
  * is span i, whole). Kernels, one work-item per span or node:
  *   curve_split        pieces per span, so no piece is longer than max_len voxels (with
  *                      fixed subdivisions n, at most n pieces: each gets a sample);
@@ -21,12 +21,6 @@
 #include <pv/curve.h>
 #include <pv/grid.h>
 
-PV_FN pv_span pv_load_span(const __global float *cp, const __global uint *seg, uint s)
-{
-    return pv_span_make(pv_load3(cp, seg[4 * s]), pv_load3(cp, seg[4 * s + 1]),
-                        pv_load3(cp, seg[4 * s + 2]), pv_load3(cp, seg[4 * s + 3]));
-}
-
 PV_FN void pv_node_of(uint i, const __global uint *node_seg, const __global uint *node_part, uint *s, uint *part)
 {
     *s = node_seg ? node_seg[i] : i;
@@ -34,7 +28,8 @@ PV_FN void pv_node_of(uint i, const __global uint *node_seg, const __global uint
 }
 
 __kernel void curve_split(const uint n_seg,
-                          __global const float *cp,       /* (P, 3) grid-space control points */
+                          __global const float *cp,       /* (P, 3) control points from their chunk's cell */
+                          __global const int *corg,       /* (P / 64, 3) the chunks' origin cells (pv/curve.h) */
                           __global const uint *seg,       /* (S, 4) control point indices */
                           const float max_len,            /* longest piece, voxels */
                           const uint subdivisions,        /* fixed samples a span, or 0 */
@@ -43,7 +38,8 @@ __kernel void curve_split(const uint n_seg,
     uint s = get_global_id(0);
     if (s >= n_seg) return;
     pv_vec3 lo, hi;
-    float v = pv_piece_hull(pv_load_span(cp, seg, s), 0.0f, 1.0f, &lo, &hi);
+    int o[3];
+    float v = pv_piece_hull(pv_load_span_at(cp, corg, seg, s, o), 0.0f, 1.0f, &lo, &hi);
     uint k = 1u;
     if (v > max_len && isfinite(v)) k = (uint)pv_fminf(ceil(v / max_len), 65535.0f);
     if (subdivisions != 0u) k = min(k, subdivisions);
@@ -52,6 +48,7 @@ __kernel void curve_split(const uint n_seg,
 
 __kernel void curve_prepare(const uint m,
                             __global const float *cp,
+                            __global const int *corg,
                             __global const uint *seg,
                             __global const uint *node_seg,   /* (m,) span of each node, or NULL */
                             __global const uint *node_part,  /* (m,) j | k << 16, or NULL */
@@ -68,7 +65,8 @@ __kernel void curve_prepare(const uint m,
     float t0, dt;
     pv_piece_range(part, &t0, &dt);
     pv_vec3 lo, hi;
-    float v = pv_piece_hull(pv_load_span(cp, seg, s), t0, dt, &lo, &hi);
+    int o[3];
+    float v = pv_piece_hull(pv_load_span_at(cp, corg, seg, s, o), t0, dt, &lo, &hi);
     if (!(v > 0.0f) || !isfinite(v)) { pack[i] = 0u; return; }  /* zero-length span: skipped */
     uint nt, nd = 1u;
     if (subdivisions != 0u) {
@@ -83,22 +81,24 @@ __kernel void curve_prepare(const uint m,
     pack[i] = nt | (nd << 16);
 }
 
-/* Node i's piece: its control box [*a, *b], the box's grow *g (the larger end radius + grow:
- * the radius is linear between the end points) and its speed bound (pv_piece_hull). */
-PV_FN float pv_node_hull(uint i, const __global float *cp, const __global uint *seg,
+/* Node i's piece: its control box [*a, *b] from the span's origin cell o, the box's grow *g
+ * (the larger end radius + grow: the radius is linear between the end points) and its speed
+ * bound (pv_piece_hull). */
+PV_FN float pv_node_hull(uint i, const __global float *cp, const __global int *corg, const __global uint *seg,
                          const __global uint *node_seg, const __global uint *node_part,
-                         const __global float *radius, float grow, pv_vec3 *a, pv_vec3 *b, float *g)
+                         const __global float *radius, float grow, pv_vec3 *a, pv_vec3 *b, float *g, int o[3])
 {
     uint s, part;
     pv_node_of(i, node_seg, node_part, &s, &part);
     float t0, dt;
     pv_piece_range(part, &t0, &dt);
     *g = pv_fmaxf(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]) + grow;
-    return pv_piece_hull(pv_load_span(cp, seg, s), t0, dt, a, b);
+    return pv_piece_hull(pv_load_span_at(cp, corg, seg, s, o), t0, dt, a, b);
 }
 
-/* The block range of node i's grown box; 0 when the node is skipped. */
-PV_FN int pv_curve_blocks(uint i, const __global float *cp, const __global uint *seg,
+/* The block range of node i's grown box; 0 when the node is skipped. The origin cell is a
+ * multiple of V: a block is o / V + floor(x / V). */
+PV_FN int pv_curve_blocks(uint i, const __global float *cp, const __global int *corg, const __global uint *seg,
                           const __global uint *node_seg, const __global uint *node_part,
                           const __global float *radius, const __global uint *pack,
                           uint NBX, uint NBY, uint NBZ, float grow, int *lo, int *hi)
@@ -106,20 +106,22 @@ PV_FN int pv_curve_blocks(uint i, const __global float *cp, const __global uint 
     if (pack[i] == 0u) return 0;
     pv_vec3 a, b;
     float g;
-    pv_node_hull(i, cp, seg, node_seg, node_part, radius, grow, &a, &b, &g);
+    int o[3];
+    pv_node_hull(i, cp, corg, seg, node_seg, node_part, radius, grow, &a, &b, &g, o);
     float inv = 1.0f / (float)PV_V;
     int nb[3] = {(int)NBX, (int)NBY, (int)NBZ};
     float mn[3] = {a.x, a.y, a.z}, mx[3] = {b.x, b.y, b.z};
     for (int k = 0; k < 3; ++k) {
-        lo[k] = clamp((int)pv_floorf((mn[k] - g) * inv), 0, nb[k] - 1);
-        hi[k] = clamp((int)pv_floorf((mx[k] + g) * inv), 0, nb[k] - 1);
+        int ob = o[k] / (int)PV_V;  /* exact: o is a multiple of V */
+        lo[k] = clamp(ob + (int)pv_floorf((mn[k] - g) * inv), 0, nb[k] - 1);
+        hi[k] = clamp(ob + (int)pv_floorf((mx[k] + g) * inv), 0, nb[k] - 1);
     }
     return 1;
 }
 
 /* The node arguments of the kernels after curve_prepare: nodes, grid-space control points,
  * span table, node spans and pieces (or NULL), radii, and curve_prepare's sample packs. */
-#define PV_NODE_ARGS const uint m, __global const float *cp, __global const uint *seg, \
+#define PV_NODE_ARGS const uint m, __global const float *cp, __global const int *corg, __global const uint *seg, \
     __global const uint *node_seg, __global const uint *node_part, __global const float *radius, \
     __global const uint *pack
 
@@ -132,7 +134,7 @@ __kernel void curve_block_count(PV_NODE_ARGS,
     uint i = get_global_id(0);
     if (i >= m) return;
     int lo[3], hi[3];
-    if (!pv_curve_blocks(i, cp, seg, node_seg, node_part, radius, pack, NBX, NBY, NBZ, grow, lo, hi)) {
+    if (!pv_curve_blocks(i, cp, corg, seg, node_seg, node_part, radius, pack, NBX, NBY, NBZ, grow, lo, hi)) {
         count[i] = 0u;
         single[i] = PV_INVALID;
         return;
@@ -153,7 +155,7 @@ __kernel void curve_block_write(PV_NODE_ARGS,
     uint i = get_global_id(0);
     if (i >= m) return;
     int lo[3], hi[3];
-    if (!pv_curve_blocks(i, cp, seg, node_seg, node_part, radius, pack, NBX, NBY, NBZ, grow, lo, hi)) return;
+    if (!pv_curve_blocks(i, cp, corg, seg, node_seg, node_part, radius, pack, NBX, NBY, NBZ, grow, lo, hi)) return;
     uint o = offset[i];
     for (int z = lo[2]; z <= hi[2]; ++z)
         for (int y = lo[1]; y <= hi[1]; ++y)
@@ -202,7 +204,9 @@ __kernel void curve_plan_bounds(PV_NODE_ARGS,
     if (n == 0u) { vox[i] = bricks[i] = payload[i] = 0u; return; }
     pv_vec3 lo, hi;
     float g;
-    float v = pv_node_hull(i, cp, seg, node_seg, node_part, radius, grow, &lo, &hi, &g);
+    int o[3];
+    float v = pv_node_hull(i, cp, corg, seg, node_seg, node_part, radius, grow, &lo, &hi, &g, o);  /* from o: the
+        bounds count cells between floors, which a shift by whole blocks keeps */
     float fv = pv_fminf(pv_cells_bound(lo, hi, g, v, 1.0f), (float)n);
     float fb = pv_fminf(pv_cells_bound(lo, hi, g, v, brick), fv);
     uint nv = (uint)fv, chunks = (n + chunk - 1u) / chunk;

@@ -80,6 +80,69 @@ def _gltf_normal_textures(path):
 AMBIGUOUS = ("ambiguous",)
 
 
+def _ply_header(path):
+    """``(format, [(element, count), ...], header bytes)`` of a PLY file, or None when its
+    header cannot be read."""
+    with open(path, "rb") as f:
+        head = f.read(1 << 16)
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        return None
+    nl = head.find(b"\n", end)
+    fmt, elements = None, []
+    for line in head[:end].decode("ascii", "replace").splitlines():
+        w = line.split()
+        if len(w) >= 2 and w[0] == "format":
+            fmt = w[1]
+        elif len(w) == 3 and w[0] == "element" and w[2].isdigit():
+            elements.append((w[1], int(w[2])))
+    return fmt, elements, (nl + 1 if nl >= 0 else len(head))
+
+
+def _declared(elements):
+    return ", ".join("%d %s" % (n, {"vertex": "vertices", "face": "faces", "edge": "edges"}.get(e, e))
+                     for e, n in elements)
+
+
+def _check_declared_sizes(path):
+    """A truncated STL or ASCII PLY named as such before trimesh reads it: trimesh reads a
+    truncated ASCII PLY's first lines as the whole mesh (987 of 1280 faces, silently) and
+    calls a truncated STL one with no triangles.
+
+    Raises
+    ------
+    ValueError naming what the file's header declares and what the file holds
+    """
+    ext = os.path.splitext(path)[1].lower()
+    size = os.path.getsize(path)
+    if ext == ".stl" and size >= 84:
+        with open(path, "rb") as f:
+            head = f.read(84)
+        n = int(np.frombuffer(head[80:84], "<u4")[0])
+        if 84 + 50 * n == size:
+            return  # binary, whole
+        if head.lstrip().startswith(b"solid"):  # ASCII
+            with open(path, "rb") as f:
+                f.seek(max(0, size - 1024))
+                tail = f.read()
+            if b"endsolid" not in tail:
+                raise ValueError("%s is an ASCII STL without its closing 'endsolid' line: truncated?" % path)
+            return
+        raise ValueError("%s: a binary STL whose header declares %d triangles (%d bytes) but the file has %d bytes: "
+                         "truncated or corrupt" % (path, n, 84 + 50 * n, size))
+    if ext == ".ply":
+        h = _ply_header(path)
+        if h is None or h[0] != "ascii" or not h[1]:
+            return
+        with open(path, "rb") as f:
+            f.seek(h[2])
+            lines = sum(1 for line in f if line.strip())
+        want = sum(n for _, n in h[1])
+        if lines < want:
+            raise ValueError("%s: an ASCII PLY whose header declares %s (%d lines) but the file holds %d: truncated"
+                             % (path, _declared(h[1]), want, lines))
+
+
 def _frozen(a, dtype=None):
     """A read-only C-contiguous copy of a (the mesh's own: a caller's later writes to the
     array it passed do not reach it, and its derived arrays are computed once)."""
@@ -411,6 +474,7 @@ class Mesh:
         path = os.fspath(path)
         if not os.path.exists(path):
             raise FileNotFoundError(path)
+        _check_declared_sizes(path)
         try:
             scene = trimesh.load(path, force="scene", process=False)
             geoms = scene.dump()  # applies the scene's transforms: a damaged file can fail here too
@@ -419,7 +483,9 @@ class Mesh:
                 # trimesh's resolver names a missing buffer or image (a .gltf without its .bin)
                 raise ValueError("could not read mesh %s: the file %s it refers to is missing"
                                  % (path, exc.args[0])) from exc
-            raise ValueError("could not read mesh %s (truncated or corrupt?): %s" % (path, exc)) from exc
+            h = _ply_header(path) if path.lower().endswith(".ply") else None
+            said = "; its header declares %s" % _declared(h[1]) if h and h[1] else ""
+            raise ValueError("could not read mesh %s (truncated or corrupt?): %s%s" % (path, exc, said)) from exc
         parts = [g for g in geoms if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         if not parts:
             raise ValueError("%s holds no triangles (an empty, truncated or point-only file?)" % path)

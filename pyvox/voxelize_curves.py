@@ -70,6 +70,35 @@ def to_grid32(points, origin, h):
     return out
 
 
+#: Control points a chunk (clkernels/include/pv/curve.h PV_CP_CHUNK): each chunk is stored
+#: from its own origin cell (:func:`to_grid_cells`).
+CP_CHUNK = 64
+
+
+def to_grid_cells(points, origin, h, V):
+    """Grid coordinates from the origin cells of chunks of :data:`CP_CHUNK` points, as the
+    kernels take them (``_ext.curve_to_grid`` with ``V``): chunk ``c``'s origin is
+    ``O_c = V floor(min_i g_i / V)`` over its points' ``g = (p - origin) / h`` (float64), a
+    multiple of the block size, and its points are ``float32(g - O_c)``, so their precision
+    is float32's of the chunk's own extent, not of its place in the grid.
+
+    Parameters
+    ----------
+    points : (P, 3) float, origin : (3,) float64, h : float, V : int voxels per block
+
+    Returns
+    -------
+    cp : (P, 3) float32, corg : (ceil(P / CP_CHUNK), 3) int32
+    """
+    g = (np.asarray(points, np.float32).astype(np.float64) - np.asarray(origin, np.float64)) / h
+    P = len(g)
+    n = -(-P // CP_CHUNK)
+    pad = np.full((n * CP_CHUNK - P, 3), np.inf)
+    mn = np.concatenate([g, pad]).reshape(n, CP_CHUNK, 3).min(axis=1)
+    O = V * np.floor(mn / V)
+    return (g - np.repeat(O, CP_CHUNK, axis=0)[:P]).astype(np.float32), O.astype(np.int32)
+
+
 class SpanSet:
     """Chosen spans of some curves, as the voxelizer sees them: a shard of a sharded
     voxelization (:func:`pyvox.voxelize` with more spans than ``shard_spans``).
@@ -185,22 +214,29 @@ class CurveNodes(NodeKind):
         subdiv = getattr(ctx, "subdivisions", None)
         self.subdivisions = 0 if subdiv is None else int(subdiv)
         self.rate8 = _F32(8.0 * ctx.sampling_rate)
-        n_pts = sum(c.n_points for c in self.curves)
+        # each Curves' points from a multiple of CP_CHUNK, so that a chunk of points (one origin
+        # cell, to_grid_cells) is one Curves'; the rows between are padding no span reads
+        self.pt_base = np.cumsum([0] + [-(-c.n_points // CP_CHUNK) * CP_CHUNK for c in self.curves])
+        n_pts = int(self.pt_base[-1])
         S = self.n_input
         _check(n_pts < 2**32 - 1 and S < 2**32 - 1, "too many curve points (%d) or spans (%d)" % (n_pts, S))
-        cp = np.empty((n_pts, 3), np.float32)
-        rad = np.empty(n_pts, np.float32)
+        cp = np.zeros((n_pts, 3), np.float32)
+        rad = np.zeros(n_pts, np.float32)
+        corg = np.zeros((n_pts // CP_CHUNK, 3), np.int32)
         seg = None
         mats = np.empty(S, np.uint32) if ctx.n_materials > 1 else None
         po = so = 0
         mb = self.mat_base
         from . import _ext
-        for c, nm in zip(self.curves, self.mat_counts):
-            # to_grid32(c.points) and float32(r / h) in C, on threads (flat fabric: 0.45 -> 0.05 s);
+        for ci, (c, nm) in enumerate(zip(self.curves, self.mat_counts)):
+            # to_grid_cells(c.points) and float32(r / h) in C, on threads (flat fabric: 0.45 -> 0.05 s);
             # the points are stored from c.origin: the grid's origin taken from it, in float64
             origin = np.ascontiguousarray(np.asarray(g.origin, np.float64) - c.origin, np.float64)
+            po = int(self.pt_base[ci])
+            c0 = po // CP_CHUNK
             _ext.curve_to_grid(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
-                               origin, float(g.h), cp[po:po + c.n_points], rad[po:po + c.n_points], HOST_THREADS)
+                               origin, float(g.h), cp[po:po + c.n_points], rad[po:po + c.n_points], HOST_THREADS,
+                               int(g.V), corg[c0:c0 + -(-c.n_points // CP_CHUNK)])
             tables = getattr(self, "_tables", None)
             idx, cur = tables.pop(0) if tables else _span_table(c)
             if len(self.curves) == 1 and idx.dtype == np.int32 and idx.flags.c_contiguous:
@@ -212,10 +248,10 @@ class CurveNodes(NodeKind):
             if mats is not None:
                 mats[so:so + len(idx)] = _span_materials(c, cur) + np.uint32(mb)
             del idx, cur
-            po += c.n_points
             so += c.n_segments
             mb += nm
         self.b_cp = pool.adopt("cv_cp", cp)
+        self.b_corg = pool.adopt("cv_corg", corg)
         self.b_seg = pool.adopt("cv_seg", seg)
         self.b_rad = pool.adopt("cv_rad", rad)
         self.b_mat = pool.adopt("cv_mat", mats) if mats is not None else None
@@ -225,15 +261,19 @@ class CurveNodes(NodeKind):
         self.use_normals = self.orientation == "normals"
         self.b_nrm = self.b_disc = None
         if self.use_normals or self.uses_disc:
-            nrm = np.concatenate([c.frame_normals() for c in self.curves]) if len(self.curves) > 1 \
-                else self.curves[0].frame_normals()
+            if len(self.curves) > 1:
+                nrm = np.zeros((n_pts, 3), np.float32)
+                for ci, c in enumerate(self.curves):
+                    nrm[self.pt_base[ci]:self.pt_base[ci] + c.n_points] = c.frame_normals()
+            else:
+                nrm = self.curves[0].frame_normals()
             self.b_nrm = pool.adopt("cv_nrm", np.ascontiguousarray(nrm, np.float32))
             # the frame kernels read the table whenever they run (see curve_emit.cl)
             self.b_disc = pool.upload("cv_disc", disc_directions())
 
         # pieces: none longer than half a block (or than STEPS_MAX steps)
         ctx.timer.ev("curve_prepare", K("curve_prepare", "curve_split")(
-            q, *_launch(S), _U32(S), self.b_cp, self.b_seg, max_piece_length(g.V, ctx.sampling_rate),
+            q, *_launch(S), _U32(S), self.b_cp, self.b_corg, self.b_seg, max_piece_length(g.V, ctx.sampling_rate),
             _U32(self.subdivisions), pool.get("cv_parts", 4 * S)))
         parts, _ = pool.download("cv_parts", np.uint32, S)
         _drop(pool, "cv_parts")
@@ -252,7 +292,7 @@ class CurveNodes(NodeKind):
             m = S
         self.m = m
         ctx.timer.ev("curve_prepare", K("curve_prepare", "curve_prepare")(
-            q, *_launch(m), _U32(m), self.b_cp, self.b_seg, self.b_nseg, self.b_npart, self.b_rad,
+            q, *_launch(m), _U32(m), self.b_cp, self.b_corg, self.b_seg, self.b_nseg, self.b_npart, self.b_rad,
             self.rate8, _U32(self.subdivisions), _U32(DISC_MAX), pool.get("cv_pack", 4 * m)))
         pack, _ = pool.download("cv_pack", np.uint32, m)
         nd = pack >> np.uint32(16)
@@ -269,7 +309,7 @@ class CurveNodes(NodeKind):
     # ---- stage 1 ------------------------------------------------------------------------
     def _args(self, ctx):
         g = ctx.grid
-        return (self.b_cp, self.b_seg, self.b_nseg, self.b_npart, self.b_rad, ctx.pool.get("cv_pack", 4 * self.m),
+        return (self.b_cp, self.b_corg, self.b_seg, self.b_nseg, self.b_npart, self.b_rad, ctx.pool.get("cv_pack", 4 * self.m),
                 _U32(g.nb[0]), _U32(g.nb[1]), _U32(g.nb[2]), np.float32(_GROW))
 
     def block_count(self, ctx):
@@ -279,7 +319,7 @@ class CurveNodes(NodeKind):
         # the batch plan's bounds a node (plan_bounds), while the block counts come back
         g = ctx.grid
         ctx.timer.ev("vertex_map", ctx.K("curve_prepare", "curve_plan_bounds")(
-            ctx.queue, *_launch(m), _U32(m), *self._args(ctx)[:6], np.float32(_GROW), np.float32(min(8, g.V)),
+            ctx.queue, *_launch(m), _U32(m), *self._args(ctx)[:7], np.float32(_GROW), np.float32(min(8, g.V)),
             _U32(_EMIT_CHUNK), _U32(_RUN_MIN),
             pool.get("cv_pb_vox", 4 * m), pool.get("cv_pb_bricks", 4 * m), pool.get("cv_pb_pay", 4 * m)))
         counts, _ = pool.download("cv_blocks", np.uint32, m)
@@ -355,7 +395,7 @@ class CurveNodes(NodeKind):
             c["mask_cap"] = cap
             _upload_counters(pool, "cv_counters", start, base)
             rest = _place_args(c, g) + (
-                    self.b_cp, self.b_seg, self.b_nseg, self.b_npart, pool.get("cv_pack", 4 * self.m), self.b_rad,
+                    self.b_cp, self.b_corg, self.b_seg, self.b_nseg, self.b_npart, pool.get("cv_pack", 4 * self.m), self.b_rad,
                     self.b_nrm, self.b_disc, self.rate8, _U32(self.subdivisions), np.int32(1 if self.use_normals else 0),
                     self.b_mat, c["skey"], c["aux"], c["orient"], c["mat"], c["mref"],
                     pool.get("masks", 64 * cap, keep=64 * base), pool.get("moms", 24 * cap), _U32(cap), pool.get("cv_counters", 4096),
@@ -559,7 +599,9 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
     from . import _ext
     from .volume import SparseVolume, linear_index
     NBX, NBY = int(grid.nb[0]), int(grid.nb[1])
-    remaps = [np.full(c.n_points, -1, np.int32) for c in curves]
+    # points go to a shard in whole chunks of CP_CHUNK, in their places (curve_subset_points with
+    # chunk): its chunks are the scene's, so the kernels' origin cells and stored floats are too
+    remaps = [np.full(-(-c.n_points // CP_CHUNK), -1, np.int32) for c in curves]
     metas, block_keys, shard_spans_used, subset_s = [], [], [], 0.0
     names = ("sggx", "coverage", "occupancy", "vox_samples", "lin", "vmat")  # coords: from lin
     for k, (w0, w1) in enumerate(shards):
@@ -570,9 +612,12 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
             if not len(sel):
                 continue
             local = np.empty((len(sel), 4), np.int32)
-            pid = np.empty(min(c.n_points, 4 * len(sel)), np.int32)
-            n_p = _ext.curve_subset_points(idx, sel, remaps[i], local, pid)
-            pid = pid[:n_p]
+            chunks = np.empty(min(len(remaps[i]), 4 * len(sel)), np.int32)
+            n_c = _ext.curve_subset_points(idx, sel, remaps[i], local, chunks, CP_CHUNK)
+            # the chunks' points; the rows past a Curves' last point repeat its last point, so
+            # that the chunk's origin cell (the min over its points) is the one-pass one
+            pid = np.minimum(chunks[:n_c, None] * CP_CHUNK + np.arange(CP_CHUNK, dtype=np.int32), c.n_points - 1).ravel()
+            n_p = len(pid)
             if base:
                 local += np.int32(base)
             cur = np.searchsorted(first_span[i], sel, side="right") - 1

@@ -539,6 +539,27 @@ def test_damaged_mesh_files_are_named(tmp_path):
         Mesh.load(str(tmp_path / "t.gltf"))
 
 
+@pytest.mark.parametrize("kind", ["stl", "stl_ascii", "ply", "ply_ascii"])
+def test_truncated_stl_and_ply_are_named_with_what_they_declare(tmp_path, kind):
+    # trimesh read the first lines of a truncated ASCII PLY as the whole mesh (987 of 1280
+    # faces at 90%, silently) and called a truncated STL one "with no triangles"
+    ico = trimesh.creation.icosphere(3)
+    whole = tmp_path / ("whole." + kind.split("_")[0])
+    if kind == "stl_ascii":
+        ico.export(str(whole), file_type="stl_ascii")
+    else:
+        ico.export(str(whole), **({"encoding": "ascii"} if kind == "ply_ascii" else {}))
+    data = whole.read_bytes()
+    assert len(Mesh.load(str(whole)).faces) == 1280
+    want = {"stl": "declares 1280 triangles", "stl_ascii": "without its closing 'endsolid'",
+            "ply": "declares 642 vertices, 1280 faces", "ply_ascii": "declares 642 vertices, 1280 faces"}[kind]
+    for frac in (0.5, 0.9, 0.999):
+        cut = tmp_path / ("cut." + kind.split("_")[0])
+        cut.write_bytes(data[:int(len(data) * frac)])
+        with pytest.raises(ValueError, match=want):
+            Mesh.load(str(cut))
+
+
 def test_load_names_files_that_are_not_volumes(tmp_path):
     import json
     v = pyvox.voxelize(_sphere(2), resolution=24, progress=False)

@@ -240,6 +240,25 @@ def test_grid_coordinates_in_c_equal_the_numpy_expression(rs):
         assert np.array_equal(cp, want_cp) and np.array_equal(r, want_r)
     with pytest.raises(ValueError, match="h > 0"):
         _ext.curve_to_grid(pts, rad, origin, 0.0, cp, r)
+    # the kernels' form: every chunk of 64 points from its origin cell, a multiple of V
+    from pyvox.voxelize_curves import to_grid_cells
+    for V in (4, 64):
+        want_cp, want_o = to_grid_cells(pts, origin, h, V)
+        assert want_o.shape == (-(-P // 64), 3) and not (want_o % V).any()
+        # from the cell the points are within the chunk's own extent, and put back they are
+        # the absolute coordinates to float32's rounding of that extent
+        back = want_cp.astype(np.float64) + np.repeat(want_o, 64, axis=0)[:P]
+        g = (pts.astype(np.float64) - origin) / h
+        starts = np.arange(0, P, 64)
+        ext = np.repeat(np.maximum.reduceat(g, starts) - np.minimum.reduceat(g, starts), 64, axis=0)[:P]
+        assert np.all(want_cp >= 0) and np.all(want_cp <= (ext + V) * (1 + 2.0**-23))
+        assert np.all(np.abs(back - g) <= np.spacing(np.float32(ext + V)))
+        for threads in (1, 2, 5):
+            cp, r, o = np.empty_like(want_cp), np.empty_like(want_r), np.empty_like(want_o)
+            _ext.curve_to_grid(pts, rad, origin, h, cp, r, threads, V, o)
+            assert np.array_equal(cp, want_cp) and np.array_equal(o, want_o) and np.array_equal(r, want_r)
+    with pytest.raises(ValueError, match="corg"):
+        _ext.curve_to_grid(pts, rad, origin, h, cp, r, 1, 4, np.empty((3, 3), np.int32))
 
 
 def test_curve_bounds_do_not_depend_on_threads(rs):

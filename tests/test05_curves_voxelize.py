@@ -17,9 +17,10 @@ SGGX_TOL = 2e-4
 
 def _reference(prims, vol, **kw):
     """Reference voxelization of Curves ``prims`` (a list) in ``vol``'s grid."""
-    cp, seg, rad, nrm, mat = R.grid_arrays(prims, vol.origin, vol.voxel_size, kw.pop("mat_base", 0))
+    cp, seg, rad, nrm, mat, corg = R.grid_arrays(prims, vol.origin, vol.voxel_size, kw.pop("mat_base", 0),
+                                                 V=vol.voxels_per_block)
     return R.voxelize_curves(cp, seg, rad, vol.dims, vol.voxels_per_block, normals=nrm,
-                             seg_material=mat if kw.pop("materials", False) else None, **kw)
+                             seg_material=mat if kw.pop("materials", False) else None, corg=corg, **kw)
 
 
 def _assert_same(vol, ref, materials=False):
@@ -117,6 +118,40 @@ def test_curves_far_from_the_world_origin_keep_their_precision(rs):
                                atol=1e-6)
     sub = a.subset([2, 0])
     assert np.array_equal(sub.origin, a.origin) and np.array_equal(sub.points[:10], a.points[20:])
+
+
+def _far_helix_scene(shift):
+    """Six helices (dyadic float64 points) at x = shift in a grid 65536 voxels long, pinned to
+    [0, 65536] x [0, 64]^2 by two tiny triangles (voxel size 1, origin 0)."""
+    t = np.linspace(0, 6 * np.pi, 200)
+    pts = [np.stack([20.123 + 40 * t / (6 * np.pi), 32.37 + (5 + 0.7 * k) * np.cos(t + k),
+                     32.51 + (5 + 0.7 * k) * np.sin(t + k)], 1) for k in range(6)]
+    P = np.round(np.vstack(pts) * 2.0**16) / 2.0**16 + [shift, 0, 0]
+    pins = pyvox.Mesh(np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0], [65536, 64, 64], [65535.99, 64, 64],
+                                [65536, 63.99, 64]]), np.array([[0, 1, 2], [3, 4, 5]]))
+    return [pyvox.Curves(P, [200] * 6, 0.05), pins]
+
+
+def test_curves_moved_by_whole_blocks_keep_the_bits_across_a_65536_grid():
+    # DESIGN §2: precision must not fall with the place in the grid. The curve kernels take
+    # each chunk of 64 control points from its origin cell (pv/curve.h, a multiple of the
+    # block size), so curves moved by whole blocks are the same floats and the same volume,
+    # moved. With absolute float32 grid coordinates (1/256 voxel apart near 65536) the copy at
+    # 32768 lost 2 voxels and gained 2, and changed 32 sample counts, 93 coverages and the
+    # lobes by 2e-3 (median relative Frobenius) of the 1144 voxels.
+    def part(shift):
+        v = pyvox.voxelize(_far_helix_scene(shift), resolution=65536, progress=False)
+        assert np.array_equal(v.dims, [65536, 64, 64]) and v.voxel_size == 1.0 and v.voxels_per_block == 64
+        c = np.asarray(v.coords)
+        sel = (c[:, 0] >= shift + 10) & (c[:, 0] < shift + 70)
+        return c[sel] - [shift, 0, 0], {f: np.asarray(getattr(v, f))[sel] for f in ("count", "sggx", "coverage", "occupancy")}
+    c0, f0 = part(0)
+    assert len(c0) > 1000
+    for shift in (64, 4096, 32768, 65408):
+        c, f = part(shift)
+        assert np.array_equal(c, c0), shift
+        for k in f0:
+            assert f[k].tobytes() == f0[k].tobytes(), (shift, k)
 
 
 def test_kernels_match_reference_on_tressfx_hair():

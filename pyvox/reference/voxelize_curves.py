@@ -44,10 +44,34 @@ def _cross(a, b):
 
 # ---- pv/curve.h --------------------------------------------------------------------------
 
-def span_coefficients(cp, seg):
-    """``(p1, a1, a2, a3)`` of spans ``seg`` ((n, 4) indices into (P, 3) float32 ``cp``)."""
+#: control points a chunk (pv/curve.h PV_CP_CHUNK)
+CP_CHUNK = 64
+
+
+def span_origin(seg, corg):
+    """The origin cell ((n, 3) int64) of spans ``seg``: that of their p1's chunk of control
+    points (pv/curve.h pv_load_span_at); zeros when ``corg`` is None (grid coordinates)."""
+    seg = np.asarray(seg)
+    if corg is None:
+        return np.zeros((len(seg), 3), np.int64)
+    return np.asarray(corg, np.int64)[seg[:, 1] // CP_CHUNK]
+
+
+def span_coefficients(cp, seg, corg=None):
+    """``(p1, a1, a2, a3)`` of spans ``seg`` ((n, 4) indices into (P, 3) float32 ``cp``),
+    from each span's origin cell when ``cp`` is stored from the chunks' cells ``corg``
+    ((P / 64, 3) int, ``pyvox.voxelize_curves.to_grid_cells``; None: grid coordinates)."""
     cp = np.asarray(cp, f32)
     p0, p1, p2, p3 = (cp[seg[:, k]] for k in range(4))
+    if corg is not None:  # pv_cp_from: another chunk's point adds the exact difference of the two cells
+        corg = np.asarray(corg, np.int64)
+        c1 = seg[:, 1] // CP_CHUNK
+        o = corg[c1]
+
+        def moved(p, k):
+            c = seg[:, k] // CP_CHUNK
+            return np.where((c == c1)[:, None], p, p + (corg[c] - o).astype(f32))
+        p0, p2, p3 = moved(p0, 0), moved(p2, 2), moved(p3, 3)
     d0, d2, d3 = p0 - p1, p2 - p1, p3 - p1
     a1 = (d2 - d0) * f32(0.5)
     a2 = ((d0 * f32(2) + d2 * f32(4)) - d3) * f32(0.5)
@@ -103,11 +127,11 @@ def piece_range(part):
 
 # ---- curve_prepare.cl --------------------------------------------------------------------
 
-def split_counts(cp, seg, max_len, subdivisions=None):
+def split_counts(cp, seg, max_len, subdivisions=None, corg=None):
     """Pieces per span (curve_split): ``ceil(v / max_len)`` when the speed bound exceeds it,
     at most ``subdivisions``."""
     n = len(seg)
-    v, _, _ = piece_hull(span_coefficients(cp, seg), np.zeros(n, f32), np.ones(n, f32))
+    v, _, _ = piece_hull(span_coefficients(cp, seg, corg), np.zeros(n, f32), np.ones(n, f32))
     big = (v > f32(max_len)) & np.isfinite(v)
     k = np.fmin(np.ceil(np.where(big, v, f32(0)) / f32(max_len)), f32(65535))
     k = np.where(big, k, 1).astype(np.uint32)
@@ -122,7 +146,7 @@ def nodes(parts):
     return node_seg, (j | (np.repeat(parts, parts) << 16)).astype(np.uint32)
 
 
-def curve_prepare(cp, seg, node_seg, node_part, radius, rate8, subdivisions, disc_max):
+def curve_prepare(cp, seg, node_seg, node_part, radius, rate8, subdivisions, disc_max, corg=None):
     """Steps ``n_t`` and cross-section points ``n_d`` per node (0, 1 for skipped nodes).
 
     Returns
@@ -131,7 +155,7 @@ def curve_prepare(cp, seg, node_seg, node_part, radius, rate8, subdivisions, dis
     """
     s = np.asarray(seg)[node_seg]
     t0, dt = piece_range(node_part)
-    v, _, _ = piece_hull(span_coefficients(cp, s), t0, dt)
+    v, _, _ = piece_hull(span_coefficients(cp, s, corg), t0, dt)
     live = (v > 0) & np.isfinite(v)
     rate8 = f32(rate8)
     if subdivisions:
@@ -147,28 +171,30 @@ def curve_prepare(cp, seg, node_seg, node_part, radius, rate8, subdivisions, dis
     return np.where(live, nt, 0), np.where(live, nd, 1)
 
 
-def block_ranges(cp, seg, node_seg, node_part, radius, V, nb, grow):
+def block_ranges(cp, seg, node_seg, node_part, radius, V, nb, grow, corg=None):
     """Inclusive block ranges ``lo, hi`` ((m, 3) int64) of each node's grown box."""
     s = np.asarray(seg)[node_seg]
     t0, dt = piece_range(node_part)
-    _, a, b = piece_hull(span_coefficients(cp, s), t0, dt)
+    _, a, b = piece_hull(span_coefficients(cp, s, corg), t0, dt)
     g = (np.fmax(radius[s[:, 1]], radius[s[:, 2]]) + f32(grow))[:, None]
     inv = f32(1) / f32(V)
     nb = np.asarray(nb, np.int64)
-    lo = np.clip(np.floor((a - g) * inv).astype(np.int64), 0, nb - 1)
-    hi = np.clip(np.floor((b + g) * inv).astype(np.int64), 0, nb - 1)
+    ob = span_origin(s, corg) // int(V)  # the cells are multiples of V
+    lo = np.clip(ob + np.floor((a - g) * inv).astype(np.int64), 0, nb - 1)
+    hi = np.clip(ob + np.floor((b + g) * inv).astype(np.int64), 0, nb - 1)
     return lo, hi
 
 
 # ---- curve_emit.cl ---------------------------------------------------------------------
 
 def sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, normals, disc, rate8, use_normals,
-                  subdivisions=None):
+                  subdivisions=None, corg=None):
     """Every sample of every node, in the kernel's order (node, step, disc point).
 
     Returns
     -------
-    q : (N, 3) float32 positions, d : (N, 3) float32 orientation (T or N),
+    q : (N, 3) float32 positions (from the span's origin cell with ``corg``: add
+    ``span_origin(seg[node_seg[node]], corg)``), d : (N, 3) float32 orientation (T or N),
     wq : (N,) float64 quantised weight, node : (N,) int64
     """
     cp = np.asarray(cp, f32)
@@ -181,7 +207,7 @@ def sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, normals, disc, r
     part = np.asarray(node_part, np.uint32)[step_node]
     pj, pk = (part & np.uint32(0xFFFF)), (part >> np.uint32(16))
     snt, snd = nt[step_node], nd[step_node]
-    co = span_coefficients(cp, s)
+    co = span_coefficients(cp, s, corg)
     if subdivisions:
         first = piece_first(pj, pk, subdivisions)
         t = ((first + it.astype(np.int64)).astype(f32) + f32(0.5)) / f32(subdivisions)
@@ -220,13 +246,14 @@ def sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, normals, disc, r
     return q, o[row], wq[row], step_node[row]
 
 
-def sample_runs(q, node, dims, chunk=64):
+def sample_runs(q, node, dims, chunk=64, org=None):
     """The record of each sample (curve_emit.cl): the samples of one chunk of ``chunk``
     consecutive samples of a node that fall in one voxel are one group.
 
     Parameters
     ----------
-    q : (N, 3) float32 positions, node : (N,) int, in :func:`sample_curves`' order
+    q : (N, 3) float32 positions, node : (N,) int, in :func:`sample_curves`' order;
+    org : (N, 3) int or None, the cell ``q`` is from
 
     Returns
     -------
@@ -241,7 +268,8 @@ def sample_runs(q, node, dims, chunk=64):
     start = np.maximum.accumulate(np.where(first, np.arange(n), 0))
     ck = (np.arange(n) - start) // chunk
     dims = np.asarray(dims, np.int64)
-    ix = np.clip(np.floor(np.asarray(q, f32)).astype(np.int64), 0, dims - 1)
+    o = 0 if org is None else np.asarray(org, np.int64)
+    ix = np.clip(o + np.floor(np.asarray(q, f32)).astype(np.int64), 0, dims - 1)
     key = ix[:, 0] + dims[0] * (ix[:, 1] + dims[1] * ix[:, 2])
     chunk_id = np.cumsum(first | np.concatenate([[True], ck[1:] != ck[:-1]])) - 1
     _, group = np.unique(np.stack([chunk_id, key], 1), axis=0, return_inverse=True)
@@ -249,12 +277,14 @@ def sample_runs(q, node, dims, chunk=64):
 
 
 def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=None, normals=None,
-                    orientation="tangents", seg_material=None, merge_runs=True):
+                    orientation="tangents", seg_material=None, merge_runs=True, corg=None):
     """The whole per-sample curve pipeline in numpy.
 
     Parameters
     ----------
-    cp : (P, 3) float32 grid-space control points (``pyvox.voxelize_curves.to_grid32``)
+    cp : (P, 3) float32 control points: grid coordinates (``pyvox.voxelize_curves.to_grid32``)
+        or, with ``corg`` ((P / 64, 3) int), from their chunks' origin cells as the kernels
+        take them (``to_grid_cells``; :func:`grid_arrays` with ``V``)
     seg : (S, 4) int control point indices (``Curves.segments()``)
     radius : (P,) float32 radius in voxels
     dims : (3,) grid size, V : voxels per block
@@ -273,43 +303,58 @@ def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=No
     seg = np.asarray(seg, np.int64)
     radius = np.asarray(radius, f32)
     rate8 = f32(8.0 * sampling_rate)
-    parts = split_counts(cp, seg, max_piece_length(V, sampling_rate), subdivisions)
+    parts = split_counts(cp, seg, max_piece_length(V, sampling_rate), subdivisions, corg)
     node_seg, node_part = nodes(parts)
-    nt, nd = curve_prepare(cp, seg, node_seg, node_part, radius, rate8, subdivisions, DISC_MAX)
+    nt, nd = curve_prepare(cp, seg, node_seg, node_part, radius, rate8, subdivisions, DISC_MAX, corg)
     nd = np.where(nt > 0, nd, 0)
     disc = disc_directions() if (nd > 1).any() else None
     nrm = None if normals is None else np.asarray(normals, f32)
     q, d, wq, node = sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, nrm, disc, rate8,
-                                   orientation == "normals", subdivisions)
+                                   orientation == "normals", subdivisions, corg)
+    org = None if corg is None else span_origin(seg[node_seg[node]], corg)
     mat = None if seg_material is None else np.asarray(seg_material)[node_seg[node]]
-    out = voxelize_samples(q, d, wq, dims, mat, runs=sample_runs(q, node, dims) if merge_runs else None)
+    out = voxelize_samples(q, d, wq, dims, mat, runs=sample_runs(q, node, dims, org=org) if merge_runs else None,
+                           org=org)
     out["nodes"] = len(node_seg)
     out["samples"] = len(q)
     return out
 
 
-def grid_arrays(curves, origin, h, mat_base=0):
+def grid_arrays(curves, origin, h, mat_base=0, V=None):
     """What the host uploads for a list of Curves, in grid space: control points, span
     table (indices offset per Curves), radius in voxels, frame normals and the global
     material of every span (each Curves' ids offset past the previous ones').
 
+    With ``V`` (voxels per block), as the kernels take them: each Curves' points from a
+    multiple of 64 (zero rows between), every chunk of 64 from its origin cell
+    (``pyvox.voxelize_curves.to_grid_cells``), and those cells as a sixth array.
+
     Returns
     -------
     cp (P,3) float32, seg (S,4) int64, radius (P,) float32, normals (P,3) float32,
-    seg_material (S,) int64
+    seg_material (S,) int64[, corg (P / 64, 3) int32]
     """
-    from ..voxelize_curves import to_grid32
+    from ..voxelize_curves import to_grid32, to_grid_cells
     curves = list(curves)
-    cps, segs, rads, nrms, mats = [], [], [], [], []
+    cps, segs, rads, nrms, mats, orgs = [], [], [], [], [], []
     po, mb = 0, int(mat_base)
     for c in curves:
         seg, cur = c.segments()
-        cps.append(to_grid32(c.points, np.asarray(origin, np.float64) - c.origin, h))  # points from c.origin
+        o = np.asarray(origin, np.float64) - c.origin  # points from c.origin
+        n = c.n_points if V is None else -(-c.n_points // CP_CHUNK) * CP_CHUNK
+        pad = np.zeros((n - c.n_points, 3), f32)
+        if V is None:
+            cps.append(to_grid32(c.points, o, h))
+        else:
+            cp, corg = to_grid_cells(c.points, o, h, V)
+            cps.append(np.concatenate([cp, pad]))
+            orgs.append(corg)
         segs.append(seg.astype(np.int64) + po)
-        rads.append((c.radius.astype(np.float64) / h).astype(f32))
-        nrms.append(c.frame_normals())
+        rads.append(np.concatenate([(c.radius.astype(np.float64) / h).astype(f32), pad[:, 0]]))
+        nrms.append(np.concatenate([c.frame_normals(), pad]))
         mats.append(c.material_ids[cur].astype(np.int64) + mb)
-        po += c.n_points
+        po += n
         mb += int(c.material_ids.max()) + 1
-    return (np.concatenate(cps), np.concatenate(segs), np.concatenate(rads), np.concatenate(nrms),
-            np.concatenate(mats))
+    out = (np.concatenate(cps), np.concatenate(segs), np.concatenate(rads), np.concatenate(nrms),
+           np.concatenate(mats))
+    return out if V is None else out + (np.concatenate(orgs),)

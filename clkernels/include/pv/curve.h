@@ -68,6 +68,38 @@ PV_FN float pv_piece_hull(pv_span s, float t0, float dt, pv_vec3 *lo, pv_vec3 *h
     return v;
 }
 
+/* ---- Control points from their chunk's origin cell ------------------------------------
+ * The host stores control points in chunks of PV_CP_CHUNK, each from its origin cell O_c =
+ * V floor(min g / V), a multiple of the block size (pyvox/voxelize_curves.py to_grid_cells):
+ * float32 then keeps 2^-24 of the chunk's own extent, wherever it lies in the grid (absolute
+ * grid coordinates lay 1/256 voxel apart near 65536). A span is taken from the origin cell of
+ * its p1's chunk: a point of another chunk adds the difference of the two cells, an exact
+ * integer, to its stored coordinates, and the sum is rounded at the span's own size; a point
+ * of the same chunk is taken as stored. Every
+ * position below is then relative to that cell *o; voxels are o + floor(q), blocks
+ * o / V + floor(q / V). */
+#define PV_CP_CHUNK 64u
+
+/* Point i from the cell o of chunk c1 (a point of chunk c1 itself: as stored) */
+PV_FN pv_vec3 pv_cp_from(const PV_GLOBAL float *cp, const PV_GLOBAL int *corg, pv_u32 i, pv_u32 c1, const int o[3])
+{
+    pv_u32 c = i / PV_CP_CHUNK;
+    pv_vec3 p = pv_load3(cp, i);
+    if (c == c1) return p;
+    return pv_v3(p.x + (float)(corg[3 * c] - o[0]), p.y + (float)(corg[3 * c + 1] - o[1]),
+                 p.z + (float)(corg[3 * c + 2] - o[2]));
+}
+
+/* Span s (control point indices seg[4 s .. 4 s + 3]) from the origin cell o of its p1. */
+PV_FN pv_span pv_load_span_at(const PV_GLOBAL float *cp, const PV_GLOBAL int *corg, const PV_GLOBAL pv_u32 *seg,
+                              pv_u32 s, int o[3])
+{
+    pv_u32 i1 = seg[4 * s + 1], c = i1 / PV_CP_CHUNK;
+    o[0] = corg[3 * c]; o[1] = corg[3 * c + 1]; o[2] = corg[3 * c + 2];
+    return pv_span_make(pv_cp_from(cp, corg, seg[4 * s], c, o), pv_load3(cp, i1),
+                        pv_cp_from(cp, corg, seg[4 * s + 2], c, o), pv_cp_from(cp, corg, seg[4 * s + 3], c, o));
+}
+
 /* Start parameter and length of piece j of k (k = 1: the whole span). */
 PV_FN void pv_piece_range(pv_u32 part, float *t0, float *dt)
 {
