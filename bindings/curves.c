@@ -468,7 +468,7 @@ typedef struct {
 
 /* Control points in chunks of PV_CP_CHUNK (clkernels/include/pv/curve.h), each stored from
  * its chunk's origin cell: V floor(min g / V) over the chunk's points g = (p - origin) / h. */
-#define PV_CP_CHUNK 64
+#define PV_CP_CHUNK 8
 
 static void *pv_grid_run(void *arg)
 {
@@ -498,9 +498,9 @@ static void *pv_grid_run(void *arg)
 }
 
 /* curve_to_grid(points (P,3) float32, radius (P,) float32, origin (3,) float64, h, cp (P,3)
- * float32, rad (P,) float32[, threads[, V, corg (ceil(P / 64), 3) int32]]):
+ * float32, rad (P,) float32[, threads[, V, corg (ceil(P / 8), 3) int32]]):
  * cp = float32((p - origin) / h), rad = float32(r / h), in float64 (the numpy forms in
- * pyvox/voxelize_curves.py to_grid32); with V, each chunk of 64 points from its origin cell
+ * pyvox/voxelize_curves.py to_grid32); with V, each chunk of 8 points from its origin cell
  * (to_grid_cells): cp = float32((p - origin) / h - O), O = corg[chunk] = V floor(min / V). */
 PyObject *pv_curve_to_grid(PyObject *self, PyObject *args)
 {
@@ -522,7 +522,7 @@ PyObject *pv_curve_to_grid(PyObject *self, PyObject *args)
                    || !PyArray_IS_C_CONTIGUOUS(ca)))) {
         PyErr_SetString(PyExc_ValueError, "curve_to_grid: (P,3) float32 points, (P,) float32 radius, (3,) float64 origin, "
                                           "h > 0, (P,3) float32 cp, (P,) float32 rad, contiguous; with corg, V >= 1 "
-                                          "and (ceil(P / 64), 3) int32");
+                                          "and (ceil(P / 8), 3) int32");
         return NULL;
     }
     int T = (P < 65536 || threads < 1) ? 1 : (threads > 64 ? 64 : threads);

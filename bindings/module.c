@@ -26,7 +26,7 @@ static PyMethodDef methods[] = {
      "indices and curve ids of Catmull-Rom spans (pyvox/curves.py _segment_table)"},
     {"curve_to_grid", pv_curve_to_grid, METH_VARARGS,
      "curve_to_grid(points, radius, origin, h, cp, rad[, threads[, V, corg]]): float32 grid coordinates "
-     "((p - origin) / h and r / h in float64); with V and corg, each chunk of 64 points from its origin cell"},
+     "((p - origin) / h and r / h in float64); with V and corg, each chunk of 8 points from its origin cell"},
     {"longest_edges", pv_longest_edges, METH_VARARGS,
      "longest_edges(tri, out): (m,) longest edge of (m, 3, 3) float64 triangles (voxelize._longest_edges)"},
     {"plan_cells", pv_plan_cells, METH_VARARGS,

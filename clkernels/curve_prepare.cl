@@ -1,7 +1,7 @@
 /* curve_prepare.cl: stages 2a/2b and 1 (paper §3.1-3.2) for Catmull-Rom curves.
  *
  * A node is one piece of a span: span s (control point indices seg[4 s .. 4 s + 3] into
- * the control points, each chunk of 64 from its origin cell: pv/curve.h), piece j of k packed as part = j | k << 16 (NULL arrays: node i
+ * the control points, each chunk of 8 from its origin cell: pv/curve.h), piece j of k packed as part = j | k << 16 (NULL arrays: node i
  * is span i, whole). Kernels, one work-item per span or node:
  *   curve_split        pieces per span, so no piece is longer than max_len voxels (with
  *                      fixed subdivisions n, at most n pieces: each gets a sample);
@@ -29,7 +29,7 @@ PV_FN void pv_node_of(uint i, const __global uint *node_seg, const __global uint
 
 __kernel void curve_split(const uint n_seg,
                           __global const float *cp,       /* (P, 3) control points from their chunk's cell */
-                          __global const int *corg,       /* (P / 64, 3) the chunks' origin cells (pv/curve.h) */
+                          __global const int *corg,       /* (P / 8, 3) the chunks' origin cells (pv/curve.h) */
                           __global const uint *seg,       /* (S, 4) control point indices */
                           const float max_len,            /* longest piece, voxels */
                           const uint subdivisions,        /* fixed samples a span, or 0 */

@@ -72,7 +72,7 @@ def to_grid32(points, origin, h):
 
 #: Control points a chunk (clkernels/include/pv/curve.h PV_CP_CHUNK): each chunk is stored
 #: from its own origin cell (:func:`to_grid_cells`).
-CP_CHUNK = 64
+CP_CHUNK = 8
 
 
 def to_grid_cells(points, origin, h, V):

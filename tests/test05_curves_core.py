@@ -240,17 +240,17 @@ def test_grid_coordinates_in_c_equal_the_numpy_expression(rs):
         assert np.array_equal(cp, want_cp) and np.array_equal(r, want_r)
     with pytest.raises(ValueError, match="h > 0"):
         _ext.curve_to_grid(pts, rad, origin, 0.0, cp, r)
-    # the kernels' form: every chunk of 64 points from its origin cell, a multiple of V
-    from pyvox.voxelize_curves import to_grid_cells
+    # the kernels' form: every chunk of CP_CHUNK points from its origin cell, a multiple of V
+    from pyvox.voxelize_curves import CP_CHUNK, to_grid_cells
     for V in (4, 64):
         want_cp, want_o = to_grid_cells(pts, origin, h, V)
-        assert want_o.shape == (-(-P // 64), 3) and not (want_o % V).any()
+        assert want_o.shape == (-(-P // CP_CHUNK), 3) and not (want_o % V).any()
         # from the cell the points are within the chunk's own extent, and put back they are
         # the absolute coordinates to float32's rounding of that extent
-        back = want_cp.astype(np.float64) + np.repeat(want_o, 64, axis=0)[:P]
+        back = want_cp.astype(np.float64) + np.repeat(want_o, CP_CHUNK, axis=0)[:P]
         g = (pts.astype(np.float64) - origin) / h
-        starts = np.arange(0, P, 64)
-        ext = np.repeat(np.maximum.reduceat(g, starts) - np.minimum.reduceat(g, starts), 64, axis=0)[:P]
+        starts = np.arange(0, P, CP_CHUNK)
+        ext = np.repeat(np.maximum.reduceat(g, starts) - np.minimum.reduceat(g, starts), CP_CHUNK, axis=0)[:P]
         assert np.all(want_cp >= 0) and np.all(want_cp <= (ext + V) * (1 + 2.0**-23))
         assert np.all(np.abs(back - g) <= np.spacing(np.float32(ext + V)))
         for threads in (1, 2, 5):

@@ -134,7 +134,7 @@ def _far_helix_scene(shift):
 
 def test_curves_moved_by_whole_blocks_keep_the_bits_across_a_65536_grid():
     # DESIGN §2: precision must not fall with the place in the grid. The curve kernels take
-    # each chunk of 64 control points from its origin cell (pv/curve.h, a multiple of the
+    # each chunk of 8 control points from its origin cell (pv/curve.h, a multiple of the
     # block size), so curves moved by whole blocks are the same floats and the same volume,
     # moved. With absolute float32 grid coordinates (1/256 voxel apart near 65536) the copy at
     # 32768 lost 2 voxels and gained 2, and changed 32 sample counts, 93 coverages and the

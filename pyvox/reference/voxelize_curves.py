@@ -45,7 +45,7 @@ def _cross(a, b):
 # ---- pv/curve.h --------------------------------------------------------------------------
 
 #: control points a chunk (pv/curve.h PV_CP_CHUNK)
-CP_CHUNK = 64
+CP_CHUNK = 8
 
 
 def span_origin(seg, corg):
@@ -60,7 +60,7 @@ def span_origin(seg, corg):
 def span_coefficients(cp, seg, corg=None):
     """``(p1, a1, a2, a3)`` of spans ``seg`` ((n, 4) indices into (P, 3) float32 ``cp``),
     from each span's origin cell when ``cp`` is stored from the chunks' cells ``corg``
-    ((P / 64, 3) int, ``pyvox.voxelize_curves.to_grid_cells``; None: grid coordinates)."""
+    ((P / 8, 3) int, ``pyvox.voxelize_curves.to_grid_cells``; None: grid coordinates)."""
     cp = np.asarray(cp, f32)
     p0, p1, p2, p3 = (cp[seg[:, k]] for k in range(4))
     if corg is not None:  # pv_cp_from: another chunk's point adds the exact difference of the two cells
@@ -283,7 +283,7 @@ def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=No
     Parameters
     ----------
     cp : (P, 3) float32 control points: grid coordinates (``pyvox.voxelize_curves.to_grid32``)
-        or, with ``corg`` ((P / 64, 3) int), from their chunks' origin cells as the kernels
+        or, with ``corg`` ((P / 8, 3) int), from their chunks' origin cells as the kernels
         take them (``to_grid_cells``; :func:`grid_arrays` with ``V``)
     seg : (S, 4) int control point indices (``Curves.segments()``)
     radius : (P,) float32 radius in voxels
@@ -326,13 +326,13 @@ def grid_arrays(curves, origin, h, mat_base=0, V=None):
     material of every span (each Curves' ids offset past the previous ones').
 
     With ``V`` (voxels per block), as the kernels take them: each Curves' points from a
-    multiple of 64 (zero rows between), every chunk of 64 from its origin cell
+    multiple of 8 (zero rows between), every chunk of 8 from its origin cell
     (``pyvox.voxelize_curves.to_grid_cells``), and those cells as a sixth array.
 
     Returns
     -------
     cp (P,3) float32, seg (S,4) int64, radius (P,) float32, normals (P,3) float32,
-    seg_material (S,) int64[, corg (P / 64, 3) int32]
+    seg_material (S,) int64[, corg (P / 8, 3) int32]
     """
     from ..voxelize_curves import to_grid32, to_grid_cells
     curves = list(curves)

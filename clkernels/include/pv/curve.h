@@ -78,7 +78,7 @@ PV_FN float pv_piece_hull(pv_span s, float t0, float dt, pv_vec3 *lo, pv_vec3 *h
  * of the same chunk is taken as stored. Every
  * position below is then relative to that cell *o; voxels are o + floor(q), blocks
  * o / V + floor(q / V). */
-#define PV_CP_CHUNK 64u
+#define PV_CP_CHUNK 8u
 
 /* Point i from the cell o of chunk c1 (a point of chunk c1 itself: as stored) */
 PV_FN pv_vec3 pv_cp_from(const PV_GLOBAL float *cp, const PV_GLOBAL int *corg, pv_u32 i, pv_u32 c1, const int o[3])
