@@ -104,18 +104,16 @@ def _declared(elements):
                      for e, n in elements)
 
 
-def _check_declared_sizes(path):
-    """A truncated STL or ASCII PLY named as such before trimesh reads it: trimesh reads a
-    truncated ASCII PLY's first lines as the whole mesh (987 of 1280 faces, silently) and
-    calls a truncated STL one with no triangles.
+def _check_stl_size(path):
+    """A truncated STL named as such before trimesh reads it (trimesh calls one a file with
+    no triangles).
 
     Raises
     ------
     ValueError naming what the file's header declares and what the file holds
     """
-    ext = os.path.splitext(path)[1].lower()
     size = os.path.getsize(path)
-    if ext == ".stl" and size >= 84:
+    if path.lower().endswith(".stl") and size >= 84:
         with open(path, "rb") as f:
             head = f.read(84)
         n = int(np.frombuffer(head[80:84], "<u4")[0])
@@ -130,17 +128,20 @@ def _check_declared_sizes(path):
             return
         raise ValueError("%s: a binary STL whose header declares %d triangles (%d bytes) but the file has %d bytes: "
                          "truncated or corrupt" % (path, n, 84 + 50 * n, size))
-    if ext == ".ply":
-        h = _ply_header(path)
-        if h is None or h[0] != "ascii" or not h[1]:
-            return
-        with open(path, "rb") as f:
-            f.seek(h[2])
-            lines = sum(1 for line in f if line.strip())
-        want = sum(n for _, n in h[1])
-        if lines < want:
-            raise ValueError("%s: an ASCII PLY whose header declares %s (%d lines) but the file holds %d: truncated"
-                             % (path, _declared(h[1]), want, lines))
+
+
+def _check_ply_counts(path, parts):
+    """A truncated ASCII PLY named by what its header declares: trimesh reads its first lines
+    as the whole mesh (987 of 1280 faces of a cut one, silently). With ``process=False`` a
+    whole file gives every declared vertex and at least the declared faces (polygons split)."""
+    h = _ply_header(path) if path.lower().endswith(".ply") else None
+    if h is None or h[0] != "ascii":
+        return
+    want = dict(h[1])
+    nv, nf = sum(len(p.vertices) for p in parts), sum(len(p.faces) for p in parts)
+    if nv < want.get("vertex", 0) or nf < want.get("face", 0):
+        raise ValueError("%s: an ASCII PLY whose header declares %s but the file holds %d vertices and %d faces: "
+                         "truncated" % (path, _declared(h[1]), nv, nf))
 
 
 def _frozen(a, dtype=None):
@@ -474,7 +475,7 @@ class Mesh:
         path = os.fspath(path)
         if not os.path.exists(path):
             raise FileNotFoundError(path)
-        _check_declared_sizes(path)
+        _check_stl_size(path)
         try:
             scene = trimesh.load(path, force="scene", process=False)
             geoms = scene.dump()  # applies the scene's transforms: a damaged file can fail here too
@@ -489,6 +490,7 @@ class Mesh:
         parts = [g for g in geoms if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         if not parts:
             raise ValueError("%s holds no triangles (an empty, truncated or point-only file?)" % path)
+        _check_ply_counts(path, parts)
         verts, faces, mids, uvs, texs, info, other_uv, ambiguous = [], [], [], [], [], [], [], []
         declared = _gltf_normal_textures(path) if normal_map else {}
         base = 0

@@ -388,7 +388,7 @@ PV_FN int pv_fit_tied(float a, float b, float ta)
 PV_FN void pv_fit_canon(pv_sggx M, const float lam[3], pv_vec3 e[3])
 {
     float l0 = lam[0], l1 = lam[1], l2 = lam[2];
-    float ta = PV_FIT_TIE_ABS * (M.xx + M.yy + M.zz);
+    float tr = M.xx + M.yy + M.zz, ta = PV_FIT_TIE_ABS * tr;
     int t01 = pv_fit_tied(l0, l1, ta), t02 = pv_fit_tied(l0, l2, ta), t12 = pv_fit_tied(l1, l2, ta);
     if (t01 && t02 && t12) {
         e[0] = pv_v3(1.0f, 0.0f, 0.0f); e[1] = pv_v3(0.0f, 1.0f, 0.0f); e[2] = pv_v3(0.0f, 0.0f, 1.0f);
@@ -405,7 +405,6 @@ PV_FN void pv_fit_canon(pv_sggx M, const float lam[3], pv_vec3 e[3])
      * (a flat triangle's or a straight fiber's voxel, most of a mesh's). */
     float lk = k == 0 ? l0 : (k == 1 ? l1 : l2), lp = pv_fmaxf(pv_fmaxf(l0, l1), l2);
     float lo = k == 0 ? pv_fmaxf(l1, l2) : (k == 1 ? pv_fmaxf(l0, l2) : pv_fmaxf(l0, l1));
-    float tr = M.xx + M.yy + M.zz;
     if (lk >= lp && lo * tr <= PV_FIT_CLAMPED * lp * lp) return;
     pv_vec3 x = e[k];
     pv_vec3 a = (pv_fabsf(x.x) <= 0.9f) ? pv_v3(1.0f, 0.0f, 0.0f) : pv_v3(0.0f, 1.0f, 0.0f);
