@@ -51,13 +51,13 @@ typedef struct {
     int env_w, env_h;
     int has_sun;
     pv_vec3 sun_dir;         /* towards the sun */
-    float sun_cos_max, sun_radiance[3], p_sun; /* p_sun: probability of sampling the sun */
+    float sun_omc, sun_radiance[3], p_sun; /* omc = 1 - cos(angular radius); p_sun: probability of sampling the sun */
     /* camera and image */
     double eye[3], fwd[3], right[3], up[3], tan_half, aspect;
     int width, height, spp, tile, threads;
     uint32_t seed;
     float *out;              /* (height, width, 4) linear RGB + alpha */
-    volatile int64_t *progress; /* [pixels done, cancel flag] */
+    volatile int64_t *progress; /* [pixels done, cancel flag, non-finite samples dropped] */
 } pv_scene;
 
 /* Counter-based stream: key (seed, pixel), counter (sample, event, purpose << 24 | n). */

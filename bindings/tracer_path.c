@@ -36,7 +36,7 @@ static void env_radiance(const pv_scene *sc, pv_vec3 d, float L[3])
     } else {
         L[0] = sc->env_const[0]; L[1] = sc->env_const[1]; L[2] = sc->env_const[2];
     }
-    if (sc->has_sun && pv_dot3(d, sc->sun_dir) >= sc->sun_cos_max) {
+    if (sc->has_sun && pv_in_cone(d, sc->sun_dir, sc->sun_omc)) {
         L[0] += sc->sun_radiance[0]; L[1] += sc->sun_radiance[1]; L[2] += sc->sun_radiance[2];
     }
 }
@@ -47,8 +47,8 @@ static float light_pdf(const pv_scene *sc, pv_vec3 d)
     float p_env = sc->env_map ? pv_envmap_pdf(sc->env_marg, sc->env_cond, sc->env_w, sc->env_h, d)
                               : 0.25f * PV_INV_PI;
     float p = (1.0f - sc->p_sun) * p_env;
-    if (sc->has_sun && pv_dot3(d, sc->sun_dir) >= sc->sun_cos_max)
-        p += sc->p_sun / (2.0f * PV_PI * (1.0f - sc->sun_cos_max));
+    if (sc->has_sun && pv_in_cone(d, sc->sun_dir, sc->sun_omc))
+        p += sc->p_sun / (2.0f * PV_PI * sc->sun_omc);
     return p;
 }
 
@@ -56,7 +56,7 @@ static pv_vec3 light_sample(const pv_scene *sc, pv_stream *rng, float *pdf)
 {
     float us = pv_next(rng), u1 = pv_next(rng), u2 = pv_next(rng);
     pv_vec3 d;
-    if (sc->has_sun && us < sc->p_sun) d = pv_sample_cone(sc->sun_dir, sc->sun_cos_max, u1, u2);
+    if (sc->has_sun && us < sc->p_sun) d = pv_sample_cone(sc->sun_dir, sc->sun_omc, u1, u2);
     else if (sc->env_map) {
         float p;
         d = pv_envmap_sample(sc->env_marg, sc->env_cond, sc->env_w, sc->env_h, u1, u2, &p);
@@ -247,7 +247,11 @@ static void render_tile(pv_scene *sc, int tx, int ty)
             for (int k = 0; k < sc->spp; ++k) {
                 float r[4];
                 pv_trace_sample(sc, (uint32_t)x, (uint32_t)y, (uint32_t)k, r);
-                /* a NaN or Inf sample (none is expected) must not poison the pixel */
+                /* a NaN or Inf sample (none is expected) must not poison the pixel; it is
+                 * counted (progress[2]) so that render() reports it instead of a silent bias */
+                int bad = 0;
+                for (int c = 0; c < 4; ++c) bad |= !isfinite(r[c]);
+                if (bad) __atomic_fetch_add(&sc->progress[2], 1, __ATOMIC_RELAXED);
                 for (int c = 0; c < 4; ++c) acc[c] += isfinite(r[c]) ? r[c] : 0.0f;
             }
             float *o = sc->out + 4 * ((int64_t)y * sc->width + x);

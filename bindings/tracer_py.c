@@ -9,7 +9,7 @@
  *   ints    int64 (11,): width, height, spp, seed, max_depth, rr_depth, mis, phase,
  *           lod_fixed, threads, tile
  *   flts    float64 (16,): density_scale, fp_scale, regular_depth, p_sun, has_sun,
- *           sun_dir (3), sun_cos_max, sun_radiance (3), env_const (3), fiber_beta
+ *           sun_dir (3), sun_omc (1 - cos of the radius), sun_radiance (3), env_const (3), fiber_beta
  *   env_map, env_marg, env_cond: float32 arrays or None; albedo (M, 3) float32
  */
 #include "ext.h"
@@ -99,7 +99,7 @@ static int parse_scene(refs_t *r, PyObject *levels, PyObject *ocam, PyObject *oi
     sc->density_scale = (float)fl[0]; sc->fp_scale = fl[1]; sc->regular_depth = fl[2];
     sc->p_sun = (float)fl[3]; sc->has_sun = fl[4] != 0.0;
     sc->sun_dir = pv_v3((float)fl[5], (float)fl[6], (float)fl[7]);
-    sc->sun_cos_max = (float)fl[8];
+    sc->sun_omc = (float)fl[8];
     for (int c = 0; c < 3; ++c) { sc->sun_radiance[c] = (float)fl[9 + c]; sc->env_const[c] = (float)fl[12 + c]; }
     sc->fiber_beta = (float)fl[15];
     if (omap != Py_None) {
@@ -134,8 +134,8 @@ PyObject *pv_tracer_render(PyObject *self, PyObject *args)
         || !PyArray_IS_C_CONTIGUOUS((PyArrayObject *)oout) || !PyArray_ISWRITEABLE((PyArrayObject *)oout)
         || PyArray_SIZE((PyArrayObject *)oout) != (npy_intp)sc.width * sc.height * 4
         || !PyArray_Check(oprog) || PyArray_TYPE((PyArrayObject *)oprog) != NPY_INT64
-        || PyArray_SIZE((PyArrayObject *)oprog) != 2 || !PyArray_IS_C_CONTIGUOUS((PyArrayObject *)oprog)) {
-        PyErr_SetString(PyExc_ValueError, "render: out must be a writable (H, W, 4) float32 array, progress (2,) int64");
+        || PyArray_SIZE((PyArrayObject *)oprog) != 3 || !PyArray_IS_C_CONTIGUOUS((PyArrayObject *)oprog)) {
+        PyErr_SetString(PyExc_ValueError, "render: out must be a writable (H, W, 4) float32 array, progress (3,) int64");
         refs_free(&r);
         return NULL;
     }
@@ -200,7 +200,7 @@ done:
  *   "fiber", S (n,6) f32, wi (n,3) f32, key (n,2) u32 [, beta] -> wo (n,3) f32
  *   "fiber_eval", t (n,3) f32, wi (n,3) f32, wo (n,3) f32, beta -> (n,) f32 (rough fiber phase)
  *   "envmap", marg (H+1,) f32, cond (H,W+1) f32, u (n,2) f32 -> (dirs (n,3), pdf (n,), pdf_eval (n,))
- *   "cone", axis (3,) f32, cos_max (1,) f32, u (n,2) f32 -> dirs (n,3) */
+ *   "cone", axis (3,) f32, omc (1,) f32 (1 - cos of the half-angle), u (n,2) f32 -> dirs (n,3) */
 PyObject *pv_tracer_sample(PyObject *self, PyObject *args)
 {
     const char *op;
@@ -261,7 +261,7 @@ PyObject *pv_tracer_sample(PyObject *self, PyObject *args)
         res = Py_BuildValue("NNN", dirs, pdf, pdf2);
     } else if (!strcmp(op, "cone")) {
         const float *ax = take(&r, a0, NPY_FLOAT32, 3, "axis");
-        const float *cm = ax ? take(&r, a1, NPY_FLOAT32, 1, "cos_max") : NULL;
+        const float *cm = ax ? take(&r, a1, NPY_FLOAT32, 1, "omc") : NULL;
         const float *u = cm ? take(&r, a2, NPY_FLOAT32, -1, "u") : NULL;
         if (!u) goto done;
         npy_intp n = PyArray_SIZE(r.a[r.n - 1]) / 2, dims[2] = {n, 3};

@@ -85,6 +85,10 @@ def connect(address, timeout=10.0):
     except ValueError as exc:  # a malformed address
         raise ValueError("scheduler address %r: %s" % (address, exc)) from exc
     except Exception as exc:  # refused, timed out, or something that is not a scheduler answered
+        if not isinstance(exc, (OSError, TimeoutError)):  # e.g. a banner read as a frame length: MemoryError
+            raise ClusterError("what answers at %s is not a Dask scheduler (its reply gave %s: %.120s); check the "
+                               "address and port (`dask scheduler` prints them)"
+                               % (address, type(exc).__name__, exc)) from exc
         raise ClusterError("cannot reach the Dask scheduler at %s (gave up after %.1f s: %s: %s); start one with "
                            "`dask scheduler` and one `dask worker ADDRESS` per device"
                            % (address, time.perf_counter() - t0, type(exc).__name__, exc)) from exc
@@ -147,12 +151,7 @@ def _workers(client, resources=None):
         except (OSError, TimeoutError) as exc:
             raise ClusterError("the Dask scheduler at %s has no workers (waited %g s); start `dask worker %s`"
                                % (client.scheduler.address, WORKER_WAIT_S, client.scheduler.address)) from exc
-    info = {}
-    if resources:
-        try:
-            info = client.scheduler_info(n_workers=-1).get("workers", {})
-        except TypeError:  # distributed before n_workers (it listed them all)
-            info = client.scheduler_info().get("workers", {})
+    info = _scheduler_workers(client) if resources else {}
     out = []
     for addr in sorted(client.nthreads()):
         have = info.get(addr, {}).get("resources", {}) if resources else {}
@@ -255,6 +254,29 @@ def _worker_info():
     from distributed import get_worker
     w = get_worker()
     return {"worker": w.address, "worker_name": str(w.name), "pid": os.getpid()}
+
+
+def _scheduler_workers(client):
+    try:
+        return client.scheduler_info(n_workers=-1).get("workers", {})
+    except TypeError:  # distributed before n_workers (it listed them all)
+        return client.scheduler_info().get("workers", {})
+
+
+def _device_map(client, device):
+    """``device`` with a dict's keys as strings (LocalCluster names its workers 0, 1, ...),
+    each checked to name a worker of ``client`` by name or address: a key that names none
+    would leave its device unused and every worker on its default, silently."""
+    if not isinstance(device, dict):
+        return device
+    out = {str(k): v for k, v in device.items()}
+    info = _scheduler_workers(client)
+    known = {str(w.get("name", a)) for a, w in info.items()} | set(info)
+    unknown = sorted(k for k in out if k not in known)
+    if unknown:
+        raise ValueError("device map keys %s name no worker of the cluster; its workers are %s (names) at %s"
+                         % (unknown, sorted(str(w.get("name", a)) for a, w in info.items()), sorted(info)))
+    return out
 
 
 def _worker_device(device):
@@ -454,6 +476,7 @@ def _voxelize(prims, client, owned, resolution, voxels_per_block, sampling_rate,
     t_all = time.perf_counter()
     workers = _workers(client, resources)
     n_workers = max(len(workers), 1)
+    device = _device_map(client, device)
     token = uuid.uuid4().hex[:10]
 
     # ---- the primitives travel once: a path, or scattered to every worker ----------------

@@ -5,8 +5,12 @@
 (LoD 0, ``gt_spp`` samples a pixel) and every level of every pyramid at one camera and image
 size with the level fixed (``lod=k``), and scores each image against the ground truth with
 FLIP and L1 over the ground truth's foreground (:mod:`pyvox.metrics`). It also renders LoD 0
-at the test ``spp``: that row is the Monte Carlo noise floor, the score perfect geometry gets,
-so differences between methods smaller than it are noise, not geometry. With
+at the test ``spp`` twice. With the ground truth's seed (``noise``), it is the score a perfect
+level gets here, since every level is rendered with the ground truth's random numbers
+(common random numbers: the levels' errors then carry less noise); being the first ``spp``
+of the ground truth's own samples, it reads below the Monte Carlo noise of an ``spp`` render
+(by ~20% at 4x the samples). With an independent seed (``noise_independent``), it is that
+noise: differences between methods smaller than it are noise, not geometry. With
 ``density_floor`` it renders the ground truth and every level once more with the isotropic
 phase: no orientation enters those images, and a level's coverage is the same for every
 method, so their error is the density rule's alone, the part no orientation method can
@@ -26,7 +30,8 @@ from . import metrics
 from .fileio import write_text
 from .lod import DENSITIES, METHODS
 
-__all__ = ["compare", "markdown", "write_grid", "used_bytes", "paper_improvement", "view", "summarize", "table2"]
+__all__ = ["compare", "markdown", "write_grid", "used_bytes", "paper_improvement", "view", "independent_seed",
+           "summarize", "table2"]
 
 
 def used_bytes(level):
@@ -89,7 +94,8 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
     Returns
     -------
     dict, JSON-ready: ``scene`` (with attributions), ``settings``, ``voxelize`` (seconds,
-    voxels, stats), ``gt``, ``noise`` (FLIP / L1 of LoD 0 at ``spp``), ``rows`` (one per
+    voxels, stats), ``gt``, ``noise`` (FLIP / L1 of LoD 0 at ``spp`` with the ground truth's seed),
+    ``noise_independent`` (the same with another seed), ``rows`` (one per
     method, density and level: ``flip``, ``l1``, ``voxels``, ``bytes``, ``bytes_used``,
     ``build_seconds``, ``render_seconds``, ``image``), ``density_floor`` (``{"gt_render_seconds",
     "by_density": {density: {"L<k>": {"flip", "l1", "render_seconds"}}}}``, or absent),
@@ -152,8 +158,13 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
     t_noise = time.perf_counter() - t0
     noise = {"flip": metrics.flip(gt, images["lod0"], mask), "l1": metrics.l1(gt, images["lod0"], mask),
              "render_seconds": t_noise}
-    say("%s: ground truth %dx%d at %d spp in %.2f s; noise floor at %d spp: FLIP %.4f, L1 %.4f" % (
-        sc.name, width, height, gt_spp, t_gt, spp, noise["flip"], noise["l1"]))
+    images["lod0_independent"] = render(vol, cam, spp=spp, lod=0, progress=False,
+                                        **dict(rargs, seed=independent_seed(seed)))
+    noise_ind = {"flip": metrics.flip(gt, images["lod0_independent"], mask),
+                 "l1": metrics.l1(gt, images["lod0_independent"], mask), "seed": independent_seed(seed)}
+    say("%s: ground truth %dx%d at %d spp in %.2f s; noise floor at %d spp: FLIP %.4f, L1 %.4f (another seed: "
+        "FLIP %.4f, L1 %.4f)" % (sc.name, width, height, gt_spp, t_gt, spp, noise["flip"], noise["l1"],
+                                 noise_ind["flip"], noise_ind["l1"]))
 
     rows = []
     with _tqdm(progress, total=len(pyramids) * levels, desc="LoD renders", unit="image") as bar:
@@ -207,6 +218,7 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
                      "bytes": int(vol.nbytes()), "stats": _jsonable(vol.stats)},
         "gt": {"spp": gt_spp, "render_seconds": t_gt, "foreground_pixels": int(mask.sum())},
         "noise": noise,
+        "noise_independent": noise_ind,
         "rows": rows,
     }
     if floor is not None:
@@ -216,6 +228,12 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
         _write_outputs(out, result, images, levels, methods, densities)
         say("%s: wrote %s" % (sc.name, out))
     return result
+
+
+def independent_seed(seed):
+    """A render seed whose streams share nothing with ``seed``'s (the tracer keys its streams
+    by (seed, pixel)): the golden-ratio step, so it is not a neighbouring user seed."""
+    return (int(seed) + 0x9E3779B9) % (1 << 32)
 
 
 def view(scene, volume, width, height=None, seed=0, threads=None):
@@ -302,8 +320,12 @@ def markdown(result):
             lines.append("| %d (%d) | %s |" % (k, rows[0]["level_resolution"], " | ".join(cells)))
         lines.append("")
     n = result["noise"]
-    lines += ["noise floor (LoD 0 at %d spp against the ground truth): FLIP %.4f, L1 %.4f" % (
-        st["spp"], n["flip"], n["l1"]), ""]
+    lines += ["noise floor (LoD 0 at %d spp against the ground truth, its random numbers, as every level's: what "
+              "a perfect level scores here): FLIP %.4f, L1 %.4f" % (st["spp"], n["flip"], n["l1"]), ""]
+    n = result.get("noise_independent")
+    if n is not None:
+        lines += ["Monte Carlo noise (LoD 0 at %d spp, another seed): FLIP %.4f, L1 %.4f" % (
+            st["spp"], n["flip"], n["l1"]), ""]
     for density, per in (result.get("density_floor") or {}).get("by_density", {}).items():
         lines += ["density floor, `%s` (isotropic phase, ground truth and levels alike: the error of the "
                   "density rule alone, shared by every method): %s" % (density, ", ".join(

@@ -5,7 +5,10 @@ isotropic one (the mean of the three axes' ``sigma_a``, pyvox's ``density_mode=
 "isotropic"``); the scene renders it with the isotropic phase, the camera and the
 environment given, and a ``volpath`` integrator whose ``max_depth`` is pyvox's plus one
 (Mitsuba counts the emitter hit as a bounce). ``S.vol`` holds the six SGGX entries of each
-voxel (the weight-averaged lobe for multi-lobe levels) for a correct SGGX phase plugin;
+voxel (the weight-averaged lobe for multi-lobe levels) for a correct SGGX phase plugin, as
+the microflake phase reads them, a distribution of flake normals: a curve volume's tangent
+lobes are converted to their fiber-like flake lobes first (:func:`pyvox.render.convert_lobes`,
+what ``render`` does for its specular and diffuse phases);
 Mitsuba 3.9.1's built-in ``sggx`` sampler is wrong (mitsuba3 #1728), so the scene does not
 use it unless asked.
 
@@ -20,7 +23,7 @@ import struct
 import numpy as np
 
 from .fileio import atomic_path, write_text
-from .render import COVERAGE_MAX, Camera, _albedo, _env, _levels
+from .render import COVERAGE_MAX, Camera, _albedo, _env, _levels, convert_lobes
 
 __all__ = ["mitsuba", "write_vol", "dense"]
 
@@ -101,7 +104,10 @@ def mitsuba(volume, folder, camera=None, env=1.0, albedo=0.9, density_scale=1.0,
     table = _albedo(albedo, [level])
     alb = table[np.minimum(level.material, table.shape[0] - 1) if table.shape[0] > 1 else np.zeros(len(level), int)]
     w = level.weights / np.maximum(level.weights.sum(axis=1, keepdims=True), 1e-30)
-    S = (level.lobes * w[:, :, None]).sum(axis=1)
+    lobes = level.lobes
+    if getattr(level, "orientation", "normals") == "tangents":  # the phase reads flake normals
+        lobes = convert_lobes(lobes, "flakes")
+    S = (lobes * w[:, :, None]).sum(axis=1)
     lo = level.origin
     size = level.dims * h
     bbox = np.stack([lo, lo + size])

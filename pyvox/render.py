@@ -8,6 +8,7 @@ cdfs) and runs it with the GIL released, threaded over tiles, polling a progress
 import math
 import os
 import threading
+import warnings
 import weakref
 
 import numpy as np
@@ -32,6 +33,11 @@ FIBER_ROUGHNESS = 0.25
 #: Dense block tables are used; beyond this many L1 blocks (a 2048^3 grid) render refuses.
 MAX_BLOCK_TABLE = 1 << 24
 TILE = 16
+#: Smallest sun angular radius in degrees. float32 directions resolve ~6e-8 rad, so a small
+#: disc's edge blurs: Spot under a sun of irradiance 3, isotropic phase, mean radiance 0.2346
+#: from 2 down to 0.01 degrees, 0.2345 at 1e-3, 0.2341 at 3e-4, 0.2328 at 1e-4 (-0.8%).
+#: The Sun is 0.27 degrees.
+MIN_SUN_RADIUS = 1e-3
 
 
 def _vec3(v, name):
@@ -324,7 +330,7 @@ def _env(env):
 
 
 def _sun(sun):
-    """(has_sun, direction (3,), cos_max, radiance (3,), power).
+    """(has_sun, direction (3,), omc = 1 - cos(radius), radiance (3,), power).
 
     ``sun`` is None, a dict with "direction" (towards the sun), "angular_radius" (degrees,
     > 0) and "color" (irradiance on a plane facing the sun, RGB), or that triple. The
@@ -349,10 +355,16 @@ def _sun(sun):
     r = float(r)
     if not (np.isfinite(r) and 0.0 < r < 90.0):
         raise ValueError("sun angular_radius must lie in (0, 90) degrees, got %r" % r)
+    if r < MIN_SUN_RADIUS:
+        raise ValueError("sun angular_radius %r degrees is below %g degrees, under which the tracer's float32 "
+                         "directions cannot tell the disc's edge (use %g or more: the Sun is 0.27)"
+                         % (r, MIN_SUN_RADIUS, MIN_SUN_RADIUS))
     c = _rgb(c, "sun color")
-    cos_max = math.cos(math.radians(r))
-    omega = 2.0 * math.pi * (1.0 - cos_max)
-    return 1, d / np.linalg.norm(d), cos_max, c / omega, float(c.max())
+    # 1 - cos r in double and without cancellation; the tracer keeps it, not cos r, whose
+    # float32 rounds to 1 below ~0.014 degrees (the disc went black there)
+    omc = 2.0 * math.sin(0.5 * math.radians(r)) ** 2
+    omega = 2.0 * math.pi * omc
+    return 1, d / np.linalg.norm(d), omc, c / omega, float(c.max())
 
 
 def _albedo(albedo, levels):
@@ -441,15 +453,18 @@ def prepare(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, en
         lobe_map = "tangents"
     if any(lev.max_lobes > 32 for lev in levels):
         raise ValueError("the tracer takes at most 32 lobes per voxel")
-    tables = tuple(level_tables(lev, density_mode, lobe_map) for lev in levels)
+    if lod_fixed >= 0:  # one level drawn: only its tables (a finer one may exceed the block table)
+        tables, lod_fixed = (level_tables(levels[lod_fixed], density_mode, lobe_map),), 0
+    else:
+        tables = tuple(level_tables(lev, density_mode, lobe_map) for lev in levels)
     env_const, env_map, marg, cond, env_power = _env(env)
-    has_sun, sun_dir, cos_max, sun_rad, sun_power = _sun(sun)
+    has_sun, sun_dir, sun_omc, sun_rad, sun_power = _sun(sun)
     p_sun = sun_power / (sun_power + env_power) if has_sun and sun_power + env_power > 0 else 0.0
     table = _albedo(albedo, levels)
     ints = np.array([camera.width, camera.height, spp, seed, max_depth, RR_DEPTH, int(bool(mis)), PHASES[phase],
                      lod_fixed, _threads(threads), TILE], np.int64)
     flts = np.concatenate([[density_scale, camera.footprint_scale, float(regular_depth), p_sun, has_sun],
-                           sun_dir, [cos_max], sun_rad, env_const,
+                           sun_dir, [sun_omc], sun_rad, env_const,
                            [fiber_roughness]]).astype(np.float64)
     return (tables, camera._pack(), ints, flts, env_map, marg, cond, table)
 
@@ -494,7 +509,7 @@ def render(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, env
     args = prepare(volume, camera, spp, lod, phase, albedo, env, sun, density_scale, density_mode, max_depth,
                    seed, threads, mis, fiber_roughness=fiber_roughness)
     out = np.zeros((camera.height, camera.width, 4), np.float32)
-    counter = np.zeros(2, np.int64)
+    counter = np.zeros(3, np.int64)  # pixels done, cancel flag, non-finite samples dropped
     lib = ext()
     failure = []
 
@@ -531,4 +546,8 @@ def render(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, env
             bar.close()
     if failure:
         raise failure[0]
+    if counter[2]:
+        warnings.warn("render: %d of %d samples were NaN or Inf (radiance past float32's range, or broken volume "
+                      "data) and counted as 0, which darkens their pixels" % (int(counter[2]), total * spp),
+                      RuntimeWarning, stacklevel=2)
     return out

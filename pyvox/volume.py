@@ -93,6 +93,13 @@ class LodLevel:
                 _finite(a, name)
         _check(n == 0 or (coverage.min() >= 0 and coverage.max() <= 1), "coverage must lie in [0, 1]")
         _check(n == 0 or weights.min() >= 0, "weights must be >= 0")
+        if n:  # every lobe that carries weight is an SGGX matrix (the tracer would drop its NaNs)
+            K, rows, w = lobes.shape[1], lobes.reshape(-1, 6), weights.ravel() > 0
+            used = None if w.all() else np.flatnonzero(w)
+            if used is not None:
+                rows = rows[used]
+            check_sggx_rows(rows, None if K == 1 and used is None else
+                            (lambda i: "voxel %d, lobe %d" % divmod(int(i if used is None else used[i]), K)))
         self.coords, self.lobes, self.weights, self.coverage = coords, lobes, weights, coverage
         self.occupancy = (np.ascontiguousarray(occupancy, dtype=np.float32) if occupancy is not None
                           else coverage.min(axis=1) if n else np.zeros(0, np.float32))
@@ -139,16 +146,18 @@ class LodLevel:
         return {prefix + k: getattr(self, k) for k in ("coords", "lobes", "weights", "coverage", "occupancy", "material")}
 
 
-def check_sggx_rows(S):
+def check_sggx_rows(S, where=None):
     """A ValueError naming the first row of ``S`` (N, 6) (xx, yy, zz, xy, xz, yz) that is not
-    an SGGX matrix: zero, a negative diagonal, or a 2x2 minor below zero (float32 slack)."""
+    an SGGX matrix: zero, a negative diagonal, or a 2x2 minor below zero (float32 slack).
+    ``where(i)`` names row i in the message (default ``"voxel i"``)."""
     xx, yy, zz, xy, xz, yz = np.ascontiguousarray(np.asarray(S).T)   # rows: contiguous, fast ops
     bad = ~(xx + yy + zz > 0) | (xx < 0) | (yy < 0) | (zz < 0) | (xy * xy > xx * yy * (1 + 1e-5) + 1e-12) \
         | (xz * xz > xx * zz * (1 + 1e-5) + 1e-12) | (yz * yz > yy * zz * (1 + 1e-5) + 1e-12)
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
-        raise ValueError("volume has no valid orientation data at voxel %d (sggx %s is not a positive "
-                         "semi-definite SGGX matrix)" % (i, np.asarray(S)[i].tolist()))
+        at = where(i) if where is not None else "voxel %d" % i
+        raise ValueError("volume has no valid orientation data at %s (sggx %s is not a positive "
+                         "semi-definite SGGX matrix)" % (at, np.asarray(S)[i].tolist()))
 
 
 class SparseVolume(LodLevel):
@@ -182,8 +191,7 @@ class SparseVolume(LodLevel):
         n = coords.shape[0]
         _check(sggx.shape == (n, 6), "sggx must be (%d, 6), got %s" % (n, sggx.shape))
         if n:
-            _finite(sggx, "sggx")
-            check_sggx_rows(sggx)
+            _finite(sggx, "sggx")  # LodLevel checks the rows
         _check(orientation in ("normals", "tangents", "mixed"), "orientation must be 'normals', 'tangents' or 'mixed', got %r" % (orientation,))
         super().__init__(coords, sggx[:, None, :], np.ones((n, 1), np.float32), coverage, occupancy,
                          material, voxel_size, origin, dims)

@@ -336,6 +336,26 @@ def test15_bad_input(rs):
         lod.lobe_distance(np.ones((3, 3)), np.ones((3, 3)), "kl")
     with pytest.raises(ValueError, match="shape"):
         lod.lobe_distance(np.ones(6), np.ones((3, 3)), "closed")
+    # not lobes, not directions (audit helper-21 F8): they used to return numbers
+    with pytest.raises(ValueError, match="lobe b"):
+        lod.lobe_distance([1, 1, 1, 0, 0, 0], [1, 1, 1, 2, 0, 0], "closed")
+    with pytest.raises(ValueError, match="zero direction"):
+        lod.lobe_distance(np.ones((3, 3)), [[1, 0, 0], [0, 0, 0]], "histogram")
+    with pytest.raises(ValueError, match="lobe 1"):
+        lod.sample_ndf([[1, 1, 1, 0, 0, 0], [-1, -1, -1, 0, 0, 0]], 10, (0, 0))
+    # a coarse level's lobes that carry weight must be SGGX matrices (audit helper-21 F5: zero
+    # lobes were taken, and the tracer dropped their NaN samples, darkening the image 10x)
+    pyr = build(random_volume(rs, side=8), levels=1, method="sggxh", max_lobes=2)
+    L = pyr.levels[1]
+    bad = L.lobes.copy()
+    bad[3, 0] = 0.0
+    with pytest.raises(ValueError, match="voxel 3, lobe 0"):
+        LodLevel(L.coords, bad, L.weights, L.coverage, L.occupancy, L.material, L.voxel_size, L.origin, L.dims)
+    w = L.weights.copy()
+    w[3] = [1.0, 0.0]
+    bad[3, 1] = 0.0  # an unused lobe (weight 0) is not read
+    bad[3, 0] = L.lobes[3, 0]
+    LodLevel(L.coords, bad, w, L.coverage, L.occupancy, L.material, L.voxel_size, L.origin, L.dims)
 
 
 # ---- volumes from arrays -------------------------------------------------------------------

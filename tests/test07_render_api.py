@@ -98,6 +98,8 @@ def test03_render_bad_input(blob16, tmp_path):
         r(env=np.full((4, 8, 3), np.nan))
     with pytest.raises(ValueError, match="sun"):
         r(sun=dict(direction=(0, 1, 0), angular_radius=0.0))
+    with pytest.raises(ValueError, match="below 0.001 degrees"):
+        r(sun=dict(direction=(0, 1, 0), angular_radius=5e-4))
     with pytest.raises(ValueError, match="sun"):
         r(sun=dict(direction=(0, 0, 0), angular_radius=1.0))
     with pytest.raises(ValueError, match="max_depth"):
@@ -184,6 +186,39 @@ def test06_fixed_level_renders_only_that_level(tagged_pyramid, level):
     for dist in (1.5, 12.0):
         e, _ = level_energy(tagged_pyramid, dist, level)
         assert e[level] > 0 and e.sum() == e[level]
+
+
+def test06b_a_fixed_coarse_level_of_a_grid_past_the_block_table_renders():
+    # a 4096^3 level 0 exceeds the tracer's dense block table (2^24 blocks): lod=3 needs only
+    # level 3's tables, and used to be refused with level 0's (audit helper-21 F4)
+    g = np.arange(2048, 2048 + 16)
+    c = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)  # a 16^3 cube mid-grid
+    vol = pyvox.SparseVolume(c, np.tile([1.0, 1, 1, 0, 0, 0], (len(c), 1)), np.full((len(c), 3), 0.9),
+                             dims=(4096, 4096, 4096), voxel_size=1 / 4096)
+    pyr = pyvox.build_lod(vol, levels=3, samples=8, progress=False)
+    centre = np.full(3, (2048 + 8) / 4096)
+    cam = pyvox.Camera(centre + [0.0, 0.0, 0.02], centre, fov=30, width=8, height=8)
+    with pytest.raises(ValueError, match="block table holds at most"):
+        pyvox.render(pyr, cam, spp=1, progress=False)
+    img = pyvox.render(pyr, cam, spp=2, lod=3, progress=False, seed=3)
+    np.testing.assert_array_equal(img, pyvox.render(pyr.levels[3], cam, spp=2, progress=False, seed=3))
+    assert img[..., 3].max() > 0
+
+
+def test06c_non_finite_samples_are_reported(blob16):
+    # a sample past float32's range (an environment and a sun near 3.4e38 overflow where they
+    # add) is counted as 0 so that no pixel is poisoned, and render says how many (it used
+    # to drop them silently: audit helper-21 F5)
+    cam = pyvox.Camera((0.5, 0.5, -3.0), (0.5, 0.5, 0.5), fov=60, width=8, height=8)
+    with pytest.warns(RuntimeWarning, match=r"\d+ of 128 samples were NaN or Inf"):
+        img = pyvox.render(blob16, cam, spp=2, env=3e38, progress=False,
+                           sun=dict(direction=(0, 0, 1), angular_radius=30, color=3e38))
+    assert np.all(np.isfinite(img))
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        pyvox.render(blob16, cam, spp=2, env=1.0, progress=False,
+                     sun=dict(direction=(0, 0, 1), angular_radius=30, color=3.0))
 
 
 # ---- determinism ------------------------------------------------------------------------

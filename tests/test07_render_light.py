@@ -162,20 +162,26 @@ def test04_envmap_sampler_chi2(rs):
     np.testing.assert_allclose(pdf, expect, rtol=2e-3)
 
 
-def test05_cone_sampler_chi2(rs):
+@pytest.mark.parametrize("radius", [25.0, 0.01])
+def test05_cone_sampler_chi2(radius, rs):
+    # the cone is given by omc = 1 - cos r (in float32, cos r rounds to 1 below ~0.014 degrees);
+    # 1 - cos theta is read back from |d x a|, which keeps its precision in a small cone
     axis = np.array([0.3, -0.5, 0.81], np.float32)
     axis /= np.linalg.norm(axis)
-    cos_max = np.float32(math.cos(math.radians(25.0)))
+    omc = 2.0 * math.sin(0.5 * math.radians(radius)) ** 2
     n = 100000
-    d = ext().tracer_sample("cone", axis, np.array([cos_max]), rs.random((n, 2)).astype(np.float32))
-    c = d @ axis.astype(np.float64)
-    assert c.min() >= cos_max - 1e-6
-    # uniform in solid angle: cos theta uniform on [cos_max, 1], azimuth uniform
-    b1 = np.cross(axis, [1.0, 0, 0])
+    d = ext().tracer_sample("cone", axis, np.array([omc], np.float32), rs.random((n, 2)).astype(np.float32))
+    d = d.astype(np.float64)
+    a = axis.astype(np.float64)
+    sin2 = (np.cross(d, a) ** 2).sum(axis=1) / (d * d).sum(axis=1)
+    one_minus = sin2 / (1.0 + np.sqrt(1.0 - sin2))            # 1 - cos theta without cancellation
+    assert np.all(d @ a > 0) and one_minus.max() <= omc * (1 + 2e-3)
+    # uniform in solid angle: 1 - cos theta uniform on [0, omc], azimuth uniform
+    b1 = np.cross(a, [1.0, 0, 0])
     b1 /= np.linalg.norm(b1)
-    b2 = np.cross(axis, b1)
+    b2 = np.cross(a, b1)
     phi = np.arctan2(d @ b2, d @ b1)
-    ci = np.minimum(((c - cos_max) / (1 - cos_max) * 8).astype(int), 7)
+    ci = np.minimum((one_minus / omc * 8).astype(int), 7)
     pi_ = np.minimum(((phi + np.pi) / (2 * np.pi) * 8).astype(int), 7)
     counts = np.bincount(ci * 8 + pi_, minlength=64)
     chi2, pval = stats.chisquare(counts)
@@ -292,3 +298,19 @@ def test07_white_furnace_on_multi_lobe_lod_levels(phase, blob16):
         flat = pyvox.render(pyr, cam, spp=16, lod=lod, phase=phase, albedo=1.0, env=1.0, density_scale=2.0,
                             max_depth=100000, mis=False, progress=False)
         np.testing.assert_array_equal(flat[..., :3], 1.0)
+
+
+def test08_small_sun_keeps_its_brightness(blob16):
+    # the sun's irradiance is fixed, so with the isotropic phase its size only softens shadows;
+    # with cos r in float32 the disc darkened below ~0.05 degrees and went black at 0.01
+    # (audit helper-21 F1): the tracer now keeps 1 - cos r and tests |d x a|
+    cam = pyvox.Camera((0.5, 0.5, 2.5), (0.5, 0.5, 0.5), fov=30, width=12, height=12)
+
+    def mean(r):
+        img = pyvox.render(blob16, cam, spp=64, phase="isotropic", env=0.0, max_depth=4, progress=False,
+                           sun=dict(direction=(0.3, 1, 0.2), angular_radius=r, color=3.0))
+        return float(img[..., :3].mean())
+    big = mean(2.0)
+    assert big > 0.05
+    for r in (0.05, 0.01, 0.002):
+        assert abs(mean(r) / big - 1.0) < 0.02, r

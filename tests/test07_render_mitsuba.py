@@ -14,6 +14,7 @@ import pytest
 
 import pyvox
 from pyvox import export
+from pyvox.render import convert_lobes
 from pyvox.reference import scenes
 
 
@@ -66,6 +67,21 @@ def test01_export_writes_grids_and_scene(tmp_path):
     scene = export.mitsuba(vol, str(tmp_path / "e"), env=env)
     assert ET.parse(scene).getroot().find("emitter").get("type") == "envmap"
     np.testing.assert_array_equal(pyvox.read_image(tmp_path / "e" / "env.exr"), env)
+
+
+def test01b_tangent_lobes_export_as_flake_lobes(tmp_path):
+    """S.vol holds flake normals, what a microflake phase reads: a curve volume's tangent lobes
+    go out as their fiber-like flake lobes (render's specular conversion), a mesh's as they are."""
+    vol = scenes.blob(8, orientation="tangents")
+    export.mitsuba(vol, str(tmp_path / "t"), phase="sggx")
+    S, _ = read_vol(tmp_path / "t" / "S.vol")
+    c = vol.coords
+    got = S[c[:, 2], c[:, 1], c[:, 0]]
+    np.testing.assert_allclose(got, convert_lobes(vol.sggx, "flakes"), atol=1e-6)
+    # a fiber's flake lobe is flat across the tangent: the tangent is its smallest eigenvector
+    t = np.linalg.eigh(pyvox.sggx.to_matrix(vol.sggx[:1]))[1][0][:, -1]
+    assert float(t @ pyvox.sggx.to_matrix(got[:1])[0] @ t) < 0.2
+    assert not np.allclose(got, vol.sggx, atol=1e-2)
 
 
 def test02_agrees_with_mitsuba_isotropic(tmp_path):

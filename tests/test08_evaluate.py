@@ -220,11 +220,15 @@ def test_compare_end_to_end_writes_loadable_files(tmp_path):
     assert by[("sggxh", 1)]["bytes"] > by[("average", 1)]["bytes"]   # K = 3 lobes cost storage
     assert by[("average", 3)]["voxels"] < by[("average", 1)]["voxels"]
     assert 0.0 < r["noise"]["flip"] < 1.0
+    # the floor with the ground truth's random numbers is its first spp samples: it reads below
+    # an independent render's Monte Carlo noise (audit helper-21 F6)
+    assert r["noise_independent"]["seed"] != r["settings"]["seed"]
+    assert r["noise"]["l1"] < r["noise_independent"]["l1"]
     stored = json.load(open(os.path.join(out, "table.json")))
     assert stored["rows"] == json.loads(json.dumps(rows))
     assert stored["settings"]["resolution"] == 32
     md = open(os.path.join(out, "table.md")).read()
-    assert "FLIP sggxh" in md and "noise floor" in md
+    assert "FLIP sggxh" in md and "noise floor" in md and "Monte Carlo noise" in md
     grid = read_image(os.path.join(out, "grid.png"))
     assert grid.shape == (3 * 24, 4 * 24, 3)
     gt = read_image(os.path.join(out, "gt.exr"))

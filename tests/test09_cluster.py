@@ -3,6 +3,7 @@ an unreachable scheduler, the CLI. A LocalCluster of 2 worker processes on PoCL.
 import os
 import signal
 import socket
+import threading
 import time
 
 import numpy as np
@@ -239,6 +240,19 @@ def test08_unreachable_scheduler_fails_fast_and_clearly(mesh):
         with pytest.raises(cluster.ClusterError, match="gave up after"):
             cluster.connect(addr, timeout=1.5)
         assert time.perf_counter() - t0 < 1.5 + 8
+    with socket.socket() as banner:  # something speaks another protocol (audit helper-21 F7)
+        banner.bind(("127.0.0.1", 0))
+        banner.listen(4)
+        addr = "tcp://127.0.0.1:%d" % banner.getsockname()[1]
+
+        def speak():
+            c, _ = banner.accept()
+            with c:
+                c.sendall(b"SSH-2.0-OpenSSH_9.6\r\n" + b"\xff" * 64)
+                time.sleep(3)
+        threading.Thread(target=speak, daemon=True).start()
+        with pytest.raises(cluster.ClusterError, match="is not a Dask scheduler"):
+            cluster.connect(addr, timeout=3)
     with pytest.raises(ValueError, match="scheduler address"):
         cluster.connect("nonsense://x", timeout=1)
 
@@ -292,3 +306,11 @@ def test11_device_per_worker(client, mesh, single):
     with pytest.raises(DeviceError, match="no-such-device"):  # worker "1" gets a device that does not exist
         cluster.voxelize(mesh, client, resolution=RES, voxels_per_block=V, progress=False, shards=2,
                          device={"0": "cpu", "1": "no-such-device"})
+    # LocalCluster names its workers 0 and 1: int keys are those names (they were ignored)
+    with pytest.raises(DeviceError, match="no-such-device"):
+        cluster.voxelize(mesh, client, resolution=RES, voxels_per_block=V, progress=False, shards=2,
+                         device={0: "cpu", 1: "no-such-device"})
+    # a key that names no worker is refused by name, before any task (audit helper-21 F3)
+    with pytest.raises(ValueError, match=r"\['gpu_0'\] name no worker"):
+        cluster.voxelize(mesh, client, resolution=RES, voxels_per_block=V, progress=False,
+                         device={"gpu_0": "no-such-device", "0": "cpu"})

@@ -30,15 +30,26 @@ PV_FN void pv_latlong_uv(pv_vec3 d, float *u, float *v)
     *v = pv_clampf(pv_atan2f(pv_sqrtf(d.x * d.x + d.z * d.z), d.y) * PV_INV_PI, 0.0f, 1.0f);
 }
 
-/* Uniform direction in the cone of half-angle acos(cos_max) about unit axis a;
- * pdf = 1 / (2 pi (1 - cos_max)). */
-PV_FN pv_vec3 pv_sample_cone(pv_vec3 a, float cos_max, float u1, float u2)
+/* Uniform direction in the cone of half-angle r about unit axis a, given omc = 1 - cos r
+ * (computed in double by the host: in float32, cos r rounds to 1 below r ~ 0.014 degrees);
+ * pdf = 1 / (2 pi omc). 1 - cos theta = u1 omc keeps its relative precision, and so does
+ * sin theta = sqrt(t (2 - t)). */
+PV_FN pv_vec3 pv_sample_cone(pv_vec3 a, float omc, float u1, float u2)
 {
-    float c = 1.0f - u1 * (1.0f - cos_max), s = pv_sqrtf(pv_fmaxf(1.0f - c * c, 0.0f));
+    float t = u1 * omc, c = 1.0f - t, s = pv_sqrtf(pv_fmaxf(t * (2.0f - t), 0.0f));
     float phi = 2.0f * PV_PI * u2;
     pv_vec3 b1, b2;
     pv_basis3(a, &b1, &b2);
     return pv_add3(pv_add3(pv_scale3(b1, s * pv_cosf(phi)), pv_scale3(b2, s * pv_sinf(phi))), pv_scale3(a, c));
+}
+
+/* Whether direction d (any length) lies in the cone of half-angle r < 90 degrees about unit
+ * axis a, given omc = 1 - cos r: sin^2 theta <= sin^2 r = omc (2 - omc), from |d x a|^2,
+ * which keeps its relative precision at small angles where d . a >= cos r does not. */
+PV_FN int pv_in_cone(pv_vec3 d, pv_vec3 a, float omc)
+{
+    pv_vec3 x = pv_cross3(d, a);
+    return pv_dot3(d, a) > 0.0f && pv_dot3(x, x) <= omc * (2.0f - omc) * pv_dot3(d, d);
 }
 
 /* Power heuristic (beta = 2) weight of the strategy with pdf pa against pb. */
