@@ -113,12 +113,20 @@ class SpanSet:
     radius : (P,) float32, normals : (P, 3) float32 or None
     index : (S, 4) int32 control-point indices into ``points``
     span_material : (S,) uint32, n_materials : int, the whole scene's material count
+    parts : None, or ((start, origin), ...): point ``start`` (a multiple of CP_CHUNK, the first
+        0) onwards is stored from ``origin`` (3,) float64, up to the next part's start: the
+        points of several Curves in their own floats (re-expressing them from one origin
+        would round them again, and the shard would not be the one pass's bit for bit)
     """
 
-    def __init__(self, points, radius, normals, index, span_material, n_materials, origin=(0.0, 0.0, 0.0)):
+    def __init__(self, points, radius, normals, index, span_material, n_materials, origin=(0.0, 0.0, 0.0),
+                 parts=None):
         self.points, self.radius, self.normals = points, radius, normals
         self.origin = np.asarray(origin, np.float64).reshape(3)
         self.index, self.span_material, self.n_materials = index, span_material, int(n_materials)
+        self.parts = parts if parts is not None else ((0, self.origin),)
+        _check(self.parts[0][0] == 0 and all(a % CP_CHUNK == 0 for a, _ in self.parts),
+               "SpanSet parts must start at 0 and at multiples of %d points" % CP_CHUNK)
 
     @property
     def n_points(self):
@@ -142,6 +150,13 @@ def _span_table(c):
 
 def _span_materials(c, cur):
     return c.span_material if isinstance(c, SpanSet) else c.material_ids[cur]
+
+
+def _point_parts(c):
+    """(start, end, origin) of each run of ``c``'s points stored from one origin."""
+    parts = getattr(c, "parts", None) or ((0, c.origin),)
+    ends = [a for a, _ in parts[1:]] + [c.n_points]
+    return [(int(a), int(b), np.asarray(o, np.float64)) for (a, o), b in zip(parts, ends)]
 
 
 def _n_materials(c):
@@ -231,12 +246,14 @@ class CurveNodes(NodeKind):
         for ci, (c, nm) in enumerate(zip(self.curves, self.mat_counts)):
             # to_grid_cells(c.points) and float32(r / h) in C, on threads (flat fabric: 0.45 -> 0.05 s);
             # the points are stored from c.origin: the grid's origin taken from it, in float64
-            origin = np.ascontiguousarray(np.asarray(g.origin, np.float64) - c.origin, np.float64)
             po = int(self.pt_base[ci])
-            c0 = po // CP_CHUNK
-            _ext.curve_to_grid(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
-                               origin, float(g.h), cp[po:po + c.n_points], rad[po:po + c.n_points], HOST_THREADS,
-                               int(g.V), corg[c0:c0 + -(-c.n_points // CP_CHUNK)])
+            for a, b, o in _point_parts(c):  # a shard's span set: each Curves' points from its own origin
+                origin = np.ascontiguousarray(np.asarray(g.origin, np.float64) - o, np.float64)
+                c0 = (po + a) // CP_CHUNK
+                _ext.curve_to_grid(np.ascontiguousarray(c.points[a:b], np.float32),
+                                   np.ascontiguousarray(c.radius[a:b], np.float32), origin, float(g.h),
+                                   cp[po + a:po + b], rad[po + a:po + b], HOST_THREADS, int(g.V),
+                                   corg[c0:c0 + -(-(b - a) // CP_CHUNK)])
             tables = getattr(self, "_tables", None)
             idx, cur = tables.pop(0) if tables else _span_table(c)
             if len(self.curves) == 1 and idx.dtype == np.int32 and idx.flags.c_contiguous:
@@ -621,13 +638,10 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
             if base:
                 local += np.int32(base)
             cur = np.searchsorted(first_span[i], sel, side="right") - 1
-            pts = c.points[pid]
-            if not np.array_equal(c.origin, curves[0].origin):  # one origin a shard: the first curves'
-                pts = (pts.astype(np.float64) + (c.origin - curves[0].origin)).astype(np.float32)
-            parts.append({"points": pts, "radius": c.radius[pid],
+            parts.append({"points": c.points[pid], "radius": c.radius[pid], "start": base, "origin": c.origin,
                           "normals": normals[i][pid] if need_nrm else None, "index": local,
                           "span_material": (c.material_ids[cur] + np.uint32(mat_off[i])).astype(np.uint32)})
-            base += n_p
+            base += n_p  # a multiple of CP_CHUNK: each part's chunks stay its own
             del local, pid
         subset_s += time.perf_counter() - th
         if not parts:
@@ -635,7 +649,8 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
                 bar.update(1)
             continue
         spans = SpanSet(*(_join(parts, f) for f in ("points", "radius", "normals", "index", "span_material")),
-                        int(mat_off[-1]), origin=curves[0].origin)
+                        int(mat_off[-1]), origin=parts[0]["origin"],
+                        parts=tuple((p["start"], p["origin"]) for p in parts))
         del parts
         shard_spans_used.append(spans.n_segments)
         v = vx._pipeline(spans, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,

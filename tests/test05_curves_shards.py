@@ -69,6 +69,28 @@ def test_shards_keep_materials_apart_and_closed_curves():
     assert sh.stats["shards"] >= 4 and len(np.unique(one.material)) == int(fab.material_ids.max()) + 3 and _same(one, sh)
 
 
+@pytest.mark.parametrize("offsets, res", [(((1e5, 0, 0), (1e5 + 2.7, 0.3, 0)), 256),
+                                          (((0, 0, 0), (1e5, 0, 0)), 65536)], ids=["both-far", "near-and-far"])
+def test_shards_keep_each_curve_sets_own_origin(offsets, res):
+    # curve sets far from the world origin are stored from their own boxes' centres; a shard
+    # took every set's points from the first set's origin, rounding them again in float32,
+    # and differed from the one pass by counts, coverage and lobes up to 2.8e-2 (audit
+    # helper-20 F2)
+    rs = np.random.RandomState(3)
+
+    def wavy(off):
+        t = np.linspace(0, 1, 12)[:, None]
+        pts = [a + (b - a) * t + 0.15 * np.sin(7 * t + rs.uniform(0, 6, 3))
+               for a, b in ((rs.uniform(-1, 1, 3), rs.uniform(-1, 1, 3)) for _ in range(20))]
+        return pyvox.Curves(np.concatenate(pts) + np.array(off), [12] * 20, 0.003)
+    A, B = wavy(offsets[0]), wavy(offsets[1])
+    assert not np.array_equal(A.origin, B.origin)
+    kw = dict(resolution=res, voxels_per_block=16)
+    one = pyvox.voxelize([A, B], progress=False, **kw)
+    sh = pyvox.voxelize([A, B], progress=False, shard_spans=60, **kw)
+    assert len(one.coords) > 10 and sh.stats["shards"] >= 1 and _same(one, sh)
+
+
 def test_a_shard_holds_only_the_spans_its_rows_meet():
     from pyvox.voxelize import Grid
     c = _hanging()
