@@ -4,7 +4,9 @@
  * the control points, each chunk of 8 from its origin cell: pv/curve.h), piece j of k packed as part = j | k << 16 (NULL arrays: node i
  * is span i, whole). Kernels, one work-item per span or node:
  *   curve_split        pieces per span, so no piece is longer than max_len voxels (with
- *                      fixed subdivisions n, at most n pieces: each gets a sample);
+ *                      fixed subdivisions too: a piece that gets none of the span's n
+ *                      samples is skipped, so a long span's blocks are those along it, not
+ *                      its whole box's, which were millions at 65536);
  *   curve_prepare      samples per node: n_t steps along (its share of the span's fixed
  *                      `subdivisions`, see pv_piece_first, or the piece's speed bound /
  *                      spacing, spacing = one L3 cell / rate) times
@@ -42,7 +44,7 @@ __kernel void curve_split(const uint n_seg,
     float v = pv_piece_hull(pv_load_span_at(cp, corg, seg, s, o), 0.0f, 1.0f, &lo, &hi);
     uint k = 1u;
     if (v > max_len && isfinite(v)) k = (uint)pv_fminf(ceil(v / max_len), 65535.0f);
-    if (subdivisions != 0u) k = min(k, subdivisions);
+    (void)subdivisions;  /* the pieces bound the blocks a node's box meets, whatever its samples */
     parts[s] = k;
 }
 
@@ -72,6 +74,7 @@ __kernel void curve_prepare(const uint m,
     if (subdivisions != 0u) {
         uint j = part & 0xffffu, k = part >> 16;
         nt = pv_piece_first(j + 1u, k, subdivisions) - pv_piece_first(j, k, subdivisions);
+        if (nt == 0u) { pack[i] = 0u; return; }  /* none of the span's samples: no blocks either */
     } else {
         nt = (uint)clamp(ceil(v * rate8), 1.0f, 65535.0f);
         float r = pv_fmaxf(radius[seg[4 * s + 1]], radius[seg[4 * s + 2]]);

@@ -209,9 +209,13 @@ def _cmd_voxelize(args):
               ", ".join(args.input), st["voxels"], st["samples"], "x".join(str(int(d)) for d in vol.dims),
               st["batches"], st["seconds"], st["samples"] / max(st["seconds"], 1e-9) / 1e6, time.perf_counter() - t0,
               st["peak_device_bytes"] / 2**20, args.output))
-    if st.get("skipped_degenerate"):
+    by = st.get("skipped_by_kind") or {"triangles": st.get("skipped_degenerate", 0)}
+    if by.get("triangles"):
         print("pyvox voxelize: %d zero-area faces drew no samples and are not in the volume (conservative=True skips "
-              "them too)" % st["skipped_degenerate"], file=sys.stderr)
+              "them too)" % by["triangles"], file=sys.stderr)
+    if by.get("curve spans"):
+        print("pyvox voxelize: %d zero-length curve spans drew no samples and are not in the volume"
+              % by["curve spans"], file=sys.stderr)
     return 0
 
 

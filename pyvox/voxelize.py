@@ -990,7 +990,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     node_n = (node_n[0] if len(node_n) == 1 else np.concatenate(node_n)) if node_n else np.zeros(0, np.uint32)
     m = len(node_n)
     _check(m < 2**32 - 1, "too many nodes: %d" % m)
-    skipped = sum(k.skipped(node_n[k.base:k.base + k.m]) for k in kinds)
+    skipped_by_kind = {}
+    for k in kinds:
+        skipped_by_kind[k.name] = skipped_by_kind.get(k.name, 0) + int(k.skipped(node_n[k.base:k.base + k.m]))
+    skipped = sum(skipped_by_kind.values())
 
     # ---- stage 1: vertex map, valid blocks, node lists ---------------------------------
     NBX, NBY, NBZ = (int(x) for x in grid.nb)
@@ -1394,7 +1397,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         "nodes": {k.name: {"input": int(k.n_input), "after_split": int(k.m)} for k in kinds},
         "triangles": int(sum(k.n_input for k in kinds if isinstance(k, MeshNodes))),
         "triangles_after_split": int(sum(k.m for k in kinds if isinstance(k, MeshNodes))),
-        "skipped_degenerate": skipped,
+        "skipped_degenerate": skipped, "skipped_by_kind": skipped_by_kind,
         "conservative_added": n_added,
         "blocks": n_blocks,
         "batches": len(batches),

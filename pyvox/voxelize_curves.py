@@ -321,7 +321,18 @@ class CurveNodes(NodeKind):
                              "(lower sampling_rate or pass subdivisions)" % (span, int(n[i]), ctx.sampling_rate))
         self.node_n = n
         self.node_nd = nd.astype(np.uint16)
+        # spans that draw no sample (zero length); a long span's pieces past its fixed samples are
+        # skipped nodes, not skipped spans
+        zero = np.flatnonzero(n == 0)
+        if self.split and zero.size:
+            segs, cnt = np.unique(node_seg[zero], return_counts=True)
+            self.n_skipped = int(np.count_nonzero(cnt == parts[segs]))
+        else:
+            self.n_skipped = int(zero.size)
         return self.node_n
+
+    def skipped(self, n):
+        return self.n_skipped
 
     # ---- stage 1 ------------------------------------------------------------------------
     def _args(self, ctx):
@@ -706,6 +717,7 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
         "nodes": {CurveNodes.name: {"input": n_in, "after_split": int(sum(st["nodes"][CurveNodes.name]["after_split"]
                                                                           for st in metas))}},
         "triangles": 0, "triangles_after_split": 0, "skipped_degenerate": tot("skipped_degenerate"),
+        "skipped_by_kind": {CurveNodes.name: tot("skipped_degenerate")},
         "conservative_added": tot("conservative_added"), "blocks": len(bmask), "batches": tot("batches"),
         "shards": len(metas), "shard_spans": shard_spans_used, "shard_spilled_bytes": spilled,
         "peak_device_bytes": int(max((st["peak_device_bytes"] for st in metas), default=0)),

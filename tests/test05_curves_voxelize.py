@@ -58,6 +58,8 @@ def _angle_deg(a, b):
 CASES = {
     "thin adaptive": (dict(radius=0.002), dict(resolution=96, voxels_per_block=16)),
     "fixed 60": (dict(radius=0.002), dict(resolution=96, voxels_per_block=16, subdivisions=60)),
+    # spans ~100 voxels long in 4-voxel pieces, 6 samples each: most pieces draw none
+    "fixed 6, long spans": (dict(radius=0.002), dict(resolution=900, voxels_per_block=8, subdivisions=6)),
     "split pieces": (dict(radius=0.002), dict(resolution=200, voxels_per_block=8, sampling_rate=0.5)),
     "disc filled": (dict(radius=0.025), dict(resolution=64, voxels_per_block=16)),
     "normals": (dict(radius=0.002), dict(resolution=96, voxels_per_block=16, orientation="normals")),
@@ -83,6 +85,20 @@ def test_kernels_match_reference(rs, name):
         assert ref["nodes"] > c.n_segments and vol.stats["nodes"]["curve spans"]["after_split"] == ref["nodes"]
     if name == "fixed 60":
         assert vol.stats["samples"] == 60 * c.n_segments
+    if name == "fixed 6, long spans":
+        assert vol.stats["samples"] == 6 * c.n_segments and ref["nodes"] > 6 * c.n_segments
+        assert vol.stats["skipped_degenerate"] == 0
+
+
+def test_fixed_subdivisions_of_long_spans_keep_to_blocks_along_them():
+    # fixed subdivisions capped a span's pieces at their count, so a long span's few pieces each
+    # put their whole box of blocks in the block map: one diagonal span at 1024 with 4 samples
+    # listed ~130k blocks (millions at 65536, past any memory_budget; audit helper-20 F1). Pieces
+    # are at most half a block whatever the samples, and those that draw none are skipped.
+    c = pyvox.Curves([[0, 0, 0], [0, 0, 0], [1, 1, 1.0], [1, 1, 1.0]], [4], 1e-4)
+    vol = pyvox.voxelize(c, resolution=1024, voxels_per_block=8, subdivisions=4, progress=False)
+    assert vol.stats["samples"] == 12 and vol.stats["blocks"] <= 3 * 4 * 8 and len(vol.block_mask) == vol.stats["blocks"]
+    assert vol.stats["skipped_degenerate"] == 0  # the empty pieces of live spans are not degenerate spans
 
 
 def test_curves_far_from_the_world_origin_keep_their_precision(rs):

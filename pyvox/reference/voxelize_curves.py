@@ -128,14 +128,14 @@ def piece_range(part):
 # ---- curve_prepare.cl --------------------------------------------------------------------
 
 def split_counts(cp, seg, max_len, subdivisions=None, corg=None):
-    """Pieces per span (curve_split): ``ceil(v / max_len)`` when the speed bound exceeds it,
-    at most ``subdivisions``."""
+    """Pieces per span (curve_split): ``ceil(v / max_len)`` when the speed bound exceeds it
+    (with fixed ``subdivisions`` too: pieces that draw none of them are skipped)."""
     n = len(seg)
     v, _, _ = piece_hull(span_coefficients(cp, seg, corg), np.zeros(n, f32), np.ones(n, f32))
     big = (v > f32(max_len)) & np.isfinite(v)
     k = np.fmin(np.ceil(np.where(big, v, f32(0)) / f32(max_len)), f32(65535))
     k = np.where(big, k, 1).astype(np.uint32)
-    return np.minimum(k, np.uint32(subdivisions)) if subdivisions else k
+    return k
 
 
 def nodes(parts):
@@ -168,6 +168,7 @@ def curve_prepare(cp, seg, node_seg, node_part, radius, rate8, subdivisions, dis
         r = np.fmax(radius[s[:, 1]], radius[s[:, 2]])
         area = ((_PI * r) * r) * (rate8 * rate8)
         nd = np.where(area > 1, np.fmin(np.ceil(area), f32(disc_max)), 1).astype(np.int64)
+    live &= nt > 0  # a piece with none of a span's fixed samples: skipped
     return np.where(live, nt, 0), np.where(live, nd, 1)
 
 
