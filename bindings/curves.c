@@ -19,12 +19,32 @@
 static inline float pv_mn(float a, float b) { return b < a ? b : a; }  /* np.minimum without NaN */
 static inline float pv_mx(float a, float b) { return b > a ? b : a; }
 
-PV_NO_CONTRACT static void pv_bounds(const float *p, const float *rad, const npy_int32 *idx, npy_intp S, float lo[3], float hi[3])
+/* A bound on a span's speed |c'(t)| (world units a unit of t), in double: the largest of its
+ * derivative's three Bezier controls, 3 (b_{i+1} - b_i) = (p2 - p0) / 2,
+ * 3 (p2 - p1) - (p3 - p1) / 2 - (p2 - p0) / 2 and (p3 - p1) / 2 (the derivative lies in
+ * their hull). */
+static double pv_speed_bound(const float *p, const npy_int32 *ix)
+{
+    double n[3] = {0.0, 0.0, 0.0};
+    for (int k = 0; k < 3; ++k) {
+        double p0 = p[3 * ix[0] + k], p1 = p[3 * ix[1] + k], p2 = p[3 * ix[2] + k], p3 = p[3 * ix[3] + k];
+        double c0 = 0.5 * (p2 - p0), c2 = 0.5 * (p3 - p1), c1 = 3.0 * (p2 - p1) - c0 - c2;
+        n[0] += c0 * c0; n[1] += c1 * c1; n[2] += c2 * c2;
+    }
+    return sqrt(fmax(fmax(n[0], n[1]), n[2]));
+}
+
+PV_NO_CONTRACT static void pv_bounds(const float *p, const float *rad, const npy_int32 *idx, npy_intp S, float lo[3],
+                                     float hi[3], double *vmax)
 {
     const float sixth = (float)(1.0 / 6.0);
     for (npy_intp s = 0; s < S; ++s) {
         const npy_int32 *ix = idx + 4 * s;
         float r = pv_mx(rad[ix[1]], rad[ix[2]]);
+        if (vmax) {
+            double v = pv_speed_bound(p, ix);
+            if (v > *vmax) *vmax = v;
+        }
         for (int k = 0; k < 3; ++k) {
             float p0 = p[3 * ix[0] + k], p1 = p[3 * ix[1] + k], p2 = p[3 * ix[2] + k], p3 = p[3 * ix[3] + k];
             float d1 = p2 - p0, d2 = p3 - p1;
@@ -43,25 +63,32 @@ typedef struct {
     const npy_int32 *idx;
     npy_intp S;
     float lo[3], hi[3];
+    double vmax;
+    int speed;
 } pv_bounds_part;
 
 static void *pv_bounds_run(void *arg)
 {
     pv_bounds_part *q = (pv_bounds_part *)arg;
-    pv_bounds(q->p, q->rad, q->idx, q->S, q->lo, q->hi);
+    pv_bounds(q->p, q->rad, q->idx, q->S, q->lo, q->hi, q->speed ? &q->vmax : NULL);
     return NULL;
 }
 
 /* curve_bounds(points (P, 3) float32, radius (P,) float32, index (S, 4) int32, lo (3,) float32,
- * hi (3,) float32[, threads]): lo/hi updated in place with every span's grown control box. */
+ * hi (3,) float32[, threads[, speed (1,) float64]]): lo/hi updated in place with every span's
+ * grown control box; speed, where given, raised to the largest span's speed bound. */
 PyObject *pv_curve_bounds(PyObject *self, PyObject *args)
 {
-    PyArrayObject *pts, *rad, *idx, *lo, *hi;
+    PyArrayObject *pts, *rad, *idx, *lo, *hi, *spd = NULL;
     int threads = 1;
     (void)self;
-    if (!PyArg_ParseTuple(args, "O!O!O!O!O!|i", &PyArray_Type, &pts, &PyArray_Type, &rad, &PyArray_Type, &idx,
-                          &PyArray_Type, &lo, &PyArray_Type, &hi, &threads))
+    if (!PyArg_ParseTuple(args, "O!O!O!O!O!|iO!", &PyArray_Type, &pts, &PyArray_Type, &rad, &PyArray_Type, &idx,
+                          &PyArray_Type, &lo, &PyArray_Type, &hi, &threads, &PyArray_Type, &spd))
         return NULL;
+    if (spd && (PyArray_TYPE(spd) != NPY_FLOAT64 || PyArray_SIZE(spd) != 1 || !PyArray_ISWRITEABLE(spd))) {
+        PyErr_SetString(PyExc_ValueError, "curve_bounds: speed must be a writable (1,) float64 array");
+        return NULL;
+    }
     if (PyArray_TYPE(pts) != NPY_FLOAT32 || PyArray_NDIM(pts) != 2 || PyArray_DIM(pts, 1) != 3 || !PyArray_IS_C_CONTIGUOUS(pts)
         || PyArray_TYPE(rad) != NPY_FLOAT32 || PyArray_NDIM(rad) != 1 || PyArray_DIM(rad, 0) != PyArray_DIM(pts, 0)
         || !PyArray_IS_C_CONTIGUOUS(rad) || PyArray_TYPE(idx) != NPY_INT32 || PyArray_NDIM(idx) != 2
@@ -87,6 +114,8 @@ PyObject *pv_curve_bounds(PyObject *self, PyObject *args)
         parts[t].idx = ix + 4 * (S * t / T);
         parts[t].S = S * (t + 1) / T - S * t / T;
         for (int k = 0; k < 3; ++k) { parts[t].lo[k] = ((float *)PyArray_DATA(lo))[k]; parts[t].hi[k] = ((float *)PyArray_DATA(hi))[k]; }
+        parts[t].vmax = spd ? *(double *)PyArray_DATA(spd) : 0.0;  /* max is exact in any order */
+        parts[t].speed = spd != NULL;
     }
     Py_BEGIN_ALLOW_THREADS
     pv_run_parts(pv_bounds_run, parts, sizeof(parts[0]), T);
@@ -97,6 +126,8 @@ PyObject *pv_curve_bounds(PyObject *self, PyObject *args)
             *l = pv_mn(*l, parts[t].lo[k]);
             *h = pv_mx(*h, parts[t].hi[k]);
         }
+    for (int t = 0; spd && t < T; ++t)
+        if (parts[t].vmax > *(double *)PyArray_DATA(spd)) *(double *)PyArray_DATA(spd) = parts[t].vmax;
     Py_RETURN_NONE;
 }
 

@@ -170,20 +170,34 @@ def fills_discs(r_max, rate8):
     return math.pi * float(r_max) * float(r_max) * float(rate8) ** 2 > 1.0
 
 
-def _hull_bounds(c, table=None):
+def _hull_bounds(c, table=None, speed=None):
     """(2, 3) float64 box of every span's Bezier controls grown by its radius (float32, in
     C), padded by a few float32 ulps of the scene so rounding cannot put a sample outside
-    it. ``table``: the span table (:func:`pyvox.curves._segment_table`), built if None."""
+    it. ``table``: the span table (:func:`pyvox.curves._segment_table`), built if None.
+    ``speed``: a (1,) float64 array raised to the largest span speed bound (world units a
+    unit of the span's parameter; :func:`fixed_weight_divisor`)."""
     from . import _ext
     idx, _ = table if table is not None else _span_table(c)
     lo, hi = np.full(3, np.inf, np.float32), np.full(3, -np.inf, np.float32)
     # b1 = p1 + (p2 - p0) / 6, b2 = p2 - (p3 - p1) / 6 in float32 (bindings/curves.c; the
     # numpy form is in tests/test05_curves_records.py)
-    _ext.curve_bounds(np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
-                      np.ascontiguousarray(idx, np.int32), lo, hi, HOST_THREADS)
+    args = (np.ascontiguousarray(c.points, np.float32), np.ascontiguousarray(c.radius, np.float32),
+            np.ascontiguousarray(idx, np.int32), lo, hi, HOST_THREADS)
+    _ext.curve_bounds(*(args + ((speed,) if speed is not None else ())))
     lo, hi = lo.astype(np.float64), hi.astype(np.float64)
     pad = 4 * np.finfo(np.float32).eps * max(float(np.abs(np.concatenate([lo, hi])).max()), 1e-30)
     return np.stack([lo - pad, hi + pad]) + c.origin  # the points are stored from c.origin
+
+
+def fixed_weight_divisor(speed_max, h, rate8, subdivisions):
+    """The divisor of every sample weight with fixed ``subdivisions``: a sample stands for
+    ``|c'(t)| / subdivisions`` voxels of its span, ``|c'(t)| rate8 / subdivisions`` spacings,
+    which is over 1 on spans longer than ``subdivisions / rate8`` voxels; the 16-bit weight
+    holds at most 1, so all weights are divided by the scene's largest (from ``speed_max``,
+    world units, a bound on every span's speed) and stay in proportion to arc length. Lobes
+    are normalised, so a common divisor changes nothing but the weights' rounding; it is 1
+    where no span is that long (the volume's bits then do not change)."""
+    return max(1.0, float(speed_max) / float(h) * float(rate8) / float(subdivisions))
 
 
 #: samples a moment record holds at least (curve_emit.cl PV_RUN_MIN): the batch plan's
@@ -213,11 +227,18 @@ class CurveNodes(NodeKind):
         self.n_input = int(sum(c.n_segments for c in self.curves))
         self.uses_disc = False
         self.split = False
+        # the scene's largest span speed bound (fixed subdivisions' weights): a shard's span
+        # sets carry the whole scene's; else bbox() finds it
+        known = [getattr(c, "speed_max", None) for c in self.curves]
+        self.speed_max = max(known) if known and None not in known else None
 
     def bbox(self):
         # the span tables, kept for prepare() (which drops them): built once a voxelization
         self._tables = [_span_table(c) for c in self.curves]
-        b = np.stack([_hull_bounds(c, t) for c, t in zip(self.curves, self._tables)])
+        speed = np.zeros(1)
+        b = np.stack([_hull_bounds(c, t, speed) for c, t in zip(self.curves, self._tables)])
+        if self.speed_max is None:
+            self.speed_max = float(speed[0])
         return np.stack([b[:, 0].min(0), b[:, 1].max(0)])
 
     def passes(self):
@@ -229,6 +250,17 @@ class CurveNodes(NodeKind):
         subdiv = getattr(ctx, "subdivisions", None)
         self.subdivisions = 0 if subdiv is None else int(subdiv)
         self.rate8 = _F32(8.0 * ctx.sampling_rate)
+        # emission's rate8: with fixed subdivisions, divided by the weight divisor (only the
+        # weights' len_scale reads it there; curve_emit.cl)
+        self.weight_divisor = 1.0
+        if self.subdivisions:
+            if self.speed_max is None:  # a grid given without the scene's bounds
+                speed = np.zeros(1)
+                for c in self.curves:
+                    _hull_bounds(c, None, speed)
+                self.speed_max = float(speed[0])
+            self.weight_divisor = fixed_weight_divisor(self.speed_max, g.h, self.rate8, self.subdivisions)
+        self.rate8_emit = _F32(float(self.rate8) / self.weight_divisor)
         # each Curves' points from a multiple of CP_CHUNK, so that a chunk of points (one origin
         # cell, to_grid_cells) is one Curves'; the rows between are padding no span reads
         self.pt_base = np.cumsum([0] + [-(-c.n_points // CP_CHUNK) * CP_CHUNK for c in self.curves])
@@ -424,7 +456,7 @@ class CurveNodes(NodeKind):
             _upload_counters(pool, "cv_counters", start, base)
             rest = _place_args(c, g) + (
                     self.b_cp, self.b_corg, self.b_seg, self.b_nseg, self.b_npart, pool.get("cv_pack", 4 * self.m), self.b_rad,
-                    self.b_nrm, self.b_disc, self.rate8, _U32(self.subdivisions), np.int32(1 if self.use_normals else 0),
+                    self.b_nrm, self.b_disc, self.rate8_emit, _U32(self.subdivisions), np.int32(1 if self.use_normals else 0),
                     self.b_mat, c["skey"], c["aux"], c["orient"], c["mat"], c["mref"],
                     pool.get("masks", 64 * cap, keep=64 * base), pool.get("moms", 24 * cap), _U32(cap), pool.get("cv_counters", 4096),
                     c["brick_flag"])
@@ -567,7 +599,8 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
     vx._check_subdivisions(subdivisions)
     th = time.perf_counter()
     tables = [_span_table(c)[0] for c in curves]  # (S, 4) int32 each
-    b = np.stack([_hull_bounds(c, (t, None)) for c, t in zip(curves, tables)])
+    speed = np.zeros(1)  # the whole scene's span speed bound, for every shard (fixed weights)
+    b = np.stack([_hull_bounds(c, (t, None), speed) for c, t in zip(curves, tables)])
     bb = np.stack([b[:, 0].min(0), b[:, 1].max(0)])
     _check(np.all(np.isfinite(bb)), "the scene bounds are not finite")
     grid = vx.Grid(bb, int(resolution), int(voxels_per_block))
@@ -604,7 +637,7 @@ def voxelize_shards(curves, resolution, voxels_per_block, sampling_rate, orienta
     try:
         return _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, mat_off, grid, spill, bar,
                            plan_s, t_all, resolution, voxels_per_block, sampling_rate, orientation, conservative,
-                           device, memory_budget, seed, subdivisions)
+                           device, memory_budget, seed, subdivisions, float(speed[0]))
     finally:
         spill.close()
 
@@ -618,7 +651,7 @@ def _join(parts, field):
 
 def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, mat_off, grid, spill, bar, plan_s,
                 t_all, resolution, voxels_per_block, sampling_rate, orientation, conservative, device, memory_budget,
-                seed, subdivisions):
+                seed, subdivisions, speed_max):
     """The shard loop of :func:`voxelize_shards`: per shard its :class:`SpanSet` (points
     renumbered in C), one pass of the pipeline on its rows, its voxels to ``spill``; then
     the merge and the volume's stats (sums over the shards, peaks as maxima)."""
@@ -662,6 +695,7 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
         spans = SpanSet(*(_join(parts, f) for f in ("points", "radius", "normals", "index", "span_material")),
                         int(mat_off[-1]), origin=parts[0]["origin"],
                         parts=tuple((p["start"], p["origin"]) for p in parts))
+        spans.speed_max = speed_max  # the scene's, so that fixed weights are the one pass's
         del parts
         shard_spans_used.append(spans.n_segments)
         v = vx._pipeline(spans, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,

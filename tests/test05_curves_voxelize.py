@@ -281,6 +281,30 @@ def test_helix_voxels_follow_its_pitch(pitch):
     assert np.percentile(az_err, 95) < 3.0
 
 
+def test_fixed_subdivisions_weigh_long_spans_by_their_length():
+    """With fixed subdivisions a sample stands for |c'| / n voxels, which passes one spacing on
+    long spans; weights were clamped there (a 16-voxel span's samples weighed half, S_xx/S_yy
+    0.25 where two fibers cross one voxel for a voxel each: audit helper-20 F3). Now every
+    weight is divided by the scene's largest, so they stay in proportion to arc length."""
+    d = 0.5 + 0.3 / 64  # in the voxel both fibers cross
+    A = np.stack([np.linspace(0, 1, 5), np.full(5, d), np.full(5, d)], 1)     # 4 spans of 16 voxels
+    B = np.stack([np.full(65, d), np.linspace(0, 1, 65), np.full(65, d)], 1)  # 64 spans of 1 voxel
+    c = pyvox.Curves(np.vstack([A, B]), [5, 65], 1e-6)
+    vol = pyvox.voxelize(c, resolution=64, voxels_per_block=16, subdivisions=64, progress=False)
+    cell = np.floor((np.full(3, d) - vol.origin) / vol.voxel_size).astype(int)
+    i = np.flatnonzero((vol.coords == cell).all(1))[0]
+    assert vol.count[i] == 4 + 64                 # A: 4 samples of 0.25 voxel, B: 64 of 1/64
+    ratio = vol.sggx[i, 0] / vol.sggx[i, 1]
+    assert abs(ratio - 1.0) < 5e-3, ratio
+    ref = _reference([c], vol, subdivisions=64)
+    _assert_same(vol, ref)
+    assert np.abs(vol.sggx[i] - ref["sggx"][i]).max() < 1e-4
+    # short spans only: the divisor is 1 and the weights are those of before
+    short = pyvox.voxelize(pyvox.Curves(B, [65], 1e-6), resolution=64, voxels_per_block=16, subdivisions=64,
+                           progress=False)
+    _assert_same(short, _reference([pyvox.Curves(B, [65], 1e-6)], short, subdivisions=64))
+
+
 def test_length_weights_undo_uneven_parametrisation():
     """Two straight fibers cross the same voxels, one evenly parametrised along x, one
     along y with control points bunched at one end, so its samples are denser there. With

@@ -188,8 +188,22 @@ def block_ranges(cp, seg, node_seg, node_part, radius, V, nb, grow, corg=None):
 
 # ---- curve_emit.cl ---------------------------------------------------------------------
 
+def speed_bound(cp, seg, corg=None):
+    """The largest span speed bound |c'(t)| <= max of the derivative's Bezier controls
+    ((p2 - p0) / 2, 3 (p2 - p1) - (p3 - p1) / 2 - (p2 - p0) / 2, (p3 - p1) / 2), in grid units,
+    float64 (bindings/curves.c pv_speed_bound from the world points)."""
+    seg = np.asarray(seg, np.int64)
+    g = np.asarray(cp, np.float64)
+    if corg is not None:
+        g = g + np.repeat(np.asarray(corg, np.float64), CP_CHUNK, axis=0)[:len(g)]
+    p0, p1, p2, p3 = (g[seg[:, k]] for k in range(4))
+    c0, c2 = 0.5 * (p2 - p0), 0.5 * (p3 - p1)
+    c1 = 3.0 * (p2 - p1) - c0 - c2
+    return float(np.sqrt(max((c * c).sum(axis=1).max() for c in (c0, c1, c2))))
+
+
 def sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, normals, disc, rate8, use_normals,
-                  subdivisions=None, corg=None):
+                  subdivisions=None, corg=None, weight_divisor=1.0):
     """Every sample of every node, in the kernel's order (node, step, disc point).
 
     Returns
@@ -212,7 +226,7 @@ def sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, normals, disc, r
     if subdivisions:
         first = piece_first(pj, pk, subdivisions)
         t = ((first + it.astype(np.int64)).astype(f32) + f32(0.5)) / f32(subdivisions)
-        len_scale = np.full(len(t), rate8 / f32(subdivisions), f32)
+        len_scale = np.full(len(t), f32(float(rate8) / weight_divisor) / f32(subdivisions), f32)
     else:
         t = (pj.astype(f32) + (it + f32(0.5)) / snt.astype(f32)) / pk.astype(f32)
         len_scale = rate8 / (snt.astype(np.uint32) * pk).astype(f32)
@@ -310,8 +324,11 @@ def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=No
     nd = np.where(nt > 0, nd, 0)
     disc = disc_directions() if (nd > 1).any() else None
     nrm = None if normals is None else np.asarray(normals, f32)
+    # fixed subdivisions: weights divided by the largest (a speed bound of every span, here
+    # from the grid coordinates in float64), so that they stay in proportion to arc length
+    div = max(1.0, speed_bound(cp, seg, corg) * float(rate8) / subdivisions) if subdivisions and len(seg) else 1.0
     q, d, wq, node = sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, nrm, disc, rate8,
-                                   orientation == "normals", subdivisions, corg)
+                                   orientation == "normals", subdivisions, corg, weight_divisor=div)
     org = None if corg is None else span_origin(seg[node_seg[node]], corg)
     mat = None if seg_material is None else np.asarray(seg_material)[node_seg[node]]
     out = voxelize_samples(q, d, wq, dims, mat, runs=sample_runs(q, node, dims, org=org) if merge_runs else None,
