@@ -577,3 +577,109 @@ PyObject *pv_curve_to_grid(PyObject *self, PyObject *args)
     Py_END_ALLOW_THREADS
     Py_RETURN_NONE;
 }
+
+/* ---- rotation-minimising frames (pyvox/curves.py parallel_transport) ------------------- */
+
+/* a unit vector perpendicular to unit t: the axis least aligned with t (the first of equals,
+ * np.argmin), projected and normalised */
+PV_NO_CONTRACT static void pv_perp(const double *t, double *n)
+{
+    int k = 0;
+    for (int j = 1; j < 3; ++j)
+        if (fabs(t[j]) < fabs(t[k])) k = j;
+    double a[3] = {0.0, 0.0, 0.0};
+    a[k] = 1.0;
+    double d = a[0] * t[0] + a[1] * t[1] + a[2] * t[2];
+    for (int j = 0; j < 3; ++j) n[j] = a[j] - d * t[j];
+    double l = sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]);
+    if (l < 1e-12) { n[0] = 1.0; n[1] = 0.0; n[2] = 0.0; return; }
+    for (int j = 0; j < 3; ++j) n[j] /= l;
+}
+
+PV_NO_CONTRACT static inline double pv_dot(const double *a, const double *b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+
+/* carry normal n0 from (x0, t0) to (x1, t1) by two reflections (Wang et al. 2008), then
+ * re-orthonormalise: curves.py _transport, step for step */
+PV_NO_CONTRACT static void pv_transport(const double *x0, const double *x1, const double *t0, const double *t1, const double *n0,
+                         double *n1)
+{
+    double v1[3], nl[3], tl[3], v2[3];
+    for (int j = 0; j < 3; ++j) v1[j] = x1[j] - x0[j];
+    double c1 = pv_dot(v1, v1), s1 = c1 > 0 ? 2.0 / c1 : 0.0;
+    double a = s1 * pv_dot(v1, n0), b = s1 * pv_dot(v1, t0);
+    for (int j = 0; j < 3; ++j) { nl[j] = n0[j] - a * v1[j]; tl[j] = t0[j] - b * v1[j]; }
+    for (int j = 0; j < 3; ++j) v2[j] = t1[j] - tl[j];
+    double c2 = pv_dot(v2, v2), s2 = c2 > 0 ? 2.0 / c2 : 0.0;
+    double e = s2 * pv_dot(v2, nl);
+    for (int j = 0; j < 3; ++j) n1[j] = nl[j] - e * v2[j];
+    double f = pv_dot(n1, t1);
+    for (int j = 0; j < 3; ++j) n1[j] -= f * t1[j];
+    double l = sqrt(pv_dot(n1, n1));
+    if (l < 1e-12) { pv_perp(t1, n1); return; }
+    for (int j = 0; j < 3; ++j) n1[j] /= l;
+}
+
+typedef struct {
+    const double *p, *t;
+    const npy_int64 *counts, *offsets;
+    double *n;
+    npy_intp c0, c1;
+} pv_transport_part;
+
+static void *pv_transport_run(void *arg)
+{
+    pv_transport_part *q = (pv_transport_part *)arg;
+    for (npy_intp c = q->c0; c < q->c1; ++c) {
+        npy_int64 s = q->offsets[c], n = q->counts[c];
+        if (n < 1) continue;
+        pv_perp(q->t + 3 * s, q->n + 3 * s);
+        for (npy_int64 i = s + 1; i < s + n; ++i)
+            pv_transport(q->p + 3 * (i - 1), q->p + 3 * i, q->t + 3 * (i - 1), q->t + 3 * i, q->n + 3 * (i - 1),
+                         q->n + 3 * i);
+    }
+    return NULL;
+}
+
+/* curve_transport(points (P,3) float64, tangents (P,3) float64, counts (C,) int64, offsets
+ * (C+1,) int64, normals (P,3) float64 out[, threads]): each curve's first normal
+ * perpendicular to its tangent, then carried along it point by point (sequential within a
+ * curve, curves on threads). */
+PyObject *pv_curve_transport(PyObject *self, PyObject *args)
+{
+    PyArrayObject *pts, *tan, *cnt, *off, *nrm;
+    int threads = 1;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!O!O!O!|i", &PyArray_Type, &pts, &PyArray_Type, &tan, &PyArray_Type, &cnt,
+                          &PyArray_Type, &off, &PyArray_Type, &nrm, &threads))
+        return NULL;
+    npy_intp P = PyArray_NDIM(pts) == 2 ? PyArray_DIM(pts, 0) : -1, C = PyArray_SIZE(cnt);
+    int ok = P >= 0 && PyArray_DIM(pts, 1) == 3;
+    PyArrayObject *f64[3] = {pts, tan, nrm};
+    for (int k = 0; k < 3 && ok; ++k)
+        ok = PyArray_TYPE(f64[k]) == NPY_FLOAT64 && PyArray_IS_C_CONTIGUOUS(f64[k]) && PyArray_SIZE(f64[k]) == 3 * P;
+    ok = ok && PyArray_ISWRITEABLE(nrm) && PyArray_TYPE(cnt) == NPY_INT64 && PyArray_TYPE(off) == NPY_INT64
+         && PyArray_IS_C_CONTIGUOUS(cnt) && PyArray_IS_C_CONTIGUOUS(off) && PyArray_SIZE(off) == C + 1;
+    if (!ok) {
+        PyErr_SetString(PyExc_ValueError, "curve_transport: (P,3) float64 points, tangents and writable normals, "
+                                          "(C,) int64 counts and (C+1,) int64 offsets, contiguous");
+        return NULL;
+    }
+    const npy_int64 *c = PyArray_DATA(cnt), *o = PyArray_DATA(off);
+    for (npy_intp i = 0; i < C; ++i)
+        if (c[i] < 0 || o[i] < 0 || o[i] + c[i] > P) {
+            PyErr_SetString(PyExc_ValueError, "curve_transport: a curve's points lie outside the point array");
+            return NULL;
+        }
+    int T = (P < 65536 || threads < 1) ? 1 : (threads > 64 ? 64 : threads);
+    if (T > C) T = C > 0 ? (int)C : 1;
+    pv_transport_part parts[64];
+    for (int t = 0; t < T; ++t) {
+        parts[t].p = PyArray_DATA(pts); parts[t].t = PyArray_DATA(tan);
+        parts[t].counts = c; parts[t].offsets = o; parts[t].n = PyArray_DATA(nrm);
+        parts[t].c0 = C * t / T; parts[t].c1 = C * (t + 1) / T;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    pv_run_parts(pv_transport_run, parts, sizeof(parts[0]), T);
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}

@@ -15,6 +15,8 @@ static PyMethodDef methods[] = {
      "lo/hi updated in place (pyvox/voxelize_curves.py)"},
     {"curve_span_rows", pv_curve_span_rows, METH_VARARGS,
      "curve_span_rows(points, radius, index, origin, h, V, nb, out): (4, S) int16 block rows a span can meet"},
+    {"curve_transport", pv_curve_transport, METH_VARARGS,
+     "curve_transport(points, tangents, counts, offsets, normals[, threads]): rotation-minimising normals"},
     {"curve_row_counts", pv_curve_row_counts, METH_VARARGS,
      "curve_row_counts(rows, NBY, counts): spans meeting each block row, added to counts"},
     {"curve_shard_lists", pv_curve_shard_lists, METH_VARARGS,

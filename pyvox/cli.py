@@ -148,17 +148,27 @@ def _cmd_lod(args):
 _CURVE_EXT = (".tfx", ".bcc")
 
 
-def _obj_has_faces(path):
-    """Whether an OBJ file holds faces (``f``); one that holds none but polylines (``l``)
-    is read as curves."""
-    lines = False
+def _obj_records(path):
+    """(faces, polylines): whether an OBJ file holds ``f`` and ``l`` records."""
+    faces = lines = False
     with open(path, "rb") as f:
         for line in f:
             s = line.lstrip()
-            if s.startswith(b"f ") or s.startswith(b"f\t"):
-                return True
+            faces = faces or s.startswith(b"f ") or s.startswith(b"f\t")
             lines = lines or s.startswith(b"l ") or s.startswith(b"l\t")
-    return not lines
+            if faces and lines:
+                break
+    return faces, lines
+
+
+def _obj_has_faces(path):
+    """Whether an OBJ file holds faces (``f``); one that holds none but polylines (``l``)
+    is read as curves. One with both is a mesh, and says that its polylines are left out."""
+    faces, lines = _obj_records(path)
+    if faces and lines:
+        print("pyvox voxelize: %s holds faces and polylines; it is read as a mesh and its polylines are not "
+              "voxelized (give them in an OBJ file of their own)" % path, file=sys.stderr)
+    return faces or not lines
 
 
 def load_primitives(path, curve_radius=0.0):

@@ -27,6 +27,7 @@ Conversions to Catmull-Rom (``convert``):
 Every reader raises ``ValueError`` naming the file and what is wrong with it (truncated,
 wrong magic, counts that disagree with the size) instead of returning garbage.
 """
+import functools
 import json
 import os
 import struct
@@ -42,6 +43,22 @@ _TFX3_HEADER = 296
 _BCC_HEADER = 64
 _BCC_TYPES = ("C0", "BS", "PL")
 _CONVERT = ("interpolate", "exact")
+
+
+def _names_file(reader):
+    """A reader whose ValueErrors name the file: those of ``Curves``' own checks (a NaN
+    point, a closed curve of 2 points, arrays that disagree) did not, so with several inputs
+    a user could not tell which one failed."""
+    @functools.wraps(reader)
+    def read(path, *args, **kwargs):
+        try:
+            return reader(path, *args, **kwargs)
+        except ValueError as exc:
+            name = os.fspath(path)
+            if name in str(exc):
+                raise
+            raise ValueError("%s: %s" % (name, exc)) from exc
+    return read
 
 
 def load(path, radius=0.0, convert="interpolate", samples_per_segment=1):
@@ -90,6 +107,7 @@ def _read(path):
 
 
 # ---- TressFX ---------------------------------------------------------------------------
+@_names_file
 def read_tfx(path, radius=0.0):
     """TressFX 3.x or 4.x strands: every strand has ``numVerticesPerStrand`` points."""
     data = _read(path)
@@ -174,6 +192,7 @@ def read_bcc_raw(path):
     return {"type": ctype, "points": points, "counts": counts, "closed": closed, "info": info}
 
 
+@_names_file
 def read_bcc(path, radius=0.0, convert="interpolate", samples_per_segment=1):
     """Read a BCC file as Catmull-Rom :class:`Curves` (see the module doc for ``convert``)."""
     if convert not in _CONVERT:
@@ -300,6 +319,7 @@ def write_bcc(curves, path):
 
 
 # ---- OBJ polylines ---------------------------------------------------------------------
+@_names_file
 def read_obj(path, radius=0.0, convert="interpolate"):
     """OBJ ``l`` records as curves; chained 2-vertex records (``l a b``, ``l b c``) are joined."""
     if convert not in _CONVERT:
@@ -310,7 +330,7 @@ def read_obj(path, radius=0.0, convert="interpolate"):
         raise ValueError("%s: not a text OBJ file (%s)" % (path, exc)) from exc
     if text.rstrip().endswith("\\"):
         raise ValueError("%s: the file ends inside a continued line: truncated" % path)
-    verts, lines = [], []
+    verts, lines, faces = [], [], 0
     logical = list(_logical_lines(text))
     if logical and logical[-1][2] and not text.endswith("\n"):
         raise ValueError("%s: the file stops without a newline inside a continued record: truncated" % path)
@@ -328,11 +348,22 @@ def read_obj(path, radius=0.0, convert="interpolate"):
                     raise ValueError("a polyline needs at least 2 vertices")
                 ids = [int(f.split("/")[0]) for f in fields[1:]]
                 n = len(verts)
+                if 0 in ids:
+                    raise ValueError("vertex index 0: OBJ indices start at 1 (or count back from -1)")
+                back = [i for i in ids if i < 0 and n + i < 0]
+                if back:
+                    raise ValueError("vertex index %d counts back past the %d vertices before it" % (back[0], n))
                 lines.append((no, [i - 1 if i > 0 else n + i for i in ids]))
+            elif fields[0] == "f":
+                faces += 1
         except ValueError as exc:
             raise ValueError("%s line %d: %s" % (path, no, exc)) from exc
     if not lines:
         raise ValueError("%s: no 'l' polyline records" % path)
+    if faces:
+        import warnings
+        warnings.warn("%s: its %d faces are not curves and are left out (pyvox.Mesh.load reads them)" % (path, faces),
+                      stacklevel=3)
     v = np.array(verts, np.float64).reshape(-1, 3)
     polys = []
     for no, ids in lines:
@@ -405,6 +436,7 @@ def _check_origin(path, origin):
         raise ValueError("%s: its curves' origin must be 3 finite floats, got %r" % (path, origin))
 
 
+@_names_file
 def read_npz(path):
     """Read a ``.npz`` written by :func:`write_npz`."""
     # np.load treats a non-zip file as a pickle and fails with a misleading message.

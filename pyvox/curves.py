@@ -56,8 +56,17 @@ def _stored_points(points, origin, stored):
             centre = 0.5 * (lo + hi)
             if np.abs(centre).max() > _FAR * (hi - lo).max():
                 origin = centre
-    origin = np.asarray(origin, np.float64).reshape(3)
+    origin = np.asarray(origin, np.float64)
+    _check(origin.size == 3, "origin must be 3 numbers, got %s" % (origin.tolist(),))
+    origin = origin.reshape(3)
     _check(np.isfinite(origin).all(), "origin must be finite, got %s" % (origin,))
+    if p.dtype.kind == "f" and p.dtype.itemsize > 4 and p.ndim == 2 and p.shape[1] == 3 and p.size:
+        with np.errstate(invalid="ignore", over="ignore"):
+            far = np.abs(p - origin).max(axis=1) > float(np.finfo(np.float32).max)
+        if far.any():  # finite here, but float32 (the stored points) would make it Inf
+            i = int(np.flatnonzero(far)[0])
+            raise ValueError("point %d is %s, past float32's range (about 3.4e38), in which curves are stored"
+                             % (i, p[i].tolist()))
     if not origin.any():
         return np.ascontiguousarray(p, dtype=np.float32), origin.copy()
     return np.ascontiguousarray(np.asarray(p, np.float64) - origin, dtype=np.float32), origin.copy()
@@ -106,12 +115,16 @@ class Curves:
                  ends="duplicate", origin=None, _stored=False):
         _check(ends in _ENDS, "ends must be one of %s, got %r" % (_ENDS, ends))
         self.ends = ends
+        kind = np.asarray(points).dtype.kind if not _stored else "f"
+        _check(kind in "fiu", "points must be real numbers, got dtype %s" % np.asarray(points).dtype)
         points, self.origin = _stored_points(points, origin, _stored)
         _check(points.ndim == 2 and points.shape[1] == 3, "points must be (P, 3), got %s" % (points.shape,))
         counts_in = np.asarray(counts)
         _check(counts_in.ndim == 1, "counts must be 1-D, got shape %s" % (counts_in.shape,))
         _check(counts_in.size == 0 or np.issubdtype(counts_in.dtype, np.integer),
                "counts must be integers, got dtype %s" % counts_in.dtype)
+        _check(counts_in.size == 0 or counts_in.dtype.kind == "i" or int(counts_in.max()) < 2**63,
+               "counts must fit int64, got %r" % (counts_in.max() if counts_in.size else None))
         counts = counts_in.astype(np.int64)
         n_pts, n_cur = points.shape[0], counts.shape[0]
         if n_cur and counts.min() < 2:
@@ -127,10 +140,13 @@ class Curves:
         self.offsets = np.zeros(n_cur + 1, np.int64)
         np.cumsum(counts, out=self.offsets[1:])
 
-        if closed is None or np.ndim(closed) == 0:
-            self.closed = np.full(n_cur, bool(closed), dtype=bool)
+        cl = np.asarray(False if closed is None else closed)
+        _check(cl.dtype.kind in "bui", "closed must be a bool or bools (or 0/1), got %r" % (closed,))
+        _check(cl.dtype.kind == "b" or np.isin(cl, (0, 1)).all(), "closed must be bools (or 0/1), got %r" % (closed,))
+        if cl.ndim == 0:
+            self.closed = np.full(n_cur, bool(cl), dtype=bool)
         else:
-            self.closed = np.asarray(closed, dtype=bool).reshape(-1)
+            self.closed = cl.astype(bool).reshape(-1)
             _check(self.closed.shape == (n_cur,), "closed must be a bool or (%d,) bools, got %s"
                    % (n_cur, np.shape(closed)))
         short = self.closed & (counts < 3)
@@ -159,8 +175,29 @@ class Curves:
             _check(m.size == 0 or np.issubdtype(m.dtype, np.integer), "material_ids must be integers")
             if m.size and m.min() < 0:
                 raise ValueError("material_ids[%d] is negative" % _first_bad(m < 0))
+            if m.size and int(m.max()) > 2**32 - 2:  # uint32, and one past the largest still counts
+                raise ValueError("material_ids[%d] is %d, past the uint32 ids the volume stores"
+                                 % (_first_bad(m > 2**32 - 2), int(m.max())))
             self.material_ids = m.astype(np.uint32)
         self._segments = None
+        # read-only, as a Mesh's: an edit in place would skip every check above (a NaN point set
+        # afterwards was voxelized silently); a float32 array passed in is used as it is, shared
+        for name in self._FIXED:
+            a = getattr(self, name)
+            if isinstance(a, np.ndarray):  # a view: the caller's own array keeps its flags
+                a = a.view()
+                a.flags.writeable = False
+                setattr(self, name, a)
+        self._sealed = True
+
+    #: the arrays a Curves fixes at construction (checked once; make a new Curves to change them)
+    _FIXED = ("points", "counts", "offsets", "closed", "radius", "normals", "material_ids", "origin")
+
+    def __setattr__(self, name, value):
+        if name in self._FIXED and self.__dict__.get("_sealed"):
+            raise AttributeError("Curves.%s is fixed once the curves are made (they are checked once): make a new "
+                                 "Curves" % name)
+        object.__setattr__(self, name, value)
 
     @staticmethod
     def _curve_of(counts, point):
@@ -169,16 +206,19 @@ class Curves:
     def _per_point_radius(self, radius):
         r = np.asarray(radius, dtype=np.float64)
         n_pts, n_cur = self.points.shape[0], self.counts.shape[0]
+        f32max = float(np.finfo(np.float32).max)
         if r.ndim == 0:
             _check(np.isfinite(r) and r >= 0, "radius must be finite and >= 0, got %r" % float(r))
+            _check(r <= f32max, "radius %r is past float32's range, in which curves are stored" % float(r))
             return np.full(n_pts, r, dtype=np.float32)
         _check(r.ndim == 1 and r.shape[0] in (n_cur, n_pts),
                "radius must be a scalar, (C,)=(%d,) or (P,)=(%d,), got %s" % (n_cur, n_pts, r.shape))
-        bad = ~(np.isfinite(r) & (r >= 0))
+        bad = ~(np.isfinite(r) & (r >= 0) & (r <= f32max))
         what = "curve" if r.shape[0] == n_cur else "point"
         if bad.any():
             i = _first_bad(bad)
-            raise ValueError("radius of %s %d is %r; it must be finite and >= 0" % (what, i, float(r[i])))
+            raise ValueError("radius of %s %d is %r; it must be finite, >= 0 and within float32's range"
+                             % (what, i, float(r[i])))
         if what == "curve":
             r = np.repeat(r, self.counts)
         return r.astype(np.float32)
@@ -481,7 +521,9 @@ def _any_perpendicular(t):
 def parallel_transport(points, tangents, counts, offsets, closed):
     """Rotation-minimising normals along every curve (double reflection, Wang et al. 2008).
 
-    Vectorized across curves: step ``k`` advances every curve longer than ``k`` at once.
+    The walk along each curve in C (``_ext.curve_transport``, curves on threads: one curve of
+    100k points took 6.0 s in the numpy loop over its points), the closing correction of
+    closed curves vectorized; :func:`parallel_transport_numpy` is the numpy form.
 
     Parameters
     ----------
@@ -493,6 +535,20 @@ def parallel_transport(points, tangents, counts, offsets, closed):
     -------
     normals : (P, 3) float64, unit, perpendicular to the tangents
     """
+    from . import _ext
+    points = np.ascontiguousarray(points, np.float64)
+    tangents = np.ascontiguousarray(tangents, np.float64)
+    normals = np.zeros_like(points)
+    if points.shape[0] == 0:
+        return normals
+    _ext.curve_transport(points, tangents, np.ascontiguousarray(counts, np.int64),
+                         np.ascontiguousarray(offsets, np.int64), normals, HOST_THREADS)
+    return _close_frames(points, tangents, counts, offsets, closed, normals)
+
+
+def parallel_transport_numpy(points, tangents, counts, offsets, closed):
+    """:func:`parallel_transport` in numpy, vectorized across curves (step ``k`` advances
+    every curve longer than ``k`` at once): the reference of the C walk."""
     normals = np.zeros_like(points)
     if points.shape[0] == 0:
         return normals
@@ -504,6 +560,12 @@ def parallel_transport(points, tangents, counts, offsets, closed):
         act = order[: int(np.searchsorted(-sorted_counts, -k, side="left"))]
         i = starts[act] + k
         normals[i] = _transport(points[i - 1], points[i], tangents[i - 1], tangents[i], normals[i - 1])
+    return _close_frames(points, tangents, counts, offsets, closed, normals)
+
+
+def _close_frames(points, tangents, counts, offsets, closed, normals):
+    """A closed curve's frames turned back, evenly along it, by the angle they miss by."""
+    starts = offsets[:-1]
     if closed.any():
         c = np.flatnonzero(closed)
         first, last = starts[c], starts[c] + counts[c] - 1

@@ -42,9 +42,27 @@ _KINDS = ("flat", "folded", "hanging")
 
 
 def _positive_int(value, name, minimum=1):
-    if isinstance(value, (bool, np.bool_)) or int(value) != value or value < minimum:
+    try:
+        whole = not isinstance(value, (bool, np.bool_)) and math.isfinite(value) and int(value) == value
+    except (TypeError, ValueError, OverflowError):
+        whole = False
+    if not whole or value < minimum:
         raise ValueError("%s must be an integer >= %d, got %r" % (name, minimum, value))
     return int(value)
+
+
+def _finite(value, name):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError("%s must be a number, got %r" % (name, value)) from None
+    if not math.isfinite(v):
+        raise ValueError("%s must be finite, got %r" % (name, value))
+    return v
+
+
+def _seed(seed):
+    return _positive_int(seed, "seed", 0)
 
 
 def _positive(value, name, allow_zero=False):
@@ -115,10 +133,11 @@ def fabric(kind="flat", n_warp=4, n_weft=4, spacing=1.0, yarn_radius=0.3, crimp=
     crimp = yarn_radius if crimp is None else _positive(crimp, "crimp", allow_zero=True)
     length_x, length_y = int(n_weft) * spacing, int(n_warp) * spacing
     geo = dict(spacing=spacing, yarn_radius=yarn_radius, crimp=crimp, plies=int(plies),
-               fibers_per_ply=int(fibers_per_ply), ply_twist=float(ply_twist), fiber_twist=float(fiber_twist),
+               fibers_per_ply=int(fibers_per_ply), ply_twist=_finite(ply_twist, "ply_twist"),
+               fiber_twist=_finite(fiber_twist, "fiber_twist"),
                eps=_positive(density_eps, "density_eps", allow_zero=True),
                beta=_positive(density_beta, "density_beta"), k=int(points_per_spacing),
-               n_warp=int(n_warp), n_weft=int(n_weft), seed=int(seed))
+               n_warp=int(n_warp), n_weft=int(n_weft), seed=_seed(seed))
     geo["fiber_radius"] = (_positive(fiber_radius, "fiber_radius") if fiber_radius is not None else
                            0.8 * _ply_geometry(yarn_radius, int(plies))[1] / math.sqrt(int(fibers_per_ply)))
     profile = _Profile(kind, length_x, fold_angle, fold_radius, fold_wavelength, fold_amplitude)
@@ -269,6 +288,10 @@ def fibers_from_yarns(curves, plies=3, fibers_per_ply=16, yarn_radius=None, fibe
         raise TypeError("curves must be a pyvox.Curves, got %s" % type(curves).__name__)
     plies = _positive_int(plies, "plies")
     fpp = _positive_int(fibers_per_ply, "fibers_per_ply")
+    if curves.n_curves == 0:
+        raise ValueError("fibers_from_yarns: the yarn curves are empty")
+    ply_twist, fiber_twist = _finite(ply_twist, "ply_twist"), _finite(fiber_twist, "fiber_twist")
+    seed = _seed(seed)
     if yarn_radius is None:
         if curves.n_points and curves.radius.min() <= 0:
             raise ValueError("the yarn curves have zero radius: pass yarn_radius")
@@ -335,7 +358,7 @@ def hair(n_strands=500, points_per_strand=16, length=1.0, scalp_radius=1.0, cap_
     length, scalp = _positive(length, "length"), _positive(scalp_radius, "scalp_radius")
     cap = _positive(cap_angle, "cap_angle")
     g = _positive(gravity, "gravity", allow_zero=True)
-    rng = np.random.default_rng(int(seed))
+    rng = np.random.default_rng(_seed(seed))
     cos_t = 1 - rng.random(n) * (1 - math.cos(min(cap, math.pi)))
     sin_t = np.sqrt(1 - cos_t ** 2)
     az = 2 * np.pi * rng.random(n)

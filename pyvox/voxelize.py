@@ -886,6 +886,15 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         if sum(p.n_segments for p in items) > limit:
             return vc.voxelize_shards(items, resolution, voxels_per_block, sampling_rate, orientation, conservative,
                                       device, memory_budget, progress, seed, subdivisions, int(limit))
+    elif blocks is None and items:  # shards are of curve-only scenes: say so where they would have applied
+        from . import voxelize_curves as vc
+        spans = sum(p.n_segments for p in items if isinstance(p, Curves))
+        limit = vc.SHARD_SPANS if shard_spans is None else shard_spans
+        if spans > limit or (shard_spans is not None and spans == 0):
+            import warnings
+            warnings.warn("shard_spans applies to scenes of curves only; this one (%d curve spans and %d other "
+                          "primitives) runs in one pass" % (spans, sum(not isinstance(p, Curves) for p in items)),
+                          RuntimeWarning, stacklevel=2)
     return _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
                      memory_budget, progress, seed, blocks, plan_only=False, subdivisions=subdivisions)
 
@@ -923,6 +932,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     for k in kinds:
         k.mat_base = n_materials
         n_materials += k.n_materials
+    _check(n_materials <= 2**32 - 1, "the scene's primitives number their materials past uint32 (%d ids, each "
+           "primitive's offset past the previous ones'); renumber them from 0" % n_materials)
     if grid is None:
         bb = np.stack([k.bbox() for k in kinds])
         _check(np.all(np.isfinite(bb)), "the scene bounds are not finite")

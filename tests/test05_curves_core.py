@@ -150,6 +150,22 @@ def test_transport_matches_reference_loop_and_is_orthonormal(rs):
     np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1, atol=1e-5)
 
 
+def test_transport_walk_in_c_gives_the_numpy_bits(rs):
+    # the walk along each curve moved to C (one 100k-point curve: 6.0 s in the numpy loop);
+    # the same double operations in the same order: the same bits, closed curves, repeated
+    # points (zero steps) and axis-aligned tangents (the fallbacks) included
+    from pyvox import curves as C
+    pts = [rs.normal(size=(n, 3)).cumsum(axis=0) for n in (2, 7, 40, 300)]
+    pts.append(np.repeat(np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0]]), 3, axis=0))  # repeats, axis steps
+    c = Curves(np.concatenate(pts), [len(p) for p in pts], 0.01, closed=[False, True, False, True, False])
+    args = (c.points.astype(np.float64), None, c.counts, c.offsets, c.closed)
+    t = c.point_tangents().astype(np.float64)
+    t = C._unit(t, fallback=np.tile([1.0, 0, 0], (len(t), 1)))
+    args = (args[0], t) + args[2:]
+    a, b = C.parallel_transport(*args), C.parallel_transport_numpy(*args)
+    assert a.tobytes() == b.tobytes()
+
+
 def test_transport_on_a_closed_helix_closes_without_a_jump():
     # A closed curve with torsion: the raw transport frame comes back twisted.
     s = np.linspace(0, 2 * np.pi, 200, endpoint=False)
@@ -274,3 +290,41 @@ def test_curve_bounds_do_not_depend_on_threads(rs):
         _ext.curve_bounds(pts, rad, idx, lo, hi, threads)
         boxes.append(np.concatenate([lo, hi]))
     assert all(np.array_equal(b, boxes[0]) for b in boxes) and np.all(np.isfinite(boxes[0]))
+
+
+def test_extreme_and_odd_inputs_are_named(rs):
+    # audit helper-20 F8-F10, F12: values past uint32 / float32 wrapped or read as NaN, odd
+    # types were taken or failed in numpy, and arrays edited in place skipped every check
+    pts = rs.uniform(size=(20, 3))
+    with pytest.raises(ValueError, match="past the uint32 ids"):
+        Curves(pts, [10, 10], 0.01, material_ids=[2**32 + 5, 0])
+    with pytest.raises(ValueError, match="past float32's range"):
+        Curves(pts, [10, 10], 1e39)
+    with pytest.raises(ValueError, match="point 1 is .*past float32's range"):
+        Curves(np.array([[0.0, 0, 0], [5e38, 0, 0]]), [2], 0.01)
+    with pytest.raises(ValueError, match="closed must be"):
+        Curves(pts, [10, 10], 0.01, closed="no")
+    with pytest.raises(ValueError, match="real numbers"):
+        Curves(pts.astype(complex), [10, 10], 0.01)
+    with pytest.raises(ValueError, match="origin must be 3"):
+        Curves(pts, [10, 10], 0.01, origin=[0, 0])
+    with pytest.raises(ValueError, match="counts must fit int64"):
+        Curves(pts, np.array([2**64 - 1, 1], np.uint64), 0.01)
+    mine = pts.astype(np.float32)
+    c = Curves(mine, [10, 10], 0.01)
+    with pytest.raises(ValueError, match="read-only"):
+        c.points[3] = np.nan
+    with pytest.raises(ValueError, match="read-only"):
+        c.radius[:] = -1
+    with pytest.raises(AttributeError, match="make a new Curves"):
+        c.points = mine
+    mine[0] = 7.0  # the caller's own array keeps its flags
+    assert Curves(pts, [10, 10], 0.01, closed=np.array([1, 0])).closed.tolist() == [True, False]
+
+
+def test_material_ids_past_uint32_across_curve_sets_are_refused(rs):
+    import pyvox
+    a = Curves(rs.uniform(size=(10, 3)), [10], 0.01, material_ids=[2**31])
+    b = Curves(rs.uniform(size=(10, 3)), [10], 0.01, material_ids=[2**31])
+    with pytest.raises(ValueError, match="past uint32"):  # 2^31 + 1 + 2^31 + 1 ids: the offset wrapped to 1
+        pyvox.voxelize([a, b], resolution=16, voxels_per_block=8, progress=False)

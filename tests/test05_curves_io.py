@@ -202,3 +202,35 @@ def test_wrong_files(tmp_path):
         Curves.load(tmp_path / "one.obj")
     with pytest.raises(FileNotFoundError):
         Curves.load(tmp_path / "absent.tfx")
+
+
+def test_reader_errors_from_the_curves_checks_name_the_file(tmp_path):
+    # errors of Curves' own checks (a NaN point, a closed 2-point curve) did not name the file,
+    # nor did an OBJ index 0 give its own index (audit helper-20 F5, F6)
+    cases = {"nan.obj": "v 0 0 0\nv nan 0 0\nl 1 2\n", "closed2.obj": "v 0 0 0\nv 1 0 0\nl 1 2 1\n",
+             "zero.obj": "v 0 0 0\nv 1 0 0\nl 0 1\n", "back.obj": "v 0 0 0\nv 1 0 0\nl -3 1\n"}
+    want = {"nan.obj": "NaN or Inf", "closed2.obj": "closed curve 0 has 2 points", "zero.obj": "vertex index 0: OBJ",
+            "back.obj": "index -3 counts back past the 2 vertices"}
+    for name, text in cases.items():
+        p = tmp_path / name
+        p.write_text(text)
+        with pytest.raises(ValueError) as e:
+            curve_io.load(p, radius=0.01)
+        assert str(p) in str(e.value) and want[name] in str(e.value), str(e.value)
+    np.savez(tmp_path / "bad.npz", x=np.zeros(3))
+    c = Curves(np.zeros((4, 3)) + np.arange(4)[:, None], [4], 0.01)
+    c.save(tmp_path / "good.npz")
+    with np.load(tmp_path / "good.npz") as z:
+        arrs = {k: z[k] for k in z.files}
+    arrs["counts"] = np.array([5])  # counts that disagree with the points
+    np.savez(tmp_path / "counts.npz", **arrs)
+    with pytest.raises(ValueError, match=str(tmp_path / "counts.npz") + ".*counts sum to 5"):
+        curve_io.load(tmp_path / "counts.npz")
+
+
+def test_an_obj_of_faces_and_polylines_says_what_it_leaves_out(tmp_path):
+    p = tmp_path / "mixed.obj"
+    p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nl 1 4\n")
+    with pytest.warns(UserWarning, match="1 faces are not curves"):
+        c = curve_io.load(p, radius=0.01)
+    assert c.n_curves == 1

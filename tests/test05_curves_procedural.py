@@ -211,3 +211,20 @@ def test_hair_strands():
 def test_bad_generator_arguments(call, match):
     with pytest.raises((ValueError, TypeError), match=match):
         call()
+
+
+def test_procedural_inputs_are_named():
+    # audit helper-20 F12: numpy errors, or NaN twists reported as NaN points
+    with pytest.raises(ValueError, match="yarn curves are empty"):
+        procedural.fibers_from_yarns(Curves(np.zeros((0, 3)), np.zeros(0, int), 0.1))
+    with pytest.raises(ValueError, match="ply_twist must be finite"):
+        procedural.fabric(ply_twist=float("nan"))
+    with pytest.raises(ValueError, match="n_warp must be an integer"):
+        procedural.fabric(n_warp=float("nan"))
+    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+        procedural.hair(seed=-1)
+    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+        procedural.hair(seed=1.5)
+    yarn = Curves(np.stack([np.linspace(0, 4, 9), np.zeros(9), np.zeros(9)], 1), [9], 0.2)
+    with pytest.raises(ValueError, match="fiber_twist must be finite"):
+        procedural.fibers_from_yarns(yarn, fiber_twist=float("inf"))

@@ -520,6 +520,27 @@ def test_fibers_from_the_knitted_tube_voxelize():
     assert len(vol) > 1000 and vol.stats["skipped_degenerate"] == 0
 
 
+def test_shard_spans_with_a_mesh_in_the_scene_says_it_runs_in_one_pass(rs):
+    # shards are of curve-only scenes; with a mesh beside the curves shard_spans was ignored
+    # without a word (audit helper-20 F4)
+    quad = pyvox.Mesh(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float), np.array([[0, 1, 2], [0, 2, 3]]))
+    c = pyvox.Curves(_wavy(rs, 3, 10) * 0.4 + 0.5, [10] * 3, 0.002)
+    with pytest.warns(RuntimeWarning, match="shard_spans applies to scenes of curves only.*27 curve spans"):
+        vol = pyvox.voxelize([quad, c], resolution=32, voxels_per_block=8, shard_spans=5, progress=False)
+    assert "shards" not in vol.stats
+
+
+def test_cli_names_zero_length_curve_spans(tmp_path, capsys):
+    # they were called "zero-area faces", with a hint about conservative=True (audit helper-20 F7)
+    from pyvox.cli import main
+    obj = tmp_path / "deg.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 2 2 2\nl 1 2 3\nl 4 4\n")
+    rc = main(["voxelize", str(obj), "-o", str(tmp_path / "deg.npz"), "--resolution", "32", "--curve-radius", "0.01",
+               "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 0 and "zero-length curve spans drew no samples" in err and "faces" not in err, err
+
+
 def test_cli_voxelizes_a_tressfx_file(tmp_path):
     from pyvox.cli import main
     out = tmp_path / "tail.npz"
