@@ -36,13 +36,9 @@ def run_scene(name, args):
                          voxels_per_block=min(sc.voxels_per_block, args.resolution), progress=False)
     cam, rargs = evaluate.view(sc, vol, args.width, args.width, args.seed)
     gt = pyvox.render(vol, cam, spp=args.gt_spp, lod=0, progress=False, **rargs)
-    mask = metrics.mask_from_alpha(gt)
-    same = pyvox.render(vol, cam, spp=args.spp, lod=0, progress=False, **rargs)
-    other = pyvox.render(vol, cam, spp=args.spp, lod=0, progress=False,
-                         **dict(rargs, seed=evaluate.independent_seed(args.seed)))
-    return {"scene": name, "flip_same_seed": metrics.flip(gt, same, mask),
-            "flip_other_seed": metrics.flip(gt, other, mask), "l1_same_seed": metrics.l1(gt, same, mask),
-            "l1_other_seed": metrics.l1(gt, other, mask), "seconds": time.perf_counter() - t0}
+    same, other = evaluate.noise_floors(vol, cam, rargs, args.spp, gt, metrics.mask_from_alpha(gt))
+    return {"scene": name, "flip_same_seed": same["flip"], "flip_other_seed": other["flip"],
+            "l1_same_seed": same["l1"], "l1_other_seed": other["l1"], "seconds": time.perf_counter() - t0}
 
 
 def main(argv=None):

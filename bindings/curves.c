@@ -94,9 +94,10 @@ PyObject *pv_curve_bounds(PyObject *self, PyObject *args)
         || !PyArray_IS_C_CONTIGUOUS(rad) || PyArray_TYPE(idx) != NPY_INT32 || PyArray_NDIM(idx) != 2
         || PyArray_DIM(idx, 1) != 4 || !PyArray_IS_C_CONTIGUOUS(idx) || PyArray_TYPE(lo) != NPY_FLOAT32
         || PyArray_SIZE(lo) != 3 || PyArray_TYPE(hi) != NPY_FLOAT32 || PyArray_SIZE(hi) != 3
-        || !PyArray_IS_C_CONTIGUOUS(lo) || !PyArray_IS_C_CONTIGUOUS(hi)) {
+        || !PyArray_IS_C_CONTIGUOUS(lo) || !PyArray_IS_C_CONTIGUOUS(hi) || !PyArray_ISWRITEABLE(lo)
+        || !PyArray_ISWRITEABLE(hi)) {
         PyErr_SetString(PyExc_ValueError, "curve_bounds: (P,3) float32 points, (P,) float32 radius, (S,4) int32 index, "
-                                          "(3,) float32 lo and hi, contiguous");
+                                          "(3,) float32 writable lo and hi, contiguous");
         return NULL;
     }
     npy_intp P = PyArray_DIM(pts, 0), S = PyArray_DIM(idx, 0);
@@ -217,7 +218,8 @@ PyObject *pv_curve_row_counts(PyObject *self, PyObject *args)
     if (!PyArg_ParseTuple(args, "O!LO!", &PyArray_Type, &rows, &NBY, &PyArray_Type, &cnt))
         return NULL;
     if (PyArray_TYPE(rows) != NPY_INT16 || PyArray_NDIM(rows) != 2 || PyArray_DIM(rows, 0) != 4 || !PyArray_IS_C_CONTIGUOUS(rows)
-        || PyArray_TYPE(cnt) != NPY_INT64 || PyArray_NDIM(cnt) != 1 || !PyArray_IS_C_CONTIGUOUS(cnt) || NBY < 1) {
+        || PyArray_TYPE(cnt) != NPY_INT64 || PyArray_NDIM(cnt) != 1 || !PyArray_IS_C_CONTIGUOUS(cnt) || NBY < 1
+        || !PyArray_ISWRITEABLE(cnt)) {
         PyErr_SetString(PyExc_ValueError, "curve_row_counts: (4,S) int16 rows, NBY >= 1, (n_rows,) int64 counts");
         return NULL;
     }
@@ -348,9 +350,10 @@ PyObject *pv_curve_subset_points(PyObject *self, PyObject *args)
         || PyArray_TYPE(rm) != NPY_INT32 || PyArray_NDIM(rm) != 1 || !PyArray_IS_C_CONTIGUOUS(rm)
         || PyArray_TYPE(loc) != NPY_INT32 || PyArray_NDIM(loc) != 2 || PyArray_DIM(loc, 1) != 4
         || PyArray_DIM(loc, 0) != PyArray_DIM(sp, 0) || !PyArray_IS_C_CONTIGUOUS(loc)
-        || PyArray_TYPE(pid) != NPY_INT32 || PyArray_NDIM(pid) != 1 || !PyArray_IS_C_CONTIGUOUS(pid)) {
+        || PyArray_TYPE(pid) != NPY_INT32 || PyArray_NDIM(pid) != 1 || !PyArray_IS_C_CONTIGUOUS(pid)
+        || !PyArray_ISWRITEABLE(rm) || !PyArray_ISWRITEABLE(loc) || !PyArray_ISWRITEABLE(pid)) {
         PyErr_SetString(PyExc_ValueError, "curve_subset_points: (S,4) int32 index, (n,) int32 spans, (P,) int32 remap, "
-                                          "(n,4) int32 local, int32 pid");
+                                          "(n,4) int32 local, int32 pid (remap, local and pid writable)");
         return NULL;
     }
     npy_intp S = PyArray_DIM(idx, 0), n = PyArray_DIM(sp, 0), P = PyArray_DIM(rm, 0), cap = PyArray_DIM(pid, 0);
@@ -446,7 +449,8 @@ PyObject *pv_curve_segment_table(PyObject *self, PyObject *args)
         || PyArray_TYPE(cl) != NPY_BOOL || PyArray_NDIM(cl) != 1 || PyArray_DIM(cl, 0) != C || !PyArray_IS_C_CONTIGUOUS(cl)
         || PyArray_TYPE(ia) != NPY_INT32 || PyArray_NDIM(ia) != 2 || PyArray_DIM(ia, 1) != 4 || !PyArray_IS_C_CONTIGUOUS(ia)
         || (cu && (!PyArray_Check(cur_o) || PyArray_TYPE(cu) != NPY_INT32 || PyArray_NDIM(cu) != 1
-                   || PyArray_DIM(cu, 0) != PyArray_DIM(ia, 0) || !PyArray_IS_C_CONTIGUOUS(cu)))) {
+                   || PyArray_DIM(cu, 0) != PyArray_DIM(ia, 0) || !PyArray_IS_C_CONTIGUOUS(cu) || !PyArray_ISWRITEABLE(cu)))
+        || !PyArray_ISWRITEABLE(ia)) {
         PyErr_SetString(PyExc_ValueError, "curve_segment_table: (C,) int64 counts, (C+1,) int64 offsets, (C,) bool closed, "
                                           "phantom, (S,4) int32 index, (S,) int32 curve or None");
         return NULL;
@@ -549,8 +553,9 @@ PyObject *pv_curve_to_grid(PyObject *self, PyObject *args)
         || PyArray_TYPE(cpa) != NPY_FLOAT32 || PyArray_NDIM(cpa) != 2 || PyArray_DIM(cpa, 0) != P
         || PyArray_DIM(cpa, 1) != 3 || !PyArray_IS_C_CONTIGUOUS(cpa)
         || PyArray_TYPE(rda) != NPY_FLOAT32 || PyArray_SIZE(rda) != P || !PyArray_IS_C_CONTIGUOUS(rda) || !(h > 0)
+        || !PyArray_ISWRITEABLE(cpa) || !PyArray_ISWRITEABLE(rda)
         || (ca && (V < 1 || PyArray_TYPE(ca) != NPY_INT32 || PyArray_SIZE(ca) != 3 * ((P + PV_CP_CHUNK - 1) / PV_CP_CHUNK)
-                   || !PyArray_IS_C_CONTIGUOUS(ca)))) {
+                   || !PyArray_IS_C_CONTIGUOUS(ca) || !PyArray_ISWRITEABLE(ca)))) {
         PyErr_SetString(PyExc_ValueError, "curve_to_grid: (P,3) float32 points, (P,) float32 radius, (3,) float64 origin, "
                                           "h > 0, (P,3) float32 cp, (P,) float32 rad, contiguous; with corg, V >= 1 "
                                           "and (ceil(P / 8), 3) int32");
@@ -665,9 +670,10 @@ PyObject *pv_curve_transport(PyObject *self, PyObject *args)
         return NULL;
     }
     const npy_int64 *c = PyArray_DATA(cnt), *o = PyArray_DATA(off);
-    for (npy_intp i = 0; i < C; ++i)
-        if (c[i] < 0 || o[i] < 0 || o[i] + c[i] > P) {
-            PyErr_SetString(PyExc_ValueError, "curve_transport: a curve's points lie outside the point array");
+    for (npy_intp i = 0; i < C; ++i)  /* back to back, so that threads write disjoint ranges */
+        if (c[i] < 0 || o[i] < 0 || o[i] + c[i] > P || o[i + 1] != o[i] + c[i]) {
+            PyErr_SetString(PyExc_ValueError, "curve_transport: the curves' points must lie back to back in the point "
+                                              "array (offsets[i + 1] = offsets[i] + counts[i])");
             return NULL;
         }
     int T = (P < 65536 || threads < 1) ? 1 : (threads > 64 ? 64 : threads);

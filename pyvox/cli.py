@@ -149,16 +149,18 @@ _CURVE_EXT = (".tfx", ".bcc")
 
 
 def _obj_records(path):
-    """(faces, polylines): whether an OBJ file holds ``f`` and ``l`` records."""
-    faces = lines = False
+    """(faces, polylines): whether an OBJ file holds ``f`` and ``l`` records (one regex
+    search each over the mapped file: a Python loop over a mesh's lines took 0.6 s a 24 MB)."""
+    import mmap
+    import re
     with open(path, "rb") as f:
-        for line in f:
-            s = line.lstrip()
-            faces = faces or s.startswith(b"f ") or s.startswith(b"f\t")
-            lines = lines or s.startswith(b"l ") or s.startswith(b"l\t")
-            if faces and lines:
-                break
-    return faces, lines
+        try:
+            mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        except ValueError:  # an empty file cannot be mapped
+            return False, False
+        with mm:
+            return (re.search(rb"(?m)^[ \t]*f[ \t]", mm) is not None,
+                    re.search(rb"(?m)^[ \t]*l[ \t]", mm) is not None)
 
 
 def _obj_has_faces(path):

@@ -45,6 +45,16 @@ _BCC_TYPES = ("C0", "BS", "PL")
 _CONVERT = ("interpolate", "exact")
 
 
+def _caller_level():
+    """The ``stacklevel`` of the first frame outside pyvox, for a warning raised here."""
+    import sys
+    here = os.path.dirname(os.path.abspath(__file__))
+    f, level = sys._getframe(1), 1
+    while f is not None and os.path.abspath(f.f_code.co_filename).startswith(here):
+        f, level = f.f_back, level + 1
+    return level
+
+
 def _names_file(reader):
     """A reader whose ValueErrors name the file: those of ``Curves``' own checks (a NaN
     point, a closed curve of 2 points, arrays that disagree) did not, so with several inputs
@@ -363,7 +373,7 @@ def read_obj(path, radius=0.0, convert="interpolate"):
     if faces:
         import warnings
         warnings.warn("%s: its %d faces are not curves and are left out (pyvox.Mesh.load reads them)" % (path, faces),
-                      stacklevel=3)
+                      stacklevel=_caller_level())
     v = np.array(verts, np.float64).reshape(-1, 3)
     polys = []
     for no, ids in lines:

@@ -61,9 +61,11 @@ def _stored_points(points, origin, stored):
     origin = origin.reshape(3)
     _check(np.isfinite(origin).all(), "origin must be finite, got %s" % (origin,))
     if p.dtype.kind == "f" and p.dtype.itemsize > 4 and p.ndim == 2 and p.shape[1] == 3 and p.size:
-        with np.errstate(invalid="ignore", over="ignore"):
-            far = np.abs(p - origin).max(axis=1) > float(np.finfo(np.float32).max)
-        if far.any():  # finite here, but float32 (the stored points) would make it Inf
+        top = float(np.finfo(np.float32).max)
+        with np.errstate(invalid="ignore", over="ignore"):  # bounds first: no (P, 3) temporary
+            out = np.abs(np.concatenate([p.min(axis=0), p.max(axis=0)]) - np.tile(origin, 2)).max() > top
+            far = (np.abs(p - origin).max(axis=1) > top) if out else None
+        if out and far.any():  # finite here, but float32 (the stored points) would make it Inf
             i = int(np.flatnonzero(far)[0])
             raise ValueError("point %d is %s, past float32's range (about 3.4e38), in which curves are stored"
                              % (i, p[i].tolist()))
@@ -104,6 +106,9 @@ class Curves:
     closed : (C,) bool
     ends : str
 
+    The arrays are read-only and fixed once the curves are made (checked once; an array
+    passed in is copied where it would be shared): make a new ``Curves`` to change them.
+
     Raises
     ------
     ValueError
@@ -115,9 +120,11 @@ class Curves:
                  ends="duplicate", origin=None, _stored=False):
         _check(ends in _ENDS, "ends must be one of %s, got %r" % (_ENDS, ends))
         self.ends = ends
-        kind = np.asarray(points).dtype.kind if not _stored else "f"
-        _check(kind in "fiu", "points must be real numbers, got dtype %s" % np.asarray(points).dtype)
-        points, self.origin = _stored_points(points, origin, _stored)
+        given = points if _stored else np.asarray(points)
+        _check(_stored or given.dtype.kind in "fiu", "points must be real numbers, got dtype %s" % given.dtype)
+        points, self.origin = _stored_points(given, origin, _stored)
+        if not _stored and np.may_share_memory(points, given):  # the curves' own copy, as a Mesh keeps
+            points = points.copy()
         _check(points.ndim == 2 and points.shape[1] == 3, "points must be (P, 3), got %s" % (points.shape,))
         counts_in = np.asarray(counts)
         _check(counts_in.ndim == 1, "counts must be 1-D, got shape %s" % (counts_in.shape,))
@@ -161,7 +168,10 @@ class Curves:
 
         self.radius = self._per_point_radius(radius)
         if normals is not None:
+            given_n = normals
             normals = np.ascontiguousarray(normals, dtype=np.float32)
+            if not _stored and isinstance(given_n, np.ndarray) and np.may_share_memory(normals, given_n):
+                normals = normals.copy()
             _check(normals.shape == (n_pts, 3), "normals must be (%d, 3), got %s" % (n_pts, normals.shape))
             bad = ~np.isfinite(normals).all(axis=1)
             if bad.any():
@@ -180,15 +190,23 @@ class Curves:
                                  % (_first_bad(m > 2**32 - 2), int(m.max())))
             self.material_ids = m.astype(np.uint32)
         self._segments = None
-        # read-only, as a Mesh's: an edit in place would skip every check above (a NaN point set
-        # afterwards was voxelized silently); a float32 array passed in is used as it is, shared
+        self._freeze()
+
+    def _freeze(self):
+        # read-only copies, as a Mesh's: an edit in place would skip every check above (a NaN
+        # point set afterwards was voxelized silently); arrays a caller passed are copied where
+        # they would be shared, and views keep the flags of any array an internal caller shares
         for name in self._FIXED:
-            a = getattr(self, name)
-            if isinstance(a, np.ndarray):  # a view: the caller's own array keeps its flags
+            a = self.__dict__.get(name)
+            if isinstance(a, np.ndarray):
                 a = a.view()
                 a.flags.writeable = False
-                setattr(self, name, a)
+                object.__setattr__(self, name, a)
         self._sealed = True
+
+    def __setstate__(self, state):  # pickle and deepcopy (Dask ships curves so) make writable arrays
+        self.__dict__.update(state)
+        self._freeze()
 
     #: the arrays a Curves fixes at construction (checked once; make a new Curves to change them)
     _FIXED = ("points", "counts", "offsets", "closed", "radius", "normals", "material_ids", "origin")

@@ -31,7 +31,7 @@ from .fileio import write_text
 from .lod import DENSITIES, METHODS
 
 __all__ = ["compare", "markdown", "write_grid", "used_bytes", "paper_improvement", "view", "independent_seed",
-           "summarize", "table2"]
+           "noise_floors", "summarize", "table2"]
 
 
 def used_bytes(level):
@@ -153,15 +153,7 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
     if not mask.any():
         raise ValueError("the ground-truth render of %r shows nothing (empty alpha); check the camera" % sc.name)
     images = {"gt": gt}
-    t0 = time.perf_counter()
-    images["lod0"] = render(vol, cam, spp=spp, lod=0, progress=False, **rargs)
-    t_noise = time.perf_counter() - t0
-    noise = {"flip": metrics.flip(gt, images["lod0"], mask), "l1": metrics.l1(gt, images["lod0"], mask),
-             "render_seconds": t_noise}
-    images["lod0_independent"] = render(vol, cam, spp=spp, lod=0, progress=False,
-                                        **dict(rargs, seed=independent_seed(seed)))
-    noise_ind = {"flip": metrics.flip(gt, images["lod0_independent"], mask),
-                 "l1": metrics.l1(gt, images["lod0_independent"], mask), "seed": independent_seed(seed)}
+    noise, noise_ind = noise_floors(vol, cam, rargs, spp, gt, mask, images)
     say("%s: ground truth %dx%d at %d spp in %.2f s; noise floor at %d spp: FLIP %.4f, L1 %.4f (another seed: "
         "FLIP %.4f, L1 %.4f)" % (sc.name, width, height, gt_spp, t_gt, spp, noise["flip"], noise["l1"],
                                  noise_ind["flip"], noise_ind["l1"]))
@@ -228,6 +220,29 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
         _write_outputs(out, result, images, levels, methods, densities)
         say("%s: wrote %s" % (sc.name, out))
     return result
+
+
+def noise_floors(vol, cam, rargs, spp, gt, mask, images=None):
+    """LoD 0 at ``spp`` scored against the ground truth ``gt`` over ``mask``, rendered with
+    the ground truth's seed (``rargs["seed"]``: what a perfect level scores under common
+    random numbers) and with :func:`independent_seed` of it (the Monte Carlo noise of an
+    ``spp`` render).
+
+    Returns
+    -------
+    (noise, noise_independent): dicts of ``flip``, ``l1`` and ``render_seconds`` (the second
+    with its ``seed``); the images go to ``images["lod0"]`` and ``["lod0_independent"]``
+    """
+    from .render import render
+    images = {} if images is None else images
+    out = []
+    for name, seed in (("lod0", rargs.get("seed", 0)), ("lod0_independent", independent_seed(rargs.get("seed", 0)))):
+        t0 = time.perf_counter()
+        images[name] = render(vol, cam, spp=spp, lod=0, progress=False, **dict(rargs, seed=seed))
+        out.append({"flip": metrics.flip(gt, images[name], mask), "l1": metrics.l1(gt, images[name], mask),
+                    "render_seconds": time.perf_counter() - t0})
+    out[1]["seed"] = independent_seed(rargs.get("seed", 0))
+    return out[0], out[1]
 
 
 def independent_seed(seed):

@@ -254,7 +254,7 @@ def lobe_distance(a, b, distance="histogram", bins=16):
         if not np.all(np.isfinite(x)):
             raise ValueError("%s holds NaN or Inf" % name)
         if distance == "closed":
-            check_sggx_rows(x[None], lambda i, name=name: "lobe %s" % name)
+            check_sggx_rows(x[None], lambda i, name=name: "lobe %s" % name, "lobe_distance takes SGGX matrices")
         elif not np.all(np.einsum("ij,ij->i", x, x) > 0):
             raise ValueError("%s holds a zero direction (row %d)"
                              % (name, int(np.flatnonzero(~(np.einsum("ij,ij->i", x, x) > 0))[0])))
@@ -288,7 +288,7 @@ def sample_ndf(S, n, key, sampler="builder"):
         raise ValueError("S must have shape (6,) or (L, 6), got %s" % (S.shape,))
     if not np.all(np.isfinite(S)):
         raise ValueError("S holds NaN or Inf")
-    check_sggx_rows(S, lambda i: "lobe %d" % i)
+    check_sggx_rows(S, lambda i: "lobe %d" % i, "sample_ndf takes SGGX matrices")
     key = np.ascontiguousarray(np.broadcast_to(np.asarray(key, dtype=np.uint32), (S.shape[0], 2)))
     n = _int(n, "n", 1, 1 << 24)
     out = ext().lod_sample(S, key, n, SAMPLERS.index(sampler))

@@ -146,18 +146,18 @@ class LodLevel:
         return {prefix + k: getattr(self, k) for k in ("coords", "lobes", "weights", "coverage", "occupancy", "material")}
 
 
-def check_sggx_rows(S, where=None):
+def check_sggx_rows(S, where=None, subject="volume has no valid orientation data"):
     """A ValueError naming the first row of ``S`` (N, 6) (xx, yy, zz, xy, xz, yz) that is not
     an SGGX matrix: zero, a negative diagonal, or a 2x2 minor below zero (float32 slack).
-    ``where(i)`` names row i in the message (default ``"voxel i"``)."""
+    ``where(i)`` names row i in the message (default ``"voxel i"``), after ``subject``."""
     xx, yy, zz, xy, xz, yz = np.ascontiguousarray(np.asarray(S).T)   # rows: contiguous, fast ops
     bad = ~(xx + yy + zz > 0) | (xx < 0) | (yy < 0) | (zz < 0) | (xy * xy > xx * yy * (1 + 1e-5) + 1e-12) \
         | (xz * xz > xx * zz * (1 + 1e-5) + 1e-12) | (yz * yz > yy * zz * (1 + 1e-5) + 1e-12)
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
         at = where(i) if where is not None else "voxel %d" % i
-        raise ValueError("volume has no valid orientation data at %s (sggx %s is not a positive "
-                         "semi-definite SGGX matrix)" % (at, np.asarray(S)[i].tolist()))
+        raise ValueError("%s at %s (sggx %s is not a positive semi-definite SGGX matrix)"
+                         % (subject, at, np.asarray(S)[i].tolist()))
 
 
 class SparseVolume(LodLevel):

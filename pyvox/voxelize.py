@@ -874,22 +874,24 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     """
     if client is not None:  # scale-out on Dask: same volume, one task per shard of blocks
         _check(subdivisions is None, "subdivisions is not passed to Dask workers yet; voxelize without client")
+        _check(shard_spans is None, "shard_spans is not passed to Dask workers (the cluster shards by blocks); "
+               "voxelize without client")
         from . import cluster
         return cluster.voxelize(prims, client, resolution, voxels_per_block, sampling_rate, orientation,
                                 conservative, device, memory_budget, progress, seed, blocks)
     items = prims if isinstance(prims, (list, tuple)) else [prims]
+    from . import voxelize_curves as vc
+    limit = vc.SHARD_SPANS if shard_spans is None else shard_spans
+    _check(isinstance(limit, (int, np.integer)) and not isinstance(limit, bool) and limit >= 1,
+           "shard_spans must be an integer >= 1, got %r" % (shard_spans,))
+    if blocks is not None and shard_spans is not None:
+        raise ValueError("shard_spans and blocks exclude each other: a block range is one pass")
     if blocks is None and items and all(isinstance(p, Curves) for p in items):
-        from . import voxelize_curves as vc
-        limit = vc.SHARD_SPANS if shard_spans is None else shard_spans
-        _check(isinstance(limit, (int, np.integer)) and not isinstance(limit, bool) and limit >= 1,
-               "shard_spans must be an integer >= 1, got %r" % (shard_spans,))
         if sum(p.n_segments for p in items) > limit:
             return vc.voxelize_shards(items, resolution, voxels_per_block, sampling_rate, orientation, conservative,
                                       device, memory_budget, progress, seed, subdivisions, int(limit))
     elif blocks is None and items:  # shards are of curve-only scenes: say so where they would have applied
-        from . import voxelize_curves as vc
         spans = sum(p.n_segments for p in items if isinstance(p, Curves))
-        limit = vc.SHARD_SPANS if shard_spans is None else shard_spans
         if spans > limit or (shard_spans is not None and spans == 0):
             import warnings
             warnings.warn("shard_spans applies to scenes of curves only; this one (%d curve spans and %d other "
@@ -1418,6 +1420,8 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         "memory_budget": int(memory_budget),
         "passes": passes,
         "orientation_by_kind": {k.name: k.orientation for k in kinds},
+        # fixed subdivisions: the divisor of every curve sample's weight (fixed_weight_divisor)
+        "curve_weight_divisor": float(max([getattr(k, "weight_divisor", 1.0) for k in kinds] or [1.0])),
         "device": dev.name.strip(),
     }
     pool.release()

@@ -117,16 +117,23 @@ class SpanSet:
         0) onwards is stored from ``origin`` (3,) float64, up to the next part's start: the
         points of several Curves in their own floats (re-expressing them from one origin
         would round them again, and the shard would not be the one pass's bit for bit)
+    speed_max : float or None, the whole scene's span speed bound (world units), so that fixed
+        subdivisions' weights have the one pass's divisor (None: these spans' own)
+    owned : (S,) bool or None, the spans this shard counts when they are skipped (a span
+        meeting several shards' rows is in each of them)
     """
 
     def __init__(self, points, radius, normals, index, span_material, n_materials, origin=(0.0, 0.0, 0.0),
-                 parts=None):
+                 parts=None, speed_max=None, owned=None):
         self.points, self.radius, self.normals = points, radius, normals
         self.origin = np.asarray(origin, np.float64).reshape(3)
         self.index, self.span_material, self.n_materials = index, span_material, int(n_materials)
         self.parts = parts if parts is not None else ((0, self.origin),)
         _check(self.parts[0][0] == 0 and all(a % CP_CHUNK == 0 for a, _ in self.parts),
                "SpanSet parts must start at 0 and at multiples of %d points" % CP_CHUNK)
+        self.speed_max = None if speed_max is None else float(speed_max)
+        self.owned = owned
+        _check(owned is None or len(owned) == len(index), "owned must hold a flag a span")
 
     @property
     def n_points(self):
@@ -177,6 +184,7 @@ def _hull_bounds(c, table=None, speed=None):
     ``speed``: a (1,) float64 array raised to the largest span speed bound (world units a
     unit of the span's parameter; :func:`fixed_weight_divisor`)."""
     from . import _ext
+    _check(len(getattr(c, "parts", ())) <= 1, "_hull_bounds takes points stored from one origin")
     idx, _ = table if table is not None else _span_table(c)
     lo, hi = np.full(3, np.inf, np.float32), np.full(3, -np.inf, np.float32)
     # b1 = p1 + (p2 - p0) / 6, b2 = p2 - (p3 - p1) / 6 in float32 (bindings/curves.c; the
@@ -189,15 +197,26 @@ def _hull_bounds(c, table=None, speed=None):
     return np.stack([lo - pad, hi + pad]) + c.origin  # the points are stored from c.origin
 
 
+#: The largest divisor of fixed-subdivision weights (:func:`fixed_weight_divisor`): weights
+#: follow arc length on spans up to this many times ``subdivisions / (8 rate)`` voxels (480
+#: at 60 and rate 1) and are clamped past it, so that one very long span (a guide or warp
+#: line across the grid) cannot push every other span's 16-bit weight to its last quanta: at
+#: 64 a span of L voxels keeps ``65535 * 8 rate L / (64 subdivisions)`` quanta a sample (136
+#: for L = 1 at 60), where an unbounded divisor left one (review of session 24).
+WEIGHT_DIVISOR_MAX = 64.0
+
+
 def fixed_weight_divisor(speed_max, h, rate8, subdivisions):
     """The divisor of every sample weight with fixed ``subdivisions``: a sample stands for
     ``|c'(t)| / subdivisions`` voxels of its span, ``|c'(t)| rate8 / subdivisions`` spacings,
     which is over 1 on spans longer than ``subdivisions / rate8`` voxels; the 16-bit weight
     holds at most 1, so all weights are divided by the scene's largest (from ``speed_max``,
-    world units, a bound on every span's speed) and stay in proportion to arc length. Lobes
-    are normalised, so a common divisor changes nothing but the weights' rounding; it is 1
-    where no span is that long (the volume's bits then do not change)."""
-    return max(1.0, float(speed_max) / float(h) * float(rate8) / float(subdivisions))
+    world units, a bound on every span's speed), at most :data:`WEIGHT_DIVISOR_MAX`, and stay
+    in proportion to arc length. Lobes are normalised, so a common divisor changes nothing
+    but the weights' rounding; it is 1 where no span is that long (the volume's bits then do
+    not change). The volume's ``stats["curve_weight_divisor"]`` records it."""
+    d = float(speed_max) / float(h) * float(rate8) / float(subdivisions)
+    return min(max(1.0, d), WEIGHT_DIVISOR_MAX)
 
 
 #: samples a moment record holds at least (curve_emit.cl PV_RUN_MIN): the batch plan's
@@ -358,9 +377,14 @@ class CurveNodes(NodeKind):
         zero = np.flatnonzero(n == 0)
         if self.split and zero.size:
             segs, cnt = np.unique(node_seg[zero], return_counts=True)
-            self.n_skipped = int(np.count_nonzero(cnt == parts[segs]))
-        else:
-            self.n_skipped = int(zero.size)
+            zero = segs[cnt == parts[segs]]
+        # a shard counts only the spans it owns (a span meeting several shards' rows is in each)
+        owned = [getattr(c, "owned", None) for c in self.curves]
+        if zero.size and any(o is not None for o in owned):
+            mask = np.concatenate([o if o is not None else np.ones(c.n_segments, bool)
+                                   for o, c in zip(owned, self.curves)])
+            zero = zero[mask[zero]]
+        self.n_skipped = int(zero.size)
         return self.node_n
 
     def skipped(self, n):
@@ -663,6 +687,7 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
     # points go to a shard in whole chunks of CP_CHUNK, in their places (curve_subset_points with
     # chunk): its chunks are the scene's, so the kernels' origin cells and stored floats are too
     remaps = [np.full(-(-c.n_points // CP_CHUNK), -1, np.int32) for c in curves]
+    seen = [np.zeros(c.n_segments, bool) for c in curves]  # spans an earlier shard holds (skip counts)
     metas, block_keys, shard_spans_used, subset_s = [], [], [], 0.0
     names = ("sggx", "coverage", "occupancy", "vox_samples", "lin", "vmat")  # coords: from lin
     for k, (w0, w1) in enumerate(shards):
@@ -682,7 +707,10 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
             if base:
                 local += np.int32(base)
             cur = np.searchsorted(first_span[i], sel, side="right") - 1
+            owned = ~seen[i][sel]
+            seen[i][sel] = True
             parts.append({"points": c.points[pid], "radius": c.radius[pid], "start": base, "origin": c.origin,
+                          "owned": owned,
                           "normals": normals[i][pid] if need_nrm else None, "index": local,
                           "span_material": (c.material_ids[cur] + np.uint32(mat_off[i])).astype(np.uint32)})
             base += n_p  # a multiple of CP_CHUNK: each part's chunks stay its own
@@ -693,9 +721,8 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
                 bar.update(1)
             continue
         spans = SpanSet(*(_join(parts, f) for f in ("points", "radius", "normals", "index", "span_material")),
-                        int(mat_off[-1]), origin=parts[0]["origin"],
-                        parts=tuple((p["start"], p["origin"]) for p in parts))
-        spans.speed_max = speed_max  # the scene's, so that fixed weights are the one pass's
+                        int(mat_off[-1]), origin=parts[0]["origin"], parts=tuple((p["start"], p["origin"]) for p in parts),
+                        speed_max=speed_max, owned=_join(parts, "owned"))  # the scene's divisor: the one pass's weights
         del parts
         shard_spans_used.append(spans.n_segments)
         v = vx._pipeline(spans, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
@@ -757,5 +784,6 @@ def _run_shards(curves, shards, tables, lists, first_span, normals, need_nrm, ma
         "peak_device_bytes": int(max((st["peak_device_bytes"] for st in metas), default=0)),
         "memory_budget": int(first.get("memory_budget", 0)), "passes": list(first.get("passes", [])) + ["shards"],
         "orientation_by_kind": dict(first.get("orientation_by_kind", {})), "device": first.get("device", ""),
+        "curve_weight_divisor": float(first.get("curve_weight_divisor", 1.0)),
     }
     return vol

@@ -318,7 +318,12 @@ def test_extreme_and_odd_inputs_are_named(rs):
         c.radius[:] = -1
     with pytest.raises(AttributeError, match="make a new Curves"):
         c.points = mine
-    mine[0] = 7.0  # the caller's own array keeps its flags
+    mine[0] = 7.0  # the caller's own array stays writable, and the curves keep their copy
+    assert float(c.points[0, 0]) != 7.0
+    import copy
+    import pickle
+    for back in (pickle.loads(pickle.dumps(c, protocol=2)), copy.deepcopy(c)):  # how Dask ships curves
+        assert not back.points.flags.writeable and np.array_equal(back.points, c.points)
     assert Curves(pts, [10, 10], 0.01, closed=np.array([1, 0])).closed.tolist() == [True, False]
 
 

@@ -231,6 +231,6 @@ def test_reader_errors_from_the_curves_checks_name_the_file(tmp_path):
 def test_an_obj_of_faces_and_polylines_says_what_it_leaves_out(tmp_path):
     p = tmp_path / "mixed.obj"
     p.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nl 1 4\n")
-    with pytest.warns(UserWarning, match="1 faces are not curves"):
+    with pytest.warns(UserWarning, match="1 faces are not curves") as rec:
         c = curve_io.load(p, radius=0.01)
-    assert c.n_curves == 1
+    assert c.n_curves == 1 and rec[0].filename == __file__  # the warning points at the caller

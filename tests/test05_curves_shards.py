@@ -91,6 +91,25 @@ def test_shards_keep_each_curve_sets_own_origin(offsets, res):
     assert len(one.coords) > 10 and sh.stats["shards"] >= 1 and _same(one, sh)
 
 
+def test_shards_count_each_skipped_span_once():
+    # a zero-length span meeting two shards' rows is in both: it was counted twice (34 in one
+    # pass, 38 in shards; review of session 24), in skipped_degenerate and the CLI's message
+    rs = np.random.RandomState(5)
+    pts = []
+    for _ in range(40):
+        a = rs.uniform(-1, 1, 3)
+        b = a + rs.uniform(-0.3, 0.3, 3)
+        pts.append(np.stack([a, a, a, b, b + 0.01]))  # a repeated point: zero-length spans
+    c = pyvox.Curves(np.concatenate(pts), [5] * 40, 0.003)
+    for sub in (None, 8):
+        kw = dict(resolution=256, voxels_per_block=16, subdivisions=sub)
+        one = pyvox.voxelize(c, progress=False, **kw)
+        sh = pyvox.voxelize(c, progress=False, shard_spans=20, **kw)
+        assert sh.stats["shards"] >= 4 and one.stats["skipped_degenerate"] > 20 and _same(one, sh)
+        assert sh.stats["skipped_degenerate"] == one.stats["skipped_degenerate"]
+        assert sh.stats["skipped_by_kind"] == one.stats["skipped_by_kind"]
+
+
 def test_a_shard_holds_only_the_spans_its_rows_meet():
     from pyvox.voxelize import Grid
     c = _hanging()

@@ -8,6 +8,8 @@ from pyvox import sggx
 from pyvox.reference import voxelize_curves as R
 from pyvox.volume import linear_index
 
+VC = __import__("sys").modules["pyvox.voxelize_curves"]
+
 from tests.conftest import data_path
 
 #: SGGX tolerance kernel vs reference: the kernel stores orientations as 16-bit octahedral
@@ -296,9 +298,16 @@ def test_fixed_subdivisions_weigh_long_spans_by_their_length():
     assert vol.count[i] == 4 + 64                 # A: 4 samples of 0.25 voxel, B: 64 of 1/64
     ratio = vol.sggx[i, 0] / vol.sggx[i, 1]
     assert abs(ratio - 1.0) < 5e-3, ratio
-    ref = _reference([c], vol, subdivisions=64)
+    assert 1.0 < vol.stats["curve_weight_divisor"] < VC.WEIGHT_DIVISOR_MAX
+    ref = _reference([c], vol, subdivisions=64, weight_divisor=vol.stats["curve_weight_divisor"])
     _assert_same(vol, ref)
     assert np.abs(vol.sggx[i] - ref["sggx"][i]).max() < 1e-4
+    # one far longer span elsewhere in the scene: the divisor stops at WEIGHT_DIVISOR_MAX, so
+    # the short spans keep their weights' precision (unbounded, it left them one quantum)
+    far = np.stack([np.linspace(-40, 40, 2), np.full(2, 3.0), np.full(2, 3.0)], 1)
+    c2 = pyvox.Curves(np.vstack([A, B, far]), [5, 65, 2], 1e-6)
+    vol2 = pyvox.voxelize(c2, resolution=4096, voxels_per_block=16, subdivisions=64, progress=False)
+    assert vol2.stats["curve_weight_divisor"] == VC.WEIGHT_DIVISOR_MAX
     # short spans only: the divisor is 1 and the weights are those of before
     short = pyvox.voxelize(pyvox.Curves(B, [65], 1e-6), resolution=64, voxels_per_block=16, subdivisions=64,
                            progress=False)
@@ -528,6 +537,10 @@ def test_shard_spans_with_a_mesh_in_the_scene_says_it_runs_in_one_pass(rs):
     with pytest.warns(RuntimeWarning, match="shard_spans applies to scenes of curves only.*27 curve spans"):
         vol = pyvox.voxelize([quad, c], resolution=32, voxels_per_block=8, shard_spans=5, progress=False)
     assert "shards" not in vol.stats
+    with pytest.raises(ValueError, match="shard_spans must be an integer"):  # checked whatever the scene
+        pyvox.voxelize([quad, c], resolution=32, voxels_per_block=8, shard_spans="abc", progress=False)
+    with pytest.raises(ValueError, match="shard_spans and blocks exclude each other"):
+        pyvox.voxelize(c, resolution=32, voxels_per_block=8, shard_spans=5, blocks=(0, 1), progress=False)
 
 
 def test_cli_names_zero_length_curve_spans(tmp_path, capsys):

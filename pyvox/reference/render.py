@@ -15,7 +15,6 @@
   sampling, no MIS, no Russian roulette, no block DDA), so that it checks the C tracer's
   tricks statistically rather than repeating them.
 """
-import math
 
 import numpy as np
 
@@ -171,15 +170,15 @@ def _env_lookup(env, d):
 
 
 def _sun_radiance(sun, d):
-    """(n, 3) radiance of a sun dict(direction, angular_radius, color) seen along d."""
-    if sun is None:
+    """(n, 3) radiance of a sun (as :func:`pyvox.render` takes it, parsed by its ``_sun``)
+    seen along unit directions d: inside the cone where 1 - cos theta <= 1 - cos r, in
+    float64."""
+    from ..render import _sun
+    has, a, omc, radiance, _ = _sun(sun)
+    if not has:
         return np.zeros(d.shape)
-    a = np.asarray(sun["direction"], np.float64)
-    a = a / np.linalg.norm(a)
-    cos_max = math.cos(math.radians(sun["angular_radius"]))
-    color = np.broadcast_to(np.asarray(sun.get("color", 1.0), np.float64), (3,))
-    inside = (d @ a) >= cos_max
-    return inside[:, None] * (color / (2 * np.pi * (1 - cos_max)))[None, :]
+    inside = (d @ a > 0) & (np.sum(np.cross(d, a) ** 2, axis=1) <= omc * (2.0 - omc))
+    return inside[:, None] * np.asarray(radiance, np.float64)[None, :]
 
 
 def _dense_index(level):

@@ -292,7 +292,7 @@ def sample_runs(q, node, dims, chunk=64, org=None):
 
 
 def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=None, normals=None,
-                    orientation="tangents", seg_material=None, merge_runs=True, corg=None):
+                    orientation="tangents", seg_material=None, merge_runs=True, corg=None, weight_divisor=None):
     """The whole per-sample curve pipeline in numpy.
 
     Parameters
@@ -307,6 +307,9 @@ def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=No
     normals : (P, 3) float32 frame normals (``Curves.frame_normals()``), needed for
         ``orientation="normals"`` and for disc-filled curves
     seg_material : (S,) int or None
+    weight_divisor : float or None, the divisor of fixed-subdivision weights (None: from this
+        scene's speed bound, :func:`speed_bound`, capped as ``fixed_weight_divisor`` caps it;
+        the kernels' own is ``stats["curve_weight_divisor"]``, from the world points)
     merge_runs : bool, fit a chunk's samples in one voxel as the kernels' moment records (:func:`sample_runs`);
         False: every sample its own record (the kernels built with ``-DPV_RUN_MIN=65u``)
 
@@ -314,7 +317,7 @@ def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=No
     -------
     dict as :func:`pyvox.reference.voxelize.voxelize_samples`, plus ``nodes``, ``samples``
     """
-    from ..voxelize_curves import DISC_MAX, disc_directions, max_piece_length
+    from ..voxelize_curves import DISC_MAX, WEIGHT_DIVISOR_MAX, disc_directions, max_piece_length
     seg = np.asarray(seg, np.int64)
     radius = np.asarray(radius, f32)
     rate8 = f32(8.0 * sampling_rate)
@@ -326,7 +329,10 @@ def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=No
     nrm = None if normals is None else np.asarray(normals, f32)
     # fixed subdivisions: weights divided by the largest (a speed bound of every span, here
     # from the grid coordinates in float64), so that they stay in proportion to arc length
-    div = max(1.0, speed_bound(cp, seg, corg) * float(rate8) / subdivisions) if subdivisions and len(seg) else 1.0
+    if weight_divisor is None:
+        weight_divisor = (min(max(1.0, speed_bound(cp, seg, corg) * float(rate8) / subdivisions), WEIGHT_DIVISOR_MAX)
+                          if subdivisions and len(seg) else 1.0)
+    div = float(weight_divisor)
     q, d, wq, node = sample_curves(cp, seg, node_seg, node_part, nt, nd, radius, nrm, disc, rate8,
                                    orientation == "normals", subdivisions, corg, weight_divisor=div)
     org = None if corg is None else span_origin(seg[node_seg[node]], corg)
