@@ -29,7 +29,7 @@ import time
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DATA = os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data"))
+DATA = os.environ.get("PYVOX_DATA") or os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data"))
 SCENES = {"bunny": "meshes/stanford-bunny.obj", "spot": "meshes/spot.obj"}
 FIELDS = ("coords", "lobes", "weights", "coverage", "occupancy", "material")
 

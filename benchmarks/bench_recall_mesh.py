@@ -13,7 +13,7 @@ import sys
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DATA = os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data"))
+DATA = os.environ.get("PYVOX_DATA") or os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data"))
 CASES = [("meshes/spot.obj", 128), ("meshes/fandisk.obj", 128), ("meshes/stanford-bunny.obj", 256),
          ("plants/polyhaven_potted_plant_01.glb", 256)]
 RATES = (0.25, 0.5, 1.0, 2.0)

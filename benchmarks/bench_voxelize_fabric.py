@@ -29,7 +29,7 @@ import sys
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DATA = os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data"))
+DATA = os.environ.get("PYVOX_DATA") or os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data"))
 #: Table 3 of the paper, "Ours" column (seconds) by kind and 2nd-level size.
 PAPER_SECONDS = {"flat": {32: 3.450, 64: 6.058, 128: 22.339},
                  "folded": {32: 3.521, 64: 6.156, 128: 21.152},
@@ -188,7 +188,7 @@ def main(argv=None):
         if p.returncode or line is None:
             err = (p.stderr.strip().splitlines() or ["exit %d" % p.returncode])[-1]
             print("| %s at %d (V %d) failed: %s |" % (spec["kind"], spec["resolution"], spec["V"], err))
-            skipped.append({"spec": spec, "reason": err})
+            skipped.append({"spec": spec, "reason": err, "failed": True})
             continue
         row = json.loads(line[4:])
         rows.append(row)
@@ -199,6 +199,10 @@ def main(argv=None):
     if a.json:
         from pyvox.fileio import write_json
         print("wrote %s" % write_json(a.json, out))
+    failed = [x for x in skipped if x.get("failed")]
+    if failed:  # a row that failed (not one skipped for memory) is the run's failure, for pyvox bench too
+        print("%d row(s) failed" % len(failed), file=sys.stderr)
+        return 1
     return 0
 
 

@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DATA = os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data"))
+DATA = os.environ.get("PYVOX_DATA") or os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data"))
 SCENES = {
     "bunny": "meshes/stanford-bunny.obj",
     "dragon": "meshes/dragon_small.obj",
@@ -53,7 +53,11 @@ def run_pyvox(mesh, res, conservative=False):
 
 def open3d_mesh(path):
     """The scene as an Open3D TriangleMesh (loaded once, outside the timing)."""
-    import open3d as o3d
+    try:
+        import open3d as o3d
+    except ImportError as exc:  # the comparison is the point of the scripts that call this
+        raise SystemExit("this benchmark times Open3D beside pyvox, and open3d is not installed (%s): "
+                         "pip install '.[bench]' (open3d needs the system libusb-1.0)" % exc)
     m = o3d.io.read_triangle_mesh(path) if not path.endswith(".glb") else None
     if m is None or len(m.triangles) == 0:
         import trimesh

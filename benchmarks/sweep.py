@@ -187,8 +187,11 @@ def main(argv=None):
     write_text(os.path.join(a.out, "sweep.json"), json.dumps(r, indent=1, default=float))
     write_text(os.path.join(a.out, "sweep.md"), table(r))
     print(table(r))
-    for p in plot(r, a.out):
-        print("wrote %s" % p)
+    try:
+        for p in plot(r, a.out):
+            print("wrote %s" % p)
+    except ImportError as exc:  # the table and JSON stand without the plots
+        print("plots skipped: %s (pip install '.[bench]')" % exc, file=sys.stderr)
     print("wrote %s" % os.path.join(a.out, "sweep.json"))
     return 0
 
