@@ -24,17 +24,27 @@ DATA = os.environ.get("PYVOX_DATA") or os.path.normpath(os.path.join(HERE, "..",
 VARIANTS = (("smooth", 0.0, True), ("rough, phase only", 0.25, False), ("rough, MIS", 0.25, True))
 
 
-def run_scene(name, args):
+def scene_volume(name, data, resolution, voxels_per_block):
+    """(scene, its volume at ``resolution``), or None (said on stderr) where its data is missing."""
     import pyvox
-    from pyvox import evaluate, metrics, scenes
+    from pyvox import scenes
     sc = scenes.get_scene(name)
     try:
-        prims = sc.primitives(args.data)
+        prims = sc.primitives(data)
     except ValueError as exc:  # shared data missing
         print("skip %s: %s" % (name, exc), file=sys.stderr)
+        return None
+    return sc, pyvox.voxelize(prims if len(prims) > 1 else prims[0], resolution=resolution,
+                              voxels_per_block=min(voxels_per_block, resolution), progress=False)
+
+
+def run_scene(name, args):
+    import pyvox
+    from pyvox import evaluate, metrics
+    got = scene_volume(name, args.data, args.resolution, 32)
+    if got is None:
         return []
-    vol = pyvox.voxelize(prims if len(prims) > 1 else prims[0], resolution=args.resolution,
-                         voxels_per_block=min(32, args.resolution), progress=False)
+    sc, vol = got
     cam, rargs = evaluate.view(sc, vol, args.width)
     rargs.pop("seed")
     rows = []

@@ -18,6 +18,8 @@ import sys
 import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+from bench_fiber_noise import scene_volume  # noqa: E402
 DATA = os.environ.get("PYVOX_DATA") or os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data"))
 SCENES = ["helmet", "table", "plant", "grass", "fabric-mesh", "scarf", "hair", "fabric"]
 
@@ -25,15 +27,11 @@ SCENES = ["helmet", "table", "plant", "grass", "fabric-mesh", "scarf", "hair", "
 def run_scene(name, args):
     import pyvox
     from pyvox import evaluate, metrics, scenes
-    sc = scenes.get_scene(name)
-    try:
-        prims = sc.primitives(args.data)
-    except ValueError as exc:  # shared data missing
-        print("skip %s: %s" % (name, exc), file=sys.stderr)
-        return None
     t0 = time.perf_counter()
-    vol = pyvox.voxelize(prims if len(prims) > 1 else prims[0], resolution=args.resolution,
-                         voxels_per_block=min(sc.voxels_per_block, args.resolution), progress=False)
+    got = scene_volume(name, args.data, args.resolution, scenes.get_scene(name).voxels_per_block)
+    if got is None:
+        return None
+    sc, vol = got
     cam, rargs = evaluate.view(sc, vol, args.width, args.width, args.seed)
     gt = pyvox.render(vol, cam, spp=args.gt_spp, lod=0, progress=False, **rargs)
     same, other = evaluate.noise_floors(vol, cam, rargs, args.spp, gt, metrics.mask_from_alpha(gt))
