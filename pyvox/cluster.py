@@ -425,7 +425,8 @@ class _Held:
 
 def voxelize(prims, client, resolution=512, voxels_per_block=64, sampling_rate=1.0, orientation="auto",
              conservative=False, device=None, memory_budget=None, progress=True, seed=0, blocks=None,
-             shards=None, levels=None, keep_shards=True, resources=None, retries=0, timeout=10.0):
+             shards=None, levels=None, keep_shards=True, resources=None, retries=0, timeout=10.0,
+             subdivisions=None):
     """:func:`pyvox.voxelize` on a Dask cluster: one task per shard of valid blocks.
 
     Parameters
@@ -447,6 +448,8 @@ def voxelize(prims, client, resolution=512, voxels_per_block=64, sampling_rate=1
         started as ``dask worker --resources GPU=1``)
     retries : int, Dask retries of a task that raised (a dead worker's tasks are rerun anyway)
     timeout : float, seconds to reach the scheduler when ``client`` is an address
+    subdivisions : int or None, fixed samples a curve span (as :func:`pyvox.voxelize`); every
+        worker's grid and weight divisor come from the whole scene, so shards are the local bits
 
     Returns
     -------
@@ -462,16 +465,18 @@ def voxelize(prims, client, resolution=512, voxels_per_block=64, sampling_rate=1
     client, owned = _client(client, timeout)
     try:
         return _voxelize(prims, client, owned, resolution, voxels_per_block, sampling_rate, orientation, conservative,
-                         device, memory_budget, progress, seed, shards, levels, keep_shards, resources, retries)
+                         device, memory_budget, progress, seed, shards, levels, keep_shards, resources, retries,
+                         subdivisions)
     finally:
         if owned:
             client.close()
 
 
 def _voxelize(prims, client, owned, resolution, voxels_per_block, sampling_rate, orientation, conservative, device,
-              memory_budget, progress, seed, shards, levels, keep_shards, resources, retries):
-    from .voxelize import _validate
+              memory_budget, progress, seed, shards, levels, keep_shards, resources, retries, subdivisions=None):
+    from .voxelize import _check_subdivisions, _validate
     _validate(resolution, voxels_per_block, sampling_rate, orientation, memory_budget, seed)
+    _check_subdivisions(subdivisions)
     check_alignment(voxels_per_block, levels)
     t_all = time.perf_counter()
     workers = _workers(client, resources)
@@ -493,7 +498,8 @@ def _voxelize(prims, client, owned, resolution, voxels_per_block, sampling_rate,
 
     # ---- plan on a worker (the client may have no device) --------------------------------
     kw = dict(resolution=int(resolution), voxels_per_block=int(voxels_per_block), sampling_rate=float(sampling_rate),
-              orientation=orientation, memory_budget=memory_budget, seed=int(seed))
+              orientation=orientation, memory_budget=memory_budget, seed=int(seed),
+              subdivisions=None if subdivisions is None else int(subdivisions))
     sub = dict(pure=False, resources=resources, retries=retries)
     plan = client.submit(_plan_task, payload, kw, device, key="pyvox-plan-" + token, **sub).result()
     ranges = plan_shards(plan["samples"], shards if shards is not None else n_workers, voxels_per_block, levels)

@@ -873,12 +873,11 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         and ``"multi_map"`` where the faces read several maps (emit.cl PV_MULTI_MAP).
     """
     if client is not None:  # scale-out on Dask: same volume, one task per shard of blocks
-        _check(subdivisions is None, "subdivisions is not passed to Dask workers yet; voxelize without client")
         _check(shard_spans is None, "shard_spans is not passed to Dask workers (the cluster shards by blocks); "
                "voxelize without client")
         from . import cluster
         return cluster.voxelize(prims, client, resolution, voxels_per_block, sampling_rate, orientation,
-                                conservative, device, memory_budget, progress, seed, blocks)
+                                conservative, device, memory_budget, progress, seed, blocks, subdivisions=subdivisions)
     items = prims if isinstance(prims, (list, tuple)) else [prims]
     from . import voxelize_curves as vc
     limit = vc.SHARD_SPANS if shard_spans is None else shard_spans

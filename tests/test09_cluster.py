@@ -170,6 +170,13 @@ def test06_curves_bit_identical(client):
     assert_same_volume(vol, ref)
     assert_same_pyramid(pyvox.build_lod(vol, levels=LEVELS, progress=False, client=client),
                         pyvox.build_lod(ref, levels=LEVELS, progress=False))
+    # fixed subdivisions go to the workers too (they were refused), weight divisor and all: a
+    # long straight span makes it > 1
+    long = Curves(np.concatenate([pts.reshape(-1, 3), [[-3.0, -3, -3], [3, 3, 3]]]), np.r_[np.full(40, 12), 2], 0.01)
+    ref = pyvox.voxelize(long, resolution=RES, voxels_per_block=V, progress=False, subdivisions=6)
+    assert ref.stats["curve_weight_divisor"] > 1
+    vol = pyvox.voxelize(long, resolution=RES, voxels_per_block=V, progress=False, subdivisions=6, client=client)
+    assert_same_volume(vol, ref)
 
 
 def test07_killed_worker_is_rerun_bit_identical(client, mesh, single, tmp_path):
