@@ -689,3 +689,77 @@ PyObject *pv_curve_transport(PyObject *self, PyObject *args)
     Py_END_ALLOW_THREADS
     Py_RETURN_NONE;
 }
+
+/* ---- zero-length spans (pyvox/voxelize_curves.py _span_table) --------------------------- */
+
+typedef struct {
+    const float *p;
+    const npy_int32 *idx;
+    npy_int32 *out;
+    npy_intp s0, s1, n;
+} pv_zero_part;
+
+/* a span is of zero length where its four control points are the same stored floats (the
+ * Catmull-Rom cubic is then that point); written as four times p1, its kernels' floats are
+ * equal too, whatever origin cells the points' chunks have (across two chunks, the cells'
+ * difference added in float32 had left a speed bound of rounding noise, and samples) */
+static void *pv_zero_run(void *arg)
+{
+    pv_zero_part *q = (pv_zero_part *)arg;
+    for (npy_intp s = q->s0; s < q->s1; ++s) {
+        const npy_int32 *ix = q->idx + 4 * s;
+        const float *a = q->p + 3 * (npy_intp)ix[1];
+        int same = 1;
+        for (int k = 0; k < 4 && same; ++k) {
+            const float *b = q->p + 3 * (npy_intp)ix[k];
+            same = a[0] == b[0] && a[1] == b[1] && a[2] == b[2];
+        }
+        if (!same || (ix[0] == ix[1] && ix[2] == ix[1] && ix[3] == ix[1])) continue;
+        q->n++;
+        if (q->out)
+            for (int k = 0; k < 4; ++k) q->out[4 * s + k] = ix[1];
+    }
+    return NULL;
+}
+
+/* curve_zero_spans(points (P,3) float32, index (S,4) int32, out (S,4) int32 or None[, threads])
+ * -> the number of zero-length spans not yet written as four times p1; with out (a copy of
+ * index), those rows rewritten so. */
+PyObject *pv_curve_zero_spans(PyObject *self, PyObject *args)
+{
+    PyArrayObject *pts, *idx;
+    PyObject *out_o;
+    int threads = 1;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!O|i", &PyArray_Type, &pts, &PyArray_Type, &idx, &out_o, &threads))
+        return NULL;
+    PyArrayObject *out = out_o == Py_None ? NULL : (PyArrayObject *)out_o;
+    if (PyArray_TYPE(pts) != NPY_FLOAT32 || PyArray_NDIM(pts) != 2 || PyArray_DIM(pts, 1) != 3
+        || !PyArray_IS_C_CONTIGUOUS(pts) || PyArray_TYPE(idx) != NPY_INT32 || PyArray_NDIM(idx) != 2
+        || PyArray_DIM(idx, 1) != 4 || !PyArray_IS_C_CONTIGUOUS(idx)
+        || (out && (!PyArray_Check(out_o) || PyArray_TYPE(out) != NPY_INT32 || PyArray_SIZE(out) != PyArray_SIZE(idx)
+                    || !PyArray_IS_C_CONTIGUOUS(out) || !PyArray_ISWRITEABLE(out)))) {
+        PyErr_SetString(PyExc_ValueError, "curve_zero_spans: (P,3) float32 points, (S,4) int32 index, "
+                                          "(S,4) writable int32 out or None, contiguous");
+        return NULL;
+    }
+    npy_intp P = PyArray_DIM(pts, 0), S = PyArray_DIM(idx, 0);
+    const npy_int32 *ix = PyArray_DATA(idx);
+    for (npy_intp i = 0; i < 4 * S; ++i)
+        if (ix[i] < 0 || ix[i] >= P) {
+            PyErr_SetString(PyExc_ValueError, "curve_zero_spans: span index out of range");
+            return NULL;
+        }
+    int T = (S < 65536 || threads < 1) ? 1 : (threads > 64 ? 64 : threads);
+    pv_zero_part parts[64];
+    for (int t = 0; t < T; ++t) {
+        parts[t].p = PyArray_DATA(pts); parts[t].idx = ix; parts[t].out = out ? PyArray_DATA(out) : NULL;
+        parts[t].s0 = S * t / T; parts[t].s1 = S * (t + 1) / T; parts[t].n = 0;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    pv_run_parts(pv_zero_run, parts, sizeof(parts[0]), T);
+    Py_END_ALLOW_THREADS
+    npy_intp n = 0;
+    for (int t = 0; t < T; ++t) n += parts[t].n;
+    return PyLong_FromSsize_t(n);
+}

@@ -40,6 +40,7 @@ PyObject *pv_plan_cells(PyObject *self, PyObject *args);
 PyObject *pv_curve_span_rows(PyObject *self, PyObject *args);
 PyObject *pv_curve_row_counts(PyObject *self, PyObject *args);
 PyObject *pv_curve_transport(PyObject *self, PyObject *args);
+PyObject *pv_curve_zero_spans(PyObject *self, PyObject *args);
 PyObject *pv_curve_shard_lists(PyObject *self, PyObject *args);
 PyObject *pv_curve_subset_points(PyObject *self, PyObject *args);
 PyObject *pv_curve_segment_table(PyObject *self, PyObject *args);

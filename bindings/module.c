@@ -15,6 +15,8 @@ static PyMethodDef methods[] = {
      "lo/hi updated in place (pyvox/voxelize_curves.py)"},
     {"curve_span_rows", pv_curve_span_rows, METH_VARARGS,
      "curve_span_rows(points, radius, index, origin, h, V, nb, out): (4, S) int16 block rows a span can meet"},
+    {"curve_zero_spans", pv_curve_zero_spans, METH_VARARGS,
+     "curve_zero_spans(points, index, out[, threads]) -> n: zero-length spans, rewritten as four times p1 in out"},
     {"curve_transport", pv_curve_transport, METH_VARARGS,
      "curve_transport(points, tangents, counts, offsets, normals[, threads]): rotation-minimising normals"},
     {"curve_row_counts", pv_curve_row_counts, METH_VARARGS,

@@ -149,10 +149,20 @@ class SpanSet:
 
 
 def _span_table(c):
-    """(S, 4) int32 control indices and (S,) the row of each span's material."""
+    """(S, 4) int32 control indices and (S,) the row of each span's material, as the
+    voxelizer takes them: a zero-length span (four equal control points) as four times its
+    p1 (``_ext.curve_zero_spans``), so that the kernels skip it wherever its points' chunks
+    lie; the Curves' own table is not changed."""
     if isinstance(c, SpanSet):
         return c.index, None
-    return _segment_table(c.counts, c.offsets, c.closed, c.ends)
+    from . import _ext
+    idx, cur = _segment_table(c.counts, c.offsets, c.closed, c.ends)
+    pts = np.ascontiguousarray(c.points, np.float32)
+    if len(idx) and _ext.curve_zero_spans(pts, idx, None, HOST_THREADS):
+        out = idx.copy()
+        _ext.curve_zero_spans(pts, idx, out, HOST_THREADS)
+        idx = out
+    return idx, cur
 
 
 def _span_materials(c, cur):

@@ -600,3 +600,24 @@ def test_degenerate_spans_are_skipped_and_counted():
     c = pyvox.Curves(p, [3, 3], 0.001)
     vol = pyvox.voxelize(c, resolution=32, voxels_per_block=8, progress=False)
     assert vol.stats["skipped_degenerate"] == 2 and len(vol) > 10
+
+
+@pytest.mark.parametrize("sub", [None, 8])
+def test_zero_length_spans_across_chunks_are_skipped(sub):
+    # a zero-length span whose points lie in two chunks of 8 (two origin cells) came out of
+    # rounding with a speed bound of noise and drew samples: 6 of 40 such spans (review of
+    # session 24); the host now writes them as four times p1
+    rs = np.random.RandomState(5)
+    pts = []
+    for _ in range(40):
+        a = rs.uniform(-1, 1, 3)
+        b = a + rs.uniform(-0.3, 0.3, 3)
+        pts.append(np.stack([a, a, a, b, b + 0.01]))
+    c = pyvox.Curves(np.concatenate(pts), [5] * 40, 0.003)
+    idx, _ = c.segments()
+    q = c.points[idx]
+    zero = int((q == q[:, 1:2]).all(axis=(1, 2)).sum())
+    vol = pyvox.voxelize(c, resolution=256, voxels_per_block=16, subdivisions=sub, progress=False)
+    assert zero == 40 and vol.stats["skipped_degenerate"] == zero
+    _assert_same(vol, _reference([c], vol, subdivisions=sub, weight_divisor=vol.stats["curve_weight_divisor"]))
+    assert np.array_equal(c.segments()[0], idx)  # the curves' own table is left as it is

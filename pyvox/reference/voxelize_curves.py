@@ -364,6 +364,13 @@ def grid_arrays(curves, origin, h, mat_base=0, V=None):
     po, mb = 0, int(mat_base)
     for c in curves:
         seg, cur = c.segments()
+        # a zero-length span (four equal control points) as four times its p1, as the host
+        # uploads it (voxelize_curves._span_table)
+        q = np.asarray(c.points, f32)[seg]
+        zero = (q == q[:, 1:2]).all(axis=(1, 2))
+        if zero.any():
+            seg = seg.copy()
+            seg[zero] = seg[zero, 1:2]
         o = np.asarray(origin, np.float64) - c.origin  # points from c.origin
         n = c.n_points if V is None else -(-c.n_points // CP_CHUNK) * CP_CHUNK
         pad = np.zeros((n - c.n_points, 3), f32)
