@@ -51,7 +51,7 @@ def find_llvm():
 def scenes_list(args):
     import pyvox
     from pyvox.reference import scenes
-    out = [("blob64", scenes.blob(64 if not args.quick else 32))]
+    out = [("blob64", scenes.blob(64))] if not args.quick else [("blob32", scenes.blob(32))]
     import trimesh
     ico = trimesh.creation.icosphere(subdivisions=4)
     meshes = [("icosphere", pyvox.Mesh(ico.vertices, ico.faces))]
