@@ -130,6 +130,31 @@ def _check_stl_size(path):
                          "truncated or corrupt" % (path, n, 84 + 50 * n, size))
 
 
+#: OBJ records and the fields a whole one has at least (after its keyword)
+_OBJ_MIN_FIELDS = {b"v": 3, b"vt": 1, b"vn": 3, b"f": 3, b"l": 2, b"p": 1}
+
+
+def _check_obj_tail(path):
+    """A cut OBJ named as such before trimesh reads it, which it does silently (a cut Spot
+    loaded with 1495 of its 5856 faces): an OBJ has no counts, but a file cut mid-record ends
+    without a newline in a record with too few fields or an index cut after its '/'. A file
+    cut exactly at a line's end cannot be told from a whole one."""
+    if not path.lower().endswith(".obj"):
+        return
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        f.seek(max(0, size - 4096))
+        tail = f.read()
+    if not tail or tail.endswith(b"\n") or tail.endswith(b"\r"):
+        return
+    last = tail.rsplit(b"\n", 1)[-1].strip()
+    fields = last.split()
+    need = _OBJ_MIN_FIELDS.get(fields[0]) if fields else None
+    if need is not None and (len(fields) - 1 < need or fields[-1].endswith(b"/")):
+        raise ValueError("%s ends inside a record (%r, without its newline): truncated?"
+                         % (path, last[:60].decode("ascii", "replace")))
+
+
 def _check_ply_counts(path, parts):
     """A truncated ASCII PLY named by what its header declares: trimesh reads its first lines
     as the whole mesh (987 of 1280 faces of a cut one, silently). With ``process=False`` a
@@ -476,6 +501,7 @@ class Mesh:
         if not os.path.exists(path):
             raise FileNotFoundError(path)
         _check_stl_size(path)
+        _check_obj_tail(path)
         try:
             scene = trimesh.load(path, force="scene", process=False)
             geoms = scene.dump()  # applies the scene's transforms: a damaged file can fail here too

@@ -560,6 +560,32 @@ def test_truncated_stl_and_ply_are_named_with_what_they_declare(tmp_path, kind):
             Mesh.load(str(cut))
 
 
+def test_an_obj_cut_inside_a_record_is_named(tmp_path):
+    # an OBJ has no counts, and trimesh loaded a cut one silently (Spot cut at 60%: 1495 of
+    # its 5856 faces); a cut inside a record leaves it short of fields, without its newline
+    ico = trimesh.creation.icosphere(2)
+    whole = tmp_path / "whole.obj"
+    ico.export(str(whole))
+    text = whole.read_text()
+    assert len(Mesh.load(str(whole)).faces) == 320
+    f = text.rindex("\nf ") + 1
+    face = text[f:].split("\n", 1)[0].split()
+    v = text.index("\nv ") + 1
+    vert = text[v:].split("\n", 1)[0].split()
+    cuts = {"face": text[:f] + " ".join(face[:3]),                  # two of a face's three indices
+            "vertex": text[:v] + " ".join(vert[:3])}                # two of a vertex's coordinates
+    if "/" in face[1]:
+        cuts["index"] = text[:f] + " ".join(face[:3]) + " " + face[3].split("/")[0] + "/"
+    for name, cut in cuts.items():
+        p = tmp_path / ("cut_%s.obj" % name)
+        p.write_text(cut)
+        with pytest.raises(ValueError, match="ends inside a record.*truncated"):
+            Mesh.load(str(p))
+    p = tmp_path / "no_newline.obj"  # a whole file without its last newline still loads
+    p.write_text(text.rstrip("\n"))
+    assert len(Mesh.load(str(p)).faces) == 320
+
+
 def test_load_names_files_that_are_not_volumes(tmp_path):
     import json
     v = pyvox.voxelize(_sphere(2), resolution=24, progress=False)
