@@ -34,7 +34,6 @@ __kernel void curve_split(const uint n_seg,
                           __global const int *corg,       /* (P / 8, 3) the chunks' origin cells (pv/curve.h) */
                           __global const uint *seg,       /* (S, 4) control point indices */
                           const float max_len,            /* longest piece, voxels */
-                          const uint subdivisions,        /* fixed samples a span, or 0 */
                           __global uint *parts)           /* (S,) pieces of each span */
 {
     uint s = get_global_id(0);
@@ -44,7 +43,7 @@ __kernel void curve_split(const uint n_seg,
     float v = pv_piece_hull(pv_load_span_at(cp, corg, seg, s, o), 0.0f, 1.0f, &lo, &hi);
     uint k = 1u;
     if (v > max_len && isfinite(v)) k = (uint)pv_fminf(ceil(v / max_len), 65535.0f);
-    (void)subdivisions;  /* the pieces bound the blocks a node's box meets, whatever its samples */
+    /* with fixed subdivisions too: the pieces bound the blocks a node's box meets */
     parts[s] = k;
 }
 

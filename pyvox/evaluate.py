@@ -235,13 +235,14 @@ def noise_floors(vol, cam, rargs, spp, gt, mask, images=None):
     """
     from .render import render
     images = {} if images is None else images
+    seed0 = rargs.get("seed", 0)
     out = []
-    for name, seed in (("lod0", rargs.get("seed", 0)), ("lod0_independent", independent_seed(rargs.get("seed", 0)))):
+    for name, seed in (("lod0", seed0), ("lod0_independent", independent_seed(seed0))):
         t0 = time.perf_counter()
         images[name] = render(vol, cam, spp=spp, lod=0, progress=False, **dict(rargs, seed=seed))
         out.append({"flip": metrics.flip(gt, images[name], mask), "l1": metrics.l1(gt, images[name], mask),
                     "render_seconds": time.perf_counter() - t0})
-    out[1]["seed"] = independent_seed(rargs.get("seed", 0))
+    out[1]["seed"] = independent_seed(seed0)
     return out[0], out[1]
 
 

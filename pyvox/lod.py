@@ -255,9 +255,10 @@ def lobe_distance(a, b, distance="histogram", bins=16):
             raise ValueError("%s holds NaN or Inf" % name)
         if distance == "closed":
             check_sggx_rows(x[None], lambda i, name=name: "lobe %s" % name, "lobe_distance takes SGGX matrices")
-        elif not np.all(np.einsum("ij,ij->i", x, x) > 0):
-            raise ValueError("%s holds a zero direction (row %d)"
-                             % (name, int(np.flatnonzero(~(np.einsum("ij,ij->i", x, x) > 0))[0])))
+        else:
+            zero = ~(np.einsum("ij,ij->i", x, x) > 0)
+            if zero.any():
+                raise ValueError("%s holds a zero direction (row %d)" % (name, int(np.flatnonzero(zero)[0])))
         arrs.append(x)
     return ext().lod_distance(DISTANCES.index(distance), arrs[0], arrs[1], bins)
 

@@ -352,7 +352,7 @@ class CurveNodes(NodeKind):
         # pieces: none longer than half a block (or than STEPS_MAX steps)
         ctx.timer.ev("curve_prepare", K("curve_prepare", "curve_split")(
             q, *_launch(S), _U32(S), self.b_cp, self.b_corg, self.b_seg, max_piece_length(g.V, ctx.sampling_rate),
-            _U32(self.subdivisions), pool.get("cv_parts", 4 * S)))
+            pool.get("cv_parts", 4 * S)))
         parts, _ = pool.download("cv_parts", np.uint32, S)
         _drop(pool, "cv_parts")
         self.split = bool(S and parts.max() > 1)

@@ -127,9 +127,10 @@ def piece_range(part):
 
 # ---- curve_prepare.cl --------------------------------------------------------------------
 
-def split_counts(cp, seg, max_len, subdivisions=None, corg=None):
+def split_counts(cp, seg, max_len, corg=None):
     """Pieces per span (curve_split): ``ceil(v / max_len)`` when the speed bound exceeds it
-    (with fixed ``subdivisions`` too: pieces that draw none of them are skipped)."""
+    (with fixed subdivisions too: pieces that draw none of the span's samples are skipped,
+    :func:`curve_prepare`)."""
     n = len(seg)
     v, _, _ = piece_hull(span_coefficients(cp, seg, corg), np.zeros(n, f32), np.ones(n, f32))
     big = (v > f32(max_len)) & np.isfinite(v)
@@ -321,7 +322,7 @@ def voxelize_curves(cp, seg, radius, dims, V, sampling_rate=1.0, subdivisions=No
     seg = np.asarray(seg, np.int64)
     radius = np.asarray(radius, f32)
     rate8 = f32(8.0 * sampling_rate)
-    parts = split_counts(cp, seg, max_piece_length(V, sampling_rate), subdivisions, corg)
+    parts = split_counts(cp, seg, max_piece_length(V, sampling_rate), corg)
     node_seg, node_part = nodes(parts)
     nt, nd = curve_prepare(cp, seg, node_seg, node_part, radius, rate8, subdivisions, DISC_MAX, corg)
     nd = np.where(nt > 0, nd, 0)
