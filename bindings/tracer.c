@@ -1,8 +1,9 @@
 /* tracer.c: walking the sparse medium (DESIGN §6).
  *
  * A ray crosses the LoD levels in distance intervals (the footprint rule picks one level
- * per interval), each level's grid with a DDA over L1 blocks (empty blocks cost one table
- * read), and each occupied block with
+ * per interval), each level's sparse tree (tracer.h) with a DDA per tier: over the top
+ * grid's 512^3-voxel cells, inside an occupied one over its 64^3 cells, inside those over
+ * the L1 blocks (empty cells at any tier cost one mask test), and each occupied block with
  *   - delta (Woodcock) tracking against the block's directional majorant
  *     sigma_maj(d) = density_scale * sum_a d_a^2 max_block(sigma_a) >= sigma_t(d), and ratio
  *     tracking for shadow rays, while the majorant's optical depth per voxel is small;
@@ -10,16 +11,22 @@
  *     sigma_maj * h exceeds regular_depth, where delta tracking would spend ~sigma_maj * h
  *     null collisions per voxel crossed (a density of 1e6 would never finish).
  * Both are unbiased; every random number comes from the caller's counter-based stream.
- * Positions and distances are double so precision does not fall with the grid size.
+ * Positions and distances are double so precision does not fall with the grid size, and
+ * every cell boundary at every tier is the distance to the plane origin + i h of an integer
+ * voxel index i, computed afresh (not accumulated), so the tiers' boundaries agree bit for
+ * bit and the blocks a ray visits, with their entry and exit distances, do not depend on
+ * how the tree is cut.
  */
 #include "tracer.h"
 #include <math.h>
+#include <stddef.h>
 
-/* sigma_t(d) = density_scale * sum_a d_a^2 sigma_a (DESIGN §6); the isotropic density
- * mode stores the mean in all three sigma_a, which this formula then returns. */
-float pv_sigma_t(const pv_scene *sc, const pv_level *L, int32_t v, pv_vec3 d)
+/* sigma_t(d) = density_scale * sum_a d_a^2 sigma_a (DESIGN §6), of the voxel at block-ordered
+ * position pos; the isotropic density mode stores the mean in all three sigma_a, which this
+ * formula then returns. */
+float pv_sigma_t(const pv_scene *sc, const pv_level *L, int32_t pos, pv_vec3 d)
 {
-    const float *s = L->sigma + 3 * (int64_t)v;
+    const float *s = L->sigma + 3 * (int64_t)pos;
     return sc->density_scale * (d.x * d.x * s[0] + d.y * d.y * s[1] + d.z * d.z * s[2]);
 }
 
@@ -29,11 +36,13 @@ typedef struct {
     int shadow;
     int level;     /* level being walked (the collision's, when the walk stops) */
     double t;      /* flight: collision distance */
-    int32_t voxel; /* flight: voxel hit */
+    int32_t voxel; /* flight: voxel id hit */
     float T;       /* shadow: transmittance so far */
 } pv_walk;
 
-/* Voxel id at distance t inside block (bx, by, bz), or -1 for an empty voxel. */
+static inline int loc3(int x, int y, int z) { return (x & 7) + PV_BLOCK * ((y & 7) + PV_BLOCK * (z & 7)); }
+
+/* Position of the voxel at distance t inside L1 block bid at block coords b, or -1. */
 static inline int32_t lookup(const pv_level *L, int32_t bid, const int b[3], const double o[3], pv_vec3 d, double t)
 {
     double p[3] = {o[0] + d.x * t, o[1] + d.y * t, o[2] + d.z * t};
@@ -42,37 +51,41 @@ static inline int32_t lookup(const pv_level *L, int32_t bid, const int b[3], con
         int g = (int)floor((p[a] - L->origin[a]) / L->h) - b[a] * PV_BLOCK;
         loc[a] = g < 0 ? 0 : g > PV_BLOCK - 1 ? PV_BLOCK - 1 : g;
     }
-    return L->vox[(int64_t)bid * PV_BLOCK3 + loc[0] + PV_BLOCK * (loc[1] + PV_BLOCK * loc[2])];
+    return pv_child(&L->node[0][bid], loc3(loc[0], loc[1], loc[2]));
 }
 
-/* Amanatides-Woo DDA over cells of size `cell` in [lo, hi) per axis. */
+/* Amanatides-Woo DDA over cells of S voxels in [lo, hi) per axis (cell units). */
 typedef struct {
     int c[3], step[3], lo[3], hi[3];
-    double tmax[3], tdelta[3];
+    int64_t S;
+    double tmax[3];
 } pv_dda;
 
-static void dda_init(pv_dda *g, const double o[3], pv_vec3 d, double t, double cell, const double org[3],
+/* Distance along axis a to the plane of voxel index i. */
+static inline double plane_t(const pv_level *L, const double o[3], const float dv[3], int a, int64_t i)
+{
+    return (L->origin[a] + (double)i * L->h - o[a]) / (double)dv[a];
+}
+
+static inline void dda_next_plane(pv_dda *g, const pv_level *L, const double o[3], const float dv[3], int a)
+{
+    g->tmax[a] = g->step[a] > 0 ? plane_t(L, o, dv, a, (int64_t)(g->c[a] + 1) * g->S)
+               : g->step[a] < 0 ? plane_t(L, o, dv, a, (int64_t)g->c[a] * g->S) : INFINITY;
+}
+
+static void dda_init(pv_dda *g, const pv_level *L, const double o[3], pv_vec3 d, double t, int64_t S,
                      const int lo[3], const int hi[3])
 {
     const float dv[3] = {d.x, d.y, d.z};
+    const double cell = (double)S * L->h;
+    g->S = S;
     for (int a = 0; a < 3; ++a) {
         double p = o[a] + dv[a] * t;
-        int c = (int)floor((p - org[a]) / cell);
+        int c = (int)floor((p - L->origin[a]) / cell);
         c = c < lo[a] ? lo[a] : c > hi[a] - 1 ? hi[a] - 1 : c;
         g->c[a] = c; g->lo[a] = lo[a]; g->hi[a] = hi[a];
-        if (dv[a] > 0.0f) {
-            g->step[a] = 1;
-            g->tmax[a] = (org[a] + (c + 1) * cell - o[a]) / dv[a];
-            g->tdelta[a] = cell / dv[a];
-        } else if (dv[a] < 0.0f) {
-            g->step[a] = -1;
-            g->tmax[a] = (org[a] + c * cell - o[a]) / dv[a];
-            g->tdelta[a] = -cell / dv[a];
-        } else {
-            g->step[a] = 0;
-            g->tmax[a] = INFINITY;
-            g->tdelta[a] = INFINITY;
-        }
+        g->step[a] = dv[a] > 0.0f ? 1 : dv[a] < 0.0f ? -1 : 0;
+        dda_next_plane(g, L, o, dv, a);
     }
 }
 
@@ -83,11 +96,12 @@ static inline double dda_exit(const pv_dda *g)
 }
 
 /* Step to the next cell; 0 when it leaves [lo, hi). */
-static inline int dda_step(pv_dda *g)
+static inline int dda_step(pv_dda *g, const pv_level *L, const double o[3], pv_vec3 d)
 {
+    const float dv[3] = {d.x, d.y, d.z};
     int a = (g->tmax[0] <= g->tmax[1]) ? (g->tmax[0] <= g->tmax[2] ? 0 : 2) : (g->tmax[1] <= g->tmax[2] ? 1 : 2);
     g->c[a] += g->step[a];
-    g->tmax[a] += g->tdelta[a];
+    dda_next_plane(g, L, o, dv, a);
     return g->c[a] >= g->lo[a] && g->c[a] < g->hi[a];
 }
 
@@ -100,25 +114,26 @@ static int block_regular(const pv_scene *sc, const pv_level *L, int32_t bid, con
         lo[a] = b[a] * PV_BLOCK;
         hi[a] = lo[a] + PV_BLOCK < L->dims[a] ? lo[a] + PV_BLOCK : L->dims[a];
     }
+    const pv_node *blk = &L->node[0][bid];
     pv_dda g;
     /* start inside the segment so the first cell is the one the segment enters */
-    dda_init(&g, o, d, t0, L->h, L->origin, lo, hi);
+    dda_init(&g, L, o, d, t0, 1, lo, hi);
     double tau = w->shadow ? 0.0 : -log(1.0 - (double)pv_next(rng)), od = 0.0, t = t0;
     for (;;) {
         double te = fmin(dda_exit(&g), t1);
-        int32_t v = L->vox[(int64_t)bid * PV_BLOCK3 + (g.c[0] - lo[0]) + PV_BLOCK * ((g.c[1] - lo[1]) + PV_BLOCK * (g.c[2] - lo[2]))];
+        int32_t v = pv_child(blk, loc3(g.c[0], g.c[1], g.c[2]));
         if (v >= 0 && te > t) {
             double s = pv_sigma_t(sc, L, v, d), dtau = s * (te - t);
             if (!w->shadow && dtau >= tau) {
                 w->t = t + tau / s;
-                w->voxel = v;
+                w->voxel = L->voxel[v];
                 return 1;
             }
             tau -= dtau;
             od += dtau;
         }
-        t = te;
-        if (t >= t1 || !dda_step(&g)) break;
+        t = fmax(t, te);
+        if (t >= t1 || !dda_step(&g, L, o, d)) break;
     }
     if (!w->shadow) return 0;
     w->T *= (float)exp(-od);
@@ -141,9 +156,57 @@ static int block_delta(const pv_scene *sc, const pv_level *L, int32_t bid, const
             if (!(w->T > 0.0f)) return 1;
         } else if ((double)pv_next(rng) * m < s) {
             w->t = t;
-            w->voxel = v;
+            w->voxel = L->voxel[v];
             return 1;
         }
+    }
+}
+
+/* One occupied L1 block over [t0, t1]. */
+static int walk_block(const pv_scene *sc, const pv_level *L, int32_t bid, const int b[3], const double o[3],
+                      pv_vec3 d, double t0, double t1, double regular_depth, pv_stream *rng, pv_walk *w)
+{
+    const float *mj = L->maj + 3 * (int64_t)bid;
+    double m = sc->density_scale * (d.x * d.x * mj[0] + d.y * d.y * mj[1] + d.z * d.z * mj[2]);
+    if (!(m > 0.0)) return 0;
+    return (m * L->h > regular_depth) ? block_regular(sc, L, bid, b, o, d, t0, t1, rng, w)
+                                      : block_delta(sc, L, bid, b, o, d, t0, t1, m, rng, w);
+}
+
+/* The cells of tier `tier` (8^(tier+1) voxels an edge) in [lo, hi) over [t0, t1]: the top
+ * grid's cells (parent < 0, tier PV_TIERS - 1) or the children of node `parent` of tier
+ * tier + 1. Returns 1 when the walk stops. */
+static int walk_tier(const pv_scene *sc, const pv_level *L, int tier, int32_t parent, const int lo[3],
+                     const int hi[3], const double o[3], pv_vec3 d, double t0, double t1, double regular_depth,
+                     pv_stream *rng, pv_walk *w)
+{
+    pv_dda g;
+    dda_init(&g, L, o, d, t0, (int64_t)PV_BLOCK << (3 * tier), lo, hi);
+    const pv_node *up = parent >= 0 ? &L->node[tier + 1][parent] : NULL;
+    double t = t0;
+    for (;;) {
+        double te = fmin(dda_exit(&g), t1);
+        if (te > t) {
+            int32_t id = up ? pv_child(up, loc3(g.c[0], g.c[1], g.c[2]))
+                            : L->top[g.c[0] + (int64_t)L->tdims[0] * (g.c[1] + (int64_t)L->tdims[1] * g.c[2])];
+            if (id >= 0) {
+                int stop;
+                if (tier == 0) stop = walk_block(sc, L, id, g.c, o, d, t, te, regular_depth, rng, w);
+                else {
+                    int clo[3], chi[3];
+                    const int shift = 3 * tier;  /* child cells: 8^tier voxels an edge */
+                    for (int a = 0; a < 3; ++a) {
+                        int n = (int)(((int64_t)L->dims[a] + ((int64_t)1 << shift) - 1) >> shift);
+                        clo[a] = g.c[a] * PV_BLOCK;
+                        chi[a] = clo[a] + PV_BLOCK < n ? clo[a] + PV_BLOCK : n;
+                    }
+                    stop = walk_tier(sc, L, tier - 1, id, clo, chi, o, d, t, te, regular_depth, rng, w);
+                }
+                if (stop) return 1;
+            }
+        }
+        t = fmax(t, te);
+        if (t >= t1 || !dda_step(&g, L, o, d)) return 0;
     }
 }
 
@@ -165,26 +228,8 @@ static int walk_level(const pv_scene *sc, const pv_level *L, const double o[3], 
         t1 = fmin(t1, f);
     }
     if (!(t0 < t1)) return 0;
-    const double H = L->h * PV_BLOCK;
     const int zero[3] = {0, 0, 0};
-    pv_dda g;
-    dda_init(&g, o, d, t0, H, L->origin, zero, L->bdims);
-    double t = t0;
-    for (;;) {
-        double te = fmin(dda_exit(&g), t1);
-        int32_t bid = L->block_of[g.c[0] + (int64_t)L->bdims[0] * (g.c[1] + (int64_t)L->bdims[1] * g.c[2])];
-        if (bid >= 0 && te > t) {
-            const float *mj = L->maj + 3 * (int64_t)bid;
-            double m = sc->density_scale * (d.x * d.x * mj[0] + d.y * d.y * mj[1] + d.z * d.z * mj[2]);
-            if (m > 0.0) {
-                int stop = (m * L->h > regular_depth) ? block_regular(sc, L, bid, g.c, o, d, t, te, rng, w)
-                                                       : block_delta(sc, L, bid, g.c, o, d, t, te, m, rng, w);
-                if (stop) return 1;
-            }
-        }
-        t = te;
-        if (t >= t1 || !dda_step(&g)) return 0;
-    }
+    return walk_tier(sc, L, PV_TIERS - 1, -1, zero, L->tdims, o, d, t0, t1, regular_depth, rng, w);
 }
 
 /* The LoD level used over each distance interval of a ray that starts at path length s0:

@@ -17,19 +17,57 @@
 
 enum { PV_PHASE_ISOTROPIC = 0, PV_PHASE_SPECULAR = 1, PV_PHASE_DIFFUSE = 2, PV_PHASE_FIBER = 3 };
 
-/* One LoD level as a sparse grid of L1 blocks. */
+/* One node of the sparse tree: 8^3 children, x fastest. Child `loc` exists when bit loc of
+ * `mask` is set; its index among the next tier's entries is pre[loc >> 6] + the set bits of
+ * mask[loc >> 6] below it (pre[w] = the node's first child + the bits of words before w). */
 typedef struct {
-    int dims[3], bdims[3];   /* voxels and blocks per axis */
+    uint64_t mask[8];
+    uint32_t pre[8];
+} pv_node;                   /* 96 bytes, pyvox/render.py NODE_WORDS = 24 uint32 */
+
+#define PV_TIERS 3           /* node tiers: L1 blocks (8^3 voxels), 64^3, 512^3 */
+
+/* One LoD level as a sparse tree (a VDB-like 3-3-3 layout over a dense top grid):
+ *   top      dense grid of 512^3-voxel cells, each a tier-2 node id or -1 (empty);
+ *   node[2]  children: tier-1 nodes (64^3 voxels); node[1] children: L1 blocks; node[0]
+ *            (the L1 blocks, 8^3 voxels) children: positions 0..N-1 of the block-ordered
+ *            voxels. Memory follows the occupied blocks, not the grid: 96 bytes a node
+ *            (a dense 512-entry block table took 2 KiB a block and 4 bytes a grid block).
+ * The walk skips empty space at each tier (DDA over the cells of each node). */
+typedef struct {
+    int dims[3], tdims[3];   /* voxels per axis; top cells per axis = ceil(dims / 512) */
     double h, origin[3];     /* voxel edge, world corner of voxel (0,0,0) */
     int K;                   /* lobes per voxel */
-    const int32_t *block_of; /* (bdims product,) block id or -1 (empty: skipped by the DDA) */
-    const float *maj;        /* (nb, 3) max over the block's voxels of sigma_a, per axis */
-    const int32_t *vox;      /* (nb, 512) voxel id or -1, x fastest inside the block */
-    const float *sigma;      /* (N, 3) sigma_a = -ln(1 - c_a) / h, density_scale not applied */
-    const float *lobes;      /* (N, K, 6) SGGX matrices */
-    const float *weights;    /* (N, K) lobe weights, 0 = unused */
-    const uint32_t *material;/* (N,) material id */
+    const int32_t *top;      /* (tdims product,) tier-2 node id or -1 */
+    const pv_node *node[PV_TIERS];
+    const float *maj;        /* (n_blocks, 3) max over the L1 block's voxels of sigma_a, per axis */
+    const int32_t *voxel;    /* (N,) voxel id at each block-ordered position */
+    const float *sigma;      /* (N, 3) by position: sigma_a = -ln(1 - c_a) / h, density_scale not applied */
+    const float *lobes;      /* (N, K, 6) SGGX matrices, by voxel id */
+    const float *weights;    /* (N, K) lobe weights, 0 = unused, by voxel id */
+    const uint32_t *material;/* (N,) material id, by voxel id */
 } pv_level;
+
+static inline int pv_popcount64(uint64_t x)
+{
+#if defined(__GNUC__) || defined(__clang__)
+    return __builtin_popcountll(x);
+#else
+    x = x - ((x >> 1) & 0x5555555555555555ull);
+    x = (x & 0x3333333333333333ull) + ((x >> 2) & 0x3333333333333333ull);
+    x = (x + (x >> 4)) & 0x0f0f0f0f0f0f0f0full;
+    return (int)((x * 0x0101010101010101ull) >> 56);
+#endif
+}
+
+/* Index of child loc (0..511) of node n, or -1 when it is empty. */
+static inline int32_t pv_child(const pv_node *n, int loc)
+{
+    int w = loc >> 6, b = loc & 63;
+    uint64_t m = n->mask[w];
+    if (!((m >> b) & 1u)) return -1;
+    return (int32_t)(n->pre[w] + (uint32_t)pv_popcount64(m & ((((uint64_t)1) << b) - 1u)));
+}
 
 typedef struct {
     /* medium */
@@ -86,7 +124,7 @@ static inline uint32_t pv_next_u32(pv_stream *s)
 static inline float pv_next(pv_stream *s) { return pv_u01(pv_next_u32(s)); }
 
 /* tracer.c: the medium */
-float pv_sigma_t(const pv_scene *sc, const pv_level *L, int32_t v, pv_vec3 d);
+float pv_sigma_t(const pv_scene *sc, const pv_level *L, int32_t pos, pv_vec3 d);
 /* Delta tracking from o along unit d; s0 is the path length from the camera so far (for
  * the footprint). Returns 1 on a real collision with *t, *level and *voxel set. */
 int pv_free_flight(const pv_scene *sc, const double o[3], pv_vec3 d, double s0, pv_stream *rng,

@@ -3,8 +3,8 @@
  * and the ids stored in the block tables).
  *
  * Scene arguments, shared by render() and tracer_probe():
- *   levels  tuple of ((X,Y,Z), (BX,BY,BZ), h, (ox,oy,oz), block_of, maj, vox, sigma, lobes,
- *           weights, material), arrays as in tracer.h
+ *   levels  tuple of ((X,Y,Z), (TX,TY,TZ), h, (ox,oy,oz), top, node0, node1, node2, maj, voxel,
+ *           sigma, lobes, weights, material), arrays as in tracer.h (nodes as uint32 (n, 24))
  *   cam     float64 (14,): eye, forward, right, up (right and up scaled to unit), tan(fov/2), aspect
  *   ints    int64 (11,): width, height, spp, seed, max_depth, rr_depth, mis, phase,
  *           lod_fixed, threads, tile
@@ -16,7 +16,7 @@
 #include <string.h>
 #include "tracer.h"
 
-#define MAX_REFS (PV_MAX_LEVELS * 7 + 8)
+#define MAX_REFS (PV_MAX_LEVELS * 10 + 8)
 typedef struct { PyArrayObject *a[MAX_REFS]; int n; } refs_t;
 
 static void refs_free(refs_t *r)
@@ -39,21 +39,55 @@ static const void *take(refs_t *r, PyObject *o, int type, npy_intp size, const c
     return PyArray_DATA(a);
 }
 
+/* A node tier: uint32 (n, 24) rows, 8-byte aligned; every child index it can give lies in
+ * [0, n_children). */
+static const pv_node *take_nodes(refs_t *r, PyObject *o, npy_intp n_children, npy_intp *n, const char *name)
+{
+    const uint32_t *w = take(r, o, NPY_UINT32, -1, name);
+    if (!w) return NULL;
+    npy_intp size = PyArray_SIZE(r->a[r->n - 1]);
+    if (size % 24 || (size && ((uintptr_t)w & 7u))) {
+        PyErr_Format(PyExc_ValueError, "tracer: %s must be (n, 24) uint32 rows, 8-byte aligned", name);
+        return NULL;
+    }
+    const pv_node *nodes = (const pv_node *)w;
+    *n = size / 24;
+    for (npy_intp i = 0; i < *n; ++i)
+        for (int k = 0; k < 8; ++k)
+            if ((npy_intp)nodes[i].pre[k] + pv_popcount64(nodes[i].mask[k]) > n_children) {
+                PyErr_Format(PyExc_ValueError, "tracer: %s child index out of range", name);
+                return NULL;
+            }
+    return nodes;
+}
+
 static int parse_level(refs_t *r, PyObject *t, pv_level *L)
 {
-    PyObject *ob, *om, *ov, *os, *ol, *ow, *omat;
-    if (!PyArg_ParseTuple(t, "(iii)(iii)d(ddd)OOOOOOO", &L->dims[0], &L->dims[1], &L->dims[2], &L->bdims[0],
-                          &L->bdims[1], &L->bdims[2], &L->h, &L->origin[0], &L->origin[1], &L->origin[2], &ob, &om,
-                          &ov, &os, &ol, &ow, &omat))
+    PyObject *otop, *on[PV_TIERS], *om, *ovx, *os, *ol, *ow, *omat;
+    if (!PyArg_ParseTuple(t, "(iii)(iii)d(ddd)OOOOOOOOOO", &L->dims[0], &L->dims[1], &L->dims[2], &L->tdims[0],
+                          &L->tdims[1], &L->tdims[2], &L->h, &L->origin[0], &L->origin[1], &L->origin[2], &otop,
+                          &on[0], &on[1], &on[2], &om, &ovx, &os, &ol, &ow, &omat))
         return -1;
-    npy_intp nbt = (npy_intp)L->bdims[0] * L->bdims[1] * L->bdims[2];
-    if (!(L->h > 0.0) || nbt <= 0) { PyErr_SetString(PyExc_ValueError, "tracer: bad level grid"); return -1; }
-    if (!(L->block_of = take(r, ob, NPY_INT32, nbt, "block_of"))) return -1;
-    if (!(L->maj = take(r, om, NPY_FLOAT32, -1, "maj"))) return -1;
-    npy_intp nb = PyArray_SIZE(r->a[r->n - 1]) / 3;
-    if (!(L->vox = take(r, ov, NPY_INT32, nb * PV_BLOCK3, "vox"))) return -1;
-    if (!(L->sigma = take(r, os, NPY_FLOAT32, -1, "sigma"))) return -1;
-    npy_intp n = PyArray_SIZE(r->a[r->n - 1]) / 3;
+    for (int a = 0; a < 3; ++a)
+        if (L->dims[a] < 1 || L->tdims[a] != (int)(((int64_t)L->dims[a] + 511) / 512)) {
+            PyErr_SetString(PyExc_ValueError, "tracer: bad level grid");
+            return -1;
+        }
+    npy_intp ntop = (npy_intp)L->tdims[0] * L->tdims[1] * L->tdims[2];
+    if (!(L->h > 0.0)) { PyErr_SetString(PyExc_ValueError, "tracer: bad level grid"); return -1; }
+    if (!(L->voxel = take(r, ovx, NPY_INT32, -1, "voxel"))) return -1;
+    npy_intp n = PyArray_SIZE(r->a[r->n - 1]), cnt[PV_TIERS];
+    const char *names[PV_TIERS] = {"node0", "node1", "node2"};
+    npy_intp below = n;
+    for (int k = 0; k < PV_TIERS; ++k) {
+        if (!(L->node[k] = take_nodes(r, on[k], below, &cnt[k], names[k]))) return -1;
+        below = cnt[k];
+    }
+    if (!(L->top = take(r, otop, NPY_INT32, ntop, "top"))) return -1;
+    for (npy_intp i = 0; i < ntop; ++i)
+        if (L->top[i] >= cnt[PV_TIERS - 1]) { PyErr_SetString(PyExc_ValueError, "tracer: top id out of range"); return -1; }
+    if (!(L->maj = take(r, om, NPY_FLOAT32, 3 * cnt[0], "maj"))) return -1;
+    if (!(L->sigma = take(r, os, NPY_FLOAT32, 3 * n, "sigma"))) return -1;
     if (!(L->lobes = take(r, ol, NPY_FLOAT32, -1, "lobes"))) return -1;
     npy_intp nl = PyArray_SIZE(r->a[r->n - 1]);
     L->K = n > 0 ? (int)(nl / (6 * n)) : 1;
@@ -63,10 +97,8 @@ static int parse_level(refs_t *r, PyObject *t, pv_level *L)
     }
     if (!(L->weights = take(r, ow, NPY_FLOAT32, n * L->K, "weights"))) return -1;
     if (!(L->material = take(r, omat, NPY_UINT32, n, "material"))) return -1;
-    for (npy_intp i = 0; i < nbt; ++i)
-        if (L->block_of[i] >= nb) { PyErr_SetString(PyExc_ValueError, "tracer: block id out of range"); return -1; }
-    for (npy_intp i = 0; i < nb * PV_BLOCK3; ++i)
-        if (L->vox[i] >= n) { PyErr_SetString(PyExc_ValueError, "tracer: voxel id out of range"); return -1; }
+    for (npy_intp i = 0; i < n; ++i)
+        if (L->voxel[i] < 0 || L->voxel[i] >= n) { PyErr_SetString(PyExc_ValueError, "tracer: voxel id out of range"); return -1; }
     return 0;
 }
 

@@ -1,8 +1,8 @@
 """The CPU volumetric path tracer's Python side: :class:`Camera` and :func:`render`.
 
 The tracer itself is C (``bindings/tracer*.c``, DESIGN §6); this module validates the
-input once, builds the tables the C code walks (L1 blocks of 8^3 voxels with a per-axis
-majorant each, a dense voxel index per block, per-axis extinction ``sigma_a``, env-map
+input once, builds the tables the C code walks (a sparse tree of 8^3-child nodes over L1
+blocks of 8^3 voxels, a per-axis majorant per block, per-axis extinction ``sigma_a``, env-map
 cdfs) and runs it with the GIL released, threaded over tiles, polling a progress counter.
 """
 import math
@@ -30,8 +30,14 @@ BLOCK = 8
 #: Default longitudinal roughness of the fiber phase (pv/medium.h ``pv_fiber_rough_*``): the
 #: tent half-width in ``wo . t``, about 6 degrees standard deviation near normal incidence.
 FIBER_ROUGHNESS = 0.25
-#: Dense block tables are used; beyond this many L1 blocks (a 2048^3 grid) render refuses.
-MAX_BLOCK_TABLE = 1 << 24
+#: The tracer's sparse tree (bindings/tracer.h): node tiers of 8^3 children over L1 blocks,
+#: 64^3 and 512^3 voxels, under a dense top grid of 512^3-voxel cells. Its memory follows
+#: the occupied blocks; the top grid holds at most this many cells (a 131072^3 grid).
+TIERS = 3
+TOP_CELL = BLOCK ** TIERS
+MAX_TOP_CELLS = 1 << 24
+#: A node is 8 uint64 child masks and 8 uint32 first-child indices: 24 uint32.
+NODE_WORDS = 24
 TILE = 16
 #: Smallest sun angular radius in degrees. float32 directions resolve ~6e-8 rad, so a small
 #: disc's edge blurs: Spot under a sun of irradiance 3, isotropic phase, mean radiance 0.2346
@@ -204,8 +210,49 @@ def convert_lobes(lobes, to):
 _TABLES = weakref.WeakKeyDictionary()
 
 
+def _local(c):
+    """(n,) int64 index x + 8 (y + 8 z) of each (n, 3) cell among its parent's 8^3."""
+    c = c & (BLOCK - 1)
+    return c[:, 0] + BLOCK * (c[:, 1] + BLOCK * c[:, 2])
+
+
+def _tier(keys):
+    """One tier of nodes over sorted unique child keys ``parent << 9 | local``.
+
+    Returns (parent keys, sorted unique; nodes (n, 24) uint32: 8 uint64 masks as 16 uint32,
+    then 8 first-child indices; first child of each node).
+    """
+    parent = keys >> 9
+    local = keys & 511
+    new = np.empty(keys.size, bool)
+    new[:1] = True
+    np.not_equal(parent[1:], parent[:-1], out=new[1:])
+    first = np.flatnonzero(new)
+    n = first.size
+    node = np.cumsum(new) - 1
+    word = node * 8 + (local >> 6)
+    wnew = np.empty(keys.size, bool)
+    wnew[:1] = True
+    np.not_equal(word[1:], word[:-1], out=wnew[1:])
+    wfirst = np.flatnonzero(wnew)
+    mask = np.zeros(n * 8, np.uint64)
+    if keys.size:  # children are unique, so a word's bits OR as they add
+        bits = np.left_shift(np.uint64(1), (local & 63).astype(np.uint64))
+        mask[word[wfirst]] = np.bitwise_or.reduceat(bits, wfirst)
+    count = np.bincount(word, minlength=n * 8)
+    pre = np.cumsum(count) - count
+    nodes = np.empty((n, NODE_WORDS), np.uint32)
+    nodes[:, :16] = mask.reshape(n, 8).view(np.uint32)
+    nodes[:, 16:] = pre.reshape(n, 8)
+    return parent[first], nodes, first
+
+
 def level_tables(level, density_mode="directional", lobe_map=None):
     """The tracer's tuple for one level (see ``bindings/tracer_py.c``), memoized per level.
+
+    The voxels are put in block order (top cell, 64^3 cell, L1 block, voxel, each x
+    fastest); the sparse tree (``bindings/tracer.h``) maps a voxel's grid position to its
+    place in that order and ``voxel`` maps the place to the level's voxel id.
 
     Parameters
     ----------
@@ -215,52 +262,64 @@ def level_tables(level, density_mode="directional", lobe_map=None):
 
     Returns
     -------
-    tuple: dims (3 ints), block dims (3 ints), voxel size, origin (3 floats), then
-    block_of (nbt,) int32 (-1: empty block), maj (nb, 3) float32, vox (nb, 512) int32
-    (-1: empty voxel), sigma (N, 3) float32, lobes (N, K, 6) float32, weights (N, K)
-    float32, material (N,) uint32
+    tuple: dims (3 ints), top dims (3 ints, ceil(dims / 512)), voxel size, origin (3
+    floats), then top (top cells,) int32 (-1: empty), node0 / node1 / node2 (n_k, 24)
+    uint32 (L1 blocks, 64^3 and 512^3 cells), maj (n_0, 3) float32, voxel (N,) int32,
+    sigma (N, 3) float32 in block order, lobes (N, K, 6) float32, weights (N, K) float32,
+    material (N,) uint32 by voxel id
     """
     memo = _TABLES.setdefault(level, {})
     key = (density_mode, lobe_map)
     if key in memo:
         return memo[key]
     dims = level.dims.astype(np.int64)
-    bdims = (dims + BLOCK - 1) // BLOCK
-    nbt = int(np.prod(bdims))
-    if nbt > MAX_BLOCK_TABLE:
-        raise ValueError("grid %s has %d L1 blocks; the tracer's dense block table holds at most %d"
-                         % (dims.tolist(), nbt, MAX_BLOCK_TABLE))
+    tdims = (dims + TOP_CELL - 1) // TOP_CELL
+    ntop = int(np.prod(tdims))
+    if ntop > MAX_TOP_CELLS:
+        raise ValueError("grid %s has %d top cells of 512^3 voxels; the tracer's top grid holds at most %d"
+                         % (dims.tolist(), ntop, MAX_TOP_CELLS))
     n = len(level)
     sigma = _sigma(level, density_mode)
     lobes = level.lobes if lobe_map is None else convert_lobes(level.lobes, lobe_map)
     weights, material = level.weights, level.material
-    block_of = np.full(nbt, -1, np.int32)
+    top = np.full(ntop, -1, np.int32)
     if n:
         c = level.coords.astype(np.int64)
-        b = c // BLOCK
-        lin = b[:, 0] + bdims[0] * (b[:, 1] + bdims[1] * b[:, 2])
-        ub, inv = np.unique(lin, return_inverse=True)
-        block_of[ub] = np.arange(ub.size, dtype=np.int32)
-        local = c % BLOCK
-        loc = local[:, 0] + BLOCK * (local[:, 1] + BLOCK * local[:, 2])
-        vox = np.full((ub.size, BLOCK ** 3), -1, np.int32)
-        vox[inv.ravel(), loc] = np.arange(n, dtype=np.int32)
-        maj = np.zeros((ub.size, 3), np.float32)
-        np.maximum.at(maj, inv.ravel(), sigma)
+        t = c // TOP_CELL
+        keys = ((t[:, 0] + tdims[0] * (t[:, 1] + tdims[1] * t[:, 2])) << 27 | _local(c >> 6) << 18
+                | _local(c >> 3) << 9 | _local(c))
+        order = np.argsort(keys)
+        keys = keys[order]
+        voxel = order.astype(np.int32)
+        sigma = np.ascontiguousarray(sigma[order])
+        nodes = []
+        for k in range(TIERS):
+            keys, nd, first = _tier(keys)
+            nodes.append(nd)
+            if k == 0:
+                maj = np.maximum.reduceat(sigma, first, axis=0).astype(np.float32)
+        top[keys] = np.arange(keys.size, dtype=np.int32)
     else:
-        # one dummy block and voxel keep every array non-empty; no table entry points at them
-        vox = np.full((1, BLOCK ** 3), -1, np.int32)
-        maj = np.zeros((1, 3), np.float32)
+        # one dummy voxel keeps the voxel arrays non-empty; no node points at it
+        nodes = [np.zeros((0, NODE_WORDS), np.uint32) for _ in range(TIERS)]
+        maj = np.zeros((0, 3), np.float32)
+        voxel = np.zeros(1, np.int32)
         sigma = np.zeros((1, 3), np.float32)
         lobes = np.array([[[1, 1, 1, 0, 0, 0]]], np.float32)
         weights = np.ones((1, 1), np.float32)
         material = np.zeros(1, np.uint32)
-    t = (tuple(int(x) for x in dims), tuple(int(x) for x in bdims), float(level.voxel_size),
-         tuple(float(x) for x in level.origin), block_of, maj, vox, np.ascontiguousarray(sigma),
-         np.ascontiguousarray(lobes, dtype=np.float32), np.ascontiguousarray(weights, dtype=np.float32),
-         np.ascontiguousarray(material, dtype=np.uint32))
+    t = (tuple(int(x) for x in dims), tuple(int(x) for x in tdims), float(level.voxel_size),
+         tuple(float(x) for x in level.origin), top, nodes[0], nodes[1], nodes[2], maj, voxel,
+         np.ascontiguousarray(sigma, dtype=np.float32), np.ascontiguousarray(lobes, dtype=np.float32),
+         np.ascontiguousarray(weights, dtype=np.float32), np.ascontiguousarray(material, dtype=np.uint32))
     memo[key] = t
     return t
+
+
+def table_bytes(tables):
+    """Bytes of a :func:`level_tables` tuple's walk structure (top grid, nodes, majorants,
+    voxel order; not the per-voxel sigma, lobes, weights and material)."""
+    return int(sum(a.nbytes for a in tables[4:10]))
 
 
 # ---------------------------------------------------------------------------------------
@@ -453,7 +512,7 @@ def prepare(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, en
         lobe_map = "tangents"
     if any(lev.max_lobes > 32 for lev in levels):
         raise ValueError("the tracer takes at most 32 lobes per voxel")
-    if lod_fixed >= 0:  # one level drawn: only its tables (a finer one may exceed the block table)
+    if lod_fixed >= 0:  # one level drawn: only its tables
         tables, lod_fixed = (level_tables(levels[lod_fixed], density_mode, lobe_map),), 0
     else:
         tables = tuple(level_tables(lev, density_mode, lobe_map) for lev in levels)

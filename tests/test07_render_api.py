@@ -188,9 +188,9 @@ def test06_fixed_level_renders_only_that_level(tagged_pyramid, level):
         assert e[level] > 0 and e.sum() == e[level]
 
 
-def test06b_a_fixed_coarse_level_of_a_grid_past_the_block_table_renders():
-    # a 4096^3 level 0 exceeds the tracer's dense block table (2^24 blocks): lod=3 needs only
-    # level 3's tables, and used to be refused with level 0's (audit helper-21 F4)
+def test06b_a_4096_pyramid_renders_at_every_level_and_auto():
+    # a 4096^3 level 0 (2^27 L1 blocks) was refused by the tracer's dense block table; lod=3
+    # then needed only level 3's tables (audit helper-21 F4). The sparse tree takes it whole.
     g = np.arange(2048, 2048 + 16)
     c = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)  # a 16^3 cube mid-grid
     vol = pyvox.SparseVolume(c, np.tile([1.0, 1, 1, 0, 0, 0], (len(c), 1)), np.full((len(c), 3), 0.9),
@@ -198,11 +198,14 @@ def test06b_a_fixed_coarse_level_of_a_grid_past_the_block_table_renders():
     pyr = pyvox.build_lod(vol, levels=3, samples=8, progress=False)
     centre = np.full(3, (2048 + 8) / 4096)
     cam = pyvox.Camera(centre + [0.0, 0.0, 0.02], centre, fov=30, width=8, height=8)
-    with pytest.raises(ValueError, match="block table holds at most"):
-        pyvox.render(pyr, cam, spp=1, progress=False)
     img = pyvox.render(pyr, cam, spp=2, lod=3, progress=False, seed=3)
     np.testing.assert_array_equal(img, pyvox.render(pyr.levels[3], cam, spp=2, progress=False, seed=3))
     assert img[..., 3].max() > 0
+    auto = pyvox.render(pyr, cam, spp=2, progress=False, seed=3)
+    fine = pyvox.render(pyr, cam, spp=2, lod=0, progress=False, seed=3)
+    # the cube (16 voxels of 1/4096 across) fills the view's centre at every level
+    for im in (auto, fine):
+        assert im[3:5, 3:5, 3].min() > 0.99 and np.all(np.isfinite(im))
 
 
 def test06c_non_finite_samples_are_reported(blob16):

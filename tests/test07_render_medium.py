@@ -186,3 +186,99 @@ def test07_extreme_densities_are_finite(density_scale):
             # every ray that meets a voxel stops in it; light comes back off the surface
             assert set(np.unique(img[..., 3])) <= set(np.arange(9) / 8.0)
             assert img[..., 3].max() == 1.0 and img[img[..., 3] == 1.0][:, :3].max() > 0.0
+
+
+def test08_sparse_tree_maps_every_voxel_to_its_id(rs):
+    # the tracer's block tree (bindings/tracer.h) decoded from its definition: each voxel's
+    # position holds its id and its sigma, every other cell is empty. A grid that is not a
+    # multiple of 512 on any axis, clusters (full masks) and scattered voxels (lone bits).
+    from pyvox.render import _sigma, level_tables
+    dims = np.array([3000, 1500, 700])
+    blob = np.stack(np.meshgrid(*[np.arange(8)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    c = np.concatenate([blob + [504, 1000, 600], blob + [2992, 1492, 692], rs.integers(0, dims, (1500, 3))])
+    c = np.unique(c, axis=0)
+    rs.shuffle(c)
+    n = len(c)
+    vol = pyvox.SparseVolume(c, np.tile([1.0, 1, 1, 0, 0, 0], (n, 1)), rs.uniform(0.05, 0.95, (n, 3)),
+                             dims=tuple(dims), voxel_size=0.01)
+    c = vol.coords.astype(np.int64)  # the volume's own voxel order (it sorts its input)
+    t = level_tables(vol)
+    pos = ref.tree_lookup(t, c)
+    assert np.all(pos >= 0)
+    np.testing.assert_array_equal(t[9][pos], np.arange(n))
+    np.testing.assert_array_equal(t[10][pos], _sigma(vol, "directional"))
+    occupied = set(map(tuple, c.tolist()))
+    probe_cells = np.concatenate([rs.integers(0, dims, (400, 3)), blob + [512, 1000, 600], blob + [496, 992, 592]])
+    empty = np.array([x for x in probe_cells.tolist() if tuple(x) not in occupied])
+    assert len(empty) > 400 and np.all(ref.tree_lookup(t, empty) == -1)
+    # majorants: the max over each block's voxels
+    blocks = {}
+    for p, x in zip(pos.tolist(), c.tolist()):
+        blocks.setdefault(tuple(v // 8 for v in x), []).append(p)
+    assert len(blocks) == len(t[8])
+    sig = t[10]
+    want = np.array(sorted((min(ps), *sig[ps].max(axis=0)) for ps in blocks.values()))[:, 1:]
+    np.testing.assert_array_equal(t[8], want.astype(np.float32))
+
+
+def test09_walk_exact_across_a_65536_grid():
+    # three 8^3 clusters along a 65536^3 grid (the dense block table of 8192^3 entries could
+    # not be built), voxel edge 0.37 (not a power of two): regular ratio tracking is exact,
+    # so it must give the optical depth of the exact plane-by-plane reference, and delta
+    # tracking must agree in the mean
+    rs = np.random.default_rng(7)
+    blob = np.stack(np.meshgrid(*[np.arange(8)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    c = np.concatenate([blob + [3, 30000, 30000], blob + [31001, 30000, 30001], blob + [65527, 30001, 30000]])
+    n = len(c)
+    vol = pyvox.SparseVolume(c, np.tile([1.0, 1, 1, 0, 0, 0], (n, 1)), rs.uniform(0.01, 0.06, (n, 3)),
+                             dims=(65536,) * 3, voxel_size=0.37)
+    h = 0.37
+    origins = np.array([[-5.0, 30004.1 * h, 30004.3 * h], [-5.0, 30003.0 * h, 30005.6 * h],
+                        [65540 * h, 30004.5 * h, 30003.9 * h]])
+    dirs = np.array([[1.0, 1.5e-5, 1e-6], [1.0, 2e-6, -5e-6], [-1.0, -1e-6, 4e-6]])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    dirs = dirs.astype(np.float32).astype(np.float64)  # the tracer's float32 directions
+    tau = np.array([ref.optical_depth(vol, o, d) for o, d in zip(origins, dirs)])
+    assert np.all(tau > 0.2), tau  # every ray crosses clusters
+    exact = probe("ratio", vol, origins, dirs, 2, regular_depth=0.0)
+    np.testing.assert_allclose(exact, np.repeat(np.exp(-tau)[:, None], 2, axis=1), rtol=1e-5)
+    est = probe("delta", vol, origins, dirs, 4000, regular_depth=np.inf)
+    mean, se = est.mean(axis=1), est.std(axis=1, ddof=1) / math.sqrt(est.shape[1])
+    assert np.all(np.abs(mean - np.exp(-tau)) < 4.5 * se), (mean, np.exp(-tau))
+
+
+def test10_tree_memory_follows_the_voxels_not_the_grid(rs):
+    # the same voxels at the same offset within a 512^3 cell in a 1024^3 and a 65536^3 grid:
+    # the same nodes, majorants and order bit for bit; only the top grid grows (4 bytes a
+    # 512^3 cell: 8 MiB at 65536^3, where a dense block table would take 2 TiB)
+    from pyvox.render import level_tables, table_bytes
+    c = np.unique(rs.integers(0, 700, (3000, 3)), axis=0)
+    S, cov = np.tile([1.0, 1, 1, 0, 0, 0], (len(c), 1)), rs.uniform(0.1, 0.9, (len(c), 3))
+    small = level_tables(pyvox.SparseVolume(c, S, cov, dims=(1024,) * 3))
+    big = level_tables(pyvox.SparseVolume(c + 512 * 77, S, cov, dims=(65536,) * 3))
+    for k in range(5, 11):
+        np.testing.assert_array_equal(small[k], big[k])
+    assert big[4].nbytes == 128 ** 3 * 4
+    assert table_bytes(big) - big[4].nbytes == table_bytes(small) - small[4].nbytes
+
+
+@pytest.mark.parametrize("what", ["node0", "node2", "top", "voxel"])
+def test11_tracer_refuses_tables_that_point_outside(what):
+    # the C side checks every index the walk can read (tracer_py.c), so a bad table is an
+    # error, not a read past an array
+    cam = pyvox.Camera((0, 0, -5), (0, 0, 0), width=1, height=1)
+    args = list(prepare(scenes.blob(16), cam, spp=1, lod=0, threads=1))
+    lev = list(args[0][0])
+    k = {"top": 4, "node0": 5, "node2": 7, "voxel": 9}[what]
+    a = lev[k].copy()
+    if what.startswith("node"):
+        a[-1, 23] = 1 << 30  # the last word's first child: far past the children
+    elif what == "top":
+        a[a.argmax()] = 1 << 30
+    else:
+        a[0] = len(a)
+    lev[k] = a
+    args[0] = (tuple(lev),)
+    o, d = np.zeros((1, 3)), np.array([[0, 0, 1]], np.float32)
+    with pytest.raises(ValueError, match="out of range"):
+        ext().tracer_probe("ratio", *args, o, d, 1)

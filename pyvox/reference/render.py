@@ -10,11 +10,14 @@
   :func:`fiber_rough_pdf` / :func:`fiber_rough_scatter`: the rough fiber's folded-tent
   longitudinal lobe, written from its definition (the density of ``s = wo . t`` by
   summing the tent's images, sampling by the tent's inverse cdf);
+- :func:`tree_lookup`: the tracer's sparse block tree, decoded from its definition;
 - :func:`path_trace`: a whole volumetric path tracer, vectorized over paths, written the
   plain way (one global majorant, delta tracking, phase sampling only: no light
   sampling, no MIS, no Russian roulette, no block DDA), so that it checks the C tracer's
   tricks statistically rather than repeating them.
 """
+
+import sys
 
 import numpy as np
 
@@ -363,3 +366,40 @@ def path_trace(volume, camera, spp, lod="auto", phase="isotropic", albedo=0.9, e
     mean = out.mean(axis=1)
     var = out.var(axis=1, ddof=1) / spp if spp > 1 else np.full_like(mean, np.inf)
     return mean.reshape(H, W, 4), var.reshape(H, W, 4)
+
+
+def tree_lookup(tables, coords):
+    """Block-ordered position of each grid cell in a :func:`pyvox.render.level_tables` tuple's
+    sparse tree, or -1 for an empty cell: the C tracer's ``pv_child`` walk (bindings/tracer.h),
+    written from the layout's definition (bit ``loc`` of a node's masks marks child ``loc``;
+    its index is the node's first child plus the set bits before it, counted here one by one).
+
+    Parameters
+    ----------
+    tables : tuple from ``level_tables``
+    coords : (n, 3) int voxel coordinates inside the grid
+
+    Returns
+    -------
+    (n,) int64
+    """
+    tdims, top, nodes = tables[1], tables[4], tables[5:8]
+    out = np.full(len(coords), -1, np.int64)
+    for i, c in enumerate(np.asarray(coords, np.int64).tolist()):
+        t = [x // 512 for x in c]
+        idx = int(top[t[0] + tdims[0] * (t[1] + tdims[1] * t[2])])
+        for tier in (2, 1, 0):
+            if idx < 0:
+                break
+            s = 3 * tier
+            loc = sum(((c[a] >> s) & 7) << (3 * a) for a in range(3))
+            row = nodes[tier][idx]
+            lo, hi = (0, 1) if sys.byteorder == "little" else (1, 0)  # a uint64 seen as two uint32
+            masks = [int(row[2 * w + lo]) | int(row[2 * w + hi]) << 32 for w in range(8)]
+            if not (masks[loc >> 6] >> (loc & 63)) & 1:
+                idx = -1
+                break
+            below = sum(bin(m).count("1") for m in masks[:loc >> 6]) + bin(masks[loc >> 6] & ((1 << (loc & 63)) - 1)).count("1")
+            idx = int(row[16]) + below
+        out[i] = idx
+    return out
