@@ -52,7 +52,7 @@ def lines(res, n=200, seed=0):
 def walk_bytes(R, tables):
     if hasattr(R, "table_bytes"):
         return R.table_bytes(tables)
-    return int(sum(a.nbytes for a in tables[4:7]))  # the dense layout: block_of, maj, vox
+    return int(sum(a.nbytes for a in tables[4:7]))  # the dense layout (f93fdf6): block_of, maj, vox
 
 
 def dense_bytes(vol):

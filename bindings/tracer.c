@@ -2,8 +2,9 @@
  *
  * A ray crosses the LoD levels in distance intervals (the footprint rule picks one level
  * per interval), each level's sparse tree (tracer.h) with a DDA per tier: over the top
- * grid's 512^3-voxel cells, inside an occupied one over its 64^3 cells, inside those over
- * the L1 blocks (empty cells at any tier cost one mask test), and each occupied block with
+ * grid's cells (512^3, 64^3 voxels or the L1 blocks themselves), inside an occupied one over
+ * its 8^3 children, down to the L1 blocks (empty cells at any tier cost one mask test), and
+ * each occupied block with
  *   - delta (Woodcock) tracking against the block's directional majorant
  *     sigma_maj(d) = density_scale * sum_a d_a^2 max_block(sigma_a) >= sigma_t(d), and ratio
  *     tracking for shadow rays, while the majorant's optical depth per voxel is small;
@@ -12,10 +13,10 @@
  *     null collisions per voxel crossed (a density of 1e6 would never finish).
  * Both are unbiased; every random number comes from the caller's counter-based stream.
  * Positions and distances are double so precision does not fall with the grid size, and
- * every cell boundary at every tier is the distance to the plane origin + i h of an integer
- * voxel index i, computed afresh (not accumulated), so the tiers' boundaries agree bit for
- * bit and the blocks a ray visits, with their entry and exit distances, do not depend on
- * how the tree is cut.
+ * every cell boundary at every tier is the distance (origin + i h - o) / d of the plane of an
+ * integer voxel index i, computed afresh (not accumulated) with the walk's one reciprocal of
+ * d, so the tiers' boundaries agree bit for bit and the blocks a ray visits, with their
+ * entry and exit distances, do not depend on how the tree is cut.
  */
 #include "tracer.h"
 #include <math.h>
@@ -40,6 +41,11 @@ typedef struct {
     float T;       /* shadow: transmittance so far */
 } pv_walk;
 
+/* min and max of non-NaN doubles, as a compare (minsd): fmin and fmax are libm calls, their
+ * NaN rules keep the compiler from inlining them, and they were ~4% of a render. */
+static inline double dmin(double a, double b) { return b < a ? b : a; }
+static inline double dmax(double a, double b) { return b > a ? b : a; }
+
 static inline int loc3(int x, int y, int z) { return (x & 7) + PV_BLOCK * ((y & 7) + PV_BLOCK * (z & 7)); }
 
 /* Position of the voxel at distance t inside L1 block bid at block coords b, or -1. */
@@ -58,19 +64,19 @@ static inline int32_t lookup(const pv_level *L, int32_t bid, const int b[3], con
 typedef struct {
     int c[3], step[3], lo[3], hi[3];
     int64_t S;
-    double tmax[3];
+    double tmax[3], inv[3];
 } pv_dda;
 
 /* Distance along axis a to the plane of voxel index i. */
-static inline double plane_t(const pv_level *L, const double o[3], const float dv[3], int a, int64_t i)
+static inline double plane_t(const pv_level *L, const double o[3], const double inv[3], int a, int64_t i)
 {
-    return (L->origin[a] + (double)i * L->h - o[a]) / (double)dv[a];
+    return (L->origin[a] + (double)i * L->h - o[a]) * inv[a];
 }
 
-static inline void dda_next_plane(pv_dda *g, const pv_level *L, const double o[3], const float dv[3], int a)
+static inline void dda_next_plane(pv_dda *g, const pv_level *L, const double o[3], int a)
 {
-    g->tmax[a] = g->step[a] > 0 ? plane_t(L, o, dv, a, (int64_t)(g->c[a] + 1) * g->S)
-               : g->step[a] < 0 ? plane_t(L, o, dv, a, (int64_t)g->c[a] * g->S) : INFINITY;
+    g->tmax[a] = g->step[a] > 0 ? plane_t(L, o, g->inv, a, (int64_t)(g->c[a] + 1) * g->S)
+               : g->step[a] < 0 ? plane_t(L, o, g->inv, a, (int64_t)g->c[a] * g->S) : INFINITY;
 }
 
 static void dda_init(pv_dda *g, const pv_level *L, const double o[3], pv_vec3 d, double t, int64_t S,
@@ -85,23 +91,23 @@ static void dda_init(pv_dda *g, const pv_level *L, const double o[3], pv_vec3 d,
         c = c < lo[a] ? lo[a] : c > hi[a] - 1 ? hi[a] - 1 : c;
         g->c[a] = c; g->lo[a] = lo[a]; g->hi[a] = hi[a];
         g->step[a] = dv[a] > 0.0f ? 1 : dv[a] < 0.0f ? -1 : 0;
-        dda_next_plane(g, L, o, dv, a);
+        g->inv[a] = dv[a] != 0.0f ? 1.0 / (double)dv[a] : 0.0;
+        dda_next_plane(g, L, o, a);
     }
 }
 
 /* Distance at which the current cell is left. */
 static inline double dda_exit(const pv_dda *g)
 {
-    return fmin(g->tmax[0], fmin(g->tmax[1], g->tmax[2]));
+    return dmin(g->tmax[0], dmin(g->tmax[1], g->tmax[2]));
 }
 
 /* Step to the next cell; 0 when it leaves [lo, hi). */
-static inline int dda_step(pv_dda *g, const pv_level *L, const double o[3], pv_vec3 d)
+static inline int dda_step(pv_dda *g, const pv_level *L, const double o[3])
 {
-    const float dv[3] = {d.x, d.y, d.z};
     int a = (g->tmax[0] <= g->tmax[1]) ? (g->tmax[0] <= g->tmax[2] ? 0 : 2) : (g->tmax[1] <= g->tmax[2] ? 1 : 2);
     g->c[a] += g->step[a];
-    dda_next_plane(g, L, o, dv, a);
+    dda_next_plane(g, L, o, a);
     return g->c[a] >= g->lo[a] && g->c[a] < g->hi[a];
 }
 
@@ -120,7 +126,7 @@ static int block_regular(const pv_scene *sc, const pv_level *L, int32_t bid, con
     dda_init(&g, L, o, d, t0, 1, lo, hi);
     double tau = w->shadow ? 0.0 : -log(1.0 - (double)pv_next(rng)), od = 0.0, t = t0;
     for (;;) {
-        double te = fmin(dda_exit(&g), t1);
+        double te = dmin(dda_exit(&g), t1);
         int32_t v = pv_child(blk, loc3(g.c[0], g.c[1], g.c[2]));
         if (v >= 0 && te > t) {
             double s = pv_sigma_t(sc, L, v, d), dtau = s * (te - t);
@@ -132,8 +138,8 @@ static int block_regular(const pv_scene *sc, const pv_level *L, int32_t bid, con
             tau -= dtau;
             od += dtau;
         }
-        t = fmax(t, te);
-        if (t >= t1 || !dda_step(&g, L, o, d)) break;
+        t = dmax(t, te);
+        if (t >= t1 || !dda_step(&g, L, o)) break;
     }
     if (!w->shadow) return 0;
     w->T *= (float)exp(-od);
@@ -174,7 +180,7 @@ static int walk_block(const pv_scene *sc, const pv_level *L, int32_t bid, const 
 }
 
 /* The cells of tier `tier` (8^(tier+1) voxels an edge) in [lo, hi) over [t0, t1]: the top
- * grid's cells (parent < 0, tier PV_TIERS - 1) or the children of node `parent` of tier
+ * grid's cells (parent < 0, tier L->tiers) or the children of node `parent` of tier
  * tier + 1. Returns 1 when the walk stops. */
 static int walk_tier(const pv_scene *sc, const pv_level *L, int tier, int32_t parent, const int lo[3],
                      const int hi[3], const double o[3], pv_vec3 d, double t0, double t1, double regular_depth,
@@ -185,7 +191,7 @@ static int walk_tier(const pv_scene *sc, const pv_level *L, int tier, int32_t pa
     const pv_node *up = parent >= 0 ? &L->node[tier + 1][parent] : NULL;
     double t = t0;
     for (;;) {
-        double te = fmin(dda_exit(&g), t1);
+        double te = dmin(dda_exit(&g), t1);
         if (te > t) {
             int32_t id = up ? pv_child(up, loc3(g.c[0], g.c[1], g.c[2]))
                             : L->top[g.c[0] + (int64_t)L->tdims[0] * (g.c[1] + (int64_t)L->tdims[1] * g.c[2])];
@@ -205,8 +211,8 @@ static int walk_tier(const pv_scene *sc, const pv_level *L, int tier, int32_t pa
                 if (stop) return 1;
             }
         }
-        t = fmax(t, te);
-        if (t >= t1 || !dda_step(&g, L, o, d)) return 0;
+        t = dmax(t, te);
+        if (t >= t1 || !dda_step(&g, L, o)) return 0;
     }
 }
 
@@ -224,12 +230,12 @@ static int walk_level(const pv_scene *sc, const pv_level *L, const double o[3], 
         }
         double n = (lo - o[a]) / dv[a], f = (hi - o[a]) / dv[a];
         if (n > f) { double tmp = n; n = f; f = tmp; }
-        t0 = fmax(t0, n);
-        t1 = fmin(t1, f);
+        t0 = dmax(t0, n);
+        t1 = dmin(t1, f);
     }
     if (!(t0 < t1)) return 0;
     const int zero[3] = {0, 0, 0};
-    return walk_tier(sc, L, PV_TIERS - 1, -1, zero, L->tdims, o, d, t0, t1, regular_depth, rng, w);
+    return walk_tier(sc, L, L->tiers, -1, zero, L->tdims, o, d, t0, t1, regular_depth, rng, w);
 }
 
 /* The LoD level used over each distance interval of a ray that starts at path length s0:
@@ -248,7 +254,7 @@ static int walk(const pv_scene *sc, const double o[3], pv_vec3 d, double s0, pv_
     for (int k = 0; k < sc->n_levels; ++k) {
         double sa = (k == 0) ? -INFINITY : ldexp(h0, k) / sc->fp_scale;
         double sb = (k == sc->n_levels - 1) ? INFINITY : ldexp(h0, k + 1) / sc->fp_scale;
-        double ta = fmax(sa - s0, 0.0), tb = sb - s0;
+        double ta = dmax(sa - s0, 0.0), tb = sb - s0;
         if (!(tb > ta)) continue;
         w->level = k;
         if (walk_level(sc, &sc->levels[k], o, d, ta, tb, regular_depth, rng, w)) return 1;

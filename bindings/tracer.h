@@ -28,18 +28,21 @@ typedef struct {
 #define PV_TIERS 3           /* node tiers: L1 blocks (8^3 voxels), 64^3, 512^3 */
 
 /* One LoD level as a sparse tree (a VDB-like 3-3-3 layout over a dense top grid):
- *   top      dense grid of 512^3-voxel cells, each a tier-2 node id or -1 (empty);
+ *   top      dense grid of cells of 8^(tiers+1) voxels, each a node id of tier `tiers` or -1
+ *            (empty); tiers is 0 (the top cells are the L1 blocks), 1 or 2, the fewest that
+ *            keep the top grid small (pyvox/render.py FLAT_CELLS);
  *   node[2]  children: tier-1 nodes (64^3 voxels); node[1] children: L1 blocks; node[0]
  *            (the L1 blocks, 8^3 voxels) children: positions 0..N-1 of the block-ordered
  *            voxels. Memory follows the occupied blocks, not the grid: 96 bytes a node
  *            (a dense 512-entry block table took 2 KiB a block and 4 bytes a grid block).
  * The walk skips empty space at each tier (DDA over the cells of each node). */
 typedef struct {
-    int dims[3], tdims[3];   /* voxels per axis; top cells per axis = ceil(dims / 512) */
+    int dims[3], tdims[3];   /* voxels per axis; top cells per axis = ceil(dims / 8^(tiers+1)) */
+    int tiers;               /* node tiers above the L1 blocks: 0, 1 or 2 */
     double h, origin[3];     /* voxel edge, world corner of voxel (0,0,0) */
     int K;                   /* lobes per voxel */
-    const int32_t *top;      /* (tdims product,) tier-2 node id or -1 */
-    const pv_node *node[PV_TIERS];
+    const int32_t *top;      /* (tdims product,) node id of tier `tiers` or -1 */
+    const pv_node *node[PV_TIERS]; /* tiers above `tiers`: empty */
     const float *maj;        /* (n_blocks, 3) max over the L1 block's voxels of sigma_a, per axis */
     const int32_t *voxel;    /* (N,) voxel id at each block-ordered position */
     const float *sigma;      /* (N, 3) by position: sigma_a = -ln(1 - c_a) / h, density_scale not applied */
@@ -48,9 +51,12 @@ typedef struct {
     const uint32_t *material;/* (N,) material id, by voxel id */
 } pv_level;
 
+/* Set bits of x: the popcnt instruction where the build targets it, else the SWAR count
+ * inline (a generic x86-64 build turns __builtin_popcountll into a libgcc call, which cost
+ * the walk ~5% on small dense scenes). */
 static inline int pv_popcount64(uint64_t x)
 {
-#if defined(__GNUC__) || defined(__clang__)
+#if defined(__POPCNT__) || defined(__ARM_NEON) || defined(__aarch64__)
     return __builtin_popcountll(x);
 #else
     x = x - ((x >> 1) & 0x5555555555555555ull);

@@ -3,8 +3,9 @@
  * and the ids stored in the block tables).
  *
  * Scene arguments, shared by render() and tracer_probe():
- *   levels  tuple of ((X,Y,Z), (TX,TY,TZ), h, (ox,oy,oz), top, node0, node1, node2, maj, voxel,
- *           sigma, lobes, weights, material), arrays as in tracer.h (nodes as uint32 (n, 24))
+ *   levels  tuple of ((X,Y,Z), (TX,TY,TZ), tiers, h, (ox,oy,oz), top, node0, node1, node2, maj,
+ *           voxel, sigma, lobes, weights, material), arrays as in tracer.h (nodes as uint32
+ *           (n, 24); the tiers above `tiers` empty)
  *   cam     float64 (14,): eye, forward, right, up (right and up scaled to unit), tan(fov/2), aspect
  *   ints    int64 (11,): width, height, spp, seed, max_depth, rr_depth, mis, phase,
  *           lod_fixed, threads, tile
@@ -64,12 +65,14 @@ static const pv_node *take_nodes(refs_t *r, PyObject *o, npy_intp n_children, np
 static int parse_level(refs_t *r, PyObject *t, pv_level *L)
 {
     PyObject *otop, *on[PV_TIERS], *om, *ovx, *os, *ol, *ow, *omat;
-    if (!PyArg_ParseTuple(t, "(iii)(iii)d(ddd)OOOOOOOOOO", &L->dims[0], &L->dims[1], &L->dims[2], &L->tdims[0],
-                          &L->tdims[1], &L->tdims[2], &L->h, &L->origin[0], &L->origin[1], &L->origin[2], &otop,
-                          &on[0], &on[1], &on[2], &om, &ovx, &os, &ol, &ow, &omat))
+    if (!PyArg_ParseTuple(t, "(iii)(iii)id(ddd)OOOOOOOOOO", &L->dims[0], &L->dims[1], &L->dims[2], &L->tdims[0],
+                          &L->tdims[1], &L->tdims[2], &L->tiers, &L->h, &L->origin[0], &L->origin[1],
+                          &L->origin[2], &otop, &on[0], &on[1], &on[2], &om, &ovx, &os, &ol, &ow, &omat))
         return -1;
+    if (L->tiers < 0 || L->tiers >= PV_TIERS) { PyErr_SetString(PyExc_ValueError, "tracer: bad level grid"); return -1; }
+    const int64_t top_cell = (int64_t)PV_BLOCK << (3 * L->tiers);
     for (int a = 0; a < 3; ++a)
-        if (L->dims[a] < 1 || L->tdims[a] != (int)(((int64_t)L->dims[a] + 511) / 512)) {
+        if (L->dims[a] < 1 || L->tdims[a] != (int)(((int64_t)L->dims[a] + top_cell - 1) / top_cell)) {
             PyErr_SetString(PyExc_ValueError, "tracer: bad level grid");
             return -1;
         }
@@ -82,10 +85,11 @@ static int parse_level(refs_t *r, PyObject *t, pv_level *L)
     for (int k = 0; k < PV_TIERS; ++k) {
         if (!(L->node[k] = take_nodes(r, on[k], below, &cnt[k], names[k]))) return -1;
         below = cnt[k];
+        if (k > L->tiers && cnt[k]) { PyErr_SetString(PyExc_ValueError, "tracer: node tier above the top"); return -1; }
     }
     if (!(L->top = take(r, otop, NPY_INT32, ntop, "top"))) return -1;
     for (npy_intp i = 0; i < ntop; ++i)
-        if (L->top[i] >= cnt[PV_TIERS - 1]) { PyErr_SetString(PyExc_ValueError, "tracer: top id out of range"); return -1; }
+        if (L->top[i] >= cnt[L->tiers]) { PyErr_SetString(PyExc_ValueError, "tracer: top id out of range"); return -1; }
     if (!(L->maj = take(r, om, NPY_FLOAT32, 3 * cnt[0], "maj"))) return -1;
     if (!(L->sigma = take(r, os, NPY_FLOAT32, 3 * n, "sigma"))) return -1;
     if (!(L->lobes = take(r, ol, NPY_FLOAT32, -1, "lobes"))) return -1;

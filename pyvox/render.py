@@ -30,11 +30,15 @@ BLOCK = 8
 #: Default longitudinal roughness of the fiber phase (pv/medium.h ``pv_fiber_rough_*``): the
 #: tent half-width in ``wo . t``, about 6 degrees standard deviation near normal incidence.
 FIBER_ROUGHNESS = 0.25
-#: The tracer's sparse tree (bindings/tracer.h): node tiers of 8^3 children over L1 blocks,
-#: 64^3 and 512^3 voxels, under a dense top grid of 512^3-voxel cells. Its memory follows
-#: the occupied blocks; the top grid holds at most this many cells (a 131072^3 grid).
+#: The tracer's sparse tree (bindings/tracer.h): node tiers of 8^3 children over L1 blocks
+#: (64^3 and 512^3 voxels) under a dense top grid. Its memory follows the occupied blocks.
+#: The top grid's cells are the L1 blocks themselves while there are at most FLAT_CELLS of
+#: them (a 256^3 grid: one DDA over blocks, no tier to enter, 128 KiB), else 64^3 cells
+#: while at most FLAT_CELLS of those (2048^3), else 512^3 cells, at most MAX_TOP_CELLS
+#: (131072^3). Walking fewer tiers is cheaper on small, dense grids; skipping at 64^3 and
+#: 512^3 is cheaper on large, sparse ones (benchmarks/bench_render_tree.py).
 TIERS = 3
-TOP_CELL = BLOCK ** TIERS
+FLAT_CELLS = 1 << 15
 MAX_TOP_CELLS = 1 << 24
 #: A node is 8 uint64 child masks and 8 uint32 first-child indices: 24 uint32.
 NODE_WORDS = 24
@@ -247,11 +251,21 @@ def _tier(keys):
     return parent[first], nodes, first
 
 
+def top_tiers(dims):
+    """Node tiers above the L1 blocks for a grid of ``dims`` voxels (see FLAT_CELLS): 0, 1 or 2."""
+    dims = np.asarray(dims, np.int64)
+    for tiers in range(TIERS - 1):
+        cell = BLOCK << (3 * tiers)
+        if int(np.prod((dims + cell - 1) // cell)) <= FLAT_CELLS:
+            return tiers
+    return TIERS - 1
+
+
 def level_tables(level, density_mode="directional", lobe_map=None):
     """The tracer's tuple for one level (see ``bindings/tracer_py.c``), memoized per level.
 
-    The voxels are put in block order (top cell, 64^3 cell, L1 block, voxel, each x
-    fastest); the sparse tree (``bindings/tracer.h``) maps a voxel's grid position to its
+    The voxels are put in block order (top cell, then the cells of each tier down to the
+    voxel, each x fastest); the sparse tree (``bindings/tracer.h``) maps a voxel's grid position to its
     place in that order and ``voxel`` maps the place to the level's voxel id.
 
     Parameters
@@ -262,9 +276,10 @@ def level_tables(level, density_mode="directional", lobe_map=None):
 
     Returns
     -------
-    tuple: dims (3 ints), top dims (3 ints, ceil(dims / 512)), voxel size, origin (3
-    floats), then top (top cells,) int32 (-1: empty), node0 / node1 / node2 (n_k, 24)
-    uint32 (L1 blocks, 64^3 and 512^3 cells), maj (n_0, 3) float32, voxel (N,) int32,
+    tuple: dims (3 ints), top dims (3 ints, ceil(dims / 8^(tiers + 1))), tiers
+    (:func:`top_tiers`), voxel size, origin (3 floats), then top (top cells,) int32 (-1:
+    empty), node0 / node1 / node2 (n_k, 24) uint32 (L1 blocks, 64^3 and 512^3 cells; the
+    tiers above ``tiers`` empty), maj (n_0, 3) float32, voxel (N,) int32,
     sigma (N, 3) float32 in block order, lobes (N, K, 6) float32, weights (N, K) float32,
     material (N,) uint32 by voxel id
     """
@@ -273,7 +288,9 @@ def level_tables(level, density_mode="directional", lobe_map=None):
     if key in memo:
         return memo[key]
     dims = level.dims.astype(np.int64)
-    tdims = (dims + TOP_CELL - 1) // TOP_CELL
+    tiers = top_tiers(dims)
+    cell = BLOCK << (3 * tiers)
+    tdims = (dims + cell - 1) // cell
     ntop = int(np.prod(tdims))
     if ntop > MAX_TOP_CELLS:
         raise ValueError("grid %s has %d top cells of 512^3 voxels; the tracer's top grid holds at most %d"
@@ -285,19 +302,21 @@ def level_tables(level, density_mode="directional", lobe_map=None):
     top = np.full(ntop, -1, np.int32)
     if n:
         c = level.coords.astype(np.int64)
-        t = c // TOP_CELL
-        keys = ((t[:, 0] + tdims[0] * (t[:, 1] + tdims[1] * t[:, 2])) << 27 | _local(c >> 6) << 18
-                | _local(c >> 3) << 9 | _local(c))
+        t = c // cell
+        keys = t[:, 0] + tdims[0] * (t[:, 1] + tdims[1] * t[:, 2])
+        for k in range(tiers, -1, -1):  # top cell, then the local index at each tier down to the voxel
+            keys = keys << 9 | _local(c >> (3 * k))
         order = np.argsort(keys)
         keys = keys[order]
         voxel = order.astype(np.int32)
         sigma = np.ascontiguousarray(sigma[order])
         nodes = []
-        for k in range(TIERS):
+        for k in range(tiers + 1):
             keys, nd, first = _tier(keys)
             nodes.append(nd)
             if k == 0:
                 maj = np.maximum.reduceat(sigma, first, axis=0).astype(np.float32)
+        nodes += [np.zeros((0, NODE_WORDS), np.uint32)] * (TIERS - len(nodes))
         top[keys] = np.arange(keys.size, dtype=np.int32)
     else:
         # one dummy voxel keeps the voxel arrays non-empty; no node points at it
@@ -308,7 +327,7 @@ def level_tables(level, density_mode="directional", lobe_map=None):
         lobes = np.array([[[1, 1, 1, 0, 0, 0]]], np.float32)
         weights = np.ones((1, 1), np.float32)
         material = np.zeros(1, np.uint32)
-    t = (tuple(int(x) for x in dims), tuple(int(x) for x in tdims), float(level.voxel_size),
+    t = (tuple(int(x) for x in dims), tuple(int(x) for x in tdims), tiers, float(level.voxel_size),
          tuple(float(x) for x in level.origin), top, nodes[0], nodes[1], nodes[2], maj, voxel,
          np.ascontiguousarray(sigma, dtype=np.float32), np.ascontiguousarray(lobes, dtype=np.float32),
          np.ascontiguousarray(weights, dtype=np.float32), np.ascontiguousarray(material, dtype=np.uint32))
@@ -319,7 +338,7 @@ def level_tables(level, density_mode="directional", lobe_map=None):
 def table_bytes(tables):
     """Bytes of a :func:`level_tables` tuple's walk structure (top grid, nodes, majorants,
     voxel order; not the per-voxel sigma, lobes, weights and material)."""
-    return int(sum(a.nbytes for a in tables[4:10]))
+    return int(sum(a.nbytes for a in tables[5:11]))
 
 
 # ---------------------------------------------------------------------------------------

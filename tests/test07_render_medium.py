@@ -188,37 +188,41 @@ def test07_extreme_densities_are_finite(density_scale):
             assert img[..., 3].max() == 1.0 and img[img[..., 3] == 1.0][:, :3].max() > 0.0
 
 
-def test08_sparse_tree_maps_every_voxel_to_its_id(rs):
+@pytest.mark.parametrize("dims,tiers", [((5000, 3000, 700), 2), ((600, 300, 150), 1), ((200, 150, 70), 0)])
+def test08_sparse_tree_maps_every_voxel_to_its_id(rs, dims, tiers):
     # the tracer's block tree (bindings/tracer.h) decoded from its definition: each voxel's
-    # position holds its id and its sigma, every other cell is empty. A grid that is not a
-    # multiple of 512 on any axis, clusters (full masks) and scattered voxels (lone bits).
-    from pyvox.render import _sigma, level_tables
-    dims = np.array([3000, 1500, 700])
+    # position holds its id and its sigma, every other cell is empty. Grids that are not a
+    # multiple of the top cell on any axis, with each number of tiers; clusters (full masks)
+    # and scattered voxels (lone bits).
+    from pyvox.render import _sigma, level_tables, top_tiers
+    dims = np.array(dims)
+    assert top_tiers(dims) == tiers
     blob = np.stack(np.meshgrid(*[np.arange(8)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    c = np.concatenate([blob + [504, 1000, 600], blob + [2992, 1492, 692], rs.integers(0, dims, (1500, 3))])
+    at = dims // 3 // 8 * 8
+    c = np.concatenate([blob + at, blob + dims - 8, rs.integers(0, dims, (1500, 3))])
     c = np.unique(c, axis=0)
-    rs.shuffle(c)
     n = len(c)
     vol = pyvox.SparseVolume(c, np.tile([1.0, 1, 1, 0, 0, 0], (n, 1)), rs.uniform(0.05, 0.95, (n, 3)),
                              dims=tuple(dims), voxel_size=0.01)
     c = vol.coords.astype(np.int64)  # the volume's own voxel order (it sorts its input)
     t = level_tables(vol)
+    assert t[2] == tiers and all(len(t[6 + k]) == 0 for k in range(tiers + 1, 3))
     pos = ref.tree_lookup(t, c)
     assert np.all(pos >= 0)
-    np.testing.assert_array_equal(t[9][pos], np.arange(n))
-    np.testing.assert_array_equal(t[10][pos], _sigma(vol, "directional"))
+    np.testing.assert_array_equal(t[10][pos], np.arange(n))
+    np.testing.assert_array_equal(t[11][pos], _sigma(vol, "directional"))
     occupied = set(map(tuple, c.tolist()))
-    probe_cells = np.concatenate([rs.integers(0, dims, (400, 3)), blob + [512, 1000, 600], blob + [496, 992, 592]])
+    probe_cells = np.concatenate([rs.integers(0, dims, (400, 3)), blob + at + 8, blob + at - 8])
     empty = np.array([x for x in probe_cells.tolist() if tuple(x) not in occupied])
     assert len(empty) > 400 and np.all(ref.tree_lookup(t, empty) == -1)
     # majorants: the max over each block's voxels
     blocks = {}
     for p, x in zip(pos.tolist(), c.tolist()):
         blocks.setdefault(tuple(v // 8 for v in x), []).append(p)
-    assert len(blocks) == len(t[8])
-    sig = t[10]
+    assert len(blocks) == len(t[9])
+    sig = t[11]
     want = np.array(sorted((min(ps), *sig[ps].max(axis=0)) for ps in blocks.values()))[:, 1:]
-    np.testing.assert_array_equal(t[8], want.astype(np.float32))
+    np.testing.assert_array_equal(t[9], want.astype(np.float32))
 
 
 def test09_walk_exact_across_a_65536_grid():
@@ -248,37 +252,48 @@ def test09_walk_exact_across_a_65536_grid():
 
 
 def test10_tree_memory_follows_the_voxels_not_the_grid(rs):
-    # the same voxels at the same offset within a 512^3 cell in a 1024^3 and a 65536^3 grid:
-    # the same nodes, majorants and order bit for bit; only the top grid grows (4 bytes a
-    # 512^3 cell: 8 MiB at 65536^3, where a dense block table would take 2 TiB)
+    # the same voxels at the same offset within a 512^3 cell in a 4096^3 and a 65536^3 grid
+    # (both with 512^3 top cells): the same nodes, majorants and order bit for bit; only the
+    # top grid grows (4 bytes a 512^3 cell: 8 MiB at 65536^3, where a dense block table would
+    # take 2 TiB)
     from pyvox.render import level_tables, table_bytes
     c = np.unique(rs.integers(0, 700, (3000, 3)), axis=0)
     S, cov = np.tile([1.0, 1, 1, 0, 0, 0], (len(c), 1)), rs.uniform(0.1, 0.9, (len(c), 3))
-    small = level_tables(pyvox.SparseVolume(c, S, cov, dims=(1024,) * 3))
+    small = level_tables(pyvox.SparseVolume(c, S, cov, dims=(4096,) * 3))
     big = level_tables(pyvox.SparseVolume(c + 512 * 77, S, cov, dims=(65536,) * 3))
-    for k in range(5, 11):
+    assert small[2] == big[2] == 2
+    for k in range(6, 12):
         np.testing.assert_array_equal(small[k], big[k])
-    assert big[4].nbytes == 128 ** 3 * 4
-    assert table_bytes(big) - big[4].nbytes == table_bytes(small) - small[4].nbytes
+    assert big[5].nbytes == 128 ** 3 * 4
+    assert table_bytes(big) - big[5].nbytes == table_bytes(small) - small[5].nbytes
 
 
-@pytest.mark.parametrize("what", ["node0", "node2", "top", "voxel"])
+@pytest.mark.parametrize("what", ["node0", "node1", "node2", "top", "voxel", "tiers", "extra tier"])
 def test11_tracer_refuses_tables_that_point_outside(what):
     # the C side checks every index the walk can read (tracer_py.c), so a bad table is an
     # error, not a read past an array
+    rs = np.random.default_rng(3)
+    c = np.unique(rs.integers(0, 4096, (500, 3)), axis=0)
+    vol = pyvox.SparseVolume(c, np.tile([1.0, 1, 1, 0, 0, 0], (len(c), 1)), np.full((len(c), 3), 0.5),
+                             dims=(4096,) * 3)
     cam = pyvox.Camera((0, 0, -5), (0, 0, 0), width=1, height=1)
-    args = list(prepare(scenes.blob(16), cam, spp=1, lod=0, threads=1))
+    args = list(prepare(vol if what != "extra tier" else scenes.blob(16), cam, spp=1, lod=0, threads=1))
     lev = list(args[0][0])
-    k = {"top": 4, "node0": 5, "node2": 7, "voxel": 9}[what]
-    a = lev[k].copy()
-    if what.startswith("node"):
-        a[-1, 23] = 1 << 30  # the last word's first child: far past the children
-    elif what == "top":
-        a[a.argmax()] = 1 << 30
+    k = {"top": 5, "node0": 6, "node1": 7, "node2": 8, "voxel": 10, "tiers": 2, "extra tier": 8}[what]
+    if what == "tiers":
+        lev[k], match = 3, "bad level grid"
+    elif what == "extra tier":
+        lev[k], match = np.zeros((1, 24), np.uint32), "tier above the top"  # blob16: flat, no node tier
     else:
-        a[0] = len(a)
-    lev[k] = a
+        a, match = lev[k].copy(), "out of range"
+        if what.startswith("node"):
+            a[-1, 23] = 1 << 30  # the last word's first child: far past the children
+        elif what == "top":
+            a[a.argmax()] = 1 << 30
+        else:
+            a[0] = len(a)
+        lev[k] = a
     args[0] = (tuple(lev),)
     o, d = np.zeros((1, 3)), np.array([[0, 0, 1]], np.float32)
-    with pytest.raises(ValueError, match="out of range"):
+    with pytest.raises(ValueError, match=match):
         ext().tracer_probe("ratio", *args, o, d, 1)

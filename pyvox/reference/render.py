@@ -383,12 +383,12 @@ def tree_lookup(tables, coords):
     -------
     (n,) int64
     """
-    tdims, top, nodes = tables[1], tables[4], tables[5:8]
+    tdims, tiers, top, nodes = tables[1], tables[2], tables[5], tables[6:9]
     out = np.full(len(coords), -1, np.int64)
     for i, c in enumerate(np.asarray(coords, np.int64).tolist()):
-        t = [x // 512 for x in c]
+        t = [x // 8 ** (tiers + 1) for x in c]
         idx = int(top[t[0] + tdims[0] * (t[1] + tdims[1] * t[2])])
-        for tier in (2, 1, 0):
+        for tier in range(tiers, -1, -1):
             if idx < 0:
                 break
             s = 3 * tier
