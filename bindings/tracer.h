@@ -71,6 +71,7 @@ static inline int32_t pv_child(const pv_node *n, int loc)
 {
     int w = loc >> 6, b = loc & 63;
     uint64_t m = n->mask[w];
+    if (m == ~(uint64_t)0) return (int32_t)(n->pre[w] + (uint32_t)b); /* a full word: no count */
     if (!((m >> b) & 1u)) return -1;
     return (int32_t)(n->pre[w] + (uint32_t)pv_popcount64(m & ((((uint64_t)1) << b) - 1u)));
 }
