@@ -92,6 +92,11 @@ static void dda_init(pv_dda *g, const pv_level *L, const double o[3], pv_vec3 d,
         g->c[a] = c; g->lo[a] = lo[a]; g->hi[a] = hi[a];
         g->step[a] = dv[a] > 0.0f ? 1 : dv[a] < 0.0f ? -1 : 0;
         g->inv[a] = dv[a] != 0.0f ? 1.0 / (double)dv[a] : 0.0;
+        /* the first cell as the planes say, not the rounded position: a ray within rounding
+         * of a plane reads as past it for up to ulp(p) / (2 |d_a|) of distance, and a child
+         * DDA would keep that wrong cell to its parent's exit (helper-25 F1) */
+        if (g->step[a] > 0) while (g->c[a] > lo[a] && plane_t(L, o, g->inv, a, (int64_t)g->c[a] * S) > t) --g->c[a];
+        if (g->step[a] < 0) while (g->c[a] < hi[a] - 1 && plane_t(L, o, g->inv, a, (int64_t)(g->c[a] + 1) * S) > t) ++g->c[a];
         dda_next_plane(g, L, o, a);
     }
 }
@@ -118,7 +123,7 @@ static int block_regular(const pv_scene *sc, const pv_level *L, int32_t bid, con
     int lo[3], hi[3];
     for (int a = 0; a < 3; ++a) {
         lo[a] = b[a] * PV_BLOCK;
-        hi[a] = lo[a] + PV_BLOCK < L->dims[a] ? lo[a] + PV_BLOCK : L->dims[a];
+        hi[a] = (int64_t)lo[a] + PV_BLOCK < L->dims[a] ? lo[a] + PV_BLOCK : L->dims[a];
     }
     const pv_node *blk = &L->node[0][bid];
     pv_dda g;

@@ -17,7 +17,9 @@
 #include <string.h>
 #include "tracer.h"
 
-#define MAX_REFS (PV_MAX_LEVELS * 10 + 8)
+/* 10 arrays a level, 7 for the scene (cam, ints, flts, env map, its two cdfs, albedo), 2 for
+ * tracer_probe's rays */
+#define MAX_REFS (PV_MAX_LEVELS * 10 + 9)
 typedef struct { PyArrayObject *a[MAX_REFS]; int n; } refs_t;
 
 static void refs_free(refs_t *r)
@@ -76,6 +78,11 @@ static int parse_level(refs_t *r, PyObject *t, pv_level *L)
             PyErr_SetString(PyExc_ValueError, "tracer: bad level grid");
             return -1;
         }
+    /* the product in double: in npy_intp it wraps for huge grids (helper-25 F2) */
+    if ((double)L->tdims[0] * L->tdims[1] * L->tdims[2] > (double)(1 << 24)) {
+        PyErr_SetString(PyExc_ValueError, "tracer: top grid past 2^24 cells");
+        return -1;
+    }
     npy_intp ntop = (npy_intp)L->tdims[0] * L->tdims[1] * L->tdims[2];
     if (!(L->h > 0.0)) { PyErr_SetString(PyExc_ValueError, "tracer: bad level grid"); return -1; }
     if (!(L->voxel = take(r, ovx, NPY_INT32, -1, "voxel"))) return -1;

@@ -256,7 +256,7 @@ def top_tiers(dims):
     dims = np.asarray(dims, np.int64)
     for tiers in range(TIERS - 1):
         cell = BLOCK << (3 * tiers)
-        if int(np.prod((dims + cell - 1) // cell)) <= FLAT_CELLS:
+        if math.prod(int(x) for x in (dims + cell - 1) // cell) <= FLAT_CELLS:
             return tiers
     return TIERS - 1
 
@@ -291,7 +291,7 @@ def level_tables(level, density_mode="directional", lobe_map=None):
     tiers = top_tiers(dims)
     cell = BLOCK << (3 * tiers)
     tdims = (dims + cell - 1) // cell
-    ntop = int(np.prod(tdims))
+    ntop = math.prod(int(x) for x in tdims)
     if ntop > MAX_TOP_CELLS:
         raise ValueError("grid %s has %d top cells of 512^3 voxels; the tracer's top grid holds at most %d"
                          % (dims.tolist(), ntop, MAX_TOP_CELLS))

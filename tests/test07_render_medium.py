@@ -297,3 +297,96 @@ def test11_tracer_refuses_tables_that_point_outside(what):
     o, d = np.zeros((1, 3)), np.array([[0, 0, 1]], np.float32)
     with pytest.raises(ValueError, match=match):
         ext().tracer_probe("ratio", *args, o, d, 1)
+
+
+def _slab_depth(vol, o, d):
+    """Exact optical depth by intersecting the ray with each voxel's box (t >= 0)."""
+    from pyvox.render import _sigma
+    o, d = np.asarray(o, np.float64), np.asarray(d, np.float64)
+    lo = np.asarray(vol.origin) + vol.coords.astype(np.float64) * vol.voxel_size
+    hi = lo + vol.voxel_size
+    t0, t1 = np.zeros(len(lo)), np.full(len(lo), np.inf)
+    for a in range(3):
+        if d[a] == 0:  # parallel to the axis: inside the voxels whose slab holds o (o off their faces)
+            t1 = np.where((lo[:, a] < o[a]) & (o[a] < hi[:, a]), t1, -np.inf)
+            continue
+        n, f = (lo[:, a] - o[a]) / d[a], (hi[:, a] - o[a]) / d[a]
+        t0, t1 = np.maximum(t0, np.minimum(n, f)), np.minimum(t1, np.maximum(n, f))
+    s = np.asarray(_sigma(vol, "directional"), np.float64) @ (d * d / (d @ d))
+    return float((s * np.clip(t1 - t0, 0, None)).sum())
+
+
+def test12_grazing_rays_cross_planes_where_the_planes_say_at_every_tier(monkeypatch):
+    # a ray one ulp below the plane y = 520 with slope 1e-15 crosses it at t = 113.7; its
+    # rounded position reads y = 520 from t ~ 57 on. A child DDA that took its first cell from
+    # that position kept the wrong row for the rest of a 64^3 cell (helper-25 F1: T 0.3827
+    # against 0.4018); the first cell is now checked against the planes, so every tier count
+    # gives the exact value and the same bits
+    import importlib
+    R = importlib.import_module("pyvox.render")
+    x = np.arange(1024)
+    c = np.stack([x, np.full_like(x, 520), np.full_like(x, 100)], 1)
+    o = np.array([[-1.0, 520.0 - 2.0 ** -43, 100.5]])
+    d = np.array([[1.0, 1e-15, 0.0]], np.float32)
+    rs = np.random.default_rng(5)
+    # and a bundle of grazing rays along block and 64^3 planes through scattered voxels
+    cc = np.unique(np.concatenate([c, rs.integers(0, 1024, (3000, 3))]), axis=0)
+    planes = rs.choice([64, 128, 512, 520, 576], 40)
+    oo = np.stack([np.full(40, -1.0), planes + rs.choice([-1, 1], 40) * 2.0 ** -40, rs.uniform(1, 1023, 40)], 1)
+    dd = np.stack([np.ones(40), rs.uniform(-1e-13, 1e-13, 40), rs.uniform(-0.3, 0.3, 40)], 1).astype(np.float32)
+    dd /= np.linalg.norm(dd, axis=1, keepdims=True)
+    got = {}
+    for tiers in (0, 1, 2):
+        monkeypatch.setattr(R, "top_tiers", lambda dims, t=tiers: t)
+        one = pyvox.SparseVolume(c, np.tile([1.0, 1, 1, 0, 0, 0], (len(c), 1)), np.full((len(c), 3), 0.001),
+                                 dims=(1024,) * 3)
+        many = pyvox.SparseVolume(cc, np.tile([1.0, 1, 1, 0, 0, 0], (len(cc), 1)), np.full((len(cc), 3), 0.2),
+                                  dims=(1024,) * 3)
+        assert R.level_tables(one)[2] == tiers
+        T = probe("ratio", one, o, d, 1, regular_depth=0.0)[0, 0]
+        np.testing.assert_allclose(T, np.exp(-_slab_depth(one, o[0], d[0])), rtol=1e-6)
+        got[tiers] = (T, probe("ratio", many, oo, dd, 1, regular_depth=0.0),
+                      probe("delta", many, oo, dd, 8, regular_depth=np.inf))
+    want = np.exp(-np.array([_slab_depth(many, a, b) for a, b in zip(oo, dd.astype(np.float64))]))
+    np.testing.assert_allclose(got[0][1][:, 0], want, rtol=2e-5)
+    for tiers in (1, 2):
+        for a, b in zip(got[0], got[tiers]):
+            np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("dims", [(2 ** 31 - 1,) * 3, (8 * 769546, 8 * 494770, 8 * 48448661)],
+                         ids=["2^31-1 cubed", "cells wrap int64 to 4"])
+@pytest.mark.parametrize("empty", [True, False])
+def test13_grids_past_the_top_grid_are_refused_not_wrapped(dims, empty):
+    # numpy's product of the cell counts wrapped in int64: a (2^31-1)^3 grid became a flat
+    # one with 0 top cells, a grid of 2^64 + 4 cells one of 4, and render read far outside
+    # them (helper-25 F2: a segfault)
+    c = np.zeros((0, 3), int) if empty else np.array([[0, 0, 0], [9, 0, 0]])
+    vol = pyvox.SparseVolume(c, np.tile([1.0, 1, 1, 0, 0, 0], (len(c), 1)), np.full((len(c), 3), 0.5), dims=dims)
+    cam = pyvox.Camera((-1.0, -1.0, -1.0), (10.0, 10.0, 10.0), width=2, height=2)
+    with pytest.raises(ValueError, match="top grid holds at most"):
+        pyvox.render(vol, cam, spp=1, progress=False, threads=1)
+
+
+def test14_probe_takes_sixteen_levels_and_an_env_map():
+    # 16 levels and an environment map are 169 arrays: the reference table held 168 (helper-25 F3)
+    vol = pyvox.SparseVolume(np.array([[1, 1, 1]]), np.array([[1.0, 1, 1, 0, 0, 0]]), np.full((1, 3), 0.5),
+                             dims=(4, 4, 4))
+    cam = pyvox.Camera((0, 0, -5), (0, 0, 0), width=1, height=1)
+    args = list(prepare(vol, cam, spp=1, lod=0, env=np.ones((8, 16, 3), np.float32), threads=1, regular_depth=0.0))
+    assert args[4] is not None
+    args[0] = tuple(args[0]) * 16
+    o, d = np.array([[1.5, 1.5, -1.0]]), np.array([[0, 0, 1]], np.float32)
+    T = ext().tracer_probe("ratio", *args, o, d, 1)
+    np.testing.assert_allclose(T, np.exp(-(-np.log1p(-0.5))), rtol=1e-6)
+
+
+def test15_regular_tracking_reaches_the_last_block_of_a_2_31_grid():
+    # lo + 8 overflowed int for the last L1 block of a grid 2^31 - 7 .. 2^31 - 1 long, and
+    # regular tracking skipped it (helper-25 F4: T 1.0 instead of 0.5)
+    X = 2 ** 31 - 1
+    vol = pyvox.SparseVolume(np.array([[X - 1, 0, 0]]), np.array([[1.0, 1, 1, 0, 0, 0]]), np.full((1, 3), 0.5),
+                             dims=(X, 1, 1))
+    T = probe("ratio", vol, [[X + 2.0, 0.5, 0.5], [X - 1.5, 0.5, 0.5], [X - 0.5, 0.5, 0.5]],
+              [[-1.0, 0, 0], [1.0, 0, 0], [1.0, 0, 0]], 1, regular_depth=0.0)[:, 0]
+    np.testing.assert_allclose(T, [0.5, 0.5, 0.5 ** 0.5], rtol=1e-6)  # sigma = ln 2 a voxel
