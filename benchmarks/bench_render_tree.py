@@ -5,7 +5,8 @@ Scenes (fixed, so runs compare):
   lines<R>  200 random straight segments in a R^3 grid, one voxel thick (voxels = every cell
             a segment's points fall in, two points a voxel of length), coverage 0.7 on every
             axis, isotropic lobes: hair-like sparsity whose voxel count grows with R;
-  spot<R>   Keenan Crane's Spot (../shared/data, or PYVOX_DATA) voxelized at R, normals.
+  spot<R>   Keenan Crane's Spot (../shared/data, or PYVOX_DATA) voxelized at R, normals;
+  hair<R>   the `hair` evaluation scene (TressFX ponytail, 4 parts) voxelized at R (--hair).
 Every scene: Camera.frame(direction=(0.4, 0.5, 1), margin=0.8), --size^2 pixels, --spp,
 specular phase, constant environment, 2 threads; time is the best of --repeats renders
 after one warm-up (which builds the tables, timed apart as `tables s`).
@@ -20,6 +21,7 @@ the render times:
 
     python benchmarks/bench_render_tree.py                 # the README table
     python benchmarks/bench_render_tree.py --quick         # a reduced run, to check it works
+    python benchmarks/bench_render_tree.py --lines --spot --hair 1024 4096   # real strands
 """
 import argparse
 import importlib
@@ -65,8 +67,9 @@ def dense_bytes(vol):
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--lines", type=int, nargs="+", default=[512, 2048, 8192, 65536])
+    p.add_argument("--lines", type=int, nargs="*", default=[512, 2048, 8192, 65536])
     p.add_argument("--spot", type=int, nargs="*", default=[256, 512, 1024])
+    p.add_argument("--hair", type=int, nargs="*", default=[])
     p.add_argument("--size", type=int, default=128)
     p.add_argument("--spp", type=int, default=16)
     p.add_argument("--repeats", type=int, default=3)
@@ -86,6 +89,14 @@ def main(argv=None):
         scenes += [("spot%d" % r, lambda r=r: pyvox.voxelize(mesh, resolution=r, progress=False)) for r in args.spot]
     elif args.spot:
         print("no %s: Spot rows skipped" % spot)
+    if args.hair:
+        from pyvox import scenes as named
+        try:
+            strands = named.get_scene("hair").primitives(DATA)
+            scenes += [("hair%d" % r, lambda r=r: pyvox.voxelize(strands, resolution=r, progress=False))
+                       for r in args.hair]
+        except (ValueError, OSError, ImportError) as exc:
+            print("hair rows skipped: %s" % exc)
     rows = []
     hdr = "| scene | voxels | L1 blocks | dense MiB | tree MiB | dense / tree | tables s | render s | mean | alpha |"
     print(hdr)
