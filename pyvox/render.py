@@ -220,6 +220,14 @@ def _local(c):
     return c[:, 0] + BLOCK * (c[:, 1] + BLOCK * c[:, 2])
 
 
+def _run_starts(a):
+    """(n,) bool: where a sorted array's runs of equal values begin."""
+    new = np.empty(a.size, bool)
+    new[:1] = True
+    np.not_equal(a[1:], a[:-1], out=new[1:])
+    return new
+
+
 def _tier(keys):
     """One tier of nodes over sorted unique child keys ``parent << 9 | local``.
 
@@ -228,17 +236,11 @@ def _tier(keys):
     """
     parent = keys >> 9
     local = keys & 511
-    new = np.empty(keys.size, bool)
-    new[:1] = True
-    np.not_equal(parent[1:], parent[:-1], out=new[1:])
+    new = _run_starts(parent)
     first = np.flatnonzero(new)
     n = first.size
-    node = np.cumsum(new) - 1
-    word = node * 8 + (local >> 6)
-    wnew = np.empty(keys.size, bool)
-    wnew[:1] = True
-    np.not_equal(word[1:], word[:-1], out=wnew[1:])
-    wfirst = np.flatnonzero(wnew)
+    word = (np.cumsum(new) - 1) * 8 + (local >> 6)  # node * 8 + mask word
+    wfirst = np.flatnonzero(_run_starts(word))
     mask = np.zeros(n * 8, np.uint64)
     if keys.size:  # children are unique, so a word's bits OR as they add
         bits = np.left_shift(np.uint64(1), (local & 63).astype(np.uint64))
