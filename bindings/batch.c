@@ -271,3 +271,81 @@ PyObject *pv_plan_cells(PyObject *self, PyObject *args)
     Py_END_ALLOW_THREADS
     Py_RETURN_NONE;
 }
+
+/* Carlson's R_F(x, y, z) and R_D(x, y, z), z > 0, by duplication (Carlson 1995): ``steps``
+ * halvings of the arguments' spread twice each, then the fifth-order series (as
+ * pyvox.sggx._carlson_rf_rd, the numpy reference). */
+static void carlson_rf_rd(double x, double y, double z, int steps, double *rf, double *rd)
+{
+    double acc = 0.0, fac = 1.0;
+    for (int i = 0; i < steps; ++i) {
+        double sx = sqrt(x), sy = sqrt(y), sz = sqrt(z);
+        double lam = sx * sy + sy * sz + sz * sx;
+        acc += fac / (sz * (z + lam));
+        fac *= 0.25;
+        x = 0.25 * (x + lam); y = 0.25 * (y + lam); z = 0.25 * (z + lam);
+    }
+    double a = (x + y + z) / 3.0, X = 1.0 - x / a, Y = 1.0 - y / a, Z = -(X + Y);
+    double e2 = X * Y - Z * Z, e3 = X * Y * Z;
+    *rf = (1.0 - e2 / 10.0 + e3 / 14.0 + e2 * e2 / 24.0 - 3.0 * e2 * e3 / 44.0) / sqrt(a);
+    a = (x + y + 3.0 * z) / 5.0;
+    X = 1.0 - x / a; Y = 1.0 - y / a; Z = -(X + Y) / 3.0;
+    double xy = X * Y, zz = Z * Z;
+    e2 = xy - 6.0 * zz;
+    e3 = (3.0 * xy - 8.0 * zz) * Z;
+    double e4 = 3.0 * (xy - zz) * zz, e5 = xy * zz * Z;
+    *rd = 3.0 * acc + fac / (a * sqrt(a)) * (1.0 - 3.0 * e2 / 14.0 + e3 / 6.0 + 9.0 * e2 * e2 / 88.0
+                                            - 3.0 * e4 / 22.0 - 9.0 * e2 * e3 / 52.0 + 3.0 * e5 / 26.0);
+}
+
+/* Total flake area 4 R_G(l0, l1, l2) of a lobe with eigenvalues l0 >= l1 >= l2 >= 0
+ * (pyvox.sggx.flake_area): 2 R_G = m R_F - (lo - m)(hi - m) R_D / 3 + sqrt(lo hi / m) with
+ * m the middle value, so no term is negative (DLMF 19.21.10). */
+static double flake_area_eig(double hi, double mid, double lo)
+{
+    if (!(mid > 0.0)) return 2.0 * sqrt(hi > 0.0 ? hi : 0.0);
+    double rf, rd;
+    carlson_rf_rd(lo, hi, mid, 6, &rf, &rd);
+    return 2.0 * (mid * rf - (lo - mid) * (hi - mid) * rd / 3.0 + sqrt(lo * hi / mid));
+}
+
+/* mixture_weights(lobes (N, K, 6) float32, weights (N, K) float32, fiber, out (N, K) float32):
+ * out = weights / flake area of each used lobe (of tr(S) I - S when fiber), 0 where the
+ * weight is 0 (pyvox.render.mixture_weights; eigenvalues by pv_eigen_sym3, float32). */
+PyObject *pv_mixture_weights(PyObject *self, PyObject *args)
+{
+    PyArrayObject *la, *wa, *oa;
+    int fiber;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!pO!", &PyArray_Type, &la, &PyArray_Type, &wa, &fiber, &PyArray_Type, &oa))
+        return NULL;
+    if (PyArray_TYPE(la) != NPY_FLOAT32 || PyArray_NDIM(la) != 3 || PyArray_DIM(la, 2) != 6
+        || !PyArray_IS_C_CONTIGUOUS(la) || PyArray_TYPE(wa) != NPY_FLOAT32 || PyArray_NDIM(wa) != 2
+        || PyArray_DIM(wa, 0) != PyArray_DIM(la, 0) || PyArray_DIM(wa, 1) != PyArray_DIM(la, 1)
+        || !PyArray_IS_C_CONTIGUOUS(wa) || PyArray_TYPE(oa) != NPY_FLOAT32 || PyArray_NDIM(oa) != 2
+        || PyArray_DIM(oa, 0) != PyArray_DIM(wa, 0) || PyArray_DIM(oa, 1) != PyArray_DIM(wa, 1)
+        || !PyArray_IS_C_CONTIGUOUS(oa) || !PyArray_ISWRITEABLE(oa)) {
+        PyErr_SetString(PyExc_ValueError, "mixture_weights: (N, K, 6) float32 lobes, (N, K) float32 weights "
+                                          "and a writable (N, K) float32 output");
+        return NULL;
+    }
+    const npy_intp n = PyArray_SIZE(wa);
+    const float *lob = (const float *)PyArray_DATA(la), *w = (const float *)PyArray_DATA(wa);
+    float *out = (float *)PyArray_DATA(oa);
+    Py_BEGIN_ALLOW_THREADS
+    for (npy_intp i = 0; i < n; ++i) {
+        if (!(w[i] > 0.0f)) { out[i] = 0.0f; continue; }
+        const float *p = lob + 6 * i;
+        float lam[3];
+        pv_vec3 e[3];
+        pv_eigen_sym3(pv_sggx_make(p[0], p[1], p[2], p[3], p[4], p[5]), lam, e);
+        double l0 = lam[0] > 0.0f ? lam[0] : 0.0, l1 = lam[1] > 0.0f ? lam[1] : 0.0, l2 = lam[2] > 0.0f ? lam[2] : 0.0;
+        if (fiber) {  /* tr(S) - l_i, still descending as l2, l1, l0 */
+            double t = l0 + l1 + l2, m0 = t - l2, m1 = t - l1, m2 = t - l0;
+            l0 = m0; l1 = m1; l2 = m2;
+        }
+        out[i] = (float)((double)w[i] / flake_area_eig(l0, l1, l2));
+    }
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}

@@ -36,6 +36,7 @@ PyObject *pv_curve_bounds(PyObject *self, PyObject *args);
 PyObject *pv_order_by_lin(PyObject *self, PyObject *args);
 PyObject *pv_unpack_coverage(PyObject *self, PyObject *args);
 PyObject *pv_longest_edges(PyObject *self, PyObject *args);
+PyObject *pv_mixture_weights(PyObject *self, PyObject *args);
 PyObject *pv_plan_cells(PyObject *self, PyObject *args);
 PyObject *pv_curve_span_rows(PyObject *self, PyObject *args);
 PyObject *pv_curve_row_counts(PyObject *self, PyObject *args);

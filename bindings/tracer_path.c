@@ -67,7 +67,9 @@ static pv_vec3 light_sample(const pv_scene *sc, pv_stream *rng, float *pdf)
 
 /* Lobe k of voxel v with probability ~ weight_k x projected area seen from wi; the fiber
  * phase measures a tangent lobe's cross-section, sqrt(tr S - wi^T S wi) (|sin(wi, t)| for
- * a single tangent t). */
+ * a single tangent t). The weights arrive divided by each lobe's flake area
+ * (pyvox.render.mixture_weights), so the choice is per unit of mass and does not depend on
+ * how a lobe is scaled. */
 static pv_sggx choose_lobe(const pv_level *L, int32_t v, pv_vec3 wi, int phase, float u)
 {
     float a[PV_MAX_LOBES], total = 0.0f;

@@ -211,6 +211,42 @@ def convert_lobes(lobes, to):
     return out.astype(np.float32)
 
 
+def mixture_weights(lobes, weights, fiber=False):
+    """The weights the tracer draws a voxel's lobe with: each lobe's weight divided by the
+    total flake area of the lobe it measures (:func:`pyvox.sggx.flake_area`).
+
+    The tracer picks lobe k with probability ~ ``w_k a_k(wi)``, ``a_k`` the lobe's projected
+    area seen from ``wi`` (its cross-section, for the fiber phase). Lobe weights are masses,
+    amounts of surface or fiber, while ``a_k`` depends on the lobe's scale (SGGX lobes are
+    stored at largest eigenvalue 1, and a flat lobe's flakes then total 2, an isotropic
+    lobe's 4): per unit of mass the visible area is ``a_k(wi) / A_k``. Dividing by ``A_k``
+    makes the mixture independent of how each lobe is scaled; without it a broad lobe was
+    drawn up to twice as often as a sharp one of the same mass. The fiber phase measures
+    ``sqrt(tr S - wi^T S wi)``, the projected area of the fibers' flake lobe ``tr(S) I - S``,
+    whose area ``A`` this divides by (exact for a single tangent, pi, and for the isotropic
+    lobe, where ``E|sin| = pi / 4``).
+
+    Parameters
+    ----------
+    lobes : (N, K, 6) float, the lobes the tracer reads (after :func:`convert_lobes`)
+    weights : (N, K) float, lobe weights (0: unused)
+    fiber : bool, weights for the fiber phase (tangent lobes)
+
+    Returns
+    -------
+    (N, K) float32; ``weights`` itself when K is 1 (one lobe: nothing to choose). In C
+    (``_ext.mixture_weights``: float32 Jacobi eigenvalues, Carlson's R_G in double, 0.37 s
+    a million lobes on this VM's core); :func:`pyvox.sggx.flake_area` is its numpy reference.
+    """
+    weights = np.ascontiguousarray(weights, dtype=np.float32)
+    if weights.ndim != 2 or weights.shape[1] < 2:
+        return weights
+    from .native import ext
+    out = np.empty_like(weights)
+    ext().mixture_weights(np.ascontiguousarray(lobes, dtype=np.float32), weights, bool(fiber), out)
+    return out
+
+
 _TABLES = weakref.WeakKeyDictionary()
 
 
@@ -263,7 +299,7 @@ def top_tiers(dims):
     return TIERS - 1
 
 
-def level_tables(level, density_mode="directional", lobe_map=None):
+def level_tables(level, density_mode="directional", lobe_map=None, phase="specular"):
     """The tracer's tuple for one level (see ``bindings/tracer_py.c``), memoized per level.
 
     The voxels are put in block order (top cell, then the cells of each tier down to the
@@ -275,6 +311,7 @@ def level_tables(level, density_mode="directional", lobe_map=None):
     level : LodLevel or SparseVolume
     density_mode : {"directional", "isotropic"}
     lobe_map : None, "flakes" or "tangents" (:func:`convert_lobes`)
+    phase : the phase the weights are for (:func:`mixture_weights`: ``fiber`` or not)
 
     Returns
     -------
@@ -282,13 +319,21 @@ def level_tables(level, density_mode="directional", lobe_map=None):
     (:func:`top_tiers`), voxel size, origin (3 floats), then top (top cells,) int32 (-1:
     empty), node0 / node1 / node2 (n_k, 24) uint32 (L1 blocks, 64^3 and 512^3 cells; the
     tiers above ``tiers`` empty), maj (n_0, 3) float32, voxel (N,) int32,
-    sigma (N, 3) float32 in block order, lobes (N, K, 6) float32, weights (N, K) float32,
-    material (N,) uint32 by voxel id
+    sigma (N, 3) float32 in block order, lobes (N, K, 6) float32, weights (N, K) float32
+    (:func:`mixture_weights`), material (N,) uint32 by voxel id
     """
     memo = _TABLES.setdefault(level, {})
-    key = (density_mode, lobe_map)
-    if key in memo:
-        return memo[key]
+    fiber = phase == "fiber"
+    key = (density_mode, lobe_map, fiber)
+    if key not in memo:
+        # the tree, sigma and lobes are shared by the phases; only the weights differ
+        base = memo.get((density_mode, lobe_map)) or _base_tables(level, density_mode, lobe_map, memo)
+        memo[key] = base[:13] + (mixture_weights(base[12], base[13], fiber),) + base[14:]
+    return memo[key]
+
+
+def _base_tables(level, density_mode, lobe_map, memo):
+    """:func:`level_tables` with the level's own weights, memoized under ``(density_mode, lobe_map)``."""
     dims = level.dims.astype(np.int64)
     tiers = top_tiers(dims)
     cell = BLOCK << (3 * tiers)
@@ -333,7 +378,7 @@ def level_tables(level, density_mode="directional", lobe_map=None):
          tuple(float(x) for x in level.origin), top, nodes[0], nodes[1], nodes[2], maj, voxel,
          np.ascontiguousarray(sigma, dtype=np.float32), np.ascontiguousarray(lobes, dtype=np.float32),
          np.ascontiguousarray(weights, dtype=np.float32), np.ascontiguousarray(material, dtype=np.uint32))
-    memo[key] = t
+    memo[(density_mode, lobe_map)] = t
     return t
 
 
@@ -534,9 +579,9 @@ def prepare(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, en
     if any(lev.max_lobes > 32 for lev in levels):
         raise ValueError("the tracer takes at most 32 lobes per voxel")
     if lod_fixed >= 0:  # one level drawn: only its tables
-        tables, lod_fixed = (level_tables(levels[lod_fixed], density_mode, lobe_map),), 0
+        tables, lod_fixed = (level_tables(levels[lod_fixed], density_mode, lobe_map, phase),), 0
     else:
-        tables = tuple(level_tables(lev, density_mode, lobe_map) for lev in levels)
+        tables = tuple(level_tables(lev, density_mode, lobe_map, phase) for lev in levels)
     env_const, env_map, marg, cond, env_power = _env(env)
     has_sun, sun_dir, sun_omc, sun_rad, sun_power = _sun(sun)
     p_sun = sun_power / (sun_power + env_power) if has_sun and sun_power + env_power > 0 else 0.0

@@ -18,7 +18,7 @@ __all__ = [
     "sample_phase_specular", "pdf_phase_specular", "phase_diffuse", "sample_phase_diffuse",
     "pdf_phase_diffuse", "phase_diffuse_quadrature", "from_normal",
     "from_tangent", "fit", "lobe_error", "encode8", "decode8", "decode8_raw", "eigen", "to_matrix", "from_matrix",
-    "NDF_ATTEMPTS",
+    "flake_area", "carlson_rg", "NDF_ATTEMPTS",
 ]
 
 NDF_ATTEMPTS = 64
@@ -520,6 +520,81 @@ def eigen(S):
     S = _as_S(S)
     lam, V = np.linalg.eigh(to_matrix(S))
     return lam[..., ::-1], np.swapaxes(V, -1, -2)[..., ::-1, :]
+
+
+def carlson_rg(x, y, z, steps=6):
+    """Carlson's symmetric elliptic integral ``R_G(x, y, z)`` for x, y, z >= 0 (not all 0),
+    ``(1 / 4 pi) integral over the sphere of sqrt(x w_x^2 + y w_y^2 + z w_z^2)`` (DLMF 19.16.3).
+
+    ``2 R_G = z R_F - (x - z)(y - z) R_D / 3 + sqrt(x y / z)`` (DLMF 19.21.10) with z the
+    middle value, so no term is negative; R_F and R_D by Carlson's duplication (1995), a
+    fixed ``steps`` (each divides the arguments' spread by 4 and the series' error goes as
+    the spread to the sixth: 4 steps leave 3e-12, 5 and more ~1e-15 on eigenvalues of
+    random matrices). Agrees with ``scipy.special.elliprg`` to ~1e-15 (tested).
+    """
+    v = np.sort(np.stack(np.broadcast_arrays(*(np.asarray(t, np.float64) for t in (x, y, z))), -1), axis=-1)
+    lo, mid, hi = v[..., 0], v[..., 1], v[..., 2]
+    # a middle value of 0 means two zero arguments: R_G(0, 0, h) = sqrt(h) / 2
+    zero = mid <= 0
+    m = np.where(zero, 1.0, mid)
+    rf, rd = _carlson_rf_rd(lo, hi, m, steps)
+    rg = 0.5 * (m * rf - (lo - m) * (hi - m) * rd / 3.0 + np.sqrt(lo * hi / m))
+    return np.where(zero, 0.5 * np.sqrt(hi), rg)
+
+
+def _carlson_rf_rd(x, y, z, steps):
+    """``R_F(x, y, z)`` and ``R_D(x, y, z)`` (z > 0) by the duplication theorem."""
+    x, y, z = (np.array(t, np.float64, copy=True) for t in np.broadcast_arrays(x, y, z))
+    acc = np.zeros_like(z)
+    fac = 1.0
+    for _ in range(steps):
+        sx, sy, sz = np.sqrt(x), np.sqrt(y), np.sqrt(z)
+        lam = sx * sy + sy * sz + sz * sx
+        acc += fac / (sz * (z + lam))
+        fac *= 0.25
+        x, y, z = 0.25 * (x + lam), 0.25 * (y + lam), 0.25 * (z + lam)
+    a = (x + y + z) / 3.0
+    X, Y = 1.0 - x / a, 1.0 - y / a
+    Z = -(X + Y)
+    e2, e3 = X * Y - Z * Z, X * Y * Z
+    rf = (1.0 - e2 / 10.0 + e3 / 14.0 + e2 * e2 / 24.0 - 3.0 * e2 * e3 / 44.0) / np.sqrt(a)
+    a = (x + y + 3.0 * z) / 5.0
+    X, Y = 1.0 - x / a, 1.0 - y / a
+    Z = -(X + Y) / 3.0
+    xy, zz = X * Y, Z * Z
+    e2 = xy - 6.0 * zz
+    e3 = (3.0 * xy - 8.0 * zz) * Z
+    e4 = 3.0 * (xy - zz) * zz
+    e5 = xy * zz * Z
+    rd = 3.0 * acc + fac * a ** -1.5 * (1.0 - 3.0 * e2 / 14.0 + e3 / 6.0 + 9.0 * e2 * e2 / 88.0 - 3.0 * e4 / 22.0
+                                        - 9.0 * e2 * e3 / 52.0 + 3.0 * e5 / 26.0)
+    return rf, rd
+
+
+def flake_area(S=None, lam=None):
+    """Total flake area of the lobe, ``integral D(m) dm = (1 / pi) integral sigma(w) dw
+    = 4 R_G(lambda_1, lambda_2, lambda_3)`` (Cauchy's formula: the mean projected area of
+    a convex body is a quarter of its area; ``lambda`` are the eigenvalues of S).
+
+    D is not a unit density (DESIGN §4): a lobe's ``sigma(w) / flake_area`` is the
+    projected area per unit flake area, which is what a mixture of lobes holding given
+    amounts of flakes needs (the paper, §4.2, calls this normalization non-closed; Carlson's
+    R_G is it). Scale: ``flake_area(c S) = sqrt(c) flake_area(S)``. Values at largest
+    eigenvalue 1: a flat lobe (1, 0, 0) 2, a fiber's flakes (1, 1, 0) pi, isotropic 4.
+
+    Parameters
+    ----------
+    S : (..., 6) float, or
+    lam : (..., 3) float, its eigenvalues (clamped at 0)
+
+    Returns
+    -------
+    (...,) float64
+    """
+    if lam is None:
+        lam = np.linalg.eigvalsh(to_matrix(_as_S(S)))
+    lam = np.maximum(np.asarray(lam, np.float64), 0.0)
+    return 4.0 * carlson_rg(lam[..., 0], lam[..., 1], lam[..., 2])
 
 
 def from_axes(vec, s, eps=SGGX_EPS):

@@ -212,13 +212,46 @@ def _fiber_sample(S, wi, rs, attempts=64, beta=0.0):
     return fiber_scatter(t, wi, rs.random(n))
 
 
+def _lobes_read(lobes, level0, phase):
+    """The lobes as the phase reads them (tangent or flake lobes), float64."""
+    orientation = getattr(level0, "orientation", "normals")
+    if phase == "fiber" and orientation == "normals":
+        from ..render import convert_lobes
+        return convert_lobes(lobes, "tangents").astype(np.float64)
+    if phase in ("specular", "diffuse") and orientation == "tangents":
+        from ..render import convert_lobes
+        return convert_lobes(lobes, "flakes").astype(np.float64)
+    return np.asarray(lobes, np.float64)
+
+
+def _flake_area_quadrature(lobes, fiber=False, n=4096):
+    """(..., ) total flake area of (..., 6) lobes, ``(1 / pi) integral sigma(w) dw``, by a
+    Fibonacci-sphere rule of ``n`` points (``pyvox.sggx.flake_area`` has it in closed form);
+    ``fiber``: of the flake lobe ``tr(S) I - S``."""
+    i = np.arange(n) + 0.5
+    z = 1 - 2 * i / n
+    r = np.sqrt(1 - z * z)
+    ph = np.pi * (1 + 5 ** 0.5) * i
+    w = np.stack([r * np.cos(ph), r * np.sin(ph), z], -1)
+    S = np.asarray(lobes, np.float64)
+    if fiber:
+        S = np.concatenate([S[..., :3].sum(-1, keepdims=True) - S[..., :3], -S[..., 3:]], -1)
+    flat = S.reshape(-1, 6)
+    out = np.empty(len(flat))
+    ww = np.stack([w[:, 0] ** 2, w[:, 1] ** 2, w[:, 2] ** 2, 2 * w[:, 0] * w[:, 1], 2 * w[:, 0] * w[:, 2],
+                   2 * w[:, 1] * w[:, 2]])
+    for b in range(0, len(flat), 256):
+        out[b:b + 256] = 4 * np.sqrt(np.maximum(flat[b:b + 256] @ ww, 0)).mean(-1)
+    return out.reshape(S.shape[:-1])
+
+
 def path_trace(volume, camera, spp, lod="auto", phase="isotropic", albedo=0.9, env=1.0, sun=None,
                density_scale=1.0, density_mode="directional", max_depth=64, seed=0,
                fiber_roughness=FIBER_ROUGHNESS):
     """Reference estimate of :func:`pyvox.render`, with per-pixel variances.
 
     Same model as the C tracer (DESIGN §6): per-axis extinction from coverage, the lobe
-    mixture (lobe chosen with probability ~ weight x projected area), LoD level chosen by
+    mixture (lobe chosen with probability ~ weight x projected area / flake area), LoD level chosen by
     the footprint ``s * camera.footprint_scale`` at path length ``s``; but sampled the
     plain way: delta tracking against one majorant for the whole pyramid, directions from
     the phase function only, radiance collected when a path escapes.
@@ -264,6 +297,7 @@ def path_trace(volume, camera, spp, lod="auto", phase="isotropic", albedo=0.9, e
     L = np.zeros((n, 3))
     alpha = np.zeros(n)
     alive = np.arange(n)
+    areas = {}                            # level -> (N, K) flake areas of its lobes
     for depth in range(max_depth + 1):
         if alive.size == 0:
             break
@@ -337,20 +371,20 @@ def path_trace(volume, camera, spp, lod="auto", phase="isotropic", albedo=0.9, e
                 ph = 2 * np.pi * rs.random(sel.size)
                 wo[sel] = np.stack([r * np.cos(ph), r * np.sin(ph), z], 1)
                 continue
-            lobes = lev.lobes[v].astype(np.float64)          # (m, K, 6)
-            if phase == "fiber" and getattr(levels[0], "orientation", "normals") == "normals":
-                from ..render import convert_lobes
-                lobes = convert_lobes(lobes, "tangents").astype(np.float64)
-            elif phase in ("specular", "diffuse") and getattr(levels[0], "orientation", "normals") == "tangents":
-                from ..render import convert_lobes
-                lobes = convert_lobes(lobes, "flakes").astype(np.float64)
+            lobes = _lobes_read(lev.lobes[v], levels[0], phase)  # (m, K, 6)
             w = wi[sel][:, None, :]
             if phase == "fiber":
                 q = sggx._quad(lobes, np.broadcast_to(w, lobes.shape[:2] + (3,)))
                 area = np.sqrt(np.maximum(lobes[..., 0] + lobes[..., 1] + lobes[..., 2] - q, 0))
             else:
                 area = sggx.projected_area(lobes, np.broadcast_to(w, lobes.shape[:2] + (3,)))
+            # per unit of mass: divided by the lobe's flake area (of tr(S) I - S for fibers),
+            # here by quadrature of (1 / pi) integral sigma (the C tracer's weights: Carlson's R_G)
             a = lev.weights[v] * area
+            if lobes.shape[1] > 1:
+                if kk not in areas:
+                    areas[kk] = _flake_area_quadrature(_lobes_read(lev.lobes, levels[0], phase), phase == "fiber")
+                a = a / areas[kk][v]
             cdf = np.cumsum(a, axis=1)
             u = rs.random(sel.size) * cdf[:, -1]
             kl = np.minimum((cdf <= u[:, None]).sum(axis=1), lobes.shape[1] - 1)

@@ -1,0 +1,179 @@
+"""The tracer's lobe mixture: each lobe's weight is divided by its total flake area
+(``pyvox.sggx.flake_area``, Carlson's R_G), so a voxel's lobes are drawn per unit of mass
+and the image does not depend on how each lobe is scaled."""
+import math
+
+import numpy as np
+import pytest
+from scipy import special
+
+import pyvox
+from pyvox import sggx
+from pyvox.reference import render as ref
+from pyvox.reference import scenes
+from pyvox.render import mixture_weights
+
+
+def _random_psd(rs, n, spread=6.0):
+    """(n, 6) SGGX rows with eigenvalues spread over ``10**-spread .. 1`` and random axes."""
+    q, _ = np.linalg.qr(rs.normal(size=(n, 3, 3)))
+    lam = 10.0 ** (-spread * rs.random((n, 3)))
+    lam[:, 0] = 1.0
+    M = np.einsum("nik,nk,njk->nij", q, lam, q)
+    return sggx.from_matrix(M), np.sort(lam, axis=1)[:, ::-1]
+
+
+def _sphere(n):
+    i = np.arange(n) + 0.5
+    z = 1 - 2 * i / n
+    r = np.sqrt(1 - z * z)
+    ph = np.pi * (1 + 5 ** 0.5) * i
+    return np.stack([r * np.cos(ph), r * np.sin(ph), z], -1)
+
+
+def test01_carlson_rg_matches_scipy_at_zeros_and_spreads(rs):
+    x, y, z = rs.random((3, 20000)) ** 6
+    x[:300] = 0.0
+    y[:100] = 0.0       # two zeros in the first 100
+    z[5000:5100] = x[5000:5100]  # ties
+    got = sggx.carlson_rg(x, y, z)
+    want = special.elliprg(x, y, z)
+    np.testing.assert_allclose(got, want, rtol=1e-13)
+    np.testing.assert_allclose(sggx.carlson_rg(y, z, x), got, rtol=1e-15)  # symmetric
+
+
+def test03_flake_area_is_the_integral_of_d_and_of_sigma_over_pi(rs):
+    # known lobes at largest eigenvalue 1: flat 2, a fiber's flakes pi, isotropic 4
+    np.testing.assert_allclose(sggx.flake_area(lam=[[1, 0, 0], [1, 1, 0], [1, 1, 1]]), [2, math.pi, 4], rtol=1e-14)
+    # (1 / pi) integral sigma(w) dw, by a fine Fibonacci sphere, for random lobes
+    S, _ = _random_psd(rs, 20, spread=2.0)
+    w = _sphere(400000)
+    quad = np.array([4 * sggx.projected_area(np.broadcast_to(s, (len(w), 6)), w).mean() for s in S])
+    np.testing.assert_allclose(sggx.flake_area(S), quad, rtol=2e-5)
+    # integral D(m) dm over the sphere, where D is smooth enough for the rule
+    Sm = S[np.argsort(-sggx.eigen(S)[0][:, 2])[:4]]
+    dint = np.array([4 * np.pi * sggx.ndf(np.broadcast_to(s, (len(w), 6)), w).mean() for s in Sm])
+    np.testing.assert_allclose(sggx.flake_area(Sm), dint, rtol=1e-3)
+    # scale: A(c S) = sqrt(c) A(S)
+    np.testing.assert_allclose(sggx.flake_area(0.04 * S), 0.2 * sggx.flake_area(S), rtol=1e-13)
+
+
+@pytest.mark.parametrize("fiber", [False, True])
+def test03b_mixture_weights_in_c_match_the_numpy_flake_areas(rs, fiber):
+    S, lam = _random_psd(rs, 3000, spread=6.0)
+    S[:5] = [1, 1, 1, 0, 0, 0]                  # ties
+    S[5:10] = sggx.from_normal([0, 0, 1], 1e-3)  # a flat lobe at the float32 floor
+    lobes = S.reshape(1000, 3, 6).astype(np.float32)
+    w = rs.random((1000, 3)).astype(np.float32)
+    w[::7, 1] = 0.0
+    got = mixture_weights(lobes, w, fiber)
+    lam = np.linalg.eigvalsh(sggx.to_matrix(lobes.astype(np.float64)))
+    if fiber:
+        lam = lam.sum(-1, keepdims=True) - lam
+    want = w / sggx.flake_area(lam=lam)
+    np.testing.assert_allclose(got, want, rtol=2e-6)
+    assert np.all(got[::7, 1] == 0)
+
+
+def test04_mixture_weights_draw_per_unit_of_mass():
+    # equal masses of a flat lobe (normal z) and of isotropic flakes, seen from z: the flat
+    # lobe shows sigma / A = 1 / 2 of its area, the isotropic 1 / 4, so it is drawn 2 / 3 of
+    # the time (the weights alone would draw each half the time)
+    flat = sggx.from_normal([0, 0, 1], 1e-3)
+    lobes = np.array([[flat, [1, 1, 1, 0, 0, 0]]], np.float32)
+    w = mixture_weights(lobes, np.array([[0.5, 0.5]], np.float32))
+    a = w[0] * sggx.projected_area(lobes[0], [[0, 0, 1], [0, 0, 1]])
+    assert abs(a[0] / a.sum() - 2 / 3) < 1e-3
+    # fibers: a single tangent x against isotropic tangents, seen across (from z): the
+    # cross-section per unit length is |sin| = 1 against E|sin| = pi / 4
+    tan = sggx.from_normal([1, 0, 0], 1e-3)
+    lobes = np.array([[tan, [1, 1, 1, 0, 0, 0]]], np.float32)
+    w = mixture_weights(lobes, np.array([[0.5, 0.5]], np.float32), fiber=True)
+    S = lobes[0].astype(np.float64)
+    cross = np.sqrt(S[:, :3].sum(1) - sggx.projected_area(S, [[0, 0, 1], [0, 0, 1]]) ** 2)
+    a = w[0] * cross
+    assert abs(a[0] / a.sum() - 1 / (1 + math.pi / 4)) < 2e-3
+    # one lobe a voxel: nothing to choose, the weights pass as they are
+    one = np.ones((3, 1), np.float32)
+    assert mixture_weights(np.ones((3, 1, 6), np.float32), one) is one
+
+
+@pytest.mark.parametrize("fiber", [False, True])
+def test05_mixture_weights_do_not_depend_on_a_lobes_scale(rs, fiber):
+    S, _ = _random_psd(rs, 600, spread=3.0)
+    lobes = S.reshape(200, 3, 6)
+    wts = rs.random((200, 3)).astype(np.float32)
+    wts[:20, 2] = 0.0
+    scale = np.exp(rs.uniform(-3, 0, (200, 3, 1)))
+    wi = _sphere(200)[:, None, :].repeat(3, 1)
+
+    def draw(lb):
+        w = mixture_weights(lb, wts, fiber).astype(np.float64)
+        if fiber:
+            area = np.sqrt(np.maximum(lb[..., :3].sum(-1) - sggx.projected_area(lb, wi) ** 2, 0))
+        else:
+            area = sggx.projected_area(lb, wi)
+        a = w * area
+        return a / a.sum(1, keepdims=True)
+
+    np.testing.assert_allclose(draw(lobes * scale), draw(lobes), rtol=2e-6, atol=1e-7)
+    assert np.all(draw(lobes)[:20, 2] == 0)
+
+
+def _two_lobe_level(n=8, iso_scale=1.0, orientation="normals", roughness=0.05):
+    """A block of n^3 voxels, each half a sharp lobe (normal z; tangent x for tangent lobes)
+    and half an isotropic lobe of the same mass; ``iso_scale`` scales the isotropic one."""
+    base = scenes.blob(n, coverage=0.6, roughness=0.05, orientation=orientation)
+    m = len(base)
+    flat = sggx.from_normal([1, 0, 0] if orientation == "tangents" else [0, 0, 1], roughness)
+    lobes = np.empty((m, 2, 6), np.float32)
+    lobes[:, 0] = flat
+    lobes[:, 1] = iso_scale * np.array([1, 1, 1, 0, 0, 0])
+    w = np.full((m, 2), 0.5, np.float32)
+    return pyvox.LodLevel(base.coords, lobes, w, base.coverage, base.occupancy, base.material,
+                          voxel_size=base.voxel_size, origin=base.origin, dims=base.dims), base
+
+
+def test06_render_does_not_depend_on_a_lobes_scale():
+    # the phase functions are scale-invariant (D / sigma); with the weights divided by the
+    # flake areas the mixture is too: scaling the isotropic lobe by 0.05 leaves the image
+    # (before, that lobe's draws fell by sqrt(0.05), and the image darkened by ~30%)
+    a, base = _two_lobe_level()
+    b, _ = _two_lobe_level(iso_scale=0.05)
+    pa = pyvox.LodPyramid([base, a])
+    pb = pyvox.LodPyramid([base, b])
+    cam = pyvox.Camera((0.5, 1.2, 2.0), (0.5, 0.5, 0.5), fov=35, width=24, height=24)
+    kw = dict(spp=64, lod=1, phase="specular", albedo=0.8, env=0.2, progress=False,
+              sun=dict(direction=(0.0, 1.0, 0.3), angular_radius=5.0, color=3.0))
+    ia, ib = pyvox.render(pa, cam, **kw), pyvox.render(pb, cam, **kw)
+    mask = ia[..., 3] > 0.5
+    assert mask.sum() > 100
+    ma, mb = ia[..., :3][mask].mean(), ib[..., :3][mask].mean()
+    assert abs(ma - mb) < 2e-3 * ma, (ma, mb)
+    # and the mixture is drawn at all: the flat lobe alone gives another image
+    flat_only = pyvox.LodLevel(a.coords, a.lobes[:, :1], np.ones((len(a), 1), np.float32), a.coverage,
+                               a.occupancy, a.material, voxel_size=a.voxel_size, origin=a.origin, dims=a.dims)
+    mf = pyvox.render(pyvox.LodPyramid([base, flat_only]), cam, **kw)[..., :3][mask].mean()
+    assert abs(mf - ma) > 0.05 * ma, (mf, ma)
+
+
+@pytest.mark.parametrize("phase", ["specular", "fiber"])
+def test07_c_tracer_matches_the_reference_on_a_two_lobe_mixture(phase):
+    # a sharp lobe beside an isotropic one of the same mass (flake areas 2.2 and 4, or 3.2
+    # and 4 for fibers): the reference divides by flake areas it integrates itself (a
+    # quadrature of sigma); with the weights alone the C image was 6% (specular) and 10%
+    # (fiber) off. Roughness 0.2: the reference finds the sun by phase sampling alone
+    level, base = _two_lobe_level(orientation="tangents" if phase == "fiber" else "normals", roughness=0.2)
+    pyr = pyvox.LodPyramid([base, level])
+    cam = pyvox.Camera((0.5, 1.2, 2.0), (0.5, 0.5, 0.5), fov=20, width=8, height=8)  # inside the block
+    kw = dict(phase=phase, albedo=0.85, env=0.2, density_scale=1.0, lod=1, max_depth=12,
+              sun=dict(direction=(0.0, 1.0, 0.3), angular_radius=15, color=3.0))
+    m, var = ref.path_trace(pyr, cam, 3000, seed=5, **kw)
+    reps = np.stack([pyvox.render(pyr, cam, spp=64, seed=1000 + k, progress=False, **kw) for k in range(24)])
+    c, se = reps.mean(axis=0), reps.std(axis=0, ddof=1) / math.sqrt(len(reps))
+    z = (c - m) / np.sqrt(var + se ** 2 + 1e-12)
+    # the image means: their standard error is ~0.5% here, the old weighting's bias 6-10%
+    diff = c[..., :3].mean(-1) - m[..., :3].mean(-1)
+    z_mean = diff.sum() / math.sqrt((var[..., :3].mean(-1) + se[..., :3].mean(-1) ** 2).sum())
+    assert abs(z_mean) < 4, (z_mean, c[..., :3].mean(), m[..., :3].mean())
+    assert np.all(np.abs(z) < 5) and (z[..., :3] ** 2).mean() < 1.6, (np.abs(z).max(), (z ** 2).mean())
