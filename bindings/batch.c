@@ -311,7 +311,8 @@ static double flake_area_eig(double hi, double mid, double lo)
 
 /* mixture_weights(lobes (N, K, 6) float32, weights (N, K) float32, fiber, out (N, K) float32):
  * out = weights / flake area of each used lobe (of tr(S) I - S when fiber), 0 where the
- * weight is 0 (pyvox.render.mixture_weights; eigenvalues by pv_eigen_sym3, float32). */
+ * weight is 0, the weight itself where the area is not finite and positive
+ * (pyvox.render.mixture_weights; eigenvalues by pv_eigen_sym3, float32). */
 PyObject *pv_mixture_weights(PyObject *self, PyObject *args)
 {
     PyArrayObject *la, *wa, *oa;
@@ -344,7 +345,10 @@ PyObject *pv_mixture_weights(PyObject *self, PyObject *args)
             double t = l0 + l1 + l2, m0 = t - l2, m1 = t - l1, m2 = t - l0;
             l0 = m0; l1 = m1; l2 = m2;
         }
-        out[i] = (float)((double)w[i] / flake_area_eig(l0, l1, l2));
+        double A = flake_area_eig(l0, l1, l2);
+        /* a lobe with no area (zero, or NaN from a trusted level) keeps its weight: the
+         * tracer's projected area of it is 0 or NaN anyway */
+        out[i] = (A > 0.0 && A < HUGE_VAL) ? (float)((double)w[i] / A) : w[i];
     }
     Py_END_ALLOW_THREADS
     Py_RETURN_NONE;

@@ -223,8 +223,10 @@ def mixture_weights(lobes, weights, fiber=False):
     makes the mixture independent of how each lobe is scaled; without it a broad lobe was
     drawn up to twice as often as a sharp one of the same mass. The fiber phase measures
     ``sqrt(tr S - wi^T S wi)``, the projected area of the fibers' flake lobe ``tr(S) I - S``,
-    whose area ``A`` this divides by (exact for a single tangent, pi, and for the isotropic
-    lobe, where ``E|sin| = pi / 4``).
+    whose area ``A`` this divides by: exact for a single tangent (``A = pi``) and for the
+    isotropic lobe (``E|sin| = pi / 4``), and over all directions on average; in between it
+    is 0.92-1.08 times the exact ``E|sin(wi, t)|`` of the lobe's tangents (13 lobes, review
+    helper-26), where the weights alone were 0.93-1.80 times it.
 
     Parameters
     ----------
@@ -311,7 +313,8 @@ def level_tables(level, density_mode="directional", lobe_map=None, phase="specul
     level : LodLevel or SparseVolume
     density_mode : {"directional", "isotropic"}
     lobe_map : None, "flakes" or "tangents" (:func:`convert_lobes`)
-    phase : the phase the weights are for (:func:`mixture_weights`: ``fiber`` or not)
+    phase : the phase the weights are for (:func:`mixture_weights`: ``fiber`` or not;
+        ``isotropic`` draws no lobe and gets the level's own weights)
 
     Returns
     -------
@@ -323,11 +326,12 @@ def level_tables(level, density_mode="directional", lobe_map=None, phase="specul
     (:func:`mixture_weights`), material (N,) uint32 by voxel id
     """
     memo = _TABLES.setdefault(level, {})
+    base = memo.get((density_mode, lobe_map)) or _base_tables(level, density_mode, lobe_map, memo)
+    if phase == "isotropic":  # no lobe is drawn
+        return base
     fiber = phase == "fiber"
     key = (density_mode, lobe_map, fiber)
-    if key not in memo:
-        # the tree, sigma and lobes are shared by the phases; only the weights differ
-        base = memo.get((density_mode, lobe_map)) or _base_tables(level, density_mode, lobe_map, memo)
+    if key not in memo:  # the tree, sigma and lobes are shared by the phases; only the weights differ
         memo[key] = base[:13] + (mixture_weights(base[12], base[13], fiber),) + base[14:]
     return memo[key]
 

@@ -137,7 +137,7 @@ def _two_lobe_level(n=8, iso_scale=1.0, orientation="normals", roughness=0.05):
 def test06_render_does_not_depend_on_a_lobes_scale():
     # the phase functions are scale-invariant (D / sigma); with the weights divided by the
     # flake areas the mixture is too: scaling the isotropic lobe by 0.05 leaves the image
-    # (before, that lobe's draws fell by sqrt(0.05), and the image darkened by ~30%)
+    # (before, that lobe's draws fell by sqrt(0.05), and the image darkened by 23%)
     a, base = _two_lobe_level()
     b, _ = _two_lobe_level(iso_scale=0.05)
     pa = pyvox.LodPyramid([base, a])
@@ -161,7 +161,7 @@ def test06_render_does_not_depend_on_a_lobes_scale():
 def test07_c_tracer_matches_the_reference_on_a_two_lobe_mixture(phase):
     # a sharp lobe beside an isotropic one of the same mass (flake areas 2.2 and 4, or 3.2
     # and 4 for fibers): the reference divides by flake areas it integrates itself (a
-    # quadrature of sigma); with the weights alone the C image was 6% (specular) and 10%
+    # quadrature of sigma); with the weights alone the C image was 10% (specular) and 6%
     # (fiber) off. Roughness 0.2: the reference finds the sun by phase sampling alone
     level, base = _two_lobe_level(orientation="tangents" if phase == "fiber" else "normals", roughness=0.2)
     pyr = pyvox.LodPyramid([base, level])
@@ -177,3 +177,36 @@ def test07_c_tracer_matches_the_reference_on_a_two_lobe_mixture(phase):
     z_mean = diff.sum() / math.sqrt((var[..., :3].mean(-1) + se[..., :3].mean(-1) ** 2).sum())
     assert abs(z_mean) < 4, (z_mean, c[..., :3].mean(), m[..., :3].mean())
     assert np.all(np.abs(z) < 5) and (z[..., :3] ** 2).mean() < 1.6, (np.abs(z).max(), (z ** 2).mean())
+
+
+def test08_render_builds_the_weights_of_its_phase():
+    # prepare() hands the tracer the weights of the phase it renders: fiber weights (of the
+    # flake lobe tr(S) I - S) for the fiber phase, flake weights for the microflake phases,
+    # the level's own for the isotropic phase; a phase switch on one pyramid keeps them apart
+    import importlib
+    R = importlib.import_module("pyvox.render")
+    tan, base_t = _two_lobe_level(orientation="tangents", roughness=0.2)
+    flat, base_n = _two_lobe_level(roughness=0.2)
+    cam = pyvox.Camera((0.5, 1.2, 2.0), (0.5, 0.5, 0.5), fov=20, width=4, height=4)
+    for level, base, phases in ((tan, base_t, ("fiber", "specular", "isotropic", "fiber")),
+                                (flat, base_n, ("specular", "fiber", "diffuse", "isotropic"))):
+        pyr = pyvox.LodPyramid([base, level])
+        for phase in phases:
+            tables = R.prepare(pyr, cam, spp=1, lod=1, phase=phase)[0]
+            w = tables[0][13]
+            lobes = tables[0][12]
+            if phase == "isotropic":
+                np.testing.assert_array_equal(w, level.weights)
+                continue
+            want = mixture_weights(lobes, level.weights, phase == "fiber")
+            np.testing.assert_array_equal(w, want)
+            other = mixture_weights(lobes, level.weights, phase != "fiber")
+            assert np.abs(w - other).max() > 1e-3 * w.max()  # the two rules differ here
+
+
+def test09_degenerate_lobes_keep_their_weight():
+    lobes = np.array([[[1, 1, 1, 0, 0, 0], [0, 0, 0, 0, 0, 0]], [[1, 0, 0, 0, 0, 0], [np.nan] * 6]], np.float32)
+    w = np.full((2, 2), 0.5, np.float32)
+    for fiber in (False, True):
+        out = mixture_weights(lobes, w, fiber)
+        assert np.all(np.isfinite(out)) and out[0, 1] == 0.5 and out[1, 1] == 0.5
