@@ -113,7 +113,7 @@ def _cmd_render(args):
     lod = _lod_arg(args.lod)
     vol = load(args.input)
     cam = Camera.frame(vol, direction=_float_or_triple(args.direction, "--direction"), fov=args.fov,
-                       width=args.width, height=args.height)
+                       width=args.width, height=args.width if args.height is None else args.height)
     img = render(vol, cam, spp=args.spp, lod=lod, phase=args.phase,
                  albedo=_float_or_triple(args.albedo, "--albedo"), env=env, density_scale=args.density_scale,
                  density_mode=args.density_mode, max_depth=args.max_depth, seed=args.seed,
@@ -342,8 +342,8 @@ def build_parser():
     r.add_argument("-o", "--output", required=True, help="image file (.exr keeps linear float RGBA)")
     r.add_argument("--spp", type=int, default=64, help="samples per pixel (default 64)")
     r.add_argument("--lod", default="auto", help="'auto' (footprint rule) or a level index (default auto)")
-    r.add_argument("--width", type=int, default=256)
-    r.add_argument("--height", type=int, default=256)
+    r.add_argument("--width", type=int, default=256, help="image width in pixels (default 256)")
+    r.add_argument("--height", type=int, default=None, help="image height in pixels (default: --width)")
     r.add_argument("--fov", type=float, default=40.0, help="vertical field of view, degrees")
     r.add_argument("--direction", default="0.4,0.5,1", help="camera direction from the centre, x,y,z")
     r.add_argument("--phase", default="specular", help="specular, diffuse, fiber or isotropic")

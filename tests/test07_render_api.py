@@ -348,6 +348,11 @@ def test09_cli_render(tmp_path, blob16):
     assert bad.returncode == 2 and "missing.npz" in bad.stderr and not (tmp_path / "x.exr").exists()
     bad = subprocess.run(cmd + ["--lod", "7"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert bad.returncode == 2 and "lod" in bad.stderr
+    # --width alone gives a square image, as in `pyvox compare` (it gave width x 256)
+    sq = subprocess.run(cmd[:7] + ["--spp", "1", "--width", "9", "--quiet"], capture_output=True, text=True,
+                        timeout=120, cwd=tmp_path)
+    assert sq.returncode == 0, sq.stderr
+    assert pyvox.read_image(out).shape == (9, 9, 4)
     assert sorted(os.listdir(tmp_path)) == ["blob.npz", "out.exr"]
     # any OSError is a user's error, said in one line (a folder given as input, an output
     # under a file): exit 2, no traceback
