@@ -35,7 +35,7 @@ def _cmd_compare(args):
     from .evaluate import compare, markdown
     from .fileio import write_text
     import os
-    lod = {k: getattr(args, k) for k in ("max_lobes", "samples", "bins", "distance", "tolerance")
+    lod = {k: getattr(args, k) for k in ("max_lobes", "samples", "bins", "distance", "tolerance", "mass")
            if getattr(args, k) is not None}
     results = []
     if args.out:
@@ -136,7 +136,7 @@ def _cmd_lod(args):
         pyr = build_lod(vol, levels=args.levels, method=args.method, max_lobes=args.max_lobes,
                         samples=args.samples, bins=args.bins, distance=args.distance,
                         tolerance=args.tolerance, density=args.density, threads=args.threads,
-                        progress=not args.quiet, seed=args.seed, client=client)
+                        progress=not args.quiet, seed=args.seed, client=client, mass=args.mass)
         pyr.save(args.output)
     finally:
         if client is not None:
@@ -285,6 +285,8 @@ def build_parser():
     lo.add_argument("--distance", default="histogram", help="histogram | sliced | closed")
     lo.add_argument("--tolerance", type=float, default=None, help="adaptive K: merge while closer than this")
     lo.add_argument("--density", default="projection", help="projection | mean")
+    lo.add_argument("--mass", default="count_coverage",
+                    help="leaf lobe mass: count_coverage (samples x mean coverage, default) | count (samples)")
     lo.add_argument("--threads", type=int, default=None, help="threads (default: all cores)")
     lo.add_argument("--seed", type=int, default=0)
     lo.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -318,6 +320,7 @@ def build_parser():
     c.add_argument("--bins", type=int, default=None, help="B (default 16)")
     c.add_argument("--distance", default=None, help="histogram | sliced | closed")
     c.add_argument("--tolerance", type=float, default=None, help="adaptive K tolerance")
+    c.add_argument("--mass", default=None, help="leaf lobe mass: count_coverage (default) | count")
     c.add_argument("--out", default=None, help="folder for images, grid.png, table.md/json (one subfolder a scene)")
     c.add_argument("--json", default=None, help="write the table(s) as JSON here")
     c.add_argument("--data", default=None, help="shared data folder (default PYVOX_DATA or ../shared/data)")

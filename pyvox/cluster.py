@@ -580,7 +580,7 @@ def split_volume(volume, n, levels):
 
 def build_lod(volume, client, levels=3, method="sggxh", max_lobes=3, samples=256, bins=16, distance="histogram",
               tolerance=None, density="projection", threads=None, progress=True, seed=0, shards=None,
-              resources=None, retries=0, timeout=10.0):
+              resources=None, retries=0, timeout=10.0, mass="count_coverage"):
     """:func:`pyvox.build_lod` on a Dask cluster, one task per shard of whole coarsest cells.
 
     A volume made by :func:`voxelize` with ``keep_shards=True`` on this client has its shards
@@ -592,7 +592,7 @@ def build_lod(volume, client, levels=3, method="sggxh", max_lobes=3, samples=256
     ----------
     volume : SparseVolume
     client : distributed.Client, or a scheduler address
-    levels, method, max_lobes, samples, bins, distance, tolerance, density, threads, seed :
+    levels, method, max_lobes, samples, bins, distance, tolerance, density, threads, seed, mass :
         as :func:`pyvox.build_lod` (``threads`` per worker)
     progress : bool, Dask's progress bar
     shards : int, pieces of a volume that has no kept shards (default: the number of workers)
@@ -605,7 +605,7 @@ def build_lod(volume, client, levels=3, method="sggxh", max_lobes=3, samples=256
         records (worker, the worker that held the shard, seconds, voxels per level, bytes).
     """
     from .lod import check_params
-    p = check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed)
+    p = check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed, mass)
     client, owned = _client(client, timeout)
     try:
         held = _HELD.get(volume)
@@ -630,7 +630,7 @@ def build_lod(volume, client, levels=3, method="sggxh", max_lobes=3, samples=256
 def _build_lod(volume, client, p, threads, progress, sources, transport, resources, retries, sent=None, scatter_s=0.0):
     t_all = time.perf_counter()
     kw = {k: p[k] for k in ("levels", "method", "max_lobes", "samples", "bins", "distance", "tolerance", "density",
-                            "seed")}
+                            "seed", "mass")}
     kw["threads"] = threads
     token = uuid.uuid4().hex[:10]
     futures = [client.submit(_lod_task, s, kw, key="pyvox-lod-%d-%s" % (i, token), pure=False, resources=resources,

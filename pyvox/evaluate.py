@@ -80,7 +80,7 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
     out : str or None, folder for the images and tables (None: nothing written)
     voxels_per_block, sampling_rate : passed to :func:`pyvox.voxelize`
     lod_options : dict, more :func:`pyvox.build_lod` arguments (max_lobes, samples, bins,
-        distance, tolerance)
+        distance, tolerance, mass)
     seed : int, seed of voxelization, LoD sampling and rendering
     threads : int or None, LoD builder and tracer threads
     device, data : the OpenCL device and the shared data folder
@@ -119,9 +119,9 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
     resolution = sc.resolution if resolution is None else resolution
     vpb = voxels_per_block or min(sc.voxels_per_block, _pow2_at_most(resolution))
     lod_options = dict(lod_options or {})
-    bad = set(lod_options) - {"max_lobes", "samples", "bins", "distance", "tolerance"}
+    bad = set(lod_options) - {"max_lobes", "samples", "bins", "distance", "tolerance", "mass"}
     if bad:
-        raise ValueError("lod_options takes max_lobes, samples, bins, distance, tolerance; got %s" % sorted(bad))
+        raise ValueError("lod_options takes max_lobes, samples, bins, distance, tolerance, mass; got %s" % sorted(bad))
     say = log or (lambda *a: None)
 
     t0 = time.perf_counter()

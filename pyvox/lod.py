@@ -21,7 +21,9 @@ orientation is reduced from the children's lobes by one of three methods:
     is within it (adaptive K: a voxel stores only the lobes it needs).
 
 Lobe weights are masses: a leaf voxel weighs ``count x mean(coverage)`` (its samples times
-the fraction of its area they cover), a coarse voxel the sum of its children, a lobe its
+the fraction of its area they cover; ``mass="count_coverage"``, the default) or its samples
+alone (``mass="count"``: the amount of surface or fiber, what the tracer's lobe mixture
+assumes; README, "LoD quality"), a coarse voxel the sum of its children, a lobe its
 voxel's mass times its normalised weight. Stored weights are normalised per voxel and
 sorted heaviest first; unused slots hold the identity with weight 0. Bit-identical matrices
 gathered from several children are pooled first (weights add), so that repeated lobes cost
@@ -46,6 +48,8 @@ from .volume import LodLevel, LodPyramid, SparseVolume, check_sggx_rows, linear_
 METHODS = ("average", "fit", "sggxh")
 DISTANCES = ("histogram", "sliced", "closed")
 DENSITIES = ("projection", "mean")
+#: Leaf lobe masses (:func:`leaf_mass`): samples x mean coverage (the default), or samples.
+MASSES = ("count_coverage", "count")
 #: Upper bound on ``max_lobes`` (the C builder gathers at most 8 x 8 lobes a voxel).
 MAX_LOBES = 8
 #: Parents per C call at N = 256 samples a lobe, fewer for larger N (:func:`_chunk`): the
@@ -59,7 +63,7 @@ def _chunk(samples, max_lobes):
     and Ctrl-C waited for it)."""
     return max(1, min(CHUNK, CHUNK * 768 // max(1, int(samples) * int(max_lobes))))
 
-__all__ = ["build_lod", "lobe_distance", "sample_ndf", "max_levels", "leaf_mass", "METHODS", "DISTANCES",
+__all__ = ["build_lod", "lobe_distance", "sample_ndf", "max_levels", "leaf_mass", "METHODS", "DISTANCES", "MASSES",
            "DENSITIES", "SAMPLERS"]
 #: ``sample_ndf`` samplers: the builder's vectorized rounds, the same one sample at a time
 #: (``pv_lod_sample_ndf``), and ``pv_sggx_sample_ndf`` (sigma-weighted wi, then the VNDF).
@@ -71,8 +75,11 @@ def max_levels(dims):
     return int(int(np.max(dims)) - 1).bit_length()
 
 
-def leaf_mass(volume):
-    """(N,) float64 lobe mass of each leaf voxel: ``count * mean(coverage)``."""
+def leaf_mass(volume, mass="count_coverage"):
+    """(N,) float64 lobe mass of each leaf voxel: ``count * mean(coverage)``
+    (``mass="count_coverage"``) or ``count`` (``mass="count"``)."""
+    if mass == "count":
+        return volume.count.astype(np.float64)
     c = volume.coverage.astype(np.float64)
     return volume.count.astype(np.float64) * ((c[:, 0] + c[:, 1] + c[:, 2]) / 3.0)
 
@@ -86,7 +93,8 @@ def _int(x, name, lo, hi=None):
     return x
 
 
-def check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed):
+def check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed,
+                 mass="count_coverage"):
     """Validate :func:`build_lod`'s arguments (shared with the numpy reference).
 
     Returns
@@ -110,6 +118,8 @@ def check_params(volume, levels, method, max_lobes, samples, bins, distance, tol
         raise ValueError("distance must be one of %s, got %r" % (DISTANCES, distance))
     if density not in DENSITIES:
         raise ValueError("density must be one of %s, got %r" % (DENSITIES, density))
+    if mass not in MASSES:
+        raise ValueError("mass must be one of %s, got %r" % (MASSES, mass))
     max_lobes = _int(max_lobes, "max_lobes (K)", 1, MAX_LOBES)
     samples = _int(samples, "samples", 1, 1 << 16)
     bins = _int(bins, "bins", 1, 4096)
@@ -121,8 +131,8 @@ def check_params(volume, levels, method, max_lobes, samples, bins, distance, tol
         if not (np.isfinite(tolerance) and tolerance >= 0):
             raise ValueError("tolerance must be finite and >= 0, got %r" % tolerance)
     return {"levels": levels, "method": method, "max_lobes": max_lobes, "samples": samples, "bins": bins,
-            "distance": distance, "tolerance": tolerance, "density": density, "seed": seed,
-            "lobe_weight": "count x mean coverage"}
+            "distance": distance, "tolerance": tolerance, "density": density, "seed": seed, "mass": mass,
+            "lobe_weight": "count x mean coverage" if mass == "count_coverage" else "count"}
 
 
 def _threads(threads):
@@ -160,7 +170,8 @@ def group(coords, dims):
 
 
 def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=16, distance="histogram",
-              tolerance=None, density="projection", threads=None, progress=True, seed=0, client=None):
+              tolerance=None, density="projection", threads=None, progress=True, seed=0, client=None,
+              mass="count_coverage"):
     """Build a LoD pyramid from a leaf volume with the C builder (see the module docstring).
 
     Parameters
@@ -184,6 +195,9 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=1
     seed : int in [0, 2**32)
     client : dask.distributed.Client, a scheduler address, or None; given, each shard's pyramid
         is built on a worker (:func:`pyvox.cluster.build_lod`, same pyramid)
+    mass : {"count_coverage", "count"}, a leaf lobe's mass (:func:`leaf_mass`): its samples
+        times its mean coverage, or its samples (the amount of surface or fiber; better for
+        ``sggxh`` on most of Table 2's meshes, worse for ``average`` and ``fit``: README)
 
     Returns
     -------
@@ -195,8 +209,8 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=1
     if client is not None:  # scale-out on Dask: shards of whole coarsest cells, merged per level
         from . import cluster
         return cluster.build_lod(volume, client, levels, method, max_lobes, samples, bins, distance, tolerance,
-                                 density, threads, progress, seed)
-    p = check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed)
+                                 density, threads, progress, seed, mass=mass)
+    p = check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed, mass)
     threads = _threads(threads)
     from tqdm import tqdm
 
@@ -204,7 +218,7 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=1
     tol = -1.0 if p["tolerance"] is None else p["tolerance"]
     codes = (METHODS.index(method), DISTANCES.index(distance), DENSITIES.index(density))
     out_levels = [volume]
-    cur, mass = volume, leaf_mass(volume)
+    cur, mass = volume, leaf_mass(volume, p["mass"])
     for k in range(1, p["levels"] + 1):
         pcoords, pkey, order, offsets, octant, pdims = group(cur.coords, cur.dims)
         m = pkey.size

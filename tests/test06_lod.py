@@ -208,6 +208,23 @@ def test11_occupancy_material_and_mass(rs):
     np.testing.assert_allclose(lev0.weights[0], [1 / 3] * 3, rtol=1e-6)
 
 
+def test11b_mass_rules(rs):
+    # K >= the children's lobes: kept exactly, weighted by their masses, count x mean coverage
+    # (default) or count alone; the pyramid records the rule
+    cov = rs.uniform(0.1, 1, (3, 3))
+    count = np.array([4, 1, 7])
+    vol = SparseVolume(OCT[:3], [fiber_lobe(rs, (1, 0, 0)), fiber_lobe(rs, (0, 1, 0)), fiber_lobe(rs, (0, 0, 1))],
+                       cov, count=count)
+    for rule, mass in (("count_coverage", count * cov.mean(1)), ("count", count.astype(float))):
+        pyr = lod.build_lod(vol, levels=1, max_lobes=3, progress=False, mass=rule)
+        lev = pyr.levels[1]
+        np.testing.assert_allclose(np.sort(lev.weights[0]), np.sort(mass / mass.sum()), rtol=1e-6)
+        np.testing.assert_allclose(lod.leaf_mass(vol, rule), mass)
+        assert pyr.params["mass"] == rule
+    with pytest.raises(ValueError, match="mass must be one of"):
+        lod.build_lod(vol, levels=1, progress=False, mass="area")
+
+
 def test12_level_structure(rs):
     vol = random_volume(rs, side=12, fill=0.3)
     pyr = pyvox.build_lod(vol, levels=4, samples=32, progress=False)
@@ -278,6 +295,16 @@ def test14_save_load_and_cli(rs, tmp_path, capsys):
         np.testing.assert_array_equal(a.lobes, b.lobes)
     assert main(["lod", str(tmp_path / "v.npz"), "-o", str(tmp_path / "d.npz"), "--method", "median"]) == 2
     assert "method" in capsys.readouterr().err
+    rc = main(["lod", str(tmp_path / "v.npz"), "-o", str(tmp_path / "e.npz"), "--levels", "2", "--samples", "32",
+               "--mass", "count", "--quiet"])
+    assert rc == 0
+    e = load(str(tmp_path / "e.npz"))
+    assert e.params["mass"] == "count"
+    want = lod.build_lod(vol, levels=2, samples=32, progress=False, mass="count")
+    for a, b in zip(want.levels[1:], e.levels[1:]):
+        np.testing.assert_array_equal(a.weights, b.weights)
+    assert main(["lod", str(tmp_path / "v.npz"), "-o", str(tmp_path / "d.npz"), "--mass", "area"]) == 2
+    assert "mass must be one of" in capsys.readouterr().err
 
 
 # ---- bad input ----------------------------------------------------------------------------

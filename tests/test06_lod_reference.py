@@ -58,6 +58,7 @@ CASES = [
     dict(method="sggxh", distance="sliced", tolerance=0.04, max_lobes=4),
     dict(method="sggxh", distance="closed"), dict(method="sggxh", distance="closed", max_lobes=2),
     dict(method="sggxh", distance="closed", tolerance=0.2, density="mean"),
+    dict(method="sggxh", distance="histogram", mass="count"), dict(method="fit", mass="count"),
 ]
 
 

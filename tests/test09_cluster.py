@@ -170,6 +170,10 @@ def test06_curves_bit_identical(client):
     assert_same_volume(vol, ref)
     assert_same_pyramid(pyvox.build_lod(vol, levels=LEVELS, progress=False, client=client),
                         pyvox.build_lod(ref, levels=LEVELS, progress=False))
+    # the mass rule reaches the workers
+    counted = pyvox.build_lod(vol, levels=LEVELS, progress=False, client=client, mass="count")
+    assert_same_pyramid(counted, pyvox.build_lod(ref, levels=LEVELS, progress=False, mass="count"))
+    assert counted.params["mass"] == "count"
     # fixed subdivisions go to the workers too (they were refused), weight divisor and all: a
     # long straight span makes it > 1
     long = Curves(np.concatenate([pts.reshape(-1, 3), [[-3.0, -3, -3], [3, 3, 3]]]), np.r_[np.full(40, 12), 2], 0.01)

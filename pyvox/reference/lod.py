@@ -267,12 +267,12 @@ def _sggxh(p, S, w, ids, voxel, level):
 
 
 def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=16, distance="histogram",
-              tolerance=None, density="projection", threads=None, progress=False, seed=0):
+              tolerance=None, density="projection", threads=None, progress=False, seed=0, mass="count_coverage"):
     """Reference of :func:`pyvox.lod.build_lod` (``threads`` and ``progress`` are ignored)."""
-    p = check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed)
+    p = check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed, mass)
     assert method in METHODS and distance in DISTANCES and density in DENSITIES
     out = [volume]
-    cur, mass = volume, leaf_mass(volume)
+    cur, mass = volume, leaf_mass(volume, p["mass"])
     for k in range(1, p["levels"] + 1):
         pdims = (cur.dims + 1) // 2
         groups = {}
