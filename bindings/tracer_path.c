@@ -12,8 +12,8 @@
  *     drawn per vertex (below); the smooth fiber (fiber_beta 0) is a delta in the
  *     longitudinal angle: phase sampling only, no light sampling.
  * With several lobes the lobe is chosen once per vertex (probability ~ weight x projected
- * area, the weights divided by each lobe's flake area on the host) and both strategies use that lobe, i.e. MIS per lobe, which is unbiased for the
- * mixture. `mis = 0` turns light sampling off: pure phase sampling for every phase.
+ * area, the weights divided by each lobe's flake area on the host) and both strategies use
+ * that lobe, i.e. MIS per lobe, which is unbiased for the mixture. `mis = 0` turns light sampling off: pure phase sampling for every phase.
  * Random numbers: key (seed, pixel), counter (sample, event, purpose), see tracer.h; a
  * pixel's value does not depend on the tile order or the thread that renders it.
  */
