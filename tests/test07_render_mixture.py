@@ -210,3 +210,27 @@ def test09_degenerate_lobes_keep_their_weight():
     for fiber in (False, True):
         out = mixture_weights(lobes, w, fiber)
         assert np.all(np.isfinite(out)) and out[0, 1] == 0.5 and out[1, 1] == 0.5
+
+
+def test10_bench_mixture_quick_runs(tmp_path):
+    # benchmarks/bench_mixture.py --quick: both rules rendered, timed and scored side by side
+    import os
+    import sys
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    data = os.environ.get("PYVOX_DATA") or os.path.join(root, "..", "shared", "data")
+    if not os.path.exists(os.path.join(data, "meshes", "spot.obj")):
+        pytest.skip("../shared/data (Spot) not present")
+    sys.path.insert(0, os.path.join(root, "benchmarks"))
+    try:
+        import bench_mixture
+    finally:
+        sys.path.pop(0)
+    out = tmp_path / "mixture.json"
+    bench_mixture.main(["--quick", "--json", str(out)])
+    import json
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["level"] for r in rows] == [1, 2, 3]
+    assert all(r["lobes"] > r["voxels"] and r["weights_s"] > 0 and r["render_weights_s"] > 0 for r in rows)
+    # the rules give other images (the FLIPs differ), both near the other's error
+    assert any(r["flip_mass"] != r["flip_weights"] for r in rows)
+    assert all(abs(r["flip_mass"] - r["flip_weights"]) < 0.05 for r in rows)
