@@ -196,8 +196,9 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=1
     client : dask.distributed.Client, a scheduler address, or None; given, each shard's pyramid
         is built on a worker (:func:`pyvox.cluster.build_lod`, same pyramid)
     mass : {"count_coverage", "count"}, a leaf lobe's mass (:func:`leaf_mass`): its samples
-        times its mean coverage, or its samples (the amount of surface or fiber; better for
-        ``sggxh`` on most of Table 2's meshes, worse for ``average`` and ``fit``: README)
+        times its mean coverage, or its samples (the amount of surface or fiber the tracer's
+        mixture assumes; on Table 2's meshes over two seeds no measurable gain for ``sggxh``,
+        worse for ``average`` and ``fit``: README, "Lobe masses")
 
     Returns
     -------
