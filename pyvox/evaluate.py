@@ -321,8 +321,11 @@ def markdown(result):
     st = result["settings"]
     methods, levels = st["methods"], st["levels"]
     res = st["resolution"]
-    lines = ["### %s (%d), %dx%d, %d spp (ground truth %d spp)" % (
-        result["scene"]["name"], res, st["width"], st["height"], st["spp"], st["gt_spp"]), ""]
+    opts = st.get("lod_options") or {}
+    extra = "; LoD %s" % ", ".join("%s=%s" % kv for kv in sorted(opts.items())) if opts else ""
+    seed = "; seed %d" % st["seed"] if st.get("seed") else ""
+    lines = ["### %s (%d), %dx%d, %d spp (ground truth %d spp)%s%s" % (
+        result["scene"]["name"], res, st["width"], st["height"], st["spp"], st["gt_spp"], extra, seed), ""]
     for density in st["densities"]:
         head = "| level (res) | " + " | ".join("FLIP %s" % m for m in methods) + " | " + \
                " | ".join("L1 %s" % m for m in methods) + " |"

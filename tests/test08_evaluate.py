@@ -263,6 +263,16 @@ def test_density_floor_is_the_same_for_every_method():
     np.testing.assert_array_equal(imgs[0], imgs[1])
     r = evaluate.compare("fabric-mesh", **dict(TINY, levels=1, densities=("projection",), density_floor=False))
     assert "density_floor" not in r and "density floor" not in evaluate.markdown(r)
+    assert "; LoD" not in evaluate.markdown(r).splitlines()[0]
+
+
+def test_markdown_names_lod_options_and_seed():
+    # a table built with other LoD settings or seed says so in its title line
+    r = evaluate.compare("fabric-mesh", **dict(TINY, levels=1, methods=("sggxh",), densities=("projection",),
+                                                density_floor=False, seed=3,
+                                                lod_options=dict(mass="count", samples=16)))
+    title = evaluate.markdown(r).splitlines()[0]
+    assert title.endswith("; LoD mass=count, samples=16; seed 3"), title
 
 
 def by_row(rows, method, density, level):
