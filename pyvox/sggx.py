@@ -543,7 +543,10 @@ def carlson_rg(x, y, z, steps=6):
 
 
 def _carlson_rf_rd(x, y, z, steps):
-    """``R_F(x, y, z)`` and ``R_D(x, y, z)`` (z > 0) by the duplication theorem."""
+    """``R_F(x, y, z)`` and ``R_D(x, y, z)`` (z > 0) by the duplication theorem, for
+    :func:`carlson_rg`: with its 6 steps R_F alone is only good to ~3e-11 at spreads like
+    (0, 1, 1e-12) (review helper-26), which R_G's form (m R_F with m the middle value)
+    does not feel; give it more steps before using it on its own."""
     x, y, z = (np.array(t, np.float64, copy=True) for t in np.broadcast_arrays(x, y, z))
     acc = np.zeros_like(z)
     fac = 1.0
