@@ -63,14 +63,13 @@ def run(name, res, size, spp, repeats):
         t_w, _ = best(lambda: R.mixture_weights(base[12], base[13]), repeats)
         plain = pyvox.LodLevel(lv.coords, lv.lobes, lv.weights, lv.coverage, lv.occupancy, lv.material,
                                voxel_size=lv.voxel_size, origin=lv.origin, dims=lv.dims)
-        levels = list(pyr.levels)
-        mixed = pyvox.LodPyramid(levels)
-        pyvox.render(mixed, cam, spp=1, lod=k, **kw)   # warm: tables built
-        t_mass, img_mass = best(lambda: pyvox.render(mixed, cam, spp=spp, lod=k, **kw), repeats)
-        # the weights-only rule: the level's tables with its own weights (no division)
+        pyvox.render(pyr, cam, spp=1, lod=k, **kw)   # warm: tables built
+        t_mass, img_mass = best(lambda: pyvox.render(pyr, cam, spp=spp, lod=k, **kw), repeats)
+        # the weights-only rule: the copy's memo holds its tables with its own weights (no division)
         memo = R._TABLES.setdefault(plain, {})
         b = R._base_tables(plain, "directional", None, memo)
         memo[("directional", None, False)] = b
+        assert R.level_tables(plain, "directional", None, "specular") is b  # what render will read
         levels_w = list(pyr.levels)
         levels_w[k] = plain
         old = pyvox.LodPyramid(levels_w)

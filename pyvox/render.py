@@ -237,8 +237,9 @@ def mixture_weights(lobes, weights, fiber=False):
     Returns
     -------
     (N, K) float32; ``weights`` itself when K is 1 (one lobe: nothing to choose). In C
-    (``_ext.mixture_weights``: float32 Jacobi eigenvalues, Carlson's R_G in double, 0.37 s
-    a million lobes on this VM's core); :func:`pyvox.sggx.flake_area` is its numpy reference.
+    (``_ext.mixture_weights``: float32 Jacobi eigenvalues, Carlson's R_G in double, 0.3 s
+    a million lobes here, ``benchmarks/bench_mixture.py``); :func:`pyvox.sggx.flake_area` is
+    its numpy reference.
     """
     weights = np.ascontiguousarray(weights, dtype=np.float32)
     if weights.ndim != 2 or weights.shape[1] < 2:
