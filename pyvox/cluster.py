@@ -578,7 +578,7 @@ def split_volume(volume, n, levels):
     return pieces
 
 
-def build_lod(volume, client, levels=3, method="sggxh", max_lobes=3, samples=256, bins=16, distance="histogram",
+def build_lod(volume, client, levels=3, method="sggxh", max_lobes=3, samples=32, bins=16, distance="histogram",
               tolerance=None, density="projection", threads=None, progress=True, seed=0, shards=None,
               resources=None, retries=0, timeout=10.0, mass="count_coverage"):
     """:func:`pyvox.build_lod` on a Dask cluster, one task per shard of whole coarsest cells.

@@ -51,7 +51,7 @@ def run_demo(out="pyvox_demo", samples=None, device=None, resolution=RESOLUTION,
     Parameters
     ----------
     out : str, output folder (created)
-    samples : int or None, N: SGGX NDF samples per lobe of the LoD builder (default 256)
+    samples : int or None, N: SGGX NDF samples per lobe of the LoD builder (default 32)
     device : OpenCL device index or name (see :func:`pyvox.select_device`)
     resolution : int, leaf voxels along the fabric's longest axis
     width : int, image edge in pixels

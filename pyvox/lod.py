@@ -169,7 +169,7 @@ def group(coords, dims):
             offsets, octant, pdims)
 
 
-def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=16, distance="histogram",
+def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=32, bins=16, distance="histogram",
               tolerance=None, density="projection", threads=None, progress=True, seed=0, client=None,
               mass="count_coverage"):
     """Build a LoD pyramid from a leaf volume with the C builder (see the module docstring).
@@ -180,7 +180,9 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=1
     levels : int >= 1, coarse levels to build (at most ``ceil(log2(max(dims)))``)
     method : {"sggxh", "fit", "average"}
     max_lobes : int in [1, 8], K: lobes per voxel for ``sggxh`` (``average`` and ``fit`` store 1)
-    samples : int, N: NDF samples per lobe (``fit`` and ``sggxh`` with a histogram distance)
+    samples : int, N: NDF samples per lobe (``fit`` and ``sggxh`` with a histogram distance);
+        the default 32 builds in a quarter of N = 256's time with the same FLIP on Table 2
+        (README, "Choosing settings")
     bins : int, B: histogram bins per projection direction
     distance : {"histogram", "sliced", "closed"}
         ``histogram``: the paper's per-axis histograms of ``|d_a|``, mean W1 over x, y, z;

@@ -287,7 +287,9 @@ def test07_white_furnace_on_multi_lobe_lod_levels(phase, blob16):
     assert (pyr.levels[2].weights > 0).sum(axis=1).max() >= 2
     cam = pyvox.Camera.frame(blob16, width=10, height=10, margin=0.6)
     for lod in (1, 2):
-        s = per_sample(pyr, cam, 128, lod=lod, phase=phase, albedo=1.0, env=1.0, density_scale=2.0,
+        # 1024 one-sample renders: the image mean's standard error is 0.0008 (specular) to
+        # 0.0021 (diffuse, level 2), so the 1% check is over 4.7 sigma (at 128 it was 1.7)
+        s = per_sample(pyr, cam, 1024, lod=lod, phase=phase, albedo=1.0, env=1.0, density_scale=2.0,
                        max_depth=100000)
         rgb = s[..., :3]
         assert abs(rgb.mean() - 1.0) < 0.01, (lod, rgb.mean())

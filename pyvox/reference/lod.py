@@ -266,7 +266,7 @@ def _sggxh(p, S, w, ids, voxel, level):
     return lobes, [W[c] for c in active]
 
 
-def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=256, bins=16, distance="histogram",
+def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=32, bins=16, distance="histogram",
               tolerance=None, density="projection", threads=None, progress=False, seed=0, mass="count_coverage"):
     """Reference of :func:`pyvox.lod.build_lod` (``threads`` and ``progress`` are ignored)."""
     p = check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed, mass)
