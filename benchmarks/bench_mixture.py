@@ -68,7 +68,7 @@ def run(name, res, size, spp, repeats):
         # the weights-only rule: the copy's memo holds its tables with its own weights (no division)
         memo = R._TABLES.setdefault(plain, {})
         b = R._base_tables(plain, "directional", None, memo)
-        memo[("directional", None, False)] = b
+        memo[("directional", None, "mixture")] = b
         assert R.level_tables(plain, "directional", None, "specular") is b  # what render will read
         levels_w = list(pyr.levels)
         levels_w[k] = plain

@@ -309,16 +309,15 @@ static double flake_area_eig(double hi, double mid, double lo)
     return 2.0 * (mid * rf - (lo - mid) * (hi - mid) * rd / 3.0 + sqrt(lo * hi / mid));
 }
 
-/* mixture_weights(lobes (N, K, 6) float32, weights (N, K) float32, fiber, out (N, K) float32):
- * out = weights / flake area of each used lobe (of tr(S) I - S when fiber), 0 where the
+/* mixture_weights(lobes (N, K, 6) float32, weights (N, K) float32, out (N, K) float32):
+ * out = weights / flake area of each used lobe, 0 where the
  * weight is 0, the weight itself where the area is not finite and positive
  * (pyvox.render.mixture_weights; eigenvalues by pv_eigen_sym3, float32). */
 PyObject *pv_mixture_weights(PyObject *self, PyObject *args)
 {
     PyArrayObject *la, *wa, *oa;
-    int fiber;
     (void)self;
-    if (!PyArg_ParseTuple(args, "O!O!pO!", &PyArray_Type, &la, &PyArray_Type, &wa, &fiber, &PyArray_Type, &oa))
+    if (!PyArg_ParseTuple(args, "O!O!O!", &PyArray_Type, &la, &PyArray_Type, &wa, &PyArray_Type, &oa))
         return NULL;
     if (PyArray_TYPE(la) != NPY_FLOAT32 || PyArray_NDIM(la) != 3 || PyArray_DIM(la, 2) != 6
         || !PyArray_IS_C_CONTIGUOUS(la) || PyArray_TYPE(wa) != NPY_FLOAT32 || PyArray_NDIM(wa) != 2
@@ -341,10 +340,6 @@ PyObject *pv_mixture_weights(PyObject *self, PyObject *args)
         pv_vec3 e[3];
         pv_eigen_sym3(pv_sggx_make(p[0], p[1], p[2], p[3], p[4], p[5]), lam, e);
         double l0 = lam[0] > 0.0f ? lam[0] : 0.0, l1 = lam[1] > 0.0f ? lam[1] : 0.0, l2 = lam[2] > 0.0f ? lam[2] : 0.0;
-        if (fiber) {  /* tr(S) - l_i, still descending as l2, l1, l0 */
-            double t = l0 + l1 + l2, m0 = t - l2, m1 = t - l1, m2 = t - l0;
-            l0 = m0; l1 = m1; l2 = m2;
-        }
         double A = flake_area_eig(l0, l1, l2);
         /* a lobe with no area (zero, or NaN from a trusted level) keeps its weight: the
          * tracer's projected area of it is 0 or NaN anyway */

@@ -32,7 +32,7 @@ static PyMethodDef methods[] = {
      "curve_to_grid(points, radius, origin, h, cp, rad[, threads[, V, corg]]): float32 grid coordinates "
      "((p - origin) / h and r / h in float64); with V and corg, each chunk of 8 points from its origin cell"},
     {"mixture_weights", pv_mixture_weights, METH_VARARGS,
-     "mixture_weights(lobes, weights, fiber, out): weights / flake area of each lobe (pyvox.render.mixture_weights)"},
+     "mixture_weights(lobes, weights, out): weights / flake area of each lobe (pyvox.render.mixture_weights)"},
     {"longest_edges", pv_longest_edges, METH_VARARGS,
      "longest_edges(tri, out): (m,) longest edge of (m, 3, 3) float64 triangles (voxelize._longest_edges)"},
     {"plan_cells", pv_plan_cells, METH_VARARGS,

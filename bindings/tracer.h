@@ -143,6 +143,9 @@ float pv_transmittance(const pv_scene *sc, const double o[3], pv_vec3 d, double 
 void pv_trace_sample(const pv_scene *sc, uint32_t px, uint32_t py, uint32_t sample, float out[4]);
 void pv_render_image(pv_scene *sc);
 pv_vec3 pv_fiber_tangent(pv_sggx S, pv_vec3 wi, pv_stream *rng);
+/* 4 R_G(mu_1, mu_2, 0), mu the eigenvalues of S across the unit wi: the flake area of lobe S
+ * times E|sin(wi, t)| over its tangents t ~ D (pyvox.sggx.fiber_cross_section) */
+double pv_fiber_cross(pv_sggx S, pv_vec3 wi);
 pv_vec3 pv_fiber_sample(pv_sggx S, pv_vec3 wi, float beta, pv_stream *rng);
 
 #endif

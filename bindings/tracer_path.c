@@ -65,24 +65,60 @@ static pv_vec3 light_sample(const pv_scene *sc, pv_stream *rng, float *pdf)
     return d;
 }
 
-/* Lobe k of voxel v with probability ~ weight_k x projected area seen from wi; the fiber
- * phase measures a tangent lobe's cross-section, sqrt(tr S - wi^T S wi) (|sin(wi, t)| for
- * a single tangent t). The weights arrive divided by each lobe's flake area
- * (pyvox.render.mixture_weights), so the choice is per unit of mass and does not depend on
- * how a lobe is scaled. */
+/* R_G(mu_1, mu_2, 0) from sum = mu_1 + mu_2 and prod = mu_1 mu_2 (mu >= 0): an eighth of the
+ * perimeter of the ellipse of semi-axes sqrt(mu_1), sqrt(mu_2) (DLMF 19.9.9 with 19.25.1),
+ * by Ramanujan's second formula with Cantrell's (2001) term, exact at both ends (a circle,
+ * a segment) and within 1.5e-5 between (measured against scipy.special.elliprg; the
+ * arithmetic-geometric mean is exact and made the fiber renders 4-10% slower). In terms of
+ * sum and prod, a + b = sqrt(sum + 2 sqrt(prod)) and h = ((a - b) / (a + b))^2 =
+ * (sum - 2 sqrt(prod)) / (sum + 2 sqrt(prod)): no eigenvalues needed. */
+static double rg_pair(double sum, double prod)
+{
+    const double pi = 3.14159265358979323846, cantrell = 4.0 / 3.14159265358979323846 - 14.0 / 11.0;
+    if (!(sum > 0.0)) return 0.0;
+    double q = prod > 0.0 ? 2.0 * sqrt(prod) : 0.0;
+    if (q > sum) q = sum;  /* rounding: 2 sqrt(mu_1 mu_2) <= mu_1 + mu_2 */
+    double h = (sum - q) / (sum + q), h2 = h * h, h4 = h2 * h2;
+    return 0.125 * pi * sqrt(sum + q) * (1.0 + 3.0 * h / (10.0 + sqrt(4.0 - 3.0 * h)) + cantrell * h4 * h4 * h4);
+}
+
+double pv_fiber_cross(pv_sggx S, pv_vec3 wi)
+{
+    /* in double: the products of float entries are exact there, so the cofactors (which
+     * cancel to O(a^2) for a sharp lobe of roughness a) keep their digits */
+    double xx = S.xx, yy = S.yy, zz = S.zz, xy = S.xy, xz = S.xz, yz = S.yz;
+    double x = wi.x, y = wi.y, z = wi.z, r = sqrt(x * x + y * y + z * z);
+    /* a float32 unit vector is unit to ~6e-8, which end-on (sum ~ 1e-3) moves sum by 1e-4 */
+    if (r > 0.0) { x /= r; y /= r; z /= r; }
+    double quad = xx * x * x + yy * y * y + zz * z * z + 2.0 * (xy * x * y + xz * x * z + yz * y * z);
+    double sum = xx + yy + zz - quad;  /* tr(P S P), P = I - wi wi^T */
+    double cxx = yy * zz - yz * yz, cyy = xx * zz - xz * xz, czz = xx * yy - xy * xy;
+    double cxy = xz * yz - xy * zz, cxz = xy * yz - xz * yy, cyz = xy * xz - xx * yz;
+    /* det of S restricted to the plane across wi: wi^T adj(S) wi */
+    double prod = cxx * x * x + cyy * y * y + czz * z * z + 2.0 * (cxy * x * y + cxz * x * z + cyz * y * z);
+    return 4.0 * rg_pair(sum, prod);
+}
+
+/* Lobe k of voxel v with probability ~ weight_k x the area it shows wi: the projected area
+ * sigma_k(wi) of its flakes, or for the fiber phase its fibers' cross-section
+ * (pv_fiber_cross: flake area x E|sin(wi, t)|, exact). The weights arrive divided by each
+ * lobe's flake area (pyvox.render.mixture_weights), so the choice is per unit of mass and
+ * does not depend on how a lobe is scaled. One used lobe: no areas to compute. */
 static pv_sggx choose_lobe(const pv_level *L, int32_t v, pv_vec3 wi, int phase, float u)
 {
     float a[PV_MAX_LOBES], total = 0.0f;
-    int K = L->K < PV_MAX_LOBES ? L->K : PV_MAX_LOBES, last = 0;
+    int K = L->K < PV_MAX_LOBES ? L->K : PV_MAX_LOBES, last = 0, used = 0;
     const float *lob = L->lobes + (int64_t)v * L->K * 6, *wt = L->weights + (int64_t)v * L->K;
+    for (int k = 0; k < K; ++k)
+        if (wt[k] > 0.0f) { last = k; ++used; }
+    if (used <= 1) return pv_sggx_load(lob, (pv_u32)last);
     for (int k = 0; k < K; ++k) {
+        a[k] = 0.0f;
+        if (!(wt[k] > 0.0f)) continue;
         pv_sggx S = pv_sggx_load(lob, (pv_u32)k);
-        float area = (phase == PV_PHASE_FIBER)
-                         ? sqrtf(fmaxf(S.xx + S.yy + S.zz - pv_sggx_quad(S, wi), 0.0f))
-                         : pv_sggx_sigma(S, wi);
-        a[k] = wt[k] > 0.0f ? wt[k] * area : 0.0f;
+        float area = (phase == PV_PHASE_FIBER) ? (float)pv_fiber_cross(S, wi) : pv_sggx_sigma(S, wi);
+        a[k] = wt[k] * area;
         total += a[k];
-        if (wt[k] > 0.0f) last = k;
     }
     float x = u * total;
     for (int k = 0; k < K; ++k) {

@@ -242,6 +242,8 @@ done:
 /* tracer_sample(op, ...): batch calls of the tracer's samplers, for chi-square tests.
  *   "fiber", S (n,6) f32, wi (n,3) f32, key (n,2) u32 [, beta] -> wo (n,3) f32
  *   "fiber_eval", t (n,3) f32, wi (n,3) f32, wo (n,3) f32, beta -> (n,) f32 (rough fiber phase)
+ *   "fiber_cross", S (n,6) f32, wi (n,3) f32, None -> (n,) f64 (pv_fiber_cross: the fiber
+ *       phase's lobe-choice area, flake area x E|sin(wi, t)|)
  *   "envmap", marg (H+1,) f32, cond (H,W+1) f32, u (n,2) f32 -> (dirs (n,3), pdf (n,), pdf_eval (n,))
  *   "cone", axis (3,) f32, omc (1,) f32 (1 - cos of the half-angle), u (n,2) f32 -> dirs (n,3) */
 PyObject *pv_tracer_sample(PyObject *self, PyObject *args)
@@ -267,6 +269,14 @@ PyObject *pv_tracer_sample(PyObject *self, PyObject *args)
             pv_store3(o, (pv_u32)i, pv_fiber_sample(pv_sggx_load(S, (pv_u32)i), pv_load3(wi, (pv_u32)i),
                                                         (float)beta, &rng));
         }
+    } else if (!strcmp(op, "fiber_cross")) {
+        const float *S = take(&r, a0, NPY_FLOAT32, -1, "S");
+        if (!S) goto done;
+        npy_intp n = PyArray_SIZE(r.a[r.n - 1]) / 6;
+        const float *wi = take(&r, a1, NPY_FLOAT32, 3 * n, "wi");
+        if (!wi || !(res = PyArray_SimpleNew(1, &n, NPY_FLOAT64))) goto done;
+        double *o = PyArray_DATA((PyArrayObject *)res);
+        for (npy_intp i = 0; i < n; ++i) o[i] = pv_fiber_cross(pv_sggx_load(S, (pv_u32)i), pv_load3(wi, (pv_u32)i));
     } else if (!strcmp(op, "fiber_eval")) {
         const float *t = take(&r, a0, NPY_FLOAT32, -1, "t");
         if (!t) goto done;

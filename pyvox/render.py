@@ -211,28 +211,26 @@ def convert_lobes(lobes, to):
     return out.astype(np.float32)
 
 
-def mixture_weights(lobes, weights, fiber=False):
-    """The weights the tracer draws a voxel's lobe with: each lobe's weight divided by the
-    total flake area of the lobe it measures (:func:`pyvox.sggx.flake_area`).
+def mixture_weights(lobes, weights):
+    """The weights the tracer draws a voxel's lobe with: each lobe's weight divided by its
+    total flake area (:func:`pyvox.sggx.flake_area`).
 
-    The tracer picks lobe k with probability ~ ``w_k a_k(wi)``, ``a_k`` the lobe's projected
-    area seen from ``wi`` (its cross-section, for the fiber phase). Lobe weights are masses,
-    amounts of surface or fiber, while ``a_k`` depends on the lobe's scale (SGGX lobes are
-    stored at largest eigenvalue 1, and a flat lobe's flakes then total 2, an isotropic
-    lobe's 4): per unit of mass the visible area is ``a_k(wi) / A_k``. Dividing by ``A_k``
-    makes the mixture independent of how each lobe is scaled; without it a broad lobe was
-    drawn up to twice as often as a sharp one of the same mass. The fiber phase measures
-    ``sqrt(tr S - wi^T S wi)``, the projected area of the fibers' flake lobe ``tr(S) I - S``,
-    whose area ``A`` this divides by: exact for a single tangent (``A = pi``) and for the
-    isotropic lobe (``E|sin| = pi / 4``), and over all directions on average; in between it
-    is 0.92-1.08 times the exact ``E|sin(wi, t)|`` of the lobe's tangents (13 lobes, review
-    helper-26), where the weights alone were 0.93-1.80 times it.
+    The tracer picks lobe k with probability ~ ``w_k a_k(wi)``, ``a_k`` the area the lobe
+    shows ``wi``: its projected area ``sigma_k(wi)`` for the flake phases, its fibers'
+    cross-section ``A_k E|sin(wi, t)|`` (t ~ D_k, :func:`pyvox.sggx.fiber_cross_section`)
+    for the fiber phase. Lobe weights are masses, amounts of surface or fiber, while ``a_k``
+    depends on the lobe's scale (SGGX lobes are stored at largest eigenvalue 1, and a flat
+    lobe's flakes then total 2, an isotropic lobe's 4): per unit of mass the area shown is
+    ``a_k(wi) / A_k``. Dividing by ``A_k`` makes the mixture independent of how each lobe is
+    scaled; without it a broad lobe was drawn up to twice as often as a sharp one of the
+    same mass. Both phases divide by the area of the lobe they read, so one table serves
+    them (until session 27 the fiber phase divided by the area of ``tr(S) I - S`` and
+    measured ``sqrt(tr S - wi^T S wi)``: 0.92-1.08 times the exact cross-section).
 
     Parameters
     ----------
     lobes : (N, K, 6) float, the lobes the tracer reads (after :func:`convert_lobes`)
     weights : (N, K) float, lobe weights (0: unused)
-    fiber : bool, weights for the fiber phase (tangent lobes)
 
     Returns
     -------
@@ -246,7 +244,7 @@ def mixture_weights(lobes, weights, fiber=False):
         return weights
     from .native import ext
     out = np.empty_like(weights)
-    ext().mixture_weights(np.ascontiguousarray(lobes, dtype=np.float32), weights, bool(fiber), out)
+    ext().mixture_weights(np.ascontiguousarray(lobes, dtype=np.float32), weights, out)
     return out
 
 
@@ -314,8 +312,8 @@ def level_tables(level, density_mode="directional", lobe_map=None, phase="specul
     level : LodLevel or SparseVolume
     density_mode : {"directional", "isotropic"}
     lobe_map : None, "flakes" or "tangents" (:func:`convert_lobes`)
-    phase : the phase the weights are for (:func:`mixture_weights`: ``fiber`` or not;
-        ``isotropic`` draws no lobe and gets the level's own weights)
+    phase : the phase the tables are for: ``isotropic`` draws no lobe and gets the level's
+        own weights, the others the weights of :func:`mixture_weights` (the same for all)
 
     Returns
     -------
@@ -330,10 +328,9 @@ def level_tables(level, density_mode="directional", lobe_map=None, phase="specul
     base = memo.get((density_mode, lobe_map)) or _base_tables(level, density_mode, lobe_map, memo)
     if phase == "isotropic":  # no lobe is drawn
         return base
-    fiber = phase == "fiber"
-    key = (density_mode, lobe_map, fiber)
+    key = (density_mode, lobe_map, "mixture")
     if key not in memo:  # the tree, sigma and lobes are shared by the phases; only the weights differ
-        memo[key] = base[:13] + (mixture_weights(base[12], base[13], fiber),) + base[14:]
+        memo[key] = base[:13] + (mixture_weights(base[12], base[13]),) + base[14:]
     return memo[key]
 
 

@@ -18,7 +18,7 @@ __all__ = [
     "sample_phase_specular", "pdf_phase_specular", "phase_diffuse", "sample_phase_diffuse",
     "pdf_phase_diffuse", "phase_diffuse_quadrature", "from_normal",
     "from_tangent", "fit", "lobe_error", "encode8", "decode8", "decode8_raw", "eigen", "to_matrix", "from_matrix",
-    "flake_area", "carlson_rg", "NDF_ATTEMPTS",
+    "flake_area", "fiber_cross_section", "carlson_rg", "NDF_ATTEMPTS",
 ]
 
 NDF_ATTEMPTS = 64
@@ -598,6 +598,40 @@ def flake_area(S=None, lam=None):
         lam = np.linalg.eigvalsh(to_matrix(_as_S(S)))
     lam = np.maximum(np.asarray(lam, np.float64), 0.0)
     return 4.0 * carlson_rg(lam[..., 0], lam[..., 1], lam[..., 2])
+
+
+def fiber_cross_section(S, w):
+    """Mean cross-section of the fibers of tangent lobe S seen from ``w``: ``E|sin(w, t)|``
+    over tangents ``t ~ D_S / flake_area(S)``, the length of fiber a ray across ``w`` meets
+    per unit of fiber length and radius.
+
+    Closed form: with ``t = L u / |L u|`` (``S = L L^T``, u uniform on the sphere) the
+    density of t is ``D / flake_area``-weighted by ``|L u|``, so
+    ``E|sin(w, t)| = E_u|w x L u| / E_u|L u| = R_G(mu_1, mu_2, 0) / R_G(lambda)`` with
+    ``lambda`` the eigenvalues of S and ``mu`` those of ``P S P``, ``P = I - w w^T`` (S
+    restricted to the plane across w; review helper-26). A single tangent gives ``|sin|``,
+    the isotropic lobe ``pi / 4`` whatever ``w``. The C tracer draws the fiber phase's lobe
+    with ``flake_area(S) E|sin|`` (``pv_fiber_cross``, by the arithmetic-geometric mean).
+
+    Parameters
+    ----------
+    S : (..., 6) float
+    w : (..., 3) float, unit direction
+
+    Returns
+    -------
+    (...,) float64 in [0, 1]; 0 for a zero lobe
+    """
+    S = _as_S(S)
+    w = _as_dir(w, "w")
+    M = to_matrix(S)
+    P = np.eye(3) - w[..., :, None] * w[..., None, :]
+    lam = np.maximum(np.linalg.eigvalsh(M), 0.0)
+    mu = np.maximum(np.linalg.eigvalsh(P @ M @ P), 0.0)
+    den = carlson_rg(lam[..., 0], lam[..., 1], lam[..., 2])
+    num = carlson_rg(mu[..., 1], mu[..., 2], np.zeros_like(mu[..., 0]))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
 
 
 def from_axes(vec, s, eps=SGGX_EPS):

@@ -1,6 +1,7 @@
 """The tracer's lobe mixture: each lobe's weight is divided by its total flake area
 (``pyvox.sggx.flake_area``, Carlson's R_G), so a voxel's lobes are drawn per unit of mass
-and the image does not depend on how each lobe is scaled."""
+and the image does not depend on how each lobe is scaled; the fiber phase draws by the
+fibers' exact cross-section (``pyvox.sggx.fiber_cross_section``, ``pv_fiber_cross``)."""
 import math
 
 import numpy as np
@@ -58,21 +59,73 @@ def test03_flake_area_is_the_integral_of_d_and_of_sigma_over_pi(rs):
     np.testing.assert_allclose(sggx.flake_area(0.04 * S), 0.2 * sggx.flake_area(S), rtol=1e-13)
 
 
-@pytest.mark.parametrize("fiber", [False, True])
-def test03b_mixture_weights_in_c_match_the_numpy_flake_areas(rs, fiber):
+def test03b_mixture_weights_in_c_match_the_numpy_flake_areas(rs):
     S, lam = _random_psd(rs, 3000, spread=6.0)
     S[:5] = [1, 1, 1, 0, 0, 0]                  # ties
     S[5:10] = sggx.from_normal([0, 0, 1], 1e-3)  # a flat lobe at the float32 floor
     lobes = S.reshape(1000, 3, 6).astype(np.float32)
     w = rs.random((1000, 3)).astype(np.float32)
     w[::7, 1] = 0.0
-    got = mixture_weights(lobes, w, fiber)
+    got = mixture_weights(lobes, w)
     lam = np.linalg.eigvalsh(sggx.to_matrix(lobes.astype(np.float64)))
-    if fiber:
-        lam = lam.sum(-1, keepdims=True) - lam
     want = w / sggx.flake_area(lam=lam)
     np.testing.assert_allclose(got, want, rtol=2e-6)
     assert np.all(got[::7, 1] == 0)
+
+
+def _fiber_cross_c(S, w):
+    from pyvox.native import ext
+    return ext().tracer_sample("fiber_cross", np.ascontiguousarray(S, np.float32).reshape(-1, 6),
+                               np.ascontiguousarray(w, np.float32).reshape(-1, 3), None)
+
+
+def test03c_fiber_cross_section_is_e_sin_over_the_lobes_tangents(rs):
+    # the closed form R_G(mu_1, mu_2, 0) / R_G(lambda) against the mean |sin(w, t)| of
+    # tangents drawn from D by the exact sampler, for sharp, planar, anisotropic, isotropic lobes
+    # as tangent lobes (D peaks at the tangents): from_normal(t, a) is a sharp bundle along
+    # t, from_tangent(t, a) (I - (1 - a^2) t t^T) spreads the tangents over the plane across t
+    lobes = np.array([sggx.from_normal([1, 0, 0], 0.1), sggx.from_normal([0.6, 0.8, 0], 0.02),
+                      sggx.from_tangent([0, 0, 1], 0.003), sggx.from_tangent([0.3, -0.4, 0.87], 0.3),
+                      sggx.from_matrix(np.diag([1.0, 0.3, 0.05])), [1, 1, 1, 0, 0, 0]])
+    w = _sphere(7)
+    n = 40000
+    for S in lobes:
+        t = sggx.sample_ndf(S, n, seed=3)
+        for wi in w:
+            sin = np.sqrt(np.maximum(1 - (t @ wi) ** 2, 0))
+            mc, se = sin.mean(), sin.std() / math.sqrt(n)
+            got = float(sggx.fiber_cross_section(S, wi))
+            assert abs(got - mc) < 4.5 * se + 1e-4, (S, wi, got, mc, se)
+    # exact values: one tangent gives |sin|, the isotropic lobe pi / 4 from everywhere
+    np.testing.assert_allclose(sggx.fiber_cross_section([1, 0, 0, 0, 0, 0], w), np.sqrt(1 - w[:, 0] ** 2), rtol=1e-12)
+    np.testing.assert_allclose(sggx.fiber_cross_section([1, 1, 1, 0, 0, 0], w), math.pi / 4, rtol=1e-12)
+    # scale-free, and 0 for a zero lobe
+    S, _ = _random_psd(rs, 50, spread=3.0)
+    ws = _sphere(50)
+    np.testing.assert_allclose(sggx.fiber_cross_section(0.01 * S, ws), sggx.fiber_cross_section(S, ws), rtol=1e-12)
+    assert sggx.fiber_cross_section(np.zeros(6), [0, 0, 1]) == 0.0
+
+
+def test03d_fiber_cross_in_c_matches_numpy(rs):
+    # pv_fiber_cross = flake area x E|sin| on the float32 lobes the tracer reads, over
+    # spreads to 1e-8, the rank-1 and rank-2 edges, and directions along an eigenvector; its
+    # R_G(mu_1, mu_2, 0) is Ramanujan-Cantrell's ellipse perimeter, 1.45e-5 off at worst
+    # (at sqrt(mu_2 / mu_1) = 0.054) and exact at the ends
+    S, _ = _random_psd(rs, 6000, spread=8.0)
+    S[:100] = sggx.from_normal(_sphere(100), 1e-3)   # sharp bundles
+    S[100:200] = sggx.from_tangent(_sphere(100), 1e-3)  # tangents over a plane
+    S[200:300] = [1, 0, 0, 0, 0, 0]
+    S[300:400] = [1, 1, 0, 0, 0, 0]
+    S[400:500] = [1, 1, 1, 0, 0, 0]
+    w = _sphere(6000)[rs.permutation(6000)]
+    w[200:300] = [1, 0, 0]  # along the single tangent: no cross-section
+    w[300:350] = [0, 0, 1]
+    S32 = S.astype(np.float32)
+    got = _fiber_cross_c(S32, w)
+    want = sggx.flake_area(S32.astype(np.float64)) * sggx.fiber_cross_section(S32.astype(np.float64), w.astype(np.float32))
+    np.testing.assert_allclose(got, want, rtol=1.6e-5, atol=1e-7)
+    assert np.all(got[200:300] < 1e-6) and np.allclose(got[300:350], math.pi, rtol=1e-7)
+    np.testing.assert_allclose(got[400:500], math.pi, rtol=1e-7)  # isotropic: 4 R_G(1, 1, 0)
 
 
 def test04_mixture_weights_draw_per_unit_of_mass():
@@ -84,14 +137,12 @@ def test04_mixture_weights_draw_per_unit_of_mass():
     w = mixture_weights(lobes, np.array([[0.5, 0.5]], np.float32))
     a = w[0] * sggx.projected_area(lobes[0], [[0, 0, 1], [0, 0, 1]])
     assert abs(a[0] / a.sum() - 2 / 3) < 1e-3
-    # fibers: a single tangent x against isotropic tangents, seen across (from z): the
-    # cross-section per unit length is |sin| = 1 against E|sin| = pi / 4
+    # fibers: a bundle of tangents along x against isotropic tangents, seen across (from
+    # z): the cross-section per unit length is |sin| = 1 against E|sin| = pi / 4
     tan = sggx.from_normal([1, 0, 0], 1e-3)
     lobes = np.array([[tan, [1, 1, 1, 0, 0, 0]]], np.float32)
-    w = mixture_weights(lobes, np.array([[0.5, 0.5]], np.float32), fiber=True)
-    S = lobes[0].astype(np.float64)
-    cross = np.sqrt(S[:, :3].sum(1) - sggx.projected_area(S, [[0, 0, 1], [0, 0, 1]]) ** 2)
-    a = w[0] * cross
+    w = mixture_weights(lobes, np.array([[0.5, 0.5]], np.float32))
+    a = w[0] * _fiber_cross_c(lobes[0], [[0, 0, 1], [0, 0, 1]])
     assert abs(a[0] / a.sum() - 1 / (1 + math.pi / 4)) < 2e-3
     # one lobe a voxel: nothing to choose, the weights pass as they are
     one = np.ones((3, 1), np.float32)
@@ -108,11 +159,8 @@ def test05_mixture_weights_do_not_depend_on_a_lobes_scale(rs, fiber):
     wi = _sphere(200)[:, None, :].repeat(3, 1)
 
     def draw(lb):
-        w = mixture_weights(lb, wts, fiber).astype(np.float64)
-        if fiber:
-            area = np.sqrt(np.maximum(lb[..., :3].sum(-1) - sggx.projected_area(lb, wi) ** 2, 0))
-        else:
-            area = sggx.projected_area(lb, wi)
+        w = mixture_weights(lb, wts).astype(np.float64)
+        area = _fiber_cross_c(lb, wi).reshape(w.shape) if fiber else sggx.projected_area(lb, wi)
         a = w * area
         return a / a.sum(1, keepdims=True)
 
@@ -159,10 +207,11 @@ def test06_render_does_not_depend_on_a_lobes_scale():
 
 @pytest.mark.parametrize("phase", ["specular", "fiber"])
 def test07_c_tracer_matches_the_reference_on_a_two_lobe_mixture(phase):
-    # a sharp lobe beside an isotropic one of the same mass (flake areas 2.2 and 4, or 3.2
-    # and 4 for fibers): the reference divides by flake areas it integrates itself (a
-    # quadrature of sigma); with the weights alone the C image was 10% (specular) and 6%
-    # (fiber) off. Roughness 0.2: the reference finds the sun by phase sampling alone
+    # a sharp lobe beside an isotropic one of the same mass (flake areas 2.2 and 4): the
+    # reference divides by flake areas it integrates itself (a quadrature of sigma), or for
+    # fibers draws by the closed-form E|sin| (the C tracer: AGM); with the weights alone the
+    # C image was 10% (specular) and 6% (fiber) off. Roughness 0.2: the reference finds the
+    # sun by phase sampling alone
     level, base = _two_lobe_level(orientation="tangents" if phase == "fiber" else "normals", roughness=0.2)
     pyr = pyvox.LodPyramid([base, level])
     cam = pyvox.Camera((0.5, 1.2, 2.0), (0.5, 0.5, 0.5), fov=20, width=8, height=8)  # inside the block
@@ -180,9 +229,10 @@ def test07_c_tracer_matches_the_reference_on_a_two_lobe_mixture(phase):
 
 
 def test08_render_builds_the_weights_of_its_phase():
-    # prepare() hands the tracer the weights of the phase it renders: fiber weights (of the
-    # flake lobe tr(S) I - S) for the fiber phase, flake weights for the microflake phases,
-    # the level's own for the isotropic phase; a phase switch on one pyramid keeps them apart
+    # prepare() hands the tracer the weights of the lobes it reads: divided by the flake
+    # areas of the tangent lobes for the fiber phase and of the flake lobes for the
+    # microflake phases, the level's own for the isotropic phase; a phase switch on one
+    # pyramid keeps them apart
     import importlib
     R = importlib.import_module("pyvox.render")
     tan, base_t = _two_lobe_level(orientation="tangents", roughness=0.2)
@@ -191,6 +241,7 @@ def test08_render_builds_the_weights_of_its_phase():
     for level, base, phases in ((tan, base_t, ("fiber", "specular", "isotropic", "fiber")),
                                 (flat, base_n, ("specular", "fiber", "diffuse", "isotropic"))):
         pyr = pyvox.LodPyramid([base, level])
+        seen = {}
         for phase in phases:
             tables = R.prepare(pyr, cam, spp=1, lod=1, phase=phase)[0]
             w = tables[0][13]
@@ -198,18 +249,17 @@ def test08_render_builds_the_weights_of_its_phase():
             if phase == "isotropic":
                 np.testing.assert_array_equal(w, level.weights)
                 continue
-            want = mixture_weights(lobes, level.weights, phase == "fiber")
-            np.testing.assert_array_equal(w, want)
-            other = mixture_weights(lobes, level.weights, phase != "fiber")
-            assert np.abs(w - other).max() > 1e-3 * w.max()  # the two rules differ here
+            np.testing.assert_array_equal(w, mixture_weights(lobes, level.weights))
+            seen[phase == "fiber"] = w
+        # the two lobe maps (tangents and flakes) have other areas, so other weights
+        assert np.abs(seen[True] - seen[False]).max() > 1e-3 * seen[True].max()
 
 
 def test09_degenerate_lobes_keep_their_weight():
     lobes = np.array([[[1, 1, 1, 0, 0, 0], [0, 0, 0, 0, 0, 0]], [[1, 0, 0, 0, 0, 0], [np.nan] * 6]], np.float32)
     w = np.full((2, 2), 0.5, np.float32)
-    for fiber in (False, True):
-        out = mixture_weights(lobes, w, fiber)
-        assert np.all(np.isfinite(out)) and out[0, 1] == 0.5 and out[1, 1] == 0.5
+    out = mixture_weights(lobes, w)
+    assert np.all(np.isfinite(out)) and out[0, 1] == 0.5 and out[1, 1] == 0.5
 
 
 def test10_bench_mixture_quick_runs(tmp_path):
@@ -234,3 +284,23 @@ def test10_bench_mixture_quick_runs(tmp_path):
     # the rules give other images (the FLIPs differ), both near the other's error
     assert any(r["flip_mass"] != r["flip_weights"] for r in rows)
     assert all(abs(r["flip_mass"] - r["flip_weights"]) < 0.05 for r in rows)
+
+
+def test11_bench_fiber_cross_quick_runs(tmp_path):
+    # benchmarks/bench_fiber_cross.py --quick: the per-call timing and its check against
+    # numpy, and fiber renders of a pyramid whose voxels hold several lobes
+    import json
+    import os
+    import sys
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    sys.path.insert(0, os.path.join(root, "benchmarks"))
+    try:
+        import bench_fiber_cross
+    finally:
+        sys.path.pop(0)
+    out = tmp_path / "fiber_cross.json"
+    bench_fiber_cross.main(["--quick", "--json", str(out)])
+    res = json.loads(out.read_text())
+    assert res["cross"]["c_ns"] > 0 and res["cross"]["max_rel"] < 1.6e-5
+    assert [r["level"] for r in res["rows"]] == [1, 2, 3]
+    assert all(r["multi_lobe"] > 0 and r["render_s"] > 0 and 0 < r["mean"] < 10 for r in res["rows"])

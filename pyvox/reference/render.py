@@ -224,18 +224,15 @@ def _lobes_read(lobes, level0, phase):
     return np.asarray(lobes, np.float64)
 
 
-def _flake_area_quadrature(lobes, fiber=False, n=4096):
+def _flake_area_quadrature(lobes, n=4096):
     """(..., ) total flake area of (..., 6) lobes, ``(1 / pi) integral sigma(w) dw``, by a
-    Fibonacci-sphere rule of ``n`` points (``pyvox.sggx.flake_area`` has it in closed form);
-    ``fiber``: of the flake lobe ``tr(S) I - S``."""
+    Fibonacci-sphere rule of ``n`` points (``pyvox.sggx.flake_area`` has it in closed form)."""
     i = np.arange(n) + 0.5
     z = 1 - 2 * i / n
     r = np.sqrt(1 - z * z)
     ph = np.pi * (1 + 5 ** 0.5) * i
     w = np.stack([r * np.cos(ph), r * np.sin(ph), z], -1)
     S = np.asarray(lobes, np.float64)
-    if fiber:
-        S = np.concatenate([S[..., :3].sum(-1, keepdims=True) - S[..., :3], -S[..., 3:]], -1)
     flat = S.reshape(-1, 6)
     out = np.empty(len(flat))
     ww = np.stack([w[:, 0] ** 2, w[:, 1] ** 2, w[:, 2] ** 2, 2 * w[:, 0] * w[:, 1], 2 * w[:, 0] * w[:, 2],
@@ -374,17 +371,17 @@ def path_trace(volume, camera, spp, lod="auto", phase="isotropic", albedo=0.9, e
             lobes = _lobes_read(lev.lobes[v], levels[0], phase)  # (m, K, 6)
             w = wi[sel][:, None, :]
             if phase == "fiber":
-                q = sggx._quad(lobes, np.broadcast_to(w, lobes.shape[:2] + (3,)))
-                area = np.sqrt(np.maximum(lobes[..., 0] + lobes[..., 1] + lobes[..., 2] - q, 0))
+                # the fibers' cross-section per unit of length, E|sin(wi, t)| over the lobe's
+                # tangents (closed form; the C tracer: flake area x it, over weights / flake area)
+                a = lev.weights[v] * sggx.fiber_cross_section(lobes, np.broadcast_to(w, lobes.shape[:2] + (3,)))
             else:
-                area = sggx.projected_area(lobes, np.broadcast_to(w, lobes.shape[:2] + (3,)))
-            # per unit of mass: divided by the lobe's flake area (of tr(S) I - S for fibers),
-            # here by quadrature of (1 / pi) integral sigma (the C tracer's weights: Carlson's R_G)
-            a = lev.weights[v] * area
-            if lobes.shape[1] > 1:
-                if kk not in areas:
-                    areas[kk] = _flake_area_quadrature(_lobes_read(lev.lobes, levels[0], phase), phase == "fiber")
-                a = a / areas[kk][v]
+                # per unit of mass: sigma divided by the lobe's flake area, here by quadrature
+                # of (1 / pi) integral sigma (the C tracer's weights: Carlson's R_G)
+                a = lev.weights[v] * sggx.projected_area(lobes, np.broadcast_to(w, lobes.shape[:2] + (3,)))
+                if lobes.shape[1] > 1:
+                    if kk not in areas:
+                        areas[kk] = _flake_area_quadrature(_lobes_read(lev.lobes, levels[0], phase))
+                    a = a / areas[kk][v]
             cdf = np.cumsum(a, axis=1)
             u = rs.random(sel.size) * cdf[:, -1]
             kl = np.minimum((cdf <= u[:, None]).sum(axis=1), lobes.shape[1] - 1)
