@@ -409,3 +409,24 @@ def test_bench_runs_a_row(tmp_path):
     assert json.load(open(path))["rows"][0]["voxels"] == rows[0]["voxels"]
     with pytest.raises(ValueError, match="no benchmark script has"):
         run_bench(scenes=["nothing-here"], folder=here, log=lambda *a: None)
+
+
+def test_bench_lod_samples_quick_runs(tmp_path):
+    # benchmarks/bench_lod_samples.py --quick: N against LoD seeds, same renders per seed
+    import sys
+    here = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks")
+    sys.path.insert(0, here)
+    try:
+        import bench_lod_samples
+    finally:
+        sys.path.pop(0)
+    out = tmp_path / "lod_samples.json"
+    res = bench_lod_samples.main(["--quick", "--json", str(out)])
+    assert json.loads(out.read_text())["settings"]["samples"] == [16, 32]
+    assert [r["level"] for r in res["rows"]] == [1, 2, 3]
+    runs = res["runs"]
+    assert len(runs) == 4 and all(r["build_s"] > 0 and all(0 < f < 1 for f in r["flip"]) for r in runs)
+    # the seed changes the pyramid (so the spread is measured), and a rerun repeats it bit for bit
+    assert runs[0]["flip"] != runs[1]["flip"]
+    again = bench_lod_samples.run("fabric-mesh", 64, 48, 4, [16], [0])
+    assert again[0]["flip"] == runs[0]["flip"]
