@@ -146,6 +146,9 @@ pv_vec3 pv_fiber_tangent(pv_sggx S, pv_vec3 wi, pv_stream *rng);
 /* 4 R_G(mu_1, mu_2, 0), mu the eigenvalues of S across the unit wi: the flake area of lobe S
  * times E|sin(wi, t)| over its tangents t ~ D (pyvox.sggx.fiber_cross_section) */
 double pv_fiber_cross(pv_sggx S, pv_vec3 wi);
+/* The tracer's lobe choice: index of the lobe among K (lob (K, 6), wt (K,) mixture weights,
+ * 0 = unused) drawn with u in [0, 1) by inverting the cdf of wt_k x area_k(wi) (tracer_path.c) */
+int pv_choose_lobe(const float *lob, const float *wt, int K, pv_vec3 wi, int phase, float u);
 pv_vec3 pv_fiber_sample(pv_sggx S, pv_vec3 wi, float beta, pv_stream *rng);
 
 #endif

@@ -104,14 +104,14 @@ double pv_fiber_cross(pv_sggx S, pv_vec3 wi)
  * (pv_fiber_cross: flake area x E|sin(wi, t)|, exact). The weights arrive divided by each
  * lobe's flake area (pyvox.render.mixture_weights), so the choice is per unit of mass and
  * does not depend on how a lobe is scaled. One used lobe: no areas to compute. */
-static pv_sggx choose_lobe(const pv_level *L, int32_t v, pv_vec3 wi, int phase, float u)
+int pv_choose_lobe(const float *lob, const float *wt, int K, pv_vec3 wi, int phase, float u)
 {
     float a[PV_MAX_LOBES], total = 0.0f;
-    int K = L->K < PV_MAX_LOBES ? L->K : PV_MAX_LOBES, last = 0, used = 0;
-    const float *lob = L->lobes + (int64_t)v * L->K * 6, *wt = L->weights + (int64_t)v * L->K;
+    int last = 0, used = 0;
+    if (K > PV_MAX_LOBES) K = PV_MAX_LOBES;
     for (int k = 0; k < K; ++k)
         if (wt[k] > 0.0f) { last = k; ++used; }
-    if (used <= 1) return pv_sggx_load(lob, (pv_u32)last);
+    if (used <= 1) return last;
     for (int k = 0; k < K; ++k) {
         a[k] = 0.0f;
         if (!(wt[k] > 0.0f)) continue;
@@ -122,10 +122,16 @@ static pv_sggx choose_lobe(const pv_level *L, int32_t v, pv_vec3 wi, int phase, 
     }
     float x = u * total;
     for (int k = 0; k < K; ++k) {
-        if (a[k] > 0.0f && x < a[k]) return pv_sggx_load(lob, (pv_u32)k);
+        if (a[k] > 0.0f && x < a[k]) return k;
         x -= a[k];
     }
-    return pv_sggx_load(lob, (pv_u32)last);
+    return last;
+}
+
+static pv_sggx choose_lobe(const pv_level *L, int32_t v, pv_vec3 wi, int phase, float u)
+{
+    const float *lob = L->lobes + (int64_t)v * L->K * 6, *wt = L->weights + (int64_t)v * L->K;
+    return pv_sggx_load(lob, (pv_u32)pv_choose_lobe(lob, wt, L->K, wi, phase, u));
 }
 
 /* A tangent t drawn with density ~ D(t) |sin(wi, t)| (the fibers a ray meets, weighted by

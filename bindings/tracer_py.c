@@ -244,6 +244,8 @@ done:
  *   "fiber_eval", t (n,3) f32, wi (n,3) f32, wo (n,3) f32, beta -> (n,) f32 (rough fiber phase)
  *   "fiber_cross", S (n,6) f32, wi (n,3) f32, None -> (n,) f64 (pv_fiber_cross: the fiber
  *       phase's lobe-choice area, flake area x E|sin(wi, t)|)
+ *   "choose_lobe", lobes (n,K,6) f32, (weights (n,K) f32, wi (n,3) f32, u (n,) f32), phase
+ *       (as beta) -> (n,) int32 (pv_choose_lobe)
  *   "envmap", marg (H+1,) f32, cond (H,W+1) f32, u (n,2) f32 -> (dirs (n,3), pdf (n,), pdf_eval (n,))
  *   "cone", axis (3,) f32, omc (1,) f32 (1 - cos of the half-angle), u (n,2) f32 -> dirs (n,3) */
 PyObject *pv_tracer_sample(PyObject *self, PyObject *args)
@@ -277,6 +279,29 @@ PyObject *pv_tracer_sample(PyObject *self, PyObject *args)
         if (!wi || !(res = PyArray_SimpleNew(1, &n, NPY_FLOAT64))) goto done;
         double *o = PyArray_DATA((PyArrayObject *)res);
         for (npy_intp i = 0; i < n; ++i) o[i] = pv_fiber_cross(pv_sggx_load(S, (pv_u32)i), pv_load3(wi, (pv_u32)i));
+    } else if (!strcmp(op, "choose_lobe")) {
+        PyArrayObject *la = pv_array(a0, NPY_FLOAT32);
+        if (!la) goto done;
+        r.a[r.n++] = la;
+        if (PyArray_NDIM(la) != 3 || PyArray_DIM(la, 2) != 6 || PyArray_DIM(la, 1) < 1) {
+            PyErr_SetString(PyExc_ValueError, "choose_lobe: lobes must be (n, K, 6)");
+            goto done;
+        }
+        npy_intp n = PyArray_DIM(la, 0);
+        int K = (int)PyArray_DIM(la, 1);
+        if (!PyTuple_Check(a1) || PyTuple_GET_SIZE(a1) != 3) {
+            PyErr_SetString(PyExc_ValueError, "choose_lobe: (weights, wi, u)");
+            goto done;
+        }
+        const float *lob = PyArray_DATA(la);
+        const float *wt = take(&r, PyTuple_GET_ITEM(a1, 0), NPY_FLOAT32, n * K, "weights");
+        const float *wi = wt ? take(&r, PyTuple_GET_ITEM(a1, 1), NPY_FLOAT32, 3 * n, "wi") : NULL;
+        const float *u = wi ? take(&r, PyTuple_GET_ITEM(a1, 2), NPY_FLOAT32, n, "u") : NULL;
+        if (!u || !(res = PyArray_SimpleNew(1, &n, NPY_INT32))) goto done;
+        int32_t *o = PyArray_DATA((PyArrayObject *)res);
+        int phase = (int)beta;
+        for (npy_intp i = 0; i < n; ++i)
+            o[i] = pv_choose_lobe(lob + (size_t)6 * K * i, wt + (size_t)K * i, K, pv_load3(wi, (pv_u32)i), phase, u[i]);
     } else if (!strcmp(op, "fiber_eval")) {
         const float *t = take(&r, a0, NPY_FLOAT32, -1, "t");
         if (!t) goto done;

@@ -611,7 +611,7 @@ def fiber_cross_section(S, w):
     ``lambda`` the eigenvalues of S and ``mu`` those of ``P S P``, ``P = I - w w^T`` (S
     restricted to the plane across w; review helper-26). A single tangent gives ``|sin|``,
     the isotropic lobe ``pi / 4`` whatever ``w``. The C tracer draws the fiber phase's lobe
-    with ``flake_area(S) E|sin|`` (``pv_fiber_cross``, by the arithmetic-geometric mean).
+    with ``flake_area(S) E|sin|`` (``pv_fiber_cross``: R_G(mu_1, mu_2, 0) by Ramanujan-Cantrell, within 1.45e-5).
 
     Parameters
     ----------

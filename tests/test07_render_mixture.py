@@ -209,7 +209,7 @@ def test06_render_does_not_depend_on_a_lobes_scale():
 def test07_c_tracer_matches_the_reference_on_a_two_lobe_mixture(phase):
     # a sharp lobe beside an isotropic one of the same mass (flake areas 2.2 and 4): the
     # reference divides by flake areas it integrates itself (a quadrature of sigma), or for
-    # fibers draws by the closed-form E|sin| (the C tracer: AGM); with the weights alone the
+    # fibers draws by the closed-form E|sin| (the C tracer: Ramanujan-Cantrell); with the weights alone the
     # C image was 10% (specular) and 6% (fiber) off. Roughness 0.2: the reference finds the
     # sun by phase sampling alone
     level, base = _two_lobe_level(orientation="tangents" if phase == "fiber" else "normals", roughness=0.2)
@@ -304,3 +304,41 @@ def test11_bench_fiber_cross_quick_runs(tmp_path):
     assert res["cross"]["c_ns"] > 0 and res["cross"]["max_rel"] < 1.6e-5
     assert [r["level"] for r in res["rows"]] == [1, 2, 3]
     assert all(r["multi_lobe"] > 0 and r["render_s"] > 0 and 0 < r["mean"] < 10 for r in res["rows"])
+
+
+@pytest.mark.parametrize("phase", ["specular", "fiber"])
+def test12_the_tracers_lobe_choice_follows_the_exact_areas(phase):
+    # pv_choose_lobe inverts the cdf of w_k a_k(wi): with u on a fine grid the share of each
+    # lobe is its probability to 1 / M. A planar (tangents over a plane) and a sharp lobe
+    # beside isotropic ones of the same mass, 48 directions: the shares must be those of the
+    # closed forms, sigma / A (flakes) or E|sin| (fibers); session 26's fiber rule
+    # (sqrt(tr S - wi^T S wi) over the area of tr(S) I - S) is up to 0.018 away here
+    from pyvox.native import ext
+    M = 20000
+    lobes = np.array([[sggx.from_tangent([0.2, 0.3, 0.93], 0.003), [1, 1, 1, 0, 0, 0]],
+                      [sggx.from_normal([0.6, 0.0, 0.8], 0.05), [1, 1, 1, 0, 0, 0]]], np.float32)
+    w = mixture_weights(lobes, np.full((2, 2), 0.5, np.float32))
+    wi = _sphere(48)
+    u = ((np.arange(M) + 0.5) / M).astype(np.float32)
+    code = {"specular": 1, "fiber": 3}[phase]
+    S64 = lobes.astype(np.float64)
+    for v in range(2):
+        n = len(wi) * M
+        got = ext().tracer_sample("choose_lobe", np.repeat(lobes[v:v + 1], n, 0),
+                                  (np.repeat(w[v:v + 1], n, 0), np.repeat(wi, M, 0).astype(np.float32), np.tile(u, len(wi))),
+                                  None, float(code))
+        share = (got.reshape(len(wi), M) == 0).mean(1)
+        Sb = np.broadcast_to(S64[v][None], (len(wi), 2, 6))
+        wb = np.broadcast_to(wi[:, None, :], (len(wi), 2, 3))
+        if phase == "fiber":  # per unit of mass: E|sin| over each lobe's tangents
+            a = sggx.fiber_cross_section(Sb, wb)
+            old = np.sqrt(np.maximum(Sb[..., :3].sum(-1) - sggx.projected_area(Sb, wb) ** 2, 0))
+            flk = np.concatenate([Sb[..., :3].sum(-1, keepdims=True) - Sb[..., :3], -Sb[..., 3:]], -1)
+            old = old / sggx.flake_area(flk)
+            p_old = old[:, 0] / old.sum(1)
+        else:
+            a = sggx.projected_area(Sb, wb) / sggx.flake_area(Sb)
+        p = a[:, 0] / a.sum(1)
+        np.testing.assert_allclose(share, p, atol=1.0 / M + 1e-5)
+        if phase == "fiber" and v == 0:
+            assert np.abs(p_old - p).max() > 0.01  # the test tells the rules apart
