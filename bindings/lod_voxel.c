@@ -7,6 +7,7 @@
  * keep the two in step (order of lobes, tie-breaking, stopping rule).
  */
 #include "lod_voxel.h"
+#include "carlson.h"
 #include <stdlib.h>
 #include <string.h>
 
@@ -319,6 +320,72 @@ static pv_sggx refit(const pv_lod_params *P, int n, int c, const pv_lod_scratch 
     return pv_sggx_from_axes(e, s3);
 }
 
+/* The exact second moment E[m m^T] of lobe S's normalised NDF, M (6 doubles, trace 1), and
+ * R_G of its eigenvalues (a quarter of its flake area). With m = L u / |L u| (S = L L^T, u
+ * uniform) E[f(m)] = E_u[|L u| f] / E_u|L u|, so in S's eigenbasis M is diagonal with
+ * c_i = lambda_i E_u[u_i^2 / |L u|] / R_G = 2 lambda_i dR_G/dlambda_i / R_G, and
+ * dR_G/dz = (R_F(x, y, z) - z R_D(x, y, z) / 3) / 4 (pyvox.sggx.ndf_moment). */
+static void lobe_moment(pv_sggx S, double M[6], double *rg)
+{
+    float lf[3];
+    pv_vec3 e[3];
+    pv_eigen_sym3(S, lf, e);
+    double l[3] = {lf[0] > 0.0f ? lf[0] : 0.0, lf[1] > 0.0f ? lf[1] : 0.0, lf[2] > 0.0f ? lf[2] : 0.0};
+    double c[3] = {1.0, 0.0, 0.0};
+    if (l[1] > 0.0) {  /* else rank 1 (or 0): every m is e_0 */
+        double rf, rd;
+        carlson_rf_rd(l[2], l[0], l[1], 6, &rf, &rd);  /* R_F is symmetric */
+        *rg = 0.5 * (l[1] * rf - (l[2] - l[1]) * (l[0] - l[1]) * rd / 3.0 + sqrt(l[2] * l[0] / l[1]));
+        double tot = 0.0;
+        for (int i = 0; i < 3; ++i) {
+            c[i] = 0.0;
+            if (!(l[i] > 0.0)) continue;
+            double rfi, rdi;
+            carlson_rf_rd(l[(i + 1) % 3], l[(i + 2) % 3], l[i], 6, &rfi, &rdi);
+            c[i] = l[i] * (rfi - l[i] * rdi / 3.0);
+            tot += c[i];
+        }
+        for (int i = 0; i < 3; ++i) c[i] = tot > 0.0 ? c[i] / tot : (i == 0);
+    } else {
+        *rg = 0.5 * sqrt(l[0]);
+    }
+    for (int q = 0; q < 6; ++q) M[q] = 0.0;
+    for (int i = 0; i < 3; ++i) {
+        double x = e[i].x, y = e[i].y, z = e[i].z;
+        M[0] += c[i] * x * x; M[1] += c[i] * y * y; M[2] += c[i] * z * z;
+        M[3] += c[i] * x * y; M[4] += c[i] * x * z; M[5] += c[i] * y * z;
+    }
+}
+
+/* The refit of cluster c in closed form: what `refit` tends to as N grows. The moment
+ * M = sum w_i M_i (lobe_moment), its eigenvectors e_k, and the mean |e_k . m| of each
+ * lobe, 2 sigma_i(e_k) / A_i with A_i = 4 R_G: s_k = sum w_i sigma_i(e_k) / R_G,i (the
+ * common factor drops out of the normalised lobe). No samples: the closed distance's
+ * merges. */
+static pv_sggx refit_exact(int n, int c, const pv_lod_scratch *s)
+{
+    double M[6] = {0, 0, 0, 0, 0, 0}, rg[64];  /* n <= 8 K_in <= 64 (lod.c) */
+    for (int i = 0; i < n; ++i) {
+        if (c >= 0 && s->cl[i] != c) continue;
+        double Mi[6];
+        lobe_moment(s->S[i], Mi, &rg[i]);
+        for (int q = 0; q < 6; ++q) M[q] += s->w[i] * Mi[q];
+    }
+    float lam[3];
+    pv_vec3 e[3];
+    pv_sggx Ms = pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]);
+    pv_eigen_sym3(Ms, lam, e);
+    pv_fit_canon(Ms, lam, e);  /* one basis where eigenvalues are tied, as the leaf fit */
+    double sk[3] = {0, 0, 0};
+    for (int i = 0; i < n; ++i) {
+        if (c >= 0 && s->cl[i] != c) continue;
+        if (!(rg[i] > 0.0)) continue;
+        for (int k = 0; k < 3; ++k) sk[k] += s->w[i] * (double)pv_sggx_sigma(s->S[i], e[k]) / rg[i];
+    }
+    float s3[3] = {(float)sk[0], (float)sk[1], (float)sk[2]};
+    return pv_sggx_from_axes(e, s3);
+}
+
 /* SGGX-H: agglomerative clustering of the n lobes down to at most K (paper eq. 18).
  * Writes cluster ids to s->active[0..return) with weights s->W and their matrices to S. */
 static int sggxh(const pv_lod_params *P, uint64_t voxel, int n, pv_lod_scratch *s, pv_sggx *Sout)
@@ -375,7 +442,7 @@ static int sggxh(const pv_lod_params *P, uint64_t voxel, int n, pv_lod_scratch *
         int c = s->active[x], members = 0;
         for (int i = 0; i < n; ++i) members += s->cl[i] == c;
         if (members == 1) Sout[x] = s->S[c];
-        else if (P->distance == PV_LOD_CLOSED) Sout[x] = sggx_normalise(sggx_get(s->A + 6 * c));
+        else if (P->distance == PV_LOD_CLOSED) Sout[x] = refit_exact(n, c, s);
         else Sout[x] = refit(P, n, c, s);
     }
     return na;

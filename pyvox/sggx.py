@@ -18,7 +18,7 @@ __all__ = [
     "sample_phase_specular", "pdf_phase_specular", "phase_diffuse", "sample_phase_diffuse",
     "pdf_phase_diffuse", "phase_diffuse_quadrature", "from_normal",
     "from_tangent", "fit", "lobe_error", "encode8", "decode8", "decode8_raw", "eigen", "to_matrix", "from_matrix",
-    "flake_area", "fiber_cross_section", "carlson_rg", "NDF_ATTEMPTS",
+    "flake_area", "fiber_cross_section", "ndf_moment", "refit_exact", "carlson_rg", "NDF_ATTEMPTS",
 ]
 
 NDF_ATTEMPTS = 64
@@ -632,6 +632,78 @@ def fiber_cross_section(S, w):
     num = carlson_rg(mu[..., 1], mu[..., 2], np.zeros_like(mu[..., 0]))
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
+
+
+def ndf_moment(S):
+    """Exact second moment ``E[m m^T]`` of the lobe's normalised NDF (``m ~ D / flake_area``).
+
+    With ``m = L u / |L u|`` (``S = L L^T``, u uniform on the sphere) ``E[f(m)] =
+    E_u[|L u| f(m)] / E_u|L u|``. In the eigenbasis of S the moment is then diagonal with
+    ``c_i = lambda_i E_u[u_i^2 / |L u|] / R_G(lambda) = 2 lambda_i dR_G / dlambda_i / R_G``,
+    and ``dR_G(x, y, z) / dz = (R_F(x, y, z) - z R_D(x, y, z) / 3) / 4`` (tested against a
+    difference quotient of scipy's R_G). The trace is 1. This is what the sample moment of
+    :func:`fit` tends to, so a refit of several lobes needs no samples
+    (:func:`refit_exact`).
+
+    Parameters
+    ----------
+    S : (..., 6) float
+
+    Returns
+    -------
+    (..., 3, 3) float64; ``e e^T`` for a rank-1 lobe ``e e^T``
+    """
+    S = _as_S(S)
+    lam, V = np.linalg.eigh(to_matrix(S))  # ascending
+    lam = np.maximum(lam, 0.0)
+    rank1 = lam[..., 1] <= 0
+    c = np.zeros(lam.shape)
+    for i in range(3):
+        x, y, z = lam[..., (i + 1) % 3], lam[..., (i + 2) % 3], lam[..., i]
+        ok = (z > 0) & ~rank1
+        zs = np.where(ok, z, 1.0)
+        xs, ys = np.where(ok, x, 1.0), np.where(ok, y, 1.0)
+        rf, rd = _carlson_rf_rd(xs, ys, zs, 8)
+        c[..., i] = np.where(ok, z * (rf - z * rd / 3.0), 0.0)
+    c[rank1] = [0.0, 0.0, 1.0]
+    c = c / c.sum(-1, keepdims=True)
+    return np.einsum("...ik,...k,...jk->...ij", V, c, V)
+
+
+def refit_exact(lobes, weights=None):
+    """:func:`fit` of a weighted mixture of lobes in closed form: what the fit of their pooled
+    NDF samples tends to as the samples grow, with no samples.
+
+    ``M = sum w_i E_i[m m^T]`` (:func:`ndf_moment`), its eigenvectors ``e_k``, and the mean
+    ``|e_k . m|`` of each lobe, ``2 sigma_i(e_k) / flake_area_i``: ``s_k = sum w_i sigma_i(e_k)
+    / R_G(lambda_i)``, then ``S = sum s_k^2 e_k e_k^T`` as :func:`fit`. The LoD builder's
+    ``closed`` distance merges lobes with it (``refit_exact`` in ``bindings/lod_voxel.c``).
+
+    Parameters
+    ----------
+    lobes : (n, 6) float
+    weights : (n,) float >= 0, optional (equal)
+
+    Returns
+    -------
+    (6,) float64
+    """
+    S = _as_S(lobes)
+    if S.ndim != 2 or len(S) == 0:
+        raise ValueError("lobes must have shape (n, 6) with n >= 1, got %s" % (S.shape,))
+    w = np.ones(len(S)) if weights is None else np.asarray(weights, np.float64)
+    if w.shape != (len(S),) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError("weights must be (%d,) finite and >= 0" % len(S))
+    M = np.einsum("n,nij->ij", w, ndf_moment(S))[None]
+    _, V = np.linalg.eigh(M)
+    vec = canonical_axes(M, np.swapaxes(V, -1, -2)[:, ::-1, :])  # ties: one basis, as fit
+    lam = np.maximum(np.linalg.eigvalsh(to_matrix(S)), 0.0)
+    rg = carlson_rg(lam[:, 0], lam[:, 1], lam[:, 2])
+    keep = rg > 0
+    sig = projected_area(np.broadcast_to(S[keep][:, None, :], (int(keep.sum()), 3, 6)),
+                         np.broadcast_to(vec[0][None], (int(keep.sum()), 3, 3)))
+    s = np.einsum("n,nk->k", w[keep] / rg[keep], sig)
+    return from_axes(vec[0][None], s[None])[0]
 
 
 def from_axes(vec, s, eps=SGGX_EPS):

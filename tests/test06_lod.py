@@ -97,12 +97,20 @@ def test03_K1_sggxh_equals_fit(rs):
     assert 0 < np.abs(c.lobes - d.lobes).max() < 0.1
 
 
-def test04_K1_closed_equals_average(rs):
+def test04_K1_closed_is_the_limit_of_fit(rs):
+    # the closed distance merges by the refit in closed form (exact NDF moments, no samples):
+    # with K = 1 it is what `fit` tends to as its samples grow (error ~ 1 / sqrt(N)), and it
+    # is not the weighted average of the matrices (the merge before session 27)
     vol = random_volume(rs, side=8)
     a = lod.build_lod(vol, levels=2, method="sggxh", max_lobes=1, distance="closed", progress=False)
+    err = {}
+    for n in (64, 4096):
+        f = lod.build_lod(vol, levels=2, method="fit", samples=n, progress=False)
+        err[n] = [float(np.abs(la.lobes - lf.lobes).mean()) for la, lf in zip(a.levels[1:], f.levels[1:])]
+    for e64, e4096 in zip(err[64], err[4096]):
+        assert e4096 < 0.2 * e64 and e4096 < 0.006, err
     b = lod.build_lod(vol, levels=2, method="average", progress=False)
-    for la, lb in zip(a.levels[1:], b.levels[1:]):
-        np.testing.assert_allclose(la.lobes, lb.lobes, rtol=0, atol=1e-6)
+    assert all(np.abs(la.lobes - lb.lobes).mean() > 0.01 for la, lb in zip(a.levels[1:], b.levels[1:]))
 
 
 def test05_tolerance_is_adaptive_K(rs):
@@ -426,3 +434,46 @@ def test16_sparse_volume_from_arrays(rs):
     for kw, msg in bad:
         with pytest.raises(ValueError, match=msg):
             pyvox.SparseVolume(**dict(ok, **kw))
+
+
+# ---- exact NDF moments (the closed distance's refit) ------------------------------------
+
+def test33_ndf_moment_matches_samples_and_identities(rs):
+    from scipy import special
+    lobes = [sggx.from_normal([0.3, 0.5, 0.8], 0.1), sggx.from_tangent([1, 0, 0], 0.2),
+             sggx.from_matrix(np.diag([1.0, 0.3, 0.01])), sggx.from_normal([0, 0, 1], 0.003)]
+    n = 200000
+    for S in lobes:
+        d = sggx.sample_ndf(S, n, seed=2)
+        dd = np.einsum("ni,nj->nij", d, d)
+        mc, se = dd.mean(0), dd.std(0) / np.sqrt(n)
+        M = sggx.ndf_moment(S)
+        assert np.all(np.abs(M - mc) < 4.5 * se + 1e-6), (S, M, mc)
+        assert abs(np.trace(M) - 1) < 1e-12
+    np.testing.assert_allclose(sggx.ndf_moment([1, 1, 1, 0, 0, 0]), np.eye(3) / 3, atol=1e-14)
+    np.testing.assert_allclose(sggx.ndf_moment([1, 0, 0, 0, 0, 0]), np.diag([1.0, 0, 0]), atol=1e-14)
+    S = np.array(lobes)
+    np.testing.assert_allclose(sggx.ndf_moment(0.02 * S), sggx.ndf_moment(S), atol=1e-13)
+    # the identity it rests on: dR_G/dz = (R_F - z R_D / 3) / 4
+    x, y, z = rs.random((3, 50)) + 1e-3
+    h = 1e-6
+    num = (special.elliprg(x, y, z + h) - special.elliprg(x, y, z - h)) / (2 * h)
+    np.testing.assert_allclose(num, (special.elliprf(x, y, z) - z * special.elliprd(x, y, z) / 3) / 4, rtol=1e-7)
+
+
+def test34_refit_exact_is_the_limit_of_fit():
+    lobes = np.array([sggx.from_normal([0, 0, 1], 0.2), sggx.from_normal([1, 0, 1], 0.3),
+                      sggx.from_tangent([0, 1, 0], 0.1)])
+    w = np.array([0.5, 0.3, 0.2])
+    exact = sggx.refit_exact(lobes, w)
+    errs = []
+    for n in (100, 10000, 160000):
+        d = np.concatenate([sggx.sample_ndf(S, n, seed=i + 1) for i, S in enumerate(lobes)])
+        errs.append(np.abs(sggx.fit(d, np.repeat(w / n, n)) - exact).max())
+    assert errs[2] < 2e-3 and errs[2] < errs[1] < errs[0], errs
+    np.testing.assert_allclose(sggx.refit_exact(lobes[:1]), lobes[0], atol=1e-12)  # one lobe: itself
+    np.testing.assert_allclose(sggx.refit_exact(lobes, 3 * w), exact, atol=1e-14)   # scale of the weights
+    with pytest.raises(ValueError, match="weights"):
+        sggx.refit_exact(lobes, [1.0, -1.0, 1.0])
+    with pytest.raises(ValueError, match="lobes"):
+        sggx.refit_exact(np.zeros((0, 6)))

@@ -425,7 +425,9 @@ def test_bench_lod_samples_quick_runs(tmp_path):
     assert json.loads(out.read_text())["settings"]["samples"] == [16, 32]
     assert [r["level"] for r in res["rows"]] == [1, 2, 3]
     runs = res["runs"]
-    assert len(runs) == 4 and all(r["build_s"] > 0 and all(0 < f < 1 for f in r["flip"]) for r in runs)
+    assert len(runs) == 5 and all(r["build_s"] > 0 and all(0 < f < 1 for f in r["flip"]) for r in runs)
+    assert [r["distance"] for r in runs] == ["histogram"] * 4 + ["closed"]
+    assert all(r["closed"] == runs[4]["flip"][r["level"] - 1] for r in res["rows"])
     # the seed changes the pyramid (so the spread is measured), and a rerun repeats it bit for bit
     assert runs[0]["flip"] != runs[1]["flip"]
     again = bench_lod_samples.run("fabric-mesh", 64, 48, 4, [16], [0])

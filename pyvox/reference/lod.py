@@ -258,8 +258,8 @@ def _sggxh(p, S, w, ids, voxel, level):
         members = [i for i in range(n) if cl[i] == c]
         if len(members) == 1:
             lobes.append(S[c])
-        elif closed:
-            lobes.append(_normalise(A[c]))
+        elif closed:  # no samples: the refit in closed form
+            lobes.append(sggx.refit_exact(np.array([S[i] for i in members]), np.array([w[i] for i in members])))
         else:
             lobes.append(sggx.fit(np.concatenate([d[i] for i in members]),
                                   np.concatenate([np.full(N, w[i] / N) for i in members])))
