@@ -188,7 +188,8 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=32, bins=16
         ``histogram``: the paper's per-axis histograms of ``|d_a|``, mean W1 over x, y, z;
         ``sliced``: the same over the 13 axial directions of the cube (tells mirror images
         apart, which ``|d_a|`` cannot); ``closed``: Frobenius distance of the
-        trace-normalised matrices, no sampling (clusters then merge by matrix averaging).
+        trace-normalised matrices, no sampling (merged clusters are refit in closed form,
+        :func:`pyvox.sggx.refit_exact`: what the sampled refit tends to as N grows).
     tolerance : float >= 0 or None, adaptive K (``sggxh``): merge while the closest pair is
         at most this far apart (units of the distance: W1 in ``|cos|``, or Frobenius)
     density : {"projection", "mean"}, coverage rule
