@@ -19,21 +19,13 @@ import json
 import os
 import platform
 import sys
-import time
 
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+from bench_mixture import best  # noqa: E402  (best of n wall times, and the last result)
 DATA = os.environ.get("PYVOX_DATA") or os.path.normpath(os.path.join(HERE, "..", "..", "shared", "data"))
-
-
-def best(f, repeats):
-    t = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = f()
-        t.append(time.perf_counter() - t0)
-    return min(t), out
 
 
 def cross_part(n, repeats):

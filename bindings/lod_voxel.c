@@ -288,6 +288,16 @@ static float cluster_distance(const pv_lod_params *P, int np, int a, int b, cons
     return pv_lod_hist_distance(s->hist + hs * a, s->hist + hs * b, (pv_u32)np, (pv_u32)P->B);
 }
 
+/* The principal axes e of a (pooled) second moment M, largest first; tied eigenvalues take
+ * one basis, as the leaf fit (pv_fit_canon). */
+static void moment_axes(const double M[6], pv_vec3 e[3])
+{
+    float lam[3];
+    pv_sggx Ms = pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]);
+    pv_eigen_sym3(Ms, lam, e);
+    pv_fit_canon(Ms, lam, e);
+}
+
 /* Refit one SGGX (paper §4.1, as pv_sggx_fit) to the pooled samples of the lobes i with
  * cl[i] == c (every lobe when c < 0), a sample of lobe i weighing w_i / N: the second
  * moment from the per-lobe sums, its eigenvectors e_k, projected areas s_k = sum w |e_k . d|.
@@ -302,11 +312,8 @@ static pv_sggx refit(const pv_lod_params *P, int n, int c, const pv_lod_scratch 
         double wi = s->w[i] / (double)N;
         for (int q = 0; q < 6; ++q) M[q] += wi * s->mom[6 * i + q];
     }
-    float lam[3];
     pv_vec3 e[3];
-    pv_sggx Ms = pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]);
-    pv_eigen_sym3(Ms, lam, e);
-    pv_fit_canon(Ms, lam, e);  /* one basis where eigenvalues are tied, as the leaf fit */
+    moment_axes(M, e);
     double sk[3] = {0, 0, 0};
     for (int i = 0; i < n; ++i) {
         if (c >= 0 && s->cl[i] != c) continue;
@@ -371,11 +378,8 @@ static pv_sggx refit_exact(int n, int c, const pv_lod_scratch *s)
         lobe_moment(s->S[i], Mi, &rg[i]);
         for (int q = 0; q < 6; ++q) M[q] += s->w[i] * Mi[q];
     }
-    float lam[3];
     pv_vec3 e[3];
-    pv_sggx Ms = pv_sggx_make((float)M[0], (float)M[1], (float)M[2], (float)M[3], (float)M[4], (float)M[5]);
-    pv_eigen_sym3(Ms, lam, e);
-    pv_fit_canon(Ms, lam, e);  /* one basis where eigenvalues are tied, as the leaf fit */
+    moment_axes(M, e);
     double sk[3] = {0, 0, 0};
     for (int i = 0; i < n; ++i) {
         if (c >= 0 && s->cl[i] != c) continue;
