@@ -41,12 +41,12 @@ def assert_same(a, b, lobe_atol):
 
 
 def lobe_atol(kw):
-    """float32 C against float64 numpy on unit-scale matrices. Matrix sums (average, the
-    closed form) agree to a few ulps; a refit to samples goes through the eigenvectors of a
-    sample moment matrix, whose float32 error is ~ulp / eigen-gap, and mixed families give
-    gaps near 0.1."""
-    sampled = kw["method"] == "fit" or (kw["method"] == "sggxh" and kw.get("distance") != "closed")
-    return 1e-5 if sampled else 1e-6
+    """float32 C against float64 numpy on unit-scale matrices. Matrix sums (average) agree
+    to a few ulps; a refit, to samples or in closed form (the closed distance), goes through
+    the eigenvectors of a moment matrix, whose float32 error is ~ulp / eigen-gap, and mixed
+    families give gaps near 0.1 (the closed form's worst over 1080 random builds: 1.4e-6,
+    review helper-28)."""
+    return 1e-6 if kw["method"] == "average" else 1e-5
 
 
 CASES = [
@@ -91,6 +91,23 @@ def test03_sample_distance_matches_reference(rs, distance, bins):
     assert dc == pytest.approx(dr, rel=1e-5, abs=1e-7)
     if bins > 1:
         assert dc > 0.01
+
+
+def test04b_closed_refit_of_degenerate_lobes_matches_reference():
+    # rank-1 and rank-2 lobes, eigenvalues of 1e-4 and 1e-5, the isotropic lobe and one at
+    # 1e-30 scale: the exact refit's rank-1 branch and tiny-eigenvalue paths, which the
+    # families never reach (a C-only change there passed every test: review helper-28)
+    octs = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)])
+    S = np.array([[1, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0], [1, 1, 0, 0, 0, 0],
+                  [1, 0, 1e-4, 0, 0, 0], [1, 1, 1e-5, 0, 0, 0], sggx.from_normal([1, 1, 0], 0.3),
+                  [1, 1, 1, 0, 0, 0]], np.float32)
+    for scale in (1.0, 1e-30):
+        vol = SparseVolume(octs, scale * S, np.full((8, 3), 0.5), count=[5, 3, 2, 4, 1, 6, 2, 3])
+        for K in (1, 2, 3):
+            kw = dict(levels=1, method="sggxh", distance="closed", max_lobes=K, progress=False)
+            c, r = lod.build_lod(vol, **kw).levels[1], rlod.build_lod(vol, **kw).levels[1]
+            np.testing.assert_allclose(c.lobes, r.lobes, rtol=0, atol=1e-5)
+            np.testing.assert_array_equal(c.weights > 0, r.weights > 0)
 
 
 def test04_closed_distance_matches_reference(rs):
