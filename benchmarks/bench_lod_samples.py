@@ -68,15 +68,16 @@ def summary(runs, samples):
             rows.append(dict(scene=name, level=k + 1, mean={n: float(by[n][:, k].mean()) for n in samples},
                              sd={n: float(by[n][:, k].std(ddof=1)) if len(by[n]) > 1 else 0.0 for n in samples},
                              closed=cl["flip"][k] if cl else None, build_s=build))
+    others = [n for n in samples if n != ref]
     print("\n| scene | level | " + " | ".join("FLIP N=%d" % n for n in samples) + " | "
-          + " | ".join("N=%d - N=%d" % (n, ref) for n in samples if n != ref) + " | seed sd (" + " / ".join(
+          + "".join("N=%d - N=%d | " % (n, ref) for n in others) + "seed sd (" + " / ".join(
               str(n) for n in samples) + ") |" + (" closed | closed - N=%d |" % ref if closed else ""))
     print("| --- | ---: | " + " | ".join("---:" for _ in samples) + " | "
-          + " | ".join("---:" for n in samples if n != ref) + " | --- |" + (" ---: | ---: |" if closed else ""))
+          + "".join("---: | " for _ in others) + "--- |" + (" ---: | ---: |" if closed else ""))
     for r in rows:
-        print("| %s | %d | %s | %s | %s |%s" % (
+        print("| %s | %d | %s | %s%s |%s" % (
             r["scene"], r["level"], " | ".join("%.4f" % r["mean"][n] for n in samples),
-            " | ".join("%+.4f" % (r["mean"][n] - r["mean"][ref]) for n in samples if n != ref),
+            "".join("%+.4f | " % (r["mean"][n] - r["mean"][ref]) for n in others),
             " / ".join("%.4f" % r["sd"][n] for n in samples),
             " %.4f | %+.4f |" % (r["closed"], r["closed"] - r["mean"][ref]) if closed else ""))
     print("\nbuild s, 3 levels, mean over seeds (ratio to N=%d):" % ref)
