@@ -332,19 +332,14 @@ static pv_sggx refit(const pv_lod_params *P, int n, int c, const pv_lod_scratch 
  * uniform) E[f(m)] = E_u[|L u| f] / E_u|L u|, so in S's eigenbasis M is diagonal with
  * c_i = lambda_i E_u[u_i^2 / |L u|] / R_G = 2 lambda_i dR_G/dlambda_i / R_G, and
  * dR_G/dz = (R_F(x, y, z) - z R_D(x, y, z) / 3) / 4 (pyvox.sggx.ndf_moment); by Euler's
- * rule for R_G (degree 1/2) the c_i before normalising sum to 2 R_G, which gives R_G free.
- * S is divided by its trace first: M does not depend on the scale, and pv_eigen_sym3's
- * absolute rotation threshold (1e-30) left lobes with entries near 1e-30 undiagonalised
- * (review helper-28). */
+ * rule for R_G (degree 1/2) the c_i before normalising sum to 2 R_G, which gives R_G free. */
 static void lobe_moment(pv_sggx S, double M[6], double *rg)
 {
-    float tr = S.xx + S.yy + S.zz, inv = tr > 0.0f ? 1.0f / tr : 1.0f;
-    pv_sggx Sn = pv_sggx_make(S.xx * inv, S.yy * inv, S.zz * inv, S.xy * inv, S.xz * inv, S.yz * inv);
     float lf[3];
     pv_vec3 e[3];
-    pv_eigen_sym3(Sn, lf, e);
+    pv_eigen_sym3(S, lf, e);
     double l[3] = {lf[0] > 0.0f ? lf[0] : 0.0, lf[1] > 0.0f ? lf[1] : 0.0, lf[2] > 0.0f ? lf[2] : 0.0};
-    double c[3] = {1.0, 0.0, 0.0}, rgn;
+    double c[3] = {1.0, 0.0, 0.0};
     if (l[1] > 0.0) {  /* else rank 1 (or 0): every m is e_0 */
         double tot = 0.0;
         for (int i = 0; i < 3; ++i) {
@@ -356,11 +351,10 @@ static void lobe_moment(pv_sggx S, double M[6], double *rg)
             tot += c[i];
         }
         for (int i = 0; i < 3; ++i) c[i] = tot > 0.0 ? c[i] / tot : (i == 0);
-        rgn = 0.5 * tot;
+        *rg = 0.5 * tot;
     } else {
-        rgn = 0.5 * sqrt(l[0]);
+        *rg = 0.5 * sqrt(l[0]);
     }
-    *rg = rgn * sqrt((double)(tr > 0.0f ? tr : 1.0f));
     for (int q = 0; q < 6; ++q) M[q] = 0.0;
     for (int i = 0; i < 3; ++i) {
         double x = e[i].x, y = e[i].y, z = e[i].z;

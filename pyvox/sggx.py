@@ -626,9 +626,8 @@ def fiber_cross_section(S, w):
     w = _as_dir(w, "w")
     M = to_matrix(S)
     P = np.eye(3) - w[..., :, None] * w[..., None, :]
-    lam = np.maximum(np.linalg.eigvalsh(M), 0.0)
     mu = np.maximum(np.linalg.eigvalsh(P @ M @ P), 0.0)
-    den = carlson_rg(lam[..., 0], lam[..., 1], lam[..., 2])
+    den = flake_area(S) / 4.0  # R_G(lambda)
     num = carlson_rg(mu[..., 1], mu[..., 2], np.zeros_like(mu[..., 0]))
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
@@ -697,8 +696,7 @@ def refit_exact(lobes, weights=None):
     M = np.einsum("n,nij->ij", w, ndf_moment(S))[None]
     _, V = np.linalg.eigh(M)
     vec = canonical_axes(M, np.swapaxes(V, -1, -2)[:, ::-1, :])  # ties: one basis, as fit
-    lam = np.maximum(np.linalg.eigvalsh(to_matrix(S)), 0.0)
-    rg = carlson_rg(lam[:, 0], lam[:, 1], lam[:, 2])
+    rg = flake_area(S) / 4.0  # R_G(lambda)
     keep = rg > 0
     sig = projected_area(np.broadcast_to(S[keep][:, None, :], (int(keep.sum()), 3, 6)),
                          np.broadcast_to(vec[0][None], (int(keep.sum()), 3, 3)))

@@ -166,6 +166,10 @@ def test05_mixture_weights_do_not_depend_on_a_lobes_scale(rs, fiber):
 
     np.testing.assert_allclose(draw(lobes * scale), draw(lobes), rtol=2e-6, atol=1e-7)
     assert np.all(draw(lobes)[:20, 2] == 0)
+    # down to lobes at 1e-30, which the Jacobi solver's absolute threshold left unrotated
+    # (review helper-28): the areas scale as sqrt(c), so the weights as 1 / sqrt(c)
+    tiny = mixture_weights((lobes * 1e-30).astype(np.float32), wts).astype(np.float64)
+    np.testing.assert_allclose(tiny * 1e-15, mixture_weights(lobes, wts), rtol=2e-5)
 
 
 def _two_lobe_level(n=8, iso_scale=1.0, orientation="normals", roughness=0.05):

@@ -253,7 +253,7 @@ PV_FN void pv_eigen_sym3(pv_sggx S, float lam[3], pv_vec3 e[3])
             int q = (pq == 0) ? 1 : 2;
             int r = 3 - p - q;
             float apq = a[p][q];
-            if (pv_fabsf(apq) <= 1e-30f) continue;
+            if (pv_fabsf(apq) <= 1e-30f * scale) continue;  /* relative: a lobe at 1e-30 still rotates */
             float theta = (a[q][q] - a[p][p]) / (2.0f * apq);
             float t = (pv_fabsf(theta) > 1e15f) ? 0.5f / theta
                     : pv_copysignf(1.0f, theta) / (pv_fabsf(theta) + pv_sqrtf(theta * theta + 1.0f));
