@@ -3,6 +3,7 @@
 and the image does not depend on how each lobe is scaled; the fiber phase draws by the
 fibers' exact cross-section (``pyvox.sggx.fiber_cross_section``, ``pv_fiber_cross``)."""
 import math
+import os
 
 import numpy as np
 import pytest
@@ -266,19 +267,27 @@ def test09_degenerate_lobes_keep_their_weight():
     assert np.all(np.isfinite(out)) and out[0, 1] == 0.5 and out[1, 1] == 0.5
 
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _benchmark(name):
+    """A script of benchmarks/ as a module (its folder on sys.path while it imports)."""
+    import importlib
+    import sys
+    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.pop(0)
+
+
 def test10_bench_mixture_quick_runs(tmp_path):
     # benchmarks/bench_mixture.py --quick: both rules rendered, timed and scored side by side
     import os
-    import sys
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    data = os.environ.get("PYVOX_DATA") or os.path.join(root, "..", "shared", "data")
+    data = os.environ.get("PYVOX_DATA") or os.path.join(ROOT, "..", "shared", "data")
     if not os.path.exists(os.path.join(data, "meshes", "spot.obj")):
         pytest.skip("../shared/data (Spot) not present")
-    sys.path.insert(0, os.path.join(root, "benchmarks"))
-    try:
-        import bench_mixture
-    finally:
-        sys.path.pop(0)
+    bench_mixture = _benchmark("bench_mixture")
     out = tmp_path / "mixture.json"
     bench_mixture.main(["--quick", "--json", str(out)])
     import json
@@ -294,14 +303,7 @@ def test11_bench_fiber_cross_quick_runs(tmp_path):
     # benchmarks/bench_fiber_cross.py --quick: the per-call timing and its check against
     # numpy, and fiber renders of a pyramid whose voxels hold several lobes
     import json
-    import os
-    import sys
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    sys.path.insert(0, os.path.join(root, "benchmarks"))
-    try:
-        import bench_fiber_cross
-    finally:
-        sys.path.pop(0)
+    bench_fiber_cross = _benchmark("bench_fiber_cross")
     out = tmp_path / "fiber_cross.json"
     bench_fiber_cross.main(["--quick", "--json", str(out)])
     res = json.loads(out.read_text())
