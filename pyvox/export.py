@@ -5,7 +5,8 @@ isotropic one (the mean of the three axes' ``sigma_a``, pyvox's ``density_mode=
 "isotropic"``); the scene renders it with the isotropic phase, the camera and the
 environment given, and a ``volpath`` integrator whose ``max_depth`` is pyvox's plus one
 (Mitsuba counts the emitter hit as a bounce). ``S.vol`` holds the six SGGX entries of each
-voxel (the weight-averaged lobe for multi-lobe levels) for a correct SGGX phase plugin, as
+voxel (for a voxel of several lobes, the closed-form fit of their mixture,
+:func:`single_lobes`) for a correct SGGX phase plugin, as
 the microflake phase reads them, a distribution of flake normals: a curve volume's tangent
 lobes are converted to their fiber-like flake lobes first (:func:`pyvox.render.convert_lobes`,
 what ``render`` does for its specular and diffuse phases);
@@ -23,9 +24,10 @@ import struct
 import numpy as np
 
 from .fileio import atomic_path, write_text
+from .sggx import refit_exact
 from .render import COVERAGE_MAX, Camera, _albedo, _env, _levels, convert_lobes
 
-__all__ = ["mitsuba", "write_vol", "dense"]
+__all__ = ["mitsuba", "single_lobes", "write_vol", "dense"]
 
 
 def dense(level, values, fill=0.0):
@@ -62,6 +64,44 @@ def write_vol(path, grid, bbox):
 
 def _lookat(v):
     return "%r, %r, %r" % tuple(float(x) for x in v)
+
+
+def single_lobes(lobes, weights, chunk=1 << 16):
+    """One lobe a voxel for a phase that reads one: the voxel's own where one weight is
+    nonzero, else the closed-form fit of its mixture (:func:`pyvox.sggx.refit_exact`: the
+    lobe that the fit of the mixture's pooled NDF samples tends to; the weights are masses).
+
+    A weighted average of the matrices, what this wrote before, is not a fit of the mixture:
+    lobes are stored at largest eigenvalue 1 whatever their flake area, so the average
+    over-weights broad lobes (a flat lobe and an isotropic one of equal mass average to
+    diag(1/2, 1/2, 1); their pooled flakes fit diag(1/9, 1/9, 1)). Rendered by pyvox in place
+    of the SGGX-H mixture, the fit is closer to the mixture's image than the average on every
+    level of the helmet and the table (FLIP 0.1379 against 0.1493 at the helmet's level 3)
+    and the two are within 0.002 of each other, either way, on the hair and the scarf (their
+    tangent lobes refitted, the fiber phase; ``benchmarks/bench_export_lobe.py``).
+
+    Parameters
+    ----------
+    lobes : (N, K, 6) float
+    weights : (N, K) float >= 0
+    chunk : int, voxels refitted at a time (bounds the temporaries)
+
+    Returns
+    -------
+    (N, 6) float64
+    """
+    lobes = np.asarray(lobes, np.float64)
+    weights = np.asarray(weights, np.float64)
+    if lobes.ndim != 3 or lobes.shape[2] != 6 or weights.shape != lobes.shape[:2]:
+        raise ValueError("lobes must be (N, K, 6) and weights (N, K), got %s and %s"
+                         % (lobes.shape, weights.shape))
+    n = len(lobes)
+    out = lobes[np.arange(n), np.argmax(weights, axis=1)] if n else np.zeros((0, 6))
+    multi = np.flatnonzero((weights > 0).sum(axis=1) > 1)
+    for a in range(0, len(multi), chunk):
+        ids = multi[a:a + chunk]
+        out[ids] = refit_exact(lobes[ids], weights[ids])
+    return out
 
 
 def mitsuba(volume, folder, camera=None, env=1.0, albedo=0.9, density_scale=1.0, spp=64, max_depth=64,
@@ -103,11 +143,10 @@ def mitsuba(volume, folder, camera=None, env=1.0, albedo=0.9, density_scale=1.0,
     sigma = (-np.log1p(-c) / h).mean(axis=1)
     table = _albedo(albedo, [level])
     alb = table[np.minimum(level.material, table.shape[0] - 1) if table.shape[0] > 1 else np.zeros(len(level), int)]
-    w = level.weights / np.maximum(level.weights.sum(axis=1, keepdims=True), 1e-30)
     lobes = level.lobes
     if getattr(level, "orientation", "normals") == "tangents":  # the phase reads flake normals
         lobes = convert_lobes(lobes, "flakes")
-    S = (lobes * w[:, :, None]).sum(axis=1)
+    S = single_lobes(lobes, level.weights)
     lo = level.origin
     size = level.dims * h
     bbox = np.stack([lo, lo + size])

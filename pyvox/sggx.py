@@ -676,32 +676,37 @@ def refit_exact(lobes, weights=None):
     ``M = sum w_i E_i[m m^T]`` (:func:`ndf_moment`), its eigenvectors ``e_k``, and the mean
     ``|e_k . m|`` of each lobe, ``2 sigma_i(e_k) / flake_area_i``: ``s_k = sum w_i sigma_i(e_k)
     / R_G(lambda_i)``, then ``S = sum s_k^2 e_k e_k^T`` as :func:`fit`. The LoD builder's
-    ``closed`` distance merges lobes with it (``refit_exact`` in ``bindings/lod_voxel.c``).
+    ``closed`` distance merges lobes with it (``refit_exact`` in ``bindings/lod_voxel.c``);
+    :func:`pyvox.export.mitsuba` writes it for a voxel of several lobes.
 
     Parameters
     ----------
-    lobes : (n, 6) float
-    weights : (n,) float >= 0, optional (equal)
+    lobes : (..., n, 6) float, n >= 1 (a batch of mixtures: leading axes)
+    weights : (..., n) float >= 0, optional (equal); a mixture whose weights are all 0 gives
+        the isotropic lobe, as :func:`from_axes` does for no area
 
     Returns
     -------
-    (6,) float64
+    (..., 6) float64
     """
     S = _as_S(lobes)
-    if S.ndim != 2 or len(S) == 0:
-        raise ValueError("lobes must have shape (n, 6) with n >= 1, got %s" % (S.shape,))
-    w = np.ones(len(S)) if weights is None else np.asarray(weights, np.float64)
-    if w.shape != (len(S),) or not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise ValueError("weights must be (%d,) finite and >= 0" % len(S))
-    M = np.einsum("n,nij->ij", w, ndf_moment(S))[None]
+    if S.ndim < 2 or S.shape[-2] == 0:
+        raise ValueError("lobes must have shape (..., n, 6) with n >= 1, got %s" % (S.shape,))
+    w = np.ones(S.shape[:-1]) if weights is None else np.asarray(weights, np.float64)
+    if w.shape != S.shape[:-1] or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ValueError("weights must be %s finite and >= 0, got shape %s" % (S.shape[:-1], w.shape))
+    batch, n = S.shape[:-2], S.shape[-2]
+    S = S.reshape(-1, n, 6)
+    w = w.reshape(-1, n)
+    M = np.einsum("bn,bnij->bij", w, ndf_moment(S))
     _, V = np.linalg.eigh(M)
     vec = canonical_axes(M, np.swapaxes(V, -1, -2)[:, ::-1, :])  # ties: one basis, as fit
     rg = flake_area(S) / 4.0  # R_G(lambda)
     keep = rg > 0
-    sig = projected_area(np.broadcast_to(S[keep][:, None, :], (int(keep.sum()), 3, 6)),
-                         np.broadcast_to(vec[0][None], (int(keep.sum()), 3, 3)))
-    s = np.einsum("n,nk->k", w[keep] / rg[keep], sig)
-    return from_axes(vec[0][None], s[None])[0]
+    sig = projected_area(S[:, :, None, :], vec[:, None, :, :])  # (b, n, 3)
+    coef = np.where(keep, w / np.where(keep, rg, 1.0), 0.0)
+    s = np.einsum("bn,bnk->bk", coef, sig)
+    return from_axes(vec, s).reshape(batch + (6,))
 
 
 def from_axes(vec, s, eps=SGGX_EPS):

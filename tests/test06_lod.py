@@ -477,3 +477,18 @@ def test34_refit_exact_is_the_limit_of_fit():
         sggx.refit_exact(lobes, [1.0, -1.0, 1.0])
     with pytest.raises(ValueError, match="lobes"):
         sggx.refit_exact(np.zeros((0, 6)))
+    # a batch of mixtures (leading axes) is the loop over them, bit for bit; no mass: isotropic
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(4, 5, 3, 3, 3))
+    M = np.einsum("...ij,...kj->...ik", A, A)
+    batch = sggx.from_matrix(M)
+    wb = rng.random((4, 5, 3))
+    wb[1, 2] = 0.0
+    out = sggx.refit_exact(batch, wb)
+    assert out.shape == (4, 5, 6)
+    for i in range(4):
+        for j in range(5):
+            assert np.array_equal(out[i, j], sggx.refit_exact(batch[i, j], wb[i, j])), (i, j)
+    assert np.array_equal(out[1, 2], [1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="weights"):
+        sggx.refit_exact(batch, wb[:, :, :2])

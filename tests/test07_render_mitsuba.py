@@ -15,6 +15,7 @@ import pytest
 import pyvox
 from pyvox import export
 from pyvox.render import convert_lobes
+from pyvox.volume import LodLevel
 from pyvox.reference import scenes
 
 
@@ -82,6 +83,31 @@ def test01b_tangent_lobes_export_as_flake_lobes(tmp_path):
     t = np.linalg.eigh(pyvox.sggx.to_matrix(vol.sggx[:1]))[1][0][:, -1]
     assert float(t @ pyvox.sggx.to_matrix(got[:1])[0] @ t) < 0.2
     assert not np.allclose(got, vol.sggx, atol=1e-2)
+
+
+def test01c_several_lobes_export_as_the_fit_of_their_mixture(tmp_path):
+    """A voxel of several lobes goes out as the closed-form fit of its mixture (the limit of
+    fitting its pooled flakes), not the average of the matrices, which over-weights broad
+    lobes: a flat lobe and an isotropic one of equal mass fit diag(1/9, 1/9, 1) (mean |m.z|
+    = 1/2 + 1/4, |m.x| = 1/4), where the average is diag(1/2, 1/2, 1). A voxel of one
+    weighted lobe keeps its bits."""
+    flat, iso = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0], [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]
+    tilted = pyvox.sggx.from_normal([0.6, 0.0, 0.8], 0.05)
+    lobes = np.array([[flat, iso], [tilted, iso], [flat, tilted]])
+    weights = np.array([[0.5, 0.5], [1.0, 0.0], [0.25, 0.75]])
+    got = export.single_lobes(lobes, weights)
+    np.testing.assert_allclose(got[0], [1 / 9, 1 / 9, 1, 0, 0, 0], atol=1e-12)
+    assert np.array_equal(got[1], tilted)
+    np.testing.assert_allclose(got[2], pyvox.sggx.refit_exact(lobes[2], weights[2]), atol=0)
+    # the fit of pooled NDF samples tends to it
+    d = np.concatenate([pyvox.sggx.sample_ndf(S, n, seed=i + 1) for i, (S, n) in enumerate(((flat, 40000), (tilted, 120000)))])
+    np.testing.assert_allclose(pyvox.sggx.fit(d), got[2], atol=5e-3)
+    lev = LodLevel(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]]), lobes, weights, np.full((3, 3), 0.5), dims=(2, 2, 1))
+    export.mitsuba(lev, str(tmp_path / "k"), phase="sggx")
+    S, _ = read_vol(tmp_path / "k" / "S.vol")
+    np.testing.assert_allclose(S[lev.coords[:, 2], lev.coords[:, 1], lev.coords[:, 0]], got, rtol=1e-6, atol=1e-7)
+    with pytest.raises(ValueError, match="weights"):
+        export.single_lobes(lobes, weights[:, :1])
 
 
 def test02_agrees_with_mitsuba_isotropic(tmp_path):

@@ -432,3 +432,29 @@ def test_bench_lod_samples_quick_runs(tmp_path):
     assert runs[0]["flip"] != runs[1]["flip"]
     again = bench_lod_samples.run("fabric-mesh", 64, 48, 4, [16], [0])
     assert again[0]["flip"] == runs[0]["flip"]
+
+
+def test_bench_export_lobe_quick_runs(tmp_path):
+    # benchmarks/bench_export_lobe.py --quick: one lobe a voxel (average, refit) beside the mixture
+    import sys
+    from pyvox.export import single_lobes
+    here = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks")
+    sys.path.insert(0, here)
+    try:
+        import bench_export_lobe
+    finally:
+        sys.path.pop(0)
+    out = tmp_path / "export_lobe.json"
+    rows = bench_export_lobe.main(["--quick", "--json", str(out)])
+    assert [r["level"] for r in json.loads(out.read_text())["rows"]] == [1, 2, 3]
+    assert all(0 < r["multi_lobe"] <= 1 and all(0 < f < 1 for f in r["to_mixture"].values()) for r in rows)
+    assert all(r["to_mixture"]["average"] != r["to_mixture"]["refit"] for r in rows)
+    vol = pyvox.SparseVolume(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 1]]),
+                             pyvox.sggx.from_normal(np.eye(3)[[0, 1, 2, 2]], 0.05), np.full((4, 3), 0.4))
+    pyr = pyvox.build_lod(vol, levels=1, progress=False)
+    lev = pyr.levels[1]
+    assert lev.lobes.shape[1] > 1 and (lev.weights > 0).sum() > 1
+    one = bench_export_lobe.one_lobe_pyramid(pyr, "refit")
+    assert one.levels[0] is vol and one.levels[1].lobes.shape[1] == 1
+    np.testing.assert_allclose(one.levels[1].lobes[:, 0], single_lobes(lev.lobes, lev.weights), rtol=1e-6)
+    np.testing.assert_array_equal(one.levels[1].coverage, lev.coverage)
