@@ -43,11 +43,7 @@ def one_lobe_pyramid(pyr, how):
 def run(name, res, size, spp):
     import pyvox
     from pyvox import evaluate, metrics
-    from pyvox.scenes import get_scene
-    sc = get_scene(name)
-    prims = sc.primitives(DATA)
-    vpb = min(sc.voxels_per_block, evaluate._pow2_at_most(res))  # as compare
-    vol = pyvox.voxelize(prims if len(prims) > 1 else prims[0], resolution=res, voxels_per_block=vpb, progress=False)
+    sc, vol = evaluate.scene_volume(name, res, DATA)  # as compare
     cam, rargs = evaluate.view(sc, vol, size, size, 0, None)
     gt = pyvox.render(vol, cam, spp=4 * spp, lod=0, progress=False, **rargs)
     mask = metrics.mask_from_alpha(gt)

@@ -266,6 +266,25 @@ def view(scene, volume, width, height=None, seed=0, threads=None):
                      sun=scene.light.get("sun"), seed=seed, threads=threads)
 
 
+def scene_volume(scene, resolution=None, data=None, sampling_rate=1.0, seed=0, progress=False):
+    """Voxelize a built-in scene as :func:`compare` does: its primitives from ``data``, the
+    scene's block size capped at the largest power of two in ``resolution``.
+
+    Returns
+    -------
+    (Scene, SparseVolume)
+    """
+    from .scenes import get_scene
+    from .voxelize import voxelize
+    sc = get_scene(scene)
+    resolution = sc.resolution if resolution is None else resolution
+    prims = sc.primitives(data)
+    vol = voxelize(prims if len(prims) > 1 else prims[0], resolution=resolution,
+                   voxels_per_block=min(sc.voxels_per_block, _pow2_at_most(resolution)),
+                   sampling_rate=sampling_rate, progress=progress, seed=seed)
+    return sc, vol
+
+
 def _pow2_at_most(n):
     return 1 << (max(int(n), 2).bit_length() - 1)
 

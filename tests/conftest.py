@@ -44,6 +44,17 @@ def same_bits(a, b, fields=VOLUME_FIELDS, grid=True):
                         and np.array_equal(a.dims, b.dims))
 
 
+def benchmark_module(name):
+    """A script of benchmarks/ as a module (its folder on sys.path while it imports)."""
+    import importlib
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
+    try:
+        return importlib.import_module(name)
+    finally:
+        sys.path.pop(0)
+
+
 def data_path(*parts):
     """Path under ../shared/data; skips the test when the folder is absent."""
     p = os.path.normpath(os.path.join(DATA, *parts))

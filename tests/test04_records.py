@@ -11,6 +11,7 @@ import trimesh
 import pyvox
 from pyvox.mesh import Mesh
 
+from tests.conftest import benchmark_module
 from tests.test04_mesh_voxelize import _same
 
 V = sys.modules["pyvox.voxelize"]  # the module (pyvox.voxelize is also the function's name)
@@ -1131,9 +1132,7 @@ def test_map_floor_walks_the_pipelines_samples():
     # benchmarks/bench_map_floor.py: the bare lookup kernel must walk the very sample set
     # the emission does (its floor is priced against the pipeline's runs), run emit.cl's
     # lookup (the words differ from the placement's alone) and be deterministic
-    import os
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
-    import bench_map_floor as BF
+    BF = benchmark_module("bench_map_floor")
     prim = _mapped_scene("plate")
     fl = BF.Floor(prim, 72)
     v = pyvox.voxelize(prim, resolution=72, progress=False)
@@ -1153,9 +1152,7 @@ def test_map_rate_errors_measure_what_they_say():
     # benchmarks/bench_map_rate.py prices sampling_rate by these errors against a reference:
     # zero against itself, the relative Frobenius distance of the lobes (0.1 for S x 1.1),
     # the mean coverage / occupancy differences, and a refusal for different voxel sets
-    import os
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
-    import bench_map_rate as BR
+    BR = benchmark_module("bench_map_rate")
     prim = _mapped_scene("plate")
     ref = pyvox.voxelize(prim, resolution=48, sampling_rate=2.0, conservative=True, progress=False)
     low = pyvox.voxelize(prim, resolution=48, sampling_rate=0.5, conservative=True, progress=False)

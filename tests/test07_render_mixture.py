@@ -15,6 +15,8 @@ from pyvox.reference import render as ref
 from pyvox.reference import scenes
 from pyvox.render import mixture_weights
 
+from tests.conftest import benchmark_module
+
 
 def _random_psd(rs, n, spread=6.0):
     """(n, 6) SGGX rows with eigenvalues spread over ``10**-spread .. 1`` and random axes."""
@@ -270,24 +272,13 @@ def test09_degenerate_lobes_keep_their_weight():
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _benchmark(name):
-    """A script of benchmarks/ as a module (its folder on sys.path while it imports)."""
-    import importlib
-    import sys
-    sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
-    try:
-        return importlib.import_module(name)
-    finally:
-        sys.path.pop(0)
-
-
 def test10_bench_mixture_quick_runs(tmp_path):
     # benchmarks/bench_mixture.py --quick: both rules rendered, timed and scored side by side
     import os
     data = os.environ.get("PYVOX_DATA") or os.path.join(ROOT, "..", "shared", "data")
     if not os.path.exists(os.path.join(data, "meshes", "spot.obj")):
         pytest.skip("../shared/data (Spot) not present")
-    bench_mixture = _benchmark("bench_mixture")
+    bench_mixture = benchmark_module("bench_mixture")
     out = tmp_path / "mixture.json"
     bench_mixture.main(["--quick", "--json", str(out)])
     import json
@@ -303,7 +294,7 @@ def test11_bench_fiber_cross_quick_runs(tmp_path):
     # benchmarks/bench_fiber_cross.py --quick: the per-call timing and its check against
     # numpy, and fiber renders of a pyramid whose voxels hold several lobes
     import json
-    bench_fiber_cross = _benchmark("bench_fiber_cross")
+    bench_fiber_cross = benchmark_module("bench_fiber_cross")
     out = tmp_path / "fiber_cross.json"
     bench_fiber_cross.main(["--quick", "--json", str(out)])
     res = json.loads(out.read_text())

@@ -11,7 +11,7 @@ from pyvox import evaluate, metrics, scenes
 from pyvox.image import read_image, srgb_encode
 from pyvox.reference import metrics as ref_metrics
 
-from tests.conftest import DATA, data_path
+from tests.conftest import DATA, benchmark_module, data_path
 
 pytest.importorskip("flip_evaluator")
 
@@ -413,13 +413,7 @@ def test_bench_runs_a_row(tmp_path):
 
 def test_bench_lod_samples_quick_runs(tmp_path):
     # benchmarks/bench_lod_samples.py --quick: N against LoD seeds, same renders per seed
-    import sys
-    here = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks")
-    sys.path.insert(0, here)
-    try:
-        import bench_lod_samples
-    finally:
-        sys.path.pop(0)
+    bench_lod_samples = benchmark_module("bench_lod_samples")
     out = tmp_path / "lod_samples.json"
     res = bench_lod_samples.main(["--quick", "--json", str(out)])
     assert json.loads(out.read_text())["settings"]["samples"] == [16, 32]
@@ -436,14 +430,8 @@ def test_bench_lod_samples_quick_runs(tmp_path):
 
 def test_bench_export_lobe_quick_runs(tmp_path):
     # benchmarks/bench_export_lobe.py --quick: one lobe a voxel (average, refit) beside the mixture
-    import sys
     from pyvox.export import single_lobes
-    here = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks")
-    sys.path.insert(0, here)
-    try:
-        import bench_export_lobe
-    finally:
-        sys.path.pop(0)
+    bench_export_lobe = benchmark_module("bench_export_lobe")
     out = tmp_path / "export_lobe.json"
     rows = bench_export_lobe.main(["--quick", "--json", str(out)])
     assert [r["level"] for r in json.loads(out.read_text())["rows"]] == [1, 2, 3]
