@@ -78,6 +78,10 @@ def to_ldr(image, exposure=1.0):
     return srgb_encode(_image(image, "image") * e).astype(np.float32)
 
 
+#: the darkest reference HDR-FLIP is run on (largest luminance, after the exposure); see flip_map
+HDR_MIN_LUMINANCE = 1e-6
+
+
 def _flip_module():
     try:
         import flip_evaluator
@@ -101,15 +105,34 @@ def flip_map(ref, test, exposure=1.0, hdr=False, ppd=None):
     (H, W) float32 in [0, 1]
     """
     r, t = _pair(ref, test)
-    fl = _flip_module()
-    params = {} if ppd is None else {"ppd": float(ppd)}
+    params = {}
+    if ppd is not None:  # flip-evaluator would sys.exit on ppd <= 0 and return NaN for NaN
+        p = float(ppd)
+        if not (np.isfinite(p) and p > 0):
+            raise ValueError("ppd must be finite and > 0 (pixels per degree), got %r" % (ppd,))
+        params["ppd"] = p
     if hdr:
         e = float(exposure)
-        m, _, _ = fl.evaluate((r * e).astype(np.float32), (t * e).astype(np.float32), "HDR", inputsRGB=False,
-                              applyMagma=False, computeMeanError=False, parameters=params)
+        if not (np.isfinite(e) and e > 0):
+            raise ValueError("exposure must be finite and > 0, got %r" % (exposure,))
+        big = float(np.finfo(np.float32).max)
+        for a, name in ((r, "ref"), (t, "test")):
+            if np.abs(a).max() * e > big:
+                raise ValueError("%s times exposure overflows float32 (HDR-FLIP's precision)" % name)
+        r32, t32 = (r * e).astype(np.float32), (t * e).astype(np.float32)
+        # FLIP's exposure range starts at log2(x / max Y) and stops at log2(x / max(median Y,
+        # eps)): a reference darker than eps reverses it, and flip-evaluator then ends the
+        # process (C exit, nothing to catch; measured below 1.5e-7 with 1.4.x-1.7)
+        ymax = float((r32 @ np.float32([0.2126, 0.7152, 0.0722])).max())
+        if ymax < HDR_MIN_LUMINANCE:
+            raise ValueError("HDR-FLIP needs a reference with light in it: its largest luminance is %.3g "
+                             "(times exposure), under %g, where FLIP's exposure range is empty; raise "
+                             "exposure or use hdr=False" % (ymax, HDR_MIN_LUMINANCE))
+        m, _, _ = _flip_module().evaluate(r32, t32, "HDR", inputsRGB=False, applyMagma=False,
+                                          computeMeanError=False, parameters=params)
     else:
-        m, _, _ = fl.evaluate(to_ldr(r, exposure), to_ldr(t, exposure), "LDR", inputsRGB=True,
-                              applyMagma=False, computeMeanError=False, parameters=params)
+        m, _, _ = _flip_module().evaluate(to_ldr(r, exposure), to_ldr(t, exposure), "LDR", inputsRGB=True,
+                                      applyMagma=False, computeMeanError=False, parameters=params)
     return np.asarray(m, dtype=np.float32).reshape(r.shape[:2])
 
 

@@ -35,6 +35,31 @@ def test_identical_images_score_zero(rs):
     assert metrics.flip(img, img, mask=img[:, :, 3] > 0.5) == 0.0
 
 
+def test_flip_refuses_what_flip_evaluator_would_exit_on(rs):
+    # flip-evaluator ends the process (C exit(-1)) on an HDR reference darker than its median
+    # clamp, sys.exits on ppd <= 0, returns NaN for ppd NaN and 0 ("identical") for a negative
+    # exposure: each is a ValueError naming it here, and a dark reference leaves the process alive
+    import subprocess
+    import sys
+    img = rs.random((8, 8, 3))
+    for kw, what in ((dict(ppd=0), "ppd"), (dict(ppd=-5), "ppd"), (dict(ppd=float("nan")), "ppd"),
+                     (dict(hdr=True, exposure=-1), "exposure"), (dict(hdr=True, exposure=0), "exposure"),
+                     (dict(hdr=True, exposure=1e300), "overflows")):
+        with pytest.raises(ValueError, match=what):
+            metrics.flip(img, img * 0.5, **kw)
+    dark = np.zeros((8, 8, 3))
+    dark[0, 0] = 1e-7
+    with pytest.raises(ValueError, match="light"):
+        metrics.flip(dark, img, hdr=True)
+    assert 0 < metrics.flip(dark * 100, img, hdr=True) < 1   # a brighter exposure of it runs
+    assert metrics.flip(dark, img, hdr=True, exposure=100) == metrics.flip(dark * 100, img * 100, hdr=True)
+    code = ("import numpy as np, pyvox\n"
+            "try:\n    pyvox.metrics.flip(np.zeros((8, 8, 3)), np.ones((8, 8, 3)), hdr=True)\n"
+            "except ValueError:\n    print('refused')\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and r.stdout.strip() == "refused", (r.returncode, r.stdout, r.stderr)
+
+
 @pytest.mark.parametrize("pair", range(8))
 def test_flip_of_flat_images_is_the_colour_term(pair):
     # FLIP's colour pipeline, written independently (pyvox/reference/metrics.py), gives the
