@@ -31,7 +31,7 @@ import weakref
 import numpy as np
 
 from .errors import PyvoxError
-from .volume import LodLevel, LodPyramid, SparseVolume, linear_index
+from .volume import LodLevel, LodPyramid, SparseVolume, handed, linear_index
 
 __all__ = ["ClusterError", "connect", "plan_shards", "balanced_ranges", "check_alignment", "voxelize", "build_lod",
            "merge_volumes", "split_volume", "add_cluster_args", "client_from_args"]
@@ -393,7 +393,7 @@ def merge_volumes(parts, stats=None):
             raise ValueError("shard %d has another grid (dims %s, voxel size %r) than shard 0 (dims %s, voxel size %r): "
                              "do all workers run the same pyvox?" % (i, v.dims.tolist(), v.voxel_size, v0.dims.tolist(),
                                                                      v0.voxel_size))
-    cat = lambda name: np.concatenate([getattr(v, name) for v in parts])
+    cat = lambda name: handed(np.concatenate([getattr(v, name) for v in parts]))
     return SparseVolume(cat("coords"), cat("sggx"), cat("coverage"), cat("count"), cat("occupancy"), cat("material"),
                         voxel_size=v0.voxel_size, origin=v0.origin, dims=v0.dims, orientation=v0.orientation,
                         voxels_per_block=v0.voxels_per_block, block_mask=v0.block_mask, stats=stats)
@@ -407,8 +407,9 @@ def _merge_level(parts):
     key = linear_index(coords[order], l0.dims)
     if len(key) > 1 and np.any(np.diff(key) <= 0):
         raise ValueError("LoD shards overlap: a coarse voxel came from two shards")
-    return LodLevel(coords[order], cat("lobes")[order], cat("weights")[order], cat("coverage")[order],
-                    cat("occupancy")[order], cat("material")[order], l0.voxel_size, l0.origin, l0.dims)
+    sort = lambda a: handed(a[order])
+    return LodLevel(sort(coords), sort(cat("lobes")), sort(cat("weights")), sort(cat("coverage")),
+                    sort(cat("occupancy")), sort(cat("material")), l0.voxel_size, l0.origin, l0.dims)
 
 
 class _Held:
@@ -571,8 +572,9 @@ def split_volume(volume, n, levels):
     for c0, c1 in balanced_ranges(cnt, n):
         a, b = int(start[c0]), int(start[c1 - 1] + cnt[c1 - 1])
         idx = np.sort(order[a:b])
-        pieces.append(SparseVolume(volume.coords[idx], volume.sggx[idx], volume.coverage[idx], volume.count[idx],
-                                   volume.occupancy[idx], volume.material[idx], voxel_size=volume.voxel_size,
+        take = lambda a: handed(a[idx])
+        pieces.append(SparseVolume(take(volume.coords), take(volume.sggx), take(volume.coverage), take(volume.count),
+                                   take(volume.occupancy), take(volume.material), voxel_size=volume.voxel_size,
                                    origin=volume.origin, dims=volume.dims, orientation=volume.orientation,
                                    voxels_per_block=volume.voxels_per_block))
     return pieces

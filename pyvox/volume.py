@@ -52,6 +52,29 @@ def _ints(a, name, shape, lo, hi, dtype):
     return np.ascontiguousarray(a, dtype=dtype)
 
 
+def _seal(obj, inputs):
+    """Fix ``obj``'s data once it is made: its arrays read-only (a copy first where one is a
+    writeable array the caller passed, or a view of one, so the caller's later writes cannot
+    reach it past the checks), its fields refused by ``__setattr__``. Renders and pyramids
+    derive tables from a level once (``render._TABLES``), so a level must not change."""
+    mine = [a for a in inputs if isinstance(a, np.ndarray) and a.flags.writeable]
+    for name in obj._FIXED:
+        a = obj.__dict__.get(name)
+        if isinstance(a, np.ndarray):
+            if any(np.may_share_memory(a, b) for b in mine):
+                a = a.copy()
+            a.flags.writeable = False
+            obj.__dict__[name] = a
+    obj.__dict__["_sealed"] = True
+
+
+def handed(a):
+    """``a`` (an array nobody else writes) made read-only, so that a volume made from it keeps
+    it without a copy (:func:`_seal` copies the writeable arrays it is given)."""
+    a.flags.writeable = False
+    return a
+
+
 def linear_index(coords, dims):
     """``x + X*(y + Y*z)`` as int64 for (N,3) coords and grid dims (X, Y, Z)."""
     c = np.asarray(coords, dtype=np.int64)
@@ -73,10 +96,29 @@ class LodLevel:
     voxel_size : float, edge of one voxel at this level (world units)
     origin : (3,) float64, world position of voxel (0, 0, 0)'s corner
     dims : (3,) int64, grid size at this level
+
+    A level is fixed once made, as a :class:`pyvox.Mesh` is: its arrays are read-only (copies
+    of the writeable arrays passed in, so a caller's later writes do not reach it) and
+    assigning a field raises ``AttributeError``; make a new level to change one. Renders
+    cache the tables they derive from a level, which this keeps true.
     """
+
+    #: the fields fixed once a level is made (make a new level to change one)
+    _FIXED = ("coords", "lobes", "weights", "coverage", "occupancy", "material", "voxel_size", "origin", "dims")
+
+    def __setattr__(self, name, value):
+        if name in self._FIXED and self.__dict__.get("_sealed"):
+            raise AttributeError("%s.%s is fixed once it is made (renders cache what they derive from it): make a "
+                                 "new %s" % (type(self).__name__, name, type(self).__name__))
+        object.__setattr__(self, name, value)
 
     def __init__(self, coords, lobes, weights, coverage, occupancy=None, material=None,
                  voxel_size=1.0, origin=(0.0, 0.0, 0.0), dims=None):
+        inputs = (coords, lobes, weights, coverage, occupancy, material, origin, dims)
+        self._init(coords, lobes, weights, coverage, occupancy, material, voxel_size, origin, dims)
+        _seal(self, inputs)
+
+    def _init(self, coords, lobes, weights, coverage, occupancy, material, voxel_size, origin, dims):
         coords = np.asarray(coords)
         _check(coords.ndim == 2 and coords.shape[1] == 3, "coords must be (N, 3), got %s" % (coords.shape,))
         n = coords.shape[0]
@@ -128,6 +170,7 @@ class LodLevel:
         lev.occupancy, lev.material, lev.voxel_size = occupancy, material, float(voxel_size)
         lev.origin = np.asarray(origin, dtype=np.float64).reshape(3)
         lev.dims = np.asarray(dims, dtype=np.int64).reshape(3)
+        _seal(lev, (origin, dims))
         return lev
 
     @property
@@ -178,12 +221,17 @@ class SparseVolume(LodLevel):
         meshes (normals) and curves (tangents); the material id tells which)
     stats : dict, how the volume was made
 
-    Voxels are re-sorted by linear index when not already sorted; duplicates raise.
+    Voxels are re-sorted by linear index when not already sorted; duplicates raise. The
+    arrays and the fields above are fixed once made (:class:`LodLevel`); ``stats``,
+    ``block_mask`` and ``voxels_per_block`` are not.
     """
+
+    _FIXED = LodLevel._FIXED + ("count", "orientation")
 
     def __init__(self, coords, sggx, coverage, count=None, occupancy=None, material=None,
                  voxel_size=1.0, origin=(0.0, 0.0, 0.0), dims=None, orientation="normals",
                  voxels_per_block=None, block_mask=None, stats=None):
+        inputs = (coords, sggx, coverage, count, occupancy, material, origin, dims)
         coords = np.asarray(coords)
         _check(coords.ndim == 2 and coords.shape[1] == 3, "coords must be (N, 3), got %s" % (coords.shape,))
         _check(np.issubdtype(coords.dtype, np.integer) or coords.size == 0, "coords must be integers")
@@ -193,8 +241,8 @@ class SparseVolume(LodLevel):
         if n:
             _finite(sggx, "sggx")  # LodLevel checks the rows
         _check(orientation in ("normals", "tangents", "mixed"), "orientation must be 'normals', 'tangents' or 'mixed', got %r" % (orientation,))
-        super().__init__(coords, sggx[:, None, :], np.ones((n, 1), np.float32), coverage, occupancy,
-                         material, voxel_size, origin, dims)
+        self._init(coords, sggx[:, None, :], np.ones((n, 1), np.float32), coverage, occupancy,
+                   material, voxel_size, origin, dims)
         self.count = (_ints(count, "count", (n,), 0, 2**32 - 1, np.uint32) if count is not None
                       else np.ones(n, np.uint32))
         key = linear_index(self.coords, self.dims)
@@ -208,6 +256,7 @@ class SparseVolume(LodLevel):
         self.voxels_per_block = voxels_per_block
         self.block_mask = block_mask
         self.stats = dict(stats or {})
+        _seal(self, inputs)
 
     @classmethod
     def trusted(cls, coords, sggx, coverage, count, occupancy, material, voxel_size, origin, dims,
@@ -224,6 +273,7 @@ class SparseVolume(LodLevel):
         vol.dims = np.asarray(dims, dtype=np.int64).reshape(3)
         vol.orientation, vol.voxels_per_block, vol.block_mask = orientation, voxels_per_block, block_mask
         vol.stats = dict(stats or {})
+        _seal(vol, (origin, dims))
         return vol
 
     @property
@@ -349,6 +399,8 @@ def load(path):
             data = {k: z[k] for k in z.files if k != "__meta__"}
         except (ValueError, zipfile.BadZipFile, EOFError, OSError, KeyError, zlib.error) as exc:
             raise ValueError("%s is truncated or corrupt: %s" % (path, exc)) from exc
+    for a in data.values():  # the file's own arrays: the volume keeps them without a copy
+        a.flags.writeable = False
     if not isinstance(meta, dict):
         raise ValueError("%s is not a pyvox file (its __meta__ is not a record)" % path)
     if meta.get("version") != FORMAT_VERSION:

@@ -359,7 +359,10 @@ def test15_bad_input(rs):
     # for a volume changed after it was made
     with pytest.raises(ValueError, match="orientation data at voxel 5"):
         SparseVolume(vol.coords, S, vol.coverage)
-    changed = SparseVolume(vol.coords, vol.sggx, vol.coverage)
+    changed = SparseVolume(vol.coords, vol.sggx.copy(), vol.coverage)
+    with pytest.raises(ValueError, match="read-only"):  # a volume's arrays are fixed once made
+        changed.lobes[7, 0] = 0.0
+    changed.lobes.flags.writeable = True  # one forced open is still checked where it is used
     changed.lobes[7, 0] = 0.0
     with pytest.raises(ValueError, match="orientation data at voxel 7"):
         build(changed)
@@ -492,3 +495,44 @@ def test34_refit_exact_is_the_limit_of_fit():
     assert np.array_equal(out[1, 2], [1.0, 1.0, 1.0, 0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="weights"):
         sggx.refit_exact(batch, wb[:, :, :2])
+
+
+def test35_levels_are_fixed_once_made(tmp_path):
+    # render caches the tables it derives from a level (render._TABLES): a volume moved or
+    # edited after its first render used to render as it was. Its arrays are read-only now,
+    # copies of the caller's writeable ones (a later write to those used to reach the volume
+    # past its checks: coverage 5 taken), and its fields are refused by assignment.
+    c = np.array([[x, y, z] for x in range(4) for y in range(4) for z in range(4)])
+    S = np.tile(np.float32([1, 1, 1, 0, 0, 0]), (64, 1))
+    cov = np.full((64, 3), 0.5, np.float32)
+    vol = SparseVolume(c, S, cov)
+    cov[:] = 5.0
+    S[:] = 0.0
+    assert np.all(vol.coverage == 0.5) and np.all(vol.sggx[:, 0] == 1)
+    for name, value in (("origin", np.ones(3)), ("voxel_size", 0.25), ("coverage", cov), ("count", vol.count),
+                        ("orientation", "tangents"), ("dims", vol.dims)):
+        with pytest.raises(AttributeError, match="%s is fixed" % name):
+            setattr(vol, name, value)
+    for a in (vol.coords, vol.lobes, vol.weights, vol.coverage, vol.occupancy, vol.material, vol.count,
+              vol.origin, vol.dims, vol.sggx):
+        with pytest.raises(ValueError, match="read-only"):
+            a[...] = 0
+    vol.stats["note"] = 1           # how it was made, and the block list, stay the caller's
+    vol.block_mask = None
+    pyr = pyvox.build_lod(vol, levels=1, progress=False)
+    lev = pyr.levels[1]
+    with pytest.raises(AttributeError, match="LodLevel.origin is fixed"):
+        lev.origin = np.zeros(3)
+    with pytest.raises(ValueError, match="read-only"):
+        lev.weights[0] = 1.0
+    # a level made from arrays the caller keeps writing
+    lobes, w = lev.lobes.copy(), lev.weights.copy()
+    mine = LodLevel(lev.coords, lobes, w, lev.coverage)
+    lobes[:] = 0.0
+    assert np.array_equal(mine.lobes, lev.lobes)
+    # a loaded volume's arrays are read-only too, a voxelized one's as well
+    vol.save(tmp_path / "v.npz")
+    back = load(tmp_path / "v.npz")
+    assert not back.coverage.flags.writeable and np.array_equal(back.coverage, vol.coverage)
+    vox = pyvox.voxelize(pyvox.Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]]), resolution=8, progress=False)
+    assert not vox.sggx.flags.writeable and not vox.coords.flags.writeable
