@@ -112,7 +112,8 @@ def _cmd_render(args):
     env = _env_arg(args.env)
     lod = _lod_arg(args.lod)
     vol = load(args.input)
-    cam = Camera.frame(vol, direction=_float_or_triple(args.direction, "--direction"), fov=args.fov,
+    up = None if args.up is None else _float_or_triple(args.up, "--up")
+    cam = Camera.frame(vol, direction=_float_or_triple(args.direction, "--direction"), up=up, fov=args.fov,
                        width=args.width, height=args.width if args.height is None else args.height)
     img = render(vol, cam, spp=args.spp, lod=lod, phase=args.phase,
                  albedo=_float_or_triple(args.albedo, "--albedo"), env=env, density_scale=args.density_scale,
@@ -349,6 +350,7 @@ def build_parser():
     r.add_argument("--height", type=int, default=None, help="image height in pixels (default: --width)")
     r.add_argument("--fov", type=float, default=40.0, help="vertical field of view, degrees")
     r.add_argument("--direction", default="0.4,0.5,1", help="camera direction from the centre, x,y,z")
+    r.add_argument("--up", default=None, help="camera up, x,y,z (default +y; -z for a view from straight above)")
     r.add_argument("--phase", default="specular", help="specular, diffuse, fiber or isotropic")
     from .render import FIBER_ROUGHNESS
     r.add_argument("--fiber-roughness", type=float, default=FIBER_ROUGHNESS,

@@ -385,8 +385,20 @@ class Curves:
                       _stored=True)
 
     def subset(self, curve_ids):
-        """A new Curves holding the listed curves, in that order."""
-        ids = np.asarray(curve_ids, dtype=np.int64).reshape(-1)
+        """A new Curves holding the listed curves, in that order.
+
+        Parameters
+        ----------
+        curve_ids : (k,) int curve indices, or an (n_curves,) bool mask
+        """
+        raw = np.asarray(curve_ids)
+        if raw.dtype == bool:
+            if raw.shape != (self.n_curves,):
+                raise ValueError("a bool curve mask must have shape (%d,), got %s" % (self.n_curves, raw.shape))
+            raw = np.flatnonzero(raw)
+        elif raw.size and not np.issubdtype(raw.dtype, np.integer):
+            raise TypeError("curve_ids must be integers or a bool mask, got dtype %s" % raw.dtype)
+        ids = raw.astype(np.int64).reshape(-1)
         if ids.size and (ids.min() < 0 or ids.max() >= self.n_curves):
             raise ValueError("curve id %d out of range 0..%d" % (int(ids[(ids < 0) | (ids >= self.n_curves)][0]),
                                                                  self.n_curves - 1))

@@ -110,7 +110,7 @@ class Camera:
         return 2.0 * self.tan_half / self.height
 
     @classmethod
-    def frame(cls, volume, direction=(0.4, 0.5, 1.0), up=(0.0, 1.0, 0.0), fov=40.0, width=256, height=256,
+    def frame(cls, volume, direction=(0.4, 0.5, 1.0), up=None, fov=40.0, width=256, height=256,
               margin=1.05):
         """A camera that looks at the centre of ``volume``'s box from ``direction``.
 
@@ -121,7 +121,9 @@ class Camera:
         ----------
         volume : SparseVolume, LodLevel or LodPyramid (its level 0 sets the box)
         direction : (3,) float, from the centre towards the camera (normalised here)
-        up, fov, width, height : as :class:`Camera`
+        up : (3,) float or None; None is +y, or -z / +z for a view straight down / up (along
+            +-y, where +y cannot be up), so that a top view frames as a plan with +z down
+        fov, width, height : as :class:`Camera`
         margin : float, the bounding sphere's radius factor (< 1 crops the corners)
 
         Returns
@@ -137,6 +139,8 @@ class Camera:
         if np.linalg.norm(d) == 0:
             raise ValueError("direction must be non-zero")
         d = d / np.linalg.norm(d)
+        if up is None:
+            up = (0.0, 1.0, 0.0) if np.linalg.norm(np.cross(d, (0.0, 1.0, 0.0))) > 1e-6 else (0.0, 0.0, -np.sign(d[1]))
         half = math.radians(float(fov)) / 2.0
         if not 0.0 < half < math.pi / 2:
             raise ValueError("camera fov must lie in (0, 180) degrees, got %r" % fov)

@@ -158,6 +158,9 @@ class LodLevel:
         if dims is None:
             dims = coords.max(axis=0).astype(np.int64) + 1 if n else np.ones(3, np.int64)
         self.dims = _ints(np.asarray(dims).reshape(-1), "dims", (3,), 1, 2**31 - 1, np.int64)
+        cells = int(self.dims[0]) * int(self.dims[1]) * int(self.dims[2])
+        _check(cells < 2**63, "dims %s hold %d cells, past the int64 linear index x + X (y + Y z) that orders "
+               "voxels (at most 2^63 - 1; voxelize's grids reach 2^48)" % (self.dims.tolist(), cells))
         _check(n == 0 or (coords.min() >= 0 and np.all(coords.max(axis=0) < self.dims)),
                "coords must lie in [0, dims)")
 
@@ -191,11 +194,17 @@ class LodLevel:
 
 def check_sggx_rows(S, where=None, subject="volume has no valid orientation data"):
     """A ValueError naming the first row of ``S`` (N, 6) (xx, yy, zz, xy, xz, yz) that is not
-    an SGGX matrix: zero, a negative diagonal, or a 2x2 minor below zero (float32 slack).
-    ``where(i)`` names row i in the message (default ``"voxel i"``), after ``subject``."""
-    xx, yy, zz, xy, xz, yz = np.ascontiguousarray(np.asarray(S).T)   # rows: contiguous, fast ops
-    bad = ~(xx + yy + zz > 0) | (xx < 0) | (yy < 0) | (zz < 0) | (xy * xy > xx * yy * (1 + 1e-5) + 1e-12) \
-        | (xz * xz > xx * zz * (1 + 1e-5) + 1e-12) | (yz * yz > yy * zz * (1 + 1e-5) + 1e-12)
+    an SGGX matrix: zero, a negative diagonal, a 2x2 minor below zero, or a determinant below
+    zero (float32 slack: ``-1e-5 tr^3``; with the minors and the diagonal this is Sylvester's
+    test for a positive semi-definite matrix, which the minors alone are not: [1, 1, 1, 0.9,
+    0.9, -0.9] has an eigenvalue -0.8). ``where(i)`` names row i in the message (default
+    ``"voxel i"``), after ``subject``."""
+    xx, yy, zz, xy, xz, yz = np.ascontiguousarray(np.asarray(S, dtype=np.float64).T)   # rows: contiguous, fast ops
+    tr = xx + yy + zz
+    det = xx * (yy * zz - yz * yz) - xy * (xy * zz - yz * xz) + xz * (xy * yz - yy * xz)
+    bad = ~(tr > 0) | (xx < 0) | (yy < 0) | (zz < 0) | (xy * xy > xx * yy * (1 + 1e-5) + 1e-12) \
+        | (xz * xz > xx * zz * (1 + 1e-5) + 1e-12) | (yz * yz > yy * zz * (1 + 1e-5) + 1e-12) \
+        | (det < -1e-5 * tr * tr * tr)
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
         at = where(i) if where is not None else "voxel %d" % i

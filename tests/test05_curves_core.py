@@ -207,6 +207,14 @@ def test_subset_and_concatenate_round_trip(rs):
     assert c.subset([4]).n_points == c.counts[4]
     with pytest.raises(ValueError, match="curve id 9 out of range"):
         c.subset([9])
+    # a bool mask picks the curves it marks (it was cast to ids 0 and 1, silently)
+    mask = np.zeros(9, bool)
+    mask[[2, 3, 7]] = True
+    assert c.subset(mask) == c.subset([2, 3, 7])
+    with pytest.raises(ValueError, match="mask must have shape"):
+        c.subset(mask[:5])
+    with pytest.raises(TypeError, match="integers or a bool mask"):
+        c.subset([1.7])
 
 
 def _many_curves(rs, ends):

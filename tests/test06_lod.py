@@ -355,6 +355,13 @@ def test15_bad_input(rs):
     S[5] = [1, 1, 1, 2, 0, 0]   # not positive semi-definite
     with pytest.raises(ValueError, match="voxel 5"):
         build(SparseVolume(vol.coords, S, vol.coverage))
+    with pytest.raises(ValueError, match="int64 linear index"):  # keys would wrap (false duplicates, wrong order)
+        SparseVolume([[0, 0, 0], [0, 0, 2**21]], [[1, 1, 1, 0, 0, 0]] * 2, [[1, 1, 1]] * 2, dims=(2**22,) * 3)
+    assert len(SparseVolume([[0, 0, 0], [0, 0, 2**20]], [[1, 1, 1, 0, 0, 0]] * 2, [[1, 1, 1]] * 2, dims=(2**21 - 1,) * 3)) == 2
+    S[5] = [1, 1, 1, 0.9, 0.9, -0.9]   # every 2x2 minor >= 0, an eigenvalue -0.8: the determinant tells
+    with pytest.raises(ValueError, match="voxel 5.*semi-definite"):
+        SparseVolume(vol.coords, S, vol.coverage)
+    S[5] = [1, 1, 1, 2, 0, 0]
     # refused where the volume is made (it used to be taken, and fail only here), and here
     # for a volume changed after it was made
     with pytest.raises(ValueError, match="orientation data at voxel 5"):

@@ -40,6 +40,16 @@ def test01_camera_basis_and_frame(blob16):
         fy = (v @ cam.up) / depth / cam.tan_half
         assert np.all(np.abs(fx) < 1) and np.all(np.abs(fy) < 1)
         assert max(np.abs(fx).max(), np.abs(fy).max()) > 0.5  # and fills a good part of it
+    # straight down or up (+y cannot be up there; it raised): a plan, +z down the image when
+    # looking down; an explicit up parallel to the view still raises
+    top = pyvox.Camera.frame(blob16, direction=(0, 1, 0))
+    np.testing.assert_allclose(top.forward, [0, -1, 0], atol=1e-12)
+    np.testing.assert_allclose(top.up, [0, 0, -1], atol=1e-12)
+    bottom = pyvox.Camera.frame(blob16, direction=(0, -2, 0))
+    np.testing.assert_allclose(bottom.up, [0, 0, 1], atol=1e-12)
+    assert np.array_equal(pyvox.Camera.frame(blob16).origin, pyvox.Camera.frame(blob16, up=(0, 1, 0)).origin)
+    with pytest.raises(ValueError, match="parallel"):
+        pyvox.Camera.frame(blob16, direction=(0, 1, 0), up=(0, 1, 0))
 
 
 @pytest.mark.parametrize("kwargs,match", [
@@ -354,6 +364,17 @@ def test09_cli_render(tmp_path, blob16):
     assert sq.returncode == 0, sq.stderr
     assert pyvox.read_image(out).shape == (9, 9, 4)
     assert sorted(os.listdir(tmp_path)) == ["blob.npz", "out.exr"]
+    # a top view from the command line, and --up
+    top = subprocess.run(cmd[:7] + ["--spp", "1", "--width", "9", "--quiet", "--direction", "0,1,0"],
+                         capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert top.returncode == 0, top.stderr
+    cam = pyvox.Camera.frame(pyr, direction=(0, 1, 0), width=9, height=9)
+    np.testing.assert_array_equal(pyvox.read_image(out), pyvox.render(pyr, cam, spp=1, progress=False))
+    side = subprocess.run(cmd[:7] + ["--spp", "1", "--width", "9", "--quiet", "--up", "1,0,0"],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert side.returncode == 0, side.stderr
+    cam = pyvox.Camera.frame(pyr, up=(1, 0, 0), width=9, height=9)
+    np.testing.assert_array_equal(pyvox.read_image(out), pyvox.render(pyr, cam, spp=1, progress=False))
     # any OSError is a user's error, said in one line (a folder given as input, an output
     # under a file): exit 2, no traceback
     for inp, outp in ((str(tmp_path), str(tmp_path / "y.exr")), (str(src), str(src / "sub.png"))):
