@@ -204,12 +204,13 @@ def _cmd_voxelize(args):
     client = None
     try:
         _check_output(args.output)  # before the work, not after it
+        budget = _mib(args.memory_budget)
         prims = [load_primitives(p, args.curve_radius) for p in args.input]
         client = client_from_args(args)  # --scheduler: one task per shard on the Dask cluster
         vol = voxelize(prims if len(prims) > 1 else prims[0], resolution=args.resolution,
                        voxels_per_block=args.voxels_per_block, sampling_rate=args.rate,
                        orientation=args.orientation, conservative=args.conservative, device=args.device,
-                       memory_budget=_mib(args.memory_budget),
+                       memory_budget=budget,
                        progress=not args.quiet, seed=args.seed, client=client,
                        subdivisions=args.subdivisions, shard_spans=args.shard_spans)
         vol.save(args.output)
@@ -233,12 +234,14 @@ def _cmd_voxelize(args):
 
 
 def _mib(x):
-    """--memory-budget MiB -> bytes (None: the default); 0 or a non-finite value is left to
-    voxelize's check, which names it."""
+    """--memory-budget MiB -> bytes (None: the default); named in MiB where it is below
+    voxelize's 1 MiB (whose check speaks bytes) or not finite."""
     import math
     if x is None:
         return None
-    return int(x * 2**20) if math.isfinite(x) else x
+    if not (math.isfinite(x) and x >= 1):
+        raise ValueError("--memory-budget is in MiB and must be a finite number >= 1, got %r" % (x,))
+    return int(x * 2**20)
 
 
 def _check_output(path):

@@ -358,6 +358,8 @@ class Curves:
         -------
         Curves
         """
+        _check(isinstance(points_per_segment, (int, np.integer)) and not isinstance(points_per_segment, (bool, np.bool_)),
+               "points_per_segment must be an integer, got %r" % (points_per_segment,))
         k = int(points_per_segment)
         _check(k >= 1, "points_per_segment must be >= 1, got %r" % points_per_segment)
         idx, curve = self.segments()
@@ -412,6 +414,9 @@ class Curves:
         """Join Curves with the same ``ends`` into one (normals kept only if all have them)."""
         parts = list(parts)
         _check(parts, "concatenate needs at least one Curves")
+        bad = next((i for i, c in enumerate(parts) if not isinstance(c, Curves)), None)
+        if bad is not None:
+            raise TypeError("concatenate joins Curves; parts[%d] is a %s" % (bad, type(parts[bad]).__name__))
         _check(len({c.ends for c in parts}) == 1, "cannot join curves with different ends modes")
         normals = None
         if all(c.normals is not None for c in parts):

@@ -122,6 +122,10 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
     bad = set(lod_options) - {"max_lobes", "samples", "bins", "distance", "tolerance", "mass"}
     if bad:
         raise ValueError("lod_options takes max_lobes, samples, bins, distance, tolerance, mass; got %s" % sorted(bad))
+    from .lod import check_options
+    for method in methods:  # before the voxelization, not after it
+        for density in densities:
+            check_options(levels, method, density=density, seed=seed, dims=[resolution], **lod_options)
     say = log or (lambda *a: None)
 
     t0 = time.perf_counter()

@@ -107,11 +107,21 @@ def check_params(volume, levels, method, max_lobes, samples, bins, distance, tol
     if len(volume) == 0:
         raise ValueError("volume has no voxels")
     check_sggx_rows(volume.sggx)  # a volume made with SparseVolume.trusted, or changed after it was made
-    top = max_levels(volume.dims)
+    return check_options(levels, method, max_lobes, samples, bins, distance, tolerance, density, seed, mass,
+                         dims=volume.dims)
+
+
+def check_options(levels=3, method="sggxh", max_lobes=3, samples=32, bins=16, distance="histogram", tolerance=None,
+                  density="projection", seed=0, mass="count_coverage", dims=None):
+    """:func:`check_params` without a volume: what can be told before one is made (``pyvox
+    compare`` and ``demo`` check their LoD options before they voxelize). ``dims`` (3,) int,
+    or the longest axis alone (a resolution), bounds ``levels``."""
     levels = _int(levels, "levels", 1)
-    if levels > top:
-        raise ValueError("levels=%d is beyond what the resolution allows: dims %s halve to one voxel "
-                         "after %d levels" % (levels, tuple(int(d) for d in volume.dims), top))
+    if dims is not None:
+        top = max_levels(dims)
+        if levels > top:
+            raise ValueError("levels=%d is beyond what the resolution allows: dims %s halve to one voxel "
+                             "after %d levels" % (levels, tuple(int(d) for d in np.atleast_1d(dims)), top))
     if method not in METHODS:
         raise ValueError("method must be one of %s, got %r" % (METHODS, method))
     if distance not in DISTANCES:
@@ -308,7 +318,10 @@ def sample_ndf(S, n, key, sampler="builder"):
     if not np.all(np.isfinite(S)):
         raise ValueError("S holds NaN or Inf")
     check_sggx_rows(S, lambda i: "lobe %d" % i, "sample_ndf takes SGGX matrices")
-    key = np.ascontiguousarray(np.broadcast_to(np.asarray(key, dtype=np.uint32), (S.shape[0], 2)))
+    k = np.asarray(key)
+    if k.size and (not np.issubdtype(k.dtype, np.integer) or k.min() < 0 or k.max() > 2**32 - 1):
+        raise ValueError("key must hold integers in [0, 2^32), got dtype %s in [%s, %s]" % (k.dtype, k.min(), k.max()))
+    key = np.ascontiguousarray(np.broadcast_to(k.astype(np.uint32), (S.shape[0], 2)))
     n = _int(n, "n", 1, 1 << 24)
     out = ext().lod_sample(S, key, n, SAMPLERS.index(sampler))
     return out[0] if single else out

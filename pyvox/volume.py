@@ -439,4 +439,7 @@ def load(path):
         raise ValueError("%s holds malformed records: %s" % (path, exc)) from exc
     except ValueError as exc:  # the volume's own checks: name the file they read
         raise ValueError("%s: %s" % (path, exc)) from exc
+    if meta.get("kind") == "curves":
+        raise ValueError("%s holds curves (Curves.save), not a volume: pyvox.load reads volumes and pyramids; "
+                         "voxelize it first (pyvox.Curves.load, then pyvox.voxelize, or pyvox voxelize)" % path)
     raise ValueError("%s holds an unknown kind %r" % (path, meta.get("kind")))

@@ -885,6 +885,10 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
            "shard_spans must be an integer >= 1, got %r" % (shard_spans,))
     if blocks is not None and shard_spans is not None:
         raise ValueError("shard_spans and blocks exclude each other: a block range is one pass")
+    if subdivisions is not None and items and not any(isinstance(p, Curves) for p in items):
+        import warnings
+        warnings.warn("subdivisions applies to curves only; this scene has none (it has no effect)",
+                      RuntimeWarning, stacklevel=2)
     if blocks is None and items and all(isinstance(p, Curves) for p in items):
         if sum(p.n_segments for p in items) > limit:
             return vc.voxelize_shards(items, resolution, voxels_per_block, sampling_rate, orientation, conservative,

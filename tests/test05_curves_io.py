@@ -234,3 +234,22 @@ def test_an_obj_of_faces_and_polylines_says_what_it_leaves_out(tmp_path):
     with pytest.warns(UserWarning, match="1 faces are not curves") as rec:
         c = curve_io.load(p, radius=0.01)
     assert c.n_curves == 1 and rec[0].filename == __file__  # the warning points at the caller
+
+
+def test_curves_rough_edges_say_what_is_wrong(tmp_path, rs):
+    # (helper-29's hunt) a curves file given where a volume belongs, a non-integer resample
+    # count (2.5 was taken as 2, True as 1), a non-Curves part of a concatenation
+    import pyvox
+    c = Curves(rs.random((12, 3)), [4, 4, 4], 0.01)
+    c.save(tmp_path / "c.npz")
+    with pytest.raises(ValueError, match="holds curves.*voxelize it first"):
+        pyvox.load(tmp_path / "c.npz")
+    for bad in (2.5, True):
+        with pytest.raises(ValueError, match="points_per_segment must be an integer"):
+            c.resample(bad)
+    assert c.resample(np.int64(2)) == c.resample(2)
+    with pytest.raises(TypeError, match=r"parts\[1\] is a int"):
+        Curves.concatenate([c, 5])
+    quad = pyvox.Mesh(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0]], float), np.array([[0, 1, 2]]))
+    with pytest.warns(RuntimeWarning, match="subdivisions applies to curves only"):
+        pyvox.voxelize(quad, resolution=8, subdivisions=4, progress=False)

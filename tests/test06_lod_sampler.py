@@ -119,3 +119,9 @@ def test07_bad_input():
         lod.sample_ndf([np.nan, 1, 1, 0, 0, 0], 10, [0, 0])
     with pytest.raises(ValueError, match="n must be"):
         lod.sample_ndf([1, 1, 1, 0, 0, 0], 0, [0, 0])
+
+
+def test_sample_ndf_names_a_bad_key():
+    for key in ((-1, 0), (2**32, 0), (0.5, 1)):
+        with pytest.raises(ValueError, match="key must hold integers"):
+            lod.sample_ndf([1, 1, 1, 0, 0, 0], 4, key)

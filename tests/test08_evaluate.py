@@ -323,6 +323,22 @@ def test_compare_bad_input():
         evaluate.compare("fabric-mesh", lod_options={"colour": 1}, **TINY)
 
 
+def test_compare_checks_its_lod_options_before_it_voxelizes(monkeypatch):
+    # levels past the resolution, an unknown distance or mass were found after the scene was
+    # voxelized (minutes on a real scene); demo runs through compare
+    import sys
+    def boom(*a, **k):
+        raise AssertionError("voxelized before the options were checked")
+    monkeypatch.setattr(sys.modules["pyvox.voxelize"], "voxelize", boom)
+    for kw, what in ((dict(levels=9), "levels=9 is beyond"), (dict(lod_options={"distance": "kl"}), "distance"),
+                     (dict(lod_options={"mass": "foo"}), "mass"), (dict(lod_options={"max_lobes": 0}), "max_lobes"),
+                     (dict(lod_options={"tolerance": -1.0}), "tolerance")):
+        with pytest.raises(ValueError, match=what):
+            evaluate.compare("fabric-mesh", **dict(TINY, **kw))
+    with pytest.raises(AssertionError, match="voxelized before"):   # and good options reach it
+        evaluate.compare("fabric-mesh", **dict(TINY, levels=5))
+
+
 def test_cli_compare_json(tmp_path):
     from pyvox.cli import main
     path = str(tmp_path / "t.json")
@@ -364,6 +380,8 @@ def test_cli_user_errors_in_one_line_before_the_work(tmp_path, capsys, monkeypat
          "--env nosuch.exr: no such image file"),
         (["render", str(tmp_path / "none.npz"), "-o", str(tmp_path / "o.exr"), "--lod", "abc"], "--lod must be"),
         (["lod", str(tmp_path / "none.npz"), "-o", str(tmp_path / "o.txt")], "must be a .npz"),
+        (["voxelize", str(tmp_path / "none.obj"), "-o", str(tmp_path / "v.npz"), "--memory-budget", "0.5"],
+         "--memory-budget is in MiB"),  # it was said in bytes, after the mesh was read
     ]
     for argv, said in cases:
         capsys.readouterr()
