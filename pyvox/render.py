@@ -502,12 +502,17 @@ def _albedo(albedo, levels):
     a = np.asarray(albedo, dtype=np.float64)
     if a.ndim == 0 or a.shape == (3,):
         table = _rgb(a, "albedo")[None, :]
+        if a.ndim == 1 and len(set(a.tolist())) > 1 and any(len(lev) and int(lev.material.max()) == 2 for lev in levels):
+            import warnings
+            warnings.warn("albedo %s is read as one RGB colour for every voxel, though the volume's material ids "
+                          "are 0, 1, 2: a grey albedo per material is a (3, 1) table (np.reshape(albedo, (3, 1)))"
+                          % (a.tolist(),), RuntimeWarning, stacklevel=3)
     elif a.ndim == 1:
         table = np.repeat(a[:, None], 3, axis=1)
-    elif a.ndim == 2 and a.shape[1] == 3:
-        table = a
+    elif a.ndim == 2 and a.shape[1] in (1, 3):
+        table = np.repeat(a, 3 // a.shape[1], axis=1)
     else:
-        raise ValueError("albedo must be a number, an RGB triple or a table (M,) / (M, 3) per material id, "
+        raise ValueError("albedo must be a number, an RGB triple or a table (M,) / (M, 1) / (M, 3) per material id, "
                          "got shape %s" % (a.shape,))
     if table.shape[0] < 1 or not np.all(np.isfinite(table)) or np.any(table < 0) or np.any(table > 1):
         raise ValueError("albedo values must lie in [0, 1]")
@@ -616,7 +621,8 @@ def render(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, env
     phase : {"specular", "diffuse", "fiber", "isotropic"}. SGGX microflake phases use the
         lobes as flake normals; tangent volumes are converted (:func:`convert_lobes`).
         "fiber" draws a tangent from the lobe and scatters on its cone (pv/medium.h).
-    albedo : float, RGB triple, or (M,) / (M, 3) table indexed by material id
+    albedo : float, RGB triple, or (M,) / (M, 1) / (M, 3) table indexed by material id (three numbers
+        are one RGB colour; a grey albedo per material of three materials is (3, 1): it warns)
     env : float, RGB triple, (H, W, 3) lat-long radiance array, or an image path
     sun : None, dict(direction, angular_radius (degrees), color (irradiance RGB)), or that triple
     density_scale : float >= 0, multiplies every extinction

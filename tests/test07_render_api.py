@@ -403,3 +403,22 @@ def test09_cli_sigterm_during_a_write_leaves_no_temporary(tmp_path, blob16):
     assert p.returncode == 143, p.stderr
     assert out.read_bytes() == b"old"
     assert sorted(os.listdir(tmp_path)) == ["blob.npz", "out.exr"]
+
+
+def test10_three_albedo_numbers_for_three_materials_warn(blob16):
+    # a (3,) albedo is an RGB colour; on a volume of material ids 0, 1, 2 a user may have meant
+    # one grey per material, which is the (3, 1) table (new): it warns, and the table renders
+    mat = (np.arange(len(blob16)) % 3).astype(np.uint32)
+    vol = pyvox.SparseVolume(blob16.coords, blob16.sggx, blob16.coverage, material=mat)
+    cam = pyvox.Camera.frame(vol, width=8, height=8)
+    with pytest.warns(RuntimeWarning, match="one RGB colour"):
+        rgb = pyvox.render(vol, cam, spp=2, albedo=[0.1, 0.5, 0.9], progress=False)
+    grey = pyvox.render(vol, cam, spp=2, albedo=[[0.1], [0.5], [0.9]], progress=False)
+    np.testing.assert_array_equal(grey, pyvox.render(vol, cam, spp=2, albedo=[[0.1] * 3, [0.5] * 3, [0.9] * 3],
+                                                     progress=False))
+    assert not np.array_equal(rgb, grey)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        pyvox.render(vol, cam, spp=1, albedo=[0.5, 0.5, 0.5], progress=False)   # a grey triple: no doubt
+        pyvox.render(blob16, cam, spp=1, albedo=[0.1, 0.5, 0.9], progress=False)  # one material
