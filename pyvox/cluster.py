@@ -309,7 +309,8 @@ def _empty_levels(vol, p):
     for _ in range(p["levels"]):
         dims, h = (dims + 1) // 2, h * 2.0
         out.append(LodLevel(np.zeros((0, 3), np.int32), np.zeros((0, K, 6), np.float32), np.zeros((0, K), np.float32),
-                            np.zeros((0, 3), np.float32), voxel_size=h, origin=vol.origin, dims=dims))
+                            np.zeros((0, 3), np.float32), voxel_size=h, origin=vol.origin, dims=dims,
+                            orientation="normals" if vol.orientation == "mixed" else None))
     return out
 
 
@@ -388,7 +389,7 @@ def merge_volumes(parts, stats=None):
     v0 = parts[0]
     for i, v in enumerate(parts[1:], start=1):
         same = (np.array_equal(v.dims, v0.dims) and v.voxel_size == v0.voxel_size and np.array_equal(v.origin, v0.origin)
-                and v.orientation == v0.orientation)
+                and v.orientation == v0.orientation and v.tangent_materials == v0.tangent_materials)
         if not same:
             raise ValueError("shard %d has another grid (dims %s, voxel size %r) than shard 0 (dims %s, voxel size %r): "
                              "do all workers run the same pyvox?" % (i, v.dims.tolist(), v.voxel_size, v0.dims.tolist(),
@@ -396,7 +397,8 @@ def merge_volumes(parts, stats=None):
     cat = lambda name: handed(np.concatenate([getattr(v, name) for v in parts]))
     return SparseVolume(cat("coords"), cat("sggx"), cat("coverage"), cat("count"), cat("occupancy"), cat("material"),
                         voxel_size=v0.voxel_size, origin=v0.origin, dims=v0.dims, orientation=v0.orientation,
-                        voxels_per_block=v0.voxels_per_block, block_mask=v0.block_mask, stats=stats)
+                        voxels_per_block=v0.voxels_per_block, block_mask=v0.block_mask, stats=stats,
+                        tangent_materials=v0.tangent_materials)
 
 
 def _merge_level(parts):
@@ -409,7 +411,8 @@ def _merge_level(parts):
         raise ValueError("LoD shards overlap: a coarse voxel came from two shards")
     sort = lambda a: handed(a[order])
     return LodLevel(sort(coords), sort(cat("lobes")), sort(cat("weights")), sort(cat("coverage")),
-                    sort(cat("occupancy")), sort(cat("material")), l0.voxel_size, l0.origin, l0.dims)
+                    sort(cat("occupancy")), sort(cat("material")), l0.voxel_size, l0.origin, l0.dims,
+                    l0.orientation)
 
 
 class _Held:
@@ -576,7 +579,8 @@ def split_volume(volume, n, levels):
         pieces.append(SparseVolume(take(volume.coords), take(volume.sggx), take(volume.coverage), take(volume.count),
                                    take(volume.occupancy), take(volume.material), voxel_size=volume.voxel_size,
                                    origin=volume.origin, dims=volume.dims, orientation=volume.orientation,
-                                   voxels_per_block=volume.voxels_per_block))
+                                   voxels_per_block=volume.voxels_per_block,
+                                   tangent_materials=volume.tangent_materials))
     return pieces
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from .fileio import atomic_path, write_text
 from .sggx import refit_exact
-from .render import COVERAGE_MAX, Camera, _albedo, _env, _levels, convert_lobes
+from .render import COVERAGE_MAX, Camera, _albedo, _env, _levels, lobe_map_for, mapped_lobes
 
 __all__ = ["mitsuba", "single_lobes", "write_vol", "dense"]
 
@@ -143,9 +143,7 @@ def mitsuba(volume, folder, camera=None, env=1.0, albedo=0.9, density_scale=1.0,
     sigma = (-np.log1p(-c) / h).mean(axis=1)
     table = _albedo(albedo, [level])
     alb = table[np.minimum(level.material, table.shape[0] - 1) if table.shape[0] > 1 else np.zeros(len(level), int)]
-    lobes = level.lobes
-    if getattr(level, "orientation", "normals") == "tangents":  # the phase reads flake normals
-        lobes = convert_lobes(lobes, "flakes")
+    lobes = mapped_lobes(level, lobe_map_for("specular", level, level))  # the phase reads flake normals
     S = single_lobes(lobes, level.weights)
     lo = level.origin
     size = level.dims * h

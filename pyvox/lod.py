@@ -43,7 +43,7 @@ import os
 import numpy as np
 
 from .native import ext
-from .volume import LodLevel, LodPyramid, SparseVolume, check_sggx_rows, linear_index
+from .volume import LodLevel, LodPyramid, SparseVolume, check_sggx_rows, handed, linear_index
 
 METHODS = ("average", "fit", "sggxh")
 DISTANCES = ("histogram", "sliced", "closed")
@@ -145,6 +145,31 @@ def check_options(levels=3, method="sggxh", max_lobes=3, samples=32, bins=16, di
             "lobe_weight": "count x mean coverage" if mass == "count_coverage" else "count"}
 
 
+def builder_volume(volume):
+    """The leaf volume the builder clusters, and the orientation of the coarse levels it makes.
+
+    A "mixed" volume (meshes and curves) holds flake lobes in some voxels and tangent lobes in
+    others (:meth:`SparseVolume.tangent_voxels`); clustered as they are, a coarse voxel would
+    pool the two. Its tangent lobes are converted to their flake lobes first
+    (:func:`pyvox.render.convert_lobes`, what the specular phase reads), so its coarse levels
+    hold flake lobes alone (orientation "normals"); level 0 stays as it is. Any other volume
+    is clustered as it is (None: the coarse levels describe what level 0 does).
+
+    Returns
+    -------
+    (SparseVolume, None or "normals")
+    """
+    if volume.orientation != "mixed":
+        return volume, None
+    from .render import convert_lobes
+    t = volume.tangent_voxels()
+    S = np.array(volume.sggx)
+    S[t] = convert_lobes(S[t], "flakes")
+    return SparseVolume.trusted(volume.coords, handed(S), volume.coverage, volume.count, volume.occupancy,
+                                volume.material, volume.voxel_size, volume.origin, volume.dims, "normals",
+                                volume.voxels_per_block, volume.block_mask, volume.stats), "normals"
+
+
 def _threads(threads):
     if threads is None:
         try:
@@ -218,7 +243,8 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=32, bins=16
     LodPyramid
         ``levels[0]`` is ``volume``; ``levels[k]`` a :class:`LodLevel` with ``lobes (N, K, 6)
         float32``, ``weights (N, K) float32``, ``coverage (N, 3)``, ``occupancy (N,)``,
-        ``material (N,)``, voxel size ``2**k`` times the leaf's.
+        ``material (N,)``, voxel size ``2**k`` times the leaf's. A "mixed" volume's coarse
+        levels hold flake lobes only (:func:`builder_volume`).
     """
     if client is not None:  # scale-out on Dask: shards of whole coarsest cells, merged per level
         from . import cluster
@@ -232,7 +258,8 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=32, bins=16
     tol = -1.0 if p["tolerance"] is None else p["tolerance"]
     codes = (METHODS.index(method), DISTANCES.index(distance), DENSITIES.index(density))
     out_levels = [volume]
-    cur, mass = volume, leaf_mass(volume, p["mass"])
+    source, coarse = builder_volume(volume)
+    cur, mass = source, leaf_mass(source, p["mass"])
     for k in range(1, p["levels"] + 1):
         pcoords, pkey, order, offsets, octant, pdims = group(cur.coords, cur.dims)
         m = pkey.size
@@ -248,7 +275,7 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=32, bins=16
                 ext().lod_level(ins, outs, p0, p1, *codes, K, p["samples"], p["bins"], tol, p["seed"], k, threads)
                 bar.update(p1 - p0)
         cur = LodLevel.trusted(pcoords, outs[0], outs[1], outs[2], outs[3], outs[4], cur.voxel_size * 2.0,
-                               cur.origin, pdims)
+                               cur.origin, pdims, coarse)
         mass = outs[5]
         out_levels.append(cur)
     return LodPyramid(out_levels, p)

@@ -255,6 +255,40 @@ def mixture_weights(lobes, weights):
 _TABLES = weakref.WeakKeyDictionary()
 
 
+def level_orientation(level, level0):
+    """What ``level``'s lobes describe: its own orientation, or level 0's (``level0``) where it
+    has none ("normals", "tangents" or "mixed"; only level 0 can be "mixed")."""
+    return getattr(level, "orientation", None) or getattr(level0, "orientation", None) or "normals"
+
+
+def lobe_map_for(phase, level, level0):
+    """The conversion ``phase`` needs of ``level``'s lobes: None, "flakes" / "tangents"
+    (:func:`convert_lobes` of every lobe), or "mixed-flakes" / "mixed-tangents" (of a mixed
+    volume's tangent / flake voxels only, :meth:`SparseVolume.tangent_voxels`)."""
+    orientation = level_orientation(level, level0)
+    want = {"specular": "flakes", "diffuse": "flakes", "fiber": "tangents"}.get(phase)
+    if want is None:  # isotropic: no lobe is read
+        return None
+    if orientation == "mixed":
+        return "mixed-" + want
+    have = "tangents" if orientation == "tangents" else "flakes"
+    return None if have == want else want
+
+
+def mapped_lobes(level, lobe_map):
+    """``level.lobes`` converted as :func:`lobe_map_for` says (the level's own array for None)."""
+    if lobe_map is None:
+        return level.lobes
+    if not lobe_map.startswith("mixed-"):
+        return convert_lobes(level.lobes, lobe_map)
+    to = lobe_map[len("mixed-"):]
+    t = level.tangent_voxels()
+    sel = t if to == "flakes" else ~t
+    out = np.array(level.lobes)
+    out[sel] = convert_lobes(out[sel], to)
+    return out
+
+
 def _local(c):
     """(n,) int64 index x + 8 (y + 8 z) of each (n, 3) cell among its parent's 8^3."""
     c = c & (BLOCK - 1)
@@ -315,7 +349,7 @@ def level_tables(level, density_mode="directional", lobe_map=None, phase="specul
     ----------
     level : LodLevel or SparseVolume
     density_mode : {"directional", "isotropic"}
-    lobe_map : None, "flakes" or "tangents" (:func:`convert_lobes`)
+    lobe_map : None, "flakes", "tangents", "mixed-flakes" or "mixed-tangents" (:func:`lobe_map_for`)
     phase : the phase the tables are for: ``isotropic`` draws no lobe and gets the level's
         own weights, the others the weights of :func:`mixture_weights` (the same for all)
 
@@ -350,7 +384,7 @@ def _base_tables(level, density_mode, lobe_map, memo):
                          % (dims.tolist(), ntop, MAX_TOP_CELLS))
     n = len(level)
     sigma = _sigma(level, density_mode)
-    lobes = level.lobes if lobe_map is None else convert_lobes(level.lobes, lobe_map)
+    lobes = mapped_lobes(level, lobe_map)
     weights, material = level.weights, level.material
     top = np.full(ntop, -1, np.int32)
     if n:
@@ -581,18 +615,13 @@ def prepare(volume, camera, spp=64, lod="auto", phase="specular", albedo=0.9, en
     fiber_roughness = _fiber_roughness(fiber_roughness)
     if len(levels) > 16:
         raise ValueError("the tracer takes at most 16 levels, got %d" % len(levels))
-    orientation = getattr(levels[0], "orientation", "normals")
-    lobe_map = None
-    if phase in ("specular", "diffuse") and orientation == "tangents":
-        lobe_map = "flakes"
-    elif phase == "fiber" and orientation == "normals":
-        lobe_map = "tangents"
     if any(lev.max_lobes > 32 for lev in levels):
         raise ValueError("the tracer takes at most 32 lobes per voxel")
     if lod_fixed >= 0:  # one level drawn: only its tables
-        tables, lod_fixed = (level_tables(levels[lod_fixed], density_mode, lobe_map, phase),), 0
+        lev = levels[lod_fixed]
+        tables, lod_fixed = (level_tables(lev, density_mode, lobe_map_for(phase, lev, levels[0]), phase),), 0
     else:
-        tables = tuple(level_tables(lev, density_mode, lobe_map, phase) for lev in levels)
+        tables = tuple(level_tables(lev, density_mode, lobe_map_for(phase, lev, levels[0]), phase) for lev in levels)
     env_const, env_map, marg, cond, env_power = _env(env)
     has_sun, sun_dir, sun_omc, sun_rad, sun_power = _sun(sun)
     p_sun = sun_power / (sun_power + env_power) if has_sun and sun_power + env_power > 0 else 0.0

@@ -68,6 +68,23 @@ def _seal(obj, inputs):
     obj.__dict__["_sealed"] = True
 
 
+def _material_ranges(ranges, orientation):
+    """``tangent_materials`` checked: a tuple of (lo, hi) int pairs, 0 <= lo < hi <= 2^32, for
+    a "mixed" volume (required there), None for the others."""
+    if orientation != "mixed":
+        _check(ranges is None, "tangent_materials is for a 'mixed' volume only (this one holds %s)" % orientation)
+        return None
+    _check(ranges is not None, "a 'mixed' volume needs tangent_materials: the [lo, hi) material id ranges "
+           "whose voxels hold tangent lobes (voxelize gives them)")
+    try:
+        out = tuple((int(lo), int(hi)) for lo, hi in ranges)
+    except (TypeError, ValueError) as exc:
+        raise ValueError("tangent_materials must be [lo, hi) pairs of material ids, got %r" % (ranges,)) from exc
+    _check(all(0 <= lo < hi <= 2**32 for lo, hi in out), "tangent_materials must be [lo, hi) pairs with "
+           "0 <= lo < hi <= 2^32, got %r" % (ranges,))
+    return out
+
+
 def handed(a):
     """``a`` (an array nobody else writes) made read-only, so that a volume made from it keeps
     it without a copy (:func:`_seal` copies the writeable arrays it is given)."""
@@ -96,6 +113,8 @@ class LodLevel:
     voxel_size : float, edge of one voxel at this level (world units)
     origin : (3,) float64, world position of voxel (0, 0, 0)'s corner
     dims : (3,) int64, grid size at this level
+    orientation : None, "normals" or "tangents": what the lobes describe where it is not level
+        0's (None): the coarse levels of a "mixed" volume hold flake lobes only (``build_lod``)
 
     A level is fixed once made, as a :class:`pyvox.Mesh` is: its arrays are read-only (copies
     of the writeable arrays passed in, so a caller's later writes do not reach it) and
@@ -104,7 +123,8 @@ class LodLevel:
     """
 
     #: the fields fixed once a level is made (make a new level to change one)
-    _FIXED = ("coords", "lobes", "weights", "coverage", "occupancy", "material", "voxel_size", "origin", "dims")
+    _FIXED = ("coords", "lobes", "weights", "coverage", "occupancy", "material", "voxel_size", "origin", "dims",
+              "orientation")
 
     def __setattr__(self, name, value):
         if name in self._FIXED and self.__dict__.get("_sealed"):
@@ -113,9 +133,12 @@ class LodLevel:
         object.__setattr__(self, name, value)
 
     def __init__(self, coords, lobes, weights, coverage, occupancy=None, material=None,
-                 voxel_size=1.0, origin=(0.0, 0.0, 0.0), dims=None):
+                 voxel_size=1.0, origin=(0.0, 0.0, 0.0), dims=None, orientation=None):
         inputs = (coords, lobes, weights, coverage, occupancy, material, origin, dims)
         self._init(coords, lobes, weights, coverage, occupancy, material, voxel_size, origin, dims)
+        _check(orientation in (None, "normals", "tangents"),
+               "a level's orientation must be None (level 0's), 'normals' or 'tangents', got %r" % (orientation,))
+        self.orientation = orientation
         _seal(self, inputs)
 
     def _init(self, coords, lobes, weights, coverage, occupancy, material, voxel_size, origin, dims):
@@ -165,10 +188,11 @@ class LodLevel:
                "coords must lie in [0, dims)")
 
     @classmethod
-    def trusted(cls, coords, lobes, weights, coverage, occupancy, material, voxel_size, origin, dims):
+    def trusted(cls, coords, lobes, weights, coverage, occupancy, material, voxel_size, origin, dims, orientation=None):
         """A level from arrays the builder made (right dtypes, shapes and ranges), unchecked:
         validating a level costs more than building it with the closed-form distance."""
         lev = cls.__new__(cls)
+        lev.orientation = orientation
         lev.coords, lev.lobes, lev.weights, lev.coverage = coords, lobes, weights, coverage
         lev.occupancy, lev.material, lev.voxel_size = occupancy, material, float(voxel_size)
         lev.origin = np.asarray(origin, dtype=np.float64).reshape(3)
@@ -228,6 +252,10 @@ class SparseVolume(LodLevel):
     dims : (3,) int, grid size in voxels (default: ``coords.max(0) + 1``)
     orientation : {"normals", "tangents", "mixed"}, what the lobes describe ("mixed": a scene of
         meshes (normals) and curves (tangents); the material id tells which)
+    tangent_materials : for "mixed" only (and needed there): the material ids whose voxels hold
+        tangent lobes, as ``[lo, hi)`` ranges (``voxelize`` gives each primitive kind its range;
+        a voxel that both kinds reach holds one lobe of their pooled samples, and its material
+        is the kind of its first record)
     stats : dict, how the volume was made
 
     Voxels are re-sorted by linear index when not already sorted; duplicates raise. The
@@ -235,11 +263,11 @@ class SparseVolume(LodLevel):
     ``block_mask`` and ``voxels_per_block`` are not.
     """
 
-    _FIXED = LodLevel._FIXED + ("count", "orientation")
+    _FIXED = LodLevel._FIXED + ("count", "tangent_materials")
 
     def __init__(self, coords, sggx, coverage, count=None, occupancy=None, material=None,
                  voxel_size=1.0, origin=(0.0, 0.0, 0.0), dims=None, orientation="normals",
-                 voxels_per_block=None, block_mask=None, stats=None):
+                 voxels_per_block=None, block_mask=None, stats=None, tangent_materials=None):
         inputs = (coords, sggx, coverage, count, occupancy, material, origin, dims)
         coords = np.asarray(coords)
         _check(coords.ndim == 2 and coords.shape[1] == 3, "coords must be (N, 3), got %s" % (coords.shape,))
@@ -262,6 +290,7 @@ class SparseVolume(LodLevel):
             for name in ("coords", "lobes", "weights", "coverage", "occupancy", "material", "count"):
                 setattr(self, name, np.ascontiguousarray(getattr(self, name)[order]))
         self.orientation = orientation
+        self.tangent_materials = _material_ranges(tangent_materials, orientation)
         self.voxels_per_block = voxels_per_block
         self.block_mask = block_mask
         self.stats = dict(stats or {})
@@ -269,7 +298,7 @@ class SparseVolume(LodLevel):
 
     @classmethod
     def trusted(cls, coords, sggx, coverage, count, occupancy, material, voxel_size, origin, dims,
-                orientation="normals", voxels_per_block=None, block_mask=None, stats=None):
+                orientation="normals", voxels_per_block=None, block_mask=None, stats=None, tangent_materials=None):
         """A volume from arrays the voxelizer made, unchecked: (N, 3) int32 coords sorted by
         linear index without duplicates, (N, 6) float32 sggx, (N, 3) float32 coverage in
         [0, 1], (N,) uint32 count, float32 occupancy, uint32 material. Validating 30 M
@@ -281,9 +310,18 @@ class SparseVolume(LodLevel):
         vol.origin = np.asarray(origin, dtype=np.float64).reshape(3)
         vol.dims = np.asarray(dims, dtype=np.int64).reshape(3)
         vol.orientation, vol.voxels_per_block, vol.block_mask = orientation, voxels_per_block, block_mask
+        vol.tangent_materials = _material_ranges(tangent_materials, orientation)
         vol.stats = dict(stats or {})
         _seal(vol, (origin, dims))
         return vol
+
+    def tangent_voxels(self):
+        """(N,) bool: the voxels whose lobe describes fiber tangents (all of a "tangents"
+        volume, none of a "normals" one, those of ``tangent_materials`` in a "mixed" one)."""
+        if self.orientation != "mixed":
+            return np.full(len(self), self.orientation == "tangents")
+        m = self.material.astype(np.int64)
+        return np.any([(m >= lo) & (m < hi) for lo, hi in self.tangent_materials], axis=0)
 
     @property
     def sggx(self):
@@ -318,7 +356,7 @@ class SparseVolume(LodLevel):
         meta = {"kind": "volume", "version": FORMAT_VERSION, "voxel_size": self.voxel_size,
                 "origin": self.origin.tolist(), "dims": self.dims.tolist(),
                 "orientation": self.orientation, "voxels_per_block": self.voxels_per_block,
-                "stats": _jsonable(self.stats)}
+                "stats": _jsonable(self.stats), "tangent_materials": _jsonable(self.tangent_materials)}
         if self.block_mask is not None:
             arrays["block_mask"] = np.asarray(self.block_mask)
         _save_npz(path, meta, arrays)
@@ -353,8 +391,9 @@ class LodPyramid:
         meta = {"kind": "pyramid", "version": FORMAT_VERSION, "n_levels": len(self.levels),
                 "params": _jsonable(self.params), "orientation": v.orientation,
                 "stats": _jsonable(v.stats), "voxels_per_block": v.voxels_per_block,
-                "levels": [{"voxel_size": l.voxel_size, "origin": l.origin.tolist(), "dims": l.dims.tolist()}
-                           for l in self.levels]}
+                "tangent_materials": _jsonable(v.tangent_materials),
+                "levels": [{"voxel_size": l.voxel_size, "origin": l.origin.tolist(), "dims": l.dims.tolist(),
+                            "orientation": l.orientation if k else None} for k, l in enumerate(self.levels)]}
         for k, lev in enumerate(self.levels[1:], start=1):
             arrays.update(lev._arrays("l%d_" % k))
         _save_npz(path, meta, arrays)
@@ -419,19 +458,19 @@ def load(path):
             return SparseVolume(data["coords"], data["lobes"][:, 0, :], data["coverage"], data["count"],
                                 data["occupancy"], data["material"], meta["voxel_size"], meta["origin"],
                                 meta["dims"], meta["orientation"], meta.get("voxels_per_block"),
-                                data.get("block_mask"), meta.get("stats"))
+                                data.get("block_mask"), meta.get("stats"), meta.get("tangent_materials"))
         if meta["kind"] == "pyramid":
             L = meta["levels"]
             l0 = SparseVolume(data["l0_coords"], data["l0_lobes"][:, 0, :], data["l0_coverage"], data["l0_count"],
                               data["l0_occupancy"], data["l0_material"], L[0]["voxel_size"], L[0]["origin"],
                               L[0]["dims"], meta["orientation"], meta.get("voxels_per_block"),
-                              data.get("l0_block_mask"), meta.get("stats"))
+                              data.get("l0_block_mask"), meta.get("stats"), meta.get("tangent_materials"))
             levels = [l0]
             for k in range(1, meta["n_levels"]):
                 p = "l%d_" % k
                 levels.append(LodLevel(data[p + "coords"], data[p + "lobes"], data[p + "weights"], data[p + "coverage"],
                                        data[p + "occupancy"], data[p + "material"], L[k]["voxel_size"],
-                                       L[k]["origin"], L[k]["dims"]))
+                                       L[k]["origin"], L[k]["dims"], L[k].get("orientation")))
             return LodPyramid(levels, meta.get("params"))
     except KeyError as exc:
         raise ValueError("%s lacks the record %s" % (path, exc)) from exc

@@ -1382,7 +1382,9 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     vol = SparseVolume.trusted(vox["coords"], vox["sggx"], np.clip(vox["coverage"], 0, 1) if n_added else vox["coverage"],
                                vox["vox_samples"], vox["occupancy"], vmat, voxel_size=grid.h, origin=grid.origin,
                                dims=grid.dims, orientation=vol_orientation, voxels_per_block=grid.V,
-                               block_mask=block_mask)
+                               block_mask=block_mask, tangent_materials=[
+                                   (k.mat_base, k.mat_base + k.n_materials) for k in kinds if k.orientation == "tangents"]
+                               if vol_orientation == "mixed" else None)
     timer.add_host("assemble", time.perf_counter() - th)
     dev_s = timer.device_seconds()
     wall = time.perf_counter() - t_all

@@ -621,3 +621,64 @@ def test_zero_length_spans_across_chunks_are_skipped(sub):
     assert zero == 40 and vol.stats["skipped_degenerate"] == zero
     _assert_same(vol, _reference([c], vol, subdivisions=sub, weight_divisor=vol.stats["curve_weight_divisor"]))
     assert np.array_equal(c.segments()[0], idx)  # the curves' own table is left as it is
+
+
+def test_mixed_volumes_render_build_and_export_each_voxel_by_its_kind(rs, tmp_path):
+    """A mesh-and-curves volume ("mixed") holds flake lobes in the mesh voxels and tangent
+    lobes in the curve voxels (tangent_materials names their material ids). render used to
+    read every lobe as the phase's kind (the hair's tangents as flake normals under the
+    specular phase, FLIP 0.05 off), build_lod pooled the two kinds, and the export wrote
+    tangents as flakes. Now each voxel is converted by its kind: a mixed volume renders as the
+    volume of one kind its voxels convert to, and its pyramid is that of the flake volume."""
+    from pyvox.reference import lod as ref_lod
+    from pyvox.render import convert_lobes
+    quad = pyvox.Mesh(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float) + [0, 0, -0.6],
+                      np.array([[0, 1, 2], [0, 2, 3]]))
+    c1 = pyvox.Curves(_wavy(rs, 2, 8) * 0.4 + [0.5, 0.5, 0.3], [8, 8], 0.004, material_ids=[0, 1])
+    c2 = pyvox.Curves(_wavy(rs, 1, 8) * 0.4 + [0.5, 0.5, 0.3], [8], 0.004)
+    vol = pyvox.voxelize([quad, c1, c2], resolution=32, voxels_per_block=8, progress=False)
+    assert vol.orientation == "mixed" and vol.tangent_materials == ((1, 4),)
+    t = vol.tangent_voxels()
+    assert np.array_equal(t, vol.material >= 1) and 0 < t.sum() < len(vol)
+
+    def as_one_kind(to, orientation):
+        S = np.array(vol.sggx)
+        sel = t if to == "flakes" else ~t
+        S[sel] = convert_lobes(S[sel], to)
+        return pyvox.SparseVolume(vol.coords, S, vol.coverage, vol.count, vol.occupancy, vol.material,
+                                  vol.voxel_size, vol.origin, vol.dims, orientation)
+    flakes, tangents = as_one_kind("flakes", "normals"), as_one_kind("tangents", "tangents")
+    cam = pyvox.Camera.frame(vol, width=12, height=12)
+    for phase, same in (("specular", flakes), ("fiber", tangents)):
+        img = pyvox.render(vol, cam, spp=2, phase=phase, progress=False)
+        np.testing.assert_array_equal(img, pyvox.render(same, cam, spp=2, phase=phase, progress=False))
+    as_read = pyvox.SparseVolume(vol.coords, vol.sggx, vol.coverage, vol.count, vol.occupancy, vol.material,
+                                 vol.voxel_size, vol.origin, vol.dims, "normals")   # what render did
+    assert not np.array_equal(pyvox.render(vol, cam, spp=2, progress=False),
+                              pyvox.render(as_read, cam, spp=2, progress=False))
+    # the pyramid: level 0 as it is, coarse levels the flake volume's, said "normals"
+    pyr, want = pyvox.build_lod(vol, levels=2, progress=False), pyvox.build_lod(flakes, levels=2, progress=False)
+    assert pyr.levels[0] is vol
+    for a, b in zip(pyr.levels[1:], want.levels[1:]):
+        assert a.orientation == "normals" and np.array_equal(a.lobes, b.lobes) and np.array_equal(a.weights, b.weights)
+    for a, b in zip(ref_lod.build_lod(vol, levels=2).levels[1:], ref_lod.build_lod(flakes, levels=2).levels[1:]):
+        assert a.orientation == "normals" and np.array_equal(a.lobes, b.lobes)
+    img = pyvox.render(pyr, cam, spp=2, lod=2, phase="fiber", progress=False)  # coarse flakes -> tangents
+    np.testing.assert_array_equal(img, pyvox.render(want, cam, spp=2, lod=2, phase="fiber", progress=False))
+    # files keep both: the ranges and each level's orientation
+    pyr.save(tmp_path / "p.npz")
+    back = pyvox.load(tmp_path / "p.npz")
+    assert back.levels[0].tangent_materials == ((1, 4),) and [lev.orientation for lev in back.levels[1:]] == ["normals"] * 2
+    np.testing.assert_array_equal(pyvox.render(back, cam, spp=2, lod=1, progress=False),
+                                  pyvox.render(pyr, cam, spp=2, lod=1, progress=False))
+    vol.save(tmp_path / "v.npz")
+    assert pyvox.load(tmp_path / "v.npz").tangent_materials == ((1, 4),)
+    # the export's S.vol: flake lobes of every voxel
+    from pyvox import export
+    export.mitsuba(vol, str(tmp_path / "m"), phase="sggx")
+    ref = export.mitsuba(flakes, str(tmp_path / "f"), phase="sggx")
+    assert ref and open(tmp_path / "m" / "S.vol", "rb").read() == open(tmp_path / "f" / "S.vol", "rb").read()
+    with pytest.raises(ValueError, match="needs tangent_materials"):
+        pyvox.SparseVolume(vol.coords, vol.sggx, vol.coverage, orientation="mixed")
+    with pytest.raises(ValueError, match="for a 'mixed' volume only"):
+        pyvox.SparseVolume(vol.coords, vol.sggx, vol.coverage, tangent_materials=[(1, 4)])

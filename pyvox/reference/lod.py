@@ -10,7 +10,7 @@ pair is not a near-tie). Slow on purpose; for tests on small pyramids.
 import numpy as np
 
 from .. import rng, sggx
-from ..lod import DENSITIES, DISTANCES, METHODS, check_params, leaf_mass
+from ..lod import DENSITIES, DISTANCES, METHODS, builder_volume, check_params, leaf_mass
 from ..volume import LodLevel, LodPyramid, linear_index
 
 KEY_TAG = 0x4C6F4431
@@ -272,7 +272,8 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=32, bins=16
     p = check_params(volume, levels, method, max_lobes, samples, bins, distance, tolerance, density, seed, mass)
     assert method in METHODS and distance in DISTANCES and density in DENSITIES
     out = [volume]
-    cur, mass = volume, leaf_mass(volume, p["mass"])
+    source, coarse = builder_volume(volume)  # a mixed volume's tangent lobes as flakes
+    cur, mass = source, leaf_mass(source, p["mass"])
     for k in range(1, p["levels"] + 1):
         pdims = (cur.dims + 1) // 2
         groups = {}
@@ -283,7 +284,7 @@ def build_lod(volume, levels=3, method="sggxh", max_lobes=3, samples=32, bins=16
                       int(linear_index(np.array([pc]), pdims)[0]), k) for pc in parents]
         lobes, weights, cov, occ, mat, vmass = (np.array([r[i] for r in res]) for i in range(6))
         cur = LodLevel(np.array(parents, dtype=np.int32), lobes, weights, cov.astype(np.float32), occ, mat,
-                       cur.voxel_size * 2.0, cur.origin, pdims)
+                       cur.voxel_size * 2.0, cur.origin, pdims, coarse)
         mass = vmass.astype(np.float64)
         out.append(cur)
     return LodPyramid(out, p)

@@ -212,16 +212,23 @@ def _fiber_sample(S, wi, rs, attempts=64, beta=0.0):
     return fiber_scatter(t, wi, rs.random(n))
 
 
-def _lobes_read(lobes, level0, phase):
-    """The lobes as the phase reads them (tangent or flake lobes), float64."""
-    orientation = getattr(level0, "orientation", "normals")
-    if phase == "fiber" and orientation == "normals":
-        from ..render import convert_lobes
-        return convert_lobes(lobes, "tangents").astype(np.float64)
-    if phase in ("specular", "diffuse") and orientation == "tangents":
-        from ..render import convert_lobes
-        return convert_lobes(lobes, "flakes").astype(np.float64)
-    return np.asarray(lobes, np.float64)
+def _lobes_read(lev, v, level0, phase):
+    """The lobes of voxels ``v`` (None: all) of ``lev`` as the phase reads them (tangent or
+    flake lobes), float64: a mixed volume's voxels each by their own kind."""
+    from ..render import convert_lobes
+    lobes = np.asarray(lev.lobes if v is None else lev.lobes[v], np.float64)
+    orientation = getattr(lev, "orientation", None) or getattr(level0, "orientation", None) or "normals"
+    if phase not in ("specular", "diffuse", "fiber"):
+        return lobes
+    to = "tangents" if phase == "fiber" else "flakes"
+    if orientation == "mixed":
+        t = lev.tangent_voxels() if v is None else lev.tangent_voxels()[v]
+        conv = ~t if to == "tangents" else t
+    else:
+        conv = np.full(len(lobes), orientation == ("normals" if to == "tangents" else "tangents"))
+    out = lobes.copy()
+    out[conv] = convert_lobes(lobes[conv], to)
+    return out
 
 
 def _flake_area_quadrature(lobes, n=4096):
@@ -368,7 +375,7 @@ def path_trace(volume, camera, spp, lod="auto", phase="isotropic", albedo=0.9, e
                 ph = 2 * np.pi * rs.random(sel.size)
                 wo[sel] = np.stack([r * np.cos(ph), r * np.sin(ph), z], 1)
                 continue
-            lobes = _lobes_read(lev.lobes[v], levels[0], phase)  # (m, K, 6)
+            lobes = _lobes_read(lev, v, levels[0], phase)  # (m, K, 6)
             w = wi[sel][:, None, :]
             if phase == "fiber":
                 # the fibers' cross-section per unit of length, E|sin(wi, t)| over the lobe's
@@ -380,7 +387,7 @@ def path_trace(volume, camera, spp, lod="auto", phase="isotropic", albedo=0.9, e
                 a = lev.weights[v] * sggx.projected_area(lobes, np.broadcast_to(w, lobes.shape[:2] + (3,)))
                 if lobes.shape[1] > 1:
                     if kk not in areas:
-                        areas[kk] = _flake_area_quadrature(_lobes_read(lev.lobes, levels[0], phase))
+                        areas[kk] = _flake_area_quadrature(_lobes_read(lev, None, levels[0], phase))
                     a = a / areas[kk][v]
             cdf = np.cumsum(a, axis=1)
             u = rs.random(sel.size) * cdf[:, -1]
