@@ -69,6 +69,7 @@ def main(argv=None):
     ap.add_argument("--resolution", type=int, default=256)
     ap.add_argument("--voxels-per-block", type=int, default=32)
     ap.add_argument("--levels", type=int, default=3)
+    ap.add_argument("--samples", type=int, default=32, help="LoD N (SGGX samples a lobe); the README's table: 256")
     ap.add_argument("--workers", default="1,2", help="comma-separated worker counts")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--more-shards", type=int, default=4,
@@ -88,7 +89,7 @@ def main(argv=None):
     vk = dict(resolution=a.resolution, voxels_per_block=a.voxels_per_block, progress=False)
     pyvox.voxelize(mesh, **vk)  # warm-up: kernel builds
     vol1, t_vox1 = best(lambda: pyvox.voxelize(mesh, **vk), a.repeat)
-    pyr1, t_lod1 = best(lambda: pyvox.build_lod(vol1, levels=a.levels, progress=False), a.repeat)
+    pyr1, t_lod1 = best(lambda: pyvox.build_lod(vol1, levels=a.levels, samples=a.samples, progress=False), a.repeat)
     rows = [{"config": "single process", "workers": 0, "shards": 1, "voxelize_s": t_vox1, "lod_s": t_lod1,
              "total_s": t_vox1 + t_lod1, "ratio": 1.0, "identical": True}]
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
@@ -108,7 +109,7 @@ def main(argv=None):
                                       silence_logs=40, env=env) as lc, distributed.Client(lc) as c:
             startup = time.perf_counter() - t0
             vox = lambda: cluster.voxelize(mesh, c, shards=n_shards, **vk)
-            lod_ = lambda v: cluster.build_lod(v, c, levels=a.levels, threads=share, progress=False)
+            lod_ = lambda v: cluster.build_lod(v, c, levels=a.levels, samples=a.samples, threads=share, progress=False)
             lod_(vox())  # warm-up: kernel builds on the workers
             vol, t_vox = best(vox, a.repeat)
             pyr, t_lod = best(lambda: lod_(vol), a.repeat)

@@ -255,7 +255,7 @@ class SparseVolume(LodLevel):
     tangent_materials : for "mixed" only (and needed there): the material ids whose voxels hold
         tangent lobes, as ``[lo, hi)`` ranges (``voxelize`` gives each primitive kind its range;
         a voxel that both kinds reach holds one lobe of their pooled samples, and its material
-        is the kind of its first record)
+        is its most frequent one)
     stats : dict, how the volume was made
 
     Voxels are re-sorted by linear index when not already sorted; duplicates raise. The

@@ -1211,7 +1211,8 @@ def test_cli_voxelize(tmp_path):
     # errors a user makes: one line and status 2, no traceback, nothing written
     (tmp_path / "afile").write_bytes(b"")
     for extra, what in ((["--device", "no-such-device"], "no-such-device"), (["--seed", "-1"], "seed"),
-                        (["--memory-budget", "0"], "memory_budget"), (["--memory-budget", "inf"], "memory_budget"),
+                        (["--memory-budget", "0"], "--memory-budget is in MiB"),
+                        (["--memory-budget", "inf"], "--memory-budget is in MiB"),
                         (["-o", str(tmp_path / "v.vox")], "npz"), (["-o", str(tmp_path / "afile" / "v.npz")], "afile")):
         args = ["-o", str(tmp_path / "new.npz")] + extra if extra[0] != "-o" else extra
         r = subprocess.run([sys.executable, "-m", "pyvox", "voxelize", str(src), "--resolution", "24", "--quiet"] + args,

@@ -354,18 +354,25 @@ def test12_grazing_rays_cross_planes_where_the_planes_say_at_every_tier(monkeypa
             np.testing.assert_array_equal(a, b)
 
 
-@pytest.mark.parametrize("dims", [(2 ** 31 - 1,) * 3, (8 * 769546, 8 * 494770, 8 * 48448661)],
-                         ids=["2^31-1 cubed", "cells wrap int64 to 4"])
+@pytest.mark.parametrize("dims", [(2 ** 31 - 1,) * 3, (8 * 769546, 8 * 494770, 8 * 48448661), (2 ** 21, 2 ** 21, 2 ** 20)],
+                         ids=["2^31-1 cubed", "cells wrap int64 to 4", "2^62 cells"])
 @pytest.mark.parametrize("empty", [True, False])
 def test13_grids_past_the_top_grid_are_refused_not_wrapped(dims, empty):
     # numpy's product of the cell counts wrapped in int64: a (2^31-1)^3 grid became a flat
     # one with 0 top cells, a grid of 2^64 + 4 cells one of 4, and render read far outside
-    # them (helper-25 F2: a segfault)
+    # them (helper-25 F2: a segfault). Grids past 2^63 cells are refused where the volume is
+    # made now (their linear index wraps too: session 28); the tracer refuses the rest of
+    # what its top grid cannot hold
     c = np.zeros((0, 3), int) if empty else np.array([[0, 0, 0], [9, 0, 0]])
-    vol = pyvox.SparseVolume(c, np.tile([1.0, 1, 1, 0, 0, 0], (len(c), 1)), np.full((len(c), 3), 0.5), dims=dims)
+    make = lambda: pyvox.SparseVolume(c, np.tile([1.0, 1, 1, 0, 0, 0], (len(c), 1)), np.full((len(c), 3), 0.5),
+                                      dims=dims)
+    if math.prod(dims) >= 2 ** 63:
+        with pytest.raises(ValueError, match="int64 linear index"):
+            make()
+        return
     cam = pyvox.Camera((-1.0, -1.0, -1.0), (10.0, 10.0, 10.0), width=2, height=2)
     with pytest.raises(ValueError, match="top grid holds at most"):
-        pyvox.render(vol, cam, spp=1, progress=False, threads=1)
+        pyvox.render(make(), cam, spp=1, progress=False, threads=1)
 
 
 def test14_probe_takes_sixteen_levels_and_an_env_map():
