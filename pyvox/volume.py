@@ -222,15 +222,19 @@ def check_sggx_rows(S, where=None, subject="volume has no valid orientation data
     zero (float32 slack: ``-1e-5 tr^3``; with the minors and the diagonal this is Sylvester's
     test for a positive semi-definite matrix, which the minors alone are not: [1, 1, 1, 0.9,
     0.9, -0.9] has an eigenvalue -0.8). ``where(i)`` names row i in the message (default
-    ``"voxel i"``), after ``subject``."""
-    xx, yy, zz, xy, xz, yz = np.ascontiguousarray(np.asarray(S, dtype=np.float64).T)   # rows: contiguous, fast ops
-    tr = xx + yy + zz
-    det = xx * (yy * zz - yz * yz) - xy * (xy * zz - yz * xz) + xz * (xy * yz - yy * xz)
-    bad = ~(tr > 0) | (xx < 0) | (yy < 0) | (zz < 0) | (xy * xy > xx * yy * (1 + 1e-5) + 1e-12) \
-        | (xz * xz > xx * zz * (1 + 1e-5) + 1e-12) | (yz * yz > yy * zz * (1 + 1e-5) + 1e-12) \
-        | (det < -1e-5 * tr * tr * tr)
-    if np.any(bad):
-        i = int(np.flatnonzero(bad)[0])
+    ``"voxel i"``), after ``subject``. Rows go in chunks of 2^20 (float64 temporaries of
+    about 100 MiB whatever the volume's size)."""
+    S = np.asarray(S)
+    for c0 in range(0, len(S), 1 << 20):
+        xx, yy, zz, xy, xz, yz = np.ascontiguousarray(S[c0:c0 + (1 << 20)].T, dtype=np.float64)   # rows: contiguous
+        tr = xx + yy + zz
+        det = xx * (yy * zz - yz * yz) - xy * (xy * zz - yz * xz) + xz * (xy * yz - yy * xz)
+        bad = ~(tr > 0) | (xx < 0) | (yy < 0) | (zz < 0) | (xy * xy > xx * yy * (1 + 1e-5) + 1e-12) \
+            | (xz * xz > xx * zz * (1 + 1e-5) + 1e-12) | (yz * yz > yy * zz * (1 + 1e-5) + 1e-12) \
+            | (det < -1e-5 * tr * tr * tr)
+        if not np.any(bad):
+            continue
+        i = c0 + int(np.flatnonzero(bad)[0])
         at = where(i) if where is not None else "voxel %d" % i
         raise ValueError("%s at %s (sggx %s is not a positive semi-definite SGGX matrix)"
                          % (subject, at, np.asarray(S)[i].tolist()))
@@ -256,6 +260,9 @@ class SparseVolume(LodLevel):
         tangent lobes, as ``[lo, hi)`` ranges (``voxelize`` gives each primitive kind its range;
         a voxel that both kinds reach holds one lobe of their pooled samples, and its material
         is its most frequent one)
+    voxels_per_block : int or None, the L1 block edge the volume was made with (voxelize's)
+    block_mask : (B, 3) int32 or None, the block coordinates of its valid L1 blocks (what the
+        vertex map kept; a list, despite its name), as voxelize found them
     stats : dict, how the volume was made
 
     Voxels are re-sorted by linear index when not already sorted; duplicates raise. The
