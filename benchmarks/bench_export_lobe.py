@@ -36,7 +36,7 @@ def one_lobe_pyramid(pyr, how):
         else:
             S = single_lobes(lev.lobes, lev.weights)
         out.append(LodLevel(lev.coords, S[:, None, :], np.ones((len(lev), 1)), lev.coverage, lev.occupancy,
-                            lev.material, lev.voxel_size, lev.origin, lev.dims))
+                            lev.material, lev.voxel_size, lev.origin, lev.dims, lev.orientation))
     return LodPyramid(out, dict(pyr.params, one_lobe=how))
 
 

@@ -62,7 +62,7 @@ def run(name, res, size, spp, repeats):
         t_tree, base = best(lambda: R._base_tables(lv, "directional", None, {}), 1)
         t_w, _ = best(lambda: R.mixture_weights(base[12], base[13]), repeats)
         plain = pyvox.LodLevel(lv.coords, lv.lobes, lv.weights, lv.coverage, lv.occupancy, lv.material,
-                               voxel_size=lv.voxel_size, origin=lv.origin, dims=lv.dims)
+                               voxel_size=lv.voxel_size, origin=lv.origin, dims=lv.dims, orientation=lv.orientation)
         pyvox.render(pyr, cam, spp=1, lod=k, **kw)   # warm: tables built
         t_mass, img_mass = best(lambda: pyvox.render(pyr, cam, spp=spp, lod=k, **kw), repeats)
         # the weights-only rule: the copy's memo holds its tables with its own weights (no division)

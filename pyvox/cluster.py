@@ -310,7 +310,7 @@ def _empty_levels(vol, p):
         dims, h = (dims + 1) // 2, h * 2.0
         out.append(LodLevel(np.zeros((0, 3), np.int32), np.zeros((0, K, 6), np.float32), np.zeros((0, K), np.float32),
                             np.zeros((0, 3), np.float32), voxel_size=h, origin=vol.origin, dims=dims,
-                            orientation="normals" if vol.orientation == "mixed" else None))
+                            orientation="normals" if vol.orientation == "mixed" else vol.orientation))
     return out
 
 
@@ -391,9 +391,10 @@ def merge_volumes(parts, stats=None):
         same = (np.array_equal(v.dims, v0.dims) and v.voxel_size == v0.voxel_size and np.array_equal(v.origin, v0.origin)
                 and v.orientation == v0.orientation and v.tangent_materials == v0.tangent_materials)
         if not same:
-            raise ValueError("shard %d has another grid (dims %s, voxel size %r) than shard 0 (dims %s, voxel size %r): "
-                             "do all workers run the same pyvox?" % (i, v.dims.tolist(), v.voxel_size, v0.dims.tolist(),
-                                                                     v0.voxel_size))
+            raise ValueError("shard %d has another grid or orientation (dims %s, voxel size %r, %s, tangent materials "
+                             "%s) than shard 0 (dims %s, voxel size %r, %s, %s): do all workers run the same pyvox?"
+                             % (i, v.dims.tolist(), v.voxel_size, v.orientation, v.tangent_materials, v0.dims.tolist(),
+                                v0.voxel_size, v0.orientation, v0.tangent_materials))
     cat = lambda name: handed(np.concatenate([getattr(v, name) for v in parts]))
     return SparseVolume(cat("coords"), cat("sggx"), cat("coverage"), cat("count"), cat("occupancy"), cat("material"),
                         voxel_size=v0.voxel_size, origin=v0.origin, dims=v0.dims, orientation=v0.orientation,

@@ -153,14 +153,15 @@ def builder_volume(volume):
     pool the two. Its tangent lobes are converted to their flake lobes first
     (:func:`pyvox.render.convert_lobes`, what the specular phase reads), so its coarse levels
     hold flake lobes alone (orientation "normals"); level 0 stays as it is. Any other volume
-    is clustered as it is (None: the coarse levels describe what level 0 does).
+    is clustered as it is, and its coarse levels say its orientation (so that a level used on
+    its own, rendered or exported, still reads its lobes right).
 
     Returns
     -------
-    (SparseVolume, None or "normals")
+    (SparseVolume, "normals" or "tangents")
     """
     if volume.orientation != "mixed":
-        return volume, None
+        return volume, volume.orientation
     from .render import convert_lobes
     t = volume.tangent_voxels()
     S = np.array(volume.sggx)

@@ -199,7 +199,14 @@ def convert_lobes(lobes, to):
     """
     if to not in ("flakes", "tangents"):
         raise ValueError("to must be 'flakes' or 'tangents', got %r" % (to,))
-    S = np.asarray(lobes, dtype=np.float64)
+    S = np.asarray(lobes)
+    if S.ndim > 1 and S.size > 6 << 18:  # in chunks of 2^18 lobes: float64 temporaries stay ~100 MiB
+        flat = S.reshape(-1, 6)
+        out = np.empty(flat.shape, np.float32)
+        for c0 in range(0, len(flat), 1 << 18):
+            out[c0:c0 + (1 << 18)] = convert_lobes(flat[c0:c0 + (1 << 18)], to)
+        return out.reshape(S.shape)
+    S = np.asarray(S, dtype=np.float64)
     M = np.empty(S.shape[:-1] + (3, 3))
     M[..., 0, 0], M[..., 1, 1], M[..., 2, 2] = S[..., 0], S[..., 1], S[..., 2]
     M[..., 0, 1] = M[..., 1, 0] = S[..., 3]

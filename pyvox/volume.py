@@ -57,7 +57,7 @@ def _seal(obj, inputs):
     writeable array the caller passed, or a view of one, so the caller's later writes cannot
     reach it past the checks), its fields refused by ``__setattr__``. Renders and pyramids
     derive tables from a level once (``render._TABLES``), so a level must not change."""
-    mine = [a for a in inputs if isinstance(a, np.ndarray) and a.flags.writeable]
+    mine = [a for a in inputs if isinstance(a, np.ndarray) and any(x.flags.writeable for x in _chain(a))]
     for name in obj._FIXED:
         a = obj.__dict__.get(name)
         if isinstance(a, np.ndarray):
@@ -80,15 +80,27 @@ def _material_ranges(ranges, orientation):
         out = tuple((int(lo), int(hi)) for lo, hi in ranges)
     except (TypeError, ValueError) as exc:
         raise ValueError("tangent_materials must be [lo, hi) pairs of material ids, got %r" % (ranges,)) from exc
-    _check(all(0 <= lo < hi <= 2**32 for lo, hi in out), "tangent_materials must be [lo, hi) pairs with "
-           "0 <= lo < hi <= 2^32, got %r" % (ranges,))
+    _check(len(out) > 0 and all(0 <= lo < hi <= 2**32 for lo, hi in out), "tangent_materials must be one or "
+           "more [lo, hi) pairs with 0 <= lo < hi <= 2^32, got %r" % (ranges,))
     return out
 
 
+def _chain(a):
+    """``a`` and the arrays it is a view of (its ``base`` chain)."""
+    while isinstance(a, np.ndarray):
+        yield a
+        a = a.base
+
+
 def handed(a):
-    """``a`` (an array nobody else writes) made read-only, so that a volume made from it keeps
-    it without a copy (:func:`_seal` copies the writeable arrays it is given)."""
-    a.flags.writeable = False
+    """``a`` (an array nobody else writes) made read-only, with the arrays it is a view of, so
+    that a volume made from it keeps it without a copy (:func:`_seal` copies an array it is
+    given where that array, or what it views, can still be written)."""
+    for x in _chain(a):
+        try:
+            x.flags.writeable = False
+        except ValueError:  # a base that cannot take the flag (not an array's own memory)
+            pass
     return a
 
 
@@ -125,6 +137,14 @@ class LodLevel:
     #: the fields fixed once a level is made (make a new level to change one)
     _FIXED = ("coords", "lobes", "weights", "coverage", "occupancy", "material", "voxel_size", "origin", "dims",
               "orientation")
+
+    def __setstate__(self, state):  # pickle and deepcopy: the copy's arrays fixed again
+        self.__dict__.update(state)
+        for name in self._FIXED:
+            a = self.__dict__.get(name)
+            if isinstance(a, np.ndarray):
+                handed(a)
+        self.__dict__["_sealed"] = True
 
     def __setattr__(self, name, value):
         if name in self._FIXED and self.__dict__.get("_sealed"):
@@ -381,6 +401,10 @@ class LodPyramid:
 
     def __init__(self, levels, params=None):
         _check(len(levels) >= 1 and isinstance(levels[0], SparseVolume), "levels[0] must be a SparseVolume")
+        for k, lev in enumerate(levels[1:], start=1):  # only level 0 tells voxels apart by material
+            _check(levels[0].orientation != "mixed" or getattr(lev, "orientation", None) is not None,
+                   "level %d of a pyramid over a 'mixed' volume must say what its lobes describe "
+                   "(orientation='normals', as build_lod makes them)" % k)
         self.levels = list(levels)
         self.params = dict(params or {})
 
@@ -455,7 +479,7 @@ def load(path):
         except (ValueError, zipfile.BadZipFile, EOFError, OSError, KeyError, zlib.error) as exc:
             raise ValueError("%s is truncated or corrupt: %s" % (path, exc)) from exc
     for a in data.values():  # the file's own arrays: the volume keeps them without a copy
-        a.flags.writeable = False
+        handed(a)
     if not isinstance(meta, dict):
         raise ValueError("%s is not a pyvox file (its __meta__ is not a record)" % path)
     if meta.get("version") != FORMAT_VERSION:

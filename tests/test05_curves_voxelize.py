@@ -682,3 +682,36 @@ def test_mixed_volumes_render_build_and_export_each_voxel_by_its_kind(rs, tmp_pa
         pyvox.SparseVolume(vol.coords, vol.sggx, vol.coverage, orientation="mixed")
     with pytest.raises(ValueError, match="for a 'mixed' volume only"):
         pyvox.SparseVolume(vol.coords, vol.sggx, vol.coverage, tangent_materials=[(1, 4)])
+
+
+def test_coarse_levels_say_what_their_lobes_describe(rs, tmp_path):
+    # (helper-31's review) a curve pyramid's coarse level used on its own (render(level),
+    # export.mitsuba(level)) read its tangent lobes as flakes: the levels had no orientation
+    # and a bare level fell back to "normals". They carry level 0's now ("normals" for mixed).
+    from pyvox import export
+    from pyvox.render import convert_lobes
+    from pyvox.volume import LodLevel, LodPyramid
+    c = pyvox.Curves(_wavy(rs, 3, 10) * 0.4 + 0.5, [10] * 3, 0.004)
+    vol = pyvox.voxelize(c, resolution=32, voxels_per_block=8, progress=False)
+    pyr = pyvox.build_lod(vol, levels=2, progress=False)
+    assert [lev.orientation for lev in pyr.levels[1:]] == ["tangents", "tangents"]
+    cam = pyvox.Camera.frame(vol, width=10, height=10)
+    np.testing.assert_array_equal(pyvox.render(pyr.levels[1], cam, spp=2, progress=False),
+                                  pyvox.render(pyr, cam, spp=2, lod=1, progress=False))
+    export.mitsuba(pyr.levels[1], str(tmp_path / "m"), phase="sggx")
+    lev = pyr.levels[1]
+    from tests.test07_render_mitsuba import read_vol
+    got = read_vol(tmp_path / "m" / "S.vol")[0]
+    S = export.single_lobes(convert_lobes(lev.lobes, "flakes"), lev.weights)
+    np.testing.assert_allclose(got[lev.coords[:, 2], lev.coords[:, 1], lev.coords[:, 0]], S, rtol=1e-6, atol=1e-7)
+    # a hand-made coarse level under a mixed level 0 must say its kind; no range, no mixed volume
+    quad = pyvox.Mesh(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0]], float) + [0, 0, -0.2], np.array([[0, 1, 2]]))
+    mixed = pyvox.voxelize([quad, c], resolution=32, voxels_per_block=8, progress=False)
+    mp = pyvox.build_lod(mixed, levels=1, progress=False)
+    l1 = mp.levels[1]
+    bare = LodLevel(l1.coords, l1.lobes, l1.weights, l1.coverage, l1.occupancy, l1.material, l1.voxel_size,
+                    l1.origin, l1.dims)
+    with pytest.raises(ValueError, match="must say what its lobes describe"):
+        LodPyramid([mixed, bare])
+    with pytest.raises(ValueError, match="one or more"):
+        pyvox.SparseVolume(mixed.coords, mixed.sggx, mixed.coverage, orientation="mixed", tangent_materials=[])

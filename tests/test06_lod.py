@@ -543,3 +543,26 @@ def test35_levels_are_fixed_once_made(tmp_path):
     assert not back.coverage.flags.writeable and np.array_equal(back.coverage, vol.coverage)
     vox = pyvox.voxelize(pyvox.Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]]), resolution=8, progress=False)
     assert not vox.sggx.flags.writeable and not vox.coords.flags.writeable
+
+
+def test36_copies_stay_fixed_and_views_of_writeable_memory_are_copied():
+    # (helper-31's review) pickle's default protocol and deepcopy gave writeable arrays back,
+    # and a read-only view (or broadcast) of a caller's writeable array was kept uncopied
+    import copy
+    import pickle
+    c = np.array([[0, 0, 0], [1, 0, 0]])
+    vol = SparseVolume(c, [[1, 1, 1, 0, 0, 0]] * 2, np.full((2, 3), 0.5))
+    for back in (pickle.loads(pickle.dumps(vol)), pickle.loads(pickle.dumps(vol, protocol=5)), copy.deepcopy(vol)):
+        assert np.array_equal(back.coverage, vol.coverage)
+        with pytest.raises(ValueError, match="read-only"):
+            back.coverage[0] = 2.0
+        with pytest.raises(AttributeError, match="is fixed"):
+            back.origin = np.ones(3)
+    cov = np.full((2, 3), 0.5, np.float32)
+    ro = cov.view()
+    ro.flags.writeable = False
+    row = np.ones(6, np.float32)
+    v = SparseVolume(c, np.broadcast_to(row, (2, 6)), ro)
+    cov[:] = 5.0
+    row[:] = 0.0
+    assert np.all(v.coverage == 0.5) and np.all(v.sggx[:, 0] == 1)
