@@ -123,8 +123,8 @@ def compare(scene, resolution=None, levels=3, methods=METHODS, densities=DENSITI
     if bad:
         raise ValueError("lod_options takes max_lobes, samples, bins, distance, tolerance, mass; got %s" % sorted(bad))
     from .lod import check_options
-    if isinstance(resolution, bool) or not isinstance(resolution, (int, np.integer)) or not 1 <= resolution <= 65536:
-        raise ValueError("resolution must be an integer in 1..65536, got %r" % (resolution,))
+    from .voxelize import _validate
+    _validate(resolution, vpb, sampling_rate, "auto", None, seed)  # voxelize's own checks, before the work
     for method in methods:  # before the voxelization, not after it
         for density in densities:
             check_options(levels, method, density=density, seed=seed, dims=[resolution], **lod_options)

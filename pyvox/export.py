@@ -95,8 +95,7 @@ def single_lobes(lobes, weights, chunk=1 << 16):
     if lobes.ndim != 3 or lobes.shape[2] != 6 or weights.shape != lobes.shape[:2]:
         raise ValueError("lobes must be (N, K, 6) and weights (N, K), got %s and %s"
                          % (lobes.shape, weights.shape))
-    n = len(lobes)
-    out = lobes[np.arange(n), np.argmax(weights, axis=1)] if n else np.zeros((0, 6))
+    out = lobes[np.arange(len(lobes)), np.argmax(weights, axis=1)]
     multi = np.flatnonzero((weights > 0).sum(axis=1) > 1)
     for a in range(0, len(multi), chunk):
         ids = multi[a:a + chunk]

@@ -162,10 +162,8 @@ def builder_volume(volume):
     """
     if volume.orientation != "mixed":
         return volume, volume.orientation
-    from .render import convert_lobes
-    t = volume.tangent_voxels()
-    S = np.array(volume.sggx)
-    S[t] = convert_lobes(S[t], "flakes")
+    from .render import mapped_lobes
+    S = mapped_lobes(volume, "mixed-flakes")[:, 0]  # what render reads under the specular phase
     return SparseVolume.trusted(volume.coords, handed(S), volume.coverage, volume.count, volume.occupancy,
                                 volume.material, volume.voxel_size, volume.origin, volume.dims, "normals",
                                 volume.voxels_per_block, volume.block_mask, volume.stats), "normals"

@@ -332,7 +332,7 @@ def test_compare_checks_its_lod_options_before_it_voxelizes(monkeypatch):
     monkeypatch.setattr(sys.modules["pyvox.voxelize"], "voxelize", boom)
     for kw, what in ((dict(levels=9), "levels=9 is beyond"), (dict(lod_options={"distance": "kl"}), "distance"),
                      (dict(lod_options={"mass": "foo"}), "mass"), (dict(lod_options={"max_lobes": 0}), "max_lobes"),
-                     (dict(lod_options={"tolerance": -1.0}), "tolerance"), (dict(resolution=0), "resolution must be"),
+                     (dict(lod_options={"tolerance": -1.0}), "tolerance"), (dict(resolution=0), "resolution must lie in"),
                      (dict(resolution=2.5), "resolution must be")):
         with pytest.raises(ValueError, match=what):
             evaluate.compare("fabric-mesh", **dict(TINY, **kw))
