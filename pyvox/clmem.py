@@ -104,6 +104,7 @@ class BufferPool:
         self.host_memory = bool(host_memory)
         self._adopted = {}
         self._retired = []  # freed buffers the cache takes once the queue is done with them
+        self._copies = []  # the events of host copies in flight (upload): deleting one waits for it
         self.limit = None if limit is None else int(limit)
         self.current = 0
         self.peak = 0
@@ -169,11 +170,34 @@ class BufferPool:
                 self._retire(name, buf)
 
     def upload(self, name, array, wait_for=None):
+        """Buffer ``name`` (grown as :meth:`get` does) with ``array`` copied in, enqueued on
+        the pool's queue without waiting for it: the host goes on while the device works.
+        The caller must not write ``array`` until the queue has passed the copy (the pool
+        keeps the copy's event, and with it the array, until then).
+
+        pyopencl's event of a copy from host memory (a NannyEvent) waits for the copy when
+        it is deleted: dropped at once, as before session 29, it made every "non-blocking"
+        upload wait for all the work queued ahead of it (on PoCL the host stood still
+        through each batch's emission: 2.3 s of the helmet's 3.0 s at 512 in 48 batches)."""
         a = np.ascontiguousarray(array)
         buf = self.get(name, a.nbytes)
         if a.nbytes:
-            self._cl.enqueue_copy(self.queue, buf, a, is_blocking=False, wait_for=wait_for)
+            self._hold(self._cl.enqueue_copy(self.queue, buf, a, is_blocking=False, wait_for=wait_for))
         return buf
+
+    def _hold(self, event):
+        """Keep a host copy's event (and its host array) until the copy is done; the done
+        ones are let go as more come (a status query each, no wait)."""
+        self._copies.append(event)
+        if len(self._copies) >= 64:
+            done = self._cl.command_execution_status.COMPLETE
+            self._copies = [e for e in self._copies if e.command_execution_status != done]
+
+    def settle(self):
+        """Wait for the host copies still in flight (their arrays may then be written)."""
+        if self._copies:
+            self._cl.wait_for_events(self._copies)
+            self._copies = []
 
     def adopt(self, name, array):
         """A read-only buffer ``name`` holding ``array``: on a device whose memory is the
@@ -225,6 +249,7 @@ class BufferPool:
         """Hand every buffer back: those the cache takes to the context's idle list (once
         the pool's queue has finished: call this after every other queue that used them
         has), the rest to the driver."""
+        self.settle()
         names = list(self._bufs)
         for name in names:
             self._retire(name, self._bufs.pop(name))

@@ -128,3 +128,40 @@ def test_concurrent_calls_share_the_cache_safely():
     assert not errors
     assert all(_same(got[(i, r)], want[i]) for i in range(len(scenes)) for r in range(3))
     assert any(got[k].stats["reused_device_bytes"] > 0 for k in got)
+
+
+_SPIN = """__kernel void spin(__global float *a, int n)
+{
+    int i = get_global_id(0);
+    float x = a[i];
+    for (int k = 0; k < n; ++k) x = x * 1.0000001f + 1e-7f;
+    a[i] = x;
+}"""
+
+
+def test_upload_does_not_wait_for_queued_work():
+    """An upload is enqueued and the host goes on: pyopencl's event of a host copy waits for
+    the copy when deleted, and before session 29 the pool dropped it at once, so every
+    upload waited for all the kernels queued ahead of it (the host stood still through
+    each batch's emission). The copy still lands, in queue order, and release settles it."""
+    ctx = cl.Context([pyvox.select_device()])
+    q = cl.CommandQueue(ctx)
+    k = cl.Kernel(cl.Program(ctx, _SPIN).build(), "spin")
+    work = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, 4 * 64)
+    cl.enqueue_fill_buffer(q, work, np.float32(0), 0, 4 * 64)
+    p = clmem.BufferPool(ctx, q)
+    data = np.arange(1000, dtype=np.uint32)
+    for n in (1 << 22, 1 << 24, 1 << 26):  # long enough to be running when the upload returns
+        ev = k(q, (64,), None, work, np.int32(n))
+        p.upload("x", data)
+        running = ev.command_execution_status != cl.command_execution_status.COMPLETE
+        q.finish()
+        if running:
+            break
+    assert running, "upload waited for the kernel queued before it"
+    assert len(p._copies) == 1
+    out = np.empty_like(data)
+    cl.enqueue_copy(q, out, p.get("x", data.nbytes))
+    assert np.array_equal(out, data)
+    p.release()
+    assert p._copies == []
