@@ -29,6 +29,10 @@ BUFFER_CACHE = os.environ.get("PYVOX_BUFFER_CACHE", "1") != "0"
 CACHE_MIN_BYTES = 1 << 20
 #: an idle buffer serves a request of n bytes when it holds at most CACHE_FIT x n
 CACHE_FIT = 1.25
+#: keep each upload's event until its copy is done, so the host goes on (False: drop it at
+#: once, which waits for every command queued ahead: the behaviour before session 29, kept
+#: for benchmarks/bench_upload_wait.py's comparison)
+HOLD_COPIES = True
 
 _IDLE = {}  # context int_ptr -> [buffer], oldest first
 _LOCK = threading.Lock()
@@ -182,7 +186,9 @@ class BufferPool:
         a = np.ascontiguousarray(array)
         buf = self.get(name, a.nbytes)
         if a.nbytes:
-            self._hold(self._cl.enqueue_copy(self.queue, buf, a, is_blocking=False, wait_for=wait_for))
+            ev = self._cl.enqueue_copy(self.queue, buf, a, is_blocking=False, wait_for=wait_for)
+            if HOLD_COPIES:
+                self._hold(ev)
         return buf
 
     def _hold(self, event):
