@@ -202,6 +202,83 @@ PyObject *pv_longest_edges(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* mesh_to_grid(vertices (n, 3) float64, faces (m, 3) int64, origin (3,) float64, h, tri (m, 3, 3)
+ * float64 out): each face's corners in grid coordinates, (v - origin) / h a vertex (a subtraction
+ * and a division in float64, as voxelize.Grid.to_grid), then taken by the faces (np.take): the
+ * same bits in one pass, without the (n, 3) temporary (the potted plant: 6 ms -> ~1). Face
+ * indices out of [0, n) are refused. */
+PyObject *pv_mesh_to_grid(PyObject *self, PyObject *args)
+{
+    PyArrayObject *va, *fa, *oa, *ta;
+    double h;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!O!dO!", &PyArray_Type, &va, &PyArray_Type, &fa, &PyArray_Type, &oa, &h,
+                          &PyArray_Type, &ta))
+        return NULL;
+    if (PyArray_TYPE(va) != NPY_FLOAT64 || PyArray_NDIM(va) != 2 || PyArray_DIM(va, 1) != 3 || !PyArray_IS_C_CONTIGUOUS(va)
+        || PyArray_TYPE(fa) != NPY_INT64 || PyArray_NDIM(fa) != 2 || PyArray_DIM(fa, 1) != 3 || !PyArray_IS_C_CONTIGUOUS(fa)
+        || PyArray_TYPE(oa) != NPY_FLOAT64 || PyArray_SIZE(oa) != 3 || !PyArray_IS_C_CONTIGUOUS(oa)
+        || PyArray_TYPE(ta) != NPY_FLOAT64 || PyArray_NDIM(ta) != 3 || PyArray_DIM(ta, 0) != PyArray_DIM(fa, 0)
+        || PyArray_DIM(ta, 1) != 3 || PyArray_DIM(ta, 2) != 3 || !PyArray_IS_C_CONTIGUOUS(ta) || !PyArray_ISWRITEABLE(ta)) {
+        PyErr_SetString(PyExc_ValueError, "mesh_to_grid: (n, 3) float64 vertices, (m, 3) int64 faces, (3,) float64 "
+                                          "origin, h, (m, 3, 3) float64 writeable output, contiguous");
+        return NULL;
+    }
+    const npy_intp n = PyArray_DIM(va, 0), m = PyArray_DIM(fa, 0);
+    const double *v = (const double *)PyArray_DATA(va), *o = (const double *)PyArray_DATA(oa);
+    const npy_int64 *f = (const npy_int64 *)PyArray_DATA(fa);
+    double *t = (double *)PyArray_DATA(ta);
+    npy_intp bad = -1;
+    Py_BEGIN_ALLOW_THREADS
+    for (npy_intp i = 0; i < 3 * m; ++i) {
+        npy_int64 k = f[i];
+        if (k < 0 || k >= n) { bad = i; break; }
+        for (int c = 0; c < 3; ++c) t[3 * i + c] = (v[3 * k + c] - o[c]) / h;
+    }
+    Py_END_ALLOW_THREADS
+    if (bad >= 0) {
+        PyErr_Format(PyExc_ValueError, "mesh_to_grid: face %ld indexes vertex %lld of %ld", (long)(bad / 3),
+                     (long long)f[bad], (long)n);
+        return NULL;
+    }
+    Py_RETURN_NONE;
+}
+
+/* pack_triangles(tri (m, 3, 3) float64, out (m, 12) float32): voxelize._pack_triangles, the
+ * kernels' triangles: the corners less the origin cell floor(C) (C the third corner), the
+ * difference in float64 rounded to float32, then the cell as int32 bits; numpy's operations,
+ * the same bits (the potted plant: 13 ms in numpy). */
+PyObject *pv_pack_triangles(PyObject *self, PyObject *args)
+{
+    PyArrayObject *ta, *oa;
+    (void)self;
+    if (!PyArg_ParseTuple(args, "O!O!", &PyArray_Type, &ta, &PyArray_Type, &oa))
+        return NULL;
+    if (PyArray_TYPE(ta) != NPY_FLOAT64 || PyArray_NDIM(ta) != 3 || PyArray_DIM(ta, 1) != 3 || PyArray_DIM(ta, 2) != 3
+        || !PyArray_IS_C_CONTIGUOUS(ta) || PyArray_TYPE(oa) != NPY_FLOAT32 || PyArray_NDIM(oa) != 2
+        || PyArray_DIM(oa, 0) != PyArray_DIM(ta, 0) || PyArray_DIM(oa, 1) != 12 || !PyArray_IS_C_CONTIGUOUS(oa)
+        || !PyArray_ISWRITEABLE(oa)) {
+        PyErr_SetString(PyExc_ValueError, "pack_triangles: (m, 3, 3) float64 triangles and an (m, 12) float32 output");
+        return NULL;
+    }
+    const npy_intp m = PyArray_DIM(ta, 0);
+    const double *t = (const double *)PyArray_DATA(ta);
+    float *out = (float *)PyArray_DATA(oa);
+    Py_BEGIN_ALLOW_THREADS
+    for (npy_intp i = 0; i < m; ++i) {
+        const double *p = t + 9 * i;
+        float *q = out + 12 * i;
+        double org[3] = {floor(p[6]), floor(p[7]), floor(p[8])};
+        for (int k = 0; k < 9; ++k) q[k] = (float)(p[k] - org[k % 3]);
+        for (int c = 0; c < 3; ++c) {
+            npy_int32 cell = (npy_int32)org[c];
+            memcpy(q + 9 + c, &cell, 4);
+        }
+    }
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
 /* plan_cells(tri (m, 3, 3) float64, n (m,) uint32, sizes (k,) float64, grow, out (k, m) uint32):
  * out[j][i] = min(ceil(cells), n[i], out[j-1][i]) (with 2^32 - 1 as the cap), cells the
  * volume in cubes of side sizes[j] of triangle i grown by a cube of side 2 + 2 grow / size

@@ -38,6 +38,8 @@ PyObject *pv_unpack_coverage(PyObject *self, PyObject *args);
 PyObject *pv_longest_edges(PyObject *self, PyObject *args);
 PyObject *pv_mixture_weights(PyObject *self, PyObject *args);
 PyObject *pv_plan_cells(PyObject *self, PyObject *args);
+PyObject *pv_mesh_to_grid(PyObject *self, PyObject *args);
+PyObject *pv_pack_triangles(PyObject *self, PyObject *args);
 PyObject *pv_curve_span_rows(PyObject *self, PyObject *args);
 PyObject *pv_curve_row_counts(PyObject *self, PyObject *args);
 PyObject *pv_curve_transport(PyObject *self, PyObject *args);

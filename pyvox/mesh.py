@@ -313,6 +313,20 @@ class Mesh:
                                  "from it once): make a new Mesh" % name)
         object.__setattr__(self, name, value)
 
+    def derived(self, key, fn):
+        """``fn()``, computed once for this mesh under ``key`` and kept (its arrays are fixed,
+        so what is computed from them alone stays valid): for callers' own per-mesh data, e.g.
+        the voxelizer's mapped-face frames and wrapped texture coordinates. Arrays in the
+        result are made read-only; a call that raises keeps nothing."""
+        cache = self.__dict__.setdefault("_derived", {})
+        if key not in cache:
+            out = fn()
+            for a in (out if isinstance(out, tuple) else (out,)):
+                if isinstance(a, np.ndarray):
+                    a.flags.writeable = False
+            cache[key] = out
+        return cache[key]
+
     def _maps(self, img, name):
         """A map or a list of maps -> a tuple of checked float32 maps, or None."""
         if img is None:

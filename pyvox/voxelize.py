@@ -173,18 +173,64 @@ def _wrap_face_uvs(fuv, mesh_index=0):
     return fuv
 
 
+def _mapped_faces(mesh, map_attr, mesh_index=0):
+    """A mapped mesh's per-face map data, computed once a mesh (``Mesh.derived``): its frames
+    ``(m, 9)`` float64 (``face_frames`` with glTF's normal scale applied, zero on faces no map
+    covers, which emit.cl reads as "the face's own orientation") and its corner texture
+    coordinates ``(m, 3, 2)`` float64 (:func:`_wrap_face_uvs`; the potted plant: 12 ms a call)."""
+    def make():
+        f = np.array(mesh.face_frames())  # the mesh's is read-only
+        if map_attr == "normal_map" and mesh.normal_scale is not None:
+            _scale_frames(f, mesh.normal_scale)
+        f[mesh.face_map() < 0] = 0.0
+        return f, np.array(_wrap_face_uvs(mesh.uvs[mesh.faces], mesh_index))
+    return mesh.derived(("voxelize.mapped_faces", map_attr), make)
+
+
+def _mapped_faces32(mesh, map_attr):
+    """:func:`_mapped_faces` as the kernels read it: (m, 6) float32 texture coordinates and
+    (m, 9) float32 frames, once a mesh."""
+    def make():
+        f, uv = _mapped_faces(mesh, map_attr)
+        return uv.astype(np.float32).reshape(-1, 6), f.astype(np.float32)
+    return mesh.derived(("voxelize.mapped_faces32", map_attr), make)
+
+
 def _pack_triangles(tri):
     """The kernels' triangles (``clkernels/include/pv/tri.h``): ``(m, 12)`` float32, each
     triangle's corners ``tri (m, 3, 3)`` float64 grid coordinates taken from its origin
     cell ``floor(C)`` (C the third corner), then the cell's int32 bits. Small numbers in
     float32 wherever the triangle lies (absolute float32 coordinates resolved 1/256 voxel
-    at 65536), and a triangle moved by whole voxels gives the same floats."""
+    at 65536), and a triangle moved by whole voxels gives the same floats. In C
+    (``_ext.pack_triangles``; the potted plant's 153,761 triangles: 13 ms in numpy), the
+    same bits as :func:`_pack_triangles_np`."""
+    tri = np.ascontiguousarray(tri, np.float64)
+    if tri.ndim == 3 and tri.shape[1:] == (3, 3):
+        from . import _ext
+        out = np.empty((len(tri), 12), np.float32)
+        _ext.pack_triangles(tri, out)
+        return out
+    return _pack_triangles_np(tri)
+
+
+def _pack_triangles_np(tri):
+    """:func:`_pack_triangles` in numpy."""
     tri = np.asarray(tri, np.float64)
     org = np.floor(tri[:, 2])
     out = np.empty((len(tri), 4, 3), np.float32)
     np.subtract(tri, org[:, None, :], out=out[:, :3], casting="unsafe")  # in float64, then rounded
     out[:, 3].view(np.int32)[:] = org
     return out.reshape(-1, 12)
+
+
+def _mesh_to_grid(grid, mesh):
+    """(m, 3, 3) float64: mesh's corners in grid coordinates, ``grid.to_grid`` of its vertices
+    taken by its faces (``_ext.mesh_to_grid``: the same bits in one pass)."""
+    from . import _ext
+    out = np.empty((mesh.n_faces, 3, 3))
+    _ext.mesh_to_grid(np.ascontiguousarray(mesh.vertices, np.float64), np.ascontiguousarray(mesh.faces, np.int64),
+                      np.ascontiguousarray(grid.origin, np.float64), float(grid.h), out)
+    return out
 
 
 def _cat(arrays):
@@ -533,17 +579,14 @@ class MeshNodes(NodeKind):
                     uvs.append(np.zeros((m.n_faces, 3, 2)))
                     mapi.append(np.full(m.n_faces, -1, np.int32))
                 else:
-                    f = np.array(m.face_frames())  # the mesh's is read-only
+                    f, uv = _mapped_faces(m, self.map_attr, mi)
                     fm = m.face_map()
-                    if self.map_attr == "normal_map" and m.normal_scale is not None:
-                        _scale_frames(f, m.normal_scale)
-                    f[fm < 0] = 0.0
                     tbns.append(f)
-                    uvs.append(_wrap_face_uvs(m.uvs[m.faces], mi))
+                    uvs.append(uv)
                     mapi.append(np.where(fm >= 0, fm + self.map_base[mi], -1).astype(np.int32))
         # to grid space a vertex at a time, then the corners: the same float64 operations
         # on each coordinate as on the corners, on a third of the values or fewer
-        tri = _cat([np.take(grid.to_grid(m.vertices), m.faces, axis=0) for m in self.meshes])  # take: 4x a fancy index
+        tri = _cat([_mesh_to_grid(grid, m) for m in self.meshes])
         extra = {"mat": _cat(mats) if global_materials > 1 else None,
                  "tan": _cat(tans) if tans else None,
                  "tbn": _cat(tbns) if self.has_map else None,
@@ -581,8 +624,14 @@ class MeshNodes(NodeKind):
         self.tri_n, _ = pool.download("tri_n", np.uint32, m)
         self.mat_tri = pool.adopt("tri_mat", self.extra["mat"].astype(np.uint32)) if ctx.n_materials > 1 else None
         if self.has_map:
-            pool.adopt("tri_uv", self.extra["uv"].astype(np.float32).reshape(-1, 6))
-            pool.adopt("tri_tbn", self.extra["tbn"].astype(np.float32))
+            m0 = self.meshes[0]
+            if (len(self.meshes) == 1 and self.mesh_mapped[0]
+                    and self.extra["tbn"] is _mapped_faces(m0, self.map_attr, 0)[0]):
+                uv32, tbn32 = _mapped_faces32(m0, self.map_attr)  # none split: the mesh's own, kept
+            else:
+                uv32, tbn32 = self.extra["uv"].astype(np.float32).reshape(-1, 6), self.extra["tbn"].astype(np.float32)
+            pool.adopt("tri_uv", uv32)
+            pool.adopt("tri_tbn", tbn32)
             packed = self.packed_map  # one map: read in place, no copy a call
             pool.adopt("nmap", packed if packed is not None else np.ascontiguousarray(self.nmap, np.float32))
             if self.multi_map:  # each triangle's map (w, h, first texel); uncovered faces' any (a zero frame)

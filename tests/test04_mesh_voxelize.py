@@ -357,6 +357,36 @@ def test_longest_edges_in_c_give_numpys_bits():
     assert not view.flags.c_contiguous and np.array_equal(V_._longest_edges(view), V_._longest_edges(t))
 
 
+def test_mesh_to_grid_and_pack_triangles_in_c_give_numpys_bits():
+    # _ext.mesh_to_grid (Grid.to_grid of the vertices, taken by the faces) and
+    # _ext.pack_triangles (the kernels' triangles from their origin cells) against the numpy
+    # they replaced, at offsets where the origin cell and float32 rounding matter, on
+    # negative coordinates and at resolution 65536; a face index out of range is refused
+    import importlib
+    V_ = importlib.import_module("pyvox.voxelize")
+    from pyvox.reference.voxelize import relative_triangles
+    rng = np.random.default_rng(5)
+    for scale, shift in ((1e-6, 0.0), (1.0, -3.7), (1e3, 1e6)):
+        v = rng.normal(size=(5000, 3)) * scale + shift
+        f = rng.integers(0, len(v), size=(20000, 3))
+        mesh = Mesh(v, f)
+        for res in (7, 1024, 65536):
+            grid = V_.Grid(np.stack([v.min(0), v.max(0)]), res, 64 if res >= 64 else 1)
+            tri = V_._mesh_to_grid(grid, mesh)
+            want = np.take(grid.to_grid(mesh.vertices), mesh.faces, axis=0)
+            assert tri.dtype == np.float64 and np.array_equal(tri.view(np.uint64), want.view(np.uint64))
+            packed = V_._pack_triangles(tri)
+            assert packed.dtype == np.float32 and np.array_equal(packed.view(np.uint32),
+                                                                 V_._pack_triangles_np(tri).view(np.uint32))
+            rel, org = relative_triangles(tri)  # the reference's reading of the same layout
+            p3 = packed.reshape(-1, 4, 3)
+            assert np.array_equal(p3[:, :3], rel) and np.array_equal(p3[:, 3].view(np.int32), org)
+    from pyvox import _ext
+    with pytest.raises(ValueError, match="face 1 indexes vertex 9 of 3"):
+        _ext.mesh_to_grid(np.zeros((3, 3)), np.array([[0, 1, 2], [0, 9, 1]], np.int64), np.zeros(3), 1.0,
+                          np.empty((2, 3, 3)))
+
+
 def test_plan_cells_in_c_give_numpys_bits():
     # _ext.plan_cells (the memory plan's voxel and brick bounds a triangle) against
     # _plan_cells_np: the same bits at every scale, with counts that cap the bound (0, small,
