@@ -60,7 +60,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--resolution", type=int, default=512)
     ap.add_argument("--scenes", nargs="*", default=None, choices=sorted(BM.SCENES),
-                    help="mesh scenes (default: the rows of ROWS)")
+                    help="mesh scenes (default: the rows of ROWS; a scene outside them runs at the default budget)")
     ap.add_argument("--fabric", nargs="*", type=int, default=[],
                     help="also the Table 3 flat fabric at 32 x V for each V given (7-30 s a run)")
     ap.add_argument("--rounds", type=int, default=3)
@@ -70,6 +70,7 @@ def main(argv=None):
         ap.error("--rounds must be at least 1")
     import pyvox
     rows = [r for r in ROWS if a.scenes is None or r[0] in a.scenes]
+    rows += [(sc, 0) for sc in (a.scenes or ()) if sc not in {r[0] for r in ROWS}]  # others: the default budget
     if rows and not os.path.isdir(BM.DATA):
         print("shared data not found at %s" % BM.DATA)
         return 1

@@ -90,7 +90,9 @@ class BufferPool:
 
     ``get(name, nbytes)`` returns a buffer of at least ``nbytes`` (reused when big
     enough, replaced by one at least 1.5x its size when not: fresh device memory costs a
-    page fault a page on a CPU device); ``upload(name, array)`` copies a host array into one.
+    page fault a page on a CPU device); ``upload(name, array)`` copies a host array into one
+    without waiting (the caller must not write the array until the queue has passed the copy:
+    the pool holds the copy's event, and with it the array, until then).
     ``current`` and ``peak`` count the bytes asked for (what the call needs; a cached
     buffer may be up to CACHE_FIT times larger). ``limit``: the most bytes this pool's
     buffers and the context's idle cached ones may hold together (see the module docstring);
@@ -192,15 +194,23 @@ class BufferPool:
         return buf
 
     def _hold(self, event):
-        """Keep a host copy's event (and its host array) until the copy is done; the done
-        ones are let go as more come (a status query each, no wait)."""
+        """Keep a host copy's event (and its host array) until the copy is done: the done
+        ones are let go at each new one (the queue runs in order, so from the front, a status
+        query each, no wait) and all of them after a blocking read or :meth:`settle`."""
+        self._let_go_done()
         self._copies.append(event)
-        if len(self._copies) >= 64:
-            done = self._cl.command_execution_status.COMPLETE
-            self._copies = [e for e in self._copies if e.command_execution_status != done]
+
+    def _let_go_done(self):
+        """Drop the events of the copies done (complete, or ended by an error: < 0), oldest first."""
+        k, n = 0, len(self._copies)
+        while k < n and self._copies[k].command_execution_status <= self._cl.command_execution_status.COMPLETE:
+            k += 1
+        if k:
+            del self._copies[:k]
 
     def settle(self):
-        """Wait for the host copies still in flight (their arrays may then be written)."""
+        """Wait for the host copies still in flight (their arrays may then be written or
+        freed)."""
         if self._copies:
             self._cl.wait_for_events(self._copies)
             self._copies = []
@@ -242,6 +252,8 @@ class BufferPool:
         if count:
             ev = self._cl.enqueue_copy(queue or self.queue, host, self._bufs[name], src_offset=int(offset),
                                        is_blocking=blocking, wait_for=wait_for)
+            if blocking and (queue is None or queue is self.queue):
+                self._copies = []  # the queue runs in order: every copy before this read is done
             return host, ev
         return host, None
 

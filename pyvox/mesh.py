@@ -313,11 +313,27 @@ class Mesh:
                                  "from it once): make a new Mesh" % name)
         object.__setattr__(self, name, value)
 
+    def __getstate__(self):  # pickle (Dask ships meshes so) and deepcopy: without the derived caches
+        return {k: v for k, v in self.__dict__.items() if k not in ("_derived", "_packed_maps")}
+
+    def __setstate__(self, state):  # the copy's arrays fixed again (unpickled arrays are writeable)
+        for k, v in state.items():
+            if isinstance(v, np.ndarray):
+                v = v.view()
+                v.flags.writeable = False
+            elif isinstance(v, tuple) and v and all(isinstance(x, np.ndarray) for x in v):  # a list of maps
+                v = tuple(x.view() for x in v)
+                for x in v:
+                    x.flags.writeable = False
+            self.__dict__[k] = v
+
     def derived(self, key, fn):
         """``fn()``, computed once for this mesh under ``key`` and kept (its arrays are fixed,
         so what is computed from them alone stays valid): for callers' own per-mesh data, e.g.
-        the voxelizer's mapped-face frames and wrapped texture coordinates. Arrays in the
-        result are made read-only; a call that raises keeps nothing."""
+        the voxelizer's mapped-face frames and wrapped texture coordinates (keys apart from
+        the mesh's own: a tuple naming the caller). Arrays in the result are made read-only
+        in place (``fn`` should return fresh ones); a call that raises keeps nothing; pickles
+        and copies leave the cache behind.""" 
         cache = self.__dict__.setdefault("_derived", {})
         if key not in cache:
             out = fn()

@@ -1105,6 +1105,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                                                          pool.get("node_list", 4 * n_pairs)))
     node_list, _ = pool.download("node_list", np.uint32, n_pairs)
     pool.queue.finish()  # the node lists are read back; free what the batches do not use
+    pool.settle()  # (done: the uploads' arrays go)
     pool.free("pair_key", "pair_slot", "pair_node", "slot_count", "block_list", "cursor", "tri_blocks", "cv_blocks", "node_off",
               "node_list")
     bx = (keys % NBX).astype(np.int64)
@@ -1390,6 +1391,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     read_queue.finish()
     if not started:
         queue.finish()  # else overlap_missed may still run: the conservative pass waits for it
+    pool.settle()  # the uploads' host arrays go before the merge (its peak)
     # the batch buffers go back before the host merges the batches' voxels: the merge's
     # output and the runs are the peak, not the batch buffers as well
     pool.free(*[nm_ for nm_ in list(pool._bufs) if nm_ in _BATCH_BUFFERS or nm_.startswith(("out_", "cv_chunk_", "sel_", "chunk_first"))])

@@ -149,19 +149,46 @@ def test_upload_does_not_wait_for_queued_work():
     k = cl.Kernel(cl.Program(ctx, _SPIN).build(), "spin")
     work = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, 4 * 64)
     cl.enqueue_fill_buffer(q, work, np.float32(0), 0, 4 * 64)
-    p = clmem.BufferPool(ctx, q)
     data = np.arange(1000, dtype=np.uint32)
     for n in (1 << 22, 1 << 24, 1 << 26):  # long enough to be running when the upload returns
+        p = clmem.BufferPool(ctx, q)
         ev = k(q, (64,), None, work, np.int32(n))
         p.upload("x", data)
         running = ev.command_execution_status != cl.command_execution_status.COMPLETE
+        held = len(p._copies)
         q.finish()
         if running:
             break
+        p.release()
     assert running, "upload waited for the kernel queued before it"
+    assert held == 1  # the copy's event, held while the kernel ran
+    p.upload("y", data[:10])  # a done copy is let go as the next comes
     assert len(p._copies) == 1
+    p.download("y", np.uint32, 10)  # after a blocking read on the queue, none is held
+    assert p._copies == []
     out = np.empty_like(data)
     cl.enqueue_copy(q, out, p.get("x", data.nbytes))
     assert np.array_equal(out, data)
     p.release()
     assert p._copies == []
+
+
+def test_mesh_pickle_and_copy_stay_fixed_and_leave_the_caches():
+    """A pickled or copied Mesh (Dask ships meshes so) keeps its arrays read-only and leaves
+    its derived caches behind (face frames, packed maps, the voxelizer's mapped-face data),
+    and voxelizes to the original's bits."""
+    import copy
+    import pickle
+    mesh = mapped_grid()
+    vol = pyvox.voxelize(mesh, resolution=48, progress=False)  # fills the caches
+    assert mesh.__dict__.get("_derived") and mesh.__dict__.get("_packed_maps")
+    for twin in (pickle.loads(pickle.dumps(mesh)), copy.deepcopy(mesh)):
+        assert "_derived" not in twin.__dict__ and "_packed_maps" not in twin.__dict__
+        for name in ("vertices", "faces", "uvs"):
+            with pytest.raises(ValueError, match="read-only"):
+                getattr(twin, name)[0] = 0
+        with pytest.raises(ValueError, match="read-only"):
+            twin.normal_maps[0][0, 0, 0] = 0.5
+        with pytest.raises(AttributeError, match="is fixed"):
+            twin.vertices = np.zeros((3, 3))
+        assert _same(pyvox.voxelize(twin, resolution=48, progress=False), vol)
