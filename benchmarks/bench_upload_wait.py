@@ -4,9 +4,10 @@ dropped at once, and pyopencl's NannyEvent waits, when deleted, for the copy and
 every command queued ahead of it: every "non-blocking" upload was a wait for the device,
 the behaviour before session 29), interleaved, best of ``--rounds`` each.
 
-Per row: batches, wall seconds and the device's busy share of the wall
-(``stats["device_busy_fraction"]``: the summed kernel times over the wall) for each, and
-the ratio of the walls. No timeline hook here: ``timeline.record`` keeps every event, which
+Per row: batches, wall seconds, the device's busy share of the wall
+(``stats["device_busy_fraction"]``: the summed kernel times over the wall) and the idle
+seconds (the wall less the kernel time: what the device waited for) for each, and the ratio
+of the walls. No timeline hook here: ``timeline.record`` keeps every event, which
 hides the waits (benchmarks/bench_overlap.py measured the pipeline with the copies held).
 
     python benchmarks/bench_upload_wait.py                       # the mesh scenes at 512
@@ -53,6 +54,8 @@ def summary(name, budget, res, runs):
     return {"scene": name, "budget_mib": budget or None, "resolution": res, "batches": best[True][2],
             "held_wall": best[True][0], "held_busy": best[True][1], "dropped_wall": best[False][0],
             "dropped_busy": best[False][1], "dropped_over_held": best[False][0] / best[True][0],
+            # the wall less the kernels' time: what the device waited for (host work, queue latency)
+            "held_idle": best[True][0] * (1.0 - best[True][1]), "dropped_idle": best[False][0] * (1.0 - best[False][1]),
             "held_walls": [x[0] for x in runs[True]], "dropped_walls": [x[0] for x in runs[False]]}
 
 
@@ -74,7 +77,8 @@ def main(argv=None):
     if rows and not os.path.isdir(BM.DATA):
         print("shared data not found at %s" % BM.DATA)
         return 1
-    head = ("scene", "res", "budget MiB", "batches", "held: wall s (busy)", "dropped: wall s (busy)", "dropped / held")
+    head = ("scene", "res", "budget MiB", "batches", "held: wall s (busy, idle s)", "dropped: wall s (busy, idle s)",
+            "dropped / held")
     print("device: %s" % pyvox.select_device().name.strip())
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
@@ -82,9 +86,10 @@ def main(argv=None):
 
     def show(q):
         out.append(q)
-        print("| %s | %s | %s | %d | %.2f (%.3f) | %.2f (%.3f) | %.2f |" % (
+        print("| %s | %s | %s | %d | %.2f (%.3f, %.3f) | %.2f (%.3f, %.3f) | %.2f |" % (
             q["scene"], q["resolution"], "%g" % q["budget_mib"] if q["budget_mib"] else "default", q["batches"],
-            q["held_wall"], q["held_busy"], q["dropped_wall"], q["dropped_busy"], q["dropped_over_held"]))
+            q["held_wall"], q["held_busy"], q["held_idle"], q["dropped_wall"], q["dropped_busy"], q["dropped_idle"],
+            q["dropped_over_held"]))
         sys.stdout.flush()
 
     meshes = {}
