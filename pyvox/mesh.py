@@ -333,7 +333,7 @@ class Mesh:
         the voxelizer's mapped-face frames and wrapped texture coordinates (keys apart from
         the mesh's own: a tuple naming the caller). Arrays in the result are made read-only
         in place (``fn`` should return fresh ones); a call that raises keeps nothing; pickles
-        and copies leave the cache behind.""" 
+        and copies leave the cache behind."""
         cache = self.__dict__.setdefault("_derived", {})
         if key not in cache:
             out = fn()
