@@ -4,7 +4,9 @@ import os
 import numpy as np
 import pytest
 
-DATA = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared", "data")
+#: the shared data: $PYVOX_DATA (as pyvox.scenes and the benchmarks read it), else <repo>/../shared/data
+DATA = os.environ.get("PYVOX_DATA") or os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..",
+                                                   "shared", "data")
 
 
 @pytest.fixture
@@ -56,7 +58,7 @@ def benchmark_module(name):
 
 
 def data_path(*parts):
-    """Path under ../shared/data; skips the test when the folder is absent."""
+    """Path under the shared data (DATA); skips the test when it is absent."""
     p = os.path.normpath(os.path.join(DATA, *parts))
     if not os.path.exists(p):
         pytest.skip("shared data not present: %s" % p)
