@@ -381,6 +381,13 @@ def test_mesh_to_grid_and_pack_triangles_in_c_give_numpys_bits():
             rel, org = relative_triangles(tri)  # the reference's reading of the same layout
             p3 = packed.reshape(-1, 4, 3)
             assert np.array_equal(p3[:, :3], rel) and np.array_equal(p3[:, 3].view(np.int32), org)
+    # the packing alone on grid coordinates a voxelization never makes: negative cells, -0.0,
+    # corners on cell faces, huge (still int32) cells
+    t = rng.normal(size=(3000, 3, 3)) * 50.0
+    t[:10] = -0.0
+    t[10:20] = np.round(t[10:20])
+    t[20:30] += 2.0e9
+    assert np.array_equal(V_._pack_triangles(t).view(np.uint32), V_._pack_triangles_np(t).view(np.uint32))
     from pyvox import _ext
     with pytest.raises(ValueError, match="face 1 indexes vertex 9 of 3"):
         _ext.mesh_to_grid(np.zeros((3, 3)), np.array([[0, 1, 2], [0, 9, 1]], np.int64), np.zeros(3), 1.0,
