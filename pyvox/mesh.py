@@ -178,18 +178,12 @@ def _frozen(a, dtype=None):
 
 
 def _cached(fn):
-    """A Mesh method computed once (the mesh's arrays are read-only): its read-only result."""
+    """A Mesh method computed once (the mesh's arrays are read-only): its read-only result,
+    kept by :meth:`Mesh.derived`."""
     name = "_" + fn.__name__
 
     def get(self):
-        cache = self.__dict__.setdefault("_derived", {})
-        if name not in cache:
-            out = fn(self)
-            for a in (out if isinstance(out, tuple) else (out,)):
-                if isinstance(a, np.ndarray):
-                    a.flags.writeable = False
-            cache[name] = out
-        return cache[name]
+        return self.derived(name, lambda: fn(self))
     get.__name__, get.__doc__ = fn.__name__, fn.__doc__
     return get
 
@@ -317,23 +311,21 @@ class Mesh:
         return {k: v for k, v in self.__dict__.items() if k not in ("_derived", "_packed_maps")}
 
     def __setstate__(self, state):  # the copy's arrays fixed again (unpickled arrays are writeable)
-        for k, v in state.items():
-            if isinstance(v, np.ndarray):
-                v = v.view()
-                v.flags.writeable = False
-            elif isinstance(v, tuple) and v and all(isinstance(x, np.ndarray) for x in v):  # a list of maps
-                v = tuple(x.view() for x in v)
-                for x in v:
-                    x.flags.writeable = False
-            self.__dict__[k] = v
+        from .volume import handed
+        self.__dict__.update(state)
+        for v in state.values():
+            for a in (v if isinstance(v, tuple) else (v,)):  # a tuple: a list of maps
+                if isinstance(a, np.ndarray):
+                    handed(a)
 
     def derived(self, key, fn):
         """``fn()``, computed once for this mesh under ``key`` and kept (its arrays are fixed,
         so what is computed from them alone stays valid): for callers' own per-mesh data, e.g.
         the voxelizer's mapped-face frames and wrapped texture coordinates (keys apart from
-        the mesh's own: a tuple naming the caller). Arrays in the result are made read-only
-        in place (``fn`` should return fresh ones); a call that raises keeps nothing; pickles
-        and copies leave the cache behind."""
+        the mesh's own: a tuple naming the caller; the mesh's own cached methods keep theirs
+        here too). Arrays in the result are made read-only in place (``fn`` should return
+        fresh ones); a call that raises keeps nothing; pickles and copies leave the cache
+        behind."""
         cache = self.__dict__.setdefault("_derived", {})
         if key not in cache:
             out = fn()

@@ -1105,7 +1105,6 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
                                                          pool.get("node_list", 4 * n_pairs)))
     node_list, _ = pool.download("node_list", np.uint32, n_pairs)
     pool.queue.finish()  # the node lists are read back; free what the batches do not use
-    pool.settle()  # (done: the uploads' arrays go)
     pool.free("pair_key", "pair_slot", "pair_node", "slot_count", "block_list", "cursor", "tri_blocks", "cv_blocks", "node_off",
               "node_list")
     bx = (keys % NBX).astype(np.int64)
