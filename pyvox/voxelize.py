@@ -757,14 +757,20 @@ class MeshNodes(NodeKind):
         """Records of more than one sample the triangles ``local_ids`` will make, from above:
         a chunk of a triangle is a strip across it, touching about its longest edge + 3
         voxels, and a record needs two samples."""
-        if self.has_map:  # a normal map: records follow the texels; measured 1 mask in 12 samples (helmet)
+        if self.has_map and not self.lists:  # orientation in the merge's key: records follow the texels
             return int(self.tri_n[local_ids].sum(dtype=np.int64)) // 6
         return int(self._mask_estimates(local_ids).sum())
 
     def _mask_estimates(self, local_ids):
-        """mask_estimate's terms, a triangle each (int64)."""
+        """mask_estimate's terms, a triangle each (int64).
+
+        With orientation lists (a normal map's default) a record is a voxel's samples of one
+        triangle in a chunk, as on a flat-shaded triangle (the orientations go to the lists),
+        so the flat rule holds: helmet and potted plant at 128-1024, masks made 0.36-0.62x
+        the rule's terms, against 0.14-0.44x of the ``n / 6`` kept for the orientation-key
+        merge (``LIST_RECORDS = False``, where records follow the texels)."""
         n = self.tri_n[local_ids].astype(np.int64)
-        if self.has_map:
+        if self.has_map and not self.lists:
             return n / 6.0
         d = self._longest[local_ids]  # each triangle's longest edge in voxels (_subdivide's)
         chunks = -(-n // self.tri_chunk) + 1  # a triangle may straddle a chunk boundary

@@ -205,10 +205,24 @@ def test_split_last_halves_the_last_batch_at_a_row():
     assert V._split_last(batches[:1], per_block, row_start) == batches[:1]  # one batch: nothing to overlap
 
 
-def test_mask_estimate_bounds_the_masks_made():
+def _mapped_sphere():
+    """_mesh(5) with longitude-latitude texture coordinates and a random normal map."""
     m = _mesh(5)
+    d = m.vertices / np.linalg.norm(m.vertices, axis=1, keepdims=True)
+    uv = np.column_stack([np.arctan2(d[:, 1], d[:, 0]) / (2 * np.pi) + 0.5, np.arccos(np.clip(d[:, 2], -1, 1)) / np.pi])
+    nmap = np.random.default_rng(5).uniform(0.2, 0.8, size=(96, 128, 3)).astype(np.float32)
+    return Mesh(m.vertices, m.faces, uvs=uv, normal_map=nmap)
+
+
+@pytest.mark.parametrize("mapped", [False, True])
+def test_mask_estimate_bounds_the_masks_made(mapped):
+    # with a normal map the orientation lists keep a record a (voxel, triangle) of a chunk,
+    # as flat shading does: the same estimate, neither short (records written inline) nor
+    # far over (the memory plan reserving masks never made; n / 6 was 4-10x over)
+    m = _mapped_sphere() if mapped else _mesh(5)
     for R in (64, 200):
         v = pyvox.voxelize(m, resolution=R, progress=False)
+        assert ("orientation_lists" in v.stats["passes"]) == mapped
         k = V.MeshNodes([m], "normals")
         g = V.Grid(k.bbox(), R, 64)
         k.tri, k.extra = k._assemble(g, 0, 1)
