@@ -881,6 +881,11 @@ PV_FN __attribute__((always_inline)) void pv_emit_step1(uint g, uint8 j, uint t,
      * edge and take a word from farther off; this first form prices the lookups' share of
      * the time, and its lobes are worse than a nearest-sample reuse's would be. New bits. */
     if (reuse) *(uint8 *)(O + g) = *(const uint8 *)(O + g - 8u); else
+#elif !defined(PV_LOOKUP_EVERY_STEP)
+    /* no lookups for a step whose every sample another batch keeps (a triangle across
+     * batches is placed in each; the merges skip PV_INVALID keys, so their words are never
+     * read; -DPV_LOOKUP_EVERY_STEP looks them up, tests compare the two) */
+    if (all(*(const uint8 *)(K + g) == (uint8)(PV_INVALID))) *(uint8 *)(O + g) = (uint8)(ot); else
 #endif
     *(uint8 *)(O + g) = pv_tri_mapped(t, tri_tbn) ? pv_map_orient8(t, b0, b1, tri_uv, tri_tbn, nmap, map_w, map_h, tri_map, ot)
                                                   : (uint8)(ot);
@@ -1095,6 +1100,11 @@ PV_FN void pv_emit_chunk(const uint c, const uint n_sel, const uint n_total, __g
 #if defined(PV_NORMAL_MAP) && defined(PV_MAP_NO_LOOKUP)
             *(uint8 *)(O + g) = *(uint8 *)ov;
 #elif defined(PV_NORMAL_MAP) && !defined(PV_MAP_MODULO)
+#ifndef PV_LOOKUP_EVERY_STEP
+            if (all(*(const uint8 *)(K + g) == (uint8)(PV_INVALID))) {  /* another batch's samples: pv_emit_step1 */
+                *(uint8 *)(O + g) = *(uint8 *)ov;
+            } else
+#endif
             {
                 int mk[8] PV_A8;
                 for (int l = 0; l < 8; ++l) mk[l] = pv_tri_mapped(tv[l], tri_tbn) ? -1 : 0;

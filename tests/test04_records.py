@@ -740,6 +740,26 @@ def test_orientation_lists_give_the_per_orientation_records_bits(monkeypatch, sc
         assert _same(ref, v), k
 
 
+def test_steps_of_other_batches_skip_the_lookup_and_keep_the_bits(monkeypatch):
+    # emit.cl: a step of eight samples that all fall in other batches' blocks (a triangle
+    # across batches is placed in each) takes no map lookup; the merges skip those samples,
+    # so the volume is the one that looks every step up (-DPV_LOOKUP_EVERY_STEP), in one
+    # batch or many (the plate's two triangles cross every batch)
+    prim = _mapped_scene("plate-and-sphere")
+    kw = dict(resolution=72, voxels_per_block=8, progress=False)
+    out = {}
+    for budget in (None, 8 << 20):
+        out["skip", budget] = pyvox.voxelize(prim, memory_budget=budget, **kw)
+    _build_emit_with(monkeypatch, "-DPV_LOOKUP_EVERY_STEP")
+    for budget in (None, 8 << 20):
+        out["every", budget] = pyvox.voxelize(prim, memory_budget=budget, **kw)
+    ref = out["every", None]
+    assert ref.stats["batches"] == 1 and out["skip", 8 << 20].stats["batches"] > 4
+    assert "orientation_lists" in ref.stats["passes"] and len(ref) > 2000
+    for k, v in out.items():
+        assert v.stats["samples"] == ref.stats["samples"] and _same(ref, v), k
+
+
 @pytest.mark.parametrize("layout", [False, True, "terms"])
 def test_one_orientation_lists_as_plain_records_keep_the_bits(monkeypatch, layout):
     # emit.cl pv_agg_flush: an entry whose samples all share one orientation word (the map's
