@@ -41,7 +41,7 @@ _CASES = {
     "sphere-batches-conservative": (_sphere, dict(resolution=160, memory_budget=32 << 20, conservative=True)),
     "map-u8-materials": (lambda: mapped_grid(materials=True), dict(resolution=96)),
     "map-float-batches": (lambda: mapped_grid(float_map=True, materials=True),
-                          dict(resolution=96, voxels_per_block=16, memory_budget=12 << 20)),
+                          dict(resolution=128, voxels_per_block=16, memory_budget=16 << 20)),  # buffers of >= 1 MiB
     "curves": (lambda: procedural.fabric("hanging", n_warp=4, n_weft=4, plies=2, fibers_per_ply=3,
                                          points_per_spacing=6), dict(resolution=96, voxels_per_block=8)),
 }
