@@ -272,6 +272,26 @@ def _subdivide(tri, extra, max_edge):
     return tri, parent, out, np.concatenate(done_edge)
 
 
+#: device bytes a triangle piece takes at the least: its packed corners (48), samples, weight,
+#: orientation, rotation and quantized weight (24), its block count (4), and one (triangle,
+#: block) pair's key, node, slot and node-list entry (16; fandisk's pieces at 4096-16384
+#: have 1.68 pairs each)
+_PIECE_BYTES_LEAST = 92
+
+
+def _split_pieces(tri, max_edge):
+    """The triangles :func:`_subdivide` makes of ``tri`` at ``max_edge``, counted before it
+    runs (float): each split halves a triangle's every edge, so one of longest edge e > max_edge
+    becomes 4^ceil(log2(e / max_edge)) pieces (the floor of the rounding's slack: never more
+    than _subdivide makes)."""
+    e = _longest_edges(tri)
+    big = e > max_edge
+    if not big.any():
+        return float(len(tri))
+    lv = np.ceil(np.log2(e[big] / max_edge) - 1e-9)
+    return float((~big).sum()) + float(np.power(4.0, np.maximum(lv, 1.0)).sum())
+
+
 def _longest_edges(tri):
     """(m,) longest edge of (m, 3, 3) float64 triangles: np.linalg.norm's sum of squares
     (x, then y, then z) and square root, in C (``_ext.longest_edges``, 10x faster) or a
@@ -561,9 +581,11 @@ class MeshNodes(NodeKind):
             p.append("orientation_lists")
         return p
 
-    def _assemble(self, grid, mat_base, global_materials):
+    def _assemble(self, grid, mat_base, global_materials, budget=None):
         """Grid-space triangles, split so none spans more than two blocks per axis, and
-        their per-triangle data."""
+        their per-triangle data. With ``budget`` (device bytes), a split whose pieces alone
+        would take more is refused before it is made (host memory and time grow with it:
+        fandisk at 65536 had taken 105 s and 19 GiB of host memory to be refused later)."""
         mats, tans, uvs, tbns, mapi = [], [], [], [], []
         base = mat_base
         for mi, m in enumerate(self.meshes):
@@ -592,6 +614,15 @@ class MeshNodes(NodeKind):
                  "tbn": _cat(tbns) if self.has_map else None,
                  "uv": _cat(uvs) if self.has_map else None,
                  "mapi": _cat(mapi) if self.multi_map else None}
+        if budget is not None:
+            pieces = _split_pieces(tri, grid.V / 2.0)
+            need = pieces * _PIECE_BYTES_LEAST
+            _check(need <= budget,
+                   "the mesh splits into %.4g triangles of at most half a block (%g voxels) at this resolution, "
+                   "at least %.1f MiB of device memory (each one's arrays and (triangle, block) pair), over "
+                   "memory_budget=%.1f MiB; raise it to at least %.1f MiB, or use a larger voxels_per_block or a lower "
+                   "resolution" % (pieces, grid.V / 2.0, need / 2**20, budget / 2**20,
+                                   math.ceil(need / 2**20 * 10) / 10))
         tri, self._parent, extra, self._longest = _subdivide(tri, extra, grid.V / 2.0)
         return tri, extra
 
@@ -608,7 +639,7 @@ class MeshNodes(NodeKind):
 
     def prepare(self, ctx):
         g, pool = ctx.grid, ctx.pool
-        self.tri, self.extra = self._assemble(g, self.mat_base, ctx.n_materials)
+        self.tri, self.extra = self._assemble(g, self.mat_base, ctx.n_materials, budget=pool.limit)
         m = self.m = len(self.tri)
         max_edge = g.V / 2.0
         density = self.density(ctx.sampling_rate)
@@ -1072,15 +1103,23 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     counts = counts[0] if len(counts) == 1 else np.concatenate(counts)
     n_pairs = int(counts.sum(dtype=np.int64))
     _check(n_pairs < 2**32 - 1, "too many (node, block) pairs: %d" % n_pairs)
+    # the vertex map's buffers from here on (pair keys, nodes, slots and node lists; the hash
+    # set's table, counts, ranks and block list), refused before they are made
+    n_keys_max = min(n_pairs, int(np.prod(grid.nb)))
+    cap = 1 << max(4, int(math.ceil(math.log2(2 * max(n_keys_max, 1)))))
+    vm_need = pool.current + 16 * n_pairs + 16 * cap + 4 * max(m, 1) + 12  # the blocks' own: after the hash set
+    if vm_need > memory_budget:
+        raise ValueError("the scene's vertex map (its %d triangle-block pairs and node lists) takes %.1f MiB of device "
+                         "memory, over memory_budget=%.1f MiB; raise it to at least %.1f MiB"
+                         % (n_pairs, vm_need / 2**20, memory_budget / 2**20, math.ceil(vm_need / 2**20 * 10) / 10))
     off = np.zeros(m, np.uint32)  # exclusive prefix: exact in uint32, the total is below 2^32
     np.cumsum(counts[:-1], out=off[1:])
     for k in kinds:
         pool.upload("node_off", off[k.base:k.base + k.m])
         k.block_write(ctx, pool.get("node_off", 4 * max(k.m, 1)), pool.get("pair_key", 4 * n_pairs),
                       pool.get("pair_node", 4 * n_pairs), off[k.base:k.base + k.m])
-    # at most one slot per distinct block key: pairs, capped by the blocks the grid has
-    n_keys_max = min(n_pairs, int(np.prod(grid.nb)))
-    cap = 1 << max(4, int(math.ceil(math.log2(2 * max(n_keys_max, 1)))))
+    # the hash set (cap above): at most one slot per distinct block key, pairs capped by the
+    # blocks the grid has
     pool.fill("table", 4 * cap, 0xFFFFFFFF)
     pool.zeros("slot_count", 4 * cap)
     timer.ev("vertex_map", K("vertex_map", "hash_insert")(queue, *_launch(n_pairs), _U32(n_pairs), pool.get("pair_key", 4 * n_pairs),

@@ -1194,18 +1194,50 @@ def test_normal_map_integer_texels_are_unit_fractions():
 
 @pytest.mark.parametrize("res,vpb,short", [(160, 8, 2 << 20), (256, 16, 3 << 20), (200, 64, 8 << 20)])
 def test_memory_budget_error_names_a_budget_that_works(res, vpb, short):
-    # a budget too small for the scene (its vertex map, or its own buffers and the largest
-    # block's batch) is refused up front with the least budget that fits; that budget runs,
-    # stays within itself, and gives the default budget's volume bit for bit
+    # a budget too small for the scene (its split triangles, its vertex map, or its own
+    # buffers and the largest block's batch) is refused before that stage allocates, with the
+    # least budget the stage needs; a budget that passes one stage may be refused at the next,
+    # with a larger figure. The last figure runs, stays within itself, and gives the default
+    # budget's volume bit for bit
     import re
     m = _sphere(4)
-    with pytest.raises(ValueError, match="over memory_budget") as err:
-        pyvox.voxelize(m, resolution=res, voxels_per_block=vpb, memory_budget=short, progress=False)
-    least = int(float(re.search(r"at least ([0-9.]+) MiB", str(err.value)).group(1)) * 2**20)
-    assert least > short
-    v = pyvox.voxelize(m, resolution=res, voxels_per_block=vpb, memory_budget=least, progress=False)
+    least, tries = short, 0
+    while True:
+        try:
+            v = pyvox.voxelize(m, resolution=res, voxels_per_block=vpb, memory_budget=least, progress=False)
+            break
+        except ValueError as err:
+            assert "over memory_budget" in str(err) and tries < 3, err
+            named = int(float(re.search(r"at least ([0-9.]+) MiB", str(err)).group(1)) * 2**20)
+            assert named > least
+            least, tries = named, tries + 1
+    assert tries >= 1
     assert v.stats["peak_device_bytes"] <= least and v.stats["batches"] > 1
     assert _same(v, pyvox.voxelize(m, resolution=res, voxels_per_block=vpb, progress=False))
+
+
+def test_budgets_are_refused_before_the_split_and_the_vertex_map_allocate(monkeypatch):
+    # a mesh whose half-block pieces alone would outgrow the budget is refused before it is
+    # split (fandisk at 65536 had taken 105 s and 19 GiB of host memory to be refused after
+    # its vertex map), and a vertex map over the budget before its pairs are allocated
+    V = sys.modules["pyvox.voxelize"]
+    tri = Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float), np.array([[0, 1, 2]]))
+    pieces = V._split_pieces(np.array([[[0, 0, 0], [65536, 0, 0], [0, 65536, 0]]], float), 32.0)
+    assert pieces == 4.0 ** 12  # 2^16 / 32 = 2^11 per axis; the hypotenuse takes one level more
+
+    def no_split(*a, **k):
+        raise AssertionError("split")
+    monkeypatch.setattr(V, "_subdivide", no_split)
+    with pytest.raises(ValueError, match=r"splits into 1.678e\+07 triangles.*at least 1472\.0 MiB"):
+        pyvox.voxelize(tri, resolution=65536, memory_budget=256 << 20, progress=False)
+    monkeypatch.undo()
+
+    def no_pairs(*a, **k):
+        raise AssertionError("pairs")
+    m = _sphere(4)
+    monkeypatch.setattr(MeshNodes, "block_write", no_pairs)
+    with pytest.raises(ValueError, match="vertex map .* over memory_budget=2.0 MiB"):
+        pyvox.voxelize(m, resolution=160, voxels_per_block=8, memory_budget=2 << 20, progress=False)
 
 
 @pytest.mark.parametrize("rate,vpb,budget,conservative,share", [
