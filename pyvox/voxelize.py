@@ -511,6 +511,14 @@ class MeshNodes(NodeKind):
         self.n_materials = int(sum(m.n_materials for m in self.meshes))
         self.n_input = int(sum(m.n_faces for m in self.meshes))
 
+    def used_materials(self):
+        """The global material ids the faces carry (a set; ``mat_base`` set)."""
+        out, base = set(), self.mat_base
+        for m in self.meshes:
+            out.update(int(i) + base for i in np.unique(m.material_ids))
+            base += m.n_materials
+        return out
+
     def bbox(self):
         # the vertices the faces use (a mesh may hold others), a coordinate column at a
         # time: min / max over rows of three are 6x slower
@@ -850,6 +858,20 @@ class MeshNodes(NodeKind):
 NODE_KINDS = {Mesh: MeshNodes}
 
 
+def _single_material(kinds):
+    """The one global material id of every primitive in the scene, or None (several, or a
+    kind that does not say which it uses)."""
+    ids = set()
+    for k in kinds:
+        used = getattr(k, "used_materials", None)
+        if used is None:
+            return None
+        ids |= used()
+        if len(ids) > 1:
+            return None
+    return ids.pop() if len(ids) == 1 else None
+
+
 def _kinds_of(prims, orientation):
     items = prims if isinstance(prims, (list, tuple)) else [prims]
     _check(len(items) > 0, "nothing to voxelize")
@@ -1025,6 +1047,10 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
         n_materials += k.n_materials
     _check(n_materials <= 2**32 - 1, "the scene's primitives number their materials past uint32 (%d ids, each "
            "primitive's offset past the previous ones'); renumber them from 0" % n_materials)
+    # one id for the whole scene (all faces 7, say): no material pass, every voxel that id
+    only_material = _single_material(kinds) if n_materials > 1 else None
+    if only_material is not None:
+        n_materials = 1
     if grid is None:
         bb = np.stack([k.bbox() for k in kinds])
         _check(np.all(np.isfinite(bb)), "the scene bounds are not finite")
@@ -1473,7 +1499,7 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
             vox = _merge_runs([vox, _sort_run(run, names)], names, empty)
         timer.add_host("conservative", time.perf_counter() - tc)
         passes.append("conservative")
-    vmat = vox["vmat"] if mp else np.zeros(len(vox["coords"]), np.uint32)
+    vmat = vox["vmat"] if mp else np.full(len(vox["coords"]), only_material or 0, np.uint32)
     vol = SparseVolume.trusted(vox["coords"], vox["sggx"], np.clip(vox["coverage"], 0, 1) if n_added else vox["coverage"],
                                vox["vox_samples"], vox["occupancy"], vmat, voxel_size=grid.h, origin=grid.origin,
                                dims=grid.dims, orientation=vol_orientation, voxels_per_block=grid.V,

@@ -15,7 +15,7 @@ from pyvox.reference import voxelize as rv
 from pyvox.volume import linear_index
 from pyvox.voxelize import Grid, MeshNodes
 
-from tests.conftest import data_path, mapped_grid, same_bits
+from tests.conftest import VOLUME_FIELDS, data_path, mapped_grid, same_bits
 
 
 def _mesh(tm):
@@ -1355,6 +1355,23 @@ def test_passes_are_what_the_scene_needs():
     assert "materials" in two.stats["passes"] and "tangents" not in two.stats["passes"]
     mapped = pyvox.voxelize(_quad_map(np.full((4, 4, 3), 0.5, np.float32)), resolution=24, progress=False)
     assert {"tangents", "normal_map"} <= set(mapped.stats["passes"]) and "materials" not in mapped.stats["passes"]
+
+
+def test_one_material_id_that_is_not_zero_runs_no_material_pass(monkeypatch):
+    # every face 7 (or two meshes whose faces all carry one global id): one material, so no
+    # material pass, and every voxel holds that id: the volume the pass gives, bit for bit
+    s = _sphere(3)
+    seven = Mesh(s.vertices, s.faces, material_ids=np.full(len(s.faces), 7))
+    kw = dict(resolution=48, progress=False, conservative=True)
+    v = pyvox.voxelize(seven, **kw)
+    assert "materials" not in v.stats["passes"] and v.stats["conservative_added"] > 0
+    assert (v.material == 7).all() and len(v) > 1000
+    monkeypatch.setattr(sys.modules["pyvox.voxelize"], "_single_material", lambda kinds: None)
+    w = pyvox.voxelize(seven, **kw)
+    assert "materials" in w.stats["passes"] and _same(v, w)
+    plain = pyvox.voxelize(Mesh(s.vertices, s.faces), **kw)
+    assert (plain.material == 0).all()
+    assert same_bits(v, plain, tuple(f for f in VOLUME_FIELDS if f != "material"))
 
 
 def test_non_cubic_grids_get_only_the_blocks_they_need():
