@@ -104,6 +104,33 @@ def _declared(elements):
                      for e, n in elements)
 
 
+def _dump_with_normals(scene):
+    """``scene.dump()`` (every geometry moved to its instances, in the same order) with each
+    Trimesh's vertex normals from the file, moved alike, or None where the file had none.
+    trimesh keeps a file's normals in the geometry's cache, which copies drop, and computes
+    them from the winding when asked; so they are read from the cache before the copy."""
+    import trimesh
+    geoms, normals = [], []
+    for node in scene.graph.nodes_geometry:
+        transform, name = scene.graph[node]
+        g = scene.geometry[name]
+        if not isinstance(g, trimesh.Trimesh):  # points and paths: no triangles to keep
+            continue
+        cached = getattr(getattr(g, "_cache", None), "cache", {})
+        vn = cached.get("vertex_normals") if hasattr(cached, "get") else None
+        if vn is not None:
+            vn = np.asarray(vn, np.float64)
+            if vn.shape != (len(g.vertices), 3) or not np.all(np.isfinite(vn)):
+                vn = None
+        cur = g.copy()
+        cur.apply_transform(transform)
+        if vn is not None:  # normals move by the inverse transpose
+            vn = vn @ np.linalg.inv(np.asarray(transform, np.float64)[:3, :3])
+        geoms.append(cur)
+        normals.append(vn)
+    return geoms, normals
+
+
 def _check_stl_size(path):
     """A truncated STL named as such before trimesh reads it (trimesh calls one a file with
     no triangles).
@@ -500,7 +527,11 @@ class Mesh:
         """Load OBJ, PLY, STL, glTF/GLB, ... through trimesh.
 
         Multi-part scenes are flattened with their transforms applied; each part gets its
-        own material id (in scene order). With ``normal_map=True``, each distinct glTF
+        own material id, in the order trimesh's ``Scene.graph.nodes_geometry`` lists the
+        parts (for the glTF files of ``../shared/data``, the reverse of the file's node
+        order: the potted plant's leaves are 0, its pot 1; an OBJ's materials in ``usemtl``
+        order). The file's vertex normals, where every part has them, orient the face
+        normals (``normals``); a part without UVs does not take the others' away. With ``normal_map=True``, each distinct glTF
         normal texture is one of the mesh's normal maps, on every part that carries it
         (``map_faces``: one map a face; a potted plant's pot and leaves, each its own),
         with the material's ``normalTexture.scale`` (``normal_scale``). Parts without a
@@ -526,7 +557,7 @@ class Mesh:
         _check_obj_tail(path)
         try:
             scene = trimesh.load(path, force="scene", process=False)
-            geoms = scene.dump()  # applies the scene's transforms: a damaged file can fail here too
+            geoms, file_normals = _dump_with_normals(scene)  # a damaged file can fail here too
         except Exception as exc:  # trimesh raises many kinds for bad files
             if isinstance(exc, FileNotFoundError) and len(exc.args) == 1:
                 # trimesh's resolver names a missing buffer or image (a .gltf without its .bin)
@@ -535,7 +566,8 @@ class Mesh:
             h = _ply_header(path) if path.lower().endswith(".ply") else None
             said = "; its header declares %s" % _declared(h[1]) if h and h[1] else ""
             raise ValueError("could not read mesh %s (truncated or corrupt?): %s%s" % (path, exc, said)) from exc
-        parts = [g for g in geoms if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+        keep = [i for i, g in enumerate(geoms) if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+        parts, part_normals = [geoms[i] for i in keep], [file_normals[i] for i in keep]
         if not parts:
             raise ValueError("%s holds no triangles (an empty, truncated or point-only file?)" % path)
         _check_ply_counts(path, parts)
@@ -597,8 +629,13 @@ class Mesh:
                 mimes = sorted({str(info[i][2]) for i in lost})
                 warnings.warn("%s: the normal textures of parts %s (%s) could not be decoded; they keep their face "
                               "orientation" % (path, lost, ", ".join(mimes)), stacklevel=2)
-        keep_uv = all(part_uv) or nm is not None
-        return cls(np.concatenate(verts), np.concatenate(faces),
+        # a part without UVs has zeros, which face_tangents reads as degenerate (its first
+        # edge, as without UVs): the other parts keep theirs
+        keep_uv = any(part_uv)
+        # the file's vertex normals where every part has them: they orient the face normals
+        # (a normal map's frame follows the shading side, not the winding)
+        normals = np.concatenate(part_normals) if all(n is not None for n in part_normals) else None
+        return cls(np.concatenate(verts), np.concatenate(faces), normals=normals,
                    uvs=np.concatenate(uvs) if keep_uv else None,
                    material_ids=np.concatenate(mids), normal_map=nm, map_faces=mapped, normal_scale=scale,
                    name=os.path.basename(path))

@@ -1345,6 +1345,36 @@ def test_triangle_sampler_uniform_chi2(n):
     assert min(pv_rates) > 1e-3, pv_rates
 
 
+def test_load_keeps_the_files_vertex_normals_and_each_parts_uvs(tmp_path):
+    # helper-34 B4: an OBJ's vn (here +z on faces wound clockwise, whose geometric normal is
+    # -z) orient the face normals, as Mesh(normals=) does; a glTF node's rotation moves them.
+    # B3: a part without UVs leaves the other parts theirs (their tangents follow dP/du)
+    obj = tmp_path / "cw.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvn 0 0 1\nf 1//1 3//1 2//1\nf 1//1 4//1 3//1\n")
+    m = Mesh.load(str(obj))
+    np.testing.assert_array_equal(m.normals, np.tile([0.0, 0.0, 1.0], (4, 1)))
+    np.testing.assert_array_equal(m.face_normals()[0], np.tile([0.0, 0.0, 1.0], (2, 1)))
+    assert Mesh.load(data_path("meshes/spot.obj")).normals is None  # no vn: the winding alone
+    rot = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
+    sc = trimesh.Scene()
+    sc.add_geometry(trimesh.Trimesh(_QUAD_V, _QUAD_F, vertex_normals=np.tile([0.0, 0.0, 1.0], (4, 1)), process=False),
+                    geom_name="q", transform=rot)
+    sc.export(str(tmp_path / "rot.glb"))
+    g = Mesh.load(str(tmp_path / "rot.glb"))
+    np.testing.assert_allclose(g.normals, np.tile([0.0, -1.0, 0.0], (4, 1)), atol=1e-7)
+    q = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    a = trimesh.Trimesh(q, [[0, 1, 2], [0, 2, 3]], visual=trimesh.visual.TextureVisuals(uv=q[:, [1, 0]]), process=False)
+    b = trimesh.Trimesh(q + [3, 0, 0], [[0, 1, 2], [0, 2, 3]], process=False)
+    for parts in ([a], [a, b]):
+        sc = trimesh.Scene()
+        for i, p in enumerate(parts):
+            sc.add_geometry(p, geom_name="p%d" % i)
+        sc.export(str(tmp_path / "uv.glb"))
+        t = Mesh.load(str(tmp_path / "uv.glb")).face_tangents()
+        x = Mesh.load(str(tmp_path / "uv.glb")).triangles()[:, :, 0].mean(1)
+        np.testing.assert_allclose(t[x < 1.5], np.tile([0.0, 1.0, 0.0], ((x < 1.5).sum(), 1)), atol=1e-12)  # dP/du
+
+
 def test_passes_are_what_the_scene_needs():
     # one material, normals, no map: no material, tangent or map pass; a second material
     # adds the material pass; a normal map needs the tangent frame and its lookup
