@@ -31,7 +31,8 @@ def _pack_unit_bytes(a):
 
 def _gltf_normal_textures(path):
     """{material name: (scale, texCoord, mime type)} of a glTF/GLB file's materials that
-    name a normal texture (trimesh keeps the image alone); {} for other files."""
+    name a normal texture (trimesh keeps the image alone); {} for other files. Unnamed
+    materials (trimesh's name None) share the key None: one entry where they agree."""
     import json
     import struct
     ext = os.path.splitext(path)[1].lower()
@@ -53,8 +54,8 @@ def _gltf_normal_textures(path):
     textures, images = doc.get("textures", []), doc.get("images", [])
     for mat in doc.get("materials", []):
         nt = mat.get("normalTexture")
-        if not isinstance(nt, dict) or not mat.get("name"):
-            continue  # a part finds its material by name (trimesh keeps no index): unnamed, defaults
+        if not isinstance(nt, dict):
+            continue  # a part finds its material by name (trimesh keeps no index), unnamed by None
         what = None  # the image: its type, or the file it names
         try:
             tex = textures[int(nt.get("index", -1))]
@@ -69,8 +70,8 @@ def _gltf_normal_textures(path):
         except (IndexError, TypeError, ValueError, AttributeError):
             pass
         entry = (float(nt.get("scale", 1.0)), int(nt.get("texCoord", 0)), what)
-        name = mat.get("name")
-        # materials sharing a name that differ in what pyvox reads: no telling which is whose
+        name = mat.get("name") or None
+        # materials sharing a name (or none) that differ in what pyvox reads: no telling which is whose
         old = out.get(name, entry)
         out[name] = old if old is not AMBIGUOUS and old[:2] == entry[:2] else AMBIGUOUS
     return out
@@ -582,7 +583,9 @@ class Mesh:
             uvs.append(np.asarray(p.visual.uv, dtype=np.float64) if part_uv[i] else np.zeros((len(p.vertices), 2)))
             mat = getattr(p.visual, "material", None)
             tex = getattr(mat, "normalTexture", None) if mat is not None else None
-            info.append(declared.get(getattr(mat, "name", None)) if mat is not None else None)
+            mname = (getattr(mat, "name", None) or None) if mat is not None else None
+            # an unnamed material is told from the file's unnamed ones only by its texture
+            info.append(declared.get(mname) if mat is not None and (mname is not None or tex is not None) else None)
             if info[-1] is AMBIGUOUS:
                 ambiguous.append(i)
                 info[-1] = None
@@ -617,9 +620,9 @@ class Mesh:
                 warnings.warn("%s: parts %s carry a normal texture but no UVs; they keep their face "
                               "orientation" % (path, bare), stacklevel=2)
             if ambiguous:
-                warnings.warn("%s: parts %s use materials whose name other materials with another normalTexture "
-                              "scale or texCoord share (trimesh keeps no material index): scale 1 and TEXCOORD_0 "
-                              "assumed" % (path, ambiguous), stacklevel=2)
+                warnings.warn("%s: parts %s use materials whose name (or lack of one) other materials with another "
+                              "normalTexture scale or texCoord share (trimesh keeps no material index): scale 1 and "
+                              "TEXCOORD_0 assumed" % (path, ambiguous), stacklevel=2)
             if other_uv:
                 warnings.warn("%s: the normal textures of parts %s read texture coordinates other than TEXCOORD_0, "
                               "which trimesh does not load; they keep their face orientation" % (path, other_uv),

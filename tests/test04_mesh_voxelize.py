@@ -977,6 +977,17 @@ def test_gltf_normal_texture_fields(tmp_path):
         m = Mesh.load(_edited_glb(src, tmp_path / "nouv.glb", no_uvs))
     assert m.normal_map is None
 
+    def unnamed(doc, both=0.5, leaf_tc=0):  # trimesh names such materials None
+        for mt in doc["materials"]:
+            mt.pop("name", None)
+            mt["normalTexture"]["scale"] = both
+        doc["materials"][leaves]["normalTexture"]["texCoord"] = leaf_tc
+    m = Mesh.load(_edited_glb(src, tmp_path / "unnamed.glb", unnamed))  # they agree: their settings
+    assert len(m.normal_maps) == 2 and set(np.unique(m.normal_scale)) == {0.5}
+    with pytest.warns(UserWarning, match="lack of one"):  # they differ: defaults, said
+        m = Mesh.load(_edited_glb(src, tmp_path / "unnamed2.glb", lambda d: unnamed(d, leaf_tc=1)))
+    assert m.normal_scale is None and len(m.normal_maps) == 2
+
 
 def test_zero_map_vectors_and_extreme_scales_keep_the_face():
     # a (0.5, 0.5, 0.5) texel (no direction), or a z-only map under scale 0, gives a sample
