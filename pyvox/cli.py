@@ -174,9 +174,10 @@ def _obj_has_faces(path):
     return faces or not lines
 
 
-def load_primitives(path, curve_radius=0.0):
+def load_primitives(path, curve_radius=0.0, normal_map=True):
     """A mesh (trimesh formats) or, for curve formats, a curve collection, by extension
-    (``curve_radius``: the radius of curves whose file stores none)."""
+    (``curve_radius``: the radius of curves whose file stores none; ``normal_map``: a
+    mesh's glTF normal textures, :meth:`pyvox.Mesh.load`)."""
     import os
     if not os.path.exists(path):
         raise ValueError("no such file: %s" % path)
@@ -193,7 +194,7 @@ def load_primitives(path, curve_radius=0.0):
             return Curves.load(path)
         return Curves.load(path, radius=curve_radius)
     from .mesh import Mesh
-    return Mesh.load(path)
+    return Mesh.load(path, normal_map=normal_map)
 
 
 def _cmd_voxelize(args):
@@ -205,7 +206,7 @@ def _cmd_voxelize(args):
     try:
         _check_output(args.output)  # before the work, not after it
         budget = _mib(args.memory_budget)
-        prims = [load_primitives(p, args.curve_radius) for p in args.input]
+        prims = [load_primitives(p, args.curve_radius, normal_map=not args.no_normal_map) for p in args.input]
         client = client_from_args(args)  # --scheduler: one task per shard on the Dask cluster
         vol = voxelize(prims if len(prims) > 1 else prims[0], resolution=args.resolution,
                        voxels_per_block=args.voxels_per_block, sampling_rate=args.rate,
@@ -225,8 +226,8 @@ def _cmd_voxelize(args):
               st["peak_device_bytes"] / 2**20, args.output))
     by = st.get("skipped_by_kind") or {"triangles": st.get("skipped_degenerate", 0)}
     if by.get("triangles"):
-        print("pyvox voxelize: %d zero-area faces drew no samples and are not in the volume (conservative=True skips "
-              "them too)" % by["triangles"], file=sys.stderr)
+        print("pyvox voxelize: %d degenerate faces (zero area, or too thin for float32) drew no samples and are not "
+              "in the volume (conservative=True skips them too)" % by["triangles"], file=sys.stderr)
     if by.get("curve spans"):
         print("pyvox voxelize: %d zero-length curve spans drew no samples and are not in the volume"
               % by["curve spans"], file=sys.stderr)
@@ -246,7 +247,7 @@ def _mib(x):
 
 def _check_output(path):
     """A clear error for an output path that cannot be written, before any work."""
-    if not str(path).endswith(".npz"):
+    if not str(path).lower().endswith(".npz"):
         raise ValueError("the output must be a .npz file, got %r" % path)
     _check_writable(path)
 
@@ -379,6 +380,8 @@ def build_parser():
                    help="what each sample's lobe is fitted to: surface normals, or tangents (curves, "
                    "brushed surfaces); auto: each primitive's own (default auto)")
     v.add_argument("--conservative", action="store_true", help="add every voxel a triangle touches")
+    v.add_argument("--no-normal-map", action="store_true",
+                   help="meshes flat-shaded: their glTF normal textures are not read (faster; the same voxel set)")
     v.add_argument("--memory-budget", type=float, default=None,
                    help="device memory in MiB the call may use, at least 1 (default: a safe fraction of the "
                    "device's memory and largest allocation)")

@@ -27,6 +27,8 @@ def atomic_path(path, suffix=""):
     os.chmod(tmp, 0o666 & ~umask)
     try:
         yield tmp
+        with open(tmp, "rb+") as f:  # on disk before it takes the name (a power loss: the old file)
+            os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException as exc:
         with contextlib.suppress(OSError):

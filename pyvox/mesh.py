@@ -554,6 +554,8 @@ class Mesh:
         path = os.fspath(path)
         if not os.path.exists(path):
             raise FileNotFoundError(path)
+        if os.path.isdir(path):
+            raise IsADirectoryError(21, "is a folder, not a mesh file", path)
         _check_stl_size(path)
         _check_obj_tail(path)
         try:
@@ -566,6 +568,9 @@ class Mesh:
                                  % (path, exc.args[0])) from exc
             h = _ply_header(path) if path.lower().endswith(".ply") else None
             said = "; its header declares %s" % _declared(h[1]) if h and h[1] else ""
+            if "not supported" in str(exc) or "unsupported" in str(exc).lower():  # trimesh: file_type 'fbx' not supported
+                raise ValueError("could not read mesh %s: its format is not one trimesh reads (%s); OBJ, PLY, STL, "
+                                 "OFF, glTF and GLB are" % (path, exc)) from exc
             raise ValueError("could not read mesh %s (truncated or corrupt?): %s%s" % (path, exc, said)) from exc
         keep = [i for i, g in enumerate(geoms) if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         parts, part_normals = [geoms[i] for i in keep], [file_normals[i] for i in keep]

@@ -439,7 +439,7 @@ def _jsonable(x):
 
 def _save_npz(path, meta, arrays):
     path = str(path)
-    if not path.endswith(".npz"):
+    if not path.lower().endswith(".npz"):
         raise ValueError("volume and pyramid files end in .npz, got %r" % path)
     with atomic_path(path, suffix=".npz") as tmp:
         with open(tmp, "wb") as f:

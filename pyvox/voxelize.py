@@ -490,10 +490,11 @@ class MeshNodes(NodeKind):
         other = "normal_map" if self.orientation == "tangents" else "tangent_map"
         for i, m in enumerate(self.meshes):
             if getattr(m, other) is not None and getattr(m, self.map_attr) is None:
-                raise ValueError("mesh %d carries a %s, which orientation=%r does not read (a %s perturbs %s); %s"
-                                 % (i, other, self.orientation, other, "normals" if other == "normal_map" else "tangents",
-                                    "load it with normal_map=False or give a tangent_map" if other == "normal_map"
-                                    else "voxelize it with orientation='tangents'"))
+                raise ValueError("mesh %d carries a %s, which orientation=%s does not read (a %s perturbs %s); %s"
+                                 % (i, other, repr(self.orientation) if orientation != "auto" else "'auto' (normals for a "
+                                    "mesh)", other, "normals" if other == "normal_map" else "tangents",
+                                    "load it with normal_map=False (pyvox voxelize --no-normal-map) or give a tangent_map"
+                                    if other == "normal_map" else "voxelize it with orientation='tangents'"))
         # every mesh's maps, one list: a face's map is its mesh's first index here plus its own
         self.maps, self.map_base, self.mesh_mapped = [], [], []
         for m in self.meshes:
@@ -937,7 +938,10 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
     ----------
     prims : Mesh, Curves, or a list of them (one volume; material ids kept apart)
     resolution : int in 1..65536, leaf voxels along the longest axis of the scene
-    voxels_per_block : power of two in 2..256, leaf voxels per L1 block edge
+    voxels_per_block : power of two in 2..256, leaf voxels per L1 block edge. The volume
+        changes with it: triangles are split to half a block and each piece draws its own
+        points; batching by ``memory_budget`` never splits a block, so the budget a scene
+        needs grows with the block (its dearest block's samples)
     sampling_rate : float in (0, 64], sampling density relative to the default (1: point spacing
         an L3 cell / sqrt 2 on surfaces, an L3 cell along curves; continuous coverage)
     orientation : {"auto", "normals", "tangents"}; "auto" is normals for meshes and
@@ -980,6 +984,8 @@ def voxelize(prims, resolution=512, voxels_per_block=64, sampling_rate=1.0, orie
         ``"normal_map_bytes"`` where an 8-bit normal map went to the device as packed bytes,
         and ``"multi_map"`` where the faces read several maps (emit.cl PV_MULTI_MAP).
     """
+    _check(isinstance(conservative, (bool, np.bool_)), "conservative must be True or False, got %r" % (conservative,))
+    _check(isinstance(progress, (bool, np.bool_)), "progress must be True or False, got %r" % (progress,))
     if client is not None:  # scale-out on Dask: same volume, one task per shard of blocks
         _check(shard_spans is None, "shard_spans is not passed to Dask workers (the cluster shards by blocks); "
                "voxelize without client")

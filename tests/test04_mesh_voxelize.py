@@ -792,6 +792,12 @@ _QUAD_V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
 _QUAD_F = np.array([[0, 1, 2], [0, 2, 3]])
 
 
+def _png_map():
+    """A 4 x 4 tilted normal texture (a PIL image, as trimesh's glTF materials hold)."""
+    from PIL import Image
+    return Image.fromarray(np.tile(np.array([160, 128, 240], np.uint8), (4, 4, 1)))
+
+
 def _unit_map(d, shape=(8, 8)):
     """A constant tangent-space map storing the direction d as (d + 1) / 2."""
     d = np.asarray(d, np.float64) / np.linalg.norm(d)
@@ -1177,6 +1183,10 @@ def test_gltf_parts_without_the_texture_keep_face_normals(tmp_path):
      r"normal_scale must be a number or \(2,\)"),
     (lambda: Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], normal_scale=2.0), "normal_scale needs a normal_map"),
     (lambda: Mesh(_QUAD_V, _QUAD_F, map_faces=np.ones(2, bool)), "map_faces needs"),
+    (lambda: pyvox.voxelize(Mesh(_QUAD_V, _QUAD_F), resolution=8, conservative="no"), "conservative must be True or False"),
+    (lambda: pyvox.voxelize(Mesh(_QUAD_V, _QUAD_F), resolution=8, progress="no"), "progress must be True or False"),
+    (lambda: pyvox.voxelize(Mesh(_QUAD_V, _QUAD_F, uvs=_QUAD_V[:, :2], tangent_map=np.full((4, 4, 3), 0.5)),
+                            resolution=8, orientation="auto"), r"orientation='auto' \(normals for a mesh\)"),
 ])
 def test_bad_input(make, match):
     with pytest.raises(ValueError, match=match):
@@ -1272,6 +1282,20 @@ def test_memory_budget_holds_at_low_rates_and_conservative(monkeypatch, rate, vp
         assert v.stats["conservative_added"] > 1000
 
 
+def test_load_names_folders_and_formats_and_saves_take_any_case(tmp_path):
+    # helper-34 D2, D10: a folder is not a corrupt mesh, nor an unknown format a truncated
+    # one; a volume saves and loads as .NPZ as well
+    with pytest.raises(IsADirectoryError):
+        Mesh.load(str(tmp_path))
+    (tmp_path / "m.fbx").write_bytes(b"Kaydara FBX Binary  \x00")
+    with pytest.raises(ValueError, match="not one trimesh reads") as err:
+        Mesh.load(str(tmp_path / "m.fbx"))
+    assert "corrupt" not in str(err.value)
+    v = pyvox.voxelize(_sphere(1), resolution=16, progress=False)
+    v.save(str(tmp_path / "V.NPZ"))
+    assert _same(v, pyvox.load(str(tmp_path / "V.NPZ")))
+
+
 def test_cli_voxelize(tmp_path):
     import subprocess
     import sys
@@ -1285,6 +1309,16 @@ def test_cli_voxelize(tmp_path):
     assert "voxels" in r.stdout and "samples" in r.stdout
     v = pyvox.load(str(out))
     assert len(v) > 0 and v.dims.max() == 48
+    # --no-normal-map: a mapped file flat-shaded, and the tangents it then allows
+    quad = trimesh.Trimesh(_QUAD_V, _QUAD_F, process=False, visual=trimesh.visual.TextureVisuals(
+        uv=_QUAD_V[:, :2], material=trimesh.visual.material.PBRMaterial(normalTexture=_png_map())))
+    quad.export(str(tmp_path / "q.glb"))
+    for flat in (False, True):
+        r = subprocess.run([sys.executable, "-m", "pyvox", "voxelize", str(tmp_path / "q.glb"), "-o", str(out),
+                            "--resolution", "16", "--orientation", "tangents", "--quiet"]
+                           + (["--no-normal-map"] if flat else []), capture_output=True, text=True, timeout=300,
+                           cwd=tmp_path)
+        assert (r.returncode == 0) == flat and ("--no-normal-map" in r.stderr) != flat, r.stderr
     r = subprocess.run([sys.executable, "-m", "pyvox", "voxelize", str(tmp_path / "none.obj"), "-o", str(out)],
                        capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert r.returncode != 0 and "none.obj" in r.stderr
@@ -1304,7 +1338,7 @@ def test_cli_voxelize(tmp_path):
         f.write("f 1 1 2\nf 3 3 3\n")
     r = subprocess.run([sys.executable, "-m", "pyvox", "voxelize", str(src), "-o", str(out), "--resolution", "24",
                         "--quiet"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    assert r.returncode == 0 and "2 zero-area faces" in r.stderr, r.stderr
+    assert r.returncode == 0 and "2 degenerate faces (zero area" in r.stderr, r.stderr
 
 
 def test_helmet_normal_map_from_gltf():
