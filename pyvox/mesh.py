@@ -4,7 +4,9 @@ A :class:`Mesh` holds what the voxelizer reads: vertices, triangles, optional ve
 normals and UVs, a material id per face, and optional textured orientation data (a
 tangent-space normal map, or a tangent map) sampled through the UVs.
 """
+import errno
 import os
+import re
 import warnings
 
 import numpy as np
@@ -117,16 +119,22 @@ def _dump_with_normals(scene):
         g = scene.geometry[name]
         if not isinstance(g, trimesh.Trimesh):  # points and paths: no triangles to keep
             continue
-        cached = getattr(getattr(g, "_cache", None), "cache", {})
-        vn = cached.get("vertex_normals") if hasattr(cached, "get") else None
+        try:  # the cache's lookup, which first checks the geometry has not changed since
+            vn = g._cache["vertex_normals"]
+        except (AttributeError, KeyError, TypeError):
+            vn = None
         if vn is not None:
             vn = np.asarray(vn, np.float64)
             if vn.shape != (len(g.vertices), 3) or not np.all(np.isfinite(vn)):
                 vn = None
         cur = g.copy()
         cur.apply_transform(transform)
-        if vn is not None:  # normals move by the inverse transpose
-            vn = vn @ np.linalg.inv(np.asarray(transform, np.float64)[:3, :3])
+        if vn is not None:  # normals move by the inverse transpose: the adjugate, as trimesh's
+            L = np.asarray(transform, np.float64)[:3, :3]  # (valid for a singular L too)
+            adj = np.cross(L.T[[1, 2, 0]], L.T[[2, 0, 1]])  # rows c1 x c2, c2 x c0, c0 x c1 of L's columns
+            vn = vn @ (-adj if np.linalg.det(L) < 0 else adj)  # det(L) inv(L), its sign dropped
+            ln = np.linalg.norm(vn, axis=1, keepdims=True)
+            vn = np.where(ln > 0, vn / np.where(ln > 0, ln, 1.0), 0.0)
         geoms.append(cur)
         normals.append(vn)
     return geoms, normals
@@ -555,7 +563,7 @@ class Mesh:
         if not os.path.exists(path):
             raise FileNotFoundError(path)
         if os.path.isdir(path):
-            raise IsADirectoryError(21, "is a folder, not a mesh file", path)
+            raise IsADirectoryError(errno.EISDIR, "is a folder, not a mesh file", path)
         _check_stl_size(path)
         _check_obj_tail(path)
         try:
@@ -568,7 +576,7 @@ class Mesh:
                                  % (path, exc.args[0])) from exc
             h = _ply_header(path) if path.lower().endswith(".ply") else None
             said = "; its header declares %s" % _declared(h[1]) if h and h[1] else ""
-            if "not supported" in str(exc) or "unsupported" in str(exc).lower():  # trimesh: file_type 'fbx' not supported
+            if re.search(r"file_type '[^']*' not supported", str(exc)):  # trimesh's word for an unknown type
                 raise ValueError("could not read mesh %s: its format is not one trimesh reads (%s); OBJ, PLY, STL, "
                                  "OFF, glTF and GLB are" % (path, exc)) from exc
             raise ValueError("could not read mesh %s (truncated or corrupt?): %s%s" % (path, exc, said)) from exc

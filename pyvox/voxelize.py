@@ -273,10 +273,10 @@ def _subdivide(tri, extra, max_edge):
 
 
 #: device bytes a triangle piece takes at the least: its packed corners (48), samples, weight,
-#: orientation, rotation and quantized weight (24), its block count (4), and one (triangle,
-#: block) pair's key, node, slot and node-list entry (16; fandisk's pieces at 4096-16384
-#: have 1.68 pairs each)
-_PIECE_BYTES_LEAST = 92
+#: orientation, rotation and quantized weight (24) and its block count (4), as fandisk's pieces
+#: hold at 4096-16384 (76.0 bytes each, measured); no pair is counted, since a piece that
+#: draws no sample (a zero-area sliver) has none (fandisk's have 1.68 pairs each)
+_PIECE_BYTES_LEAST = 76
 
 
 def _split_pieces(tri, max_edge):
@@ -629,8 +629,8 @@ class MeshNodes(NodeKind):
             _check(need <= budget,
                    "the mesh splits into %.4g triangles of at most half a block (%g voxels) at this resolution, "
                    "at least %.1f MiB of device memory (each one's arrays and (triangle, block) pair), over "
-                   "memory_budget=%.1f MiB; raise it to at least %.1f MiB, or use a larger voxels_per_block or a lower "
-                   "resolution" % (pieces, grid.V / 2.0, need / 2**20, budget / 2**20,
+                   "memory_budget=%.1f MiB; raise it to at least %.1f MiB (the vertex map and the batches then need more), "
+                   "or use a larger voxels_per_block or a lower resolution" % (pieces, grid.V / 2.0, need / 2**20, budget / 2**20,
                                    math.ceil(need / 2**20 * 10) / 10))
         tri, self._parent, extra, self._longest = _subdivide(tri, extra, grid.V / 2.0)
         return tri, extra
@@ -1139,10 +1139,13 @@ def _pipeline(prims, resolution, voxels_per_block, sampling_rate, orientation, c
     # set's table, counts, ranks and block list), refused before they are made
     n_keys_max = min(n_pairs, int(np.prod(grid.nb)))
     cap = 1 << max(4, int(math.ceil(math.log2(2 * max(n_keys_max, 1)))))
-    vm_need = pool.current + 16 * n_pairs + 16 * cap + 4 * max(m, 1) + 12  # the blocks' own: after the hash set
+    # node_off: one buffer the kinds take in turn, its largest kind's; the blocks' own come
+    # after the hash set
+    vm_need = pool.current + 16 * n_pairs + 16 * cap + 4 * max([k.m for k in kinds] + [1]) + 12
     if vm_need > memory_budget:
         raise ValueError("the scene's vertex map (its %d triangle-block pairs and node lists) takes %.1f MiB of device "
-                         "memory, over memory_budget=%.1f MiB; raise it to at least %.1f MiB"
+                         "memory, over memory_budget=%.1f MiB; raise it to at least %.1f MiB (the batches then need "
+                         "more)"
                          % (n_pairs, vm_need / 2**20, memory_budget / 2**20, math.ceil(vm_need / 2**20 * 10) / 10))
     off = np.zeros(m, np.uint32)  # exclusive prefix: exact in uint32, the total is below 2^32
     np.cumsum(counts[:-1], out=off[1:])

@@ -1214,7 +1214,7 @@ def test_normal_map_integer_texels_are_unit_fractions():
 
 
 @pytest.mark.parametrize("res,vpb,short", [(160, 8, 2 << 20), (256, 16, 3 << 20), (200, 64, 8 << 20)])
-def test_memory_budget_error_names_a_budget_that_works(res, vpb, short):
+def test_memory_budget_errors_name_budgets_that_lead_to_one_that_works(res, vpb, short):
     # a budget too small for the scene (its split triangles, its vertex map, or its own
     # buffers and the largest block's batch) is refused before that stage allocates, with the
     # least budget the stage needs; a budget that passes one stage may be refused at the next,
@@ -1249,7 +1249,7 @@ def test_budgets_are_refused_before_the_split_and_the_vertex_map_allocate(monkey
     def no_split(*a, **k):
         raise AssertionError("split")
     monkeypatch.setattr(V, "_subdivide", no_split)
-    with pytest.raises(ValueError, match=r"splits into 1.678e\+07 triangles.*at least 1472\.0 MiB"):
+    with pytest.raises(ValueError, match=r"splits into 1.678e\+07 triangles.*at least 1216\.0 MiB"):
         pyvox.voxelize(tri, resolution=65536, memory_budget=256 << 20, progress=False)
     monkeypatch.undo()
 
@@ -1259,6 +1259,40 @@ def test_budgets_are_refused_before_the_split_and_the_vertex_map_allocate(monkey
     monkeypatch.setattr(MeshNodes, "block_write", no_pairs)
     with pytest.raises(ValueError, match="vertex map .* over memory_budget=2.0 MiB"):
         pyvox.voxelize(m, resolution=160, voxels_per_block=8, memory_budget=2 << 20, progress=False)
+
+
+@pytest.mark.parametrize("scene", ["sphere", "slivers", "mesh-and-curves"])
+def test_a_budget_of_a_runs_own_peak_is_never_refused(scene):
+    # the checks before the split and the vertex map are lower bounds of what those stages
+    # allocate (review helper-35: zero-area slivers draw no pairs; the kinds share one
+    # node-offset buffer), so the peak a run reached is a budget that runs, with its bits
+    from pyvox import procedural
+    s = _sphere(4)
+    if scene == "sphere":
+        prims, kw = Mesh(s.vertices, s.faces), dict(resolution=128, voxels_per_block=16)
+    elif scene == "slivers":  # a triangle and 400 long faces of zero area (a repeated corner)
+        a = np.random.default_rng(3).uniform(0, 1, (400, 3))
+        d = np.random.default_rng(4).normal(size=(400, 3))
+        v = np.concatenate([[[0, 0, 0], [1, 0, 0], [0, 1, 0]], a, a + 0.6 * d])
+        f = np.concatenate([[[0, 1, 2]], np.stack([3 + np.arange(400), 403 + np.arange(400), 403 + np.arange(400)], 1)])
+        prims, kw = Mesh(v, f), dict(resolution=256, voxels_per_block=8)
+    else:
+        prims = [Mesh(s.vertices, s.faces), procedural.fabric("flat", n_warp=4, n_weft=4, plies=2, fibers_per_ply=3)]
+        kw = dict(resolution=96, voxels_per_block=8)
+    held = []
+    count = MeshNodes.block_count
+
+    def spy(self, ctx):  # the scene's device bytes once its pieces are made and counted
+        out = count(self, ctx)
+        held.append((self.m, ctx.pool.current))
+        return out
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(MeshNodes, "block_count", spy)
+        ref = pyvox.voxelize(prims, progress=False, **kw)
+    pieces, current = held[0]
+    assert pieces * sys.modules["pyvox.voxelize"]._PIECE_BYTES_LEAST <= current  # the split check's bound
+    v = pyvox.voxelize(prims, progress=False, memory_budget=ref.stats["peak_device_bytes"], **kw)
+    assert v.stats["peak_device_bytes"] <= ref.stats["peak_device_bytes"] and _same(v, ref)
 
 
 @pytest.mark.parametrize("rate,vpb,budget,conservative,share", [
@@ -1407,6 +1441,13 @@ def test_load_keeps_the_files_vertex_normals_and_each_parts_uvs(tmp_path):
     sc.export(str(tmp_path / "rot.glb"))
     g = Mesh.load(str(tmp_path / "rot.glb"))
     np.testing.assert_allclose(g.normals, np.tile([0.0, -1.0, 0.0], (4, 1)), atol=1e-7)
+    flat = np.diag([2.0, 1.0, 0.0, 1.0])  # a node scaled to 0 along z: singular, its normals by the adjugate
+    sc = trimesh.Scene()
+    sc.add_geometry(trimesh.Trimesh(_QUAD_V, _QUAD_F, vertex_normals=np.tile([0.0, 0.6, 0.8], (4, 1)), process=False),
+                    geom_name="q", transform=flat)
+    sc.export(str(tmp_path / "flat.glb"))
+    np.testing.assert_allclose(Mesh.load(str(tmp_path / "flat.glb")).normals, np.tile([0.0, 0.0, 1.0], (4, 1)),
+                               atol=1e-7)
     q = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
     a = trimesh.Trimesh(q, [[0, 1, 2], [0, 2, 3]], visual=trimesh.visual.TextureVisuals(uv=q[:, [1, 0]]), process=False)
     b = trimesh.Trimesh(q + [3, 0, 0], [[0, 1, 2], [0, 2, 3]], process=False)
