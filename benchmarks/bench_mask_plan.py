@@ -44,6 +44,8 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--json", default=os.path.join(HERE, "results", "mask_plan.json"))
     args = ap.parse_args(argv)
+    if args.rounds < 1:
+        ap.error("--rounds must be at least 1")
     for s in args.scenes:
         if not os.path.exists(os.path.join(DATA, SCENES[s])):
             raise SystemExit("needs %s (the shared data folder; PYVOX_DATA names another)" % os.path.join(DATA, SCENES[s]))

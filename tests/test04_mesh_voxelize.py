@@ -1441,6 +1441,12 @@ def test_load_keeps_the_files_vertex_normals_and_each_parts_uvs(tmp_path):
     sc.export(str(tmp_path / "rot.glb"))
     g = Mesh.load(str(tmp_path / "rot.glb"))
     np.testing.assert_allclose(g.normals, np.tile([0.0, -1.0, 0.0], (4, 1)), atol=1e-7)
+    sc = trimesh.Scene()  # a non-uniform scale: the inverse transpose, not the transform, moves normals
+    sc.add_geometry(trimesh.Trimesh(_QUAD_V, _QUAD_F, vertex_normals=np.tile([0.6, 0.0, 0.8], (4, 1)), process=False),
+                    geom_name="q", transform=np.diag([2.0, 1.0, 1.0, 1.0]))
+    sc.export(str(tmp_path / "wide.glb"))
+    want = np.array([0.3, 0.0, 0.8]) / np.linalg.norm([0.3, 0.0, 0.8])
+    np.testing.assert_allclose(Mesh.load(str(tmp_path / "wide.glb")).normals, np.tile(want, (4, 1)), atol=1e-6)
     flat = np.diag([2.0, 1.0, 0.0, 1.0])  # a node scaled to 0 along z: singular, its normals by the adjugate
     sc = trimesh.Scene()
     sc.add_geometry(trimesh.Trimesh(_QUAD_V, _QUAD_F, vertex_normals=np.tile([0.0, 0.6, 0.8], (4, 1)), process=False),
