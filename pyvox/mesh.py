@@ -540,8 +540,9 @@ class Mesh:
         parts (for the glTF files of ``../shared/data``, the reverse of the file's node
         order: the potted plant's leaves are 0, its pot 1; an OBJ's materials in ``usemtl``
         order). The file's vertex normals, where every part has them, orient the face
-        normals (``normals``); a part without UVs does not take the others' away. With ``normal_map=True``, each distinct glTF
-        normal texture is one of the mesh's normal maps, on every part that carries it
+        normals (``normals``); a part without UVs does not take the others' away. With
+        ``normal_map=True``, each distinct glTF normal texture is one of the mesh's normal
+        maps, on every part that carries it
         (``map_faces``: one map a face; a potted plant's pot and leaves, each its own),
         with the material's ``normalTexture.scale`` (``normal_scale``). Parts without a
         texture, or without UVs, keep their face orientation; so do, with a warning, parts

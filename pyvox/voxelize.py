@@ -628,10 +628,10 @@ class MeshNodes(NodeKind):
             need = pieces * _PIECE_BYTES_LEAST
             _check(need <= budget,
                    "the mesh splits into %.4g triangles of at most half a block (%g voxels) at this resolution, "
-                   "at least %.1f MiB of device memory (each one's arrays and (triangle, block) pair), over "
-                   "memory_budget=%.1f MiB; raise it to at least %.1f MiB (the vertex map and the batches then need more), "
-                   "or use a larger voxels_per_block or a lower resolution" % (pieces, grid.V / 2.0, need / 2**20, budget / 2**20,
-                                   math.ceil(need / 2**20 * 10) / 10))
+                   "at least %.1f MiB of device memory (their arrays alone), over memory_budget=%.1f MiB; raise it to "
+                   "at least %.1f MiB (the vertex map and the batches then need more), or use a larger "
+                   "voxels_per_block or a lower resolution"
+                   % (pieces, grid.V / 2.0, need / 2**20, budget / 2**20, math.ceil(need / 2**20 * 10) / 10))
         tri, self._parent, extra, self._longest = _subdivide(tri, extra, grid.V / 2.0)
         return tri, extra
 
