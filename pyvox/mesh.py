@@ -108,12 +108,13 @@ def _declared(elements):
 
 
 def _dump_with_normals(scene):
-    """``scene.dump()`` (every geometry moved to its instances, in the same order) with each
-    Trimesh's vertex normals from the file, moved alike, or None where the file had none.
+    """``scene.dump()``'s triangle meshes (every one moved to its instances, in the same
+    order), each one's vertex normals from the file, moved alike, or None where the file had
+    none, and each one's node name.
     trimesh keeps a file's normals in the geometry's cache, which copies drop, and computes
     them from the winding when asked; so they are read from the cache before the copy."""
     import trimesh
-    geoms, normals = [], []
+    geoms, normals, names = [], [], []
     for node in scene.graph.nodes_geometry:
         transform, name = scene.graph[node]
         g = scene.geometry[name]
@@ -137,7 +138,8 @@ def _dump_with_normals(scene):
             vn = np.where(ln > 0, vn / np.where(ln > 0, ln, 1.0), 0.0)
         geoms.append(cur)
         normals.append(vn)
-    return geoms, normals
+        names.append(str(node) if node is not None else str(name))
+    return geoms, normals, names
 
 
 def _check_stl_size(path):
@@ -253,6 +255,8 @@ class Mesh:
         map's tangent-space x and y are scaled by it before the direction is normalized
         (the face frame's T and B rows are; default 1)
     name : str, optional
+    part_names : sequence of str, optional: the name of each material id, ``n_materials`` of
+        them (``Mesh.load``: each part's node name, so ids can be told apart)
 
     Raises
     ------
@@ -262,7 +266,7 @@ class Mesh:
     """
 
     def __init__(self, vertices, faces, normals=None, uvs=None, material_ids=None,
-                 normal_map=None, tangent_map=None, name=None, map_faces=None, normal_scale=None):
+                 normal_map=None, tangent_map=None, name=None, map_faces=None, normal_scale=None, part_names=None):
         v = np.asarray(vertices, dtype=np.float64)
         _check(v.ndim == 2 and v.shape[1] == 3, "vertices must be (n, 3), got %s" % (v.shape,))
         _check(v.shape[0] > 0, "the mesh is empty (no vertices)")
@@ -331,11 +335,17 @@ class Mesh:
             _check(self.normal_maps is not None, "normal_scale needs a normal_map")
             self.normal_scale = None if (ns == 1.0).all() else _frozen(ns)
         self.name = name
+        self.part_names = None
+        if part_names is not None:
+            names = tuple(part_names)
+            _check(len(names) == self.n_materials and all(isinstance(x, str) for x in names),
+                   "part_names must be %d strings, one a material id, got %r" % (self.n_materials, part_names))
+            self.part_names = names
         self.__dict__["_sealed"] = True
 
     #: the arrays a Mesh fixes at construction (its derived arrays are computed from them once)
     _FIXED = frozenset({"vertices", "faces", "normals", "uvs", "material_ids", "normal_maps", "tangent_maps",
-                        "map_faces", "normal_scale"})
+                        "map_faces", "normal_scale", "part_names"})
 
     def __setattr__(self, name, value):
         if name in self._FIXED and self.__dict__.get("_sealed"):
@@ -539,8 +549,8 @@ class Mesh:
         own material id, in the order trimesh's ``Scene.graph.nodes_geometry`` lists the
         parts (for the glTF files of ``../shared/data``, the reverse of the file's node
         order: the potted plant's leaves are 0, its pot 1; an OBJ's materials in ``usemtl``
-        order). The file's vertex normals, where every part has them, orient the face
-        normals (``normals``); a part without UVs does not take the others' away. With
+        order; ``part_names`` names them). The file's vertex normals, where every part has
+        them, orient the face normals (``normals``); a part without UVs does not take the others' away. With
         ``normal_map=True``, each distinct glTF normal texture is one of the mesh's normal
         maps, on every part that carries it
         (``map_faces``: one map a face; a potted plant's pot and leaves, each its own),
@@ -569,7 +579,7 @@ class Mesh:
         _check_obj_tail(path)
         try:
             scene = trimesh.load(path, force="scene", process=False)
-            geoms, file_normals = _dump_with_normals(scene)  # a damaged file can fail here too
+            geoms, file_normals, node_names = _dump_with_normals(scene)  # a damaged file can fail here too
         except Exception as exc:  # trimesh raises many kinds for bad files
             if isinstance(exc, FileNotFoundError) and len(exc.args) == 1:
                 # trimesh's resolver names a missing buffer or image (a .gltf without its .bin)
@@ -583,6 +593,7 @@ class Mesh:
             raise ValueError("could not read mesh %s (truncated or corrupt?): %s%s" % (path, exc, said)) from exc
         keep = [i for i, g in enumerate(geoms) if isinstance(g, trimesh.Trimesh) and len(g.faces)]
         parts, part_normals = [geoms[i] for i in keep], [file_normals[i] for i in keep]
+        part_names = [node_names[i] for i in keep]
         if not parts:
             raise ValueError("%s holds no triangles (an empty, truncated or point-only file?)" % path)
         _check_ply_counts(path, parts)
@@ -655,7 +666,7 @@ class Mesh:
         return cls(np.concatenate(verts), np.concatenate(faces), normals=normals,
                    uvs=np.concatenate(uvs) if keep_uv else None,
                    material_ids=np.concatenate(mids), normal_map=nm, map_faces=mapped, normal_scale=scale,
-                   name=os.path.basename(path))
+                   name=os.path.basename(path), part_names=part_names)
 
     def __repr__(self):
         return "Mesh(%s%d vertices, %d faces, %d materials%s)" % (

@@ -1467,6 +1467,28 @@ def test_load_keeps_the_files_vertex_normals_and_each_parts_uvs(tmp_path):
         np.testing.assert_allclose(t[x < 1.5], np.tile([0.0, 1.0, 0.0], ((x < 1.5).sum(), 1)), atol=1e-12)  # dP/du
 
 
+def test_load_names_each_material_ids_part(tmp_path):
+    # helper-34 B2: the ids follow trimesh's node order (not the file's); part_names says
+    # which part each id is
+    sc = trimesh.Scene()
+    for i, n in enumerate(["zeta", "alpha", "mid"]):
+        b = trimesh.creation.box((1, 1, 1))
+        b.apply_translation([3 * i, 0, 0])
+        sc.add_geometry(b, node_name=n, geom_name=n)
+    sc.export(str(tmp_path / "three.glb"))
+    m = Mesh.load(str(tmp_path / "three.glb"))
+    assert sorted(m.part_names) == ["alpha", "mid", "zeta"]
+    x = {"zeta": 0.0, "alpha": 3.0, "mid": 6.0}
+    for k, name in enumerate(m.part_names):
+        assert m.triangles()[m.material_ids == k][:, :, 0].mean() == pytest.approx(x[name])
+    with pytest.raises(ValueError, match="part_names must be 1 strings"):
+        Mesh(_QUAD_V, _QUAD_F, part_names=["a", "b"])
+    with pytest.raises(AttributeError, match="fixed"):
+        m.part_names = ("a", "b", "c")
+    import pickle
+    assert pickle.loads(pickle.dumps(m)).part_names == m.part_names
+
+
 def test_passes_are_what_the_scene_needs():
     # one material, normals, no map: no material, tangent or map pass; a second material
     # adds the material pass; a normal map needs the tangent frame and its lookup
