@@ -52,13 +52,9 @@ def main(argv=None):
     import pyvox
     V = importlib.import_module("pyvox.voxelize")
     flat_terms = V.MeshNodes._mask_estimates
-    flat_total = V.MeshNodes.mask_estimate
 
     def old_terms(self, ids):  # the rule before: n / 6 a triangle wherever there is a map
         return self.tri_n[ids].astype(np.int64) / 6.0 if self.has_map else flat_terms(self, ids)
-
-    def old_total(self, ids):
-        return int(self.tri_n[ids].sum(dtype=np.int64)) // 6 if self.has_map else flat_total(self, ids)
 
     planned = {}
     init = V._MemoryPlan.__init__
@@ -68,7 +64,7 @@ def main(argv=None):
         planned["masks"] = int(self.masks.sum())
 
     V._MemoryPlan.__init__ = spy
-    rules = {"n/6": (old_terms, old_total), "flat": (flat_terms, flat_total)}
+    rules = {"n/6": old_terms, "flat": flat_terms}  # mask_estimate sums these terms
     rows = []
     print("| scene | res | budget MiB | masks made | planned n/6 (x made) | planned flat (x made) | batches n/6 / flat "
           "| peak MiB n/6 / flat | s n/6 / flat | same bits |")
@@ -82,7 +78,7 @@ def main(argv=None):
                     out = {r: {"walls": []} for r in rules}
                     for rnd in range(args.rounds + 1):  # round 0 builds the kernels, untimed
                         for r in (list(rules) if rnd % 2 == 0 else list(rules)[::-1]):
-                            V.MeshNodes._mask_estimates, V.MeshNodes.mask_estimate = rules[r]
+                            V.MeshNodes._mask_estimates = rules[r]
                             t = time.perf_counter()
                             try:
                                 v = pyvox.voxelize(mesh, **kw)
@@ -108,7 +104,7 @@ def main(argv=None):
                         b["batches"], a["peak_mib"], b["peak_mib"], min(a["walls"]), min(b["walls"]),
                         "yes" if row["same_bits"] else "NO"), flush=True)
     finally:
-        V.MeshNodes._mask_estimates, V.MeshNodes.mask_estimate = flat_terms, flat_total
+        V.MeshNodes._mask_estimates = flat_terms
         V._MemoryPlan.__init__ = init
     from pyvox.fileio import write_json
     print("wrote %s" % write_json(args.json, {"device": pyvox.select_device().name.strip(), "rows": rows}))

@@ -239,17 +239,18 @@ def _cat(arrays):
     return arrays[0] if len(arrays) == 1 else np.concatenate(arrays)
 
 
-def _subdivide(tri, extra, max_edge):
+def _subdivide(tri, extra, max_edge, edges=None):
     """Split triangles whose longest edge exceeds ``max_edge`` (grid units) 4-way at edge
     midpoints until none does; ``extra`` arrays (m, 3, k) of per-corner data are split
     alike, and (m, k) per-face arrays are inherited. Keeps every (triangle, block) pair
     small, so a pair never draws many samples it then discards. Returns the triangles, each
-    one's parent, the split ``extra`` and each triangle's longest edge (float64)."""
+    one's parent, the split ``extra`` and each triangle's longest edge (float64). ``edges``:
+    the input's longest edges where the caller has them (:func:`_longest_edges`)."""
     per_corner = {k: v for k, v in extra.items() if v is not None and v.ndim == 3}
     per_face = {k: v for k, v in extra.items() if v is not None and v.ndim != 3}
     parent = np.arange(len(tri))
     done_tri, done_parent, done_edge, done_corner = [], [], [], {k: [] for k in per_corner}
-    e = _longest_edges(tri)
+    e = _longest_edges(tri) if edges is None else edges
     if not (e > max_edge).any():  # nothing to split (most scenes): the arrays as they are
         return tri, parent, dict(extra), e
     while len(tri):
@@ -279,15 +280,14 @@ def _subdivide(tri, extra, max_edge):
 _PIECE_BYTES_LEAST = 76
 
 
-def _split_pieces(tri, max_edge):
-    """The triangles :func:`_subdivide` makes of ``tri`` at ``max_edge``, counted before it
-    runs (float): each split halves a triangle's every edge, so one of longest edge e > max_edge
-    becomes 4^ceil(log2(e / max_edge)) pieces (the floor of the rounding's slack: never more
-    than _subdivide makes)."""
-    e = _longest_edges(tri)
+def _split_pieces(e, max_edge):
+    """The triangles :func:`_subdivide` makes at ``max_edge`` of triangles whose longest edges
+    are ``e``, counted before it runs (float): each split halves a triangle's every edge, so
+    one of longest edge e > max_edge becomes 4^ceil(log2(e / max_edge)) pieces (the floor of
+    the rounding's slack: never more than _subdivide makes)."""
     big = e > max_edge
     if not big.any():
-        return float(len(tri))
+        return float(len(e))
     lv = np.ceil(np.log2(e[big] / max_edge) - 1e-9)
     return float((~big).sum()) + float(np.power(4.0, np.maximum(lv, 1.0)).sum())
 
@@ -623,8 +623,9 @@ class MeshNodes(NodeKind):
                  "tbn": _cat(tbns) if self.has_map else None,
                  "uv": _cat(uvs) if self.has_map else None,
                  "mapi": _cat(mapi) if self.multi_map else None}
+        edges = _longest_edges(tri)  # once, for the budget's count and the split
         if budget is not None:
-            pieces = _split_pieces(tri, grid.V / 2.0)
+            pieces = _split_pieces(edges, grid.V / 2.0)
             need = pieces * _PIECE_BYTES_LEAST
             _check(need <= budget,
                    "the mesh splits into %.4g triangles of at most half a block (%g voxels) at this resolution, "
@@ -632,7 +633,7 @@ class MeshNodes(NodeKind):
                    "at least %.1f MiB (the vertex map and the batches then need more), or use a larger "
                    "voxels_per_block or a lower resolution"
                    % (pieces, grid.V / 2.0, need / 2**20, budget / 2**20, math.ceil(need / 2**20 * 10) / 10))
-        tri, self._parent, extra, self._longest = _subdivide(tri, extra, grid.V / 2.0)
+        tri, self._parent, extra, self._longest = _subdivide(tri, extra, grid.V / 2.0, edges)
         return tri, extra
 
     @staticmethod
@@ -796,9 +797,7 @@ class MeshNodes(NodeKind):
     def mask_estimate(self, local_ids):
         """Records of more than one sample the triangles ``local_ids`` will make, from above:
         a chunk of a triangle is a strip across it, touching about its longest edge + 3
-        voxels, and a record needs two samples."""
-        if self.has_map and not self.lists:  # orientation in the merge's key: records follow the texels
-            return int(self.tri_n[local_ids].sum(dtype=np.int64)) // 6
+        voxels, and a record needs two samples (:meth:`_mask_estimates`' terms summed)."""
         return int(self._mask_estimates(local_ids).sum())
 
     def _mask_estimates(self, local_ids):

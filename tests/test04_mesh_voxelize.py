@@ -1243,7 +1243,7 @@ def test_budgets_are_refused_before_the_split_and_the_vertex_map_allocate(monkey
     # its vertex map), and a vertex map over the budget before its pairs are allocated
     V = sys.modules["pyvox.voxelize"]
     tri = Mesh(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float), np.array([[0, 1, 2]]))
-    pieces = V._split_pieces(np.array([[[0, 0, 0], [65536, 0, 0], [0, 65536, 0]]], float), 32.0)
+    pieces = V._split_pieces(V._longest_edges(np.array([[[0, 0, 0], [65536, 0, 0], [0, 65536, 0]]], float)), 32.0)
     assert pieces == 4.0 ** 12  # 2^16 / 32 = 2^11 per axis; the hypotenuse takes one level more
 
     def no_split(*a, **k):
